@@ -72,7 +72,7 @@ def _quadratic_form(terms: Sequence[Sequence[object]], where: str) -> np.ndarray
     return M
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class MachineModel:
     """Table 2's inertia and gravity polynomials as quadratic-form matrices (see module doc)."""
 
@@ -116,7 +116,7 @@ def _basis(q: Sequence[float] | np.ndarray) -> np.ndarray:
     """v(q) = [1, C1, S1, C12, S12, C123, S123]; q may have shape (3,) or (N, 3)."""
     q = np.asarray(q, dtype=float)
     phi = q @ _J.T
-    v = np.empty(q.shape[:-1] + (7,))
+    v = np.empty((*q.shape[:-1], 7))
     v[..., 0] = 1.0
     for k, (ic, is_) in enumerate(_PAIRS):
         v[..., ic] = np.cos(phi[..., k])
@@ -152,7 +152,7 @@ def _poly_grad_hess(M: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarra
     Mv = v @ M  # M symmetric
     g_phi = np.stack([2.0 * np.sum(Mv * dvs[k], axis=-1) for k in range(3)], axis=-1)
     MD = [dvs[k] @ M for k in range(3)]
-    H_phi = np.empty(v.shape[:-1] + (3, 3))
+    H_phi = np.empty((*v.shape[:-1], 3, 3))
     for k in range(3):
         for j in range(k, 3):
             h = 2.0 * np.sum(MD[k] * dvs[j], axis=-1)
@@ -320,3 +320,75 @@ def load_flow_loss(
     """
     q_i, q_e1, q_e2 = leakage_flows(p1, p2, C_im, C_em1, C_em2, p_ref)
     return q_i + 0.5 * (q_e1 - q_e2)
+
+
+def _sparse_terms(M: np.ndarray) -> tuple[tuple[int, int, float], ...]:
+    """Upper-triangle non-zeros of a symmetric M as (i, j, weight) with off-diagonals doubled."""
+    out = []
+    for i in range(7):
+        for j in range(i, 7):
+            if M[i, j] != 0.0:
+                out.append((i, j, float(M[i, j]) * (1.0 if i == j else 2.0)))
+    return tuple(out)
+
+
+_FAST_TABLES: dict[int, tuple[tuple[tuple[int, int, float], ...], ...]] = {}
+
+
+def _fast_tables(machine: MachineModel) -> tuple[tuple[tuple[int, int, float], ...], ...]:
+    key = id(machine)
+    tables = _FAST_TABLES.get(key)
+    if tables is None:
+        tables = (_sparse_terms(machine.M_Ic), _sparse_terms(machine.M_Icb))
+        _FAST_TABLES[key] = tables
+    return tables
+
+
+def inertia_terms_fast(
+    q: Sequence[float],
+    q_dot: Sequence[float],
+    q_ddot: Sequence[float],
+    machine: MachineModel | None = None,
+) -> InertiaTerms:
+    """Same result as :func:`inertia_terms` (to rounding), in plain floats for the 200 Hz path.
+
+    Differentiates the basis v(q(t)) in time instead of forming gradient and Hessian:
+    with ``phi = J q``, ``c = cos(phi_k)``, ``s = sin(phi_k)``:
+    ``c' = -s phi'``, ``s' = c phi'``, ``c'' = -c phi'^2 - s phi''``, ``s'' = -s phi'^2 + c phi''``;
+    then ``I = v^T M v``, ``I' = 2 v^T M v'``, ``I'' = 2 v'^T M v' + 2 v^T M v''`` — identical
+    to ``grad.q'`` and ``q'^T H q' + grad.q''`` (tested against them).
+    """
+    m = machine or default_machine()
+    a1 = q[0]
+    a2 = a1 + q[1]
+    a3 = a2 + q[2]
+    d1 = q_dot[0]
+    d2 = d1 + q_dot[1]
+    d3 = d2 + q_dot[2]
+    e1 = q_ddot[0]
+    e2 = e1 + q_ddot[1]
+    e3 = e2 + q_ddot[2]
+    v = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    vd = [0.0] * 7
+    vdd = [0.0] * 7
+    for ic, ang, w, wd in ((1, a1, d1, e1), (3, a2, d2, e2), (5, a3, d3, e3)):
+        c = math.cos(ang)
+        s = math.sin(ang)
+        v[ic] = c
+        v[ic + 1] = s
+        vd[ic] = -s * w
+        vd[ic + 1] = c * w
+        vdd[ic] = -c * w * w - s * wd
+        vdd[ic + 1] = -s * w * w + c * wd
+    res = []
+    for table in _fast_tables(m):
+        val = der = der2 = 0.0
+        for i, j, c in table:
+            vi = v[i]
+            vj = v[j]
+            val += c * vi * vj
+            der += c * (vd[i] * vj + vi * vd[j])
+            der2 += c * (vdd[i] * vj + 2.0 * vd[i] * vd[j] + vi * vdd[j])
+        res.append((val, der, der2))
+    (ic_, icd, icdd), (ib, ibd, ibdd) = res
+    return InertiaTerms(ic_, ib, icd, ibd, icdd, ibdd)
