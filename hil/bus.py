@@ -1,0 +1,61 @@
+"""Opening a python-can bus with one clear message when it cannot be opened."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import can
+
+
+class BusError(RuntimeError):
+    """The CAN interface/channel could not be opened (message says what to do)."""
+
+    user_error = True
+
+
+def _hint(interface: str, channel: str) -> str:
+    if interface == "socketcan":
+        return (
+            f"create it with: sudo ip link add dev {channel} type vcan && "
+            f"sudo ip link set up {channel}  (a real controller: sudo ip link set {channel} "
+            "type can bitrate 500000 up); on a machine without SocketCAN use "
+            "--interface virtual (one process) or --interface remote (python-can-remote)"
+        )
+    if interface == "remote":
+        return (
+            "start a python-can-remote server first, bound to loopback, e.g. "
+            f"python -m can_remote -i virtual -c {channel or 'bus0'} -H 127.0.0.1 -p 54701, "
+            "then pass --channel 127.0.0.1:54701"
+        )
+    return f"check --interface (one of: {', '.join(sorted(can.VALID_INTERFACES))}) and --channel"
+
+
+def open_bus(
+    interface: str,
+    channel: str,
+    can_filters: Sequence[dict] | None = None,
+    receive_own_messages: bool = False,
+    **kwargs: object,
+) -> can.BusABC:
+    """Open ``interface``/``channel``; ``can_filters`` are installed in the kernel where the
+    backend supports it (SocketCAN), else python-can filters in software."""
+    if interface not in can.VALID_INTERFACES:
+        allowed = ", ".join(sorted(can.VALID_INTERFACES))
+        raise BusError(f"unknown CAN interface {interface!r}; allowed: {allowed}")
+    try:
+        return can.Bus(
+            interface=interface, channel=channel, can_filters=list(can_filters or []) or None,
+            receive_own_messages=receive_own_messages, **kwargs,
+        )
+    except (OSError, can.CanError, ValueError, ImportError, ConnectionError) as exc:
+        raise BusError(
+            f"cannot open CAN interface {interface!r} channel {channel!r}: {exc}. "
+            + _hint(interface, channel)
+        ) from None
+
+
+def id_filters(frame_ids: Sequence[int]) -> list[dict]:
+    """Exact-match filters for 29-bit identifiers (python-can ``can_filters`` format)."""
+    return [
+        {"can_id": fid, "can_mask": 0x1FFFFFFF, "extended": True} for fid in frame_ids
+    ]

@@ -1,0 +1,106 @@
+"""``hil simulate`` and ``hil compare``: batch closed-loop runs that reproduce the paper."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from plant_emulator.scenario import load_scenario
+
+from controller.params import load_controller_params
+from hil.progress import print_table, progress_bar, summary_table
+from hil.results import default_run_dir, metrics_document, write_run
+from hil.simulate import run_batch
+
+CONTROLLERS = ("arc", "drc", "pi")
+SUMMARY = ("scenario", "controller", "rms_e_w", "max_abs_e_w", "max_p1", "max_p2",
+           "relief_open_s", "spool_saturated_fraction", "realtime_factor")
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--params", default="swing-hil",
+                   help="controller parameter set name or TOML file (default: swing-hil)")
+    p.add_argument("--plant-dt", type=float, default=0.0005, metavar="S",
+                   help="plant RK4 step [s] (default 0.0005)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output folder (default: a fresh folder under ./runs/)")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("simulate", help="batch closed-loop simulation (no bus, no clock)")
+    p.add_argument("--scenario", default="paper-flat", help="built-in name or scenario TOML file")
+    p.add_argument("--controller", choices=CONTROLLERS, default="arc")
+    _add_common(p)
+    p.set_defaults(func=cmd_simulate)
+
+    c = sub.add_parser("compare", help="ARC vs DRC vs PI on one or more scenarios")
+    c.add_argument("--scenario", action="append", default=None,
+                   help="scenario (repeatable; default: paper-flat and paper-slope)")
+    c.add_argument("--controller", action="append", choices=CONTROLLERS, default=None,
+                   help="controller (repeatable; default: arc, drc, pi)")
+    _add_common(c)
+    c.set_defaults(func=cmd_compare)
+
+
+def _row(doc: dict) -> list[object]:
+    return [doc.get(k, "") for k in SUMMARY]
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    params = load_controller_params(args.params)
+    out = args.out or default_run_dir(f"simulate-{scenario.name}-{args.controller}")
+    with progress_bar(f"{args.controller} on {scenario.name}") as update:
+        run = run_batch(scenario, args.controller, params, plant_dt=args.plant_dt,
+                        on_progress=update)
+    paths = write_run(run, out)
+    print_table(summary_table("hil simulate", SUMMARY, [_row(metrics_document(run))]))
+    for p in paths:
+        print(p)
+    return 0
+
+
+def comparison_markdown(docs: list[dict]) -> str:
+    lines = ["| scenario | controller | RMS e_w [rad/s] | max abs e_w [rad/s] | max p1 [bar] |"
+             " max p2 [bar] | relief open [s] | spool saturated | RMS vs ARC |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    arc = {d["scenario"]: d["rms_e_w"] for d in docs if d["controller"] == "arc"}
+    for d in docs:
+        ratio = d["rms_e_w"] / arc[d["scenario"]] if d["scenario"] in arc else float("nan")
+        lines.append(
+            f"| {d['scenario']} | {d['controller']} | {d['rms_e_w']:.3e} | {d['max_abs_e_w']:.3e}"
+            f" | {d['max_p1']:.1f} | {d['max_p2']:.1f} | {d['relief_open_s']:.3f}"
+            f" | {d['spool_saturated_fraction']:.1%} | {ratio:.1f}x |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from hil.plots import plot_error_overlay
+
+    scenarios = [load_scenario(s) for s in (args.scenario or ["paper-flat", "paper-slope"])]
+    controllers = args.controller or list(CONTROLLERS)
+    params = load_controller_params(args.params)
+    out: Path = args.out or default_run_dir("compare")
+    docs: list[dict] = []
+    total = len(scenarios) * len(controllers)
+    with progress_bar(f"compare: {total} runs") as update:
+        n = 0
+        for sc in scenarios:
+            runs = {}
+            for kind in controllers:
+                run = run_batch(sc, kind, params, plant_dt=args.plant_dt,
+                                on_progress=lambda f, n=n: update((n + f) / total))
+                n += 1
+                write_run(run, out / sc.name / kind)
+                runs[kind.upper()] = run.columns
+                docs.append(metrics_document(run))
+            plot_error_overlay(runs, out / f"tracking_error_{sc.name}.png",
+                               title=f"Velocity tracking error, {sc.name} ({params.name})")
+    (out / "comparison.json").write_text(json.dumps(docs, indent=2) + "\n")
+    (out / "comparison.md").write_text(comparison_markdown(docs))
+    print_table(summary_table("hil compare", SUMMARY, [_row(d) for d in docs]))
+    print(out / "comparison.md")
+    print(out)
+    return 0

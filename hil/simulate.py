@@ -1,0 +1,131 @@
+"""Batch simulation: controller and plant in one loop, no bus, no clock, as fast as possible.
+
+The plant integrates with fixed-step RK4 (``plant_dt``, 0.5 ms by default); the controller runs
+once per control period (``params.dt_s``, 5 ms) and its valve currents are held (zero-order
+hold) until the next period. Sensors are whatever the scenario asks for (ideal by default).
+Every control period one row is recorded: the controller's inputs and diagnostics beside the
+plant's ground truth (true spool opening and port flows).
+
+This is the reference the CAN loop is checked against (``hil demo --lockstep``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from controller.factory import make_controller
+from plant_emulator.plant import Plant, PlantTruth
+from plant_emulator.scenario import Scenario
+from plant_emulator.sensors import SensorModel, SensorReading
+
+from controller.params import ControllerParams
+from controller.types import Command, Measurement
+
+#: timeseries.csv columns, in order (units: ARC.md / Table 1)
+COLUMNS: tuple[str, ...] = (
+    "t", "omega_input", "omega_d", "omega", "e_w", "omega_meas", "p1", "p2", "P_L", "P_Ld",
+    "e_p", "Q_Ld", "u", "x_v", "Q1", "Q2", "q1", "q2", "q3", "theta", "T_g", "i_a_mA", "i_b_mA",
+    "robust_gain",
+    "beta_hat_1", "beta_hat_2", "beta_hat_3", "beta_hat_4", "beta_hat_5", "beta_hat_6",
+)
+
+
+@dataclass
+class RunResult:
+    """One closed-loop run: per-period columns plus its summary metrics."""
+
+    scenario: str
+    controller: str
+    params: str
+    columns: dict[str, np.ndarray]
+    metrics: dict[str, object] = field(default_factory=dict)
+
+
+def measurement_from(reading: SensorReading, t: float, omega_input: float) -> Measurement:
+    """The controller's view of one sensor sample (controller time ``t`` [s])."""
+    return Measurement(
+        t=t, omega=reading.omega, p1=reading.p1, p2=reading.p2, Ps=reading.Ps,
+        q=tuple(reading.q), omega_input=omega_input,
+    )
+
+
+def row_of(t: float, m: Measurement, cmd: Command, truth: PlantTruth) -> tuple[float, ...]:
+    """One timeseries row in :data:`COLUMNS` order (truth for plant columns)."""
+    d = cmd.diag
+    return (
+        t, m.omega_input, d.omega_d, truth.omega, truth.omega - d.omega_d, m.omega,
+        truth.p1, truth.p2, truth.P_L, d.P_Ld, d.e_p, d.Q_Ld, d.u, truth.x_v, truth.Q1, truth.Q2,
+        truth.q[0], truth.q[1], truth.q[2], truth.theta, truth.T_g, cmd.i_a_mA, cmd.i_b_mA,
+        d.robust_gain, *d.beta_hat,
+    )
+
+
+def columns_from_rows(rows: list[tuple[float, ...]]) -> dict[str, np.ndarray]:
+    arr = np.asarray(rows, dtype=float).reshape(-1, len(COLUMNS))
+    return {name: arr[:, k] for k, name in enumerate(COLUMNS)}
+
+
+def compute_metrics(cols: dict[str, np.ndarray], relief_open_s: float) -> dict[str, object]:
+    """Tracking and safety figures of one run (units: rad/s, bar, s, fraction)."""
+    e = cols["e_w"]
+    u = cols["u"]
+    signs = np.sign(u[np.abs(u) > 1e-9])
+    beta = [cols[f"beta_hat_{k}"][-1] for k in range(1, 7)]
+    return {
+        "rms_e_w": float(np.sqrt(np.mean(e**2))),
+        "max_abs_e_w": float(np.max(np.abs(e))),
+        "max_p1": float(np.max(cols["p1"])),
+        "max_p2": float(np.max(cols["p2"])),
+        "min_p1": float(np.min(cols["p1"])),
+        "min_p2": float(np.min(cols["p2"])),
+        "max_abs_P_L": float(np.max(np.abs(cols["P_L"]))),
+        "relief_open_s": float(relief_open_s),
+        "spool_saturated_fraction": float(np.mean(np.abs(u) >= 1.0 - 1e-9)),
+        "spool_sign_changes": int(np.count_nonzero(np.diff(signs) != 0)) if signs.size else 0,
+        "beta_hat_final": [None if math.isnan(b) else float(b) for b in beta],
+    }
+
+
+def run_batch(
+    scenario: Scenario,
+    controller: str,
+    params: ControllerParams,
+    plant_dt: float = 0.0005,
+    seed: int = 0,
+    on_progress: Callable[[float], None] | None = None,
+) -> RunResult:
+    """Run ``controller`` ("arc", "drc", "pi") on ``scenario`` and return the recorded run."""
+    plant = Plant.from_scenario(scenario, dt=plant_dt)
+    sensors = SensorModel(scenario.sensors, seed=seed)
+    ctrl = make_controller(controller, params)
+    dt = params.dt_s
+    n_steps = round(scenario.duration_s / dt)
+    rows: list[tuple[float, ...]] = []
+    wall0 = time.perf_counter()
+    for k in range(n_steps + 1):
+        t = k * dt
+        m = measurement_from(sensors.read(plant), t, scenario.omega_input(plant.t))
+        if k == 0:
+            ctrl.reset(m)
+        cmd = ctrl.step(m)
+        plant.set_valve_currents(cmd.i_a_mA, cmd.i_b_mA)
+        rows.append(row_of(t, m, cmd, plant.truth()))
+        if k < n_steps:
+            plant.advance(dt)
+        if on_progress is not None and k % 50 == 0:
+            on_progress(k / n_steps)
+    wall = time.perf_counter() - wall0
+    cols = columns_from_rows(rows)
+    metrics = compute_metrics(cols, plant.relief_open_time_s)
+    metrics.update(
+        sim_seconds=n_steps * dt,
+        wall_seconds=wall,
+        realtime_factor=(n_steps * dt) / wall if wall > 0 else float("inf"),
+    )
+    if on_progress is not None:
+        on_progress(1.0)
+    return RunResult(scenario.name, controller, params.name, cols, metrics)
