@@ -1,0 +1,75 @@
+"""Baseline controllers: DRC (the ARC law with Gamma = 0) and a PI velocity controller.
+
+PI baseline (flow output, same trajectory generator and valve inversion as ARC)::
+
+    e    = w_d - w                                   [rad/s]
+    Q_Ld = ff D_m w_d + Kp e + Ki z,  z = int e dt    [L/min]
+
+``ff`` is 1 with ``pi.feedforward = true``. Anti-windup ``"conditional"``: the integrator ``z``
+[rad] is frozen in a step whose unclipped spool command is saturated (``|u_raw| >= 1``) and
+whose error would drive it further into saturation (``e`` has the sign of ``u_raw``).
+Gains are plain parameters (``[pi]`` in the parameter file, where the choice is explained).
+"""
+
+from __future__ import annotations
+
+import math
+
+from controller.arc import ARCController, ControllerFrontEnd
+from controller.model import MachineModel
+from controller.params import ControllerParams
+from controller.types import Command, Diagnostics, Measurement
+
+NAN = math.nan
+
+
+class DRCController(ARCController):
+    """Deterministic robust control: the ARC law with Gamma = 0 (estimates stay constant)."""
+
+    def __init__(self, params: ControllerParams, machine: MachineModel | None = None) -> None:
+        super().__init__(params, machine, adapt=False)
+
+
+class PIController(ControllerFrontEnd):
+    """PI velocity controller with flow output and anti-windup (module doc)."""
+
+    def __init__(self, params: ControllerParams, machine: MachineModel | None = None) -> None:
+        super().__init__(params, machine)
+        self.integral = 0.0  #: z = int (w_d - w) dt [rad]
+        self._ff = params.D_m if params.pi_feedforward else 0.0
+        self._conditional = params.pi_anti_windup == "conditional"
+        b0 = params.beta_hat_0
+        self._b1, self._b2 = b0[0], b0[1]  # nominal payload/torque for eq. (27) only
+
+    def reset(self, m: Measurement) -> None:
+        """Integrator to 0; SVF at rest; trajectory by eq. (27) with the nominal estimates."""
+        self.integral = 0.0
+        self.reset_front(m, self._b1, self._b2)
+
+    def step(self, m: Measurement) -> Command:
+        """One control period."""
+        p = self.params
+        _, (w_d, wd1, wd2) = self.advance_front(m)
+        e = w_d - m.omega
+        Q_Ld = self._ff * w_d + p.pi_Kp * e + p.pi_Ki * self.integral
+        u, u_raw = self.valve.flow_to_spool(Q_Ld, m.p1, m.p2, m.Ps)
+        i_a, i_b = self.valve.spool_to_currents(u)
+        saturated_further = abs(u_raw) >= 1.0 and e * u_raw > 0.0
+        if math.isfinite(e) and not (self._conditional and saturated_further):
+            self.integral += e * p.dt_s
+        diag = Diagnostics(
+            omega_d=w_d,
+            omega_d_dot=wd1,
+            omega_d_ddot=wd2,
+            e_w=m.omega - w_d,
+            P_L=m.p1 - m.p2,
+            P_Ld=NAN,
+            P_Lds=NAN,
+            e_p=NAN,
+            Q_Ld=Q_Ld,
+            Q_Lda=NAN,
+            Q_Lds=NAN,
+            robust_gain=NAN,
+            u=u,
+        )
+        return Command(i_a_mA=i_a, i_b_mA=i_b, diag=diag)

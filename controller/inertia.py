@@ -1,0 +1,181 @@
+"""Inertia terms from sampled link angles: state-variable filter + analytic chain rule.
+
+* :class:`StateVariableFilter`: per link angle the 2nd-order filter
+  ``q_f'' = w_n^2 (q - q_f) - 2 zeta w_n q_f'`` (ARC.md: about 20 Hz, zeta 0.9), discretised
+  exactly for a zero-order-held input (matrix exponential computed once at construction).
+  Convention: the newest sample ``q_k`` is taken as held over the interval that ends at ``t_k``
+  (``x_k = Ad x_{k-1} + Bd q_k``), so a step arriving at ``t_k`` is treated as if applied at
+  ``t_{k-1}``; this saves one period of lag against the classic ZOH, and ``x_k`` equals the
+  continuous response at ``t_k`` to that held input exactly. ``q_f''`` is the filter's own
+  second derivative at ``t_k``.
+* :class:`InertiaEstimator`: ``I_c, I_cb`` (Table 2, eq. 8) and their first and second time
+  derivatives ``I' = grad(I).q'``, ``I'' = q'^T Hess(I) q' + grad(I).q''`` (ARC.md). Uses the
+  quadratic-form matrices of :mod:`controller.model` (``I = v^T M v``,
+  ``v = [1, C1, S1, C12, S12, C123, S123]``) with a scalar fast path in the absolute angles
+  ``phi = (q1, q1+q2, q1+q2+q3)``: with ``dv/dphi_k = D_k v`` and ``u = sum_k phi'_k D_k v``,
+  ``I' = 2 v^T M u`` and ``phi'^T Hess_phi phi' = 2 u^T M u - 2 sum_k phi'_k^2 v^T M P_k v``
+  (``P_k`` selects the k-th cos/sin pair). Checked against ``controller.model`` in tests.
+
+Units: q [rad], q' [rad/s], q'' [rad/s^2]; I_c [1000 kg*m^2], I_cb [m^2]; derivatives per s.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from controller.model import MachineModel, default_machine
+from controller.params import ControllerParams
+
+
+def expm(M: np.ndarray) -> np.ndarray:
+    """Matrix exponential of a small square matrix (scaling and squaring with Taylor series).
+
+    Accurate to round-off for the few-by-few matrices used here (the scaled matrix has norm
+    <= 0.5 and the Taylor series is summed until its terms stop changing the result).
+    """
+    M = np.asarray(M, dtype=float)
+    norm = float(np.max(np.sum(np.abs(M), axis=1))) if M.size else 0.0
+    s = max(0, math.ceil(math.log2(norm / 0.5))) if norm > 0.5 else 0
+    X = M / (2.0**s)
+    E = np.eye(M.shape[0])
+    term = np.eye(M.shape[0])
+    for k in range(1, 40):
+        term = term @ X / k
+        E_new = E + term
+        if np.array_equal(E_new, E):
+            break
+        E = E_new
+    for _ in range(s):
+        E = E @ E
+    return E
+
+
+def svf_discretisation(
+    omega_n: float, zeta: float, dt: float
+) -> tuple[tuple[float, float, float, float], tuple[float, float]]:
+    """Exact ZOH discretisation of the SVF (per link angle, input q held over dt).
+
+    ``[x, v]' = [[0, 1], [-w_n^2, -2 zeta w_n]] [x, v] + [0, w_n^2] q``.
+
+    Returns ``(Ad as (a11, a12, a21, a22), Bd as (b1, b2))`` from the exponential of the
+    augmented matrix ``[[A, B], [0, 0]] dt``.
+    """
+    aug = np.zeros((3, 3))
+    aug[0, 1] = 1.0
+    aug[1, 0] = -omega_n * omega_n
+    aug[1, 1] = -2.0 * zeta * omega_n
+    aug[1, 2] = omega_n * omega_n
+    E = expm(aug * dt)
+    return (
+        (float(E[0, 0]), float(E[0, 1]), float(E[1, 0]), float(E[1, 1])),
+        (float(E[0, 2]), float(E[1, 2])),
+    )
+
+
+class StateVariableFilter:
+    """Three parallel 2nd-order state-variable filters on sampled link angles (module doc)."""
+
+    __slots__ = ("_Ad", "_Bd", "_c0", "_c1", "v", "x")
+
+    def __init__(self, omega_n: float, zeta: float, dt: float) -> None:
+        self._Ad, self._Bd = svf_discretisation(omega_n, zeta, dt)
+        self._c0 = omega_n * omega_n
+        self._c1 = 2.0 * zeta * omega_n
+        self.x = [0.0, 0.0, 0.0]
+        self.v = [0.0, 0.0, 0.0]
+
+    def reset(self, q: Sequence[float]) -> None:
+        """Start at rest at ``q`` (filtered q = q, zero rates)."""
+        self.x = [float(q[0]), float(q[1]), float(q[2])]
+        self.v = [0.0, 0.0, 0.0]
+
+    def step(
+        self, q: Sequence[float]
+    ) -> tuple[list[float], list[float], list[float]]:
+        """Feed sample ``q_k``; return filtered ``(q_f, q_f', q_f'')`` at ``t_k``."""
+        a11, a12, a21, a22 = self._Ad
+        b1, b2 = self._Bd
+        c0, c1 = self._c0, self._c1
+        x, v = self.x, self.v
+        acc = [0.0, 0.0, 0.0]
+        for i in range(3):
+            qi = q[i]
+            xi, vi = x[i], v[i]
+            xn = a11 * xi + a12 * vi + b1 * qi
+            vn = a21 * xi + a22 * vi + b2 * qi
+            x[i] = xn
+            v[i] = vn
+            acc[i] = c0 * (qi - xn) - c1 * vn
+        return list(x), list(v), acc
+
+
+#: (cos index, sin index) in v for phi_k (same basis order as controller.model)
+_PAIRS = ((1, 2), (3, 4), (5, 6))
+
+
+class InertiaEstimator:
+    """``(I_c, I_cb, I_c', I_cb', I_c'', I_cb'')`` from ``q, q', q''`` (module doc)."""
+
+    __slots__ = ("_M",)
+
+    def __init__(self, machine: MachineModel | None = None) -> None:
+        m = machine or default_machine()
+        self._M = np.stack([m.M_Ic, m.M_Icb])  # (2, 7, 7)
+
+    def terms(
+        self, q: Sequence[float], q_dot: Sequence[float], q_ddot: Sequence[float]
+    ) -> tuple[float, float, float, float, float, float]:
+        """Return ``(I_c, I_cb, I_c', I_cb', I_c'', I_cb'')``."""
+        p0 = q[0]
+        p1 = p0 + q[1]
+        p2 = p1 + q[2]
+        d0 = q_dot[0]
+        d1 = d0 + q_dot[1]
+        d2 = d1 + q_dot[2]
+        e0 = q_ddot[0]
+        e1 = e0 + q_ddot[1]
+        e2 = e1 + q_ddot[2]
+        c0, s0 = math.cos(p0), math.sin(p0)
+        c1, s1 = math.cos(p1), math.sin(p1)
+        c2, s2 = math.cos(p2), math.sin(p2)
+        v = (1.0, c0, s0, c1, s1, c2, s2)
+        u = (0.0, -d0 * s0, d0 * c0, -d1 * s1, d1 * c1, -d2 * s2, d2 * c2)  # sum_k phi'_k D_k v
+        w = (0.0, -e0 * s0, e0 * c0, -e1 * s1, e1 * c1, -e2 * s2, e2 * c2)  # sum_k phi''_k D_k v
+        # r = sum_k phi'_k^2 P_k v  (the second derivative of v along phi is -P_k v)
+        r = (0.0, d0 * d0 * c0, d0 * d0 * s0, d1 * d1 * c1, d1 * d1 * s1, d2 * d2 * c2,
+             d2 * d2 * s2)
+        V = np.array((v, u, w, r))
+        (Qc, Qb) = (V @ self._M @ V.T).tolist()  # (2, 4, 4): X^T M Y for X, Y in (v, u, w, r)
+        out = []
+        for Q in (Qc, Qb):
+            val = Q[0][0]  # v^T M v
+            dval = 2.0 * Q[0][1]  # grad . phi' = 2 v^T M u
+            ddval = 2.0 * Q[1][1] - 2.0 * Q[0][3] + 2.0 * Q[0][2]  # phi'^T H phi' + grad . phi''
+            out.append((val, dval, ddval))
+        (ic, icd, icdd), (ib, ibd, ibdd) = out
+        return ic, ib, icd, ibd, icdd, ibdd
+
+
+class InertiaTermsFilter:
+    """SVF on sampled q followed by :class:`InertiaEstimator` (what the controllers use)."""
+
+    __slots__ = ("_est", "_raw", "svf")
+
+    def __init__(self, params: ControllerParams, machine: MachineModel | None = None) -> None:
+        self.svf = StateVariableFilter(params.svf_omega_n, params.svf_zeta, params.dt_s)
+        self._est = InertiaEstimator(machine)
+        self._raw = params.use_raw_q_for_inertia
+
+    def reset(self, q: Sequence[float]) -> tuple[float, float, float, float, float, float]:
+        """Start the SVF at rest at ``q``; return the inertia terms there (zero rates)."""
+        self.svf.reset(q)
+        z = (0.0, 0.0, 0.0)
+        return self._est.terms(q if self._raw else self.svf.x, z, z)
+
+    def step(self, q: Sequence[float]) -> tuple[float, float, float, float, float, float]:
+        """Feed one sample of q [rad]; return ``(I_c, I_cb, I_c', I_cb', I_c'', I_cb'')``."""
+        qf, qd, qdd = self.svf.step(q)
+        return self._est.terms(q if self._raw else qf, qd, qdd)

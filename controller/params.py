@@ -1,0 +1,374 @@
+"""Controller parameter sets (paper Table 3 plus swing-hil's implementation settings).
+
+The data live in ``controller/params/<set>.toml``; this module loads one into a frozen
+:class:`ControllerParams`. Units are the paper's Table 1 units (bar, L/min, rad/s, kN*m,
+1000 kg, m, s), see ``shared/spec/ARC.md``. The robust gains ``C_s2 .. C_s5`` of eq. (28) are
+computed from their formulas (properties below), never stored, so a changed ``w_p`` or bound
+changes them consistently (also through :func:`dataclasses.replace`).
+
+A file may name ``base = "<set>"`` and override only some keys; unknown keys are errors.
+Every bad-input error is a :class:`ControllerParamsError` (``user_error = True``) whose message
+names the file, the key and what is allowed.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+PARAMS_DIR = Path(__file__).with_name("params")
+
+#: shipped parameter sets: name -> data file
+PARAM_SETS: dict[str, Path] = {
+    "swing-hil": PARAMS_DIR / "swing-hil.toml",
+    "paper-literal": PARAMS_DIR / "paper-literal.toml",
+}
+DEFAULT_SET = "swing-hil"
+
+ANTI_WINDUP_MODES = ("conditional", "none")
+
+
+class ControllerParamsError(ValueError):
+    """A controller parameter file or set name is invalid (message names file, key, allowed)."""
+
+    user_error = True
+
+
+Vec6 = tuple[float, float, float, float, float, float]
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """One complete controller parameter set. Units in the field comments."""
+
+    name: str
+    description: str
+    source: str  #: file the set was loaded from
+    # timing
+    dt_s: float  #: control period [s]
+    trajectory_substeps: int  #: piecewise-constant-jerk sub-steps per period
+    # trajectory generator, eq. (7)
+    omega_t: float  #: filter natural frequency [rad/s]
+    zeta_t: float  #: filter damping ratio [-]
+    A: float  #: acceleration limit [rad/s^2]
+    J: float  #: jerk limit [rad/s^3]
+    # ARC gains, Table 3
+    k_w: float  #: eq. (14) [1/s]
+    k_p: float  #: eq. (22) [1/s]
+    w_p: float  #: eq. (21) weight
+    C_s1: float  #: eq. (20)
+    eps_p: float  #: eq. (25)
+    Gamma: Vec6  #: adaptation rates, eq. (23)
+    include_Cs4: bool  #: keep the -C_s4 I_c term of eq. (28)
+    # bounds, A3
+    beta_min: Vec6
+    beta_max: Vec6
+    I_max: float  #: [1000 kg*m^2]
+    I_min: float  #: [1000 kg*m^2]
+    # nominal model
+    D_mp: float  #: [kN*m/bar]
+    D_m: float  #: [(L/min)/(rad/s)]
+    beta_e_hat: float  #: estimated bulk modulus [bar]
+    V0: float  #: control volume [L]
+    m_L_hat: float  #: initial payload estimate [1000 kg]
+    # valve
+    Kq: float  #: [(L/min)/sqrt(bar)]
+    Ps: float  #: nominal supply [bar] (fallback when the measured Ps is not finite)
+    p_ref: float  #: [bar]
+    ssqrt_linear_bar: float  #: linearisation half-width of ssqrt [bar]
+    denominator_floor: float  #: floor of the inversion's ssqrt sum [sqrt(bar)]
+    i_deadband_mA: float  #: [mA]
+    i_saturation_mA: float  #: [mA]
+    # state-variable filter on q
+    svf_f_n_Hz: float  #: [Hz]
+    svf_zeta: float  #: [-]
+    use_raw_q_for_inertia: bool
+    # PI baseline
+    pi_Kp: float  #: [(L/min)/(rad/s)]
+    pi_Ki: float  #: [(L/min)/rad]
+    pi_feedforward: bool
+    pi_anti_windup: str  #: one of ANTI_WINDUP_MODES
+
+    # ---- derived quantities (formulas of eq. 28 and Table 3) ----
+    @property
+    def beta_M(self) -> Vec6:
+        """``beta_M = beta_max - beta_min`` (P2)."""
+        lo, hi = self.beta_min, self.beta_max
+        return tuple(hi[i] - lo[i] for i in range(6))  # type: ignore[return-value]
+
+    @property
+    def C_s2(self) -> float:
+        """``C_s2 = w_p I_max / (2 k_w I_min b3min)``, eq. (28)."""
+        return self.w_p * self.I_max / (2.0 * self.k_w * self.I_min * self.beta_min[2])
+
+    @property
+    def C_s3(self) -> float:
+        """``C_s3 = w_p / b3min``, eq. (28)."""
+        return self.w_p / self.beta_min[2]
+
+    @property
+    def C_s4(self) -> float:
+        """``C_s4 = k_p / (2 I_max b3max)``, eq. (28)."""
+        return self.k_p / (2.0 * self.I_max * self.beta_max[2])
+
+    @property
+    def C_s5(self) -> float:
+        """``C_s5 = w_p / (4 I_min b3min eps_p)``, eq. (28)."""
+        return self.w_p / (4.0 * self.I_min * self.beta_min[2] * self.eps_p)
+
+    @property
+    def beta_hat_0(self) -> Vec6:
+        """Initial estimates (ARC.md), clipped into the bounds.
+
+        ``b1 = m_L^``, ``b2 = 0``, ``b3 = beta_e^/V0``, ``b4 = 0``, ``b5 = b1 b3``, ``b6 = 0``.
+        """
+        lo, hi = self.beta_min, self.beta_max
+        b1 = min(max(self.m_L_hat, lo[0]), hi[0])
+        b3 = min(max(self.beta_e_hat / self.V0, lo[2]), hi[2])  # 4 beta_e/V0 = 110.52 -> 110.5
+        raw = (b1, 0.0, b3, 0.0, b1 * b3, 0.0)
+        return tuple(min(max(b, lo[i]), hi[i]) for i, b in enumerate(raw))  # type: ignore[return-value]
+
+    @property
+    def svf_omega_n(self) -> float:
+        """SVF natural frequency [rad/s]."""
+        return 2.0 * math.pi * self.svf_f_n_Hz
+
+
+# (section, key) -> (field, kind); kind: "float+", "float", "float0+", "int+", "bool", "str",
+# "vec6", "vec6+", "aw"
+_SCHEMA: dict[tuple[str, str], tuple[str, str]] = {
+    ("", "name"): ("name", "str"),
+    ("", "description"): ("description", "str"),
+    ("timing", "dt_s"): ("dt_s", "float+"),
+    ("timing", "trajectory_substeps"): ("trajectory_substeps", "int+"),
+    ("trajectory", "omega_t_rad_s"): ("omega_t", "float+"),
+    ("trajectory", "zeta_t"): ("zeta_t", "float+"),
+    ("trajectory", "A_rad_s2"): ("A", "float+"),
+    ("trajectory", "J_rad_s3"): ("J", "float+"),
+    ("arc", "k_w"): ("k_w", "float+"),
+    ("arc", "k_p"): ("k_p", "float+"),
+    ("arc", "w_p"): ("w_p", "float+"),
+    ("arc", "C_s1"): ("C_s1", "float0+"),
+    ("arc", "eps_p"): ("eps_p", "float+"),
+    ("arc", "Gamma"): ("Gamma", "vec6+"),
+    ("arc", "include_Cs4"): ("include_Cs4", "bool"),
+    ("bounds", "beta_min"): ("beta_min", "vec6"),
+    ("bounds", "beta_max"): ("beta_max", "vec6"),
+    ("bounds", "I_max_1000kgm2"): ("I_max", "float+"),
+    ("bounds", "I_min_1000kgm2"): ("I_min", "float+"),
+    ("nominal", "D_mp"): ("D_mp", "float+"),
+    ("nominal", "D_m"): ("D_m", "float+"),
+    ("nominal", "beta_e_hat_bar"): ("beta_e_hat", "float+"),
+    ("nominal", "V0_L"): ("V0", "float+"),
+    ("nominal", "m_L_hat_1000kg"): ("m_L_hat", "float0+"),
+    ("valve", "Kq_Lmin_sqrtbar"): ("Kq", "float+"),
+    ("valve", "Ps_bar"): ("Ps", "float+"),
+    ("valve", "p_ref_bar"): ("p_ref", "float0+"),
+    ("valve", "ssqrt_linear_bar"): ("ssqrt_linear_bar", "float+"),
+    ("valve", "denominator_floor_sqrtbar"): ("denominator_floor", "float+"),
+    ("valve", "i_deadband_mA"): ("i_deadband_mA", "float0+"),
+    ("valve", "i_saturation_mA"): ("i_saturation_mA", "float+"),
+    ("svf", "f_n_Hz"): ("svf_f_n_Hz", "float+"),
+    ("svf", "zeta"): ("svf_zeta", "float+"),
+    ("svf", "use_raw_q_for_inertia"): ("use_raw_q_for_inertia", "bool"),
+    ("pi", "Kp_Lmin_per_rad_s"): ("pi_Kp", "float0+"),
+    ("pi", "Ki_Lmin_per_rad"): ("pi_Ki", "float0+"),
+    ("pi", "feedforward"): ("pi_feedforward", "bool"),
+    ("pi", "anti_windup"): ("pi_anti_windup", "aw"),
+}
+_SECTIONS = {s for s, _ in _SCHEMA if s}
+_KIND_TEXT = {
+    "float+": "a finite number > 0",
+    "float0+": "a finite number >= 0",
+    "float": "a finite number",
+    "int+": "an integer >= 1",
+    "bool": "true or false",
+    "str": "a string",
+    "vec6": "a list of 6 finite numbers",
+    "vec6+": "a list of 6 finite numbers >= 0",
+    "aw": "one of " + ", ".join(repr(m) for m in ANTI_WINDUP_MODES),
+}
+
+
+def _is_num(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _convert(value: Any, kind: str, where: str) -> Any:
+    bad = ControllerParamsError(f"{where}: expected {_KIND_TEXT[kind]}, got {value!r}")
+    if kind in ("float+", "float0+", "float"):
+        if not _is_num(value):
+            raise bad
+        v = float(value)
+        if (kind == "float+" and v <= 0.0) or (kind == "float0+" and v < 0.0):
+            raise bad
+        return v
+    if kind == "int+":
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise bad
+        return int(value)
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise bad
+        return value
+    if kind == "str":
+        if not isinstance(value, str):
+            raise bad
+        return value
+    if kind in ("vec6", "vec6+"):
+        if not isinstance(value, list) or len(value) != 6 or not all(_is_num(x) for x in value):
+            raise bad
+        if kind == "vec6+" and any(x < 0 for x in value):
+            raise bad
+        return tuple(float(x) for x in value)
+    if kind == "aw":
+        if value not in ANTI_WINDUP_MODES:
+            raise bad
+        return value
+    raise AssertionError(kind)  # pragma: no cover
+
+
+def _read(path: Path) -> dict[str, Any]:
+    try:
+        return tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise ControllerParamsError(f"{path}: cannot read controller parameters: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ControllerParamsError(f"{path}: not valid TOML: {exc}") from None
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in base.items()}
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = {**out[k], **v}
+        else:
+            out[k] = v
+    return out
+
+
+def _resolve(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
+    """Read a file and, recursively, its ``base`` set; return the merged raw data."""
+    if path in chain:
+        raise ControllerParamsError(f"{path}: key 'base': circular base chain")
+    data = _read(path)
+    base = data.pop("base", None)
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise ControllerParamsError(
+            f"{path}: key 'base': expected a set name or file, got {base!r}"
+        )
+    base_path = PARAM_SETS.get(base)
+    if base_path is None:
+        candidate = Path(base)
+        if not candidate.is_absolute():
+            candidate = path.parent / candidate
+        if not candidate.is_file():
+            raise ControllerParamsError(
+                f"{path}: key 'base': unknown set {base!r}; allowed: "
+                f"{', '.join(PARAM_SETS)} or an existing .toml file"
+            )
+        base_path = candidate
+    return _merge(_resolve(base_path, (*chain, path)), data)
+
+
+def _build(data: dict[str, Any], path: Path) -> ControllerParams:
+    fields: dict[str, Any] = {"source": str(path)}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            if key not in _SECTIONS:
+                raise ControllerParamsError(
+                    f"{path}: unknown table [{key}]; allowed: {', '.join(sorted(_SECTIONS))}"
+                )
+            for sub, v in value.items():
+                spec = _SCHEMA.get((key, sub))
+                if spec is None:
+                    allowed = ", ".join(k for s, k in _SCHEMA if s == key)
+                    raise ControllerParamsError(
+                        f"{path}: unknown key '{key}.{sub}'; allowed in [{key}]: {allowed}"
+                    )
+                fields[spec[0]] = _convert(v, spec[1], f"{path}: key '{key}.{sub}'")
+        else:
+            spec = _SCHEMA.get(("", key))
+            if spec is None:
+                raise ControllerParamsError(
+                    f"{path}: unknown top-level key '{key}'; allowed: base, name, description, "
+                    f"and the tables {', '.join(sorted(_SECTIONS))}"
+                )
+            fields[spec[0]] = _convert(value, spec[1], f"{path}: key '{key}'")
+    missing = [
+        (f"{s}.{k}" if s else k) for (s, k), (f, _) in _SCHEMA.items() if f not in fields
+    ]
+    if missing:
+        raise ControllerParamsError(f"{path}: missing key(s): {', '.join(missing)}")
+    p = ControllerParams(**fields)
+    _check_consistency(p, path)
+    return p
+
+
+def _check_consistency(p: ControllerParams, path: Path) -> None:
+    for i, (lo, hi) in enumerate(zip(p.beta_min, p.beta_max, strict=True)):
+        if not lo < hi:
+            raise ControllerParamsError(
+                f"{path}: key 'bounds.beta_min'/'bounds.beta_max': element {i + 1} needs "
+                f"beta_min < beta_max, got {lo} >= {hi}"
+            )
+    if p.beta_min[2] <= 0.0:
+        raise ControllerParamsError(
+            f"{path}: key 'bounds.beta_min': element 3 (beta_e/V0 bound) must be > 0, "
+            f"got {p.beta_min[2]}"
+        )
+    if p.beta_min[0] < 0.0 or p.beta_min[4] < 0.0:
+        raise ControllerParamsError(
+            f"{path}: key 'bounds.beta_min': elements 1 and 5 (payload terms) must be >= 0 so "
+            "that I_c b3^ + I_cb b5^ > 0 (eq. 22)"
+        )
+    if not p.I_min < p.I_max:
+        raise ControllerParamsError(
+            f"{path}: keys 'bounds.I_min_1000kgm2' < 'bounds.I_max_1000kgm2' required, "
+            f"got {p.I_min} and {p.I_max}"
+        )
+    if not p.i_deadband_mA < p.i_saturation_mA:
+        raise ControllerParamsError(
+            f"{path}: keys 'valve.i_deadband_mA' < 'valve.i_saturation_mA' required, "
+            f"got {p.i_deadband_mA} and {p.i_saturation_mA}"
+        )
+    if p.Ps <= p.p_ref:
+        raise ControllerParamsError(
+            f"{path}: key 'valve.Ps_bar' must exceed 'valve.p_ref_bar', got {p.Ps} <= {p.p_ref}"
+        )
+    nyquist = 0.5 / p.dt_s
+    if p.svf_f_n_Hz >= nyquist:
+        raise ControllerParamsError(
+            f"{path}: key 'svf.f_n_Hz' must be below the Nyquist frequency {nyquist:g} Hz, "
+            f"got {p.svf_f_n_Hz}"
+        )
+
+
+def load_controller_params(name_or_path: str | Path = DEFAULT_SET) -> ControllerParams:
+    """Load a parameter set by name (``"swing-hil"``, ``"paper-literal"``) or from a TOML file.
+
+    Raises:
+        ControllerParamsError: unknown name, unreadable file, bad key or value (the message
+        names the file, the key and what is allowed).
+    """
+    key = str(name_or_path)
+    if key in PARAM_SETS:
+        path = PARAM_SETS[key]
+    else:
+        path = Path(name_or_path)
+        if not path.is_file():
+            raise ControllerParamsError(
+                f"controller parameters {key!r}: no such set or file; allowed set names: "
+                f"{', '.join(PARAM_SETS)}, or a path to a .toml file"
+            )
+    return _build(_resolve(path, ()), path)
