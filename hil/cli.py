@@ -45,7 +45,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except Exception as exc:  # noqa: BLE001 - user errors become one line, others re-raise
+    except Exception as exc:
         if getattr(exc, "user_error", False):
             print(f"hil {args.command}: error: {exc}", file=sys.stderr)
             return 2

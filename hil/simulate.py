@@ -17,13 +17,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from controller.factory import make_controller
+from controller.params import ControllerParams
+from controller.types import Command, Measurement
 from plant_emulator.plant import Plant, PlantTruth
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorModel, SensorReading
-
-from controller.params import ControllerParams
-from controller.types import Command, Measurement
 
 #: timeseries.csv columns, in order (units: ARC.md / Table 1)
 COLUMNS: tuple[str, ...] = (

@@ -6,12 +6,11 @@ import argparse
 import json
 from pathlib import Path
 
-from plant_emulator.scenario import load_scenario
-
 from controller.params import load_controller_params
 from hil.progress import print_table, progress_bar, summary_table
 from hil.results import default_run_dir, metrics_document, write_run
 from hil.simulate import run_batch
+from plant_emulator.scenario import load_scenario
 
 CONTROLLERS = ("arc", "drc", "pi")
 SUMMARY = ("scenario", "controller", "rms_e_w", "max_abs_e_w", "max_p1", "max_p2",

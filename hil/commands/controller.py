@@ -1,0 +1,89 @@
+"""``hil controller``: the 200 Hz ARC controller service on a CAN interface."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+from pathlib import Path
+
+from controller.factory import make_controller
+from controller.params import load_controller_params
+from hil import frames
+from hil.bus import id_filters, open_bus
+from hil.clock import MonotonicClock, VirtualClock
+from hil.codec import Codec
+from hil.config import load_service_config
+from hil.logsetup import setup_logging
+from hil.service import ControllerService
+
+log = logging.getLogger("hil.controller")
+
+
+def add_bus_args(p: argparse.ArgumentParser, default_interface: str = "socketcan",
+                 default_channel: str = "vcan0") -> None:
+    p.add_argument("--interface", default=default_interface,
+                   help=f"python-can interface: socketcan, virtual, remote, ... "
+                   f"(default {default_interface})")
+    p.add_argument("--channel", default=default_channel,
+                   help=f"python-can channel (default {default_channel}; remote: HOST:PORT)")
+    p.add_argument("--dbc", type=Path, default=None, help="DBC file (default: the shipped one)")
+    p.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING (default INFO)")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("controller", help="run the controller service on a CAN bus")
+    add_bus_args(p)
+    p.add_argument("--config", type=Path, default=None, help="service settings TOML")
+    p.add_argument("--controller", choices=("arc", "drc", "pi"), default="arc")
+    p.add_argument("--params", default="swing-hil", help="controller parameter set or TOML")
+    p.add_argument("--lockstep", action="store_true",
+                   help="one step per received sensor set (virtual time) instead of a wall clock")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds (default: run until SIGTERM/SIGINT)")
+    p.add_argument("--idle-timeout", type=float, default=None, metavar="S",
+                   help="lockstep: stop when no sensor frames arrive for S seconds")
+    p.set_defaults(func=cmd_controller)
+
+
+def install_stop_handlers(stop) -> None:  # type: ignore[no-untyped-def]
+    def handler(signum, _frame):  # type: ignore[no-untyped-def]
+        log.info("signal %s: stopping", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
+
+
+def cmd_controller(args: argparse.Namespace) -> int:
+    setup_logging(args.log_level)
+    config = load_service_config(args.config)
+    params = load_controller_params(args.params)
+    codec = Codec(args.dbc)
+    input_ids = [codec.frame_id(n) for n in frames.INPUTS]
+    bus = open_bus(args.interface, args.channel, can_filters=id_filters(input_ids))
+    clock = VirtualClock() if args.lockstep else MonotonicClock()
+    service = ControllerService(
+        bus, codec, make_controller(args.controller, params), params.dt_s, clock, config=config,
+        keep_timing=False,
+    )
+    install_stop_handlers(service.stop_event)
+    log.info("controller=%s params=%s interface=%s channel=%s mode=%s inputs=%s",
+             args.controller, params.name, args.interface, args.channel,
+             "lockstep" if args.lockstep else "realtime",
+             ",".join(f"{n}:0x{i:08X}" for n, i in zip(frames.INPUTS, input_ids)))
+    service.start()
+    try:
+        if args.lockstep:
+            service.run_lockstep(idle_timeout_s=args.idle_timeout)
+        else:
+            service.run_realtime(duration_s=args.duration)
+    finally:
+        service.close()
+        st = service.stats
+        log.info("stopped state=%s ticks=%d overruns=%d max_lateness_ms=%.3f "
+                 "max_compute_ms=%.3f accepted=%s rejected=%s", service.state.name, st.ticks,
+                 st.overruns, st.max_lateness_s * 1e3, st.max_compute_s * 1e3,
+                 dict(codec.accepted), codec.reject_totals())
+        bus.shutdown()
+    return 0

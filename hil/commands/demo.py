@@ -1,0 +1,98 @@
+"""``hil demo``: emulator + controller service on one bus, real time, with a live status."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from controller.params import load_controller_params
+from hil.demo import bus_metrics, run_demo
+from hil.progress import print_table, summary_table
+from hil.results import default_run_dir, write_run
+from plant_emulator.scenario import load_scenario
+from plant_emulator.sensors import sensor_preset
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="the full closed loop on a CAN bus (default: python-can virtual bus, real time)",
+        description="Runs the plant emulator and the ARC controller service together on one "
+        "CAN bus and writes metrics.json, timeseries.csv and the paper's figures.",
+    )
+    p.add_argument("--scenario", default="paper-flat", help="built-in name or scenario TOML")
+    p.add_argument("--controller", choices=("arc", "drc", "pi"), default="arc")
+    p.add_argument("--params", default="swing-hil", help="controller parameter set or TOML")
+    p.add_argument("--interface", default="virtual", help="python-can interface (default virtual)")
+    p.add_argument("--channel", default="swing-hil-demo", help="python-can channel")
+    p.add_argument("--lockstep", action="store_true",
+                   help="virtual time: one plant period per VALVE_CMD, as fast as possible")
+    p.add_argument("--sensors", default="realistic",
+                   help="sensor model: realistic (default), ideal, or scenario (as the file says)")
+    p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output folder (default: a fresh folder under ./runs/)")
+    p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.set_defaults(func=cmd_demo)
+
+
+def _status_line(service, emulator) -> None:  # type: ignore[no-untyped-def]
+    rec_cmd = service.last_command
+    tr = emulator.plant
+    st = service.stats
+    d = rec_cmd.diag if rec_cmd is not None else None
+    line = (
+        f"t={tr.t:5.2f}s {service.state.name:<6} "
+        + (f"w_d={d.omega_d:+.4f} " if d else "w_d=   --   ")
+        + f"w={tr.state.omega:+.4f} rad/s p1={tr.state.p1:6.1f} p2={tr.state.p2:6.1f} bar "
+        f"overruns={st.overruns} sent={sum(service.sent.values()) + emulator.frames_sent} "
+        f"rejected={sum(service.codec.reject_totals().values())}"
+    )
+    if sys.stderr.isatty():
+        sys.stderr.write("\r" + line[:160])
+    else:
+        sys.stderr.write(line + "\n")
+    sys.stderr.flush()
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    params = load_controller_params(args.params)
+    sensors = None if args.sensors == "scenario" else sensor_preset(args.sensors)
+    out = args.out or default_run_dir(f"demo-{scenario.name}-{args.controller}")
+    mode = "lockstep" if args.lockstep else "real time"
+    print(f"hil demo: {args.controller.upper()} on {scenario.name}, {mode}, "
+          f"{args.interface}:{args.channel}, sensors {args.sensors}", file=sys.stderr)
+    status = None if args.quiet or (args.lockstep and not sys.stderr.isatty()) else _status_line
+    result = run_demo(
+        scenario, args.controller, params, interface=args.interface, channel=args.channel,
+        lockstep=args.lockstep, sensors=sensors, seed=args.seed, on_status=status,
+        status_every_s=0.25 if sys.stderr.isatty() else 2.0,
+    )
+    if status is not None and sys.stderr.isatty():
+        sys.stderr.write("\n")
+    extra = {"mode": mode, "interface": args.interface, "sensors": args.sensors,
+             "bus": bus_metrics(result)}
+    paths = write_run(result.run, out, extra=extra)
+    m = result.run.metrics
+    b = extra["bus"]
+    rows = [
+        ("RMS e_w [rad/s]", f"{m['rms_e_w']:.3e}"),
+        ("max |e_w| [rad/s]", f"{m['max_abs_e_w']:.3e}"),
+        ("max p1 / p2 [bar]", f"{m['max_p1']:.1f} / {m['max_p2']:.1f}"),
+        ("relief open [s]", f"{m['relief_open_s']:.3f}"),
+        ("ticks / overruns", f"{b['ticks']} / {b['overruns']}"),
+        ("tick lateness p50 / p99 [ms]",
+         f"{b['lateness_p50_ms']:.3f} / {b['lateness_p99_ms']:.3f}"),
+        ("frames sent (ctrl + plant)",
+         f"{b['frames_sent_controller']} + {b['frames_sent_emulator']}"),
+        ("frames rejected", json.dumps(b["frames_rejected_controller"])),
+        ("final state", b["final_state"]),
+    ]
+    print_table(summary_table(f"hil demo: {scenario.name}", ("figure", "value"), rows))
+    for p in paths:
+        print(p)
+    print(f"results in {out}")
+    return 0

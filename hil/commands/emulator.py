@@ -1,0 +1,66 @@
+"""``hil emulator``: the plant emulator process on a CAN interface."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+from hil.bus import id_filters, open_bus
+from hil.codec import Codec
+from hil.commands.controller import add_bus_args, install_stop_handlers
+from hil.logsetup import setup_logging
+from plant_emulator.emulator import Emulator, write_truth
+from plant_emulator.scenario import load_scenario
+from plant_emulator.sensors import sensor_preset
+
+log = logging.getLogger("plant_emulator")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("emulator", help="run the plant emulator on a CAN bus")
+    add_bus_args(p)
+    p.add_argument("--scenario", default="paper-flat", help="built-in name or scenario TOML")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--realtime", action="store_true", help="follow the wall clock (default)")
+    mode.add_argument("--lockstep", action="store_true",
+                      help="virtual time: advance one control period per accepted VALVE_CMD")
+    p.add_argument("--sensors", default="realistic",
+                   help="sensor model: realistic (default), ideal, or scenario")
+    p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
+    p.add_argument("--plant-dt", type=float, default=0.0005, help="plant RK4 step [s]")
+    p.add_argument("--out", type=Path, default=Path("emulator-truth.csv"),
+                   help="ground-truth CSV written at the end (default emulator-truth.csv); "
+                   "a summary JSON is written beside it")
+    p.set_defaults(func=cmd_emulator)
+
+
+def cmd_emulator(args: argparse.Namespace) -> int:
+    setup_logging(args.log_level)
+    scenario = load_scenario(args.scenario)
+    sensors = None if args.sensors == "scenario" else sensor_preset(args.sensors)
+    codec = Codec(args.dbc)
+    bus = open_bus(args.interface, args.channel,
+                   can_filters=id_filters([codec.frame_id("VALVE_CMD")]))
+    emu = Emulator(bus, codec, scenario, sensors=sensors, plant_dt=args.plant_dt, seed=args.seed)
+    install_stop_handlers(emu.stop_event)
+    log.info("scenario=%s mode=%s interface=%s channel=%s sensors=%s", scenario.name,
+             "lockstep" if args.lockstep else "realtime", args.interface, args.channel,
+             args.sensors)
+    try:
+        result = emu.run_lockstep() if args.lockstep else emu.run_realtime()
+    finally:
+        bus.shutdown()
+    path = write_truth(result, args.out)
+    summary = {
+        "scenario": result.scenario, "sim_s": result.sim_s, "wall_s": result.wall_s,
+        "frames_sent": result.frames_sent, "valve_cmds_accepted": result.valve_cmds,
+        "relief_open_s": result.relief_open_s, "rejected": codec.reject_totals(),
+        "stopped_early": emu.stop_event.is_set(),
+    }
+    summary_path = path.with_suffix(".json")
+    summary_path.write_text(json.dumps(summary, indent=2) + "\n")
+    log.info("wrote %s and %s (sim %.3f s in %.3f s wall, %d frames sent)", path, summary_path,
+             result.sim_s, result.wall_s, result.frames_sent)
+    return 0

@@ -1,0 +1,166 @@
+"""``hil demo``: the plant emulator and the controller service together on one bus.
+
+Both run in this process on their own threads, each with its own bus handle and codec, so the
+frames really go through the bus (python-can's ``virtual`` interface by default: no hardware,
+no vcan). Real time by default; ``lockstep`` runs as fast as it can on virtual time.
+
+The run is written like ``hil simulate``'s: one row per controller tick, the controller's
+diagnostics beside the plant's ground truth at the sensor sample that tick used.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controller.factory import make_controller
+from controller.params import ControllerParams
+from hil import frames
+from hil.bus import id_filters, open_bus
+from hil.clock import MonotonicClock, VirtualClock
+from hil.codec import Codec
+from hil.service import ControllerService, ServiceConfig, TickRecord
+from hil.simulate import COLUMNS, RunResult, compute_metrics
+from plant_emulator.emulator import TRUTH_COLUMNS, Emulator, EmulatorResult
+from plant_emulator.scenario import Scenario
+from plant_emulator.sensors import SensorConfig
+
+
+@dataclass
+class DemoResult:
+    run: RunResult
+    emulator: EmulatorResult
+    service: ControllerService
+    ticks: list[TickRecord] = field(default_factory=list)
+
+
+def join_run(
+    ticks: list[TickRecord], emu: EmulatorResult, lockstep: bool, scenario: str, kind: str,
+    params: str,
+) -> RunResult:
+    """One row per ACTIVE-or-not tick: diagnostics + truth of the latest sample before it."""
+    truth = np.asarray(emu.rows, dtype=float).reshape(-1, len(TRUTH_COLUMNS))
+    tc = {name: truth[:, k] for k, name in enumerate(TRUTH_COLUMNS)}
+    row_times = tc["t"] if lockstep else np.asarray(emu.row_wall)
+    nan = float("nan")
+    rows = []
+    for rec in ticks:
+        j = int(np.searchsorted(row_times, rec.t_mono + 1e-9, side="right")) - 1
+        if j < 0:
+            continue
+        m, cmd = rec.measurement, rec.command
+        d = cmd.diag if cmd is not None else None
+        omega_d = d.omega_d if d is not None else nan
+        rows.append((
+            tc["t"][j], tc["omega_input"][j], omega_d, tc["omega"][j], tc["omega"][j] - omega_d,
+            m.omega if m is not None else nan, tc["p1"][j], tc["p2"][j], tc["P_L"][j],
+            d.P_Ld if d else nan, d.e_p if d else nan, d.Q_Ld if d else nan, d.u if d else 0.0,
+            tc["x_v"][j], tc["Q1"][j], tc["Q2"][j], tc["q1"][j], tc["q2"][j], tc["q3"][j],
+            tc["theta"][j], tc["T_g"][j], cmd.i_a_mA if cmd else 0.0, cmd.i_b_mA if cmd else 0.0,
+            d.robust_gain if d else nan, *(d.beta_hat if d else (nan,) * 6),
+        ))
+    arr = np.asarray(rows, dtype=float).reshape(-1, len(COLUMNS))
+    cols = {name: arr[:, k] for k, name in enumerate(COLUMNS)}
+    cols["state"] = np.asarray([float(r.state) for r in ticks[: len(rows)]])
+    active = ~np.isnan(cols["omega_d"])
+    metrics = compute_metrics({k: v[active] for k, v in cols.items()}, emu.relief_open_s)
+    metrics["active_fraction"] = float(np.mean(active)) if active.size else 0.0
+    return RunResult(scenario, kind, params, cols, metrics)
+
+
+def run_demo(
+    scenario: Scenario,
+    controller: str,
+    params: ControllerParams,
+    interface: str = "virtual",
+    channel: str = "swing-hil-demo",
+    lockstep: bool = False,
+    sensors: SensorConfig | None = None,
+    plant_dt: float = 0.0005,
+    seed: int = 0,
+    service_config: ServiceConfig | None = None,
+    on_tick: Callable[[TickRecord], None] | None = None,
+    on_event: Callable[[str, dict], None] | None = None,
+    on_status: Callable[[ControllerService, Emulator], None] | None = None,
+    status_every_s: float = 0.25,
+) -> DemoResult:
+    """Run the emulator and the controller service on one bus; return the joined run."""
+    codec_c, codec_p = Codec(), Codec()
+    input_ids = [codec_c.frame_id(n) for n in frames.INPUTS]
+    bus_c = open_bus(interface, channel, can_filters=id_filters(input_ids))
+    bus_p = open_bus(interface, channel, can_filters=id_filters([codec_p.frame_id("VALVE_CMD")]))
+    ticks: list[TickRecord] = []
+
+    def collect(rec: TickRecord) -> None:
+        ticks.append(rec)
+        if on_tick is not None:
+            on_tick(rec)
+
+    clock = VirtualClock() if lockstep else MonotonicClock()
+    service = ControllerService(
+        bus_c, codec_c, make_controller(controller, params), params.dt_s, clock,
+        config=service_config, on_tick=collect, on_event=on_event,
+    )
+    emulator = Emulator(bus_p, codec_p, scenario, sensors=sensors, plant_dt=plant_dt, seed=seed)
+    service.start()
+    runner = (lambda: service.run_lockstep()) if lockstep else (lambda: service.run_realtime())
+    thread = threading.Thread(target=runner, name="controller-service", daemon=True)
+    thread.start()
+    stop_status = threading.Event()
+    status_thread = None
+    if on_status is not None:
+        def status_loop() -> None:
+            while not stop_status.wait(status_every_s):
+                on_status(service, emulator)
+        status_thread = threading.Thread(target=status_loop, name="status", daemon=True)
+        status_thread.start()
+    try:
+        emu = emulator.run_lockstep() if lockstep else emulator.run_realtime()
+    finally:
+        service.stop_event.set()
+        emulator.stop_event.set()
+        thread.join(timeout=5.0)
+        stop_status.set()
+        if status_thread is not None:
+            status_thread.join(timeout=1.0)
+        service.close()
+        time.sleep(0.02)
+        bus_c.shutdown()
+        bus_p.shutdown()
+    run = join_run(ticks, emu, lockstep, scenario.name, controller, params.name)
+    run.metrics.update(
+        sim_seconds=emu.sim_s, wall_seconds=emu.wall_s,
+        realtime_factor=emu.sim_s / emu.wall_s if emu.wall_s > 0 else float("inf"),
+    )
+    return DemoResult(run, emu, service, ticks)
+
+
+def bus_metrics(result: DemoResult) -> dict[str, object]:
+    """Frames, rejects and tick timing of a demo (for metrics.json and the summary)."""
+    svc = result.service
+    st = svc.stats
+    lat = np.asarray(st.lateness_s) if st.lateness_s else np.zeros(1)
+    comp = np.asarray(st.compute_s) if st.compute_s else np.zeros(1)
+    wall = max(result.emulator.wall_s, 1e-9)
+    sent_ctrl = sum(svc.sent.values())
+    return {
+        "ticks": st.ticks,
+        "overruns": st.overruns,
+        "missed_deadlines": st.missed_deadlines,
+        "lateness_p50_ms": float(np.percentile(lat, 50) * 1e3),
+        "lateness_p99_ms": float(np.percentile(lat, 99) * 1e3),
+        "lateness_max_ms": float(lat.max() * 1e3),
+        "compute_p50_ms": float(np.percentile(comp, 50) * 1e3),
+        "compute_p99_ms": float(np.percentile(comp, 99) * 1e3),
+        "frames_sent_controller": sent_ctrl,
+        "frames_sent_emulator": result.emulator.frames_sent,
+        "frames_per_s": (sent_ctrl + result.emulator.frames_sent) / wall,
+        "frames_accepted_controller": dict(svc.codec.accepted),
+        "frames_rejected_controller": svc.codec.reject_totals(),
+        "valve_cmds_accepted_emulator": result.emulator.valve_cmds,
+        "final_state": svc.state.name,
+    }

@@ -1,0 +1,227 @@
+"""The plant emulator process: the plant on a CAN bus.
+
+It integrates the plant with fixed-step RK4, sends the sensor frames (SWING_STATE,
+MOTOR_PRESSURES, LINK_ANGLES every control period) and OPERATOR_CMD (from the scenario, at its
+own cycle) through the sensor model — the DBC's scaling then quantises — and applies each
+accepted VALVE_CMD through the valve dynamics (the plant's watchdog springs the spool back to
+neutral when commands stop). Two clocks, same code paths:
+
+* real time (:meth:`Emulator.run_realtime`): the plant follows the wall clock in 1 ms chunks;
+* lockstep (:meth:`Emulator.run_lockstep`): virtual time; exactly one control period is
+  integrated per accepted VALVE_CMD, so the loop is deterministic.
+
+The plant's ground truth (true spool opening and port flows included) is kept per control
+period and written at the end (:func:`write_truth`).
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+
+from hil import frames
+from hil.codec import Codec
+from plant_emulator.plant import Plant, PlantTruth
+from plant_emulator.scenario import Scenario
+from plant_emulator.sensors import SensorConfig, SensorModel
+
+log = logging.getLogger("plant_emulator")
+
+TRUTH_COLUMNS = (
+    "t", "omega_input", "theta", "omega", "p1", "p2", "Ps", "P_L", "x_v", "x_cmd", "Q1", "Q2",
+    "Q_L", "T_g", "I", "q1", "q2", "q3", "i_a_mA", "i_b_mA", "valve_cmds", "relief_open",
+)
+
+
+class ValveInbox(can.Listener):
+    """Latest accepted VALVE_CMD, decoded on the receive thread."""
+
+    def __init__(self, codec: Codec) -> None:
+        self.codec = codec
+        self._cond = threading.Condition()
+        self._pending: tuple[float, float] | None = None
+        self.accepted = 0
+
+    def on_message_received(self, msg: can.Message) -> None:
+        with self._cond:
+            frame = self.codec.decode(msg, time.monotonic())
+            if frame is None or frame.name != "VALVE_CMD":
+                return
+            self._pending = frames.valve_currents(frame)
+            self.accepted += 1
+            self._cond.notify_all()
+
+    def take(self, timeout: float | None = None) -> tuple[float, float] | None:
+        """The newest command since the last take (waits up to ``timeout`` s; None: none)."""
+        with self._cond:
+            if timeout:
+                self._cond.wait_for(lambda: self._pending is not None, timeout)
+            cmd, self._pending = self._pending, None
+            return cmd
+
+
+@dataclass
+class EmulatorResult:
+    rows: list[tuple[float, ...]]
+    row_wall: list[float]
+    scenario: str
+    frames_sent: int
+    valve_cmds: int
+    relief_open_s: float
+    wall_s: float
+    sim_s: float
+
+
+class Emulator:
+    """The plant, its sensors and its frames on one bus."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        codec: Codec,
+        scenario: Scenario,
+        sensors: SensorConfig | None = None,
+        plant_dt: float = 0.0005,
+        seed: int = 0,
+        on_truth: object = None,
+    ) -> None:
+        self.bus = bus
+        self.codec = codec
+        self.scenario = scenario
+        self.plant = Plant.from_scenario(scenario, dt=plant_dt)
+        self.sensors = SensorModel(sensors if sensors is not None else scenario.sensors, seed=seed)
+        self.period = codec.cycle_time_s("SWING_STATE")
+        self.op_every = max(1, round(codec.cycle_time_s("OPERATOR_CMD") / self.period))
+        self.inbox = ValveInbox(codec)
+        self.rows: list[tuple[float, ...]] = []
+        self.row_wall: list[float] = []  #: time.monotonic() when each row's frames were sent
+        self.frames_sent = 0
+        self.stop_event = threading.Event()
+        self.on_truth = on_truth
+        self._currents = (0.0, 0.0)
+        self._sent_wall = 0.0
+
+    # ------------------------------------------------------------------ frames
+    def _send(self, name: str, values: dict[str, float]) -> None:
+        try:
+            self.bus.send(self.codec.encode(name, values, timestamp=self.plant.t, clip=True))
+            self.frames_sent += 1
+        except (can.CanError, OSError) as exc:
+            log.warning("send %s failed: %s", name, exc)
+
+    def _send_period(self, k: int) -> None:
+        """OPERATOR_CMD when due, then the sensor set (LINK_ANGLES last)."""
+        t = self.plant.t
+        if k % self.op_every == 0:
+            self._send("OPERATOR_CMD", frames.operator_values(self.scenario.omega_input(t), True))
+        reading = self.sensors.read(self.plant)
+        self._sent_wall = time.monotonic()
+        for name, values in frames.sensor_values(reading).items():
+            self._send(name, values)
+
+    def _apply(self, cmd: tuple[float, float] | None) -> None:
+        if cmd is not None:
+            self._currents = cmd
+            self.plant.set_valve_currents(*cmd)
+
+    def _record(self, valve_cmds: int) -> None:
+        tr: PlantTruth = self.plant.truth()
+        row = (
+            tr.t, self.scenario.omega_input(tr.t), tr.theta, tr.omega, tr.p1, tr.p2, tr.Ps,
+            tr.P_L, tr.x_v, tr.x_cmd, tr.Q1, tr.Q2, tr.Q_L, tr.T_g, tr.I, tr.q[0], tr.q[1],
+            tr.q[2], self._currents[0], self._currents[1], float(valve_cmds),
+            float(tr.relief_open),
+        )
+        self.rows.append(row)
+        self.row_wall.append(self._sent_wall)
+        if self.on_truth is not None:
+            try:
+                self.on_truth(tr)  # type: ignore[operator]
+            except Exception:
+                log.exception("truth sink failed")
+
+    # ------------------------------------------------------------------ run loops
+    def run_lockstep(self, resend_after_s: float = 0.5, give_up_s: float = 30.0) -> EmulatorResult:
+        """Virtual time: send a sensor set, wait for one VALVE_CMD, integrate one period."""
+        n = round(self.scenario.duration_s / self.period)
+        notifier = can.Notifier(self.bus, [self.inbox], timeout=0.05)
+        wall0 = time.perf_counter()
+        try:
+            for k in range(n + 1):
+                if self.stop_event.is_set():
+                    break
+                self._send_period(k)
+                waited = 0.0
+                cmd = self.inbox.take(timeout=resend_after_s)
+                while cmd is None and not self.stop_event.is_set():
+                    waited += resend_after_s
+                    if waited >= give_up_s:
+                        raise TimeoutError(
+                            f"no VALVE_CMD for {give_up_s:.0f} s at t = {self.plant.t:.3f} s: "
+                            "is the controller running on the same bus (hil controller --lockstep)?"
+                        )
+                    self._send_period(k)  # the controller may have started late: resend
+                    cmd = self.inbox.take(timeout=resend_after_s)
+                self._apply(cmd)
+                self._record(self.inbox.accepted)
+                if k < n:
+                    self.plant.advance(self.period)
+        finally:
+            notifier.stop()
+        return self._result(time.perf_counter() - wall0)
+
+    def run_realtime(self, chunk_s: float = 0.001) -> EmulatorResult:
+        """Real time: integrate in ``chunk_s`` pieces behind the wall clock, frames on cycle."""
+        n = round(self.scenario.duration_s / self.period)
+        per_chunk = max(1, round(chunk_s / self.plant.dt))
+        notifier = can.Notifier(self.bus, [self.inbox], timeout=0.05)
+        wall0 = time.perf_counter()
+        t0 = time.monotonic()
+        k = 0
+        try:
+            self._send_period(0)
+            self._record(self.inbox.accepted)
+            while k < n and not self.stop_event.is_set():
+                target = min(time.monotonic() - t0, self.scenario.duration_s)
+                while self.plant.t + 0.5 * self.plant.dt < target:
+                    self._apply(self.inbox.take())
+                    for _ in range(per_chunk):
+                        self.plant.step()
+                    if self.plant.t + 1e-9 >= (k + 1) * self.period:
+                        k += 1
+                        self._send_period(k)
+                        self._record(self.inbox.accepted)
+                        if k >= n:
+                            break
+                next_chunk = t0 + self.plant.t + chunk_s
+                delay = next_chunk - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+        finally:
+            notifier.stop()
+        return self._result(time.perf_counter() - wall0)
+
+    def _result(self, wall: float) -> EmulatorResult:
+        return EmulatorResult(
+            rows=self.rows, row_wall=self.row_wall, scenario=self.scenario.name,
+            frames_sent=self.frames_sent,
+            valve_cmds=self.inbox.accepted, relief_open_s=self.plant.relief_open_time_s,
+            wall_s=wall, sim_s=self.plant.t,
+        )
+
+
+def write_truth(result: EmulatorResult, path: Path) -> Path:
+    """The plant's ground truth per control period as CSV (columns: TRUTH_COLUMNS)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(TRUTH_COLUMNS)
+        for row in result.rows:
+            w.writerow([repr(float(x)) for x in row])
+    return path
