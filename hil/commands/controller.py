@@ -71,7 +71,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
     log.info("controller=%s params=%s interface=%s channel=%s mode=%s inputs=%s",
              args.controller, params.name, args.interface, args.channel,
              "lockstep" if args.lockstep else "realtime",
-             ",".join(f"{n}:0x{i:08X}" for n, i in zip(frames.INPUTS, input_ids)))
+             ",".join(f"{n}:0x{i:08X}" for n, i in zip(frames.INPUTS, input_ids, strict=True)))
     service.start()
     try:
         if args.lockstep:
