@@ -1,0 +1,300 @@
+"""Scenarios: what the operator commands, how the links move, the ground and the payload.
+
+A scenario is a TOML file (built-ins in ``plant_emulator/scenarios/``; load either with
+:func:`load_scenario`, by name or by path). Format, every key checked (unknown keys are errors)::
+
+    name = "paper-flat"            # required, string
+    description = "..."            # optional, string
+    duration_s = 10.0              # required, > 0 [s]
+    slope_deg = 0.0                # optional (default 0), ground slope alpha in (-90, 90) [deg]
+    m_L_1000kg = 3.0               # optional (default: params.toml), true payload >= 0 [1000 kg]
+    beta_e_bar = 2625.0            # optional (default: params.toml), true bulk modulus > 0 [bar]
+
+    [operator]                     # required: the operator's omega_input(t) [rad/s]
+    interpolation = "step"         # "step": hold each value from its time on;
+                                   # "linear": ramps between the points
+    points = [[0.0, 0.5], [5.0, 0.0]]   # [t_s, omega_input_rad_s], times strictly increasing;
+                                   # before the first point its value, after the last the last
+
+    [links]                        # required: link motion q(t) (see plant_emulator.links)
+    kind = "cosine"                # q_i = q0_i + a_i (1 - cos(w t)), paper Section 4
+    q0_deg = [30.0, 120.0, 90.0]
+    amplitude_deg = [15.0, -30.0, -45.0]
+    period_s = 8.0                 # w = 2 pi / period (or give omega_rad_s instead, not both)
+    # kind = "constant":  q_deg = [30.0, 120.0, 90.0]
+    # kind = "waypoints": points_deg = [[t_s, q1_deg, q2_deg, q3_deg], ...] (>= 2 rows,
+    #                     clamped cubic spline, held outside the table)
+
+    [initial]                      # optional: any of theta_rad, omega_rad_s, p1_bar, p2_bar,
+    p1_bar = 30.0                  # x_v, v_v_per_s (default: params.toml [initial])
+
+    [sensors]                      # optional: what a controller reads (plant_emulator.sensors)
+    preset = "ideal"               # "ideal" (default) or "realistic"; then any field overrides:
+    # rate_hz, sigma_omega, sigma_theta, sigma_p, sigma_q, quant_omega, quant_theta, quant_p,
+    # quant_q  (rad/s, rad, bar; >= 0)
+
+A bad file raises :class:`ScenarioError` with one message naming the file, the key and what is
+allowed.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from plant_emulator.links import ConstantLinks, CosineLinks, LinkMotion, WaypointLinks
+from plant_emulator.params import did_you_mean
+from plant_emulator.sensors import PRESETS, SENSOR_FIELDS, SensorConfig, SensorConfigError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+SCENARIO_DIR = Path(__file__).with_name("scenarios")
+_DEG = math.pi / 180.0
+
+_TOP_KEYS = ("name", "description", "duration_s", "slope_deg", "m_L_1000kg", "beta_e_bar",
+             "operator", "links", "initial", "sensors")
+_OPERATOR_KEYS = ("interpolation", "points")
+_INTERPOLATIONS = ("step", "linear")
+_LINK_KEYS = {
+    "cosine": ("kind", "q0_deg", "amplitude_deg", "period_s", "omega_rad_s"),
+    "constant": ("kind", "q_deg"),
+    "waypoints": ("kind", "points_deg"),
+}
+_INITIAL_KEYS = {"theta_rad": "theta", "omega_rad_s": "omega", "p1_bar": "p1", "p2_bar": "p2",
+                 "x_v": "x_v", "v_v_per_s": "v_v"}
+
+
+class ScenarioError(ValueError):
+    """A scenario file is malformed (one message: file, key, what is allowed)."""
+
+    user_error = True
+
+
+@dataclass(frozen=True)
+class OperatorProfile:
+    """The operator's commanded swing velocity ``omega_input(t)`` [rad/s]."""
+
+    times: tuple[float, ...]  #: [s], strictly increasing
+    values: tuple[float, ...]  #: [rad/s]
+    interpolation: str = "step"  #: "step" or "linear"
+
+    def __call__(self, t: float) -> float:
+        ts, vs = self.times, self.values
+        i = bisect.bisect_right(ts, t) - 1
+        if i < 0:
+            return vs[0]
+        if i >= len(ts) - 1 or self.interpolation == "step":
+            return vs[i]
+        f = (t - ts[i]) / (ts[i + 1] - ts[i])
+        return vs[i] + f * (vs[i + 1] - vs[i])
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A loaded scenario (see the module docstring for the file format)."""
+
+    name: str
+    duration_s: float  #: [s]
+    slope_rad: float  #: ground slope alpha [rad]
+    m_L: float  #: true payload [1000 kg]
+    beta_e: float | None  #: true bulk modulus [bar]; None = params.toml's
+    sensors: SensorConfig
+    links: LinkMotion
+    operator: OperatorProfile
+    initial: Mapping[str, float] = field(default_factory=dict)  #: PlantState field -> value
+    description: str = ""
+    source: str = ""  #: the file it came from
+
+    def omega_input(self, t: float) -> float:
+        """Operator's commanded swing velocity at ``t`` [rad/s]."""
+        return self.operator(t)
+
+
+def builtin_scenarios() -> list[str]:
+    """Names of the shipped scenarios."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+class _Checker:
+    """Helpers that raise one clear ScenarioError naming the file and key."""
+
+    def __init__(self, where: str) -> None:
+        self.where = where
+
+    def fail(self, key: str, msg: str) -> ScenarioError:
+        return ScenarioError(f"{self.where}: {key}: {msg}")
+
+    def keys(self, table: Mapping[str, Any], allowed: tuple[str, ...], prefix: str) -> None:
+        for k in table:
+            if k not in allowed:
+                raise self.fail(f"{prefix}{k}", f"unknown key{did_you_mean(k, allowed)}; "
+                                f"allowed: {', '.join(allowed)}")
+
+    def number(self, value: Any, key: str, lo: float | None = None, hi: float | None = None,
+               lo_open: bool = False) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                not math.isfinite(float(value)):
+            raise self.fail(key, f"expected a finite number, got {value!r}")
+        x = float(value)
+        if lo is not None and (x < lo or (lo_open and x == lo)):
+            raise self.fail(key, f"must be {'>' if lo_open else '>='} {lo:g}, got {x:g}")
+        if hi is not None and x > hi:
+            raise self.fail(key, f"must be <= {hi:g}, got {x:g}")
+        return x
+
+    def table(self, data: Mapping[str, Any], key: str, required: bool) -> Mapping[str, Any]:
+        if key not in data:
+            if required:
+                raise self.fail(key, "missing required table")
+            return {}
+        t = data[key]
+        if not isinstance(t, dict):
+            raise self.fail(key, f"expected a table [{key}], got {t!r}")
+        return t
+
+    def vec3(self, value: Any, key: str) -> tuple[float, float, float]:
+        if not isinstance(value, list) or len(value) != 3:
+            raise self.fail(key, f"expected a list of 3 numbers, got {value!r}")
+        a, b, c = (self.number(v, key) for v in value)
+        return a, b, c
+
+    def rows(self, value: Any, key: str, width: int, what: str) -> list[list[float]]:
+        if not isinstance(value, list) or not value:
+            raise self.fail(key, f"expected a non-empty list of {what}, got {value!r}")
+        out = []
+        for n, row in enumerate(value):
+            if not isinstance(row, list) or len(row) != width:
+                raise self.fail(f"{key}[{n}]", f"expected {what}, got {row!r}")
+            out.append([self.number(v, f"{key}[{n}]") for v in row])
+        times = [r[0] for r in out]
+        for n in range(1, len(times)):
+            if not times[n] > times[n - 1]:
+                raise self.fail(f"{key}[{n}]", f"times must be strictly increasing, got "
+                                f"{times[n - 1]:g} then {times[n]:g}")
+        return out
+
+
+def _links(c: _Checker, t: Mapping[str, Any]) -> LinkMotion:
+    kind = t.get("kind")
+    if kind not in _LINK_KEYS:
+        raise c.fail("links.kind", f"got {kind!r}; allowed: {', '.join(_LINK_KEYS)}")
+    c.keys(t, _LINK_KEYS[kind], "links.")
+    need = {"cosine": ("q0_deg", "amplitude_deg"), "constant": ("q_deg",),
+            "waypoints": ("points_deg",)}[kind]
+    for k in need:
+        if k not in t:
+            raise c.fail(f"links.{k}", f"missing (required for kind = {kind!r})")
+    if kind == "constant":
+        q = c.vec3(t["q_deg"], "links.q_deg")
+        return ConstantLinks(tuple(v * _DEG for v in q))  # type: ignore[arg-type]
+    if kind == "waypoints":
+        rows = c.rows(t["points_deg"], "links.points_deg", 4, "[t_s, q1_deg, q2_deg, q3_deg]")
+        if len(rows) < 2:
+            raise c.fail("links.points_deg", "need at least 2 waypoints")
+        arr = np.asarray(rows)
+        return WaypointLinks(arr[:, 0], arr[:, 1:] * _DEG)
+    if ("period_s" in t) == ("omega_rad_s" in t):
+        raise c.fail("links.period_s", "give exactly one of period_s or omega_rad_s")
+    if "period_s" in t:
+        w = 2.0 * math.pi / c.number(t["period_s"], "links.period_s", 0.0, lo_open=True)
+    else:
+        w = c.number(t["omega_rad_s"], "links.omega_rad_s")
+    q0 = c.vec3(t["q0_deg"], "links.q0_deg")
+    a = c.vec3(t["amplitude_deg"], "links.amplitude_deg")
+    return CosineLinks(tuple(v * _DEG for v in q0), tuple(v * _DEG for v in a), w)  # type: ignore[arg-type]
+
+
+def _sensors(c: _Checker, t: Mapping[str, Any]) -> SensorConfig:
+    allowed = ("preset", *SENSOR_FIELDS)
+    c.keys(t, allowed, "sensors.")
+    preset = t.get("preset", "ideal")
+    if preset not in PRESETS:
+        raise c.fail("sensors.preset", f"unknown preset {preset!r}"
+                     f"{did_you_mean(str(preset), tuple(PRESETS))}; "
+                     f"allowed: {', '.join(PRESETS)}")
+    fields_ = {k: c.number(v, f"sensors.{k}", 0.0) for k, v in t.items() if k != "preset"}
+    try:
+        return SensorConfig.preset(preset, **fields_)
+    except SensorConfigError as exc:
+        raise c.fail("sensors", str(exc)) from None
+
+
+def scenario_from_dict(data: Mapping[str, Any], where: str = "<scenario>") -> Scenario:
+    """Build a :class:`Scenario` from parsed TOML data (``where`` names it in errors)."""
+    c = _Checker(where)
+    c.keys(data, _TOP_KEYS, "")
+    name = data.get("name")
+    if not isinstance(name, str) or not name:
+        raise c.fail("name", f"expected a non-empty string, got {name!r}")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise c.fail("description", f"expected a string, got {description!r}")
+    if "duration_s" not in data:
+        raise c.fail("duration_s", "missing (scenario length in seconds, > 0)")
+    duration = c.number(data["duration_s"], "duration_s", 0.0, lo_open=True)
+    slope = c.number(data.get("slope_deg", 0.0), "slope_deg", -89.999, 89.999)
+    m_L = (c.number(data["m_L_1000kg"], "m_L_1000kg", 0.0) if "m_L_1000kg" in data
+           else None)
+    beta_e = (c.number(data["beta_e_bar"], "beta_e_bar", 0.0, lo_open=True)
+              if "beta_e_bar" in data else None)
+
+    op = c.table(data, "operator", required=True)
+    c.keys(op, _OPERATOR_KEYS, "operator.")
+    interp = op.get("interpolation", "step")
+    if interp not in _INTERPOLATIONS:
+        raise c.fail("operator.interpolation",
+                     f"got {interp!r}; allowed: {', '.join(_INTERPOLATIONS)}")
+    if "points" not in op:
+        raise c.fail("operator.points", "missing ([[t_s, omega_input_rad_s], ...])")
+    pts = c.rows(op["points"], "operator.points", 2, "[t_s, omega_input_rad_s]")
+    operator = OperatorProfile(tuple(r[0] for r in pts), tuple(r[1] for r in pts), interp)
+
+    links = _links(c, c.table(data, "links", required=True))
+
+    init_t = c.table(data, "initial", required=False)
+    c.keys(init_t, tuple(_INITIAL_KEYS), "initial.")
+    initial = {_INITIAL_KEYS[k]: c.number(v, f"initial.{k}") for k, v in init_t.items()}
+    if abs(initial.get("x_v", 0.0)) > 1.0:
+        raise c.fail("initial.x_v", f"must be in [-1, 1], got {initial['x_v']:g}")
+
+    sensors = _sensors(c, c.table(data, "sensors", required=False))
+    if m_L is None:
+        from plant_emulator.params import load_plant_params
+
+        m_L = load_plant_params().m_L
+    return Scenario(name=name, duration_s=duration, slope_rad=slope * _DEG, m_L=m_L,
+                    beta_e=beta_e, sensors=sensors, links=links, operator=operator,
+                    initial=initial, description=description, source=where)
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a built-in scenario by name (see :func:`builtin_scenarios`) or a TOML file."""
+    s = str(name_or_path)
+    builtin = SCENARIO_DIR / f"{s}.toml"
+    if "/" not in s and not s.endswith(".toml") and builtin.is_file():
+        path = builtin
+    else:
+        path = Path(name_or_path)
+        if not path.is_file():
+            names = builtin_scenarios()
+            raise ScenarioError(
+                f"{s}: no such scenario: not a built-in{did_you_mean(s, names)} "
+                f"(allowed: {', '.join(names)}) and no such file"
+            )
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    return scenario_from_dict(data, str(path))

@@ -1,0 +1,151 @@
+"""What a controller reads of the plant: sampled, optionally noisy and quantised sensor values.
+
+Per sample, each signal is ``quantise(truth + sigma * N(0, 1), step)`` with independent white
+Gaussian noise (a seeded ``numpy`` generator: the same seed gives the same readings) and
+``quantise(x, step) = step * round(x / step)`` (no quantisation for step 0).
+
+Sampling: with ``rate_hz > 0`` a new sample is taken at the first :meth:`SensorModel.read` at or
+after each grid time ``k / rate_hz``; reads in between return the held sample. ``rate_hz = 0``
+takes a fresh sample at every read.
+
+Presets (ARCHITECTURE.md "Sensor model defaults"):
+
+* ``ideal`` (default in batch simulation): no noise, no quantisation.
+* ``realistic`` (default in the emulator): sigma_omega 2e-4 rad/s, sigma_p 0.2 bar (each of
+  p1, p2, Ps), sigma_q 0.5 mrad (each link angle), then quantisation at the DBC-like
+  resolutions 1e-4 rad/s, 0.02 bar, 1e-4 rad (idempotent if the DBC encodes the same steps).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:  # pragma: no cover
+    from plant_emulator.plant import Plant
+
+
+class SensorConfigError(ValueError):
+    """Bad sensor configuration (unknown preset or field, negative value)."""
+
+    user_error = True
+
+
+@dataclass(frozen=True, slots=True)
+class SensorConfig:
+    """Sensor sampling, noise and quantisation (all >= 0; 0 means off)."""
+
+    rate_hz: float = 200.0  #: sampling rate [Hz]; 0 = sample at every read
+    sigma_omega: float = 0.0  #: swing velocity noise std [rad/s]
+    sigma_theta: float = 0.0  #: swing angle noise std [rad]
+    sigma_p: float = 0.0  #: pressure noise std, p1, p2 and Ps [bar]
+    sigma_q: float = 0.0  #: link angle noise std [rad]
+    quant_omega: float = 0.0  #: swing velocity quantisation step [rad/s]
+    quant_theta: float = 0.0  #: swing angle quantisation step [rad]
+    quant_p: float = 0.0  #: pressure quantisation step [bar]
+    quant_q: float = 0.0  #: link angle quantisation step [rad]
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise SensorConfigError(f"sensors.{f.name}: expected a number, got {v!r}")
+            if v < 0.0:
+                raise SensorConfigError(f"sensors.{f.name}: must be >= 0, got {v!r}")
+
+    @property
+    def noisy(self) -> bool:
+        """True if any noise is on."""
+        return any(s > 0.0 for s in (self.sigma_omega, self.sigma_theta, self.sigma_p,
+                                     self.sigma_q))
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> SensorConfig:
+        """A named preset (``ideal``, ``realistic``) with some fields replaced."""
+        if name not in PRESETS:
+            raise SensorConfigError(
+                f"unknown sensor preset {name!r}; allowed: {', '.join(PRESETS)}"
+            )
+        return replace(PRESETS[name], **overrides)
+
+
+PRESETS: dict[str, SensorConfig] = {
+    "ideal": SensorConfig(),
+    "realistic": SensorConfig(
+        sigma_omega=2e-4, sigma_p=0.2, sigma_q=0.5e-3,
+        quant_omega=1e-4, quant_p=0.02, quant_q=1e-4,
+    ),
+}
+
+#: field names a scenario's ``[sensors]`` table may set (besides ``preset``)
+SENSOR_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(SensorConfig))
+
+
+@dataclass(frozen=True, slots=True)
+class SensorReading:
+    """One sample of everything the sensors measure."""
+
+    t: float  #: sample time [s]
+    omega: float  #: swing velocity [rad/s]
+    theta: float  #: swing angle [rad] (logs only)
+    p1: float  #: chamber 1 pressure [bar]
+    p2: float  #: chamber 2 pressure [bar]
+    Ps: float  #: supply pressure [bar]
+    q: tuple[float, float, float]  #: link angles [rad]
+
+
+def quantise(x: float, step: float) -> float:
+    """``step * round(x / step)``; identity for ``step == 0``."""
+    return step * round(x / step) if step > 0.0 else x
+
+
+class SensorModel:
+    """Samples a :class:`~plant_emulator.plant.Plant` like the machine's sensors would."""
+
+    def __init__(self, config: SensorConfig, seed: int = 0) -> None:
+        self.config = config
+        self._rng = np.random.default_rng(seed)
+        self._period = 1.0 / config.rate_hz if config.rate_hz > 0.0 else 0.0
+        self._t_next = -math.inf
+        self._last: SensorReading | None = None
+
+    def read(self, plant: Plant) -> SensorReading:
+        """The latest sample at the plant's current time (a new one if one is due)."""
+        t = plant.t
+        if self._last is not None and t < self._t_next:
+            return self._last
+        s = plant.state
+        q = plant.links.q(t)
+        self._last = self.measure(t, s.omega, s.theta, s.p1, s.p2, plant.params.Ps, q)
+        if self._period > 0.0:
+            k = math.floor(t / self._period + 1e-6)
+            self._t_next = (k + 1) * self._period - 1e-9
+        return self._last
+
+    def measure(
+        self, t: float, omega: float, theta: float, p1: float, p2: float, Ps: float,
+        q: tuple[float, float, float],
+    ) -> SensorReading:
+        """One sample from true values (noise, then quantisation)."""
+        c = self.config
+        if c.noisy:
+            n = self._rng.standard_normal(8).tolist()
+            omega += c.sigma_omega * n[0]
+            theta += c.sigma_theta * n[1]
+            p1 += c.sigma_p * n[2]
+            p2 += c.sigma_p * n[3]
+            Ps += c.sigma_p * n[4]
+            q = (q[0] + c.sigma_q * n[5], q[1] + c.sigma_q * n[6], q[2] + c.sigma_q * n[7])
+        qq = c.quant_q
+        return SensorReading(
+            t=t,
+            omega=quantise(omega, c.quant_omega),
+            theta=quantise(theta, c.quant_theta),
+            p1=quantise(p1, c.quant_p),
+            p2=quantise(p2, c.quant_p),
+            Ps=quantise(Ps, c.quant_p),
+            q=(quantise(q[0], qq), quantise(q[1], qq), quantise(q[2], qq)),
+        )
