@@ -1,0 +1,77 @@
+"""``hil dbc busload`` and ``hil dbc show``: look at the frames defined by the DBC."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from hil.busload import LOAD_LIMIT, busload, format_report
+from hil.codec import Codec, EncodeError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("dbc", help="inspect the DBC: bus load, messages and signals")
+    dsub = p.add_subparsers(dest="dbc_command", metavar="SUBCOMMAND")
+
+    b = dsub.add_parser("busload", help="worst-case bus load per message and in total")
+    b.add_argument("--dbc", type=Path, default=None, metavar="FILE",
+                   help="DBC file (default: the shipped dbc/excavator_swing.dbc)")
+    b.add_argument("--bitrate", type=int, default=None, metavar="BPS",
+                   help="bit rate [bit/s] (default: the DBC's Baudrate attribute)")
+    b.add_argument("--limit", type=float, default=LOAD_LIMIT * 100, metavar="PCT",
+                   help=f"exit 1 when the total reaches this load [%%] (default {LOAD_LIMIT:.0%})")
+    b.set_defaults(func=cmd_busload)
+
+    s = dsub.add_parser("show", help="list messages and signals (ids, scaling, ranges, E2E)")
+    s.add_argument("--dbc", type=Path, default=None, metavar="FILE",
+                   help="DBC file (default: the shipped dbc/excavator_swing.dbc)")
+    s.add_argument("--comments", action="store_true", help="also print the DBC comments")
+    s.add_argument("messages", nargs="*", metavar="MESSAGE", help="only these messages")
+    s.set_defaults(func=cmd_show)
+
+    p.set_defaults(func=lambda _args: (p.print_help(), 0)[1])
+
+
+def cmd_busload(args: argparse.Namespace) -> int:
+    report = busload(args.dbc, bitrate=args.bitrate)
+    limit = args.limit / 100.0
+    print(format_report(report, limit=limit))
+    return 0 if report.total_load < limit else 1
+
+
+def show_text(codec: Codec, names: list[str] | None = None, comments: bool = False) -> str:
+    """Messages and signals of ``codec``'s DBC as plain text."""
+    names = names or codec.message_names
+    unknown = [n for n in names if n not in codec.message_names]
+    if unknown:
+        raise EncodeError(f"{codec.path} has no message {', '.join(unknown)}; it has "
+                          f"{', '.join(codec.message_names)}")
+    out: list[str] = [f"{codec.path}"]
+    for name in names:
+        m = codec.db.get_message_by_name(name)  # type: ignore[attr-defined]
+        fid = codec.frame_id(name)
+        e2e = (f"E2E data ID 0x{codec.data_id(name):04X}" if codec.is_protected(name)
+               else "no E2E")
+        out.append("")
+        out.append(f"{name}  id 0x{fid:08X}{' (29-bit)' if codec.is_extended(name) else ''}  "
+                   f"DLC {codec.length(name)}  cycle {codec.cycle_time_s(name) * 1000:g} ms  "
+                   f"from {','.join(m.senders) or '-'}  {e2e}")
+        if comments and m.comment:
+            out.append(f"  {m.comment}")
+        out.append(f"  {'signal':<28} {'start':>5} {'len':>3} {'sign':>4} {'scale':>8} "
+                   f"{'offset':>7} {'min':>9} {'max':>9} unit")
+        for s in m.signals:
+            out.append(f"  {s.name:<28} {s.start:>5} {s.length:>3} "
+                       f"{'s' if s.is_signed else 'u':>4} {s.scale:>8g} {s.offset:>7g} "
+                       f"{s.minimum if s.minimum is not None else '':>9} "
+                       f"{s.maximum if s.maximum is not None else '':>9} {s.unit or ''}")
+            if s.choices:
+                out.append("      " + ", ".join(f"{k} {v}" for k, v in s.choices.items()))
+            if comments and s.comment:
+                out.append(f"      {s.comment}")
+    return "\n".join(out)
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    print(show_text(Codec(args.dbc, required={}), list(args.messages), comments=args.comments))
+    return 0
