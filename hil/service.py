@@ -96,15 +96,11 @@ class InputStore(can.Listener):
         self._fresh: set[str] = set()
 
     def on_message_received(self, msg: can.Message) -> None:
+        frame, name, reason = self.codec.decode_with_reason(msg, self.clock.now())
         with self._cond:
-            before = self.codec.rejects_of(msg.arbitration_id, "out_of_range")
-            frame = self.codec.decode(msg, self.clock.now())
             if frame is None:
-                name = self.codec.name_of(msg.arbitration_id)
-                if name in self._invalid and (
-                    self.codec.rejects_of(msg.arbitration_id, "out_of_range") > before
-                ):
-                    self._invalid[name] = True
+                if reason == "out_of_range" and name in self._invalid:
+                    self._invalid[name] = True  # an implausible reading: invalid at once
                 return
             if frame.name in self._invalid:
                 self._latest[frame.name] = frame
