@@ -80,6 +80,13 @@ PRESETS: dict[str, SensorConfig] = {
     ),
 }
 
+
+
+def sensor_preset(name: str) -> SensorConfig:
+    """The named preset (``ideal`` or ``realistic``); SensorConfigError for other names."""
+    return SensorConfig.preset(name)
+
+
 #: field names a scenario's ``[sensors]`` table may set (besides ``preset``)
 SENSOR_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(SensorConfig))
 
