@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 from pathlib import Path
@@ -142,7 +143,7 @@ def test_counter_and_crc_on_send(name: str, db: cantools.database.Database) -> N
         assert msg.data[-1] == expected_crc(db, name, bytes(msg.data))
         counters.append(db.decode_message(msg.arbitration_id, msg.data)["Counter"])
     assert counters[:17] == [*range(16), 0]
-    assert all((b - a) % 16 == 1 for a, b in zip(counters, counters[1:], strict=False))
+    assert all((b - a) % 16 == 1 for a, b in itertools.pairwise(counters))
 
 
 def test_forced_counter_continues_from_it() -> None:
@@ -366,9 +367,9 @@ def test_encode_clip_saturates_and_counts() -> None:
 
 def test_encode_signal_name_errors() -> None:
     codec = Codec()
-    with pytest.raises(EncodeError, match="missing signal.*theta"):
+    with pytest.raises(EncodeError, match=r"missing signal.*theta"):
         codec.encode("SWING_STATE", {"omega": 0.0})
-    with pytest.raises(EncodeError, match="unknown signal.*omgea"):
+    with pytest.raises(EncodeError, match=r"unknown signal.*omgea"):
         codec.encode("SWING_STATE", {"omega": 0.0, "theta": 0.0, "omgea": 1.0})
     with pytest.raises(EncodeError, match="NOPE"):
         codec.encode("NOPE", {})
@@ -410,7 +411,7 @@ def test_missing_dbc_is_a_user_error(tmp_path: Path) -> None:
 def test_unparsable_dbc(tmp_path: Path) -> None:
     path = tmp_path / "bad.dbc"
     path.write_text("BO_ this is not a dbc\n")
-    with pytest.raises(DbcError, match="bad.dbc"):
+    with pytest.raises(DbcError, match=r"bad\.dbc"):
         Codec(path)
 
 
@@ -427,7 +428,8 @@ def test_missing_data_id_is_named(tmp_path: Path) -> None:
 
 
 def test_crc_not_in_last_byte(tmp_path: Path) -> None:
-    path = _variant(tmp_path, "BO_ 2365530129 SWING_STATE: 6 PLANT", "BO_ 2365530129 SWING_STATE: 7 PLANT")
+    path = _variant(tmp_path, "BO_ 2365530129 SWING_STATE: 6 PLANT",
+                    "BO_ 2365530129 SWING_STATE: 7 PLANT")
     with pytest.raises(DbcError, match=r"SWING_STATE.*last byte"):
         Codec(path)
 

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import itertools
+
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
 from hil.e2e import (
-    CRC8_J1850_CHECK,
     COUNTER_MODULO,
+    CRC8_J1850_CHECK,
     CounterCheck,
     E2EState,
     TxCounter,
@@ -83,7 +85,7 @@ def test_tx_counter_wraps_modulo_16() -> None:
     tx = TxCounter()
     seq = [tx.next() for _ in range(2 * COUNTER_MODULO + 3)]
     assert seq[:17] == [*range(16), 0]
-    assert all((b - a) % 16 == 1 for a, b in zip(seq, seq[1:], strict=False))
+    assert all((b - a) % 16 == 1 for a, b in itertools.pairwise(seq))
     tx.set(14)
     assert [tx.next() for _ in range(3)] == [14, 15, 0]
 
