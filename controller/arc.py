@@ -94,6 +94,7 @@ class ARCController(ControllerFrontEnd):
         # smallest admissible I_c b3^ + I_cb b5^ (both terms >= 0 inside the bounds)
         self._den_floor = p.I_min * p.beta_min[2]
         self.beta_hat: list[float] = list(p.beta_hat_0)
+        self.last_phi_p: tuple[float, ...] = (NAN,) * 6  #: phi_p of the last step, eq. (22)
 
     def reset(self, m: Measurement) -> None:
         """Estimates to their initial values (ARC.md), SVF at rest, trajectory by eq. (27)."""
@@ -107,8 +108,9 @@ class ARCController(ControllerFrontEnd):
         I_c, I_cb, I_c1, I_cb1, I_c2, I_cb2 = terms
         b1, b2, b3, b4, b5, b6 = self.beta_hat
         D_mp, k_w, k_p, w_p, C_s1 = p.D_mp, p.k_w, p.k_p, p.w_p, p.C_s1
-        w = m.omega
-        P_L = m.p1 - m.p2
+        w = float(m.omega)
+        p1, p2 = float(m.p1), float(m.p2)
+        P_L = p1 - p2
 
         Ih = I_c + I_cb * b1
         Ih1 = I_c1 + I_cb1 * b1
@@ -145,6 +147,7 @@ class ARCController(ControllerFrontEnd):
             I_cb * a2cq,
             I_cb,
         )  # eq. (22)
+        self.last_phi_p = phi_p  # for tests and analysis (not part of the command)
         Q_Lda = p.D_m * w + Q_LOSS_HAT + a2cq  # eq. (24)
         g1, g2 = self.Gamma[0], self.Gamma[1]  # DRC: Gamma = 0 drops the adaptation terms
         bM = self._bM
@@ -161,7 +164,7 @@ class ARCController(ControllerFrontEnd):
         Q_Ld = Q_Lda + Q_Lds
 
         # ---- valve ----
-        u, _ = self.valve.flow_to_spool(Q_Ld, m.p1, m.p2, m.Ps)
+        u, _ = self.valve.flow_to_spool(Q_Ld, p1, p2, float(m.Ps))
         i_a, i_b = self.valve.spool_to_currents(u)
 
         # ---- adaptation, eq. (23): Euler then projection (clip) ----

@@ -50,9 +50,10 @@ class PIController(ControllerFrontEnd):
         """One control period."""
         p = self.params
         _, (w_d, wd1, wd2) = self.advance_front(m)
-        e = w_d - m.omega
+        w = float(m.omega)
+        e = w_d - w
         Q_Ld = self._ff * w_d + p.pi_Kp * e + p.pi_Ki * self.integral
-        u, u_raw = self.valve.flow_to_spool(Q_Ld, m.p1, m.p2, m.Ps)
+        u, u_raw = self.valve.flow_to_spool(Q_Ld, float(m.p1), float(m.p2), float(m.Ps))
         i_a, i_b = self.valve.spool_to_currents(u)
         saturated_further = abs(u_raw) >= 1.0 and e * u_raw > 0.0
         if math.isfinite(e) and not (self._conditional and saturated_further):
@@ -61,8 +62,8 @@ class PIController(ControllerFrontEnd):
             omega_d=w_d,
             omega_d_dot=wd1,
             omega_d_ddot=wd2,
-            e_w=m.omega - w_d,
-            P_L=m.p1 - m.p2,
+            e_w=w - w_d,
+            P_L=float(m.p1) - float(m.p2),
             P_Ld=NAN,
             P_Lds=NAN,
             e_p=NAN,

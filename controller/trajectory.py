@@ -11,11 +11,20 @@ Per sub-step the jerk requested by eq. (7) is limited (ARC.md):
    before ``w_d`` crosses ``w_input`` (and ``w_d`` itself must not pass it);
 4. to ``[-J, J]`` again.
 
-The braking condition for a target above ``w_d`` is ``G(a1) <= R`` with ``a1 = a + j h``,
-``R = w_input - w_d - a h / 2`` and ``G(x) = x h / 2 + max(x, 0)^2 / (2 J)`` (monotone in x), so
-the largest admissible ``a1`` has the closed form :func:`_a1_max`; mirrored for a target below.
-``j = -J`` (resp. ``+J``) keeps the braking condition invariant, so once it holds, limits 1-4
-never conflict: both limits hold exactly and ``w_d`` never overshoots ``w_input``.
+The braking curve is the discrete one the generator itself can fly: from acceleration
+``x >= 0`` it brakes with ``-J`` while ``x >= J h`` and then with ``-x_rest/h`` for one sub-step,
+covering ``D(x) = h [n (x + rho)/2 + rho/2]`` (``n = floor(x/(J h))``, ``rho = x - n J h``) and
+ending at rest exactly. For a target above ``w_d`` the condition after the sub-step is
+``e1 + D(a1) <= 0`` (``e = w_d - w_input``; for ``a1 < 0`` simply ``e1 <= 0``). With
+``a1 = a + j h`` and ``w1 = w + h (a + a1)/2`` this is ``h x/2 + D(x) <= R``,
+``R = w_input - w_d - a h / 2``, monotone in ``x``, solved in closed form by :func:`_a1_max`;
+mirrored for a target below. Once it holds, the braking sequence itself keeps it holding, so
+limits 1-4 never conflict: both limits hold exactly and ``w_d`` never overshoots ``w_input``.
+
+A command change can leave a state whose braking distance already passes the new ``w_input``,
+or a state at/past ``w_input`` moving away from it (no jerk-limited generator avoids that
+excursion). Then the request is the braking jerk ``clip(-a/h, -J, J)`` until ``w_d'`` is zero,
+so the excursion is the unavoidable braking distance and nothing more.
 """
 
 from __future__ import annotations
@@ -26,10 +35,21 @@ from controller.params import ControllerParams
 
 
 def _a1_max(R: float, h: float, J: float) -> float:
-    """Largest end-of-sub-step acceleration ``x`` with ``x h/2 + max(x,0)^2/(2J) <= R``."""
-    if R >= 0.0:
-        return J * (-0.5 * h + math.sqrt(0.25 * h * h + 2.0 * R / J))
-    return 2.0 * R / h
+    """Largest end-of-sub-step acceleration ``x`` with ``h x/2 + D(x) <= R`` (module doc)."""
+    if R <= 0.0:
+        return 2.0 * R / h  # x <= 0: only w1 <= w_input is required
+    c = J * h  # acceleration change of one full-jerk sub-step
+    # f(n c) = (h c / 2) n (n + 1): the largest n with f(n c) <= R
+    n = math.floor(0.5 * (-1.0 + math.sqrt(1.0 + 8.0 * R / (h * c))))
+    if n < 0:
+        n = 0
+    # on [n c, (n+1) c): f(x) = (h/2) (n + 1) (2 rho + n c)
+    rho = 0.5 * (2.0 * R / (h * (n + 1)) - n * c)
+    if rho < 0.0:
+        rho = 0.0
+    elif rho > c:
+        rho = c
+    return n * c + rho
 
 
 class TrajectoryGenerator:
@@ -71,33 +91,42 @@ class TrajectoryGenerator:
         A, J, h, c1, c2 = self.A, self.J, self._h, self._c1, self._c2
         w, a, j = self.w, self.a, self.j
         for _ in range(self._n):
-            j = -c1 * a - c2 * (w - omega_input)  # eq. (7)
-            # 1. jerk limit
-            if j > J:
-                j = J
-            elif j < -J:
-                j = -J
-            # 2. acceleration limit over the sub-step
-            j_hi = (A - a) / h
-            j_lo = (-A - a) / h
-            if j > j_hi:
-                j = j_hi
-            elif j < j_lo:
-                j = j_lo
-            # 3. braking curve towards w_input (no overshoot)
-            if omega_input >= w:
-                j_b = (_a1_max(omega_input - w - 0.5 * a * h, h, J) - a) / h
-                if j > j_b:
-                    j = j_b
+            e = w - omega_input
+            if (e >= 0.0 and a > 0.0) or (e <= 0.0 and a < 0.0):
+                # at/past w_input and moving away (module doc): brake to w_d' = 0
+                j = -a / h
+                if j > J:
+                    j = J
+                elif j < -J:
+                    j = -J
             else:
-                j_b = (-_a1_max(w - omega_input + 0.5 * a * h, h, J) - a) / h
-                if j < j_b:
-                    j = j_b
-            # 4. jerk limit again
-            if j > J:
-                j = J
-            elif j < -J:
-                j = -J
+                j = -c1 * a - c2 * e  # eq. (7)
+                # 1. jerk limit
+                if j > J:
+                    j = J
+                elif j < -J:
+                    j = -J
+                # 2. acceleration limit over the sub-step
+                j_hi = (A - a) / h
+                j_lo = (-A - a) / h
+                if j > j_hi:
+                    j = j_hi
+                elif j < j_lo:
+                    j = j_lo
+                # 3. braking curve towards w_input (no overshoot)
+                if e <= 0.0:
+                    j_b = (_a1_max(-e - 0.5 * a * h, h, J) - a) / h
+                    if j > j_b:
+                        j = j_b
+                else:
+                    j_b = (-_a1_max(e + 0.5 * a * h, h, J) - a) / h
+                    if j < j_b:
+                        j = j_b
+                # 4. jerk limit again
+                if j > J:
+                    j = J
+                elif j < -J:
+                    j = -J
             # exact piecewise-constant-jerk integration
             w += a * h + 0.5 * j * h * h
             a += j * h
