@@ -232,6 +232,7 @@ class ControllerService:
         if self._t0 is None:
             self._t0 = now
         t = now - self._t0
+        state_before = self.state
         bits, latest, why = self._check_inputs(now)
         m: Measurement | None = None
         if bits == 0:
@@ -266,9 +267,10 @@ class ControllerService:
             bits |= frames.FAULT_RECOVERY_PENDING
         if self.step_errors and self.state != State.ACTIVE:
             bits |= frames.FAULT_STEP_ERROR
+        changed = self.state != state_before or bits != self.faults
         self.faults = bits
         self._send_valve(cmd)
-        if now >= self._next_status:
+        if now >= self._next_status or changed:  # its cycle, and at once on a change
             self._send_status()
             self._next_status = now + self._status_period
         compute = time.perf_counter() - wall0
