@@ -13,7 +13,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -24,8 +24,9 @@ from hil.bus import id_filters, open_bus
 from hil.clock import MonotonicClock, VirtualClock
 from hil.codec import Codec
 from hil.service import ControllerService, ServiceConfig, TickRecord
-from hil.simulate import COLUMNS, RunResult, compute_metrics
-from plant_emulator.emulator import TRUTH_COLUMNS, Emulator, EmulatorResult
+from hil.simulate import RunResult
+from hil.ticklog import TickLog, join_run
+from plant_emulator.emulator import Emulator, EmulatorResult, truth_columns
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorConfig
 
@@ -35,41 +36,7 @@ class DemoResult:
     run: RunResult
     emulator: EmulatorResult
     service: ControllerService
-    ticks: list[TickRecord] = field(default_factory=list)
-
-
-def join_run(
-    ticks: list[TickRecord], emu: EmulatorResult, lockstep: bool, scenario: str, kind: str,
-    params: str,
-) -> RunResult:
-    """One row per ACTIVE-or-not tick: diagnostics + truth of the latest sample before it."""
-    truth = np.asarray(emu.rows, dtype=float).reshape(-1, len(TRUTH_COLUMNS))
-    tc = {name: truth[:, k] for k, name in enumerate(TRUTH_COLUMNS)}
-    row_times = tc["t"] if lockstep else np.asarray(emu.row_wall)
-    nan = float("nan")
-    rows = []
-    for rec in ticks:
-        j = int(np.searchsorted(row_times, rec.t_mono + 1e-9, side="right")) - 1
-        if j < 0:
-            continue
-        m, cmd = rec.measurement, rec.command
-        d = cmd.diag if cmd is not None else None
-        omega_d = d.omega_d if d is not None else nan
-        rows.append((
-            tc["t"][j], tc["omega_input"][j], omega_d, tc["omega"][j], tc["omega"][j] - omega_d,
-            m.omega if m is not None else nan, tc["p1"][j], tc["p2"][j], tc["P_L"][j],
-            d.P_Ld if d else nan, d.e_p if d else nan, d.Q_Ld if d else nan, d.u if d else 0.0,
-            tc["x_v"][j], tc["Q1"][j], tc["Q2"][j], tc["q1"][j], tc["q2"][j], tc["q3"][j],
-            tc["theta"][j], tc["T_g"][j], cmd.i_a_mA if cmd else 0.0, cmd.i_b_mA if cmd else 0.0,
-            d.robust_gain if d else nan, *(d.beta_hat if d else (nan,) * 6),
-        ))
-    arr = np.asarray(rows, dtype=float).reshape(-1, len(COLUMNS))
-    cols = {name: arr[:, k] for k, name in enumerate(COLUMNS)}
-    cols["state"] = np.asarray([float(r.state) for r in ticks[: len(rows)]])
-    active = ~np.isnan(cols["omega_d"])
-    metrics = compute_metrics({k: v[active] for k, v in cols.items()}, emu.relief_open_s)
-    metrics["active_fraction"] = float(np.mean(active)) if active.size else 0.0
-    return RunResult(scenario, kind, params, cols, metrics)
+    ticks: TickLog
 
 
 def run_demo(
@@ -93,10 +60,10 @@ def run_demo(
     input_ids = [codec_c.frame_id(n) for n in frames.INPUTS]
     bus_c = open_bus(interface, channel, can_filters=id_filters(input_ids))
     bus_p = open_bus(interface, channel, can_filters=id_filters([codec_p.frame_id("VALVE_CMD")]))
-    ticks: list[TickRecord] = []
+    ticklog = TickLog()
 
     def collect(rec: TickRecord) -> None:
-        ticks.append(rec)
+        ticklog(rec)
         if on_tick is not None:
             on_tick(rec)
 
@@ -131,12 +98,13 @@ def run_demo(
         time.sleep(0.02)
         bus_c.shutdown()
         bus_p.shutdown()
-    run = join_run(ticks, emu, lockstep, scenario.name, controller, params.name)
+    run = join_run(ticklog.columns(), truth_columns(emu), lockstep, emu.relief_open_s,
+                   scenario.name, controller, params.name)
     run.metrics.update(
         sim_seconds=emu.sim_s, wall_seconds=emu.wall_s,
         realtime_factor=emu.sim_s / emu.wall_s if emu.wall_s > 0 else float("inf"),
     )
-    return DemoResult(run, emu, service, ticks)
+    return DemoResult(run, emu, service, ticklog)
 
 
 def bus_metrics(result: DemoResult) -> dict[str, object]:

@@ -73,6 +73,12 @@ def compute_metrics(cols: dict[str, np.ndarray], relief_open_s: float) -> dict[s
     """Tracking and safety figures of one run (units: rad/s, bar, s, fraction)."""
     e = cols["e_w"]
     u = cols["u"]
+    if e.size == 0:  # the controller never ran (e.g. inputs never arrived)
+        nan = float("nan")
+        keys = ("rms_e_w", "max_abs_e_w", "max_p1", "max_p2", "min_p1", "min_p2", "max_abs_P_L",
+                "spool_saturated_fraction")
+        return {**dict.fromkeys(keys, nan), "relief_open_s": float(relief_open_s),
+                "spool_sign_changes": 0, "beta_hat_final": [None] * 6}
     signs = np.sign(u[np.abs(u) > 1e-9])
     beta = [cols[f"beta_hat_{k}"][-1] for k in range(1, 7)]
     return {

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import can
+import numpy as np
 
 from hil import frames
 from hil.codec import Codec
@@ -34,8 +35,9 @@ from plant_emulator.sensors import SensorConfig, SensorModel
 log = logging.getLogger("plant_emulator")
 
 TRUTH_COLUMNS = (
-    "t", "omega_input", "theta", "omega", "p1", "p2", "Ps", "P_L", "x_v", "x_cmd", "Q1", "Q2",
-    "Q_L", "T_g", "I", "q1", "q2", "q3", "i_a_mA", "i_b_mA", "valve_cmds", "relief_open",
+    "t", "t_mono", "omega_input", "theta", "omega", "p1", "p2", "Ps", "P_L", "x_v", "x_cmd",
+    "Q1", "Q2", "Q_L", "T_g", "I", "q1", "q2", "q3", "i_a_mA", "i_b_mA", "valve_cmds",
+    "relief_open",
 )
 
 
@@ -68,8 +70,7 @@ class ValveInbox(can.Listener):
 
 @dataclass
 class EmulatorResult:
-    rows: list[tuple[float, ...]]
-    row_wall: list[float]
+    rows: list[tuple[float, ...]]  #: truth per control period, TRUTH_COLUMNS order
     scenario: str
     frames_sent: int
     valve_cmds: int
@@ -100,12 +101,11 @@ class Emulator:
         self.op_every = max(1, round(codec.cycle_time_s("OPERATOR_CMD") / self.period))
         self.inbox = ValveInbox(codec)
         self.rows: list[tuple[float, ...]] = []
-        self.row_wall: list[float] = []  #: time.monotonic() when each row's frames were sent
         self.frames_sent = 0
         self.stop_event = threading.Event()
         self.on_truth = on_truth
         self._currents = (0.0, 0.0)
-        self._sent_wall = 0.0
+        self._sent_wall = 0.0  #: time.monotonic() when the newest sensor set went out
 
     # ------------------------------------------------------------------ frames
     def _send(self, name: str, values: dict[str, float]) -> None:
@@ -133,13 +133,12 @@ class Emulator:
     def _record(self, valve_cmds: int) -> None:
         tr: PlantTruth = self.plant.truth()
         row = (
-            tr.t, self.scenario.omega_input(tr.t), tr.theta, tr.omega, tr.p1, tr.p2, tr.Ps,
-            tr.P_L, tr.x_v, tr.x_cmd, tr.Q1, tr.Q2, tr.Q_L, tr.T_g, tr.I, tr.q[0], tr.q[1],
-            tr.q[2], self._currents[0], self._currents[1], float(valve_cmds),
+            tr.t, self._sent_wall, self.scenario.omega_input(tr.t), tr.theta, tr.omega, tr.p1,
+            tr.p2, tr.Ps, tr.P_L, tr.x_v, tr.x_cmd, tr.Q1, tr.Q2, tr.Q_L, tr.T_g, tr.I,
+            tr.q[0], tr.q[1], tr.q[2], self._currents[0], self._currents[1], float(valve_cmds),
             float(tr.relief_open),
         )
         self.rows.append(row)
-        self.row_wall.append(self._sent_wall)
         if self.on_truth is not None:
             try:
                 self.on_truth(tr)  # type: ignore[operator]
@@ -209,11 +208,16 @@ class Emulator:
 
     def _result(self, wall: float) -> EmulatorResult:
         return EmulatorResult(
-            rows=self.rows, row_wall=self.row_wall, scenario=self.scenario.name,
+            rows=self.rows, scenario=self.scenario.name,
             frames_sent=self.frames_sent,
             valve_cmds=self.inbox.accepted, relief_open_s=self.plant.relief_open_time_s,
             wall_s=wall, sim_s=self.plant.t,
         )
+
+
+def truth_columns(result: EmulatorResult) -> dict[str, np.ndarray]:
+    arr = np.asarray(result.rows, dtype=float).reshape(-1, len(TRUTH_COLUMNS))
+    return {name: arr[:, k] for k, name in enumerate(TRUTH_COLUMNS)}
 
 
 def write_truth(result: EmulatorResult, path: Path) -> Path:
