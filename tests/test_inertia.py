@@ -66,7 +66,7 @@ def test_svf_step_response_is_exact() -> None:
 
 
 def test_svf_discretisation_dc_gain() -> None:
-    (a11, a12, a21, a22), (b1, b2) = svf_discretisation(WN, ZETA, DT)
+    (a11, _, a21, _), (b1, b2) = svf_discretisation(WN, ZETA, DT)
     # the fixed point of x = Ad x + Bd q is (q, 0)
     assert math.isclose(a11 + b1, 1.0, rel_tol=1e-13)
     assert abs(a21 + b2) < 1e-12 * WN * WN
@@ -133,7 +133,7 @@ def test_inertia_terms_vs_finite_differences() -> None:
         q = _q_paper(t)
         qd = (_q_paper(t + h) - _q_paper(t - h)) / (2 * h)
         qdd = (_q_paper(t + h) - 2 * q + _q_paper(t - h)) / (h * h)
-        I_c, I_cb, I_c1, I_cb1, I_c2, I_cb2 = est.terms(q, qd, qdd)
+        _, _, I_c1, I_cb1, I_c2, I_cb2 = est.terms(q, qd, qdd)
         Ip = model.swing_inertia(_q_paper(t + h))
         I0 = model.swing_inertia(q)
         Im = model.swing_inertia(_q_paper(t - h))
