@@ -120,7 +120,9 @@ _PARAM_FIELDS = tuple(f.name for f in fields(PlantParams))
 
 def did_you_mean(word: str, allowed: list[str] | tuple[str, ...]) -> str:
     """`` (did you mean 'x'?)`` for a close match of ``word`` in ``allowed``, else ``""``."""
-    close = difflib.get_close_matches(word, list(allowed), n=1)
+    close = difflib.get_close_matches(word, list(allowed), n=1, cutoff=0.5)
+    if not close:
+        close = [a for a in allowed if a.startswith(word) or word.startswith(a)][:1]
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 

@@ -242,7 +242,9 @@ def scenario_from_dict(data: Mapping[str, Any], where: str = "<scenario>") -> Sc
     if "duration_s" not in data:
         raise c.fail("duration_s", "missing (scenario length in seconds, > 0)")
     duration = c.number(data["duration_s"], "duration_s", 0.0, lo_open=True)
-    slope = c.number(data.get("slope_deg", 0.0), "slope_deg", -89.999, 89.999)
+    slope = c.number(data.get("slope_deg", 0.0), "slope_deg")
+    if not abs(slope) < 90.0:
+        raise c.fail("slope_deg", f"must be in (-90, 90) deg, got {slope:g}")
     m_L = (c.number(data["m_L_1000kg"], "m_L_1000kg", 0.0) if "m_L_1000kg" in data
            else None)
     beta_e = (c.number(data["beta_e_bar"], "beta_e_bar", 0.0, lo_open=True)
