@@ -16,6 +16,7 @@ from hil.codec import Codec
 from hil.config import load_service_config
 from hil.logsetup import setup_logging
 from hil.service import ControllerService
+from hil.ticklog import TickLog
 
 log = logging.getLogger("hil.controller")
 
@@ -43,6 +44,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="stop after S seconds (default: run until SIGTERM/SIGINT)")
     p.add_argument("--idle-timeout", type=float, default=None, metavar="S",
                    help="lockstep: stop when no sensor frames arrive for S seconds")
+    p.add_argument("--record", type=Path, default=None, metavar="FILE",
+                   help="write every tick (state, w_d, e_w, P_Ld, Q_Ld, currents, beta_hat, "
+                   "timing) to this CSV when the service stops, SIGTERM included")
     p.set_defaults(func=cmd_controller)
 
 
@@ -63,9 +67,10 @@ def cmd_controller(args: argparse.Namespace) -> int:
     input_ids = [codec.frame_id(n) for n in frames.INPUTS]
     bus = open_bus(args.interface, args.channel, can_filters=id_filters(input_ids))
     clock = VirtualClock() if args.lockstep else MonotonicClock()
+    ticklog = TickLog() if args.record is not None else None
     service = ControllerService(
         bus, codec, make_controller(args.controller, params), params.dt_s, clock, config=config,
-        keep_timing=False,
+        keep_timing=False, on_tick=ticklog,
     )
     install_stop_handlers(service.stop_event)
     log.info("controller=%s params=%s interface=%s channel=%s mode=%s inputs=%s",
@@ -86,4 +91,6 @@ def cmd_controller(args: argparse.Namespace) -> int:
                  st.overruns, st.max_lateness_s * 1e3, st.max_compute_s * 1e3,
                  dict(codec.accepted), codec.reject_totals())
         bus.shutdown()
+        if ticklog is not None:
+            log.info("wrote %s (%d ticks)", ticklog.write_csv(args.record), len(ticklog.rows))
     return 0

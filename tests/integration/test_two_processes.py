@@ -1,0 +1,152 @@
+"""Two real OS processes close the loop over a real python-can interface.
+
+``hil emulator`` and ``hil controller`` run as separate processes and exchange frames through
+python-can-remote's server (bound to 127.0.0.1 on a free port, started by the fixture); a third
+client on the same bus watches every frame. The controller's tick log and the emulator's truth
+file are joined on the common monotonic clock exactly as ``hil demo`` does.
+
+Tracking bounds (stated): lockstep over the bus must match the batch simulation as the
+virtual-bus loop does (RMS e_w <= 3.0e-4 flat, ideal sensors); real time on this shared 2-core
+machine, with websocket transport and the realistic sensor model, must keep RMS e_w <= 1.0e-3
+rad/s (3x the batch target: real-time scheduling jitter of two Python processes) and never
+open a relief valve. Both processes must exit 0 on their own (emulator) or on SIGTERM
+(controller), and the controller's last VALVE_CMD must be neutral.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from hil.codec import Codec
+from hil.ticklog import join_run, read_csv
+
+PY = sys.executable
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_port(port: int, timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise TimeoutError(f"python-can-remote server did not listen on 127.0.0.1:{port}")
+
+
+@pytest.fixture
+def remote_bus():
+    port = free_port()
+    server = subprocess.Popen(
+        [PY, "-m", "can_remote", "-i", "virtual", "-c", f"hil-{port}", "-H", "127.0.0.1",
+         "-p", str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )
+    try:
+        wait_port(port)
+        yield f"127.0.0.1:{port}"
+    finally:
+        server.terminate()
+        server.wait(timeout=10)
+
+
+class Monitor:
+    """A bus client that decodes and keeps every VALVE_CMD and CTRL_STATUS it sees."""
+
+    def __init__(self, channel: str) -> None:
+        self.bus = can.Bus(interface="remote", channel=channel)
+        self.codec = Codec()
+        self.frames: list[tuple[str, dict]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            msg = self.bus.recv(0.1)
+            if msg is None:
+                continue
+            name = self.codec.name_of(msg.arbitration_id)
+            if name in ("VALVE_CMD", "CTRL_STATUS"):
+                f = self.codec.decode(msg, time.monotonic())
+                if f is not None:
+                    self.frames.append((f.name, f.values))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.bus.shutdown()
+
+
+def hil(*args: str, log: Path) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen([PY, "-m", "hil.cli", *args], stdout=log.open("w"),
+                            stderr=subprocess.STDOUT, env=env)
+
+
+def run_pair(channel: str, tmp: Path, lockstep: bool, sensors: str, scenario: str):
+    mode = ["--lockstep"] if lockstep else []
+    mon = Monitor(channel)
+    ctrl = hil("controller", "--interface", "remote", "--channel", channel, *mode,
+               "--record", str(tmp / "ticks.csv"), log=tmp / "controller.log")
+    time.sleep(2.0)  # let the controller connect before the plant starts its clock
+    emu = hil("emulator", "--interface", "remote", "--channel", channel, *mode,
+              "--scenario", scenario, "--sensors", sensors, "--out", str(tmp / "truth.csv"),
+              log=tmp / "emulator.log")
+    try:
+        assert emu.wait(timeout=240) == 0, (tmp / "emulator.log").read_text()[-3000:]
+        time.sleep(0.3)
+        ctrl.send_signal(signal.SIGTERM)
+        assert ctrl.wait(timeout=30) == 0, (tmp / "controller.log").read_text()[-3000:]
+        time.sleep(0.3)
+    finally:
+        for p in (ctrl, emu):
+            if p.poll() is None:
+                p.kill()
+        mon.close()
+    summary = json.loads((tmp / "truth.json").read_text())
+    run = join_run(read_csv(tmp / "ticks.csv"), read_csv(tmp / "truth.csv"), lockstep,
+                   summary["relief_open_s"], scenario, "arc", "swing-hil")
+    return run, mon.frames, (tmp / "controller.log").read_text()
+
+
+def test_two_processes_lockstep(remote_bus: str, tmp_path: Path) -> None:
+    run, seen, log = run_pair(remote_bus, tmp_path, lockstep=True, sensors="ideal",
+                              scenario="paper-flat")
+    m = run.metrics
+    assert m["rms_e_w"] <= 3.0e-4, m
+    assert m["relief_open_s"] == 0.0
+    assert m["active_fraction"] > 0.99
+    valve = [v for n, v in seen if n == "VALVE_CMD"]
+    assert len(valve) >= 2001
+    assert valve[-1]["enable"] == 0 and valve[-1]["i_a"] == 0.0 and valve[-1]["i_b"] == 0.0
+    assert "signal SIGTERM" in log and "stopped state=" in log
+
+
+def test_two_processes_realtime(remote_bus: str, tmp_path: Path) -> None:
+    run, seen, log = run_pair(remote_bus, tmp_path, lockstep=False, sensors="realistic",
+                              scenario="paper-flat")
+    m = run.metrics
+    assert m["active_fraction"] > 0.9, m
+    assert m["rms_e_w"] <= 1.0e-3, m
+    assert m["relief_open_s"] == 0.0
+    valve = [v for n, v in seen if n == "VALVE_CMD"]
+    assert valve[-1]["enable"] == 0 and valve[-1]["i_a"] == 0.0
+    status = [v for n, v in seen if n == "CTRL_STATUS"]
+    # the emulator stopped first: the controller saw its inputs go stale and went SAFE
+    assert status[-1]["state"] == 2 and status[-1]["flt_swing_state_stale"] == 1
