@@ -20,7 +20,8 @@ mechanical stops are applied after each step (position clipped to [-1, 1], veloc
 stop zeroed); inside a step the flows use the clipped opening.
 
 Speed: link motion is known in advance, so ``I``, ``I'`` and the gravity moments are evaluated
-with numpy on the grid of RK4 stage times (every ``dt/2``) in chunks, and the derivative itself
+with numpy (from the machine model's quadratic forms) on the grid of RK4 stage times (every
+``dt/2``) in chunks of ``CHUNK_STEPS`` steps, and the derivative itself
 is plain Python float arithmetic (an inlined copy of the valve and model functions; a test
 checks it against :mod:`plant_emulator.valve` and :mod:`controller.model`).
 """
@@ -37,9 +38,7 @@ import numpy as np
 from controller.model import (
     default_machine,
     friction_torque,
-    gravity_moments,
     gravity_torque,
-    inertia_along,
     leakage_flows,
 )
 from plant_emulator.links import LinkMotion
@@ -57,7 +56,7 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = ["Plant", "PlantState", "PlantTruth"]
 
 #: RK4 steps per chunk of precomputed link-motion terms
-CHUNK_STEPS = 4000
+CHUNK_STEPS = 1000
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,6 +87,36 @@ class PlantTruth:
     i_a_mA: float  #: effective solenoid A current (after the watchdog) [mA]
     i_b_mA: float  #: effective solenoid B current [mA]
     watchdog_expired: bool  #: the valve command is older than the watchdog time
+
+
+#: phi = J q: the absolute link angles (q1, q1+q2, q1+q2+q3)
+_J = np.array([[1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [1.0, 1.0, 1.0]])
+
+
+def _along_grid(
+    q: np.ndarray, q_dot: np.ndarray, m_L: float, gravity: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """``I = I_c + I_cb m_L``, ``I' = grad(I).q'`` and ``A(q) + m_L B(q)`` along (N, 3) arrays.
+
+    Uses the machine model's own quadratic forms (``I = v^T M v`` with
+    ``v = [1, C1, S1, C12, S12, C123, S123]``, see :mod:`controller.model`), so ``I'`` is
+    ``2 v^T M v'`` without the Hessians that ``inertia_along`` also computes (10x faster);
+    ``tests/test_plant.py`` checks the result against ``controller.model.inertia_terms``.
+    """
+    m = default_machine()
+    phi, phi_dot = q @ _J.T, q_dot @ _J.T
+    c, s = np.cos(phi), np.sin(phi)
+    n = q.shape[0]
+    v = np.empty((n, 7))
+    vd = np.zeros((n, 7))
+    v[:, 0] = 1.0
+    v[:, 1::2], v[:, 2::2] = c, s
+    vd[:, 1::2], vd[:, 2::2] = -s * phi_dot, c * phi_dot
+    Mv = v @ (m.M_Ic + m_L * m.M_Icb)
+    I = np.sum(Mv * v, axis=1)  # noqa: E741 - paper name
+    I_dot = 2.0 * np.sum(Mv * vd, axis=1)
+    AB = np.sum((v @ (m.M_A + m_L * m.M_B)) * v, axis=1) if gravity else None
+    return I, I_dot, AB
 
 
 Deriv = Callable[..., tuple[float, float, float, float, float, float]]
@@ -226,17 +255,11 @@ class Plant:
         """I, I' and the gravity sin(theta) coefficient on the half-step grid of chunk c."""
         K = CHUNK_STEPS
         j = np.arange(2 * c * K, 2 * (c + 1) * K + 1)
-        t = j * (0.5 * self.dt)
-        q, qd, _ = self.links.sample(t)
-        I_c, I_cb, I_c_dot, I_cb_dot = inertia_along(q, qd)
-        m_L = self.params.m_L
-        self._I = (I_c + I_cb * m_L).tolist()  # eq. (8)
-        self._Id = (I_c_dot + I_cb_dot * m_L).tolist()
-        if self._g_sin_alpha != 0.0:
-            A, B = gravity_moments(q)
-            self._gs = ((np.asarray(A) + m_L * np.asarray(B)) * self._g_sin_alpha).tolist()
-        else:
-            self._gs = [0.0] * j.shape[0]
+        q, qd, _ = self.links.sample(j * (0.5 * self.dt))
+        I, I_dot, AB = _along_grid(q, qd, self.params.m_L, self._g_sin_alpha != 0.0)  # noqa: E741
+        self._I = I.tolist()  # eq. (8): I = I_c + I_cb m_L
+        self._Id = I_dot.tolist()
+        self._gs = (AB * self._g_sin_alpha).tolist() if AB is not None else [0.0] * j.shape[0]
         self._chunk = c
 
     def _grid_index(self, n: int) -> int:

@@ -233,3 +233,17 @@ def test_from_scenario_applies_payload_slope_beta_and_initial_state():
     plant = Plant.from_scenario(sc)
     assert plant.params.m_L == 1.5 and plant.params.beta_e == 5000.0
     assert plant.params.alpha == 0.1 and plant.state.p1 == 77.0 and plant.state.p2 == 30.0
+
+
+def test_grid_terms_equal_controller_model_along_the_paper_motion():
+    from plant_emulator.plant import _along_grid
+
+    t = np.linspace(0.0, 10.0, 401)
+    q, qd, _ = PAPER_LINKS.sample(t)
+    I, I_dot, AB = _along_grid(q, qd, 3.0, True)  # noqa: E741
+    I_c, I_cb, I_c_dot, I_cb_dot = model.inertia_along(q, qd)
+    A, B = model.gravity_moments(q)
+    np.testing.assert_allclose(I, I_c + 3.0 * I_cb, rtol=1e-12)
+    np.testing.assert_allclose(I_dot, I_c_dot + 3.0 * I_cb_dot, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(AB, np.asarray(A) + 3.0 * np.asarray(B), rtol=1e-12)
+    assert np.ptp(I) > 50.0 and np.max(np.abs(I_dot)) > 10.0  # the inertia really varies
