@@ -1,0 +1,119 @@
+"""``hil telemetry watch|record|plot|status|router``: watch, record and replot Zenoh telemetry.
+
+Every subcommand that talks to Zenoh takes ``--connect ENDPOINT`` / ``--listen ENDPOINT``
+(also spelled ``--zenoh-connect`` / ``--zenoh-listen``), ``--zenoh-config FILE``, ``--mode``
+and ``--machine-id``. Multicast scouting is always off: give the endpoint explicitly, e.g.
+``hil telemetry watch --connect tcp/127.0.0.1:7447``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from hil.zenoh_config import add_zenoh_arguments, options_from_args
+
+#: the machine id when none is given (the key is swing-hil/<id>/...)
+DEFAULT_MACHINE_ID = "excavator-1"
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--machine-id", default=DEFAULT_MACHINE_ID,
+                   help=f"machine id in the key swing-hil/<id>/... (default {DEFAULT_MACHINE_ID})")
+    add_zenoh_arguments(p, short_aliases=True)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    t = sub.add_parser("telemetry", help="watch, record, replot and query Zenoh telemetry")
+    tsub = t.add_subparsers(dest="telemetry_command", metavar="TOOL")
+    t.set_defaults(func=lambda args: (t.print_help(), 0)[1])
+
+    w = tsub.add_parser("watch", help="live view of the newest telemetry values")
+    _common(w)
+    w.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds (default: until Ctrl-C)")
+    w.set_defaults(func=cmd_watch)
+
+    r = tsub.add_parser("record", help="write every telemetry record to a JSON Lines file")
+    _common(r)
+    r.add_argument("--out", type=Path, required=True, metavar="FILE",
+                   help="JSON Lines file to write (one record per line; overwritten)")
+    r.add_argument("--events", type=Path, default=None, metavar="FILE",
+                   help="also write the controller's events to this JSON Lines file")
+    r.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds")
+    r.add_argument("--count", type=int, default=None, metavar="N",
+                   help="stop after N records")
+    r.add_argument("--json", action="store_true",
+                   help="print the summary as JSON on stdout (for scripts)")
+    r.set_defaults(func=cmd_record)
+
+    pl = tsub.add_parser("plot", help="the hil simulate figures from a recording")
+    pl.add_argument("file", type=Path, metavar="FILE", help="JSON Lines recording")
+    pl.add_argument("--out", type=Path, default=None, metavar="DIR",
+                    help="output folder (default: FILE's name + '-plots' beside it)")
+    pl.add_argument("--title", default="", help="figure title prefix")
+    pl.set_defaults(func=cmd_plot)
+
+    s = tsub.add_parser("status", help="query the controller's status and pretty-print it")
+    _common(s)
+    s.add_argument("--timeout", type=float, default=3.0, metavar="S",
+                   help="give up after S seconds without an answer (default 3)")
+    s.add_argument("--json", action="store_true", help="print the raw JSON document")
+    s.set_defaults(func=cmd_status)
+
+    ro = tsub.add_parser("router", help="run a Zenoh router (mode router) for many machines")
+    add_zenoh_arguments(ro, short_aliases=True)
+    ro.add_argument("--duration", type=float, default=None, metavar="S",
+                    help="stop after S seconds (default: until Ctrl-C)")
+    ro.set_defaults(func=cmd_router)
+
+
+def cmd_watch(args: argparse.Namespace) -> int:
+    from hil.telemetry_tools import watch
+
+    watch(options_from_args(args), args.machine_id, duration_s=args.duration)
+    return 0
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from hil.telemetry_tools import print_record_summary, record
+
+    con = Console(stderr=True)
+    summary = record(options_from_args(args), args.machine_id, args.out,
+                     duration_s=args.duration, count=args.count, events_out=args.events,
+                     console=con)
+    print_record_summary(summary, con)
+    if args.json:
+        print(json.dumps(summary.as_dict()), flush=True)
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from hil.telemetry_tools import plot_recording
+
+    for p in plot_recording(args.file, args.out, title=args.title):
+        print(p)
+    return 0
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from hil.telemetry_tools import query_status, render_status
+
+    doc = query_status(options_from_args(args), args.machine_id, timeout_s=args.timeout)
+    if args.json:
+        print(json.dumps(doc, indent=2))
+    else:
+        Console().print(render_status(doc))
+    return 0
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from hil.telemetry_tools import run_router
+
+    return run_router(options_from_args(args), duration_s=args.duration)
