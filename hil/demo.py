@@ -77,6 +77,7 @@ def run_demo(
     runner = (lambda: service.run_lockstep()) if lockstep else (lambda: service.run_realtime())
     thread = threading.Thread(target=runner, name="controller-service", daemon=True)
     thread.start()
+    service.ready.wait(timeout=10.0)  # start the plant's clock once the service ticks
     stop_status = threading.Event()
     status_thread = None
     if on_status is not None:

@@ -54,6 +54,9 @@ class ServiceConfig:
     hold_time_s: float = 0.5  #: inputs fresh this long before SAFE -> ACTIVE [s]
     neutral_band_rad_s: float = 0.005  #: |omega_input| below this counts as neutral [rad/s]
     max_step_errors: int = 3  #: step exceptions/non-finite results before latched FAULT
+    sync_offset_s: float = 0.0005  #: tick this long after the sensor set arrives (<0: free run)
+    sync_gain: float = 0.2  #: fraction of the phase error corrected per tick
+    sync_max_step_s: float = 0.0005  #: largest phase correction per tick [s]
     realtime_priority: int = 0  #: SCHED_FIFO priority when permitted (0: off)
     cpu: int = -1  #: pin the control thread to this CPU when permitted (-1: off)
 
@@ -94,6 +97,9 @@ class InputStore(can.Listener):
         self._latest: dict[str, Frame] = {}
         self._invalid: dict[str, bool] = dict.fromkeys(inputs, False)
         self._fresh: set[str] = set()
+        self._set_names: set[str] = set()
+        #: clock time when the newest complete sensor set (SENSOR_SET) had arrived [s]
+        self.set_arrival: float | None = None
 
     def on_message_received(self, msg: can.Message) -> None:
         frame, name, reason = self.codec.decode_with_reason(msg, self.clock.now())
@@ -106,6 +112,11 @@ class InputStore(can.Listener):
                 self._latest[frame.name] = frame
                 self._invalid[frame.name] = False
                 self._fresh.add(frame.name)
+                if frame.name in frames.SENSOR_SET:
+                    self._set_names.add(frame.name)
+                    if len(self._set_names) == len(frames.SENSOR_SET):
+                        self.set_arrival = frame.t_rx
+                        self._set_names.clear()
                 self._cond.notify_all()
 
     def on_error(self, exc: Exception) -> None:  # pragma: no cover - bus backend errors
@@ -180,6 +191,8 @@ class ControllerService:
         }
         self._notifier: can.Notifier | None = None
         self.stop_event = threading.Event()
+        #: set once a run loop finished its start-up (affinity, scheduler, gc) and ticks
+        self.ready = threading.Event()
         self.last_command: Command | None = None
 
     # ------------------------------------------------------------------ lifecycle
@@ -334,14 +347,25 @@ class ControllerService:
                 log.exception("tick sink failed")
 
     def run_realtime(self, duration_s: float | None = None) -> None:
-        """Tick at absolute deadlines ``t0 + k*dt`` until stopped (or ``duration_s``)."""
+        """Tick at absolute deadlines ``t0 + phase + k*dt`` until stopped (or ``duration_s``).
+
+        The grid is phase-locked to the sensor schedule: after each tick the phase moves by a
+        bounded fraction of the error between the deadline and ``sync_offset_s`` after the
+        newest sensor set's arrival, so the controller uses each sample ~0.5 ms after it was
+        sent instead of up to a whole period later (loop delay eats the e_p loop's margin:
+        see docs/tuning.md). Without sensor frames the grid runs free.
+        """
         clock = self.clock
         sleep_until = getattr(clock, "sleep_until")  # noqa: B009 - needs a real-time clock
         _realtime_setup(self.config)
+        self.ready.set()
+        cfg, dt = self.config, self.dt_s
         t0 = clock.now()
+        phase = 0.0
+        last_arrival: float | None = None
         k = 0
         while not self.stop_event.is_set():
-            deadline = t0 + k * self.dt_s
+            deadline = t0 + phase + k * dt
             if duration_s is not None and deadline - t0 > duration_s:
                 break
             sleep_until(deadline, self.stop_event)
@@ -352,8 +376,14 @@ class ControllerService:
             rec = self.tick(start)
             self._finish_tick(rec, lateness)
             k += 1
-            late_periods = int((clock.now() - t0) / self.dt_s) - k
-            if lateness > self.dt_s or late_periods > 0:
+            arrival = self.inputs.set_arrival
+            if cfg.sync_offset_s >= 0.0 and arrival is not None and arrival != last_arrival:
+                last_arrival = arrival
+                err = deadline - arrival - cfg.sync_offset_s
+                err = (err + 0.5 * dt) % dt - 0.5 * dt  # wrapped into [-dt/2, dt/2)
+                phase -= max(-cfg.sync_max_step_s, min(cfg.sync_max_step_s, cfg.sync_gain * err))
+            late_periods = int((clock.now() - t0 - phase) / dt) - k
+            if lateness > dt or late_periods > 0:
                 self.stats.overruns += 1
             if late_periods > 0:  # skip the deadlines already missed; count them
                 self.stats.missed_deadlines += late_periods
@@ -363,6 +393,7 @@ class ControllerService:
         """One tick per complete new sensor set; virtual time advances by dt per tick."""
         clock = self.clock
         advance = getattr(clock, "advance")  # noqa: B009 - needs a virtual clock
+        self.ready.set()
         idle_since = time.monotonic()
         while not self.stop_event.is_set():
             if not self.inputs.wait_for(frames.SENSOR_SET, timeout=0.05):

@@ -103,12 +103,20 @@ def run_batch(
     plant_dt: float = 0.0005,
     seed: int = 0,
     on_progress: Callable[[float], None] | None = None,
+    delay_s: float = 0.0,
 ) -> RunResult:
-    """Run ``controller`` ("arc", "drc", "pi") on ``scenario`` and return the recorded run."""
+    """Run ``controller`` ("arc", "drc", "pi") on ``scenario`` and return the recorded run.
+
+    ``delay_s`` (0 <= delay < one control period, a multiple of ``plant_dt``) holds each new
+    valve command back by that long after its sample: a model of the sample-to-actuation
+    delay of a real loop (bus transfer, tick phase, valve driver), for delay-margin studies.
+    """
     plant = Plant.from_scenario(scenario, dt=plant_dt)
     sensors = SensorModel(scenario.sensors, seed=seed)
     ctrl = make_controller(controller, params)
     dt = params.dt_s
+    if not 0.0 <= delay_s < dt:
+        raise ValueError(f"delay_s must be in [0, {dt}) s, got {delay_s}")
     n_steps = round(scenario.duration_s / dt)
     rows: list[tuple[float, ...]] = []
     wall0 = time.perf_counter()
@@ -118,10 +126,15 @@ def run_batch(
         if k == 0:
             ctrl.reset(m)
         cmd = ctrl.step(m)
-        plant.set_valve_currents(cmd.i_a_mA, cmd.i_b_mA)
+        delayed = delay_s > 0.0 and k > 0
+        if not delayed:
+            plant.set_valve_currents(cmd.i_a_mA, cmd.i_b_mA)
         rows.append(row_of(t, m, cmd, plant.truth()))
+        if delayed:
+            plant.advance(delay_s)  # the previous command still acts
+            plant.set_valve_currents(cmd.i_a_mA, cmd.i_b_mA)
         if k < n_steps:
-            plant.advance(dt)
+            plant.advance(dt - delay_s if delayed else dt)
         if on_progress is not None and k % 50 == 0:
             on_progress(k / n_steps)
     wall = time.perf_counter() - wall0

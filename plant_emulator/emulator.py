@@ -175,7 +175,7 @@ class Emulator:
             notifier.stop()
         return self._result(time.perf_counter() - wall0)
 
-    def run_realtime(self, chunk_s: float = 0.001) -> EmulatorResult:
+    def run_realtime(self, chunk_s: float = 0.0005) -> EmulatorResult:
         """Real time: integrate in ``chunk_s`` pieces behind the wall clock, frames on cycle."""
         n = round(self.scenario.duration_s / self.period)
         per_chunk = max(1, round(chunk_s / self.plant.dt))
