@@ -334,14 +334,18 @@ class TelemetryPublisher(JsonPublisher):
     def _on_status_query(self, query: Any) -> None:
         z = self._zenoh
         try:
-            payload = to_json(self.status())
-        except Exception as exc:  # noqa: BLE001 - answer with an error, never crash Zenoh
-            log.warning("telemetry: status provider failed: %s", exc)
-            query.reply_err(json.dumps({"error": f"status provider failed: {exc}"}),
-                            encoding=z.Encoding.APPLICATION_JSON)
-            return
-        query.reply(key_for(self.machine_id, self.STATUS), payload,
-                    encoding=z.Encoding.APPLICATION_JSON)
+            try:
+                payload = to_json(self.status())
+            except Exception as exc:  # noqa: BLE001 - answer with an error, never crash Zenoh
+                log.warning("telemetry: status provider failed: %s", exc)
+                query.reply_err(json.dumps({"error": f"status provider failed: {exc}"}),
+                                encoding=z.Encoding.APPLICATION_JSON)
+                return
+            query.reply(key_for(self.machine_id, self.STATUS), payload,
+                        encoding=z.Encoding.APPLICATION_JSON)
+        finally:
+            # finalise now: the querier's get() ends here, not when Python frees the object
+            query.drop()
 
     def close(self, timeout_s: float = DEFAULT_CLOSE_TIMEOUT_S) -> bool:
         if self._queryable is not None and not self._closed:
