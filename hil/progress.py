@@ -26,14 +26,28 @@ def progress_bar(description: str, enabled: bool = True) -> Iterator[Callable[[f
         yield lambda fraction: prog.update(task, completed=fraction)
 
 
+def fmt(x: object) -> str:
+    """Numbers for people: small magnitudes in scientific notation, others with 3-4 digits."""
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return str(x)
+    if isinstance(x, int):
+        return str(x)
+    if x != 0.0 and abs(x) < 0.01:
+        return f"{x:.2e}"
+    return f"{x:.4g}"
+
+
 def summary_table(title: str, header: Sequence[str], rows: Sequence[Sequence[object]]) -> Table:
     table = Table(title=title)
-    for h in header:
-        table.add_column(h, justify="right" if h not in ("scenario", "controller") else "left")
+    for k, h in enumerate(header):
+        table.add_column(h, justify="left" if k < 2 else "right", no_wrap=True)
     for r in rows:
-        table.add_row(*[f"{x:.3g}" if isinstance(x, float) else str(x) for x in r])
+        table.add_row(*[fmt(x) for x in r])
     return table
 
 
 def print_table(table: Table) -> None:
-    Console().print(table)
+    out = Console()
+    if not out.is_terminal:  # files and pipes: wide enough for every column
+        out = Console(width=160)
+    out.print(table)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -57,6 +56,12 @@ def _status_line(service, emulator) -> None:  # type: ignore[no-untyped-def]
     sys.stderr.flush()
 
 
+def _rejects(counts: dict[str, int]) -> str:
+    total = sum(counts.values())
+    detail = ", ".join(f"{k} {v}" for k, v in counts.items() if v)
+    return f"{total}" + (f" ({detail})" if detail else "")
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     params = load_controller_params(args.params)
@@ -88,7 +93,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
          f"{b['lateness_p50_ms']:.3f} / {b['lateness_p99_ms']:.3f}"),
         ("frames sent (ctrl + plant)",
          f"{b['frames_sent_controller']} + {b['frames_sent_emulator']}"),
-        ("frames rejected", json.dumps(b["frames_rejected_controller"])),
+        ("frames rejected", _rejects(b["frames_rejected_controller"])),
         ("final state", b["final_state"]),
     ]
     print_table(summary_table(f"hil demo: {scenario.name}", ("figure", "value"), rows))

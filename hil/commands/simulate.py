@@ -15,6 +15,9 @@ from plant_emulator.scenario import load_scenario
 CONTROLLERS = ("arc", "drc", "pi")
 SUMMARY = ("scenario", "controller", "rms_e_w", "max_abs_e_w", "max_p1", "max_p2",
            "relief_open_s", "spool_saturated_fraction", "realtime_factor")
+#: short column headers for an 80-column terminal (units: rad/s, bar, s, fraction, x)
+HEADERS = ("scenario", "ctrl", "RMS e_w", "max|e_w|", "max p1", "max p2", "relief s", "sat",
+           "RT x")
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
@@ -54,7 +57,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         run = run_batch(scenario, args.controller, params, plant_dt=args.plant_dt,
                         on_progress=update)
     paths = write_run(run, out)
-    print_table(summary_table("hil simulate", SUMMARY, [_row(metrics_document(run))]))
+    print_table(summary_table("hil simulate", HEADERS, [_row(metrics_document(run))]))
     for p in paths:
         print(p)
     return 0
@@ -99,7 +102,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
                                title=f"Velocity tracking error, {sc.name} ({params.name})")
     (out / "comparison.json").write_text(json.dumps(docs, indent=2) + "\n")
     (out / "comparison.md").write_text(comparison_markdown(docs))
-    print_table(summary_table("hil compare", SUMMARY, [_row(d) for d in docs]))
+    print_table(summary_table("hil compare", HEADERS, [_row(d) for d in docs]))
     print(out / "comparison.md")
     print(out)
     return 0
