@@ -7,7 +7,7 @@ still run by default).
 
 Measured values at the time of writing (swing-hil parameters, docs/tuning.md):
 ARC 2.53e-4 / 3.69e-4 rad/s RMS e_w (flat / 7 deg slope), DRC 2.37e-3 / 4.10e-3,
-PI (tuned: Kp 2000, Ki 500) 2.90e-3 / 3.13e-3.
+PI (tuned: Kp 1500, Ki 1000) 3.04e-3 / 3.10e-3.
 """
 
 from __future__ import annotations
@@ -42,10 +42,10 @@ RELIEF_BAR = 250.0  # line relief setting (ARC.md plant conventions) [bar]
 PI_RATIO_REQUIRED = 20.0
 PI_RATIO_DEFENDED = 8.0
 PI_XFAIL_REASON = (
-    "ARC is not 20x better than the honestly tuned PI (Kp 2000, Ki 500; grid search on both "
-    "grounds, docs/tuning.md): RMS e_w ARC 2.53e-4 vs PI 2.90e-3 on paper-flat (11.5x), "
-    "3.69e-4 vs 3.13e-3 on paper-slope (8.5x). Against the untuned PI (Kp 245.5) it was "
-    "20.5x / 15x."
+    "ARC is not 20x better than the honestly tuned PI (Kp 1500, Ki 1000; grid search on both "
+    "grounds, docs/tuning.md): RMS e_w ARC 2.53e-4 vs PI 3.04e-3 on paper-flat (12.0x), "
+    "3.69e-4 vs 3.10e-3 on paper-slope (8.4x). Against the untuned PI (Kp 245.5, Ki 500) it "
+    "was 20.5x / 15x."
 )
 
 
@@ -139,7 +139,7 @@ def test_arc_at_least_5x_better_than_drc(ground: str) -> None:
 
 @pytest.mark.parametrize("ground", GROUNDS)
 def test_arc_at_least_8x_better_than_tuned_pi(ground: str) -> None:
-    """What the measurements defend against the tuned PI (11.5x flat, 8.5x slope)."""
+    """What the measurements defend against the tuned PI (12.0x flat, 8.4x slope)."""
     assert rms(ground, "pi") >= PI_RATIO_DEFENDED * rms(ground, "arc")
 
 
@@ -153,7 +153,7 @@ def test_arc_at_least_20x_better_than_pi(ground: str) -> None:
 def test_pi_gains_are_the_tuned_ones() -> None:
     """The comparisons above are against the tuned PI of docs/tuning.md, not a detuned one."""
     p = params("swing-hil")
-    assert (p.pi_Kp, p.pi_Ki, p.pi_feedforward) == (2000.0, 500.0, True)
+    assert (p.pi_Kp, p.pi_Ki, p.pi_feedforward) == (1500.0, 1000.0, True)
 
 
 # ---------------------------------------------------------------- paper-literal chatters
