@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Real-SocketCAN part of CI, called by .ci/run from the repository root after .venv is built.
+# Installs what the VM needs (apt: qemu-system-x86 busybox-static kmod udev iproute2 can-utils
+# file; pip: virtme-ng into .cache/vcan-vm; the stock Debian kernel, pruned), then runs the
+# `vcan` tests inside a qemu VM with vcan0 (no network). Exits with pytest's exit code
+# (5 = no tests collected also fails CI). The hypothesis pytest plugin is disabled in the VM:
+# importing it roughly doubles pytest start-up under software emulation; @given still works.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+venv="${VENV:-$PWD/.venv}"
+
+t0=$(date +%s)
+tools/vcan-vm --prepare
+t1=$(date +%s)
+echo "vcan-vm: prepare took $(( t1 - t0 )) s"
+
+rc=0
+tools/vcan-vm --venv "$venv" --timeout "${VCAN_VM_TIMEOUT_S:-1200}" -- \
+  python -m pytest -m vcan tests/vcan -q -rs -p no:cacheprovider -p no:hypothesispytest || rc=$?
+echo "vcan-vm: VM run took $(( $(date +%s) - t1 )) s, exit code $rc"
+exit "$rc"
