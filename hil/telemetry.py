@@ -17,8 +17,10 @@ The thread puts with ``CongestionControl.BLOCK``, so a slow network or subscribe
 silently. Events have their own queue, so a burst of records never pushes out a fault event.
 
 Batching: not done. Each record is one Zenoh sample with encoding ``application/json``, which
-keeps every consumer trivial (one sample = one JSON object). Measured on this machine Zenoh
-carries ~15-50k such records/s between two processes, 75-250x the 200 Hz tick rate.
+keeps every consumer trivial (one sample = one JSON object). Measured on the (shared, 2-core)
+build machine one drain thread sustains ~7500 full records/s between two processes (JSON
+serialisation dominates), ~37x the 200 Hz tick rate; at 200 Hz pub->sub latency is ~0.4 ms
+median, ~3 ms p99, and publish() costs the caller ~20 µs median (mostly the thread wake-up).
 """
 
 from __future__ import annotations
