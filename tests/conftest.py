@@ -13,9 +13,9 @@ pytest_plugins = ["pytester"]  # tests/vcan/test_vcan_smoke.py checks the skip l
 
 VCAN_CHANNEL = "vcan0"
 VCAN_SKIP_REASON = (
-    "needs a real SocketCAN interface vcan0; run tools/vcan-vm -- .venv/bin/python -m pytest "
-    "-m vcan tests/vcan (boots a VM with vcan0), or create it on this host with "
-    "`sudo ip link add dev vcan0 type vcan && sudo ip link set up vcan0` (see README, "
+    "needs a real SocketCAN interface vcan0; run tools/vcan-vm -- python -m pytest -m vcan "
+    "tests/vcan (boots a VM with vcan0), or create vcan0 on this host: "
+    "sudo ip link add dev vcan0 type vcan && sudo ip link set up vcan0 (see README, "
     "docs/vcan-vm.md)"
 )
 
