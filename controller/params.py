@@ -30,6 +30,7 @@ PARAMS_DIR = Path(__file__).with_name("params")
 PARAM_SETS: dict[str, Path] = {
     "swing-hil": PARAMS_DIR / "swing-hil.toml",
     "paper-literal": PARAMS_DIR / "paper-literal.toml",
+    "swing-hil-tight": PARAMS_DIR / "swing-hil-tight.toml",
 }
 DEFAULT_SET = "swing-hil"
 

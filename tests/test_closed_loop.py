@@ -5,9 +5,10 @@ exact numbers. Runs are cached per module: about 15 closed-loop runs of 10-12 s 
 time, ~10-20 s in total on the reference machine, hence the module-wide ``slow`` marker (they
 still run by default).
 
-Measured values at the time of writing (swing-hil parameters, docs/tuning.md):
-ARC 2.53e-4 / 3.69e-4 rad/s RMS e_w (flat / 7 deg slope), DRC 2.37e-3 / 4.10e-3,
-PI (tuned: Kp 1500, Ki 1000) 3.04e-3 / 3.10e-3.
+Measured values at the time of writing (swing-hil parameters, w_p = 1e-8, docs/tuning.md):
+ARC 2.84e-4 / 3.93e-4 rad/s RMS e_w (flat / 7 deg slope), DRC 2.02e-3 / 3.77e-3,
+PI (tuned: Kp 1500, Ki 1000) 3.04e-3 / 3.10e-3. (swing-hil-tight, w_p = 4e-8: ARC
+2.53e-4 / 3.69e-4, but no delay margin.)
 """
 
 from __future__ import annotations
@@ -40,12 +41,12 @@ ARC_RMS_BOUND = {"paper-flat": 3.0e-4, "paper-slope": 4.5e-4}
 RELIEF_BAR = 250.0  # line relief setting (ARC.md plant conventions) [bar]
 #: ARC vs the tuned PI, measured (docs/tuning.md): the issue's 20x is not reached
 PI_RATIO_REQUIRED = 20.0
-PI_RATIO_DEFENDED = 8.0
+PI_RATIO_DEFENDED = 7.5
 PI_XFAIL_REASON = (
     "ARC is not 20x better than the honestly tuned PI (Kp 1500, Ki 1000; grid search on both "
-    "grounds, docs/tuning.md): RMS e_w ARC 2.53e-4 vs PI 3.04e-3 on paper-flat (12.0x), "
-    "3.69e-4 vs 3.10e-3 on paper-slope (8.4x). Against the untuned PI (Kp 245.5, Ki 500) it "
-    "was 20.5x / 15x."
+    "grounds, docs/tuning.md): RMS e_w ARC 2.84e-4 vs PI 3.04e-3 on paper-flat (10.7x), "
+    "3.93e-4 vs 3.10e-3 on paper-slope (7.9x); with w_p = 4e-8 (swing-hil-tight) 12.0x / 8.4x. "
+    "Against the untuned PI (Kp 245.5, Ki 500) it was 20.5x / 15x."
 )
 
 
@@ -138,8 +139,8 @@ def test_arc_at_least_5x_better_than_drc(ground: str) -> None:
 
 
 @pytest.mark.parametrize("ground", GROUNDS)
-def test_arc_at_least_8x_better_than_tuned_pi(ground: str) -> None:
-    """What the measurements defend against the tuned PI (12.0x flat, 8.4x slope)."""
+def test_arc_at_least_7_5x_better_than_tuned_pi(ground: str) -> None:
+    """What the measurements defend against the tuned PI (10.7x flat, 7.9x slope)."""
     assert rms(ground, "pi") >= PI_RATIO_DEFENDED * rms(ground, "arc")
 
 

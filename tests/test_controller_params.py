@@ -16,12 +16,13 @@ from controller.params import (
 )
 
 
-def test_both_sets_load_and_differ_only_in_w_p() -> None:
+@pytest.mark.parametrize(("other", "w_p"), [("paper-literal", 4e-5), ("swing-hil-tight", 4e-8)])
+def test_sets_load_and_differ_only_in_w_p(other: str, w_p: float) -> None:
     a = load_controller_params("swing-hil")
-    b = load_controller_params("paper-literal")
-    assert isinstance(a, ControllerParams) and set(PARAM_SETS) >= {"swing-hil", "paper-literal"}
-    assert (a.name, b.name) == ("swing-hil", "paper-literal")
-    assert (a.w_p, b.w_p) == (4e-8, 4e-5)
+    b = load_controller_params(other)
+    assert isinstance(a, ControllerParams) and set(PARAM_SETS) >= {"swing-hil", other}
+    assert (a.name, b.name) == ("swing-hil", other)
+    assert (a.w_p, b.w_p) == (1e-8, w_p)
     da, db = dataclasses.asdict(a), dataclasses.asdict(b)
     diff = {k for k in da if da[k] != db[k]}
     assert diff == {"name", "description", "source", "w_p"}

@@ -80,8 +80,8 @@ def test_sweep_api_matches_single_runs() -> None:
 def test_with_param_recomputes_derived_gains() -> None:
     p = load_controller_params("swing-hil")
     q = with_param(p, "w_p", 4e-5)
-    assert q.w_p == 4e-5 and q.C_s5 == pytest.approx(1000.0 * p.C_s5)
-    assert p.w_p == 4e-8  # the original is untouched (frozen dataclass)
+    assert q.w_p == 4e-5 and q.C_s5 == pytest.approx(4e-5 / p.w_p * p.C_s5)
+    assert p.w_p == 1e-8  # the original is untouched (frozen dataclass)
 
 
 @pytest.mark.parametrize(

@@ -13,6 +13,10 @@ from hil.simulate import run_batch
 from plant_emulator.scenario import load_scenario
 
 CONTROLLERS = ("arc", "drc", "pi")
+
+
+class SimulateArgError(ValueError):
+    user_error = True
 SUMMARY = ("scenario", "controller", "rms_e_w", "max_abs_e_w", "max_p1", "max_p2",
            "relief_open_s", "spool_saturated_fraction", "realtime_factor")
 #: short column headers for an 80-column terminal (units: rad/s, bar, s, fraction, x)
@@ -33,6 +37,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="batch closed-loop simulation (no bus, no clock)")
     p.add_argument("--scenario", default="paper-flat", help="built-in name or scenario TOML file")
     p.add_argument("--controller", choices=CONTROLLERS, default="arc")
+    p.add_argument("--delay-ms", type=float, default=0.0, metavar="MS",
+                   help="hold each valve command back MS ms after its sample (0 <= MS < 5): "
+                   "the loop delay of a real bus, for delay-margin studies (default 0)")
     _add_common(p)
     p.set_defaults(func=cmd_simulate)
 
@@ -52,11 +59,17 @@ def _row(doc: dict) -> list[object]:
 def cmd_simulate(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     params = load_controller_params(args.params)
+    delay_s = args.delay_ms * 1e-3
+    steps = delay_s / args.plant_dt
+    if not (0.0 <= delay_s < params.dt_s) or abs(steps - round(steps)) > 1e-9:
+        raise SimulateArgError(
+            f"--delay-ms {args.delay_ms}: must be >= 0, below one control period "
+            f"({params.dt_s * 1e3:g} ms) and a multiple of --plant-dt ({args.plant_dt * 1e3:g} ms)")
     out = args.out or default_run_dir(f"simulate-{scenario.name}-{args.controller}")
     with progress_bar(f"{args.controller} on {scenario.name}") as update:
         run = run_batch(scenario, args.controller, params, plant_dt=args.plant_dt,
-                        on_progress=update)
-    paths = write_run(run, out)
+                        on_progress=update, delay_s=delay_s)
+    paths = write_run(run, out, extra={"delay_s": delay_s})
     print_table(summary_table("hil simulate", HEADERS, [_row(metrics_document(run))]))
     for p in paths:
         print(p)
