@@ -25,7 +25,8 @@ from hil.clock import MonotonicClock, VirtualClock
 from hil.codec import Codec
 from hil.service import ControllerService, ServiceConfig, TickRecord
 from hil.simulate import RunResult
-from hil.ticklog import TickLog, join_run
+from hil.telemetry_glue import ServiceTelemetry
+from hil.ticklog import TickLog, fanout, join_run
 from plant_emulator.emulator import Emulator, EmulatorResult, truth_columns
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorConfig
@@ -54,6 +55,8 @@ def run_demo(
     on_event: Callable[[str, dict], None] | None = None,
     on_status: Callable[[ControllerService, Emulator], None] | None = None,
     status_every_s: float = 0.25,
+    telemetry: ServiceTelemetry | None = None,
+    truth_sink: Callable[[object], None] | None = None,
 ) -> DemoResult:
     """Run the emulator and the controller service on one bus; return the joined run."""
     codec_c, codec_p = Codec(), Codec()
@@ -68,11 +71,23 @@ def run_demo(
             on_tick(rec)
 
     clock = VirtualClock() if lockstep else MonotonicClock()
+    events = [e for e in (on_event, telemetry.on_event if telemetry else None) if e]
+
+    def event(kind: str, fields: dict) -> None:
+        for sink in events:
+            sink(kind, fields)
+
     service = ControllerService(
         bus_c, codec_c, make_controller(controller, params), params.dt_s, clock,
-        config=service_config, on_tick=collect, on_event=on_event,
+        config=service_config, on_tick=fanout(collect, telemetry.on_tick if telemetry else None),
+        on_event=event,
     )
-    emulator = Emulator(bus_p, codec_p, scenario, sensors=sensors, plant_dt=plant_dt, seed=seed)
+    if telemetry is not None:
+        telemetry.attach(service, params, controller, codec_c.path,
+                         extra={"scenario": scenario.name, "mode": "lockstep" if lockstep
+                                else "realtime", "interface": interface, "channel": channel})
+    emulator = Emulator(bus_p, codec_p, scenario, sensors=sensors, plant_dt=plant_dt, seed=seed,
+                        on_truth=truth_sink)
     service.start()
     runner = (lambda: service.run_lockstep()) if lockstep else (lambda: service.run_realtime())
     thread = threading.Thread(target=runner, name="controller-service", daemon=True)

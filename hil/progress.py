@@ -6,6 +6,7 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -29,7 +30,7 @@ def progress_bar(description: str, enabled: bool = True) -> Iterator[Callable[[f
 def fmt(x: object) -> str:
     """Numbers for people: small magnitudes in scientific notation, others with 3-4 digits."""
     if isinstance(x, bool) or not isinstance(x, (int, float)):
-        return str(x)
+        return escape(str(x))  # "[rad/s]" is text, not rich markup
     if isinstance(x, int):
         return str(x)
     if x != 0.0 and abs(x) < 0.01:
@@ -40,7 +41,7 @@ def fmt(x: object) -> str:
 def summary_table(title: str, header: Sequence[str], rows: Sequence[Sequence[object]]) -> Table:
     table = Table(title=title)
     for k, h in enumerate(header):
-        table.add_column(h, justify="left" if k < 2 else "right", no_wrap=True)
+        table.add_column(escape(h), justify="left" if k < 2 else "right", no_wrap=True)
     for r in rows:
         table.add_row(*[fmt(x) for x in r])
     return table

@@ -11,6 +11,7 @@ gives the same ``timeseries.csv`` columns and metrics as ``hil simulate``.
 from __future__ import annotations
 
 import csv
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +41,17 @@ def tick_row(rec: TickRecord) -> tuple[float, ...]:
         cmd.i_a_mA if cmd else 0.0, cmd.i_b_mA if cmd else 0.0, d.robust_gain if d else NAN,
         *(d.beta_hat if d else (NAN,) * 6), rec.lateness_s, rec.compute_s,
     )
+
+
+def fanout(*sinks: Callable[[TickRecord], None] | None) -> Callable[[TickRecord], None]:
+    """One ``on_tick`` sink that calls each of ``sinks`` (None entries are skipped)."""
+    live = tuple(s for s in sinks if s is not None)
+
+    def call(rec: TickRecord) -> None:
+        for sink in live:
+            sink(rec)
+
+    return call
 
 
 class TickLog:

@@ -16,7 +16,13 @@ from hil.codec import Codec
 from hil.config import load_service_config
 from hil.logsetup import setup_logging
 from hil.service import ControllerService
-from hil.ticklog import TickLog
+from hil.telemetry_glue import (
+    DEMO_LISTEN,
+    add_telemetry_arguments,
+    print_endpoint,
+    service_telemetry,
+)
+from hil.ticklog import TickLog, fanout
 
 log = logging.getLogger("hil.controller")
 
@@ -47,6 +53,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--record", type=Path, default=None, metavar="FILE",
                    help="write every tick (state, w_d, e_w, P_Ld, Q_Ld, currents, beta_hat, "
                    "timing) to this CSV when the service stops, SIGTERM included")
+    add_telemetry_arguments(p, default_on=True)
     p.set_defaults(func=cmd_controller)
 
 
@@ -68,10 +75,15 @@ def cmd_controller(args: argparse.Namespace) -> int:
     bus = open_bus(args.interface, args.channel, can_filters=id_filters(input_ids))
     clock = VirtualClock() if args.lockstep else MonotonicClock()
     ticklog = TickLog() if args.record is not None else None
+    telemetry, where = service_telemetry(args, args.telemetry, fallback_listen=DEMO_LISTEN)
     service = ControllerService(
         bus, codec, make_controller(args.controller, params), params.dt_s, clock, config=config,
-        keep_timing=False, on_tick=ticklog,
+        keep_timing=False, on_tick=fanout(ticklog, telemetry.on_tick),
+        on_event=telemetry.on_event,
     )
+    telemetry.attach(service, params, args.controller, codec.path)
+    if args.telemetry:
+        print_endpoint(where, args.machine_id)
     install_stop_handlers(service.stop_event)
     log.info("controller=%s params=%s interface=%s channel=%s mode=%s inputs=%s",
              args.controller, params.name, args.interface, args.channel,
@@ -91,6 +103,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
                  st.overruns, st.max_lateness_s * 1e3, st.max_compute_s * 1e3,
                  dict(codec.accepted), codec.reject_totals())
         bus.shutdown()
+        telemetry.close()
         if ticklog is not None:
             log.info("wrote %s (%d ticks)", ticklog.write_csv(args.record), len(ticklog.rows))
     return 0

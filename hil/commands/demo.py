@@ -10,6 +10,14 @@ from controller.params import load_controller_params
 from hil.demo import bus_metrics, run_demo
 from hil.progress import print_table, summary_table
 from hil.results import default_run_dir, write_run
+from hil.telemetry import PlantTruthPublisher
+from hil.telemetry_glue import (
+    DEMO_LISTEN,
+    add_telemetry_arguments,
+    print_endpoint,
+    service_telemetry,
+    truth_record,
+)
 from plant_emulator.scenario import load_scenario
 from plant_emulator.sensors import sensor_preset
 
@@ -34,6 +42,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default: a fresh folder under ./runs/)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument("--wait-for-subscriber", type=float, default=0.0, metavar="S",
+                   help="wait up to S seconds for a telemetry subscriber before starting "
+                   "(so a recorder sees record 0)")
+    add_telemetry_arguments(p, default_on=True)
     p.set_defaults(func=cmd_demo)
 
 
@@ -71,15 +83,32 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"hil demo: {args.controller.upper()} on {scenario.name}, {mode}, "
           f"{args.interface}:{args.channel}, sensors {args.sensors}", file=sys.stderr)
     status = None if args.quiet or (args.lockstep and not sys.stderr.isatty()) else _status_line
-    result = run_demo(
-        scenario, args.controller, params, interface=args.interface, channel=args.channel,
-        lockstep=args.lockstep, sensors=sensors, seed=args.seed, on_status=status,
-        status_every_s=0.25 if sys.stderr.isatty() else 2.0,
-    )
+    telemetry, where = service_telemetry(args, args.telemetry, fallback_listen=DEMO_LISTEN)
+    truth_pub = None
+    try:
+        if args.telemetry:
+            print_endpoint(where, args.machine_id)
+            truth_pub = PlantTruthPublisher(telemetry.publisher.session, args.machine_id)
+            if args.wait_for_subscriber > 0 and not telemetry.publisher.wait_for_subscriber(
+                    timeout_s=args.wait_for_subscriber):
+                print("telemetry: no subscriber yet, starting anyway", file=sys.stderr)
+        name = scenario.name
+        truth_sink = (lambda tr: truth_pub.publish(truth_record(tr, name))) if truth_pub else None
+        result = run_demo(
+            scenario, args.controller, params, interface=args.interface, channel=args.channel,
+            lockstep=args.lockstep, sensors=sensors, seed=args.seed, on_status=status,
+            status_every_s=0.25 if sys.stderr.isatty() else 2.0, telemetry=telemetry,
+            truth_sink=truth_sink,
+        )
+    finally:
+        if truth_pub is not None:
+            truth_pub.close()
+        telemetry.close()
     if status is not None and sys.stderr.isatty():
         sys.stderr.write("\n")
     extra = {"mode": mode, "interface": args.interface, "sensors": args.sensors,
-             "bus": bus_metrics(result)}
+             "bus": bus_metrics(result), "telemetry": {
+                 "endpoint": where, "published": telemetry.publisher.counters()}}
     paths = write_run(result.run, out, extra=extra)
     m = result.run.metrics
     b = extra["bus"]
