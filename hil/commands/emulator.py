@@ -11,6 +11,7 @@ from hil.bus import id_filters, open_bus
 from hil.codec import Codec
 from hil.commands.controller import add_bus_args, install_stop_handlers
 from hil.logsetup import setup_logging
+from hil.telemetry_glue import add_telemetry_arguments, truth_publisher, truth_record
 from plant_emulator.emulator import Emulator, write_truth
 from plant_emulator.scenario import load_scenario
 from plant_emulator.sensors import sensor_preset
@@ -33,6 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("emulator-truth.csv"),
                    help="ground-truth CSV written at the end (default emulator-truth.csv); "
                    "a summary JSON is written beside it")
+    add_telemetry_arguments(p, default_on=False)
     p.set_defaults(func=cmd_emulator)
 
 
@@ -43,7 +45,10 @@ def cmd_emulator(args: argparse.Namespace) -> int:
     codec = Codec(args.dbc)
     bus = open_bus(args.interface, args.channel,
                    can_filters=id_filters([codec.frame_id("VALVE_CMD")]))
-    emu = Emulator(bus, codec, scenario, sensors=sensors, plant_dt=args.plant_dt, seed=args.seed)
+    truth_pub = truth_publisher(args)
+    sink = (lambda tr: truth_pub.publish(truth_record(tr, scenario.name))) if truth_pub else None
+    emu = Emulator(bus, codec, scenario, sensors=sensors, plant_dt=args.plant_dt, seed=args.seed,
+                   on_truth=sink)
     install_stop_handlers(emu.stop_event)
     log.info("scenario=%s mode=%s interface=%s channel=%s sensors=%s", scenario.name,
              "lockstep" if args.lockstep else "realtime", args.interface, args.channel,
@@ -52,6 +57,8 @@ def cmd_emulator(args: argparse.Namespace) -> int:
         result = emu.run_lockstep() if args.lockstep else emu.run_realtime()
     finally:
         bus.shutdown()
+        if truth_pub is not None:
+            truth_pub.close()
     path = write_truth(result, args.out)
     summary = {
         "scenario": result.scenario, "sim_s": result.sim_s, "wall_s": result.wall_s,
