@@ -54,6 +54,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="write every tick (state, w_d, e_w, P_Ld, Q_Ld, currents, beta_hat, "
                    "timing) to this CSV when the service stops, SIGTERM included")
     add_telemetry_arguments(p, default_on=True)
+    p.add_argument("--wait-for-subscriber", type=float, default=0.0, metavar="S",
+                   help="before starting, wait up to S seconds for a telemetry subscriber "
+                   "(so a recorder sees record 0)")
     p.set_defaults(func=cmd_controller)
 
 
@@ -84,6 +87,9 @@ def cmd_controller(args: argparse.Namespace) -> int:
     telemetry.attach(service, params, args.controller, codec.path)
     if args.telemetry:
         print_endpoint(where, args.machine_id)
+        if args.wait_for_subscriber > 0:
+            matched = telemetry.publisher.wait_for_subscriber(timeout_s=args.wait_for_subscriber)
+            log.info("telemetry subscriber %s", "matched" if matched else "not seen, going on")
     install_stop_handlers(service.stop_event)
     log.info("controller=%s params=%s interface=%s channel=%s mode=%s inputs=%s",
              args.controller, params.name, args.interface, args.channel,
