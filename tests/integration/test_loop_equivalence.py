@@ -9,7 +9,7 @@ true velocity through its complementary sensitivity, which stays near 1 in the t
 the pressure and angle errors reach omega only through the much slower P_L and inertia paths.
 So the omega traces may differ by about one omega step: we assert
 ``max |omega_bus - omega_batch| <= 1e-4 rad/s`` (one LSB of SWING_STATE.omega; measured
-5.7e-5 on both grounds) and RMS e_w within 10 %.
+5.4e-5 flat, 5.1e-5 slope with w_p = 1e-8) and RMS e_w within 10 %.
 """
 
 from __future__ import annotations
