@@ -284,6 +284,21 @@ def gravity_torque(
     )
 
 
+def ssqrt(dp: float, linear_band: float) -> float:
+    """Sign-preserving square root of a pressure drop [sqrt(bar)] for the orifice equation.
+
+    ``sign(dp) sqrt(|dp|)`` for ``|dp| >= linear_band`` [bar], linearised inside the band
+    (``dp / sqrt(linear_band)``, continuous at its edges) so the flow stays smooth through zero
+    (ARC.md: linearised for |dp| < 0.5 bar). Used by the plant's valve and the controller's
+    valve inversion alike.
+    """
+    if dp >= linear_band:
+        return math.sqrt(dp)
+    if dp <= -linear_band:
+        return -math.sqrt(-dp)
+    return dp / math.sqrt(linear_band)
+
+
 def smooth_sign(x: float, width: float) -> float:
     """``tanh(x / width)``: a sign function smoothed over ``|x| < ~width`` (same unit as x)."""
     return math.tanh(x / width)

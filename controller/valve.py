@@ -21,16 +21,8 @@ from __future__ import annotations
 
 import math
 
+from controller.model import ssqrt
 from controller.params import ControllerParams
-
-
-def ssqrt(dp: float, linear_bar: float) -> float:
-    """Sign-preserving square root [sqrt(bar)] of ``dp`` [bar], linear for ``|dp| < linear_bar``."""
-    if dp >= linear_bar:
-        return math.sqrt(dp)
-    if dp <= -linear_bar:
-        return -math.sqrt(-dp)
-    return dp / math.sqrt(linear_bar)
 
 
 class ValveInverter:

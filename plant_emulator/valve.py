@@ -25,16 +25,8 @@ from __future__ import annotations
 
 import math
 
+from controller.model import ssqrt
 from plant_emulator.params import PlantParams
-
-
-def ssqrt(dp: float, dp_linear: float) -> float:
-    """Sign-preserving square root [sqrt(bar)], linear (``dp/sqrt(dp_linear)``) near zero."""
-    if dp >= dp_linear:
-        return math.sqrt(dp)
-    if dp <= -dp_linear:
-        return -math.sqrt(-dp)
-    return dp / math.sqrt(dp_linear)
 
 
 def opening_of_current(i_mA: float, p: PlantParams) -> float:
