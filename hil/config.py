@@ -52,8 +52,8 @@ def load_service_config(path: Path | str | None = None) -> ServiceConfig:
             if isinstance(value, bool) or not isinstance(value, (int, float)) or (
                 typ is int and not isinstance(value, int)
             ):
-                raise ConfigError(f"{path}: {section}.{key} must be a {typ.__name__}, "
-                                  f"got {value!r}")
+                kind = "an integer" if typ is int else "a number"
+                raise ConfigError(f"{path}: {section}.{key} must be {kind}, got {value!r}")
             if field in ("stale_cycles", "hold_time_s", "max_step_errors") and value <= 0:
                 raise ConfigError(f"{path}: {section}.{key} must be > 0, got {value!r}")
             if field == "neutral_band_rad_s" and value < 0:
