@@ -123,6 +123,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         ("frames sent (ctrl + plant)",
          f"{b['frames_sent_controller']} + {b['frames_sent_emulator']}"),
         ("frames rejected", _rejects(b["frames_rejected_controller"])),
+        ("ticks ACTIVE", f"{m.get('active_fraction', 0.0):.1%}"),
         ("final state", b["final_state"]),
     ]
     print_table(summary_table(f"hil demo: {scenario.name}", ("figure", "value"), rows))
