@@ -26,7 +26,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from controller.model import MachineModel, default_machine
+from controller.model import MachineModel, default_machine, inertia_terms_fast
 from controller.params import ControllerParams
 
 
@@ -112,51 +112,25 @@ class StateVariableFilter:
         return list(x), list(v), acc
 
 
-#: (cos index, sin index) in v for phi_k (same basis order as controller.model)
-_PAIRS = ((1, 2), (3, 4), (5, 6))
-
-
 class InertiaEstimator:
-    """``(I_c, I_cb, I_c', I_cb', I_c'', I_cb'')`` from ``q, q', q''`` (module doc)."""
+    """``(I_c, I_cb, I_c', I_cb', I_c'', I_cb'')`` from ``q, q', q''`` (module doc).
 
-    __slots__ = ("_M",)
+    The chain rule ``I' = grad(I).q'``, ``I'' = q'^T Hess(I) q' + grad(I).q''`` evaluated by
+    :func:`controller.model.inertia_terms_fast` (plain floats, tested against the analytic
+    gradient and Hessian of :mod:`controller.model`).
+    """
+
+    __slots__ = ("_machine",)
 
     def __init__(self, machine: MachineModel | None = None) -> None:
-        m = machine or default_machine()
-        self._M = np.stack([m.M_Ic, m.M_Icb])  # (2, 7, 7)
+        self._machine = machine or default_machine()
 
     def terms(
         self, q: Sequence[float], q_dot: Sequence[float], q_ddot: Sequence[float]
     ) -> tuple[float, float, float, float, float, float]:
         """Return ``(I_c, I_cb, I_c', I_cb', I_c'', I_cb'')``."""
-        p0 = q[0]
-        p1 = p0 + q[1]
-        p2 = p1 + q[2]
-        d0 = q_dot[0]
-        d1 = d0 + q_dot[1]
-        d2 = d1 + q_dot[2]
-        e0 = q_ddot[0]
-        e1 = e0 + q_ddot[1]
-        e2 = e1 + q_ddot[2]
-        c0, s0 = math.cos(p0), math.sin(p0)
-        c1, s1 = math.cos(p1), math.sin(p1)
-        c2, s2 = math.cos(p2), math.sin(p2)
-        v = (1.0, c0, s0, c1, s1, c2, s2)
-        u = (0.0, -d0 * s0, d0 * c0, -d1 * s1, d1 * c1, -d2 * s2, d2 * c2)  # sum_k phi'_k D_k v
-        w = (0.0, -e0 * s0, e0 * c0, -e1 * s1, e1 * c1, -e2 * s2, e2 * c2)  # sum_k phi''_k D_k v
-        # r = sum_k phi'_k^2 P_k v  (the second derivative of v along phi is -P_k v)
-        r = (0.0, d0 * d0 * c0, d0 * d0 * s0, d1 * d1 * c1, d1 * d1 * s1, d2 * d2 * c2,
-             d2 * d2 * s2)
-        V = np.array((v, u, w, r))
-        (Qc, Qb) = (V @ self._M @ V.T).tolist()  # (2, 4, 4): X^T M Y for X, Y in (v, u, w, r)
-        out = []
-        for Q in (Qc, Qb):
-            val = Q[0][0]  # v^T M v
-            dval = 2.0 * Q[0][1]  # grad . phi' = 2 v^T M u
-            ddval = 2.0 * Q[1][1] - 2.0 * Q[0][3] + 2.0 * Q[0][2]  # phi'^T H phi' + grad . phi''
-            out.append((val, dval, ddval))
-        (ic, icd, icdd), (ib, ibd, ibdd) = out
-        return ic, ib, icd, ibd, icdd, ibdd
+        t = inertia_terms_fast(q, q_dot, q_ddot, self._machine)
+        return t.I_c, t.I_cb, t.I_c_dot, t.I_cb_dot, t.I_c_ddot, t.I_cb_ddot
 
 
 class InertiaTermsFilter:
