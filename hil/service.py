@@ -180,7 +180,6 @@ class ControllerService:
         self.reason = "starting"
         self.stats = TickStats()
         self.step_errors = 0
-        self.clipped_commands = 0
         self.sent: dict[str, int] = {}
         self._fresh_since: float | None = None
         self._t0: float | None = None
