@@ -106,6 +106,7 @@ class Emulator:
         self.on_truth = on_truth
         self._currents = (0.0, 0.0)
         self._sent_wall = 0.0  #: time.monotonic() when the newest sensor set went out
+        self._created = time.perf_counter()
 
     # ------------------------------------------------------------------ frames
     def _send(self, name: str, values: dict[str, float]) -> None:
@@ -205,6 +206,10 @@ class Emulator:
         finally:
             notifier.stop()
         return self._result(time.perf_counter() - wall0)
+
+    def partial_result(self) -> EmulatorResult:
+        """What was recorded so far (after an aborted run)."""
+        return self._result(time.perf_counter() - self._created)
 
     def _result(self, wall: float) -> EmulatorResult:
         return EmulatorResult(

@@ -53,8 +53,12 @@ def cmd_emulator(args: argparse.Namespace) -> int:
     log.info("scenario=%s mode=%s interface=%s channel=%s sensors=%s", scenario.name,
              "lockstep" if args.lockstep else "realtime", args.interface, args.channel,
              args.sensors)
+    rc = 0
     try:
         result = emu.run_lockstep() if args.lockstep else emu.run_realtime()
+    except TimeoutError as exc:  # lockstep without a controller: keep what was recorded
+        log.error("%s", exc)
+        result, rc = emu.partial_result(), 1
     finally:
         bus.shutdown()
         if truth_pub is not None:
@@ -70,4 +74,4 @@ def cmd_emulator(args: argparse.Namespace) -> int:
     summary_path.write_text(json.dumps(summary, indent=2) + "\n")
     log.info("wrote %s and %s (sim %.3f s in %.3f s wall, %d frames sent)", path, summary_path,
              result.sim_s, result.wall_s, result.frames_sent)
-    return 0
+    return rc
