@@ -1,0 +1,494 @@
+"""The controller and the plant emulator as two processes on a real SocketCAN vcan0.
+
+Run: ``tools/vcan-vm --timeout 1500 -- python -m pytest -m vcan tests/vcan -q
+-p no:hypothesispytest`` (or directly on a Linux host with vcan0 and can-utils).
+
+Two runs, each ``candump -L vcan0`` (can-utils) recording the whole bus to a log:
+
+* **lockstep** (``test_lockstep_loop_tracks``): ``hil controller --lockstep`` and ``hil emulator
+  --lockstep`` on the full ``paper-flat`` scenario, ideal sensors. Bound as the python-can-remote
+  test (tests/integration/test_two_processes.py): RMS e_w <= 3.0e-4 rad/s, no relief valve
+  opening, > 99 % of ticks ACTIVE; the emulator exits 0 at the scenario's end, the controller
+  exits 0 on SIGTERM and its last VALVE_CMD on the wire is neutral.
+* **real time** (the module fixture ``realtime_run``, checked by the other tests): controller,
+  then emulator (``--sensors ideal``, nice 10 so the device under test, the controller, gets
+  the CPU first); mid-run the test floods foreign identifiers with ``cansend`` (item 5),
+  injects MOTOR_PRESSURES frames with a corrupted payload (bad CRC) and repeated copies of a
+  recent LINK_ANGLES frame (stale counter) (item 3); near the scenario's end it SIGKILLs the
+  emulator (item 4), then SIGTERMs the controller. The log is decoded with the cantools
+  command line, CRCs are checked with the bitwise CRC-8/J1850 of tests/vcan/helpers.py and the
+  E2EDataIDs read from the DBC by cantools (item 2).
+
+Why the real-time run uses a VM fault policy (``stale_cycles = VM_STALE_CYCLES``): under qemu's
+software emulation the emulator runs ~6x slower than real time (measured: 10 s of plant in
+~60 s wall; numpy and syscalls are 30-90x slower than on the host), so sensor frames arrive
+every ~25 ms instead of 5 ms and the default policy (stale after 3 cycles = 15 ms) keeps the
+controller SAFE all the time (seen: ACTIVE for 26 ms, then SAFE to the end). The VM config
+only scales the stale limit; everything else is the shipped policy. On a host with vcan0
+(not in the VM) the default policy is used and the checks are the strict ones.
+
+Bounds of the real-time run (behaviour, not timing): ACTIVE in > 90 % of the ticks between the
+first ACTIVE and the kill; RMS of the controller's measured tracking error e_w_meas (ideal
+sensors: the true error up to the DBC's 1e-4 rad/s resolution) <= REALTIME_RMS_BOUND;
+neutral VALVE_CMD within stale_cycles + 1 controller ticks (VALVE_CMD frames) after the
+last sensor frame. Cycle times: the controller's frames (VALVE_CMD, CTRL_STATUS) median
+period within +-20 % of GenMsgCycleTime on the wall clock (CTRL_STATUS only between frames
+whose state and fault bits did not change, since a change sends one at once). The emulator's
+frames: on a real host the same +-20 %; in the VM, where its clock runs ~6x slow, their
+schedule in the emulator's own time base (one SWING_STATE/MOTOR_PRESSURES/LINK_ANGLES set per
+5 ms step, OPERATOR_CMD every 20/5 = 4th step, counted on the wire); the measured wall-clock
+medians are printed.
+
+VM wall times (tools/vcan-vm on the 2-core build machine, software emulation): see the
+module-level comment at the end of this file.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import signal
+import subprocess
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cantools
+import numpy as np
+import pytest
+
+from hil.ticklog import join_run, read_csv
+from tests.vcan.helpers import (
+    DBC_PATH,
+    IN_VM,
+    LogFrame,
+    can_utils,
+    cantools_decode,
+    count_in_file,
+    crc8_sae_j1850,
+    crc_ok,
+    dbc_messages,
+    final_counters,
+    hil,
+    kill_all,
+    read_candump,
+    start,
+    stop,
+    wait_for_text,
+)
+
+pytestmark = pytest.mark.vcan
+
+CHANNEL = "vcan0"
+MESSAGES = dbc_messages()
+SENSOR_SET = ("SWING_STATE", "MOTOR_PRESSURES", "LINK_ANGLES")
+INPUTS = (*SENSOR_SET, "OPERATOR_CMD")
+OUTPUTS = ("VALVE_CMD", "CTRL_STATUS")
+PERIOD_S = MESSAGES["SWING_STATE"].cycle_ms / 1000.0
+
+START_TIMEOUT_S = 300.0  # a hil process start takes 20-40 s in the VM; this is a hang guard
+LOCKSTEP_TIMEOUT_S = 1200.0
+REALTIME_RUN_TIMEOUT_S = 900.0
+VM_STALE_CYCLES = 40.0  # real-time run in the VM: 200 ms for the 5 ms inputs (module doc)
+STALE_CYCLES = VM_STALE_CYCLES if IN_VM else 3.0
+REALTIME_RMS_BOUND = 3.0e-3 if IN_VM else 1.0e-3  # rad/s (module doc)
+CYCLE_TOLERANCE = 0.20
+INJECT_AT_SIM_S = 2.0  # plant time of the injections (counted from SWING_STATE on the wire)
+KILL_AT_SIM_S = 8.0  # plant time when the emulator is SIGKILLed
+AFTER_KILL_WAIT_S = 8.0 if IN_VM else 1.0  # let the controller see the inputs go stale
+
+# item 5: identifiers the controller never subscribed to (29-bit, one bit away, 11-bit)
+FOREIGN_FRAMES = (
+    "18FEF100#0102030405060708",  # J1939 CCVS-like 29-bit id, not in the DBC
+    f"{MESSAGES['SWING_STATE'].frame_id ^ 0x1:08X}#00112233445566",  # SWING_STATE id, 1 bit off
+    f"{MESSAGES['OPERATOR_CMD'].frame_id ^ 0x100:08X}#00000000",  # OPERATOR_CMD id, 1 bit off
+    f"{MESSAGES['SWING_STATE'].frame_id & 0x7FF:03X}#0011223344556677",  # 11-bit, same low bits
+    "7FF#00",
+    "1FFFFFFF#DEADBEEF",
+)
+FOREIGN_REPEAT = 5
+BAD_CRC_FRAMES = 3
+DUPLICATES = 6
+
+
+def _frame_str(f: LogFrame) -> str:
+    return f"{f.can_id:08X}#{f.data.hex().upper()}" if f.extended else (
+        f"{f.can_id:03X}#{f.data.hex().upper()}")
+
+
+def _by_name(frames: list[LogFrame], name: str) -> list[LogFrame]:
+    return [f for f in frames if f.name == name]
+
+
+def _is_neutral(f: LogFrame) -> bool:
+    s = f.signals
+    return s["enable"] == 0 and s["i_a"] == 0.0 and s["i_b"] == 0.0
+
+
+# ====================================================================== lockstep
+def test_lockstep_loop_tracks(tmp_path: Path) -> None:
+    tools = can_utils()
+    log = tmp_path / "lockstep.log"
+    procs: list[subprocess.Popen] = []
+    try:
+        dump = start([tools["candump"], "-L", CHANNEL], log)
+        procs.append(dump)
+        ctrl = hil("controller", "--interface", "socketcan", "--channel", CHANNEL, "--lockstep",
+                   "--record", str(tmp_path / "ticks.csv"), "--no-telemetry",
+                   log=tmp_path / "controller.log")
+        procs.append(ctrl)
+        wait_for_text(tmp_path / "controller.log", "mode=lockstep", ctrl, START_TIMEOUT_S)
+        t0 = time.monotonic()
+        emu = hil("emulator", "--interface", "socketcan", "--channel", CHANNEL, "--lockstep",
+                  "--scenario", "paper-flat", "--sensors", "ideal",
+                  "--out", str(tmp_path / "truth.csv"), log=tmp_path / "emulator.log")
+        procs.append(emu)
+        assert emu.wait(timeout=LOCKSTEP_TIMEOUT_S) == 0, (
+            (tmp_path / "emulator.log").read_text()[-3000:])
+        emu_wall = time.monotonic() - t0
+        time.sleep(0.5)
+        assert stop(ctrl) == 0, (tmp_path / "controller.log").read_text()[-3000:]
+        time.sleep(0.5)
+        stop(dump)
+    finally:
+        kill_all(procs)
+    ctrl_log = (tmp_path / "controller.log").read_text()
+    assert "signal SIGTERM" in ctrl_log and "stopped state=" in ctrl_log
+
+    summary = json.loads((tmp_path / "truth.json").read_text())
+    assert summary["stopped_early"] is False and summary["sim_s"] == pytest.approx(10.0)
+    run = join_run(read_csv(tmp_path / "ticks.csv"), read_csv(tmp_path / "truth.csv"), True,
+                   summary["relief_open_s"], "paper-flat", "arc", "swing-hil")
+    m = run.metrics
+    print(f"lockstep on vcan0: RMS e_w {m['rms_e_w']:.3e} rad/s, active "
+          f"{m['active_fraction']:.4f}, emulator start+run {emu_wall:.0f} s wall")
+    assert m["rms_e_w"] <= 3.0e-4, m
+    assert m["relief_open_s"] == 0.0
+    assert m["active_fraction"] > 0.99, m
+
+    # the wire, read by candump and decoded by cantools' library (not hil.codec)
+    frames = read_candump(log)
+    db = cantools.database.load_file(str(DBC_PATH))
+    valve = [f for f in frames if f.can_id == MESSAGES["VALVE_CMD"].frame_id]
+    assert len(valve) >= 2001
+    for f in frames:
+        msg = next((mm for mm in MESSAGES.values() if mm.frame_id == f.can_id), None)
+        assert msg is not None, f.line  # nobody else on the bus
+        assert crc_ok(msg, f.data), f.line
+    last = db.decode_message(MESSAGES["VALVE_CMD"].frame_id, valve[-1].data,
+                             decode_choices=False)
+    assert last["enable"] == 0 and last["i_a"] == 0.0 and last["i_b"] == 0.0, last
+    assert any(db.decode_message(f.can_id, f.data)["i_a"] > 0 for f in valve[:2000])
+
+
+# ====================================================================== real time
+@dataclass
+class RealtimeRun:
+    tmp: Path
+    frames: list[LogFrame]  #: the candump log, decoded by the cantools CLI
+    ticks: dict[str, np.ndarray]
+    controller_log: str
+    controller_rc: int
+    injected_bad_crc: list[str]
+    injected_dup: str
+    inject_window: tuple[float, float]  #: wall clock (candump's epoch time) [s]
+    kill_time: float  #: wall clock of the SIGKILL [s]
+    kernel_filters: list[tuple[str, int, int, int]]  #: (device, can_id, can_mask, matches)
+    walls: dict[str, float] = field(default_factory=dict)
+
+
+def _read_kernel_filters() -> list[tuple[str, int, int, int]]:
+    """Every single-id/filter receiver of the CAN core (/proc/net/can/rcvlist_fil, _eff)."""
+    out = []
+    for name in ("rcvlist_fil", "rcvlist_eff", "rcvlist_sff"):
+        path = Path("/proc/net/can") / name
+        if not path.exists():
+            continue
+        for line in path.read_text().splitlines():
+            parts = line.split()
+            if len(parts) >= 7 and parts[0] == CHANNEL and parts[-1] == "raw":
+                try:
+                    out.append((parts[0], int(parts[1], 16), int(parts[2], 16), int(parts[5])))
+                except ValueError:
+                    continue
+    return out
+
+
+def _wait_sim(log: Path, sim_s: float, procs: list[subprocess.Popen], timeout_s: float) -> None:
+    """Wait until candump logged the SWING_STATE frames of ``sim_s`` of plant time."""
+    needle = f"{MESSAGES['SWING_STATE'].frame_id:08X}#".encode()
+    deadline = time.monotonic() + timeout_s
+    while count_in_file(log, needle) * PERIOD_S < sim_s:
+        for p in procs:
+            assert p.poll() is None, f"{p.args} exited early (rc={p.returncode})"
+        assert time.monotonic() < deadline, f"plant time {sim_s} s not reached"
+        time.sleep(0.5)
+
+
+def _last_frame(log: Path, name: str) -> LogFrame:
+    fid = MESSAGES[name].frame_id
+    return [f for f in read_candump(log) if f.can_id == fid][-1]
+
+
+def _cansend(tool: str, frames: list[str]) -> None:
+    """One shell runs cansend for each frame, back to back (few process starts, tight gaps)."""
+    script = "; ".join(f"{tool} {CHANNEL} {fr}" for fr in frames)
+    subprocess.run(["sh", "-c", script], check=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def realtime_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RealtimeRun]:
+    tools = can_utils()
+    tmp = tmp_path_factory.mktemp("realtime")
+    log = tmp / "realtime.log"
+    config = tmp / "service.toml"
+    config.write_text(f"[fault_policy]\nstale_cycles = {STALE_CYCLES}\n")
+    walls: dict[str, float] = {}
+    procs: list[subprocess.Popen] = []
+    t_start = time.monotonic()
+    try:
+        dump = start([tools["candump"], "-L", CHANNEL], log)
+        procs.append(dump)
+        ctrl = hil("controller", "--interface", "socketcan", "--channel", CHANNEL,
+                   "--config", str(config), "--record", str(tmp / "ticks.csv"),
+                   "--no-telemetry", log=tmp / "controller.log")
+        procs.append(ctrl)
+        wait_for_text(tmp / "controller.log", "mode=realtime", ctrl, START_TIMEOUT_S)
+        walls["controller_start_s"] = time.monotonic() - t_start
+        emu = hil("emulator", "--interface", "socketcan", "--channel", CHANNEL, "--realtime",
+                  "--scenario", "paper-flat", "--sensors", "ideal",
+                  "--out", str(tmp / "truth.csv"), log=tmp / "emulator.log", nice=10)
+        procs.append(emu)
+        wait_for_text(tmp / "controller.log", "INIT -> ACTIVE", ctrl, START_TIMEOUT_S)
+        walls["active_after_s"] = time.monotonic() - t_start
+        _wait_sim(log, INJECT_AT_SIM_S, [ctrl, emu], REALTIME_RUN_TIMEOUT_S)
+        kernel_filters = _read_kernel_filters()
+
+        t_inj0 = time.time()
+        _cansend(tools["cansend"], [fr for fr in FOREIGN_FRAMES for _ in range(FOREIGN_REPEAT)])
+        bad: list[str] = []
+        for _ in range(BAD_CRC_FRAMES):  # a recent genuine frame with one payload bit flipped
+            f = _last_frame(log, "MOTOR_PRESSURES")
+            data = bytearray(f.data)
+            data[0] ^= 0x01
+            bad.append(f"{f.can_id:08X}#{bytes(data).hex().upper()}")
+            _cansend(tools["cansend"], [bad[-1]])
+            time.sleep(0.3)
+        dup = _frame_str(_last_frame(log, "LINK_ANGLES"))  # valid CRC, an old counter
+        _cansend(tools["cansend"], [dup] * DUPLICATES)
+        t_inj1 = time.time()
+        walls["inject_s"] = t_inj1 - t_inj0
+
+        _wait_sim(log, KILL_AT_SIM_S, [ctrl, emu], REALTIME_RUN_TIMEOUT_S)
+        kill_time = time.time()
+        emu.send_signal(signal.SIGKILL)
+        emu.wait(timeout=60)
+        time.sleep(AFTER_KILL_WAIT_S)
+        controller_rc = stop(ctrl)
+        time.sleep(0.5)
+        stop(dump)
+        walls["run_s"] = time.monotonic() - t_start
+    finally:
+        kill_all(procs)
+    t_dec = time.monotonic()
+    frames = cantools_decode(log)
+    walls["cantools_decode_s"] = time.monotonic() - t_dec
+    print(f"real-time run walls: {walls}")
+    yield RealtimeRun(
+        tmp=tmp, frames=frames, ticks=read_csv(tmp / "ticks.csv"),
+        controller_log=(tmp / "controller.log").read_text(), controller_rc=controller_rc,
+        injected_bad_crc=bad, injected_dup=dup, inject_window=(t_inj0, t_inj1),
+        kill_time=kill_time, kernel_filters=kernel_filters, walls=walls,
+    )
+
+
+def _genuine(run: RealtimeRun) -> list[LogFrame]:
+    """The frames the two processes sent: injected and foreign frames removed (a duplicate
+    is every occurrence of the copied frame after its first)."""
+    out, seen_dup = [], False
+    ids = {m.frame_id for m in MESSAGES.values()}
+    for f in run.frames:
+        s = _frame_str(f)
+        if not f.extended or f.can_id not in ids or s in run.injected_bad_crc:
+            continue
+        if s == run.injected_dup:
+            if seen_dup:
+                continue
+            seen_dup = True
+        out.append(f)
+    return out
+
+
+def test_realtime_controller_stops_cleanly_and_tracks(realtime_run: RealtimeRun) -> None:
+    run = realtime_run
+    assert run.controller_rc == 0, run.controller_log[-3000:]
+    assert "signal SIGTERM" in run.controller_log and "stopped state=" in run.controller_log
+    assert "Traceback" not in run.controller_log
+    valve = _by_name(run.frames, "VALVE_CMD")
+    assert _is_neutral(valve[-1]), valve[-1].line
+
+    tk = run.ticks
+    state = tk["state"]
+    first_active = int(np.argmax(state == 1))
+    assert state[first_active] == 1
+    # ticks from the first ACTIVE to the kill (tick t_mono is the controller's monotonic clock:
+    # the kill is located by the first tick whose inputs went stale, i.e. the last ACTIVE run)
+    last_active = int(len(state) - 1 - np.argmax(state[::-1] == 1))
+    window = slice(first_active, last_active + 1)
+    active_fraction = float(np.mean(state[window] == 1))
+    e = tk["e_w_meas"][window][state[window] == 1]
+    e = e[np.isfinite(e)]
+    rms = float(np.sqrt(np.mean(e**2)))
+    print(f"real time on vcan0: {len(state)} ticks, active fraction {active_fraction:.3f}, "
+          f"RMS e_w_meas {rms:.3e} rad/s, max |e| {np.max(np.abs(e)):.3e}")
+    assert active_fraction > 0.9
+    assert e.size > 100
+    assert rms <= REALTIME_RMS_BOUND
+
+
+def test_candump_log_decodes_with_cycle_times_counters_and_crcs(
+    realtime_run: RealtimeRun,
+) -> None:
+    run = realtime_run
+    assert crc8_sae_j1850(b"123456789") == 0x4B  # the CRC-8/SAE-J1850 check value
+    frames = _genuine(run)
+    names = {f.name for f in frames}
+    assert names == set(MESSAGES), names  # every message of the DBC was on the bus
+
+    for name, msg in MESSAGES.items():
+        mine = _by_name(frames, name)
+        # CRC: independent bitwise CRC-8/J1850 over E2EDataID (from the DBC) + payload
+        bad = [f.line for f in mine if not crc_ok(msg, f.data)]
+        assert not bad, (name, bad[:5])
+        assert all(int(f.signals["CRC"]) == f.data[-1] for f in mine)
+        # counter +1 modulo 16 per transmission (cantools-decoded Counter signal)
+        counters = [int(f.signals["Counter"]) for f in mine]
+        steps = {(b - a) % 16 for a, b in itertools.pairwise(counters)}
+        assert steps == {1}, (name, steps)
+    # the checker can fail: the injected frames break CRC / counter sequence
+    for s in run.injected_bad_crc:
+        f = next(f for f in run.frames if _frame_str(f) == s)
+        assert not crc_ok(MESSAGES["MOTOR_PRESSURES"], f.data)
+
+    valve = _by_name(frames, "VALVE_CMD")
+    for f in valve:
+        assert 0.0 <= f.signals["i_a"] <= 1000.0 and 0.0 <= f.signals["i_b"] <= 1000.0, f.line
+    assert max(max(f.signals["i_a"], f.signals["i_b"]) for f in valve) > 0.0
+
+    # cycle times. Controller frames on the wall clock, while it ran ACTIVE and fed:
+    active = [f for f in valve if f.signals["enable"] == 1 and f.ts < run.kill_time]
+    medians = {}
+    periods = np.diff([f.ts for f in active])
+    medians["VALVE_CMD"] = float(np.median(periods))
+    status = _by_name(frames, "CTRL_STATUS")
+    same = [
+        b.ts - a.ts for a, b in itertools.pairwise(status)
+        if {k: v for k, v in a.signals.items() if k == "state" or k.startswith("flt_")}
+        == {k: v for k, v in b.signals.items() if k == "state" or k.startswith("flt_")}
+    ]
+    medians["CTRL_STATUS"] = float(np.median(same))
+    for name in (*SENSOR_SET, "OPERATOR_CMD"):
+        medians[name] = float(np.median(np.diff([f.ts for f in _by_name(frames, name)])))
+    print("median periods [ms]: " + ", ".join(f"{k} {v * 1e3:.2f}" for k, v in medians.items()))
+    checked = OUTPUTS if IN_VM else tuple(MESSAGES)
+    for name in checked:
+        nominal = MESSAGES[name].cycle_ms / 1000.0
+        assert abs(medians[name] - nominal) <= CYCLE_TOLERANCE * nominal, (name, medians[name])
+    # the emulator's schedule in its own time base: one sensor set per 5 ms step, in order,
+    # OPERATOR_CMD every GenMsgCycleTime ratio-th step (exact on the wire, whatever the clock)
+    emu_ids = {MESSAGES[n].frame_id: n for n in (*SENSOR_SET, "OPERATOR_CMD")}
+    seq = [emu_ids[f.can_id] for f in frames if f.can_id in emu_ids]
+    ratio = MESSAGES["OPERATOR_CMD"].cycle_ms // MESSAGES["SWING_STATE"].cycle_ms
+    steps, k = 0, 0
+    while k < len(seq):
+        if steps % ratio == 0:
+            assert seq[k] == "OPERATOR_CMD", (k, seq[k:k + 5])
+            k += 1
+        chunk = tuple(seq[k:k + 3])
+        if len(chunk) < 3:  # killed mid-set
+            assert chunk == SENSOR_SET[:len(chunk)], chunk
+            break
+        assert chunk == SENSOR_SET, (k, chunk)
+        k += 3
+        steps += 1
+    assert steps * PERIOD_S >= KILL_AT_SIM_S - 0.5
+
+
+def test_injected_bad_crc_and_stale_counter_are_rejected_and_control_goes_on(
+    realtime_run: RealtimeRun,
+) -> None:
+    run = realtime_run
+    t0, t1 = run.inject_window
+    # every injected frame really was on the bus
+    logged = [_frame_str(f) for f in run.frames]
+    for s in run.injected_bad_crc:
+        assert s in logged
+    assert logged.count(run.injected_dup) >= 1 + 1  # the genuine frame and the copies
+
+    _, rejected = final_counters(run.controller_log)
+    assert rejected["crc"] == len(run.injected_bad_crc), rejected
+    n_counter = rejected["counter_repeat"] + rejected["counter_jump"]
+    assert n_counter >= 1, rejected
+    status = _by_name(run.frames, "CTRL_STATUS")
+    before = [f for f in status if f.ts < t0]
+    after = [f for f in status if t1 < f.ts < run.kill_time]
+    assert before and after
+    assert before[-1].signals["rej_crc"] == 0 and before[-1].signals["rej_counter"] == 0
+    assert after[-1].signals["rej_crc"] == len(run.injected_bad_crc)
+    assert after[-1].signals["rej_counter"] >= 1
+    print(f"rejected (controller log): {rejected}; CTRL_STATUS after injection: "
+          f"rej_crc {after[-1].signals['rej_crc']:.0f}, "
+          f"rej_counter {after[-1].signals['rej_counter']:.0f}")
+    # ...and it kept controlling: ACTIVE throughout, enabled VALVE_CMDs keep coming
+    assert all(f.signals["state"] == 1 for f in status if t0 - 0.5 < f.ts < run.kill_time)
+    valve_after = [f for f in _by_name(run.frames, "VALVE_CMD") if t1 < f.ts < run.kill_time]
+    assert len(valve_after) > 50
+    assert all(f.signals["enable"] == 1 for f in valve_after)
+
+
+def test_emulator_killed_controller_goes_safe_within_stale_limit(
+    realtime_run: RealtimeRun,
+) -> None:
+    run = realtime_run
+    sensor_ids = {MESSAGES[n].frame_id for n in SENSOR_SET}
+    frames = _genuine(run)
+    last_sensor = max(i for i, f in enumerate(frames) if f.can_id in sensor_ids)
+    t_last = frames[last_sensor].ts
+    valve = [f for f in frames if f.name == "VALVE_CMD"]
+    before = [f for f in valve if f.ts <= t_last]
+    after = [f for f in valve if f.ts > t_last]
+    assert before and before[-1].signals["enable"] == 1  # it was ACTIVE when the plant died
+    first_neutral = next(i for i, f in enumerate(after) if _is_neutral(f))
+    delay_ms = (after[first_neutral].ts - t_last) * 1e3
+    print(f"emulator SIGKILL: first neutral VALVE_CMD after {first_neutral} enabled ones "
+          f"({delay_ms:.1f} ms wall after the last sensor frame; stale limit "
+          f"{STALE_CYCLES:g} cycles)")
+    assert first_neutral <= math.floor(STALE_CYCLES) + 1
+    assert all(_is_neutral(f) for f in after[first_neutral:])
+    status = [f for f in frames if f.name == "CTRL_STATUS" and f.ts > after[first_neutral].ts]
+    assert status and all(f.signals["state"] == 2 for f in status)
+    assert status[0].signals["flt_swing_state_stale"] == 1
+    assert "ACTIVE -> SAFE" in run.controller_log and "stale" in run.controller_log
+
+
+def test_kernel_filters_keep_foreign_ids_away_from_the_controller(
+    realtime_run: RealtimeRun,
+) -> None:
+    run = realtime_run
+    logged = [_frame_str(f) for f in run.frames]
+    for fr in FOREIGN_FRAMES:  # the flood was on the bus (candump has no filter)...
+        assert logged.count(fr) == FOREIGN_REPEAT, fr
+    accepted, rejected = final_counters(run.controller_log)
+    assert rejected["unknown_id"] == 0, rejected  # ...and never reached the controller
+    assert accepted["VALVE_CMD"] == 0 and accepted["CTRL_STATUS"] == 0, accepted
+    assert all(accepted[n] > 0 for n in INPUTS), accepted
+    # kernel view: the CAN core's filter receivers on vcan0 are exactly the controller's four
+    # input ids and the emulator's VALVE_CMD, full 29-bit masks (candump listens unfiltered)
+    eff = 0x80000000
+    got = sorted((can_id, mask) for _, can_id, mask, _ in run.kernel_filters)
+    want = sorted((MESSAGES[n].frame_id | eff, 0x1FFFFFFF | eff) for n in (*INPUTS, "VALVE_CMD"))
+    assert got == want, [(hex(a), hex(b)) for a, b in got]
+    print("kernel filters on vcan0: " + ", ".join(
+        f"{cid:08X}/{mask:08X} matches={n}" for _, cid, mask, n in run.kernel_filters))
