@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 from pathlib import Path
 
 from controller.factory import make_controller
 from controller.params import load_controller_params
 from hil import frames
 from hil.bus import id_filters, open_bus
+from hil.cli_args import add_bus_args, add_controller_args, install_stop_handlers
 from hil.clock import MonotonicClock, VirtualClock
 from hil.codec import Codec
 from hil.config import load_service_config
@@ -27,23 +27,11 @@ from hil.ticklog import TickLog, fanout
 log = logging.getLogger("hil.controller")
 
 
-def add_bus_args(p: argparse.ArgumentParser, default_interface: str = "socketcan",
-                 default_channel: str = "vcan0") -> None:
-    p.add_argument("--interface", default=default_interface,
-                   help=f"python-can interface: socketcan, virtual, remote, ... "
-                   f"(default {default_interface})")
-    p.add_argument("--channel", default=default_channel,
-                   help=f"python-can channel (default {default_channel}; remote: HOST:PORT)")
-    p.add_argument("--dbc", type=Path, default=None, help="DBC file (default: the shipped one)")
-    p.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING (default INFO)")
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("controller", help="run the controller service on a CAN bus")
     add_bus_args(p)
     p.add_argument("--config", type=Path, default=None, help="service settings TOML")
-    p.add_argument("--controller", choices=("arc", "drc", "pi"), default="arc")
-    p.add_argument("--params", default="swing-hil", help="controller parameter set or TOML")
+    add_controller_args(p)
     p.add_argument("--lockstep", action="store_true",
                    help="one step per received sensor set (virtual time) instead of a wall clock")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -58,15 +46,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="before starting, wait up to S seconds for a telemetry subscriber "
                    "(so a recorder sees record 0)")
     p.set_defaults(func=cmd_controller)
-
-
-def install_stop_handlers(stop) -> None:  # type: ignore[no-untyped-def]
-    def handler(signum, _frame):  # type: ignore[no-untyped-def]
-        log.info("signal %s: stopping", signal.Signals(signum).name)
-        stop.set()
-
-    signal.signal(signal.SIGTERM, handler)
-    signal.signal(signal.SIGINT, handler)
 
 
 def cmd_controller(args: argparse.Namespace) -> int:

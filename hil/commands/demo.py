@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from controller.params import load_controller_params
+from hil.cli_args import add_controller_args, add_plant_args
 from hil.demo import bus_metrics, run_demo
 from hil.progress import print_table, summary_table
 from hil.results import default_run_dir, write_run
@@ -29,16 +30,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Runs the plant emulator and the ARC controller service together on one "
         "CAN bus and writes metrics.json, timeseries.csv and the paper's figures.",
     )
-    p.add_argument("--scenario", default="paper-flat", help="built-in name or scenario TOML")
-    p.add_argument("--controller", choices=("arc", "drc", "pi"), default="arc")
-    p.add_argument("--params", default="swing-hil", help="controller parameter set or TOML")
+    add_plant_args(p)
+    add_controller_args(p)
     p.add_argument("--interface", default="virtual", help="python-can interface (default virtual)")
     p.add_argument("--channel", default="swing-hil-demo", help="python-can channel")
     p.add_argument("--lockstep", action="store_true",
                    help="virtual time: one plant period per VALVE_CMD, as fast as possible")
-    p.add_argument("--sensors", default="realistic",
-                   help="sensor model: realistic (default), ideal, or scenario (as the file says)")
-    p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default: a fresh folder under ./runs/)")
     p.add_argument("--quiet", action="store_true", help="no live status line")

@@ -8,8 +8,8 @@ import logging
 from pathlib import Path
 
 from hil.bus import id_filters, open_bus
+from hil.cli_args import add_bus_args, add_plant_args, install_stop_handlers
 from hil.codec import Codec
-from hil.commands.controller import add_bus_args, install_stop_handlers
 from hil.logsetup import setup_logging
 from hil.telemetry_glue import add_telemetry_arguments, truth_publisher, truth_record
 from plant_emulator.emulator import Emulator, write_truth
@@ -22,14 +22,11 @@ log = logging.getLogger("plant_emulator")
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("emulator", help="run the plant emulator on a CAN bus")
     add_bus_args(p)
-    p.add_argument("--scenario", default="paper-flat", help="built-in name or scenario TOML")
+    add_plant_args(p)
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--realtime", action="store_true", help="follow the wall clock (default)")
     mode.add_argument("--lockstep", action="store_true",
                       help="virtual time: advance one control period per accepted VALVE_CMD")
-    p.add_argument("--sensors", default="realistic",
-                   help="sensor model: realistic (default), ideal, or scenario")
-    p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
     p.add_argument("--plant-dt", type=float, default=0.0005, help="plant RK4 step [s]")
     p.add_argument("--out", type=Path, default=Path("emulator-truth.csv"),
                    help="ground-truth CSV written at the end (default emulator-truth.csv); "
