@@ -136,8 +136,9 @@ def cantools_decode(log: Path, dbc: Path = DBC_PATH, timeout_s: float = 600.0) -
 
 # ---------------------------------------------------------------- processes
 def can_utils() -> dict[str, str]:
-    """Paths of candump/cansend (as the conftest fixture: fail inside the VM, else skip)."""
-    paths = {name: shutil.which(name) for name in ("candump", "cansend")}
+    """Paths of candump/cansend/cangen (as the conftest fixture: fail inside the VM, else
+    skip)."""
+    paths = {name: shutil.which(name) for name in ("candump", "cansend", "cangen")}
     missing = [name for name, p in paths.items() if p is None]
     if missing:
         msg = f"can-utils not installed ({', '.join(missing)} missing): apt-get install can-utils"
