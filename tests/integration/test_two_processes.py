@@ -9,10 +9,10 @@ Tracking bounds (stated): lockstep over the bus must match the batch simulation 
 virtual-bus loop does (RMS e_w <= 3.0e-4 flat, ideal sensors); real time on this shared 2-core
 machine, with websocket transport and the realistic sensor model, must keep RMS e_w <= 1.0e-3
 rad/s over the ticks it was ACTIVE (3x the batch target: scheduling jitter of two Python
-processes). On an idle machine it stays ACTIVE throughout (RMS 2.8e-4 measured); under heavy
-outside load (e.g. a qemu VM beside it) a 15 ms stall of the emulator makes the inputs stale
-and the fault policy sends it SAFE until the operator lever returns to neutral at 5 s, so the
-test only requires ACTIVE for half of the run. Timing itself is measured in benchmarks/.
+processes) and be ACTIVE for > 90 % of the ticks. The websocket transport's latency spikes
+(up to 35 ms measured) would trip the shipped 15 ms stale limit by themselves, so the real-time
+run uses a service config with a 50 ms limit (REMOTE_POLICY); the shipped limit is checked on
+the virtual bus (tests/test_service.py) and on vcan0. Timing itself is measured in benchmarks/.
 Both processes must exit 0 on their own (emulator) or on SIGTERM
 (controller), and the controller's last VALVE_CMD must be neutral.
 """
@@ -61,10 +61,20 @@ class Monitor:
         self.bus.shutdown()
 
 
+#: python-can-remote relays frames over websockets: measured latency p50 0.5 ms, p99 9.7 ms,
+#: max 35 ms on loopback, so 3 cycles (15 ms) of the shipped policy would trip on the transport
+#: alone. Real-time runs over it use this service config; only the stale limit differs.
+REMOTE_POLICY = "[fault_policy]\nstale_cycles = 10.0   # 50 ms: python-can-remote's latency\n"
+
+
 def run_pair(channel: str, tmp: Path, lockstep: bool, sensors: str, scenario: str):
     mode = ["--lockstep"] if lockstep else []
+    config: list[str] = []
+    if not lockstep:
+        (tmp / "service.toml").write_text(REMOTE_POLICY)
+        config = ["--config", str(tmp / "service.toml")]
     mon = Monitor(channel)
-    ctrl = hil("controller", "--interface", "remote", "--channel", channel, *mode,
+    ctrl = hil("controller", "--interface", "remote", "--channel", channel, *mode, *config,
                "--record", str(tmp / "ticks.csv"), "--no-telemetry", log=tmp / "controller.log")
     time.sleep(2.0)  # let the controller connect before the plant starts its clock
     emu = hil("emulator", "--interface", "remote", "--channel", channel, *mode,
@@ -105,8 +115,9 @@ def test_two_processes_realtime(remote_bus: str, tmp_path: Path) -> None:
                               scenario="paper-flat")
     assert "signal SIGTERM" in log and "stopped state=SAFE" in log
     m = run.metrics
-    assert m["active_fraction"] > 0.5, m
+    assert m["active_fraction"] > 0.9, m
     assert m["rms_e_w"] <= 1.0e-3, m
+    assert m["relief_open_s"] == 0.0
     valve = [v for n, v in seen if n == "VALVE_CMD"]
     assert valve[-1]["enable"] == 0 and valve[-1]["i_a"] == 0.0
     status = [v for n, v in seen if n == "CTRL_STATUS"]
