@@ -87,7 +87,8 @@ class Rig:
         self.send_inputs(skip)
         self.settle(tuple(n for n in frames.SENSOR_SET if n not in skip))
         time.sleep(0.002)  # OPERATOR_CMD is not part of the sensor set: let it arrive too
-        self.svc.tick(self.clock.now())
+        rec = self.svc.tick(self.clock.now())
+        self.svc._finish_tick(rec, 0.0)  # what the run loops do after a tick (stats, sinks)
         self.clock.advance(DT)
         self.k += 1
         return self.svc.last_command
@@ -253,3 +254,51 @@ def test_close_sends_neutral_and_final_status(rig: Rig) -> None:
     assert sent[0][0] == "VALVE_CMD" and sent[0][1]["enable"] == 0 and sent[0][1]["i_a"] == 0
     assert sent[-1][0] == "CTRL_STATUS"
     rig.svc.close = lambda: None  # type: ignore[method-assign]  # fixture's close: done
+
+
+def test_stalled_telemetry_never_stalls_the_loop_and_drops_show_in_status(monkeypatch) -> None:
+    """The service's telemetry sink over a publisher whose network put blocks forever: every
+    tick still completes, the records that did not fit are counted as dropped in the status."""
+    import threading
+
+    import zenoh
+
+    from hil.telemetry import TelemetryPublisher
+    from hil.telemetry_glue import ServiceTelemetry
+    from hil.zenoh_config import ZenohOptions, build_config
+
+    session = zenoh.open(build_config(ZenohOptions()))  # isolated: no endpoints, no multicast
+    release = threading.Event()
+    entered = threading.Event()
+
+    callers: set[str] = set()
+
+    class StuckPut:
+        def put(self, payload: str) -> None:
+            callers.add(threading.current_thread().name)
+            entered.set()
+            release.wait(30)
+
+    pub = TelemetryPublisher(session, "test", queue_size=8, owns_session=True)
+    monkeypatch.setattr(pub, "_publisher", lambda suffix: StuckPut())
+    tel = ServiceTelemetry(pub)
+    rig = Rig()
+    rig.svc.on_tick = tel.on_tick
+    rig.svc.on_event = tel.on_event
+    from controller.params import load_controller_params
+    from dbc import DEFAULT_DBC
+
+    tel.attach(rig.svc, load_controller_params("swing-hil"), "fixed", DEFAULT_DBC)
+    try:
+        for _ in range(60):
+            assert rig.tick() is not None  # each tick completes and commands the valve
+        assert entered.wait(10)
+        assert callers and threading.main_thread().name not in callers  # never in the loop
+        status = tel.status()
+        assert status["counters"]["ticks"] == 60
+        assert status["counters"]["telemetry_dropped"] >= 60 - 8 - 1
+        assert status["state"] == "ACTIVE"
+    finally:
+        release.set()
+        tel.close()
+        rig.close()
