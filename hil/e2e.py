@@ -16,7 +16,9 @@ Receiver counter rule (:class:`E2EState`): with ``delta = (counter - reference) 
 - otherwise: *jump* -> rejected, but the reference := counter, so one lost frame costs exactly
   one rejected frame (the one after the gap), and the next in-sequence frame is accepted again;
 - no reference yet, or the last CRC-good frame was seen longer ago than the message's timeout:
-  accepted as a *resync*, reference := counter.
+  accepted as a *resync*, reference := counter — except a frame carrying the very counter of
+  the reference, which is a repeat even after a gap (a replay of the last frame is never new
+  data; a genuine sender that lands on that value by chance loses one frame, 1 in 16).
 
 The "last seen" time is that of the last frame whose length and CRC were good (whether the
 counter check then passed or not), so a sender stuck on one counter value is rejected forever
@@ -108,6 +110,8 @@ class E2EState:
         last = self.last_seen_t
         self.last_seen_t = now
         if ref is None or last is None or now - last > self.timeout_s:
+            if counter == ref:  # a replay of the last frame after a gap: still a repeat
+                return CounterCheck.REPEAT
             self.reference = counter
             return CounterCheck.RESYNC
         delta = (counter - ref) % COUNTER_MODULO

@@ -146,3 +146,15 @@ def test_reset_forgets_reference() -> None:
     s.check(3, 0.0)
     s.reset()
     assert s.check(3, 0.001) is CounterCheck.RESYNC
+
+
+def test_replay_of_the_last_frame_after_a_gap_is_still_a_repeat() -> None:
+    s = E2EState(timeout_s=0.015)
+    assert s.check(7, 0.0) is CounterCheck.RESYNC
+    assert s.check(8, 0.005) is CounterCheck.OK
+    # the sender goes quiet; 1 s later somebody replays the last frame (counter 8)
+    assert s.check(8, 1.0) is CounterCheck.REPEAT
+    assert s.check(8, 2.0) is CounterCheck.REPEAT  # and again after another gap
+    # the genuine sender comes back with any other counter: accepted as a resync
+    assert s.check(3, 3.0) is CounterCheck.RESYNC
+    assert s.check(4, 3.005) is CounterCheck.OK
