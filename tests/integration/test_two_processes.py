@@ -11,7 +11,7 @@ machine, with websocket transport and the realistic sensor model, must keep RMS 
 rad/s over the ticks it was ACTIVE (3x the batch target: scheduling jitter of two Python
 processes) and be ACTIVE for > 90 % of the ticks. The websocket transport's latency spikes
 (up to 35 ms measured) would trip the shipped 15 ms stale limit by themselves, so the real-time
-run uses a service config with a 50 ms limit (REMOTE_POLICY); the shipped limit is checked on
+run uses a service config with a 200 ms limit (REMOTE_POLICY); the shipped limit is checked on
 the virtual bus (tests/test_service.py) and on vcan0. Timing itself is measured in benchmarks/.
 Both processes must exit 0 on their own (emulator) or on SIGTERM
 (controller), and the controller's last VALVE_CMD must be neutral.
@@ -61,10 +61,12 @@ class Monitor:
         self.bus.shutdown()
 
 
-#: python-can-remote relays frames over websockets: measured latency p50 0.5 ms, p99 9.7 ms,
-#: max 35 ms on loopback, so 3 cycles (15 ms) of the shipped policy would trip on the transport
-#: alone. Real-time runs over it use this service config; only the stale limit differs.
-REMOTE_POLICY = "[fault_policy]\nstale_cycles = 10.0   # 50 ms: python-can-remote's latency\n"
+#: python-can-remote relays every frame through one Python websocket server: measured latency
+#: p50 0.5 ms, p99 9.7 ms, max 35 ms on an idle loopback, and its client's send blocks while the
+#: server is busy (a 49 ms tick seen under CI load). The shipped 3-cycle (15 ms) stale limit
+#: would trip on that transport alone, so real-time runs over it use this service config; only
+#: the stale limit differs (the shipped one is tested on the virtual bus and on vcan0).
+REMOTE_POLICY = "[fault_policy]\nstale_cycles = 40.0   # 200 ms: python-can-remote's jitter\n"
 
 
 def run_pair(channel: str, tmp: Path, lockstep: bool, sensors: str, scenario: str):
