@@ -352,7 +352,8 @@ class ControllerService:
         bounded fraction of the error between the deadline and ``sync_offset_s`` after the
         newest sensor set's arrival, so the controller uses each sample ~0.5 ms after it was
         sent instead of up to a whole period later (loop delay eats the e_p loop's margin:
-        see docs/tuning.md). Without sensor frames the grid runs free.
+        see docs/tuning.md). It locks only while the sets arrive one period (+- 20 %) apart;
+        without sensor frames, or with a slow or irregular sender, the grid runs free.
         """
         clock = self.clock
         sleep_until = getattr(clock, "sleep_until")  # noqa: B009 - needs a real-time clock
@@ -377,10 +378,15 @@ class ControllerService:
             k += 1
             arrival = self.inputs.set_arrival
             if cfg.sync_offset_s >= 0.0 and arrival is not None and arrival != last_arrival:
+                # lock only to a regular schedule at our period (sets arriving dt +- 20 % apart);
+                # a slow or irregular sender leaves the grid free-running at exactly dt
+                regular = last_arrival is not None and abs(arrival - last_arrival - dt) <= 0.2 * dt
                 last_arrival = arrival
-                err = deadline - arrival - cfg.sync_offset_s
-                err = (err + 0.5 * dt) % dt - 0.5 * dt  # wrapped into [-dt/2, dt/2)
-                phase -= max(-cfg.sync_max_step_s, min(cfg.sync_max_step_s, cfg.sync_gain * err))
+                if regular:
+                    err = deadline - arrival - cfg.sync_offset_s
+                    err = (err + 0.5 * dt) % dt - 0.5 * dt  # wrapped into [-dt/2, dt/2)
+                    step = max(-cfg.sync_max_step_s, min(cfg.sync_max_step_s, cfg.sync_gain * err))
+                    phase -= step
             late_periods = int((clock.now() - t0 - phase) / dt) - k
             if lateness > dt or late_periods > 0:
                 self.stats.overruns += 1
