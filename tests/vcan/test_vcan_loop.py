@@ -39,7 +39,7 @@ Bounds of the real-time run (behaviour, not timing):
   sample ~5 times and its filters run ahead of the plant), 1e-3 on a real host (as the
   python-can-remote test); the swing reaches >= 0.4 rad/s and is back below 0.05 rad/s;
 * emulator SIGKILL -> the first neutral VALVE_CMD (enable 0, i_a = i_b = 0) after at most
-  stale_cycles + 1 enabled VALVE_CMDs (controller ticks; + KILL_LAG_TICKS = 2 in the VM for
+  stale_cycles + 1 enabled VALVE_CMDs (controller ticks; + KILL_LAG_TICKS = 10 in the VM for
   the controller's receive lag) after the last sensor frame on the wire, then only neutral
   ones, SAFE with a *_stale bit in every CTRL_STATUS after it (measured in the VM: 176 and
   195 ticks, 0.90 and 1.00 s wall, with the 1 s limit; on a host with the default 3 cycles
@@ -117,7 +117,7 @@ REALTIME_RMS_BOUND = 5.0e-2 if IN_VM else 1.0e-3  # rad/s (module doc)
 CYCLE_TOLERANCE = 0.20
 INJECT_AT_SIM_S = 2.0  # plant time of the injections (counted from SWING_STATE on the wire)
 KILL_AT_SIM_S = 8.0  # plant time when the emulator is SIGKILLed
-KILL_LAG_TICKS = 2
+KILL_LAG_TICKS = 10  # VM only: 50 ms of receive/scheduling lag (a socketcan call is ~3.4 ms there)
 AFTER_KILL_WAIT_S = 8.0 if IN_VM else 1.0  # let the controller see the inputs go stale
 
 # item 5: identifiers the controller never subscribed to (29-bit, one bit away, 11-bit)
@@ -503,8 +503,9 @@ def test_emulator_killed_controller_goes_safe_within_stale_limit(
           f"({delay_ms:.1f} ms wall after the last sensor frame; stale limit "
           f"{STALE_CYCLES:g} cycles)")
     # deadlines lie on the 5 ms grid (no phase corrections without sensor sets), so at most
-    # stale_cycles + 1 ticks fit before the limit; in the VM 2 more for the controller's
-    # receive lag (its t_rx is when its notifier decoded the frame, after candump's stamp)
+    # stale_cycles + 1 ticks fit before the limit; in the VM some more for the controller's
+    # receive lag (its t_rx is when its notifier decoded the frame, after candump's stamp);
+    # since the grid free-runs at exactly 5 ms with the VM's slow sender, ~200 ticks fit in 1 s
     assert first_neutral <= math.floor(STALE_CYCLES) + 1 + (KILL_LAG_TICKS if IN_VM else 0)
     assert all(_is_neutral(f) for f in after[first_neutral:])
     status = [f for f in frames if f.name == "CTRL_STATUS" and f.ts > after[first_neutral].ts]
