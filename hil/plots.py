@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -58,6 +59,20 @@ def _time(cols: Mapping[str, np.ndarray]) -> np.ndarray | None:
     return t if t.size > 0 else None
 
 
+def _finish(fig: Any, ax: Any, ylabel: str, title: str, out_path: Path, legend: bool) -> None:
+    """Labels, grid, optional legend, then write ``out_path`` (the figure is closed by caller)."""
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    if legend:
+        ax.legend(loc="best", fontsize="small")
+    fig.tight_layout()
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_path, dpi=FIG_DPI)
+
+
 def _figure(
     t: np.ndarray,
     lines: Sequence[tuple[np.ndarray, str, dict]],
@@ -72,15 +87,7 @@ def _figure(
             ax.plot(t, y, label=label, **style)
         for value, label in hlines:
             ax.axhline(value, color="0.3", linestyle=":", linewidth=1.0, label=label)
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel(ylabel)
-        if title:
-            ax.set_title(title)
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize="small")
-        fig.tight_layout()
-        out_path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out_path, dpi=FIG_DPI)
+        _finish(fig, ax, ylabel, title, out_path, legend=True)
     finally:
         plt.close(fig)
     return out_path
@@ -167,15 +174,7 @@ def plot_error_overlay(
             drawn += 1
         if drawn == 0:
             ax.text(0.5, 0.5, "no e_w data", ha="center", va="center", transform=ax.transAxes)
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel("tracking error e_ω [rad/s]")
-        ax.set_title(title)
-        ax.grid(True, alpha=0.3)
-        if drawn:
-            ax.legend(loc="best", fontsize="small")
-        fig.tight_layout()
-        out_path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out_path, dpi=FIG_DPI)
+        _finish(fig, ax, "tracking error e_ω [rad/s]", title, out_path, legend=drawn > 0)
     finally:
         plt.close(fig)
     return out_path
