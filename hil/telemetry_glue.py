@@ -119,6 +119,7 @@ class ServiceTelemetry:
 
     def __init__(self, publisher: TelemetryPublisher | NullPublisher) -> None:
         self.publisher = publisher
+        self.enabled = not isinstance(publisher, NullPublisher)  # off: no record is even built
         self.service: ControllerService | None = None
         self.config: dict[str, Any] = {}
         self.started = time.monotonic()
@@ -144,6 +145,8 @@ class ServiceTelemetry:
         }
 
     def on_tick(self, rec: TickRecord) -> None:
+        if not self.enabled:
+            return
         svc = self.service
         rejects = svc.codec.reject_totals() if svc is not None else {}
         self.publisher.publish(make_record(
