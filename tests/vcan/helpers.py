@@ -148,16 +148,19 @@ def can_utils() -> dict[str, str]:
     return {name: str(p) for name, p in paths.items()}
 
 
-def start(argv: Sequence[str], log: Path, nice: int = 0) -> subprocess.Popen:
-    """Start a process with stdout+stderr into ``log`` (unbuffered Python output)."""
+def start(argv: Sequence[str], log: Path, nice: int = 0,
+          cpus: set[int] | None = None) -> subprocess.Popen:
+    """Start a process with stdout+stderr into ``log`` (unbuffered Python output), at
+    niceness ``nice`` and, when given, restricted to the CPUs ``cpus``."""
     env = dict(os.environ, PYTHONUNBUFFERED="1", MPLBACKEND="Agg")
     prefix = ["nice", "-n", str(nice)] if nice else []
+    pin = None if cpus is None else (lambda: os.sched_setaffinity(0, cpus))
     return subprocess.Popen([*prefix, *argv], stdout=log.open("w"), stderr=subprocess.STDOUT,
-                            env=env, cwd=REPO)
+                            env=env, cwd=REPO, preexec_fn=pin)
 
 
-def hil(*args: str, log: Path, nice: int = 0) -> subprocess.Popen:
-    return start([PY, "-m", "hil.cli", *args], log, nice=nice)
+def hil(*args: str, log: Path, nice: int = 0, cpus: set[int] | None = None) -> subprocess.Popen:
+    return start([PY, "-m", "hil.cli", *args], log, nice=nice, cpus=cpus)
 
 
 def wait_for_text(path: Path, text: str, proc: subprocess.Popen, timeout_s: float) -> None:
