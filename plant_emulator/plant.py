@@ -1,7 +1,7 @@
 """The swing drive's physics: eq. (1) and eq. (3) with the 4-way valve, fixed-step RK4.
 
 State ``(theta, omega, p1, p2, x_v, v_v)``; units of paper Table 1 (bar, L/min, rad/s, kN*m,
-1000 kg*m^2, s). With ``I = I_c(q) + I_cb(q) m_L`` (Table 2, via :mod:`controller.model`)::
+1000 kg*m^2, s). With ``I = I_c(q) + I_cb(q) m_L`` (Table 2, :mod:`plant_emulator.machine`)::
 
     theta'      = omega
     I omega'    = D_mp P_L - I' omega - T_loss(omega) - T_e + T_g(q, theta, alpha, m_L)   (1)
@@ -20,10 +20,10 @@ mechanical stops are applied after each step (position clipped to [-1, 1], veloc
 stop zeroed); inside a step the flows use the clipped opening.
 
 Speed: link motion is known in advance, so ``I``, ``I'`` and the gravity moments are evaluated
-with numpy (from the machine model's quadratic forms) on the grid of RK4 stage times (every
-``dt/2``) in chunks of ``CHUNK_STEPS`` steps, and the derivative itself
-is plain Python float arithmetic (an inlined copy of the valve and model functions; a test
-checks it against :mod:`plant_emulator.valve` and :mod:`controller.model`).
+with numpy (:mod:`plant_emulator.machine`) on the grid of RK4 stage times (every ``dt/2``) in
+chunks of ``CHUNK_STEPS`` steps, and the derivative itself is plain Python float arithmetic (an
+inlined copy of the valve and machine functions; a test checks it against
+:func:`reference_derivative`).
 """
 
 from __future__ import annotations
@@ -35,13 +35,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from controller.model import (
-    default_machine,
-    friction_torque,
-    gravity_torque,
-    leakage_flows,
-)
 from plant_emulator.links import LinkMotion
+from plant_emulator.machine import (
+    default_machine_truth,
+    gravity_torque,
+    inertia_along,
+    sin_moment_along,
+)
 from plant_emulator.params import PlantParams, PlantState, load_plant_params, with_overrides
 from plant_emulator.valve import (
     ValveDriver,
@@ -89,34 +89,14 @@ class PlantTruth:
     watchdog_expired: bool  #: the valve command is older than the watchdog time
 
 
-#: phi = J q: the absolute link angles (q1, q1+q2, q1+q2+q3)
-_J = np.array([[1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [1.0, 1.0, 1.0]])
-
-
 def _along_grid(
     q: np.ndarray, q_dot: np.ndarray, m_L: float, gravity: bool
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """``I = I_c + I_cb m_L``, ``I' = grad(I).q'`` and ``A(q) + m_L B(q)`` along (N, 3) arrays.
-
-    Uses the machine model's own quadratic forms (``I = v^T M v`` with
-    ``v = [1, C1, S1, C12, S12, C123, S123]``, see :mod:`controller.model`), so ``I'`` is
-    ``2 v^T M v'`` without the Hessians that ``inertia_along`` also computes (10x faster);
-    ``tests/test_plant.py`` checks the result against ``controller.model.inertia_terms``.
-    """
-    m = default_machine()
-    phi, phi_dot = q @ _J.T, q_dot @ _J.T
-    c, s = np.cos(phi), np.sin(phi)
-    n = q.shape[0]
-    v = np.empty((n, 7))
-    vd = np.zeros((n, 7))
-    v[:, 0] = 1.0
-    v[:, 1::2], v[:, 2::2] = c, s
-    vd[:, 1::2], vd[:, 2::2] = -s * phi_dot, c * phi_dot
-    Mv = v @ (m.M_Ic + m_L * m.M_Icb)
-    I = np.sum(Mv * v, axis=1)  # noqa: E741 - paper name
-    I_dot = 2.0 * np.sum(Mv * vd, axis=1)
-    AB = np.sum((v @ (m.M_A + m_L * m.M_B)) * v, axis=1) if gravity else None
-    return I, I_dot, AB
+    """``I = I_c + I_cb m_L``, ``I' = grad(I).q'`` and ``A(q) + m_L B(q)`` along (N, 3) arrays
+    of link angles [rad] and rates [rad/s] (the emulated machine, ``machine.toml``)."""
+    m = default_machine_truth()
+    I, I_dot = inertia_along(m, q, q_dot, m_L)  # noqa: E741 - paper name; eq. (8)
+    return I, I_dot, (sin_moment_along(m, q, m_L) if gravity else None)
 
 
 Deriv = Callable[..., tuple[float, float, float, float, float, float]]
@@ -199,9 +179,9 @@ class Plant:
         self._x_cmd_fresh = 0.0  # spool command of the latest valve command
         self._t_expire = -math.inf  # when the watchdog drops it [s]
         self._deriv = _make_derivative(params, locked_rotor)
-        m = default_machine()
+        m = default_machine_truth()
         sa = math.sin(params.alpha) * m.g_m_s2
-        self._g_c = (m.cos_theta_const_1000kgm + m.cos_theta_per_mL_m * params.m_L) * sa
+        self._g_c = m.cos_coefficient(params.m_L) * sa
         self._g_sin_alpha = sa
         self._p_relief = params.p_relief
         self._chunk = -1
@@ -331,7 +311,7 @@ class Plant:
     # --- ground truth ------------------------------------------------------------------------
     def truth(self) -> PlantTruth:
         """Ground truth at the current time, computed with the reference functions of
-        :mod:`plant_emulator.valve` and :mod:`controller.model`."""
+        :mod:`plant_emulator.valve` and :mod:`plant_emulator.machine`."""
         p = self.params
         t = self.t
         th, w, p1, p2, x, _ = self._x
@@ -343,7 +323,7 @@ class Plant:
         return PlantTruth(
             t=t, theta=th, omega=w, p1=p1, p2=p2, Ps=p.Ps, x_v=x, x_cmd=x_cmd,
             Q1=Q1, Q2=Q2, Q_L=0.5 * (Q1 + Q2), P_L=p1 - p2,
-            T_g=gravity_torque(q, th, p.alpha, p.m_L), I=self._I[k], q=q,
+            T_g=self._g_c * math.cos(th) + self._gs[k] * math.sin(th), I=self._I[k], q=q,
             m_L=p.m_L, beta_e=p.beta_e, alpha=p.alpha,
             relief_open=p1 > p.p_relief or p2 > p.p_relief,
             spool_saturated=abs(x) >= 1.0, I_dot=self._Id[k], i_a_mA=i_a, i_b_mA=i_b,
@@ -359,7 +339,8 @@ def reference_derivative(
     """The state derivative composed from the reference functions (slow; for tests)."""
     p = params
     Q1, Q2 = orifice_flows(s.x_v, s.p1, s.p2, p)
-    q_i, q_e1, q_e2 = leakage_flows(s.p1, s.p2, p.C_im, p.C_em1, p.C_em2, p.p_ref)
+    q_i = p.C_im * (s.p1 - s.p2)  # eq. (3): cross-port leakage
+    q_e1, q_e2 = p.C_em1 * (s.p1 - p.p_ref), p.C_em2 * (s.p2 - p.p_ref)  # external leakage
     bv = p.beta_e / p.V0
     w = 0.0 if locked_rotor else s.omega
     dp1 = bv * (Q1 - p.D_m * w - q_i - q_e1 - relief_flow(s.p1, p)
@@ -369,9 +350,9 @@ def reference_derivative(
     if locked_rotor:
         dth = dw = 0.0
     else:
-        T = (p.D_mp * (s.p1 - s.p2) - I_dot * s.omega
-             - friction_torque(s.omega, p.b_c, p.F_c, p.omega_smooth)
-             + gravity_torque(q, s.theta, p.alpha, p.m_L))  # eq. (1), T_e = 0
+        T_loss = p.b_c * s.omega + p.F_c * math.tanh(s.omega / p.omega_smooth)  # eq. (1)
+        T = (p.D_mp * (s.p1 - s.p2) - I_dot * s.omega - T_loss
+             + gravity_torque(default_machine_truth(), q, s.theta, p.alpha, p.m_L))  # T_e = 0
         dth, dw = s.omega, T / I
     wn = p.spool_wn
     return PlantState(dth, dw, dp1, dp2, s.v_v,

@@ -15,7 +15,8 @@ Conventions (swing-hil's, stated once here and in the DBC comments):
       x_v >= 0:  Q1 = Kq x_v ssqrt(Ps - p1),     Q2 = Kq x_v ssqrt(p2 - p_ref)
       x_v <  0:  Q1 = Kq x_v ssqrt(p1 - p_ref),  Q2 = Kq x_v ssqrt(Ps - p2)
 
-  ``ssqrt`` is the sign-preserving square root, linear for ``|dp| < dp_linear``.
+  ``ssqrt`` (:func:`signed_root`) is the sign-preserving square root, linear for
+  ``|dp| < dp_linear``.
 * Line relief valve on each chamber to tank: ``Q = G_relief (p - p_relief)`` above cracking.
   Anti-cavitation check from tank: ``Q = G_anticav (p_ref - p)`` into a chamber below p_ref.
 * Watchdog: a command older than ``watchdog_s`` is ignored (currents 0, spool springs back).
@@ -25,9 +26,16 @@ from __future__ import annotations
 
 import math
 
-from controller.model import ssqrt
 from plant_emulator.params import PlantParams
 
+
+def signed_root(dp: float, linear_band: float) -> float:
+    """``sign(dp) sqrt(|dp|)`` [sqrt(bar)] of a pressure drop dp [bar], linear inside
+    ``|dp| < linear_band`` [bar] (``dp / sqrt(linear_band)``: continuous at the band's edges,
+    so the orifice flow is smooth through zero; ARC.md: 0.5 bar)."""
+    if abs(dp) < linear_band:
+        return dp / math.sqrt(linear_band)
+    return math.copysign(math.sqrt(abs(dp)), dp)
 
 def opening_of_current(i_mA: float, p: PlantParams) -> float:
     """One solenoid's opening ``f(i)`` in [0, 1] from its current [mA] (deadband, saturation)."""
@@ -57,8 +65,8 @@ def orifice_flows(x_v: float, p1: float, p2: float, p: PlantParams) -> tuple[flo
     x = min(max(x_v, -1.0), 1.0)
     k = p.Kq * x
     if x >= 0.0:
-        return (k * ssqrt(p.Ps - p1, p.dp_linear), k * ssqrt(p2 - p.p_ref, p.dp_linear))
-    return (k * ssqrt(p1 - p.p_ref, p.dp_linear), k * ssqrt(p.Ps - p2, p.dp_linear))
+        return (k * signed_root(p.Ps - p1, p.dp_linear), k * signed_root(p2 - p.p_ref, p.dp_linear))
+    return (k * signed_root(p1 - p.p_ref, p.dp_linear), k * signed_root(p.Ps - p2, p.dp_linear))
 
 
 def relief_flow(p_bar: float, p: PlantParams) -> float:

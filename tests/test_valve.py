@@ -17,15 +17,16 @@ from plant_emulator.valve import (
     opening_of_current,
     orifice_flows,
     relief_flow,
+    signed_root,
     spool_command,
-    ssqrt,
 )
 
 P = load_plant_params()
 POSE = (0.5236, 2.0944, 1.5708)
 
 
-def test_ssqrt_is_odd_linear_near_zero_and_continuous():
+def test_signed_root_is_odd_linear_near_zero_and_continuous():
+    ssqrt = signed_root
     assert ssqrt(100.0, 0.5) == 10.0
     assert ssqrt(-100.0, 0.5) == -10.0
     assert ssqrt(0.25, 0.5) == pytest.approx(0.25 / math.sqrt(0.5))
@@ -33,6 +34,17 @@ def test_ssqrt_is_odd_linear_near_zero_and_continuous():
     eps = 1e-12
     assert ssqrt(0.5 - eps, 0.5) == pytest.approx(ssqrt(0.5 + eps, 0.5), abs=1e-9)
     assert ssqrt(-0.5 + eps, 0.5) == pytest.approx(-math.sqrt(0.5), abs=1e-9)
+
+
+def test_plant_and_controller_share_the_orifice_law_not_the_code():
+    """The plant's signed root and the controller's (its valve inversion) are separate code
+    (the packages never import each other) of the same ARC.md law."""
+    from controller.model import ssqrt as controller_ssqrt
+
+    for dp in (-300.0, -0.5, -0.49, -1e-3, 0.0, 0.2, 0.5, 0.51, 7.0, 254.0):
+        for band in (0.1, 0.5, 2.0):
+            assert signed_root(dp, band) == pytest.approx(controller_ssqrt(dp, band), rel=1e-15,
+                                                          abs=1e-15)
 
 
 def test_current_calibration_deadband_saturation_and_limits():
