@@ -23,11 +23,11 @@ from hil import frames
 from hil.bus import id_filters, open_bus
 from hil.clock import MonotonicClock, VirtualClock
 from hil.codec import Codec
+from hil.emulator import Emulator, EmulatorResult, truth_columns
 from hil.service import ControllerService, ServiceConfig, TickRecord
 from hil.simulate import RunResult
 from hil.telemetry_glue import ServiceTelemetry
 from hil.ticklog import TickLog, fanout, join_run
-from plant_emulator.emulator import Emulator, EmulatorResult, truth_columns
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorConfig
 

@@ -10,13 +10,13 @@ from pathlib import Path
 from hil.bus import id_filters, open_bus
 from hil.cli_args import add_bus_args, add_plant_args, install_stop_handlers
 from hil.codec import Codec
+from hil.emulator import Emulator, write_truth
 from hil.logsetup import setup_logging
 from hil.telemetry_glue import add_telemetry_arguments, truth_publisher, truth_record
-from plant_emulator.emulator import Emulator, write_truth
 from plant_emulator.scenario import load_scenario
 from plant_emulator.sensors import sensor_preset
 
-log = logging.getLogger("plant_emulator")
+log = logging.getLogger("hil.emulator")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

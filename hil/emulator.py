@@ -32,7 +32,7 @@ from plant_emulator.plant import Plant, PlantTruth
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorConfig, SensorModel
 
-log = logging.getLogger("plant_emulator")
+log = logging.getLogger("hil.emulator")
 
 TRUTH_COLUMNS = (
     "t", "t_mono", "omega_input", "theta", "omega", "p1", "p2", "Ps", "P_L", "x_v", "x_cmd",
