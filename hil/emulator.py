@@ -6,7 +6,10 @@ own cycle) through the sensor model — the DBC's scaling then quantises — and
 accepted VALVE_CMD through the valve dynamics (the plant's watchdog springs the spool back to
 neutral when commands stop). Two clocks, same code paths:
 
-* real time (:meth:`Emulator.run_realtime`): the plant follows the wall clock in 1 ms chunks;
+* real time (:meth:`Emulator.run_realtime`): the plant follows the wall clock; it wakes once
+  per control period, integrates up to the wall clock and applies each VALVE_CMD at the RK4
+  step at or after the moment it arrived (its receive time on the monotonic clock), exactly as
+  if it had woken at every step, with a tenth of the wake-ups;
 * lockstep (:meth:`Emulator.run_lockstep`): virtual time; exactly one control period is
   integrated per accepted VALVE_CMD, so the loop is deterministic.
 
@@ -20,6 +23,7 @@ import csv
 import logging
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,22 +46,41 @@ TRUTH_COLUMNS = (
 
 
 class ValveInbox(can.Listener):
-    """Latest accepted VALVE_CMD, decoded on the receive thread."""
+    """Accepted VALVE_CMDs, decoded on the receive thread: the newest one for lockstep
+    (:meth:`take`), all of them with their receive times for real time (:meth:`take_arrived`).
+    """
 
     def __init__(self, codec: Codec) -> None:
         self.codec = codec
         self._cond = threading.Condition()
         self._pending: tuple[float, float] | None = None
+        self._arrived: deque[tuple[float, tuple[float, float]]] = deque()
         self.accepted = 0
+        self.last_rx: float | None = None  #: time.monotonic() of the newest accepted one [s]
 
     def on_message_received(self, msg: can.Message) -> None:
         with self._cond:
-            frame = self.codec.decode(msg, time.monotonic())
+            t_rx = time.monotonic()
+            frame = self.codec.decode(msg, t_rx)
             if frame is None or frame.name != "VALVE_CMD":
                 return
             self._pending = frames.valve_currents(frame)
+            self._arrived.append((t_rx, self._pending))
+            self.last_rx = t_rx
             self.accepted += 1
             self._cond.notify_all()
+
+    def take_arrived(self, t_mono: float) -> tuple[float, float] | None:
+        """The newest command received at or before ``t_mono`` (time.monotonic() [s]) that
+        was not taken yet; the older ones are dropped. None: none arrived by then."""
+        cmd = None
+        with self._cond:
+            q = self._arrived
+            while q and q[0][0] <= t_mono:
+                cmd = q.popleft()[1]
+            if cmd is not None:
+                self._pending = None
+        return cmd
 
     def take(self, timeout: float | None = None) -> tuple[float, float] | None:
         """The newest command since the last take (waits up to ``timeout`` s; None: none)."""
@@ -65,6 +88,7 @@ class ValveInbox(can.Listener):
             if timeout:
                 self._cond.wait_for(lambda: self._pending is not None, timeout)
             cmd, self._pending = self._pending, None
+            self._arrived.clear()
             return cmd
 
 
@@ -106,6 +130,8 @@ class Emulator:
         self.on_truth = on_truth
         self._currents = (0.0, 0.0)
         self._sent_wall = 0.0  #: time.monotonic() when the newest sensor set went out
+        #: real time: time.monotonic() at plant time 0 (plant time t is wall time t0 + t) [s]
+        self.t0_mono: float | None = None
         self._created = time.perf_counter()
 
     # ------------------------------------------------------------------ frames
@@ -176,33 +202,39 @@ class Emulator:
             notifier.stop()
         return self._result(time.perf_counter() - wall0)
 
-    def run_realtime(self, chunk_s: float = 0.0005) -> EmulatorResult:
-        """Real time: integrate in ``chunk_s`` pieces behind the wall clock, frames on cycle."""
+    def run_realtime(self) -> EmulatorResult:
+        """Real time: plant time t follows the wall clock ``t0 + t``; the sensor set of
+        period k goes out once the plant has reached ``k * period``.
+
+        The loop sleeps until the next period's boundary, then integrates up to the wall
+        clock, applying before each RK4 step the newest VALVE_CMD that had arrived by that
+        step's wall time (so a command acts from the first step starting at or after its
+        arrival, as with a wake-up per step). Behind the wall clock (a slow machine) it
+        integrates without sleeping and its clock runs slow.
+        """
         n = round(self.scenario.duration_s / self.period)
-        per_chunk = max(1, round(chunk_s / self.plant.dt))
+        dt = self.plant.dt
         notifier = can.Notifier(self.bus, [self.inbox], timeout=0.05)
         wall0 = time.perf_counter()
-        t0 = time.monotonic()
+        t0 = self.t0_mono = time.monotonic()
         k = 0
         try:
             self._send_period(0)
             self._record(self.inbox.accepted)
             while k < n and not self.stop_event.is_set():
                 target = min(time.monotonic() - t0, self.scenario.duration_s)
-                while self.plant.t + 0.5 * self.plant.dt < target:
-                    self._apply(self.inbox.take())
-                    for _ in range(per_chunk):
-                        self.plant.step()
+                while self.plant.t + 0.5 * dt < target:
+                    self._apply(self.inbox.take_arrived(t0 + self.plant.t))
+                    self.plant.step()
                     if self.plant.t + 1e-9 >= (k + 1) * self.period:
                         k += 1
                         self._send_period(k)
                         self._record(self.inbox.accepted)
                         if k >= n:
                             break
-                next_chunk = t0 + self.plant.t + chunk_s
-                delay = next_chunk - time.monotonic()
+                delay = t0 + (k + 1) * self.period - time.monotonic()
                 if delay > 0:
-                    time.sleep(delay)
+                    self.stop_event.wait(delay)
         finally:
             notifier.stop()
         return self._result(time.perf_counter() - wall0)
