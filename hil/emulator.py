@@ -7,9 +7,8 @@ accepted VALVE_CMD through the valve dynamics (the plant's watchdog springs the 
 neutral when commands stop). Two clocks, same code paths:
 
 * real time (:meth:`Emulator.run_realtime`): the plant follows the wall clock; it wakes once
-  per control period, integrates up to the wall clock and applies each VALVE_CMD at the RK4
-  step at or after the moment it arrived (its receive time on the monotonic clock), exactly as
-  if it had woken at every step, with a tenth of the wake-ups;
+  per control period, integrates up to the wall clock and applies each VALVE_CMD from the RK4
+  step its arrival maps to (as if it had woken at every step, with a tenth of the wake-ups);
 * lockstep (:meth:`Emulator.run_lockstep`): virtual time; exactly one control period is
   integrated per accepted VALVE_CMD, so the loop is deterministic.
 
@@ -207,10 +206,13 @@ class Emulator:
         period k goes out once the plant has reached ``k * period``.
 
         The loop sleeps until the next period's boundary, then integrates up to the wall
-        clock, applying before each RK4 step the newest VALVE_CMD that had arrived by that
-        step's wall time (so a command acts from the first step starting at or after its
-        arrival, as with a wake-up per step). Behind the wall clock (a slow machine) it
-        integrates without sleeping and its clock runs slow.
+        clock. A VALVE_CMD received ``d`` seconds after the newest sensor set went out acts
+        from the first RK4 step at or after plant time ``t_k + d`` (``t_k``: that set's plant
+        time), so the loop delay the plant sees is the controller's real reaction time. While
+        the plant keeps up, that is the step starting at or after the command's arrival, as
+        with a wake-up per step. Behind the wall clock (a slow machine) it integrates without
+        sleeping, its clock runs slow, and the mapping still charges each command only its own
+        delay (mapping arrivals to ``t0 + t`` instead would add the whole backlog).
         """
         n = round(self.scenario.duration_s / self.period)
         dt = self.plant.dt
@@ -224,7 +226,9 @@ class Emulator:
             while k < n and not self.stop_event.is_set():
                 target = min(time.monotonic() - t0, self.scenario.duration_s)
                 while self.plant.t + 0.5 * dt < target:
-                    self._apply(self.inbox.take_arrived(t0 + self.plant.t))
+                    # wall time of this step: the set of period k went out at _sent_wall
+                    wall = self._sent_wall + (self.plant.t - k * self.period)
+                    self._apply(self.inbox.take_arrived(wall))
                     self.plant.step()
                     if self.plant.t + 1e-9 >= (k + 1) * self.period:
                         k += 1
