@@ -79,25 +79,38 @@ def _parse_terms(raw: object, where: str) -> Terms:
     return tuple(out)
 
 
+#: MachineTruth field -> (section, key) of machine.toml: the polynomials, then the constants
+_POLYNOMIALS = {"I_c": ("inertia", "I_c_1000kgm2"), "I_cb": ("inertia", "I_cb_m2"),
+                "A": ("gravity", "A_1000kgm"), "B": ("gravity", "B_m")}
+_CONSTANTS = {"g_m_s2": ("gravity", "g_m_s2"),
+              "cos_const_1000kgm": ("gravity", "cos_theta_const_1000kgm"),
+              "cos_per_mL_m": ("gravity", "cos_theta_per_mL_m")}
+
+
 def load_machine_truth(path: Path | str = MACHINE_FILE) -> MachineTruth:
     """Load a machine file (format: ``plant_emulator/machine.toml``)."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
-        inertia, gravity = data["inertia"], data["gravity"]
-        return MachineTruth(
-            I_c=_parse_terms(inertia["I_c_1000kgm2"], f"{path}: inertia.I_c_1000kgm2"),
-            I_cb=_parse_terms(inertia["I_cb_m2"], f"{path}: inertia.I_cb_m2"),
-            A=_parse_terms(gravity["A_1000kgm"], f"{path}: gravity.A_1000kgm"),
-            B=_parse_terms(gravity["B_m"], f"{path}: gravity.B_m"),
-            g_m_s2=float(gravity["g_m_s2"]),
-            cos_const_1000kgm=float(gravity["cos_theta_const_1000kgm"]),
-            cos_per_mL_m=float(gravity["cos_theta_per_mL_m"]),
-        )
-    except KeyError as exc:
-        raise MachineFileError(f"{path}: missing key {exc}") from None
     except (tomllib.TOMLDecodeError, OSError) as exc:
         raise MachineFileError(f"{path}: {exc}") from None
+
+    def value(section: str, key: str) -> object:
+        body = data.get(section)
+        if not isinstance(body, dict) or key not in body:
+            raise MachineFileError(f"{path}: missing key {section}.{key}")
+        return body[key]
+
+    fields: dict[str, object] = {
+        name: _parse_terms(value(*where), f"{path}: {where[0]}.{where[1]}")
+        for name, where in _POLYNOMIALS.items()
+    }
+    for name, (section, key) in _CONSTANTS.items():
+        v = value(section, key)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise MachineFileError(f"{path}: {section}.{key} must be a number, got {v!r}")
+        fields[name] = float(v)
+    return MachineTruth(**fields)  # type: ignore[arg-type]
 
 
 @lru_cache(maxsize=1)
