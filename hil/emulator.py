@@ -7,8 +7,9 @@ accepted VALVE_CMD through the valve dynamics (the plant's watchdog springs the 
 neutral when commands stop). Two clocks, same code paths:
 
 * real time (:meth:`Emulator.run_realtime`): the plant follows the wall clock; it wakes once
-  per control period, integrates up to the wall clock and applies each VALVE_CMD from the RK4
-  step its arrival maps to (as if it had woken at every step, with a tenth of the wake-ups);
+  per control period, integrates the steps whose start has passed and applies each VALVE_CMD
+  from the first step starting at or after its arrival; a plant that falls behind slips its
+  clock instead of catching up in a burst;
 * lockstep (:meth:`Emulator.run_lockstep`): virtual time; exactly one control period is
   integrated per accepted VALVE_CMD, so the loop is deterministic.
 
@@ -100,6 +101,8 @@ class EmulatorResult:
     relief_open_s: float
     wall_s: float
     sim_s: float
+    slips: int = 0  #: real time: times the plant clock slipped (lost > 1 period)
+    slipped_s: float = 0.0  #: real time: wall time lost to slips [s]
 
 
 class Emulator:
@@ -129,8 +132,12 @@ class Emulator:
         self.on_truth = on_truth
         self._currents = (0.0, 0.0)
         self._sent_wall = 0.0  #: time.monotonic() when the newest sensor set went out
-        #: real time: time.monotonic() at plant time 0 (plant time t is wall time t0 + t) [s]
+        #: real time: the clock origin, plant time t is time.monotonic() t0 + t [s]; it moves
+        #: forward when the plant clock slips
         self.t0_mono: float | None = None
+        self.slips = 0  #: times the plant clock slipped (it lost more than a period)
+        self.slipped_s = 0.0  #: wall time the plant clock lost to slips [s]
+        self.last_applied: tuple[float, float] | None = None
         self._created = time.perf_counter()
 
     # ------------------------------------------------------------------ frames
@@ -153,6 +160,8 @@ class Emulator:
 
     def _apply(self, cmd: tuple[float, float] | None) -> None:
         if cmd is not None:
+            #: (plant time [s], its wall time t0 + t [s]) of the newest applied command
+            self.last_applied = (self.plant.t, (self.t0_mono or 0.0) + self.plant.t)
             self._currents = cmd
             self.plant.set_valve_currents(*cmd)
 
@@ -202,17 +211,18 @@ class Emulator:
         return self._result(time.perf_counter() - wall0)
 
     def run_realtime(self) -> EmulatorResult:
-        """Real time: plant time t follows the wall clock ``t0 + t``; the sensor set of
+        """Real time: plant time t runs on the wall clock as ``t0 + t``; the sensor set of
         period k goes out once the plant has reached ``k * period``.
 
-        The loop sleeps until the next period's boundary, then integrates up to the wall
-        clock. A VALVE_CMD received ``d`` seconds after the newest sensor set went out acts
-        from the first RK4 step at or after plant time ``t_k + d`` (``t_k``: that set's plant
-        time), so the loop delay the plant sees is the controller's real reaction time. While
-        the plant keeps up, that is the step starting at or after the command's arrival, as
-        with a wake-up per step. Behind the wall clock (a slow machine) it integrates without
-        sleeping, its clock runs slow, and the mapping still charges each command only its own
-        delay (mapping arrivals to ``t0 + t`` instead would add the whole backlog).
+        The loop sleeps until the next period's boundary, then integrates every RK4 step
+        that has ended on the wall clock (``t0 + (n+1)*dt`` passed; a set never goes out
+        early), applying before each the newest VALVE_CMD received (monotonic receive time)
+        by the step's start ``t0 + n*dt``: a command acts from the first step
+        starting at or after its arrival, exactly as with a wake-up per step, with a tenth of
+        the wake-ups. A plant more than one period behind the wall clock (a stall, or a
+        machine too slow for real time) does not race to catch up with a burst of sensor
+        sets: its clock slips (``t0`` moves forward by the time lost beyond the period being
+        integrated), which is counted in ``slips`` / ``slipped_s`` and reported.
         """
         n = round(self.scenario.duration_s / self.period)
         dt = self.plant.dt
@@ -224,23 +234,28 @@ class Emulator:
             self._send_period(0)
             self._record(self.inbox.accepted)
             while k < n and not self.stop_event.is_set():
-                target = min(time.monotonic() - t0, self.scenario.duration_s)
-                while self.plant.t + 0.5 * dt < target:
-                    # wall time of this step: the set of period k went out at _sent_wall
-                    wall = self._sent_wall + (self.plant.t - k * self.period)
-                    self._apply(self.inbox.take_arrived(wall))
+                now = time.monotonic()
+                # at a wake the plant is one period behind the wall clock; more is a stall
+                lost = now - t0 - self.plant.t - self.period
+                if lost > self.period:  # slip (keep the one period) instead of a burst
+                    t0 = self.t0_mono = t0 + lost
+                    self.slips += 1
+                    self.slipped_s += lost
+                while k < n and t0 + self.plant.t + dt <= now:  # steps that have ended
+                    self._apply(self.inbox.take_arrived(t0 + self.plant.t))
                     self.plant.step()
                     if self.plant.t + 1e-9 >= (k + 1) * self.period:
                         k += 1
                         self._send_period(k)
                         self._record(self.inbox.accepted)
-                        if k >= n:
-                            break
                 delay = t0 + (k + 1) * self.period - time.monotonic()
                 if delay > 0:
                     self.stop_event.wait(delay)
         finally:
             notifier.stop()
+        if self.slips:
+            log.warning("plant clock slipped %d times, %.3f s in total (stalls, or a machine "
+                        "too slow for real time)", self.slips, self.slipped_s)
         return self._result(time.perf_counter() - wall0)
 
     def partial_result(self) -> EmulatorResult:
@@ -252,7 +267,7 @@ class Emulator:
             rows=self.rows, scenario=self.scenario.name,
             frames_sent=self.frames_sent,
             valve_cmds=self.inbox.accepted, relief_open_s=self.plant.relief_open_time_s,
-            wall_s=wall, sim_s=self.plant.t,
+            wall_s=wall, sim_s=self.plant.t, slips=self.slips, slipped_s=self.slipped_s,
         )
 
 

@@ -1,6 +1,6 @@
 """The emulator's real-time loop (hil.emulator): one wake-up per period, each VALVE_CMD applied
-from the RK4 step its arrival maps to (its delay after the newest sensor set, exact whatever the
-machine's load), frames on cycle; the inbox's arrival bookkeeping."""
+from the first RK4 step starting at or after its arrival, frames on cycle, a slipping clock
+(no catch-up burst) when the plant falls behind; the inbox's arrival bookkeeping."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 
 from hil import frames
 from hil.codec import Codec
-from hil.emulator import Emulator, ValveInbox, truth_columns
+from hil.emulator import Emulator, EmulatorResult, ValveInbox, truth_columns
 from plant_emulator.scenario import load_scenario
 
 
@@ -41,17 +41,30 @@ def test_inbox_hands_out_commands_by_arrival_time() -> None:
     assert inbox.take_arrived(time.monotonic() + 1.0) is None
 
 
-def test_realtime_applies_a_command_at_its_arrival_and_sends_each_period() -> None:
-    sc = replace(load_scenario("const-flat"), duration_s=0.6)
+def _run_with_one_command(duration_s: float, send_after_s: float, step_wall_s: float = 0.0
+                          ) -> tuple[Emulator, EmulatorResult, list[int]]:
+    """Run the emulator in real time on a virtual bus (const-flat cut to ``duration_s``);
+    ``send_after_s`` after the start a controller stand-in sends one VALVE_CMD (i_a 450 mA).
+    ``step_wall_s`` > 0 makes every RK4 step that much slower (a slow machine). Returns the
+    emulator, its result and the identifiers of every frame it sent."""
+    sc = replace(load_scenario("const-flat"), duration_s=duration_s)
     channel = f"emu-rt-{time.monotonic_ns()}"
     plant_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
     ctrl_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
     try:
         emu = Emulator(plant_bus, Codec(), sc)
+        if step_wall_s > 0.0:
+            fast_step = emu.plant.step
+
+            def slow_step() -> None:
+                fast_step()
+                time.sleep(step_wall_s)
+
+            emu.plant.step = slow_step  # type: ignore[method-assign]
         result: dict = {}
         th = threading.Thread(target=lambda: result.setdefault("r", emu.run_realtime()))
         th.start()
-        time.sleep(0.25)
+        time.sleep(send_after_s)
         ctrl_bus.send(_valve_msg(Codec(), 450.0))
         th.join(timeout=60)
         assert not th.is_alive()
@@ -61,62 +74,48 @@ def test_realtime_applies_a_command_at_its_arrival_and_sends_each_period() -> No
     finally:
         plant_bus.shutdown()
         ctrl_bus.shutdown()
-    r = result["r"]
+    return emu, result["r"], seen
+
+
+def test_realtime_applies_a_command_at_its_arrival_and_sends_each_period() -> None:
+    emu, r, seen = _run_with_one_command(0.6, 0.25)
+    sc = emu.scenario
     tr = truth_columns(r)
     n_periods = round(sc.duration_s / emu.period)
     assert len(tr["t"]) == n_periods + 1 and r.sim_s == pytest.approx(sc.duration_s)
     codec = Codec()
     ids = [codec.frame_id(n) for n in frames.SENSOR_SET]
     assert [seen.count(i) for i in ids] == [n_periods + 1] * 3  # one set per period
-    # the command acts from the first RK4 step n whose wall time (the newest set's send time
-    # s_j plus the plant time since that set) is at or after its arrival; row k (plant time
-    # t_k) holds it iff n < k * steps_per_period
-    arrival = emu.inbox.last_rx
-    assert arrival is not None
-    dt, per = emu.plant.dt, round(emu.period / emu.plant.dt)
-    n_applied = next(n for n in range(len(tr["t"]) * per)
-                     if tr["t_mono"][n // per] + (n % per) * dt >= arrival)
+    # the command acts from the first RK4 step starting at or after its arrival (in the
+    # plant clock's wall time t0 + t); row k (plant time t_k) holds it iff that step < t_k
+    arrival, applied = emu.inbox.last_rx, emu.last_applied
+    assert arrival is not None and applied is not None
+    t_step, wall_step = applied
+    assert wall_step >= arrival  # never before it arrived
+    if emu.slips == 0:  # (a stall > 1 period slips the clock: then the next step takes it)
+        assert wall_step - emu.plant.dt < arrival, (wall_step, arrival)
     has_it = tr["i_a_mA"] == 450.0
     assert has_it.any() and not has_it[0]
     k = int(np.argmax(has_it))
     assert has_it[k:].all()
-    assert k == n_applied // per + 1, (k, n_applied)
-    # it came ~0.25 s after the start: the plant time of its step is its delay after the set
-    assert 0.2 < n_applied * dt < 0.5
+    assert tr["t"][k - 1] <= t_step + 1e-9 < tr["t"][k], (tr["t"][k - 1], t_step, tr["t"][k])
     assert np.all(np.diff(tr["t"]) == pytest.approx(emu.period))
+    assert np.all(np.diff(tr["t_mono"]) > 0.0)
 
 
 def test_a_plant_behind_the_wall_clock_charges_a_command_only_its_own_delay() -> None:
     """A slow machine (each RK4 step 1 ms of wall: the plant runs ~2x slower than real time):
-    the command acts within a period of plant time after the set it answered, not at its
-    wall-clock time since the start (that would add the whole backlog as loop delay)."""
-    sc = replace(load_scenario("const-flat"), duration_s=0.4)
-    channel = f"emu-slow-{time.monotonic_ns()}"
-    plant_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-    ctrl_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-    try:
-        emu = Emulator(plant_bus, Codec(), sc)
-        fast_step = emu.plant.step
-
-        def slow_step() -> None:
-            fast_step()
-            time.sleep(0.001)
-
-        emu.plant.step = slow_step  # type: ignore[method-assign]
-        result: dict = {}
-        th = threading.Thread(target=lambda: result.setdefault("r", emu.run_realtime()))
-        th.start()
-        time.sleep(0.3)  # the plant is at ~0.15 s by now
-        ctrl_bus.send(_valve_msg(Codec(), 450.0))
-        th.join(timeout=60)
-        assert not th.is_alive()
-    finally:
-        plant_bus.shutdown()
-        ctrl_bus.shutdown()
-    tr = truth_columns(result["r"])
-    arrival = emu.inbox.last_rx
-    assert arrival is not None and emu.t0_mono is not None
+    the plant clock slips instead of racing to catch up, and the command acts a few periods
+    of plant time after the set it answered (its own delay on that slow clock), not at its
+    wall-clock time since the start, which would add the whole backlog (>= 0.2 s here) as
+    loop delay."""
+    emu, r, _ = _run_with_one_command(0.5, 0.4, step_wall_s=0.001)  # plant at <= 0.2 s by then
+    tr = truth_columns(r)
+    assert r.slips > 0 and r.slipped_s > 0.2, (r.slips, r.slipped_s)
+    arrival, applied = emu.inbox.last_rx, emu.last_applied
+    assert arrival is not None and applied is not None and applied[1] >= arrival
     j = int(np.searchsorted(tr["t_mono"], arrival, side="right")) - 1  # the set it followed
     k = int(np.argmax(tr["i_a_mA"] == 450.0))  # the first row holding it
-    assert arrival - emu.t0_mono - tr["t"][j] > 0.05  # the plant really was behind
-    assert 0 < tr["t"][k] - tr["t"][j] <= 2 * emu.period + 1e-9, (tr["t"][j], tr["t"][k])
+    # set j went out >= 10 ms of wall before set j + 1, so the command's delay after it maps
+    # to at most ~3 periods; 10 periods leave room for a loaded machine
+    assert 0 < tr["t"][k] - tr["t"][j] <= 10 * emu.period + 1e-9, (tr["t"][j], tr["t"][k])
