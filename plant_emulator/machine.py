@@ -17,17 +17,13 @@ torque [kN*m], angles [rad].
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from plant_emulator.tomlfile import read_toml
 
 MACHINE_FILE = Path(__file__).with_name("machine.toml")
 
@@ -90,10 +86,7 @@ _CONSTANTS = {"g_m_s2": ("gravity", "g_m_s2"),
 def load_machine_truth(path: Path | str = MACHINE_FILE) -> MachineTruth:
     """Load a machine file (format: ``plant_emulator/machine.toml``)."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, OSError) as exc:
-        raise MachineFileError(f"{path}: {exc}") from None
+    data = read_toml(path, MachineFileError)
 
     def value(section: str, key: str) -> object:
         body = data.get(section)

@@ -10,16 +10,12 @@ from __future__ import annotations
 
 import difflib
 import math
-import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
+from plant_emulator.tomlfile import read_toml
 
 PARAMS_FILE = Path(__file__).with_name("params.toml")
 
@@ -237,11 +233,6 @@ def load_plant_params(
 ) -> PlantParams:
     """Load the true plant parameters (default: the shipped ``params.toml``), then overrides."""
     path = Path(path) if path is not None else PARAMS_FILE
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise PlantParamsError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise PlantParamsError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, PlantParamsError)
     params = _validate(_parse(data, str(path)), str(path))
     return with_overrides(params, overrides)

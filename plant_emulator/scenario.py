@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import bisect
 import math
-import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,11 +51,7 @@ import numpy as np
 from plant_emulator.links import ConstantLinks, CosineLinks, LinkMotion, WaypointLinks
 from plant_emulator.params import did_you_mean
 from plant_emulator.sensors import PRESETS, SENSOR_FIELDS, SensorConfig, SensorConfigError
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
+from plant_emulator.tomlfile import read_toml
 
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
 _DEG = math.pi / 180.0
@@ -293,10 +288,4 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                 f"{s}: no such scenario: not a built-in{did_you_mean(s, names)} "
                 f"(allowed: {', '.join(names)}) and no such file"
             )
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
-    return scenario_from_dict(data, str(path))
+    return scenario_from_dict(read_toml(path, ScenarioError), str(path))
