@@ -37,6 +37,7 @@ import numpy as np
 
 from plant_emulator.links import LinkMotion
 from plant_emulator.machine import (
+    MachineTruth,
     default_machine_truth,
     gravity_torque,
     inertia_along,
@@ -90,11 +91,11 @@ class PlantTruth:
 
 
 def _along_grid(
-    q: np.ndarray, q_dot: np.ndarray, m_L: float, gravity: bool
+    q: np.ndarray, q_dot: np.ndarray, m_L: float, gravity: bool, m: MachineTruth | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """``I = I_c + I_cb m_L``, ``I' = grad(I).q'`` and ``A(q) + m_L B(q)`` along (N, 3) arrays
-    of link angles [rad] and rates [rad/s] (the emulated machine, ``machine.toml``)."""
-    m = default_machine_truth()
+    of link angles [rad] and rates [rad/s] (machine ``m``, default ``machine.toml``)."""
+    m = m or default_machine_truth()
     I, I_dot = inertia_along(m, q, q_dot, m_L)  # noqa: E741 - paper name; eq. (8)
     return I, I_dot, (sin_moment_along(m, q, m_L) if gravity else None)
 
@@ -160,11 +161,12 @@ class Plant:
         links: link motion q(t).
         dt: RK4 step [s].
         locked_rotor: hold theta and omega fixed (a blocked motor; test rig).
+        machine: the emulated machine's Table 2 polynomials (default ``machine.toml``).
     """
 
     def __init__(
         self, params: PlantParams, links: LinkMotion, dt: float = 0.0005, *,
-        locked_rotor: bool = False,
+        locked_rotor: bool = False, machine: MachineTruth | None = None,
     ) -> None:
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
@@ -179,7 +181,7 @@ class Plant:
         self._x_cmd_fresh = 0.0  # spool command of the latest valve command
         self._t_expire = -math.inf  # when the watchdog drops it [s]
         self._deriv = _make_derivative(params, locked_rotor)
-        m = default_machine_truth()
+        m = self.machine = machine or default_machine_truth()
         sa = math.sin(params.alpha) * m.g_m_s2
         self._g_c = m.cos_coefficient(params.m_L) * sa
         self._g_sin_alpha = sa
@@ -197,7 +199,8 @@ class Plant:
         **kwargs: bool,
     ) -> Plant:
         """A plant for ``scenario``: its payload, slope, beta_e (if set) and initial state
-        override ``params`` (default: the shipped ``params.toml``)."""
+        override ``params`` (default: the shipped ``params.toml``); its machine (if set)
+        replaces ``machine.toml``."""
         base = params if params is not None else load_plant_params()
         over: dict[str, object] = {"m_L": scenario.m_L, "alpha": scenario.slope_rad}
         if scenario.beta_e is not None:
@@ -205,7 +208,7 @@ class Plant:
         if scenario.initial:
             over["initial"] = dict(scenario.initial)
         return cls(with_overrides(base, over, f"scenario {scenario.name}"), scenario.links,
-                   dt, **kwargs)
+                   dt, machine=scenario.machine, **kwargs)
 
     # --- state -----------------------------------------------------------------------------
     @property
@@ -236,7 +239,8 @@ class Plant:
         K = CHUNK_STEPS
         j = np.arange(2 * c * K, 2 * (c + 1) * K + 1)
         q, qd, _ = self.links.sample(j * (0.5 * self.dt))
-        I, I_dot, AB = _along_grid(q, qd, self.params.m_L, self._g_sin_alpha != 0.0)  # noqa: E741
+        I, I_dot, AB = _along_grid(q, qd, self.params.m_L, self._g_sin_alpha != 0.0,  # noqa: E741
+                                   self.machine)
         self._I = I.tolist()  # eq. (8): I = I_c + I_cb m_L
         self._Id = I_dot.tolist()
         self._gs = (AB * self._g_sin_alpha).tolist() if AB is not None else [0.0] * j.shape[0]
@@ -334,7 +338,7 @@ class Plant:
 def reference_derivative(
     params: PlantParams, I: float, I_dot: float, q: tuple[float, float, float],  # noqa: E741
     x_cmd: float,
-    s: PlantState, locked_rotor: bool = False,
+    s: PlantState, locked_rotor: bool = False, machine: MachineTruth | None = None,
 ) -> PlantState:
     """The state derivative composed from the reference functions (slow; for tests)."""
     p = params
@@ -352,7 +356,8 @@ def reference_derivative(
     else:
         T_loss = p.b_c * s.omega + p.F_c * math.tanh(s.omega / p.omega_smooth)  # eq. (1)
         T = (p.D_mp * (s.p1 - s.p2) - I_dot * s.omega - T_loss
-             + gravity_torque(default_machine_truth(), q, s.theta, p.alpha, p.m_L))  # T_e = 0
+             + gravity_torque(machine or default_machine_truth(), q, s.theta, p.alpha,
+                              p.m_L))  # T_e = 0
         dth, dw = s.omega, T / I
     wn = p.spool_wn
     return PlantState(dth, dw, dp1, dp2, s.v_v,

@@ -9,6 +9,8 @@ A scenario is a TOML file (built-ins in ``plant_emulator/scenarios/``; load eith
     slope_deg = 0.0                # optional (default 0), ground slope alpha in (-90, 90) [deg]
     m_L_1000kg = 3.0               # optional (default: params.toml), true payload >= 0 [1000 kg]
     beta_e_bar = 2625.0            # optional (default: params.toml), true bulk modulus > 0 [bar]
+    machine = "heavier.toml"       # optional (default: plant_emulator/machine.toml), the emulated
+                                   # machine's Table 2 polynomials; relative to this file
 
     [operator]                     # required: the operator's omega_input(t) [rad/s]
     interpolation = "step"         # "step": hold each value from its time on;
@@ -49,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from plant_emulator.links import ConstantLinks, CosineLinks, LinkMotion, WaypointLinks
+from plant_emulator.machine import MACHINE_FILE, MachineFileError, MachineTruth, load_machine_truth
 from plant_emulator.params import did_you_mean
 from plant_emulator.sensors import PRESETS, SENSOR_FIELDS, SensorConfig, SensorConfigError
 from plant_emulator.tomlfile import read_toml
@@ -57,7 +60,7 @@ SCENARIO_DIR = Path(__file__).with_name("scenarios")
 _DEG = math.pi / 180.0
 
 _TOP_KEYS = ("name", "description", "duration_s", "slope_deg", "m_L_1000kg", "beta_e_bar",
-             "operator", "links", "initial", "sensors")
+             "machine", "operator", "links", "initial", "sensors")
 _OPERATOR_KEYS = ("interpolation", "points")
 _INTERPOLATIONS = ("step", "linear")
 _LINK_KEYS = {
@@ -109,6 +112,8 @@ class Scenario:
     initial: Mapping[str, float] = field(default_factory=dict)  #: PlantState field -> value
     description: str = ""
     source: str = ""  #: the file it came from
+    #: the emulated machine (Table 2 polynomials); None: plant_emulator/machine.toml
+    machine: MachineTruth | None = None
 
     def omega_input(self, t: float) -> float:
         """Operator's commanded swing velocity at ``t`` [rad/s]."""
@@ -224,8 +229,10 @@ def _sensors(c: _Checker, t: Mapping[str, Any]) -> SensorConfig:
         raise c.fail("sensors", str(exc)) from None
 
 
-def scenario_from_dict(data: Mapping[str, Any], where: str = "<scenario>") -> Scenario:
-    """Build a :class:`Scenario` from parsed TOML data (``where`` names it in errors)."""
+def scenario_from_dict(data: Mapping[str, Any], where: str = "<scenario>",
+                       base_dir: Path | None = None) -> Scenario:
+    """Build a :class:`Scenario` from parsed TOML data (``where`` names it in errors; a
+    relative ``machine`` path is taken from ``base_dir``, default the working directory)."""
     c = _Checker(where)
     c.keys(data, _TOP_KEYS, "")
     name = data.get("name")
@@ -265,13 +272,25 @@ def scenario_from_dict(data: Mapping[str, Any], where: str = "<scenario>") -> Sc
         raise c.fail("initial.x_v", f"must be in [-1, 1], got {initial['x_v']:g}")
 
     sensors = _sensors(c, c.table(data, "sensors", required=False))
+    machine = None
+    if "machine" in data:
+        raw = data["machine"]
+        if not isinstance(raw, str) or not raw:
+            raise c.fail("machine", f"expected a machine file path (a string), got {raw!r}")
+        path = Path(raw) if Path(raw).is_absolute() or base_dir is None else base_dir / raw
+        if not path.is_file():
+            raise c.fail("machine", f"no such file {path} (format: {MACHINE_FILE})")
+        try:
+            machine = load_machine_truth(path)
+        except MachineFileError as exc:
+            raise c.fail("machine", str(exc)) from None
     if m_L is None:
         from plant_emulator.params import load_plant_params
 
         m_L = load_plant_params().m_L
     return Scenario(name=name, duration_s=duration, slope_rad=slope * _DEG, m_L=m_L,
                     beta_e=beta_e, sensors=sensors, links=links, operator=operator,
-                    initial=initial, description=description, source=where)
+                    initial=initial, description=description, source=where, machine=machine)
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
@@ -288,4 +307,4 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                 f"{s}: no such scenario: not a built-in{did_you_mean(s, names)} "
                 f"(allowed: {', '.join(names)}) and no such file"
             )
-    return scenario_from_dict(read_toml(path, ScenarioError), str(path))
+    return scenario_from_dict(read_toml(path, ScenarioError), str(path), base_dir=path.parent)
