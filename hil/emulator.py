@@ -7,9 +7,9 @@ accepted VALVE_CMD through the valve dynamics (the plant's watchdog springs the 
 neutral when commands stop). Two clocks, same code paths:
 
 * real time (:meth:`Emulator.run_realtime`): the plant follows the wall clock; it wakes once
-  per control period, integrates the steps whose start has passed and applies each VALVE_CMD
-  from the first step starting at or after its arrival; a plant that falls behind slips its
-  clock instead of catching up in a burst;
+  per control period, integrates the steps that have ended on the wall clock and applies each
+  VALVE_CMD from the first step starting at or after its arrival; a plant that falls behind
+  slips its clock instead of catching up in a burst;
 * lockstep (:meth:`Emulator.run_lockstep`): virtual time; exactly one control period is
   integrated per accepted VALVE_CMD, so the loop is deterministic.
 
