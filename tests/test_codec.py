@@ -5,7 +5,9 @@ from __future__ import annotations
 import itertools
 import math
 import re
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import can
 import cantools
@@ -91,15 +93,19 @@ def test_dbc_min_max_are_encodable_and_exact(name: str, db: cantools.database.Da
             assert frame.values[k] == pytest.approx(v, abs=1e-9)
 
 
+def _draw_message(data: st.DataObject, codec: Codec, draw_value: Callable[[Any], float]
+                  ) -> tuple[str, dict[str, float]]:
+    """A message name and a physical value per data signal, each from ``draw_value(spec)``."""
+    name = data.draw(st.sampled_from(NAMES))
+    return name, {s: draw_value(codec.signal(name, s)) for s in codec.signal_names(name)}
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.data())
 def test_round_trip_on_the_resolution_grid(data: st.DataObject) -> None:
     codec = Codec()
-    name = data.draw(st.sampled_from(NAMES))
-    values = {}
-    for s in codec.signal_names(name):
-        spec = codec.signal(name, s)
-        values[s] = spec.to_phys(data.draw(st.integers(spec.raw_min, spec.raw_max)))
+    name, values = _draw_message(
+        data, codec, lambda spec: spec.to_phys(data.draw(st.integers(spec.raw_min, spec.raw_max))))
     frame = Codec().decode(codec.encode(name, values), now=0.0)
     assert frame is not None
     assert frame.values == values
@@ -109,11 +115,8 @@ def test_round_trip_on_the_resolution_grid(data: st.DataObject) -> None:
 @given(st.data())
 def test_off_grid_values_round_to_half_a_step(data: st.DataObject) -> None:
     codec = Codec()
-    name = data.draw(st.sampled_from(NAMES))
-    values = {}
-    for s in codec.signal_names(name):
-        spec = codec.signal(name, s)
-        values[s] = data.draw(st.floats(spec.minimum, spec.maximum))
+    name, values = _draw_message(
+        data, codec, lambda spec: data.draw(st.floats(spec.minimum, spec.maximum)))
     frame = Codec().decode(codec.encode(name, values), now=0.0)
     assert frame is not None
     for s, v in values.items():
