@@ -73,9 +73,11 @@ class ValveInbox(can.Listener):
     def take_arrived(self, t_mono: float) -> tuple[float, float] | None:
         """The newest command received at or before ``t_mono`` (time.monotonic() [s]) that
         was not taken yet; the older ones are dropped. None: none arrived by then."""
+        q = self._arrived
+        if not q or q[0][0] > t_mono:  # the common case per RK4 step: nothing new, no lock
+            return None
         cmd = None
         with self._cond:
-            q = self._arrived
             while q and q[0][0] <= t_mono:
                 cmd = q.popleft()[1]
             if cmd is not None:
