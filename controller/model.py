@@ -52,7 +52,12 @@ def _quadratic_form(terms: Sequence[Sequence[object]], where: str) -> np.ndarray
     for n, term in enumerate(terms):
         if len(term) != 2 or not isinstance(term[1], str):
             raise ModelDataError(f"{where}[{n}]: expected [coefficient, \"factors\"], got {term!r}")
-        coef = float(term[0])  # type: ignore[arg-type]
+        coef = term[0]
+        if isinstance(coef, bool) or not isinstance(coef, (int, float)) or not (
+                math.isfinite(coef) and abs(coef) <= 1e6):
+            raise ModelDataError(f"{where}[{n}]: the coefficient must be a finite number with "
+                                 f"|c| <= 1e6, got {coef!r}")
+        coef = float(coef)
         factors = [f.strip() for f in term[1].split("*") if f.strip()]
         if len(factors) > 2:
             raise ModelDataError(f"{where}[{n}]: at most two factors per term, got {term[1]!r}")
@@ -85,6 +90,15 @@ class MachineModel:
     cos_theta_per_mL_m: float  # cos(theta) coefficient per payload mass [m]
 
 
+def _constant(table: dict, key: str, lo: float, hi: float, path: Path) -> float:
+    v = table[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+            math.isfinite(v) and lo <= v <= hi):
+        raise ModelDataError(f"{path}: gravity.{key} must be a finite number in "
+                             f"[{lo:g}, {hi:g}], got {v!r}")
+    return float(v)
+
+
 def load_machine(path: Path | str = MACHINE_FILE) -> MachineModel:
     """Load a machine model file (format: ``params/machine_table2.toml``)."""
     path = Path(path)
@@ -96,9 +110,9 @@ def load_machine(path: Path | str = MACHINE_FILE) -> MachineModel:
             M_Icb=_quadratic_form(inertia["I_cb_m2"], f"{path}: inertia.I_cb_m2"),
             M_A=_quadratic_form(gravity["A_1000kgm"], f"{path}: gravity.A_1000kgm"),
             M_B=_quadratic_form(gravity["B_m"], f"{path}: gravity.B_m"),
-            g_m_s2=float(gravity["g_m_s2"]),
-            cos_theta_const_1000kgm=float(gravity["cos_theta_const_1000kgm"]),
-            cos_theta_per_mL_m=float(gravity["cos_theta_per_mL_m"]),
+            g_m_s2=_constant(gravity, "g_m_s2", 0.0, 100.0, path),
+            cos_theta_const_1000kgm=_constant(gravity, "cos_theta_const_1000kgm", -1e6, 1e6, path),
+            cos_theta_per_mL_m=_constant(gravity, "cos_theta_per_mL_m", -1e6, 1e6, path),
         )
     except KeyError as exc:
         raise ModelDataError(f"{path}: missing key {exc}") from None

@@ -143,77 +143,97 @@ class ControllerParams:
         return 2.0 * math.pi * self.svf_f_n_Hz
 
 
-# (section, key) -> (field, kind); kind: "float+", "float", "float0+", "int+", "bool", "str",
-# "vec6", "vec6+", "aw"
-_SCHEMA: dict[tuple[str, str], tuple[str, str]] = {
-    ("", "name"): ("name", "str"),
-    ("", "description"): ("description", "str"),
-    ("timing", "dt_s"): ("dt_s", "float+"),
-    ("timing", "trajectory_substeps"): ("trajectory_substeps", "int+"),
-    ("trajectory", "omega_t_rad_s"): ("omega_t", "float+"),
-    ("trajectory", "zeta_t"): ("zeta_t", "float+"),
-    ("trajectory", "A_rad_s2"): ("A", "float+"),
-    ("trajectory", "J_rad_s3"): ("J", "float+"),
-    ("arc", "k_w"): ("k_w", "float+"),
-    ("arc", "k_p"): ("k_p", "float+"),
-    ("arc", "w_p"): ("w_p", "float+"),
-    ("arc", "C_s1"): ("C_s1", "float0+"),
-    ("arc", "eps_p"): ("eps_p", "float+"),
-    ("arc", "Gamma"): ("Gamma", "vec6+"),
-    ("arc", "include_Cs4"): ("include_Cs4", "bool"),
-    ("bounds", "beta_min"): ("beta_min", "vec6"),
-    ("bounds", "beta_max"): ("beta_max", "vec6"),
-    ("bounds", "I_max_1000kgm2"): ("I_max", "float+"),
-    ("bounds", "I_min_1000kgm2"): ("I_min", "float+"),
-    ("nominal", "D_mp"): ("D_mp", "float+"),
-    ("nominal", "D_m"): ("D_m", "float+"),
-    ("nominal", "beta_e_hat_bar"): ("beta_e_hat", "float+"),
-    ("nominal", "V0_L"): ("V0", "float+"),
-    ("nominal", "m_L_hat_1000kg"): ("m_L_hat", "float0+"),
-    ("valve", "Kq_Lmin_sqrtbar"): ("Kq", "float+"),
-    ("valve", "Ps_bar"): ("Ps", "float+"),
-    ("valve", "p_ref_bar"): ("p_ref", "float0+"),
-    ("valve", "ssqrt_linear_bar"): ("ssqrt_linear_bar", "float+"),
-    ("valve", "denominator_floor_sqrtbar"): ("denominator_floor", "float+"),
-    ("valve", "i_deadband_mA"): ("i_deadband_mA", "float0+"),
-    ("valve", "i_saturation_mA"): ("i_saturation_mA", "float+"),
-    ("svf", "f_n_Hz"): ("svf_f_n_Hz", "float+"),
-    ("svf", "zeta"): ("svf_zeta", "float+"),
-    ("svf", "use_raw_q_for_inertia"): ("use_raw_q_for_inertia", "bool"),
-    ("pi", "Kp_Lmin_per_rad_s"): ("pi_Kp", "float0+"),
-    ("pi", "Ki_Lmin_per_rad"): ("pi_Ki", "float0+"),
-    ("pi", "feedforward"): ("pi_feedforward", "bool"),
-    ("pi", "anti_windup"): ("pi_anti_windup", "aw"),
+# (section, key) -> (field, kind, range); kind: "float", "int", "bool", "str", "vec6", "aw";
+# range (lo, hi, lo_open) for numbers and for every element of a vec6: a value outside it,
+# NaN or inf is refused with one line naming the file and key (the ranges are generous
+# physical/numerical limits, not tuning advice).
+Range = tuple[float, float, bool]
+_POS = (0.0, 1e9, True)  #: > 0, at most 1e9
+_NONNEG = (0.0, 1e9, False)  #: >= 0, at most 1e9
+_SCHEMA: dict[tuple[str, str], tuple[str, str, Range | None]] = {
+    ("", "name"): ("name", "str", None),
+    ("", "description"): ("description", "str", None),
+    ("timing", "dt_s"): ("dt_s", "float", (0.0, 1.0, True)),
+    ("timing", "trajectory_substeps"): ("trajectory_substeps", "int", (1, 1000, False)),
+    ("trajectory", "omega_t_rad_s"): ("omega_t", "float", (0.0, 1e4, True)),
+    ("trajectory", "zeta_t"): ("zeta_t", "float", (0.0, 100.0, True)),
+    ("trajectory", "A_rad_s2"): ("A", "float", (0.0, 1e3, True)),
+    ("trajectory", "J_rad_s3"): ("J", "float", (0.0, 1e5, True)),
+    ("arc", "k_w"): ("k_w", "float", (0.0, 1e6, True)),
+    ("arc", "k_p"): ("k_p", "float", (0.0, 1e6, True)),
+    ("arc", "w_p"): ("w_p", "float", (0.0, 1.0, True)),
+    ("arc", "C_s1"): ("C_s1", "float", (0.0, 1e12, False)),
+    ("arc", "eps_p"): ("eps_p", "float", (0.0, 1e12, True)),
+    ("arc", "Gamma"): ("Gamma", "vec6", (0.0, 1e12, False)),
+    ("arc", "include_Cs4"): ("include_Cs4", "bool", None),
+    ("bounds", "beta_min"): ("beta_min", "vec6", (-1e9, 1e9, False)),
+    ("bounds", "beta_max"): ("beta_max", "vec6", (-1e9, 1e9, False)),
+    ("bounds", "I_max_1000kgm2"): ("I_max", "float", (0.0, 1e5, True)),
+    ("bounds", "I_min_1000kgm2"): ("I_min", "float", (0.0, 1e5, True)),
+    ("nominal", "D_mp"): ("D_mp", "float", (0.0, 100.0, True)),
+    ("nominal", "D_m"): ("D_m", "float", (0.0, 1e5, True)),
+    ("nominal", "beta_e_hat_bar"): ("beta_e_hat", "float", (0.0, 1e6, True)),
+    ("nominal", "V0_L"): ("V0", "float", (0.0, 1e5, True)),
+    ("nominal", "m_L_hat_1000kg"): ("m_L_hat", "float", (0.0, 100.0, False)),
+    ("valve", "Kq_Lmin_sqrtbar"): ("Kq", "float", (0.0, 1e5, True)),
+    ("valve", "Ps_bar"): ("Ps", "float", (0.0, 1000.0, True)),
+    ("valve", "p_ref_bar"): ("p_ref", "float", (0.0, 100.0, False)),
+    ("valve", "ssqrt_linear_bar"): ("ssqrt_linear_bar", "float", (0.0, 100.0, True)),
+    ("valve", "denominator_floor_sqrtbar"): ("denominator_floor", "float", (0.0, 100.0, True)),
+    ("valve", "i_deadband_mA"): ("i_deadband_mA", "float", (0.0, 1e4, False)),
+    ("valve", "i_saturation_mA"): ("i_saturation_mA", "float", (0.0, 1e4, True)),
+    ("svf", "f_n_Hz"): ("svf_f_n_Hz", "float", (0.0, 1e4, True)),
+    ("svf", "zeta"): ("svf_zeta", "float", (0.0, 100.0, True)),
+    ("svf", "use_raw_q_for_inertia"): ("use_raw_q_for_inertia", "bool", None),
+    ("pi", "Kp_Lmin_per_rad_s"): ("pi_Kp", "float", _NONNEG),
+    ("pi", "Ki_Lmin_per_rad"): ("pi_Ki", "float", _NONNEG),
+    ("pi", "feedforward"): ("pi_feedforward", "bool", None),
+    ("pi", "anti_windup"): ("pi_anti_windup", "aw", None),
 }
 _SECTIONS = {s for s, _ in _SCHEMA if s}
-_KIND_TEXT = {
-    "float+": "a finite number > 0",
-    "float0+": "a finite number >= 0",
-    "float": "a finite number",
-    "int+": "an integer >= 1",
-    "bool": "true or false",
-    "str": "a string",
-    "vec6": "a list of 6 finite numbers",
-    "vec6+": "a list of 6 finite numbers >= 0",
-    "aw": "one of " + ", ".join(repr(m) for m in ANTI_WINDUP_MODES),
-}
+#: field name -> (kind, range), for code that sets single fields (sweeps, tuning)
+FIELD_SPECS: dict[str, tuple[str, Range | None]] = {f: (k, r) for f, k, r in _SCHEMA.values()}
+SCALAR_KINDS = ("float", "int", "bool", "aw")
+
+
+def _range_text(r: Range) -> str:
+    lo, hi, lo_open = r
+    return f"{'>' if lo_open else '>='} {lo:g} and <= {hi:g}"
+
+
+def _kind_text(kind: str, r: Range | None) -> str:
+    if kind == "float":
+        return f"a finite number {_range_text(r)}" if r else "a finite number"
+    if kind == "int":
+        return f"an integer {_range_text(r)}" if r else "an integer"
+    if kind == "vec6":
+        return f"a list of 6 finite numbers, each {_range_text(r)}" if r else "6 numbers"
+    if kind == "bool":
+        return "true or false"
+    if kind == "str":
+        return "a string"
+    return "one of " + ", ".join(repr(m) for m in ANTI_WINDUP_MODES)
+
+
+def _in_range(x: float, r: Range | None) -> bool:
+    if r is None:
+        return True
+    lo, hi, lo_open = r
+    return (x > lo if lo_open else x >= lo) and x <= hi
 
 
 def _is_num(x: Any) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
-def _convert(value: Any, kind: str, where: str) -> Any:
-    bad = ControllerParamsError(f"{where}: expected {_KIND_TEXT[kind]}, got {value!r}")
-    if kind in ("float+", "float0+", "float"):
-        if not _is_num(value):
+def _convert(value: Any, kind: str, r: Range | None, where: str) -> Any:
+    bad = ControllerParamsError(f"{where}: expected {_kind_text(kind, r)}, got {value!r}")
+    if kind == "float":
+        if not _is_num(value) or not _in_range(float(value), r):
             raise bad
-        v = float(value)
-        if (kind == "float+" and v <= 0.0) or (kind == "float0+" and v < 0.0):
-            raise bad
-        return v
-    if kind == "int+":
-        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        return float(value)
+    if kind == "int":
+        if not isinstance(value, int) or isinstance(value, bool) or not _in_range(value, r):
             raise bad
         return int(value)
     if kind == "bool":
@@ -224,10 +244,9 @@ def _convert(value: Any, kind: str, where: str) -> Any:
         if not isinstance(value, str):
             raise bad
         return value
-    if kind in ("vec6", "vec6+"):
-        if not isinstance(value, list) or len(value) != 6 or not all(_is_num(x) for x in value):
-            raise bad
-        if kind == "vec6+" and any(x < 0 for x in value):
+    if kind == "vec6":
+        if not isinstance(value, list) or len(value) != 6 or not all(
+                _is_num(x) and _in_range(float(x), r) for x in value):
             raise bad
         return tuple(float(x) for x in value)
     if kind == "aw":
@@ -235,6 +254,21 @@ def _convert(value: Any, kind: str, where: str) -> Any:
             raise bad
         return value
     raise AssertionError(kind)  # pragma: no cover
+
+
+def check_field(name: str, value: Any, where: str) -> Any:
+    """``value`` for field ``name`` converted and checked by the file's rule (kind and
+    range); :class:`ControllerParamsError` naming ``where`` otherwise."""
+    kind, r = FIELD_SPECS[name]
+    if kind == "float" and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    return _convert(value, kind, r, where)
+
+
+def describe_field(name: str) -> str:
+    """What field ``name`` accepts, in words (``"a finite number > 0 and <= 1"``)."""
+    kind, r = FIELD_SPECS[name]
+    return _kind_text(kind, r)
 
 
 def _read(path: Path) -> dict[str, Any]:
@@ -297,7 +331,7 @@ def _build(data: dict[str, Any], path: Path) -> ControllerParams:
                     raise ControllerParamsError(
                         f"{path}: unknown key '{key}.{sub}'; allowed in [{key}]: {allowed}"
                     )
-                fields[spec[0]] = _convert(v, spec[1], f"{path}: key '{key}.{sub}'")
+                fields[spec[0]] = _convert(v, spec[1], spec[2], f"{path}: key '{key}.{sub}'")
         else:
             spec = _SCHEMA.get(("", key))
             if spec is None:
@@ -305,18 +339,19 @@ def _build(data: dict[str, Any], path: Path) -> ControllerParams:
                     f"{path}: unknown top-level key '{key}'; allowed: base, name, description, "
                     f"and the tables {', '.join(sorted(_SECTIONS))}"
                 )
-            fields[spec[0]] = _convert(value, spec[1], f"{path}: key '{key}'")
+            fields[spec[0]] = _convert(value, spec[1], spec[2], f"{path}: key '{key}'")
     missing = [
-        (f"{s}.{k}" if s else k) for (s, k), (f, _) in _SCHEMA.items() if f not in fields
+        (f"{s}.{k}" if s else k) for (s, k), (f, _, _) in _SCHEMA.items() if f not in fields
     ]
     if missing:
         raise ControllerParamsError(f"{path}: missing key(s): {', '.join(missing)}")
     p = ControllerParams(**fields)
-    _check_consistency(p, path)
+    check_consistency(p, path)
     return p
 
 
-def _check_consistency(p: ControllerParams, path: Path) -> None:
+def check_consistency(p: ControllerParams, path: Path) -> None:
+    """Relations between fields (bounds ordered, Nyquist, ...); raises ControllerParamsError."""
     for i, (lo, hi) in enumerate(zip(p.beta_min, p.beta_max, strict=True)):
         if not lo < hi:
             raise ControllerParamsError(

@@ -54,11 +54,24 @@ class ServiceConfig:
     hold_time_s: float = 0.5  #: inputs fresh this long before SAFE -> ACTIVE [s]
     neutral_band_rad_s: float = 0.005  #: |omega_input| below this counts as neutral [rad/s]
     max_step_errors: int = 3  #: step exceptions/non-finite results before latched FAULT
-    sync_offset_s: float = 0.0005  #: tick this long after the sensor set arrives (<0: free run)
+    sync_enabled: bool = True  #: phase-lock the tick grid to the sensor schedule
+    sync_offset_s: float = 0.0005  #: tick this long after the sensor set arrives [s]
     sync_gain: float = 0.2  #: fraction of the phase error corrected per tick
     sync_max_step_s: float = 0.0005  #: largest phase correction per tick [s]
     realtime_priority: int = 0  #: SCHED_FIFO priority when permitted (0: off)
     cpu: int = -1  #: pin the control thread to this CPU when permitted (-1: off)
+
+    def __post_init__(self) -> None:
+        # the same rules as the settings file (hil/config.py), so no caller can build a
+        # config whose NaN or inf silently disables a check
+        from hil.config import KEYS, ConfigError
+
+        for section, keys in KEYS.items():
+            for key, rule in keys.items():
+                value = getattr(self, rule.field)
+                if not rule.accepts(value):
+                    raise ConfigError(f"ServiceConfig.{rule.field} ([{section}] {key}) must "
+                                      f"be {rule.describe()}, got {value!r}")
 
 
 @dataclass
@@ -377,7 +390,7 @@ class ControllerService:
             self._finish_tick(rec, lateness)
             k += 1
             arrival = self.inputs.set_arrival
-            if cfg.sync_offset_s >= 0.0 and arrival is not None and arrival != last_arrival:
+            if cfg.sync_enabled and arrival is not None and arrival != last_arrival:
                 # lock only to a regular schedule at our period (sets arriving dt +- 20 % apart);
                 # a slow or irregular sender leaves the grid free-running at exactly dt
                 regular = last_arrival is not None and abs(arrival - last_arrival - dt) <= 0.2 * dt

@@ -21,20 +21,21 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from controller.params import (
-    _KIND_TEXT,
-    _SCHEMA,
+    FIELD_SPECS,
+    SCALAR_KINDS,
     ControllerParams,
     ControllerParamsError,
-    _check_consistency,
-    _convert,
+    check_consistency,
+    check_field,
+    describe_field,
 )
 from hil.progress import progress_bar
 from hil.simulate import run_batch
 from plant_emulator.scenario import Scenario
 
 #: field name -> value kind (the parameter file's schema; only scalar kinds can be swept)
-_FIELD_KIND: dict[str, str] = {f: kind for (_s, _k), (f, kind) in _SCHEMA.items()}
-_SCALAR_KINDS = ("float+", "float0+", "float", "int+", "bool", "aw")
+_FIELD_KIND: dict[str, str] = {f: kind for f, (kind, _r) in FIELD_SPECS.items()}
+_SCALAR_KINDS = SCALAR_KINDS
 
 #: one sweep row, in this order (units: rad/s, bar, s, fraction, -)
 ROW_KEYS: tuple[str, ...] = (
@@ -77,32 +78,28 @@ def parse_value(name: str, text: str) -> Value:
         value = low == "true"
     elif kind == "aw":
         value = s
-    elif kind == "int+":
+    elif kind == "int":
         try:
             value = int(s)
         except ValueError:
             raise SweepError(
-                f"parameter {name!r}: value {text!r}: expected {_KIND_TEXT[kind]}"
+                f"parameter {name!r}: value {text!r}: expected {describe_field(name)}"
             ) from None
     else:
         try:
             value = float(s)
         except ValueError:
             raise SweepError(
-                f"parameter {name!r}: value {text!r}: expected {_KIND_TEXT[kind]}"
+                f"parameter {name!r}: value {text!r}: expected {describe_field(name)}"
             ) from None
     return check_value(name, value)
 
 
 def check_value(name: str, value: object) -> Value:
     """``value`` converted and checked by the parameter file's rule for ``name``."""
-    kind = _kind(name)
-    if kind in ("float+", "float0+", "float") and isinstance(value, int) and not isinstance(
-        value, bool
-    ):
-        value = float(value)
+    _kind(name)
     try:
-        return _convert(value, kind, f"parameter {name!r}")  # type: ignore[no-any-return]
+        return check_field(name, value, f"parameter {name!r}")  # type: ignore[no-any-return]
     except ControllerParamsError as exc:
         raise SweepError(str(exc)) from None
 
@@ -112,7 +109,7 @@ def with_param(params: ControllerParams, name: str, value: object) -> Controller
     v = check_value(name, value)
     p = dataclasses.replace(params, **{name: v})
     try:
-        _check_consistency(p, Path(f"{params.name} with {name}={v!r}"))
+        check_consistency(p, Path(f"{params.name} with {name}={v!r}"))
     except ControllerParamsError as exc:
         raise SweepError(str(exc)) from None
     return p

@@ -26,6 +26,11 @@ import numpy as np
 from plant_emulator.tomlfile import read_toml
 
 MACHINE_FILE = Path(__file__).with_name("machine.toml")
+#: largest |coefficient| of a Table 2 term (the paper's largest is ~200)
+MAX_COEFFICIENT = 1e6
+#: constant -> allowed range (g in m/s^2, the cos(theta) moments in 1000 kg*m and m)
+CONSTANT_RANGES = {"g_m_s2": (0.0, 100.0), "cos_const_1000kgm": (-1e6, 1e6),
+                   "cos_per_mL_m": (-1e6, 1e6)}
 
 #: factor name -> index into f = (1, C1, S1, C12, S12, C123, S123)
 FACTORS = {"C1": 1, "S1": 2, "C12": 3, "S12": 4, "C123": 5, "S123": 6}
@@ -65,6 +70,9 @@ def _parse_terms(raw: object, where: str) -> Terms:
         if (not isinstance(term, list) or len(term) != 2 or isinstance(term[0], bool)
                 or not isinstance(term[0], (int, float)) or not isinstance(term[1], str)):
             raise MachineFileError(f"{where}: bad term {term!r}; expected [number, \"C1*S12\"]")
+        if not (math.isfinite(term[0]) and abs(term[0]) <= MAX_COEFFICIENT):
+            raise MachineFileError(f"{where}: term {term!r}: the coefficient must be finite "
+                                   f"with |c| <= {MAX_COEFFICIENT:g}")
         names = [n.strip() for n in term[1].split("*")] if term[1].strip() else []
         unknown = [n for n in names if n not in FACTORS]
         if unknown or len(names) > 2:
@@ -100,8 +108,11 @@ def load_machine_truth(path: Path | str = MACHINE_FILE) -> MachineTruth:
     }
     for name, (section, key) in _CONSTANTS.items():
         v = value(section, key)
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise MachineFileError(f"{path}: {section}.{key} must be a number, got {v!r}")
+        lo, hi = CONSTANT_RANGES[name]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+                math.isfinite(v) and lo <= v <= hi):
+            raise MachineFileError(f"{path}: {section}.{key} must be a finite number in "
+                                   f"[{lo:g}, {hi:g}], got {v!r}")
         fields[name] = float(v)
     return MachineTruth(**fields)  # type: ignore[arg-type]
 

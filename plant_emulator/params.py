@@ -131,17 +131,46 @@ def _number(value: object, where: str) -> float:
     return x
 
 
+#: field -> (lo, hi, lo_open): the physical range of every parameter (in the field's unit,
+#: after the key's scale); NaN, inf and anything outside are refused naming the field
+RANGES: dict[str, tuple[float, float, bool]] = {
+    "m_L": (0.0, 100.0, False), "D_mp": (0.0, 100.0, True), "b_c": (0.0, 1e4, False),
+    "F_c": (0.0, 1e4, False), "omega_smooth": (0.0, 10.0, True),
+    "alpha": (-math.pi / 2, math.pi / 2, True),
+    "V0": (0.0, 1e5, True), "beta_e": (0.0, 1e6, True), "D_m": (0.0, 1e5, True),
+    "C_im": (0.0, 1e3, False), "C_em1": (0.0, 1e3, False), "C_em2": (0.0, 1e3, False),
+    "Ps": (0.0, 1000.0, True), "p_ref": (0.0, 100.0, False),
+    "Kq": (0.0, 1e5, True), "dp_linear": (0.0, 100.0, True), "spool_freq_hz": (0.0, 1e4, True),
+    "spool_zeta": (0.0, 100.0, True), "i_deadband": (0.0, 1e4, False),
+    "i_sat": (0.0, 1e4, True), "i_max": (0.0, 1e4, True), "watchdog_s": (0.0, 60.0, True),
+    "p_relief": (0.0, 1000.0, True), "G_relief": (0.0, 1e5, False),
+    "G_anticav": (0.0, 1e5, False),
+}
+#: initial state field -> (lo, hi); pressures additionally at most the relief setting
+INITIAL_RANGES: dict[str, tuple[float, float]] = {
+    "theta": (-1e4, 1e4), "omega": (-3.0, 3.0), "p1": (0.0, 1000.0), "p2": (0.0, 1000.0),
+    "x_v": (-1.0, 1.0), "v_v": (-1e4, 1e4),
+}
+
+
+def _in(x: float, lo: float, hi: float, lo_open: bool = False) -> bool:
+    return math.isfinite(x) and (x > lo if lo_open else x >= lo) and x <= hi
+
+
 def _validate(p: PlantParams, where: str) -> PlantParams:
-    positive = ("D_mp", "V0", "beta_e", "D_m", "Ps", "Kq", "dp_linear", "spool_freq_hz",
-                "spool_zeta", "i_sat", "i_max", "watchdog_s", "omega_smooth")
-    for name in positive:
-        if not getattr(p, name) > 0.0:
-            raise PlantParamsError(f"{where}: {name} must be > 0, got {getattr(p, name)!r}")
-    non_negative = ("m_L", "b_c", "F_c", "C_im", "C_em1", "C_em2", "i_deadband", "G_relief",
-                    "G_anticav")
-    for name in non_negative:
-        if getattr(p, name) < 0.0:
-            raise PlantParamsError(f"{where}: {name} must be >= 0, got {getattr(p, name)!r}")
+    for name, (lo, hi, lo_open) in RANGES.items():
+        v = getattr(p, name)
+        if not _in(v, lo, hi, lo_open):
+            raise PlantParamsError(f"{where}: {name} must be {'>' if lo_open else '>='} "
+                                   f"{lo:g} and <= {hi:g}, got {v!r}")
+    for name, (lo, hi) in INITIAL_RANGES.items():
+        v = getattr(p.initial, name)
+        if name in ("p1", "p2"):
+            hi = min(hi, p.p_relief)
+        if not _in(v, lo, hi):
+            raise PlantParamsError(f"{where}: initial {name} must be within [{lo:g}, {hi:g}]"
+                                   + (" (0 to the relief setting)" if name in ("p1", "p2")
+                                      else "") + f", got {v!r}")
     if not p.i_deadband < p.i_sat <= p.i_max:
         raise PlantParamsError(
             f"{where}: currents must satisfy i_deadband < i_sat <= i_max, got "
@@ -180,7 +209,12 @@ def _parse(data: Mapping[str, Any], where: str) -> PlantParams:
             raw = data[section][key]
         except KeyError:
             raise PlantParamsError(f"{where}: missing key {section}.{key}") from None
-        values[name] = _number(raw, f"{where}: {section}.{key}") * scale
+        x = _number(raw, f"{where}: {section}.{key}") * scale
+        lo, hi, lo_open = RANGES[name]
+        if not _in(x, lo, hi, lo_open):
+            raise PlantParamsError(f"{where}: {section}.{key} must be {'>' if lo_open else '>='} "
+                                   f"{lo / scale:g} and <= {hi / scale:g}, got {raw!r}")
+        values[name] = x
     init = {}
     for key, name in _INITIAL_MAP.items():
         try:
@@ -188,6 +222,10 @@ def _parse(data: Mapping[str, Any], where: str) -> PlantParams:
         except KeyError:
             raise PlantParamsError(f"{where}: missing key initial.{key}") from None
         init[name] = _number(raw, f"{where}: initial.{key}")
+        lo, hi = INITIAL_RANGES[name]
+        if not _in(init[name], lo, hi):
+            raise PlantParamsError(f"{where}: initial.{key} must be within [{lo:g}, {hi:g}], "
+                                   f"got {raw!r}")
     values["initial"] = PlantState(**init)
     return PlantParams(**values)
 

@@ -53,11 +53,24 @@ import numpy as np
 from plant_emulator.links import ConstantLinks, CosineLinks, LinkMotion, WaypointLinks
 from plant_emulator.machine import MACHINE_FILE, MachineFileError, MachineTruth, load_machine_truth
 from plant_emulator.params import did_you_mean
-from plant_emulator.sensors import PRESETS, SENSOR_FIELDS, SensorConfig, SensorConfigError
+from plant_emulator.sensors import (
+    PRESETS,
+    SENSOR_FIELDS,
+    SENSOR_LIMITS,
+    SensorConfig,
+    SensorConfigError,
+)
 from plant_emulator.tomlfile import read_toml
 
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
 _DEG = math.pi / 180.0
+#: longest scenario [s] (24 h); longer runs are a sequence of scenarios
+MAX_DURATION_S = 86400.0
+#: largest |omega_input| a scenario may command [rad/s] (a physical sanity limit, about 10x
+#: an excavator's swing speed; what a bus can carry is checked by hil against the DBC)
+MAX_OMEGA_INPUT_RAD_S = 10.0
+#: largest link angle a scenario may give [deg] (two turns)
+_MAX_DEG = 720.0
 
 _TOP_KEYS = ("name", "description", "duration_s", "slope_deg", "m_L_1000kg", "beta_e_bar",
              "machine", "operator", "links", "initial", "sensors")
@@ -146,10 +159,10 @@ class _Checker:
                 not math.isfinite(float(value)):
             raise self.fail(key, f"expected a finite number, got {value!r}")
         x = float(value)
-        if lo is not None and (x < lo or (lo_open and x == lo)):
-            raise self.fail(key, f"must be {'>' if lo_open else '>='} {lo:g}, got {x:g}")
-        if hi is not None and x > hi:
-            raise self.fail(key, f"must be <= {hi:g}, got {x:g}")
+        if (lo is not None and (x < lo or (lo_open and x == lo))) or (hi is not None and x > hi):
+            parts = ([f"{'>' if lo_open else '>='} {lo:g}"] if lo is not None else []) + (
+                [f"<= {hi:g}"] if hi is not None else [])
+            raise self.fail(key, f"must be {' and '.join(parts)}, got {x:g}")
         return x
 
     def table(self, data: Mapping[str, Any], key: str, required: bool) -> Mapping[str, Any]:
@@ -162,20 +175,22 @@ class _Checker:
             raise self.fail(key, f"expected a table [{key}], got {t!r}")
         return t
 
-    def vec3(self, value: Any, key: str) -> tuple[float, float, float]:
+    def vec3(self, value: Any, key: str, lo: float | None = None,
+             hi: float | None = None) -> tuple[float, float, float]:
         if not isinstance(value, list) or len(value) != 3:
             raise self.fail(key, f"expected a list of 3 numbers, got {value!r}")
-        a, b, c = (self.number(v, key) for v in value)
+        a, b, c = (self.number(v, key, lo, hi) for v in value)
         return a, b, c
 
-    def rows(self, value: Any, key: str, width: int, what: str) -> list[list[float]]:
+    def rows(self, value: Any, key: str, width: int, what: str,
+             limit: float = 1e7) -> list[list[float]]:
         if not isinstance(value, list) or not value:
             raise self.fail(key, f"expected a non-empty list of {what}, got {value!r}")
         out = []
         for n, row in enumerate(value):
             if not isinstance(row, list) or len(row) != width:
                 raise self.fail(f"{key}[{n}]", f"expected {what}, got {row!r}")
-            out.append([self.number(v, f"{key}[{n}]") for v in row])
+            out.append([self.number(v, f"{key}[{n}]", -limit, limit) for v in row])
         times = [r[0] for r in out]
         for n in range(1, len(times)):
             if not times[n] > times[n - 1]:
@@ -195,10 +210,11 @@ def _links(c: _Checker, t: Mapping[str, Any]) -> LinkMotion:
         if k not in t:
             raise c.fail(f"links.{k}", f"missing (required for kind = {kind!r})")
     if kind == "constant":
-        q = c.vec3(t["q_deg"], "links.q_deg")
+        q = c.vec3(t["q_deg"], "links.q_deg", -_MAX_DEG, _MAX_DEG)
         return ConstantLinks(tuple(v * _DEG for v in q))  # type: ignore[arg-type]
     if kind == "waypoints":
-        rows = c.rows(t["points_deg"], "links.points_deg", 4, "[t_s, q1_deg, q2_deg, q3_deg]")
+        rows = c.rows(t["points_deg"], "links.points_deg", 4, "[t_s, q1_deg, q2_deg, q3_deg]",
+                      limit=MAX_DURATION_S)
         if len(rows) < 2:
             raise c.fail("links.points_deg", "need at least 2 waypoints")
         arr = np.asarray(rows)
@@ -206,11 +222,11 @@ def _links(c: _Checker, t: Mapping[str, Any]) -> LinkMotion:
     if ("period_s" in t) == ("omega_rad_s" in t):
         raise c.fail("links.period_s", "give exactly one of period_s or omega_rad_s")
     if "period_s" in t:
-        w = 2.0 * math.pi / c.number(t["period_s"], "links.period_s", 0.0, lo_open=True)
+        w = 2.0 * math.pi / c.number(t["period_s"], "links.period_s", 0.0, 1e7, lo_open=True)
     else:
-        w = c.number(t["omega_rad_s"], "links.omega_rad_s")
-    q0 = c.vec3(t["q0_deg"], "links.q0_deg")
-    a = c.vec3(t["amplitude_deg"], "links.amplitude_deg")
+        w = c.number(t["omega_rad_s"], "links.omega_rad_s", -100.0, 100.0)
+    q0 = c.vec3(t["q0_deg"], "links.q0_deg", -_MAX_DEG, _MAX_DEG)
+    a = c.vec3(t["amplitude_deg"], "links.amplitude_deg", -_MAX_DEG, _MAX_DEG)
     return CosineLinks(tuple(v * _DEG for v in q0), tuple(v * _DEG for v in a), w)  # type: ignore[arg-type]
 
 
@@ -222,7 +238,8 @@ def _sensors(c: _Checker, t: Mapping[str, Any]) -> SensorConfig:
         raise c.fail("sensors.preset", f"unknown preset {preset!r}"
                      f"{did_you_mean(str(preset), tuple(PRESETS))}; "
                      f"allowed: {', '.join(PRESETS)}")
-    fields_ = {k: c.number(v, f"sensors.{k}", 0.0) for k, v in t.items() if k != "preset"}
+    fields_ = {k: c.number(v, f"sensors.{k}", 0.0, SENSOR_LIMITS[k]) for k, v in t.items()
+               if k != "preset"}
     try:
         return SensorConfig.preset(preset, **fields_)
     except SensorConfigError as exc:
@@ -243,13 +260,13 @@ def scenario_from_dict(data: Mapping[str, Any], where: str = "<scenario>",
         raise c.fail("description", f"expected a string, got {description!r}")
     if "duration_s" not in data:
         raise c.fail("duration_s", "missing (scenario length in seconds, > 0)")
-    duration = c.number(data["duration_s"], "duration_s", 0.0, lo_open=True)
+    duration = c.number(data["duration_s"], "duration_s", 0.0, MAX_DURATION_S, lo_open=True)
     slope = c.number(data.get("slope_deg", 0.0), "slope_deg")
     if not abs(slope) < 90.0:
         raise c.fail("slope_deg", f"must be in (-90, 90) deg, got {slope:g}")
-    m_L = (c.number(data["m_L_1000kg"], "m_L_1000kg", 0.0) if "m_L_1000kg" in data
+    m_L = (c.number(data["m_L_1000kg"], "m_L_1000kg", 0.0, 100.0) if "m_L_1000kg" in data
            else None)
-    beta_e = (c.number(data["beta_e_bar"], "beta_e_bar", 0.0, lo_open=True)
+    beta_e = (c.number(data["beta_e_bar"], "beta_e_bar", 0.0, 1e6, lo_open=True)
               if "beta_e_bar" in data else None)
 
     op = c.table(data, "operator", required=True)
@@ -261,6 +278,10 @@ def scenario_from_dict(data: Mapping[str, Any], where: str = "<scenario>",
     if "points" not in op:
         raise c.fail("operator.points", "missing ([[t_s, omega_input_rad_s], ...])")
     pts = c.rows(op["points"], "operator.points", 2, "[t_s, omega_input_rad_s]")
+    for n, (t_pt, w_pt) in enumerate(pts):
+        c.number(t_pt, f"operator.points[{n}] time", 0.0, MAX_DURATION_S)
+        c.number(w_pt, f"operator.points[{n}] omega_input", -MAX_OMEGA_INPUT_RAD_S,
+                 MAX_OMEGA_INPUT_RAD_S)
     operator = OperatorProfile(tuple(r[0] for r in pts), tuple(r[1] for r in pts), interp)
 
     links = _links(c, c.table(data, "links", required=True))
@@ -268,8 +289,14 @@ def scenario_from_dict(data: Mapping[str, Any], where: str = "<scenario>",
     init_t = c.table(data, "initial", required=False)
     c.keys(init_t, tuple(_INITIAL_KEYS), "initial.")
     initial = {_INITIAL_KEYS[k]: c.number(v, f"initial.{k}") for k, v in init_t.items()}
-    if abs(initial.get("x_v", 0.0)) > 1.0:
-        raise c.fail("initial.x_v", f"must be in [-1, 1], got {initial['x_v']:g}")
+    from plant_emulator.params import INITIAL_RANGES, load_plant_params
+
+    plant = load_plant_params()
+    for k, v in init_t.items():
+        lo, hi = INITIAL_RANGES[_INITIAL_KEYS[k]]
+        if _INITIAL_KEYS[k] in ("p1", "p2"):  # physical: vacuum to the relief setting
+            hi = min(hi, plant.p_relief)
+        c.number(v, f"initial.{k}", lo, hi)
 
     sensors = _sensors(c, c.table(data, "sensors", required=False))
     machine = None
@@ -285,9 +312,7 @@ def scenario_from_dict(data: Mapping[str, Any], where: str = "<scenario>",
         except MachineFileError as exc:
             raise c.fail("machine", str(exc)) from None
     if m_L is None:
-        from plant_emulator.params import load_plant_params
-
-        m_L = load_plant_params().m_L
+        m_L = plant.m_L
     return Scenario(name=name, duration_s=duration, slope_rad=slope * _DEG, m_L=m_L,
                     beta_e=beta_e, sensors=sensors, links=links, operator=operator,
                     initial=initial, description=description, source=where, machine=machine)

@@ -34,6 +34,13 @@ class SensorConfigError(ValueError):
     user_error = True
 
 
+#: largest value of each field (a sensor worse than this is not a sensor) [Hz, rad/s, rad, bar]
+SENSOR_LIMITS: dict[str, float] = {
+    "rate_hz": 1e5, "sigma_omega": 3.0, "sigma_theta": 10.0, "sigma_p": 100.0,
+    "sigma_q": 1.0, "quant_omega": 3.0, "quant_theta": 10.0, "quant_p": 100.0, "quant_q": 1.0,
+}
+
+
 @dataclass(frozen=True, slots=True)
 class SensorConfig:
     """Sensor sampling, noise and quantisation (all >= 0; 0 means off)."""
@@ -53,8 +60,9 @@ class SensorConfig:
             v = getattr(self, f.name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise SensorConfigError(f"sensors.{f.name}: expected a number, got {v!r}")
-            if v < 0.0:
-                raise SensorConfigError(f"sensors.{f.name}: must be >= 0, got {v!r}")
+            if not 0.0 <= v <= SENSOR_LIMITS[f.name]:
+                raise SensorConfigError(f"sensors.{f.name}: must be >= 0 and <= "
+                                        f"{SENSOR_LIMITS[f.name]:g}, got {v!r}")
 
     @property
     def noisy(self) -> bool:

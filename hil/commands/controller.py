@@ -10,7 +10,13 @@ from controller.factory import make_controller
 from controller.params import load_controller_params
 from hil import frames
 from hil.bus import id_filters, open_bus
-from hil.cli_args import add_bus_args, add_controller_args, install_stop_handlers
+from hil.cli_args import (
+    SECONDS,
+    SECONDS0,
+    add_bus_args,
+    add_controller_args,
+    install_stop_handlers,
+)
 from hil.clock import MonotonicClock, VirtualClock
 from hil.codec import Codec
 from hil.config import load_service_config
@@ -34,15 +40,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_controller_args(p)
     p.add_argument("--lockstep", action="store_true",
                    help="one step per received sensor set (virtual time) instead of a wall clock")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    p.add_argument("--duration", type=SECONDS, default=None, metavar="S",
                    help="stop after S seconds (default: run until SIGTERM/SIGINT)")
-    p.add_argument("--idle-timeout", type=float, default=None, metavar="S",
+    p.add_argument("--idle-timeout", type=SECONDS, default=None, metavar="S",
                    help="lockstep: stop when no sensor frames arrive for S seconds")
     p.add_argument("--record", type=Path, default=None, metavar="FILE",
                    help="write every tick (state, w_d, e_w, P_Ld, Q_Ld, currents, beta_hat, "
                    "timing) to this CSV when the service stops, SIGTERM included")
     add_telemetry_arguments(p, default_on=True)
-    p.add_argument("--wait-for-subscriber", type=float, default=0.0, metavar="S",
+    p.add_argument("--wait-for-subscriber", type=SECONDS0, default=0.0, metavar="S",
                    help="before starting, wait up to S seconds for a telemetry subscriber "
                    "(so a recorder sees record 0)")
     p.set_defaults(func=cmd_controller)

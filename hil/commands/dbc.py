@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from hil.busload import LOAD_LIMIT, busload, format_report
+from hil.cli_args import number
 from hil.codec import Codec, EncodeError
 
 
@@ -16,10 +17,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     b = dsub.add_parser("busload", help="worst-case bus load per message and in total")
     b.add_argument("--dbc", type=Path, default=None, metavar="FILE",
                    help="DBC file (default: the shipped dbc/excavator_swing.dbc)")
-    b.add_argument("--bitrate", type=int, default=None, metavar="BPS",
+    b.add_argument("--bitrate", type=number(1000, 10_000_000, integer=True), default=None,
+                   metavar="BPS",
                    help="bit rate [bit/s] (default: the DBC's Baudrate attribute)")
-    b.add_argument("--limit", type=float, default=LOAD_LIMIT * 100, metavar="PCT",
-                   help=f"exit 1 when the total reaches this load [%%] (default {LOAD_LIMIT:.0%})")
+    b.add_argument("--limit", type=number(0.0, 100.0, lo_open=True), default=LOAD_LIMIT * 100,
+                   metavar="PCT", help="exit 1 when the total reaches this load [%%] "
+                   f"(default {LOAD_LIMIT * 100:g} %%)")
     b.set_defaults(func=cmd_busload)
 
     s = dsub.add_parser("show", help="list messages and signals (ids, scaling, ranges, E2E)")

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from controller.params import load_controller_params
-from hil.cli_args import add_controller_args, add_plant_args
+from hil.cli_args import SECONDS0, add_controller_args, add_plant_args
 from hil.demo import bus_metrics, run_demo
 from hil.progress import print_table, summary_table
 from hil.results import default_run_dir, write_run
@@ -39,7 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default: a fresh folder under ./runs/)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
-    p.add_argument("--wait-for-subscriber", type=float, default=0.0, metavar="S",
+    p.add_argument("--wait-for-subscriber", type=SECONDS0, default=0.0, metavar="S",
                    help="wait up to S seconds for a telemetry subscriber before starting "
                    "(so a recorder sees record 0)")
     add_telemetry_arguments(p, default_on=True)

@@ -8,7 +8,7 @@ import logging
 from pathlib import Path
 
 from hil.bus import id_filters, open_bus
-from hil.cli_args import add_bus_args, add_plant_args, install_stop_handlers
+from hil.cli_args import PLANT_DT, add_bus_args, add_plant_args, install_stop_handlers
 from hil.codec import Codec
 from hil.emulator import Emulator, write_truth
 from hil.logsetup import setup_logging
@@ -27,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     mode.add_argument("--realtime", action="store_true", help="follow the wall clock (default)")
     mode.add_argument("--lockstep", action="store_true",
                       help="virtual time: advance one control period per accepted VALVE_CMD")
-    p.add_argument("--plant-dt", type=float, default=0.0005, help="plant RK4 step [s]")
+    p.add_argument("--plant-dt", type=PLANT_DT, default=0.0005, help="plant RK4 step [s]")
     p.add_argument("--out", type=Path, default=Path("emulator-truth.csv"),
                    help="ground-truth CSV written at the end (default emulator-truth.csv); "
                    "a summary JSON is written beside it")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from hil.cli_args import PLANT_DT, number
 from hil.plant_step import default_out_dir, run_plant_step, summary_lines, write_step
 from plant_emulator.scenario import builtin_scenarios, load_scenario
 
@@ -21,11 +22,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="built-in scenario (" + ", ".join(builtin_scenarios())
                    + ") or a scenario TOML file; its link motion, slope and payload are used "
                    "(default: paper-flat)")
-    s.add_argument("--opening", type=float, default=0.3, metavar="U",
+    s.add_argument("--opening", type=number(-1.0, 1.0), default=0.3, metavar="U",
                    help="spool opening in [-1, 1]; > 0 drives omega > 0 (default 0.3)")
-    s.add_argument("--duration", type=float, default=3.0, metavar="S",
+    s.add_argument("--duration", type=number(0.0, 3600.0, lo_open=True), default=3.0, metavar="S",
                    help="simulated time [s] (default 3)")
-    s.add_argument("--dt", type=float, default=0.0005, metavar="S",
+    s.add_argument("--dt", type=PLANT_DT, default=0.0005, metavar="S",
                    help="plant RK4 step [s] (default 0.0005)")
     s.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default ./runs/plant-step-<timestamp>/)")

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from controller.params import load_controller_params
+from hil.cli_args import PLANT_DT, number
 from hil.progress import print_table, progress_bar, summary_table
 from hil.results import default_run_dir, metrics_document, write_run
 from hil.simulate import run_batch
@@ -27,7 +28,7 @@ HEADERS = ("scenario", "ctrl", "RMS e_w", "max|e_w|", "max p1", "max p2", "relie
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", default="swing-hil",
                    help="controller parameter set name or TOML file (default: swing-hil)")
-    p.add_argument("--plant-dt", type=float, default=0.0005, metavar="S",
+    p.add_argument("--plant-dt", type=PLANT_DT, default=0.0005, metavar="S",
                    help="plant RK4 step [s] (default 0.0005)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default: a fresh folder under ./runs/)")
@@ -37,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="batch closed-loop simulation (no bus, no clock)")
     p.add_argument("--scenario", default="paper-flat", help="built-in name or scenario TOML file")
     p.add_argument("--controller", choices=CONTROLLERS, default="arc")
-    p.add_argument("--delay-ms", type=float, default=0.0, metavar="MS",
+    p.add_argument("--delay-ms", type=number(0.0, 1000.0), default=0.0, metavar="MS",
                    help="hold each valve command back MS ms after its sample (0 <= MS < 5): "
                    "the loop delay of a real bus, for delay-margin studies (default 0)")
     _add_common(p)

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from controller.factory import CONTROLLER_KINDS
 from controller.params import load_controller_params
+from hil.cli_args import PLANT_DT, SEED
 from hil.progress import print_table, summary_table
 from hil.results import _json_safe, default_run_dir
 from hil.sweep import ROW_KEYS, SweepError, parse_value, sweep, sweepable_params
@@ -63,9 +64,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="base parameter set name or TOML file (default: swing-hil)")
     p.add_argument("--set", action="append", default=None, metavar="NAME=VALUE",
                    help="hold another parameter at VALUE during the sweep (repeatable)")
-    p.add_argument("--plant-dt", type=float, default=0.0005, metavar="S",
+    p.add_argument("--plant-dt", type=PLANT_DT, default=0.0005, metavar="S",
                    help="plant RK4 step [s] (default 0.0005)")
-    p.add_argument("--seed", type=int, default=0, help="sensor noise seed (default 0)")
+    p.add_argument("--seed", type=SEED, default=0, help="sensor noise seed (default 0)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default: a fresh folder under ./runs/)")
     p.set_defaults(func=cmd_sweep)

@@ -12,6 +12,7 @@ import argparse
 import json
 from pathlib import Path
 
+from hil.cli_args import COUNT, SECONDS
 from hil.zenoh_config import add_zenoh_arguments, options_from_args
 
 #: the machine id when none is given (the key is swing-hil/<id>/...)
@@ -31,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     w = tsub.add_parser("watch", help="live view of the newest telemetry values")
     _common(w)
-    w.add_argument("--duration", type=float, default=None, metavar="S",
+    w.add_argument("--duration", type=SECONDS, default=None, metavar="S",
                    help="stop after S seconds (default: until Ctrl-C)")
     w.set_defaults(func=cmd_watch)
 
@@ -41,9 +42,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="JSON Lines file to write (one record per line; overwritten)")
     r.add_argument("--events", type=Path, default=None, metavar="FILE",
                    help="also write the controller's events to this JSON Lines file")
-    r.add_argument("--duration", type=float, default=None, metavar="S",
+    r.add_argument("--duration", type=SECONDS, default=None, metavar="S",
                    help="stop after S seconds")
-    r.add_argument("--count", type=int, default=None, metavar="N",
+    r.add_argument("--count", type=COUNT, default=None, metavar="N",
                    help="stop after N records")
     r.add_argument("--json", action="store_true",
                    help="print the summary as JSON on stdout (for scripts)")
@@ -58,14 +59,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     s = tsub.add_parser("status", help="query the controller's status and pretty-print it")
     _common(s)
-    s.add_argument("--timeout", type=float, default=3.0, metavar="S",
+    s.add_argument("--timeout", type=SECONDS, default=3.0, metavar="S",
                    help="give up after S seconds without an answer (default 3)")
     s.add_argument("--json", action="store_true", help="print the raw JSON document")
     s.set_defaults(func=cmd_status)
 
     ro = tsub.add_parser("router", help="run a Zenoh router (mode router) for many machines")
     add_zenoh_arguments(ro, short_aliases=True)
-    ro.add_argument("--duration", type=float, default=None, metavar="S",
+    ro.add_argument("--duration", type=SECONDS, default=None, metavar="S",
                     help="stop after S seconds (default: until Ctrl-C)")
     ro.set_defaults(func=cmd_router)
 
