@@ -265,8 +265,16 @@ class _MessageSpec:
         mn = s.minimum if s.minimum is not None else lo_raw * scale + offset  # type: ignore[attr-defined]
         mx = s.maximum if s.maximum is not None else hi_raw * scale + offset  # type: ignore[attr-defined]
         # raw grid points inside [mn, mx] (a tolerance of 1e-6 LSB absorbs decimal scales)
-        raw_min = max(lo_raw, math.ceil((mn - offset) / scale - 1e-6))
-        raw_max = min(hi_raw, math.floor((mx - offset) / scale + 1e-6))
+        raw_min = math.ceil((mn - offset) / scale - 1e-6)
+        raw_max = math.floor((mx - offset) / scale + 1e-6)
+        if raw_min < lo_raw or raw_max > hi_raw:
+            sign = "signed" if s.is_signed else "unsigned"  # type: ignore[attr-defined]
+            carries = (lo_raw * scale + offset, hi_raw * scale + offset)
+            raise DbcError(f"{where}: signal {name}: a {length}-bit {sign} signal with scale "
+                           f"{scale:g} and offset {offset:g} carries only "
+                           f"[{carries[0]:.6g}|{carries[1]:.6g}], not its declared range "
+                           f"[{mn:g}|{mx:g}]: widen the signal, coarsen the scale or narrow "
+                           "the range (values outside would be clipped silently)")
         if raw_min > raw_max:
             raise DbcError(f"{where}: signal {name}: range [{mn}|{mx}] contains no raw value "
                            f"of a {length}-bit {'signed' if s.is_signed else 'unsigned'} signal "  # type: ignore[attr-defined]
@@ -341,6 +349,7 @@ class Codec:
         self.clipped: dict[str, dict[str, int]] = {
             n: dict.fromkeys(s.signal_map, 0) for n, s in self._specs.items()
         }
+        self.clipped_total = 0  #: encodes (all messages) that saturated a value to its range
         self.unknown_ids: dict[int, int] = {}  #: unknown identifier -> count (first 256 ids)
         self.last_reject: tuple[str, str] | None = None  #: (message name, reason) of the last
 
@@ -484,6 +493,7 @@ class Codec:
                                            f"outside [{s.minimum}, {s.maximum}] {s.unit}")
                 r = s.raw_min if r < s.raw_min else s.raw_max
                 self.clipped[name][sname] += 1
+                self.clipped_total += 1
             raw[sname] = r
         if not spec.protected:
             data = spec.db_message.encode(raw, scaling=False, strict=False)  # type: ignore[attr-defined]
@@ -603,6 +613,12 @@ class Codec:
             name = self.name_of(key) or UNKNOWN_MESSAGE
         per = self.rejects[name]
         return sum(per.values()) if reason is None else per.get(reason, 0)
+
+    def clip_totals(self) -> dict[str, int]:
+        """Encodes that saturated a value to its DBC range, per ``MESSAGE.signal`` (only the
+        signals that were clipped at least once)."""
+        return {f"{m}.{sig}": n for m, per in self.clipped.items() for sig, n in per.items()
+                if n}
 
     def reject_totals(self) -> dict[str, int]:
         """Rejects per reason, summed over all messages (unknown ids included)."""

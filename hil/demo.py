@@ -145,6 +145,8 @@ def bus_metrics(result: DemoResult) -> dict[str, object]:
         "frames_per_s": (sent_ctrl + result.emulator.frames_sent) / wall,
         "frames_accepted_controller": dict(svc.codec.accepted),
         "frames_rejected_controller": svc.codec.reject_totals(),
+        "frames_clipped_controller": svc.codec.clip_totals(),
+        "frames_clipped_emulator": result.emulator.clipped,
         "valve_cmds_accepted_emulator": result.emulator.valve_cmds,
         "final_state": svc.state.name,
     }

@@ -105,6 +105,7 @@ class EmulatorResult:
     sim_s: float
     slips: int = 0  #: real time: times the plant clock slipped (lost > 1 period)
     slipped_s: float = 0.0  #: real time: wall time lost to slips [s]
+    clipped: dict[str, int] | None = None  #: sends saturated to the DBC range, MESSAGE.signal
 
 
 class Emulator:
@@ -270,6 +271,7 @@ class Emulator:
             frames_sent=self.frames_sent,
             valve_cmds=self.inbox.accepted, relief_open_s=self.plant.relief_open_time_s,
             wall_s=wall, sim_s=self.plant.t, slips=self.slips, slipped_s=self.slipped_s,
+            clipped=self.codec.clip_totals(),
         )
 
 

@@ -152,6 +152,7 @@ class ServiceTelemetry:
         self.publisher.publish(make_record(
             rec.seq, rec.t_mono, time.time(), rec.state, rec.measurement, rec.command,
             rec.lateness_s, rec.compute_s, rejects, self.publisher.dropped,
+            svc.codec.clipped_total if svc is not None else 0,
         ))
 
     def on_event(self, kind: str, fields: dict) -> None:
@@ -175,6 +176,7 @@ class ServiceTelemetry:
                 "max_lateness_s": st.max_lateness_s, "max_compute_s": st.max_compute_s,
                 "frames_sent": dict(svc.sent), "frames_accepted": dict(svc.codec.accepted),
                 "frames_rejected": svc.codec.reject_totals(),
+                "frames_clipped": svc.codec.clip_totals(),
                 "telemetry_dropped": self.publisher.dropped,
             },
         }

@@ -19,7 +19,8 @@ Field list (see docs/telemetry.md for the full table):
   [(L/min)/bar, eq. 28], ``u`` (normalised spool command, -1..1);
 - timing and health: ``lateness_s``, ``compute_s`` [s], ``rejects`` (rejected CAN frames by
   reason, cumulative), ``dropped`` (telemetry records dropped so far, cumulative; the
-  publisher overwrites it with its own count when it sends the record).
+  publisher overwrites it with its own count when it sends the record), ``clipped`` (values
+  the controller's sends saturated to their DBC range, cumulative).
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ NUMERIC_FIELDS: tuple[str, ...] = (
 #: every key of a record made by :func:`make_record`
 RECORD_FIELDS: tuple[str, ...] = (
     "schema", "seq", "t_mono", "t_wall", "state", *NUMERIC_FIELDS,
-    "q", "beta_hat", "rejects", "dropped",
+    "q", "beta_hat", "rejects", "dropped", "clipped",
 )
 
 
@@ -89,6 +90,7 @@ def make_record(
     compute_s: float,
     rejects: Mapping[str, int],
     dropped: int,
+    clipped: int = 0,
 ) -> dict[str, Any]:
     """One telemetry record (a JSON-ready dict with no NaN/inf) for tick ``seq``.
 
@@ -137,6 +139,7 @@ def make_record(
         "beta_hat": _vector(d.beta_hat, 6) if d is not None else None,  # eq. (23)
         "rejects": rej,
         "dropped": int(dropped),
+        "clipped": int(clipped),
     }
 
 

@@ -65,6 +65,7 @@ def cmd_emulator(args: argparse.Namespace) -> int:
         "scenario": result.scenario, "sim_s": result.sim_s, "wall_s": result.wall_s,
         "frames_sent": result.frames_sent, "valve_cmds_accepted": result.valve_cmds,
         "relief_open_s": result.relief_open_s, "rejected": codec.reject_totals(),
+        "clipped": codec.clip_totals(),
         "clock_slips": result.slips, "clock_slipped_s": result.slipped_s,
         "stopped_early": emu.stop_event.is_set(),
     }
