@@ -11,6 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from controller.factory import CONTROLLER_KINDS
+from plant_emulator.scenario import Scenario, load_scenario
 
 log = logging.getLogger("hil")
 
@@ -79,6 +80,16 @@ def add_plant_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sensors", default="realistic",
                    help="sensor model: realistic (default), ideal, or scenario (as the file says)")
     p.add_argument("--seed", type=SEED, default=0, help="sensor noise seed (integer >= 0)")
+
+
+def load_checked_scenario(name_or_path: str | Path, dbc: Path | None = None) -> Scenario:
+    """The scenario, checked against what the DBC's frames can carry (hil.frames)."""
+    from hil.codec import Codec
+    from hil.frames import check_scenario_fits
+
+    scenario = load_scenario(name_or_path)
+    check_scenario_fits(scenario, Codec(dbc))
+    return scenario
 
 
 def install_stop_handlers(stop: threading.Event) -> None:

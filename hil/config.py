@@ -64,7 +64,7 @@ KEYS: dict[str, dict[str, Key]] = {
     "fault_policy": {
         # at least one cycle (a shorter limit would call every input stale)
         "stale_cycles": Key("stale_cycles", float, 1.0, 1000.0),
-        "hold_time_s": Key("hold_time_s", float, 0.0, 60.0),
+        "hold_time_s": Key("hold_time_s", float, 0.0, 60.0, lo_open=True),
         "neutral_band_rad_s": Key("neutral_band_rad_s", float, 0.0, 0.5),
         "max_step_errors": Key("max_step_errors", int, 1, 1000),
     },

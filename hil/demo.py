@@ -57,8 +57,13 @@ def run_demo(
     status_every_s: float = 0.25,
     telemetry: ServiceTelemetry | None = None,
     truth_sink: Callable[[object], None] | None = None,
+    stop: threading.Event | None = None,
 ) -> DemoResult:
-    """Run the emulator and the controller service on one bus; return the joined run."""
+    """Run the emulator and the controller service on one bus; return the joined run.
+
+    ``stop`` (set by a signal handler) ends the run early; the result then holds what ran
+    and ``run.metrics["complete"]`` is False.
+    """
     codec_c, codec_p = Codec(), Codec()
     input_ids = [codec_c.frame_id(n) for n in frames.INPUTS]
     bus_c = open_bus(interface, channel, can_filters=id_filters(input_ids))
@@ -88,6 +93,8 @@ def run_demo(
                                 else "realtime", "interface": interface, "channel": channel})
     emulator = Emulator(bus_p, codec_p, scenario, sensors=sensors, plant_dt=plant_dt, seed=seed,
                         on_truth=truth_sink)
+    if stop is not None:
+        emulator.stop_event = stop  # a signal ends the plant's loop, which ends the run
     service.start()
     runner = (lambda: service.run_lockstep()) if lockstep else (lambda: service.run_realtime())
     thread = threading.Thread(target=runner, name="controller-service", daemon=True)
@@ -117,10 +124,17 @@ def run_demo(
     run = join_run(ticklog.columns(), truth_columns(emu), lockstep, emu.relief_open_s,
                    scenario.name, controller, params.name)
     run.metrics.update(
+        complete=not (stop is not None and stop.is_set()) and emu.sim_s + 1e-9 >= (
+            round(scenario.duration_s / emu_period(codec_p)) * emu_period(codec_p)),
         sim_seconds=emu.sim_s, wall_seconds=emu.wall_s,
         realtime_factor=emu.sim_s / emu.wall_s if emu.wall_s > 0 else float("inf"),
     )
     return DemoResult(run, emu, service, ticklog)
+
+
+def emu_period(codec: Codec) -> float:
+    """The emulator's sensor period [s] (SWING_STATE's cycle time)."""
+    return codec.cycle_time_s("SWING_STATE")
 
 
 def bus_metrics(result: DemoResult) -> dict[str, object]:

@@ -32,6 +32,7 @@ import numpy as np
 
 from hil import frames
 from hil.codec import Codec
+from hil.outputs import atomic_write
 from plant_emulator.plant import Plant, PlantTruth
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorConfig, SensorModel
@@ -282,8 +283,7 @@ def truth_columns(result: EmulatorResult) -> dict[str, np.ndarray]:
 
 def write_truth(result: EmulatorResult, path: Path) -> Path:
     """The plant's ground truth per control period as CSV (columns: TRUTH_COLUMNS)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as fh:
+    with atomic_write(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(TRUTH_COLUMNS)
         for row in result.rows:

@@ -10,7 +10,7 @@ import math
 from collections.abc import Mapping
 
 from controller.types import Command, Measurement
-from hil.codec import Frame
+from hil.codec import Codec, Frame
 
 #: the controller's input messages and the lockstep "sensor set" (one per control period)
 INPUTS: tuple[str, ...] = ("SWING_STATE", "MOTOR_PRESSURES", "LINK_ANGLES", "OPERATOR_CMD")
@@ -98,6 +98,26 @@ def sensor_values(reading: object) -> dict[str, dict[str, float]]:
         "MOTOR_PRESSURES": {"p1": r.p1, "p2": r.p2, "Ps": r.Ps},  # type: ignore[attr-defined]
         "LINK_ANGLES": {"q1": q[0], "q2": q[1], "q3": q[2]},
     }
+
+
+class ScenarioBusError(ValueError):
+    """A scenario asks for something its frames cannot carry (message names file and value)."""
+
+    user_error = True
+
+
+def check_scenario_fits(scenario: object, codec: Codec) -> None:
+    """Every operator command of ``scenario`` must fit OPERATOR_CMD.omega_input's DBC range:
+    a command the bus cannot carry would be clipped (or rejected as out of range) and the
+    run would not be the one the file describes."""
+    sig = codec.signal("OPERATOR_CMD", "omega_input")
+    op = scenario.operator  # type: ignore[attr-defined]
+    for n, v in enumerate(op.values):
+        if not sig.minimum <= v <= sig.maximum:
+            raise ScenarioBusError(
+                f"{scenario.source or scenario.name}: operator.points[{n}]: omega_input "  # type: ignore[attr-defined]
+                f"{v:g} rad/s is outside what OPERATOR_CMD carries ([{sig.minimum:g}, "
+                f"{sig.maximum:g}] rad/s in {codec.path.name}); lower the command")
 
 
 def operator_values(omega_input: float, enable: bool) -> dict[str, float]:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hil.outputs import atomic_text
 from plant_emulator.plant import Plant
 from plant_emulator.scenario import Scenario
 from plant_emulator.valve import currents_for_opening, spool_command
@@ -160,7 +161,9 @@ def plot_step(result: PlantStepResult, path: Path) -> None:
     ax4.set_xlabel("t [ms]")
     for ax in (ax1, ax2, ax3, ax4):
         ax.grid(True, alpha=0.3)
-    fig.savefig(path, dpi=100)
+    from hil.plots import save_png
+
+    save_png(fig, path, dpi=100)
 
 
 def write_step(result: PlantStepResult, out_dir: Path) -> tuple[Path, Path]:
@@ -170,7 +173,7 @@ def write_step(result: PlantStepResult, out_dir: Path) -> tuple[Path, Path]:
     plot_step(result, png)
     clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
              for k, v in result.numbers.items()}
-    js.write_text(json.dumps(clean, indent=2) + "\n")
+    atomic_text(js, json.dumps(clean, indent=2) + "\n")
     return png, js
 
 

@@ -27,6 +27,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from hil.outputs import atomic_write
+
 #: figure size [inch] and resolution [dots per inch] of every PNG
 FIG_SIZE_IN = (8.0, 4.5)
 FIG_DPI = 120
@@ -69,8 +71,14 @@ def _finish(fig: Any, ax: Any, ylabel: str, title: str, out_path: Path, legend: 
     if legend:
         ax.legend(loc="best", fontsize="small")
     fig.tight_layout()
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_path, dpi=FIG_DPI)
+    save_png(fig, out_path)
+
+
+def save_png(fig: Any, out_path: Path, dpi: int | None = None) -> Path:
+    """``fig`` as a PNG at ``out_path``, written atomically (temporary name, then rename)."""
+    with atomic_write(out_path, "wb") as fh:
+        fig.savefig(fh, format="png", dpi=dpi or FIG_DPI)
+    return out_path
 
 
 def _figure(

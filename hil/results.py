@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from hil import __version__
+from hil.outputs import atomic_text, atomic_write
 from hil.simulate import COLUMNS, RunResult
 
 
@@ -51,9 +52,10 @@ def metrics_document(run: RunResult, extra: dict[str, object] | None = None) -> 
 
 
 def write_timeseries(cols: dict[str, np.ndarray], path: Path) -> None:
+    """``timeseries.csv`` (written to a temporary name and renamed: never truncated)."""
     names = [c for c in COLUMNS if c in cols] + [c for c in cols if c not in COLUMNS]
     data = np.column_stack([cols[c] for c in names])
-    with path.open("w", newline="") as fh:
+    with atomic_write(path, "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(names)
         for row in data:
@@ -69,14 +71,20 @@ def read_timeseries(path: Path) -> dict[str, np.ndarray]:
     return {name: arr[:, k] for k, name in enumerate(header)}
 
 
-def write_run(run: RunResult, out_dir: Path, extra: dict[str, object] | None = None) -> list[Path]:
-    """Write metrics.json, timeseries.csv and PNG figures into ``out_dir``; return the paths."""
+def write_run(run: RunResult, out_dir: Path, extra: dict[str, object] | None = None,
+              complete: bool = True) -> list[Path]:
+    """Write timeseries.csv, the PNG figures and metrics.json into ``out_dir``; return the
+    paths. Every file is written atomically; metrics.json goes last and says
+    ``"complete": false`` for a run that was stopped early (SIGINT/SIGTERM, a fault), so a
+    reader never mistakes a partial run for a whole one."""
     from hil.plots import plot_run  # matplotlib is imported only when figures are written
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    metrics_path = out_dir / "metrics.json"
-    metrics_path.write_text(json.dumps(metrics_document(run, extra), indent=2) + "\n")
     ts_path = out_dir / "timeseries.csv"
     write_timeseries(run.columns, ts_path)
     title = f"{run.controller.upper()} on {run.scenario} ({run.params})"
-    return [metrics_path, ts_path, *plot_run(run.columns, out_dir, title=title)]
+    figures = plot_run(run.columns, out_dir, title=title) if len(run.columns.get("t", ())) else []
+    metrics_path = out_dir / "metrics.json"
+    doc = metrics_document(run, {**(extra or {}), "complete": complete})
+    atomic_text(metrics_path, json.dumps(doc, indent=2) + "\n")
+    return [metrics_path, ts_path, *figures]

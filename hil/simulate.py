@@ -12,6 +12,7 @@ This is the reference the CAN loop is checked against (``hil demo --lockstep``).
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -104,12 +105,15 @@ def run_batch(
     seed: int = 0,
     on_progress: Callable[[float], None] | None = None,
     delay_s: float = 0.0,
+    stop: threading.Event | None = None,
 ) -> RunResult:
     """Run ``controller`` ("arc", "drc", "pi") on ``scenario`` and return the recorded run.
 
     ``delay_s`` (0 <= delay < one control period, a multiple of ``plant_dt``) holds each new
     valve command back by that long after its sample: a model of the sample-to-actuation
     delay of a real loop (bus transfer, tick phase, valve driver), for delay-margin studies.
+    ``stop`` (set by a signal handler) ends the run early; ``metrics["complete"]`` says
+    whether the whole scenario ran.
     """
     plant = Plant.from_scenario(scenario, dt=plant_dt)
     sensors = SensorModel(scenario.sensors, seed=seed)
@@ -137,13 +141,17 @@ def run_batch(
             plant.advance(dt - delay_s if delayed else dt)
         if on_progress is not None and k % 50 == 0:
             on_progress(k / n_steps)
+        if stop is not None and stop.is_set():
+            break
     wall = time.perf_counter() - wall0
     cols = columns_from_rows(rows)
     metrics = compute_metrics(cols, plant.relief_open_time_s)
+    complete = len(rows) == n_steps + 1
     metrics.update(
-        sim_seconds=n_steps * dt,
+        complete=complete,
+        sim_seconds=(len(rows) - 1) * dt,
         wall_seconds=wall,
-        realtime_factor=(n_steps * dt) / wall if wall > 0 else float("inf"),
+        realtime_factor=((len(rows) - 1) * dt) / wall if wall > 0 else float("inf"),
     )
     if on_progress is not None:
         on_progress(1.0)

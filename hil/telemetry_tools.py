@@ -41,6 +41,8 @@ RATE_WINDOW_S = 2.0
 WATCH_REFRESH_HZ = 4.0
 #: how many events the live view shows
 WATCH_EVENTS = 6
+#: the live view says "not connected" / "no telemetry" after this long without a record [s]
+NOT_CONNECTED_AFTER_S = 2.0
 
 
 class TelemetryToolError(RuntimeError):
@@ -289,17 +291,32 @@ def read_jsonl(path: Path) -> list[dict[str, Any]]:
     except OSError as exc:
         raise TelemetryToolError(f"{path}: cannot read: {exc.strerror or exc}") from None
     records: list[dict[str, Any]] = []
-    with fh:
-        for lineno, line in enumerate(fh, start=1):
-            if not line.strip():
-                continue
-            try:
-                records.extend(parse_payload(line))
-            except ValueError as exc:
-                raise TelemetryToolError(
-                    f"{path}:{lineno}: not a JSON telemetry record ({exc}); a recording has "
-                    "one JSON object per line") from None
+    lineno = 0
+    try:
+        with fh:
+            for lineno, line in enumerate(fh, start=1):
+                if not line.strip():
+                    continue
+                try:
+                    records.extend(parse_payload(line))
+                except ValueError as exc:
+                    raise TelemetryToolError(
+                        f"{path}:{lineno}: not a JSON telemetry record ({exc}); a recording "
+                        "has one JSON object per line") from None
+    except UnicodeDecodeError:
+        raise TelemetryToolError(
+            f"{path}:{lineno + 1}: not a text file (expected JSON Lines written by "
+            "hil telemetry record)") from None
     return records
+
+
+#: the fields that make a JSON object a telemetry record (docs/telemetry.schema.json)
+RECORD_KEYS = ("schema", "seq", "t_mono", "state")
+
+
+def is_record(obj: dict[str, Any]) -> bool:
+    """True for a controller telemetry record (not an event, a status or foreign JSON)."""
+    return all(k in obj for k in RECORD_KEYS) and "kind" not in obj
 
 
 def _num(x: Any) -> float:
@@ -344,9 +361,15 @@ def records_to_columns(records: list[dict[str, Any]]) -> dict[str, np.ndarray]:
 
 def load_recording(path: Path) -> dict[str, np.ndarray]:
     """A JSON Lines recording as columns (see :func:`records_to_columns`)."""
-    records = read_jsonl(path)
-    if not records:
+    objects = read_jsonl(path)
+    if not objects:
         raise TelemetryToolError(f"{path}: no records in the file")
+    records = [r for r in objects if is_record(r)]
+    if not records:
+        raise TelemetryToolError(
+            f"{path}: {len(objects)} JSON object(s) but no telemetry record (a record has "
+            f"the fields {', '.join(RECORD_KEYS)}); is this a file written by "
+            "hil telemetry record --out?")
     return records_to_columns(records)
 
 
@@ -361,7 +384,12 @@ def plot_recording(path: Path, out_dir: Path | None = None, title: str = "") -> 
     from hil.plots import plot_run
 
     cols = load_recording(path)
-    return plot_run(cols, out_dir or default_plot_dir(path), title=title or Path(path).name)
+    figures = plot_run(cols, out_dir or default_plot_dir(path), title=title or Path(path).name)
+    if not figures:
+        raise TelemetryToolError(
+            f"{path}: the records carry none of the plotted signals (omega, omega_d, e_w, "
+            "p1, p2, P_L); nothing to plot")
+    return figures
 
 
 # -- status ----------------------------------------------------------------------------------
@@ -492,14 +520,25 @@ def _fmt(value: Any, fmt: str) -> str:
         return str(value)
 
 
-def render_watch(state: WatchState, key: str) -> Any:
-    """A rich renderable of the live view."""
+def render_watch(state: WatchState, key: str, peers: int | None = None,
+                 waited_s: float = 0.0, where: str = "") -> Any:
+    """A rich renderable of the live view; ``peers`` (Zenoh peers and routers connected)
+    and ``waited_s`` say plainly when nothing arrives and why that may be."""
     from rich.console import Group
     from rich.table import Table
 
     snap = state.snapshot()
     rec = snap["latest"] or {}
     seq = snap["seq"]
+    notice = None
+    if not snap["latest"] and waited_s >= NOT_CONNECTED_AFTER_S:
+        if peers == 0:
+            notice = (f"[bold red]not connected[/bold red]: no Zenoh peer reachable at {where} "
+                      f"after {waited_s:.0f} s; is the controller (or hil demo) running with "
+                      "telemetry on, and is the endpoint right?")
+        else:
+            notice = (f"[yellow]connected ({peers} peer(s)) but no telemetry on {key} for "
+                      f"{waited_s:.0f} s[/yellow]; check --machine-id")
     head = Table.grid(padding=(0, 2))
     head.add_row(f"[bold]{key}[/bold]",
                  f"state: [bold]{rec.get('state', '—')}[/bold]",
@@ -521,7 +560,7 @@ def render_watch(state: WatchState, key: str) -> Any:
     rej = rec.get("rejects")
     if isinstance(rej, dict):
         vals.add_row("rejects", " ".join(f"{k}={v}" for k, v in rej.items() if v) or "none", "")
-    parts: list[Any] = [head, vals]
+    parts: list[Any] = [notice, head, vals] if notice else [head, vals]
     truth = snap["truth"]
     if truth:
         tt = Table(title="plant truth", show_header=False, box=None)
@@ -568,14 +607,22 @@ def watch(opts: ZenohOptions, machine_id: str, *, duration_s: float | None = Non
             key_for(machine_id, TelemetryPublisher.EVENTS), handler(state.on_event)))
         subs.append(session.declare_subscriber(key_for(machine_id, "plant/truth"),
                                                handler(state.on_truth)))
-        deadline = None if duration_s is None else time.monotonic() + duration_s
-        with _stop_on_signals(stop), Live(render_watch(state, key), console=con,
+        t0 = time.monotonic()
+        deadline = None if duration_s is None else t0 + duration_s
+        where = ", ".join([*opts.connect, *opts.listen]) or str(opts.config_file)
+
+        def view() -> Any:
+            info = session.info
+            peers = len(info.peers_zid()) + len(info.routers_zid())
+            return render_watch(state, key, peers, time.monotonic() - t0, where)
+
+        with _stop_on_signals(stop), Live(view(), console=con,
                                           refresh_per_second=WATCH_REFRESH_HZ) as live:
             while not stop.is_set():
                 if deadline is not None and time.monotonic() >= deadline:
                     break
                 stop.wait(1.0 / WATCH_REFRESH_HZ)
-                live.update(render_watch(state, key))
+                live.update(view())
     finally:
         for sub in subs:
             with contextlib.suppress(Exception):

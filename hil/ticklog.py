@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hil.outputs import atomic_write
+from hil.rowstream import RowStream
 from hil.service import TickRecord
 from hil.simulate import COLUMNS, RunResult, compute_metrics
 
@@ -55,7 +57,7 @@ def fanout(*sinks: Callable[[TickRecord], None] | None) -> Callable[[TickRecord]
 
 
 class TickLog:
-    """Collects tick rows; ``__call__`` is a service ``on_tick`` sink."""
+    """Collects tick rows in memory; ``__call__`` is a service ``on_tick`` sink."""
 
     def __init__(self) -> None:
         self.rows: list[tuple[float, ...]] = []
@@ -63,18 +65,36 @@ class TickLog:
     def __call__(self, rec: TickRecord) -> None:
         self.rows.append(tick_row(rec))
 
+
     def columns(self) -> dict[str, np.ndarray]:
         arr = np.asarray(self.rows, dtype=float).reshape(-1, len(TICK_COLUMNS))
         return {name: arr[:, k] for k, name in enumerate(TICK_COLUMNS)}
 
     def write_csv(self, path: Path) -> Path:
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with path.open("w", newline="") as fh:
+        with atomic_write(path, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(TICK_COLUMNS)
             w.writerows([repr(float(x)) for x in row] for row in self.rows)
         return path
+
+
+class TickRecorder:
+    """Streams every tick to ``ticks.csv`` as it runs (``hil controller --record``): nothing
+    is held in memory, and a crash leaves the rows up to the last flush (~1 s)."""
+
+    def __init__(self, path: Path) -> None:
+        self.stream = RowStream(path, TICK_COLUMNS)
+
+    def __call__(self, rec: TickRecord) -> None:
+        self.stream.append(tick_row(rec))
+
+    @property
+    def rows_written(self) -> int:
+        return self.stream.written
+
+    def close(self) -> Path:
+        return self.stream.close()
 
 
 def read_csv(path: Path) -> dict[str, np.ndarray]:

@@ -68,7 +68,7 @@ def test_bad_delay_is_a_user_error(tmp_path: Path) -> None:
     ("text", "fragment"),
     [
         ("[fault_policy]\nstale_cycle = 3\n", "unknown key fault_policy.stale_cycle"),
-        ("[fault_policy]\nhold_time_s = -1\n", "must be > 0"),
+        ("[fault_policy]\nhold_time_s = -1\n", "must be a finite number > 0"),
         ("[fault_policy]\nmax_step_errors = 2.5\n", "must be an integer"),
         ("[realtim]\ncpu = 0\n", "unknown section [realtim]"),
         ("[fault_policy\n", "not valid TOML"),

@@ -21,6 +21,7 @@ from hil.clock import MonotonicClock, VirtualClock
 from hil.codec import Codec
 from hil.config import load_service_config
 from hil.logsetup import setup_logging
+from hil.outputs import check_output_file
 from hil.service import ControllerService
 from hil.telemetry_glue import (
     DEMO_LISTEN,
@@ -28,7 +29,7 @@ from hil.telemetry_glue import (
     print_endpoint,
     service_telemetry,
 )
-from hil.ticklog import TickLog, fanout
+from hil.ticklog import TickRecorder, fanout
 
 log = logging.getLogger("hil.controller")
 
@@ -45,8 +46,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--idle-timeout", type=SECONDS, default=None, metavar="S",
                    help="lockstep: stop when no sensor frames arrive for S seconds")
     p.add_argument("--record", type=Path, default=None, metavar="FILE",
-                   help="write every tick (state, w_d, e_w, P_Ld, Q_Ld, currents, beta_hat, "
-                   "timing) to this CSV when the service stops, SIGTERM included")
+                   help="stream every tick (state, w_d, e_w, P_Ld, Q_Ld, currents, beta_hat, "
+                   "timing) to this CSV while the service runs (flushed about once a second)")
     add_telemetry_arguments(p, default_on=True)
     p.add_argument("--wait-for-subscriber", type=SECONDS0, default=0.0, metavar="S",
                    help="before starting, wait up to S seconds for a telemetry subscriber "
@@ -56,13 +57,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_controller(args: argparse.Namespace) -> int:
     setup_logging(args.log_level)
+    if args.record is not None:
+        check_output_file(args.record, "--record")
     config = load_service_config(args.config)
     params = load_controller_params(args.params)
     codec = Codec(args.dbc)
     input_ids = [codec.frame_id(n) for n in frames.INPUTS]
     bus = open_bus(args.interface, args.channel, can_filters=id_filters(input_ids))
     clock = VirtualClock() if args.lockstep else MonotonicClock()
-    ticklog = TickLog() if args.record is not None else None
+    ticklog = TickRecorder(args.record) if args.record is not None else None
     telemetry, where = service_telemetry(args, args.telemetry, fallback_listen=DEMO_LISTEN)
     service = ControllerService(
         bus, codec, make_controller(args.controller, params), params.dt_s, clock, config=config,
@@ -96,5 +99,6 @@ def cmd_controller(args: argparse.Namespace) -> int:
         bus.shutdown()
         telemetry.close()
         if ticklog is not None:
-            log.info("wrote %s (%d ticks)", ticklog.write_csv(args.record), len(ticklog.rows))
+            path = ticklog.close()
+            log.info("wrote %s (%d ticks)", path, ticklog.rows_written)
     return 0

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
-from controller.params import load_controller_params
-from hil.cli_args import SECONDS0, add_controller_args, add_plant_args
-from hil.demo import bus_metrics, run_demo
+from controller.params import ControllerParams, load_controller_params
+from hil.cli_args import SECONDS0, add_controller_args, add_plant_args, load_checked_scenario
+from hil.demo import DemoResult, bus_metrics, run_demo
+from hil.outputs import check_output_dir
 from hil.progress import print_table, summary_table
 from hil.results import default_run_dir, write_run
+from hil.signals import StopSignals
 from hil.telemetry import PlantTruthPublisher
 from hil.telemetry_glue import (
     DEMO_LISTEN,
@@ -19,8 +22,8 @@ from hil.telemetry_glue import (
     service_telemetry,
     truth_record,
 )
-from plant_emulator.scenario import load_scenario
-from plant_emulator.sensors import sensor_preset
+from plant_emulator.scenario import Scenario
+from plant_emulator.sensors import SensorConfig, sensor_preset
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -72,14 +75,29 @@ def _rejects(counts: dict[str, int]) -> str:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.scenario)
+    scenario = load_checked_scenario(args.scenario)
     params = load_controller_params(args.params)
     sensors = None if args.sensors == "scenario" else sensor_preset(args.sensors)
-    out = args.out or default_run_dir(f"demo-{scenario.name}-{args.controller}")
+    out = check_output_dir(args.out or default_run_dir(f"demo-{scenario.name}-{args.controller}"))
     mode = "lockstep" if args.lockstep else "real time"
     print(f"hil demo: {args.controller.upper()} on {scenario.name}, {mode}, "
           f"{args.interface}:{args.channel}, sensors {args.sensors}", file=sys.stderr)
     status = None if args.quiet or (args.lockstep and not sys.stderr.isatty()) else _status_line
+    with StopSignals() as stop:
+        result, extra = _run(args, scenario, params, sensors, status, mode, stop)
+        complete = bool(result.run.metrics.get("complete", True))
+        paths = write_run(result.run, out, extra=extra, complete=complete)
+    _summary(result, extra, scenario.name, paths, out)
+    if stop.signum is not None:
+        print(f"stopped by a signal at t = {result.emulator.sim_s:.2f} s: wrote what ran "
+              "(complete: false)", file=sys.stderr)
+    return stop.exit_code
+
+
+def _run(args: argparse.Namespace, scenario: Scenario, params: ControllerParams,
+         sensors: SensorConfig | None, status: Callable | None, mode: str,
+         stop: StopSignals) -> tuple[DemoResult, dict]:
+    """Run the demo (telemetry opened and closed here); return the result and the extras."""
     telemetry, where = service_telemetry(args, args.telemetry, fallback_listen=DEMO_LISTEN)
     truth_pub = None
     try:
@@ -95,7 +113,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
             scenario, args.controller, params, interface=args.interface, channel=args.channel,
             lockstep=args.lockstep, sensors=sensors, seed=args.seed, on_status=status,
             status_every_s=0.25 if sys.stderr.isatty() else 2.0, telemetry=telemetry,
-            truth_sink=truth_sink,
+            truth_sink=truth_sink, stop=stop.event,
         )
     finally:
         if truth_pub is not None:
@@ -106,7 +124,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     extra = {"mode": mode, "interface": args.interface, "sensors": args.sensors,
              "bus": bus_metrics(result), "telemetry": {
                  "endpoint": where, "published": telemetry.publisher.counters()}}
-    paths = write_run(result.run, out, extra=extra)
+    return result, extra
+
+
+def _summary(result: DemoResult, extra: dict, name: str, paths: list[Path], out: Path) -> None:
     m = result.run.metrics
     b = extra["bus"]
     rows = [
@@ -123,8 +144,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         ("ticks ACTIVE", f"{m.get('active_fraction', 0.0):.1%}"),
         ("final state", b["final_state"]),
     ]
-    print_table(summary_table(f"hil demo: {scenario.name}", ("figure", "value"), rows))
+    print_table(summary_table(f"hil demo: {name}", ("figure", "value"), rows))
     for p in paths:
         print(p)
     print(f"results in {out}")
-    return 0

@@ -8,12 +8,18 @@ import logging
 from pathlib import Path
 
 from hil.bus import id_filters, open_bus
-from hil.cli_args import PLANT_DT, add_bus_args, add_plant_args, install_stop_handlers
+from hil.cli_args import (
+    PLANT_DT,
+    add_bus_args,
+    add_plant_args,
+    install_stop_handlers,
+    load_checked_scenario,
+)
 from hil.codec import Codec
 from hil.emulator import Emulator, write_truth
 from hil.logsetup import setup_logging
+from hil.outputs import atomic_text, check_output_file
 from hil.telemetry_glue import add_telemetry_arguments, truth_publisher, truth_record
-from plant_emulator.scenario import load_scenario
 from plant_emulator.sensors import sensor_preset
 
 log = logging.getLogger("hil.emulator")
@@ -37,7 +43,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_emulator(args: argparse.Namespace) -> int:
     setup_logging(args.log_level)
-    scenario = load_scenario(args.scenario)
+    check_output_file(args.out)
+    scenario = load_checked_scenario(args.scenario, args.dbc)
     sensors = None if args.sensors == "scenario" else sensor_preset(args.sensors)
     codec = Codec(args.dbc)
     bus = open_bus(args.interface, args.channel,
@@ -70,7 +77,7 @@ def cmd_emulator(args: argparse.Namespace) -> int:
         "stopped_early": emu.stop_event.is_set(),
     }
     summary_path = path.with_suffix(".json")
-    summary_path.write_text(json.dumps(summary, indent=2) + "\n")
+    atomic_text(summary_path, json.dumps(summary, indent=2) + "\n")
     log.info("wrote %s and %s (sim %.3f s in %.3f s wall, %d frames sent)", path, summary_path,
              result.sim_s, result.wall_s, result.frames_sent)
     return rc

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from hil.cli_args import PLANT_DT, number
+from hil.outputs import check_output_dir
 from hil.plant_step import default_out_dir, run_plant_step, summary_lines, write_step
 from plant_emulator.scenario import builtin_scenarios, load_scenario
 
@@ -35,8 +36,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_step(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
+    out = check_output_dir(args.out if args.out is not None else default_out_dir())
     result = run_plant_step(scenario, args.opening, args.duration, dt=args.dt)
-    out = args.out if args.out is not None else default_out_dir()
     png, js = write_step(result, out)
     for line in summary_lines(result.numbers):
         print(line)

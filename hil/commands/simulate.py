@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from controller.params import load_controller_params
-from hil.cli_args import PLANT_DT, number
+from hil.cli_args import PLANT_DT, SEED, load_checked_scenario, number
+from hil.outputs import atomic_text, check_output_dir
 from hil.progress import print_table, progress_bar, summary_table
 from hil.results import default_run_dir, metrics_document, write_run
+from hil.signals import StopSignals
 from hil.simulate import run_batch
-from plant_emulator.scenario import load_scenario
 
 CONTROLLERS = ("arc", "drc", "pi")
 
@@ -38,6 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="batch closed-loop simulation (no bus, no clock)")
     p.add_argument("--scenario", default="paper-flat", help="built-in name or scenario TOML file")
     p.add_argument("--controller", choices=CONTROLLERS, default="arc")
+    p.add_argument("--seed", type=SEED, default=0,
+                   help="sensor noise seed (integer >= 0; default 0)")
     p.add_argument("--delay-ms", type=number(0.0, 1000.0), default=0.0, metavar="MS",
                    help="hold each valve command back MS ms after its sample (0 <= MS < 5): "
                    "the loop delay of a real bus, for delay-margin studies (default 0)")
@@ -58,7 +62,7 @@ def _row(doc: dict) -> list[object]:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.scenario)
+    scenario = load_checked_scenario(args.scenario)
     params = load_controller_params(args.params)
     delay_s = args.delay_ms * 1e-3
     steps = delay_s / args.plant_dt
@@ -66,15 +70,23 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise SimulateArgError(
             f"--delay-ms {args.delay_ms}: must be >= 0, below one control period "
             f"({params.dt_s * 1e3:g} ms) and a multiple of --plant-dt ({args.plant_dt * 1e3:g} ms)")
-    out = args.out or default_run_dir(f"simulate-{scenario.name}-{args.controller}")
-    with progress_bar(f"{args.controller} on {scenario.name}") as update:
-        run = run_batch(scenario, args.controller, params, plant_dt=args.plant_dt,
-                        on_progress=update, delay_s=delay_s)
-    paths = write_run(run, out, extra={"delay_s": delay_s})
+    out = check_output_dir(args.out or default_run_dir(
+        f"simulate-{scenario.name}-{args.controller}"))
+    with StopSignals() as stop:
+        with progress_bar(f"{args.controller} on {scenario.name}") as update:
+            run = run_batch(scenario, args.controller, params, plant_dt=args.plant_dt,
+                            on_progress=update, delay_s=delay_s, seed=args.seed,
+                            stop=stop.event)
+        complete = bool(run.metrics.get("complete", True))
+        paths = write_run(run, out, extra={"delay_s": delay_s, "seed": args.seed},
+                          complete=complete)
     print_table(summary_table("hil simulate", HEADERS, [_row(metrics_document(run))]))
     for p in paths:
         print(p)
-    return 0
+    if stop.signum is not None:
+        print(f"stopped by a signal at t = {run.metrics['sim_seconds']:.3f} s; wrote what ran "
+              f"(complete: false) to {out}", file=sys.stderr)
+    return stop.exit_code
 
 
 def comparison_markdown(docs: list[dict]) -> str:
@@ -95,28 +107,33 @@ def comparison_markdown(docs: list[dict]) -> str:
 def cmd_compare(args: argparse.Namespace) -> int:
     from hil.plots import plot_error_overlay
 
-    scenarios = [load_scenario(s) for s in (args.scenario or ["paper-flat", "paper-slope"])]
+    scenarios = [load_checked_scenario(s) for s in (args.scenario or ["paper-flat", "paper-slope"])]
     controllers = args.controller or list(CONTROLLERS)
     params = load_controller_params(args.params)
-    out: Path = args.out or default_run_dir("compare")
+    out: Path = check_output_dir(args.out or default_run_dir("compare"))
     docs: list[dict] = []
     total = len(scenarios) * len(controllers)
-    with progress_bar(f"compare: {total} runs") as update:
+    with StopSignals() as stop, progress_bar(f"compare: {total} runs") as update:
         n = 0
         for sc in scenarios:
             runs = {}
             for kind in controllers:
+                if stop.stopped:
+                    break
                 run = run_batch(sc, kind, params, plant_dt=args.plant_dt,
-                                on_progress=lambda f, n=n: update((n + f) / total))
+                                on_progress=lambda f, n=n: update((n + f) / total),
+                                stop=stop.event)
                 n += 1
-                write_run(run, out / sc.name / kind)
+                write_run(run, out / sc.name / kind,
+                          complete=bool(run.metrics.get("complete", True)))
                 runs[kind.upper()] = run.columns
                 docs.append(metrics_document(run))
-            plot_error_overlay(runs, out / f"tracking_error_{sc.name}.png",
-                               title=f"Velocity tracking error, {sc.name} ({params.name})")
-    (out / "comparison.json").write_text(json.dumps(docs, indent=2) + "\n")
-    (out / "comparison.md").write_text(comparison_markdown(docs))
+            if runs:
+                plot_error_overlay(runs, out / f"tracking_error_{sc.name}.png",
+                                   title=f"Velocity tracking error, {sc.name} ({params.name})")
+    atomic_text(out / "comparison.json", json.dumps(docs, indent=2) + "\n")
+    atomic_text(out / "comparison.md", comparison_markdown(docs))
     print_table(summary_table("hil compare", HEADERS, [_row(d) for d in docs]))
     print(out / "comparison.md")
     print(out)
-    return 0
+    return stop.exit_code

@@ -15,11 +15,13 @@ from pathlib import Path
 
 from controller.factory import CONTROLLER_KINDS
 from controller.params import load_controller_params
-from hil.cli_args import PLANT_DT, SEED
+from hil.cli_args import PLANT_DT, SEED, load_checked_scenario
+from hil.outputs import atomic_text, check_output_dir
+from hil.plots import save_png
 from hil.progress import print_table, summary_table
 from hil.results import _json_safe, default_run_dir
 from hil.sweep import ROW_KEYS, SweepError, parse_value, sweep, sweepable_params
-from plant_emulator.scenario import builtin_scenarios, load_scenario
+from plant_emulator.scenario import builtin_scenarios
 
 #: columns of the printed table (a subset of ROW_KEYS) and their short headers
 TABLE_KEYS = ("value", "scenario", "rms_e_w", "max_p", "min_p", "relief_open_s",
@@ -121,26 +123,25 @@ def plot_sweep(rows: list[dict[str, object]], path: Path, title: str) -> None:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_png(fig, path, dpi=120)
     plt.close(fig)
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     values = parse_values(args.param, args.values)
     overrides = parse_overrides(args.set)
-    scenarios = [load_scenario(s) for s in (args.scenario or ["paper-flat", "paper-slope"])]
+    scenarios = [load_checked_scenario(s) for s in (args.scenario or ["paper-flat", "paper-slope"])]
     params = load_controller_params(args.params)
+    out: Path = check_output_dir(args.out or default_run_dir(f"sweep-{args.param}"))
     rows = sweep(params, args.param, values, scenarios, controller=args.controller,
                  overrides=overrides, plant_dt=args.plant_dt, seed=args.seed)
-    out: Path = args.out or default_run_dir(f"sweep-{args.param}")
-    out.mkdir(parents=True, exist_ok=True)
     doc = {
         "param": args.param, "values": values, "controller": args.controller,
         "params": params.name, "overrides": overrides,
         "scenarios": [s.name for s in scenarios], "plant_dt": args.plant_dt, "seed": args.seed,
         "row_keys": list(ROW_KEYS), "rows": rows,
     }
-    (out / "sweep.json").write_text(json.dumps(_json_safe(doc), indent=2) + "\n")
+    atomic_text(out / "sweep.json", json.dumps(_json_safe(doc), indent=2) + "\n")
     title = f"{args.controller} ({params.name}): sweep of {args.param}"
     plot_sweep(rows, out / "sweep.png", title)
     print_table(summary_table(f"hil sweep {args.param} ({args.controller}, {params.name})",

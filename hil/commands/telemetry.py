@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 
 from hil.cli_args import COUNT, SECONDS
+from hil.outputs import check_output_dir, check_output_file
 from hil.zenoh_config import add_zenoh_arguments, options_from_args
 
 #: the machine id when none is given (the key is swing-hil/<id>/...)
@@ -83,6 +84,9 @@ def cmd_record(args: argparse.Namespace) -> int:
 
     from hil.telemetry_tools import print_record_summary, record
 
+    check_output_file(args.out)
+    if args.events is not None:
+        check_output_file(args.events, "--events")
     con = Console(stderr=True)
     summary = record(options_from_args(args), args.machine_id, args.out,
                      duration_s=args.duration, count=args.count, events_out=args.events,
@@ -94,8 +98,9 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from hil.telemetry_tools import plot_recording
+    from hil.telemetry_tools import default_plot_dir, plot_recording
 
+    check_output_dir(args.out or default_plot_dir(args.file))
     for p in plot_recording(args.file, args.out, title=args.title):
         print(p)
     return 0
