@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from controller.params import load_controller_params
-from hil.demo import bus_metrics, run_demo
-from hil.telemetry_glue import ServiceTelemetry, free_loopback_port, open_publisher
-from hil.zenoh_config import ZenohOptions
+from hil.rt.demo import bus_metrics, run_demo
+from hil.telemetry.service import ServiceTelemetry, free_loopback_port, open_publisher
+from hil.telemetry.zenoh_config import ZenohOptions
 from plant_emulator.scenario import load_scenario, scenario_from_dict
 from plant_emulator.sensors import sensor_preset
 

@@ -5,7 +5,7 @@ A script, not a test (wall-clock numbers vary with the machine and its load)::
     .venv/bin/python benchmarks/bench_sim.py [--repeat 5] [--controller arc ...]
         [--scenario paper-flat ...] [--plant-dt 0.0005] [--profile arc:paper-flat] [--json FILE]
 
-For every controller x scenario it runs :func:`hil.simulate.run_batch` ``--repeat`` times and
+For every controller x scenario it runs :func:`hil.sim.batch.run_batch` ``--repeat`` times and
 reports the median realtime factor (simulated s / wall s) and the median wall time per control
 step [us] (one step = one controller step plus ``dt_s / plant_dt`` plant RK4 steps, here 10).
 ``--profile KIND:SCENARIO`` runs that pair once more under cProfile and prints the top
@@ -28,7 +28,7 @@ from pathlib import Path
 
 from controller.factory import make_controller
 from controller.params import load_controller_params
-from hil.simulate import measurement_from, run_batch
+from hil.sim.batch import measurement_from, run_batch
 from plant_emulator.plant import Plant
 from plant_emulator.scenario import load_scenario
 from plant_emulator.sensors import SensorModel

@@ -1,7 +1,9 @@
 """The ``hil`` command line: a thin shell that parses arguments and calls one function.
 
-Every module in :mod:`hil.commands` that defines ``register(subparsers)`` contributes one
-subcommand (group); its handler takes the parsed arguments and returns an exit code.
+Each module of :mod:`hil.commands` listed in :data:`COMMANDS` defines ``register(subparsers)``
+for its subcommand(s); the handler takes the parsed arguments and returns an exit code.
+Only the module of the command being run is imported (``hil controller`` on a gateway never
+loads plotting or web code; tests/test_layers.py checks it); ``hil --help`` imports them all.
 Errors caused by the user's input (a bad file, field or value) are raised as exceptions with a
 class attribute ``user_error = True``; they are printed as one clear line, never a traceback.
 """
@@ -10,31 +12,45 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import pkgutil
 import sys
 from collections.abc import Sequence
 
-import hil.commands
 from hil import __version__
 
+#: subcommand -> module in hil.commands that registers it
+COMMANDS: dict[str, str] = {
+    "compare": "simulate", "controller": "controller", "dbc": "dbc", "demo": "demo",
+    "emulator": "emulator", "plant": "plant", "simulate": "simulate", "sweep": "sweep",
+    "telemetry": "telemetry",
+}
 
-def build_parser() -> argparse.ArgumentParser:
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser with every subcommand, or (``only``) just the module of that one."""
     parser = argparse.ArgumentParser(
         prog="hil",
         description="swing-hil: adaptive robust swing control of a hydraulic excavator over CAN",
     )
     parser.add_argument("--version", action="version", version=f"swing-hil {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for info in sorted(pkgutil.iter_modules(hil.commands.__path__), key=lambda i: i.name):
-        module = importlib.import_module(f"hil.commands.{info.name}")
-        register = getattr(module, "register", None)
-        if register is not None:
-            register(sub)
+    modules = [COMMANDS[only]] if only in COMMANDS else sorted(set(COMMANDS.values()))
+    for name in modules:
+        importlib.import_module(f"hil.commands.{name}").register(sub)
     return parser
 
 
+def _command_of(argv: Sequence[str]) -> str | None:
+    for arg in argv:
+        if not arg.startswith("-"):
+            return arg if arg in COMMANDS else None
+        if arg in ("-h", "--help", "--version"):
+            return None
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(_command_of(argv))
     args = parser.parse_args(argv)
     func = getattr(args, "func", None)
     if func is None:

@@ -13,16 +13,15 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from tests.tomlwrite import dumps, numeric_keys, with_value
 
 from controller.model import MACHINE_FILE as NOMINAL_MACHINE_FILE
 from controller.model import ModelDataError, load_machine
 from controller.params import PARAM_SETS, ControllerParamsError, load_controller_params
-from hil.config import DEFAULT_SERVICE_CONFIG, ConfigError, load_service_config
+from hil.rt.config import DEFAULT_SERVICE_CONFIG, ConfigError, load_service_config
 from plant_emulator.machine import MACHINE_FILE, MachineFileError, load_machine_truth
 from plant_emulator.params import PARAMS_FILE, PlantParamsError, load_plant_params
 from plant_emulator.scenario import SCENARIO_DIR, ScenarioError, load_scenario
-
-from tomlwrite import dumps, numeric_keys, with_value
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -98,9 +97,9 @@ def test_hostile_number(name: str, key: tuple[str, ...], value: float, tmp_path:
 def test_nan_stale_limit_cannot_switch_the_safety_off(tmp_path: Path) -> None:
     bad = tmp_path / "service.toml"
     bad.write_text("[fault_policy]\nstale_cycles = nan\n")
-    with pytest.raises(ConfigError, match="fault_policy.stale_cycles"):
+    with pytest.raises(ConfigError, match=r"fault_policy\.stale_cycles"):
         load_service_config(bad)
-    from hil.service import ServiceConfig
+    from hil.rt.service import ServiceConfig
 
     with pytest.raises(ConfigError, match="stale_cycles"):
         ServiceConfig(stale_cycles=float("nan"))

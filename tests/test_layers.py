@@ -34,7 +34,8 @@ def imported_packages(path: Path) -> set[tuple[str, int]]:
 
 def test_the_scanner_sees_imports_everywhere(tmp_path: Path) -> None:
     bad = tmp_path / "bad.py"
-    bad.write_text("import os\n\ndef f():\n    from hil.codec import Codec\n    import can.bus\n")
+    bad.write_text("import os\n\ndef f():\n    from hil.can.codec import Codec\n"
+                   "    import can.bus\n")
     assert imported_packages(bad) == {("os", 1), ("hil", 4), ("can", 5)}
 
 

@@ -8,28 +8,28 @@ from pathlib import Path
 
 from controller.factory import make_controller
 from controller.params import load_controller_params
-from hil import frames
-from hil.bus import id_filters, open_bus
-from hil.cli_args import (
+from hil.can import frames
+from hil.can.bus import id_filters, open_bus
+from hil.can.codec import Codec
+from hil.commands.args import (
     SECONDS,
     SECONDS0,
     add_bus_args,
     add_controller_args,
     install_stop_handlers,
 )
-from hil.clock import MonotonicClock, VirtualClock
-from hil.codec import Codec
-from hil.config import load_service_config
-from hil.logsetup import setup_logging
-from hil.outputs import check_output_file
-from hil.service import ControllerService
-from hil.telemetry_glue import (
+from hil.logs import setup_logging
+from hil.rt.clock import MonotonicClock, VirtualClock
+from hil.rt.config import load_service_config
+from hil.rt.service import ControllerService
+from hil.runs.outputs import check_output_file
+from hil.runs.ticklog import TickRecorder, fanout
+from hil.telemetry.service import (
     DEMO_LISTEN,
     add_telemetry_arguments,
     print_endpoint,
     service_telemetry,
 )
-from hil.ticklog import TickRecorder, fanout
 
 log = logging.getLogger("hil.controller")
 

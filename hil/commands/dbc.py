@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from hil.busload import LOAD_LIMIT, busload, format_report
-from hil.cli_args import number
-from hil.codec import Codec, EncodeError
+from hil.can.busload import LOAD_LIMIT, busload, format_report
+from hil.can.codec import Codec, EncodeError
+from hil.commands.args import number
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -8,14 +8,14 @@ from collections.abc import Callable
 from pathlib import Path
 
 from controller.params import ControllerParams, load_controller_params
-from hil.cli_args import SECONDS0, add_controller_args, add_plant_args, load_checked_scenario
-from hil.demo import DemoResult, bus_metrics, run_demo
-from hil.outputs import check_output_dir
-from hil.progress import print_table, summary_table
-from hil.results import default_run_dir, write_run
-from hil.signals import StopSignals
-from hil.telemetry import PlantTruthPublisher
-from hil.telemetry_glue import (
+from hil.commands.args import SECONDS0, add_controller_args, add_plant_args, load_checked_scenario
+from hil.commands.progress import print_table, summary_table
+from hil.commands.signals import StopSignals
+from hil.rt.demo import DemoResult, bus_metrics, run_demo
+from hil.runs.outputs import check_output_dir
+from hil.runs.results import default_run_dir, write_run
+from hil.telemetry.publisher import PlantTruthPublisher
+from hil.telemetry.service import (
     DEMO_LISTEN,
     add_telemetry_arguments,
     print_endpoint,

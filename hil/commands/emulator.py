@@ -7,22 +7,22 @@ import json
 import logging
 from pathlib import Path
 
-from hil.bus import id_filters, open_bus
-from hil.cli_args import (
+from hil.can.bus import id_filters, open_bus
+from hil.can.codec import Codec
+from hil.commands.args import (
     PLANT_DT,
     add_bus_args,
     add_plant_args,
     install_stop_handlers,
     load_checked_scenario,
 )
-from hil.codec import Codec
-from hil.emulator import Emulator, write_truth
-from hil.logsetup import setup_logging
-from hil.outputs import atomic_text, check_output_file
-from hil.telemetry_glue import add_telemetry_arguments, truth_publisher, truth_record
+from hil.logs import setup_logging
+from hil.rt.emulator import Emulator, write_truth
+from hil.runs.outputs import atomic_text, check_output_file
+from hil.telemetry.service import add_telemetry_arguments, truth_publisher, truth_record
 from plant_emulator.sensors import sensor_preset
 
-log = logging.getLogger("hil.emulator")
+log = logging.getLogger("hil.rt.emulator")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

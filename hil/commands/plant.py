@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from hil.cli_args import PLANT_DT, number
-from hil.outputs import check_output_dir
-from hil.plant_step import default_out_dir, run_plant_step, summary_lines, write_step
+from hil.commands.args import PLANT_DT, number
+from hil.runs.outputs import check_output_dir
+from hil.sim.plant_step import default_out_dir, run_plant_step, summary_lines, write_step
 from plant_emulator.scenario import builtin_scenarios, load_scenario
 
 

@@ -8,12 +8,12 @@ import sys
 from pathlib import Path
 
 from controller.params import load_controller_params
-from hil.cli_args import PLANT_DT, SEED, load_checked_scenario, number
-from hil.outputs import atomic_text, check_output_dir
-from hil.progress import print_table, progress_bar, summary_table
-from hil.results import default_run_dir, metrics_document, write_run
-from hil.signals import StopSignals
-from hil.simulate import run_batch
+from hil.commands.args import PLANT_DT, SEED, load_checked_scenario, number
+from hil.commands.progress import print_table, progress_bar, summary_table
+from hil.commands.signals import StopSignals
+from hil.runs.outputs import atomic_text, check_output_dir
+from hil.runs.results import default_run_dir, metrics_document, write_run
+from hil.sim.batch import run_batch
 
 CONTROLLERS = ("arc", "drc", "pi")
 
@@ -105,7 +105,7 @@ def comparison_markdown(docs: list[dict]) -> str:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from hil.plots import plot_error_overlay
+    from hil.runs.plots import plot_error_overlay
 
     scenarios = [load_checked_scenario(s) for s in (args.scenario or ["paper-flat", "paper-slope"])]
     controllers = args.controller or list(CONTROLLERS)

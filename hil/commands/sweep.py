@@ -1,6 +1,6 @@
 """``hil sweep``: one controller parameter over a list of values on one or more scenarios.
 
-Writes ``sweep.json`` (the rows of :func:`hil.sweep.sweep` plus the request) and ``sweep.png``
+Writes ``sweep.json`` (the rows of :func:`hil.sim.sweep.sweep` plus the request) and ``sweep.png``
 (RMS e_w and spool-saturated fraction against the value, log x for positive numbers) into the
 output folder and prints a summary table. Example (the w_p sweep of docs/tuning.md)::
 
@@ -15,12 +15,12 @@ from pathlib import Path
 
 from controller.factory import CONTROLLER_KINDS
 from controller.params import load_controller_params
-from hil.cli_args import PLANT_DT, SEED, load_checked_scenario
-from hil.outputs import atomic_text, check_output_dir
-from hil.plots import save_png
-from hil.progress import print_table, summary_table
-from hil.results import _json_safe, default_run_dir
-from hil.sweep import ROW_KEYS, SweepError, parse_value, sweep, sweepable_params
+from hil.commands.args import PLANT_DT, SEED, load_checked_scenario
+from hil.commands.progress import print_table, summary_table
+from hil.runs.outputs import atomic_text, check_output_dir
+from hil.runs.plots import save_png
+from hil.runs.results import _json_safe, default_run_dir
+from hil.sim.sweep import ROW_KEYS, SweepError, parse_value, sweep, sweepable_params
 from plant_emulator.scenario import builtin_scenarios
 
 #: columns of the printed table (a subset of ROW_KEYS) and their short headers

@@ -12,9 +12,9 @@ import argparse
 import json
 from pathlib import Path
 
-from hil.cli_args import COUNT, SECONDS
-from hil.outputs import check_output_dir, check_output_file
-from hil.zenoh_config import add_zenoh_arguments, options_from_args
+from hil.commands.args import COUNT, SECONDS
+from hil.runs.outputs import check_output_dir, check_output_file
+from hil.telemetry.zenoh_config import add_zenoh_arguments, options_from_args
 
 #: the machine id when none is given (the key is swing-hil/<id>/...)
 DEFAULT_MACHINE_ID = "excavator-1"
@@ -73,7 +73,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_watch(args: argparse.Namespace) -> int:
-    from hil.telemetry_tools import watch
+    from hil.telemetry.tools import watch
 
     watch(options_from_args(args), args.machine_id, duration_s=args.duration)
     return 0
@@ -82,7 +82,7 @@ def cmd_watch(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from hil.telemetry_tools import print_record_summary, record
+    from hil.telemetry.tools import print_record_summary, record
 
     check_output_file(args.out)
     if args.events is not None:
@@ -98,7 +98,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from hil.telemetry_tools import default_plot_dir, plot_recording
+    from hil.telemetry.tools import default_plot_dir, plot_recording
 
     check_output_dir(args.out or default_plot_dir(args.file))
     for p in plot_recording(args.file, args.out, title=args.title):
@@ -109,7 +109,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 def cmd_status(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from hil.telemetry_tools import query_status, render_status
+    from hil.telemetry.tools import query_status, render_status
 
     doc = query_status(options_from_args(args), args.machine_id, timeout_s=args.timeout)
     if args.json:
@@ -120,6 +120,6 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    from hil.telemetry_tools import run_router
+    from hil.telemetry.tools import run_router
 
     return run_router(options_from_args(args), duration_s=args.duration)

@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 
 from controller.params import load_controller_params
-from hil.codec import Codec
-from hil.demo import run_demo
-from hil.simulate import run_batch
+from hil.can.codec import Codec
+from hil.rt.demo import run_demo
+from hil.sim.batch import run_batch
 from plant_emulator.scenario import load_scenario
 from plant_emulator.sensors import sensor_preset
 

@@ -17,8 +17,8 @@ from pathlib import Path
 import jsonschema
 import pytest
 
-from hil.telemetry_glue import file_sha256
-from hil.ticklog import read_csv
+from hil.runs.ticklog import read_csv
+from hil.telemetry.service import file_sha256
 
 from .conftest import PY, free_port, hil
 

@@ -27,8 +27,8 @@ from pathlib import Path
 
 import can
 
-from hil.codec import Codec
-from hil.ticklog import join_run, read_csv
+from hil.can.codec import Codec
+from hil.runs.ticklog import join_run, read_csv
 
 from .conftest import hil
 

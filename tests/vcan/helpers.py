@@ -3,7 +3,7 @@
 Everything that checks the bus here is deliberately independent of the project's code: the
 DBC facts (frame ids, cycle times, E2EDataID) come from cantools' DBC parser, the CRC is a
 bitwise CRC-8/SAE-J1850 written here, frames are read from can-utils' ``candump -L`` log and
-decoded by the cantools command line (``python -m cantools decode``), never by ``hil.codec``.
+decoded by the cantools command line (``python -m cantools decode``), never by ``hil.can.codec``.
 """
 
 from __future__ import annotations

@@ -97,7 +97,7 @@ import cantools
 import numpy as np
 import pytest
 
-from hil.ticklog import join_run, read_csv
+from hil.runs.ticklog import join_run, read_csv
 from tests.vcan.helpers import (
     DBC_PATH,
     IN_VM,
@@ -220,7 +220,7 @@ def test_lockstep_loop_tracks(tmp_path: Path) -> None:
     assert m["relief_open_s"] == 0.0
     assert m["active_fraction"] > 0.99, m
 
-    # the wire, read by candump and decoded by cantools' library (not hil.codec)
+    # the wire, read by candump and decoded by cantools' library (not hil.can.codec)
     frames = read_candump(log)
     db = cantools.database.load_file(str(DBC_PATH))
     valve = [f for f in frames if f.can_id == MESSAGES["VALVE_CMD"].frame_id]

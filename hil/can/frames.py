@@ -1,0 +1,124 @@
+"""Packing and parsing at the edge: DBC signal dicts <-> the controller's numbers.
+
+Signal names are those of ``dbc/excavator_swing.dbc`` (the one source of truth for frames).
+Nothing here does I/O; :mod:`hil.can.codec` turns these dicts into CAN frames and back.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+from controller.types import Command, Measurement
+from hil.can.codec import Codec, Frame
+
+#: the controller's input messages and the lockstep "sensor set" (one per control period)
+INPUTS: tuple[str, ...] = ("SWING_STATE", "MOTOR_PRESSURES", "LINK_ANGLES", "OPERATOR_CMD")
+SENSOR_SET: tuple[str, ...] = ("SWING_STATE", "MOTOR_PRESSURES", "LINK_ANGLES")
+
+_FAULT_SIGNALS: dict[tuple[str, str], str] = {
+    (name, kind): f"flt_{name.lower()}_{kind}" for name in INPUTS for kind in ("stale", "invalid")
+}
+#: CTRL_STATUS fault bit names in bit order (bit k of the ``faults`` integer)
+FAULT_NAMES: tuple[str, ...] = (
+    *(_FAULT_SIGNALS[(n, k)] for n in INPUTS for k in ("stale", "invalid")),
+    "flt_step_error",
+    "flt_recovery_pending",
+    "flt_operator_disabled",
+)
+_BIT = {name: 1 << k for k, name in enumerate(FAULT_NAMES)}
+FAULT_STEP_ERROR = _BIT["flt_step_error"]
+FAULT_RECOVERY_PENDING = _BIT["flt_recovery_pending"]
+FAULT_OPERATOR_DISABLED = _BIT["flt_operator_disabled"]
+
+
+def fault_bit(message: str, kind: str) -> int:
+    """The fault bit for input ``message`` being ``kind`` ('stale' or 'invalid')."""
+    return _BIT[_FAULT_SIGNALS[(message, kind)]]
+
+
+def fault_list(faults: int) -> list[str]:
+    """Names of the set fault bits (without the ``flt_`` prefix)."""
+    return [name[4:] for name, bit in _BIT.items() if faults & bit]
+
+
+def measurement(latest: Mapping[str, Frame], t: float) -> Measurement:
+    """A :class:`Measurement` from the latest valid input frames (all must be present)."""
+    s, p, q, o = (latest[n].values for n in INPUTS)
+    return Measurement(
+        t=t, omega=s["omega"], p1=p["p1"], p2=p["p2"], Ps=p["Ps"],
+        q=(q["q1"], q["q2"], q["q3"]), omega_input=o["omega_input"],
+    )
+
+
+def operator_enabled(latest: Mapping[str, Frame]) -> bool:
+    return bool(latest["OPERATOR_CMD"].values.get("enable", 1))
+
+
+def valve_values(cmd: Command | None) -> dict[str, float]:
+    """VALVE_CMD signals; ``None`` is the neutral command (both solenoids off, disabled)."""
+    if cmd is None:
+        return {"i_a": 0.0, "i_b": 0.0, "enable": 0}
+    return {"i_a": cmd.i_a_mA, "i_b": cmd.i_b_mA, "enable": 1}
+
+
+def valve_currents(frame: Frame) -> tuple[float, float]:
+    """Solenoid currents (A, B) [mA] of a VALVE_CMD frame; a disabled command is neutral."""
+    v = frame.values
+    if not v.get("enable", 1):
+        return 0.0, 0.0
+    return float(v["i_a"]), float(v["i_b"])
+
+
+def status_values(state: int, faults: int, overruns: int, rejects: Mapping[str, int]) -> dict:
+    """CTRL_STATUS signals (counters saturate at the signal maximum in the codec's clip)."""
+    values: dict[str, float] = {"state": state, "overruns": min(overruns, 255)}
+    for name, bit in _BIT.items():
+        values[name] = 1 if faults & bit else 0
+    values["rej_crc"] = min(rejects.get("crc", 0), 127)
+    values["rej_counter"] = min(
+        rejects.get("counter_repeat", 0) + rejects.get("counter_jump", 0), 127
+    )
+    values["rej_range"] = min(rejects.get("out_of_range", 0), 127)
+    values["rej_length"] = min(rejects.get("length", 0), 127)
+    return values
+
+
+def wrap_angle(theta: float) -> float:
+    """theta wrapped into [-pi, pi) [rad] (SWING_STATE carries the wrapped angle)."""
+    return (theta + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def sensor_values(reading: object) -> dict[str, dict[str, float]]:
+    """SWING_STATE, MOTOR_PRESSURES and LINK_ANGLES signals of one sensor reading."""
+    r = reading
+    q = r.q  # type: ignore[attr-defined]
+    return {
+        "SWING_STATE": {"omega": r.omega, "theta": wrap_angle(r.theta)},  # type: ignore[attr-defined]
+        "MOTOR_PRESSURES": {"p1": r.p1, "p2": r.p2, "Ps": r.Ps},  # type: ignore[attr-defined]
+        "LINK_ANGLES": {"q1": q[0], "q2": q[1], "q3": q[2]},
+    }
+
+
+class ScenarioBusError(ValueError):
+    """A scenario asks for something its frames cannot carry (message names file and value)."""
+
+    user_error = True
+
+
+def check_scenario_fits(scenario: object, codec: Codec) -> None:
+    """Every operator command of ``scenario`` must fit OPERATOR_CMD.omega_input's DBC range:
+    a command the bus cannot carry would be clipped (or rejected as out of range) and the
+    run would not be the one the file describes."""
+    sig = codec.signal("OPERATOR_CMD", "omega_input")
+    op = scenario.operator  # type: ignore[attr-defined]
+    for n, v in enumerate(op.values):
+        if not sig.minimum <= v <= sig.maximum:
+            raise ScenarioBusError(
+                f"{scenario.source or scenario.name}: operator.points[{n}]: omega_input "  # type: ignore[attr-defined]
+                f"{v:g} rad/s is outside what OPERATOR_CMD carries ([{sig.minimum:g}, "
+                f"{sig.maximum:g}] rad/s in {codec.path.name}); lower the command")
+
+
+def operator_values(omega_input: float, enable: bool) -> dict[str, float]:
+    return {"omega_input": omega_input, "enable": 1 if enable else 0}

@@ -1,0 +1,122 @@
+"""The controller service's settings file (``hil/configs/service.toml``).
+
+Every key of :class:`~hil.rt.service.ServiceConfig` can be set from the file; each number must be
+finite and inside the range stated in :data:`KEYS` (NaN, inf, 1e308 and out-of-range values
+are refused with one line naming the file and the key: a NaN stale limit would otherwise
+switch the stale-input safety off, since ``age > nan`` is never true). Unknown sections and
+keys are errors with a suggestion.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from hil.rt.service import ServiceConfig
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+DEFAULT_SERVICE_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "service.toml"
+
+
+@dataclass(frozen=True)
+class Key:
+    """One settings key: the ServiceConfig field, its type and its allowed range."""
+
+    field: str
+    kind: type  #: int, float or bool
+    lo: float = -math.inf
+    hi: float = math.inf
+    lo_open: bool = False
+    hi_open: bool = False
+
+    def describe(self) -> str:
+        if self.kind is bool:
+            return "true or false"
+        kind = "an integer" if self.kind is int else "a finite number"
+        lo = f"{'>' if self.lo_open else '>='} {self.lo:g}"
+        hi = f"{'<' if self.hi_open else '<='} {self.hi:g}"
+        return f"{kind} {lo} and {hi}"
+
+    def accepts(self, value: object) -> bool:
+        if self.kind is bool:
+            return isinstance(value, bool)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return False
+        if self.kind is int and not isinstance(value, int):
+            return False
+        x = float(value)
+        if not math.isfinite(x):
+            return False
+        above = x > self.lo if self.lo_open else x >= self.lo
+        below = x < self.hi if self.hi_open else x <= self.hi
+        return above and below
+
+
+#: section -> key -> rule (units in the key names; ranges are what the service can honour)
+KEYS: dict[str, dict[str, Key]] = {
+    "fault_policy": {
+        # at least one cycle (a shorter limit would call every input stale)
+        "stale_cycles": Key("stale_cycles", float, 1.0, 1000.0),
+        "hold_time_s": Key("hold_time_s", float, 0.0, 60.0, lo_open=True),
+        "neutral_band_rad_s": Key("neutral_band_rad_s", float, 0.0, 0.5),
+        "max_step_errors": Key("max_step_errors", int, 1, 1000),
+    },
+    "sync": {
+        "enabled": Key("sync_enabled", bool),
+        "offset_s": Key("sync_offset_s", float, 0.0, 0.005, hi_open=True),
+        "gain": Key("sync_gain", float, 0.0, 1.0, lo_open=True),
+        "max_step_s": Key("sync_max_step_s", float, 0.0, 0.005),
+    },
+    "realtime": {
+        "priority": Key("realtime_priority", int, 0, 99),
+        "cpu": Key("cpu", int, -1, 1023),
+    },
+}
+
+
+class ConfigError(ValueError):
+    """A bad service settings file (the message names the file and the key)."""
+
+    user_error = True
+
+
+def _suggest(word: str, allowed: list[str]) -> str:
+    close = difflib.get_close_matches(word, allowed, n=1, cutoff=0.5)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def load_service_config(path: Path | str | None = None) -> ServiceConfig:
+    """The settings of ``path`` (default: the shipped ``service.toml``) as a ServiceConfig."""
+    path = Path(path) if path is not None else DEFAULT_SERVICE_CONFIG
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file (expected TOML)") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    kwargs: dict[str, object] = {}
+    for section, body in data.items():
+        if section not in KEYS or not isinstance(body, dict):
+            raise ConfigError(f"{path}: unknown section [{section}]"
+                              f"{_suggest(section, list(KEYS))}; allowed: "
+                              + ", ".join(f"[{s}]" for s in KEYS))
+        for key, value in body.items():
+            rule = KEYS[section].get(key)
+            if rule is None:
+                raise ConfigError(f"{path}: unknown key {section}.{key}"
+                                  f"{_suggest(key, list(KEYS[section]))}; allowed: "
+                                  + ", ".join(KEYS[section]))
+            if not rule.accepts(value):
+                raise ConfigError(f"{path}: {section}.{key} must be {rule.describe()}, "
+                                  f"got {value!r}")
+            kwargs[rule.field] = rule.kind(value)
+    return ServiceConfig(**kwargs)  # type: ignore[arg-type]

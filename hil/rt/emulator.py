@@ -1,0 +1,291 @@
+"""The plant emulator process: the plant on a CAN bus.
+
+It integrates the plant with fixed-step RK4, sends the sensor frames (SWING_STATE,
+MOTOR_PRESSURES, LINK_ANGLES every control period) and OPERATOR_CMD (from the scenario, at its
+own cycle) through the sensor model — the DBC's scaling then quantises — and applies each
+accepted VALVE_CMD through the valve dynamics (the plant's watchdog springs the spool back to
+neutral when commands stop). Two clocks, same code paths:
+
+* real time (:meth:`Emulator.run_realtime`): the plant follows the wall clock; it wakes once
+  per control period, integrates the steps that have ended on the wall clock and applies each
+  VALVE_CMD from the first step starting at or after its arrival; a plant that falls behind
+  slips its clock instead of catching up in a burst;
+* lockstep (:meth:`Emulator.run_lockstep`): virtual time; exactly one control period is
+  integrated per accepted VALVE_CMD, so the loop is deterministic.
+
+The plant's ground truth (true spool opening and port flows included) is kept per control
+period and written at the end (:func:`write_truth`).
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import numpy as np
+
+from hil.can import frames
+from hil.can.codec import Codec
+from hil.runs.outputs import atomic_write
+from plant_emulator.plant import Plant, PlantTruth
+from plant_emulator.scenario import Scenario
+from plant_emulator.sensors import SensorConfig, SensorModel
+
+log = logging.getLogger("hil.rt.emulator")
+
+TRUTH_COLUMNS = (
+    "t", "t_mono", "omega_input", "theta", "omega", "p1", "p2", "Ps", "P_L", "x_v", "x_cmd",
+    "Q1", "Q2", "Q_L", "T_g", "I", "q1", "q2", "q3", "i_a_mA", "i_b_mA", "valve_cmds",
+    "relief_open",
+)
+
+
+class ValveInbox(can.Listener):
+    """Accepted VALVE_CMDs, decoded on the receive thread: the newest one for lockstep
+    (:meth:`take`), all of them with their receive times for real time (:meth:`take_arrived`).
+    """
+
+    def __init__(self, codec: Codec) -> None:
+        self.codec = codec
+        self._cond = threading.Condition()
+        self._pending: tuple[float, float] | None = None
+        self._arrived: deque[tuple[float, tuple[float, float]]] = deque()
+        self.accepted = 0
+        self.last_rx: float | None = None  #: time.monotonic() of the newest accepted one [s]
+
+    def on_message_received(self, msg: can.Message) -> None:
+        with self._cond:
+            t_rx = time.monotonic()
+            frame = self.codec.decode(msg, t_rx)
+            if frame is None or frame.name != "VALVE_CMD":
+                return
+            self._pending = frames.valve_currents(frame)
+            self._arrived.append((t_rx, self._pending))
+            self.last_rx = t_rx
+            self.accepted += 1
+            self._cond.notify_all()
+
+    def take_arrived(self, t_mono: float) -> tuple[float, float] | None:
+        """The newest command received at or before ``t_mono`` (time.monotonic() [s]) that
+        was not taken yet; the older ones are dropped. None: none arrived by then."""
+        q = self._arrived
+        if not q or q[0][0] > t_mono:  # the common case per RK4 step: nothing new, no lock
+            return None
+        cmd = None
+        with self._cond:
+            while q and q[0][0] <= t_mono:
+                cmd = q.popleft()[1]
+            if cmd is not None:
+                self._pending = None
+        return cmd
+
+    def take(self, timeout: float | None = None) -> tuple[float, float] | None:
+        """The newest command since the last take (waits up to ``timeout`` s; None: none)."""
+        with self._cond:
+            if timeout:
+                self._cond.wait_for(lambda: self._pending is not None, timeout)
+            cmd, self._pending = self._pending, None
+            self._arrived.clear()
+            return cmd
+
+
+@dataclass
+class EmulatorResult:
+    rows: list[tuple[float, ...]]  #: truth per control period, TRUTH_COLUMNS order
+    scenario: str
+    frames_sent: int
+    valve_cmds: int
+    relief_open_s: float
+    wall_s: float
+    sim_s: float
+    slips: int = 0  #: real time: times the plant clock slipped (lost > 1 period)
+    slipped_s: float = 0.0  #: real time: wall time lost to slips [s]
+    clipped: dict[str, int] | None = None  #: sends saturated to the DBC range, MESSAGE.signal
+
+
+class Emulator:
+    """The plant, its sensors and its frames on one bus."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        codec: Codec,
+        scenario: Scenario,
+        sensors: SensorConfig | None = None,
+        plant_dt: float = 0.0005,
+        seed: int = 0,
+        on_truth: object = None,
+    ) -> None:
+        self.bus = bus
+        self.codec = codec
+        self.scenario = scenario
+        self.plant = Plant.from_scenario(scenario, dt=plant_dt)
+        self.sensors = SensorModel(sensors if sensors is not None else scenario.sensors, seed=seed)
+        self.period = codec.cycle_time_s("SWING_STATE")
+        self.op_every = max(1, round(codec.cycle_time_s("OPERATOR_CMD") / self.period))
+        self.inbox = ValveInbox(codec)
+        self.rows: list[tuple[float, ...]] = []
+        self.frames_sent = 0
+        self.stop_event = threading.Event()
+        self.on_truth = on_truth
+        self._currents = (0.0, 0.0)
+        self._sent_wall = 0.0  #: time.monotonic() when the newest sensor set went out
+        #: real time: the clock origin, plant time t is time.monotonic() t0 + t [s]; it moves
+        #: forward when the plant clock slips
+        self.t0_mono: float | None = None
+        self.slips = 0  #: times the plant clock slipped (it lost more than a period)
+        self.slipped_s = 0.0  #: wall time the plant clock lost to slips [s]
+        self.last_applied: tuple[float, float] | None = None
+        self._created = time.perf_counter()
+
+    # ------------------------------------------------------------------ frames
+    def _send(self, name: str, values: dict[str, float]) -> None:
+        try:
+            self.bus.send(self.codec.encode(name, values, timestamp=self.plant.t, clip=True))
+            self.frames_sent += 1
+        except (can.CanError, OSError) as exc:
+            log.warning("send %s failed: %s", name, exc)
+
+    def _send_period(self, k: int) -> None:
+        """OPERATOR_CMD when due, then the sensor set (LINK_ANGLES last)."""
+        t = self.plant.t
+        if k % self.op_every == 0:
+            self._send("OPERATOR_CMD", frames.operator_values(self.scenario.omega_input(t), True))
+        reading = self.sensors.read(self.plant)
+        self._sent_wall = time.monotonic()
+        for name, values in frames.sensor_values(reading).items():
+            self._send(name, values)
+
+    def _apply(self, cmd: tuple[float, float] | None) -> None:
+        if cmd is not None:
+            #: (plant time [s], its wall time t0 + t [s]) of the newest applied command
+            self.last_applied = (self.plant.t, (self.t0_mono or 0.0) + self.plant.t)
+            self._currents = cmd
+            self.plant.set_valve_currents(*cmd)
+
+    def _record(self, valve_cmds: int) -> None:
+        tr: PlantTruth = self.plant.truth()
+        row = (
+            tr.t, self._sent_wall, self.scenario.omega_input(tr.t), tr.theta, tr.omega, tr.p1,
+            tr.p2, tr.Ps, tr.P_L, tr.x_v, tr.x_cmd, tr.Q1, tr.Q2, tr.Q_L, tr.T_g, tr.I,
+            tr.q[0], tr.q[1], tr.q[2], self._currents[0], self._currents[1], float(valve_cmds),
+            float(tr.relief_open),
+        )
+        self.rows.append(row)
+        if self.on_truth is not None:
+            try:
+                self.on_truth(tr)  # type: ignore[operator]
+            except Exception:
+                log.exception("truth sink failed")
+
+    # ------------------------------------------------------------------ run loops
+    def run_lockstep(self, resend_after_s: float = 0.5, give_up_s: float = 30.0) -> EmulatorResult:
+        """Virtual time: send a sensor set, wait for one VALVE_CMD, integrate one period."""
+        n = round(self.scenario.duration_s / self.period)
+        notifier = can.Notifier(self.bus, [self.inbox], timeout=0.05)
+        wall0 = time.perf_counter()
+        try:
+            for k in range(n + 1):
+                if self.stop_event.is_set():
+                    break
+                self._send_period(k)
+                waited = 0.0
+                cmd = self.inbox.take(timeout=resend_after_s)
+                while cmd is None and not self.stop_event.is_set():
+                    waited += resend_after_s
+                    if waited >= give_up_s:
+                        raise TimeoutError(
+                            f"no VALVE_CMD for {give_up_s:.0f} s at t = {self.plant.t:.3f} s: "
+                            "is the controller running on the same bus (hil controller --lockstep)?"
+                        )
+                    self._send_period(k)  # the controller may have started late: resend
+                    cmd = self.inbox.take(timeout=resend_after_s)
+                self._apply(cmd)
+                self._record(self.inbox.accepted)
+                if k < n:
+                    self.plant.advance(self.period)
+        finally:
+            notifier.stop()
+        return self._result(time.perf_counter() - wall0)
+
+    def run_realtime(self) -> EmulatorResult:
+        """Real time: plant time t runs on the wall clock as ``t0 + t``; the sensor set of
+        period k goes out once the plant has reached ``k * period``.
+
+        The loop sleeps until the next period's boundary, then integrates every RK4 step
+        that has ended on the wall clock (``t0 + (n+1)*dt`` passed; a set never goes out
+        early), applying before each the newest VALVE_CMD received (monotonic receive time)
+        by the step's start ``t0 + n*dt``: a command acts from the first step
+        starting at or after its arrival, exactly as with a wake-up per step, with a tenth of
+        the wake-ups. A plant more than one period behind the wall clock (a stall, or a
+        machine too slow for real time) does not race to catch up with a burst of sensor
+        sets: its clock slips (``t0`` moves forward by the time lost beyond the period being
+        integrated), which is counted in ``slips`` / ``slipped_s`` and reported.
+        """
+        n = round(self.scenario.duration_s / self.period)
+        dt = self.plant.dt
+        notifier = can.Notifier(self.bus, [self.inbox], timeout=0.05)
+        wall0 = time.perf_counter()
+        t0 = self.t0_mono = time.monotonic()
+        k = 0
+        try:
+            self._send_period(0)
+            self._record(self.inbox.accepted)
+            while k < n and not self.stop_event.is_set():
+                now = time.monotonic()
+                # at a wake the plant is one period behind the wall clock; more is a stall
+                lost = now - t0 - self.plant.t - self.period
+                if lost > self.period:  # slip (keep the one period) instead of a burst
+                    t0 = self.t0_mono = t0 + lost
+                    self.slips += 1
+                    self.slipped_s += lost
+                while k < n and t0 + self.plant.t + dt <= now:  # steps that have ended
+                    self._apply(self.inbox.take_arrived(t0 + self.plant.t))
+                    self.plant.step()
+                    if self.plant.t + 1e-9 >= (k + 1) * self.period:
+                        k += 1
+                        self._send_period(k)
+                        self._record(self.inbox.accepted)
+                delay = t0 + (k + 1) * self.period - time.monotonic()
+                if delay > 0:
+                    self.stop_event.wait(delay)
+        finally:
+            notifier.stop()
+        if self.slips:
+            log.warning("plant clock slipped %d times, %.3f s in total (stalls, or a machine "
+                        "too slow for real time)", self.slips, self.slipped_s)
+        return self._result(time.perf_counter() - wall0)
+
+    def partial_result(self) -> EmulatorResult:
+        """What was recorded so far (after an aborted run)."""
+        return self._result(time.perf_counter() - self._created)
+
+    def _result(self, wall: float) -> EmulatorResult:
+        return EmulatorResult(
+            rows=self.rows, scenario=self.scenario.name,
+            frames_sent=self.frames_sent,
+            valve_cmds=self.inbox.accepted, relief_open_s=self.plant.relief_open_time_s,
+            wall_s=wall, sim_s=self.plant.t, slips=self.slips, slipped_s=self.slipped_s,
+            clipped=self.codec.clip_totals(),
+        )
+
+
+def truth_columns(result: EmulatorResult) -> dict[str, np.ndarray]:
+    arr = np.asarray(result.rows, dtype=float).reshape(-1, len(TRUTH_COLUMNS))
+    return {name: arr[:, k] for k, name in enumerate(TRUTH_COLUMNS)}
+
+
+def write_truth(result: EmulatorResult, path: Path) -> Path:
+    """The plant's ground truth per control period as CSV (columns: TRUTH_COLUMNS)."""
+    with atomic_write(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(TRUTH_COLUMNS)
+        for row in result.rows:
+            w.writerow([repr(float(x)) for x in row])
+    return path

@@ -1,0 +1,188 @@
+"""The paper's figures as PNG files, from the columns of one run (batch simulation or recording).
+
+Used by ``hil simulate`` / ``hil compare`` (columns of ``timeseries.csv``) and by
+``hil telemetry plot`` (columns of a JSON Lines recording), so both give the same figures:
+
+- ``velocity.png``: ω_input, ω_d and ω against t [rad/s] (paper Fig. 3);
+- ``pressures.png``: p1, p2 against t [bar] with the line relief setting (paper Fig. 4);
+- ``tracking_error.png``: e_ω = ω − ω_d against t [rad/s] (paper Figs. 5/6);
+- :func:`plot_error_overlay`: e_ω of several controllers on one axis (paper Figs. 5 and 6).
+
+Column names: ``t`` [s], ``omega_input``, ``omega_d``, ``omega``, ``e_w`` [rad/s], ``p1``,
+``p2`` [bar]. Any column may be missing or contain NaN (e.g. a SAFE stretch of a recording):
+its line is left out, and a figure with no line at all is not written.
+Matplotlib runs on the non-interactive Agg backend (no display needed).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from hil.runs.outputs import atomic_write
+
+#: figure size [inch] and resolution [dots per inch] of every PNG
+FIG_SIZE_IN = (8.0, 4.5)
+FIG_DPI = 120
+
+
+def default_relief_bar() -> float | None:
+    """The plant's line relief cracking pressure [bar] from plant_emulator/params.toml."""
+    try:
+        from plant_emulator.params import load_plant_params
+
+        return float(load_plant_params().p_relief)
+    except Exception:  # noqa: BLE001 - the figure is still useful without the line
+        return None
+
+
+def _series(cols: Mapping[str, np.ndarray], name: str, n: int) -> np.ndarray | None:
+    """Column ``name`` as a float array of length ``n`` or None if absent or all NaN."""
+    if name not in cols:
+        return None
+    y = np.asarray(cols[name], dtype=float).ravel()
+    if y.size != n or not np.any(np.isfinite(y)):
+        return None
+    return y
+
+
+def _time(cols: Mapping[str, np.ndarray]) -> np.ndarray | None:
+    if "t" not in cols:
+        return None
+    t = np.asarray(cols["t"], dtype=float).ravel()
+    return t if t.size > 0 else None
+
+
+def _finish(fig: Any, ax: Any, ylabel: str, title: str, out_path: Path, legend: bool) -> None:
+    """Labels, grid, optional legend, then write ``out_path`` (the figure is closed by caller)."""
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    if legend:
+        ax.legend(loc="best", fontsize="small")
+    fig.tight_layout()
+    save_png(fig, out_path)
+
+
+def save_png(fig: Any, out_path: Path, dpi: int | None = None) -> Path:
+    """``fig`` as a PNG at ``out_path``, written atomically (temporary name, then rename)."""
+    with atomic_write(out_path, "wb") as fh:
+        fig.savefig(fh, format="png", dpi=dpi or FIG_DPI)
+    return out_path
+
+
+def _figure(
+    t: np.ndarray,
+    lines: Sequence[tuple[np.ndarray, str, dict]],
+    ylabel: str,
+    title: str,
+    out_path: Path,
+    hlines: Sequence[tuple[float, str]] = (),
+) -> Path:
+    fig, ax = plt.subplots(figsize=FIG_SIZE_IN)
+    try:
+        for y, label, style in lines:
+            ax.plot(t, y, label=label, **style)
+        for value, label in hlines:
+            ax.axhline(value, color="0.3", linestyle=":", linewidth=1.0, label=label)
+        _finish(fig, ax, ylabel, title, out_path, legend=True)
+    finally:
+        plt.close(fig)
+    return out_path
+
+
+def plot_run(
+    cols: Mapping[str, np.ndarray],
+    out_dir: Path,
+    title: str = "",
+    *,
+    relief_bar: float | None = None,
+) -> list[Path]:
+    """Write velocity.png, pressures.png and tracking_error.png into ``out_dir``.
+
+    ``relief_bar`` is the relief line on the pressure figure [bar]; None reads the plant's
+    setting (250 bar). Returns the paths written (a figure without any data is skipped).
+    """
+    out_dir = Path(out_dir)
+    t = _time(cols)
+    if t is None:
+        return []
+    n = t.size
+    prefix = f"{title}: " if title else ""
+    written: list[Path] = []
+
+    vel = [
+        (y, label, style)
+        for name, label, style in (
+            ("omega_input", "ω_input", {"color": "0.6", "linestyle": "--", "linewidth": 1.0}),
+            ("omega_d", "ω_d", {"color": "tab:blue", "linewidth": 1.2}),
+            ("omega", "ω", {"color": "tab:red", "linestyle": "-.", "linewidth": 1.0}),
+        )
+        if (y := _series(cols, name, n)) is not None
+    ]
+    if vel:
+        written.append(_figure(t, vel, "swing velocity [rad/s]", prefix + "velocity (Fig. 3)",
+                               out_dir / "velocity.png"))
+
+    pres = [
+        (y, label, style)
+        for name, label, style in (
+            ("p1", "p1", {"color": "tab:blue", "linewidth": 1.0}),
+            ("p2", "p2", {"color": "tab:orange", "linewidth": 1.0}),
+        )
+        if (y := _series(cols, name, n)) is not None
+    ]
+    if pres:
+        relief = default_relief_bar() if relief_bar is None else relief_bar
+        hl = [(relief, f"relief {relief:g} bar")] if relief is not None else []
+        written.append(_figure(t, pres, "pressure [bar]", prefix + "working pressures (Fig. 4)",
+                               out_dir / "pressures.png", hlines=hl))
+
+    e_w = _series(cols, "e_w", n)
+    if e_w is None:
+        w, wd = _series(cols, "omega", n), _series(cols, "omega_d", n)
+        e_w = None if w is None or wd is None else w - wd
+    if e_w is not None:
+        written.append(_figure(t, [(e_w, "e_ω = ω − ω_d", {"color": "tab:red", "linewidth": 1.0})],
+                               "tracking error [rad/s]", prefix + "velocity tracking error",
+                               out_dir / "tracking_error.png"))
+    return written
+
+
+def plot_error_overlay(
+    runs: Mapping[str, Mapping[str, np.ndarray]], out_path: Path, title: str
+) -> Path:
+    """e_ω [rad/s] of several runs (e.g. ``{"ARC": cols, "DRC": cols, "PI": cols}``) on one axis.
+
+    Runs without ``t`` or ``e_w`` are left out; the figure is written even if none is left
+    (an empty axis says so). Returns ``out_path``.
+    """
+    out_path = Path(out_path)
+    fig, ax = plt.subplots(figsize=FIG_SIZE_IN)
+    try:
+        drawn = 0
+        for name, cols in runs.items():
+            t = _time(cols)
+            if t is None:
+                continue
+            y = _series(cols, "e_w", t.size)
+            if y is None:
+                continue
+            ax.plot(t, y, label=name, linewidth=1.0)
+            drawn += 1
+        if drawn == 0:
+            ax.text(0.5, 0.5, "no e_w data", ha="center", va="center", transform=ax.transAxes)
+        _finish(fig, ax, "tracking error e_ω [rad/s]", title, out_path, legend=drawn > 0)
+    finally:
+        plt.close(fig)
+    return out_path

@@ -1,0 +1,90 @@
+"""Writing a run to disk: ``metrics.json``, ``timeseries.csv`` and the paper's figures."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+from hil import __version__
+from hil.runs.outputs import atomic_text, atomic_write
+from hil.sim.batch import COLUMNS, RunResult
+
+
+def default_run_dir(kind: str, root: Path | str = "runs") -> Path:
+    """A fresh timestamped folder ``runs/<kind>-YYYYmmdd-HHMMSS[-n]``."""
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    base = Path(root) / f"{kind}-{stamp}"
+    path, n = base, 1
+    while path.exists():
+        n += 1
+        path = Path(f"{base}-{n}")
+    return path
+
+
+def _json_safe(value: object) -> object:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        return _json_safe(value.item())
+    return value
+
+
+def metrics_document(run: RunResult, extra: dict[str, object] | None = None) -> dict[str, object]:
+    doc: dict[str, object] = {
+        "scenario": run.scenario,
+        "controller": run.controller,
+        "params": run.params,
+        "version": __version__,
+    }
+    doc.update(run.metrics)
+    if extra:
+        doc.update(extra)
+    return _json_safe(doc)  # type: ignore[return-value]
+
+
+def write_timeseries(cols: dict[str, np.ndarray], path: Path) -> None:
+    """``timeseries.csv`` (written to a temporary name and renamed: never truncated)."""
+    names = [c for c in COLUMNS if c in cols] + [c for c in cols if c not in COLUMNS]
+    data = np.column_stack([cols[c] for c in names])
+    with atomic_write(path, "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(names)
+        for row in data:
+            writer.writerow(["" if math.isnan(x) else repr(float(x)) for x in row])
+
+
+def read_timeseries(path: Path) -> dict[str, np.ndarray]:
+    with Path(path).open() as fh:
+        reader = csv.reader(fh)
+        header = next(reader)
+        rows = [[float(x) if x else math.nan for x in r] for r in reader]
+    arr = np.asarray(rows, dtype=float).reshape(-1, len(header))
+    return {name: arr[:, k] for k, name in enumerate(header)}
+
+
+def write_run(run: RunResult, out_dir: Path, extra: dict[str, object] | None = None,
+              complete: bool = True) -> list[Path]:
+    """Write timeseries.csv, the PNG figures and metrics.json into ``out_dir``; return the
+    paths. Every file is written atomically; metrics.json goes last and says
+    ``"complete": false`` for a run that was stopped early (SIGINT/SIGTERM, a fault), so a
+    reader never mistakes a partial run for a whole one."""
+    from hil.runs.plots import plot_run  # matplotlib is imported only when figures are written
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ts_path = out_dir / "timeseries.csv"
+    write_timeseries(run.columns, ts_path)
+    title = f"{run.controller.upper()} on {run.scenario} ({run.params})"
+    figures = plot_run(run.columns, out_dir, title=title) if len(run.columns.get("t", ())) else []
+    metrics_path = out_dir / "metrics.json"
+    doc = metrics_document(run, {**(extra or {}), "complete": complete})
+    atomic_text(metrics_path, json.dumps(doc, indent=2) + "\n")
+    return [metrics_path, ts_path, *figures]

@@ -1,0 +1,232 @@
+"""Wiring the Zenoh telemetry into the controller service, the demo and the emulator.
+
+The service hands every :class:`~hil.rt.service.TickRecord` and every event to a
+:class:`ServiceTelemetry`, which turns them into JSON records (``hil.telemetry.record``) and
+queues them on a non-blocking :class:`~hil.telemetry.publisher.TelemetryPublisher`; the status
+queryable answers from :meth:`ServiceTelemetry.status`. With telemetry off the same object wraps a
+:class:`~hil.telemetry.publisher.NullPublisher`, so the loop's code path does not change.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import logging
+import platform
+import socket
+import sys
+import time
+from collections.abc import Callable
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+from controller.params import ControllerParams
+from hil import __version__
+from hil.can import frames
+from hil.rt.service import ControllerService, TickRecord
+from hil.telemetry.publisher import NullPublisher, PlantTruthPublisher, TelemetryPublisher
+from hil.telemetry.record import make_record
+from hil.telemetry.zenoh_config import (
+    ZenohOptions,
+    add_zenoh_arguments,
+    build_config,
+    options_from_args,
+)
+
+log = logging.getLogger("hil.telemetry.publisher")
+
+DEFAULT_MACHINE_ID = "excavator-1"
+#: where ``hil demo`` listens when nothing else is asked for
+DEMO_LISTEN = "tcp/127.0.0.1:7447"
+
+
+class TelemetryError(RuntimeError):
+    """Telemetry could not be started (message says which endpoint/config and what to do)."""
+
+    user_error = True
+
+
+def add_telemetry_arguments(p: argparse.ArgumentParser, default_on: bool) -> None:
+    add_zenoh_arguments(p)
+    p.add_argument("--machine-id", default=DEFAULT_MACHINE_ID,
+                   help=f"key prefix swing-hil/<machine-id>/... (default {DEFAULT_MACHINE_ID})")
+    if default_on:
+        p.add_argument("--no-telemetry", dest="telemetry", action="store_false",
+                       help="do not publish telemetry over Zenoh")
+    else:
+        p.add_argument("--telemetry", dest="telemetry", action="store_true",
+                       help="publish telemetry over Zenoh (implied by --zenoh-* options)")
+
+
+def wants_telemetry(args: argparse.Namespace) -> bool:
+    o = options_from_args(args)
+    return bool(getattr(args, "telemetry", False) or o.config_file or o.connect or o.listen)
+
+
+def _versions() -> dict[str, str]:
+    out = {"swing-hil": __version__, "python": platform.python_version()}
+    for dist in ("python-can", "cantools", "eclipse-zenoh", "numpy"):
+        try:
+            out[dist] = version(dist)
+        except PackageNotFoundError:  # pragma: no cover
+            out[dist] = "unknown"
+    return out
+
+
+def file_sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def free_loopback_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def open_publisher(
+    opts: ZenohOptions, machine_id: str, status: Callable[[], dict] | None,
+    fallback_listen: str | None = None,
+) -> tuple[TelemetryPublisher, str]:
+    """Open a Zenoh session and its publisher; return it with a description of the endpoint.
+
+    ``fallback_listen``: listen there when the options give no endpoint at all; if that port is
+    taken, a free loopback port is used instead (and reported), so a demo always starts.
+    """
+    if fallback_listen and not (opts.config_file or opts.connect or opts.listen):
+        candidates = [fallback_listen, f"tcp/127.0.0.1:{free_loopback_port()}"]
+    else:
+        candidates = [None]
+    last_exc: Exception | None = None
+    for listen in candidates:
+        o = opts if listen is None else ZenohOptions(mode=opts.mode, listen=(listen,))
+        cfg = build_config(o)
+        try:
+            pub = TelemetryPublisher.open(cfg, machine_id, status_provider=status)
+        except Exception as exc:  # noqa: BLE001 - zenoh raises its own error type
+            last_exc = exc
+            continue
+        where = ", ".join([*(f"listen {e}" for e in o.listen),
+                           *(f"connect {e}" for e in o.connect)]) or "config file"
+        return pub, where
+    raise TelemetryError(
+        f"cannot open the Zenoh session ({last_exc}); check --zenoh-config/--zenoh-listen/"
+        "--zenoh-connect (is the port already in use?), or pass --no-telemetry"
+    )
+
+
+class ServiceTelemetry:
+    """Tick and event sink of a :class:`ControllerService`, plus its status answer."""
+
+    def __init__(self, publisher: TelemetryPublisher | NullPublisher) -> None:
+        self.publisher = publisher
+        self.enabled = not isinstance(publisher, NullPublisher)  # off: no record is even built
+        self.service: ControllerService | None = None
+        self.config: dict[str, Any] = {}
+        self.started = time.monotonic()
+        self.versions = _versions()
+
+    def attach(self, service: ControllerService, params: ControllerParams, controller: str,
+               dbc_path: Path, extra: dict[str, Any] | None = None) -> None:
+        self.service = service
+        self.config = {
+            "controller": controller,
+            "params": params.name,
+            "dt_s": params.dt_s,
+            "gains": {"k_w": params.k_w, "k_p": params.k_p, "w_p": params.w_p,
+                      "C_s1": params.C_s1, "eps_p": params.eps_p, "Gamma": list(params.Gamma)},
+            "dbc": str(dbc_path),
+            "dbc_sha256": file_sha256(dbc_path),
+            "fault_policy": {
+                "stale_cycles": service.config.stale_cycles,
+                "hold_time_s": service.config.hold_time_s,
+                "neutral_band_rad_s": service.config.neutral_band_rad_s,
+            },
+            **(extra or {}),
+        }
+
+    def on_tick(self, rec: TickRecord) -> None:
+        if not self.enabled:
+            return
+        svc = self.service
+        rejects = svc.codec.reject_totals() if svc is not None else {}
+        self.publisher.publish(make_record(
+            rec.seq, rec.t_mono, time.time(), rec.state, rec.measurement, rec.command,
+            rec.lateness_s, rec.compute_s, rejects, self.publisher.dropped,
+            svc.codec.clipped_total if svc is not None else 0,
+        ))
+
+    def on_event(self, kind: str, fields: dict) -> None:
+        self.publisher.publish_event(kind, **fields)
+
+    def status(self) -> dict[str, Any]:
+        svc = self.service
+        if svc is None:
+            return {"state": "STARTING"}
+        st = svc.stats
+        return {
+            "state": svc.state.name,
+            "reason": svc.reason,
+            "faults": frames.fault_list(svc.faults),
+            "uptime_s": time.monotonic() - self.started,
+            "config": self.config,
+            "versions": self.versions,
+            "counters": {
+                "ticks": st.ticks, "overruns": st.overruns,
+                "missed_deadlines": st.missed_deadlines, "step_errors": svc.step_errors,
+                "max_lateness_s": st.max_lateness_s, "max_compute_s": st.max_compute_s,
+                "frames_sent": dict(svc.sent), "frames_accepted": dict(svc.codec.accepted),
+                "frames_rejected": svc.codec.reject_totals(),
+                "frames_clipped": svc.codec.clip_totals(),
+                "telemetry_dropped": self.publisher.dropped,
+            },
+        }
+
+    def close(self) -> None:
+        self.publisher.close()
+
+
+def service_telemetry(args: argparse.Namespace, enabled: bool,
+                      fallback_listen: str | None = None) -> tuple[ServiceTelemetry, str]:
+    """A :class:`ServiceTelemetry` from CLI options (``NullPublisher`` when disabled)."""
+    if not enabled:
+        return ServiceTelemetry(NullPublisher()), "off"
+    holder: list[ServiceTelemetry] = []
+    pub, where = open_publisher(options_from_args(args), args.machine_id,
+                                status=lambda: holder[0].status(),
+                                fallback_listen=fallback_listen)
+    tel = ServiceTelemetry(pub)
+    holder.append(tel)
+    return tel, where
+
+
+def truth_publisher(args: argparse.Namespace, session: Any = None) -> PlantTruthPublisher | None:
+    """The emulator's ``plant/truth`` publisher from CLI options (None when disabled)."""
+    if not wants_telemetry(args):
+        return None
+    if session is None:
+        import zenoh
+
+        try:
+            session = zenoh.open(build_config(options_from_args(args)))
+        except Exception as exc:  # noqa: BLE001
+            raise TelemetryError(f"cannot open the Zenoh session ({exc}); check the "
+                                 "--zenoh-* options or leave them out") from None
+    return PlantTruthPublisher(session, args.machine_id, owns_session=True)
+
+
+def truth_record(tr: Any, scenario: str) -> dict[str, Any]:
+    """The plant's ground truth for ``swing-hil/<id>/plant/truth`` (units: Table 1)."""
+    return {
+        "t": tr.t, "t_mono": time.monotonic(), "scenario": scenario, "m_L": tr.m_L,
+        "beta_e": tr.beta_e, "alpha": tr.alpha, "T_g": tr.T_g, "I": tr.I, "omega": tr.omega,
+        "theta": tr.theta, "p1": tr.p1, "p2": tr.p2, "x_v": tr.x_v, "x_cmd": tr.x_cmd,
+        "Q1": tr.Q1, "Q2": tr.Q2, "Q_L": tr.Q_L, "relief_open": bool(tr.relief_open),
+    }
+
+
+def print_endpoint(where: str, machine_id: str) -> None:
+    print(f"telemetry: zenoh {where}, keys swing-hil/{machine_id}/controller/"
+          "{telemetry,events,status}; watch it with: hil telemetry watch --connect "
+          + (where.split()[-1] if where.startswith("listen") else "<endpoint>"),
+          file=sys.stderr)

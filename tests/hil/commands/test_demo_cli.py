@@ -1,0 +1,81 @@
+"""``hil demo`` and ``hil simulate``/``hil compare`` as a user runs them: files written,
+metrics complete, summary printed. (Tracking numbers are checked in tests/integration and
+tests/test_closed_loop.py; nothing here asserts timing.)"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from hil.cli import main
+from hil.sim.batch import COLUMNS
+from plant_emulator.scenario import SCENARIO_DIR
+
+METRICS = ("rms_e_w", "max_abs_e_w", "max_p1", "max_p2", "max_abs_P_L", "relief_open_s",
+           "spool_saturated_fraction", "spool_sign_changes", "beta_hat_final", "sim_seconds",
+           "wall_seconds", "realtime_factor", "scenario", "params", "version")
+FIGURES = ("velocity.png", "pressures.png", "tracking_error.png")
+
+
+def short_scenario(tmp_path: Path, seconds: float) -> Path:
+    text = (SCENARIO_DIR / "paper-flat.toml").read_text()
+    lines = [f"duration_s = {seconds}" if ln.startswith("duration_s") else ln
+             for ln in text.splitlines()]
+    lines = [ln.replace('name = "paper-flat"', 'name = "short-flat"') for ln in lines]
+    path = tmp_path / "short.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def check_run_dir(out: Path) -> dict:
+    doc = json.loads((out / "metrics.json").read_text())
+    for key in METRICS:
+        assert key in doc, key
+    header = (out / "timeseries.csv").read_text().splitlines()[0].split(",")
+    assert set(COLUMNS) <= set(header)
+    for fig in FIGURES:
+        assert (out / fig).stat().st_size > 10_000, fig
+    return doc
+
+
+def test_demo_lockstep_writes_the_run(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "demo"
+    sc = short_scenario(tmp_path, 3.0)
+    assert main(["demo", "--lockstep", "--scenario", str(sc), "--out", str(out),
+                 "--no-telemetry", "--quiet"]) == 0
+    doc = check_run_dir(out)
+    assert doc["mode"] == "lockstep" and doc["bus"]["ticks"] == 601
+    assert doc["bus"]["final_state"] == "ACTIVE"
+    assert doc["rms_e_w"] < 1e-3
+    printed = capsys.readouterr().out
+    assert "RMS e_w [rad/s]" in printed and f"results in {out}" in printed
+
+
+def test_demo_realtime_with_telemetry_default(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "rt"
+    sc = short_scenario(tmp_path, 1.0)
+    assert main(["demo", "--scenario", str(sc), "--out", str(out), "--quiet"]) == 0
+    doc = check_run_dir(out)
+    assert doc["mode"] == "real time"
+    assert doc["telemetry"]["endpoint"].startswith("listen tcp/127.0.0.1:")
+    assert doc["telemetry"]["published"]["sent"] == doc["bus"]["ticks"] > 150
+    assert "telemetry: zenoh listen tcp/127.0.0.1:" in capsys.readouterr().err
+
+
+def test_simulate_and_compare(tmp_path: Path) -> None:
+    sc = short_scenario(tmp_path, 2.0)
+    assert main(["simulate", "--scenario", str(sc), "--controller", "drc",
+                 "--out", str(tmp_path / "s")]) == 0
+    doc = check_run_dir(tmp_path / "s")
+    assert doc["controller"] == "drc" and doc["params"] == "swing-hil"
+    out = tmp_path / "c"
+    assert main(["compare", "--scenario", str(sc), "--out", str(out)]) == 0
+    table = json.loads((out / "comparison.json").read_text())
+    assert [d["controller"] for d in table] == ["arc", "drc", "pi"]
+    md = (out / "comparison.md").read_text()
+    assert md.count("| short-flat |") == 3
+    assert (out / "tracking_error_short-flat.png").stat().st_size > 10_000
+    for kind in ("arc", "drc", "pi"):
+        check_run_dir(out / "short-flat" / kind)

@@ -1,0 +1,73 @@
+"""hil.runs.plots: the paper's figures from a run's columns (synthetic data, no simulation)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil.runs.plots import default_relief_bar, plot_error_overlay, plot_run
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def _cols(n: int = 400) -> dict[str, np.ndarray]:
+    t = np.arange(n) * 0.005
+    omega_d = 0.5 * np.tanh(t)
+    omega = omega_d + 1e-4 * np.sin(20 * t)
+    return {
+        "t": t,
+        "omega_input": np.full(n, 0.5),
+        "omega_d": omega_d,
+        "omega": omega,
+        "e_w": omega - omega_d,
+        "p1": 100 + 50 * np.sin(t),
+        "p2": 30 + 5 * np.cos(t),
+    }
+
+
+def _is_png(path: Path) -> bool:
+    return path.stat().st_size > 1000 and path.read_bytes()[:8] == PNG_MAGIC
+
+
+def test_plot_run_writes_three_pngs(tmp_path: Path) -> None:
+    paths = plot_run(_cols(), tmp_path, title="ARC on synthetic", relief_bar=250.0)
+    assert sorted(p.name for p in paths) == ["pressures.png", "tracking_error.png", "velocity.png"]
+    assert all(_is_png(p) for p in paths)
+
+
+def test_plot_run_default_relief_line_from_plant_params(tmp_path: Path) -> None:
+    from plant_emulator.params import load_plant_params
+
+    assert default_relief_bar() == load_plant_params().p_relief
+    paths = plot_run(_cols(), tmp_path)
+    assert (tmp_path / "pressures.png") in paths
+
+
+def test_missing_optional_columns_are_tolerated(tmp_path: Path) -> None:
+    cols = _cols()
+    del cols["omega_input"], cols["e_w"], cols["p1"], cols["p2"]
+    paths = plot_run(cols, tmp_path)
+    # e_w is derived from omega - omega_d; no pressures -> no pressure figure
+    assert sorted(p.name for p in paths) == ["tracking_error.png", "velocity.png"]
+
+
+def test_all_nan_column_counts_as_missing(tmp_path: Path) -> None:
+    cols = {"t": np.arange(10.0), "p1": np.full(10, np.nan), "p2": np.full(10, np.nan)}
+    assert plot_run(cols, tmp_path) == []
+    assert not (tmp_path / "pressures.png").exists()
+
+
+def test_no_time_column_writes_nothing(tmp_path: Path) -> None:
+    cols = _cols()
+    del cols["t"]
+    assert plot_run(cols, tmp_path) == []
+
+
+@pytest.mark.parametrize("names", [("ARC", "DRC", "PI"), ("ARC",)])
+def test_error_overlay(tmp_path: Path, names: tuple[str, ...]) -> None:
+    runs = {n: _cols() for n in names}
+    out = plot_error_overlay(runs, tmp_path / "sub" / "overlay.png", title="flat")
+    assert out == tmp_path / "sub" / "overlay.png"
+    assert _is_png(out)
