@@ -23,12 +23,12 @@ import json
 import pstats
 import statistics
 import sys
-import time
 from pathlib import Path
 
 from controller.factory import make_controller
 from controller.params import load_controller_params
-from hil.sim.batch import measurement_from, run_batch
+from hil.sim.batch import run_batch
+from hil.sim.loop import closed_loop
 from plant_emulator.plant import Plant
 from plant_emulator.scenario import load_scenario
 from plant_emulator.sensors import SensorModel
@@ -60,19 +60,8 @@ def controller_only(kind: str, scenario: str, params: str, plant_dt: float) -> f
     p = load_controller_params(params)
     plant = Plant.from_scenario(sc, dt=plant_dt)
     sensors = SensorModel(sc.sensors, seed=0)
-    ctrl = make_controller(kind, p)
-    n = round(sc.duration_s / p.dt_s)
-    spent = 0.0
-    for k in range(n + 1):
-        m = measurement_from(sensors.read(plant), k * p.dt_s, sc.omega_input(plant.t))
-        t0 = time.perf_counter()
-        if k == 0:
-            ctrl.reset(m)
-        cmd = ctrl.step(m)
-        spent += time.perf_counter() - t0
-        plant.set_valve_currents(cmd.i_a_mA, cmd.i_b_mA)
-        if k < n:
-            plant.advance(p.dt_s)
+    steps = [s.step_s for s in closed_loop(sc, plant, sensors, make_controller(kind, p), p.dt_s)]
+    spent, n = sum(steps), len(steps) - 1
     return spent / (n + 1) * 1e6
 
 

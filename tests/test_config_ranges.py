@@ -13,7 +13,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from tests.tomlwrite import dumps, numeric_keys, with_value
 
 from controller.model import MACHINE_FILE as NOMINAL_MACHINE_FILE
 from controller.model import ModelDataError, load_machine
@@ -22,6 +21,7 @@ from hil.rt.config import DEFAULT_SERVICE_CONFIG, ConfigError, load_service_conf
 from plant_emulator.machine import MACHINE_FILE, MachineFileError, load_machine_truth
 from plant_emulator.params import PARAMS_FILE, PlantParamsError, load_plant_params
 from plant_emulator.scenario import SCENARIO_DIR, ScenarioError, load_scenario
+from tests.tomlwrite import dumps, numeric_keys, with_value
 
 if sys.version_info >= (3, 11):
     import tomllib

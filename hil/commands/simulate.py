@@ -43,8 +43,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=SEED, default=0,
                    help="sensor noise seed (integer >= 0; default 0)")
     p.add_argument("--delay-ms", type=number(0.0, 1000.0), default=0.0, metavar="MS",
-                   help="hold each valve command back MS ms after its sample (0 <= MS < 5): "
-                   "the loop delay of a real bus, for delay-margin studies (default 0)")
+                   help="hold each valve command back MS ms after its sample (0..1000, a "
+                   "multiple of --plant-dt; more than one period means several commands in "
+                   "flight): the loop delay of a real bus, for delay-margin studies (default 0)")
     _add_common(p)
     p.set_defaults(func=cmd_simulate)
 
@@ -66,10 +67,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     params = load_controller_params(args.params)
     delay_s = args.delay_ms * 1e-3
     steps = delay_s / args.plant_dt
-    if not (0.0 <= delay_s < params.dt_s) or abs(steps - round(steps)) > 1e-9:
+    if abs(steps - round(steps)) > 1e-9:
         raise SimulateArgError(
-            f"--delay-ms {args.delay_ms}: must be >= 0, below one control period "
-            f"({params.dt_s * 1e3:g} ms) and a multiple of --plant-dt ({args.plant_dt * 1e3:g} ms)")
+            f"--delay-ms {args.delay_ms}: must be a multiple of --plant-dt "
+            f"({args.plant_dt * 1e3:g} ms)")
     out = check_output_dir(args.out or default_run_dir(
         f"simulate-{scenario.name}-{args.controller}"))
     with StopSignals() as stop:

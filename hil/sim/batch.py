@@ -22,9 +22,10 @@ import numpy as np
 from controller.factory import make_controller
 from controller.params import ControllerParams
 from controller.types import Command, Measurement
+from hil.sim.loop import Delay, closed_loop
 from plant_emulator.plant import Plant, PlantTruth
 from plant_emulator.scenario import Scenario
-from plant_emulator.sensors import SensorModel, SensorReading
+from plant_emulator.sensors import SensorModel
 
 #: timeseries.csv columns, in order (units: ARC.md / Table 1)
 COLUMNS: tuple[str, ...] = (
@@ -44,14 +45,6 @@ class RunResult:
     params: str
     columns: dict[str, np.ndarray]
     metrics: dict[str, object] = field(default_factory=dict)
-
-
-def measurement_from(reading: SensorReading, t: float, omega_input: float) -> Measurement:
-    """The controller's view of one sensor sample (controller time ``t`` [s])."""
-    return Measurement(
-        t=t, omega=reading.omega, p1=reading.p1, p2=reading.p2, Ps=reading.Ps,
-        q=tuple(reading.q), omega_input=omega_input,
-    )
 
 
 def row_of(t: float, m: Measurement, cmd: Command, truth: PlantTruth) -> tuple[float, ...]:
@@ -104,14 +97,14 @@ def run_batch(
     plant_dt: float = 0.0005,
     seed: int = 0,
     on_progress: Callable[[float], None] | None = None,
-    delay_s: float = 0.0,
+    delay_s: Delay = 0.0,
     stop: threading.Event | None = None,
 ) -> RunResult:
     """Run ``controller`` ("arc", "drc", "pi") on ``scenario`` and return the recorded run.
 
-    ``delay_s`` (0 <= delay < one control period, a multiple of ``plant_dt``) holds each new
-    valve command back by that long after its sample: a model of the sample-to-actuation
-    delay of a real loop (bus transfer, tick phase, valve driver), for delay-margin studies.
+    ``delay_s`` (>= 0 s, or a function of the period index) holds each new valve command back
+    by that long after its sample: the sample-to-actuation delay of a real loop (bus
+    transfer, tick phase, valve driver), for delay-margin studies (:mod:`hil.sim.loop`).
     ``stop`` (set by a signal handler) ends the run early; ``metrics["complete"]`` says
     whether the whole scenario ran.
     """
@@ -119,26 +112,12 @@ def run_batch(
     sensors = SensorModel(scenario.sensors, seed=seed)
     ctrl = make_controller(controller, params)
     dt = params.dt_s
-    if not 0.0 <= delay_s < dt:
-        raise ValueError(f"delay_s must be in [0, {dt}) s, got {delay_s}")
     n_steps = round(scenario.duration_s / dt)
     rows: list[tuple[float, ...]] = []
     wall0 = time.perf_counter()
-    for k in range(n_steps + 1):
-        t = k * dt
-        m = measurement_from(sensors.read(plant), t, scenario.omega_input(plant.t))
-        if k == 0:
-            ctrl.reset(m)
-        cmd = ctrl.step(m)
-        delayed = delay_s > 0.0 and k > 0
-        if not delayed:
-            plant.set_valve_currents(cmd.i_a_mA, cmd.i_b_mA)
-        rows.append(row_of(t, m, cmd, plant.truth()))
-        if delayed:
-            plant.advance(delay_s)  # the previous command still acts
-            plant.set_valve_currents(cmd.i_a_mA, cmd.i_b_mA)
-        if k < n_steps:
-            plant.advance(dt - delay_s if delayed else dt)
+    for step in closed_loop(scenario, plant, sensors, ctrl, dt, delay=delay_s):
+        rows.append(row_of(step.t, step.m, step.cmd, step.truth))
+        k = step.k
         if on_progress is not None and k % 50 == 0:
             on_progress(k / n_steps)
         if stop is not None and stop.is_set():

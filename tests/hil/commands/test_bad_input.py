@@ -13,13 +13,13 @@ import time
 from pathlib import Path
 
 import pytest
-from tests.tomlwrite import dumps
 
 from dbc import DEFAULT_DBC
 from hil.can.codec import Codec, DbcError
 from hil.runs.outputs import atomic_write
 from hil.runs.rowstream import RowStream
 from plant_emulator.scenario import SCENARIO_DIR, ScenarioError, load_scenario
+from tests.tomlwrite import dumps
 
 if sys.version_info >= (3, 11):
     import tomllib

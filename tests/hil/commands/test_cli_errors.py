@@ -60,8 +60,10 @@ def test_bad_params_file(tmp_path: Path) -> None:
 
 
 def test_bad_delay_is_a_user_error(tmp_path: Path) -> None:
-    res = run_hil("simulate", "--delay-ms", "7", "--out", str(tmp_path / "o"))
-    assert_one_line_error(res, "--delay-ms", "below one control period")
+    res = run_hil("simulate", "--delay-ms", "0.7", "--out", str(tmp_path / "o"))
+    assert_one_line_error(res, "--delay-ms", "multiple of --plant-dt")
+    res = run_hil("simulate", "--delay-ms", "-1", "--out", str(tmp_path / "o"))
+    assert_one_line_error(res, "--delay-ms")
 
 
 @pytest.mark.parametrize(

@@ -23,7 +23,8 @@ import pytest
 from controller.factory import make_controller
 from controller.params import ControllerParams, load_controller_params
 from controller.types import Diagnostics
-from hil.sim.batch import RunResult, measurement_from, run_batch
+from hil.sim.batch import RunResult, run_batch
+from hil.sim.loop import closed_loop
 from plant_emulator.plant import Plant
 from plant_emulator.scenario import SCENARIO_DIR, Scenario, load_scenario, scenario_from_dict
 from plant_emulator.sensors import SensorModel
@@ -98,18 +99,8 @@ def drive(scen: str, pset: str = "swing-hil", include_Cs4: bool | None = None
     sc = scenario(scen)
     plant = Plant.from_scenario(sc, dt=0.0005)
     sensors = SensorModel(sc.sensors, seed=0)
-    ctrl = make_controller("arc", p)
-    n_steps = round(sc.duration_s / p.dt_s)
-    out: list[Diagnostics] = []
-    for k in range(n_steps + 1):
-        m = measurement_from(sensors.read(plant), k * p.dt_s, sc.omega_input(plant.t))
-        if k == 0:
-            ctrl.reset(m)
-        cmd = ctrl.step(m)
-        plant.set_valve_currents(cmd.i_a_mA, cmd.i_b_mA)
-        out.append(cmd.diag)
-        if k < n_steps:
-            plant.advance(p.dt_s)
+    loop = closed_loop(sc, plant, sensors, make_controller("arc", p), p.dt_s)
+    out = [step.cmd.diag for step in loop]
     return tuple(out)
 
 
