@@ -21,7 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from hil.can.codec import CYCLE_ATTRIBUTE, DbcError, load_database
+from hil.can.dbc import CYCLE_ATTRIBUTE, DbcError, load_cantools
 
 STUFFABLE_HEADER_BITS_EXTENDED = 54  #: g for 29-bit identifiers (incl. the 15-bit CRC)
 STUFFABLE_HEADER_BITS_STANDARD = 34  #: g for 11-bit identifiers (incl. the 15-bit CRC)
@@ -102,7 +102,7 @@ def busload(dbc_path: str | Path | None = None, bitrate: int | None = None,
 
         dbc_path = DEFAULT_DBC
     path = Path(dbc_path)
-    db = load_database(path)
+    db = load_cantools(path)
     rate = bitrate if bitrate is not None else dbc_bitrate(db)
     if rate is None:
         raise BusloadError(f"{path} has no {BITRATE_ATTRIBUTE} attribute; pass --bitrate BPS")

@@ -25,11 +25,13 @@ FAULT_NAMES: tuple[str, ...] = (
     "flt_step_error",
     "flt_recovery_pending",
     "flt_operator_disabled",
+    "flt_input_delay",
 )
 _BIT = {name: 1 << k for k, name in enumerate(FAULT_NAMES)}
 FAULT_STEP_ERROR = _BIT["flt_step_error"]
 FAULT_RECOVERY_PENDING = _BIT["flt_recovery_pending"]
 FAULT_OPERATOR_DISABLED = _BIT["flt_operator_disabled"]
+FAULT_INPUT_DELAY = _BIT["flt_input_delay"]
 
 
 def fault_bit(message: str, kind: str) -> int:

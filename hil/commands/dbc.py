@@ -51,7 +51,7 @@ def show_text(codec: Codec, names: list[str] | None = None, comments: bool = Fal
                           f"{', '.join(codec.message_names)}")
     out: list[str] = [f"{codec.path}"]
     for name in names:
-        m = codec.db.get_message_by_name(name)  # type: ignore[attr-defined]
+        m = codec.db.cantools.get_message_by_name(name)  # type: ignore[attr-defined]
         fid = codec.frame_id(name)
         e2e = (f"E2E data ID 0x{codec.data_id(name):04X}" if codec.is_protected(name)
                else "no E2E")

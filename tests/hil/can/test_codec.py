@@ -17,7 +17,6 @@ from hypothesis import strategies as st
 
 from dbc import DEFAULT_DBC
 from hil.can.codec import (
-    REQUIRED_SIGNALS,
     UNKNOWN_MESSAGE,
     Codec,
     DbcError,
@@ -27,6 +26,7 @@ from hil.can.codec import (
     RejectReason,
     candump_line,
 )
+from hil.can.dbc import REQUIRED_SIGNALS
 from hil.can.e2e import crc8_j1850
 
 DT = 0.005  # receive spacing used in these tests [s] (one 5 ms cycle)

@@ -16,7 +16,8 @@ import cantools
 import pytest
 
 from dbc import DEFAULT_DBC
-from hil.can.codec import REQUIRED_SIGNALS, Codec, candump_line
+from hil.can.codec import Codec, candump_line
+from hil.can.dbc import REQUIRED_SIGNALS
 from hil.commands import dbc as dbc_command
 
 CYCLE_MS = {"VALVE_CMD": 5, "SWING_STATE": 5, "MOTOR_PRESSURES": 5, "LINK_ANGLES": 5,
@@ -204,3 +205,37 @@ def test_hil_dbc_show_lists_messages_and_signals() -> None:
             assert re.search(rf"^  {s} ", text, re.M), s
     only = _run_show(["dbc", "show", "--comments", "VALVE_CMD"])
     assert "SWING_STATE" not in only and "Solenoid A drives the spool" in only
+
+
+# -- the compiled layout equals cantools' -------------------------------------------------------
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from hil.can.dbc import load_dbc  # noqa: E402
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.data())
+def test_compiled_layout_matches_cantools(data: st.DataObject) -> None:
+    db = load_dbc()
+    spec = db.specs[data.draw(st.sampled_from(db.message_names))]
+    m = spec.db_message
+    raw = {}
+    for s in m.signals:
+        lo, hi = ((-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed
+                  else (0, (1 << s.length) - 1))
+        raw[s.name] = data.draw(st.integers(lo, hi))
+    packed = bytes(spec.pack(raw))
+    assert packed == m.encode(raw, scaling=False, strict=False)
+    assert spec.unpack(packed) == m.decode(packed, decode_choices=False, scaling=False)
+    payload = data.draw(st.binary(min_size=spec.length, max_size=spec.length))
+    assert spec.unpack(payload) == m.decode(payload, decode_choices=False, scaling=False)
+
+
+def test_one_database_is_shared_and_nodes_keep_their_own_state() -> None:
+    a, b = Codec(), Codec()
+    assert a.db is b.db  # loaded once per process
+    a.encode("SWING_STATE", {"omega": 0.1, "theta": 0.0})
+    m = b.encode("SWING_STATE", {"omega": 0.1, "theta": 0.0})
+    assert a.sender is not b.sender and m.data[4] & 0x0F == 0  # b's own counter starts at 0

@@ -1,0 +1,357 @@
+"""The DBC database: every message's identifier, layout, scaling, range and E2E data ID, loaded
+once per file and never changed afterwards (shared by every node in a process).
+
+The DBC (``dbc/excavator_swing.dbc``, :data:`dbc.DEFAULT_DBC`) is the one source of truth.
+Sign conventions (stated once here and in the DBC's comments): ``omega > 0`` is
+counter-clockwise seen from above; motor port 1 = port A is the inlet for ``omega > 0``;
+solenoid A drives the spool to ``x_v > 0`` (P->A, B->T), hence toward ``omega > 0``; pressures
+are absolute, in bar.
+
+Protocol *state* (TX alive counters, RX counter references, reject counts) is not here: it
+belongs to one node and lives in :class:`hil.can.codec.Sender` / :class:`~hil.can.codec.Receiver`
+(the split opendbc makes between its database, packer and parser).
+
+Loading checks everything a node will rely on, so a bad file fails at start-up with one line
+naming the file, the message, the signal and what to do: classic CAN only, no multiplexing, no
+float signals, a positive ``GenMsgCycleTime``, complete E2E protection (4-bit ``Counter``,
+8-bit ``CRC`` in the last byte, an ``E2EDataID``, unique per message), and every signal able to
+carry its declared ``[min|max]`` with its width and scale.
+
+Layouts are compiled: a little-endian (Intel) signal is ``(payload >> start) & mask`` on the
+payload read as one little-endian integer, sign-extended when signed; messages with a
+big-endian signal fall back to cantools. Both paths are checked against cantools in tests.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import cantools
+
+from hil.can.e2e import data_id_bytes
+
+COUNTER_SIGNAL = "Counter"  #: name of the 4-bit alive counter signal
+CRC_SIGNAL = "CRC"  #: name of the 8-bit CRC signal (last byte)
+DATA_ID_ATTRIBUTE = "E2EDataID"  #: DBC message attribute holding the 16-bit data ID
+CYCLE_ATTRIBUTE = "GenMsgCycleTime"  #: DBC message attribute, cycle time [ms]
+
+#: Messages (and their data signals, besides Counter/CRC) the service and emulator rely on.
+REQUIRED_SIGNALS: dict[str, tuple[str, ...]] = {
+    "SWING_STATE": ("omega", "theta"),
+    "MOTOR_PRESSURES": ("p1", "p2", "Ps"),
+    "LINK_ANGLES": ("q1", "q2", "q3"),
+    "OPERATOR_CMD": ("omega_input", "enable"),
+    "VALVE_CMD": ("i_a", "i_b", "enable"),
+    "CTRL_STATUS": (
+        "state",
+        "flt_swing_state_stale", "flt_swing_state_invalid",
+        "flt_motor_pressures_stale", "flt_motor_pressures_invalid",
+        "flt_link_angles_stale", "flt_link_angles_invalid",
+        "flt_operator_cmd_stale", "flt_operator_cmd_invalid",
+        "flt_step_error", "flt_recovery_pending", "flt_operator_disabled",
+        "flt_input_delay",
+        "overruns", "rej_crc", "rej_counter", "rej_range", "rej_length",
+    ),
+}
+
+
+class DbcError(ValueError):
+    """The DBC file is missing, unreadable or inconsistent (message names file, frame, fix)."""
+
+    user_error = True
+
+
+@dataclass(frozen=True, slots=True)
+class SignalSpec:
+    """A data signal's layout, scaling and limits on the raw integer grid."""
+
+    name: str
+    scale: float
+    offset: float
+    minimum: float
+    maximum: float
+    raw_min: int  #: smallest raw value inside [minimum, maximum]
+    raw_max: int  #: largest raw value inside [minimum, maximum]
+    unit: str
+    divisor: float  #: 1/scale when that is an integer (exact decimals: raw/10000), else 0
+    start: int = 0  #: little-endian start bit (Intel signals)
+    length: int = 0  #: bits
+    signed: bool = False
+
+    def to_raw(self, value: float) -> int:
+        """Nearest raw integer to a physical value (no range check)."""
+        return round((value - self.offset) / self.scale)
+
+    def to_phys(self, raw: int) -> float:
+        """Physical value of a raw integer (``raw / divisor + offset`` for decimal scales, so
+        1234 at scale 0.0001 gives exactly the float 0.1234)."""
+        if self.divisor:
+            return raw / self.divisor + self.offset
+        return raw * self.scale + self.offset
+
+    def quantize(self, value: float) -> float:
+        """``value`` as it arrives after a round trip: clipped to the range, on the grid."""
+        r = self.to_raw(min(max(value, self.minimum), self.maximum))
+        return self.to_phys(min(max(r, self.raw_min), self.raw_max))
+
+
+class MessageSpec:
+    """Everything a node needs about one DBC message (immutable after loading)."""
+
+    __slots__ = (
+        "counter_field", "crc_field", "cycle_s", "data_id", "data_id_prefix", "db_message",
+        "fields", "frame_id", "intel", "is_extended", "length", "name", "protected",
+        "signal_map", "signals",
+    )
+
+    def __init__(self, db_message: object, path: Path) -> None:
+        m = db_message
+        self.db_message = m
+        self.name: str = m.name  # type: ignore[attr-defined]
+        self.frame_id: int = m.frame_id  # type: ignore[attr-defined]
+        self.is_extended: bool = m.is_extended_frame  # type: ignore[attr-defined]
+        self.length: int = m.length  # type: ignore[attr-defined]
+        where = f"{path}: message {self.name}"
+        if m.is_multiplexed():  # type: ignore[attr-defined]
+            raise DbcError(f"{where}: multiplexed messages are not supported; remove the mux")
+        if m.is_container or self.length > 8:  # type: ignore[attr-defined]
+            raise DbcError(f"{where}: only classic CAN frames (length <= 8) are supported")
+        cycle_ms = m.cycle_time  # type: ignore[attr-defined]
+        if not cycle_ms or cycle_ms <= 0:
+            raise DbcError(f"{where}: needs a positive {CYCLE_ATTRIBUTE} attribute [ms], e.g. "
+                           f'BA_ "{CYCLE_ATTRIBUTE}" BO_ {self.dbc_id} 5;')
+        self.cycle_s: float = cycle_ms / 1000.0
+        names = [s.name for s in m.signals]  # type: ignore[attr-defined]
+        attrs = m.dbc.attributes if m.dbc is not None else {}  # type: ignore[attr-defined]
+        has = {COUNTER_SIGNAL in names, CRC_SIGNAL in names, DATA_ID_ATTRIBUTE in attrs}
+        self.protected = has == {True}
+        if has == {True, False}:
+            missing = [
+                what for what, ok in (
+                    (f"signal {COUNTER_SIGNAL}", COUNTER_SIGNAL in names),
+                    (f"signal {CRC_SIGNAL}", CRC_SIGNAL in names),
+                    (f"attribute {DATA_ID_ATTRIBUTE}", DATA_ID_ATTRIBUTE in attrs),
+                ) if not ok
+            ]
+            raise DbcError(f"{where}: E2E protection is incomplete, missing {', '.join(missing)}; "
+                           f"a protected message needs a 4-bit {COUNTER_SIGNAL}, an 8-bit "
+                           f"{CRC_SIGNAL} in the last byte and a {DATA_ID_ATTRIBUTE} attribute")
+        self.data_id = 0
+        self.data_id_prefix = b""
+        if self.protected:
+            self.data_id = int(attrs[DATA_ID_ATTRIBUTE].value)
+            if not 0 <= self.data_id <= 0xFFFF:
+                raise DbcError(f"{where}: {DATA_ID_ATTRIBUTE} must be in 0..65535")
+            self.data_id_prefix = data_id_bytes(self.data_id)
+            self._check_e2e_layout(m, where)
+        self.signals: tuple[SignalSpec, ...] = tuple(
+            _signal_spec(s, where) for s in m.signals  # type: ignore[attr-defined]
+            if not (self.protected and s.name in (COUNTER_SIGNAL, CRC_SIGNAL))
+        )
+        self.signal_map = {s.name: s for s in self.signals}
+        self.intel = all(s.byte_order == "little_endian" for s in m.signals)  # type: ignore[attr-defined]
+        #: (name, start, mask, sign bit or 0) of every signal, for the compiled layout
+        self.fields = tuple(
+            (s.name, s.start, (1 << s.length) - 1, (1 << (s.length - 1)) if s.is_signed else 0)
+            for s in m.signals  # type: ignore[attr-defined]
+        )
+        by = {f[0]: f for f in self.fields}
+        self.counter_field = by.get(COUNTER_SIGNAL) if self.protected else None
+        self.crc_field = by.get(CRC_SIGNAL) if self.protected else None
+
+    @property
+    def dbc_id(self) -> int:
+        """The identifier as the DBC file writes it (bit 31 set for 29-bit frames)."""
+        return self.frame_id | (0x80000000 if self.is_extended else 0)
+
+    def _check_e2e_layout(self, m: object, where: str) -> None:
+        sig = {s.name: s for s in m.signals}  # type: ignore[attr-defined]
+        c, r = sig[COUNTER_SIGNAL], sig[CRC_SIGNAL]
+        if c.length != 4 or c.is_signed or c.scale != 1 or c.offset != 0:
+            raise DbcError(f"{where}: signal {COUNTER_SIGNAL} must be 4 bits, unsigned, "
+                           "scale 1, offset 0")
+        if r.length != 8 or r.is_signed or r.scale != 1 or r.offset != 0:
+            raise DbcError(f"{where}: signal {CRC_SIGNAL} must be 8 bits, unsigned, "
+                           "scale 1, offset 0")
+        # CRC must fill exactly the last byte: encode a marker and look where it lands.
+        raw = {s.name: 0 for s in m.signals}  # type: ignore[attr-defined]
+        raw[CRC_SIGNAL] = 0xA5
+        data = m.encode(raw, scaling=False, strict=False)  # type: ignore[attr-defined]
+        if len(data) != self.length or data[-1] != 0xA5 or any(data[:-1]):
+            raise DbcError(f"{where}: signal {CRC_SIGNAL} must occupy exactly the last byte "
+                           f"(byte {self.length - 1}, little-endian start bit "
+                           f"{8 * (self.length - 1)}, length 8)")
+
+    # ------------------------------------------------------------------ raw layout
+    def unpack(self, data: bytes) -> dict[str, int]:
+        """Raw integers of every signal (Counter and CRC included) of a payload."""
+        if not self.intel:
+            return self.db_message.decode(data, decode_choices=False, scaling=False)  # type: ignore[attr-defined, no-any-return]
+        x = int.from_bytes(data, "little")
+        out = {}
+        for name, start, mask, sign in self.fields:
+            r = (x >> start) & mask
+            if sign and r & sign:
+                r -= sign << 1
+            out[name] = r
+        return out
+
+    def pack(self, raw: dict[str, int]) -> bytearray:
+        """The payload of raw integers (every signal present; unused bits 0)."""
+        if not self.intel:
+            return bytearray(self.db_message.encode(raw, scaling=False, strict=False))  # type: ignore[attr-defined]
+        x = 0
+        for name, start, mask, _sign in self.fields:
+            x |= (raw[name] & mask) << start
+        return bytearray(x.to_bytes(self.length, "little"))
+
+
+def _signal_spec(s: object, where: str) -> SignalSpec:
+    name = s.name  # type: ignore[attr-defined]
+    if s.is_float:  # type: ignore[attr-defined]
+        raise DbcError(f"{where}: signal {name}: float signals are not supported")
+    scale = float(s.scale)  # type: ignore[attr-defined]
+    offset = float(s.offset)  # type: ignore[attr-defined]
+    length = s.length  # type: ignore[attr-defined]
+    signed = bool(s.is_signed)  # type: ignore[attr-defined]
+    if signed:
+        lo_raw, hi_raw = -(1 << (length - 1)), (1 << (length - 1)) - 1
+    else:
+        lo_raw, hi_raw = 0, (1 << length) - 1
+    if not (math.isfinite(scale) and scale > 0) or not math.isfinite(offset):
+        raise DbcError(f"{where}: signal {name}: scale must be a finite number > 0 and offset "
+                       f"finite, got scale {scale}, offset {offset}")
+    mn = s.minimum if s.minimum is not None else lo_raw * scale + offset  # type: ignore[attr-defined]
+    mx = s.maximum if s.maximum is not None else hi_raw * scale + offset  # type: ignore[attr-defined]
+    # raw grid points inside [mn, mx] (a tolerance of 1e-6 LSB absorbs decimal scales)
+    raw_min = math.ceil((mn - offset) / scale - 1e-6)
+    raw_max = math.floor((mx - offset) / scale + 1e-6)
+    if raw_min < lo_raw or raw_max > hi_raw:
+        sign = "signed" if signed else "unsigned"
+        carries = (lo_raw * scale + offset, hi_raw * scale + offset)
+        raise DbcError(f"{where}: signal {name}: a {length}-bit {sign} signal with scale "
+                       f"{scale:g} and offset {offset:g} carries only "
+                       f"[{carries[0]:.6g}|{carries[1]:.6g}], not its declared range "
+                       f"[{mn:g}|{mx:g}]: widen the signal, coarsen the scale or narrow "
+                       "the range (values outside would be clipped silently)")
+    if raw_min > raw_max:
+        raise DbcError(f"{where}: signal {name}: range [{mn}|{mx}] contains no raw value "
+                       f"of a {length}-bit {'signed' if signed else 'unsigned'} signal "
+                       f"with scale {scale} and offset {offset}")
+    inv = 1.0 / scale
+    divisor = float(round(inv)) if abs(inv - round(inv)) < 1e-9 * inv else 0.0
+    return SignalSpec(name=name, scale=scale, offset=offset, minimum=float(mn),
+                      maximum=float(mx), raw_min=raw_min, raw_max=raw_max,
+                      unit=s.unit or "", divisor=divisor,  # type: ignore[attr-defined]
+                      start=s.start, length=length, signed=signed)  # type: ignore[attr-defined]
+
+
+def load_cantools(path: str | Path) -> object:
+    """Load a DBC with cantools (strict); :class:`DbcError` naming the file on any failure."""
+    path = Path(path)
+    if not path.is_file():
+        raise DbcError(f"DBC file {path} not found; pass an existing file (--dbc FILE) or "
+                       "reinstall swing-hil to get dbc/excavator_swing.dbc")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return cantools.database.load_file(str(path), database_format="dbc", strict=True)
+    except Exception as exc:  # any parser failure becomes one clear line
+        raise DbcError(f"DBC file {path} could not be loaded: {exc}; fix the file "
+                       "(it must load with cantools.database.load_file(..., strict=True))"
+                       ) from exc
+
+
+class Database:
+    """The messages of one DBC file (immutable; get it with :func:`load_dbc`)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.cantools = load_cantools(path)
+        self.specs: dict[str, MessageSpec] = {}
+        self.by_id: dict[tuple[int, bool], MessageSpec] = {}
+        self._by_int: dict[int, MessageSpec] = {}
+        for m in self.cantools.messages:  # type: ignore[attr-defined]
+            spec = MessageSpec(m, path)
+            self.specs[spec.name] = spec
+            self.by_id[(spec.frame_id, spec.is_extended)] = spec
+            self._by_int.setdefault(spec.frame_id, spec)
+        self._check_unique_data_ids()
+
+    def check_required(self, required: dict[str, tuple[str, ...]]) -> None:
+        """Every ``required`` message exists, is E2E-protected and has those signals."""
+        for name, signals in required.items():
+            spec = self.specs.get(name)
+            if spec is None:
+                raise DbcError(f"DBC file {self.path}: message {name} is missing; swing-hil "
+                               f"needs {', '.join(required)}")
+            if not spec.protected:
+                raise DbcError(f"DBC file {self.path}: message {name} carries control data and "
+                               f"must be E2E-protected (signals {COUNTER_SIGNAL}, {CRC_SIGNAL} "
+                               f"and attribute {DATA_ID_ATTRIBUTE})")
+            missing = [s for s in signals if s not in spec.signal_map]
+            if missing:
+                raise DbcError(f"DBC file {self.path}: message {name} lacks signal(s) "
+                               f"{', '.join(missing)}; add them (see dbc/excavator_swing.dbc)")
+
+    def _check_unique_data_ids(self) -> None:
+        seen: dict[int, str] = {}
+        for spec in self.specs.values():
+            if not spec.protected:
+                continue
+            other = seen.setdefault(spec.data_id, spec.name)
+            if other != spec.name:
+                raise DbcError(f"DBC file {self.path}: messages {other} and {spec.name} share "
+                               f"{DATA_ID_ATTRIBUTE} {spec.data_id}; give each its own")
+
+    # ------------------------------------------------------------------ lookups
+    @property
+    def message_names(self) -> list[str]:
+        """The DBC's message names, in file order."""
+        return list(self.specs)
+
+    def spec(self, name: str) -> MessageSpec:
+        from hil.can.codec import EncodeError
+
+        try:
+            return self.specs[name]
+        except KeyError:
+            raise EncodeError(f"message {name!r} is not in {self.path}; known: "
+                              f"{', '.join(self.specs)}") from None
+
+    def name_of(self, frame_id: int, is_extended: bool | None = None) -> str | None:
+        """The message name of an identifier (None when unknown). ``is_extended=None``
+        matches either frame format."""
+        if is_extended is None:
+            spec = self._by_int.get(frame_id)
+        else:
+            spec = self.by_id.get((frame_id, is_extended))
+        return spec.name if spec is not None else None
+
+
+@lru_cache(maxsize=16)
+def _load(path: str, mtime_ns: int) -> Database:
+    return Database(Path(path))
+
+
+def load_dbc(path: str | Path | None = None,
+             required: dict[str, tuple[str, ...]] | None = None) -> Database:
+    """The :class:`Database` of ``path`` (default: the shipped DBC), loaded once per file
+    version and shared; ``required`` messages/signals are checked (default
+    :data:`REQUIRED_SIGNALS`; ``{}`` for an unrelated DBC)."""
+    if path is None:
+        from dbc import DEFAULT_DBC
+
+        path = DEFAULT_DBC
+    p = Path(path)
+    try:
+        mtime = p.stat().st_mtime_ns
+    except OSError:
+        mtime = -1  # missing: Database() raises the clear error
+    db = _load(str(p), mtime)
+    db.check_required(REQUIRED_SIGNALS if required is None else required)
+    return db
