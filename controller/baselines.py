@@ -40,6 +40,16 @@ class PIController(ControllerFrontEnd):
         self._conditional = params.pi_anti_windup == "conditional"
         b0 = params.beta_hat_0
         self._b1, self._b2 = b0[0], b0[1]  # nominal payload/torque for eq. (27) only
+        self._Kp, self._Ki = params.pi_Kp, params.pi_Ki
+        self.feedback_scale = 1.0
+
+    def set_feedback_scale(self, scale: float) -> None:
+        """Scale Kp and Ki by ``scale`` (the long-delay gains; see ARCController)."""
+        if not (math.isfinite(scale) and scale > 0.0):
+            raise ValueError(f"feedback scale must be > 0, got {scale!r}")
+        self._Kp = self.params.pi_Kp * scale
+        self._Ki = self.params.pi_Ki * scale
+        self.feedback_scale = scale
 
     def reset(self, m: Measurement) -> None:
         """Integrator to 0; SVF at rest; trajectory by eq. (27) with the nominal estimates."""
@@ -52,7 +62,7 @@ class PIController(ControllerFrontEnd):
         _, (w_d, wd1, wd2) = self.advance_front(m)
         w = float(m.omega)
         e = w_d - w
-        Q_Ld = self._ff * w_d + p.pi_Kp * e + p.pi_Ki * self.integral
+        Q_Ld = self._ff * w_d + self._Kp * e + self._Ki * self.integral
         u, u_raw = self.valve.flow_to_spool(Q_Ld, float(m.p1), float(m.p2), float(m.Ps))
         i_a, i_b = self.valve.spool_to_currents(u)
         saturated_further = abs(u_raw) >= 1.0 and e * u_raw > 0.0

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import sys
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -361,15 +362,17 @@ def _sparse_terms(M: np.ndarray) -> tuple[tuple[int, int, float], ...]:
     return tuple(out)
 
 
-_FAST_TABLES: dict[int, tuple[tuple[tuple[int, int, float], ...], ...]] = {}
+#: per machine (by identity, dropped with it): its sparse tables; a dict keyed by id() would
+#: hand a new machine that reuses a freed id the old machine's tables
+_Tables = tuple[tuple[tuple[int, int, float], ...], ...]
+_FAST_TABLES: weakref.WeakKeyDictionary[MachineModel, _Tables] = weakref.WeakKeyDictionary()
 
 
 def _fast_tables(machine: MachineModel) -> tuple[tuple[tuple[int, int, float], ...], ...]:
-    key = id(machine)
-    tables = _FAST_TABLES.get(key)
+    tables = _FAST_TABLES.get(machine)
     if tables is None:
         tables = (_sparse_terms(machine.M_Ic), _sparse_terms(machine.M_Icb))
-        _FAST_TABLES[key] = tables
+        _FAST_TABLES[machine] = tables
     return tables
 
 

@@ -62,3 +62,6 @@ class SwingController(Protocol):
 
     def step(self, m: Measurement) -> Command:
         """Run one control period (the period is fixed at construction)."""
+
+    def set_feedback_scale(self, scale: float) -> None:
+        """Scale the feedback gains (1 = nominal; < 1 = the long-delay gains)."""

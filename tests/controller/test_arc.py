@@ -8,7 +8,7 @@ import math
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.arc import ARCController
+from controller.arc import ARCController, step1, step2
 from controller.model import swing_inertia
 from controller.params import load_controller_params
 from controller.types import Measurement
@@ -147,9 +147,13 @@ def test_paper_literal_Cs5_group_magnitude() -> None:
         # typical cruise: w = w_d = 0.5 rad/s, ~100 bar load pressure, paper link pose
         m = Measurement(0.0, 0.5, 130.0, 30.0, 255.0, Q0, 0.5)
         ctrl.reset(m)
-        ctrl.step(m)
+        terms, (w_d, wd1, wd2) = ctrl.advance_front(m)
+        b = tuple(ctrl.beta_hat)
+        g = ctrl.gains
+        s1 = step1(m.omega, w_d, wd1, wd2, terms, b[0], b[1], g.D_mp, g.k_w, g.C_s1)
+        phi_p = step2(s1, m.omega, m.p1 - m.p2, terms, b, g).phi_p
         bM = params.beta_M
-        s = sum(abs(f) * b for f, b in zip(ctrl.last_phi_p, bM, strict=True))
+        s = sum(abs(f) * b for f, b in zip(phi_p, bM, strict=True))
         groups[name] = params.C_s5 * s * s  # C_s5 (|phi_p|^T beta_M)^2, eq. (28)
     assert 100.0 < groups["paper-literal"] < 5000.0  # order of magnitude of ARC.md's ~600
     assert groups["swing-hil"] < 7.0  # below the ~1-7 stable limit at 200 Hz (ARC.md)
