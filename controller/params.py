@@ -97,6 +97,9 @@ class ControllerParams:
     pi_Ki: float  #: [(L/min)/rad]
     pi_feedforward: bool
     pi_anti_windup: str  #: one of ANTI_WINDUP_MODES
+    # supervisory limits (controller.limits)
+    p_relief: float  #: the machine's line relief setting [bar]
+    relief_margin: float  #: the pressure limit acts this far below it [bar]
 
     # ---- derived quantities (formulas of eq. 28 and Table 3) ----
     @property
@@ -189,6 +192,8 @@ _SCHEMA: dict[tuple[str, str], tuple[str, str, Range | None]] = {
     ("pi", "Ki_Lmin_per_rad"): ("pi_Ki", "float", _NONNEG),
     ("pi", "feedforward"): ("pi_feedforward", "bool", None),
     ("pi", "anti_windup"): ("pi_anti_windup", "aw", None),
+    ("limits", "p_relief_bar"): ("p_relief", "float", (0.0, 1000.0, True)),
+    ("limits", "relief_margin_bar"): ("relief_margin", "float", (0.0, 1000.0, False)),
 }
 _SECTIONS = {s for s, _ in _SCHEMA if s}
 #: field name -> (kind, range), for code that sets single fields (sweeps, tuning)
@@ -381,6 +386,11 @@ def check_consistency(p: ControllerParams, path: Path) -> None:
     if p.Ps <= p.p_ref:
         raise ControllerParamsError(
             f"{path}: key 'valve.Ps_bar' must exceed 'valve.p_ref_bar', got {p.Ps} <= {p.p_ref}"
+        )
+    if not p.p_ref < p.p_relief - p.relief_margin:
+        raise ControllerParamsError(
+            f"{path}: keys 'limits.p_relief_bar' - 'limits.relief_margin_bar' must exceed "
+            f"'valve.p_ref_bar', got {p.p_relief} - {p.relief_margin} <= {p.p_ref}"
         )
     nyquist = 0.5 / p.dt_s
     if p.svf_f_n_Hz >= nyquist:

@@ -69,8 +69,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
     telemetry, where = service_telemetry(args, args.telemetry, fallback_listen=DEMO_LISTEN)
     service = ControllerService(
         bus, codec, make_controller(args.controller, params), params.dt_s, clock, config=config,
-        keep_timing=False, on_tick=fanout(ticklog, telemetry.on_tick),
-        on_event=telemetry.on_event,
+        on_tick=fanout(ticklog, telemetry.on_tick), on_event=telemetry.on_event, params=params,
     )
     telemetry.attach(service, params, args.controller, codec.path)
     if args.telemetry:

@@ -14,8 +14,11 @@ import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from hil.rt.service import ServiceConfig
+if TYPE_CHECKING:  # pragma: no cover
+    from hil.rt.service import ServiceConfig
+
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -74,9 +77,20 @@ KEYS: dict[str, dict[str, Key]] = {
         "gain": Key("sync_gain", float, 0.0, 1.0, lo_open=True),
         "max_step_s": Key("sync_max_step_s", float, 0.0, 0.005),
     },
+    "delay": {
+        "monitor": Key("delay_monitor", bool),
+        "margin_ms": Key("delay_margin_ms", float, 0.5, 100.0),
+        "long_delay_feedback_scale": Key("long_delay_feedback_scale", float, 0.0, 1.0,
+                                         lo_open=True),
+        "window_ticks": Key("delay_window_ticks", int, 10, 100_000),
+        "trigger_fraction": Key("delay_trigger_fraction", float, 0.0, 1.0, lo_open=True),
+        "recover_s": Key("delay_recover_s", float, 0.0, 600.0),
+    },
     "realtime": {
         "priority": Key("realtime_priority", int, 0, 99),
         "cpu": Key("cpu", int, -1, 1023),
+        "lock_memory": Key("lock_memory", bool),
+        "switch_interval_s": Key("switch_interval_s", float, 0.0, 0.1),
     },
 }
 
@@ -119,4 +133,6 @@ def load_service_config(path: Path | str | None = None) -> ServiceConfig:
                 raise ConfigError(f"{path}: {section}.{key} must be {rule.describe()}, "
                                   f"got {value!r}")
             kwargs[rule.field] = rule.kind(value)
+    from hil.rt.service import ServiceConfig
+
     return ServiceConfig(**kwargs)  # type: ignore[arg-type]

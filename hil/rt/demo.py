@@ -15,8 +15,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import numpy as np
-
 from controller.factory import make_controller
 from controller.params import ControllerParams
 from hil.can import frames
@@ -85,7 +83,7 @@ def run_demo(
     service = ControllerService(
         bus_c, codec_c, make_controller(controller, params), params.dt_s, clock,
         config=service_config, on_tick=fanout(collect, telemetry.on_tick if telemetry else None),
-        on_event=event,
+        on_event=event, params=params,
     )
     if telemetry is not None:
         telemetry.attach(service, params, controller, codec_c.path,
@@ -141,19 +139,23 @@ def bus_metrics(result: DemoResult) -> dict[str, object]:
     """Frames, rejects and tick timing of a demo (for metrics.json and the summary)."""
     svc = result.service
     st = svc.stats
-    lat = np.asarray(st.lateness_s) if st.lateness_s else np.zeros(1)
-    comp = np.asarray(st.compute_s) if st.compute_s else np.zeros(1)
     wall = max(result.emulator.wall_s, 1e-9)
     sent_ctrl = sum(svc.sent.values())
+    lat, comp, s2c = st.lateness, st.compute, st.set_to_send
     return {
         "ticks": st.ticks,
         "overruns": st.overruns,
         "missed_deadlines": st.missed_deadlines,
-        "lateness_p50_ms": float(np.percentile(lat, 50) * 1e3),
-        "lateness_p99_ms": float(np.percentile(lat, 99) * 1e3),
-        "lateness_max_ms": float(lat.max() * 1e3),
-        "compute_p50_ms": float(np.percentile(comp, 50) * 1e3),
-        "compute_p99_ms": float(np.percentile(comp, 99) * 1e3),
+        "lateness_p50_ms": lat.percentile(50) * 1e3,
+        "lateness_p99_ms": lat.percentile(99) * 1e3,
+        "lateness_max_ms": lat.percentile(100) * 1e3,
+        "compute_p50_ms": comp.percentile(50) * 1e3,
+        "compute_p99_ms": comp.percentile(99) * 1e3,
+        "sample_to_command_p50_ms": s2c.percentile(50) * 1e3,
+        "sample_to_command_p99_ms": s2c.percentile(99) * 1e3,
+        "loop_delay_estimate_p99_ms": svc.delay.hist.percentile(99) * 1e3,
+        "long_delay_switches": svc.delay.switches,
+        "pressure_limited": svc.limiter.active if svc.limiter is not None else 0,
         "frames_sent_controller": sent_ctrl,
         "frames_sent_emulator": result.emulator.frames_sent,
         "frames_per_s": (sent_ctrl + result.emulator.frames_sent) / wall,
@@ -162,5 +164,7 @@ def bus_metrics(result: DemoResult) -> dict[str, object]:
         "frames_clipped_controller": svc.codec.clip_totals(),
         "frames_clipped_emulator": result.emulator.clipped,
         "valve_cmds_accepted_emulator": result.emulator.valve_cmds,
+        "send_errors_controller": svc.send_errors,
         "final_state": svc.state.name,
+        "realtime": svc.realtime.as_dict() if svc.realtime is not None else None,
     }

@@ -1,54 +1,57 @@
 """The 200 Hz controller service: CAN inputs -> one controller step -> VALVE_CMD, with the
-fault policy of ARCHITECTURE.md.
+fault policy of docs/spec/architecture.md.
 
 Time-triggered against absolute deadlines (real time) or one step per received sensor set
-(lockstep, virtual time); both run the same :meth:`ControllerService.tick`. Frames are received
-by a python-can ``Notifier`` into an :class:`InputStore` (latest *valid* frame per input, stamped
-with the injected clock). States::
+(lockstep, virtual time); both run the same :meth:`ControllerService.tick`, which
 
-    INIT --all inputs fresh & valid--> ACTIVE --input stale/invalid, step error--> SAFE
-    SAFE --inputs fresh for hold_time_s and operator neutral--> ACTIVE
-    any --max_step_errors step errors--> FAULT (latched until restart)
+1. drains and decodes every queued frame on the tick thread (:mod:`hil.rt.inputs`; no receive
+   thread competes with the tick);
+2. checks the inputs (stale: newest valid frame older than ``stale_cycles`` of its cycle;
+   invalid: the newest frame was out of range; operator disabled);
+3. asks the pure state machine (:func:`hil.rt.state.next_state`) what to do;
+4. resets / steps the controller, then applies the supervisory limits
+   (:class:`controller.limits.CommandLimiter`);
+5. updates the loop-delay estimate and, beyond the nominal gains' delay margin, switches the
+   controller to its long-delay gains (:mod:`hil.rt.delay`; CTRL_STATUS ``flt_input_delay``);
+6. sends VALVE_CMD (neutral outside ACTIVE) and CTRL_STATUS (at its cycle and at once on a
+   change), and hands a :class:`TickRecord` to the sinks (telemetry, tick log).
 
-Outside ACTIVE the valve command is neutral (both currents 0, enable 0). Rejected frames (CRC,
-counter) are dropped and counted; an input becomes *stale* when its newest valid frame is older
-than ``stale_cycles`` of its cycle time; an out-of-range frame makes that input *invalid* at once.
+Nothing per tick is kept without bound: timing goes into fixed-size histograms
+(:mod:`hil.rt.stats`); a failing send is logged at most once a second with a count.
 """
 
 from __future__ import annotations
 
-import gc
 import logging
 import math
-import os
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from enum import IntEnum
 
 import can
 
+from controller.limits import CommandLimiter
+from controller.params import ControllerParams
 from controller.types import Command, Measurement, SwingController
 from hil.can import frames
 from hil.can.codec import Codec, Frame
+from hil.logs import RateLimited
 from hil.rt.clock import Clock
+from hil.rt.delay import DelayMonitor
+from hil.rt.inputs import InputStore
+from hil.rt.realtime import RealtimeReport, realtime_setup
+from hil.rt.state import Checks, Decision, Machine, State, next_state, step_failed
+from hil.rt.stats import Histogram
+
+__all__ = ["ControllerService", "ServiceConfig", "State", "TickRecord", "TickStats"]
 
 log = logging.getLogger("hil.rt.service")
 
 
-class State(IntEnum):
-    """CTRL_STATUS state (the DBC's value table)."""
-
-    INIT = 0
-    ACTIVE = 1
-    SAFE = 2
-    FAULT = 3
-
-
 @dataclass(frozen=True)
 class ServiceConfig:
-    """Fault-policy and timing settings (``hil/configs/service.toml``)."""
+    """Fault-policy, timing and real-time settings (``hil/configs/service.toml``)."""
 
     stale_cycles: float = 3.0  #: an input older than this many of its cycles is stale
     hold_time_s: float = 0.5  #: inputs fresh this long before SAFE -> ACTIVE [s]
@@ -58,11 +61,19 @@ class ServiceConfig:
     sync_offset_s: float = 0.0005  #: tick this long after the sensor set arrives [s]
     sync_gain: float = 0.2  #: fraction of the phase error corrected per tick
     sync_max_step_s: float = 0.0005  #: largest phase correction per tick [s]
+    delay_monitor: bool = True  #: estimate the loop delay and schedule the long-delay gains
+    delay_margin_ms: float = 4.5  #: the nominal gains' delay margin [ms] (docs/tuning.md)
+    long_delay_feedback_scale: float = 0.5  #: k_w, k_p scale beyond the margin
+    delay_window_ticks: int = 200  #: ticks the delay decision looks back over
+    delay_trigger_fraction: float = 0.05  #: fraction of them above the margin to switch
+    delay_recover_s: float = 2.0  #: below 0.8 x margin this long to switch back [s]
     realtime_priority: int = 0  #: SCHED_FIFO priority when permitted (0: off)
     cpu: int = -1  #: pin the control thread to this CPU when permitted (-1: off)
+    lock_memory: bool = False  #: mlockall(MCL_CURRENT | MCL_FUTURE) when permitted
+    switch_interval_s: float = 0.0  #: sys.setswitchinterval (0: leave Python's default)
 
     def __post_init__(self) -> None:
-        # the same rules as the settings file (hil/config.py), so no caller can build a
+        # the same rules as the settings file (hil/rt/config.py), so no caller can build a
         # config whose NaN or inf silently disables a check
         from hil.rt.config import KEYS, ConfigError
 
@@ -76,7 +87,7 @@ class ServiceConfig:
 
 @dataclass
 class TickStats:
-    """Tick timing [s] and counters of the service, kept for status and telemetry."""
+    """Tick timing [s] and counters of the service (bounded memory, any run length)."""
 
     ticks: int = 0
     overruns: int = 0
@@ -85,72 +96,23 @@ class TickStats:
     last_compute_s: float = 0.0
     max_lateness_s: float = 0.0
     max_compute_s: float = 0.0
-    lateness_s: list[float] = field(default_factory=list)
-    compute_s: list[float] = field(default_factory=list)
+    lateness: Histogram = field(default_factory=Histogram)
+    compute: Histogram = field(default_factory=Histogram)
+    #: newest sensor set received -> VALVE_CMD sent, per tick that used a new set [s]
+    set_to_send: Histogram = field(default_factory=Histogram)
 
-    def record(self, lateness: float, compute: float, keep: bool) -> None:
+    def record(self, lateness: float, compute: float) -> None:
         self.ticks += 1
         self.last_lateness_s, self.last_compute_s = lateness, compute
         self.max_lateness_s = max(self.max_lateness_s, lateness)
         self.max_compute_s = max(self.max_compute_s, compute)
-        if keep:
-            self.lateness_s.append(lateness)
-            self.compute_s.append(compute)
-
-
-class InputStore(can.Listener):
-    """Latest valid frame of each input, decoded on the receive thread (thread-safe)."""
-
-    def __init__(self, codec: Codec, clock: Clock, inputs: tuple[str, ...]) -> None:
-        self.codec = codec
-        self.clock = clock
-        self.inputs = inputs
-        self._lock = threading.Lock()
-        self._cond = threading.Condition(self._lock)
-        self._latest: dict[str, Frame] = {}
-        self._invalid: dict[str, bool] = dict.fromkeys(inputs, False)
-        self._fresh: set[str] = set()
-        self._set_names: set[str] = set()
-        #: clock time when the newest complete sensor set (SENSOR_SET) had arrived [s]
-        self.set_arrival: float | None = None
-
-    def on_message_received(self, msg: can.Message) -> None:
-        frame, name, reason = self.codec.decode_with_reason(msg, self.clock.now())
-        with self._cond:
-            if frame is None:
-                if reason == "out_of_range" and name in self._invalid:
-                    self._invalid[name] = True  # an implausible reading: invalid at once
-                return
-            if frame.name in self._invalid:
-                self._latest[frame.name] = frame
-                self._invalid[frame.name] = False
-                self._fresh.add(frame.name)
-                if frame.name in frames.SENSOR_SET:
-                    self._set_names.add(frame.name)
-                    if len(self._set_names) == len(frames.SENSOR_SET):
-                        self.set_arrival = frame.t_rx
-                        self._set_names.clear()
-                self._cond.notify_all()
-
-    def on_error(self, exc: Exception) -> None:  # pragma: no cover - bus backend errors
-        log.error("CAN receive error: %s", exc)
-
-    def snapshot(self) -> tuple[dict[str, Frame], dict[str, bool]]:
-        with self._lock:
-            return dict(self._latest), dict(self._invalid)
-
-    def wait_for(self, names: tuple[str, ...], timeout: float) -> bool:
-        """Wait until each of ``names`` has a new valid frame since the last call (lockstep)."""
-        with self._cond:
-            ok = self._cond.wait_for(lambda: all(n in self._fresh for n in names), timeout)
-            if ok:
-                self._fresh.difference_update(names)
-            return ok
+        self.lateness.add(max(lateness, 0.0))
+        self.compute.add(compute)
 
 
 @dataclass
 class TickRecord:
-    """What one tick saw and did (for telemetry and the demo's timeseries)."""
+    """What one tick saw and did (for telemetry and the tick log)."""
 
     seq: int
     t: float  #: service time since start [s]
@@ -161,6 +123,8 @@ class TickRecord:
     command: Command | None
     lateness_s: float
     compute_s: float
+    loop_delay_s: float = math.nan  #: the loop-delay estimate of this tick [s]
+    long_delay: bool = False  #: the long-delay gains were in use
 
 
 class ControllerService:
@@ -176,52 +140,69 @@ class ControllerService:
         config: ServiceConfig | None = None,
         on_tick: Callable[[TickRecord], None] | None = None,
         on_event: Callable[[str, dict], None] | None = None,
-        keep_timing: bool = True,
+        params: ControllerParams | None = None,
     ) -> None:
         self.bus = bus
         self.codec = codec
         self.controller = controller
         self.dt_s = dt_s
         self.clock = clock
-        self.config = config or ServiceConfig()
+        self.config = cfg = config or ServiceConfig()
         self.on_tick = on_tick
         self.on_event = on_event
-        self.keep_timing = keep_timing
-        self.inputs = InputStore(codec, clock, frames.INPUTS)
-        self.state = State.INIT
+        self.limiter = CommandLimiter(params) if params is not None else None
+        self.inputs = InputStore(codec, clock.now,
+                                 wall_timestamps=hasattr(clock, "sleep_until"))
+        self.machine = Machine()
         self.faults = 0
-        self.reason = "starting"
         self.stats = TickStats()
-        self.step_errors = 0
         self.sent: dict[str, int] = {}
-        self._fresh_since: float | None = None
+        self.send_errors = 0
+        self._warn = RateLimited(log)
         self._t0: float | None = None
         self._next_status = 0.0
         self._status_period = codec.cycle_time_s("CTRL_STATUS")
-        self._stale_after = {
-            n: self.config.stale_cycles * codec.cycle_time_s(n) for n in frames.INPUTS
-        }
-        self._notifier: can.Notifier | None = None
+        self._stale_after = {n: cfg.stale_cycles * codec.cycle_time_s(n) for n in frames.INPUTS}
+        self.delay = DelayMonitor(
+            codec.cycle_time_s("SWING_STATE"), cfg.delay_margin_ms * 1e-3,
+            window=cfg.delay_window_ticks, trigger_fraction=cfg.delay_trigger_fraction,
+            recover_s=cfg.delay_recover_s)
+        self._sets_seen = 0
         self.stop_event = threading.Event()
         #: set once a run loop finished its start-up (affinity, scheduler, gc) and ticks
         self.ready = threading.Event()
         self.last_command: Command | None = None
+        self.realtime: RealtimeReport | None = None
+
+    # ------------------------------------------------------------------ state (read-only)
+    @property
+    def state(self) -> State:
+        return self.machine.state
+
+    @property
+    def reason(self) -> str:
+        return self.machine.reason
+
+    @property
+    def step_errors(self) -> int:
+        return self.machine.step_errors
+
+    @property
+    def long_delay(self) -> bool:
+        return self.delay.long_delay
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
-        self._notifier = can.Notifier(self.bus, [self.inputs], timeout=0.05)
+        """Announce the start (kept for symmetry with :meth:`close`; nothing to spawn)."""
         self._event("start", state=self.state.name)
 
     def close(self) -> None:
-        """Neutral valve command and a final status, then stop receiving."""
+        """Neutral valve command and a final status."""
         self._send_valve(None)
         self._send_status()
         self._event("stop", state=self.state.name, reason=self.reason)
-        if self._notifier is not None:
-            self._notifier.stop()
-            self._notifier = None
 
-    # ------------------------------------------------------------------ state machine
+    # ------------------------------------------------------------------ helpers
     def _event(self, kind: str, **fields: object) -> None:
         if self.on_event is not None:
             try:
@@ -229,16 +210,16 @@ class ControllerService:
             except Exception:
                 log.exception("event sink failed")
 
-    def _set_state(self, new: State, reason: str) -> None:
-        if new != self.state or reason != self.reason:
-            if new != self.state:
-                log.info("state %s -> %s: %s", self.state.name, new.name, reason)
-                self._event("state", old=self.state.name, new=new.name, reason=reason,
-                            faults=self.faults)
-            self.state, self.reason = new, reason
+    def _set_machine(self, new: Machine) -> None:
+        old = self.machine
+        if new.state != old.state:
+            log.info("state %s -> %s: %s", old.state.name, new.state.name, new.reason)
+            self._event("state", old=old.state.name, new=new.state.name, reason=new.reason,
+                        faults=self.faults)
+        self.machine = new
 
-    def _check_inputs(self, now: float) -> tuple[int, dict[str, Frame], list[str]]:
-        latest, invalid = self.inputs.snapshot()
+    def _check_inputs(self, now: float) -> tuple[Checks, Measurement | None]:
+        latest, invalid = self.inputs.latest, self.inputs.invalid
         bits = 0
         why: list[str] = []
         for name in frames.INPUTS:
@@ -249,78 +230,66 @@ class ControllerService:
             elif f is None or now - f.t_rx > self._stale_after[name]:
                 bits |= frames.fault_bit(name, "stale")
                 why.append(f"{name} stale" if f is not None else f"{name} missing")
-        return bits, latest, why
+        m: Measurement | None = None
+        neutral = False
+        if bits == 0:
+            m = frames.measurement(latest, now - (self._t0 or now))
+            neutral = abs(m.omega_input) <= self.config.neutral_band_rad_s
+            if not frames.operator_enabled(latest):
+                bits |= frames.FAULT_OPERATOR_DISABLED
+                why.append("operator disabled")
+        return Checks(now, bits, ", ".join(why), neutral), m
 
+    # ------------------------------------------------------------------ the tick
     def tick(self, now: float) -> TickRecord:
         """One control period at clock time ``now`` (deadline start)."""
         wall0 = time.perf_counter()
         if self._t0 is None:
             self._t0 = now
-        t = now - self._t0
+        inputs = self.inputs
+        inputs.drain(self.bus, now)
+        new_set = inputs.sets != self._sets_seen
+        if new_set:
+            self._sets_seen = inputs.sets
+            assert inputs.set_arrival is not None
+            self.delay.on_set(inputs.set_arrival, inputs.set_counter)
         state_before = self.state
-        bits, latest, why = self._check_inputs(now)
-        m: Measurement | None = None
-        if bits == 0:
-            m = frames.measurement(latest, t)
-            if not frames.operator_enabled(latest):
-                bits |= frames.FAULT_OPERATOR_DISABLED
-                why.append("operator disabled")
-        cmd: Command | None = None
-        if self.state != State.FAULT:
-            if bits:
-                self._fresh_since = None
-                reason = ", ".join(why)
-                if self.state == State.INIT:
-                    self.reason = f"waiting for inputs: {reason}"
-                else:
-                    self._set_state(State.SAFE, reason)
-            else:
-                assert m is not None
-                if self.state == State.INIT:
-                    self._activate(m, "all inputs fresh")
-                elif self.state == State.SAFE:
-                    if self._fresh_since is None:
-                        self._fresh_since = now
-                        self.reason = "recovering: waiting for hold time and operator neutral"
-                    held = now - self._fresh_since >= self.config.hold_time_s
-                    neutral = abs(m.omega_input) <= self.config.neutral_band_rad_s
-                    if held and neutral:
-                        self._activate(m, "inputs fresh for hold time and operator neutral")
-                if self.state == State.ACTIVE:
-                    cmd = self._step(m)
-        if self.state == State.SAFE and self._fresh_since is not None:
+        checks, m = self._check_inputs(now)
+        decision = next_state(self.machine, checks, self.config.hold_time_s)
+        self._set_machine(decision.machine)
+        cmd = self._run_controller(decision, m) if m is not None else None
+        estimate = math.nan
+        if self.config.delay_monitor:
+            estimate = self.delay.on_tick(now)
+            self._schedule_gains()
+        bits = checks.faults
+        if self.state is State.SAFE and self.machine.fresh_since is not None:
             bits |= frames.FAULT_RECOVERY_PENDING
-        if self.step_errors and self.state != State.ACTIVE:
+        if self.step_errors and self.state is not State.ACTIVE:
             bits |= frames.FAULT_STEP_ERROR
+        if self.delay.long_delay:
+            bits |= frames.FAULT_INPUT_DELAY
         changed = self.state != state_before or bits != self.faults
         self.faults = bits
         self._send_valve(cmd)
         if now >= self._next_status or changed:  # its cycle, and at once on a change
             self._send_status()
             self._next_status = now + self._status_period
+        if new_set and inputs.set_arrival is not None:
+            self.stats.set_to_send.add(max(self.clock.now() - inputs.set_arrival, 0.0))
         compute = time.perf_counter() - wall0
-        rec = TickRecord(self.stats.ticks, t, now, self.state, bits, m, cmd, 0.0, compute)
-        return rec
+        return TickRecord(self.stats.ticks, now - self._t0, now, self.state, bits, m, cmd,
+                          0.0, compute, estimate, self.delay.long_delay)
 
-    def _activate(self, m: Measurement, reason: str) -> None:
-        try:
-            self.controller.reset(m)
-        except Exception as exc:  # noqa: BLE001 - never crash the loop
-            self._step_failed(f"controller reset raised {exc!r}")
-            return
-        self._fresh_since = None
-        self._set_state(State.ACTIVE, reason)
-
-    def _step_failed(self, reason: str) -> None:
-        self.step_errors += 1
-        log.error("step error %d: %s", self.step_errors, reason)
-        if self.step_errors >= self.config.max_step_errors:
-            self._set_state(State.FAULT, f"{reason} ({self.step_errors} step errors)")
-        else:
-            self._set_state(State.SAFE, reason)
-        self._fresh_since = None
-
-    def _step(self, m: Measurement) -> Command | None:
+    def _run_controller(self, d: Decision, m: Measurement) -> Command | None:
+        if d.reset:
+            try:
+                self.controller.reset(m)
+            except Exception as exc:  # noqa: BLE001 - never crash the loop
+                self._step_failed(f"controller reset raised {exc!r}")
+                return None
+        if not d.step or self.state is not State.ACTIVE:
+            return None
         try:
             cmd = self.controller.step(m)
         except Exception as exc:  # noqa: BLE001 - an exception in a step -> SAFE, never a crash
@@ -329,7 +298,35 @@ class ControllerService:
         if not (math.isfinite(cmd.i_a_mA) and math.isfinite(cmd.i_b_mA)):
             self._step_failed("controller step produced a non-finite command")
             return None
+        if self.limiter is not None:
+            cmd = self.limiter(cmd, m)
         return cmd
+
+    def _step_failed(self, reason: str) -> None:
+        log.error("step error %d: %s", self.step_errors + 1, reason)
+        self._set_machine(step_failed(self.machine, reason, self.config.max_step_errors))
+
+    def _schedule_gains(self) -> None:
+        want = self.config.long_delay_feedback_scale if self.delay.long_delay else 1.0
+        ctrl = self.controller
+        if getattr(ctrl, "feedback_scale", 1.0) == want:
+            return
+        setter = getattr(ctrl, "set_feedback_scale", None)
+        if setter is None:
+            return
+        try:
+            setter(want)
+        except Exception as exc:  # noqa: BLE001 - a controller without the schedule
+            self._warn.warning("gains", "cannot switch the controller's gains: %s", exc)
+            return
+        est = self.delay.estimate_s * 1e3
+        if want < 1.0:
+            log.warning("loop delay %.1f ms beyond the %.1f ms margin of the nominal gains: "
+                        "long-delay gains (k_w, k_p x %g)", est, self.config.delay_margin_ms,
+                        want)
+        else:
+            log.info("loop delay back within the margin (%.1f ms): nominal gains", est)
+        self._event("gains", scale=want, loop_delay_ms=est)
 
     # ------------------------------------------------------------------ output frames
     def _send(self, name: str, values: dict[str, float]) -> None:
@@ -338,7 +335,8 @@ class ControllerService:
             self.bus.send(msg)
             self.sent[name] = self.sent.get(name, 0) + 1
         except (can.CanError, OSError) as exc:
-            log.warning("send %s failed: %s", name, exc)
+            self.send_errors += 1
+            self._warn.warning(f"send {name}", "send %s failed: %s", name, exc)
 
     def _send_valve(self, cmd: Command | None) -> None:
         self.last_command = cmd
@@ -351,7 +349,7 @@ class ControllerService:
     # ------------------------------------------------------------------ run loops
     def _finish_tick(self, rec: TickRecord, lateness: float) -> None:
         rec.lateness_s = lateness
-        self.stats.record(lateness, rec.compute_s, self.keep_timing)
+        self.stats.record(lateness, rec.compute_s)
         if self.on_tick is not None:
             try:
                 self.on_tick(rec)
@@ -370,7 +368,7 @@ class ControllerService:
         """
         clock = self.clock
         sleep_until = getattr(clock, "sleep_until")  # noqa: B009 - needs a real-time clock
-        _realtime_setup(self.config)
+        self.realtime = realtime_setup(self.config)
         self.ready.set()
         cfg, dt = self.config, self.dt_s
         t0 = clock.now()
@@ -414,7 +412,7 @@ class ControllerService:
         self.ready.set()
         idle_since = time.monotonic()
         while not self.stop_event.is_set():
-            if not self.inputs.wait_for(frames.SENSOR_SET, timeout=0.05):
+            if not self.inputs.wait_for_set(self.bus, timeout_s=0.05):
                 if idle_timeout_s is not None and time.monotonic() - idle_since > idle_timeout_s:
                     log.info("lockstep: no sensor frames for %.1f s, stopping", idle_timeout_s)
                     break
@@ -425,19 +423,6 @@ class ControllerService:
             advance(self.dt_s)
 
 
-def _realtime_setup(config: ServiceConfig) -> None:
-    """Optional SCHED_FIFO and CPU pinning when permitted; freeze the start-up heap for gc."""
-    if config.cpu >= 0 and hasattr(os, "sched_setaffinity"):
-        try:
-            os.sched_setaffinity(0, {config.cpu})
-            log.info("pinned to CPU %d", config.cpu)
-        except OSError as exc:
-            log.warning("CPU pinning not permitted: %s", exc)
-    if config.realtime_priority > 0 and hasattr(os, "sched_setscheduler"):
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(config.realtime_priority))
-            log.info("SCHED_FIFO priority %d", config.realtime_priority)
-        except (OSError, PermissionError) as exc:
-            log.warning("SCHED_FIFO not permitted: %s", exc)
-    gc.collect()
-    gc.freeze()
+def latest_frames(service: ControllerService) -> dict[str, Frame]:
+    """A copy of the newest valid input frames (for tools and tests)."""
+    return dict(service.inputs.latest)

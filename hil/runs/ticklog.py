@@ -27,7 +27,7 @@ TICK_COLUMNS: tuple[str, ...] = (
     "t", "t_mono", "state", "faults", "omega_input", "omega_meas", "omega_d", "e_w_meas",
     "P_L_meas", "P_Ld", "e_p", "Q_Ld", "u", "i_a_mA", "i_b_mA", "robust_gain",
     "beta_hat_1", "beta_hat_2", "beta_hat_3", "beta_hat_4", "beta_hat_5", "beta_hat_6",
-    "lateness_s", "compute_s",
+    "lateness_s", "compute_s", "loop_delay_s", "long_delay",
 )
 
 
@@ -42,6 +42,7 @@ def tick_row(rec: TickRecord) -> tuple[float, ...]:
         d.P_Ld if d else NAN, d.e_p if d else NAN, d.Q_Ld if d else NAN, d.u if d else 0.0,
         cmd.i_a_mA if cmd else 0.0, cmd.i_b_mA if cmd else 0.0, d.robust_gain if d else NAN,
         *(d.beta_hat if d else (NAN,) * 6), rec.lateness_s, rec.compute_s,
+        rec.loop_delay_s, 1.0 if rec.long_delay else 0.0,
     )
 
 

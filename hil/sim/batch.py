@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controller.factory import make_controller
+from controller.limits import CommandLimiter
 from controller.params import ControllerParams
 from controller.types import Command, Measurement
 from hil.sim.loop import Delay, closed_loop
@@ -99,6 +100,7 @@ def run_batch(
     on_progress: Callable[[float], None] | None = None,
     delay_s: Delay = 0.0,
     stop: threading.Event | None = None,
+    limits: bool = True,
 ) -> RunResult:
     """Run ``controller`` ("arc", "drc", "pi") on ``scenario`` and return the recorded run.
 
@@ -106,7 +108,9 @@ def run_batch(
     by that long after its sample: the sample-to-actuation delay of a real loop (bus
     transfer, tick phase, valve driver), for delay-margin studies (:mod:`hil.sim.loop`).
     ``stop`` (set by a signal handler) ends the run early; ``metrics["complete"]`` says
-    whether the whole scenario ran.
+    whether the whole scenario ran. ``limits`` applies the supervisory limits after the
+    control law, as the service does (:mod:`controller.limits`); the count of limited
+    commands is ``metrics["pressure_limited"]``.
     """
     plant = Plant.from_scenario(scenario, dt=plant_dt)
     sensors = SensorModel(scenario.sensors, seed=seed)
@@ -115,7 +119,8 @@ def run_batch(
     n_steps = round(scenario.duration_s / dt)
     rows: list[tuple[float, ...]] = []
     wall0 = time.perf_counter()
-    for step in closed_loop(scenario, plant, sensors, ctrl, dt, delay=delay_s):
+    limiter = CommandLimiter(params) if limits else None
+    for step in closed_loop(scenario, plant, sensors, ctrl, dt, delay=delay_s, limiter=limiter):
         rows.append(row_of(step.t, step.m, step.cmd, step.truth))
         k = step.k
         if on_progress is not None and k % 50 == 0:
@@ -128,6 +133,7 @@ def run_batch(
     complete = len(rows) == n_steps + 1
     metrics.update(
         complete=complete,
+        pressure_limited=limiter.active if limiter is not None else 0,
         sim_seconds=(len(rows) - 1) * dt,
         wall_seconds=wall,
         realtime_factor=((len(rows) - 1) * dt) / wall if wall > 0 else float("inf"),

@@ -78,15 +78,8 @@ class Rig:
             if name not in skip:
                 self.bus_tx.send(self.codec_tx.encode(name, v))
 
-    def settle(self, names: tuple[str, ...]) -> None:
-        """Wait (wall time) until the notifier thread delivered the frames just sent."""
-        if names:
-            assert self.svc.inputs.wait_for(names, timeout=2.0)
-
     def tick(self, skip: tuple[str, ...] = ()) -> Command | None:
-        self.send_inputs(skip)
-        self.settle(tuple(n for n in frames.SENSOR_SET if n not in skip))
-        time.sleep(0.002)  # OPERATOR_CMD is not part of the sensor set: let it arrive too
+        self.send_inputs(skip)  # the virtual bus queues them at once; the tick drains them
         rec = self.svc.tick(self.clock.now())
         self.svc._finish_tick(rec, 0.0)  # what the run loops do after a tick (stats, sinks)
         self.clock.advance(DT)
@@ -229,8 +222,6 @@ def test_out_of_range_reading_makes_input_invalid_at_once(rig: Rig) -> None:
     rig.send_inputs(skip=("MOTOR_PRESSURES",))
     rig.bus_tx.send(can.Message(arbitration_id=msg.arbitration_id, data=bytes(raw),
                                 is_extended_id=True))
-    rig.settle(("SWING_STATE", "LINK_ANGLES"))
-    time.sleep(0.01)
     rig.svc.tick(rig.clock.now())
     assert rig.svc.state == State.SAFE
     assert "MOTOR_PRESSURES out of range" in rig.svc.reason
@@ -239,7 +230,6 @@ def test_out_of_range_reading_makes_input_invalid_at_once(rig: Rig) -> None:
 def test_operator_disable_is_neutral(rig: Rig) -> None:
     rig.tick()
     rig.bus_tx.send(rig.codec_tx.encode("OPERATOR_CMD", {"omega_input": 0.0, "enable": 0}))
-    time.sleep(0.01)
     rig.svc.tick(rig.clock.now())
     assert rig.svc.last_command is None
     assert rig.svc.faults & frames.FAULT_OPERATOR_DISABLED

@@ -1,0 +1,104 @@
+"""How late the samples are: an estimate of the loop's sample-to-command delay, and the
+decision to run the long-delay gains (pure; the service feeds it clock times).
+
+Why: ARC's pressure loop has a delay margin. With the shipped gains the batch loop tracks
+within 10 % up to ~4.5 ms from sample to valve and chatters into the relief beyond ~5 ms;
+halving k_w and k_p holds to ~10 ms (docs/tuning.md, "slow transports"). A transport with
+more delay or jitter than that (python-can-remote's websocket under CPU load: 10-35 ms
+spikes) must not silently drive the valve into a limit cycle.
+
+What is measured, per complete sensor set ``k`` (counted by SWING_STATE's alive counter, so
+lost sets keep the count) arriving at ``a_k`` on the controller's clock:
+
+- the sender's grid: the plant sends a set every period, so ``a_k - k dt`` is constant for a
+  perfect transport; its minimum over the last ``baseline_sets`` sets (10 s) is the fastest
+  transfer seen, ``b``; ``excess_k = a_k - (b + k dt) >= 0`` is how much later than that set
+  k came. A transport that is slow *all the time* (a constant latency) is invisible this
+  way, and so is one that has been slow for longer than the baseline; jitter and a change for
+  the worse are seen at once;
+- at a tick at time ``t`` that uses set k: ``age = t - (b + k dt)`` (phase of the tick plus
+  the excess), and the loop estimate ``age + excess_k``: the command's way back to the valve
+  is assumed to be as late as the sample's way in (the same transport both ways). The
+  fastest transfer itself (``b`` minus the true send time) is not observable and not included.
+
+Decision: when at least ``trigger_fraction`` of the last ``window`` ticks estimate more than
+``margin_s``, :attr:`DelayMonitor.long_delay` becomes True (the service switches to the
+long-delay gains and sets CTRL_STATUS ``flt_input_delay``); it becomes False again after
+``recover_s`` without a tick above ``0.8 * margin_s``.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+
+from hil.rt.stats import Histogram
+
+
+class DelayMonitor:
+    """Loop-delay estimate and the long-delay decision (module docstring)."""
+
+    def __init__(self, period_s: float, margin_s: float, window: int = 200,
+                 trigger_fraction: float = 0.05, recover_s: float = 2.0,
+                 baseline_sets: int = 2000) -> None:
+        self.period_s = period_s
+        self.margin_s = margin_s
+        self.window = window
+        self.baseline_sets = baseline_sets
+        self.trigger = max(1, math.ceil(trigger_fraction * window))
+        self.recover_s = recover_s
+        self._k = -1  #: index of the newest set
+        self._counter: int | None = None
+        self._mins: collections.deque[tuple[int, float]] = collections.deque()
+        self._arrival = math.nan  #: a_k of the newest set [s]
+        self._over: collections.deque[bool] = collections.deque(maxlen=window)
+        self._n_over = 0
+        self._last_over = -math.inf
+        self.long_delay = False
+        self.switches = 0  #: times long_delay changed
+        self.excess_s = math.nan  #: the newest set's excess [s]
+        self.estimate_s = math.nan  #: the newest tick's loop estimate [s]
+        self.hist = Histogram()  #: every tick's loop estimate [s]
+
+    def on_set(self, arrival: float, counter: int) -> None:
+        """A complete sensor set arrived at ``arrival`` [s] with SWING_STATE counter
+        ``counter`` (0..15)."""
+        step = 1 if self._counter is None else (counter - self._counter) % 16 or 16
+        self._counter = counter
+        self._k += step
+        k = self._k
+        off = arrival - k * self.period_s
+        mins = self._mins
+        while mins and mins[-1][1] >= off:
+            mins.pop()
+        mins.append((k, off))
+        while mins[0][0] <= k - self.baseline_sets:
+            mins.popleft()
+        self._arrival = arrival
+        self.excess_s = off - mins[0][1]
+
+    def on_tick(self, now: float) -> float:
+        """The loop estimate for a tick at ``now`` [s] using the newest set (NaN before the
+        first set); updates :attr:`long_delay`."""
+        if self._k < 0:
+            return math.nan
+        base = self._mins[0][1] + self._k * self.period_s  # when set k would have come
+        est = (now - base) + self.excess_s
+        self.estimate_s = est
+        self.hist.add(est)
+        over = est > self.margin_s
+        if len(self._over) == self._over.maxlen and self._over[0]:
+            self._n_over -= 1
+        self._over.append(over)
+        self._n_over += over
+        if est > 0.8 * self.margin_s:
+            self._last_over = now
+        if not self.long_delay and self._n_over >= self.trigger:
+            self.long_delay = True
+            self.switches += 1
+        elif self.long_delay and now - self._last_over >= self.recover_s:
+            self.long_delay = False
+            self.switches += 1
+            self._over.clear()
+            self._n_over = 0
+        return est

@@ -1,0 +1,113 @@
+"""The service's inputs: every received frame drained and decoded on the tick thread, the
+latest *valid* frame of each input kept with its arrival time.
+
+No receive thread: each tick starts by reading whatever the bus has queued
+(``bus.recv(timeout=0)`` until empty), so nothing competes with the tick for the GIL and the
+tick sees every frame that arrived before it. Arrival times come from the frames' own
+receive timestamps where the interface gives them (SocketCAN: the kernel's; python-can's
+virtual bus: the send time), mapped from wall to the service's clock; otherwise, and on a
+virtual (lockstep) clock, the drain time. A frame whose timestamp is off by more than
+:data:`MAX_TIMESTAMP_SKEW_S` (another clock, garbage) gets the drain time too.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import can
+
+from hil.can import frames
+from hil.can.codec import Frame, Receiver
+
+#: a frame timestamp further than this from "now" is not trusted [s]
+MAX_TIMESTAMP_SKEW_S = 1.0
+
+
+class InputStore:
+    """Latest valid frame per input, with the newest complete sensor set's arrival."""
+
+    def __init__(self, receiver: Receiver, clock_now: Callable[[], float],
+                 inputs: tuple[str, ...] = frames.INPUTS, wall_timestamps: bool = True) -> None:
+        self.receiver = receiver
+        self.now = clock_now
+        self.inputs = inputs
+        self.wall_timestamps = wall_timestamps  #: map msg.timestamp (time.time) to the clock
+        self.latest: dict[str, Frame] = {}
+        self.invalid: dict[str, bool] = dict.fromkeys(inputs, False)
+        self._set_names: set[str] = set()
+        self._fresh: set[str] = set()
+        #: clock time when the newest complete sensor set (SENSOR_SET) arrived [s]
+        self.set_arrival: float | None = None
+        self.set_counter = 0  #: SWING_STATE alive counter of that set
+        self.sets = 0  #: complete sensor sets received
+        self.frames = 0  #: frames drained
+
+    def _arrival(self, msg: can.Message, now: float) -> float:
+        if not self.wall_timestamps:
+            return now
+        ts = msg.timestamp
+        if not ts:
+            return now
+        age = time.time() - ts
+        if 0.0 <= age <= MAX_TIMESTAMP_SKEW_S:
+            return now - age
+        return now
+
+    def feed(self, msg: can.Message, now: float) -> bool:
+        """Decode one received frame; True if it completed a new sensor set."""
+        self.frames += 1
+        t_rx = self._arrival(msg, now)
+        frame, name, reason = self.receiver.decode_with_reason(msg, t_rx)
+        if frame is None:
+            if reason == "out_of_range" and name in self.invalid:
+                self.invalid[name] = True  # an implausible reading: invalid at once
+            return False
+        fname = frame.name
+        if fname not in self.invalid:
+            return False
+        self.latest[fname] = frame
+        self.invalid[fname] = False
+        self._fresh.add(fname)
+        if fname in frames.SENSOR_SET:
+            self._set_names.add(fname)
+            if len(self._set_names) == len(frames.SENSOR_SET):
+                self.set_arrival = frame.t_rx
+                self.set_counter = self.latest["SWING_STATE"].counter
+                self.sets += 1
+                self._set_names.clear()
+                return True
+        return False
+
+    def drain(self, bus: can.BusABC, now: float, limit: int = 1000) -> int:
+        """Read and decode every queued frame (at most ``limit``); return the number of new
+        complete sensor sets."""
+        sets = 0
+        for _ in range(limit):
+            msg = bus.recv(timeout=0.0)
+            if msg is None:
+                break
+            sets += self.feed(msg, now)
+        return sets
+
+    def wait_for_set(self, bus: can.BusABC, timeout_s: float) -> bool:
+        """Lockstep: block until a complete new sensor set has arrived (True) or
+        ``timeout_s`` of wall time passed (False)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                return False
+            msg = bus.recv(timeout=remaining)
+            if msg is None:
+                return False
+            if self.feed(msg, self.now()):
+                return True
+
+    def take_fresh(self, names: tuple[str, ...]) -> bool:
+        """True (and forget them) when each of ``names`` got a new valid frame since the
+        last call."""
+        if all(n in self._fresh for n in names):
+            self._fresh.difference_update(names)
+            return True
+        return False

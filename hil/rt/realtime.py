@@ -1,0 +1,107 @@
+"""Real-time set-up of a loop thread: CPU pinning, SCHED_FIFO, locked memory, the GIL switch
+interval and a frozen start-up heap, each applied where permitted and *reported* (what was
+applied, what was refused and why), never silently assumed.
+
+- ``sched_setaffinity`` / ``sched_setscheduler(SCHED_FIFO)`` act on the calling thread (Linux
+  applies them per thread when given pid 0 from that thread); they need CAP_SYS_NICE (root,
+  or the systemd unit's ``AmbientCapabilities``);
+- ``mlockall(MCL_CURRENT | MCL_FUTURE)`` keeps the process's pages in RAM (no page fault on
+  the 200 Hz path); it needs CAP_IPC_LOCK or a large enough ``RLIMIT_MEMLOCK``;
+- ``sys.setswitchinterval``: CPython hands the GIL to a waiting thread only every switch
+  interval (5 ms by default), so any CPU-bound thread can hold a waking tick thread back by
+  up to that; a short interval bounds it;
+- ``gc.freeze()`` after a collection moves the start-up objects out of the collector's sight,
+  so later collections are short.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import logging
+import os
+import sys
+from dataclasses import dataclass, field
+from typing import Protocol
+
+log = logging.getLogger("hil.rt.realtime")
+
+MCL_CURRENT = 1
+MCL_FUTURE = 2
+
+
+class RealtimeSettings(Protocol):
+    realtime_priority: int
+    cpu: int
+    lock_memory: bool
+    switch_interval_s: float
+
+
+@dataclass
+class RealtimeReport:
+    """What :func:`realtime_setup` applied and what it could not."""
+
+    applied: list[str] = field(default_factory=list)
+    refused: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, list[str]]:
+        return {"applied": list(self.applied), "refused": list(self.refused)}
+
+    def __str__(self) -> str:
+        parts = [", ".join(self.applied) or "nothing"]
+        if self.refused:
+            parts.append("refused: " + "; ".join(self.refused))
+        return " | ".join(parts)
+
+
+def _mlockall() -> str | None:
+    """None on success, else the reason."""
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return "no C library found"
+    libc = ctypes.CDLL(name, use_errno=True)
+    if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+        return os.strerror(ctypes.get_errno())
+    return None
+
+
+def realtime_setup(s: RealtimeSettings, what: str = "tick thread") -> RealtimeReport:
+    """Apply the settings to the calling thread/process; log and return what happened."""
+    rep = RealtimeReport()
+    if s.cpu >= 0:
+        if hasattr(os, "sched_setaffinity"):
+            try:
+                os.sched_setaffinity(0, {s.cpu})
+                rep.applied.append(f"pinned to CPU {s.cpu}")
+            except OSError as exc:
+                rep.refused.append(f"CPU {s.cpu}: {exc.strerror or exc}")
+        else:  # pragma: no cover - not Linux
+            rep.refused.append("CPU pinning: not available on this OS")
+    if s.realtime_priority > 0:
+        if hasattr(os, "sched_setscheduler"):
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(s.realtime_priority))
+                rep.applied.append(f"SCHED_FIFO priority {s.realtime_priority}")
+            except OSError as exc:
+                rep.refused.append(f"SCHED_FIFO {s.realtime_priority}: {exc.strerror or exc} "
+                                   "(needs CAP_SYS_NICE)")
+        else:  # pragma: no cover - not Linux
+            rep.refused.append("SCHED_FIFO: not available on this OS")
+    if s.lock_memory:
+        why = _mlockall()
+        if why is None:
+            rep.applied.append("memory locked (mlockall)")
+        else:
+            rep.refused.append(f"mlockall: {why} (needs CAP_IPC_LOCK or RLIMIT_MEMLOCK)")
+    if s.switch_interval_s > 0.0:
+        sys.setswitchinterval(s.switch_interval_s)
+        rep.applied.append(f"GIL switch interval {s.switch_interval_s * 1e6:g} us")
+    gc.collect()
+    gc.freeze()
+    rep.applied.append("gc frozen after start-up")
+    for line in rep.applied:
+        log.info("%s: %s", what, line)
+    for line in rep.refused:
+        log.warning("%s: not applied: %s", what, line)
+    return rep
