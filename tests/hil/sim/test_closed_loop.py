@@ -81,8 +81,8 @@ def scenario(name: str) -> Scenario:
 
 
 @functools.cache
-def run(scen: str, kind: str, pset: str = "swing-hil") -> RunResult:
-    return run_batch(scenario(scen), kind, params(pset))
+def run(scen: str, kind: str, pset: str = "swing-hil", limits: bool = True) -> RunResult:
+    return run_batch(scenario(scen), kind, params(pset), limits=limits)
 
 
 def rms(scen: str, kind: str, pset: str = "swing-hil") -> float:
@@ -152,8 +152,9 @@ def test_pi_gains_are_the_tuned_ones() -> None:
 @pytest.mark.parametrize("kind", ["arc", "drc"])
 @pytest.mark.parametrize("ground", GROUNDS)
 def test_paper_literal_chatters_at_200_hz(ground: str, kind: str) -> None:
-    """ARC.md: Table 3 as printed saturates the spool > 99 % of samples and opens the relief."""
-    m = run(ground, kind, "paper-literal").metrics
+    """ARC.md: Table 3 as printed saturates the spool > 99 % of samples and opens the relief
+    (the control law alone: the supervisory pressure limit is off here, see below)."""
+    m = run(ground, kind, "paper-literal", limits=False).metrics
     assert m["spool_saturated_fraction"] > 0.99  # type: ignore[operator]
     assert m["relief_open_s"] > 0.0  # type: ignore[operator]
     assert m["spool_sign_changes"] > 200  # type: ignore[operator]
