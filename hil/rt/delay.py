@@ -11,11 +11,12 @@ What is measured, per complete sensor set ``k`` (counted by SWING_STATE's alive 
 lost sets keep the count) arriving at ``a_k`` on the controller's clock:
 
 - the sender's grid: the plant sends a set every period, so ``a_k - k dt`` is constant for a
-  perfect transport; its minimum over the last ``baseline_sets`` sets (10 s) is the fastest
+  perfect transport; its minimum over the last ``baseline_sets`` sets (1 s) is the fastest
   transfer seen, ``b``; ``excess_k = a_k - (b + k dt) >= 0`` is how much later than that set
   k came. A transport that is slow *all the time* (a constant latency) is invisible this
   way, and so is one that has been slow for longer than the baseline; jitter and a change for
-  the worse are seen at once;
+  the worse are seen at once. The short baseline also forgets a sender whose clock slipped
+  (the emulator after a stall) within a second;
 - at a tick at time ``t`` that uses set k: ``age = t - (b + k dt)`` (phase of the tick plus
   the excess), and the loop estimate ``age + excess_k``: the command's way back to the valve
   is assumed to be as late as the sample's way in (the same transport both ways). The
@@ -40,7 +41,7 @@ class DelayMonitor:
 
     def __init__(self, period_s: float, margin_s: float, window: int = 200,
                  trigger_fraction: float = 0.05, recover_s: float = 2.0,
-                 baseline_sets: int = 2000) -> None:
+                 baseline_sets: int = 200) -> None:
         self.period_s = period_s
         self.margin_s = margin_s
         self.window = window
