@@ -76,6 +76,7 @@ KEYS: dict[str, dict[str, Key]] = {
         "offset_s": Key("sync_offset_s", float, 0.0, 0.005, hi_open=True),
         "gain": Key("sync_gain", float, 0.0, 1.0, lo_open=True),
         "max_step_s": Key("sync_max_step_s", float, 0.0, 0.005),
+        "wait_s": Key("sync_wait_s", float, 0.0, 0.005, hi_open=True),
     },
     "delay": {
         "monitor": Key("delay_monitor", bool),

@@ -78,15 +78,17 @@ class DelayMonitor:
         self._arrival = arrival
         self.excess_s = off - mins[0][1]
 
-    def on_tick(self, now: float) -> float:
+    def on_tick(self, now: float, record: bool = True) -> float:
         """The loop estimate for a tick at ``now`` [s] using the newest set (NaN before the
-        first set); updates :attr:`long_delay`."""
+        first set); updates :attr:`long_delay`. ``record``: add it to :attr:`hist` (the
+        service records only ACTIVE ticks, not the stale ones after the plant stopped)."""
         if self._k < 0:
             return math.nan
         base = self._mins[0][1] + self._k * self.period_s  # when set k would have come
         est = (now - base) + self.excess_s
         self.estimate_s = est
-        self.hist.add(est)
+        if record:
+            self.hist.add(est)
         over = est > self.margin_s
         if len(self._over) == self._over.maxlen and self._over[0]:
             self._n_over -= 1

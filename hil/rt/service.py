@@ -61,6 +61,7 @@ class ServiceConfig:
     sync_offset_s: float = 0.0005  #: tick this long after the sensor set arrives [s]
     sync_gain: float = 0.2  #: fraction of the phase error corrected per tick
     sync_max_step_s: float = 0.0005  #: largest phase correction per tick [s]
+    sync_wait_s: float = 0.002  #: locked: wait this long past the deadline for a late set [s]
     delay_monitor: bool = True  #: estimate the loop delay and schedule the long-delay gains
     delay_margin_ms: float = 4.5  #: the nominal gains' delay margin [ms] (docs/tuning.md)
     long_delay_feedback_scale: float = 0.5  #: k_w, k_p scale beyond the margin
@@ -100,6 +101,10 @@ class TickStats:
     compute: Histogram = field(default_factory=Histogram)
     #: newest sensor set received -> VALVE_CMD sent, per tick that used a new set [s]
     set_to_send: Histogram = field(default_factory=Histogram)
+    #: time a locked tick waited past its deadline for a late sensor set [s]
+    waited: Histogram = field(default_factory=Histogram)
+    late_sets: int = 0  #: ticks that waited for a set; of them, the set came in time:
+    late_sets_caught: int = 0
 
     def record(self, lateness: float, compute: float) -> None:
         self.ticks += 1
@@ -260,7 +265,7 @@ class ControllerService:
         cmd = self._run_controller(decision, m) if m is not None else None
         estimate = math.nan
         if self.config.delay_monitor:
-            estimate = self.delay.on_tick(now)
+            estimate = self.delay.on_tick(now, record=self.state is State.ACTIVE)
             self._schedule_gains()
         bits = checks.faults
         if self.state is State.SAFE and self.machine.fresh_since is not None:
@@ -363,17 +368,23 @@ class ControllerService:
         bounded fraction of the error between the deadline and ``sync_offset_s`` after the
         newest sensor set's arrival, so the controller uses each sample ~0.5 ms after it was
         sent instead of up to a whole period later (loop delay eats the e_p loop's margin:
-        see docs/tuning.md). It locks only while the sets arrive one period (+- 20 %) apart;
-        without sensor frames, or with a slow or irregular sender, the grid runs free.
+        see docs/tuning.md). While locked, a tick whose set has not arrived by its deadline
+        waits for it up to ``sync_wait_s`` (blocking on the bus, so it runs the moment the set
+        completes): on a jittery transport a set 1 ms late would otherwise be used a whole
+        period later, which alone doubles the loop's delay. It locks only while the sets
+        arrive one period (+- 20 %) apart; without sensor frames, or with a slow or irregular
+        sender, the grid runs free and never waits. ``lateness`` is the wake-up's lateness
+        after its deadline; the wait is reported apart (``stats.waited``).
         """
         clock = self.clock
         sleep_until = getattr(clock, "sleep_until")  # noqa: B009 - needs a real-time clock
         self.realtime = realtime_setup(self.config)
         self.ready.set()
-        cfg, dt = self.config, self.dt_s
+        cfg, dt, st, inputs = self.config, self.dt_s, self.stats, self.inputs
         t0 = clock.now()
         phase = 0.0
         last_arrival: float | None = None
+        locked = False
         k = 0
         while not self.stop_event.is_set():
             deadline = t0 + phase + k * dt
@@ -384,15 +395,25 @@ class ControllerService:
                 break
             start = clock.now()
             lateness = start - deadline
+            if locked and cfg.sync_wait_s > 0.0:
+                inputs.drain(self.bus, start)
+                if inputs.sets == self._sets_seen:  # the set is late: wait for it, briefly
+                    st.late_sets += 1
+                    caught = inputs.wait_for_set(self.bus, deadline + cfg.sync_wait_s - start)
+                    st.late_sets_caught += caught
+                    now = clock.now()
+                    st.waited.add(now - start)
+                    start = now
             rec = self.tick(start)
             self._finish_tick(rec, lateness)
             k += 1
-            arrival = self.inputs.set_arrival
+            arrival = inputs.set_arrival
             if cfg.sync_enabled and arrival is not None and arrival != last_arrival:
                 # lock only to a regular schedule at our period (sets arriving dt +- 20 % apart);
                 # a slow or irregular sender leaves the grid free-running at exactly dt
                 regular = last_arrival is not None and abs(arrival - last_arrival - dt) <= 0.2 * dt
                 last_arrival = arrival
+                locked = regular
                 if regular:
                     err = deadline - arrival - cfg.sync_offset_s
                     err = (err + 0.5 * dt) % dt - 0.5 * dt  # wrapped into [-dt/2, dt/2)
@@ -400,9 +421,9 @@ class ControllerService:
                     phase -= step
             late_periods = int((clock.now() - t0 - phase) / dt) - k
             if lateness > dt or late_periods > 0:
-                self.stats.overruns += 1
+                st.overruns += 1
             if late_periods > 0:  # skip the deadlines already missed; count them
-                self.stats.missed_deadlines += late_periods
+                st.missed_deadlines += late_periods
                 k += late_periods
 
     def run_lockstep(self, idle_timeout_s: float | None = None) -> None:
