@@ -10,7 +10,7 @@ script) and each setting of the loop-delay monitor (the long-delay gains on / of
 server on 127.0.0.1 (stale limit 200 ms, as tests/integration/test_two_processes.py), paper-flat
 with realistic sensors, and reports per run: RMS e_w over the ACTIVE ticks, relief-open time,
 spool-saturated fraction, ACTIVE fraction, the share of ticks on the long-delay gains and the
-loop-delay estimate's p99.
+loop-delay estimate's p90.
 """
 
 from __future__ import annotations
@@ -90,7 +90,8 @@ def one_run(tmp: Path, monitor: bool) -> dict:
         "active_fraction": m["active_fraction"],
         "long_delay_fraction": float(np.mean(ticks["long_delay"][active] > 0)) if active.any()
         else 0.0,
-        "loop_delay_p99_ms": float(np.nanpercentile(est, 99) * 1e3) if est.size else None,
+        # p90: the last ~40 ACTIVE ticks (2 %) are the 200 ms stale tail after the plant stops
+        "loop_delay_p90_ms": float(np.nanpercentile(est, 90) * 1e3) if est.size else None,
         "plant_clock_slips": summary.get("clock_slips"),
     }
 
@@ -103,7 +104,7 @@ def main() -> int:
     args = ap.parse_args()
     rows = []
     print("hogs | long-delay gains | RMS e_w | relief s | sat | ACTIVE | on long-delay | "
-          "loop p99 ms | slips")
+          "loop p90 ms | slips")
     for hogs in (int(h) for h in args.hogs.split(",")):
         for monitor in (False, True):
             for _ in range(args.runs):
@@ -119,7 +120,7 @@ def main() -> int:
                 print(f"{hogs} | {'on' if monitor else 'off'} | {r['rms_e_w']:.2e} | "
                       f"{r['relief_open_s']:.2f} | {r['spool_saturated_fraction']:.0%} | "
                       f"{r['active_fraction']:.0%} | {r['long_delay_fraction']:.0%} | "
-                      f"{r['loop_delay_p99_ms']:.1f} | {r['plant_clock_slips']}", flush=True)
+                      f"{r['loop_delay_p90_ms']:.1f} | {r['plant_clock_slips']}", flush=True)
     print(f"load average {os.getloadavg()[0]:.2f}")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2) + "\n")

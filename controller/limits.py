@@ -40,19 +40,14 @@ def spool_limits(omega: float, p1: float, p2: float, Ps: float, p: ControllerPar
     q = p.D_m * omega  # motor flow [L/min]
     lin = p.ssqrt_linear_bar
     if p1 >= threshold:
-        a = p.Kq * ssqrt(Ps - p1, lin)  # inflow gain for u >= 0
-        b = p.Kq * ssqrt(p1 - p.p_ref, lin)  # outflow gain for u < 0
-        if q >= 0.0:
-            u_hi = q / a if a > 0.0 else 1.0
-        else:
-            u_hi = q / b if b > 0.0 else 0.0
+        # Q1 = gain * u on the side of u that can balance q: inflow P->A for q >= 0, outflow
+        # A->T for q < 0; without such a gain no u on that side raises p1 (1) or holds it (0)
+        gain = p.Kq * (ssqrt(Ps - p1, lin) if q >= 0.0 else ssqrt(p1 - p.p_ref, lin))
+        u_hi = q / gain if gain > 0.0 else (1.0 if q >= 0.0 else 0.0)
     if p2 >= threshold:
-        c = p.Kq * ssqrt(p2 - p.p_ref, lin)  # outflow gain for u >= 0
-        d = p.Kq * ssqrt(Ps - p2, lin)  # inflow gain for u < 0
-        if q >= 0.0:
-            u_lo = q / c if c > 0.0 else 0.0
-        else:
-            u_lo = q / d if d > 0.0 else -1.0
+        # Q2 = gain * u: outflow B->T for q >= 0, inflow P->B for q < 0
+        gain = p.Kq * (ssqrt(p2 - p.p_ref, lin) if q >= 0.0 else ssqrt(Ps - p2, lin))
+        u_lo = q / gain if gain > 0.0 else (0.0 if q >= 0.0 else -1.0)
     u_lo, u_hi = max(-1.0, min(u_lo, 1.0)), max(-1.0, min(u_hi, 1.0))
     if u_lo > u_hi:  # both chambers at the relief: no command holds both; split the difference
         u_lo = u_hi = 0.5 * (u_lo + u_hi)

@@ -24,8 +24,11 @@ lost sets keep the count) arriving at ``a_k`` on the controller's clock:
 
 Decision: when at least ``trigger_fraction`` of the last ``window`` ticks estimate more than
 ``margin_s``, :attr:`DelayMonitor.long_delay` becomes True (the service switches to the
-long-delay gains and sets CTRL_STATUS ``flt_input_delay``); it becomes False again after
-``recover_s`` without a tick above ``0.8 * margin_s``.
+long-delay gains and sets CTRL_STATUS ``flt_input_delay``); it becomes False again once,
+for ``recover_s``, fewer than half that fraction of the window is above ``0.8 * margin_s``
+(hysteresis in both level and time, so it does not flicker). The margin of the gains was
+measured for a constant delay; a few late sets are far less harmful than a steadily late
+transport, hence a fraction (default a quarter of the ticks), not a single late tick.
 """
 
 from __future__ import annotations
@@ -52,8 +55,9 @@ class DelayMonitor:
         self._counter: int | None = None
         self._mins: collections.deque[tuple[int, float]] = collections.deque()
         self._arrival = math.nan  #: a_k of the newest set [s]
-        self._over: collections.deque[bool] = collections.deque(maxlen=window)
+        self._over: collections.deque[tuple[bool, bool]] = collections.deque(maxlen=window)
         self._n_over = 0
+        self._n_high = 0
         self._last_over = -math.inf
         self.long_delay = False
         self.switches = 0  #: times long_delay changed
@@ -90,18 +94,22 @@ class DelayMonitor:
         if record:
             self.hist.add(est)
         over = est > self.margin_s
-        if len(self._over) == self._over.maxlen and self._over[0]:
-            self._n_over -= 1
-        self._over.append(over)
+        high = est > 0.8 * self.margin_s
+        win = self._over
+        if len(win) == win.maxlen:
+            o, h = win[0]
+            self._n_over -= o
+            self._n_high -= h
+        win.append((over, high))
         self._n_over += over
-        if est > 0.8 * self.margin_s:
+        self._n_high += high
+        if not self.long_delay:
+            if self._n_over >= self.trigger:
+                self.long_delay = True
+                self.switches += 1
+        elif self._n_high * 2 >= self.trigger:  # still (nearly) as late: stay
             self._last_over = now
-        if not self.long_delay and self._n_over >= self.trigger:
-            self.long_delay = True
-            self.switches += 1
-        elif self.long_delay and now - self._last_over >= self.recover_s:
+        elif now - self._last_over >= self.recover_s:
             self.long_delay = False
             self.switches += 1
-            self._over.clear()
-            self._n_over = 0
         return est

@@ -66,7 +66,7 @@ class ServiceConfig:
     delay_margin_ms: float = 4.5  #: the nominal gains' delay margin [ms] (docs/tuning.md)
     long_delay_feedback_scale: float = 0.5  #: k_w, k_p scale beyond the margin
     delay_window_ticks: int = 200  #: ticks the delay decision looks back over
-    delay_trigger_fraction: float = 0.05  #: fraction of them above the margin to switch
+    delay_trigger_fraction: float = 0.25  #: fraction of them above the margin to switch
     delay_recover_s: float = 2.0  #: below 0.8 x margin this long to switch back [s]
     realtime_priority: int = 0  #: SCHED_FIFO priority when permitted (0: off)
     cpu: int = -1  #: pin the control thread to this CPU when permitted (-1: off)

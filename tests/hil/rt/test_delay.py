@@ -26,16 +26,20 @@ def test_a_regular_transport_estimates_the_tick_phase() -> None:
 
 
 def test_jitter_counts_twice_and_switches_to_the_long_delay_gains() -> None:
-    mon = DelayMonitor(DT, margin_s=0.0045, window=200, trigger_fraction=0.05)
+    mon = DelayMonitor(DT, margin_s=0.0045, window=200, trigger_fraction=0.25)
     arrivals = [1.0 + k * DT + (0.004 if k % 10 == 5 else 0.0) for k in range(400)]
     est = feed(mon, arrivals, 0.0005)
     late = est[205]  # a set 4 ms late: 0.5 ms phase + 4 ms in + 4 ms assumed back
     assert abs(late - 0.0085) < 1e-9
-    assert mon.long_delay and mon.switches == 1  # 10 % of the ticks above the margin
+    assert not mon.long_delay  # 10 % of the ticks late: a few late sets are no reason
+    mon = DelayMonitor(DT, margin_s=0.0045, window=200, trigger_fraction=0.25)
+    arrivals = [1.0 + k * DT + (0.004 if k % 3 == 0 else 0.0) for k in range(400)]
+    feed(mon, arrivals, 0.0005)
+    assert mon.long_delay and mon.switches == 1  # a third of them: switch
 
 
 def test_lost_sets_keep_the_count_and_back_to_nominal_after_recover_s() -> None:
-    mon = DelayMonitor(DT, margin_s=0.0045, window=100, trigger_fraction=0.05, recover_s=1.0)
+    mon = DelayMonitor(DT, margin_s=0.0045, window=100, trigger_fraction=0.25, recover_s=1.0)
     t = 1.0
     k = 0
     for _ in range(50):  # on time: the baseline
