@@ -5,13 +5,22 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import signal
-import threading
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from controller.factory import CONTROLLER_KINDS
+from hil.telemetry.service import (
+    DEFAULT_MACHINE_ID,
+    ServiceTelemetry,
+    service_telemetry,
+    truth_publisher,
+)
+from hil.telemetry.zenoh_config import MODES, ZenohOptions
 from plant_emulator.scenario import Scenario, load_scenario
+
+if TYPE_CHECKING:  # pragma: no cover
+    from hil.telemetry.publisher import PlantTruthPublisher
 
 log = logging.getLogger("hil")
 
@@ -92,12 +101,71 @@ def load_checked_scenario(name_or_path: str | Path, dbc: Path | None = None) -> 
     return scenario
 
 
-def install_stop_handlers(stop: threading.Event) -> None:
-    """SIGTERM and SIGINT set ``stop`` (the loops then end cleanly)."""
+# -- Zenoh and telemetry options (the library takes ZenohOptions, never a namespace) ----------
 
-    def handler(signum: int, _frame: object) -> None:
-        log.info("signal %s: stopping", signal.Signals(signum).name)
-        stop.set()
+def add_zenoh_arguments(
+    parser: argparse.ArgumentParser, *, short_aliases: bool = False
+) -> None:
+    """Add ``--zenoh-config``, ``--zenoh-mode``, ``--zenoh-connect``, ``--zenoh-listen``.
 
-    signal.signal(signal.SIGTERM, handler)
-    signal.signal(signal.SIGINT, handler)
+    With ``short_aliases`` (the ``hil telemetry`` tools) ``--connect``/``--listen``/``--mode``
+    are accepted as well. Read the result back with :func:`options_from_args`.
+    """
+    group = parser.add_argument_group("zenoh")
+    group.add_argument("--zenoh-config", dest="zenoh_config", type=Path, metavar="FILE",
+                       help="Zenoh JSON5 config file (Zenoh's own format; multicast scouting "
+                            "is always forced off)")
+    mode_flags = ["--zenoh-mode", "--mode"] if short_aliases else ["--zenoh-mode"]
+    group.add_argument(*mode_flags, dest="zenoh_mode", choices=MODES, default=None,
+                       help="Zenoh mode (overrides the file)")
+    c_flags = ["--zenoh-connect", "--connect"] if short_aliases else ["--zenoh-connect"]
+    group.add_argument(*c_flags, dest="zenoh_connect", action="append", default=None,
+                       metavar="ENDPOINT",
+                       help="connect to ENDPOINT, e.g. tcp/127.0.0.1:7447 (repeatable; "
+                            "replaces the file's connect endpoints)")
+    l_flags = ["--zenoh-listen", "--listen"] if short_aliases else ["--zenoh-listen"]
+    group.add_argument(*l_flags, dest="zenoh_listen", action="append", default=None,
+                       metavar="ENDPOINT",
+                       help="listen on ENDPOINT, e.g. tcp/127.0.0.1:7447 (repeatable; "
+                            "replaces the file's listen endpoints)")
+
+
+def options_from_args(args: argparse.Namespace) -> ZenohOptions:
+    """The :class:`ZenohOptions` of a namespace filled by :func:`add_zenoh_arguments`."""
+    return ZenohOptions(
+        config_file=getattr(args, "zenoh_config", None),
+        mode=getattr(args, "zenoh_mode", None),
+        connect=tuple(getattr(args, "zenoh_connect", None) or ()),
+        listen=tuple(getattr(args, "zenoh_listen", None) or ()),
+    )
+
+
+def add_telemetry_arguments(p: argparse.ArgumentParser, default_on: bool) -> None:
+    add_zenoh_arguments(p)
+    p.add_argument("--machine-id", default=DEFAULT_MACHINE_ID,
+                   help=f"key prefix swing-hil/<machine-id>/... (default {DEFAULT_MACHINE_ID})")
+    if default_on:
+        p.add_argument("--no-telemetry", dest="telemetry", action="store_false",
+                       help="do not publish telemetry over Zenoh")
+    else:
+        p.add_argument("--telemetry", dest="telemetry", action="store_true",
+                       help="publish telemetry over Zenoh (implied by --zenoh-* options)")
+
+
+def wants_telemetry(args: argparse.Namespace) -> bool:
+    o = options_from_args(args)
+    return bool(getattr(args, "telemetry", False) or o.config_file or o.connect or o.listen)
+
+
+def telemetry_from_args(args: argparse.Namespace, enabled: bool,
+                        fallback_listen: str | None = None) -> tuple[ServiceTelemetry, str]:
+    """:func:`hil.telemetry.service.service_telemetry` for a parsed command line."""
+    return service_telemetry(options_from_args(args), args.machine_id, enabled,
+                             fallback_listen=fallback_listen)
+
+
+def truth_publisher_from_args(args: argparse.Namespace) -> PlantTruthPublisher | None:
+    """The emulator's truth publisher when a --zenoh-* option or --telemetry asks for one."""
+    if not wants_telemetry(args):
+        return None
+    return truth_publisher(options_from_args(args), args.machine_id)

@@ -16,20 +16,17 @@ from hil.commands.args import (
     SECONDS0,
     add_bus_args,
     add_controller_args,
-    install_stop_handlers,
+    add_telemetry_arguments,
+    telemetry_from_args,
 )
+from hil.commands.signals import StopSignals
 from hil.logs import setup_logging
 from hil.rt.clock import MonotonicClock, VirtualClock
 from hil.rt.config import load_service_config
 from hil.rt.service import ControllerService
 from hil.runs.outputs import check_output_file
 from hil.runs.ticklog import TickRecorder, fanout
-from hil.telemetry.service import (
-    DEMO_LISTEN,
-    add_telemetry_arguments,
-    print_endpoint,
-    service_telemetry,
-)
+from hil.telemetry.service import DEMO_LISTEN, print_endpoint
 
 log = logging.getLogger("hil.controller")
 
@@ -66,7 +63,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
     bus = open_bus(args.interface, args.channel, can_filters=id_filters(input_ids))
     clock = VirtualClock() if args.lockstep else MonotonicClock()
     ticklog = TickRecorder(args.record) if args.record is not None else None
-    telemetry, where = service_telemetry(args, args.telemetry, fallback_listen=DEMO_LISTEN)
+    telemetry, where = telemetry_from_args(args, args.telemetry, fallback_listen=DEMO_LISTEN)
     service = ControllerService(
         bus, codec, make_controller(args.controller, params), params.dt_s, clock, config=config,
         on_tick=fanout(ticklog, telemetry.on_tick), on_event=telemetry.on_event, params=params,
@@ -77,17 +74,17 @@ def cmd_controller(args: argparse.Namespace) -> int:
         if args.wait_for_subscriber > 0:
             matched = telemetry.publisher.wait_for_subscriber(timeout_s=args.wait_for_subscriber)
             log.info("telemetry subscriber %s", "matched" if matched else "not seen, going on")
-    install_stop_handlers(service.stop_event)
     log.info("controller=%s params=%s interface=%s channel=%s mode=%s inputs=%s",
              args.controller, params.name, args.interface, args.channel,
              "lockstep" if args.lockstep else "realtime",
              ",".join(f"{n}:0x{i:08X}" for n, i in zip(frames.INPUTS, input_ids, strict=True)))
     service.start()
     try:
-        if args.lockstep:
-            service.run_lockstep(idle_timeout_s=args.idle_timeout)
-        else:
-            service.run_realtime(duration_s=args.duration)
+        with StopSignals(service.stop_event):  # SIGTERM/SIGINT end the loop cleanly: exit 0
+            if args.lockstep:
+                service.run_lockstep(idle_timeout_s=args.idle_timeout)
+            else:
+                service.run_realtime(duration_s=args.duration)
     finally:
         service.close()
         st = service.stats

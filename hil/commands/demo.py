@@ -8,20 +8,21 @@ from collections.abc import Callable
 from pathlib import Path
 
 from controller.params import ControllerParams, load_controller_params
-from hil.commands.args import SECONDS0, add_controller_args, add_plant_args, load_checked_scenario
+from hil.commands.args import (
+    SECONDS0,
+    add_controller_args,
+    add_plant_args,
+    add_telemetry_arguments,
+    load_checked_scenario,
+    telemetry_from_args,
+)
 from hil.commands.progress import print_table, summary_table
 from hil.commands.signals import StopSignals
 from hil.rt.demo import DemoResult, bus_metrics, run_demo
 from hil.runs.outputs import check_output_dir
 from hil.runs.results import default_run_dir, write_run
 from hil.telemetry.publisher import PlantTruthPublisher
-from hil.telemetry.service import (
-    DEMO_LISTEN,
-    add_telemetry_arguments,
-    print_endpoint,
-    service_telemetry,
-    truth_record,
-)
+from hil.telemetry.service import DEMO_LISTEN, print_endpoint, truth_record
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorConfig, sensor_preset
 
@@ -98,7 +99,7 @@ def _run(args: argparse.Namespace, scenario: Scenario, params: ControllerParams,
          sensors: SensorConfig | None, status: Callable | None, mode: str,
          stop: StopSignals) -> tuple[DemoResult, dict]:
     """Run the demo (telemetry opened and closed here); return the result and the extras."""
-    telemetry, where = service_telemetry(args, args.telemetry, fallback_listen=DEMO_LISTEN)
+    telemetry, where = telemetry_from_args(args, args.telemetry, fallback_listen=DEMO_LISTEN)
     truth_pub = None
     try:
         if args.telemetry:

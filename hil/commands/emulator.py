@@ -13,13 +13,15 @@ from hil.commands.args import (
     PLANT_DT,
     add_bus_args,
     add_plant_args,
-    install_stop_handlers,
+    add_telemetry_arguments,
     load_checked_scenario,
+    truth_publisher_from_args,
 )
+from hil.commands.signals import StopSignals
 from hil.logs import setup_logging
 from hil.rt.emulator import Emulator, write_truth
 from hil.runs.outputs import atomic_text, check_output_file
-from hil.telemetry.service import add_telemetry_arguments, truth_publisher, truth_record
+from hil.telemetry.service import truth_record
 from plant_emulator.sensors import sensor_preset
 
 log = logging.getLogger("hil.rt.emulator")
@@ -49,17 +51,17 @@ def cmd_emulator(args: argparse.Namespace) -> int:
     codec = Codec(args.dbc)
     bus = open_bus(args.interface, args.channel,
                    can_filters=id_filters([codec.frame_id("VALVE_CMD")]))
-    truth_pub = truth_publisher(args)
+    truth_pub = truth_publisher_from_args(args)
     sink = (lambda tr: truth_pub.publish(truth_record(tr, scenario.name))) if truth_pub else None
     emu = Emulator(bus, codec, scenario, sensors=sensors, plant_dt=args.plant_dt, seed=args.seed,
                    on_truth=sink)
-    install_stop_handlers(emu.stop_event)
     log.info("scenario=%s mode=%s interface=%s channel=%s sensors=%s", scenario.name,
              "lockstep" if args.lockstep else "realtime", args.interface, args.channel,
              args.sensors)
     rc = 0
     try:
-        result = emu.run_lockstep() if args.lockstep else emu.run_realtime()
+        with StopSignals(emu.stop_event):  # SIGTERM/SIGINT end the loop; the truth is written
+            result = emu.run_lockstep() if args.lockstep else emu.run_realtime()
     except TimeoutError as exc:  # lockstep without a controller: keep what was recorded
         log.error("%s", exc)
         result, rc = emu.partial_result(), 1

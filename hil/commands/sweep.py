@@ -17,9 +17,10 @@ from controller.factory import CONTROLLER_KINDS
 from controller.params import load_controller_params
 from hil.commands.args import PLANT_DT, SEED, load_checked_scenario
 from hil.commands.progress import print_table, summary_table
+from hil.jsonsafe import json_safe
 from hil.runs.outputs import atomic_text, check_output_dir
 from hil.runs.plots import save_png
-from hil.runs.results import _json_safe, default_run_dir
+from hil.runs.results import default_run_dir
 from hil.sim.sweep import ROW_KEYS, SweepError, parse_value, sweep, sweepable_params
 from plant_emulator.scenario import builtin_scenarios
 
@@ -141,7 +142,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         "scenarios": [s.name for s in scenarios], "plant_dt": args.plant_dt, "seed": args.seed,
         "row_keys": list(ROW_KEYS), "rows": rows,
     }
-    atomic_text(out / "sweep.json", json.dumps(_json_safe(doc), indent=2) + "\n")
+    atomic_text(out / "sweep.json", json.dumps(json_safe(doc), indent=2) + "\n")
     title = f"{args.controller} ({params.name}): sweep of {args.param}"
     plot_sweep(rows, out / "sweep.png", title)
     print_table(summary_table(f"hil sweep {args.param} ({args.controller}, {params.name})",

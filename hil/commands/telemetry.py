@@ -12,12 +12,15 @@ import argparse
 import json
 from pathlib import Path
 
-from hil.commands.args import COUNT, SECONDS
+from hil.commands.args import (
+    COUNT,
+    DEFAULT_MACHINE_ID,
+    SECONDS,
+    add_zenoh_arguments,
+    options_from_args,
+)
+from hil.commands.signals import StopSignals
 from hil.runs.outputs import check_output_dir, check_output_file
-from hil.telemetry.zenoh_config import add_zenoh_arguments, options_from_args
-
-#: the machine id when none is given (the key is swing-hil/<id>/...)
-DEFAULT_MACHINE_ID = "excavator-1"
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -75,7 +78,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_watch(args: argparse.Namespace) -> int:
     from hil.telemetry.tools import watch
 
-    watch(options_from_args(args), args.machine_id, duration_s=args.duration)
+    with StopSignals() as stop:
+        watch(options_from_args(args), args.machine_id, duration_s=args.duration,
+              stop=stop.event)
     return 0
 
 
@@ -88,9 +93,10 @@ def cmd_record(args: argparse.Namespace) -> int:
     if args.events is not None:
         check_output_file(args.events, "--events")
     con = Console(stderr=True)
-    summary = record(options_from_args(args), args.machine_id, args.out,
-                     duration_s=args.duration, count=args.count, events_out=args.events,
-                     console=con)
+    with StopSignals() as stop:
+        summary = record(options_from_args(args), args.machine_id, args.out,
+                         duration_s=args.duration, count=args.count, events_out=args.events,
+                         console=con, stop=stop.event)
     print_record_summary(summary, con)
     if args.json:
         print(json.dumps(summary.as_dict()), flush=True)
@@ -122,4 +128,5 @@ def cmd_status(args: argparse.Namespace) -> int:
 def cmd_router(args: argparse.Namespace) -> int:
     from hil.telemetry.tools import run_router
 
-    return run_router(options_from_args(args), duration_s=args.duration)
+    with StopSignals() as stop:
+        return run_router(options_from_args(args), duration_s=args.duration, stop=stop.event)

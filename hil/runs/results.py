@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from hil import __version__
+from hil.jsonsafe import json_safe
 from hil.runs.outputs import atomic_text, atomic_write
 from hil.sim.batch import COLUMNS, RunResult
 
@@ -26,18 +27,6 @@ def default_run_dir(kind: str, root: Path | str = "runs") -> Path:
     return path
 
 
-def _json_safe(value: object) -> object:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.generic):
-        return _json_safe(value.item())
-    return value
-
-
 def metrics_document(run: RunResult, extra: dict[str, object] | None = None) -> dict[str, object]:
     doc: dict[str, object] = {
         "scenario": run.scenario,
@@ -48,7 +37,7 @@ def metrics_document(run: RunResult, extra: dict[str, object] | None = None) -> 
     doc.update(run.metrics)
     if extra:
         doc.update(extra)
-    return _json_safe(doc)  # type: ignore[return-value]
+    return json_safe(doc)  # type: ignore[no-any-return]
 
 
 def write_timeseries(cols: dict[str, np.ndarray], path: Path) -> None:

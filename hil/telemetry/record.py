@@ -31,6 +31,7 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 from controller.types import Command, Measurement
+from hil.jsonsafe import json_safe
 
 #: version of the record/event/status layout; bump on any incompatible change
 SCHEMA_VERSION = 1
@@ -150,25 +151,3 @@ def make_event(seq: int, t_mono: float, t_wall: float, kind: str,
     ev.update(schema=SCHEMA_VERSION, seq=int(seq), t_mono=float(t_mono), t_wall=float(t_wall),
               kind=str(kind))
     return ev
-
-
-def json_safe(value: Any) -> Any:
-    """A copy of ``value`` that ``json.dumps(..., allow_nan=False)`` accepts.
-
-    Non-finite floats become None, enums their name, tuples/sets lists, numpy scalars and
-    arrays Python numbers/lists (via ``tolist``), other objects their ``str``.
-    """
-    if value is None or isinstance(value, (bool, int, str)):
-        return value
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, enum.Enum):
-        return value.name
-    if isinstance(value, Mapping):
-        return {str(k): json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple, set, frozenset)):
-        return [json_safe(v) for v in value]
-    tolist = getattr(value, "tolist", None)
-    if callable(tolist):
-        return json_safe(tolist())
-    return str(value)

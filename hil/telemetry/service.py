@@ -9,7 +9,6 @@ queryable answers from :meth:`ServiceTelemetry.status`. With telemetry off the s
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import logging
 import platform
@@ -27,12 +26,7 @@ from hil.can import frames
 from hil.rt.service import ControllerService, TickRecord
 from hil.telemetry.publisher import NullPublisher, PlantTruthPublisher, TelemetryPublisher
 from hil.telemetry.record import make_record
-from hil.telemetry.zenoh_config import (
-    ZenohOptions,
-    add_zenoh_arguments,
-    build_config,
-    options_from_args,
-)
+from hil.telemetry.zenoh_config import ZenohOptions, build_config
 
 log = logging.getLogger("hil.telemetry.publisher")
 
@@ -45,23 +39,6 @@ class TelemetryError(RuntimeError):
     """Telemetry could not be started (message says which endpoint/config and what to do)."""
 
     user_error = True
-
-
-def add_telemetry_arguments(p: argparse.ArgumentParser, default_on: bool) -> None:
-    add_zenoh_arguments(p)
-    p.add_argument("--machine-id", default=DEFAULT_MACHINE_ID,
-                   help=f"key prefix swing-hil/<machine-id>/... (default {DEFAULT_MACHINE_ID})")
-    if default_on:
-        p.add_argument("--no-telemetry", dest="telemetry", action="store_false",
-                       help="do not publish telemetry over Zenoh")
-    else:
-        p.add_argument("--telemetry", dest="telemetry", action="store_true",
-                       help="publish telemetry over Zenoh (implied by --zenoh-* options)")
-
-
-def wants_telemetry(args: argparse.Namespace) -> bool:
-    o = options_from_args(args)
-    return bool(getattr(args, "telemetry", False) or o.config_file or o.connect or o.listen)
 
 
 def _versions() -> dict[str, str]:
@@ -197,33 +174,33 @@ class ServiceTelemetry:
         self.publisher.close()
 
 
-def service_telemetry(args: argparse.Namespace, enabled: bool,
+def service_telemetry(opts: ZenohOptions, machine_id: str, enabled: bool,
                       fallback_listen: str | None = None) -> tuple[ServiceTelemetry, str]:
-    """A :class:`ServiceTelemetry` from CLI options (``NullPublisher`` when disabled)."""
+    """A :class:`ServiceTelemetry` for ``opts`` (``NullPublisher`` when disabled) and a
+    description of its endpoint."""
     if not enabled:
         return ServiceTelemetry(NullPublisher()), "off"
     holder: list[ServiceTelemetry] = []
-    pub, where = open_publisher(options_from_args(args), args.machine_id,
-                                status=lambda: holder[0].status(),
+    pub, where = open_publisher(opts, machine_id, status=lambda: holder[0].status(),
                                 fallback_listen=fallback_listen)
     tel = ServiceTelemetry(pub)
     holder.append(tel)
     return tel, where
 
 
-def truth_publisher(args: argparse.Namespace, session: Any = None) -> PlantTruthPublisher | None:
-    """The emulator's ``plant/truth`` publisher from CLI options (None when disabled)."""
-    if not wants_telemetry(args):
-        return None
+def truth_publisher(opts: ZenohOptions, machine_id: str, session: Any = None
+                    ) -> PlantTruthPublisher:
+    """The emulator's ``plant/truth`` publisher on ``session`` (or a session opened from
+    ``opts``, owned by the publisher)."""
     if session is None:
         import zenoh
 
         try:
-            session = zenoh.open(build_config(options_from_args(args)))
+            session = zenoh.open(build_config(opts))
         except Exception as exc:  # noqa: BLE001
             raise TelemetryError(f"cannot open the Zenoh session ({exc}); check the "
                                  "--zenoh-* options or leave them out") from None
-    return PlantTruthPublisher(session, args.machine_id, owns_session=True)
+    return PlantTruthPublisher(session, machine_id, owns_session=True)
 
 
 def truth_record(tr: Any, scenario: str) -> dict[str, Any]:

@@ -21,11 +21,9 @@ import collections
 import contextlib
 import json
 import math
-import signal
 import threading
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -111,24 +109,6 @@ def _open_tool_session(opts: ZenohOptions) -> Any:
             "for the controller to connect to, or --zenoh-config FILE); multicast discovery "
             "is off")
     return open_session(opts, default_mode="peer")
-
-
-@contextmanager
-def _stop_on_signals(stop: threading.Event) -> Iterator[None]:
-    """SIGINT/SIGTERM set ``stop`` (main thread only; elsewhere this does nothing)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum: int, frame: object) -> None:
-        stop.set()
-
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
 
 
 # -- record ----------------------------------------------------------------------------------
@@ -238,31 +218,32 @@ class Recorder:
 
 def record(opts: ZenohOptions, machine_id: str, out: Path, *, duration_s: float | None = None,
            count: int | None = None, events_out: Path | None = None,
-           console: Any | None = None, ready: Callable[[], None] | None = None) -> RecordSummary:
-    """Record until SIGINT/SIGTERM, ``duration_s`` or ``count`` records; return the summary."""
+           console: Any | None = None, ready: Callable[[], None] | None = None,
+           stop: threading.Event | None = None) -> RecordSummary:
+    """Record until ``stop`` is set (the command sets it on SIGINT/SIGTERM), ``duration_s``
+    or ``count`` records; return the summary."""
     from rich.console import Console
 
     con = console or Console(stderr=True)
-    stop = threading.Event()
+    stop = stop or threading.Event()
     session = _open_tool_session(opts)
     try:
         rec = Recorder(session, machine_id, out, events_out=events_out, count=count,
                        on_gap=lambda a, b: con.print(
                            f"[yellow]gap: seq {a}..{b} missing ({b - a + 1})[/yellow]"),
                        on_done=stop.set)
-        with _stop_on_signals(stop):
-            rec.start()
-            con.print(f"recording {key_for(machine_id, TelemetryPublisher.TELEMETRY)} "
-                      f"to {out} (Ctrl-C to stop)")
-            if ready is not None:
-                ready()
-            deadline = None if duration_s is None else time.monotonic() + duration_s
-            while not stop.is_set():
-                wait = 0.2 if deadline is None else min(0.2, deadline - time.monotonic())
-                if wait <= 0:
-                    break
-                stop.wait(wait)
-            summary = rec.stop()
+        rec.start()
+        con.print(f"recording {key_for(machine_id, TelemetryPublisher.TELEMETRY)} "
+                  f"to {out} (Ctrl-C to stop)")
+        if ready is not None:
+            ready()
+        deadline = None if duration_s is None else time.monotonic() + duration_s
+        while not stop.is_set():
+            wait = 0.2 if deadline is None else min(0.2, deadline - time.monotonic())
+            if wait <= 0:
+                break
+            stop.wait(wait)
+        summary = rec.stop()
     finally:
         session.close()
     return summary
@@ -580,14 +561,15 @@ def render_watch(state: WatchState, key: str, peers: int | None = None,
 
 
 def watch(opts: ZenohOptions, machine_id: str, *, duration_s: float | None = None,
-          console: Any | None = None) -> WatchState:
-    """Show the live view until Ctrl-C/SIGTERM or ``duration_s``; returns the final state."""
+          console: Any | None = None, stop: threading.Event | None = None) -> WatchState:
+    """Show the live view until ``stop`` is set (Ctrl-C/SIGTERM in the command) or
+    ``duration_s``; returns the final state."""
     from rich.console import Console
     from rich.live import Live
 
     con = console or Console()
     state = WatchState()
-    stop = threading.Event()
+    stop = stop or threading.Event()
     key = key_for(machine_id, TelemetryPublisher.TELEMETRY)
 
     def handler(fn: Callable[[dict[str, Any]], None]) -> Callable[[Any], None]:
@@ -616,8 +598,7 @@ def watch(opts: ZenohOptions, machine_id: str, *, duration_s: float | None = Non
             peers = len(info.peers_zid()) + len(info.routers_zid())
             return render_watch(state, key, peers, time.monotonic() - t0, where)
 
-        with _stop_on_signals(stop), Live(view(), console=con,
-                                          refresh_per_second=WATCH_REFRESH_HZ) as live:
+        with Live(view(), console=con, refresh_per_second=WATCH_REFRESH_HZ) as live:
             while not stop.is_set():
                 if deadline is not None and time.monotonic() >= deadline:
                     break
@@ -634,8 +615,8 @@ def watch(opts: ZenohOptions, machine_id: str, *, duration_s: float | None = Non
 # -- router ----------------------------------------------------------------------------------
 
 def run_router(opts: ZenohOptions, *, duration_s: float | None = None,
-               console: Any | None = None) -> int:
-    """Run a Zenoh router (a session opened in mode ``router``) until Ctrl-C/SIGTERM."""
+               console: Any | None = None, stop: threading.Event | None = None) -> int:
+    """Run a Zenoh router (a session opened in mode ``router``) until ``stop`` is set."""
     from rich.console import Console
 
     from hil.telemetry.zenoh_config import build_config_dict, describe, iter_endpoints
@@ -646,16 +627,15 @@ def run_router(opts: ZenohOptions, *, duration_s: float | None = None,
         raise ZenohConfigError("a router needs a listen endpoint, e.g. --listen "
                                "tcp/127.0.0.1:7447 or --zenoh-config "
                                "hil/configs/zenoh-router-loopback.json5")
-    stop = threading.Event()
+    stop = stop or threading.Event()
     session = open_session(opts, default_mode="router")
     try:
         con.print(f"zenoh router running ({describe(cfg)}); Ctrl-C to stop")
         deadline = None if duration_s is None else time.monotonic() + duration_s
-        with _stop_on_signals(stop):
-            while not stop.is_set():
-                if deadline is not None and time.monotonic() >= deadline:
-                    break
-                stop.wait(0.2)
+        while not stop.is_set():
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+            stop.wait(0.2)
     finally:
         session.close()
     return 0

@@ -22,7 +22,6 @@ config shipped in ``hil/configs/`` is loopback only (a test checks that). Any pr
 
 from __future__ import annotations
 
-import argparse
 import ipaddress
 import json
 from collections.abc import Iterable, Mapping
@@ -50,7 +49,8 @@ class ZenohConfigError(ValueError):
 
 @dataclass(frozen=True)
 class ZenohOptions:
-    """What the user asked for on the command line (see :func:`add_zenoh_arguments`)."""
+    """What the user asked for (``hil.commands.args.add_zenoh_arguments`` fills it from the
+    command line)."""
 
     config_file: Path | None = None
     mode: str | None = None
@@ -61,43 +61,6 @@ class ZenohOptions:
 def shipped_configs() -> list[Path]:
     """Every ``*.json5`` config shipped in ``hil/configs/``, sorted."""
     return sorted(SHIPPED_CONFIG_DIR.glob("*.json5"))
-
-
-def add_zenoh_arguments(
-    parser: argparse.ArgumentParser, *, short_aliases: bool = False
-) -> None:
-    """Add ``--zenoh-config``, ``--zenoh-mode``, ``--zenoh-connect``, ``--zenoh-listen``.
-
-    With ``short_aliases`` (the ``hil telemetry`` tools) ``--connect``/``--listen``/``--mode``
-    are accepted as well. Read the result back with :func:`options_from_args`.
-    """
-    group = parser.add_argument_group("zenoh")
-    group.add_argument("--zenoh-config", dest="zenoh_config", type=Path, metavar="FILE",
-                       help="Zenoh JSON5 config file (Zenoh's own format; multicast scouting "
-                            "is always forced off)")
-    mode_flags = ["--zenoh-mode", "--mode"] if short_aliases else ["--zenoh-mode"]
-    group.add_argument(*mode_flags, dest="zenoh_mode", choices=MODES, default=None,
-                       help="Zenoh mode (overrides the file)")
-    c_flags = ["--zenoh-connect", "--connect"] if short_aliases else ["--zenoh-connect"]
-    group.add_argument(*c_flags, dest="zenoh_connect", action="append", default=None,
-                       metavar="ENDPOINT",
-                       help="connect to ENDPOINT, e.g. tcp/127.0.0.1:7447 (repeatable; "
-                            "replaces the file's connect endpoints)")
-    l_flags = ["--zenoh-listen", "--listen"] if short_aliases else ["--zenoh-listen"]
-    group.add_argument(*l_flags, dest="zenoh_listen", action="append", default=None,
-                       metavar="ENDPOINT",
-                       help="listen on ENDPOINT, e.g. tcp/127.0.0.1:7447 (repeatable; "
-                            "replaces the file's listen endpoints)")
-
-
-def options_from_args(args: argparse.Namespace) -> ZenohOptions:
-    """The :class:`ZenohOptions` of a namespace filled by :func:`add_zenoh_arguments`."""
-    return ZenohOptions(
-        config_file=getattr(args, "zenoh_config", None),
-        mode=getattr(args, "zenoh_mode", None),
-        connect=tuple(getattr(args, "zenoh_connect", None) or ()),
-        listen=tuple(getattr(args, "zenoh_listen", None) or ()),
-    )
 
 
 def load_config_file(path: Path) -> dict[str, Any]:

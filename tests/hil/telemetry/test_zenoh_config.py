@@ -9,16 +9,15 @@ from pathlib import Path
 import json5
 import pytest
 
+from hil.commands.args import add_zenoh_arguments, options_from_args
 from hil.telemetry.zenoh_config import (
     ZenohConfigError,
     ZenohOptions,
-    add_zenoh_arguments,
     build_config,
     build_config_dict,
     check_endpoint,
     is_loopback_endpoint,
     loopback_violations,
-    options_from_args,
     shipped_configs,
 )
 
