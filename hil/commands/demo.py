@@ -85,7 +85,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
           f"{args.interface}:{args.channel}, sensors {args.sensors}", file=sys.stderr)
     status = None if args.quiet or (args.lockstep and not sys.stderr.isatty()) else _status_line
     with StopSignals() as stop:
-        result, extra = _run(args, scenario, params, sensors, status, mode, stop)
+        result, extra = _run(args, scenario, params, sensors, status, mode, stop, out)
         complete = bool(result.run.metrics.get("complete", True))
         paths = write_run(result.run, out, extra=extra, complete=complete)
     _summary(result, extra, scenario.name, paths, out)
@@ -97,7 +97,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace, scenario: Scenario, params: ControllerParams,
          sensors: SensorConfig | None, status: Callable | None, mode: str,
-         stop: StopSignals) -> tuple[DemoResult, dict]:
+         stop: StopSignals, out: Path) -> tuple[DemoResult, dict]:
     """Run the demo (telemetry opened and closed here); return the result and the extras."""
     telemetry, where = telemetry_from_args(args, args.telemetry, fallback_listen=DEMO_LISTEN)
     truth_pub = None
@@ -114,7 +114,7 @@ def _run(args: argparse.Namespace, scenario: Scenario, params: ControllerParams,
             scenario, args.controller, params, interface=args.interface, channel=args.channel,
             lockstep=args.lockstep, sensors=sensors, seed=args.seed, on_status=status,
             status_every_s=0.25 if sys.stderr.isatty() else 2.0, telemetry=telemetry,
-            truth_sink=truth_sink, stop=stop.event,
+            truth_sink=truth_sink, stop=stop.event, out_dir=out,
         )
     finally:
         if truth_pub is not None:

@@ -19,7 +19,7 @@ from hil.commands.args import (
 )
 from hil.commands.signals import StopSignals
 from hil.logs import setup_logging
-from hil.rt.emulator import Emulator, write_truth
+from hil.rt.emulator import Emulator
 from hil.runs.outputs import atomic_text, check_output_file
 from hil.telemetry.service import truth_record
 from plant_emulator.sensors import sensor_preset
@@ -37,8 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                       help="virtual time: advance one control period per accepted VALVE_CMD")
     p.add_argument("--plant-dt", type=PLANT_DT, default=0.0005, help="plant RK4 step [s]")
     p.add_argument("--out", type=Path, default=Path("emulator-truth.csv"),
-                   help="ground-truth CSV written at the end (default emulator-truth.csv); "
-                   "a summary JSON is written beside it")
+                   help="ground-truth CSV, streamed while it runs (default emulator-truth.csv); "
+                   "a summary JSON is written beside it at the end")
     add_telemetry_arguments(p, default_on=False)
     p.set_defaults(func=cmd_emulator)
 
@@ -54,7 +54,7 @@ def cmd_emulator(args: argparse.Namespace) -> int:
     truth_pub = truth_publisher_from_args(args)
     sink = (lambda tr: truth_pub.publish(truth_record(tr, scenario.name))) if truth_pub else None
     emu = Emulator(bus, codec, scenario, sensors=sensors, plant_dt=args.plant_dt, seed=args.seed,
-                   on_truth=sink)
+                   on_truth=sink, truth_path=args.out)
     log.info("scenario=%s mode=%s interface=%s channel=%s sensors=%s", scenario.name,
              "lockstep" if args.lockstep else "realtime", args.interface, args.channel,
              args.sensors)
@@ -69,7 +69,7 @@ def cmd_emulator(args: argparse.Namespace) -> int:
         bus.shutdown()
         if truth_pub is not None:
             truth_pub.close()
-    path = write_truth(result, args.out)
+    path = args.out  # streamed while it ran
     summary = {
         "scenario": result.scenario, "sim_s": result.sim_s, "wall_s": result.wall_s,
         "frames_sent": result.frames_sent, "valve_cmds_accepted": result.valve_cmds,

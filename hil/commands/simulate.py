@@ -77,7 +77,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         with progress_bar(f"{args.controller} on {scenario.name}") as update:
             run = run_batch(scenario, args.controller, params, plant_dt=args.plant_dt,
                             on_progress=update, delay_s=delay_s, seed=args.seed,
-                            stop=stop.event)
+                            stop=stop.event, timeseries=out / "timeseries.csv")
         complete = bool(run.metrics.get("complete", True))
         paths = write_run(run, out, extra={"delay_s": delay_s, "seed": args.seed},
                           complete=complete)
@@ -123,7 +123,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
                     break
                 run = run_batch(sc, kind, params, plant_dt=args.plant_dt,
                                 on_progress=lambda f, n=n: update((n + f) / total),
-                                stop=stop.event)
+                                stop=stop.event,
+                                timeseries=out / sc.name / kind / "timeseries.csv")
                 n += 1
                 write_run(run, out / sc.name / kind,
                           complete=bool(run.metrics.get("complete", True)))

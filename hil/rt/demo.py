@@ -10,10 +10,12 @@ diagnostics beside the plant's ground truth at the sensor sample that tick used.
 
 from __future__ import annotations
 
+import tempfile
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 from controller.factory import make_controller
 from controller.params import ControllerParams
@@ -21,9 +23,9 @@ from hil.can import frames
 from hil.can.bus import id_filters, open_bus
 from hil.can.codec import Codec
 from hil.rt.clock import MonotonicClock, VirtualClock
-from hil.rt.emulator import Emulator, EmulatorResult, truth_columns
+from hil.rt.emulator import Emulator, EmulatorResult
 from hil.rt.service import ControllerService, ServiceConfig, TickRecord
-from hil.runs.ticklog import TickLog, fanout, join_run
+from hil.runs.ticklog import TickRecorder, fanout, join_files
 from hil.sim.batch import RunResult
 from hil.telemetry.service import ServiceTelemetry
 from plant_emulator.scenario import Scenario
@@ -35,7 +37,7 @@ class DemoResult:
     run: RunResult
     emulator: EmulatorResult
     service: ControllerService
-    ticks: TickLog
+    folder: Path  #: where ticks.csv, truth.csv (and timeseries.csv) were written
 
 
 def run_demo(
@@ -56,17 +58,23 @@ def run_demo(
     telemetry: ServiceTelemetry | None = None,
     truth_sink: Callable[[object], None] | None = None,
     stop: threading.Event | None = None,
+    out_dir: Path | None = None,
 ) -> DemoResult:
     """Run the emulator and the controller service on one bus; return the joined run.
 
-    ``stop`` (set by a signal handler) ends the run early; the result then holds what ran
-    and ``run.metrics["complete"]`` is False.
+    Both sides stream to disk as they run (``out_dir``, default a temporary folder):
+    ``ticks.csv`` (every controller tick) and ``truth.csv`` (the plant each period); the
+    joined ``timeseries.csv`` is written after the run, streaming as well, so memory stays
+    bounded for any duration. ``stop`` (set by a signal handler) ends the run early; the
+    result then holds what ran and ``run.metrics["complete"]`` is False.
     """
+    folder = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="hil-demo-"))
+    folder.mkdir(parents=True, exist_ok=True)
     codec_c, codec_p = Codec(), Codec()
     input_ids = [codec_c.frame_id(n) for n in frames.INPUTS]
     bus_c = open_bus(interface, channel, can_filters=id_filters(input_ids))
     bus_p = open_bus(interface, channel, can_filters=id_filters([codec_p.frame_id("VALVE_CMD")]))
-    ticklog = TickLog()
+    ticklog = TickRecorder(folder / "ticks.csv")
 
     def collect(rec: TickRecord) -> None:
         ticklog(rec)
@@ -90,7 +98,7 @@ def run_demo(
                          extra={"scenario": scenario.name, "mode": "lockstep" if lockstep
                                 else "realtime", "interface": interface, "channel": channel})
     emulator = Emulator(bus_p, codec_p, scenario, sensors=sensors, plant_dt=plant_dt, seed=seed,
-                        on_truth=truth_sink)
+                        on_truth=truth_sink, truth_path=folder / "truth.csv")
     if stop is not None:
         emulator.stop_event = stop  # a signal ends the plant's loop, which ends the run
     service.start()
@@ -119,15 +127,18 @@ def run_demo(
         time.sleep(0.02)
         bus_c.shutdown()
         bus_p.shutdown()
-    run = join_run(ticklog.columns(), truth_columns(emu), lockstep, emu.relief_open_s,
-                   scenario.name, controller, params.name)
+        ticklog.close()
+        emulator.close()
+    run = join_files(folder / "ticks.csv", folder / "truth.csv", lockstep, emu.relief_open_s,
+                     scenario.name, controller, params.name,
+                     timeseries=folder / "timeseries.csv")
     run.metrics.update(
         complete=not (stop is not None and stop.is_set()) and emu.sim_s + 1e-9 >= (
             round(scenario.duration_s / emu_period(codec_p)) * emu_period(codec_p)),
         sim_seconds=emu.sim_s, wall_seconds=emu.wall_s,
         realtime_factor=emu.sim_s / emu.wall_s if emu.wall_s > 0 else float("inf"),
     )
-    return DemoResult(run, emu, service, ticklog)
+    return DemoResult(run, emu, service, folder)
 
 
 def emu_period(codec: Codec) -> float:

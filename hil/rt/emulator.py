@@ -13,13 +13,14 @@ neutral when commands stop). Two clocks, same code paths:
 * lockstep (:meth:`Emulator.run_lockstep`): virtual time; exactly one control period is
   integrated per accepted VALVE_CMD, so the loop is deterministic.
 
-The plant's ground truth (true spool opening and port flows included) is kept per control
-period and written at the end (:func:`write_truth`).
+The plant's ground truth (true spool opening and port flows included) is recorded per control
+period: streamed to a CSV as it runs (``truth_path``, written by a background thread, so
+memory stays bounded and a crash leaves the rows so far), and the newest
+``KEEP_ROWS`` rows are kept in memory for callers (:func:`truth_columns`).
 """
 
 from __future__ import annotations
 
-import csv
 import logging
 import threading
 import time
@@ -32,7 +33,7 @@ import numpy as np
 
 from hil.can import frames
 from hil.can.codec import Codec
-from hil.runs.outputs import atomic_write
+from hil.runs.rowstream import RowStream
 from plant_emulator.plant import Plant, PlantTruth
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorConfig, SensorModel
@@ -95,9 +96,13 @@ class ValveInbox(can.Listener):
             return cmd
 
 
+#: truth rows kept in memory (the newest; one minute at 200 Hz); the CSV holds them all
+KEEP_ROWS = 12_000
+
+
 @dataclass
 class EmulatorResult:
-    rows: list[tuple[float, ...]]  #: truth per control period, TRUTH_COLUMNS order
+    rows: list[tuple[float, ...]]  #: the newest truth rows (<= KEEP_ROWS), TRUTH_COLUMNS order
     scenario: str
     frames_sent: int
     valve_cmds: int
@@ -107,6 +112,8 @@ class EmulatorResult:
     slips: int = 0  #: real time: times the plant clock slipped (lost > 1 period)
     slipped_s: float = 0.0  #: real time: wall time lost to slips [s]
     clipped: dict[str, int] | None = None  #: sends saturated to the DBC range, MESSAGE.signal
+    truth_path: Path | None = None  #: the streamed truth CSV (every row)
+    truth_rows: int = 0  #: rows recorded in all
 
 
 class Emulator:
@@ -121,6 +128,7 @@ class Emulator:
         plant_dt: float = 0.0005,
         seed: int = 0,
         on_truth: object = None,
+        truth_path: Path | None = None,
     ) -> None:
         self.bus = bus
         self.codec = codec
@@ -130,7 +138,10 @@ class Emulator:
         self.period = codec.cycle_time_s("SWING_STATE")
         self.op_every = max(1, round(codec.cycle_time_s("OPERATOR_CMD") / self.period))
         self.inbox = ValveInbox(codec)
-        self.rows: list[tuple[float, ...]] = []
+        self.rows: deque[tuple[float, ...]] = deque(maxlen=KEEP_ROWS)
+        self.truth_rows = 0
+        self.truth_path = Path(truth_path) if truth_path is not None else None
+        self._truth = RowStream(truth_path, TRUTH_COLUMNS) if truth_path is not None else None
         self.frames_sent = 0
         self.stop_event = threading.Event()
         self.on_truth = on_truth
@@ -178,6 +189,9 @@ class Emulator:
             float(tr.relief_open),
         )
         self.rows.append(row)
+        self.truth_rows += 1
+        if self._truth is not None:
+            self._truth.append(row)
         if self.on_truth is not None:
             try:
                 self.on_truth(tr)  # type: ignore[operator]
@@ -266,26 +280,29 @@ class Emulator:
         """What was recorded so far (after an aborted run)."""
         return self._result(time.perf_counter() - self._created)
 
+    def close(self) -> None:
+        """Finish the truth CSV (idempotent)."""
+        if self._truth is not None:
+            self._truth.close()
+
     def _result(self, wall: float) -> EmulatorResult:
+        self.close()
         return EmulatorResult(
-            rows=self.rows, scenario=self.scenario.name,
+            rows=list(self.rows), scenario=self.scenario.name,
             frames_sent=self.frames_sent,
             valve_cmds=self.inbox.accepted, relief_open_s=self.plant.relief_open_time_s,
             wall_s=wall, sim_s=self.plant.t, slips=self.slips, slipped_s=self.slipped_s,
-            clipped=self.codec.clip_totals(),
+            clipped=self.codec.clip_totals(), truth_path=self.truth_path,
+            truth_rows=self.truth_rows,
         )
 
 
 def truth_columns(result: EmulatorResult) -> dict[str, np.ndarray]:
+    """The truth as columns: every row from the CSV when one was streamed, else the newest
+    rows kept in memory."""
+    if result.truth_path is not None and result.truth_path.is_file():
+        from hil.runs.ticklog import read_csv
+
+        return read_csv(result.truth_path)
     arr = np.asarray(result.rows, dtype=float).reshape(-1, len(TRUTH_COLUMNS))
     return {name: arr[:, k] for k, name in enumerate(TRUTH_COLUMNS)}
-
-
-def write_truth(result: EmulatorResult, path: Path) -> Path:
-    """The plant's ground truth per control period as CSV (columns: TRUTH_COLUMNS)."""
-    with atomic_write(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(TRUTH_COLUMNS)
-        for row in result.rows:
-            w.writerow([repr(float(x)) for x in row])
-    return path

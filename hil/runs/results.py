@@ -70,10 +70,12 @@ def write_run(run: RunResult, out_dir: Path, extra: dict[str, object] | None = N
 
     out_dir.mkdir(parents=True, exist_ok=True)
     ts_path = out_dir / "timeseries.csv"
-    write_timeseries(run.columns, ts_path)
+    if run.timeseries is None or Path(run.timeseries).resolve() != ts_path.resolve():
+        write_timeseries(run.columns, ts_path)  # not streamed there during the run
     title = f"{run.controller.upper()} on {run.scenario} ({run.params})"
     figures = plot_run(run.columns, out_dir, title=title) if len(run.columns.get("t", ())) else []
     metrics_path = out_dir / "metrics.json"
-    doc = metrics_document(run, {**(extra or {}), "complete": complete})
+    doc = metrics_document(run, {**(extra or {}), "complete": complete,
+                                 "plotted_every_nth_row": run.stride})
     atomic_text(metrics_path, json.dumps(doc, indent=2) + "\n")
     return [metrics_path, ts_path, *figures]

@@ -1,17 +1,18 @@
 """The controller service's per-tick log and its join with the plant's ground truth.
 
-Each tick the service hands a :class:`~hil.rt.service.TickRecord` to its sinks; :class:`TickLog`
-keeps them as rows (cheap tuples on the 200 Hz path) and writes ``ticks.csv`` at the end — in a
-``finally``, so a SIGTERM or an error never loses what was recorded. :func:`join_run` pairs
-every tick with the plant's truth at the sensor sample that tick used (the newest sample sent
-before the tick), which is the same pairing the batch simulation records, so a run over a bus
-gives the same ``timeseries.csv`` columns and metrics as ``hil simulate``.
+Each tick the service hands a :class:`~hil.rt.service.TickRecord` to its sinks;
+:class:`TickRecorder` streams them as rows to ``ticks.csv`` (a background writer, so the
+200 Hz path only appends a tuple, and a crash leaves the rows up to the last flush).
+:func:`join` pairs every tick with the plant's truth at the sensor sample that tick used (the
+newest sample sent before the tick), streaming, which is the same pairing the batch
+simulation records, so a run over a bus gives the same ``timeseries.csv`` columns and metrics
+as ``hil simulate``.
 """
 
 from __future__ import annotations
 
 import csv
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,8 @@ import numpy as np
 from hil.runs.outputs import atomic_write
 from hil.runs.rowstream import RowStream
 from hil.rt.service import TickRecord
-from hil.sim.batch import COLUMNS, RunResult, compute_metrics
+from hil.runs.collector import DEFAULT_MAX_ROWS, RunCollector
+from hil.sim.batch import COLUMNS, RunResult
 
 NAN = float("nan")
 
@@ -57,29 +59,6 @@ def fanout(*sinks: Callable[[TickRecord], None] | None) -> Callable[[TickRecord]
     return call
 
 
-class TickLog:
-    """Collects tick rows in memory; ``__call__`` is a service ``on_tick`` sink."""
-
-    def __init__(self) -> None:
-        self.rows: list[tuple[float, ...]] = []
-
-    def __call__(self, rec: TickRecord) -> None:
-        self.rows.append(tick_row(rec))
-
-
-    def columns(self) -> dict[str, np.ndarray]:
-        arr = np.asarray(self.rows, dtype=float).reshape(-1, len(TICK_COLUMNS))
-        return {name: arr[:, k] for k, name in enumerate(TICK_COLUMNS)}
-
-    def write_csv(self, path: Path) -> Path:
-        path = Path(path)
-        with atomic_write(path, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(TICK_COLUMNS)
-            w.writerows([repr(float(x)) for x in row] for row in self.rows)
-        return path
-
-
 class TickRecorder:
     """Streams every tick to ``ticks.csv`` as it runs (``hil controller --record``): nothing
     is held in memory, and a crash leaves the rows up to the last flush (~1 s)."""
@@ -99,44 +78,110 @@ class TickRecorder:
 
 
 def read_csv(path: Path) -> dict[str, np.ndarray]:
+    """A numeric CSV (a tick log, a truth file) as columns; empty cells are NaN."""
     with Path(path).open() as fh:
         reader = csv.reader(fh)
         header = next(reader)
-        rows = [[float(x) for x in r] for r in reader]
+        rows = [[float(x) if x else NAN for x in r] for r in reader]
     arr = np.asarray(rows, dtype=float).reshape(-1, len(header))
     return {name: arr[:, k] for k, name in enumerate(header)}
+
+
+def iter_csv(path: Path) -> tuple[list[str], Iterator[list[float]]]:
+    """The header and a row iterator of a numeric CSV (one row in memory at a time)."""
+    fh = Path(path).open()
+    reader = csv.reader(fh)
+    header = next(reader)
+
+    def rows() -> Iterator[list[float]]:
+        with fh:
+            for r in reader:
+                if len(r) == len(header):  # a line cut by a crash is not a row
+                    yield [float(x) if x else NAN for x in r]
+
+    return header, rows()
+
+
+def _iter_columns(cols: dict[str, np.ndarray]) -> tuple[list[str], Iterator[list[float]]]:
+    names = list(cols)
+    arr = np.column_stack([cols[n] for n in names]) if names else np.empty((0, 0))
+    return names, (list(map(float, r)) for r in arr)
+
+
+#: the joined run's columns: the timeseries plus the tick's state and lateness
+JOINED = (*COLUMNS, "state", "lateness_s")
+
+
+def _joined_rows(ticks: tuple[list[str], Iterator[list[float]]],
+                 truth: tuple[list[str], Iterator[list[float]]],
+                 lockstep: bool) -> Iterator[tuple[float, ...]]:
+    """Pair every tick with the newest truth row sent at or before it (streaming merge of
+    two time-ordered inputs; ticks before the first truth row are dropped)."""
+    th, trows = truth
+    kh, krows = ticks
+    ti = {n: i for i, n in enumerate(th)}
+    ki = {n: i for i, n in enumerate(kh)}
+    t_of = ti["t"] if lockstep else ti["t_mono"]
+    k_of = ki["t"] if lockstep else ki["t_mono"]
+    cur: list[float] | None = None
+    nxt = next(trows, None)
+    tr_get = [ti[n] for n in ("t", "omega_input")]
+    for tk in krows:
+        when = tk[k_of] + 1e-9
+        while nxt is not None and nxt[t_of] <= when:
+            cur, nxt = nxt, next(trows, None)
+        if cur is None:
+            continue
+        tr = cur
+        w_d = tk[ki["omega_d"]]
+        yield (
+            tr[tr_get[0]], tr[tr_get[1]], w_d, tr[ti["omega"]], tr[ti["omega"]] - w_d,
+            tk[ki["omega_meas"]], tr[ti["p1"]], tr[ti["p2"]], tr[ti["P_L"]], tk[ki["P_Ld"]],
+            tk[ki["e_p"]], tk[ki["Q_Ld"]], tk[ki["u"]], tr[ti["x_v"]], tr[ti["Q1"]],
+            tr[ti["Q2"]], tr[ti["q1"]], tr[ti["q2"]], tr[ti["q3"]], tr[ti["theta"]],
+            tr[ti["T_g"]], tk[ki["i_a_mA"]], tk[ki["i_b_mA"]], tk[ki["robust_gain"]],
+            *(tk[ki[f"beta_hat_{k}"]] for k in range(1, 7)),
+            tk[ki["state"]], tk[ki["lateness_s"]],
+        )
+
+
+def join(ticks: tuple[list[str], Iterator[list[float]]],
+         truth: tuple[list[str], Iterator[list[float]]], lockstep: bool, relief_open_s: float,
+         scenario: str, controller: str, params: str, timeseries: Path | None = None,
+         max_rows: int = DEFAULT_MAX_ROWS) -> RunResult:
+    """Timeseries on the tick grid: tick diagnostics + truth of the sample each tick used,
+    streamed (bounded memory for any run length; ``timeseries``: write every row there).
+
+    Lockstep pairs by virtual time (tick ``t`` vs plant ``t``); real time by the common
+    monotonic clock (tick ``t_mono`` vs the truth row's ``t_mono``, the time its frames went
+    out). Metrics are computed over the ticks that ran the controller (``omega_d`` defined).
+    """
+    out = RunCollector(JOINED, timeseries, max_rows=max_rows, active_only=True)
+    try:
+        for row in _joined_rows(ticks, truth, lockstep):
+            out.add(row)
+    except BaseException:
+        out.abort()
+        raise
+    path = out.close()
+    metrics = out.metrics.as_dict(relief_open_s)
+    metrics["active_fraction"] = out.metrics.active / out.rows if out.rows else 0.0
+    return RunResult(scenario, controller, params, out.columns(), metrics, timeseries=path,
+                     stride=out.stride)
+
+
+def join_files(ticks_csv: Path, truth_csv: Path, lockstep: bool, relief_open_s: float,
+               scenario: str, controller: str, params: str, timeseries: Path | None = None
+               ) -> RunResult:
+    """:func:`join` of a tick log and a truth file on disk."""
+    return join(iter_csv(ticks_csv), iter_csv(truth_csv), lockstep, relief_open_s, scenario,
+                controller, params, timeseries)
 
 
 def join_run(
     ticks: dict[str, np.ndarray], truth: dict[str, np.ndarray], lockstep: bool,
     relief_open_s: float, scenario: str, controller: str, params: str,
 ) -> RunResult:
-    """Timeseries on the tick grid: tick diagnostics + truth of the sample each tick used.
-
-    Lockstep pairs by virtual time (tick ``t`` vs plant ``t``); real time by the common
-    monotonic clock (tick ``t_mono`` vs the truth row's ``t_mono``, the time its frames went
-    out). Metrics are computed over the ticks that ran the controller (``omega_d`` defined).
-    """
-    row_times = truth["t"] if lockstep else truth["t_mono"]
-    tick_times = ticks["t"] if lockstep else ticks["t_mono"]
-    j = np.searchsorted(row_times, tick_times + 1e-9, side="right") - 1
-    keep = j >= 0
-    j = j[keep]
-    tk = {k: v[keep] for k, v in ticks.items()}
-    tr = {k: v[j] for k, v in truth.items()}
-    cols = {
-        "t": tr["t"], "omega_input": tr["omega_input"], "omega_d": tk["omega_d"],
-        "omega": tr["omega"], "e_w": tr["omega"] - tk["omega_d"], "omega_meas": tk["omega_meas"],
-        "p1": tr["p1"], "p2": tr["p2"], "P_L": tr["P_L"], "P_Ld": tk["P_Ld"], "e_p": tk["e_p"],
-        "Q_Ld": tk["Q_Ld"], "u": tk["u"], "x_v": tr["x_v"], "Q1": tr["Q1"], "Q2": tr["Q2"],
-        "q1": tr["q1"], "q2": tr["q2"], "q3": tr["q3"], "theta": tr["theta"], "T_g": tr["T_g"],
-        "i_a_mA": tk["i_a_mA"], "i_b_mA": tk["i_b_mA"], "robust_gain": tk["robust_gain"],
-        **{f"beta_hat_{k}": tk[f"beta_hat_{k}"] for k in range(1, 7)},
-    }
-    assert set(cols) == set(COLUMNS)
-    cols["state"] = tk["state"]
-    cols["lateness_s"] = tk["lateness_s"]
-    active = ~np.isnan(cols["omega_d"])
-    metrics = compute_metrics({k: v[active] for k, v in cols.items()}, relief_open_s)
-    metrics["active_fraction"] = float(np.mean(active)) if active.size else 0.0
-    return RunResult(scenario, controller, params, cols, metrics)
+    """:func:`join` of columns in memory (tests, short runs)."""
+    return join(_iter_columns(ticks), _iter_columns(truth), lockstep, relief_open_s, scenario,
+                controller, params)

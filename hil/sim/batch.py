@@ -11,11 +11,11 @@ This is the reference the CAN loop is checked against (``hil demo --lockstep``).
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -23,6 +23,7 @@ from controller.factory import make_controller
 from controller.limits import CommandLimiter
 from controller.params import ControllerParams
 from controller.types import Command, Measurement
+from hil.runs.collector import DEFAULT_MAX_ROWS, Metrics, RunCollector
 from hil.sim.loop import Delay, closed_loop
 from plant_emulator.plant import Plant, PlantTruth
 from plant_emulator.scenario import Scenario
@@ -39,13 +40,20 @@ COLUMNS: tuple[str, ...] = (
 
 @dataclass
 class RunResult:
-    """One closed-loop run: per-period columns plus its summary metrics."""
+    """One closed-loop run: per-period columns plus its summary metrics.
+
+    ``columns`` holds every row of a short run; a long one is thinned to every
+    ``stride``-th row (bounded memory, :mod:`hil.runs.collector`); the metrics and the
+    ``timeseries`` CSV (when one was streamed) cover every row.
+    """
 
     scenario: str
     controller: str
     params: str
     columns: dict[str, np.ndarray]
     metrics: dict[str, object] = field(default_factory=dict)
+    timeseries: Path | None = None  #: the full-resolution timeseries.csv, if streamed
+    stride: int = 1
 
 
 def row_of(t: float, m: Measurement, cmd: Command, truth: PlantTruth) -> tuple[float, ...]:
@@ -59,36 +67,15 @@ def row_of(t: float, m: Measurement, cmd: Command, truth: PlantTruth) -> tuple[f
     )
 
 
-def columns_from_rows(rows: list[tuple[float, ...]]) -> dict[str, np.ndarray]:
-    arr = np.asarray(rows, dtype=float).reshape(-1, len(COLUMNS))
-    return {name: arr[:, k] for k, name in enumerate(COLUMNS)}
-
-
 def compute_metrics(cols: dict[str, np.ndarray], relief_open_s: float) -> dict[str, object]:
-    """Tracking and safety figures of one run (units: rad/s, bar, s, fraction)."""
-    e = cols["e_w"]
-    u = cols["u"]
-    if e.size == 0:  # the controller never ran (e.g. inputs never arrived)
-        nan = float("nan")
-        keys = ("rms_e_w", "max_abs_e_w", "max_p1", "max_p2", "min_p1", "min_p2", "max_abs_P_L",
-                "spool_saturated_fraction")
-        return {**dict.fromkeys(keys, nan), "relief_open_s": float(relief_open_s),
-                "spool_sign_changes": 0, "beta_hat_final": [None] * 6}
-    signs = np.sign(u[np.abs(u) > 1e-9])
-    beta = [cols[f"beta_hat_{k}"][-1] for k in range(1, 7)]
-    return {
-        "rms_e_w": float(np.sqrt(np.mean(e**2))),
-        "max_abs_e_w": float(np.max(np.abs(e))),
-        "max_p1": float(np.max(cols["p1"])),
-        "max_p2": float(np.max(cols["p2"])),
-        "min_p1": float(np.min(cols["p1"])),
-        "min_p2": float(np.min(cols["p2"])),
-        "max_abs_P_L": float(np.max(np.abs(cols["P_L"]))),
-        "relief_open_s": float(relief_open_s),
-        "spool_saturated_fraction": float(np.mean(np.abs(u) >= 1.0 - 1e-9)),
-        "spool_sign_changes": int(np.count_nonzero(np.diff(signs) != 0)) if signs.size else 0,
-        "beta_hat_final": [None if math.isnan(b) else float(b) for b in beta],
-    }
+    """Tracking and safety figures of columns (units: rad/s, bar, s, fraction); the same
+    accumulators as a streamed run (:class:`hil.runs.collector.Metrics`)."""
+    acc = Metrics()
+    beta = [cols[f"beta_hat_{k}"] for k in range(1, 7)]
+    for i in range(len(cols["e_w"])):
+        acc.add(cols["e_w"][i], cols["p1"][i], cols["p2"][i], cols["P_L"][i], cols["u"][i],
+                [b[i] for b in beta])
+    return acc.as_dict(relief_open_s)
 
 
 def run_batch(
@@ -101,6 +88,8 @@ def run_batch(
     delay_s: Delay = 0.0,
     stop: threading.Event | None = None,
     limits: bool = True,
+    timeseries: Path | None = None,
+    max_rows: int = DEFAULT_MAX_ROWS,
 ) -> RunResult:
     """Run ``controller`` ("arc", "drc", "pi") on ``scenario`` and return the recorded run.
 
@@ -110,34 +99,36 @@ def run_batch(
     ``stop`` (set by a signal handler) ends the run early; ``metrics["complete"]`` says
     whether the whole scenario ran. ``limits`` applies the supervisory limits after the
     control law, as the service does (:mod:`controller.limits`); the count of limited
-    commands is ``metrics["pressure_limited"]``.
+    commands is ``metrics["pressure_limited"]``. ``timeseries``: stream every row to this
+    CSV as the run goes (memory stays bounded for any duration: ``max_rows``).
     """
     plant = Plant.from_scenario(scenario, dt=plant_dt)
     sensors = SensorModel(scenario.sensors, seed=seed)
     ctrl = make_controller(controller, params)
     dt = params.dt_s
     n_steps = round(scenario.duration_s / dt)
-    rows: list[tuple[float, ...]] = []
+    out = RunCollector(COLUMNS, timeseries, max_rows=max_rows)
     wall0 = time.perf_counter()
     limiter = CommandLimiter(params) if limits else None
     for step in closed_loop(scenario, plant, sensors, ctrl, dt, delay=delay_s, limiter=limiter):
-        rows.append(row_of(step.t, step.m, step.cmd, step.truth))
+        out.add(row_of(step.t, step.m, step.cmd, step.truth))
         k = step.k
         if on_progress is not None and k % 50 == 0:
             on_progress(k / n_steps)
         if stop is not None and stop.is_set():
             break
     wall = time.perf_counter() - wall0
-    cols = columns_from_rows(rows)
-    metrics = compute_metrics(cols, plant.relief_open_time_s)
-    complete = len(rows) == n_steps + 1
+    path = out.close()
+    metrics = out.metrics.as_dict(plant.relief_open_time_s)
+    n = out.rows
     metrics.update(
-        complete=complete,
+        complete=n == n_steps + 1,
         pressure_limited=limiter.active if limiter is not None else 0,
-        sim_seconds=(len(rows) - 1) * dt,
+        sim_seconds=(n - 1) * dt,
         wall_seconds=wall,
-        realtime_factor=((len(rows) - 1) * dt) / wall if wall > 0 else float("inf"),
+        realtime_factor=((n - 1) * dt) / wall if wall > 0 else float("inf"),
     )
     if on_progress is not None:
         on_progress(1.0)
-    return RunResult(scenario.name, controller, params.name, cols, metrics)
+    return RunResult(scenario.name, controller, params.name, out.columns(), metrics,
+                     timeseries=path, stride=out.stride)
