@@ -21,7 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tests.tomlwrite import dumps  # noqa: E402
+from tests.tomlwrite import dumps
 
 if sys.version_info >= (3, 11):
     import tomllib
