@@ -1,4 +1,4 @@
-"""The adaptive robust swing controller (ARC), paper eqs. (14)-(28), as settled in ARC.md.
+"""The adaptive robust swing controller (ARC), paper eqs. (14)-(28), as settled in docs/spec/arc.md.
 
 One step (``ARCController.step``), all in the paper's Table 1 units:
 
@@ -259,7 +259,8 @@ class ARCController(ControllerFrontEnd):
         self.feedback_scale = scale
 
     def reset(self, m: Measurement) -> None:
-        """Estimates to their initial values (ARC.md), SVF at rest, trajectory by eq. (27)."""
+        """Estimates to their initial values (docs/spec/arc.md), SVF at rest, trajectory by
+        eq. (27)."""
         self.beta_hat = list(self.params.beta_hat_0)
         self.reset_front(m, self.beta_hat[0], self.beta_hat[1])
 

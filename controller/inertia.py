@@ -1,7 +1,8 @@
 """Inertia terms from sampled link angles: state-variable filter + analytic chain rule.
 
 * :class:`StateVariableFilter`: per link angle the 2nd-order filter
-  ``q_f'' = w_n^2 (q - q_f) - 2 zeta w_n q_f'`` (ARC.md: about 20 Hz, zeta 0.9), discretised
+  ``q_f'' = w_n^2 (q - q_f) - 2 zeta w_n q_f'`` (docs/spec/arc.md: about 20 Hz, zeta 0.9),
+  discretised
   exactly for a zero-order-held input (matrix exponential computed once at construction).
   Convention: the newest sample ``q_k`` is taken as held over the interval that ends at ``t_k``
   (``x_k = Ad x_{k-1} + Bd q_k``), so a step arriving at ``t_k`` is treated as if applied at
@@ -9,7 +10,8 @@
   continuous response at ``t_k`` to that held input exactly. ``q_f''`` is the filter's own
   second derivative at ``t_k``.
 * :class:`InertiaEstimator`: ``I_c, I_cb`` (Table 2, eq. 8) and their first and second time
-  derivatives ``I' = grad(I).q'``, ``I'' = q'^T Hess(I) q' + grad(I).q''`` (ARC.md). Uses the
+  derivatives ``I' = grad(I).q'``, ``I'' = q'^T Hess(I) q' + grad(I).q''``
+  (docs/spec/arc.md). Uses the
   quadratic-form matrices of :mod:`controller.model` (``I = v^T M v``,
   ``v = [1, C1, S1, C12, S12, C123, S123]``) with a scalar fast path in the absolute angles
   ``phi = (q1, q1+q2, q1+q2+q3)``: with ``dv/dphi_k = D_k v`` and ``u = sum_k phi'_k D_k v``,

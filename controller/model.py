@@ -1,6 +1,6 @@
 """The excavator's model equations (paper Table 2, eqs. 1-4), needed by plant and controller alike.
 
-Units are the paper's Table 1 units, taken literally (see ``shared/spec/ARC.md``):
+Units are the paper's Table 1 units, taken literally (see ``docs/spec/arc.md``):
 pressure bar, flow L/min, velocity rad/s, torque kN*m, mass 1000 kg, length m,
 inertia 1000 kg*m^2, time s.
 
@@ -216,7 +216,7 @@ def swing_inertia_hessian(
 
 @dataclass(frozen=True)
 class InertiaTerms:
-    """``I_c, I_cb`` and their first and second time derivatives (chain rule, ARC.md).
+    """``I_c, I_cb`` and their first and second time derivatives (chain rule, docs/spec/arc.md).
 
     ``I' = grad(I).q'``, ``I'' = q'^T Hess(I) q' + grad(I).q''``.
     Units: I_c in 1000 kg*m^2 (per s, per s^2 for the derivatives); I_cb in m^2 (idem).
@@ -291,7 +291,7 @@ def gravity_torque(
     """
     m = machine or default_machine()
     A, B = gravity_moments(q, m)
-    return (
+    return float(
         ((A + m_L * B) * math.sin(theta)
          + (m.cos_theta_const_1000kgm + m.cos_theta_per_mL_m * m_L) * math.cos(theta))
         * m.g_m_s2
@@ -304,8 +304,8 @@ def ssqrt(dp: float, linear_band: float) -> float:
 
     ``sign(dp) sqrt(|dp|)`` for ``|dp| >= linear_band`` [bar], linearised inside the band
     (``dp / sqrt(linear_band)``, continuous at its edges) so the flow stays smooth through zero
-    (ARC.md: linearised for |dp| < 0.5 bar). Used by the plant's valve and the controller's
-    valve inversion alike.
+    (docs/spec/arc.md: linearised for |dp| < 0.5 bar). Used by the plant's valve and the
+    controller's valve inversion alike.
     """
     if dp >= linear_band:
         return math.sqrt(dp)
@@ -325,7 +325,7 @@ def friction_torque(omega: float, b_c: float, F_c: float, omega_smooth: float = 
     Args:
         omega: swing velocity [rad/s]; b_c: viscous coefficient [kN*m/(rad/s)];
         F_c: Coulomb friction torque [kN*m]; omega_smooth: width of the smoothed sign [rad/s]
-        (``tanh(w/omega_smooth)``, ARC.md).
+        (``tanh(w/omega_smooth)``, docs/spec/arc.md).
     """
     return b_c * omega + F_c * smooth_sign(omega, omega_smooth)
 
@@ -344,7 +344,8 @@ def leakage_flows(
 def load_flow_loss(
     p1: float, p2: float, C_im: float, C_em1: float, C_em2: float, p_ref: float
 ) -> float:
-    """Leakage seen by the load flow ``Q_L = (Q1 + Q2)/2`` of the 4-way valve (ARC.md) [L/min].
+    """Leakage seen by the load flow ``Q_L = (Q1 + Q2)/2`` of the 4-way valve [L/min]
+    (docs/spec/arc.md).
 
     ``Q_loss = C_im P_L + (C_em1 (p1 - p_ref) - C_em2 (p2 - p_ref)) / 2``.
     """

@@ -2,7 +2,7 @@
 
 The data live in ``controller/params/<set>.toml``; this module loads one into a frozen
 :class:`ControllerParams`. Units are the paper's Table 1 units (bar, L/min, rad/s, kN*m,
-1000 kg, m, s), see ``shared/spec/ARC.md``. The robust gains ``C_s2 .. C_s5`` of eq. (28) are
+1000 kg, m, s), see ``docs/spec/arc.md``. The robust gains ``C_s2 .. C_s5`` of eq. (28) are
 computed from their formulas (properties below), never stored, so a changed ``w_p`` or bound
 changes them consistently (also through :func:`dataclasses.replace`).
 
@@ -130,7 +130,7 @@ class ControllerParams:
 
     @property
     def beta_hat_0(self) -> Vec6:
-        """Initial estimates (ARC.md), clipped into the bounds.
+        """Initial estimates (docs/spec/arc.md), clipped into the bounds.
 
         ``b1 = m_L^``, ``b2 = 0``, ``b3 = beta_e^/V0``, ``b4 = 0``, ``b5 = b1 b3``, ``b6 = 0``.
         """

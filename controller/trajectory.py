@@ -3,7 +3,7 @@
 ``w_d'' = -2 zeta_t w_t w_d' - w_t^2 (w_d - w_input)`` (eq. 7), subject to ``|w_d'| <= A`` and
 ``|w_d''| <= J``. The state (w_d [rad/s], w_d' [rad/s^2]) is integrated with a piecewise-constant
 jerk on ``n`` sub-steps of ``h = dt/n`` per control period (exact for a triple integrator).
-Per sub-step the jerk requested by eq. (7) is limited (ARC.md):
+Per sub-step the jerk requested by eq. (7) is limited (docs/spec/arc.md):
 
 1. to ``[-J, J]``;
 2. so that ``|w_d' + j h| <= A``;

@@ -1,6 +1,6 @@
 """Valve inversion: desired load flow Q_Ld [L/min] -> normalised spool u -> solenoid currents [mA].
 
-Conventions (ARC.md, 4-way valve metering both ports, ``Q_L = (Q1 + Q2)/2``):
+Conventions (docs/spec/arc.md, 4-way valve metering both ports, ``Q_L = (Q1 + Q2)/2``):
 for ``x_v >= 0``: ``Q1 = Kq x_v ssqrt(Ps - p1)``, ``Q2 = Kq x_v ssqrt(p2 - p_ref)``; mirrored for
 ``x_v < 0``: ``Q1 = Kq x_v ssqrt(p1 - p_ref)``, ``Q2 = Kq x_v ssqrt(Ps - p2)``. Hence
 

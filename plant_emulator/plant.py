@@ -12,7 +12,7 @@ State ``(theta, omega, p1, p2, x_v, v_v)``; units of paper Table 1 (bar, L/min, 
 with ``P_L = p1 - p2``, ``T_loss = b_c w + F_c tanh(w / omega_smooth)``, ``T_e = 0``,
 ``Q_lossi = C_im (p1 - p2)``, ``Q_lossej = C_emj (p_j - p_ref)`` and the valve of
 :mod:`plant_emulator.valve` (orifices, relief, anti-cavitation, watchdog). ``dp/dt`` [bar/s]
-``= (beta_e/V0) Q`` [L/min] exactly as printed (ARC.md: no 1/60). ``I' = grad(I).q'``.
+``= (beta_e/V0) Q`` [L/min] exactly as printed (docs/spec/arc.md: no 1/60). ``I' = grad(I).q'``.
 
 Integration: classic RK4 with a fixed step ``dt`` (default 0.5 ms); the spool command is held
 over a step (zero-order hold of the latest valve command, after the watchdog). The spool's

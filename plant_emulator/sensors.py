@@ -8,7 +8,7 @@ Sampling: with ``rate_hz > 0`` a new sample is taken at the first :meth:`SensorM
 after each grid time ``k / rate_hz``; reads in between return the held sample. ``rate_hz = 0``
 takes a fresh sample at every read.
 
-Presets (ARCHITECTURE.md "Sensor model defaults"):
+Presets (docs/spec/architecture.md "Sensor model defaults"):
 
 * ``ideal`` (default in batch simulation): no noise, no quantisation.
 * ``realistic`` (default in the emulator): sigma_omega 2e-4 rad/s, sigma_p 0.2 bar (each of

@@ -10,7 +10,8 @@ Conventions (swing-hil's, stated once here and in the DBC comments):
 * Spool: ``x_v'' = w_n^2 (x_cmd - x_v) - 2 zeta w_n x_v'`` (50 Hz, zeta 0.71, paper Sec. 4);
   the opening is clipped to [-1, 1] by mechanical stops (the plant holds the state at a stop
   and zeroes the velocity into it).
-* Orifices (ARC.md), ``Q1`` into port 1, ``Q2`` out of port 2 (paper eq. 3 signs), all L/min::
+* Orifices (docs/spec/arc.md), ``Q1`` into port 1, ``Q2`` out of port 2 (paper eq. 3 signs),
+  all L/min::
 
       x_v >= 0:  Q1 = Kq x_v ssqrt(Ps - p1),     Q2 = Kq x_v ssqrt(p2 - p_ref)
       x_v <  0:  Q1 = Kq x_v ssqrt(p1 - p_ref),  Q2 = Kq x_v ssqrt(Ps - p2)
@@ -32,7 +33,7 @@ from plant_emulator.params import PlantParams
 def signed_root(dp: float, linear_band: float) -> float:
     """``sign(dp) sqrt(|dp|)`` [sqrt(bar)] of a pressure drop dp [bar], linear inside
     ``|dp| < linear_band`` [bar] (``dp / sqrt(linear_band)``: continuous at the band's edges,
-    so the orifice flow is smooth through zero; ARC.md: 0.5 bar)."""
+    so the orifice flow is smooth through zero; docs/spec/arc.md: 0.5 bar)."""
     if abs(dp) < linear_band:
         return dp / math.sqrt(linear_band)
     return math.copysign(math.sqrt(abs(dp)), dp)

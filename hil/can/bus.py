@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import can
 
@@ -35,7 +36,7 @@ def open_bus(
     channel: str,
     can_filters: Sequence[dict] | None = None,
     receive_own_messages: bool = False,
-    **kwargs: object,
+    **kwargs: Any,
 ) -> can.BusABC:
     """Open ``interface``/``channel``; ``can_filters`` are installed in the kernel where the
     backend supports it (SocketCAN), else python-can filters in software."""

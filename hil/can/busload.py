@@ -109,7 +109,7 @@ def busload(dbc_path: str | Path | None = None, bitrate: int | None = None,
     if rate <= 0:
         raise BusloadError(f"bit rate must be > 0 bit/s, got {rate}")
     rows = []
-    for m in db.messages:  # type: ignore[attr-defined]
+    for m in db.messages:
         if not m.cycle_time or m.cycle_time <= 0:
             raise BusloadError(f"{path}: message {m.name} has no positive {CYCLE_ATTRIBUTE} "
                                "[ms]; bus load needs every message's cycle time")

@@ -31,6 +31,9 @@ from functools import lru_cache
 from pathlib import Path
 
 import cantools
+from cantools.database.can import Database as CanDatabase
+from cantools.database.can import Message as CanMessage
+from cantools.database.can import Signal as CanSignal
 
 from hil.can.e2e import data_id_bytes
 
@@ -108,25 +111,25 @@ class MessageSpec:
         "signal_map", "signals",
     )
 
-    def __init__(self, db_message: object, path: Path) -> None:
+    def __init__(self, db_message: CanMessage, path: Path) -> None:
         m = db_message
         self.db_message = m
-        self.name: str = m.name  # type: ignore[attr-defined]
-        self.frame_id: int = m.frame_id  # type: ignore[attr-defined]
-        self.is_extended: bool = m.is_extended_frame  # type: ignore[attr-defined]
-        self.length: int = m.length  # type: ignore[attr-defined]
+        self.name: str = m.name
+        self.frame_id: int = m.frame_id
+        self.is_extended: bool = m.is_extended_frame
+        self.length: int = m.length
         where = f"{path}: message {self.name}"
-        if m.is_multiplexed():  # type: ignore[attr-defined]
+        if m.is_multiplexed():
             raise DbcError(f"{where}: multiplexed messages are not supported; remove the mux")
-        if m.is_container or self.length > 8:  # type: ignore[attr-defined]
+        if m.is_container or self.length > 8:
             raise DbcError(f"{where}: only classic CAN frames (length <= 8) are supported")
-        cycle_ms = m.cycle_time  # type: ignore[attr-defined]
+        cycle_ms = m.cycle_time
         if not cycle_ms or cycle_ms <= 0:
             raise DbcError(f"{where}: needs a positive {CYCLE_ATTRIBUTE} attribute [ms], e.g. "
                            f'BA_ "{CYCLE_ATTRIBUTE}" BO_ {self.dbc_id} 5;')
         self.cycle_s: float = cycle_ms / 1000.0
-        names = [s.name for s in m.signals]  # type: ignore[attr-defined]
-        attrs = m.dbc.attributes if m.dbc is not None else {}  # type: ignore[attr-defined]
+        names = [s.name for s in m.signals]
+        attrs = m.dbc.attributes if m.dbc is not None else {}
         has = {COUNTER_SIGNAL in names, CRC_SIGNAL in names, DATA_ID_ATTRIBUTE in attrs}
         self.protected = has == {True}
         if has == {True, False}:
@@ -149,15 +152,15 @@ class MessageSpec:
             self.data_id_prefix = data_id_bytes(self.data_id)
             self._check_e2e_layout(m, where)
         self.signals: tuple[SignalSpec, ...] = tuple(
-            _signal_spec(s, where) for s in m.signals  # type: ignore[attr-defined]
+            _signal_spec(s, where) for s in m.signals
             if not (self.protected and s.name in (COUNTER_SIGNAL, CRC_SIGNAL))
         )
         self.signal_map = {s.name: s for s in self.signals}
-        self.intel = all(s.byte_order == "little_endian" for s in m.signals)  # type: ignore[attr-defined]
+        self.intel = all(s.byte_order == "little_endian" for s in m.signals)
         #: (name, start, mask, sign bit or 0) of every signal, for the compiled layout
         self.fields = tuple(
             (s.name, s.start, (1 << s.length) - 1, (1 << (s.length - 1)) if s.is_signed else 0)
-            for s in m.signals  # type: ignore[attr-defined]
+            for s in m.signals
         )
         by = {f[0]: f for f in self.fields}
         self.counter_field = by.get(COUNTER_SIGNAL) if self.protected else None
@@ -168,8 +171,8 @@ class MessageSpec:
         """The identifier as the DBC file writes it (bit 31 set for 29-bit frames)."""
         return self.frame_id | (0x80000000 if self.is_extended else 0)
 
-    def _check_e2e_layout(self, m: object, where: str) -> None:
-        sig = {s.name: s for s in m.signals}  # type: ignore[attr-defined]
+    def _check_e2e_layout(self, m: CanMessage, where: str) -> None:
+        sig = {s.name: s for s in m.signals}
         c, r = sig[COUNTER_SIGNAL], sig[CRC_SIGNAL]
         if c.length != 4 or c.is_signed or c.scale != 1 or c.offset != 0:
             raise DbcError(f"{where}: signal {COUNTER_SIGNAL} must be 4 bits, unsigned, "
@@ -178,9 +181,9 @@ class MessageSpec:
             raise DbcError(f"{where}: signal {CRC_SIGNAL} must be 8 bits, unsigned, "
                            "scale 1, offset 0")
         # CRC must fill exactly the last byte: encode a marker and look where it lands.
-        raw = {s.name: 0 for s in m.signals}  # type: ignore[attr-defined]
+        raw = {s.name: 0 for s in m.signals}
         raw[CRC_SIGNAL] = 0xA5
-        data = m.encode(raw, scaling=False, strict=False)  # type: ignore[attr-defined]
+        data = m.encode(raw, scaling=False, strict=False)
         if len(data) != self.length or data[-1] != 0xA5 or any(data[:-1]):
             raise DbcError(f"{where}: signal {CRC_SIGNAL} must occupy exactly the last byte "
                            f"(byte {self.length - 1}, little-endian start bit "
@@ -189,8 +192,12 @@ class MessageSpec:
     # ------------------------------------------------------------------ raw layout
     def unpack(self, data: bytes) -> dict[str, int]:
         """Raw integers of every signal (Counter and CRC included) of a payload."""
-        if not self.intel:
-            return self.db_message.decode(data, decode_choices=False, scaling=False)  # type: ignore[attr-defined, no-any-return]
+        if not self.intel:  # big-endian signals: cantools' decoder (raw, unscaled: ints)
+            raw = self.db_message.decode(data, decode_choices=False, scaling=False)
+            assert isinstance(raw, dict)  # a plain (not container) message decodes to a dict
+            # scaling=False and decode_choices=False give the raw integers, whatever cantools'
+            # broader return type says
+            return {k: int(v) for k, v in raw.items() if isinstance(v, (int, float))}
         x = int.from_bytes(data, "little")
         out = {}
         for name, start, mask, sign in self.fields:
@@ -203,21 +210,21 @@ class MessageSpec:
     def pack(self, raw: dict[str, int]) -> bytearray:
         """The payload of raw integers (every signal present; unused bits 0)."""
         if not self.intel:
-            return bytearray(self.db_message.encode(raw, scaling=False, strict=False))  # type: ignore[attr-defined]
+            return bytearray(self.db_message.encode(raw, scaling=False, strict=False))
         x = 0
         for name, start, mask, _sign in self.fields:
             x |= (raw[name] & mask) << start
         return bytearray(x.to_bytes(self.length, "little"))
 
 
-def _signal_spec(s: object, where: str) -> SignalSpec:
-    name = s.name  # type: ignore[attr-defined]
-    if s.is_float:  # type: ignore[attr-defined]
+def _signal_spec(s: CanSignal, where: str) -> SignalSpec:
+    name = s.name
+    if s.is_float:
         raise DbcError(f"{where}: signal {name}: float signals are not supported")
-    scale = float(s.scale)  # type: ignore[attr-defined]
-    offset = float(s.offset)  # type: ignore[attr-defined]
-    length = s.length  # type: ignore[attr-defined]
-    signed = bool(s.is_signed)  # type: ignore[attr-defined]
+    scale = float(s.scale)
+    offset = float(s.offset)
+    length = s.length
+    signed = bool(s.is_signed)
     if signed:
         lo_raw, hi_raw = -(1 << (length - 1)), (1 << (length - 1)) - 1
     else:
@@ -225,8 +232,8 @@ def _signal_spec(s: object, where: str) -> SignalSpec:
     if not (math.isfinite(scale) and scale > 0) or not math.isfinite(offset):
         raise DbcError(f"{where}: signal {name}: scale must be a finite number > 0 and offset "
                        f"finite, got scale {scale}, offset {offset}")
-    mn = s.minimum if s.minimum is not None else lo_raw * scale + offset  # type: ignore[attr-defined]
-    mx = s.maximum if s.maximum is not None else hi_raw * scale + offset  # type: ignore[attr-defined]
+    mn = s.minimum if s.minimum is not None else lo_raw * scale + offset
+    mx = s.maximum if s.maximum is not None else hi_raw * scale + offset
     # raw grid points inside [mn, mx] (a tolerance of 1e-6 LSB absorbs decimal scales)
     raw_min = math.ceil((mn - offset) / scale - 1e-6)
     raw_max = math.floor((mx - offset) / scale + 1e-6)
@@ -246,11 +253,11 @@ def _signal_spec(s: object, where: str) -> SignalSpec:
     divisor = float(round(inv)) if abs(inv - round(inv)) < 1e-9 * inv else 0.0
     return SignalSpec(name=name, scale=scale, offset=offset, minimum=float(mn),
                       maximum=float(mx), raw_min=raw_min, raw_max=raw_max,
-                      unit=s.unit or "", divisor=divisor,  # type: ignore[attr-defined]
-                      start=s.start, length=length, signed=signed)  # type: ignore[attr-defined]
+                      unit=s.unit or "", divisor=divisor,
+                      start=s.start, length=length, signed=signed)
 
 
-def load_cantools(path: str | Path) -> object:
+def load_cantools(path: str | Path) -> CanDatabase:
     """Load a DBC with cantools (strict); :class:`DbcError` naming the file on any failure."""
     path = Path(path)
     if not path.is_file():
@@ -259,11 +266,14 @@ def load_cantools(path: str | Path) -> object:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            return cantools.database.load_file(str(path), database_format="dbc", strict=True)
+            db = cantools.database.load_file(str(path), database_format="dbc", strict=True)
     except Exception as exc:  # any parser failure becomes one clear line
         raise DbcError(f"DBC file {path} could not be loaded: {exc}; fix the file "
                        "(it must load with cantools.database.load_file(..., strict=True))"
                        ) from exc
+    if not isinstance(db, CanDatabase):
+        raise DbcError(f"DBC file {path} is not a CAN database")
+    return db
 
 
 class Database:
@@ -275,7 +285,7 @@ class Database:
         self.specs: dict[str, MessageSpec] = {}
         self.by_id: dict[tuple[int, bool], MessageSpec] = {}
         self._by_int: dict[int, MessageSpec] = {}
-        for m in self.cantools.messages:  # type: ignore[attr-defined]
+        for m in self.cantools.messages:
             spec = MessageSpec(m, path)
             self.specs[spec.name] = spec
             self.by_id[(spec.frame_id, spec.is_extended)] = spec

@@ -11,6 +11,8 @@ from collections.abc import Mapping
 
 from controller.types import Command, Measurement
 from hil.can.codec import Codec, Frame
+from plant_emulator.scenario import Scenario
+from plant_emulator.sensors import SensorReading
 
 #: the controller's input messages and the lockstep "sensor set" (one per control period)
 INPUTS: tuple[str, ...] = ("SWING_STATE", "MOTOR_PRESSURES", "LINK_ANGLES", "OPERATOR_CMD")
@@ -91,13 +93,13 @@ def wrap_angle(theta: float) -> float:
     return (theta + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def sensor_values(reading: object) -> dict[str, dict[str, float]]:
+def sensor_values(reading: SensorReading) -> dict[str, dict[str, float]]:
     """SWING_STATE, MOTOR_PRESSURES and LINK_ANGLES signals of one sensor reading."""
     r = reading
-    q = r.q  # type: ignore[attr-defined]
+    q = r.q
     return {
-        "SWING_STATE": {"omega": r.omega, "theta": wrap_angle(r.theta)},  # type: ignore[attr-defined]
-        "MOTOR_PRESSURES": {"p1": r.p1, "p2": r.p2, "Ps": r.Ps},  # type: ignore[attr-defined]
+        "SWING_STATE": {"omega": r.omega, "theta": wrap_angle(r.theta)},
+        "MOTOR_PRESSURES": {"p1": r.p1, "p2": r.p2, "Ps": r.Ps},
         "LINK_ANGLES": {"q1": q[0], "q2": q[1], "q3": q[2]},
     }
 
@@ -108,16 +110,16 @@ class ScenarioBusError(ValueError):
     user_error = True
 
 
-def check_scenario_fits(scenario: object, codec: Codec) -> None:
+def check_scenario_fits(scenario: Scenario, codec: Codec) -> None:
     """Every operator command of ``scenario`` must fit OPERATOR_CMD.omega_input's DBC range:
     a command the bus cannot carry would be clipped (or rejected as out of range) and the
     run would not be the one the file describes."""
     sig = codec.signal("OPERATOR_CMD", "omega_input")
-    op = scenario.operator  # type: ignore[attr-defined]
+    op = scenario.operator
     for n, v in enumerate(op.values):
         if not sig.minimum <= v <= sig.maximum:
             raise ScenarioBusError(
-                f"{scenario.source or scenario.name}: operator.points[{n}]: omega_input "  # type: ignore[attr-defined]
+                f"{scenario.source or scenario.name}: operator.points[{n}]: omega_input "
                 f"{v:g} rad/s is outside what OPERATOR_CMD carries ([{sig.minimum:g}, "
                 f"{sig.maximum:g}] rad/s in {codec.path.name}); lower the command")
 

@@ -29,7 +29,7 @@ from plant_emulator.plant import Plant, PlantTruth
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorModel
 
-#: timeseries.csv columns, in order (units: ARC.md / Table 1)
+#: timeseries.csv columns, in order (units: docs/spec/arc.md / Table 1)
 COLUMNS: tuple[str, ...] = (
     "t", "omega_input", "omega_d", "omega", "e_w", "omega_meas", "p1", "p2", "P_L", "P_Ld",
     "e_p", "Q_Ld", "u", "x_v", "Q1", "Q2", "q1", "q2", "q3", "theta", "T_g", "i_a_mA", "i_b_mA",

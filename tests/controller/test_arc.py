@@ -139,7 +139,7 @@ def test_robust_gain_is_the_braces_of_eq28() -> None:
 
 
 def test_paper_literal_Cs5_group_magnitude() -> None:
-    """ARC.md: at a typical state the C_s5 group of paper-literal is ~600 (L/min)/bar."""
+    """docs/spec/arc.md: at a typical state the C_s5 group of paper-literal is ~600 (L/min)/bar."""
     groups = {}
     for name in ("paper-literal", "swing-hil"):
         params = load_controller_params(name)
@@ -155,8 +155,8 @@ def test_paper_literal_Cs5_group_magnitude() -> None:
         bM = params.beta_M
         s = sum(abs(f) * b for f, b in zip(phi_p, bM, strict=True))
         groups[name] = params.C_s5 * s * s  # C_s5 (|phi_p|^T beta_M)^2, eq. (28)
-    assert 100.0 < groups["paper-literal"] < 5000.0  # order of magnitude of ARC.md's ~600
-    assert groups["swing-hil"] < 7.0  # below the ~1-7 stable limit at 200 Hz (ARC.md)
+    assert 100.0 < groups["paper-literal"] < 5000.0  # order of magnitude of docs/spec/arc.md's ~600
+    assert groups["swing-hil"] < 7.0  # below the ~1-7 stable limit at 200 Hz (docs/spec/arc.md)
 
 
 @settings(max_examples=60, deadline=None)

@@ -15,7 +15,7 @@ INV = ValveInverter(P)
 
 
 def _orifice_load_flow(x_v: float, p1: float, p2: float, Ps: float) -> float:
-    """Independent ARC.md orifice model: Q_L = (Q1 + Q2)/2 [L/min], written out here."""
+    """Independent docs/spec/arc.md orifice model: Q_L = (Q1 + Q2)/2 [L/min], written out here."""
 
     def sq(dp: float) -> float:
         d = P.ssqrt_linear_bar

@@ -38,7 +38,7 @@ def test_signed_root_is_odd_linear_near_zero_and_continuous():
 
 def test_plant_and_controller_share_the_orifice_law_not_the_code():
     """The plant's signed root and the controller's (its valve inversion) are separate code
-    (the packages never import each other) of the same ARC.md law."""
+    (the packages never import each other) of the same docs/spec/arc.md law."""
     from controller.model import ssqrt as controller_ssqrt
 
     for dp in (-300.0, -0.5, -0.49, -1e-3, 0.0, 0.2, 0.5, 0.51, 7.0, 254.0):
@@ -83,7 +83,7 @@ def test_orifice_flow_directions():
     # a chamber above supply pushes back into the supply line
     assert orifice_flows(0.5, 260.0, 50.0, P)[0] < 0.0
     # full opening at a load pressure of 200 bar (each orifice drops (Ps - p_ref - P_L)/2) passes
-    # a bit more than the 0.5 rad/s motor flow (ARC.md: about 1.3x)
+    # a bit more than the 0.5 rad/s motor flow (docs/spec/arc.md: about 1.3x)
     ratio = P.Kq * math.sqrt((P.Ps - P.p_ref - 200.0) / 2) / (P.D_m * 0.5)
     assert 1.0 < ratio < 1.5
 

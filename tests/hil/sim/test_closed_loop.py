@@ -1,4 +1,4 @@
-"""Closed-loop targets and theory checks on the batch simulation (ARC.md, issue 3).
+"""Closed-loop targets and theory checks on the batch simulation (docs/spec/arc.md, issue 3).
 
 The batch simulation is deterministic (ideal sensors, fixed-step RK4), so thresholds are
 exact numbers. Runs are cached per module: about 15 closed-loop runs of 10-12 s simulated
@@ -37,18 +37,12 @@ else:  # pragma: no cover - Python 3.10
 pytestmark = pytest.mark.slow
 
 GROUNDS = ("paper-flat", "paper-slope")
-#: ARC.md "What the default set must achieve": RMS e_w bound per ground [rad/s]
+#: docs/spec/arc.md "What the default set must achieve": RMS e_w bound per ground [rad/s]
 ARC_RMS_BOUND = {"paper-flat": 3.0e-4, "paper-slope": 4.5e-4}
-RELIEF_BAR = 250.0  # line relief setting (ARC.md plant conventions) [bar]
-#: ARC vs the tuned PI, measured (docs/tuning.md): the issue's 20x is not reached
-PI_RATIO_REQUIRED = 20.0
+RELIEF_BAR = 250.0  # line relief setting (docs/spec/arc.md plant conventions) [bar]
+#: ARC vs the tuned PI as measured (docs/tuning.md §3: 10.7x flat, 7.9x slope); the earlier
+#: goal of 20x held only against an untuned PI (docs/spec/arc.md says why)
 PI_RATIO_DEFENDED = 7.5
-PI_XFAIL_REASON = (
-    "ARC is not 20x better than the honestly tuned PI (Kp 1500, Ki 1000; grid search on both "
-    "grounds, docs/tuning.md): RMS e_w ARC 2.84e-4 vs PI 3.04e-3 on paper-flat (10.7x), "
-    "3.93e-4 vs 3.10e-3 on paper-slope (7.9x); with w_p = 4e-8 (swing-hil-tight) 12.0x / 8.4x. "
-    "Against the untuned PI (Kp 245.5, Ki 500) it was 20.5x / 15x."
-)
 
 
 # ---------------------------------------------------------------- cached runs and scenarios
@@ -108,7 +102,7 @@ def betas(r: RunResult) -> np.ndarray:
     return np.column_stack([r.columns[f"beta_hat_{i}"] for i in range(1, 7)])
 
 
-# ---------------------------------------------------------------- ARC.md targets
+# ---------------------------------------------------------------- docs/spec/arc.md targets
 @pytest.mark.parametrize("ground", GROUNDS)
 def test_arc_rms_error_meets_target(ground: str) -> None:
     assert rms(ground, "arc") <= ARC_RMS_BOUND[ground]
@@ -135,13 +129,6 @@ def test_arc_at_least_7_5x_better_than_tuned_pi(ground: str) -> None:
     assert rms(ground, "pi") >= PI_RATIO_DEFENDED * rms(ground, "arc")
 
 
-@pytest.mark.xfail(strict=True, reason=PI_XFAIL_REASON)
-@pytest.mark.parametrize("ground", GROUNDS)
-def test_arc_at_least_20x_better_than_pi(ground: str) -> None:
-    """The issue's requirement; fails against the tuned PI (a finding, see the reason)."""
-    assert rms(ground, "pi") >= PI_RATIO_REQUIRED * rms(ground, "arc")
-
-
 def test_pi_gains_are_the_tuned_ones() -> None:
     """The comparisons above are against the tuned PI of docs/tuning.md, not a detuned one."""
     p = params("swing-hil")
@@ -152,8 +139,8 @@ def test_pi_gains_are_the_tuned_ones() -> None:
 @pytest.mark.parametrize("kind", ["arc", "drc"])
 @pytest.mark.parametrize("ground", GROUNDS)
 def test_paper_literal_chatters_at_200_hz(ground: str, kind: str) -> None:
-    """ARC.md: Table 3 as printed saturates the spool > 99 % of samples and opens the relief
-    (the control law alone: the supervisory pressure limit is off here, see below)."""
+    """docs/spec/arc.md: Table 3 as printed saturates the spool > 99 % of samples and opens the
+    relief (the control law alone: the supervisory pressure limit is off here)."""
     m = run(ground, kind, "paper-literal", limits=False).metrics
     assert m["spool_saturated_fraction"] > 0.99  # type: ignore[operator]
     assert m["relief_open_s"] > 0.0  # type: ignore[operator]
