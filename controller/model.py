@@ -19,7 +19,6 @@ This module is pure math: no I/O other than reading its own data file once at im
 from __future__ import annotations
 
 import math
-import sys
 import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -28,10 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
+from controller.tomlfile import read_toml
 
 MACHINE_FILE = Path(__file__).with_name("params") / "machine_table2.toml"
 
@@ -103,8 +99,8 @@ def _constant(table: dict, key: str, lo: float, hi: float, path: Path) -> float:
 def load_machine(path: Path | str = MACHINE_FILE) -> MachineModel:
     """Load a machine model file (format: ``params/machine_table2.toml``)."""
     path = Path(path)
+    data = read_toml(path, ModelDataError, "the machine model")
     try:
-        data = tomllib.loads(path.read_text())
         inertia, gravity = data["inertia"], data["gravity"]
         return MachineModel(
             M_Ic=_quadratic_form(inertia["I_c_1000kgm2"], f"{path}: inertia.I_c_1000kgm2"),
@@ -117,8 +113,6 @@ def load_machine(path: Path | str = MACHINE_FILE) -> MachineModel:
         )
     except KeyError as exc:
         raise ModelDataError(f"{path}: missing key {exc}") from None
-    except (tomllib.TOMLDecodeError, OSError) as exc:
-        raise ModelDataError(f"{path}: {exc}") from None
 
 
 @lru_cache(maxsize=1)

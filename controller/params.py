@@ -14,15 +14,11 @@ names the file, the key and what is allowed.
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
+from controller.tomlfile import read_toml
 
 PARAMS_DIR = Path(__file__).with_name("params")
 
@@ -277,12 +273,7 @@ def describe_field(name: str) -> str:
 
 
 def _read(path: Path) -> dict[str, Any]:
-    try:
-        return tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ControllerParamsError(f"{path}: cannot read controller parameters: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ControllerParamsError(f"{path}: not valid TOML: {exc}") from None
+    return read_toml(path, ControllerParamsError, "controller parameters")
 
 
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:

@@ -21,7 +21,7 @@ from hil import __version__
 COMMANDS: dict[str, str] = {
     "compare": "simulate", "controller": "controller", "dbc": "dbc", "demo": "demo",
     "emulator": "emulator", "plant": "plant", "simulate": "simulate", "sweep": "sweep",
-    "telemetry": "telemetry",
+    "telemetry": "telemetry", "dashboard": "dashboard",
 }
 
 

@@ -33,6 +33,7 @@ import numpy as np
 
 from hil.can import frames
 from hil.can.codec import Codec
+from hil.logs import RateLimited
 from hil.runs.rowstream import RowStream
 from plant_emulator.plant import Plant, PlantTruth
 from plant_emulator.scenario import Scenario
@@ -143,6 +144,8 @@ class Emulator:
         self.truth_path = Path(truth_path) if truth_path is not None else None
         self._truth = RowStream(truth_path, TRUTH_COLUMNS) if truth_path is not None else None
         self.frames_sent = 0
+        self.send_errors = 0
+        self._warn = RateLimited(log)
         self.stop_event = threading.Event()
         self.on_truth = on_truth
         self._currents = (0.0, 0.0)
@@ -161,7 +164,8 @@ class Emulator:
             self.bus.send(self.codec.encode(name, values, timestamp=self.plant.t, clip=True))
             self.frames_sent += 1
         except (can.CanError, OSError) as exc:
-            log.warning("send %s failed: %s", name, exc)
+            self.send_errors += 1
+            self._warn.warning(f"send {name}", "send %s failed: %s", name, exc)
 
     def _send_period(self, k: int) -> None:
         """OPERATOR_CMD when due, then the sensor set (LINK_ANGLES last)."""
