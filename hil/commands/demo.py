@@ -19,6 +19,8 @@ from hil.commands.args import (
 from hil.commands.progress import print_table, summary_table
 from hil.commands.signals import StopSignals
 from hil.rt.demo import DemoResult, bus_metrics, run_demo
+from hil.rt.emulator import Emulator
+from hil.rt.service import ControllerService
 from hil.runs.outputs import check_output_dir
 from hil.runs.results import default_run_dir, write_run
 from hil.telemetry.publisher import PlantTruthPublisher
@@ -30,14 +32,22 @@ from plant_emulator.sensors import SensorConfig, sensor_preset
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
-        help="the full closed loop on a CAN bus (default: python-can virtual bus, real time)",
+        help="the full closed loop on a CAN bus (real time: the plant in its own process)",
         description="Runs the plant emulator and the ARC controller service together on one "
-        "CAN bus and writes metrics.json, timeseries.csv and the paper's figures.",
+        "CAN bus and writes metrics.json, timeseries.csv and the paper's figures. Real time "
+        "runs the plant as a separate process on the 'swinghil' interface (processes on one "
+        "machine on one bus) with CPU pinning, SCHED_FIFO and locked memory where permitted; "
+        "--lockstep runs both on python-can's virtual bus in this process.",
     )
     add_plant_args(p)
     add_controller_args(p)
-    p.add_argument("--interface", default="virtual", help="python-can interface (default virtual)")
-    p.add_argument("--channel", default="swing-hil-demo", help="python-can channel")
+    p.add_argument("--interface", default=None,
+                   help="python-can interface (default: swinghil in real time, virtual with "
+                   "--lockstep; 'virtual' in real time runs the plant in this process)")
+    p.add_argument("--channel", default=None,
+                   help="python-can channel (default: one of its own per run)")
+    p.add_argument("--no-realtime-setup", dest="realtime_setup", action="store_false",
+                   help="do not pin CPUs, use SCHED_FIFO or lock memory")
     p.add_argument("--lockstep", action="store_true",
                    help="virtual time: one plant period per VALVE_CMD, as fast as possible")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
@@ -50,16 +60,28 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_demo)
 
 
-def _status_line(service, emulator) -> None:  # type: ignore[no-untyped-def]
+def _status_line(service: ControllerService, emulator: Emulator | None) -> None:
+    """One line: the plant's truth when it runs in this process, else what the controller
+    measured."""
     rec_cmd = service.last_command
-    tr = emulator.plant
     st = service.stats
     d = rec_cmd.diag if rec_cmd is not None else None
+    if emulator is not None:
+        ps = emulator.plant.state
+        t, w, p1, p2, src = emulator.plant.t, ps.omega, ps.p1, ps.p2, ""
+    else:
+        latest = service.inputs.latest
+        s_, p_ = latest.get("SWING_STATE"), latest.get("MOTOR_PRESSURES")
+        t = st.ticks * service.dt_s
+        w = s_.values["omega"] if s_ else float("nan")
+        p1 = p_.values["p1"] if p_ else float("nan")
+        p2 = p_.values["p2"] if p_ else float("nan")
+        src = " (measured)"
     line = (
-        f"t={tr.t:5.2f}s {service.state.name:<6} "
+        f"t={t:5.2f}s {service.state.name:<6} "
         + (f"w_d={d.omega_d:+.4f} " if d else "w_d=   --   ")
-        + f"w={tr.state.omega:+.4f} rad/s p1={tr.state.p1:6.1f} p2={tr.state.p2:6.1f} bar "
-        f"overruns={st.overruns} sent={sum(service.sent.values()) + emulator.frames_sent} "
+        + f"w={w:+.4f} rad/s p1={p1:6.1f} p2={p2:6.1f} bar{src} "
+        f"overruns={st.overruns} sent={sum(service.sent.values())} "
         f"rejected={sum(service.codec.reject_totals().values())}"
     )
     if sys.stderr.isatty():
@@ -81,8 +103,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     sensors = None if args.sensors == "scenario" else sensor_preset(args.sensors)
     out = check_output_dir(args.out or default_run_dir(f"demo-{scenario.name}-{args.controller}"))
     mode = "lockstep" if args.lockstep else "real time"
-    print(f"hil demo: {args.controller.upper()} on {scenario.name}, {mode}, "
-          f"{args.interface}:{args.channel}, sensors {args.sensors}", file=sys.stderr)
+    bus = args.interface or ("virtual" if args.lockstep else "swinghil (plant in its own process)")
+    print(f"hil demo: {args.controller.upper()} on {scenario.name}, {mode}, {bus}, "
+          f"sensors {args.sensors}", file=sys.stderr)
     status = None if args.quiet or (args.lockstep and not sys.stderr.isatty()) else _status_line
     with StopSignals() as stop:
         result, extra = _run(args, scenario, params, sensors, status, mode, stop, out)
@@ -110,11 +133,14 @@ def _run(args: argparse.Namespace, scenario: Scenario, params: ControllerParams,
                 print("telemetry: no subscriber yet, starting anyway", file=sys.stderr)
         name = scenario.name
         truth_sink = (lambda tr: truth_pub.publish(truth_record(tr, name))) if truth_pub else None
+        connect = where.split()[-1] if args.telemetry and where.startswith("listen") else None
         result = run_demo(
             scenario, args.controller, params, interface=args.interface, channel=args.channel,
             lockstep=args.lockstep, sensors=sensors, seed=args.seed, on_status=status,
             status_every_s=0.25 if sys.stderr.isatty() else 2.0, telemetry=telemetry,
-            truth_sink=truth_sink, stop=stop.event, out_dir=out,
+            truth_sink=truth_sink, stop=stop.event, out_dir=out, sensors_name=args.sensors,
+            realtime_defaults=args.realtime_setup, truth_connect=connect,
+            machine_id=args.machine_id,
         )
     finally:
         if truth_pub is not None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 
 from hil.can.bus import id_filters, open_bus
@@ -15,6 +16,7 @@ from hil.commands.args import (
     add_plant_args,
     add_telemetry_arguments,
     load_checked_scenario,
+    number,
     truth_publisher_from_args,
 )
 from hil.commands.signals import StopSignals
@@ -39,8 +41,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("emulator-truth.csv"),
                    help="ground-truth CSV, streamed while it runs (default emulator-truth.csv); "
                    "a summary JSON is written beside it at the end")
+    rt = p.add_argument_group("real time (applied where permitted; what was applied is logged)")
+    rt.add_argument("--realtime-priority", type=number(0, 99, integer=True), default=0,
+                    metavar="N", help="SCHED_FIFO priority of the plant loop (0 = off)")
+    rt.add_argument("--cpu", type=number(-1, 1023, integer=True), default=-1, metavar="N",
+                    help="pin the plant loop to this CPU (-1 = off)")
+    rt.add_argument("--lock-memory", action="store_true", help="mlockall the process")
     add_telemetry_arguments(p, default_on=False)
     p.set_defaults(func=cmd_emulator)
+
+
+@dataclass(frozen=True)
+class PlantRealtime:
+    """The plant loop's real-time settings (hil.rt.realtime.RealtimeSettings)."""
+
+    realtime_priority: int = 0
+    cpu: int = -1
+    lock_memory: bool = False
+    switch_interval_s: float = 0.0
 
 
 def cmd_emulator(args: argparse.Namespace) -> int:
@@ -53,8 +71,9 @@ def cmd_emulator(args: argparse.Namespace) -> int:
                    can_filters=id_filters([codec.frame_id("VALVE_CMD")]))
     truth_pub = truth_publisher_from_args(args)
     sink = (lambda tr: truth_pub.publish(truth_record(tr, scenario.name))) if truth_pub else None
+    rt = PlantRealtime(args.realtime_priority, args.cpu, args.lock_memory)
     emu = Emulator(bus, codec, scenario, sensors=sensors, plant_dt=args.plant_dt, seed=args.seed,
-                   on_truth=sink, truth_path=args.out)
+                   on_truth=sink, truth_path=args.out, realtime=rt)
     log.info("scenario=%s mode=%s interface=%s channel=%s sensors=%s", scenario.name,
              "lockstep" if args.lockstep else "realtime", args.interface, args.channel,
              args.sensors)
@@ -76,7 +95,8 @@ def cmd_emulator(args: argparse.Namespace) -> int:
         "relief_open_s": result.relief_open_s, "rejected": codec.reject_totals(),
         "clipped": codec.clip_totals(),
         "clock_slips": result.slips, "clock_slipped_s": result.slipped_s,
-        "stopped_early": emu.stop_event.is_set(),
+        "stopped_early": emu.stop_event.is_set(), "truth_rows": result.truth_rows,
+        "send_errors": emu.send_errors, "realtime": result.realtime,
     }
     summary_path = path.with_suffix(".json")
     atomic_text(summary_path, json.dumps(summary, indent=2) + "\n")

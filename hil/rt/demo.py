@@ -1,8 +1,9 @@
 """``hil demo``: the plant emulator and the controller service together on one bus.
 
-Both run in this process on their own threads, each with its own bus handle and codec, so the
-frames really go through the bus (python-can's ``virtual`` interface by default: no hardware,
-no vcan). Real time by default; ``lockstep`` runs as fast as it can on virtual time.
+In real time (the default) the plant emulator runs in a process of its own on the
+``swinghil`` interface (processes on one machine on one bus, no hardware, no vcan) and the
+service in this one; ``lockstep`` runs both in this process on python-can's ``virtual`` bus
+as fast as it can on virtual time. Either way the frames really go through a bus.
 
 The run is written like ``hil simulate``'s: one row per controller tick, the controller's
 diagnostics beside the plant's ground truth at the sensor sample that tick used.
@@ -10,6 +11,12 @@ diagnostics beside the plant's ground truth at the sensor sample that tick used.
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -40,12 +47,25 @@ class DemoResult:
     folder: Path  #: where ticks.csv, truth.csv (and timeseries.csv) were written
 
 
+#: real-time settings of the demo's two processes where the machine permits them: the tick
+#: thread on the last CPU with SCHED_FIFO 50, the plant on the first with SCHED_FIFO 40, memory
+#: locked, a 200 us GIL switch interval in the controller process (it also runs telemetry)
+DEMO_CONTROLLER_RT = {"realtime_priority": 50, "lock_memory": True, "switch_interval_s": 2e-4}
+DEMO_PLANT_RT = {"priority": 40}
+
+
+def demo_cpus() -> tuple[int, int]:
+    """(plant CPU, controller CPU), or (-1, -1) on a single-CPU machine (no pinning)."""
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    return (cpus[0], cpus[-1]) if len(cpus) >= 2 else (-1, -1)
+
+
 def run_demo(
     scenario: Scenario,
     controller: str,
     params: ControllerParams,
-    interface: str = "virtual",
-    channel: str = "swing-hil-demo",
+    interface: str | None = None,
+    channel: str | None = None,
     lockstep: bool = False,
     sensors: SensorConfig | None = None,
     plant_dt: float = 0.0005,
@@ -53,14 +73,25 @@ def run_demo(
     service_config: ServiceConfig | None = None,
     on_tick: Callable[[TickRecord], None] | None = None,
     on_event: Callable[[str, dict], None] | None = None,
-    on_status: Callable[[ControllerService, Emulator], None] | None = None,
+    on_status: Callable[[ControllerService, Emulator | None], None] | None = None,
     status_every_s: float = 0.25,
     telemetry: ServiceTelemetry | None = None,
     truth_sink: Callable[[object], None] | None = None,
     stop: threading.Event | None = None,
     out_dir: Path | None = None,
+    sensors_name: str = "scenario",
+    realtime_defaults: bool = True,
+    truth_connect: str | None = None,
+    machine_id: str = "excavator-1",
 ) -> DemoResult:
     """Run the emulator and the controller service on one bus; return the joined run.
+
+    Real time (the default) runs the plant emulator in its **own process** (``hil emulator``
+    on the ``swinghil`` interface, :mod:`hil.can.udsbus`) and the service in this one, so the
+    plant's RK4 never holds the tick thread's GIL; with ``realtime_defaults`` both get CPU
+    pinning, SCHED_FIFO and locked memory where permitted (what was applied is logged and in
+    ``metrics.json``). Lockstep, or ``interface="virtual"``, runs both in this process on
+    their own threads.
 
     Both sides stream to disk as they run (``out_dir``, default a temporary folder):
     ``ticks.csv`` (every controller tick) and ``truth.csv`` (the plant each period); the
@@ -70,10 +101,19 @@ def run_demo(
     """
     folder = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="hil-demo-"))
     folder.mkdir(parents=True, exist_ok=True)
-    codec_c, codec_p = Codec(), Codec()
+    if interface is None:
+        interface = "virtual" if lockstep else "swinghil"
+    if channel is None:
+        channel = f"swing-hil-demo-{os.getpid()}"
+    in_process = lockstep or interface == "virtual"
+    plant_cpu, ctrl_cpu = demo_cpus()
+    if service_config is None:
+        service_config = ServiceConfig()
+    if realtime_defaults and not lockstep:
+        service_config = dataclasses.replace(service_config, cpu=ctrl_cpu, **DEMO_CONTROLLER_RT)
+    codec_c = Codec()
     input_ids = [codec_c.frame_id(n) for n in frames.INPUTS]
     bus_c = open_bus(interface, channel, can_filters=id_filters(input_ids))
-    bus_p = open_bus(interface, channel, can_filters=id_filters([codec_p.frame_id("VALVE_CMD")]))
     ticklog = TickRecorder(folder / "ticks.csv")
 
     def collect(rec: TickRecord) -> None:
@@ -97,48 +137,138 @@ def run_demo(
         telemetry.attach(service, params, controller, codec_c.path,
                          extra={"scenario": scenario.name, "mode": "lockstep" if lockstep
                                 else "realtime", "interface": interface, "channel": channel})
-    emulator = Emulator(bus_p, codec_p, scenario, sensors=sensors, plant_dt=plant_dt, seed=seed,
-                        on_truth=truth_sink, truth_path=folder / "truth.csv")
-    if stop is not None:
-        emulator.stop_event = stop  # a signal ends the plant's loop, which ends the run
     service.start()
     runner = (lambda: service.run_lockstep()) if lockstep else (lambda: service.run_realtime())
     thread = threading.Thread(target=runner, name="controller-service", daemon=True)
     thread.start()
     service.ready.wait(timeout=10.0)  # start the plant's clock once the service ticks
-    stop_status = threading.Event()
-    status_thread = None
-    if on_status is not None:
-        def status_loop() -> None:
-            while not stop_status.wait(status_every_s):
-                on_status(service, emulator)
-        status_thread = threading.Thread(target=status_loop, name="status", daemon=True)
-        status_thread.start()
     try:
-        emu = emulator.run_lockstep() if lockstep else emulator.run_realtime()
+        if in_process:
+            emu = _plant_in_thread(service, scenario, sensors, plant_dt, seed, truth_sink, stop,
+                                   folder, lockstep, interface, channel, on_status,
+                                   status_every_s)
+        else:
+            plant_rt = ({**DEMO_PLANT_RT, "cpu": plant_cpu} if realtime_defaults else {})
+            emu = _plant_in_process(service, scenario, sensors_name, plant_dt, seed, stop,
+                                    folder, interface, channel, on_status, status_every_s,
+                                    plant_rt, truth_connect, machine_id)
     finally:
         service.stop_event.set()
-        emulator.stop_event.set()
         thread.join(timeout=5.0)
-        stop_status.set()
-        if status_thread is not None:
-            status_thread.join(timeout=1.0)
         service.close()
         time.sleep(0.02)
         bus_c.shutdown()
-        bus_p.shutdown()
         ticklog.close()
-        emulator.close()
     run = join_files(folder / "ticks.csv", folder / "truth.csv", lockstep, emu.relief_open_s,
                      scenario.name, controller, params.name,
                      timeseries=folder / "timeseries.csv")
+    period = codec_c.cycle_time_s("SWING_STATE")
     run.metrics.update(
         complete=not (stop is not None and stop.is_set()) and emu.sim_s + 1e-9 >= (
-            round(scenario.duration_s / emu_period(codec_p)) * emu_period(codec_p)),
+            round(scenario.duration_s / period) * period),
         sim_seconds=emu.sim_s, wall_seconds=emu.wall_s,
         realtime_factor=emu.sim_s / emu.wall_s if emu.wall_s > 0 else float("inf"),
+        plant_clock_slips=emu.slips,
+        plant_in_own_process=not in_process,
     )
     return DemoResult(run, emu, service, folder)
+
+
+def _status_loop(service: ControllerService, emulator: Emulator | None,
+                 on_status: Callable[[ControllerService, Emulator | None], None] | None,
+                 every_s: float) -> tuple[threading.Event, threading.Thread | None]:
+    stop_status = threading.Event()
+    if on_status is None:
+        return stop_status, None
+
+    def loop() -> None:
+        while not stop_status.wait(every_s):
+            on_status(service, emulator)
+
+    th = threading.Thread(target=loop, name="status", daemon=True)
+    th.start()
+    return stop_status, th
+
+
+def _plant_in_thread(service: ControllerService, scenario: Scenario,
+                     sensors: SensorConfig | None, plant_dt: float, seed: int,
+                     truth_sink: Callable[[object], None] | None,
+                     stop: threading.Event | None, folder: Path, lockstep: bool,
+                     interface: str, channel: str,
+                     on_status: Callable[[ControllerService, Emulator | None], None] | None,
+                     status_every_s: float) -> EmulatorResult:
+    codec_p = Codec()
+    bus_p = open_bus(interface, channel, can_filters=id_filters([codec_p.frame_id("VALVE_CMD")]))
+    emulator = Emulator(bus_p, codec_p, scenario, sensors=sensors, plant_dt=plant_dt, seed=seed,
+                        on_truth=truth_sink, truth_path=folder / "truth.csv")
+    if stop is not None:
+        emulator.stop_event = stop  # a signal ends the plant's loop, which ends the run
+    stop_status, status_thread = _status_loop(service, emulator, on_status, status_every_s)
+    try:
+        return emulator.run_lockstep() if lockstep else emulator.run_realtime()
+    finally:
+        emulator.stop_event.set()
+        stop_status.set()
+        if status_thread is not None:
+            status_thread.join(timeout=1.0)
+        bus_p.shutdown()
+        emulator.close()
+
+
+def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_name: str,
+                      plant_dt: float, seed: int, stop: threading.Event | None, folder: Path,
+                      interface: str, channel: str,
+                      on_status: Callable[[ControllerService, Emulator | None], None] | None,
+                      status_every_s: float, plant_rt: dict[str, int],
+                      truth_connect: str | None, machine_id: str) -> EmulatorResult:
+    """``hil emulator`` as a child process on the same bus; its summary JSON is the result."""
+    truth = folder / "truth.csv"
+    cmd = [sys.executable, "-m", "hil.cli", "emulator", "--interface", interface,
+           "--channel", channel, "--scenario", scenario.source or scenario.name,
+           "--sensors", sensors_name, "--seed", str(seed), "--plant-dt", repr(plant_dt),
+           "--out", str(truth), "--log-level", "WARNING"]
+    if plant_rt.get("priority"):
+        cmd += ["--realtime-priority", str(plant_rt["priority"])]
+    if plant_rt.get("cpu", -1) >= 0:
+        cmd += ["--cpu", str(plant_rt["cpu"])]
+    if truth_connect:
+        cmd += ["--zenoh-connect", truth_connect, "--machine-id", machine_id]
+    log_path = folder / "emulator.log"
+    stop_status, status_thread = _status_loop(service, None, on_status, status_every_s)
+    with log_path.open("w") as logf:
+        proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT)
+        try:
+            while proc.poll() is None:
+                if stop is not None and stop.wait(0.05):
+                    proc.terminate()  # it writes its truth and summary, then exits 0
+                    proc.wait(timeout=30)
+                    break
+                if stop is None:
+                    time.sleep(0.05)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            stop_status.set()
+            if status_thread is not None:
+                status_thread.join(timeout=1.0)
+    summary_path = truth.with_suffix(".json")
+    if proc.returncode not in (0, -signal.SIGTERM) or not summary_path.is_file():
+        raise DemoError(f"the plant emulator process failed (exit {proc.returncode}); its log "
+                        f"{log_path}: {log_path.read_text()[-800:]}")
+    sm = json.loads(summary_path.read_text())
+    return EmulatorResult(
+        rows=[], scenario=sm["scenario"], frames_sent=sm["frames_sent"],
+        valve_cmds=sm["valve_cmds_accepted"], relief_open_s=sm["relief_open_s"],
+        wall_s=sm["wall_s"], sim_s=sm["sim_s"], slips=sm.get("clock_slips", 0),
+        slipped_s=sm.get("clock_slipped_s", 0.0), clipped=sm.get("clipped"), truth_path=truth,
+        truth_rows=sm.get("truth_rows", 0), realtime=sm.get("realtime"),
+    )
+
+
+class DemoError(RuntimeError):
+    """The demo could not run (the message says which part and where its log is)."""
+
+    user_error = True
 
 
 def emu_period(codec: Codec) -> float:

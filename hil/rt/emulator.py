@@ -34,6 +34,7 @@ import numpy as np
 from hil.can import frames
 from hil.can.codec import Codec
 from hil.logs import RateLimited
+from hil.rt.realtime import RealtimeReport, RealtimeSettings, realtime_setup
 from hil.runs.rowstream import RowStream
 from plant_emulator.plant import Plant, PlantTruth
 from plant_emulator.scenario import Scenario
@@ -48,53 +49,95 @@ TRUTH_COLUMNS = (
 )
 
 
-class ValveInbox(can.Listener):
-    """Accepted VALVE_CMDs, decoded on the receive thread: the newest one for lockstep
-    (:meth:`take`), all of them with their receive times for real time (:meth:`take_arrived`).
-    """
+class ValveInbox:
+    """Accepted VALVE_CMDs with their arrival times (time.monotonic() [s]), drained from the
+    bus by the emulator's own loop (no receive thread competes with the plant for the GIL):
+    the newest one for lockstep (:meth:`take`), all of them by arrival for real time
+    (:meth:`take_arrived`). Arrival times come from the frames' receive timestamps where the
+    interface gives them (mapped from wall to monotonic time), else the drain time."""
 
     def __init__(self, codec: Codec) -> None:
         self.codec = codec
-        self._cond = threading.Condition()
         self._pending: tuple[float, float] | None = None
         self._arrived: deque[tuple[float, tuple[float, float]]] = deque()
         self.accepted = 0
         self.last_rx: float | None = None  #: time.monotonic() of the newest accepted one [s]
 
-    def on_message_received(self, msg: can.Message) -> None:
-        with self._cond:
-            t_rx = time.monotonic()
-            frame = self.codec.decode(msg, t_rx)
-            if frame is None or frame.name != "VALVE_CMD":
-                return
-            self._pending = frames.valve_currents(frame)
-            self._arrived.append((t_rx, self._pending))
-            self.last_rx = t_rx
-            self.accepted += 1
-            self._cond.notify_all()
+    def feed(self, msg: can.Message, t_rx: float) -> bool:
+        """Decode one frame received at ``t_rx``; True if it was an accepted VALVE_CMD."""
+        frame = self.codec.decode(msg, t_rx)
+        if frame is None or frame.name != "VALVE_CMD":
+            return False
+        self._pending = frames.valve_currents(frame)
+        self._arrived.append((t_rx, self._pending))
+        self.last_rx = t_rx
+        self.accepted += 1
+        return True
+
+    def drain(self, bus: can.BusABC, limit: int = 1000) -> int:
+        """Read every queued frame (real time); return the accepted VALVE_CMDs."""
+        n = 0
+        for _ in range(limit):
+            msg = bus.recv(timeout=0.0)
+            if msg is None:
+                break
+            n += self.feed(msg, _arrival(msg))
+        return n
+
+    def wait(self, bus: can.BusABC, timeout_s: float) -> bool:
+        """Lockstep: block until an accepted VALVE_CMD (True) or ``timeout_s`` passed."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                return False
+            msg = bus.recv(timeout=remaining)
+            if msg is None:
+                return False
+            if self.feed(msg, time.monotonic()):
+                return True
 
     def take_arrived(self, t_mono: float) -> tuple[float, float] | None:
         """The newest command received at or before ``t_mono`` (time.monotonic() [s]) that
         was not taken yet; the older ones are dropped. None: none arrived by then."""
         q = self._arrived
-        if not q or q[0][0] > t_mono:  # the common case per RK4 step: nothing new, no lock
+        if not q or q[0][0] > t_mono:  # the common case per RK4 step: nothing new
             return None
         cmd = None
-        with self._cond:
-            while q and q[0][0] <= t_mono:
-                cmd = q.popleft()[1]
-            if cmd is not None:
-                self._pending = None
+        while q and q[0][0] <= t_mono:
+            cmd = q.popleft()[1]
+        if cmd is not None:
+            self._pending = None
         return cmd
 
-    def take(self, timeout: float | None = None) -> tuple[float, float] | None:
-        """The newest command since the last take (waits up to ``timeout`` s; None: none)."""
-        with self._cond:
-            if timeout:
-                self._cond.wait_for(lambda: self._pending is not None, timeout)
-            cmd, self._pending = self._pending, None
-            self._arrived.clear()
-            return cmd
+    def take(self) -> tuple[float, float] | None:
+        """The newest command since the last take (None: none)."""
+        cmd, self._pending = self._pending, None
+        self._arrived.clear()
+        return cmd
+
+
+def _arrival(msg: can.Message) -> float:
+    """A frame's receive time on the monotonic clock: its own (wall) timestamp if it is
+    recent and not in the future, else now."""
+    now = time.monotonic()
+    ts = msg.timestamp
+    if ts:
+        age = time.time() - ts
+        if 0.0 <= age <= 1.0:
+            return now - age
+    return now
+
+
+def sleep_until(deadline: float, stop: threading.Event, spin_s: float = 0.0003) -> None:
+    """Return at ``deadline`` (time.monotonic() [s]) or when ``stop`` is set: sleep most of
+    the way, spin the last ``spin_s``."""
+    while not stop.is_set():
+        remaining = deadline - time.monotonic()
+        if remaining <= 0.0:
+            return
+        if remaining > spin_s:
+            time.sleep(min(remaining - spin_s, 0.05))
 
 
 #: truth rows kept in memory (the newest; one minute at 200 Hz); the CSV holds them all
@@ -115,6 +158,7 @@ class EmulatorResult:
     clipped: dict[str, int] | None = None  #: sends saturated to the DBC range, MESSAGE.signal
     truth_path: Path | None = None  #: the streamed truth CSV (every row)
     truth_rows: int = 0  #: rows recorded in all
+    realtime: dict | None = None  #: what the plant loop's real-time set-up applied
 
 
 class Emulator:
@@ -130,6 +174,7 @@ class Emulator:
         seed: int = 0,
         on_truth: object = None,
         truth_path: Path | None = None,
+        realtime: RealtimeSettings | None = None,
     ) -> None:
         self.bus = bus
         self.codec = codec
@@ -143,6 +188,9 @@ class Emulator:
         self.truth_rows = 0
         self.truth_path = Path(truth_path) if truth_path is not None else None
         self._truth = RowStream(truth_path, TRUTH_COLUMNS) if truth_path is not None else None
+        #: real-time set-up of the plant loop (pinning, SCHED_FIFO, ...), applied at its start
+        self.realtime_settings = realtime
+        self.realtime: RealtimeReport | None = None
         self.frames_sent = 0
         self.send_errors = 0
         self._warn = RateLimited(log)
@@ -206,30 +254,27 @@ class Emulator:
     def run_lockstep(self, resend_after_s: float = 0.5, give_up_s: float = 30.0) -> EmulatorResult:
         """Virtual time: send a sensor set, wait for one VALVE_CMD, integrate one period."""
         n = round(self.scenario.duration_s / self.period)
-        notifier = can.Notifier(self.bus, [self.inbox], timeout=0.05)
         wall0 = time.perf_counter()
-        try:
-            for k in range(n + 1):
-                if self.stop_event.is_set():
-                    break
-                self._send_period(k)
-                waited = 0.0
-                cmd = self.inbox.take(timeout=resend_after_s)
-                while cmd is None and not self.stop_event.is_set():
-                    waited += resend_after_s
-                    if waited >= give_up_s:
-                        raise TimeoutError(
-                            f"no VALVE_CMD for {give_up_s:.0f} s at t = {self.plant.t:.3f} s: "
-                            "is the controller running on the same bus (hil controller --lockstep)?"
-                        )
-                    self._send_period(k)  # the controller may have started late: resend
-                    cmd = self.inbox.take(timeout=resend_after_s)
-                self._apply(cmd)
-                self._record(self.inbox.accepted)
-                if k < n:
-                    self.plant.advance(self.period)
-        finally:
-            notifier.stop()
+        inbox = self.inbox
+        for k in range(n + 1):
+            if self.stop_event.is_set():
+                break
+            self._send_period(k)
+            waited = 0.0
+            got = inbox.wait(self.bus, resend_after_s)
+            while not got and not self.stop_event.is_set():
+                waited += resend_after_s
+                if waited >= give_up_s:
+                    raise TimeoutError(
+                        f"no VALVE_CMD for {give_up_s:.0f} s at t = {self.plant.t:.3f} s: "
+                        "is the controller running on the same bus (hil controller --lockstep)?"
+                    )
+                self._send_period(k)  # the controller may have started late: resend
+                got = inbox.wait(self.bus, resend_after_s)
+            self._apply(inbox.take())
+            self._record(inbox.accepted)
+            if k < n:
+                self.plant.advance(self.period)
         return self._result(time.perf_counter() - wall0)
 
     def run_realtime(self) -> EmulatorResult:
@@ -248,33 +293,31 @@ class Emulator:
         """
         n = round(self.scenario.duration_s / self.period)
         dt = self.plant.dt
-        notifier = can.Notifier(self.bus, [self.inbox], timeout=0.05)
+        if self.realtime_settings is not None:
+            self.realtime = realtime_setup(self.realtime_settings, "plant loop")
         wall0 = time.perf_counter()
         t0 = self.t0_mono = time.monotonic()
         k = 0
-        try:
-            self._send_period(0)
-            self._record(self.inbox.accepted)
-            while k < n and not self.stop_event.is_set():
-                now = time.monotonic()
-                # at a wake the plant is one period behind the wall clock; more is a stall
-                lost = now - t0 - self.plant.t - self.period
-                if lost > self.period:  # slip (keep the one period) instead of a burst
-                    t0 = self.t0_mono = t0 + lost
-                    self.slips += 1
-                    self.slipped_s += lost
-                while k < n and t0 + self.plant.t + dt <= now:  # steps that have ended
-                    self._apply(self.inbox.take_arrived(t0 + self.plant.t))
-                    self.plant.step()
-                    if self.plant.t + 1e-9 >= (k + 1) * self.period:
-                        k += 1
-                        self._send_period(k)
-                        self._record(self.inbox.accepted)
-                delay = t0 + (k + 1) * self.period - time.monotonic()
-                if delay > 0:
-                    self.stop_event.wait(delay)
-        finally:
-            notifier.stop()
+        inbox = self.inbox
+        self._send_period(0)
+        self._record(inbox.accepted)
+        while k < n and not self.stop_event.is_set():
+            inbox.drain(self.bus)
+            now = time.monotonic()
+            # at a wake the plant is one period behind the wall clock; more is a stall
+            lost = now - t0 - self.plant.t - self.period
+            if lost > self.period:  # slip (keep the one period) instead of a burst
+                t0 = self.t0_mono = t0 + lost
+                self.slips += 1
+                self.slipped_s += lost
+            while k < n and t0 + self.plant.t + dt <= now:  # steps that have ended
+                self._apply(inbox.take_arrived(t0 + self.plant.t))
+                self.plant.step()
+                if self.plant.t + 1e-9 >= (k + 1) * self.period:
+                    k += 1
+                    self._send_period(k)
+                    self._record(inbox.accepted)
+            sleep_until(t0 + (k + 1) * self.period, self.stop_event)
         if self.slips:
             log.warning("plant clock slipped %d times, %.3f s in total (stalls, or a machine "
                         "too slow for real time)", self.slips, self.slipped_s)
@@ -298,6 +341,7 @@ class Emulator:
             wall_s=wall, sim_s=self.plant.t, slips=self.slips, slipped_s=self.slipped_s,
             clipped=self.codec.clip_totals(), truth_path=self.truth_path,
             truth_rows=self.truth_rows,
+            realtime=self.realtime.as_dict() if self.realtime is not None else None,
         )
 
 

@@ -159,6 +159,7 @@ class ControllerService:
         self.inputs = InputStore(codec, clock.now,
                                  wall_timestamps=hasattr(clock, "sleep_until"))
         self.machine = Machine()
+        self.safe_episodes = 0  #: times the service went SAFE from ACTIVE
         self.faults = 0
         self.stats = TickStats()
         self.sent: dict[str, int] = {}
@@ -218,6 +219,8 @@ class ControllerService:
     def _set_machine(self, new: Machine) -> None:
         old = self.machine
         if new.state != old.state:
+            if old.state is State.ACTIVE and new.state is State.SAFE:
+                self.safe_episodes += 1
             log.info("state %s -> %s: %s", old.state.name, new.state.name, new.reason)
             self._event("state", old=old.state.name, new=new.state.name, reason=new.reason,
                         faults=self.faults)

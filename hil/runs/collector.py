@@ -117,11 +117,19 @@ class RunCollector:
             self._writer.writerow(self.names)
         c = self._col
         self._i = (c["e_w"], c["p1"], c["p2"], c["P_L"], c["u"], c["omega_d"])
+        self._state = c.get("state")
+        self._last_state = NAN
+        self.safe_episodes = 0  #: ACTIVE (1) -> SAFE (2) transitions among the rows
         self._beta = tuple(c[f"beta_hat_{k}"] for k in range(1, 7))
 
     def add(self, row: Sequence[float]) -> None:
         """One row in ``names`` order."""
         self.rows += 1
+        if self._state is not None:
+            st = row[self._state]
+            if st == 2.0 and self._last_state == 1.0:
+                self.safe_episodes += 1
+            self._last_state = st
         ie, i1, i2, ipl, iu, iwd = self._i
         if not self.active_only or row[iwd] == row[iwd]:  # omega_d finite: the controller ran
             self.metrics.add(row[ie], row[i1], row[i2], row[ipl], row[iu],

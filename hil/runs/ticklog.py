@@ -116,7 +116,8 @@ def _joined_rows(ticks: tuple[list[str], Iterator[list[float]]],
                  truth: tuple[list[str], Iterator[list[float]]],
                  lockstep: bool) -> Iterator[tuple[float, ...]]:
     """Pair every tick with the newest truth row sent at or before it (streaming merge of
-    two time-ordered inputs; ticks before the first truth row are dropped)."""
+    two time-ordered inputs; ticks before the first truth row, and after the plant's last
+    period, are not part of the run)."""
     th, trows = truth
     kh, krows = ticks
     ti = {n: i for i, n in enumerate(th)}
@@ -126,12 +127,17 @@ def _joined_rows(ticks: tuple[list[str], Iterator[list[float]]],
     cur: list[float] | None = None
     nxt = next(trows, None)
     tr_get = [ti[n] for n in ("t", "omega_input")]
+    period = None
     for tk in krows:
         when = tk[k_of] + 1e-9
         while nxt is not None and nxt[t_of] <= when:
-            cur, nxt = nxt, next(trows, None)
+            prev, cur, nxt = cur, nxt, next(trows, None)
+            if prev is not None and period is None:
+                period = cur[t_of] - prev[t_of]
         if cur is None:
             continue
+        if nxt is None and period is not None and when > cur[t_of] + 1.5 * period:
+            break  # the plant has stopped: ticks after its last period are not part of the run
         tr = cur
         w_d = tk[ki["omega_d"]]
         yield (
@@ -166,6 +172,7 @@ def join(ticks: tuple[list[str], Iterator[list[float]]],
     path = out.close()
     metrics = out.metrics.as_dict(relief_open_s)
     metrics["active_fraction"] = out.metrics.active / out.rows if out.rows else 0.0
+    metrics["safe_episodes"] = out.safe_episodes
     return RunResult(scenario, controller, params, out.columns(), metrics, timeseries=path,
                      stride=out.stride)
 

@@ -26,9 +26,9 @@ def test_inbox_hands_out_commands_by_arrival_time() -> None:
     tx, inbox = Codec(), ValveInbox(Codec())
     assert inbox.take_arrived(time.monotonic()) is None
     before = time.monotonic()
-    inbox.on_message_received(_valve_msg(tx, 100.0))
+    inbox.feed(_valve_msg(tx, 100.0), time.monotonic())
     first = inbox.last_rx
-    inbox.on_message_received(_valve_msg(tx, 200.0))
+    inbox.feed(_valve_msg(tx, 200.0), time.monotonic())
     second = inbox.last_rx
     assert first is not None and second is not None and before <= first <= second
     assert inbox.take_arrived(before - 1.0) is None  # nothing had arrived by then
@@ -36,7 +36,7 @@ def test_inbox_hands_out_commands_by_arrival_time() -> None:
     assert inbox.take_arrived(second + 1.0) == (200.0, 0.0)
     assert inbox.take_arrived(second + 1.0) is None  # taken
     assert inbox.accepted == 2
-    inbox.on_message_received(_valve_msg(tx, 300.0))
+    inbox.feed(_valve_msg(tx, 300.0), time.monotonic())
     assert inbox.take() == (300.0, 0.0)  # lockstep: the newest; clears the queue too
     assert inbox.take_arrived(time.monotonic() + 1.0) is None
 

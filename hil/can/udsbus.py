@@ -1,0 +1,222 @@
+"""``swinghil``: a python-can interface that joins processes on one machine into one CAN bus.
+
+Why: a machine without SocketCAN (no ``vcan``, e.g. this build machine, macOS-like CI
+containers) still needs separate processes on one bus, so that the plant emulator does not
+share the controller's interpreter (and its GIL). python-can's ``virtual`` interface works
+only inside one process, and python-can-remote relays every frame through one Python
+websocket server (milliseconds of jitter). This interface is registered through python-can's
+``can.interface`` entry point, so *every* python-can tool can join the same bus::
+
+    python -m can.logger -i swinghil -c demo            # log what the demo sends
+    python -m can.viewer -i swinghil -c demo
+    hil controller --interface swinghil --channel demo
+    hil emulator --interface swinghil --channel demo
+
+How: each bus object binds a Unix datagram socket in the channel's folder
+(``$SWINGHIL_BUS_DIR`` or ``$XDG_RUNTIME_DIR/swing-hil-bus`` or ``/tmp/swing-hil-bus-<uid>``,
+then ``<channel>/``, mode 0700), and a send is one ``sendto`` per other member (non-blocking:
+a member that does not read loses frames, it never stalls the sender; counted in
+:attr:`SwingHilBus.dropped`). Members are found by listing the folder, cached until the
+folder changes. A member that died leaves its socket file; the first send that finds nobody
+behind it removes it. No network, no port, nothing leaves the machine.
+
+Frame format (one datagram per frame, little-endian): ``timestamp f64`` (the send time,
+``time.time()``, as python-can's virtual bus stamps it: receivers use it as the arrival
+time), ``arbitration_id u32``, ``flags u8``
+(bit 0 extended, 1 remote, 2 error, 3 FD, 4 BRS, 5 ESI), ``dlc u8``, then the data bytes.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import errno
+import os
+import re
+import select
+import socket
+import struct
+import tempfile
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import can
+from can import BusABC, Message
+
+_HEADER = struct.Struct("<dIBB")
+_EXT, _RTR, _ERR, _FD, _BRS, _ESI = 1, 2, 4, 8, 16, 32
+_CHANNEL = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
+#: receive buffer asked for [bytes] (a slow reader keeps this much queued)
+RCVBUF = 1 << 20
+
+
+def bus_root() -> Path:
+    """The folder under which every channel has its own folder of member sockets."""
+    env = os.environ.get("SWINGHIL_BUS_DIR")
+    if env:
+        return Path(env)
+    runtime = os.environ.get("XDG_RUNTIME_DIR")
+    if runtime and Path(runtime).is_dir():
+        return Path(runtime) / "swing-hil-bus"
+    return Path(tempfile.gettempdir()) / f"swing-hil-bus-{os.getuid()}"
+
+
+def pack(msg: Message, timestamp: float | None = None) -> bytes:
+    """One frame as a datagram (see the module docstring); ``timestamp`` replaces the
+    message's own (the bus stamps the send time, as python-can's virtual bus does)."""
+    flags = ((_EXT if msg.is_extended_id else 0) | (_RTR if msg.is_remote_frame else 0)
+             | (_ERR if msg.is_error_frame else 0) | (_FD if msg.is_fd else 0)
+             | (_BRS if msg.bitrate_switch else 0) | (_ESI if msg.error_state_indicator else 0))
+    ts = msg.timestamp if timestamp is None else timestamp
+    return _HEADER.pack(ts, msg.arbitration_id, flags, msg.dlc) + bytes(msg.data or b"")
+
+
+def unpack(data: bytes, channel: str) -> Message | None:
+    """A datagram back into a Message (None for a malformed one)."""
+    if len(data) < _HEADER.size:
+        return None
+    ts, arb, flags, dlc = _HEADER.unpack_from(data)
+    return Message(timestamp=ts, arbitration_id=arb, is_extended_id=bool(flags & _EXT),
+                   is_remote_frame=bool(flags & _RTR), is_error_frame=bool(flags & _ERR),
+                   is_fd=bool(flags & _FD), bitrate_switch=bool(flags & _BRS),
+                   error_state_indicator=bool(flags & _ESI), dlc=dlc,
+                   data=data[_HEADER.size:], channel=channel, is_rx=True, check=False)
+
+
+class SwingHilBus(BusABC):
+    """A CAN bus among the processes of one machine (see the module docstring).
+
+    Args:
+        channel: the bus name (letters, digits, ``.``, ``_``, ``-``); every member that opens
+            the same channel sees the others' frames.
+        receive_own_messages: also receive the frames this object sends.
+        bus_dir: the root folder (default :func:`bus_root`).
+        preserve_timestamps: send the message's own timestamp instead of the send time
+            (``time.time()``, what receivers use as the arrival time; python-can's virtual
+            bus has the same option).
+    """
+
+    def __init__(self, channel: Any = "default", receive_own_messages: bool = False,
+                 can_filters: Any = None, bus_dir: str | Path | None = None,
+                 preserve_timestamps: bool = False, **kwargs: Any) -> None:
+        name = str(channel if channel is not None else "default")
+        if not _CHANNEL.match(name):
+            raise can.CanInitializationError(
+                f"swinghil channel {name!r}: use 1-64 letters, digits, '.', '_' or '-'")
+        self._dir = Path(bus_dir) if bus_dir is not None else bus_root()
+        self._dir = self._dir / name
+        try:
+            self._dir.mkdir(parents=True, exist_ok=True, mode=0o700)
+        except OSError as exc:
+            raise can.CanInitializationError(
+                f"swinghil channel {name!r}: cannot create {self._dir}: {exc.strerror}") from None
+        self._path = self._dir / f"{os.getpid()}-{uuid.uuid4().hex[:8]}.sock"
+        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        with contextlib.suppress(OSError):
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF)
+        try:
+            self._sock.bind(str(self._path))
+        except OSError as exc:
+            self._sock.close()
+            raise can.CanInitializationError(
+                f"swinghil channel {name!r}: cannot bind {self._path}: {exc.strerror}") from None
+        self._sock.setblocking(False)
+        self._own = receive_own_messages
+        self._preserve = preserve_timestamps
+        self._own_queue: collections.deque[Message] = collections.deque()
+        self._peers: list[str] = []
+        self._dir_mtime = -1
+        self.dropped = 0  #: frames a member could not take (its queue was full)
+        self.channel_info = f"swinghil channel {name} ({self._dir})"
+        self._name = name
+        super().__init__(channel=name, can_filters=can_filters, **kwargs)
+
+    # ------------------------------------------------------------------ members
+    def _members(self) -> list[str]:
+        try:
+            mtime = os.stat(self._dir).st_mtime_ns
+        except OSError:
+            return []
+        if mtime != self._dir_mtime:
+            own = self._path.name
+            with contextlib.suppress(OSError):
+                self._peers = [str(self._dir / f) for f in os.listdir(self._dir)
+                               if f.endswith(".sock") and f != own]
+            self._dir_mtime = mtime
+        return self._peers
+
+    def _forget(self, peer: str) -> None:
+        with contextlib.suppress(OSError):
+            os.unlink(peer)  # nobody is bound to it any more: a member that died
+        with contextlib.suppress(ValueError):
+            self._peers.remove(peer)
+
+    # ------------------------------------------------------------------ BusABC
+    def send(self, msg: Message, timeout: float | None = None) -> None:
+        data = pack(msg, None if self._preserve else time.time())
+        sendto = self._sock.sendto
+        for peer in list(self._members()):
+            try:
+                sendto(data, peer)
+            except (ConnectionRefusedError, FileNotFoundError):
+                self._forget(peer)
+            except BlockingIOError:
+                self.dropped += 1  # the member's queue is full: it loses this frame
+            except OSError as exc:
+                if exc.errno in (errno.ECONNREFUSED, errno.ENOENT, errno.ENOTSOCK):
+                    self._forget(peer)
+                elif exc.errno in (errno.EAGAIN, errno.ENOBUFS):
+                    self.dropped += 1
+                else:
+                    raise can.CanOperationError(f"swinghil send to {peer}: {exc}") from None
+        if self._own:
+            own = unpack(data, self._name)
+            if own is not None:
+                own.is_rx = False
+                self._own_queue.append(own)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
+        if self._own_queue:
+            return self._own_queue.popleft(), False
+        sock = self._sock
+        try:
+            data = sock.recv(4096)
+        except BlockingIOError:
+            if timeout is not None and timeout <= 0.0:
+                return None, False
+            try:
+                ready, _, _ = select.select([sock], [], [], timeout)
+            except (OSError, ValueError):  # closed while waiting
+                return None, False
+            if not ready:
+                return None, False
+            try:
+                data = sock.recv(4096)
+            except (BlockingIOError, OSError):
+                return None, False
+        except OSError:
+            return None, False
+        return unpack(data, self._name), False
+
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
+    def shutdown(self) -> None:
+        if self._is_shutdown:
+            return
+        with contextlib.suppress(OSError):
+            self._sock.close()
+        with contextlib.suppress(OSError):
+            os.unlink(self._path)
+        super().shutdown()
+
+    @staticmethod
+    def _detect_available_configs() -> list[dict[str, Any]]:
+        root = bus_root()
+        try:
+            names = sorted(p.name for p in root.iterdir() if p.is_dir())
+        except OSError:
+            return []
+        return [{"interface": "swinghil", "channel": n} for n in names]
