@@ -36,6 +36,7 @@ import threading
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import can
 
@@ -48,7 +49,7 @@ from hil.can.dbc import (
     SignalSpec,
     load_dbc,
 )
-from hil.can.e2e import CounterCheck, E2EState, TxCounter, crc8_j1850
+from hil.can.e2e import CounterCheck, E2EState, TxCounter, crc8_continue, crc8_j1850
 
 __all__ = [
     "REASONS", "UNKNOWN_MESSAGE", "Codec", "DbcError", "EncodeError", "EncodeRangeError",
@@ -86,9 +87,9 @@ class EncodeRangeError(EncodeError):
     """A value to send is outside its signal's DBC range (or not a finite number)."""
 
 
-@dataclass(frozen=True, slots=True)
-class Frame:
-    """One accepted, decoded frame.
+class Frame(NamedTuple):
+    """One accepted, decoded frame (immutable; a named tuple because one is built per
+    received frame on the 200 Hz path and a tuple is the cheapest immutable record).
 
     Attributes:
         name: DBC message name.
@@ -355,7 +356,7 @@ class Receiver(_Lookups):
         if msg.is_remote_frame or len(data) != spec.length or msg.dlc != spec.length:
             return self._reject(name, spec, RejectReason.LENGTH.value)
         counter = 0
-        if spec.protected and crc8_j1850(spec.data_id_prefix + data[:-1]) != data[-1]:
+        if spec.protected and crc8_continue(spec.crc_register, data, len(data) - 1) != data[-1]:
             return self._reject(name, spec, RejectReason.CRC.value)
         raw = spec.unpack(data)
         if spec.protected:

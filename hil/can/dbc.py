@@ -35,7 +35,7 @@ from cantools.database.can import Database as CanDatabase
 from cantools.database.can import Message as CanMessage
 from cantools.database.can import Signal as CanSignal
 
-from hil.can.e2e import data_id_bytes
+from hil.can.e2e import crc8_register, data_id_bytes
 
 COUNTER_SIGNAL = "Counter"  #: name of the 4-bit alive counter signal
 CRC_SIGNAL = "CRC"  #: name of the 8-bit CRC signal (last byte)
@@ -106,8 +106,8 @@ class MessageSpec:
     """Everything a node needs about one DBC message (immutable after loading)."""
 
     __slots__ = (
-        "counter_field", "crc_field", "cycle_s", "data_id", "data_id_prefix", "db_message",
-        "fields", "frame_id", "intel", "is_extended", "length", "name", "protected",
+        "counter_field", "crc_field", "crc_register", "cycle_s", "data_id", "data_id_prefix",
+        "db_message", "fields", "frame_id", "intel", "is_extended", "length", "name", "protected",
         "signal_map", "signals",
     )
 
@@ -145,11 +145,13 @@ class MessageSpec:
                            f"{CRC_SIGNAL} in the last byte and a {DATA_ID_ATTRIBUTE} attribute")
         self.data_id = 0
         self.data_id_prefix = b""
+        self.crc_register = 0  #: CRC register after the data ID prefix (crc8_continue)
         if self.protected:
             self.data_id = int(attrs[DATA_ID_ATTRIBUTE].value)
             if not 0 <= self.data_id <= 0xFFFF:
                 raise DbcError(f"{where}: {DATA_ID_ATTRIBUTE} must be in 0..65535")
             self.data_id_prefix = data_id_bytes(self.data_id)
+            self.crc_register = crc8_register(self.data_id_prefix)
             self._check_e2e_layout(m, where)
         self.signals: tuple[SignalSpec, ...] = tuple(
             _signal_spec(s, where) for s in m.signals

@@ -63,6 +63,26 @@ def crc8_j1850(data: bytes | bytearray | memoryview, init: int = CRC8_J1850_INIT
     return reg ^ CRC8_J1850_XOROUT
 
 
+def crc8_register(data: bytes | bytearray | memoryview, init: int = CRC8_J1850_INIT) -> int:
+    """The CRC register after ``data`` (no final XOR): the start value for
+    :func:`crc8_continue`, so a constant prefix (the data ID) is processed once."""
+    reg = init & 0xFF
+    table = _TABLE
+    for b in data:
+        reg = table[reg ^ b]
+    return reg
+
+
+def crc8_continue(register: int, data: bytes | bytearray, n: int) -> int:
+    """CRC-8/SAE-J1850 of (the prefix that left ``register``) + ``data[:n]``, final XOR
+    applied: equal to ``crc8_j1850(prefix + data[:n])``."""
+    reg = register
+    table = _TABLE
+    for i in range(n):
+        reg = table[reg ^ data[i]]
+    return reg ^ CRC8_J1850_XOROUT
+
+
 def data_id_bytes(data_id: int) -> bytes:
     """The two bytes of a 16-bit E2E data ID as they enter the CRC: low byte first."""
     if not 0 <= data_id <= 0xFFFF:

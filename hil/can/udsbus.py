@@ -44,6 +44,7 @@ from typing import Any
 
 import can
 from can import BusABC, Message
+from can.typechecking import AutoDetectedConfig
 
 _HEADER = struct.Struct("<dIBB")
 _EXT, _RTR, _ERR, _FD, _BRS, _ESI = 1, 2, 4, 8, 16, 32
@@ -213,10 +214,10 @@ class SwingHilBus(BusABC):
         super().shutdown()
 
     @staticmethod
-    def _detect_available_configs() -> list[dict[str, Any]]:
+    def _detect_available_configs() -> list[AutoDetectedConfig]:
         root = bus_root()
         try:
             names = sorted(p.name for p in root.iterdir() if p.is_dir())
         except OSError:
             return []
-        return [{"interface": "swinghil", "channel": n} for n in names]
+        return [AutoDetectedConfig(interface="swinghil", channel=n) for n in names]

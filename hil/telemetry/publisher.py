@@ -123,6 +123,17 @@ class JsonPublisher:
             self._cond.notify()
             return True
 
+    def publish_lazy(self, key_suffix: str, build: Callable[[], dict[str, Any]]) -> bool:
+        """Like :meth:`publish_to`, but the record is built by ``build()`` on the drain
+        thread: the caller (the 200 Hz tick) only queues a closure."""
+        with self._cond:
+            if self._closing or len(self._records) >= self.queue_size:
+                self._dropped += 1
+                return False
+            self._records.append((key_suffix, build))  # type: ignore[arg-type]
+            self._cond.notify()
+            return True
+
     def _queue_event(self, key_suffix: str, event: dict[str, Any]) -> bool:
         with self._cond:
             if self._closing or len(self._events) >= self.event_queue_size:
@@ -232,6 +243,8 @@ class JsonPublisher:
                 dropped = self._dropped
             key_suffix, payload = item
             try:
+                if callable(payload):  # built here, off the caller's thread (publish_lazy)
+                    payload = payload()
                 if not is_event:
                     payload["dropped"] = dropped
                 self._publisher(key_suffix).put(to_json(payload))

@@ -123,15 +123,23 @@ class ServiceTelemetry:
         }
 
     def on_tick(self, rec: TickRecord) -> None:
+        """Hand one tick over (the 200 Hz path: no JSON, no dict built here; the publisher's
+        thread builds the record; the reject and clip counters are read there, a few
+        milliseconds later at most)."""
         if not self.enabled:
             return
+        t_wall = time.time()
         svc = self.service
-        rejects = svc.codec.reject_totals() if svc is not None else {}
-        self.publisher.publish(make_record(
-            rec.seq, rec.t_mono, time.time(), rec.state, rec.measurement, rec.command,
-            rec.lateness_s, rec.compute_s, rejects, self.publisher.dropped,
-            svc.codec.clipped_total if svc is not None else 0,
-        ))
+
+        def build() -> dict[str, Any]:
+            return make_record(
+                rec.seq, rec.t_mono, t_wall, rec.state, rec.measurement, rec.command,
+                rec.lateness_s, rec.compute_s,
+                svc.codec.reject_totals() if svc is not None else {}, 0,
+                svc.codec.clipped_total if svc is not None else 0,
+            )
+
+        self.publisher.publish_lazy(TelemetryPublisher.TELEMETRY, build)
 
     def on_event(self, kind: str, fields: dict) -> None:
         self.publisher.publish_event(kind, **fields)

@@ -1,0 +1,97 @@
+"""The ``swinghil`` python-can interface: processes on one machine on one bus."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from hil.can.codec import Codec
+from hil.can.udsbus import SwingHilBus, pack, unpack
+
+
+@pytest.fixture
+def bus_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    monkeypatch.setenv("SWINGHIL_BUS_DIR", str(tmp_path / "bus"))
+    return tmp_path / "bus"
+
+
+def test_registered_as_a_python_can_interface(bus_dir: Path) -> None:
+    assert "swinghil" in can.VALID_INTERFACES
+    with can.Bus(interface="swinghil", channel="c1") as a, can.Bus(interface="swinghil",
+                                                                    channel="c1") as b:
+        assert isinstance(a, SwingHilBus)
+        msg = Codec().encode("SWING_STATE", {"omega": 0.25, "theta": 0.0})
+        a.send(msg)
+        got = b.recv(2.0)
+        assert got is not None and got.arbitration_id == msg.arbitration_id
+        assert bytes(got.data) == bytes(msg.data) and got.is_extended_id
+        assert abs(got.timestamp - time.time()) < 1.0  # the send time, for arrival times
+        assert a.recv(0.0) is None  # not its own frames unless asked
+        assert {"interface": "swinghil", "channel": "c1"} in can.detect_available_configs(
+            interfaces=["swinghil"])
+
+
+def test_channels_are_separate_and_filters_apply(bus_dir: Path) -> None:
+    with SwingHilBus("x") as a, SwingHilBus("x", can_filters=[
+            {"can_id": 0x123, "can_mask": 0x7FF, "extended": False}]) as b, SwingHilBus("y") as c:
+        a.send(can.Message(arbitration_id=0x100, is_extended_id=False, data=b"\x01"))
+        a.send(can.Message(arbitration_id=0x123, is_extended_id=False, data=b"\x02"))
+        got = b.recv(2.0)
+        assert got is not None and got.arbitration_id == 0x123  # 0x100 filtered out
+        assert c.recv(0.2) is None
+
+
+def test_a_dead_member_is_forgotten_and_a_full_one_never_blocks(bus_dir: Path) -> None:
+    a = SwingHilBus("d")
+    dead = bus_dir / "d" / "999999-deadbeef.sock"
+    import socket
+
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    s.bind(str(dead))
+    s.close()  # the file stays, nobody is bound: a process that died
+    slow = SwingHilBus("d")  # never reads
+    for _ in range(5000):
+        a.send(can.Message(arbitration_id=1, data=b"\x00" * 8))
+    assert not dead.exists()
+    assert a.dropped > 0  # the slow member's queue filled: frames dropped, send went on
+    a.shutdown()
+    slow.shutdown()
+    assert list((bus_dir / "d").iterdir()) == []
+
+
+def test_pack_round_trip_keeps_flags() -> None:
+    m = can.Message(timestamp=12.5, arbitration_id=0x1ABCDEF0, is_extended_id=True,
+                    is_fd=True, bitrate_switch=True, dlc=12, data=bytes(range(12)))
+    r = unpack(pack(m), "ch")
+    assert r is not None and r.timestamp == 12.5 and r.arbitration_id == m.arbitration_id
+    assert r.is_fd and r.bitrate_switch and bytes(r.data) == bytes(range(12))
+    assert unpack(b"short", "ch") is None
+
+
+def test_python_can_logger_joins_from_another_process(bus_dir: Path, tmp_path: Path) -> None:
+    log = tmp_path / "bus.log"
+    env = dict(os.environ, SWINGHIL_BUS_DIR=str(bus_dir))
+    logger = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "swinghil", "-c",
+                               "tools", "-f", str(log)], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not any((bus_dir / "tools").glob("*.sock")):
+            time.sleep(0.1)  # wait until the logger has joined
+        with SwingHilBus("tools") as tx:
+            codec = Codec()
+            for _ in range(5):
+                tx.send(codec.encode("SWING_STATE", {"omega": 0.1, "theta": 0.0}))
+            time.sleep(1.0)
+    finally:
+        logger.send_signal(signal.SIGINT)  # can.logger closes its file on Ctrl-C
+        logger.wait(timeout=30)
+    frames = list(can.LogReader(str(log)))
+    assert len(frames) == 5 and frames[0].arbitration_id == Codec().frame_id("SWING_STATE")
