@@ -19,9 +19,9 @@ from hil import __version__
 
 #: subcommand -> module in hil.commands that registers it
 COMMANDS: dict[str, str] = {
-    "compare": "simulate", "controller": "controller", "dbc": "dbc", "demo": "demo",
-    "emulator": "emulator", "plant": "plant", "simulate": "simulate", "sweep": "sweep",
-    "telemetry": "telemetry", "dashboard": "dashboard",
+    "bench": "bench", "compare": "simulate", "controller": "controller", "dashboard": "dashboard",
+    "dbc": "dbc", "demo": "demo", "emulator": "emulator", "plant": "plant",
+    "simulate": "simulate", "sweep": "sweep", "telemetry": "telemetry",
 }
 
 

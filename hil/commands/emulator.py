@@ -58,7 +58,7 @@ class PlantRealtime:
     realtime_priority: int = 0
     cpu: int = -1
     lock_memory: bool = False
-    switch_interval_s: float = 0.0
+    switch_interval_s: float = 2e-4  #: the truth writer thread must not hold the loop's GIL
 
 
 def cmd_emulator(args: argparse.Namespace) -> int:

@@ -49,8 +49,8 @@ class DemoResult:
 
 #: real-time settings of the demo's two processes where the machine permits them: the tick
 #: thread on the last CPU with SCHED_FIFO 50, the plant on the first with SCHED_FIFO 40, memory
-#: locked, a 200 us GIL switch interval in the controller process (it also runs telemetry)
-DEMO_CONTROLLER_RT = {"realtime_priority": 50, "lock_memory": True, "switch_interval_s": 2e-4}
+#: locked (both processes also shorten the GIL switch interval to 200 us: see ServiceConfig)
+DEMO_CONTROLLER_RT = {"realtime_priority": 50, "lock_memory": True}
 DEMO_PLANT_RT = {"priority": 40}
 
 

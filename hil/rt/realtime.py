@@ -11,7 +11,12 @@ applied, what was refused and why), never silently assumed.
   interval (5 ms by default), so any CPU-bound thread can hold a waking tick thread back by
   up to that; a short interval bounds it;
 - ``gc.freeze()`` after a collection moves the start-up objects out of the collector's sight,
-  so later collections are short.
+  so later collections are short;
+- the process's *other* threads (the tick log writer, the telemetry thread, the main thread,
+  and the threads they start later, which inherit it) get SCHED_FIFO priority
+  :data:`HELPER_PRIORITY`, below the loop's: otherwise a thread holding the GIL can be
+  pre-empted by any busy process on the machine while the real-time thread waits for that
+  GIL (a priority inversion; measured: tick lateness p99 3.7 ms with two busy processes).
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import gc
 import logging
 import os
 import sys
+import threading
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -29,6 +35,8 @@ log = logging.getLogger("hil.rt.realtime")
 
 MCL_CURRENT = 1
 MCL_FUTURE = 2
+#: SCHED_FIFO priority of a real-time process's other threads (below every loop's)
+HELPER_PRIORITY = 5
 
 
 class RealtimeSettings(Protocol):
@@ -66,6 +74,15 @@ def _mlockall() -> str | None:
     return None
 
 
+def _other_threads() -> list[int]:
+    """Native ids of this process's threads other than the calling one."""
+    me = threading.get_native_id()
+    try:
+        return [int(t) for t in os.listdir(f"/proc/{os.getpid()}/task") if int(t) != me]
+    except OSError:  # pragma: no cover - not Linux
+        return []
+
+
 def realtime_setup(s: RealtimeSettings, what: str = "tick thread") -> RealtimeReport:
     """Apply the settings to the calling thread/process; log and return what happened."""
     rep = RealtimeReport()
@@ -88,6 +105,18 @@ def realtime_setup(s: RealtimeSettings, what: str = "tick thread") -> RealtimeRe
                                    "(needs CAP_SYS_NICE)")
         else:  # pragma: no cover - not Linux
             rep.refused.append("SCHED_FIFO: not available on this OS")
+    if s.realtime_priority > 0 and hasattr(os, "sched_setscheduler"):
+        helpers = _other_threads()
+        done = 0
+        for tid in helpers:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(HELPER_PRIORITY))
+                done += 1
+            except OSError:
+                pass
+        if helpers:
+            rep.applied.append(f"{done} of {len(helpers)} other threads SCHED_FIFO "
+                               f"{HELPER_PRIORITY} (no GIL holder is pre-empted by load)")
     if s.lock_memory:
         why = _mlockall()
         if why is None:

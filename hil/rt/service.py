@@ -71,7 +71,7 @@ class ServiceConfig:
     realtime_priority: int = 0  #: SCHED_FIFO priority when permitted (0: off)
     cpu: int = -1  #: pin the control thread to this CPU when permitted (-1: off)
     lock_memory: bool = False  #: mlockall(MCL_CURRENT | MCL_FUTURE) when permitted
-    switch_interval_s: float = 0.0  #: sys.setswitchinterval (0: leave Python's default)
+    switch_interval_s: float = 2e-4  #: sys.setswitchinterval [s] (0: Python's default, 5 ms)
 
     def __post_init__(self) -> None:
         # the same rules as the settings file (hil/rt/config.py), so no caller can build a

@@ -59,6 +59,17 @@ def test_demo_realtime_with_telemetry_default(tmp_path: Path, capsys) -> None:
     assert main(["demo", "--scenario", str(sc), "--out", str(out), "--quiet"]) == 0
     doc = check_run_dir(out)
     assert doc["mode"] == "real time"
+    # the real-time figures under their stable keys (issue 11; values are not asserted:
+    # they depend on the machine's load; hil bench measures them)
+    for key in ("active_fraction", "plant_clock_slips", "safe_episodes"):
+        assert isinstance(doc[key], (int, float)), key
+    for key in ("overruns", "lateness_p50_ms", "lateness_p99_ms", "compute_p50_ms",
+                "compute_p99_ms", "sample_to_command_p99_ms"):
+        assert isinstance(doc["bus"][key], (int, float)), key
+    assert doc["plant_in_own_process"] is True  # the plant ran as a separate process
+    rt = doc["bus"]["realtime"]
+    assert set(rt) == {"applied", "refused"} and rt["applied"]  # what was applied is said
+    assert (out / "emulator.log").is_file() and (out / "truth.csv").is_file()
     assert doc["telemetry"]["endpoint"].startswith("listen tcp/127.0.0.1:")
     assert doc["telemetry"]["published"]["sent"] == doc["bus"]["ticks"] > 150
     assert "telemetry: zenoh listen tcp/127.0.0.1:" in capsys.readouterr().err

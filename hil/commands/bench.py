@@ -1,0 +1,89 @@
+"""``hil bench``: the real-time figures (demo series, loaded demo, one tick, long run) with
+their goals, in one table, and the whole measurement as JSON (hil/rt/bench.py)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from hil.commands.args import number
+from hil.commands.progress import print_table, summary_table
+from hil.jsonsafe import json_safe
+from hil.runs.outputs import atomic_text, check_output_file
+
+#: figure -> what the table calls it
+LABELS = {
+    "active_fraction": "ticks ACTIVE (fraction)",
+    "overruns": "overruns per 10 s run",
+    "plant_clock_slips": "plant clock slips",
+    "safe_episodes": "SAFE episodes",
+    "lateness_p99_ms": "tick lateness p99 [ms]",
+    "sample_to_command_p99_ms": "set received -> VALVE_CMD sent p99 [ms]",
+    "rms_vs_lockstep": "RMS e_w / lockstep's (same seed)",
+    "compute_p50_ms": "tick compute in the demo p50 [ms]",
+    "compute_p99_ms": "tick compute in the demo p99 [ms]",
+    "loaded_safe_episodes": "loaded: SAFE episodes",
+    "loaded_lateness_p99_ms": "loaded: tick lateness p99 [ms]",
+    "loaded_overruns": "loaded: overruns",
+    "tick_p50_us": "controller alone: one tick p50 [us]",
+    "tick_p99_us": "controller alone: one tick p99 [us]",
+    "long_overruns": "long run: overruns",
+    "long_rss_growth_mb": "long run: RSS growth after 1 min [MB]",
+}
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="measure the real-time figures on this machine",
+                       description="Runs the real-time benchmark of issue 11: a series of "
+                       "real-time demos (each against a lockstep run with the same seed), "
+                       "demos with the other core loaded, the cost of one controller tick, "
+                       "and a long run; prints a table with the goals and writes JSON.")
+    p.add_argument("--runs", type=number(1, 1000, integer=True), default=20,
+                   help="real-time demos in the series (default 20)")
+    p.add_argument("--loaded-runs", type=number(0, 100, integer=True), default=3,
+                   help="demos with the other core busy (default 3)")
+    p.add_argument("--long-s", type=number(0.0, 86400.0), default=600.0, metavar="S",
+                   help="length of the long run [s] (default 600; 0 = skip)")
+    p.add_argument("--quick", action="store_true",
+                   help="3 demos, 1 loaded, a 90 s long run (a first look, ~3 min)")
+    p.add_argument("--json", type=Path, default=Path("bench.json"), metavar="FILE",
+                   help="where to write the measurement (default bench.json)")
+    p.set_defaults(func=cmd_bench)
+
+
+def _fmt(v: float) -> str:
+    if v != v:
+        return "-"
+    return f"{v:.3g}" if abs(v) < 1000 else f"{v:.0f}"
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from hil.rt.bench import GOALS, meets, run_bench
+
+    check_output_file(args.json, "--json")
+    runs, loaded, long_s = args.runs, args.loaded_runs, args.long_s
+    if args.quick:
+        runs, loaded, long_s = 3, 1, 90.0
+    doc = run_bench(runs=runs, loaded_runs=loaded, long_s=long_s,
+                    progress=lambda msg: print(f"hil bench: {msg}", file=sys.stderr,
+                                               flush=True))
+    rows = []
+    for name, label in LABELS.items():
+        fig = doc["figures"].get(name)
+        if fig is None:
+            continue
+        goal = GOALS.get(name)
+        ok = meets(name, fig["worst"])
+        rows.append((label, _fmt(fig["worst"]), _fmt(fig["median"]),
+                     f"{goal[0]} {goal[1]:g}" if goal else "",
+                     "" if ok is None else ("yes" if ok else "NO")))
+    m = doc["machine"]
+    title = (f"hil bench: {runs} demos, {loaded} loaded, long run {long_s:g} s | {m['cpu']} "
+             f"x{m['cpus']}, Linux {m['kernel']}, Python {m['python']}, "
+             f"load {m['load_average'][0]:.2f}")
+    print_table(summary_table(title, ("figure", "worst", "median", "goal", "met"), rows))
+    atomic_text(args.json, json.dumps(json_safe(doc), indent=2) + "\n")
+    print(args.json)
+    return 0

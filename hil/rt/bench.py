@@ -1,0 +1,339 @@
+"""``hil bench``: the real-time figures of issue 11, measured on this machine.
+
+Four measurements, each reported with its goal (numbers, never pass/fail asserts in tests):
+
+1. **demo series**: ``runs`` real-time demos in a row (paper-flat, 10 s, realistic sensors,
+   telemetry on, the plant in its own process), each against a lockstep run with the same
+   sensor seed: ACTIVE fraction, overruns, plant clock slips, SAFE episodes, tick lateness
+   p99, sensor-set-received -> VALVE_CMD-sent p99, RMS e_w and its ratio to lockstep;
+2. **loaded**: the same demo with the other core kept busy by a spinning process (started and
+   stopped here): SAFE episodes and lateness p99;
+3. **controller alone**: one tick of the service (drain and decode the inputs, ARC step,
+   limits, encode, send, telemetry hand-off to a real Zenoh publisher), on virtual time fed
+   with recorded-like frames: p50 / p99;
+4. **long run**: one real-time demo of ``long_s`` seconds: overruns, and the resident memory
+   of both processes sampled every few seconds after the first minute (max - min).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+from controller.factory import make_controller
+from controller.params import ControllerParams, load_controller_params
+from hil.can import frames
+from hil.can.bus import id_filters, open_bus
+from hil.can.codec import Codec
+from hil.rt.clock import VirtualClock
+from hil.rt.demo import DemoResult, bus_metrics, demo_cpus, run_demo
+from hil.rt.service import ControllerService
+from hil.rt.stats import Histogram
+from plant_emulator.scenario import Scenario, load_scenario, scenario_from_dict
+from plant_emulator.sensors import sensor_preset
+
+#: the goals of issue 11 (figure -> (comparison, value, unit))
+GOALS: dict[str, tuple[str, float, str]] = {
+    "active_fraction": (">=", 1.0, ""),
+    "overruns": ("<=", 0, ""),
+    "plant_clock_slips": ("<=", 0, ""),
+    "safe_episodes": ("<=", 0, ""),
+    "lateness_p99_ms": ("<=", 0.2, "ms"),
+    "sample_to_command_p99_ms": ("<=", 1.5, "ms"),
+    "rms_vs_lockstep": ("<=", 1.05, "x"),
+    "loaded_safe_episodes": ("<=", 0, ""),
+    "loaded_lateness_p99_ms": ("<=", 0.5, "ms"),
+    "tick_p50_us": ("<=", 50.0, "us"),
+    "tick_p99_us": ("<=", 150.0, "us"),
+    "long_overruns": ("<=", 0, ""),
+    "long_rss_growth_mb": ("<=", 20.0, "MB"),
+}
+
+
+def machine_info() -> dict[str, Any]:
+    """What machine and software the figures come from."""
+    cpu = ""
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    versions = {}
+    for dist in ("swing-hil", "python-can", "cantools", "eclipse-zenoh", "numpy", "numba"):
+        try:
+            versions[dist] = version(dist)
+        except PackageNotFoundError:
+            versions[dist] = "-"
+    return {"cpu": cpu, "cpus": os.cpu_count(), "kernel": platform.release(),
+            "python": platform.python_version(), "load_average": os.getloadavg(),
+            "versions": versions, "uid": os.getuid()}
+
+
+def _scenario(duration_s: float) -> Scenario:
+    base = load_scenario("paper-flat")
+    if duration_s == base.duration_s:
+        return base
+    import tomllib
+
+    data = tomllib.loads(Path(base.source).read_text())
+    data["duration_s"] = duration_s
+    data["name"] = f"paper-flat-{duration_s:g}s"
+    return scenario_from_dict(data, where=f"bench ({base.source}, {duration_s:g} s)")
+
+
+@contextlib.contextmanager
+def _telemetry() -> Iterator[Any]:
+    from hil.telemetry.service import ServiceTelemetry, free_loopback_port, open_publisher
+    from hil.telemetry.zenoh_config import ZenohOptions
+
+    pub, _ = open_publisher(ZenohOptions(listen=(f"tcp/127.0.0.1:{free_loopback_port()}",)),
+                            "bench", status=None)
+    tel = ServiceTelemetry(pub)
+    try:
+        yield tel
+    finally:
+        tel.close()
+
+
+def _rss_mb(pid: int) -> float:
+    with contextlib.suppress(OSError):
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return math.nan
+
+
+@dataclass
+class DemoFigures:
+    """The figures of one real-time demo."""
+
+    seed: int
+    active_fraction: float
+    overruns: int
+    plant_clock_slips: int
+    safe_episodes: int
+    lateness_p99_ms: float
+    sample_to_command_p99_ms: float
+    compute_p50_ms: float
+    compute_p99_ms: float
+    rms_e_w: float
+    rms_lockstep: float = math.nan
+    rss: list[tuple[float, float, float]] = field(default_factory=list)  #: (t, ctrl, plant) MB
+
+    @property
+    def rms_vs_lockstep(self) -> float:
+        return self.rms_e_w / self.rms_lockstep if self.rms_lockstep else math.nan
+
+
+def _figures(res: DemoResult, seed: int) -> DemoFigures:
+    m, b = res.run.metrics, bus_metrics(res)
+    return DemoFigures(
+        seed=seed, active_fraction=float(m["active_fraction"]),  # type: ignore[arg-type]
+        overruns=int(b["overruns"]),  # type: ignore[call-overload]
+        plant_clock_slips=int(m.get("plant_clock_slips", 0)),  # type: ignore[call-overload]
+        safe_episodes=int(m.get("safe_episodes", 0)),  # type: ignore[call-overload]
+        lateness_p99_ms=float(b["lateness_p99_ms"]),  # type: ignore[arg-type]
+        sample_to_command_p99_ms=float(b["sample_to_command_p99_ms"]),  # type: ignore[arg-type]
+        compute_p50_ms=float(b["compute_p50_ms"]),  # type: ignore[arg-type]
+        compute_p99_ms=float(b["compute_p99_ms"]),  # type: ignore[arg-type]
+        rms_e_w=float(m["rms_e_w"]),  # type: ignore[arg-type]
+    )
+
+
+def demo_once(params: ControllerParams, seed: int, duration_s: float = 10.0,
+              lockstep: bool = False, sample_rss: bool = False) -> DemoFigures:
+    """One demo (real time, telemetry on; or lockstep) and its figures."""
+    sc = _scenario(duration_s)
+    with tempfile.TemporaryDirectory(prefix="hil-bench-") as d, _telemetry() as tel:
+        samples: list[tuple[float, float, float]] = []
+        stop = threading.Event()
+        sampler = None
+        if sample_rss:
+            t0 = time.monotonic()
+
+            def sample() -> None:
+                while not stop.wait(5.0):
+                    kids = _children()
+                    plant = _rss_mb(kids[0]) if kids else math.nan
+                    samples.append((time.monotonic() - t0, _rss_mb(os.getpid()), plant))
+
+            sampler = threading.Thread(target=sample, daemon=True)
+            sampler.start()
+        try:
+            res = run_demo(sc, "arc", params, lockstep=lockstep,
+                           sensors=sensor_preset("realistic"), sensors_name="realistic",
+                           seed=seed, telemetry=tel, out_dir=Path(d))
+        finally:
+            stop.set()
+            if sampler is not None:
+                sampler.join(timeout=10)
+        fig = _figures(res, seed)
+        fig.rss = samples
+        return fig
+
+
+def _children() -> list[int]:
+    """PIDs of this process's children (the demo's plant process)."""
+    with contextlib.suppress(OSError):
+        text = Path(f"/proc/{os.getpid()}/task/{os.getpid()}/children").read_text()
+        return [int(p) for p in text.split()]
+    return []
+
+
+@contextlib.contextmanager
+def busy_core(cpu: int) -> Iterator[None]:
+    """A process spinning on ``cpu`` (the other core) for the duration."""
+    code = ("import os, sys\n"
+            f"os.sched_setaffinity(0, {{{cpu}}}) if {cpu} >= 0 else None\n"
+            "while True: pass\n")
+    proc = subprocess.Popen([sys.executable, "-c", code])
+    try:
+        time.sleep(0.5)
+        yield
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def tick_cost(params: ControllerParams, ticks: int = 4000) -> Histogram:
+    """One service tick on virtual time with telemetry handed to a real publisher [s]."""
+    codec_s, codec_tx = Codec(), Codec()
+    ch = f"bench-tick-{os.getpid()}"
+    bus_s = open_bus("virtual", ch, can_filters=id_filters(
+        [codec_s.frame_id(n) for n in frames.INPUTS]))
+    bus_tx = open_bus("virtual", ch)
+    clock = VirtualClock()
+    hist = Histogram()
+    with _telemetry() as tel:
+        svc = ControllerService(bus_s, codec_s, make_controller("arc", params), params.dt_s,
+                                clock, on_tick=tel.on_tick, params=params)
+        tel.attach(svc, params, "arc", codec_s.path)
+        try:
+            for k in range(ticks):
+                if k % 4 == 0:
+                    bus_tx.send(codec_tx.encode("OPERATOR_CMD",
+                                                {"omega_input": 0.5, "enable": 1}))
+                w = 0.5 * (1.0 - math.exp(-k * 0.005))
+                bus_tx.send(codec_tx.encode("SWING_STATE", {"omega": w, "theta": 0.0}))
+                bus_tx.send(codec_tx.encode("MOTOR_PRESSURES",
+                                            {"p1": 80.0 + k % 7, "p2": 40.0, "Ps": 255.0}))
+                bus_tx.send(codec_tx.encode("LINK_ANGLES",
+                                            {"q1": 0.5 + 1e-4 * k, "q2": 2.0, "q3": 1.5}))
+                while bus_tx.recv(0.0) is not None:
+                    pass
+                t0 = time.perf_counter()
+                rec = svc.tick(clock.now())
+                svc._finish_tick(rec, 0.0)
+                if k >= 200:  # after the start-up
+                    hist.add(time.perf_counter() - t0)
+                clock.advance(params.dt_s)
+        finally:
+            bus_s.shutdown()
+            bus_tx.shutdown()
+    return hist
+
+
+def _summary(values: list[float]) -> dict[str, float]:
+    clean = [v for v in values if v == v]
+    if not clean:
+        return {"worst": math.nan, "median": math.nan}
+    return {"median": statistics.median(clean), "min": min(clean), "max": max(clean)}
+
+
+def run_bench(runs: int = 20, loaded_runs: int = 3, long_s: float = 600.0,
+              params: ControllerParams | None = None,
+              progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """All four measurements; a JSON-able document with the per-run figures."""
+    p = params or load_controller_params()
+    say = progress or (lambda _msg: None)
+    doc: dict[str, Any] = {"machine": machine_info(), "goals": GOALS,
+                           "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    series: list[DemoFigures] = []
+    for k in range(runs):
+        say(f"demo {k + 1}/{runs} (real time, seed {k})")
+        fig = demo_once(p, seed=k)
+        say(f"demo {k + 1}/{runs} (lockstep, seed {k})")
+        fig.rms_lockstep = demo_once(p, seed=k, lockstep=True).rms_e_w
+        series.append(fig)
+    doc["series"] = [_as_dict(f) for f in series]
+    loaded: list[DemoFigures] = []
+    plant_cpu, _ = demo_cpus()
+    for k in range(loaded_runs):
+        say(f"loaded demo {k + 1}/{loaded_runs} (a busy process on CPU {plant_cpu})")
+        with busy_core(plant_cpu):
+            loaded.append(demo_once(p, seed=k))
+    doc["loaded"] = [_as_dict(f) for f in loaded]
+    say("controller alone: 4000 ticks")
+    tick = tick_cost(p)
+    doc["tick_us"] = {"p50": tick.percentile(50) * 1e6, "p99": tick.percentile(99) * 1e6,
+                      "max": tick.max * 1e6, "count": tick.count}
+    if long_s > 0:
+        say(f"long run: {long_s:g} s real time")
+        lr = demo_once(p, seed=0, duration_s=long_s, sample_rss=True)
+        after = [s for s in lr.rss if s[0] >= 60.0] or lr.rss
+        growth = (max(s[1] for s in after) - min(s[1] for s in after)) if after else math.nan
+        growth_p = (max(s[2] for s in after) - min(s[2] for s in after)) if after else math.nan
+        doc["long"] = {**_as_dict(lr), "duration_s": long_s,
+                       "rss_growth_mb_controller": growth, "rss_growth_mb_plant": growth_p}
+    doc["figures"] = figures(doc)
+    return doc
+
+
+def _as_dict(f: DemoFigures) -> dict[str, Any]:
+    d = {k: getattr(f, k) for k in f.__dataclass_fields__ if k != "rss"}
+    d["rms_vs_lockstep"] = f.rms_vs_lockstep
+    d["rss_samples"] = len(f.rss)
+    return d
+
+
+def figures(doc: dict[str, Any]) -> dict[str, dict[str, float]]:
+    """figure -> {worst, median} over the runs (worst = the side the goal cares about)."""
+    out: dict[str, dict[str, float]] = {}
+    s = doc.get("series", [])
+
+    def over(key: str, rows: list[dict[str, Any]], worst_is_max: bool = True) -> None:
+        vals = [float(r[key]) for r in rows if r.get(key) is not None]
+        if vals:
+            out[key if rows is s else f"loaded_{key}"] = {
+                "worst": max(vals) if worst_is_max else min(vals),
+                "median": statistics.median(vals)}
+
+    over("active_fraction", s, worst_is_max=False)
+    for key in ("overruns", "plant_clock_slips", "safe_episodes", "lateness_p99_ms",
+                "sample_to_command_p99_ms", "rms_vs_lockstep", "compute_p50_ms",
+                "compute_p99_ms"):
+        over(key, s)
+    loaded = doc.get("loaded", [])
+    for key in ("safe_episodes", "lateness_p99_ms", "overruns"):
+        over(key, loaded)
+    if "tick_us" in doc:
+        out["tick_p50_us"] = {"worst": doc["tick_us"]["p50"], "median": doc["tick_us"]["p50"]}
+        out["tick_p99_us"] = {"worst": doc["tick_us"]["p99"], "median": doc["tick_us"]["p99"]}
+    if "long" in doc:
+        lg = doc["long"]
+        out["long_overruns"] = {"worst": lg["overruns"], "median": lg["overruns"]}
+        g = max(lg["rss_growth_mb_controller"], lg["rss_growth_mb_plant"])
+        out["long_rss_growth_mb"] = {"worst": g, "median": g}
+    return out
+
+
+def meets(name: str, value: float) -> bool | None:
+    """Whether ``value`` meets the goal of ``name`` (None: no goal)."""
+    goal = GOALS.get(name)
+    if goal is None or value != value:
+        return None
+    op, target, _ = goal
+    return value <= target if op == "<=" else value >= target
