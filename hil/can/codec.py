@@ -49,7 +49,7 @@ from hil.can.dbc import (
     SignalSpec,
     load_dbc,
 )
-from hil.can.e2e import CounterCheck, E2EState, TxCounter, crc8_continue, crc8_j1850
+from hil.can.e2e import CounterCheck, E2EState, TxCounter, crc8_continue
 
 __all__ = [
     "REASONS", "UNKNOWN_MESSAGE", "Codec", "DbcError", "EncodeError", "EncodeRangeError",
@@ -214,9 +214,9 @@ class Sender(_Lookups):
         with ``clip=True`` it is saturated to the range and counted in :attr:`clipped`.
         A non-finite value (NaN) raises in both modes (+-inf saturate with ``clip=True``).
         """
-        spec = self.db.spec(name)
+        spec = self.db.specs.get(name) or self.db.spec(name)
         sigs = spec.signal_map
-        if len(values) != len(sigs) or any(k not in sigs for k in values):
+        if values.keys() != sigs.keys():
             missing = [s for s in sigs if s not in values]
             extra = [k for k in values if k not in sigs]
             raise EncodeError(f"message {name}: "
@@ -255,7 +255,7 @@ class Sender(_Lookups):
             raw[COUNTER_SIGNAL] = tx.next()
             raw[CRC_SIGNAL] = 0
             buf = spec.pack(raw)
-            buf[-1] = crc8_j1850(spec.data_id_prefix + bytes(buf[:-1]))
+            buf[-1] = crc8_continue(spec.crc_register, buf, len(buf) - 1)
             data = bytes(buf)
         return can.Message(timestamp=timestamp, arbitration_id=spec.frame_id,
                            is_extended_id=spec.is_extended, dlc=spec.length, data=data,

@@ -11,14 +11,16 @@ The scheme, exactly as the DBC (``dbc/excavator_swing.dbc``) states it, so any t
 
 Receiver counter rule (:class:`E2EState`): with ``delta = (counter - reference) mod 16``,
 
-- ``delta == 0``: *repeat* (stuck or duplicated sender) -> rejected, the reference is kept;
+- ``delta == 0``, or the counter up to ``replay_window`` (3) steps *behind* the reference:
+  *repeat* (a stuck or duplicated sender, or a replay of an old frame) -> rejected, the
+  reference is kept, gap or not (the window of AUTOSAR's E2E profiles); a replayed old frame
+  therefore never moves the reference and never costs the genuine sender a frame;
 - ``1 <= delta <= max_delta`` (default ``max_delta = 1``): accepted, reference := counter;
 - otherwise: *jump* -> rejected, but the reference := counter, so one lost frame costs exactly
   one rejected frame (the one after the gap), and the next in-sequence frame is accepted again;
 - no reference yet, or the last CRC-good frame was seen longer ago than the message's timeout:
-  accepted as a *resync*, reference := counter — except a frame carrying the very counter of
-  the reference, which is a repeat even after a gap (a replay of the last frame is never new
-  data; a genuine sender that lands on that value by chance loses one frame, 1 in 16).
+  accepted as a *resync*, reference := counter — unless it is one of the repeats above (a
+  genuine sender restarting on one of those 4 of 16 values loses a few frames).
 
 The "last seen" time is that of the last frame whose length and CRC were good (whether the
 counter check then passed or not), so a sender stuck on one counter value is rejected forever
@@ -119,24 +121,31 @@ class E2EState:
     max_delta: int = 1
     reference: int | None = None
     last_seen_t: float | None = None
+    #: counters up to this many steps behind the reference are replays (AUTOSAR's window)
+    replay_window: int = 3
 
     def __post_init__(self) -> None:
         if not 1 <= self.max_delta <= COUNTER_MODULO - 2:
             raise ValueError(f"max_delta must be in 1..{COUNTER_MODULO - 2}, got {self.max_delta}")
+        if not 0 <= self.replay_window <= COUNTER_MODULO - 2 - self.max_delta:
+            raise ValueError(f"replay_window must be in 0..{COUNTER_MODULO - 2 - self.max_delta}"
+                             f" with max_delta {self.max_delta}, got {self.replay_window}")
 
     def check(self, counter: int, now: float) -> CounterCheck:
         """Check ``counter`` received at ``now`` [s] and update the state. Never raises."""
         ref = self.reference
         last = self.last_seen_t
         self.last_seen_t = now
-        if ref is None or last is None or now - last > self.timeout_s:
-            if counter == ref:  # a replay of the last frame after a gap: still a repeat
+        if ref is not None:
+            behind = (ref - counter) % COUNTER_MODULO
+            if behind == 0 or behind <= self.replay_window:
+                # the reference itself, or one of the few counters just before it: a replay
+                # (or a duplicate) of an old frame, gap or not; the reference stays
                 return CounterCheck.REPEAT
+        if ref is None or last is None or now - last > self.timeout_s:
             self.reference = counter
             return CounterCheck.RESYNC
         delta = (counter - ref) % COUNTER_MODULO
-        if delta == 0:
-            return CounterCheck.REPEAT
         self.reference = counter
         if delta <= self.max_delta:
             return CounterCheck.OK

@@ -71,6 +71,12 @@ KEYS: dict[str, dict[str, Key]] = {
         "neutral_band_rad_s": Key("neutral_band_rad_s", float, 0.0, 0.5),
         "max_step_errors": Key("max_step_errors", int, 1, 1000),
     },
+    "plausibility": {
+        "omega_max_rad_s": Key("omega_max_rad_s", float, 0.0, 3.0, lo_open=True),
+        "p_min_bar": Key("p_min_bar", float, -50.0, 0.0),
+        "p_max_bar": Key("p_max_bar", float, 1.0, 600.0),
+        "q_max_rad": Key("q_max_rad", float, 0.0, 6.2832, lo_open=True),
+    },
     "sync": {
         "enabled": Key("sync_enabled", bool),
         "offset_s": Key("sync_offset_s", float, 0.0, 0.005, hi_open=True),

@@ -1,6 +1,10 @@
 """The service's inputs: every received frame drained and decoded on the tick thread, the
 latest *valid* frame of each input kept with its arrival time.
 
+An input whose newest frame was rejected as out of range, or that is implausible for the
+machine (:class:`Plausibility`), is *invalid* until a good frame arrives; a rejected repeat
+(e.g. the genuine sender's next frame after a spoofed one took its counter) changes nothing.
+
 No receive thread: each tick starts by reading whatever the bus has queued
 (``bus.recv(timeout=0)`` until empty), so nothing competes with the tick for the GIL and the
 tick sees every frame that arrived before it. Arrival times come from the frames' own
@@ -14,6 +18,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import can
 
@@ -24,12 +29,40 @@ from hil.can.codec import Frame, Receiver
 MAX_TIMESTAMP_SKEW_S = 1.0
 
 
+@dataclass(frozen=True)
+class Plausibility:
+    """Physical limits of the inputs, tighter than the DBC's ranges (which are wide so that
+    sensor faults are *seen*): a frame that passes CRC, counter and range but carries a value
+    this machine cannot have (a foreign node on the bus, a broken sensor) makes its input
+    invalid at once, like an out-of-range frame. Units: rad/s, bar, rad."""
+
+    omega_max_rad_s: float = 2.0  #: |omega| above this is implausible (max ~1 rad/s)
+    p_min_bar: float = -10.0  #: absolute pressures below this are implausible
+    p_max_bar: float = 400.0  #: ... and above this (relief 250 bar, supply 255 bar)
+    q_max_rad: float = 6.28  #: |q_i| above this is implausible
+
+    def check(self, name: str, v: dict[str, float]) -> bool:
+        """True when the frame's values are plausible."""
+        if name == "SWING_STATE":
+            return abs(v["omega"]) <= self.omega_max_rad_s
+        if name == "MOTOR_PRESSURES":
+            lo, hi = self.p_min_bar, self.p_max_bar
+            return lo <= v["p1"] <= hi and lo <= v["p2"] <= hi and lo <= v["Ps"] <= hi
+        if name == "LINK_ANGLES":
+            m = self.q_max_rad
+            return abs(v["q1"]) <= m and abs(v["q2"]) <= m and abs(v["q3"]) <= m
+        return True
+
+
 class InputStore:
     """Latest valid frame per input, with the newest complete sensor set's arrival."""
 
     def __init__(self, receiver: Receiver, clock_now: Callable[[], float],
-                 inputs: tuple[str, ...] = frames.INPUTS, wall_timestamps: bool = True) -> None:
+                 inputs: tuple[str, ...] = frames.INPUTS, wall_timestamps: bool = True,
+                 plausibility: Plausibility | None = None) -> None:
         self.receiver = receiver
+        self.plausibility = plausibility or Plausibility()
+        self.implausible = 0  #: frames that passed the codec but not the plausibility check
         self.now = clock_now
         self.inputs = inputs
         self.wall_timestamps = wall_timestamps  #: map msg.timestamp (time.time) to the clock
@@ -65,6 +98,10 @@ class InputStore:
             return False
         fname = frame.name
         if fname not in self.invalid:
+            return False
+        if not self.plausibility.check(fname, frame.values):
+            self.invalid[fname] = True  # implausible: invalid at once, and not kept
+            self.implausible += 1
             return False
         self.latest[fname] = frame
         self.invalid[fname] = False

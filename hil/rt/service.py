@@ -39,7 +39,7 @@ from hil.can.codec import Codec, Frame
 from hil.logs import RateLimited
 from hil.rt.clock import Clock
 from hil.rt.delay import DelayMonitor
-from hil.rt.inputs import InputStore
+from hil.rt.inputs import InputStore, Plausibility
 from hil.rt.realtime import RealtimeReport, realtime_setup
 from hil.rt.state import Checks, Decision, Machine, State, next_state, step_failed
 from hil.rt.stats import Histogram
@@ -68,6 +68,10 @@ class ServiceConfig:
     delay_window_ticks: int = 200  #: ticks the delay decision looks back over
     delay_trigger_fraction: float = 0.25  #: fraction of them above the margin to switch
     delay_recover_s: float = 2.0  #: below 0.8 x margin this long to switch back [s]
+    omega_max_rad_s: float = 2.0  #: plausibility: largest |omega| this machine can have
+    p_min_bar: float = -10.0  #: plausibility: lowest absolute pressure [bar]
+    p_max_bar: float = 400.0  #: plausibility: highest absolute pressure [bar]
+    q_max_rad: float = 6.28  #: plausibility: largest |link angle| [rad]
     realtime_priority: int = 0  #: SCHED_FIFO priority when permitted (0: off)
     cpu: int = -1  #: pin the control thread to this CPU when permitted (-1: off)
     lock_memory: bool = False  #: mlockall(MCL_CURRENT | MCL_FUTURE) when permitted
@@ -157,7 +161,9 @@ class ControllerService:
         self.on_event = on_event
         self.limiter = CommandLimiter(params) if params is not None else None
         self.inputs = InputStore(codec, clock.now,
-                                 wall_timestamps=hasattr(clock, "sleep_until"))
+                                 wall_timestamps=hasattr(clock, "sleep_until"),
+                                 plausibility=Plausibility(cfg.omega_max_rad_s, cfg.p_min_bar,
+                                                           cfg.p_max_bar, cfg.q_max_rad))
         self.machine = Machine()
         self.safe_episodes = 0  #: times the service went SAFE from ACTIVE
         self.faults = 0
@@ -234,7 +240,7 @@ class ControllerService:
             f = latest.get(name)
             if invalid[name]:
                 bits |= frames.fault_bit(name, "invalid")
-                why.append(f"{name} out of range")
+                why.append(f"{name} out of range or implausible")
             elif f is None or now - f.t_rx > self._stale_after[name]:
                 bits |= frames.fault_bit(name, "stale")
                 why.append(f"{name} stale" if f is not None else f"{name} missing")

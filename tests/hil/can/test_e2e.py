@@ -112,10 +112,30 @@ def test_one_lost_frame_costs_one_reject() -> None:
     assert s.check(3, 0.020) is CounterCheck.OK
 
 
-def test_backwards_counter_is_a_jump() -> None:
+def test_a_counter_just_behind_is_a_replay_and_keeps_the_reference() -> None:
     s = E2EState(timeout_s=1.0)
     s.check(8, 0.0)
-    assert s.check(7, 0.001) is CounterCheck.JUMP
+    for old in (7, 6, 5):  # within the replay window (3 behind)
+        assert s.check(old, 0.001) is CounterCheck.REPEAT
+    assert s.reference == 8
+    assert s.check(9, 0.002) is CounterCheck.OK  # the genuine sender loses nothing
+    assert s.check(3, 0.003) is CounterCheck.JUMP  # further back: a jump
+
+
+def test_an_old_frame_replayed_after_a_gap_does_not_resync() -> None:
+    s = E2EState(timeout_s=0.015)
+    s.check(4, 0.0)
+    for old in (4, 3, 2, 1):
+        assert s.check(old, 1.0) is CounterCheck.REPEAT  # after a long gap too
+    assert s.reference == 4
+    assert s.check(9, 1.1) is CounterCheck.RESYNC  # a genuine restart elsewhere: accepted
+
+
+def test_the_replay_window_is_checked() -> None:
+    import pytest
+
+    with pytest.raises(ValueError):
+        E2EState(timeout_s=1.0, max_delta=2, replay_window=13)
 
 
 def test_resync_after_gap() -> None:

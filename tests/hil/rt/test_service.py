@@ -224,7 +224,7 @@ def test_out_of_range_reading_makes_input_invalid_at_once(rig: Rig) -> None:
                                 is_extended_id=True))
     rig.svc.tick(rig.clock.now())
     assert rig.svc.state == State.SAFE
-    assert "MOTOR_PRESSURES out of range" in rig.svc.reason
+    assert "MOTOR_PRESSURES out of range or implausible" in rig.svc.reason
 
 
 def test_operator_disable_is_neutral(rig: Rig) -> None:
@@ -292,3 +292,30 @@ def test_stalled_telemetry_never_stalls_the_loop_and_drops_show_in_status(monkey
         release.set()
         tel.close()
         rig.close()
+
+
+def test_a_spoofed_frame_makes_its_input_invalid_and_the_genuine_repeat_changes_nothing(
+        rig: Rig) -> None:
+    """A foreign node sends MOTOR_PRESSURES with a correct CRC and the genuine sender's next
+    counter, but an implausible value: SAFE at once; the genuine sender's frame with that
+    same counter is then a repeat and must not make the input valid again."""
+    for _ in range(4):
+        rig.tick()
+    assert rig.svc.state == State.ACTIVE
+    genuine = rig.codec_tx.sender
+    spoof = Codec()
+    nxt = genuine._tx["MOTOR_PRESSURES"].peek
+    rig.send_inputs(skip=("MOTOR_PRESSURES",))
+    rig.bus_tx.send(spoof.encode("MOTOR_PRESSURES", {"p1": 590.0, "p2": 30.0, "Ps": 255.0},
+                                 counter=nxt))
+    rig.svc.tick(rig.clock.now())
+    rig.clock.advance(DT)
+    assert rig.svc.state == State.SAFE
+    assert "MOTOR_PRESSURES out of range or implausible" in rig.svc.reason
+    assert rig.svc.inputs.implausible == 1
+    # the genuine sender's frame carrying the counter the spoof used: a repeat, rejected
+    rig.send_inputs()  # its MOTOR_PRESSURES has counter `nxt`
+    rig.svc.tick(rig.clock.now())
+    assert rig.codec_svc.rejects["MOTOR_PRESSURES"]["counter_repeat"] == 1
+    assert rig.svc.faults & frames.fault_bit("MOTOR_PRESSURES", "invalid")
+    assert rig.svc.state == State.SAFE
