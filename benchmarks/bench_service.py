@@ -21,8 +21,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from controller.params import load_controller_params
 from hil.rt.demo import bus_metrics, run_demo
 from hil.telemetry.service import ServiceTelemetry, free_loopback_port, open_publisher
@@ -48,8 +46,9 @@ time.sleep(float(sys.argv[1]))
 """
 
 
-def pct(values: list[float], q: float) -> float:
-    return float(np.percentile(np.asarray(values), q)) * 1e3 if values else float("nan")
+def pct(hist, q: float) -> float:  # type: ignore[no-untyped-def]
+    """The q-th percentile of a hil.rt.stats.Histogram [ms]."""
+    return hist.percentile(q) * 1e3
 
 
 def case(name: str, seconds: float, telemetry: str) -> dict:
@@ -90,11 +89,11 @@ def case(name: str, seconds: float, telemetry: str) -> dict:
         "case": name,
         "ticks": st.ticks,
         "overruns": st.overruns,
-        "lateness_ms_p50": pct(st.lateness_s, 50),
-        "lateness_ms_p99": pct(st.lateness_s, 99),
-        "lateness_ms_max": pct(st.lateness_s, 100),
-        "compute_ms_p50": pct(st.compute_s, 50),
-        "compute_ms_p99": pct(st.compute_s, 99),
+        "lateness_ms_p50": pct(st.lateness, 50),
+        "lateness_ms_p99": pct(st.lateness, 99),
+        "lateness_ms_max": pct(st.lateness, 100),
+        "compute_ms_p50": pct(st.compute, 50),
+        "compute_ms_p99": pct(st.compute, 99),
         "rms_e_w": res.run.metrics["rms_e_w"],
         "active_fraction": res.run.metrics["active_fraction"],
         "frames_per_s": b["frames_per_s"],

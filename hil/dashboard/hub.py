@@ -638,7 +638,7 @@ class Hub:
             "state": rec.get("state"),
             "seq": rec.get("seq"),
             "records": m.received,
-            "rate_hz": len(m.recv_times) / RATE_WINDOW_S,
+            "rate_hz": sum(1 for t in m.recv_times if t >= now - RATE_WINDOW_S) / RATE_WINDOW_S,
             "last_record_age_s": None if m.last_recv is None else now - m.last_recv,
             "t_wall": rec.get("t_wall"),
             "gaps": seq["gaps"],

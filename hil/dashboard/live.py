@@ -74,6 +74,11 @@ class LiveSource:
 
     def __init__(self, hub: Hub, opts: ZenohOptions, machine_id: str | None = None) -> None:
         check_live_options(opts)
+        if machine_id is not None:
+            try:
+                key_for(machine_id, "x")
+            except ValueError as exc:
+                raise ZenohConfigError(f"--machine-id: {exc}") from None
         self.hub = hub
         self.opts = opts
         self.machine_id = machine_id
@@ -86,11 +91,11 @@ class LiveSource:
     def start(self) -> None:
         self.session = open_session(self.opts, default_mode="peer")
         try:
-            mid = self.machine_id or "*"
+            mid = self.machine_id or "*"  # one chunk: swing-hil/*/controller/telemetry
             self._subs.append(self.session.declare_subscriber(
-                key_for(mid, TelemetryPublisher.TELEMETRY), self._on_record))
+                f"{KEY_ROOT}/{mid}/{TelemetryPublisher.TELEMETRY}", self._on_record))
             self._subs.append(self.session.declare_subscriber(
-                key_for(mid, TelemetryPublisher.EVENTS), self._on_event))
+                f"{KEY_ROOT}/{mid}/{TelemetryPublisher.EVENTS}", self._on_event))
         except BaseException:
             self.session.close()
             raise

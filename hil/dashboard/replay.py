@@ -172,8 +172,11 @@ class ReplayPlayer:
         if not speed > 0 or not math.isfinite(speed):
             raise ValueError("speed must be a positive number")
         with self._cond:
+            if self._playing:  # go on from where the data is now, at the new pace
+                now = self._clock()
+                self._anchor_x += (now - self._anchor_clock) * self.speed
+                self._anchor_clock = now
             self.speed = float(speed)
-            self._anchor()
             self._cond.notify_all()
         self._publish_info()
 
@@ -279,28 +282,37 @@ class ReplayPlayer:
                 self.hub.add_event(mid, ev)
         return end - start
 
+    def advance(self) -> float | None:
+        """Feed what is due by now (playing); the time to wait before the next record [s],
+        or None when paused, stopped or at the end. The thread calls it in a loop."""
+        with self._cond:
+            n = len(self._times)
+            if self._stop or not self._playing:
+                return None
+            if self._idx >= n:
+                self._playing = False  # reached the end
+                ended = True
+            else:
+                target = self._anchor_x + (self._clock() - self._anchor_clock) * self.speed
+                end = bisect.bisect_right(self._times, target, lo=self._idx)
+                self._feed_until(min(end, self._idx + FEED_CHUNK))
+                if self._idx < n:
+                    return max(self._times[self._idx] - target, 0.0) / self.speed
+                return 0.0
+        if ended:
+            self._publish_info()
+        return None
+
     def _run(self) -> None:
         last_info = 0.0
         while True:
-            publish = False
+            wait = self.advance()
             with self._cond:
                 if self._stop:
                     return
-                n = len(self._times)
-                if self._playing and self._idx >= n:
-                    self._playing = False  # reached the end
-                    publish = True
-                elif not self._playing:
-                    self._cond.wait(0.2)
-                    continue
-                else:
-                    target = self._anchor_x + (self._clock() - self._anchor_clock) * self.speed
-                    end = bisect.bisect_right(self._times, target, lo=self._idx)
-                    self._feed_until(min(end, self._idx + FEED_CHUNK))
-                    if self._idx < n:
-                        wait = (self._times[self._idx] - target) / self.speed
-                        self._cond.wait(min(max(wait, 0.0), MAX_SLEEP_S))
+                self._cond.wait(0.2 if wait is None else min(wait, MAX_SLEEP_S))
+                playing = self._playing
             now = self._clock()
-            if publish or now - last_info >= 0.25:
+            if playing and now - last_info >= 0.25:
                 last_info = now
                 self._publish_info()

@@ -6,10 +6,12 @@ dashboard process (never in the controller's). Routes:
 - ``GET /``: the page (``static/index.html``); ``GET /static/...``: its scripts and styles,
   uPlot included (vendored: the page loads nothing from the internet);
 - ``WS /ws``: the data. The server sends ``{"type": "init", ...}`` (window, series, charts),
-  then, at the display rate, the messages of :meth:`hil.dashboard.hub.Hub.poll` (``machine``,
-  ``data``, ``states``, ``markers``, ``status``, ``counters``) and ``source`` (live connection
-  or replay position). The page sends ``{"type": "view", "columns": N}`` (its plot width in
-  pixels: the decimation's column count) and ``{"type": "replay", "action": ...}``;
+  then, at the display rate, one frame holding a JSON array of messages: those of
+  :meth:`hil.dashboard.hub.Hub.poll` (``machine``, ``data``, ``states``, ``markers``,
+  ``status``, ``counters``) and ``source`` (live connection or replay position), so the page
+  never sees half of an update (a reset's data without its states). The page sends
+  ``{"type": "view", "columns": N}`` (its plot width in pixels: the decimation's column
+  count) and ``{"type": "replay", "action": ...}``;
 - ``GET /api/export.csv?machine=ID&x0=S&x1=S``: the raw rows of that window as CSV;
 - ``GET /api/health``: a JSON summary (machines, record counts, source).
 """
@@ -124,7 +126,7 @@ def _finite_query(value: str | None) -> float | None:
     return v
 
 
-def dumps(msg: dict[str, Any]) -> str:
+def dumps(msg: Any) -> str:
     """Strict JSON (no NaN/inf); odd values are mapped to null by hil.jsonsafe."""
     try:
         return json.dumps(msg, allow_nan=False, separators=(",", ":"))
@@ -207,12 +209,14 @@ def make_app(hub: Hub, source: Source | None, display_hz: float = DEFAULT_DISPLA
             while not reader.done():
                 t0 = time.monotonic()
                 hub.flush_pending()
+                batch = []
                 src = hub.source_message()
                 if src["rev"] != source_rev:
                     source_rev = src["rev"]
-                    await websocket.send_text(dumps(src))
-                for msg in hub.poll(client):
-                    await websocket.send_text(dumps(msg))
+                    batch.append(src)
+                batch += hub.poll(client)
+                if batch:  # one frame per push: the page applies it as a whole
+                    await websocket.send_text(dumps(batch))
                 await asyncio.sleep(max(0.0, period - (time.monotonic() - t0)))
         except (WebSocketDisconnect, RuntimeError):
             pass  # the page went away (RuntimeError: sent after close)

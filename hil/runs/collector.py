@@ -1,8 +1,8 @@
 """A run's rows, in bounded memory: exact metrics over every row, the full-resolution
 ``timeseries.csv`` streamed to disk, and columns in memory for plots and callers.
 
-The columns keep every row up to ``max_rows`` (default 100 000: ~8 min at 200 Hz, 24 MB for
-30 columns); past that the kept rows are thinned to every 2nd, then every 4th, ... so memory
+The columns keep every row up to ``max_rows`` (default 20 000: 100 s at 200 Hz, 5 MB for
+32 columns, and what the PNG figures can show anyway); past that the kept rows are thinned to every 2nd, then every 4th, ... so memory
 stays at ``max_rows`` rows whatever the run length (an eight-hour run is 5.8 M rows). The
 metrics (:class:`Metrics`) are accumulated row by row over *all* rows, so they are exact; the
 CSV, when asked for, holds all rows too (written as they come to a temporary name, renamed
@@ -27,8 +27,8 @@ from typing import IO
 
 import numpy as np
 
-#: rows kept in memory before thinning starts
-DEFAULT_MAX_ROWS = 100_000
+#: rows kept in memory before thinning starts (measured: plotting 100 000 rows took ~190 MB)
+DEFAULT_MAX_ROWS = 20_000
 
 NAN = math.nan
 
