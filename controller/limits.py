@@ -1,4 +1,14 @@
-"""Supervisory limits on the valve command, applied after the control law (pure numbers).
+"""Supervisory limits on the valve command, applied after the control law (pure numbers),
+in this order (the last word is theirs, whatever the law computed):
+
+1. the pressure limit near the relief setting (below);
+2. never both solenoids energised: if a law asks for both, the smaller is switched off;
+3. each current at most ``i_max_mA``;
+4. each current changes by at most ``di_max_mA_per_tick`` per control period (from the last
+   command sent; neutral resets it to 0, so a restart ramps up).
+
+With the shipped limits (600 mA, 200 mA per tick) the paper's scenarios never touch 2-4 (the
+largest step is the ~118 mA jump across the valve's 100 mA deadband).
 
 Pressure limit (``[limits]`` of the parameter set): the trajectory generator's acceleration
 limit is the primary means of keeping the chambers below the relief setting (paper Section
@@ -54,30 +64,67 @@ def spool_limits(omega: float, p1: float, p2: float, Ps: float, p: ControllerPar
     return u_lo, u_hi
 
 
-class CommandLimiter:
-    """Applies :func:`spool_limits` to a controller's command (``limiter(cmd, m)``).
+def current_limits(i_a: float, i_b: float, last: tuple[float, float], i_max: float,
+                   di_max: float) -> tuple[float, float]:
+    """Limits 2-4 of the module docstring on solenoid currents [mA] (NaN -> 0)."""
+    i_a = i_a if i_a > 0.0 else 0.0  # also NaN -> 0
+    i_b = i_b if i_b > 0.0 else 0.0
+    if i_a > 0.0 and i_b > 0.0:  # never both: keep the larger
+        if i_a >= i_b:
+            i_b = 0.0
+        else:
+            i_a = 0.0
+    i_a = min(i_a, i_max)
+    i_b = min(i_b, i_max)
+    la, lb = last
+    i_a = min(max(i_a, la - di_max), la + di_max)
+    i_b = min(max(i_b, lb - di_max), lb + di_max)
+    if i_a > 0.0 and i_b > 0.0:  # a reversal ramping through: the old side goes first
+        if la > 0.0:
+            i_b = 0.0
+        else:
+            i_a = 0.0
+    return i_a, i_b
 
-    :attr:`active` counts the commands it changed. The limited command carries the limited
-    spool opening in its diagnostics (``diag.u``), so records show what was sent.
+
+class CommandLimiter:
+    """Applies the limits of the module docstring to a controller's command
+    (``limiter(cmd, m)``); call :meth:`neutral` whenever a neutral command is sent instead.
+
+    :attr:`active` counts the commands the pressure limit changed, :attr:`current_limited`
+    those the current limits changed. A limited command carries the spool opening it really
+    asks for in its diagnostics (``diag.u``), so records show what was sent.
     """
 
     def __init__(self, params: ControllerParams) -> None:
         self.params = params
         self.valve = ValveInverter(params)
         self.active = 0
+        self.current_limited = 0
+        self._last = (0.0, 0.0)
+
+    def neutral(self) -> None:
+        """The valve was commanded neutral (both 0): the rate limit starts from there."""
+        self._last = (0.0, 0.0)
 
     def __call__(self, cmd: Command, m: Measurement) -> Command:
         p = self.params
         threshold = p.p_relief - p.relief_margin
         p1, p2 = float(m.p1), float(m.p2)
-        if not (p1 >= threshold or p2 >= threshold):
-            return cmd  # the common case: nothing to do, nothing allocated
-        Ps = float(m.Ps) if math.isfinite(m.Ps) else p.Ps
-        u_lo, u_hi = spool_limits(float(m.omega), p1, p2, Ps, p)
-        u = self.valve.currents_to_spool(cmd.i_a_mA, cmd.i_b_mA)
-        if u_lo <= u <= u_hi:
-            return cmd
-        u = u_lo if u < u_lo else u_hi
-        self.active += 1
-        i_a, i_b = self.valve.spool_to_currents(u)
+        if p1 >= threshold or p2 >= threshold:
+            Ps = float(m.Ps) if math.isfinite(m.Ps) else p.Ps
+            u_lo, u_hi = spool_limits(float(m.omega), p1, p2, Ps, p)
+            u = self.valve.currents_to_spool(cmd.i_a_mA, cmd.i_b_mA)
+            if not u_lo <= u <= u_hi:
+                u = u_lo if u < u_lo else u_hi
+                self.active += 1
+                i_a, i_b = self.valve.spool_to_currents(u)
+                cmd = Command(i_a, i_b, dataclasses.replace(cmd.diag, u=u))
+        i_a, i_b = current_limits(cmd.i_a_mA, cmd.i_b_mA, self._last, p.i_max_mA,
+                                  p.di_max_mA_per_tick)
+        self._last = (i_a, i_b)
+        if i_a == cmd.i_a_mA and i_b == cmd.i_b_mA:
+            return cmd  # the common case: nothing changed, nothing allocated
+        self.current_limited += 1
+        u = self.valve.currents_to_spool(i_a, i_b)
         return Command(i_a, i_b, dataclasses.replace(cmd.diag, u=u))

@@ -96,6 +96,8 @@ class ControllerParams:
     # supervisory limits (controller.limits)
     p_relief: float  #: the machine's line relief setting [bar]
     relief_margin: float  #: the pressure limit acts this far below it [bar]
+    i_max_mA: float  #: largest solenoid current ever commanded [mA]
+    di_max_mA_per_tick: float  #: largest change of a solenoid current per period [mA]
 
     # ---- derived quantities (formulas of eq. 28 and Table 3) ----
     @property
@@ -190,6 +192,8 @@ _SCHEMA: dict[tuple[str, str], tuple[str, str, Range | None]] = {
     ("pi", "anti_windup"): ("pi_anti_windup", "aw", None),
     ("limits", "p_relief_bar"): ("p_relief", "float", (0.0, 1000.0, True)),
     ("limits", "relief_margin_bar"): ("relief_margin", "float", (0.0, 1000.0, False)),
+    ("limits", "i_max_mA"): ("i_max_mA", "float", (0.0, 1e4, True)),
+    ("limits", "di_max_mA_per_tick"): ("di_max_mA_per_tick", "float", (0.0, 1e4, True)),
 }
 _SECTIONS = {s for s, _ in _SCHEMA if s}
 #: field name -> (kind, range), for code that sets single fields (sweeps, tuning)

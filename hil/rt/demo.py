@@ -297,6 +297,7 @@ def bus_metrics(result: DemoResult) -> dict[str, object]:
         "loop_delay_estimate_p99_ms": svc.delay.hist.percentile(99) * 1e3,
         "long_delay_switches": svc.delay.switches,
         "pressure_limited": svc.limiter.active if svc.limiter is not None else 0,
+        "current_limited": svc.limiter.current_limited if svc.limiter is not None else 0,
         "frames_sent_controller": sent_ctrl,
         "frames_sent_emulator": result.emulator.frames_sent,
         "frames_per_s": (sent_ctrl + result.emulator.frames_sent) / wall,

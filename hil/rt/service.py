@@ -354,6 +354,8 @@ class ControllerService:
 
     def _send_valve(self, cmd: Command | None) -> None:
         self.last_command = cmd
+        if cmd is None and self.limiter is not None:
+            self.limiter.neutral()  # the current rate limit ramps up again from 0
         self._send("VALVE_CMD", frames.valve_values(cmd))
 
     def _send_status(self) -> None:

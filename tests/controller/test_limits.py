@@ -50,6 +50,7 @@ def test_the_limiter_leaves_normal_commands_alone_and_limits_near_relief() -> No
     lim = CommandLimiter(P)
     cmd = Command(500.0, 0.0, DIAG)
     m = Measurement(0.0, 0.3, 150.0, 40.0, 255.0, (0.5, 2.0, 1.5), 0.3)
+    assert [lim(cmd, m).i_a_mA for _ in range(2)] == [200.0, 400.0]  # ramps from neutral
     assert lim(cmd, m) is cmd and lim.active == 0
     near = Measurement(0.0, 0.3, 245.0, 40.0, 255.0, (0.5, 2.0, 1.5), 0.3)
     out = lim(cmd, near)
@@ -57,3 +58,41 @@ def test_the_limiter_leaves_normal_commands_alone_and_limits_near_relief() -> No
     u = lim.valve.currents_to_spool(out.i_a_mA, out.i_b_mA)
     assert math.isclose(q1(u, 245.0, 255.0), P.D_m * 0.3, rel_tol=1e-9)  # the flow balance
     assert out.diag.u == u
+
+
+currents = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                     st.floats(-100.0, 2000.0))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(currents, currents), min_size=1, max_size=40),
+       st.lists(st.booleans(), min_size=40, max_size=40))
+def test_command_limits_hold_for_any_controller_output(outputs: list, neutral: list) -> None:
+    """Whatever the law asks (NaN, inf, negative, huge, both solenoids), what is sent: never
+    both solenoids, each within [0, i_max], each step within di_max of the last command
+    sent (0 after a neutral one)."""
+    lim = CommandLimiter(P)
+    m = Measurement(0.0, 0.2, 100.0, 50.0, 255.0, (0.5, 2.0, 1.5), 0.2)
+    last = (0.0, 0.0)
+    for (i_a, i_b), was_neutral in zip(outputs, neutral, strict=False):
+        if was_neutral:
+            lim.neutral()
+            last = (0.0, 0.0)
+            continue
+        out = lim(Command(i_a, i_b, DIAG), m)
+        a, b = out.i_a_mA, out.i_b_mA
+        assert not (a > 0.0 and b > 0.0)
+        assert 0.0 <= a <= P.i_max_mA and 0.0 <= b <= P.i_max_mA
+        assert abs(a - last[0]) <= P.di_max_mA_per_tick + 1e-9
+        assert abs(b - last[1]) <= P.di_max_mA_per_tick + 1e-9
+        last = (a, b)
+
+
+def test_a_reversal_ramps_the_old_solenoid_down_first() -> None:
+    lim = CommandLimiter(P)
+    m = Measurement(0.0, 0.0, 50.0, 50.0, 255.0, (0.5, 2.0, 1.5), 0.0)
+    for _ in range(3):
+        lim(Command(500.0, 0.0, DIAG), m)
+    seq = [lim(Command(0.0, 500.0, DIAG), m) for _ in range(6)]
+    assert [(c.i_a_mA, c.i_b_mA) for c in seq[:5]] == [
+        (300.0, 0.0), (100.0, 0.0), (0.0, 200.0), (0.0, 400.0), (0.0, 500.0)]
