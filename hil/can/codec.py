@@ -358,20 +358,33 @@ class Receiver(_Lookups):
         counter = 0
         if spec.protected and crc8_continue(spec.crc_register, data, len(data) - 1) != data[-1]:
             return self._reject(name, spec, RejectReason.CRC.value)
-        raw = spec.unpack(data)
+        if spec.intel:  # the compiled layout: one integer, shifts and masks
+            x = int.from_bytes(data, "little")
+            if spec.protected:
+                _n, cstart, cmask, _s = spec.counter_field  # type: ignore[misc]
+                counter = (x >> cstart) & cmask
+            raw = None
+        else:
+            raw = spec.unpack(data)
+            if spec.protected:
+                counter = int(raw[COUNTER_SIGNAL])
         if spec.protected:
-            counter = int(raw[COUNTER_SIGNAL])
             check = self._state[name].check(counter, now)
             if check is CounterCheck.REPEAT:
                 return self._reject(name, spec, RejectReason.COUNTER_REPEAT.value)
             if check is CounterCheck.JUMP:
                 return self._reject(name, spec, RejectReason.COUNTER_JUMP.value)
         values: dict[str, float] = {}
-        for s in spec.signals:
-            r = raw[s.name]
-            if r < s.raw_min or r > s.raw_max:
+        for sname, start, mask, sign, lo, hi, div, scale, offset in spec.decoders:
+            if raw is None:
+                r = (x >> start) & mask
+                if sign and r & sign:
+                    r -= sign << 1
+            else:
+                r = raw[sname]
+            if r < lo or r > hi:
                 return self._reject(name, spec, RejectReason.OUT_OF_RANGE.value)
-            values[s.name] = r / s.divisor + s.offset if s.divisor else r * s.scale + s.offset
+            values[sname] = r / div + offset if div else r * scale + offset
         frame = Frame(name=name, values=values, t_rx=now, counter=counter)
         self.accepted[name] += 1
         rx = self._rx[name]

@@ -107,8 +107,8 @@ class MessageSpec:
 
     __slots__ = (
         "counter_field", "crc_field", "crc_register", "cycle_s", "data_id", "data_id_prefix",
-        "db_message", "fields", "frame_id", "intel", "is_extended", "length", "name", "protected",
-        "signal_map", "signals",
+        "db_message", "decoders", "fields", "frame_id", "intel", "is_extended", "length",
+        "name", "protected", "signal_map", "signals",
     )
 
     def __init__(self, db_message: CanMessage, path: Path) -> None:
@@ -165,6 +165,12 @@ class MessageSpec:
             for s in m.signals
         )
         by = {f[0]: f for f in self.fields}
+        #: per data signal: (name, start, mask, sign bit, raw_min, raw_max, divisor, scale,
+        #: offset): everything the receiver's decode loop needs, in one tuple
+        self.decoders = tuple(
+            (s.name, *by[s.name][1:], s.raw_min, s.raw_max, s.divisor, s.scale, s.offset)
+            for s in self.signals
+        )
         self.counter_field = by.get(COUNTER_SIGNAL) if self.protected else None
         self.crc_field = by.get(CRC_SIGNAL) if self.protected else None
 

@@ -122,7 +122,7 @@ class FaultInjectingBus(can.BusABC):
         self.injected: dict[str, int] = dict.fromkeys(KINDS, 0)
         self._flood_credit = 0.0
         self.channel_info = f"fault injection on {getattr(bus, 'channel_info', bus)}"
-        super().__init__(channel=getattr(bus, "channel", None), **kwargs)
+        super().__init__(channel=str(getattr(bus, "channel", "") or "faults"), **kwargs)
 
     # ------------------------------------------------------------------ helpers
     def _update_log(self, t: float) -> list[int]:

@@ -208,13 +208,16 @@ def busy_core(cpu: int) -> Iterator[None]:
         proc.wait()
 
 
-def tick_cost(params: ControllerParams, ticks: int = 4000) -> Histogram:
-    """One service tick on virtual time with telemetry handed to a real publisher [s]."""
+def tick_cost(params: ControllerParams, ticks: int = 4000,
+              interface: str = "swinghil") -> Histogram:
+    """One service tick on virtual time with telemetry handed to a real publisher [s], on
+    the demo's bus (``swinghil``; python-can's ``virtual`` deep-copies every frame it sends,
+    ~30 us a frame, which no real interface does)."""
     codec_s, codec_tx = Codec(), Codec()
     ch = f"bench-tick-{os.getpid()}"
-    bus_s = open_bus("virtual", ch, can_filters=id_filters(
+    bus_s = open_bus(interface, ch, can_filters=id_filters(
         [codec_s.frame_id(n) for n in frames.INPUTS]))
-    bus_tx = open_bus("virtual", ch)
+    bus_tx = open_bus(interface, ch)
     clock = VirtualClock()
     hist = Histogram()
     with _telemetry() as tel:
