@@ -115,7 +115,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if stop.signum is not None:
         print(f"stopped by a signal at t = {result.emulator.sim_s:.2f} s: wrote what ran "
               "(complete: false)", file=sys.stderr)
-    return stop.exit_code
+        return stop.exit_code
+    if result.emulator.failed:
+        print(f"hil demo: error: {result.emulator.failed} at t = {result.emulator.sim_s:.2f} s; "
+              f"wrote what ran (complete: false) to {out}; see {out / 'emulator.log'}",
+              file=sys.stderr)
+        return 1
+    return 0
 
 
 def _run(args: argparse.Namespace, scenario: Scenario, params: ControllerParams,

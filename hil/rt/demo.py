@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -37,6 +38,8 @@ from hil.sim.batch import RunResult
 from hil.telemetry.service import ServiceTelemetry
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorConfig
+
+log = logging.getLogger("hil.rt.demo")
 
 
 @dataclass
@@ -171,6 +174,8 @@ def run_demo(
         plant_clock_slips=emu.slips,
         plant_in_own_process=not in_process,
     )
+    if emu.failed:
+        run.metrics.update(complete=False, plant_error=emu.failed)
     return DemoResult(run, emu, service, folder)
 
 
@@ -253,8 +258,10 @@ def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_na
                 status_thread.join(timeout=1.0)
     summary_path = truth.with_suffix(".json")
     if proc.returncode not in (0, -signal.SIGTERM) or not summary_path.is_file():
-        raise DemoError(f"the plant emulator process failed (exit {proc.returncode}); its log "
-                        f"{log_path}: {log_path.read_text()[-800:]}")
+        # the plant died: keep what it streamed (truth.csv up to its last flush)
+        log.error("the plant emulator process failed (exit %s); its log %s: %s",
+                  proc.returncode, log_path, log_path.read_text()[-400:].strip())
+        return _partial_plant_result(scenario, truth, proc.returncode)
     sm = json.loads(summary_path.read_text())
     return EmulatorResult(
         rows=[], scenario=sm["scenario"], frames_sent=sm["frames_sent"],
@@ -265,10 +272,27 @@ def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_na
     )
 
 
-class DemoError(RuntimeError):
-    """The demo could not run (the message says which part and where its log is)."""
+def _partial_plant_result(scenario: Scenario, truth: Path, code: int | None
+                          ) -> EmulatorResult:
+    """What a plant process that died left: its streamed truth rows."""
+    rows, sim_s, relief_rows, period = 0, 0.0, 0, 0.005
+    if truth.is_file():
+        from hil.runs.ticklog import iter_csv
 
-    user_error = True
+        header, it = iter_csv(truth)
+        ti, ri = header.index("t"), header.index("relief_open")
+        prev = None
+        for r in it:
+            rows += 1
+            if prev is not None:
+                period = r[ti] - prev
+            prev = r[ti]
+            sim_s = r[ti]
+            relief_rows += r[ri] > 0.0
+    return EmulatorResult(rows=[], scenario=scenario.name, frames_sent=-1, valve_cmds=-1,
+                          relief_open_s=relief_rows * period, wall_s=sim_s, sim_s=sim_s,
+                          truth_path=truth if truth.is_file() else None, truth_rows=rows,
+                          failed=f"plant emulator process exited with {code}")
 
 
 def emu_period(codec: Codec) -> float:

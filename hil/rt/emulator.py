@@ -159,6 +159,7 @@ class EmulatorResult:
     truth_path: Path | None = None  #: the streamed truth CSV (every row)
     truth_rows: int = 0  #: rows recorded in all
     realtime: dict | None = None  #: what the plant loop's real-time set-up applied
+    failed: str = ""  #: the plant process died: why (what it streamed before is kept)
 
 
 class Emulator:

@@ -3,8 +3,10 @@ message, a safe state, and nothing lost. One test (or a few) per finding."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
+import os
 import re
 import signal
 import subprocess
@@ -233,3 +235,29 @@ def test_controller_record_streams_instead_of_holding_ticks(tmp_path: Path) -> N
     assert len(_csv_rows(path)) == 501  # on disk while still open, nothing held back
     assert stream.close() == path
     assert _csv_rows(path)[-1] == ["499.0", "998.0"]
+
+
+def test_the_demo_keeps_what_ran_when_the_plant_process_dies(tmp_path: Path) -> None:
+    sc = scenario_file(tmp_path, duration_s=60.0)
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "demo", "--no-telemetry",
+                             "--quiet", "--scenario", str(sc), "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    children: list[int] = []
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not children:
+        time.sleep(0.5)
+        with contextlib.suppress(OSError):
+            text = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text()
+            children = [int(p) for p in text.split()]
+    assert children, "the demo did not start its plant process"
+    time.sleep(3.0)  # let the loop run a while
+    os.kill(children[0], signal.SIGKILL)
+    _out, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 1, (proc.returncode, stderr[-3000:])
+    assert "Traceback" not in stderr and "plant emulator process exited with -9" in stderr
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["complete"] is False and "-9" in doc["plant_error"]
+    rows = _csv_rows(out / "timeseries.csv")
+    assert len(rows) > 100 and all(len(r) == len(rows[0]) for r in rows)
+    assert doc["bus"]["final_state"] == "SAFE"  # its inputs went stale: neutral valve
