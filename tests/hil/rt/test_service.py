@@ -319,3 +319,45 @@ def test_a_spoofed_frame_makes_its_input_invalid_and_the_genuine_repeat_changes_
     assert rig.codec_svc.rejects["MOTOR_PRESSURES"]["counter_repeat"] == 1
     assert rig.svc.faults & frames.fault_bit("MOTOR_PRESSURES", "invalid")
     assert rig.svc.state == State.SAFE
+
+
+class _DyingBus(can.BusABC):
+    """A bus whose interface goes down at ``down`` (send raises, nothing is received)."""
+
+    def __init__(self, inner: can.BusABC) -> None:
+        self.inner = inner
+        self.down = False
+        super().__init__(channel="dying")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.down:
+            raise can.CanOperationError("Network is down [Errno 100]")
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self.down:
+            return None, False
+        return self.inner.recv(timeout), False
+
+
+def test_an_interface_that_goes_down_at_run_time_means_safe_not_a_crash(
+        caplog: pytest.LogCaptureFixture) -> None:
+    import logging
+
+    rig = Rig()
+    dying = _DyingBus(rig.bus_svc)
+    rig.svc.bus = dying
+    try:
+        for _ in range(4):
+            rig.tick()
+        assert rig.svc.state == State.ACTIVE
+        dying.down = True
+        with caplog.at_level(logging.WARNING, logger="hil.rt.service"):
+            for _ in range(200):  # one second of ticks with the interface down
+                rig.tick()
+        assert rig.svc.state == State.SAFE  # inputs went stale: neutral (could not be sent)
+        assert rig.svc.send_errors >= 200
+        warnings = [r for r in caplog.records if "send" in r.getMessage()]
+        assert 1 <= len(warnings) <= 4  # rate-limited: about one a second per frame, counted
+    finally:
+        rig.close()
