@@ -20,8 +20,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hil.can.bus import open_bus  # noqa: E402
-from hil.can.codec import Codec  # noqa: E402
+from hil.can.bus import open_bus
+from hil.can.codec import Codec
 
 
 def measure(pause_s: float, sets: int) -> tuple[float, float]:
