@@ -7,6 +7,9 @@ from typing import Any
 
 import can
 
+#: interfaces whose receive filters act before recv() returns (kernel or interface loop)
+FILTERING_INTERFACES = frozenset({"socketcan", "swinghil"})
+
 
 class BusError(RuntimeError):
     """The CAN interface/channel could not be opened (message says what to do)."""
@@ -38,14 +41,20 @@ def open_bus(
     receive_own_messages: bool = False,
     **kwargs: Any,
 ) -> can.BusABC:
-    """Open ``interface``/``channel``; ``can_filters`` are installed in the kernel where the
-    backend supports it (SocketCAN), else python-can filters in software."""
+    """Open ``interface``/``channel``; ``can_filters`` are installed where they filter before
+    a frame reaches the reader: in the kernel (SocketCAN) or in the interface's own receive
+    loop (``swinghil``). Other interfaces get none: python-can's software filtering makes
+    ``recv(timeout=0)`` return None at the first foreign frame even when frames of ours are
+    still queued (found under a bus flood: the service's drain stopped early and used every
+    set a period late), so there the receivers drop foreign identifiers themselves (counted
+    as ``unknown_id``)."""
     if interface not in can.VALID_INTERFACES:
         allowed = ", ".join(sorted(can.VALID_INTERFACES))
         raise BusError(f"unknown CAN interface {interface!r}; allowed: {allowed}")
     try:
+        filters = list(can_filters or []) if interface in FILTERING_INTERFACES else []
         return can.Bus(
-            interface=interface, channel=channel, can_filters=list(can_filters or []) or None,
+            interface=interface, channel=channel, can_filters=filters or None,
             receive_own_messages=receive_own_messages, **kwargs,
         )
     except (OSError, can.CanError, ValueError, ImportError, ConnectionError) as exc:

@@ -179,27 +179,31 @@ class SwingHilBus(BusABC):
                 self._own_queue.append(own)
 
     def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
+        """The next frame that passes the filters (they are applied here, so that
+        ``recv(timeout=0)`` returns None only when nothing of ours is queued)."""
         if self._own_queue:
             return self._own_queue.popleft(), False
         sock = self._sock
-        try:
-            data = sock.recv(4096)
-        except BlockingIOError:
-            if timeout is not None and timeout <= 0.0:
-                return None, False
-            try:
-                ready, _, _ = select.select([sock], [], [], timeout)
-            except (OSError, ValueError):  # closed while waiting
-                return None, False
-            if not ready:
-                return None, False
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
             try:
                 data = sock.recv(4096)
-            except (BlockingIOError, OSError):
-                return None, False
-        except OSError:
-            return None, False
-        return unpack(data, self._name), False
+            except BlockingIOError:
+                remaining = None if deadline is None else deadline - time.monotonic()
+                if remaining is not None and remaining <= 0.0:
+                    return None, True
+                try:
+                    ready, _, _ = select.select([sock], [], [], remaining)
+                except (OSError, ValueError):  # closed while waiting
+                    return None, True
+                if not ready:
+                    return None, True
+                continue
+            except OSError:
+                return None, True
+            msg = unpack(data, self._name)
+            if msg is not None and self._matches_filters(msg):
+                return msg, True
 
     def fileno(self) -> int:
         return self._sock.fileno()

@@ -84,15 +84,20 @@ class DelayMonitor:
 
     def on_tick(self, now: float, record: bool = True) -> float:
         """The loop estimate for a tick at ``now`` [s] using the newest set (NaN before the
-        first set); updates :attr:`long_delay`. ``record``: add it to :attr:`hist` (the
-        service records only ACTIVE ticks, not the stale ones after the plant stopped)."""
+        first set). ``record``: the tick counts, i.e. it is added to :attr:`hist` and to the
+        decision window and may change :attr:`long_delay`. The service counts only ACTIVE
+        ticks: while inputs are stale (a dropped frame, a silent bus, the plant stopped) the
+        newest set only gets older, which is the stale check's business (SAFE), not a
+        slow transport; counting those ticks switched to the long-delay gains for 2 s
+        after every 100 ms dropout (found by the fault matrix, docs/faults.md)."""
         if self._k < 0:
             return math.nan
         base = self._mins[0][1] + self._k * self.period_s  # when set k would have come
         est = (now - base) + self.excess_s
         self.estimate_s = est
-        if record:
-            self.hist.add(est)
+        if not record:
+            return est
+        self.hist.add(est)
         over = est > self.margin_s
         high = est > 0.8 * self.margin_s
         win = self._over

@@ -24,6 +24,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from controller.factory import make_controller
 from controller.params import ControllerParams
@@ -53,7 +54,7 @@ class DemoResult:
 #: real-time settings of the demo's two processes where the machine permits them: the tick
 #: thread on the last CPU with SCHED_FIFO 50, the plant on the first with SCHED_FIFO 40, memory
 #: locked (both processes also shorten the GIL switch interval to 200 us: see ServiceConfig)
-DEMO_CONTROLLER_RT = {"realtime_priority": 50, "lock_memory": True}
+DEMO_CONTROLLER_RT: dict[str, Any] = {"realtime_priority": 50, "lock_memory": True}
 DEMO_PLANT_RT = {"priority": 40}
 
 
@@ -242,9 +243,11 @@ def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_na
     stop_status, status_thread = _status_loop(service, None, on_status, status_every_s)
     with log_path.open("w") as logf:
         proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT)
+        stopped = False
         try:
             while proc.poll() is None:
                 if stop is not None and stop.wait(0.05):
+                    stopped = True
                     proc.terminate()  # it writes its truth and summary, then exits 0
                     proc.wait(timeout=30)
                     break
@@ -257,6 +260,9 @@ def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_na
             if status_thread is not None:
                 status_thread.join(timeout=1.0)
     summary_path = truth.with_suffix(".json")
+    if stopped and not summary_path.is_file():
+        # stopped before the plant had installed its signal handler (still importing)
+        return _partial_plant_result(scenario, truth, None)
     if proc.returncode not in (0, -signal.SIGTERM) or not summary_path.is_file():
         # the plant died: keep what it streamed (truth.csv up to its last flush)
         log.error("the plant emulator process failed (exit %s); its log %s: %s",
@@ -274,8 +280,14 @@ def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_na
 
 def _partial_plant_result(scenario: Scenario, truth: Path, code: int | None
                           ) -> EmulatorResult:
-    """What a plant process that died left: its streamed truth rows."""
+    """What a plant process that died (or was stopped, ``code`` None) left: its streamed
+    truth rows."""
     rows, sim_s, relief_rows, period = 0, 0.0, 0, 0.005
+    if not truth.is_file():  # stopped or died before its first row: an empty table
+        from hil.rt.emulator import TRUTH_COLUMNS
+        from hil.runs.outputs import atomic_text
+
+        atomic_text(truth, ",".join(TRUTH_COLUMNS) + "\n")
     if truth.is_file():
         from hil.runs.ticklog import iter_csv
 
@@ -292,7 +304,8 @@ def _partial_plant_result(scenario: Scenario, truth: Path, code: int | None
     return EmulatorResult(rows=[], scenario=scenario.name, frames_sent=-1, valve_cmds=-1,
                           relief_open_s=relief_rows * period, wall_s=sim_s, sim_s=sim_s,
                           truth_path=truth if truth.is_file() else None, truth_rows=rows,
-                          failed=f"plant emulator process exited with {code}")
+                          failed="" if code is None else
+                          f"plant emulator process exited with {code}")
 
 
 def emu_period(codec: Codec) -> float:

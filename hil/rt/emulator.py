@@ -25,6 +25,7 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,7 +39,7 @@ from hil.rt.realtime import RealtimeReport, RealtimeSettings, realtime_setup
 from hil.runs.rowstream import RowStream
 from plant_emulator.plant import Plant, PlantTruth
 from plant_emulator.scenario import Scenario
-from plant_emulator.sensors import SensorConfig, SensorModel
+from plant_emulator.sensors import SensorConfig, SensorModel, SensorReading
 
 log = logging.getLogger("hil.rt.emulator")
 
@@ -189,6 +190,8 @@ class Emulator:
         self.truth_rows = 0
         self.truth_path = Path(truth_path) if truth_path is not None else None
         self._truth = RowStream(truth_path, TRUTH_COLUMNS) if truth_path is not None else None
+        #: sensor faults: the reading and the plant time in, the reading that is sent out
+        self.reading_filter: Callable[[SensorReading, float], SensorReading] | None = None
         #: real-time set-up of the plant loop (pinning, SCHED_FIFO, ...), applied at its start
         self.realtime_settings = realtime
         self.realtime: RealtimeReport | None = None
@@ -222,6 +225,8 @@ class Emulator:
         if k % self.op_every == 0:
             self._send("OPERATOR_CMD", frames.operator_values(self.scenario.omega_input(t), True))
         reading = self.sensors.read(self.plant)
+        if self.reading_filter is not None:  # sensor faults (hil.rt.cosim)
+            reading = self.reading_filter(reading, t)
         self._sent_wall = time.monotonic()
         for name, values in frames.sensor_values(reading).items():
             self._send(name, values)

@@ -40,10 +40,16 @@ HELPER_PRIORITY = 5
 
 
 class RealtimeSettings(Protocol):
-    realtime_priority: int
-    cpu: int
-    lock_memory: bool
-    switch_interval_s: float
+    """What :func:`realtime_setup` reads (ServiceConfig, the emulator's settings)."""
+
+    @property
+    def realtime_priority(self) -> int: ...
+    @property
+    def cpu(self) -> int: ...
+    @property
+    def lock_memory(self) -> bool: ...
+    @property
+    def switch_interval_s(self) -> float: ...
 
 
 @dataclass

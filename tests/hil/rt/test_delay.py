@@ -62,3 +62,18 @@ def test_a_stalled_sender_ages_the_estimate() -> None:
     mon = DelayMonitor(DT, margin_s=0.0045)
     feed(mon, [1.0 + k * DT for k in range(50)], 0.0005)
     assert abs(mon.on_tick(1.0 + 49 * DT + 0.020) - 0.020) < 1e-9  # no new set for 20 ms
+
+
+def test_ticks_that_do_not_count_never_switch() -> None:
+    """Stale ticks (record=False, the service's non-ACTIVE ticks) only age the set: they
+    must not switch to the long-delay gains; the same ticks counted do."""
+    for record, want in ((False, False), (True, True)):
+        mon = DelayMonitor(DT, 0.0045)
+        t = 0.0
+        for k in range(50):
+            mon.on_set(t + k * DT, k % 16)
+            mon.on_tick(t + k * DT + 0.0005)
+        last = t + 49 * DT
+        for j in range(1, 41):  # 200 ms without a set
+            mon.on_tick(last + j * DT + 0.0005, record=record)
+        assert mon.long_delay is want
