@@ -12,7 +12,7 @@ drop            not sent
 delay           sent ``param`` ms later (released by a later send at or after that time)
 duplicate       sent twice
 corrupt         one payload bit flipped (bit ``param``), CRC left as it was: the CRC fails
-freeze_counter  the alive counter held at its value when the fault began (CRC recomputed)
+freeze_counter  the alive counter held at the last value sent before (CRC recomputed)
 jump_counter    the alive counter advanced by ``param`` (default 5) extra steps (CRC ok)
 out_of_range    the first data signal's raw value set beyond its DBC maximum (CRC ok)
 wrong_length    the payload cut by one byte (the DLC says so too)
@@ -117,6 +117,9 @@ class FaultInjectingBus(can.BusABC):
         self._delayed: list[tuple[float, int, can.Message]] = []
         self._seq = 0
         self._frozen: dict[tuple[int, str], int] = {}  #: (fault, message) -> held counter
+        #: the counter last sent per message (tracked only when a counter freezes)
+        self._last_counter: dict[str, int] = {}
+        self._track_counters = any(f.kind == "freeze_counter" for f in self.faults)
         self._was_active = [False] * len(self.faults)
         self.log: list[tuple[float, str, str | None, str]] = []
         self.injected: dict[str, int] = dict.fromkeys(KINDS, 0)
@@ -160,8 +163,9 @@ class FaultInjectingBus(can.BusABC):
         if not spec.protected:
             return None
         raw = spec.unpack(data)
-        if f.kind == "freeze_counter":
-            held = self._frozen.setdefault((i, spec.name), raw[COUNTER_SIGNAL])
+        if f.kind == "freeze_counter":  # the sender's counter stops: it repeats the last
+            held = self._frozen.setdefault(  # one sent before the fault
+                (i, spec.name), self._last_counter.get(spec.name, raw[COUNTER_SIGNAL]))
             raw[COUNTER_SIGNAL] = held
         elif f.kind == "jump_counter":
             steps = 5 if math.isnan(f.param) else int(f.param)
@@ -207,6 +211,10 @@ class FaultInjectingBus(can.BusABC):
                 break
         for m in out:
             self.bus.send(m, timeout)
+        if self._track_counters and spec is not None and spec.protected and out:
+            sent = out[-1]
+            if len(sent.data) == spec.length:
+                self._last_counter[spec.name] = spec.unpack(bytes(sent.data))[COUNTER_SIGNAL]
         for i in active:
             f = self.faults[i]
             if f.kind == "flood":

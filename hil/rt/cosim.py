@@ -210,8 +210,18 @@ def run_cosim(
                      timeseries=folder / "timeseries.csv")
     log = sorted([*bus_p.log, *bus_c.log, *((t, k, s, e) for t, k, s, e in
                                             (sf.log if sf else []))], key=lambda x: x[0])
+    write_fault_log(folder / "faults.csv", log)
     return CosimResult(run, service, folder, events, log, periods=n + 1,
                        ticks_written=ticklog.rows_written, truth_written=emu.truth_rows)
+
+
+def write_fault_log(path: Path, log: Sequence[tuple[float, str, str | None, str]]) -> None:
+    """``faults.csv``: ``t`` [s], ``kind``, ``target`` (message or signal, empty: all),
+    ``edge`` (begin/end) of every fault, in time order."""
+    from hil.runs.outputs import atomic_text
+
+    lines = ["t,kind,target,edge"] + [f"{t:.6f},{k},{m or ''},{e}" for t, k, m, e in log]
+    atomic_text(path, "\n".join(lines) + "\n")
 
 
 def first_state_after(result: CosimResult, t0: float, state: str) -> float:

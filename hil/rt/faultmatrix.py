@@ -44,9 +44,10 @@ class Case:
     plant_faults: tuple[Fault, ...] = ()
     controller_faults: tuple[Fault, ...] = ()
     sensor_faults: tuple[SensorFault, ...] = ()
-    budget_ms: float = 20.0  #: "safe": SAFE within this long of the fault's start
+    budget_ms: float = 15.0  #: "safe": SAFE within this long of the fault's start (3 cycles)
     e_w_bound: float = 0.05  #: "ride": |e_w| stays below this [rad/s]
     relief_ok: bool = False  #: "ride": the relief may open (a valve that closes at speed)
+    reason: str = ""  #: "safe": the SAFE event's reason (and CTRL_STATUS) must name this
     plant_hook: Callable[[Any, float], None] | None = None
     note: str = ""
 
@@ -57,20 +58,26 @@ def _f(kind: str, message: str | None, dur: float = 0.1, param: float = math.nan
 
 #: the matrix (docs/faults.md explains each expectation)
 CASES: tuple[Case, ...] = (
-    Case("drop SWING_STATE 100 ms", "safe", (_f("drop", "SWING_STATE"),)),
-    Case("delay SWING_STATE 30 ms", "safe", (_f("delay", "SWING_STATE", 0.5, 30.0),)),
+    Case("drop SWING_STATE 100 ms", "safe", (_f("drop", "SWING_STATE"),),
+         reason="SWING_STATE stale"),
+    Case("delay SWING_STATE 30 ms", "safe", (_f("delay", "SWING_STATE", 0.5, 30.0),),
+         reason="SWING_STATE stale"),
     Case("duplicate MOTOR_PRESSURES", "ride", (_f("duplicate", "MOTOR_PRESSURES", 0.5),),
          note="the copies are counter repeats: rejected, the originals arrive"),
-    Case("corrupt LINK_ANGLES (CRC)", "safe", (_f("corrupt", "LINK_ANGLES", param=5),)),
-    Case("freeze counter SWING_STATE", "safe", (_f("freeze_counter", "SWING_STATE"),)),
+    Case("corrupt LINK_ANGLES (CRC)", "safe", (_f("corrupt", "LINK_ANGLES", param=5),),
+         reason="LINK_ANGLES stale"),
+    Case("freeze counter SWING_STATE", "safe", (_f("freeze_counter", "SWING_STATE"),),
+         reason="SWING_STATE stale"),
     Case("jump counter MOTOR_PRESSURES", "ride", (_f("jump_counter", "MOTOR_PRESSURES"),),
          note="one frame rejected as a jump, then in sequence again: never stale"),
     Case("out of range MOTOR_PRESSURES", "safe", (_f("out_of_range", "MOTOR_PRESSURES", 0.05),),
-         budget_ms=5.0),
-    Case("wrong length SWING_STATE", "safe", (_f("wrong_length", "SWING_STATE"),)),
+         budget_ms=5.0, reason="MOTOR_PRESSURES out of range"),
+    Case("wrong length SWING_STATE", "safe", (_f("wrong_length", "SWING_STATE"),),
+         reason="SWING_STATE stale"),
     Case("drop OPERATOR_CMD 200 ms", "safe", (_f("drop", "OPERATOR_CMD", 0.2),),
-         budget_ms=80.0, note="its cycle is 20 ms: stale after 60 ms"),
-    Case("silent bus 100 ms (plant side)", "safe", (_f("silent", None),)),
+         budget_ms=80.0, reason="OPERATOR_CMD stale",
+         note="its cycle is 20 ms: stale after 60 ms (3 of its cycles)"),
+    Case("silent bus 100 ms (plant side)", "safe", (_f("silent", None),), reason="stale"),
     Case("flood 50 % (plant side)", "ride", (_f("flood", None, 1.0, 0.5),),
          note="foreign frames, filtered by the controller's receive filters"),
     Case("drop VALVE_CMD 100 ms", "ride", controller_faults=(_f("drop", "VALVE_CMD"),),
@@ -81,6 +88,7 @@ CASES: tuple[Case, ...] = (
          e_w_bound=0.05),
     Case("spike omega +2.5 rad/s", "safe",
          sensor_faults=(SensorFault("spike", "omega", T_FAULT, 0.1, 2.5),), budget_ms=5.0,
+         reason="SWING_STATE out of range or implausible",
          note="beyond the plausibility limit (2 rad/s): invalid at once"),
     Case("stuck omega 200 ms", "ride",
          sensor_faults=(SensorFault("stuck", "omega", T_FAULT, 0.2),), e_w_bound=0.15,
@@ -109,11 +117,14 @@ class Row:
     lost_records: int
     ok: bool
     why: list[str] = field(default_factory=list)
+    reason: str = ""  #: the reason the service gave for going SAFE
+    fault_bits: int = 0  #: CTRL_STATUS fault bits with that transition
 
     def as_dict(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in ("fault", "expected", "detected",
                                               "time_to_safe_ms", "max_abs_e_w", "max_p_bar",
-                                              "recovered", "lost_records", "ok", "why")}
+                                              "recovered", "lost_records", "ok", "why",
+                                              "reason", "fault_bits")}
 
 
 def scenario() -> Scenario:
@@ -137,6 +148,9 @@ def judge(case: Case, res: CosimResult) -> Row:
     p_max = float(np.nanmax(np.maximum(cols["p1"][after], cols["p2"][after])))
     t_safe = first_state_after(res, T_FAULT, "SAFE")
     detected = t_safe == t_safe
+    ev = next((f for t_, k, f in res.events if k == "state" and f.get("new") == "SAFE"
+               and t_ >= T_FAULT - 1e-9), {})
+    reason, bits = str(ev.get("reason", "")), int(ev.get("faults", 0))
     tts = max((t_safe - T_FAULT) * 1e3, 0.0) if detected else None
     recovered = res.service.state.name == "ACTIVE"
     why: list[str] = []
@@ -147,6 +161,10 @@ def judge(case: Case, res: CosimResult) -> Row:
             why.append(f"SAFE after {tts:.0f} ms > {case.budget_ms:g} ms")
         if not recovered:
             why.append("not ACTIVE again by the end")
+        if detected and case.reason not in reason:
+            why.append(f"reason {reason!r} does not name {case.reason!r}")
+        if detected and not bits:
+            why.append("no fault bit in CTRL_STATUS")
     else:
         if detected:
             why.append("went SAFE")
@@ -157,7 +175,7 @@ def judge(case: Case, res: CosimResult) -> Row:
     if res.lost_records:
         why.append(f"{res.lost_records} records lost")
     return Row(case.name, case.expected, detected, tts, e_max, p_max, recovered,
-               res.lost_records, not why, why)
+               res.lost_records, not why, why, reason, bits)
 
 
 def run_matrix(cases: Sequence[Case] = CASES, params: ControllerParams | None = None,

@@ -222,14 +222,16 @@ class ControllerService:
             except Exception:
                 log.exception("event sink failed")
 
-    def _set_machine(self, new: Machine) -> None:
+    def _set_machine(self, new: Machine, faults: int | None = None) -> None:
+        """Take the state machine's new state; ``faults``: the CTRL_STATUS fault bits that
+        go with it (the state event carries them)."""
         old = self.machine
         if new.state != old.state:
             if old.state is State.ACTIVE and new.state is State.SAFE:
                 self.safe_episodes += 1
             log.info("state %s -> %s: %s", old.state.name, new.state.name, new.reason)
             self._event("state", old=old.state.name, new=new.state.name, reason=new.reason,
-                        faults=self.faults)
+                        faults=self.faults if faults is None else faults)
         self.machine = new
 
     def _check_inputs(self, now: float) -> tuple[Checks, Measurement | None]:
@@ -270,7 +272,7 @@ class ControllerService:
         state_before = self.state
         checks, m = self._check_inputs(now)
         decision = next_state(self.machine, checks, self.config.hold_time_s)
-        self._set_machine(decision.machine)
+        self._set_machine(decision.machine, checks.faults)
         cmd = self._run_controller(decision, m) if m is not None else None
         estimate = math.nan
         if self.config.delay_monitor:

@@ -1,0 +1,126 @@
+"""The fault matrix (hil/rt/faultmatrix.py, ``hil faults``): every row meets the expectation
+written down *here*, by hand, from the fault policy (docs/spec/architecture.md, "Fault
+policy"; docs/faults.md), not taken from the matrix module or from a run."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from hil.cli import main
+from hil.rt import faultmatrix
+from hil.rt.faultmatrix import CASES, Row, run_matrix
+
+CYCLE_MS = 5.0  #: SWING_STATE / MOTOR_PRESSURES / LINK_ANGLES cycle
+OPERATOR_CYCLE_MS = 20.0
+
+#: fault -> ("safe", at most this long to SAFE [ms], a word the reason must contain) or
+#: ("ride", |e_w| bound [rad/s], relief allowed)
+EXPECTED: dict[str, tuple[str, float, str | bool]] = {
+    "drop SWING_STATE 100 ms": ("safe", 3 * CYCLE_MS, "SWING_STATE"),
+    "delay SWING_STATE 30 ms": ("safe", 3 * CYCLE_MS, "SWING_STATE"),
+    "duplicate MOTOR_PRESSURES": ("ride", 0.005, False),
+    "corrupt LINK_ANGLES (CRC)": ("safe", 3 * CYCLE_MS, "LINK_ANGLES"),
+    "freeze counter SWING_STATE": ("safe", 3 * CYCLE_MS, "SWING_STATE"),
+    "jump counter MOTOR_PRESSURES": ("ride", 0.005, False),
+    "out of range MOTOR_PRESSURES": ("safe", CYCLE_MS, "MOTOR_PRESSURES"),
+    "wrong length SWING_STATE": ("safe", 3 * CYCLE_MS, "SWING_STATE"),
+    "drop OPERATOR_CMD 200 ms": ("safe", 4 * OPERATOR_CYCLE_MS, "OPERATOR_CMD"),
+    "silent bus 100 ms (plant side)": ("safe", 3 * CYCLE_MS, "stale"),
+    "flood 50 % (plant side)": ("ride", 0.005, False),
+    "drop VALVE_CMD 100 ms": ("ride", 0.2, True),
+    "delay VALVE_CMD 8 ms": ("ride", 0.005, False),
+    "spike omega +2.5 rad/s": ("safe", CYCLE_MS, "SWING_STATE"),
+    "stuck omega 200 ms": ("ride", 0.15, True),
+    "bias p1 +5 bar 1 s": ("ride", 0.005, False),
+    "noise omega 2e-3 rad/s 1 s": ("ride", 0.02, False),
+}
+
+PLANT_EXPECTED: dict[str, tuple[str, float, str | bool]] = {}
+
+
+@pytest.fixture(scope="module")
+def rows() -> dict[str, Row]:
+    return {r.fault: r for r in run_matrix()}
+
+
+def test_every_fault_of_the_issue_has_a_row() -> None:
+    """The matrix covers every frame, bus and sensor fault kind (and nothing unexpected)."""
+    assert {c.name for c in CASES} == set(EXPECTED) | set(PLANT_EXPECTED)
+    text = " ".join(c.name for c in CASES)
+    for word in ("drop", "delay", "duplicate", "corrupt", "freeze counter", "jump counter",
+                 "out of range", "wrong length", "silent", "flood", "stuck", "bias", "noise",
+                 "spike"):
+        assert word in text, word
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_row_meets_its_written_expectation(rows: dict[str, Row], name: str) -> None:
+    r = rows[name]
+    kind, bound, extra = EXPECTED[name]
+    assert r.expected == kind
+    assert r.lost_records == 0
+    if kind == "safe":
+        assert r.detected, f"{name}: did not go SAFE"
+        assert r.time_to_safe_ms is not None and r.time_to_safe_ms <= bound + 1e-6, r
+        assert isinstance(extra, str) and extra in r.reason, r.reason
+        assert r.fault_bits != 0  # the reason reaches CTRL_STATUS
+        assert r.recovered, f"{name}: not ACTIVE again after the fault and lever neutral"
+    else:
+        assert not r.detected, f"{name}: went SAFE ({r.reason})"
+        assert r.max_abs_e_w <= bound, r
+        if extra is False:
+            assert r.max_p_bar < 250.0, r
+    assert r.ok, r.why
+
+
+def test_a_clean_run_tracks_and_the_faults_change_it(rows: dict[str, Row]) -> None:
+    """The judge sees the faults: a fault-free run of the same scenario is better than the
+    worst faulted rides, and its e_w is nowhere near a ride bound (so the bounds can fail)."""
+    from controller.params import load_controller_params
+    from hil.rt.cosim import run_cosim
+
+    clean = run_cosim(faultmatrix.scenario(), load_controller_params())
+    e = clean.run.columns["e_w"]
+    e_clean = float(max(abs(x) for x in e if math.isfinite(x)))
+    assert e_clean < 0.005
+    assert rows["drop VALVE_CMD 100 ms"].max_abs_e_w > 10 * e_clean
+    assert rows["stuck omega 200 ms"].max_abs_e_w > 10 * e_clean
+    assert clean.service.safe_episodes == 0
+
+
+def test_hil_faults_writes_the_matrix(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                      ) -> None:
+    out = tmp_path / "m"
+    assert main(["faults", "--out", str(out), "--only", "SWING_STATE", "--keep-runs"]) == 0
+    doc = json.loads((out / "matrix.json").read_text())
+    assert [d["fault"] for d in doc] == [c.name for c in CASES if "SWING_STATE" in c.name]
+    for d in doc:
+        assert set(d) >= {"fault", "expected", "detected", "time_to_safe_ms", "max_abs_e_w",
+                          "max_p_bar", "recovered", "lost_records", "ok"}
+    md = (out / "matrix.md").read_text()
+    assert md.count("\n") == len(doc) + 2
+    log = (out / "00" / "faults.csv").read_text().splitlines()
+    assert log[0] == "t,kind,target,edge"
+    assert log[1].startswith("2.000000,drop,SWING_STATE,begin")
+
+
+def test_hil_faults_exits_1_when_a_row_is_not_ok(tmp_path: Path,
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    """A row whose expectation the run cannot meet (a dropped SWING_STATE claimed to be
+    ridden through) makes the command fail and says which row."""
+    import dataclasses
+
+    wrong = dataclasses.replace(CASES[0], expected="ride")
+    monkeypatch.setattr(faultmatrix, "CASES", (wrong,))
+    assert main(["faults", "--out", str(tmp_path / "m")]) == 1
+    doc = json.loads((tmp_path / "m" / "matrix.json").read_text())
+    assert doc[0]["ok"] is False and "went SAFE" in doc[0]["why"]
+
+
+def test_hil_faults_unknown_filter(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["faults", "--out", str(tmp_path / "m"), "--only", "no-such-fault"]) == 2
+    assert "no fault name contains" in capsys.readouterr().err
