@@ -22,6 +22,7 @@ from __future__ import annotations
 import itertools
 import math
 import tempfile
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -133,6 +134,7 @@ class CosimResult:
     periods: int = 0  #: control periods run
     ticks_written: int = 0
     truth_written: int = 0
+    complete: bool = True  #: ran the whole scenario (not stopped)
 
     @property
     def lost_records(self) -> int:
@@ -153,9 +155,15 @@ def run_cosim(
     service_config: ServiceConfig | None = None,
     out_dir: Path | None = None,
     plant_hook: Callable[[Emulator, float], None] | None = None,
+    on_period: Callable[[float], None] | None = None,
+    timeseries: bool = True,
+    stop: threading.Event | None = None,
 ) -> CosimResult:
     """Run ``scenario`` with the faults (module docstring); ``plant_hook(emulator, t)`` is
-    called before each period's integration (plant faults change the plant there)."""
+    called before each period's integration (plant faults change the plant there),
+    ``on_period(t)`` [s] once a simulated second (progress, memory samples);
+    ``timeseries``: also write the joined ``timeseries.csv``; ``stop``: end early (checked
+    once a simulated second; :attr:`CosimResult.complete` is then False)."""
     folder = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="hil-cosim-"))
     folder.mkdir(parents=True, exist_ok=True)
     channel = f"cosim-{next(_channels)}-{id(folder)}"
@@ -184,8 +192,10 @@ def run_cosim(
     sf = SensorFaults(sensor_faults, seed=seed) if sensor_faults else None
     emu.reading_filter = sf
     n = round(scenario.duration_s / emu.period)
+    per_second = max(1, round(1.0 / emu.period))
     service.start()
     inbox = emu.inbox
+    periods = 0
     try:
         for k in range(n + 1):
             emu._send_period(k)
@@ -195,6 +205,12 @@ def run_cosim(
             inbox.drain(bus_p)
             emu._apply(inbox.take())
             emu._record(inbox.accepted)
+            periods = k + 1
+            if k % per_second == 0:
+                if on_period is not None:
+                    on_period(k * emu.period)
+                if stop is not None and stop.is_set():
+                    break
             if k < n:
                 if plant_hook is not None:
                     plant_hook(emu, emu.plant.t)
@@ -207,12 +223,14 @@ def run_cosim(
         bus_p.shutdown()
     run = join_files(folder / "ticks.csv", folder / "truth.csv", True,
                      emu.plant.relief_open_time_s, scenario.name, controller, params.name,
-                     timeseries=folder / "timeseries.csv")
+                     timeseries=folder / "timeseries.csv" if timeseries else None)
     log = sorted([*bus_p.log, *bus_c.log, *((t, k, s, e) for t, k, s, e in
                                             (sf.log if sf else []))], key=lambda x: x[0])
     write_fault_log(folder / "faults.csv", log)
-    return CosimResult(run, service, folder, events, log, periods=n + 1,
-                       ticks_written=ticklog.rows_written, truth_written=emu.truth_rows)
+    run.metrics["complete"] = periods == n + 1
+    return CosimResult(run, service, folder, events, log, periods=periods,
+                       ticks_written=ticklog.rows_written, truth_written=emu.truth_rows,
+                       complete=periods == n + 1)
 
 
 def write_fault_log(path: Path, log: Sequence[tuple[float, str, str | None, str]]) -> None:
