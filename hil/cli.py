@@ -19,12 +19,11 @@ from hil import __version__
 
 #: subcommand -> module in hil.commands that registers it
 COMMANDS: dict[str, str] = {
-    "bench": "bench", "campaign": "campaign", "compare": "simulate", "controller": "controller",
+    "bench": "bench", "compare": "simulate", "controller": "controller",
     "dashboard": "dashboard",
     "dbc": "dbc", "demo": "demo", "emulator": "emulator", "faults": "faults", "plant": "plant",
     "soak": "soak",
     "simulate": "simulate", "sweep": "sweep", "telemetry": "telemetry",
-    "config": "config", "log": "log", "replay": "replay",
 }
 
 
