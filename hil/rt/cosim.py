@@ -32,10 +32,9 @@ import numpy as np
 
 from controller.factory import make_controller
 from controller.params import ControllerParams
-from hil.can import frames
-from hil.can.bus import id_filters, open_bus
 from hil.can.codec import Codec
 from hil.can.faults import Fault, FaultInjectingBus
+from hil.can.memorybus import MemoryBus
 from hil.rt.clock import VirtualClock
 from hil.rt.emulator import Emulator
 from hil.rt.service import ControllerService, ServiceConfig, TickRecord
@@ -168,10 +167,8 @@ def run_cosim(
     folder.mkdir(parents=True, exist_ok=True)
     channel = f"cosim-{next(_channels)}-{id(folder)}"
     codec_c, codec_p = Codec(), Codec()
-    inner_c = open_bus("virtual", channel, can_filters=id_filters(
-        [codec_c.frame_id(n) for n in frames.INPUTS]))
-    inner_p = open_bus("virtual", channel,
-                       can_filters=id_filters([codec_p.frame_id("VALVE_CMD")]))
+    inner_c = MemoryBus(channel)  # the receivers drop foreign identifiers themselves
+    inner_p = MemoryBus(channel)
     clock = VirtualClock()
     emulator_ref: list[Emulator] = []
     bus_p = FaultInjectingBus(inner_p, plant_faults, clock=lambda: emulator_ref[0].plant.t,
