@@ -17,10 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.runs.outputs import atomic_write
-from hil.runs.rowstream import RowStream
 from hil.rt.service import TickRecord
 from hil.runs.collector import DEFAULT_MAX_ROWS, RunCollector
+from hil.runs.rowstream import RowStream
 from hil.sim.batch import COLUMNS, RunResult
 
 NAN = float("nan")
@@ -89,7 +88,7 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
 
 def iter_csv(path: Path) -> tuple[list[str], Iterator[list[float]]]:
     """The header and a row iterator of a numeric CSV (one row in memory at a time)."""
-    fh = Path(path).open()
+    fh = Path(path).open()  # noqa: SIM115 - closed by the row iterator (or its collection)
     reader = csv.reader(fh)
     header = next(reader)
 
