@@ -3,8 +3,8 @@
 
 The columns keep every row up to ``max_rows`` (default 20 000: 100 s at 200 Hz, 5 MB for
 32 columns, and what the PNG figures can show anyway); past that the kept rows are thinned
-to every 2nd, then every 4th, ... so memory stays at ``max_rows`` rows whatever the run length (an eight-hour run is 5.8 M rows). The
-metrics (:class:`Metrics`) are accumulated row by row over *all* rows, so they are exact; the
+to every 2nd, then every 4th, ... so memory stays at ``max_rows`` rows whatever the run
+length (an eight-hour run is 5.8 M rows). The metrics (:class:`Metrics`) are accumulated row by row over *all* rows, so they are exact; the
 CSV, when asked for, holds all rows too (written as they come to a temporary name, renamed
 into place by :meth:`RunCollector.close`).
 
