@@ -1,12 +1,12 @@
 """A run's rows, in bounded memory: exact metrics over every row, the full-resolution
 ``timeseries.csv`` streamed to disk, and columns in memory for plots and callers.
 
-The columns keep every row up to ``max_rows`` (default 20 000: 100 s at 200 Hz, 5 MB for
-32 columns, and what the PNG figures can show anyway); past that the kept rows are thinned
-to every 2nd, then every 4th, ... so memory stays at ``max_rows`` rows whatever the run
-length (an eight-hour run is 5.8 M rows). The metrics (:class:`Metrics`) are accumulated row by row over *all* rows, so they are exact; the
-CSV, when asked for, holds all rows too (written as they come to a temporary name, renamed
-into place by :meth:`RunCollector.close`).
+The columns keep every row up to ``max_rows`` (default 20 000: 100 s at 200 Hz, 5 MB for 32
+columns, and what the PNG figures can show anyway); past that the kept rows are thinned to
+every 2nd, then every 4th, ... so memory stays at ``max_rows`` rows whatever the run length
+(an eight-hour run is 5.8 M rows). The metrics (:class:`Metrics`) are accumulated row by row
+over *all* rows, so they are exact; the CSV, when asked for, holds all rows too (written as
+they come to a temporary name, renamed into place by :meth:`RunCollector.close`).
 
 Metrics (units: rad/s, bar, s, fraction): RMS and max |e_w|, max/min p1 and p2, max |P_L|,
 the fraction of rows with the spool command saturated (|u| = 1), the number of sign changes
