@@ -28,6 +28,7 @@ inlined copy of the valve and machine functions; a test checks it against
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -232,6 +233,26 @@ class Plant:
         self._driver.command(float(i_a_mA), float(i_b_mA), t)
         self._x_cmd_fresh = self._driver.spool_command(t)
         self._t_expire = self._driver.expires_at
+
+    def set_params(self, params: PlantParams, *, spool_stuck_at: float | None = None) -> None:
+        """Change the true parameters from the current time on, keeping the state (the plant
+        faults of the fault matrix: a payload step, a slope change, a supply pressure drop,
+        more leakage, a relief valve set elsewhere). ``spool_stuck_at``: the spool sticks at
+        this opening [-1, 1] (its dynamics frozen, velocity zero) whatever the command, until
+        called again without it."""
+        self.params = params
+        stuck = spool_stuck_at is not None
+        eff = dataclasses.replace(params, spool_freq_hz=0.0) if stuck else params
+        self._deriv = _make_derivative(eff, self.locked_rotor)  # spool_wn = 0: x_v holds
+        m = self.machine
+        sa = math.sin(params.alpha) * m.g_m_s2
+        self._g_c = m.cos_coefficient(params.m_L) * sa
+        self._g_sin_alpha = sa
+        self._p_relief = params.p_relief
+        if spool_stuck_at is not None:
+            self._x[4] = min(max(float(spool_stuck_at), -1.0), 1.0)
+            self._x[5] = 0.0
+        self._chunk = -1  # the inertia and gravity grid hold m_L and the slope
 
     # --- precomputed link-motion terms ------------------------------------------------------
     def _load_chunk(self, c: int) -> None:

@@ -73,7 +73,7 @@ MAX_OMEGA_INPUT_RAD_S = 10.0
 _MAX_DEG = 720.0
 
 _TOP_KEYS = ("name", "description", "duration_s", "slope_deg", "m_L_1000kg", "beta_e_bar",
-             "machine", "operator", "links", "initial", "sensors")
+             "machine", "operator", "links", "initial", "sensors", "faults")
 _OPERATOR_KEYS = ("interpolation", "points")
 _INTERPOLATIONS = ("step", "linear")
 _LINK_KEYS = {
@@ -127,6 +127,9 @@ class Scenario:
     source: str = ""  #: the file it came from
     #: the emulated machine (Table 2 polynomials); None: plant_emulator/machine.toml
     machine: MachineTruth | None = None
+    #: the ``[[faults]]`` tables as written (kinds and targets are checked by hil, which
+    #: injects them: hil/rt/faultplan.py)
+    faults: tuple[Mapping[str, Any], ...] = ()
 
     def omega_input(self, t: float) -> float:
         """Operator's commanded swing velocity at ``t`` [rad/s]."""
@@ -311,11 +314,20 @@ def scenario_from_dict(data: Mapping[str, Any], where: str = "<scenario>",
             machine = load_machine_truth(path)
         except MachineFileError as exc:
             raise c.fail("machine", str(exc)) from None
+    raw_faults = data.get("faults", [])
+    if not isinstance(raw_faults, list) or not all(isinstance(f, Mapping) for f in raw_faults):
+        raise c.fail("faults", "expected [[faults]] tables (kind, target, start_s, "
+                     "duration_s, param)")
+    for n, f in enumerate(raw_faults):
+        for key in ("start_s", "duration_s"):
+            if key in f:
+                c.number(f[key], f"faults[{n}].{key}", 0.0, MAX_DURATION_S)
     if m_L is None:
         m_L = plant.m_L
     return Scenario(name=name, duration_s=duration, slope_rad=slope * _DEG, m_L=m_L,
                     beta_e=beta_e, sensors=sensors, links=links, operator=operator,
-                    initial=initial, description=description, source=where, machine=machine)
+                    initial=initial, description=description, source=where, machine=machine,
+                    faults=tuple(dict(f) for f in raw_faults))
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:

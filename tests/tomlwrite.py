@@ -25,13 +25,23 @@ def _value(v: Any) -> str:
     raise TypeError(f"cannot write {v!r}")
 
 
+def _is_table_array(v: Any) -> bool:
+    return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+
+
 def dumps(data: dict[str, Any]) -> str:
-    """TOML text of ``data`` (top-level scalars first, then one level of tables)."""
-    lines = [f"{k} = {_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    """TOML text of ``data`` (top-level scalars first, then one level of tables and arrays
+    of tables, ``[[name]]``)."""
+    lines = [f"{k} = {_value(v)}" for k, v in data.items()
+             if not isinstance(v, dict) and not _is_table_array(v)]
     for k, v in data.items():
         if isinstance(v, dict):
             lines.append(f"\n[{k}]")
             lines.extend(f"{kk} = {_value(vv)}" for kk, vv in v.items())
+        elif _is_table_array(v):
+            for item in v:
+                lines.append(f"\n[[{k}]]")
+                lines.extend(f"{kk} = {_value(vv)}" for kk, vv in item.items())
     return "\n".join(lines) + "\n"
 
 

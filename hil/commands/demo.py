@@ -8,9 +8,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 from controller.params import ControllerParams, load_controller_params
+from hil.can.codec import Codec
 from hil.commands.args import (
     SECONDS0,
     add_controller_args,
+    add_fault_args,
     add_plant_args,
     add_telemetry_arguments,
     load_checked_scenario,
@@ -20,6 +22,7 @@ from hil.commands.progress import print_table, summary_table
 from hil.commands.signals import StopSignals
 from hil.rt.demo import DemoResult, bus_metrics, run_demo
 from hil.rt.emulator import Emulator
+from hil.rt.faultplan import plant_side_plan
 from hil.rt.service import ControllerService
 from hil.runs.outputs import check_output_dir
 from hil.runs.results import default_run_dir, write_run
@@ -53,6 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default: a fresh folder under ./runs/)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    add_fault_args(p)
     p.add_argument("--wait-for-subscriber", type=SECONDS0, default=0.0, metavar="S",
                    help="wait up to S seconds for a telemetry subscriber before starting "
                    "(so a recorder sees record 0)")
@@ -99,6 +103,7 @@ def _rejects(counts: dict[str, int]) -> str:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     scenario = load_checked_scenario(args.scenario)
+    plant_side_plan(scenario, args.fault, Codec())  # a bad --fault stops here, not mid-run
     params = load_controller_params(args.params)
     sensors = None if args.sensors == "scenario" else sensor_preset(args.sensors)
     out = check_output_dir(args.out or default_run_dir(f"demo-{scenario.name}-{args.controller}"))
@@ -146,7 +151,7 @@ def _run(args: argparse.Namespace, scenario: Scenario, params: ControllerParams,
             status_every_s=0.25 if sys.stderr.isatty() else 2.0, telemetry=telemetry,
             truth_sink=truth_sink, stop=stop.event, out_dir=out, sensors_name=args.sensors,
             realtime_defaults=args.realtime_setup, truth_connect=connect,
-            machine_id=args.machine_id,
+            machine_id=args.machine_id, faults=args.fault,
         )
     finally:
         if truth_pub is not None:

@@ -13,6 +13,7 @@ from hil.can.codec import Codec
 from hil.commands.args import (
     PLANT_DT,
     add_bus_args,
+    add_fault_args,
     add_plant_args,
     add_telemetry_arguments,
     load_checked_scenario,
@@ -22,6 +23,7 @@ from hil.commands.args import (
 from hil.commands.signals import StopSignals
 from hil.logs import setup_logging
 from hil.rt.emulator import Emulator
+from hil.rt.faultplan import fault_record, plant_side_plan
 from hil.runs.outputs import atomic_text, check_output_file
 from hil.telemetry.service import truth_record
 from plant_emulator.sensors import sensor_preset
@@ -47,6 +49,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     rt.add_argument("--cpu", type=number(-1, 1023, integer=True), default=-1, metavar="N",
                     help="pin the plant loop to this CPU (-1 = off)")
     rt.add_argument("--lock-memory", action="store_true", help="mlockall the process")
+    p.add_argument("--log", type=Path, default=None, metavar="FILE",
+                   help="record every CAN frame received and sent into FILE (suffix picks "
+                   "the format: .blf .asc .log .trc .csv .mf4)")
+    add_fault_args(p)
     add_telemetry_arguments(p, default_on=False)
     p.set_defaults(func=cmd_emulator)
 
@@ -64,16 +70,27 @@ class PlantRealtime:
 def cmd_emulator(args: argparse.Namespace) -> int:
     setup_logging(args.log_level)
     check_output_file(args.out)
+    if args.log is not None:
+        from hil.can.logtap import check_log_path
+
+        check_output_file(check_log_path(args.log), "--log")
     scenario = load_checked_scenario(args.scenario, args.dbc)
     sensors = None if args.sensors == "scenario" else sensor_preset(args.sensors)
     codec = Codec(args.dbc)
+    plan = plant_side_plan(scenario, args.fault, codec)
     bus = open_bus(args.interface, args.channel,
                    can_filters=id_filters([codec.frame_id("VALVE_CMD")]))
+    if args.log is not None:  # a python-can bus wrapper: logged off the loop's thread
+        from hil.can.logtap import LoggingBus
+
+        bus = LoggingBus(bus, args.log, channel=args.channel)
     truth_pub = truth_publisher_from_args(args)
     sink = (lambda tr: truth_pub.publish(truth_record(tr, scenario.name))) if truth_pub else None
     rt = PlantRealtime(args.realtime_priority, args.cpu, args.lock_memory)
     emu = Emulator(bus, codec, scenario, sensors=sensors, plant_dt=args.plant_dt, seed=args.seed,
-                   on_truth=sink, truth_path=args.out, realtime=rt)
+                   on_truth=sink, truth_path=args.out, realtime=rt, faults=plan)
+    if truth_pub is not None and plan:  # fault edges on swing-hil/<id>/plant/faults
+        emu.on_fault = lambda e: truth_pub.publish_to("plant/faults", fault_record(e))
     log.info("scenario=%s mode=%s interface=%s channel=%s sensors=%s", scenario.name,
              "lockstep" if args.lockstep else "realtime", args.interface, args.channel,
              args.sensors)
@@ -97,6 +114,7 @@ def cmd_emulator(args: argparse.Namespace) -> int:
         "clock_slips": result.slips, "clock_slipped_s": result.slipped_s,
         "stopped_early": emu.stop_event.is_set(), "truth_rows": result.truth_rows,
         "send_errors": emu.send_errors, "realtime": result.realtime,
+        "faults": result.faults,
     }
     summary_path = path.with_suffix(".json")
     atomic_text(summary_path, json.dumps(summary, indent=2) + "\n")

@@ -23,12 +23,11 @@ import itertools
 import math
 import tempfile
 import threading
+import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from controller.factory import make_controller
 from controller.params import ControllerParams
@@ -36,89 +35,15 @@ from hil.can.codec import Codec
 from hil.can.faults import Fault, FaultInjectingBus
 from hil.can.memorybus import MemoryBus
 from hil.rt.clock import VirtualClock
-from hil.rt.emulator import Emulator
+from hil.rt.emulator import Emulator, EmulatorResult
+from hil.rt.faultplan import FaultPlan, SensorFault
 from hil.rt.service import ControllerService, ServiceConfig, TickRecord
 from hil.runs.ticklog import TickRecorder, fanout, join_files
 from hil.sim.batch import RunResult
 from plant_emulator.scenario import Scenario
-from plant_emulator.sensors import SensorConfig, SensorReading
-
-SENSOR_FAULTS = ("stuck", "bias", "noise", "spike")
-#: sensor signal -> SensorReading field (q1..q3 index the link angles)
-SENSOR_SIGNALS = ("omega", "p1", "p2", "Ps", "q1", "q2", "q3")
+from plant_emulator.sensors import SensorConfig
 
 _channels = itertools.count()
-
-
-@dataclass(frozen=True)
-class SensorFault:
-    """A sensor that goes wrong while ``start_s <= t < start_s + duration_s`` (plant time):
-    ``stuck`` (holds its value at the fault's start), ``bias`` (+``param``), ``noise``
-    (+ N(0, ``param``), seeded), ``spike`` (+``param`` for one sample at the start). Units of
-    the signal (rad/s, bar, rad)."""
-
-    kind: str
-    signal: str
-    start_s: float
-    duration_s: float
-    param: float = 0.0
-
-    def __post_init__(self) -> None:
-        from hil.can.faults import FaultError
-
-        if self.kind not in SENSOR_FAULTS:
-            raise FaultError(f"sensor fault {self.kind!r}: allowed {', '.join(SENSOR_FAULTS)}")
-        if self.signal not in SENSOR_SIGNALS:
-            raise FaultError(f"sensor fault {self.kind}: signal {self.signal!r}: allowed "
-                             f"{', '.join(SENSOR_SIGNALS)}")
-
-
-class SensorFaults:
-    """A ``reading_filter`` for the emulator applying :class:`SensorFault` s."""
-
-    def __init__(self, faults: Sequence[SensorFault], seed: int = 0) -> None:
-        self.faults = tuple(faults)
-        self._held: dict[int, float] = {}
-        self._spiked: set[int] = set()
-        self._rng = np.random.default_rng(seed)
-        self.log: list[tuple[float, str, str, str]] = []
-        self._was: list[bool] = [False] * len(self.faults)
-
-    def __call__(self, r: SensorReading, t: float) -> SensorReading:
-        for i, f in enumerate(self.faults):
-            on = f.start_s <= t < f.start_s + f.duration_s
-            if on != self._was[i]:
-                self.log.append((t, f.kind, f.signal, "begin" if on else "end"))
-                self._was[i] = on
-            if not on:
-                continue
-            v = _get(r, f.signal)
-            if f.kind == "stuck":
-                v = self._held.setdefault(i, v)
-            elif f.kind == "bias":
-                v += f.param
-            elif f.kind == "noise":
-                v += f.param * float(self._rng.standard_normal())
-            elif f.kind == "spike" and i not in self._spiked:
-                self._spiked.add(i)
-                v += f.param
-            r = _set(r, f.signal, v)
-        return r
-
-
-def _get(r: SensorReading, name: str) -> float:
-    if name.startswith("q"):
-        return r.q[int(name[1]) - 1]
-    return float(getattr(r, name))
-
-
-def _set(r: SensorReading, name: str, v: float) -> SensorReading:
-    if name.startswith("q"):
-        q = list(r.q)
-        q[int(name[1]) - 1] = v
-        return replace(r, q=(q[0], q[1], q[2]))
-    changes: dict[str, Any] = {name: v}
-    return replace(r, **changes)
 
 
 @dataclass
@@ -134,6 +59,7 @@ class CosimResult:
     ticks_written: int = 0
     truth_written: int = 0
     complete: bool = True  #: ran the whole scenario (not stopped)
+    emulator: EmulatorResult | None = None  #: the plant side's result (frames, faults)
 
     @property
     def lost_records(self) -> int:
@@ -157,12 +83,23 @@ def run_cosim(
     on_period: Callable[[float], None] | None = None,
     timeseries: bool = True,
     stop: threading.Event | None = None,
+    plan: FaultPlan | None = None,
+    on_tick: Callable[[TickRecord], None] | None = None,
+    on_event: Callable[[str, dict[str, Any]], None] | None = None,
+    on_service: Callable[[ControllerService], None] | None = None,
 ) -> CosimResult:
     """Run ``scenario`` with the faults (module docstring); ``plant_hook(emulator, t)`` is
     called before each period's integration (plant faults change the plant there),
     ``on_period(t)`` [s] once a simulated second (progress, memory samples);
     ``timeseries``: also write the joined ``timeseries.csv``; ``stop``: end early (checked
-    once a simulated second; :attr:`CosimResult.complete` is then False)."""
+    once a simulated second; :attr:`CosimResult.complete` is then False); ``plan``: more
+    faults of every kind (its plant faults change the plant at period boundaries);
+    ``on_tick``, ``on_event``: also called with every tick record and service event
+    (telemetry); ``on_service(service)`` before it starts."""
+    if plan is not None:
+        plant_faults = (*plant_faults, *plan.frame)
+        controller_faults = (*controller_faults, *plan.controller)
+        sensor_faults = (*sensor_faults, *plan.sensor)
     folder = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="hil-cosim-"))
     folder.mkdir(parents=True, exist_ok=True)
     channel = f"cosim-{next(_channels)}-{id(folder)}"
@@ -170,29 +107,31 @@ def run_cosim(
     inner_c = MemoryBus(channel)  # the receivers drop foreign identifiers themselves
     inner_p = MemoryBus(channel)
     clock = VirtualClock()
-    emulator_ref: list[Emulator] = []
-    bus_p = FaultInjectingBus(inner_p, plant_faults, clock=lambda: emulator_ref[0].plant.t,
-                              db=codec_p.db)
     bus_c = FaultInjectingBus(inner_c, controller_faults, clock=clock.now, db=codec_c.db)
     events: list[tuple[float, str, dict[str, Any]]] = []
     ticklog = TickRecorder(folder / "ticks.csv")
 
-    def on_event(kind: str, fields_: dict[str, Any]) -> None:
+    def event(kind: str, fields_: dict[str, Any]) -> None:
         events.append((clock.now(), kind, fields_))
+        if on_event is not None:
+            on_event(kind, fields_)
 
     service = ControllerService(bus_c, codec_c, make_controller(controller, params),
                                 params.dt_s, clock, config=service_config,
-                                on_tick=fanout(ticklog), on_event=on_event, params=params)
-    emu = Emulator(bus_p, codec_p, scenario, sensors=sensors, seed=seed,
-                   truth_path=folder / "truth.csv")
-    emulator_ref.append(emu)
-    sf = SensorFaults(sensor_faults, seed=seed) if sensor_faults else None
-    emu.reading_filter = sf
+                                on_tick=fanout(ticklog, on_tick), on_event=event, params=params)
+    plant_side = FaultPlan(frame=tuple(plant_faults), sensor=tuple(sensor_faults),
+                           plant=plan.plant if plan is not None else ())
+    emu = Emulator(inner_p, codec_p, scenario, sensors=sensors, seed=seed,
+                   truth_path=folder / "truth.csv", faults=plant_side)
+    bus_p = emu.bus  # the FaultInjectingBus when there are frame faults
     n = round(scenario.duration_s / emu.period)
     per_second = max(1, round(1.0 / emu.period))
+    if on_service is not None:
+        on_service(service)
     service.start()
     inbox = emu.inbox
     periods = 0
+    wall0 = time.perf_counter()
     try:
         for k in range(n + 1):
             emu._send_period(k)
@@ -215,19 +154,18 @@ def run_cosim(
     finally:
         service.close()
         ticklog.close()
-        emu.close()
+        emu_result = emu._result(time.perf_counter() - wall0)
         bus_c.shutdown()
-        bus_p.shutdown()
+        inner_p.shutdown()
     run = join_files(folder / "ticks.csv", folder / "truth.csv", True,
                      emu.plant.relief_open_time_s, scenario.name, controller, params.name,
                      timeseries=folder / "timeseries.csv" if timeseries else None)
-    log = sorted([*bus_p.log, *bus_c.log, *((t, k, s, e) for t, k, s, e in
-                                            (sf.log if sf else []))], key=lambda x: x[0])
+    log = sorted([*emu.fault_log, *bus_c.log], key=lambda x: x[0])
     write_fault_log(folder / "faults.csv", log)
     run.metrics["complete"] = periods == n + 1
     return CosimResult(run, service, folder, events, log, periods=periods,
                        ticks_written=ticklog.rows_written, truth_written=emu.truth_rows,
-                       complete=periods == n + 1)
+                       complete=periods == n + 1, emulator=emu_result)
 
 
 def write_fault_log(path: Path, log: Sequence[tuple[float, str, str | None, str]]) -> None:

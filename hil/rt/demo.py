@@ -21,7 +21,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,6 +33,7 @@ from hil.can.bus import id_filters, open_bus
 from hil.can.codec import Codec
 from hil.rt.clock import MonotonicClock, VirtualClock
 from hil.rt.emulator import Emulator, EmulatorResult
+from hil.rt.faultplan import FaultPlan, plant_side_plan
 from hil.rt.service import ControllerService, ServiceConfig, TickRecord
 from hil.runs.ticklog import TickRecorder, fanout, join_files
 from hil.sim.batch import RunResult
@@ -87,6 +88,7 @@ def run_demo(
     realtime_defaults: bool = True,
     truth_connect: str | None = None,
     machine_id: str = "excavator-1",
+    faults: Sequence[str] = (),
 ) -> DemoResult:
     """Run the emulator and the controller service on one bus; return the joined run.
 
@@ -105,6 +107,13 @@ def run_demo(
     """
     folder = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="hil-demo-"))
     folder.mkdir(parents=True, exist_ok=True)
+    plan = plant_side_plan(scenario, faults, Codec())
+    if lockstep and plan:
+        # a lockstep controller ticks on each complete sensor set: a fault that drops one
+        # would stop both sides for good; the co-simulation runs the same service, emulator
+        # and faults in one thread on one virtual clock instead (hil/rt/cosim.py)
+        return _cosim_demo(scenario, controller, params, sensors, seed, service_config,
+                           on_tick, on_event, telemetry, stop, folder, plan)
     if interface is None:
         interface = "virtual" if lockstep else "swinghil"
     if channel is None:
@@ -150,12 +159,12 @@ def run_demo(
         if in_process:
             emu = _plant_in_thread(service, scenario, sensors, plant_dt, seed, truth_sink, stop,
                                    folder, lockstep, interface, channel, on_status,
-                                   status_every_s)
+                                   status_every_s, plan)
         else:
             plant_rt = ({**DEMO_PLANT_RT, "cpu": plant_cpu} if realtime_defaults else {})
             emu = _plant_in_process(service, scenario, sensors_name, plant_dt, seed, stop,
                                     folder, interface, channel, on_status, status_every_s,
-                                    plant_rt, truth_connect, machine_id)
+                                    plant_rt, truth_connect, machine_id, faults)
     finally:
         service.stop_event.set()
         thread.join(timeout=5.0)
@@ -177,7 +186,43 @@ def run_demo(
     )
     if emu.failed:
         run.metrics.update(complete=False, plant_error=emu.failed)
+    if emu.faults:
+        run.metrics["faults"] = emu.faults
     return DemoResult(run, emu, service, folder)
+
+
+def _cosim_demo(scenario: Scenario, controller: str, params: ControllerParams,
+                sensors: SensorConfig | None, seed: int, service_config: ServiceConfig | None,
+                on_tick: Callable[[TickRecord], None] | None,
+                on_event: Callable[[str, dict], None] | None,
+                telemetry: ServiceTelemetry | None, stop: threading.Event | None,
+                folder: Path, plan: FaultPlan) -> DemoResult:
+    """The lockstep demo with faults (see :func:`run_demo`)."""
+    from hil.rt.cosim import run_cosim
+
+    def attach(service: ControllerService) -> None:
+        if telemetry is not None:
+            telemetry.attach(service, params, controller, service.codec.path,
+                             extra={"scenario": scenario.name, "mode": "lockstep",
+                                    "interface": "memory (co-simulation)"})
+
+    ticks = fanout(on_tick, telemetry.on_tick if telemetry else None)
+    sinks = [e for e in (on_event, telemetry.on_event if telemetry else None) if e]
+
+    def event(kind: str, fields: dict) -> None:
+        for sink in sinks:
+            sink(kind, fields)
+
+    res = run_cosim(scenario, params, controller, sensors=sensors, seed=seed,
+                    service_config=service_config, out_dir=folder, stop=stop, plan=plan,
+                    on_tick=ticks, on_event=event, on_service=attach)
+    assert res.emulator is not None
+    res.run.metrics.update(sim_seconds=res.emulator.sim_s, wall_seconds=res.emulator.wall_s,
+                           plant_clock_slips=0, plant_in_own_process=False,
+                           co_simulation=True)
+    if res.emulator.faults:
+        res.run.metrics["faults"] = res.emulator.faults
+    return DemoResult(res.run, res.emulator, res.service, folder)
 
 
 def _status_loop(service: ControllerService, emulator: Emulator | None,
@@ -202,16 +247,20 @@ def _plant_in_thread(service: ControllerService, scenario: Scenario,
                      stop: threading.Event | None, folder: Path, lockstep: bool,
                      interface: str, channel: str,
                      on_status: Callable[[ControllerService, Emulator | None], None] | None,
-                     status_every_s: float) -> EmulatorResult:
+                     status_every_s: float, plan: FaultPlan | None = None) -> EmulatorResult:
     codec_p = Codec()
     bus_p = open_bus(interface, channel, can_filters=id_filters([codec_p.frame_id("VALVE_CMD")]))
     emulator = Emulator(bus_p, codec_p, scenario, sensors=sensors, plant_dt=plant_dt, seed=seed,
-                        on_truth=truth_sink, truth_path=folder / "truth.csv")
+                        on_truth=truth_sink, truth_path=folder / "truth.csv", faults=plan)
     if stop is not None:
         emulator.stop_event = stop  # a signal ends the plant's loop, which ends the run
     stop_status, status_thread = _status_loop(service, emulator, on_status, status_every_s)
     try:
         return emulator.run_lockstep() if lockstep else emulator.run_realtime()
+    except TimeoutError as exc:  # lockstep: the controller stopped answering
+        res = emulator.partial_result()
+        res.failed = str(exc)
+        return res
     finally:
         emulator.stop_event.set()
         stop_status.set()
@@ -226,7 +275,8 @@ def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_na
                       interface: str, channel: str,
                       on_status: Callable[[ControllerService, Emulator | None], None] | None,
                       status_every_s: float, plant_rt: dict[str, int],
-                      truth_connect: str | None, machine_id: str) -> EmulatorResult:
+                      truth_connect: str | None, machine_id: str,
+                      faults: Sequence[str] = ()) -> EmulatorResult:
     """``hil emulator`` as a child process on the same bus; its summary JSON is the result."""
     truth = folder / "truth.csv"
     cmd = [sys.executable, "-m", "hil.cli", "emulator", "--interface", interface,
@@ -239,6 +289,8 @@ def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_na
         cmd += ["--cpu", str(plant_rt["cpu"])]
     if truth_connect:
         cmd += ["--zenoh-connect", truth_connect, "--machine-id", machine_id]
+    for f in faults:
+        cmd += ["--fault", f]
     log_path = folder / "emulator.log"
     stop_status, status_thread = _status_loop(service, None, on_status, status_every_s)
     with log_path.open("w") as logf:
@@ -275,6 +327,7 @@ def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_na
         wall_s=sm["wall_s"], sim_s=sm["sim_s"], slips=sm.get("clock_slips", 0),
         slipped_s=sm.get("clock_slipped_s", 0.0), clipped=sm.get("clipped"), truth_path=truth,
         truth_rows=sm.get("truth_rows", 0), realtime=sm.get("realtime"),
+        faults=sm.get("faults", []),
     )
 
 

@@ -26,7 +26,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
@@ -34,7 +34,9 @@ import numpy as np
 
 from hil.can import frames
 from hil.can.codec import Codec
+from hil.can.faults import FaultInjectingBus
 from hil.logs import RateLimited
+from hil.rt.faultplan import FaultPlan, PlantFaults, SensorFaults, fault_record
 from hil.rt.realtime import RealtimeReport, RealtimeSettings, realtime_setup
 from hil.runs.rowstream import RowStream
 from plant_emulator.plant import Plant, PlantTruth
@@ -161,6 +163,8 @@ class EmulatorResult:
     truth_rows: int = 0  #: rows recorded in all
     realtime: dict | None = None  #: what the plant loop's real-time set-up applied
     failed: str = ""  #: the plant process died: why (what it streamed before is kept)
+    #: every fault edge injected, as :func:`hil.rt.faultplan.fault_record` s
+    faults: list[dict] = field(default_factory=list)
 
 
 class Emulator:
@@ -177,6 +181,7 @@ class Emulator:
         on_truth: object = None,
         truth_path: Path | None = None,
         realtime: RealtimeSettings | None = None,
+        faults: FaultPlan | None = None,
     ) -> None:
         self.bus = bus
         self.codec = codec
@@ -190,8 +195,24 @@ class Emulator:
         self.truth_rows = 0
         self.truth_path = Path(truth_path) if truth_path is not None else None
         self._truth = RowStream(truth_path, TRUTH_COLUMNS) if truth_path is not None else None
+        #: the faults it injects (hil/rt/faultplan.py): frame and bus faults through a
+        #: FaultInjectingBus on plant time, sensor faults on the reading, plant faults at
+        #: the period boundaries
+        self.faults = faults or FaultPlan()
+        self._fault_bus: FaultInjectingBus | None = None
+        if self.faults.frame:
+            self._fault_bus = FaultInjectingBus(bus, self.faults.frame,
+                                                clock=lambda: self.plant.t, db=codec.db)
+            self.bus = self._fault_bus
+        self._sensor_faults = (SensorFaults(self.faults.sensor, seed=seed)
+                               if self.faults.sensor else None)
         #: sensor faults: the reading and the plant time in, the reading that is sent out
-        self.reading_filter: Callable[[SensorReading, float], SensorReading] | None = None
+        self.reading_filter: Callable[[SensorReading, float], SensorReading] | None = (
+            self._sensor_faults)
+        self._plant_changes = PlantFaults(self.faults.plant) if self.faults.plant else None
+        #: called with each fault edge ``(t, kind, target, "begin"|"end")`` as it happens
+        self.on_fault: Callable[[tuple[float, str, str | None, str]], None] | None = None
+        self._fault_seen = [0, 0, 0]
         #: real-time set-up of the plant loop (pinning, SCHED_FIFO, ...), applied at its start
         self.realtime_settings = realtime
         self.realtime: RealtimeReport | None = None
@@ -220,8 +241,11 @@ class Emulator:
             self._warn.warning(f"send {name}", "send %s failed: %s", name, exc)
 
     def _send_period(self, k: int) -> None:
-        """OPERATOR_CMD when due, then the sensor set (LINK_ANGLES last)."""
+        """OPERATOR_CMD when due, then the sensor set (LINK_ANGLES last); plant faults
+        begin and end here, at the period boundary."""
         t = self.plant.t
+        if self._plant_changes is not None:
+            self._plant_changes.step(self.plant, t)
         if k % self.op_every == 0:
             self._send("OPERATOR_CMD", frames.operator_values(self.scenario.omega_input(t), True))
         reading = self.sensors.read(self.plant)
@@ -230,6 +254,31 @@ class Emulator:
         self._sent_wall = time.monotonic()
         for name, values in frames.sensor_values(reading).items():
             self._send(name, values)
+        if self.faults:
+            self._report_faults()
+
+    def _fault_logs(self) -> tuple[list[tuple[float, str, str | None, str]], ...]:
+        return (self._fault_bus.log if self._fault_bus is not None else [],
+                self._sensor_faults.log if self._sensor_faults is not None else [],
+                self._plant_changes.log if self._plant_changes is not None else [])
+
+    def _report_faults(self) -> None:
+        for i, lg in enumerate(self._fault_logs()):
+            while self._fault_seen[i] < len(lg):
+                edge = lg[self._fault_seen[i]]
+                self._fault_seen[i] += 1
+                log.info("fault %s %s%s at t = %.3f s", edge[3], edge[1],
+                         f" ({edge[2]})" if edge[2] else "", edge[0])
+                if self.on_fault is not None:
+                    try:
+                        self.on_fault(edge)
+                    except Exception:
+                        log.exception("fault sink failed")
+
+    @property
+    def fault_log(self) -> list[tuple[float, str, str | None, str]]:
+        """Every fault edge so far ``(t [s], kind, target, "begin"|"end")``, in time order."""
+        return sorted((e for lg in self._fault_logs() for e in lg), key=lambda e: e[0])
 
     def _apply(self, cmd: tuple[float, float] | None) -> None:
         if cmd is not None:
@@ -348,6 +397,7 @@ class Emulator:
             clipped=self.codec.clip_totals(), truth_path=self.truth_path,
             truth_rows=self.truth_rows,
             realtime=self.realtime.as_dict() if self.realtime is not None else None,
+            faults=[fault_record(e) for e in self.fault_log],
         )
 
 

@@ -27,7 +27,8 @@ import numpy as np
 
 from controller.params import ControllerParams, load_controller_params
 from hil.can.faults import Fault
-from hil.rt.cosim import CosimResult, SensorFault, first_state_after, run_cosim
+from hil.rt.cosim import CosimResult, first_state_after, run_cosim
+from hil.rt.faultplan import FaultPlan, PlantFault, SensorFault
 from plant_emulator.scenario import Scenario, load_scenario, scenario_from_dict
 
 T_FAULT = 2.0  #: when every fault starts [s]
@@ -44,6 +45,7 @@ class Case:
     plant_faults: tuple[Fault, ...] = ()
     controller_faults: tuple[Fault, ...] = ()
     sensor_faults: tuple[SensorFault, ...] = ()
+    changes: tuple[PlantFault, ...] = ()  #: plant faults
     budget_ms: float = 15.0  #: "safe": SAFE within this long of the fault's start (3 cycles)
     e_w_bound: float = 0.05  #: "ride": |e_w| stays below this [rad/s]
     relief_ok: bool = False  #: "ride": the relief may open (a valve that closes at speed)
@@ -54,6 +56,10 @@ class Case:
 
 def _f(kind: str, message: str | None, dur: float = 0.1, param: float = math.nan) -> Fault:
     return Fault(kind, T_FAULT, dur, message, param)
+
+
+def _p(kind: str, dur: float, param: float = math.nan) -> tuple[PlantFault, ...]:
+    return (PlantFault(kind, T_FAULT, dur, param),)
 
 
 #: the matrix (docs/faults.md explains each expectation)
@@ -100,6 +106,24 @@ CASES: tuple[Case, ...] = (
          sensor_faults=(SensorFault("bias", "p1", T_FAULT, 1.0, 5.0),), e_w_bound=0.01),
     Case("noise omega 2e-3 rad/s 1 s", "ride",
          sensor_faults=(SensorFault("noise", "omega", T_FAULT, 1.0, 2e-3),), e_w_bound=0.02),
+    # plant faults: not input faults; the controller keeps tracking within the stated bound
+    Case("payload +2 t (3 -> 5 t) 3 s", "ride", changes=_p("payload", 3.0, 2.0),
+         e_w_bound=0.01, note="the adaptation and the robust term absorb the inertia step"),
+    Case("payload -2 t (3 -> 1 t) 3 s", "ride", changes=_p("payload", 3.0, -2.0),
+         e_w_bound=0.01),
+    Case("slope 0 -> 10 deg 3 s", "ride", changes=_p("slope", 3.0, 10.0), e_w_bound=0.03,
+         note="the gravity moment the controller's model does not have until it adapts"),
+    Case("valve stuck 200 ms", "ride", changes=_p("valve_stuck", 0.2), e_w_bound=0.05,
+         relief_ok=True, note="the spool holds its opening; when it frees, the pressure "
+         "built against it opens the relief for a moment"),
+    Case("pump drop 100 bar 1 s", "ride", changes=_p("pump_drop", 1.0, 100.0),
+         e_w_bound=0.01),
+    Case("leakage x10 1 s", "ride", changes=_p("leakage", 1.0, 10.0), e_w_bound=0.01),
+    Case("relief stuck shut 3.5 s", "ride", changes=_p("relief_stuck", 3.5), e_w_bound=0.01,
+         note="through the stop at 5 s: the command limits keep the chambers below the "
+              "relief setting without the relief"),
+    Case("relief cracking at 150 bar 1 s", "ride", changes=_p("relief_stuck", 1.0, 150.0),
+         e_w_bound=0.01, relief_ok=True),
 )
 
 
@@ -192,7 +216,7 @@ def run_matrix(cases: Sequence[Case] = CASES, params: ControllerParams | None = 
         res = run_cosim(sc, p, plant_faults=case.plant_faults,
                         controller_faults=case.controller_faults,
                         sensor_faults=case.sensor_faults, out_dir=folder,
-                        plant_hook=case.plant_hook)
+                        plant_hook=case.plant_hook, plan=FaultPlan(plant=case.changes))
         rows.append(judge(case, res))
     return rows
 

@@ -88,9 +88,19 @@ def _figure(
     title: str,
     out_path: Path,
     hlines: Sequence[tuple[float, str]] = (),
+    spans: Sequence[tuple[float, float, str]] = (),
 ) -> Path:
     fig, ax = plt.subplots(figsize=FIG_SIZE_IN)
     try:
+        t_end = float(t[-1]) if t.size else 0.0
+        for k, (a, b, label) in enumerate(spans):  # faults: cause beside effect
+            b = min(b, t_end)
+            if b <= a:  # a one-sample fault: still visible
+                b = a + max(t_end, 1.0) * 2e-3
+            ax.axvspan(a, b, color="tab:purple", alpha=0.15, lw=0,
+                       label="faults" if k == 0 else None)
+            ax.annotate(label, (a, 1.0), xycoords=("data", "axes fraction"), fontsize=6,
+                        rotation=90, va="top", ha="right", color="tab:purple")
         for y, label, style in lines:
             ax.plot(t, y, label=label, **style)
         for value, label in hlines:
@@ -107,11 +117,13 @@ def plot_run(
     title: str = "",
     *,
     relief_bar: float | None = None,
+    faults: Sequence[tuple[float, float, str]] = (),
 ) -> list[Path]:
     """Write velocity.png, pressures.png and tracking_error.png into ``out_dir``.
 
     ``relief_bar`` is the relief line on the pressure figure [bar]; None reads the plant's
-    setting (250 bar). Returns the paths written (a figure without any data is skipped).
+    setting (250 bar). ``faults``: ``(start_s, end_s, label)`` windows shaded on every
+    figure. Returns the paths written (a figure without any data is skipped).
     """
     out_dir = Path(out_dir)
     t = _time(cols)
@@ -132,7 +144,7 @@ def plot_run(
     ]
     if vel:
         written.append(_figure(t, vel, "swing velocity [rad/s]", prefix + "velocity (Fig. 3)",
-                               out_dir / "velocity.png"))
+                               out_dir / "velocity.png", spans=faults))
 
     pres = [
         (y, label, style)
@@ -146,7 +158,7 @@ def plot_run(
         relief = default_relief_bar() if relief_bar is None else relief_bar
         hl = [(relief, f"relief {relief:g} bar")] if relief is not None else []
         written.append(_figure(t, pres, "pressure [bar]", prefix + "working pressures (Fig. 4)",
-                               out_dir / "pressures.png", hlines=hl))
+                               out_dir / "pressures.png", hlines=hl, spans=faults))
 
     e_w = _series(cols, "e_w", n)
     if e_w is None:
@@ -155,7 +167,7 @@ def plot_run(
     if e_w is not None:
         written.append(_figure(t, [(e_w, "e_ω = ω − ω_d", {"color": "tab:red", "linewidth": 1.0})],
                                "tracking error [rad/s]", prefix + "velocity tracking error",
-                               out_dir / "tracking_error.png"))
+                               out_dir / "tracking_error.png", spans=faults))
     return written
 
 

@@ -73,9 +73,28 @@ def write_run(run: RunResult, out_dir: Path, extra: dict[str, object] | None = N
     if run.timeseries is None or Path(run.timeseries).resolve() != ts_path.resolve():
         write_timeseries(run.columns, ts_path)  # not streamed there during the run
     title = f"{run.controller.upper()} on {run.scenario} ({run.params})"
-    figures = plot_run(run.columns, out_dir, title=title) if len(run.columns.get("t", ())) else []
+    faults = list(run.metrics.get("faults") or [])  # type: ignore[call-overload]
+    extra_paths: list[Path] = []
+    if faults:
+        extra_paths.append(write_fault_csv(faults, out_dir / "faults.csv"))
+    windows = _windows(faults)
+    figures = (plot_run(run.columns, out_dir, title=title, faults=windows)
+               if len(run.columns.get("t", ())) else [])
     metrics_path = out_dir / "metrics.json"
     doc = metrics_document(run, {**(extra or {}), "complete": complete,
                                  "plotted_every_nth_row": run.stride})
     atomic_text(metrics_path, json.dumps(doc, indent=2) + "\n")
-    return [metrics_path, ts_path, *figures]
+    return [metrics_path, ts_path, *extra_paths, *figures]
+
+
+def write_fault_csv(faults: list[dict], path: Path) -> Path:
+    """``faults.csv``: ``t,kind,target,edge`` of every fault edge (begin/end) [s]."""
+    lines = ["t,kind,target,edge"] + [
+        f"{float(f['t_s']):.6f},{f['kind']},{f.get('target', '')},{f['edge']}" for f in faults]
+    return atomic_text(path, "\n".join(lines) + "\n")
+
+
+def _windows(faults: list[dict]) -> list[tuple[float, float, str]]:
+    from hil.rt.faultplan import windows_from_records
+
+    return windows_from_records(faults)

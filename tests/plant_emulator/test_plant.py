@@ -173,7 +173,7 @@ def test_rk4_step_halving_changes_omega_by_less_than_1e6(scenario):
 @settings(max_examples=25, deadline=None)
 @given(
     openings=st.lists(st.floats(-1.0, 1.0), min_size=1, max_size=4),
-    p1=st.floats(0.0, 255.0), p2=st.floats(0.0, 255.0), w=st.floats(-0.6, 0.6),
+    p1=st.floats(0.0, 250.0), p2=st.floats(0.0, 250.0), w=st.floats(-0.6, 0.6),  # to relief
     slope=st.sampled_from([0.0, 7.0, -12.0]),
 )
 def test_no_nan_for_any_valve_command(openings, p1, p2, w, slope):

@@ -39,7 +39,17 @@ EXPECTED: dict[str, tuple[str, float, str | bool]] = {
     "noise omega 2e-3 rad/s 1 s": ("ride", 0.02, False),
 }
 
-PLANT_EXPECTED: dict[str, tuple[str, float, str | bool]] = {}
+#: plant faults are not input faults: keep tracking within these bounds, never SAFE
+PLANT_EXPECTED: dict[str, tuple[str, float, str | bool]] = {
+    "payload +2 t (3 -> 5 t) 3 s": ("ride", 0.01, False),
+    "payload -2 t (3 -> 1 t) 3 s": ("ride", 0.01, False),
+    "slope 0 -> 10 deg 3 s": ("ride", 0.03, False),
+    "valve stuck 200 ms": ("ride", 0.05, True),
+    "pump drop 100 bar 1 s": ("ride", 0.01, False),
+    "leakage x10 1 s": ("ride", 0.01, False),
+    "relief stuck shut 3.5 s": ("ride", 0.01, False),
+    "relief cracking at 150 bar 1 s": ("ride", 0.01, True),
+}
 
 
 @pytest.fixture(scope="module")
@@ -53,14 +63,15 @@ def test_every_fault_of_the_issue_has_a_row() -> None:
     text = " ".join(c.name for c in CASES)
     for word in ("drop", "delay", "duplicate", "corrupt", "freeze counter", "jump counter",
                  "out of range", "wrong length", "silent", "flood", "stuck", "bias", "noise",
-                 "spike"):
+                 "spike", "payload", "slope", "valve stuck", "pump drop", "leakage",
+                 "relief stuck"):
         assert word in text, word
 
 
-@pytest.mark.parametrize("name", sorted(EXPECTED))
+@pytest.mark.parametrize("name", sorted(EXPECTED) + sorted(PLANT_EXPECTED))
 def test_row_meets_its_written_expectation(rows: dict[str, Row], name: str) -> None:
     r = rows[name]
-    kind, bound, extra = EXPECTED[name]
+    kind, bound, extra = {**EXPECTED, **PLANT_EXPECTED}[name]
     assert r.expected == kind
     assert r.lost_records == 0
     if kind == "safe":
