@@ -200,6 +200,8 @@ class Sender(_Lookups):
             n: dict.fromkeys(s.signal_map, 0) for n, s in db.specs.items()
         }
         self.clipped_total = 0  #: encodes (all messages) that saturated a value to its range
+        #: frames per message with at least one value saturated to its range
+        self.clipped_frames: dict[str, int] = dict.fromkeys(db.specs, 0)
 
     def encode(self, name: str, values: dict[str, float], timestamp: float = 0.0, *,
                clip: bool = False, counter: int | None = None) -> can.Message:
@@ -226,6 +228,7 @@ class Sender(_Lookups):
                                  else "")
                               + f" (signals: {', '.join(sigs)})")
         raw: dict[str, int] = {}
+        any_clip = False
         for sname, value in values.items():
             s = sigs[sname]
             v = float(value)
@@ -245,7 +248,10 @@ class Sender(_Lookups):
                 r = s.raw_min if r < s.raw_min else s.raw_max
                 self.clipped[name][sname] += 1
                 self.clipped_total += 1
+                any_clip = True
             raw[sname] = r
+        if any_clip:
+            self.clipped_frames[name] += 1
         if not spec.protected:
             data = bytes(spec.pack(raw))
         else:

@@ -57,7 +57,7 @@ REQUIRED_SIGNALS: dict[str, tuple[str, ...]] = {
         "flt_operator_cmd_stale", "flt_operator_cmd_invalid",
         "flt_step_error", "flt_recovery_pending", "flt_operator_disabled",
         "flt_input_delay",
-        "overruns", "rej_crc", "rej_counter", "rej_range", "rej_length",
+        "overruns", "rej_crc", "rej_counter", "rej_range", "rej_length", "cmd_clipped",
     ),
 }
 

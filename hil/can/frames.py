@@ -74,17 +74,20 @@ def valve_currents(frame: Frame) -> tuple[float, float]:
     return float(v["i_a"]), float(v["i_b"])
 
 
-def status_values(state: int, faults: int, overruns: int, rejects: Mapping[str, int]) -> dict:
-    """CTRL_STATUS signals (counters saturate at the signal maximum in the codec's clip)."""
+def status_values(state: int, faults: int, overruns: int, rejects: Mapping[str, int],
+                  cmd_clipped: int = 0) -> dict:
+    """CTRL_STATUS signals; the counters saturate at their DBC maximum here (so that the
+    codec's clip, which counts every saturation, never sees them out of range)."""
     values: dict[str, float] = {"state": state, "overruns": min(overruns, 255)}
     for name, bit in _BIT.items():
         values[name] = 1 if faults & bit else 0
-    values["rej_crc"] = min(rejects.get("crc", 0), 127)
+    values["rej_crc"] = min(rejects.get("crc", 0), 63)
     values["rej_counter"] = min(
-        rejects.get("counter_repeat", 0) + rejects.get("counter_jump", 0), 127
+        rejects.get("counter_repeat", 0) + rejects.get("counter_jump", 0), 63
     )
-    values["rej_range"] = min(rejects.get("out_of_range", 0), 127)
-    values["rej_length"] = min(rejects.get("length", 0), 127)
+    values["rej_range"] = min(rejects.get("out_of_range", 0), 63)
+    values["rej_length"] = min(rejects.get("length", 0), 15)
+    values["cmd_clipped"] = min(cmd_clipped, 63)
     return values
 
 

@@ -362,7 +362,14 @@ class ControllerService:
 
     def _send_status(self) -> None:
         self._send("CTRL_STATUS", frames.status_values(
-            int(self.state), self.faults, self.stats.overruns, self.codec.reject_totals()))
+            int(self.state), self.faults, self.stats.overruns, self.codec.reject_totals(),
+            self.cmd_clipped))
+
+    @property
+    def cmd_clipped(self) -> int:
+        """VALVE_CMD frames sent with a value clipped to its DBC range (CTRL_STATUS
+        ``cmd_clipped``, telemetry, the status queryable)."""
+        return self.codec.sender.clipped_frames.get("VALVE_CMD", 0)
 
     # ------------------------------------------------------------------ run loops
     def _finish_tick(self, rec: TickRecord, lateness: float) -> None:

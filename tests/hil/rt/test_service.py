@@ -29,6 +29,7 @@ class FixedController:
         self.resets: list[Measurement] = []
         self.steps = 0
         self.fail: str | None = None
+        self.i_a = 300.0  #: [mA]
 
     def reset(self, m: Measurement) -> None:
         self.resets.append(m)
@@ -37,7 +38,7 @@ class FixedController:
         self.steps += 1
         if self.fail == "raise":
             raise ZeroDivisionError("boom")
-        i_a = NAN if self.fail == "nan" else 300.0
+        i_a = NAN if self.fail == "nan" else self.i_a
         diag = Diagnostics(*([0.0] * 13))
         return Command(i_a_mA=i_a, i_b_mA=0.0, diag=diag)
 
@@ -361,3 +362,23 @@ def test_an_interface_that_goes_down_at_run_time_means_safe_not_a_crash(
         assert 1 <= len(warnings) <= 4  # rate-limited: about one a second per frame, counted
     finally:
         rig.close()
+
+
+def test_clipped_valve_commands_reach_ctrl_status() -> None:
+    """Without command limits (no params), a current beyond the DBC's 1000 mA is clipped on
+    the bus; CTRL_STATUS cmd_clipped counts those frames (the status queryable and the
+    telemetry read the same counter)."""
+    rig = Rig()
+    rig.ctrl.i_a = 1500.0
+    for _ in range(30):
+        rig.tick()
+    assert rig.svc.state == State.ACTIVE
+    sent = rig.valve_frames()
+    valve = [v for name, v in sent if name == "VALVE_CMD" and v["enable"] == 1]
+    assert valve and all(v["i_a"] == 1000.0 for v in valve)
+    assert rig.svc.cmd_clipped == len(valve)
+    status = [v for name, v in sent if name == "CTRL_STATUS"]
+    counts = [v["cmd_clipped"] for v in status]  # every 50 ms: the count at that moment
+    assert counts == sorted(counts) and 0 < counts[-1] <= rig.svc.cmd_clipped
+    assert frames.status_values(0, 0, 0, {}, 1000)["cmd_clipped"] == 63  # saturates
+
