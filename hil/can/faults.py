@@ -43,6 +43,7 @@ FRAME_FAULTS = ("drop", "delay", "duplicate", "corrupt", "freeze_counter", "jump
                 "out_of_range", "wrong_length")
 BUS_FAULTS = ("silent", "flood")
 KINDS = FRAME_FAULTS + BUS_FAULTS
+TIME_EPS_S = 1e-9  #: fault edges are this much early (see Fault.active) [s]
 FLOOD_ID = 0x00000001  #: the flood's identifier: 29-bit, the highest priority there is
 #: bits of a worst-case extended frame with 8 data bytes (stuffing included, hil.can.busload)
 FRAME_BITS = 160
@@ -79,7 +80,10 @@ class Fault:
             raise FaultError("fault flood: param (the bus load fraction) must be in (0, 1]")
 
     def active(self, t: float) -> bool:
-        return self.start_s <= t < self.start_s + self.duration_s
+        """``start_s <= t < start_s + duration_s``, each edge 1 ns early, so that plant times
+        summed from periods (2.0000000001) and ends summed from floats (0.01 + 0.05 =
+        0.060000000000000005) meet where the numbers say."""
+        return self.start_s - TIME_EPS_S <= t < self.start_s + self.duration_s - TIME_EPS_S
 
 
 def parse_fault(text: str) -> Fault:

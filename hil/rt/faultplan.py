@@ -51,7 +51,7 @@ import numpy as np
 
 from hil.can import frames
 from hil.can.faults import KINDS as FRAME_KINDS
-from hil.can.faults import Fault, FaultError
+from hil.can.faults import TIME_EPS_S, Fault, FaultError
 from plant_emulator.params import PlantParams
 from plant_emulator.sensors import SensorReading
 
@@ -114,7 +114,7 @@ class SensorFaults:
 
     def __call__(self, r: SensorReading, t: float) -> SensorReading:
         for i, f in enumerate(self.faults):
-            on = f.start_s <= t < f.start_s + f.duration_s
+            on = f.start_s - TIME_EPS_S <= t < f.start_s + f.duration_s - TIME_EPS_S
             if on != self._was[i]:
                 self.log.append((t, f.kind, f.signal, "begin" if on else "end"))
                 self._was[i] = on
@@ -176,7 +176,8 @@ class PlantFault:
             raise FaultError(f"plant fault {k}: param {p:g} outside [{lo:g}, {hi:g}]")
 
     def active(self, t: float) -> bool:
-        return self.start_s <= t < self.start_s + self.duration_s
+        """As :meth:`hil.can.faults.Fault.active` (edges 1 ns early)."""
+        return self.start_s - TIME_EPS_S <= t < self.start_s + self.duration_s - TIME_EPS_S
 
     def apply(self, p: PlantParams) -> PlantParams:
         """The true parameters while this fault lasts (``p``: without it)."""

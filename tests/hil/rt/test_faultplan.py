@@ -127,3 +127,32 @@ def test_plan_adds_up() -> None:
     a = parse_fault_text("drop:SWING_STATE@1+1")
     b = parse_fault_text("payload@1+1=1")
     assert (a + b).count == 2 and bool(a + b) and not FaultPlan()
+
+
+def test_the_emulator_reports_every_fault_edge_as_it_happens() -> None:
+    """on_fault (telemetry ``plant/faults``) gets each begin/end once, in time order, from
+    all three families; fault_log and the result hold the same edges."""
+    from hil.can.codec import Codec
+    from hil.can.memorybus import MemoryBus
+    from hil.rt.emulator import Emulator
+
+    plan = (parse_fault_text("drop:SWING_STATE@0.02+0.02") + parse_fault_text(
+        "bias:p1@0.03+0.02=5") + parse_fault_text("payload@0.01+0.05=1"))
+    bus, other = MemoryBus("t-emu-faults"), MemoryBus("t-emu-faults")
+    emu = Emulator(bus, Codec(), load_scenario("paper-flat"), faults=plan)
+    edges: list[tuple[float, str, str | None, str]] = []
+    emu.on_fault = edges.append
+    try:
+        for k in range(20):
+            emu._send_period(k)
+            emu.plant.advance(emu.period)
+        res = emu.partial_result()
+    finally:
+        bus.shutdown()
+        other.shutdown()
+    got = [(round(t, 3), kind, edge) for t, kind, _target, edge in edges]
+    assert sorted(got) == [(0.01, "payload", "begin"), (0.02, "drop", "begin"),
+                           (0.03, "bias", "begin"), (0.04, "drop", "end"),
+                           (0.05, "bias", "end"), (0.06, "payload", "end")]
+    assert [e[0] for e in emu.fault_log] == sorted(e[0] for e in edges)
+    assert len(res.faults) == 6 and res.faults[0]["kind"] == "payload"
