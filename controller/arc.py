@@ -30,11 +30,14 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from controller import jit
 from controller.inertia import InertiaTermsFilter
-from controller.model import MachineModel
+from controller.model import MachineModel, inertia_tables
 from controller.params import ControllerParams
 from controller.trajectory import TrajectoryGenerator, initial_acceleration
-from controller.types import Command, Diagnostics, Measurement
+from controller.types import Command, Diagnostics, Measurement, new_command, new_diagnostics
 from controller.valve import ValveInverter
 
 #: Table 3: b_c^ = F_c^ = 0 -> T_loss^ = 0 [kN*m]; C_im^ = C_em^ = 0 -> Q_loss^ = 0 [L/min]
@@ -57,6 +60,8 @@ class ControllerFrontEnd:
         self.valve = ValveInverter(params)
         self._t_reset: float | None = None
         self._terms: tuple[float, float, float, float, float, float] = (NAN,) * 6
+        self._jit = jit.kernels()  # compiled (or loaded from numba's cache) here, not in step
+        self._consts: tuple[object, ...] = ()  # (the objects the constants came from, array)
 
     def reset_front(self, m: Measurement, b1_hat: float, b2_hat: float) -> None:
         """SVF at rest at ``m.q``; trajectory initialised by eq. (27) with the given estimates."""
@@ -75,12 +80,29 @@ class ControllerFrontEnd:
         self, m: Measurement
     ) -> tuple[tuple[float, float, float, float, float, float], tuple[float, float, float]]:
         """Advance SVF and trajectory to ``m`` (not on the reset sample); return both outputs."""
-        if self._t_reset is not None and abs(m.t - self._t_reset) < 0.5 * self.params.dt_s:
-            self._t_reset = None  # the reset sample itself: evaluate without advancing
+        if not self._front_advances(m):
             return self._terms, self.traj.output
-        self._t_reset = None
         self._terms = self.inertia.step(m.q)
         return self._terms, self.traj.step(m.omega_input)
+
+    def __getstate__(self) -> dict[str, object]:
+        """Picklable and copyable as before: the compiled kernels are not part of the state
+        (they are fetched again, from this process's cache, on unpickling)."""
+        state = dict(self.__dict__)
+        state["_jit"] = None
+        state["_consts"] = ()
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._jit = jit.kernels()
+
+    def _front_advances(self, m: Measurement) -> bool:
+        """False (once) for the reset sample itself: it is evaluated without advancing."""
+        t_reset = self._t_reset
+        self._t_reset = None
+        return t_reset is None or not abs(m.t - t_reset) < 0.5 * self.params.dt_s
+
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,6 +139,14 @@ def step1(w: float, w_d: float, wd1: float, wd2: float, terms: Terms6, b1: float
           D_mp: float, k_w: float, C_s1: float) -> Step1:
     """Desired load pressure from the velocity error, eqs. (14), (16), (20), and the partial
     derivatives of ``P_Ld`` that eq. (22) uses. Units: rad/s, 1000 kg*m^2, kN*m, bar."""
+    return Step1(*step1_values(w, w_d, wd1, wd2, terms, b1, b2, D_mp, k_w, C_s1))
+
+
+def step1_values(w: float, w_d: float, wd1: float, wd2: float, terms: Terms6, b1: float,
+                 b2: float, D_mp: float, k_w: float, C_s1: float
+                 ) -> tuple[float, float, float, float, float, float, float, float]:
+    """:func:`step1` as a plain tuple in :class:`Step1`'s field order (what the compiled
+    controller step calls; :mod:`controller.jit`)."""
     I_c, I_cb, I_c1, I_cb1, I_c2, I_cb2 = terms
     Ih = I_c + I_cb * b1
     Ih1 = I_c1 + I_cb1 * b1
@@ -133,24 +163,36 @@ def step1(w: float, w_d: float, wd1: float, wd2: float, terms: Terms6, b1: float
     ) / D_mp
     dP_db1 = (I_cb1 * w_d + I_cb * wd1) / D_mp  # = -phi_w1 / D_mp
     dP_db2 = -1.0 / D_mp
-    return Step1(e_w, P_Lda + P_Lds, P_Lds, phi_w1, dP_dw, dP_dt, dP_db1, dP_db2)
+    return e_w, P_Lda + P_Lds, P_Lds, phi_w1, dP_dw, dP_dt, dP_db1, dP_db2
 
 
 def step2(s1: Step1, w: float, P_L: float, terms: Terms6, beta_hat: Vec6, g: Gains) -> Step2:
     """Desired load flow from the pressure error, eqs. (22), (24), (28)."""
+    return Step2(*step2_values(
+        s1.e_w, s1.P_Ld, s1.phi_w1, s1.dP_dw, s1.dP_dt, s1.dP_db1, s1.dP_db2, w, P_L, terms,
+        beta_hat, g.D_mp, g.D_m, g.k_p, g.w_p, g.den_floor, g.Gamma[0], g.Gamma[1], g.beta_M,
+        g.C_s2, g.C_s3, g.C_s4, g.C_s5))
+
+
+def step2_values(e_w: float, P_Ld: float, phi_w1: float, dP_dw: float, dP_dt: float,
+                 dP_db1: float, dP_db2: float, w: float, P_L: float, terms: Terms6,
+                 beta_hat: Vec6, D_mp: float, D_m: float, k_p: float, w_p: float,
+                 den_floor: float, g1: float, g2: float, bM: Vec6, C_s2: float, C_s3: float,
+                 C_s4: float, C_s5: float) -> tuple[float, Vec6, float, float, float]:
+    """:func:`step2` on plain numbers (Step 1's values, the gains of :class:`Gains`; ``g1``,
+    ``g2`` the first two adaptation rates), returning :class:`Step2`'s fields as a tuple
+    (what the compiled controller step calls; :mod:`controller.jit`)."""
     I_c, I_cb, I_c1, I_cb1, _, _ = terms
     b1, b2, b3, b4, b5, b6 = beta_hat
-    D_mp = g.D_mp
     Ih = I_c + I_cb * b1
     Ih1 = I_c1 + I_cb1 * b1
-    e_w, dP_dw, dP_dt = s1.e_w, s1.dP_dw, s1.dP_dt
-    e_p = P_L - s1.P_Ld
+    e_p = P_L - P_Ld
     IPLd = dP_dw * (D_mp * P_L - Ih1 * w - T_LOSS_HAT + b2) + Ih * dP_dt  # eq. (22)
-    a2c = -(1.0 / g.w_p) * D_mp * e_w - I_c * b4 - I_cb * b6 + IPLd  # eq. (22)
+    a2c = -(1.0 / w_p) * D_mp * e_w - I_c * b4 - I_cb * b6 + IPLd  # eq. (22)
     den = I_c * b3 + I_cb * b5
-    if not den >= g.den_floor:
-        den = g.den_floor
-    a2cq = (a2c - g.k_p * I_c * e_p) / den  # eq. (22)
+    if not den >= den_floor:
+        den = den_floor
+    a2cq = (a2c - k_p * I_c * e_p) / den  # eq. (22)
     phi_p = (
         dP_dw * I_cb1 * w - I_cb * dP_dt,
         -dP_dw,
@@ -159,27 +201,30 @@ def step2(s1: Step1, w: float, P_L: float, terms: Terms6, beta_hat: Vec6, g: Gai
         I_cb * a2cq,
         I_cb,
     )  # eq. (22)
-    Q_Lda = g.D_m * w + Q_LOSS_HAT + a2cq  # eq. (24)
-    g1, g2 = g.Gamma[0], g.Gamma[1]  # DRC: Gamma = 0 drops the adaptation terms
-    bM = g.beta_M
-    s_w = g1 * abs(s1.dP_db1) * abs(s1.phi_w1) + g2 * abs(s1.dP_db2)
-    s_p = g1 * abs(s1.dP_db1) * abs(phi_p[0]) + g2 * abs(s1.dP_db2) * abs(phi_p[1])
+    Q_Lda = D_m * w + Q_LOSS_HAT + a2cq  # eq. (24)
+    # DRC: Gamma = 0 (g1 = g2 = 0) drops the adaptation terms
+    s_w = g1 * abs(dP_db1) * abs(phi_w1) + g2 * abs(dP_db2)
+    s_p = g1 * abs(dP_db1) * abs(phi_p[0]) + g2 * abs(dP_db2) * abs(phi_p[1])
     s_M = (
         abs(phi_p[0]) * bM[0] + abs(phi_p[1]) * bM[1] + abs(phi_p[2]) * bM[2]
         + abs(phi_p[3]) * bM[3] + abs(phi_p[4]) * bM[4] + abs(phi_p[5]) * bM[5]
     )
     robust_gain = (
-        g.C_s2 * s_w * s_w + g.C_s3 * s_p - g.C_s4 * I_c + g.C_s5 * s_M * s_M
+        C_s2 * s_w * s_w + C_s3 * s_p - C_s4 * I_c + C_s5 * s_M * s_M
     )  # braces of eq. (28)
     Q_Lds = -robust_gain * e_p  # eq. (28)
-    return Step2(e_p, phi_p, Q_Lda, Q_Lds, robust_gain)
+    return e_p, phi_p, Q_Lda, Q_Lds, robust_gain
 
 
 def adaptation_function(s1: Step1, s2: Step2, w_p: float) -> Vec6:
     """``tau`` of eq. (23): ``tau = phi_w e_w + w_p phi_p e_p`` with ``phi_w = (phi_w1, 1, 0,
     0, 0, 0)`` (eqs. 16 and 22)."""
-    e_w, phi_w1, phi_p = s1.e_w, s1.phi_w1, s2.phi_p
-    wpe = w_p * s2.e_p
+    return tau_values(s1.e_w, s1.phi_w1, s2.e_p, s2.phi_p, w_p)
+
+
+def tau_values(e_w: float, phi_w1: float, e_p: float, phi_p: Vec6, w_p: float) -> Vec6:
+    """:func:`adaptation_function` on plain numbers (compiled in the controller step)."""
+    wpe = w_p * e_p
     return (
         e_w * phi_w1 + wpe * phi_p[0],
         e_w + wpe * phi_p[1],
@@ -200,6 +245,26 @@ def adapt(beta_hat: list[float], tau: Vec6, Gamma: Vec6, dt: float, lo: Vec6, hi
     for i in range(6):
         b = beta_hat[i] + dt * Gamma[i] * tau[i]  # eq. (23)
         beta_hat[i] = lo[i] if b < lo[i] else (hi[i] if b > hi[i] else b)
+
+
+def _project(b: float, lo: float, hi: float) -> float:
+    return lo if b < lo else (hi if b > hi else b)
+
+
+def adapt_values(b: Vec6, tau: Vec6, Gamma: Vec6, dt: float, lo: Vec6, hi: Vec6) -> Vec6:
+    """:func:`adapt` returning the new estimates instead of updating a list (the same
+    arithmetic; what the compiled controller step calls)."""
+    for t in tau:
+        if not math.isfinite(t):
+            return b
+    return (
+        _project(b[0] + dt * Gamma[0] * tau[0], lo[0], hi[0]),  # eq. (23)
+        _project(b[1] + dt * Gamma[1] * tau[1], lo[1], hi[1]),
+        _project(b[2] + dt * Gamma[2] * tau[2], lo[2], hi[2]),
+        _project(b[3] + dt * Gamma[3] * tau[3], lo[3], hi[3]),
+        _project(b[4] + dt * Gamma[4] * tau[4], lo[4], hi[4]),
+        _project(b[5] + dt * Gamma[5] * tau[5], lo[5], hi[5]),
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -266,6 +331,57 @@ class ARCController(ControllerFrontEnd):
 
     def step(self, m: Measurement) -> Command:
         """One control period: measurement in, solenoid currents and diagnostics out."""
+        if self._jit is not None:
+            return self._step_compiled(m)
+        return self._step_python(m)
+
+    def _constants(self) -> np.ndarray:
+        """The kernel's constants, rebuilt when params, gains or a front-end part changed."""
+        c = self._consts
+        if (c and c[0] is self.params and c[1] is self.gains and c[2] is self.traj
+                and c[3] is self.inertia and c[4] is self.valve):
+            return c[5]  # type: ignore[return-value]
+        from controller import kernels  # kernels imports this module
+
+        arr = kernels.arc_constants(self.params, self.gains, self.traj, self.inertia,
+                                    self.valve)
+        tables, n_c = inertia_tables(self.inertia._est._machine)
+        self._consts = (self.params, self.gains, self.traj, self.inertia, self.valve, arr,
+                        tables, n_c)
+        return arr
+
+    def _step_compiled(self, m: Measurement) -> Command:
+        """:meth:`_step_python` in one compiled call (controller.kernels.arc_kernel)."""
+        t_reset = self._t_reset  # _front_advances(m), inline
+        if t_reset is None:
+            advance = True
+        else:
+            self._t_reset = None
+            advance = not abs(m.t - t_reset) < 0.5 * self.params.dt_s
+        k = self._consts  # _constants(), inline for the common case
+        if (k and k[0] is self.params and k[1] is self.gains and k[2] is self.traj
+                and k[3] is self.inertia and k[4] is self.valve):
+            c = k[5]
+        else:
+            c = self._constants()
+        bh = self.beta_hat
+        b = (bh[0], bh[1], bh[2], bh[3], bh[4], bh[5])
+        svf, tr, q = self.inertia.svf, self.traj, m.q
+        x, v = svf.x, svf.v
+        (x1, x2, x3, v1, v2, v3, tr.w, tr.a, tr.j, self._terms, new_b, w_d, wd1, wd2, e_w, P_L,
+         P_Ld, P_Lds, e_p, Q_Ld, Q_Lda, Q_Lds, rg, u, i_a, i_b) = self._jit.arc(  # type: ignore[union-attr]
+            advance, self.adapt, x[0], x[1], x[2], v[0], v[1], v[2], tr.w, tr.a, tr.j,
+            self._terms, b, m.omega, m.p1, m.p2, m.Ps, q[0], q[1], q[2], m.omega_input, c,
+            tr._n, self.inertia._raw, self._consts[6], self._consts[7])
+        x[0], x[1], x[2] = x1, x2, x3
+        v[0], v[1], v[2] = v1, v2, v3
+        if self.adapt:
+            bh[:] = new_b
+        return new_command(i_a, i_b, new_diagnostics(
+            w_d, wd1, wd2, e_w, P_L, P_Ld, P_Lds, e_p, Q_Ld, Q_Lda, Q_Lds, rg, u, b))
+
+    def _step_python(self, m: Measurement) -> Command:
+        """The step in plain Python, piece by piece (the reference the kernel follows)."""
         p = self.params
         g = self.gains
         terms, (w_d, wd1, wd2) = self.advance_front(m)

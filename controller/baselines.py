@@ -15,12 +15,15 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from controller.arc import ARCController, ControllerFrontEnd
-from controller.model import MachineModel
+from controller.model import MachineModel, inertia_tables
 from controller.params import ControllerParams
-from controller.types import Command, Diagnostics, Measurement
+from controller.types import Command, Diagnostics, Measurement, new_command, new_diagnostics
 
 NAN = math.nan
+_NAN6 = (NAN,) * 6  # Diagnostics.beta_hat of a controller without estimates
 
 
 class DRCController(ARCController):
@@ -58,6 +61,43 @@ class PIController(ControllerFrontEnd):
 
     def step(self, m: Measurement) -> Command:
         """One control period."""
+        if self._jit is not None:
+            return self._step_compiled(m)
+        return self._step_python(m)
+
+    def _constants(self) -> np.ndarray:
+        """The kernel's constants, rebuilt when params, gains or a front-end part changed."""
+        c = self._consts
+        if (c and c[0] is self.params and c[1] == (self._Kp, self._Ki, self._ff)
+                and c[2] is self.traj and c[3] is self.inertia and c[4] is self.valve):
+            return c[5]  # type: ignore[return-value]
+        from controller import kernels  # kernels imports controller.arc, which this imports
+
+        arr = kernels.pi_constants(self.params, self.traj, self.inertia, self.valve, self._Kp,
+                                   self._Ki, self._ff)
+        tables, n_c = inertia_tables(self.inertia._est._machine)
+        self._consts = (self.params, (self._Kp, self._Ki, self._ff), self.traj, self.inertia,
+                        self.valve, arr, tables, n_c)
+        return arr
+
+    def _step_compiled(self, m: Measurement) -> Command:
+        """:meth:`_step_python` in one compiled call (controller.kernels.pi_kernel)."""
+        advance = self._front_advances(m)
+        c = self._constants()
+        svf, tr, q = self.inertia.svf, self.traj, m.q
+        x, v = svf.x, svf.v
+        (x1, x2, x3, v1, v2, v3, tr.w, tr.a, tr.j, self._terms, self.integral, w_d, wd1, wd2,
+         e_w, P_L, Q_Ld, u, i_a, i_b) = self._jit.pi(  # type: ignore[union-attr]
+            advance, self._conditional, x[0], x[1], x[2], v[0], v[1], v[2], tr.w, tr.a, tr.j,
+            self._terms, self.integral, m.omega, m.p1, m.p2, m.Ps, q[0], q[1], q[2],
+            m.omega_input, c, tr._n, self.inertia._raw, self._consts[6], self._consts[7])
+        x[0], x[1], x[2] = x1, x2, x3
+        v[0], v[1], v[2] = v1, v2, v3
+        return new_command(i_a, i_b, new_diagnostics(
+            w_d, wd1, wd2, e_w, P_L, NAN, NAN, NAN, Q_Ld, NAN, NAN, NAN, u, _NAN6))
+
+    def _step_python(self, m: Measurement) -> Command:
+        """The step in plain Python (the reference the kernel follows)."""
         p = self.params
         _, (w_d, wd1, wd2) = self.advance_front(m)
         w = float(m.omega)

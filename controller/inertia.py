@@ -104,14 +104,19 @@ class StateVariableFilter:
         x, v = self.x, self.v
         acc = [0.0, 0.0, 0.0]
         for i in range(3):
-            qi = q[i]
-            xi, vi = x[i], v[i]
-            xn = a11 * xi + a12 * vi + b1 * qi
-            vn = a21 * xi + a22 * vi + b2 * qi
-            x[i] = xn
-            v[i] = vn
-            acc[i] = c0 * (qi - xn) - c1 * vn
+            x[i], v[i], acc[i] = svf_update(x[i], v[i], q[i], a11, a12, a21, a22, b1, b2, c0,
+                                            c1)
         return list(x), list(v), acc
+
+
+def svf_update(x: float, v: float, q: float, a11: float, a12: float, a21: float, a22: float,
+               b1: float, b2: float, c0: float, c1: float) -> tuple[float, float, float]:
+    """One link angle's filter update ``(x, v) <- Ad (x, v) + Bd q``; returns the new
+    ``(q_f, q_f', q_f'')`` (``q_f'' = c0 (q - q_f) - c1 q_f'``, ``c0 = w_n^2``,
+    ``c1 = 2 zeta w_n``). Plain floats: the compiled controller step runs the same function."""
+    xn = a11 * x + a12 * v + b1 * q
+    vn = a21 * x + a22 * v + b2 * q
+    return xn, vn, c0 * (q - xn) - c1 * vn
 
 
 class InertiaEstimator:

@@ -371,6 +371,77 @@ def _fast_tables(machine: MachineModel) -> tuple[tuple[tuple[int, int, float], .
     return tables
 
 
+_ARRAY_TABLES: weakref.WeakKeyDictionary[MachineModel, tuple[np.ndarray, int]] = (
+    weakref.WeakKeyDictionary())
+
+
+def inertia_tables(machine: MachineModel | None = None) -> tuple[np.ndarray, int]:
+    """The sparse tables of :func:`inertia_terms_fast` stacked into one read-only ``(n, 3)``
+    float array, one row ``(i, j, weight)`` per term, I_c's first, and how many rows are
+    I_c's (for the compiled path, :func:`inertia_terms_arrays`)."""
+    m = machine or default_machine()
+    arrays = _ARRAY_TABLES.get(m)
+    if arrays is None:
+        t_c, t_b = _fast_tables(m)
+        a = np.array([(float(i), float(j), c) for i, j, c in (*t_c, *t_b)], dtype=float)
+        a = a.reshape(-1, 3)
+        a.setflags(write=False)
+        arrays = (a, len(t_c))
+        _ARRAY_TABLES[m] = arrays
+    return arrays
+
+
+def inertia_terms_arrays(
+    q1: float, q2: float, q3: float, qd1: float, qd2: float, qd3: float,
+    qdd1: float, qdd2: float, qdd3: float, tables: np.ndarray, n_c: int,
+) -> tuple[float, float, float, float, float, float]:
+    """:func:`inertia_terms_fast` on the tables of :func:`inertia_tables` stacked into one
+    array (the first ``n_c`` rows are I_c's), returning ``(I_c, I_cb, I_c', I_cb', I_c'',
+    I_cb'')``: the same operations in the same order (so the same result to the last bit),
+    written in the subset of Python that numba compiles (the compiled controller step,
+    :mod:`controller.jit`)."""
+    a1 = q1
+    a2 = a1 + q2
+    a3 = a2 + q3
+    d1 = qd1
+    d2 = d1 + qd2
+    d3 = d2 + qd3
+    e1 = qdd1
+    e2 = e1 + qdd2
+    e3 = e2 + qdd3
+    v = np.zeros(7)
+    vd = np.zeros(7)
+    vdd = np.zeros(7)
+    v[0] = 1.0
+    for ic in (1, 3, 5):
+        if ic == 1:
+            ang, w, wd = a1, d1, e1
+        elif ic == 3:
+            ang, w, wd = a2, d2, e2
+        else:
+            ang, w, wd = a3, d3, e3
+        c = math.cos(ang)
+        s = math.sin(ang)
+        v[ic] = c
+        v[ic + 1] = s
+        vd[ic] = -s * w
+        vd[ic + 1] = c * w
+        vdd[ic] = -c * w * w - s * wd
+        vdd[ic + 1] = -s * w * w + c * wd
+    out = np.zeros(6)  # I_c, I_c', I_c'', I_cb, I_cb', I_cb''
+    for r in range(tables.shape[0]):
+        o = 0 if r < n_c else 3
+        i = int(tables[r, 0])
+        j = int(tables[r, 1])
+        c = tables[r, 2]
+        vi = v[i]
+        vj = v[j]
+        out[o] += c * vi * vj
+        out[o + 1] += c * (vd[i] * vj + vi * vd[j])
+        out[o + 2] += c * (vdd[i] * vj + 2.0 * vd[i] * vd[j] + vi * vdd[j])
+    return out[0], out[3], out[1], out[4], out[2], out[5]
+
+
 def inertia_terms_fast(
     q: Sequence[float],
     q_dot: Sequence[float],

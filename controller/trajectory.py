@@ -86,57 +86,69 @@ class TrajectoryGenerator:
 
     def step(self, omega_input: float) -> tuple[float, float, float]:
         """Advance one control period with ``w_input`` held; return ``(w_d, w_d', w_d'')``."""
-        if not math.isfinite(omega_input):
-            omega_input = self.w  # hold: never propagate a non-finite command
-        A, J, h, c1, c2 = self.A, self.J, self._h, self._c1, self._c2
-        w, a, j = self.w, self.a, self.j
-        for _ in range(self._n):
-            e = w - omega_input
-            if (e >= 0.0 and a > 0.0) or (e <= 0.0 and a < 0.0):
-                # at/past w_input and moving away (module doc): brake to w_d' = 0
-                j = -a / h
-                if j > J:
-                    j = J
-                elif j < -J:
-                    j = -J
-            else:
-                j = -c1 * a - c2 * e  # eq. (7)
-                # 1. jerk limit
-                if j > J:
-                    j = J
-                elif j < -J:
-                    j = -J
-                # 2. acceleration limit over the sub-step
-                j_hi = (A - a) / h
-                j_lo = (-A - a) / h
-                if j > j_hi:
-                    j = j_hi
-                elif j < j_lo:
-                    j = j_lo
-                # 3. braking curve towards w_input (no overshoot)
-                if e <= 0.0:
-                    j_b = (_a1_max(-e - 0.5 * a * h, h, J) - a) / h
-                    if j > j_b:
-                        j = j_b
-                else:
-                    j_b = (-_a1_max(e + 0.5 * a * h, h, J) - a) / h
-                    if j < j_b:
-                        j = j_b
-                # 4. jerk limit again
-                if j > J:
-                    j = J
-                elif j < -J:
-                    j = -J
-            # exact piecewise-constant-jerk integration
-            w += a * h + 0.5 * j * h * h
-            a += j * h
-            # round-off guard: the limits are exact in exact arithmetic
-            if a > A:
-                a = A
-            elif a < -A:
-                a = -A
+        w, a, j = advance_trajectory(self.w, self.a, self.j, omega_input, self.A, self.J,
+                                     self._h, self._c1, self._c2, self._n)
         self.w, self.a, self.j = w, a, j
         return w, a, j
+
+
+def advance_trajectory(
+    w: float, a: float, j: float, omega_input: float, A: float, J: float, h: float,
+    c1: float, c2: float, n: int,
+) -> tuple[float, float, float]:
+    """One control period of eq. (7) from ``(w_d, w_d', w_d'') = (w, a, j)``: ``n`` sub-steps
+    of ``h`` [s] with the limits of the module doc (``A``, ``J``; ``c1 = 2 zeta_t w_t``,
+    ``c2 = w_t^2``); returns the new ``(w_d, w_d', w_d'')``. A non-finite ``w_input`` is held
+    at ``w_d`` (never propagated). Plain floats only: the same function runs compiled in the
+    controller step (:mod:`controller.jit`)."""
+    if not math.isfinite(omega_input):
+        omega_input = w  # hold: never propagate a non-finite command
+    for _ in range(n):
+        e = w - omega_input
+        if (e >= 0.0 and a > 0.0) or (e <= 0.0 and a < 0.0):
+            # at/past w_input and moving away (module doc): brake to w_d' = 0
+            j = -a / h
+            if j > J:
+                j = J
+            elif j < -J:
+                j = -J
+        else:
+            j = -c1 * a - c2 * e  # eq. (7)
+            # 1. jerk limit
+            if j > J:
+                j = J
+            elif j < -J:
+                j = -J
+            # 2. acceleration limit over the sub-step
+            j_hi = (A - a) / h
+            j_lo = (-A - a) / h
+            if j > j_hi:
+                j = j_hi
+            elif j < j_lo:
+                j = j_lo
+            # 3. braking curve towards w_input (no overshoot)
+            if e <= 0.0:
+                j_b = (_a1_max(-e - 0.5 * a * h, h, J) - a) / h
+                if j > j_b:
+                    j = j_b
+            else:
+                j_b = (-_a1_max(e + 0.5 * a * h, h, J) - a) / h
+                if j < j_b:
+                    j = j_b
+            # 4. jerk limit again
+            if j > J:
+                j = J
+            elif j < -J:
+                j = -J
+        # exact piecewise-constant-jerk integration
+        w += a * h + 0.5 * j * h * h
+        a += j * h
+        # round-off guard: the limits are exact in exact arithmetic
+        if a > A:
+            a = A
+        elif a < -A:
+            a = -A
+    return w, a, j
 
 
 def initial_acceleration(

@@ -45,35 +45,12 @@ class ValveInverter:
         Pressures in bar; a non-finite ``Ps`` falls back to the nominal supply pressure.
         A non-finite ``Q_Ld`` gives NaN (the caller's fault policy decides).
         """
-        if not math.isfinite(Ps):
-            Ps = self.Ps
-        lin = self._lin
-        if Q_Ld >= 0.0:
-            s = ssqrt(Ps - p1, lin) + ssqrt(p2 - self.p_ref, lin)
-        else:
-            s = ssqrt(p1 - self.p_ref, lin) + ssqrt(Ps - p2, lin)
-        if not s >= self._floor:  # also catches NaN pressures
-            s = self._floor
-        u_raw = 2.0 * Q_Ld / (self.Kq * s)
-        if u_raw > 1.0:
-            u = 1.0
-        elif u_raw < -1.0:
-            u = -1.0
-        elif u_raw == u_raw:
-            u = u_raw
-        else:
-            u = math.nan
-        return u, u_raw
+        return invert_flow(Q_Ld, p1, p2, Ps, self.Kq, self.Ps, self.p_ref, self._lin,
+                           self._floor)
 
     def spool_to_currents(self, u: float) -> tuple[float, float]:
         """``u`` in [-1, 1] -> solenoid currents ``(i_a, i_b)`` [mA] (module doc)."""
-        if u > 0.0:
-            return self._i_db + min(u, 1.0) * self._i_span, 0.0
-        if u < 0.0:
-            return 0.0, self._i_db + min(-u, 1.0) * self._i_span
-        if u == 0.0:
-            return 0.0, 0.0
-        return math.nan, math.nan
+        return currents_of_spool(u, self._i_db, self._i_span)
 
     def currents_to_spool(self, i_a: float, i_b: float) -> float:
         """The valve's calibration ``f(i_a) - f(i_b)`` (what a nominal valve would open to)."""
@@ -82,3 +59,41 @@ class ValveInverter:
             return min(max((i - self._i_db) / self._i_span, 0.0), 1.0)
 
         return f(i_a) - f(i_b)
+
+
+def invert_flow(Q_Ld: float, p1: float, p2: float, Ps: float, Kq: float, Ps_nominal: float,
+                p_ref: float, lin: float, floor: float) -> tuple[float, float]:
+    """The inversion of the module doc: ``(u, u_raw)`` for the desired load flow ``Q_Ld``
+    [L/min] at the measured pressures [bar] (a non-finite ``Ps`` -> ``Ps_nominal``), orifice
+    coefficient ``Kq``, ssqrt band ``lin`` [bar] and the floor of the ssqrt sum. Plain
+    floats: the compiled controller step runs the same function (:mod:`controller.jit`)."""
+    if not math.isfinite(Ps):
+        Ps = Ps_nominal
+    if Q_Ld >= 0.0:
+        s = ssqrt(Ps - p1, lin) + ssqrt(p2 - p_ref, lin)
+    else:
+        s = ssqrt(p1 - p_ref, lin) + ssqrt(Ps - p2, lin)
+    if not s >= floor:  # also catches NaN pressures
+        s = floor
+    u_raw = 2.0 * Q_Ld / (Kq * s)
+    if u_raw > 1.0:
+        u = 1.0
+    elif u_raw < -1.0:
+        u = -1.0
+    elif u_raw == u_raw:
+        u = u_raw
+    else:
+        u = math.nan
+    return u, u_raw
+
+
+def currents_of_spool(u: float, i_db: float, i_span: float) -> tuple[float, float]:
+    """``u`` in [-1, 1] -> ``(i_a, i_b)`` [mA] with deadband ``i_db`` and span
+    ``i_sat - i_db`` [mA] (module doc); NaN for a NaN ``u``."""
+    if u > 0.0:
+        return i_db + min(u, 1.0) * i_span, 0.0
+    if u < 0.0:
+        return 0.0, i_db + min(-u, 1.0) * i_span
+    if u == 0.0:
+        return 0.0, 0.0
+    return math.nan, math.nan

@@ -19,7 +19,7 @@ from hil import __version__
 
 #: subcommand -> module in hil.commands that registers it
 COMMANDS: dict[str, str] = {
-    "bench": "bench", "compare": "simulate", "controller": "controller",
+    "bench": "bench", "campaign": "campaign", "compare": "simulate", "controller": "controller",
     "dashboard": "dashboard",
     "dbc": "dbc", "demo": "demo", "emulator": "emulator", "faults": "faults", "plant": "plant",
     "soak": "soak",

@@ -17,6 +17,7 @@ torque [kN*m], angles [rad].
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -147,6 +148,103 @@ def evaluate(terms: Terms, f: np.ndarray, fd: np.ndarray | None = None
         if rate is not None and fd is not None:
             rate += c * (fd[:, i] * f[:, j] + f[:, i] * fd[:, j])
     return value, rate
+
+
+@lru_cache(maxsize=256)
+def terms_table(terms: Terms) -> np.ndarray:
+    """A polynomial's terms as a read-only ``(n, 3)`` float array of rows ``(i, j, c)``."""
+    a = np.array([(float(i), float(j), c) for c, i, j in terms], dtype=float).reshape(-1, 3)
+    a.setflags(write=False)
+    return a
+
+
+def factor_rows_kernel(q: np.ndarray, q_dot: np.ndarray, fT: np.ndarray, fdT: np.ndarray
+                       ) -> None:
+    """:func:`factors` transposed: fill ``fT``, ``fdT`` (7, N) from link angles ``q`` (N, 3)
+    [rad] and rates ``q_dot`` [rad/s], with the same operations (libm's cos/sin, which numpy's
+    equal on x86-64; the tests compare the two paths). Loops: slow in plain Python;
+    :func:`plant_emulator.plant.compiled_kernels` compiles it."""
+    for k in range(q.shape[0]):
+        a1 = q[k, 0]
+        a2 = a1 + q[k, 1]
+        a3 = a2 + q[k, 2]
+        d1 = q_dot[k, 0]
+        d2 = d1 + q_dot[k, 1]
+        d3 = d2 + q_dot[k, 2]
+        fT[0, k] = 1.0
+        fT[1, k], fT[3, k], fT[5, k] = math.cos(a1), math.cos(a2), math.cos(a3)
+        fT[2, k], fT[4, k], fT[6, k] = math.sin(a1), math.sin(a2), math.sin(a3)
+        fdT[0, k] = 0.0
+        fdT[1, k], fdT[3, k], fdT[5, k] = -fT[2, k] * d1, -fT[4, k] * d2, -fT[6, k] * d3
+        fdT[2, k], fdT[4, k], fdT[6, k] = fT[1, k] * d1, fT[3, k] * d2, fT[5, k] * d3
+
+
+def grid_kernel(t_Ic: np.ndarray, t_Icb: np.ndarray, t_A: np.ndarray, t_B: np.ndarray,
+                fT: np.ndarray, fdT: np.ndarray, m_L: float, g_sin_alpha: float,
+                gravity: bool, out: np.ndarray) -> None:
+    """The plant's precomputed rows ``out = (I, I', (A + m_L B) g sin(alpha))`` from the
+    factor rows of :func:`factor_rows_kernel`: :func:`evaluate` term by term, with the same
+    operations per point in the same order as the numpy path (so the same numbers to the
+    last bit). Loops: compiled by :func:`plant_emulator.plant.compiled_kernels`."""
+    n = fT.shape[1]
+    acc = np.zeros((6, n))  # I_c, I_c', I_cb, I_cb', A, B
+    for p in range(4):
+        if p >= 2 and not gravity:
+            break
+        tab = t_Ic if p == 0 else (t_Icb if p == 1 else (t_A if p == 2 else t_B))
+        row = 2 * p if p < 2 else p + 2
+        val = acc[row]
+        rate = acc[row + 1] if p < 2 else acc[row]
+        for r in range(tab.shape[0]):
+            c = tab[r, 2]
+            fi = fT[int(tab[r, 0])]
+            fj = fT[int(tab[r, 1])]
+            for k in range(n):
+                val[k] += c * fi[k] * fj[k]
+            if p < 2:
+                di = fdT[int(tab[r, 0])]
+                dj = fdT[int(tab[r, 1])]
+                for k in range(n):
+                    rate[k] += c * (di[k] * fj[k] + fi[k] * dj[k])
+    for k in range(n):
+        out[0, k] = acc[0, k] + m_L * acc[2, k]
+        out[1, k] = acc[1, k] + m_L * acc[3, k]
+        out[2, k] = (acc[4, k] + m_L * acc[5, k]) * g_sin_alpha if gravity else 0.0
+
+
+def factor_rows(q: np.ndarray, q_dot: np.ndarray, kernel: Callable[..., None]
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """``(fT, fdT)``: the factor rows (7, N) along q (N, 3), by the compiled
+    :func:`factor_rows_kernel` (read-only arrays: they may be shared through a cache)."""
+    q = np.ascontiguousarray(np.atleast_2d(np.asarray(q, dtype=float)))
+    q_dot = np.ascontiguousarray(np.atleast_2d(np.asarray(q_dot, dtype=float)))
+    fT = np.empty((7, q.shape[0]))
+    fdT = np.empty((7, q.shape[0]))
+    kernel(q, q_dot, fT, fdT)
+    fT.setflags(write=False)
+    fdT.setflags(write=False)
+    return fT, fdT
+
+
+def grid_from_rows(machine: MachineTruth, fT: np.ndarray, fdT: np.ndarray, m_L: float,
+                   g_sin_alpha: float, kernel: Callable[..., None]) -> np.ndarray:
+    """:func:`along_grid`'s rows from factor rows, by the compiled :func:`grid_kernel`."""
+    out = np.empty((3, fT.shape[1]))
+    kernel(terms_table(machine.I_c), terms_table(machine.I_cb), terms_table(machine.A),
+           terms_table(machine.B), fT, fdT, m_L, g_sin_alpha, g_sin_alpha != 0.0, out)
+    return out
+
+
+def along_grid(machine: MachineTruth, q: np.ndarray, q_dot: np.ndarray, m_L: float,
+               g_sin_alpha: float) -> np.ndarray:
+    """``(I, I', (A + m_L B) g sin(alpha))`` as rows of a (3, N) array along link angles q
+    (N, 3) [rad] moving at q_dot [rad/s]: :func:`inertia_along` and :func:`sin_moment_along`
+    (times ``g_sin_alpha`` [m/s^2]; zeros when it is 0), with numpy. The compiled plant gets
+    the same numbers from :func:`factor_rows` and :func:`grid_from_rows`."""
+    I, I_dot = inertia_along(machine, q, q_dot, m_L)  # noqa: E741 - paper name
+    gs = (sin_moment_along(machine, q, m_L) * g_sin_alpha if g_sin_alpha != 0.0
+          else np.zeros(I.shape[0]))
+    return np.stack([I, I_dot, gs])
 
 
 def inertia_along(machine: MachineTruth, q: np.ndarray, q_dot: np.ndarray, m_L: float

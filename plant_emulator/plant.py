@@ -20,27 +20,39 @@ mechanical stops are applied after each step (position clipped to [-1, 1], veloc
 stop zeroed); inside a step the flows use the clipped opening.
 
 Speed: link motion is known in advance, so ``I``, ``I'`` and the gravity moments are evaluated
-with numpy (:mod:`plant_emulator.machine`) on the grid of RK4 stage times (every ``dt/2``) in
-chunks of ``CHUNK_STEPS`` steps, and the derivative itself is plain Python float arithmetic (an
-inlined copy of the valve and machine functions; a test checks it against
-:func:`reference_derivative`).
+(:mod:`plant_emulator.machine`) on the grid of RK4 stage times (every ``dt/2``) in chunks of
+``CHUNK_STEPS`` steps, and the derivative itself is plain float arithmetic
+(:func:`derivative_values`, an inlined copy of the valve and machine functions; a test checks
+it against :func:`reference_derivative`). The same functions run compiled by numba
+(:func:`compiled_kernels`, loaded when a plant is constructed): :meth:`Plant.advance_steps`
+integrates many steps in one call (:func:`advance_kernel`) and the grid comes from compiled
+loops, with the same numbers to the last bit (``tests/controller/test_compiled_plant.py``);
+``SWING_HIL_JIT=0`` keeps everything in plain Python.
 """
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import hashlib
 import math
+import os
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from plant_emulator.links import LinkMotion
 from plant_emulator.machine import (
     MachineTruth,
+    along_grid,
     default_machine_truth,
+    factor_rows,
     gravity_torque,
+    grid_from_rows,
     inertia_along,
     sin_moment_along,
 )
@@ -50,6 +62,7 @@ from plant_emulator.valve import (
     anticavitation_flow,
     orifice_flows,
     relief_flow,
+    signed_root,
 )
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -59,6 +72,10 @@ __all__ = ["Plant", "PlantState", "PlantTruth"]
 
 #: RK4 steps per chunk of precomputed link-motion terms
 CHUNK_STEPS = 1000
+#: chunks of link-motion factor rows kept per process (compiled path; 224 kB each)
+ROWS_CACHE_CHUNKS = 64
+_ROWS_CACHE: collections.OrderedDict[tuple[object, ...], tuple[np.ndarray, np.ndarray]] = (
+    collections.OrderedDict())
 
 
 @dataclass(frozen=True, slots=True)
@@ -91,6 +108,29 @@ class PlantTruth:
     watchdog_expired: bool  #: the valve command is older than the watchdog time
 
 
+def fast_constructor(cls: type) -> Callable[..., Any]:
+    """A positional constructor for the frozen slots dataclass ``cls``, ~4x faster than its
+    ``__init__`` (which sets every field through ``object.__setattr__``): the fields are
+    stored on a mutable twin with the same slots, which then takes ``cls`` as its class (the
+    same memory layout, so the result *is* a ``cls`` instance: equal, hashable, frozen and
+    picklable like one made by ``cls(...)``). For the per-period records of the batch loop."""
+    names = [f.name for f in dataclasses.fields(cls)]
+    if tuple(names) != tuple(getattr(cls, "__slots__", ())):
+        raise TypeError(f"{cls.__name__}: fast_constructor needs a slots dataclass")
+    twin = type(f"_{cls.__name__}Builder", (), {"__slots__": tuple(names)})
+    src = (f"def new({', '.join(names)}):\n    o = _twin()\n"
+           + "".join(f"    o.{n} = {n}\n" for n in names)
+           + "    o.__class__ = _cls\n    return o\n")
+    ns: dict[str, Any] = {"_twin": twin, "_cls": cls}
+    exec(src, ns)
+    new: Callable[..., Any] = ns["new"]
+    new.__doc__ = f"``{cls.__name__}(*fields)``, positional, fast"
+    return new
+
+
+_new_truth = fast_constructor(PlantTruth)
+
+
 def _along_grid(
     q: np.ndarray, q_dot: np.ndarray, m_L: float, gravity: bool, m: MachineTruth | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -101,57 +141,148 @@ def _along_grid(
     return I, I_dot, (sin_moment_along(m, q, m_L) if gravity else None)
 
 
-Deriv = Callable[..., tuple[float, float, float, float, float, float]]
+#: the plant's constants as :func:`derivative_values` reads them (one tuple, this order)
+CONSTANTS = ("beta_v0", "D_mp", "D_m", "b_c", "F_c", "omega_smooth", "C_im", "C_em1", "C_em2",
+             "p_ref", "Ps", "Kq", "dp_linear", "inv_sqrt_linear", "p_relief", "G_relief",
+             "G_anticav", "spool_wn2", "spool_2zeta_wn")
+
+F6 = tuple[float, float, float, float, float, float]
 
 
-def _make_derivative(p: PlantParams, locked_rotor: bool) -> Deriv:
-    """The state derivative as a closure over plain floats (see the module docstring)."""
-    beta_v0 = p.beta_e / p.V0  # (bar/s)/(L/min), eq. (3)
-    D_mp, D_m, b_c, F_c, w_s = p.D_mp, p.D_m, p.b_c, p.F_c, p.omega_smooth
-    C_im, C_em1, C_em2, p_ref, Ps = p.C_im, p.C_em1, p.C_em2, p.p_ref, p.Ps
-    Kq, d_lin = p.Kq, p.dp_linear
-    inv_sqrt_lin = 1.0 / math.sqrt(d_lin)
-    p_rel, G_rel, G_ac = p.p_relief, p.G_relief, p.G_anticav
-    wn2, two_zeta_wn = p.spool_wn**2, 2.0 * p.spool_zeta * p.spool_wn
-    sqrt, tanh, sin, cos = math.sqrt, math.tanh, math.sin, math.cos
+def plant_constants(p: PlantParams) -> tuple[float, ...]:
+    """The constants of :func:`derivative_values` (names: :data:`CONSTANTS`)."""
+    return (p.beta_e / p.V0, p.D_mp, p.D_m, p.b_c, p.F_c, p.omega_smooth, p.C_im, p.C_em1,
+            p.C_em2, p.p_ref, p.Ps, p.Kq, p.dp_linear, 1.0 / math.sqrt(p.dp_linear),
+            p.p_relief, p.G_relief, p.G_anticav, p.spool_wn**2,
+            2.0 * p.spool_zeta * p.spool_wn)
 
-    def deriv(
-        I: float, I_dot: float, g_s: float, g_c: float, x_cmd: float,  # noqa: E741
-        theta: float, w: float, p1: float, p2: float, x: float, v: float,
-    ) -> tuple[float, float, float, float, float, float]:
-        xc = 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
-        if xc >= 0.0:
-            d1, d2 = Ps - p1, p2 - p_ref
-        else:
-            d1, d2 = p1 - p_ref, Ps - p2
-        # ssqrt, linearised for |dp| < dp_linear (valve.ssqrt)
-        s1 = sqrt(d1) if d1 >= d_lin else (-sqrt(-d1) if d1 <= -d_lin else d1 * inv_sqrt_lin)
-        s2 = sqrt(d2) if d2 >= d_lin else (-sqrt(-d2) if d2 <= -d_lin else d2 * inv_sqrt_lin)
-        kx = Kq * xc
-        Q1 = kx * s1 - C_im * (p1 - p2) - C_em1 * (p1 - p_ref)  # eq. (3) numerator, chamber 1
-        Q2 = -kx * s2 + C_im * (p1 - p2) - C_em2 * (p2 - p_ref)  # chamber 2
-        if p1 > p_rel:
-            Q1 -= G_rel * (p1 - p_rel)
-        elif p1 < p_ref:
-            Q1 += G_ac * (p_ref - p1)
-        if p2 > p_rel:
-            Q2 -= G_rel * (p2 - p_rel)
-        elif p2 < p_ref:
-            Q2 += G_ac * (p_ref - p2)
-        if locked_rotor:
-            dtheta = dw = 0.0
-        else:
-            dtheta = w
-            T = D_mp * (p1 - p2) - I_dot * w - b_c * w - F_c * tanh(w / w_s)  # eq. (1)
-            if g_s != 0.0 or g_c != 0.0:
-                T += g_s * sin(theta) + g_c * cos(theta)  # T_g, Table 2
-            dw = T / I
-            Q1 -= D_m * w
-            Q2 += D_m * w
-        return (dtheta, dw, beta_v0 * Q1, beta_v0 * Q2, v,
-                wn2 * (x_cmd - x) - two_zeta_wn * v)
 
-    return deriv
+def derivative_values(
+    c: tuple[float, ...], locked_rotor: bool, I: float, I_dot: float, g_s: float,  # noqa: E741
+    g_c: float, x_cmd: float, theta: float, w: float, p1: float, p2: float, x: float, v: float,
+) -> F6:
+    """The state derivative in plain floats (see the module docstring): an inlined copy of
+    the valve and machine functions, checked against :func:`reference_derivative`. ``c`` is
+    :func:`plant_constants`; ``g_s``, ``g_c`` are T_g's sin(theta) and cos(theta)
+    coefficients [kN*m]. The compiled plant (:mod:`plant_emulator.jit`) runs this function."""
+    (beta_v0, D_mp, D_m, b_c, F_c, w_s, C_im, C_em1, C_em2, p_ref, Ps, Kq, d_lin,
+     inv_sqrt_lin, p_rel, G_rel, G_ac, wn2, two_zeta_wn) = c
+    xc = 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
+    if xc >= 0.0:
+        d1, d2 = Ps - p1, p2 - p_ref
+    else:
+        d1, d2 = p1 - p_ref, Ps - p2
+    # ssqrt, linearised for |dp| < dp_linear (valve.ssqrt)
+    s1 = (math.sqrt(d1) if d1 >= d_lin else (-math.sqrt(-d1) if d1 <= -d_lin
+                                             else d1 * inv_sqrt_lin))
+    s2 = (math.sqrt(d2) if d2 >= d_lin else (-math.sqrt(-d2) if d2 <= -d_lin
+                                             else d2 * inv_sqrt_lin))
+    kx = Kq * xc
+    Q1 = kx * s1 - C_im * (p1 - p2) - C_em1 * (p1 - p_ref)  # eq. (3) numerator, chamber 1
+    Q2 = -kx * s2 + C_im * (p1 - p2) - C_em2 * (p2 - p_ref)  # chamber 2
+    if p1 > p_rel:
+        Q1 -= G_rel * (p1 - p_rel)
+    elif p1 < p_ref:
+        Q1 += G_ac * (p_ref - p1)
+    if p2 > p_rel:
+        Q2 -= G_rel * (p2 - p_rel)
+    elif p2 < p_ref:
+        Q2 += G_ac * (p_ref - p2)
+    if locked_rotor:
+        dtheta = dw = 0.0
+    else:
+        dtheta = w
+        T = D_mp * (p1 - p2) - I_dot * w - b_c * w - F_c * math.tanh(w / w_s)  # eq. (1)
+        if g_s != 0.0 or g_c != 0.0:
+            T += g_s * math.sin(theta) + g_c * math.cos(theta)  # T_g, Table 2
+        dw = T / I
+        Q1 -= D_m * w
+        Q2 += D_m * w
+    return (dtheta, dw, beta_v0 * Q1, beta_v0 * Q2, v, wn2 * (x_cmd - x) - two_zeta_wn * v)
+
+
+def rk4_step(
+    c: tuple[float, ...], locked_rotor: bool, I0: float, I1: float, I2: float, Id0: float,
+    Id1: float, Id2: float, gs0: float, gs1: float, gs2: float, gc: float, x_cmd: float,
+    h: float, th: float, w: float, p1: float, p2: float, x: float, v: float,
+) -> tuple[float, float, float, float, float, float, bool]:
+    """One classic RK4 step of ``h`` [s] with the inertia, its rate and the gravity moment at
+    the step's start, middle and end (``I0, I1, I2`` ...); then the spool's mechanical stops.
+    Returns the new state and whether the spool is at a stop."""
+    f = derivative_values
+    h2 = 0.5 * h
+    a = f(c, locked_rotor, I0, Id0, gs0, gc, x_cmd, th, w, p1, p2, x, v)
+    b = f(c, locked_rotor, I1, Id1, gs1, gc, x_cmd,
+          th + h2 * a[0], w + h2 * a[1], p1 + h2 * a[2], p2 + h2 * a[3],
+          x + h2 * a[4], v + h2 * a[5])
+    d_ = f(c, locked_rotor, I1, Id1, gs1, gc, x_cmd,
+           th + h2 * b[0], w + h2 * b[1], p1 + h2 * b[2], p2 + h2 * b[3],
+           x + h2 * b[4], v + h2 * b[5])
+    d = f(c, locked_rotor, I2, Id2, gs2, gc, x_cmd,
+          th + h * d_[0], w + h * d_[1], p1 + h * d_[2], p2 + h * d_[3],
+          x + h * d_[4], v + h * d_[5])
+    h6 = h / 6.0
+    th += h6 * (a[0] + 2.0 * (b[0] + d_[0]) + d[0])
+    w += h6 * (a[1] + 2.0 * (b[1] + d_[1]) + d[1])
+    p1 += h6 * (a[2] + 2.0 * (b[2] + d_[2]) + d[2])
+    p2 += h6 * (a[3] + 2.0 * (b[3] + d_[3]) + d[3])
+    x += h6 * (a[4] + 2.0 * (b[4] + d_[4]) + d[4])
+    v += h6 * (a[5] + 2.0 * (b[5] + d_[5]) + d[5])
+    at_stop = False
+    if x >= 1.0:  # mechanical stops: hold at the stop, no velocity into it
+        x = 1.0
+        v = v if v < 0.0 else 0.0
+        at_stop = True
+    elif x <= -1.0:
+        x = -1.0
+        v = v if v > 0.0 else 0.0
+        at_stop = True
+    return th, w, p1, p2, x, v, at_stop
+
+
+def advance_kernel(
+    pc: np.ndarray, locked_rotor: bool, grid: np.ndarray, k0: int, n_steps: int, n0: int,
+    gc: float, x_cmd_fresh: float, t_expire: float, h: float, s: np.ndarray,
+) -> None:
+    """``n_steps`` RK4 steps from step index ``n0`` in place on ``s`` = (theta, omega, p1, p2,
+    x_v, v_v, relief-open time, spool-at-stop time, then Q1, Q2 at the end): what
+    :meth:`Plant.step` does that many
+    times. ``grid`` rows: I, I', gravity moment on the chunk's half-step grid (step n0 starts
+    at column ``k0``); ``pc`` = :func:`plant_constants` as an array; the valve command
+    ``x_cmd_fresh`` holds while ``n h <= t_expire`` (the watchdog), then 0. Compiled by
+    :mod:`plant_emulator.jit`."""
+    c = (pc[0], pc[1], pc[2], pc[3], pc[4], pc[5], pc[6], pc[7], pc[8], pc[9], pc[10],
+         pc[11], pc[12], pc[13], pc[14], pc[15], pc[16], pc[17], pc[18])
+    p_relief = pc[14]
+    th, w, p1, p2, x, v = s[0], s[1], s[2], s[3], s[4], s[5]
+    relief, sat = s[6], s[7]
+    for i in range(n_steps):
+        k = k0 + 2 * i
+        x_cmd = x_cmd_fresh if (n0 + i) * h <= t_expire else 0.0  # watchdog
+        th, w, p1, p2, x, v, at_stop = rk4_step(
+            c, locked_rotor, grid[0, k], grid[0, k + 1], grid[0, k + 2], grid[1, k],
+            grid[1, k + 1], grid[1, k + 2], grid[2, k], grid[2, k + 1], grid[2, k + 2], gc,
+            x_cmd, h, th, w, p1, p2, x, v)
+        if at_stop:
+            sat += h
+        if p1 > p_relief or p2 > p_relief:
+            relief += h
+    s[0], s[1], s[2], s[3], s[4], s[5] = th, w, p1, p2, x, v
+    s[6], s[7] = relief, sat
+    s[8], s[9] = orifice_values(x, p1, p2, pc[11], pc[10], pc[9], pc[12])  # for truth()
+    k = k0 + 2 * n_steps  # the next step's start (the last column at a chunk's end)
+    s[10], s[11], s[12] = grid[0, k], grid[1, k], grid[2, k]
+
+
+def orifice_values(x_v: float, p1: float, p2: float, Kq: float, Ps: float, p_ref: float,
+                   dp_linear: float) -> tuple[float, float]:
+    """:func:`plant_emulator.valve.orifice_flows` on plain numbers (the same operations,
+    through the same :func:`~plant_emulator.valve.signed_root`), for the compiled step."""
+    x = min(max(x_v, -1.0), 1.0)
+    k = Kq * x
+    if x >= 0.0:
+        return k * signed_root(Ps - p1, dp_linear), k * signed_root(p2 - p_ref, dp_linear)
+    return k * signed_root(p1 - p_ref, dp_linear), k * signed_root(Ps - p2, dp_linear)
 
 
 class Plant:
@@ -181,7 +312,8 @@ class Plant:
         self._driver = ValveDriver(params)
         self._x_cmd_fresh = 0.0  # spool command of the latest valve command
         self._t_expire = -math.inf  # when the watchdog drops it [s]
-        self._deriv = _make_derivative(params, locked_rotor)
+        self._currents = (0.0, 0.0)  # the latest command's currents [mA]
+        self._c = plant_constants(params)
         m = self.machine = machine or default_machine_truth()
         sa = math.sin(params.alpha) * m.g_m_s2
         self._g_c = m.cos_coefficient(params.m_L) * sa
@@ -191,8 +323,20 @@ class Plant:
         self._I: list[float] = []
         self._Id: list[float] = []
         self._gs: list[float] = []
-        self.relief_open_time_s = 0.0  #: accumulated time a relief valve was open [s]
-        self.spool_saturated_time_s = 0.0  #: accumulated time the spool was at a stop [s]
+        self._grid = np.zeros((3, 0))  # the same three rows as one array (compiled path)
+        # state, time accumulators (relief open, spool at a stop) and what truth() reads at
+        # the end of a compiled advance: one array the compiled step updates in place
+        self._s = np.zeros(13)
+        self._s[:6] = self._x
+        self._jit = compiled_kernels()  # compiled (or loaded from the cache) here
+        if self._jit is not None:
+            self._pc = np.array(self._c)
+            self._pc.setflags(write=False)
+        self._q_at: tuple[int, tuple[float, float, float]] = (-1, (0.0, 0.0, 0.0))
+        #: (step, Q1, Q2, I, I', sin moment) left by the compiled step for truth() at that step
+        self._end: tuple[int, float, float, float, float, float] = (-1, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self._i_max, self._i_db = params.i_max, params.i_deadband
+        self._i_span = params.i_sat - params.i_deadband
 
     @classmethod
     def from_scenario(
@@ -211,7 +355,39 @@ class Plant:
         return cls(with_overrides(base, over, f"scenario {scenario.name}"), scenario.links,
                    dt, machine=scenario.machine, **kwargs)
 
+    def __getstate__(self) -> dict[str, object]:
+        """Picklable and copyable: the compiled kernels are fetched again on unpickling."""
+        state = dict(self.__dict__)
+        state["_jit"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._jit = compiled_kernels()
+        if self._jit is not None and not hasattr(self, "_pc"):
+            self._pc = np.array(self._c)
+            self._pc.setflags(write=False)
+        self._chunk = -1  # the grid rows are rebuilt for the path now in use
+
     # --- state -----------------------------------------------------------------------------
+    @property
+    def relief_open_time_s(self) -> float:
+        """Accumulated time a line relief valve was open [s]."""
+        return float(self._s[6])
+
+    @relief_open_time_s.setter
+    def relief_open_time_s(self, value: float) -> None:
+        self._s[6] = value
+
+    @property
+    def spool_saturated_time_s(self) -> float:
+        """Accumulated time the spool was at a mechanical stop [s]."""
+        return float(self._s[7])
+
+    @spool_saturated_time_s.setter
+    def spool_saturated_time_s(self, value: float) -> None:
+        self._s[7] = value
+
     @property
     def t(self) -> float:
         """Current time [s]."""
@@ -229,10 +405,16 @@ class Plant:
 
     def set_valve_currents(self, i_a_mA: float, i_b_mA: float) -> None:
         """A fresh valve command: solenoid currents [mA], stamped at :attr:`t` (watchdog)."""
-        t = self.t
-        self._driver.command(float(i_a_mA), float(i_b_mA), t)
-        self._x_cmd_fresh = self._driver.spool_command(t)
-        self._t_expire = self._driver.expires_at
+        t = self._n * self.dt
+        i_a, i_b = float(i_a_mA), float(i_b_mA)
+        d = self._driver
+        d.command(i_a, i_b, t)
+        # as the driver keeps them (non-finite -> 0): its currents(t) until the watchdog
+        i_a = i_a if math.isfinite(i_a) else 0.0
+        i_b = i_b if math.isfinite(i_b) else 0.0
+        self._currents = (i_a, i_b)
+        self._x_cmd_fresh = self._opening(i_a) - self._opening(i_b)  # = d.spool_command(t)
+        self._t_expire = d.expires_at
 
     def set_params(self, params: PlantParams, *, spool_stuck_at: float | None = None) -> None:
         """Change the true parameters from the current time on, keeping the state (the plant
@@ -243,29 +425,76 @@ class Plant:
         self.params = params
         stuck = spool_stuck_at is not None
         eff = dataclasses.replace(params, spool_freq_hz=0.0) if stuck else params
-        self._deriv = _make_derivative(eff, self.locked_rotor)  # spool_wn = 0: x_v holds
+        self._c = plant_constants(eff)  # spool_wn = 0: x_v'' = 0, so x_v holds
+        if self._jit is not None:
+            self._pc = np.array(self._c)
+            self._pc.setflags(write=False)
         m = self.machine
         sa = math.sin(params.alpha) * m.g_m_s2
         self._g_c = m.cos_coefficient(params.m_L) * sa
         self._g_sin_alpha = sa
         self._p_relief = params.p_relief
         if spool_stuck_at is not None:
-            self._x[4] = min(max(float(spool_stuck_at), -1.0), 1.0)
-            self._x[5] = 0.0
+            x = min(max(float(spool_stuck_at), -1.0), 1.0)
+            self._x[4] = self._s[4] = x
+            self._x[5] = self._s[5] = 0.0
         self._chunk = -1  # the inertia and gravity grid hold m_L and the slope
+        self._end = (-1, 0.0, 0.0, 0.0, 0.0, 0.0)  # truth() recomputes with the new values
+
+    def _opening(self, i_mA: float) -> float:
+        """:func:`plant_emulator.valve.opening_of_current` (the same comparisons, without
+        the builtin ``min``/``max`` calls; finite currents)."""
+        i = 0.0 if i_mA < 0.0 else i_mA
+        i = self._i_max if self._i_max < i else i
+        f = (i - self._i_db) / self._i_span
+        f = 0.0 if f < 0.0 else f
+        return 1.0 if f > 1.0 else f
 
     # --- precomputed link-motion terms ------------------------------------------------------
     def _load_chunk(self, c: int) -> None:
         """I, I' and the gravity sin(theta) coefficient on the half-step grid of chunk c."""
         K = CHUNK_STEPS
-        j = np.arange(2 * c * K, 2 * (c + 1) * K + 1)
-        q, qd, _ = self.links.sample(j * (0.5 * self.dt))
-        I, I_dot, AB = _along_grid(q, qd, self.params.m_L, self._g_sin_alpha != 0.0,  # noqa: E741
-                                   self.machine)
-        self._I = I.tolist()  # eq. (8): I = I_c + I_cb m_L
-        self._Id = I_dot.tolist()
-        self._gs = (AB * self._g_sin_alpha).tolist() if AB is not None else [0.0] * j.shape[0]
+        k = self._jit
+        if k is None:
+            j = np.arange(2 * c * K, 2 * (c + 1) * K + 1)
+            q, qd, _ = self.links.sample(j * (0.5 * self.dt))
+            grid = along_grid(self.machine, q, qd, self.params.m_L, self._g_sin_alpha)
+            self._I, self._Id, self._gs = grid.tolist()  # the Python step reads lists
+        else:
+            fT, fdT = self._factor_rows(c)
+            grid = grid_from_rows(self.machine, fT, fdT, self.params.m_L, self._g_sin_alpha,
+                                  k.grid)
+        self._grid = grid  # rows: eq. (8) I = I_c + I_cb m_L, I', T_g's sin(theta) moment
         self._chunk = c
+
+    def _factor_rows(self, c: int) -> tuple[np.ndarray, np.ndarray]:
+        """The link motion's factor rows on chunk c's grid (compiled path), from a small
+        per-process cache: they depend only on the link motion, so the runs of a campaign
+        share them (the cos/sin are most of the cost of a chunk)."""
+        K = CHUNK_STEPS
+        try:
+            key: tuple[object, ...] | None = (self.links, self.dt, c)
+            rows = _ROWS_CACHE.get(key)  # type: ignore[arg-type]
+        except TypeError:  # an unhashable link motion: no sharing
+            key, rows = None, None
+        if rows is None:
+            j = np.arange(2 * c * K, 2 * (c + 1) * K + 1)
+            q, qd, _ = self.links.sample(j * (0.5 * self.dt))
+            rows = factor_rows(q, qd, self._jit.rows)  # type: ignore[union-attr]
+            if key is not None:
+                _ROWS_CACHE[key] = rows
+                while len(_ROWS_CACHE) > ROWS_CACHE_CHUNKS:
+                    _ROWS_CACHE.popitem(last=False)
+        elif key is not None:
+            _ROWS_CACHE.move_to_end(key)
+        return rows
+
+    def _grid_values(self, k: int) -> tuple[float, float, float]:
+        """``(I, I', sin moment)`` at local grid index ``k`` of the loaded chunk."""
+        if self._jit is None:
+            return self._I[k], self._Id[k], self._gs[k]
+        I, Id, gs = self._grid[:, k].tolist()  # noqa: E741 - paper name
+        return I, Id, gs
 
     def _grid_index(self, n: int) -> int:
         """Local grid index of step n's start, loading the chunk that holds it."""
@@ -282,56 +511,73 @@ class Plant:
         s = state
         x = [s.theta, s.omega, s.p1, s.p2, s.x_v, s.v_v] if s is not None else self._x
         x_cmd = self._driver.spool_command(self.t)
-        return PlantState(*self._deriv(self._I[k], self._Id[k], self._gs[k], self._g_c, x_cmd,
-                                       *x))
+        I, Id, gs = self._grid_values(k)  # noqa: E741 - paper name
+        return PlantState(*derivative_values(self._c, self.locked_rotor, I, Id, gs, self._g_c,
+                                             x_cmd, *x))
 
     def step(self) -> None:
         """One RK4 step of ``dt``."""
+        if self._jit is not None:
+            self.advance_steps(1)
+            return
         n = self._n
         ch = n // CHUNK_STEPS
         if ch != self._chunk:
             self._load_chunk(ch)
         k = 2 * (n - ch * CHUNK_STEPS)
-        I, Id, gs, gc = self._I, self._Id, self._gs, self._g_c  # noqa: E741 - paper name
+        I, Id, gs = self._I, self._Id, self._gs  # noqa: E741 - paper name
         h = self.dt
         x_cmd = self._x_cmd_fresh if n * h <= self._t_expire else 0.0  # watchdog
-        f = self._deriv
-        h2 = 0.5 * h
-        th, w, p1, p2, x, v = self._x
-        a = f(I[k], Id[k], gs[k], gc, x_cmd, th, w, p1, p2, x, v)
-        b = f(I[k + 1], Id[k + 1], gs[k + 1], gc, x_cmd,
-              th + h2 * a[0], w + h2 * a[1], p1 + h2 * a[2], p2 + h2 * a[3],
-              x + h2 * a[4], v + h2 * a[5])
-        c = f(I[k + 1], Id[k + 1], gs[k + 1], gc, x_cmd,
-              th + h2 * b[0], w + h2 * b[1], p1 + h2 * b[2], p2 + h2 * b[3],
-              x + h2 * b[4], v + h2 * b[5])
-        d = f(I[k + 2], Id[k + 2], gs[k + 2], gc, x_cmd,
-              th + h * c[0], w + h * c[1], p1 + h * c[2], p2 + h * c[3],
-              x + h * c[4], v + h * c[5])
-        h6 = h / 6.0
-        th += h6 * (a[0] + 2.0 * (b[0] + c[0]) + d[0])
-        w += h6 * (a[1] + 2.0 * (b[1] + c[1]) + d[1])
-        p1 += h6 * (a[2] + 2.0 * (b[2] + c[2]) + d[2])
-        p2 += h6 * (a[3] + 2.0 * (b[3] + c[3]) + d[3])
-        x += h6 * (a[4] + 2.0 * (b[4] + c[4]) + d[4])
-        v += h6 * (a[5] + 2.0 * (b[5] + c[5]) + d[5])
-        if x >= 1.0:  # mechanical stops: hold at the stop, no velocity into it
-            x = 1.0
-            v = v if v < 0.0 else 0.0
-            self.spool_saturated_time_s += h
-        elif x <= -1.0:
-            x = -1.0
-            v = v if v > 0.0 else 0.0
-            self.spool_saturated_time_s += h
+        th, w, p1, p2, x, v, at_stop = rk4_step(
+            self._c, self.locked_rotor, I[k], I[k + 1], I[k + 2], Id[k], Id[k + 1], Id[k + 2],
+            gs[k], gs[k + 1], gs[k + 2], self._g_c, x_cmd, h, *self._x)
+        s = self._s
+        if at_stop:
+            s[7] = float(s[7]) + h
         self._x = [th, w, p1, p2, x, v]
         self._n = n + 1
         if p1 > self._p_relief or p2 > self._p_relief:
-            self.relief_open_time_s += h
+            s[6] = float(s[6]) + h
+
+    def advance_steps(self, n_steps: int) -> None:
+        """``n_steps`` RK4 steps (as many :meth:`step` calls; one compiled call per chunk of
+        precomputed link terms when the compiled plant is on)."""
+        k = self._jit
+        if k is None:
+            for _ in range(n_steps):
+                self.step()
+            return
+        s = self._s  # s[:6] is the state (self._x mirrors it), s[6:8] the accumulators
+        while n_steps > 0:
+            n = self._n
+            ch = n // CHUNK_STEPS
+            if ch != self._chunk:
+                self._load_chunk(ch)
+            m = min(n_steps, (ch + 1) * CHUNK_STEPS - n)
+            k.advance(self._pc, self.locked_rotor, self._grid, 2 * (n - ch * CHUNK_STEPS), m,
+                      n, self._g_c, self._x_cmd_fresh, self._t_expire, self.dt, s)
+            self._n = n + m
+            n_steps -= m
+        vals = s.tolist()
+        self._x = vals[:6]
+        self._end = (self._n, vals[8], vals[9], vals[10], vals[11], vals[12])
 
     def advance(self, duration_s: float) -> None:
         """``round(duration_s / dt)`` RK4 steps."""
-        for _ in range(round(duration_s / self.dt)):
-            self.step()
+        self.advance_steps(round(duration_s / self.dt))
+
+    def sample(self) -> tuple[float, float, float, float, float, float, tuple[float, float, float]]:
+        """``(t, theta, omega, p1, p2, Ps, q)`` now: what the sensors read, in one call."""
+        x = self._x
+        return self._n * self.dt, x[0], x[1], x[2], x[3], self.params.Ps, self.link_angles()
+
+    def link_angles(self) -> tuple[float, float, float]:
+        """``links.q(t)`` at the current time [rad], computed once per step index."""
+        n, q = self._q_at
+        if n != self._n:
+            q = self.links.q(self._n * self.dt)
+            self._q_at = (self._n, q)
+        return q
 
     # --- ground truth ------------------------------------------------------------------------
     def truth(self) -> PlantTruth:
@@ -340,20 +586,19 @@ class Plant:
         p = self.params
         t = self.t
         th, w, p1, p2, x, _ = self._x
-        k = self._grid_index(self._n)
-        q = self.links.q(t)
-        i_a, i_b = self._driver.currents(t)
-        x_cmd = self._driver.spool_command(t)
-        Q1, Q2 = orifice_flows(x, p1, p2, p)
-        return PlantTruth(
-            t=t, theta=th, omega=w, p1=p1, p2=p2, Ps=p.Ps, x_v=x, x_cmd=x_cmd,
-            Q1=Q1, Q2=Q2, Q_L=0.5 * (Q1 + Q2), P_L=p1 - p2,
-            T_g=self._g_c * math.cos(th) + self._gs[k] * math.sin(th), I=self._I[k], q=q,
-            m_L=p.m_L, beta_e=p.beta_e, alpha=p.alpha,
-            relief_open=p1 > p.p_relief or p2 > p.p_relief,
-            spool_saturated=abs(x) >= 1.0, I_dot=self._Id[k], i_a_mA=i_a, i_b_mA=i_b,
-            watchdog_expired=self._driver.expired(t),
-        )
+        expired = t > self._t_expire  # = the driver's expired(t)
+        i_a, i_b = (0.0, 0.0) if expired else self._currents  # = the driver's currents(t)
+        x_cmd = 0.0 if expired else self._x_cmd_fresh  # = the driver's spool_command(t)
+        n, Q1, Q2, I, I_dot, gs = self._end  # noqa: E741 - the compiled step left them
+        if n != self._n:  # (the same numbers: orifice_values, the grid's next column)
+            Q1, Q2 = orifice_flows(x, p1, p2, p)
+            I, I_dot, gs = self._grid_values(self._grid_index(self._n))  # noqa: E741
+        p_rel = self._p_relief
+        return _new_truth(
+            t, th, w, p1, p2, p.Ps, x, x_cmd, Q1, Q2, 0.5 * (Q1 + Q2), p1 - p2,
+            self._g_c * math.cos(th) + gs * math.sin(th), I, self.link_angles(), p.m_L,
+            p.beta_e, p.alpha, p1 > p_rel or p2 > p_rel, abs(x) >= 1.0, I_dot, i_a, i_b,
+            expired)
 
 
 def reference_derivative(
@@ -383,3 +628,127 @@ def reference_derivative(
     wn = p.spool_wn
     return PlantState(dth, dw, dp1, dp2, s.v_v,
                       wn * wn * (x_cmd - s.x_v) - 2.0 * p.spool_zeta * wn * s.v_v)
+
+
+# --- the compiled path (numba) ---------------------------------------------------------------
+#: environment switch (shared with controller/jit.py): "0", "false", "no", "off" = plain Python
+JIT_ENV_VAR = "SWING_HIL_JIT"
+PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+@dataclass(frozen=True)
+class Kernels:
+    """The compiled kernels, called like the Python functions: the compiled functions' own
+    entry points (:func:`entry_point`); ``dispatchers`` holds the numba dispatchers
+    (``.py_func`` is the plain-Python function, ``.stats`` the cache hits)."""
+
+    advance: Any  #: :func:`advance_kernel`
+    rows: Any  #: :func:`plant_emulator.machine.factor_rows_kernel`
+    grid: Any  #: :func:`plant_emulator.machine.grid_kernel`
+    dispatchers: dict[str, Any]
+
+
+def entry_point(dispatcher: Any) -> Any:
+    """The compiled function behind a dispatcher with exactly one signature: calling it skips
+    numba's per-call type resolution (the arguments are still converted by the compiled
+    signature), or the dispatcher itself if numba hides it."""
+    try:
+        (cres,) = dispatcher.overloads.values()
+        ep = cres.entry_point
+    except (AttributeError, ValueError):  # pragma: no cover - another numba layout
+        return dispatcher
+    return ep if callable(ep) else dispatcher
+
+
+_loaded: dict[str, Kernels | None] = {}
+
+
+def jit_enabled() -> bool:
+    """False when ``SWING_HIL_JIT`` switches compilation off."""
+    return os.environ.get(JIT_ENV_VAR, "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+def compiled_kernels() -> Kernels | None:
+    """The compiled plant kernels, or None when switched off or numba is missing.
+
+    Called when a :class:`Plant` is constructed (never while it steps): the first call
+    imports numba, marks :func:`derivative_values` and :func:`rk4_step` (the functions the
+    Python path runs) as compilable and compiles :func:`advance_kernel` and
+    :func:`~plant_emulator.machine.grid_kernel` for their one signature (eager, then
+    ``disable_compile()``: nothing compiles while a loop runs). numba's on-disk cache
+    (``cache=True``) keeps the machine code in ``plant_emulator/__pycache__`` (or numba's
+    per-user cache folder when the package folder is read-only), keyed on the content of every
+    ``plant_emulator/*.py`` file, so an edit of any of them recompiles. Importing this module
+    does not import numba (numba loads ``socket``, which the pure layer must not;
+    ``tests/test_layers.py``).
+    """
+    if "k" not in _loaded:
+        _loaded["k"] = _compile() if jit_enabled() else None
+    return _loaded["k"]
+
+
+def package_stamp(folder: Path = PACKAGE_DIR) -> bytes:
+    """SHA-256 over the names and contents of every ``*.py`` file in ``folder``."""
+    h = hashlib.sha256()
+    for path in sorted(folder.glob("*.py")):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.digest()
+
+
+def _install_locator(numba_caching: Any, folder: Path) -> None:
+    """numba's cache locators (in-tree, then per-user), keyed on :func:`package_stamp`, first
+    in numba's list for functions defined in ``folder`` (numba's own key is only the file of
+    the compiled function, which would keep stale code after an edit of a function it
+    calls)."""
+    impl = numba_caching.CacheImpl
+    if any(getattr(c, "_swing_hil_folder", None) == folder for c in impl._locator_classes):
+        return
+    stamp = package_stamp(folder)
+
+    def make(base: type) -> type:
+        class _PackageLocator(base):
+            _swing_hil_folder = folder
+
+            def get_source_stamp(self) -> bytes:
+                return stamp
+
+            @classmethod
+            def from_function(cls, py_func: Any, py_file: str) -> Any:
+                if Path(py_file).resolve().parent != folder:
+                    return None
+                return super().from_function(py_func, py_file)
+
+        return _PackageLocator
+
+    impl._locator_classes[:0] = [make(numba_caching.InTreeCacheLocator),
+                                 make(numba_caching.UserWideCacheLocator)]
+
+
+def _compile() -> Kernels | None:
+    try:
+        import numba
+        from numba import types as nt
+        from numba.core import caching
+        from numba.extending import register_jitable
+    except ImportError:  # pragma: no cover - numba is a dependency; the fallback stays usable
+        warnings.warn("numba is not installed: the plant steps in plain Python",
+                      RuntimeWarning, stacklevel=3)
+        return None
+    from plant_emulator import machine
+
+    _install_locator(caching, PACKAGE_DIR)
+    for f in (signed_root, orifice_values, derivative_values, rk4_step):
+        register_jitable(f)
+    f8, i8, b1 = nt.float64, nt.int64, nt.boolean
+    a1, a2 = nt.Array(f8, 1, "C"), nt.Array(f8, 2, "C")
+    ro1, ro2 = nt.Array(f8, 1, "C", readonly=True), nt.Array(f8, 2, "C", readonly=True)
+    advance = numba.njit((ro1, b1, a2, i8, i8, i8, f8, f8, f8, f8, a1),
+                         cache=True)(advance_kernel)
+    rows = numba.njit((a2, a2, a2, a2), cache=True)(machine.factor_rows_kernel)
+    grid = numba.njit((ro2, ro2, ro2, ro2, ro2, ro2, f8, f8, b1, a2),
+                      cache=True)(machine.grid_kernel)
+    for d in (advance, rows, grid):
+        d.disable_compile()
+    return Kernels(advance=entry_point(advance), rows=entry_point(rows), grid=entry_point(grid),
+                   dispatchers={"advance": advance, "rows": rows, "grid": grid})

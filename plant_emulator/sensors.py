@@ -1,7 +1,8 @@
 """What a controller reads of the plant: sampled, optionally noisy and quantised sensor values.
 
 Per sample, each signal is ``quantise(truth + sigma * N(0, 1), step)`` with independent white
-Gaussian noise (a seeded ``numpy`` generator: the same seed gives the same readings) and
+Gaussian noise (a seeded ``numpy`` generator: the same seed gives the same readings; drawn
+:data:`NOISE_BLOCK` samples at a time, the same stream as one draw of 8 per sample) and
 ``quantise(x, step) = step * round(x / step)`` (no quantisation for step 0).
 
 Sampling: with ``rate_hz > 0`` a new sample is taken at the first :meth:`SensorModel.read` at or
@@ -14,15 +15,26 @@ Presets (docs/spec/architecture.md "Sensor model defaults"):
 * ``realistic`` (default in the emulator): sigma_omega 2e-4 rad/s, sigma_p 0.2 bar (each of
   p1, p2, Ps), sigma_q 0.5 mrad (each link angle), then quantisation at the DBC-like
   resolutions 1e-4 rad/s, 0.02 bar, 1e-4 rad (idempotent if the DBC encodes the same steps).
+* ``machine`` (the sensors of a real excavator, issue 15): sigma_omega 1e-3 rad/s (a MEMS gyro
+  at this bandwidth), sigma_p 1 bar (0-400 bar transducers), sigma_q 1 mrad, the same
+  quantisation, plus the pump's pressure ripple (:mod:`plant_emulator.ripple`: 300 Hz =
+  9 pistons x 2000 rpm / 60, 2 bar, on p1, p2 and Ps, aliased by the 200 Hz sampling).
+
+Pump ripple (``ripple_hz``, ``ripple_bar``; both > 0 to be on) is added to the true pressures
+before the noise, at the sample time, with one phase per line drawn from the seed on a stream
+of its own (the noise draws are the same with or without it).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from plant_emulator.ripple import PumpRipple
 
 if TYPE_CHECKING:  # pragma: no cover
     from plant_emulator.plant import Plant
@@ -38,6 +50,7 @@ class SensorConfigError(ValueError):
 SENSOR_LIMITS: dict[str, float] = {
     "rate_hz": 1e5, "sigma_omega": 3.0, "sigma_theta": 10.0, "sigma_p": 100.0,
     "sigma_q": 1.0, "quant_omega": 3.0, "quant_theta": 10.0, "quant_p": 100.0, "quant_q": 1.0,
+    "ripple_hz": 1e5, "ripple_bar": 100.0,
 }
 
 
@@ -54,6 +67,8 @@ class SensorConfig:
     quant_theta: float = 0.0  #: swing angle quantisation step [rad]
     quant_p: float = 0.0  #: pressure quantisation step [bar]
     quant_q: float = 0.0  #: link angle quantisation step [rad]
+    ripple_hz: float = 0.0  #: pump pressure ripple frequency [Hz] (plant_emulator.ripple)
+    ripple_bar: float = 0.0  #: pump pressure ripple amplitude, each of p1, p2, Ps [bar]
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -70,9 +85,14 @@ class SensorConfig:
         return any(s > 0.0 for s in (self.sigma_omega, self.sigma_theta, self.sigma_p,
                                      self.sigma_q))
 
+    @property
+    def rippled(self) -> bool:
+        """True if the pump ripple is on (a frequency and an amplitude above 0)."""
+        return self.ripple_hz > 0.0 and self.ripple_bar > 0.0
+
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> SensorConfig:
-        """A named preset (``ideal``, ``realistic``) with some fields replaced."""
+        """A named preset (``ideal``, ``realistic``, ``machine``) with some fields replaced."""
         if name not in PRESETS:
             raise SensorConfigError(
                 f"unknown sensor preset {name!r}; allowed: {', '.join(PRESETS)}"
@@ -86,12 +106,18 @@ PRESETS: dict[str, SensorConfig] = {
         sigma_omega=2e-4, sigma_p=0.2, sigma_q=0.5e-3,
         quant_omega=1e-4, quant_p=0.02, quant_q=1e-4,
     ),
+    "machine": SensorConfig(
+        sigma_omega=1e-3, sigma_p=1.0, sigma_q=1e-3,
+        quant_omega=1e-4, quant_p=0.02, quant_q=1e-4,
+        ripple_hz=300.0, ripple_bar=2.0,  # 9 pistons x 2000 rpm / 60; amplitude [bar]
+    ),
 }
 
 
 
 def sensor_preset(name: str) -> SensorConfig:
-    """The named preset (``ideal`` or ``realistic``); SensorConfigError for other names."""
+    """The named preset (``ideal``, ``realistic``, ``machine``); SensorConfigError for other
+    names."""
     return SensorConfig.preset(name)
 
 
@@ -117,6 +143,10 @@ def quantise(x: float, step: float) -> float:
     return step * round(x / step) if step > 0.0 else x
 
 
+#: noise draws made at once (the same stream as one ``standard_normal(8)`` per sample)
+NOISE_BLOCK = 512
+
+
 class SensorModel:
     """Samples a :class:`~plant_emulator.plant.Plant` like the machine's sensors would."""
 
@@ -126,41 +156,73 @@ class SensorModel:
         self._period = 1.0 / config.rate_hz if config.rate_hz > 0.0 else 0.0
         self._t_next = -math.inf
         self._last: SensorReading | None = None
+        c = config
+        self._exact = not c.noisy and not c.rippled and not any(
+            (c.quant_omega, c.quant_theta, c.quant_p, c.quant_q))  # reading = truth
+        self._ripple = PumpRipple(c.ripple_hz, c.ripple_bar, seed) if c.rippled else None
+        self._noise: list[list[float]] = []
+        self._noise_at = 0
+        self._noisy = c.noisy
+        self._quantised = any((c.quant_omega, c.quant_theta, c.quant_p, c.quant_q))
 
     def read(self, plant: Plant) -> SensorReading:
         """The latest sample at the plant's current time (a new one if one is due)."""
-        t = plant.t
+        t, th, w, p1, p2, Ps, q = plant.sample()
         if self._last is not None and t < self._t_next:
             return self._last
-        s = plant.state
-        q = plant.links.q(t)
-        self._last = self.measure(t, s.omega, s.theta, s.p1, s.p2, plant.params.Ps, q)
+        if self._exact:
+            self._last = _new_reading(t, w, th, p1, p2, Ps, q)
+        else:
+            self._last = self.measure(t, w, th, p1, p2, Ps, q)
         if self._period > 0.0:
             k = math.floor(t / self._period + 1e-6)
             self._t_next = (k + 1) * self._period - 1e-9
         return self._last
 
+    def _normals(self) -> list[float]:
+        """The next 8 standard normals of the seeded stream (drawn NOISE_BLOCK at a time)."""
+        i = self._noise_at
+        if i >= len(self._noise):
+            self._noise = self._rng.standard_normal((NOISE_BLOCK, 8)).tolist()
+            i = 0
+        self._noise_at = i + 1
+        return self._noise[i]
+
     def measure(
         self, t: float, omega: float, theta: float, p1: float, p2: float, Ps: float,
         q: tuple[float, float, float],
     ) -> SensorReading:
-        """One sample from true values (noise, then quantisation)."""
+        """One sample from true values (pump ripple, noise, then quantisation)."""
         c = self.config
-        if c.noisy:
-            n = self._rng.standard_normal(8).tolist()
+        if self._ripple is not None:
+            r1, r2, rs = self._ripple.values(t)
+            p1, p2, Ps = p1 + r1, p2 + r2, Ps + rs
+        if self._noisy:
+            n = self._normals()
             omega += c.sigma_omega * n[0]
             theta += c.sigma_theta * n[1]
             p1 += c.sigma_p * n[2]
             p2 += c.sigma_p * n[3]
             Ps += c.sigma_p * n[4]
             q = (q[0] + c.sigma_q * n[5], q[1] + c.sigma_q * n[6], q[2] + c.sigma_q * n[7])
+        if not self._quantised:  # quantise(x, 0) is x
+            return _new_reading(t, omega, theta, p1, p2, Ps, q)
         qq = c.quant_q
-        return SensorReading(
-            t=t,
-            omega=quantise(omega, c.quant_omega),
-            theta=quantise(theta, c.quant_theta),
-            p1=quantise(p1, c.quant_p),
-            p2=quantise(p2, c.quant_p),
-            Ps=quantise(Ps, c.quant_p),
-            q=(quantise(q[0], qq), quantise(q[1], qq), quantise(q[2], qq)),
+        return _new_reading(
+            t,
+            quantise(omega, c.quant_omega),
+            quantise(theta, c.quant_theta),
+            quantise(p1, c.quant_p),
+            quantise(p2, c.quant_p),
+            quantise(Ps, c.quant_p),
+            (quantise(q[0], qq), quantise(q[1], qq), quantise(q[2], qq)),
         )
+
+
+def _reading_constructor() -> Callable[..., SensorReading]:
+    from plant_emulator.plant import fast_constructor  # plant imports nothing of this module
+
+    return fast_constructor(SensorReading)
+
+
+_new_reading = _reading_constructor()

@@ -108,8 +108,9 @@ class FaultInjectingBus(can.BusABC):
 
     def __init__(self, bus: can.BusABC, faults: Sequence[Fault], clock: Callable[[], float],
                  db: Database | None = None, bitrate: float = 500_000.0,
-                 **kwargs: Any) -> None:
+                 owns_bus: bool = True, **kwargs: Any) -> None:
         self.bus = bus
+        self.owns_bus = owns_bus  #: shutdown() also shuts ``bus``
         self.faults = tuple(faults)
         self.clock = clock
         self.db = db or load_dbc()
@@ -238,9 +239,11 @@ class FaultInjectingBus(can.BusABC):
         return self.bus.fileno()
 
     def shutdown(self) -> None:
+        """Shut the wrapper down, and the wrapped bus unless ``owns_bus`` was False."""
         if self._is_shutdown:
             return
-        self.bus.shutdown()
+        if self.owns_bus:
+            self.bus.shutdown()
         super().shutdown()
 
 

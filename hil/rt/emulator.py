@@ -202,7 +202,8 @@ class Emulator:
         self._fault_bus: FaultInjectingBus | None = None
         if self.faults.frame:
             self._fault_bus = FaultInjectingBus(bus, self.faults.frame,
-                                                clock=lambda: self.plant.t, db=codec.db)
+                                                clock=lambda: self.plant.t, db=codec.db,
+                                                owns_bus=False)  # the caller shuts ``bus``
             self.bus = self._fault_bus
         self._sensor_faults = (SensorFaults(self.faults.sensor, seed=seed)
                                if self.faults.sensor else None)
@@ -386,6 +387,8 @@ class Emulator:
         """Finish the truth CSV (idempotent)."""
         if self._truth is not None:
             self._truth.close()
+        if self._fault_bus is not None:
+            self._fault_bus.shutdown()
 
     def _result(self, wall: float) -> EmulatorResult:
         self.close()

@@ -13,7 +13,9 @@ Per control period ``k`` (``t_k = k dt``, plant time):
    the order they were sent (one sender on a FIFO bus), so a command never overtakes an
    earlier one; the first command (``k = 0``) acts at once;
 4. the period's record is yielded (the plant's truth at ``t_k``), then the plant integrates one
-   period with RK4, applying each command from the first plant step at or after its arrival.
+   period with RK4, applying each command from the first plant step at or after its arrival
+   (in as few :meth:`~plant_emulator.plant.Plant.advance_steps` calls as the arrivals allow:
+   one per period without a delayed command landing inside it).
 
 The delay may exceed a control period (a slow transport): then several commands are in flight.
 ``delay`` is a constant [s] or a function of ``k`` returning seconds (a measured trace, a
@@ -22,12 +24,18 @@ random jitter). With ``delay = 0`` the loop is the paper's ideal sample-and-hold
 
 from __future__ import annotations
 
-import bisect
+import collections
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
-from controller.types import Command, Measurement, SwingController
+from controller.types import (
+    Command,
+    Measurement,
+    SwingController,
+    fast_constructor,
+    new_measurement,
+)
 from plant_emulator.plant import Plant, PlantTruth
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorModel, SensorReading
@@ -50,10 +58,11 @@ class LoopStep:
 
 def measurement_from(reading: SensorReading, t: float, omega_input: float) -> Measurement:
     """The controller's view of one sensor sample (controller time ``t`` [s])."""
-    return Measurement(
-        t=t, omega=reading.omega, p1=reading.p1, p2=reading.p2, Ps=reading.Ps,
-        q=tuple(reading.q), omega_input=omega_input,
-    )
+    return new_measurement(t, reading.omega, reading.p1, reading.p2, reading.Ps,
+                           tuple(reading.q), omega_input)
+
+
+_new_step = fast_constructor(LoopStep)
 
 
 def closed_loop(
@@ -74,12 +83,17 @@ def closed_loop(
                          f"({plant.dt} s)")
     n = round(scenario.duration_s / dt_s) if periods is None else periods
     delay_of = delay if callable(delay) else (lambda _k, d=float(delay): d)
-    pending: list[tuple[int, int, tuple[float, float]]] = []  # (arrival step, k, currents)
+    # (arrival step, k, currents), in arrival order: arrivals never decrease (FIFO) and k
+    # grows, so appending keeps the queue sorted
+    pending: collections.deque[tuple[int, int, tuple[float, float]]] = collections.deque()
     last_arrival = -1
     perf = time.perf_counter
+    read = sensors.read
+    omega_input = scenario.omega_input
+    plant_dt = plant.dt
     for k in range(n + 1):
         t = k * dt_s
-        m = measurement_from(sensors.read(plant), t, scenario.omega_input(plant.t))
+        m = measurement_from(read(plant), t, omega_input(plant.t))
         t0 = perf()
         if k == 0:
             controller.reset(m)
@@ -90,24 +104,31 @@ def closed_loop(
         d = 0.0 if k == 0 else delay_of(k)
         if not d >= 0.0:
             raise ValueError(f"loop delay at period {k} must be >= 0 s, got {d!r}")
-        arrival = max(plant.steps + round(d / plant.dt), last_arrival)  # FIFO: no overtaking
+        arrival = max(plant.steps + round(d / plant_dt), last_arrival)  # FIFO: no overtaking
         last_arrival = arrival
-        bisect.insort(pending, (arrival, k, (cmd.i_a_mA, cmd.i_b_mA)))
+        pending.append((arrival, k, (cmd.i_a_mA, cmd.i_b_mA)))
         _apply_due(plant, pending)
-        yield LoopStep(k, t, m, cmd, plant.truth(), step_s)
+        yield _new_step(k, t, m, cmd, plant.truth(), step_s)
         if k < n:
-            for _ in range(n_per):
-                plant.step()
-                if pending and pending[0][0] <= plant.steps:
-                    _apply_due(plant, pending)
+            # integrate the period, stopping at each arrival to apply it (a command acts from
+            # the first plant step at or after its arrival)
+            end = plant.steps + n_per
+            while pending and pending[0][0] <= end:
+                ahead = pending[0][0] - plant.steps
+                if ahead > 0:
+                    plant.advance_steps(ahead)
+                _apply_due(plant, pending)
+            if plant.steps < end:
+                plant.advance_steps(end - plant.steps)
 
 
-def _apply_due(plant: Plant, pending: list[tuple[int, int, tuple[float, float]]]) -> None:
+def _apply_due(plant: Plant, pending: collections.deque[tuple[int, int, tuple[float, float]]]
+               ) -> None:
     """Apply the newest command that has arrived by the plant's current step (older ones that
     arrived at the same time are superseded, as a valve driver takes the newest frame)."""
     due = None
     now = plant.steps
     while pending and pending[0][0] <= now:
-        due = pending.pop(0)[2]
+        due = pending.popleft()[2]
     if due is not None:
         plant.set_valve_currents(*due)

@@ -1,0 +1,73 @@
+"""Campaign throughput: the whole ``hil campaign`` command on N variants of paper-flat.
+
+A script, not a test (wall-clock numbers vary with the machine and its load)::
+
+    .venv/bin/python benchmarks/bench_campaign.py [--samples 1000] [--workers 2]
+        [--controller arc,drc,pi] [--seed 12] [--out DIR] [--json FILE]
+
+Runs ``hil campaign --samples N --seed S --workers K --controller ... --out DIR`` in a fresh
+process (the default box of :data:`hil.sim.campaign.DEFAULT_BOX`, 10 s of paper-flat per
+run), times it from start to exit (imports, worker start-up, runs, merge, summary, maps) and
+prints the wall time, runs per second, the load average before and after, and the summary's
+fractions. Target (issue 12): 1000 variants in <= 60 s with ``--workers 2``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+TARGET_S = 60.0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=1000)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--controller", default="arc,drc,pi")
+    ap.add_argument("--seed", type=int, default=12)
+    ap.add_argument("--scenario", default="paper-flat")
+    ap.add_argument("--out", type=Path, default=None, help="keep the campaign here")
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        out = args.out or Path(tmp) / "campaign"
+        if (out / "campaign.json").exists():
+            print(f"{out} already holds a campaign: it would resume, not run", file=sys.stderr)
+            return 2
+        cmd = [sys.executable, "-m", "hil.cli", "campaign", "--samples", str(args.samples),
+               "--seed", str(args.seed), "--workers", str(args.workers), "--controller",
+               args.controller, "--scenario", args.scenario, "--quiet", "--out", str(out)]
+        load0 = os.getloadavg()[0]
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        wall = time.perf_counter() - t0
+        load1 = os.getloadavg()[0]
+        summary = json.loads((out / "summary.json").read_text())
+    runs = summary["counts"]["rows"]
+    doc = {"samples": args.samples, "workers": args.workers, "controllers": args.controller,
+           "wall_s": wall, "runs": runs, "runs_per_s": runs / wall, "load_before": load0,
+           "load_after": load1, "within_bound_fraction": summary["within_bound_fraction"],
+           "pass_fraction": summary["pass_fraction"],
+           "campaign_wall_s": summary["wall_seconds"]}
+    print(f"hil campaign --samples {args.samples} --workers {args.workers} --controller "
+          f"{args.controller}: {wall:.1f} s for the whole command ({runs} runs of "
+          f"{args.scenario}, {runs / wall:.1f} runs/s; target {args.samples} variants in "
+          f"<= {TARGET_S:g} s); load average {load0:.2f} -> {load1:.2f}")
+    for c in summary["pass_fraction"]:
+        print(f"  {c}: RMS e_w <= {summary['bound_rms_e_w']:g} in "
+              f"{summary['within_bound_fraction'][c]:.1%} of the box, pass (also no chatter, "
+              f"not unstable) {summary['pass_fraction'][c]:.1%}")
+    if args.json is not None:
+        args.json.write_text(json.dumps(doc, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

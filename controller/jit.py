@@ -1,0 +1,148 @@
+"""The compiled controller step: :mod:`controller.kernels` compiled by numba, once per process.
+
+:func:`kernels` is called when a controller is constructed (never inside a step): the first
+call imports numba, marks the pure functions the kernels call as compilable
+(``numba.extending.register_jitable``: the very functions the Python classes use, so there is
+one source of every equation), and compiles the kernels for their one signature (eager, with
+``disable_compile()`` afterwards: a call with other argument types raises instead of
+compiling inside the 200 Hz loop). Later calls return the same compiled functions.
+
+Start-up cost (docs/tuning.md §4): the first compilation in a fresh checkout takes seconds;
+numba's on-disk cache (``cache=True``) keeps the machine code next to the sources
+(``controller/__pycache__``, or numba's per-user cache folder when the package folder is not
+writable, e.g. an installed wheel), so later processes only load it. The cache entry is keyed
+on the content of *every* ``controller/*.py`` file (:class:`_PackageLocator`; numba's own key
+is only the file of the compiled function, which would keep stale code after an edit of a
+function it calls).
+
+``SWING_HIL_JIT=0`` in the environment (or numba missing) gives ``None``: the controllers then
+run their plain-Python path, with the same numbers.
+
+numba itself loads ``threading`` and ``socket``; importing this module does not import numba
+(only :func:`kernels` does), so ``import controller.<anything>`` stays as lean as
+``tests/test_layers.py`` asks.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+#: environment switch: "0", "false", "no" or "off" run the plain-Python path
+ENV_VAR = "SWING_HIL_JIT"
+PACKAGE_DIR = Path(__file__).resolve().parent
+
+_loaded: dict[str, Kernels | None] = {}
+
+
+@dataclass(frozen=True)
+class Kernels:
+    """The compiled kernels, called like the Python functions. ``arc``/``pi`` are the compiled
+    functions' own entry points (:func:`entry_point`); ``dispatchers`` holds the numba
+    dispatchers (``.py_func`` is the plain-Python function, ``.stats`` the cache hits)."""
+
+    arc: Any  #: :func:`controller.kernels.arc_kernel`
+    pi: Any  #: :func:`controller.kernels.pi_kernel`
+    dispatchers: dict[str, Any]
+
+
+def entry_point(dispatcher: Any) -> Any:
+    """The compiled function behind a dispatcher with exactly one signature: calling it skips
+    numba's per-call type resolution (2-3 us of a 5 us call here; the arguments are still
+    converted by the compiled signature), or the dispatcher itself if numba hides it."""
+    try:
+        (cres,) = dispatcher.overloads.values()
+        ep = cres.entry_point
+    except (AttributeError, ValueError):  # pragma: no cover - another numba layout
+        return dispatcher
+    return ep if callable(ep) else dispatcher
+
+
+def enabled() -> bool:
+    """False when ``SWING_HIL_JIT`` switches compilation off."""
+    return os.environ.get(ENV_VAR, "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+def kernels() -> Kernels | None:
+    """The compiled kernels (compiled or loaded from the cache on the first call), or None
+    when switched off or numba is not installed."""
+    if "k" not in _loaded:
+        _loaded["k"] = _compile() if enabled() else None
+    return _loaded["k"]
+
+
+def package_stamp(folder: Path = PACKAGE_DIR) -> bytes:
+    """SHA-256 over the names and contents of every ``*.py`` file in ``folder``."""
+    h = hashlib.sha256()
+    for path in sorted(folder.glob("*.py")):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.digest()
+
+
+def _install_locator(numba_caching: Any, folder: Path) -> None:
+    """Put :class:`_PackageLocator` (in-tree, then per-user) first in numba's locator list
+    for functions defined in ``folder``."""
+    impl = numba_caching.CacheImpl
+    if any(getattr(c, "_swing_hil_folder", None) == folder for c in impl._locator_classes):
+        return
+    stamp = package_stamp(folder)
+
+    def make(base: type) -> type:
+        class _PackageLocator(base):
+            _swing_hil_folder = folder
+
+            def get_source_stamp(self) -> bytes:
+                return stamp
+
+            @classmethod
+            def from_function(cls, py_func: Any, py_file: str) -> Any:
+                if Path(py_file).resolve().parent != folder:
+                    return None
+                return super().from_function(py_func, py_file)
+
+        return _PackageLocator
+
+    impl._locator_classes[:0] = [make(numba_caching.InTreeCacheLocator),
+                                 make(numba_caching.UserWideCacheLocator)]
+
+
+def _compile() -> Kernels | None:
+    try:
+        import numba
+        from numba import types as nt
+        from numba.core import caching
+        from numba.extending import register_jitable
+    except ImportError:  # pragma: no cover - numba is a dependency; the fallback stays usable
+        warnings.warn("numba is not installed: the controllers run their plain-Python path",
+                      RuntimeWarning, stacklevel=3)
+        return None
+    from controller import arc, inertia, kernels, model, trajectory, valve
+
+    _install_locator(caching, PACKAGE_DIR)
+    for f in (model.ssqrt, model.inertia_terms_arrays, trajectory._a1_max,
+              trajectory.advance_trajectory, inertia.svf_update, valve.invert_flow,
+              valve.currents_of_spool, arc.step1_values, arc.step2_values, arc.tau_values,
+              arc._project, arc.adapt_values, kernels._six, kernels.front_kernel):
+        register_jitable(f)
+    f8, b1, i8 = nt.float64, nt.boolean, nt.int64
+    t6 = nt.UniTuple(f8, 6)
+    consts = nt.Array(f8, 1, "C", readonly=True)
+    table = nt.Array(f8, 2, "C", readonly=True)
+    state = (f8,) * 9  # svf x (3), svf x' (3), trajectory (3)
+    meas = (f8,) * 8  # omega, p1, p2, Ps, q1, q2, q3, omega_input
+    tail = (consts, i8, b1, table, i8)
+    out = {}
+    for name, sig in (
+        ("arc", (b1, b1, *state, t6, t6, *meas, *tail)),
+        ("pi", (b1, b1, *state, t6, f8, *meas, *tail)),
+    ):
+        func = getattr(kernels, f"{name}_kernel")
+        d = numba.njit(sig, cache=True)(func)
+        d.disable_compile()
+        out[name] = d
+    return Kernels(arc=entry_point(out["arc"]), pi=entry_point(out["pi"]), dispatchers=out)

@@ -1,0 +1,585 @@
+"""Robustness campaigns: the batch closed loop over a sampled box of plant truths.
+
+Every *variant* changes the emulated machine's truth (payload, bulk modulus, ground slope,
+every inertia coefficient of Table 2, sensor noise, loop delay) while the controller keeps
+its nominal model and parameter set; every variant runs once per controller through
+:func:`hil.sim.loop.closed_loop` (the one closed-loop core: RK4 plant at 0.5 ms, the
+controller at 200 Hz with the supervisory limits, valve dynamics, sensors), exactly as
+``hil simulate`` runs it (:func:`hil.sim.batch.run_batch`: same scenario, seed and delay give
+the same numbers; ``tests/hil/sim/test_campaign.py`` checks it).
+
+The box (:data:`DIMENSIONS`, option names as in ``hil campaign``): ``payload_1000kg`` (true
+m_L), ``beta_e_scale`` (true bulk modulus / nominal), ``slope_deg``, ``inertia_scale`` (every
+I_c and I_cb coefficient of the machine multiplied), ``sigma_omega`` [rad/s], ``sigma_p_bar``
+[bar] (white noise on p1, p2, Ps), ``delay_ms`` (sample-to-valve delay, any value >= 0,
+rounded to the plant step as the loop applies it). Sampling: seeded Latin hypercube over the
+given ranges (:func:`latin_hypercube`), or a full grid over two of them with the others at
+the middle of their range (a 2-D slice through the box). Without any range the default box
+:data:`DEFAULT_BOX` is sampled.
+
+Per run the metrics of :class:`hil.runs.collector.Metrics` (same definitions, same
+arithmetic) plus two flags (docs/campaign.md):
+
+* ``chatter``: the spool command reverses with a large swing at least
+  :data:`CHATTER_REVERSALS_PER_S` times per second on average: cut u (without its
+  ``|u| <= 1e-9`` samples, as ``spool_sign_changes`` counts) into half-waves of one sign; a
+  half-wave is large when its peak ``|u| >= CHATTER_PEAK`` (a quarter of the full opening);
+  a *large reversal* is a sign change between two large half-waves (:func:`large_reversals`);
+* ``unstable``: the loop did not stay bounded near the command: a non-finite e_w, p1, p2 or
+  u, or ``max |e_w| >= UNSTABLE_MAX_E_W`` rad/s, or a line relief open for at least
+  :data:`UNSTABLE_RELIEF_FRACTION` of the run.
+
+A run *passes* when ``rms_e_w <= bound`` (default :data:`DEFAULT_BOUND`) and neither flag is
+set. Files, resuming and distribution: :mod:`hil.sim.campaign_store`, :func:`run_campaign`.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import dataclasses
+import functools
+import hashlib
+import json
+import math
+import multiprocessing
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controller.factory import CONTROLLER_KINDS, make_controller
+from controller.limits import CommandLimiter
+from controller.params import ControllerParams, load_controller_params
+from hil.sim.loop import closed_loop
+from plant_emulator.machine import MachineTruth, default_machine_truth
+from plant_emulator.params import load_plant_params
+from plant_emulator.plant import Plant
+from plant_emulator.scenario import SCENARIO_DIR, Scenario, load_scenario
+from plant_emulator.sensors import SensorModel
+
+#: the tracking bound of the pass criterion [rad/s] (RMS e_w)
+DEFAULT_BOUND = 5e-4
+#: chatter: large spool reversals per second of run, and the peak |u| of a large half-wave
+CHATTER_REVERSALS_PER_S = 2.0
+CHATTER_PEAK = 0.25
+#: unstable: largest |e_w| [rad/s] (half the paper's 0.5 rad/s command) and relief-open share
+UNSTABLE_MAX_E_W = 0.25
+UNSTABLE_RELIEF_FRACTION = 0.1
+#: the rows' definitions (metrics, flags, sampling); part of the resume key, so a folder
+#: written under other definitions is refused instead of mixed (bump on any change)
+ROWS_VERSION = 1
+#: most variants one campaign may have
+MAX_VARIANTS = 1_000_000
+#: runs (variant x controller) one task holds, about a second of work
+RUNS_PER_TASK = 12
+
+
+class CampaignError(ValueError):
+    """A campaign request cannot be run (the message names the option and what is allowed)."""
+
+    user_error = True
+
+
+@dataclass(frozen=True)
+class Dimension:
+    """One axis of the box: option name, unit, the physically admissible interval."""
+
+    name: str  #: column name (the option without ``--``, ``_`` for ``-``)
+    unit: str
+    lo: float
+    hi: float
+    lo_open: bool = False
+    hi_open: bool = False
+    help: str = ""
+
+    @property
+    def option(self) -> str:
+        return "--" + self.name.replace("_", "-")
+
+    def admits(self, x: float) -> bool:
+        return (math.isfinite(x) and (x > self.lo if self.lo_open else x >= self.lo)
+                and (x < self.hi if self.hi_open else x <= self.hi))
+
+    def allowed(self) -> str:
+        return (f"{'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}"
+                f"{')' if self.hi_open else ']'} {self.unit}")
+
+
+DIMENSIONS: dict[str, Dimension] = {d.name: d for d in (
+    Dimension("payload_1000kg", "1000 kg", 0.0, 100.0, help="true payload m_L"),
+    Dimension("beta_e_scale", "x nominal", 0.0, 100.0, lo_open=True,
+              help="true bulk modulus / the plant's nominal (2625 bar)"),
+    Dimension("slope_deg", "deg", -90.0, 90.0, lo_open=True, hi_open=True,
+              help="ground slope alpha"),
+    Dimension("inertia_scale", "x nominal", 0.0, 100.0, lo_open=True,
+              help="every I_c and I_cb coefficient of the emulated machine (Table 2)"),
+    Dimension("sigma_omega", "rad/s", 0.0, 3.0, help="white noise on the measured omega"),
+    Dimension("sigma_p_bar", "bar", 0.0, 100.0, help="white noise on p1, p2 and Ps"),
+    Dimension("delay_ms", "ms", 0.0, 1000.0,
+              help="sample-to-valve loop delay (rounded to the plant step)"),
+)}
+
+#: the box sampled when no range is given (see docs/campaign.md for the reasons)
+DEFAULT_BOX: dict[str, tuple[float, float]] = {
+    "payload_1000kg": (0.0, 6.0), "beta_e_scale": (0.5, 1.5), "slope_deg": (-10.0, 10.0),
+    "inertia_scale": (0.8, 1.2), "sigma_omega": (0.0, 4e-4), "sigma_p_bar": (0.0, 0.4),
+    "delay_ms": (0.0, 6.0),
+}
+
+#: results.parquet columns, in order
+METRIC_COLUMNS = ("rms_e_w", "max_abs_e_w", "max_p1", "max_p2", "relief_open_s",
+                  "spool_saturated_fraction", "spool_sign_changes", "chatter", "unstable",
+                  "seconds")
+COLUMNS: tuple[str, ...] = ("variant", "controller", *DIMENSIONS, *METRIC_COLUMNS)
+
+
+# -- the request ------------------------------------------------------------------------------
+
+def parse_range(dim: str, text: str) -> tuple[float, float]:
+    """``"LO:HI"`` (or one number for a fixed value) for dimension ``dim``, checked."""
+    d = DIMENSIONS[dim]
+    parts = text.split(":")
+    try:
+        if len(parts) == 1:
+            lo = hi = float(parts[0])
+        elif len(parts) == 2:
+            lo, hi = float(parts[0]), float(parts[1])
+        else:
+            raise ValueError
+    except ValueError:
+        raise CampaignError(f"{d.option} {text!r}: expected LO:HI, two numbers "
+                            f"(e.g. {d.option} 0:6)") from None
+    for x in (lo, hi):
+        if not d.admits(x):
+            raise CampaignError(f"{d.option} {text!r}: {x:g} is outside {d.allowed()}")
+    if lo > hi:
+        raise CampaignError(f"{d.option} {text!r}: LO must be <= HI")
+    return lo, hi
+
+
+def parse_controllers(text: str) -> tuple[str, ...]:
+    """``"arc,drc,pi"`` -> ``("arc", "drc", "pi")``, checked, duplicates refused."""
+    names = [s.strip().lower() for s in text.split(",") if s.strip()]
+    if not names:
+        raise CampaignError(f"--controller {text!r}: give one or more of "
+                            f"{', '.join(CONTROLLER_KINDS)}, comma-separated")
+    for n in names:
+        if n not in CONTROLLER_KINDS:
+            raise CampaignError(f"--controller {text!r}: unknown controller {n!r}; allowed: "
+                                f"{', '.join(CONTROLLER_KINDS)}")
+    if len(set(names)) != len(names):
+        raise CampaignError(f"--controller {text!r}: each controller at most once")
+    return tuple(names)
+
+
+def _scenario_digest(name_or_path: str) -> str:
+    s = str(name_or_path)
+    builtin = SCENARIO_DIR / f"{s}.toml"
+    path = builtin if ("/" not in s and not s.endswith(".toml") and builtin.is_file()) \
+        else Path(s)
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    except OSError:
+        return ""
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    """Everything that decides a campaign's rows (JSON: :meth:`to_doc` / :meth:`from_doc`)."""
+
+    samples: int
+    seed: int
+    ranges: Mapping[str, tuple[float, float]]  #: dimension -> (lo, hi); only these vary
+    controllers: tuple[str, ...] = ("arc", "drc", "pi")
+    scenario: str = "paper-flat"
+    params: str = "swing-hil"
+    grid: tuple[str, str] | None = None
+    plant_dt: float = 0.0005
+    bound: float = DEFAULT_BOUND  #: only for the summary (may change on a resume)
+    scenario_digest: str = ""
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.samples <= MAX_VARIANTS:
+            raise CampaignError(f"--samples {self.samples}: must be 1 .. {MAX_VARIANTS}")
+        if not 0 <= self.seed <= 2**32 - 1:
+            raise CampaignError(f"--seed {self.seed}: must be an integer 0 .. 2^32 - 1")
+        for name, (lo, hi) in self.ranges.items():
+            if name not in DIMENSIONS:
+                raise CampaignError(f"unknown dimension {name!r}; allowed: "
+                                    f"{', '.join(DIMENSIONS)}")
+            parse_range(name, f"{lo!r}:{hi!r}")
+        if self.grid is not None:
+            a, b = self.grid
+            for g in (a, b):
+                if g not in self.ranges:
+                    raise CampaignError(
+                        f"--grid {a},{b}: {g!r} needs its range option "
+                        f"({DIMENSIONS[g].option if g in DIMENSIONS else 'unknown dimension'})")
+            if a == b:
+                raise CampaignError(f"--grid {a},{b}: name two different dimensions")
+            if self.samples**2 > MAX_VARIANTS:
+                raise CampaignError(f"--samples {self.samples} with --grid: the grid has "
+                                    f"{self.samples}^2 variants, at most {MAX_VARIANTS}")
+        if not (math.isfinite(self.bound) and self.bound > 0.0):
+            raise CampaignError(f"--bound {self.bound!r}: must be a number > 0 [rad/s]")
+        parse_controllers(",".join(self.controllers))
+
+    @property
+    def n_variants(self) -> int:
+        return self.samples**2 if self.grid is not None else self.samples
+
+    def to_doc(self) -> dict[str, Any]:
+        return {"version": ROWS_VERSION, "samples": self.samples, "seed": self.seed,
+                "ranges": {k: [lo, hi] for k, (lo, hi) in self.ranges.items()},
+                "controllers": list(self.controllers), "scenario": self.scenario,
+                "params": self.params, "grid": list(self.grid) if self.grid else None,
+                "plant_dt": self.plant_dt, "bound": self.bound,
+                "scenario_digest": self.scenario_digest}
+
+    @classmethod
+    def from_doc(cls, doc: Mapping[str, Any]) -> CampaignSpec:
+        if doc.get("version") != ROWS_VERSION:
+            raise CampaignError(f"a campaign written under other row definitions (version "
+                                f"{doc.get('version')!r}, this is {ROWS_VERSION})")
+        return cls(samples=int(doc["samples"]), seed=int(doc["seed"]),
+                   ranges={k: (float(v[0]), float(v[1])) for k, v in doc["ranges"].items()},
+                   controllers=tuple(doc["controllers"]), scenario=str(doc["scenario"]),
+                   params=str(doc["params"]),
+                   grid=tuple(doc["grid"]) if doc.get("grid") else None,  # type: ignore[arg-type]
+                   plant_dt=float(doc["plant_dt"]), bound=float(doc["bound"]),
+                   scenario_digest=str(doc.get("scenario_digest", "")))
+
+    def rows_key(self) -> dict[str, Any]:
+        """What must match for finished rows to be reused (everything but the bound)."""
+        doc = self.to_doc()
+        doc.pop("bound")
+        return doc
+
+    def digest(self) -> str:
+        return hashlib.sha256(json.dumps(self.rows_key(), sort_keys=True).encode()
+                              ).hexdigest()[:16]
+
+
+def make_spec(samples: int, seed: int, ranges: Mapping[str, tuple[float, float]],
+              controllers: Sequence[str] = ("arc", "drc", "pi"), scenario: str = "paper-flat",
+              params: str = "swing-hil", grid: tuple[str, str] | None = None,
+              plant_dt: float = 0.0005, bound: float = DEFAULT_BOUND) -> CampaignSpec:
+    """A checked :class:`CampaignSpec` (the default box when ``ranges`` is empty)."""
+    return CampaignSpec(samples=samples, seed=seed, ranges=dict(ranges or DEFAULT_BOX),
+                        controllers=tuple(controllers), scenario=scenario, params=params,
+                        grid=grid, plant_dt=plant_dt, bound=bound,
+                        scenario_digest=_scenario_digest(scenario))
+
+
+# -- sampling ---------------------------------------------------------------------------------
+
+def latin_hypercube(n: int, d: int, rng: np.random.Generator) -> np.ndarray:
+    """``(n, d)`` points in ``[0, 1)^d``, one in each of the n strata of every axis."""
+    u = np.empty((n, d))
+    for j in range(d):
+        u[:, j] = (rng.permutation(n) + rng.random(n)) / n
+    return u
+
+
+@dataclass(frozen=True)
+class Context:
+    """What every run of a campaign shares (built once per process)."""
+
+    spec: CampaignSpec
+    scenario: Scenario
+    params: ControllerParams
+    nominal: dict[str, float]  #: the value of every dimension when it is not varied
+    beta_e: float  #: the plant's nominal bulk modulus [bar]
+    machine: MachineTruth
+    variants: list[dict[str, float]] = field(repr=False)
+
+
+def _nominal(scenario: Scenario) -> dict[str, float]:
+    return {"payload_1000kg": scenario.m_L, "beta_e_scale": 1.0,
+            "slope_deg": math.degrees(scenario.slope_rad), "inertia_scale": 1.0,
+            "sigma_omega": scenario.sensors.sigma_omega,
+            "sigma_p_bar": scenario.sensors.sigma_p, "delay_ms": 0.0}
+
+
+def variants_of(spec: CampaignSpec, nominal: Mapping[str, float]) -> list[dict[str, float]]:
+    """Every variant's value of every dimension (deterministic in the spec)."""
+    step_ms = spec.plant_dt * 1e3
+    names = [d for d in DIMENSIONS if d in spec.ranges]
+    n = spec.n_variants
+    table = np.empty((n, len(names)))
+    if spec.grid is None:
+        u = latin_hypercube(n, len(names), np.random.default_rng(spec.seed))
+        for j, name in enumerate(names):
+            lo, hi = spec.ranges[name]
+            table[:, j] = lo + u[:, j] * (hi - lo)
+    else:
+        a, b = spec.grid
+        axes = {g: np.linspace(*spec.ranges[g], spec.samples) for g in (a, b)}
+        ga, gb = np.meshgrid(axes[a], axes[b], indexing="ij")
+        for j, name in enumerate(names):
+            lo, hi = spec.ranges[name]
+            table[:, j] = (ga.ravel() if name == a else gb.ravel() if name == b
+                           else 0.5 * (lo + hi))
+    out = []
+    for row in table.tolist():
+        v = dict(nominal)
+        v.update(zip(names, row, strict=True))
+        # the loop applies whole plant steps: report the delay that ran
+        v["delay_ms"] = round(v["delay_ms"] / step_ms) * step_ms
+        out.append(v)
+    return out
+
+
+@functools.lru_cache(maxsize=4)
+def context(spec_json: str) -> Context:
+    """The shared part of the runs of a campaign (cached per process)."""
+    spec = CampaignSpec.from_doc(json.loads(spec_json))
+    scenario = load_scenario(spec.scenario)
+    nominal = _nominal(scenario)
+    beta_e = scenario.beta_e if scenario.beta_e is not None else load_plant_params().beta_e
+    return Context(spec, scenario, load_controller_params(spec.params), nominal, beta_e,
+                   scenario.machine or default_machine_truth(), variants_of(spec, nominal))
+
+
+def spec_json(spec: CampaignSpec) -> str:
+    return json.dumps(spec.to_doc(), sort_keys=True)
+
+
+def variant_seed(seed: int, variant: int) -> int:
+    """The sensor-noise seed of a variant (the same for each controller of it)."""
+    return int(np.random.SeedSequence([seed, variant]).generate_state(1)[0])
+
+
+def scaled_machine(m: MachineTruth, scale: float) -> MachineTruth:
+    """``m`` with every inertia coefficient (I_c and I_cb terms) times ``scale``."""
+    return dataclasses.replace(m, I_c=tuple((c * scale, i, j) for c, i, j in m.I_c),
+                               I_cb=tuple((c * scale, i, j) for c, i, j in m.I_cb))
+
+
+def variant_scenario(ctx: Context, variant: int, v: Mapping[str, float]) -> Scenario:
+    """The scenario whose plant has the variant's truth (the nominal values keep the
+    scenario's own numbers exactly, so the nominal variant is ``hil simulate``'s run)."""
+    sc, nom = ctx.scenario, ctx.nominal
+    changes: dict[str, Any] = {"name": f"{sc.name}#{variant}", "m_L": v["payload_1000kg"]}
+    if v["slope_deg"] != nom["slope_deg"]:
+        changes["slope_rad"] = math.radians(v["slope_deg"])
+    if v["beta_e_scale"] != 1.0:
+        changes["beta_e"] = ctx.beta_e * v["beta_e_scale"]
+    if v["inertia_scale"] != 1.0:
+        changes["machine"] = scaled_machine(ctx.machine, v["inertia_scale"])
+    if (v["sigma_omega"], v["sigma_p_bar"]) != (nom["sigma_omega"], nom["sigma_p_bar"]):
+        changes["sensors"] = dataclasses.replace(sc.sensors, sigma_omega=v["sigma_omega"],
+                                                 sigma_p=v["sigma_p_bar"])
+    return dataclasses.replace(sc, **changes)
+
+
+# -- one run ----------------------------------------------------------------------------------
+
+def large_reversals(u: np.ndarray) -> int:
+    """Sign changes of the spool command between two *large* half-waves: the series without
+    its ``|u| <= 1e-9`` samples, cut where the sign changes; a half-wave is large when its
+    peak ``|u| >= CHATTER_PEAK`` (so a large reversal swings at least ``2 CHATTER_PEAK``)."""
+    nz = u[np.abs(u) > 1e-9]
+    if nz.size < 2:
+        return 0
+    starts = np.concatenate(([0], np.flatnonzero(np.sign(nz[1:]) != np.sign(nz[:-1])) + 1))
+    big = np.maximum.reduceat(np.abs(nz), starts) >= CHATTER_PEAK
+    return int(np.count_nonzero(big[1:] & big[:-1]))
+
+
+def run_metrics(e_w: np.ndarray, p1: np.ndarray, p2: np.ndarray, u: np.ndarray,
+                relief_open_s: float, duration_s: float) -> dict[str, Any]:
+    """The row's metrics from the per-period series (definitions: module doc; the shared
+    ones with the arithmetic of :class:`hil.runs.collector.Metrics`)."""
+    n = e_w.shape[0]
+    finite = bool(np.all(np.isfinite(e_w)) and np.all(np.isfinite(p1))
+                  and np.all(np.isfinite(p2)) and np.all(np.isfinite(u)))
+    rms = math.sqrt(float(np.cumsum(e_w * e_w)[-1]) / n)  # left-to-right, as Metrics adds
+    abs_e = np.abs(e_w)
+    max_abs = float(np.max(abs_e)) if finite else math.nan
+    au = np.abs(u)
+    sign = np.where(au > 1e-9, np.sign(u), 0.0)
+    nz = sign[sign != 0.0]
+    sign_changes = int(np.count_nonzero(nz[1:] != nz[:-1])) if nz.size > 1 else 0
+    chatter = bool(large_reversals(u) >= CHATTER_REVERSALS_PER_S * duration_s)
+    unstable = bool(not finite or max_abs >= UNSTABLE_MAX_E_W
+                    or relief_open_s >= UNSTABLE_RELIEF_FRACTION * duration_s)
+    return {
+        "rms_e_w": rms, "max_abs_e_w": max_abs,
+        "max_p1": float(np.max(p1)) if finite else math.nan,
+        "max_p2": float(np.max(p2)) if finite else math.nan,
+        "relief_open_s": float(relief_open_s),
+        "spool_saturated_fraction": float(np.count_nonzero(au >= 1.0 - 1e-9)) / n,
+        "spool_sign_changes": sign_changes, "chatter": chatter, "unstable": unstable,
+    }
+
+
+def run_one(ctx: Context, variant: int, controller: str) -> dict[str, Any]:
+    """One row: ``controller`` on the variant's plant through the batch closed loop."""
+    v = ctx.variants[variant]
+    sc = variant_scenario(ctx, variant, v)
+    p = ctx.params
+    plant = Plant.from_scenario(sc, dt=ctx.spec.plant_dt)
+    sensors = SensorModel(sc.sensors, seed=variant_seed(ctx.spec.seed, variant))
+    ctrl = make_controller(controller, p)
+    e_w: list[float] = []
+    p1: list[float] = []
+    p2: list[float] = []
+    u: list[float] = []
+    t0 = time.perf_counter()
+    for step in closed_loop(sc, plant, sensors, ctrl, p.dt_s, delay=v["delay_ms"] * 1e-3,
+                            limiter=CommandLimiter(p)):
+        tr, d = step.truth, step.cmd.diag
+        e_w.append(tr.omega - d.omega_d)
+        p1.append(tr.p1)
+        p2.append(tr.p2)
+        u.append(d.u)
+    seconds = time.perf_counter() - t0
+    m = run_metrics(np.array(e_w), np.array(p1), np.array(p2), np.array(u),
+                    plant.relief_open_time_s, (len(e_w) - 1) * p.dt_s)
+    return {"variant": variant, "controller": controller, **v, **m, "seconds": seconds}
+
+
+def run_task(spec_text: str, variants: Sequence[int]) -> list[dict[str, Any]]:
+    """A task of a campaign (what a worker process or a Dask worker runs): every controller
+    on each of ``variants``; returns their rows."""
+    ctx = context(spec_text)
+    return [run_one(ctx, k, c) for k in variants for c in ctx.spec.controllers]
+
+
+def _worker_init(parent: int) -> None:
+    """A local worker process: SIGINT is left to the parent (which stops the workers
+    cleanly), and the worker ends itself when the parent is gone (a SIGKILL of the command
+    leaves no orphans running its queue)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+# -- the campaign -----------------------------------------------------------------------------
+
+@dataclass
+class CampaignResult:
+    """What :func:`run_campaign` did."""
+
+    rows: list[dict[str, Any]]  #: every finished row (earlier runs' included), sorted
+    ran: int  #: runs done by this call
+    skipped: int  #: runs found finished in the output folder
+    complete: bool
+    wall_s: float
+    files: list[Path]
+
+
+def _tasks(todo: Sequence[int], n_controllers: int, workers: int) -> list[list[int]]:
+    per = max(1, RUNS_PER_TASK // n_controllers)
+    per = max(1, min(per, math.ceil(len(todo) / max(1, 4 * workers))))
+    return [list(todo[i:i + per]) for i in range(0, len(todo), per)]
+
+
+def run_campaign(
+    spec: CampaignSpec, out: Path, workers: int = 1, scheduler: str | None = None,
+    stop: threading.Event | None = None,
+    on_progress: Callable[[int, int], None] | None = None,
+    report: bool = True, scheduler_timeout_s: float = 10.0, maps: bool = True,
+) -> CampaignResult:
+    """Run (or resume) the campaign into folder ``out`` (:mod:`hil.sim.campaign_store`).
+
+    Skips the variants whose rows are there and runs the others: in this process for
+    ``workers == 1``, in ``workers`` spawned local processes (a script calling this needs the
+    ``if __name__ == "__main__":`` guard, as for any spawned pool), or on the Dask cluster at
+    ``scheduler`` (reached within ``scheduler_timeout_s``). Persists each finished task's rows
+    at once, then merges ``results.parquet`` and writes ``summary.json`` (``report``) and the
+    maps (``maps``). ``stop`` (set by SIGINT/SIGTERM) ends it cleanly: no new task starts,
+    running ones finish and are kept. ``on_progress(done, total)`` counts runs."""
+    from hil.sim.campaign_store import CampaignStore
+
+    stop = stop or threading.Event()
+    t0 = time.perf_counter()
+    store = CampaignStore.open(out, spec)
+    text = spec_json(spec)
+    ctx = context(text)
+    n_c = len(spec.controllers)
+    finished = store.finished_variants(n_c)
+    todo = [k for k in range(len(ctx.variants)) if k not in finished]
+    total = len(ctx.variants) * n_c
+    done = total - len(todo) * n_c
+    skipped = done
+    if on_progress is not None:
+        on_progress(done, total)
+
+    def keep(rows: list[dict[str, Any]]) -> None:
+        nonlocal done
+        if not rows:
+            return
+        store.write_part(rows)
+        done += len(rows)
+        if on_progress is not None:
+            on_progress(done, total)
+
+    if todo:
+        tasks = _tasks(todo, n_c, workers if scheduler is None else 8)
+        if scheduler is not None:
+            from hil.sim.campaign_dask import run_on_dask
+
+            run_on_dask(scheduler, text, tasks, keep, stop, scheduler_timeout_s)
+        elif workers <= 1:
+            for task in tasks:
+                rows_of_task: list[dict[str, Any]] = []
+                for k in task:
+                    if stop.is_set():
+                        break
+                    rows_of_task += [run_one(ctx, k, c) for c in spec.controllers]
+                keep(rows_of_task)  # (a stop keeps the variants it finished)
+                if stop.is_set():
+                    break
+        else:
+            _run_local_pool(text, tasks, workers, keep, stop)
+    rows = store.rows()
+    complete = len(rows) == total
+    files = store.merge(rows)
+    wall = time.perf_counter() - t0
+    if report:
+        from hil.sim.campaign_report import write_report
+
+        files += write_report(rows, spec, ctx, out, wall_s=wall, complete=complete,
+                              ran=done - skipped, skipped=skipped, maps=maps)
+    return CampaignResult(rows, done - skipped, skipped, complete, wall, files)
+
+
+def _run_local_pool(text: str, tasks: Iterable[list[int]], workers: int,
+                    keep: Callable[[list[dict[str, Any]]], None],
+                    stop: threading.Event) -> None:
+    """The tasks on ``workers`` local processes (spawned: a fresh interpreter each, as a Dask
+    worker is; SIGINT is left to this process)."""
+    mp = multiprocessing.get_context("spawn")
+    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp, initializer=_worker_init,
+                                initargs=(os.getpid(),)) as pool:
+        futures = [pool.submit(run_task, text, t) for t in tasks]
+        try:
+            pending = set(futures)
+            while pending:
+                finished, pending = cf.wait(pending, timeout=0.2,
+                                            return_when=cf.FIRST_COMPLETED)
+                for f in finished:
+                    if not f.cancelled():
+                        keep(f.result())
+                if stop.is_set():
+                    for f in pending:
+                        f.cancel()  # not started yet: dropped; running ones finish
+                    for f in cf.as_completed([f for f in pending if not f.cancelled()]):
+                        keep(f.result())
+                    return
+        finally:
+            for f in futures:
+                f.cancel()
