@@ -27,6 +27,7 @@ PARAM_SETS: dict[str, Path] = {
     "swing-hil": PARAMS_DIR / "swing-hil.toml",
     "paper-literal": PARAMS_DIR / "paper-literal.toml",
     "swing-hil-tight": PARAMS_DIR / "swing-hil-tight.toml",
+    "swing-hil-machine": PARAMS_DIR / "swing-hil-machine.toml",
 }
 DEFAULT_SET = "swing-hil"
 
@@ -98,6 +99,17 @@ class ControllerParams:
     relief_margin: float  #: the pressure limit acts this far below it [bar]
     i_max_mA: float  #: largest solenoid current ever commanded [mA]
     di_max_mA_per_tick: float  #: largest change of a solenoid current per period [mA]
+    # measurement conditioning of ARC-N (controller.arc_n; optional table [noise], all off by
+    # default: a set without it is today's ARC, bit for bit)
+    observer_f_Hz: float = 0.0  #: velocity observer bandwidth [Hz]; 0 = use the measured w
+    pressure_pair_average: bool = False  #: p1, p2, Ps as the mean of their last two samples
+    u_reversal_band: float = 0.0  #: hold u = 0 on a reversal with |u| below this [-]
+    observer_order: int = 2  #: 2: velocity + disturbance; 3: + disturbance rate
+    observer_kalman: bool = False  #: order 3: steady-state Kalman gains, not a triple pole
+    observer_b_c: float = 0.0  #: nominal viscous friction in the observer [kN*m/(rad/s)]
+    observer_F_c: float = 0.0  #: nominal Coulomb friction in the observer [kN*m]
+    observer_w_s: float = 1e-3  #: width of the observer's smooth sign(w) [rad/s]
+    robust_gain_max: float = 0.0  #: bound on the braces of eq. (28) [(L/min)/bar]; 0 = none
 
     # ---- derived quantities (formulas of eq. 28 and Table 3) ----
     @property
@@ -137,6 +149,12 @@ class ControllerParams:
         b3 = min(max(self.beta_e_hat / self.V0, lo[2]), hi[2])  # 4 beta_e/V0 = 110.52 -> 110.5
         raw = (b1, 0.0, b3, 0.0, b1 * b3, 0.0)
         return tuple(min(max(b, lo[i]), hi[i]) for i, b in enumerate(raw))  # type: ignore[return-value]
+
+    @property
+    def conditioned(self) -> bool:
+        """True when the set turns on any of ARC-N's measurement conditioning ([noise])."""
+        return (self.observer_f_Hz > 0.0 or self.pressure_pair_average
+                or self.u_reversal_band > 0.0 or self.robust_gain_max > 0.0)
 
     @property
     def svf_omega_n(self) -> float:
@@ -194,7 +212,18 @@ _SCHEMA: dict[tuple[str, str], tuple[str, str, Range | None]] = {
     ("limits", "relief_margin_bar"): ("relief_margin", "float", (0.0, 1000.0, False)),
     ("limits", "i_max_mA"): ("i_max_mA", "float", (0.0, 1e4, True)),
     ("limits", "di_max_mA_per_tick"): ("di_max_mA_per_tick", "float", (0.0, 1e4, True)),
+    ("noise", "observer_f_Hz"): ("observer_f_Hz", "float", (0.0, 1e3, False)),
+    ("noise", "pressure_pair_average"): ("pressure_pair_average", "bool", None),
+    ("noise", "u_reversal_band"): ("u_reversal_band", "float", (0.0, 1.0, False)),
+    ("noise", "observer_order"): ("observer_order", "int", (2, 3, False)),
+    ("noise", "observer_kalman"): ("observer_kalman", "bool", None),
+    ("noise", "observer_b_c_kNm_per_rad_s"): ("observer_b_c", "float", (0.0, 1e4, False)),
+    ("noise", "observer_F_c_kNm"): ("observer_F_c", "float", (0.0, 1e4, False)),
+    ("noise", "observer_w_s_rad_s"): ("observer_w_s", "float", (0.0, 1.0, True)),
+    ("noise", "robust_gain_max_Lmin_per_bar"): ("robust_gain_max", "float", (0.0, 1e6, False)),
 }
+#: keys that may be left out (their dataclass defaults: ARC-N's conditioning off)
+_OPTIONAL = {key for key in _SCHEMA if key[0] == "noise"}
 _SECTIONS = {s for s, _ in _SCHEMA if s}
 #: field name -> (kind, range), for code that sets single fields (sweeps, tuning)
 FIELD_SPECS: dict[str, tuple[str, Range | None]] = {f: (k, r) for f, k, r in _SCHEMA.values()}
@@ -341,7 +370,8 @@ def _build(data: dict[str, Any], path: Path) -> ControllerParams:
                 )
             fields[spec[0]] = _convert(value, spec[1], spec[2], f"{path}: key '{key}'")
     missing = [
-        (f"{s}.{k}" if s else k) for (s, k), (f, _, _) in _SCHEMA.items() if f not in fields
+        (f"{s}.{k}" if s else k) for (s, k), (f, _, _) in _SCHEMA.items()
+        if f not in fields and (s, k) not in _OPTIONAL
     ]
     if missing:
         raise ControllerParamsError(f"{path}: missing key(s): {', '.join(missing)}")
@@ -388,6 +418,11 @@ def check_consistency(p: ControllerParams, path: Path) -> None:
             f"'valve.p_ref_bar', got {p.p_relief} - {p.relief_margin} <= {p.p_ref}"
         )
     nyquist = 0.5 / p.dt_s
+    if p.observer_f_Hz >= nyquist:
+        raise ControllerParamsError(
+            f"{path}: key 'noise.observer_f_Hz' must be below the Nyquist frequency "
+            f"{nyquist:g} Hz, got {p.observer_f_Hz}"
+        )
     if p.svf_f_n_Hz >= nyquist:
         raise ControllerParamsError(
             f"{path}: key 'svf.f_n_Hz' must be below the Nyquist frequency {nyquist:g} Hz, "

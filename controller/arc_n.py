@@ -1,0 +1,114 @@
+"""ARC-N: the ARC law of :mod:`controller.arc` on conditioned measurements (issue 15).
+
+The law itself (eqs. 14-28 and the adaptation 23) is unchanged and runs in the same compiled
+kernel; what changes is what it is fed and one rule after it (docs/tuning.md §5 states each
+against Theorem 1):
+
+1. velocity: the output of :class:`controller.observer.VelocityObserver` (eq. 1 driven by
+   the measured load pressure, corrected by the measured velocity at bandwidth
+   ``observer_f_Hz``) replaces the measured ``w`` everywhere in the law;
+2. pressures: ``p1``, ``p2`` and ``Ps`` are each the mean of their last two samples
+   (:class:`controller.observer.PairAverage`, a zero at 100 Hz where the 300 Hz pump ripple
+   aliases) when ``pressure_pair_average`` is on;
+3. robust gain: the braces of eq. (28) are bounded by ``robust_gain_max`` when that is > 0
+   (``Q_Lds = -min(gain, gain_max) e_p``; the flow is inverted again with the same valve
+   functions);
+4. valve reversals: a spool command that would reverse the valve's direction with
+   ``|u| < u_reversal_band`` is held at ``u = 0`` (both solenoids off) instead: a
+   hysteresis against noise-driven chatter of the two solenoids around zero flow.
+
+Everything else (trajectory, SVF on ``q``, inversion, estimates) is ARC's. With all four off
+ARC-N computes exactly ARC's numbers. The options are the ``[noise]`` table of a parameter
+set (``controller/params/swing-hil-machine.toml``); :func:`controller.factory.make_controller`
+builds this class for ``"arc"`` (and for ``"drc"`` with ``Gamma = 0``) when the set turns any
+of them on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from controller.arc import ARCController
+from controller.model import MachineModel
+from controller.observer import PairAverage, VelocityObserver
+from controller.params import ControllerParams
+from controller.types import Command, Measurement, new_command, new_measurement
+
+
+class ARCNController(ARCController):
+    """ARC (``adapt=True``) or DRC on observer and filter outputs (module doc)."""
+
+    def __init__(self, params: ControllerParams, machine: MachineModel | None = None,
+                 adapt: bool = True) -> None:
+        super().__init__(params, machine, adapt)
+        f = params.observer_f_Hz
+        self.observer = (VelocityObserver(2.0 * math.pi * f, params.dt_s, params.observer_b_c,
+                                          params.observer_F_c, params.observer_w_s,
+                                          params.observer_order, params.observer_kalman)
+                         if f > 0.0 else None)
+        self.gain_max = params.robust_gain_max
+        self._avg = (PairAverage(), PairAverage(), PairAverage()) if (
+            params.pressure_pair_average) else None
+        self.u_band = params.u_reversal_band
+        self._P_L_last = math.nan  #: load pressure of the previous sample [bar]
+        self._sign = 0.0  #: sign of the last non-zero spool command
+        self.reversals_held = 0  #: commands held at 0 by the reversal band
+
+    def reset(self, m: Measurement) -> None:
+        """Observer at the measured velocity, filters at the first sample, then ARC's reset
+        on them (eq. 27)."""
+        if self.observer is not None:
+            self.observer.reset(m.omega)
+        if self._avg is not None:
+            for f, x in zip(self._avg, (m.p1, m.p2, m.Ps), strict=True):
+                f.reset(x)
+        self._P_L_last = m.p1 - m.p2
+        self._sign = 0.0
+        self.reversals_held = 0
+        super().reset(m)
+
+    def conditioned(self, m: Measurement) -> Measurement:
+        """The measurement the law sees this period (module doc, points 1 and 2)."""
+        reset_sample = self._t_reset is not None and abs(m.t - self._t_reset) < (
+            0.5 * self.params.dt_s)
+        p1, p2, Ps = m.p1, m.p2, m.Ps
+        if self._avg is not None and not reset_sample:
+            p1, p2, Ps = self._avg[0].step(p1), self._avg[1].step(p2), self._avg[2].step(Ps)
+        w = m.omega
+        obs = self.observer
+        if obs is not None:
+            if reset_sample:
+                w = obs.w_hat
+            else:
+                # eq. (1) over the last period with the inertia terms and payload estimate
+                # the law used in it; the load pressure at mid-period is the pair mean
+                terms, b1 = self._terms, self.beta_hat[0]
+                P_L, last = m.p1 - m.p2, self._P_L_last
+                P_mid = 0.5 * (P_L + last) if math.isfinite(last) else P_L
+                w = obs.step(m.omega, P_mid, terms[0] + terms[1] * b1,
+                             terms[2] + terms[3] * b1, self.params.D_mp)
+        self._P_L_last = m.p1 - m.p2
+        return new_measurement(m.t, w, p1, p2, Ps, m.q, m.omega_input)
+
+    def step(self, m: Measurement) -> Command:
+        """One period: condition the measurement, ARC's step on it, the reversal band."""
+        mc = self.conditioned(m)
+        cmd = super().step(mc)
+        d = cmd.diag
+        if self.gain_max > 0.0 and d.robust_gain > self.gain_max:
+            Q_Lds = -self.gain_max * d.e_p  # eq. (28), braces bounded
+            Q_Ld = d.Q_Lda + Q_Lds
+            u, _ = self.valve.flow_to_spool(Q_Ld, mc.p1, mc.p2, mc.Ps)
+            i_a, i_b = self.valve.spool_to_currents(u)
+            d = dataclasses.replace(d, Q_Ld=Q_Ld, Q_Lds=Q_Lds, robust_gain=self.gain_max, u=u)
+            cmd = new_command(i_a, i_b, d)
+        u = d.u
+        if not math.isfinite(u) or abs(u) <= 1e-9:
+            return cmd
+        s = 1.0 if u > 0.0 else -1.0
+        if self._sign and s != self._sign and abs(u) < self.u_band:
+            self.reversals_held += 1
+            return new_command(0.0, 0.0, dataclasses.replace(d, u=0.0))
+        self._sign = s
+        return cmd

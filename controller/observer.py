@@ -1,0 +1,177 @@
+"""Measurement conditioning for ARC on a machine's sensors (issue 15; docs/tuning.md §5).
+
+Pure functions and small state holders, numbers in and numbers out (no I/O, deterministic).
+Units are the paper's Table 1 units (bar, rad/s, kN*m, 1000 kg*m^2, s).
+
+* :class:`VelocityObserver`: a discrete 2-state Luenberger observer of the swing velocity
+  ``w`` and a lumped acceleration disturbance ``d`` from the measured (noisy) ``w`` and the
+  measured load pressure, using the paper's swing dynamics, eq. (1):
+  ``I w' = D_m P_L - I' w - T_loss + d_T`` (``d_T``: gravity, friction, payload error), i.e.
+  ``w' = (D_mp P_L - Ih' w) / Ih + d``. The model does the fast part (the acceleration from
+  the pressure), the correction only the slow part, so the observer bandwidth can be far
+  below the loop's without its lag.
+* :class:`PairAverage`: the mean of the last two samples of a pressure, ``(p_k + p_{k-1})/2``:
+  a zero at the Nyquist frequency (100 Hz at 200 Hz), where a 300 Hz pump ripple aliases,
+  and half the variance of white noise, for a phase lag of half a period at low frequency.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def observer_gains(omega_o: float, dt: float) -> tuple[float, float]:
+    """Correction gains ``(l1 [-], l2 [1/s])`` that put both poles of the discrete observer
+    error dynamics at ``z0 = exp(-omega_o dt)`` (critically damped, bandwidth ``omega_o``
+    [rad/s]). Error dynamics: ``e+ = (I - K C) A e`` with ``A = [[1, dt], [0, 1]]``,
+    ``C = [1, 0]``: trace ``2 - l1 - l2 dt = 2 z0`` and determinant ``1 - l1 = z0^2``."""
+    if not (math.isfinite(omega_o) and omega_o > 0.0 and dt > 0.0):
+        raise ValueError(f"observer bandwidth must be > 0 rad/s, got {omega_o!r}")
+    z0 = math.exp(-omega_o * dt)
+    return 1.0 - z0 * z0, (1.0 - z0) * (1.0 - z0) / dt
+
+
+def observer_gains3(omega_o: float, dt: float) -> tuple[float, float, float]:
+    """Gains ``(l1 [-], l2 [1/s], l3 [1/s^2])`` of the 3-state observer (velocity, disturbance
+    and its rate; :func:`observer_update3`) with a triple pole at ``z0 = exp(-omega_o dt)``:
+    Ackermann's formula for the current estimator, ``e+ = (A - K C A) e``."""
+    if not (math.isfinite(omega_o) and omega_o > 0.0 and dt > 0.0):
+        raise ValueError(f"observer bandwidth must be > 0 rad/s, got {omega_o!r}")
+    z0 = math.exp(-omega_o * dt)
+    A = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    C = np.array([[1.0, 0.0, 0.0]])
+    eye = np.eye(3)
+    phi = (A - z0 * eye) @ (A - z0 * eye) @ (A - z0 * eye)  # desired polynomial of A
+    obs = np.vstack([C @ A, C @ A @ A, C @ A @ A @ A])
+    K = phi @ np.linalg.solve(obs, np.array([0.0, 0.0, 1.0]))
+    return float(K[0]), float(K[1]), float(K[2])
+
+
+def kalman_gains3(omega_o: float, dt: float, iterations: int = 20000) -> tuple[float, float,
+                                                                                float]:
+    """Steady-state Kalman gains ``(l1, l2, l3)`` of the 3-state observer: the disturbance
+    rate driven by white noise whose intensity puts the continuous filter's poles on a
+    3rd-order Butterworth circle of radius ``omega_o`` [rad/s] (``q / R = omega_o^6``, with
+    ``R = r dt`` the measurement noise intensity of unit per-sample variance ``r = 1``);
+    found by iterating the discrete Riccati equation (no SciPy)."""
+    if not (math.isfinite(omega_o) and omega_o > 0.0 and dt > 0.0):
+        raise ValueError(f"observer bandwidth must be > 0 rad/s, got {omega_o!r}")
+    A = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    q = omega_o ** 6 * dt  # process noise intensity [rad^2/s^5 per unit r]
+    # exact discretisation of white jerk-rate noise through the triple integrator
+    Q = q * np.array([[dt ** 5 / 20.0, dt ** 4 / 8.0, dt ** 3 / 6.0],
+                      [dt ** 4 / 8.0, dt ** 3 / 3.0, dt ** 2 / 2.0],
+                      [dt ** 3 / 6.0, dt ** 2 / 2.0, dt]])
+    P = np.eye(3)
+    K = np.zeros(3)
+    for _ in range(iterations):
+        Pp = A @ P @ A.T + Q  # predicted covariance
+        K_new = Pp[:, 0] / (Pp[0, 0] + 1.0)
+        P = Pp - np.outer(K_new, Pp[0, :])
+        if np.allclose(K_new, K, rtol=1e-13, atol=0.0):
+            K = K_new
+            break
+        K = K_new
+    return float(K[0]), float(K[1]), float(K[2])
+
+
+def observer_update3(w_hat: float, d_hat: float, r_hat: float, w_meas: float, P_L_mid: float,
+                     Ih: float, Ih1: float, D_mp: float, dt: float, l1: float, l2: float,
+                     l3: float, b_c: float = 0.0, F_c: float = 0.0, w_s: float = 1e-3
+                     ) -> tuple[float, float, float]:
+    """:func:`observer_update` with a third state, the disturbance rate ``r`` [rad/s^3]
+    (a ramp-like disturbance, e.g. gravity on a slope while swinging, tracked without lag)."""
+    if Ih <= 1e-9:
+        Ih = 1e-9
+    T_f = b_c * w_hat + F_c * math.tanh(w_hat / w_s)  # nominal friction, Table 2
+    acc = (D_mp * P_L_mid - Ih1 * w_hat - T_f) / Ih + d_hat  # eq. (1)
+    w_pred = w_hat + dt * acc + 0.5 * dt * dt * r_hat
+    d_pred = d_hat + dt * r_hat
+    res = w_meas - w_pred
+    w_new, d_new, r_new = w_pred + l1 * res, d_pred + l2 * res, r_hat + l3 * res
+    if not (math.isfinite(w_new) and math.isfinite(d_new) and math.isfinite(r_new)):
+        return w_hat, d_hat, r_hat
+    return w_new, d_new, r_new
+
+
+def observer_update(w_hat: float, d_hat: float, w_meas: float, P_L_mid: float, Ih: float,
+                    Ih1: float, D_mp: float, dt: float, l1: float, l2: float,
+                    b_c: float = 0.0, F_c: float = 0.0, w_s: float = 1e-3
+                    ) -> tuple[float, float]:
+    """One observer period: predict over ``dt`` with eq. (1) (``P_L_mid`` [bar] the load
+    pressure over the period, ``Ih`` [1000 kg*m^2], ``Ih1 = Ih'`` [1000 kg*m^2/s]), then
+    correct with the innovation ``w_meas - w_pred``. Returns ``(w_hat, d_hat)`` [rad/s,
+    rad/s^2]. A non-finite input leaves the state as it was."""
+    if Ih <= 1e-9:
+        Ih = 1e-9
+    T_f = b_c * w_hat + F_c * math.tanh(w_hat / w_s)  # nominal friction, Table 2
+    acc = (D_mp * P_L_mid - Ih1 * w_hat - T_f) / Ih + d_hat  # eq. (1)
+    w_pred = w_hat + dt * acc
+    r = w_meas - w_pred
+    w_new = w_pred + l1 * r
+    d_new = d_hat + l2 * r
+    if not (math.isfinite(w_new) and math.isfinite(d_new)):
+        return w_hat, d_hat
+    return w_new, d_new
+
+
+class VelocityObserver:
+    """State ``(w_hat, d_hat)`` of :func:`observer_update`; ``omega_o`` [rad/s], ``dt`` [s]."""
+
+    def __init__(self, omega_o: float, dt: float, b_c: float = 0.0, F_c: float = 0.0,
+                 w_s: float = 1e-3, order: int = 2, kalman: bool = False) -> None:
+        if order not in (2, 3):
+            raise ValueError(f"observer order must be 2 or 3, got {order!r}")
+        self.order = order
+        if order == 2:
+            self.l1, self.l2 = observer_gains(omega_o, dt)
+            self.l3 = 0.0
+        elif kalman:
+            self.l1, self.l2, self.l3 = kalman_gains3(omega_o, dt)
+        else:
+            self.l1, self.l2, self.l3 = observer_gains3(omega_o, dt)
+        self.r_hat = 0.0  #: disturbance rate estimate (order 3) [rad/s^3]
+        self.b_c, self.F_c, self.w_s = b_c, F_c, w_s
+        self.dt = dt
+        self.w_hat = 0.0  #: velocity estimate [rad/s]
+        self.d_hat = 0.0  #: lumped acceleration disturbance estimate [rad/s^2]
+
+    def reset(self, w: float) -> None:
+        """Start at the measured velocity with no disturbance."""
+        self.w_hat = w if math.isfinite(w) else 0.0
+        self.d_hat = 0.0
+        self.r_hat = 0.0
+
+    def step(self, w_meas: float, P_L_mid: float, Ih: float, Ih1: float, D_mp: float
+             ) -> float:
+        """Advance one period; return the new velocity estimate [rad/s]."""
+        if self.order == 3:
+            self.w_hat, self.d_hat, self.r_hat = observer_update3(
+                self.w_hat, self.d_hat, self.r_hat, w_meas, P_L_mid, Ih, Ih1, D_mp, self.dt,
+                self.l1, self.l2, self.l3, self.b_c, self.F_c, self.w_s)
+            return self.w_hat
+        self.w_hat, self.d_hat = observer_update(
+            self.w_hat, self.d_hat, w_meas, P_L_mid, Ih, Ih1, D_mp, self.dt, self.l1, self.l2,
+            self.b_c, self.F_c, self.w_s)
+        return self.w_hat
+
+
+class PairAverage:
+    """``(x_k + x_{k-1}) / 2`` of one signal (a non-finite sample passes through as is and
+    is not kept)."""
+
+    def __init__(self) -> None:
+        self.last = math.nan
+
+    def reset(self, x: float) -> None:
+        self.last = x
+
+    def step(self, x: float) -> float:
+        """The mean of ``x`` and the previous sample [units of x]."""
+        if not math.isfinite(x):
+            return x
+        last = self.last if math.isfinite(self.last) else x
+        self.last = x
+        return 0.5 * (x + last)
