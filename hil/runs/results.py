@@ -95,6 +95,8 @@ def write_fault_csv(faults: list[dict], path: Path) -> Path:
 
 
 def _windows(faults: list[dict]) -> list[tuple[float, float, str]]:
+    if not faults:
+        return []
     from hil.rt.faultplan import windows_from_records
 
     return windows_from_records(faults)

@@ -135,6 +135,22 @@ def _csv_rows(path: Path) -> list[list[str]]:
         return list(csv.reader(fh))
 
 
+def _wait_for_rows(path: Path, proc: subprocess.Popen, min_rows: int = 300,
+                   timeout_s: float = 120.0) -> None:
+    """Until the run has streamed ``min_rows`` complete rows into CSV ``path``, polling: not a
+    fixed sleep, which is too short on a loaded machine."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        # streamed into a hidden .part file, renamed when the file is complete
+        for f in (path, *path.parent.glob(f".{path.name}.*.part")):
+            with contextlib.suppress(OSError):
+                if f.read_bytes().count(b"\n") > min_rows:
+                    return
+        time.sleep(0.05)
+    raise AssertionError(f"the run streamed fewer than {min_rows} rows into {path} in "
+                         f"{timeout_s:g} s (exit {proc.poll()})")
+
+
 @pytest.mark.parametrize(("command", "sig", "code"), [
     (("simulate",), signal.SIGINT, 130),
     (("simulate",), signal.SIGTERM, 143),
@@ -148,7 +164,9 @@ def test_an_interrupted_run_writes_what_ran(tmp_path: Path, command: tuple[str, 
     proc = subprocess.Popen([sys.executable, "-m", "hil.cli", *command, "--scenario", str(sc),
                              "--out", str(out)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    time.sleep(6.0)  # start-up (imports) plus a few simulated seconds
+    # running a while: the batch run streams timeseries.csv; in the demo the plant process
+    # streams truth.csv (joined with the controller's ticks.csv into timeseries.csv at the end)
+    _wait_for_rows(out / ("timeseries.csv" if command[0] == "simulate" else "truth.csv"), proc)
     proc.send_signal(sig)
     _stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == code, (proc.returncode, stderr[-3000:])
@@ -251,7 +269,7 @@ def test_the_demo_keeps_what_ran_when_the_plant_process_dies(tmp_path: Path) -> 
             text = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text()
             children = [int(p) for p in text.split()]
     assert children, "the demo did not start its plant process"
-    time.sleep(3.0)  # let the loop run a while
+    _wait_for_rows(out / "truth.csv", proc)  # the plant ran a while (1.5 s of its rows)
     os.kill(children[0], signal.SIGKILL)
     _out, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 1, (proc.returncode, stderr[-3000:])

@@ -61,9 +61,11 @@ def test_a_bad_out_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str
 
 
 def test_killed_midway_and_run_again_it_resumes(tmp_path: Path) -> None:
-    sc = short_scenario(tmp_path, duration=0.25)
+    sc = short_scenario(tmp_path, duration=1.0)
     out = tmp_path / "camp"
-    n = 300  # ~5 s of work on two workers: the stop lands well before the end
+    # 600 one-second runs: ~4 s of work on two warm workers even on a fast machine (0.25 s
+    # runs finished before the SIGTERM landed on an idle CI box), so the stop lands mid-way
+    n = 300
     args = ["campaign", "--samples", str(n), "--seed", "3", "--controller", "arc,pi",
             "--payload-1000kg", "0:6", "--delay-ms", "0:5", "--scenario", sc, "--quiet",
             "--no-maps", "--out", str(out)]
