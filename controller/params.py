@@ -227,6 +227,8 @@ _OPTIONAL = {key for key in _SCHEMA if key[0] == "noise"}
 _SECTIONS = {s for s, _ in _SCHEMA if s}
 #: field name -> (kind, range), for code that sets single fields (sweeps, tuning)
 FIELD_SPECS: dict[str, tuple[str, Range | None]] = {f: (k, r) for f, k, r in _SCHEMA.values()}
+#: field name -> (table, key) in a parameter file (for code that writes parameter files)
+FIELD_KEYS: dict[str, tuple[str, str]] = {f: sk for sk, (f, _, _) in _SCHEMA.items()}
 SCALAR_KINDS = ("float", "int", "bool", "aw")
 
 
