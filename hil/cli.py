@@ -24,6 +24,7 @@ COMMANDS: dict[str, str] = {
     "dbc": "dbc", "demo": "demo", "emulator": "emulator", "faults": "faults", "plant": "plant",
     "soak": "soak",
     "simulate": "simulate", "sweep": "sweep", "telemetry": "telemetry",
+    "config": "config", "log": "log", "replay": "replay",
 }
 
 

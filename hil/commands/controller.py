@@ -1,13 +1,18 @@
-"""``hil controller``: the 200 Hz ARC controller service on a CAN interface."""
+"""``hil controller``: the 200 Hz ARC controller service on a CAN interface.
+
+Settings come from the command line, then ``--config FILE`` (a gateway configuration,
+``deploy/gateway.toml``, or just the service settings of ``hil/configs/service.toml``), then
+the defaults: an option given on the command line wins over the file.
+"""
 
 from __future__ import annotations
 
 import argparse
 import logging
 from pathlib import Path
+from typing import Any
 
 from controller.factory import make_controller
-from controller.params import load_controller_params
 from hil.can import frames
 from hil.can.bus import id_filters, open_bus
 from hil.can.codec import Codec
@@ -17,24 +22,40 @@ from hil.commands.args import (
     add_bus_args,
     add_controller_args,
     add_telemetry_arguments,
-    telemetry_from_args,
 )
 from hil.commands.signals import StopSignals
 from hil.logs import setup_logging
 from hil.rt.clock import MonotonicClock, VirtualClock
-from hil.rt.config import load_service_config
+from hil.rt.gateway import (
+    GatewayConfig,
+    StartupMonitor,
+    apply_param_overrides,
+    check_can_interface,
+    check_dbc,
+    load_gateway_config,
+)
+from hil.rt.sdnotify import ServiceNotifier
 from hil.rt.service import ControllerService
 from hil.runs.outputs import check_output_file
 from hil.runs.ticklog import TickRecorder, fanout
-from hil.telemetry.service import DEMO_LISTEN, print_endpoint
+from hil.telemetry.service import DEMO_LISTEN, print_endpoint, service_telemetry
+from hil.telemetry.zenoh_config import PROFILES, ZenohOptions, profile_config
 
 log = logging.getLogger("hil.controller")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("controller", help="run the controller service on a CAN bus")
+    p = sub.add_parser(
+        "controller", help="run the controller service on a CAN bus",
+        description="The 200 Hz controller service. Options given here win over --config "
+        "FILE, which wins over the defaults. Under systemd (Type=notify) it sends READY=1 "
+        "once it ticks and WATCHDOG=1 while the tick counter advances (deploy/).")
     add_bus_args(p)
-    p.add_argument("--config", type=Path, default=None, help="service settings TOML")
+    p.add_argument("--config", type=Path, default=None, metavar="FILE",
+                   help="gateway configuration TOML (deploy/gateway.toml: interface, DBC and "
+                   "its sha256, parameters, limits, timeouts, machine id, Zenoh, logging, CAN "
+                   "log) or only the service settings (hil/configs/service.toml); check it "
+                   "with: hil config check FILE")
     add_controller_args(p)
     p.add_argument("--lockstep", action="store_true",
                    help="one step per received sensor set (virtual time) instead of a wall clock")
@@ -42,57 +63,129 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="stop after S seconds (default: run until SIGTERM/SIGINT)")
     p.add_argument("--idle-timeout", type=SECONDS, default=None, metavar="S",
                    help="lockstep: stop when no sensor frames arrive for S seconds")
+    p.add_argument("--startup-window", type=SECONDS, default=None, metavar="S",
+                   help="if an input frame has not arrived after S seconds, say which ones "
+                   "are missing (log and status; the service stays in INIT) (default 2)")
     p.add_argument("--record", type=Path, default=None, metavar="FILE",
                    help="stream every tick (state, w_d, e_w, P_Ld, Q_Ld, currents, beta_hat, "
                    "timing) to this CSV while the service runs (flushed about once a second)")
+    p.add_argument("--log", type=Path, default=None, metavar="FILE",
+                   help="record every CAN frame received and sent into FILE; the suffix picks "
+                   "the format: .blf .asc .log .trc .csv .mf4 (MF4 needs asammdf); replay it "
+                   "with: hil replay FILE")
     add_telemetry_arguments(p, default_on=True)
-    p.add_argument("--wait-for-subscriber", type=SECONDS0, default=0.0, metavar="S",
+    p.add_argument("--zenoh-profile", choices=tuple(PROFILES), default=None,
+                   help="secure: the controller is a Zenoh router on loopback whose access "
+                   "control lets other sessions only subscribe and query; open: a loopback "
+                   "peer any local session may publish into (default: open, or what the "
+                   "config file says; a gateway file defaults to secure)")
+    p.add_argument("--wait-for-subscriber", type=SECONDS0, default=None, metavar="S",
                    help="before starting, wait up to S seconds for a telemetry subscriber "
                    "(so a recorder sees record 0)")
-    p.set_defaults(func=cmd_controller)
+    # None = not given: the config file (or the built-in default) decides
+    p.set_defaults(func=cmd_controller, interface=None, channel=None, controller=None,
+                   params=None, machine_id=None, log_level=None)
+
+
+def zenoh_options(args: argparse.Namespace, cfg: GatewayConfig) -> ZenohOptions:
+    """The Zenoh options: the command line's, else the file's, else the profile's file."""
+    profile = args.zenoh_profile or cfg.zenoh_profile
+    config_file = args.zenoh_config or cfg.zenoh_config or profile_config(profile)
+    return ZenohOptions(
+        config_file=config_file, mode=args.zenoh_mode or cfg.zenoh_mode or None,
+        connect=tuple(args.zenoh_connect or cfg.zenoh_connect),
+        listen=tuple(args.zenoh_listen or cfg.zenoh_listen))
 
 
 def cmd_controller(args: argparse.Namespace) -> int:
-    setup_logging(args.log_level)
+    cfg = load_gateway_config(args.config) if args.config is not None else GatewayConfig()
+    setup_logging(args.log_level or cfg.log_level)
+    interface = args.interface or cfg.interface
+    channel = args.channel or cfg.channel
+    dbc_path = args.dbc or cfg.dbc_path
+    machine_id = args.machine_id or cfg.machine_id
     if args.record is not None:
         check_output_file(args.record, "--record")
-    config = load_service_config(args.config)
-    params = load_controller_params(args.params)
-    codec = Codec(args.dbc)
+    can_log = args.log or cfg.can_log_path()
+    if can_log is not None:
+        from hil.can.logtap import check_log_path
+
+        check_log_path(can_log, "--log" if args.log else f"{cfg.path}: can_log.file")
+        check_output_file(can_log, "--log")
+    where = str(cfg.path or "--dbc")
+    dbc_sha = check_dbc(dbc_path, cfg.dbc_sha256, where)  # refuses a mismatch
+    config = cfg.service_config()
+    params = apply_param_overrides(args.params or cfg.params, cfg.param_overrides,
+                                   str(cfg.path or "--params"))
+    kind = args.controller or cfg.controller
+    codec = Codec(dbc_path)
     input_ids = [codec.frame_id(n) for n in frames.INPUTS]
-    bus = open_bus(args.interface, args.channel, can_filters=id_filters(input_ids))
+    check_can_interface(interface, channel)
+    bus: Any = open_bus(interface, channel, can_filters=id_filters(input_ids))
     clock = VirtualClock() if args.lockstep else MonotonicClock()
+    if can_log is not None:
+        from hil.can.logtap import LoggingBus
+
+        try:
+            bus = LoggingBus(bus, can_log, clock=clock.now if args.lockstep else None,
+                             queue_frames=cfg.can_log_queue_frames, channel=channel)
+        except BaseException:
+            bus.shutdown()
+            raise
     ticklog = TickRecorder(args.record) if args.record is not None else None
-    telemetry, where = telemetry_from_args(args, args.telemetry, fallback_listen=DEMO_LISTEN)
+    profile = args.zenoh_profile or cfg.zenoh_profile
+    enabled = args.telemetry and cfg.zenoh_enabled
+    try:
+        telemetry, endpoint = service_telemetry(zenoh_options(args, cfg), machine_id, enabled,
+                                                fallback_listen=DEMO_LISTEN)
+    except BaseException:
+        bus.shutdown()
+        raise
     service = ControllerService(
-        bus, codec, make_controller(args.controller, params), params.dt_s, clock, config=config,
+        bus, codec, make_controller(kind, params), params.dt_s, clock, config=config,
         on_tick=fanout(ticklog, telemetry.on_tick), on_event=telemetry.on_event, params=params,
     )
-    telemetry.attach(service, params, args.controller, codec.path)
-    if args.telemetry:
-        print_endpoint(where, args.machine_id)
-        if args.wait_for_subscriber > 0:
-            matched = telemetry.publisher.wait_for_subscriber(timeout_s=args.wait_for_subscriber)
+    window = args.startup_window or cfg.startup_window_s
+    startup = StartupMonitor(service, window)
+    telemetry.attach(service, params, kind, codec.path, extra={
+        "machine_id": machine_id, "interface": interface, "channel": channel,
+        "zenoh_profile": profile if enabled else "off",
+        "config_file": str(cfg.path) if cfg.path else None,
+        "can_log": str(can_log) if can_log is not None else None,
+        "dbc_sha256_expected": cfg.dbc_sha256 or None,
+    })
+    telemetry.extras.append(startup.status)
+    if enabled:
+        print_endpoint(endpoint, machine_id)
+        wait = args.wait_for_subscriber
+        wait = cfg.wait_for_subscriber_s if wait is None else wait
+        if wait > 0:
+            matched = telemetry.publisher.wait_for_subscriber(timeout_s=wait)
             log.info("telemetry subscriber %s", "matched" if matched else "not seen, going on")
-    log.info("controller=%s params=%s interface=%s channel=%s mode=%s inputs=%s",
-             args.controller, params.name, args.interface, args.channel,
-             "lockstep" if args.lockstep else "realtime",
+    log.info("controller=%s params=%s interface=%s channel=%s mode=%s machine=%s dbc=%s "
+             "sha256=%s telemetry=%s can_log=%s inputs=%s", kind, params.name, interface,
+             channel, "lockstep" if args.lockstep else "realtime", machine_id, codec.path,
+             dbc_sha[:12], profile if enabled else "off", can_log or "-",
              ",".join(f"{n}:0x{i:08X}" for n, i in zip(frames.INPUTS, input_ids, strict=True)))
+    notifier = ServiceNotifier(service, state=lambda: service.state.name,
+                               hooks=[startup.check], idle_ok=args.lockstep).start()
+    idle = args.idle_timeout or (cfg.idle_timeout_s or None)
     service.start()
     try:
         with StopSignals(service.stop_event):  # SIGTERM/SIGINT end the loop cleanly: exit 0
             if args.lockstep:
-                service.run_lockstep(idle_timeout_s=args.idle_timeout)
+                service.run_lockstep(idle_timeout_s=idle)
             else:
                 service.run_realtime(duration_s=args.duration)
     finally:
-        service.close()
+        notifier.stop()
+        service.close()  # neutral valve command and a final status (logged too)
         st = service.stats
         log.info("stopped state=%s ticks=%d overruns=%d max_lateness_ms=%.3f "
                  "max_compute_ms=%.3f accepted=%s rejected=%s", service.state.name, st.ticks,
                  st.overruns, st.max_lateness_s * 1e3, st.max_compute_s * 1e3,
                  dict(codec.accepted), codec.reject_totals())
-        bus.shutdown()
+        bus.shutdown()  # with --log: every queued frame written, the file finalised
         telemetry.close()
         if ticklog is not None:
             path = ticklog.close()

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from hil.commands.args import (
@@ -52,6 +53,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="stop after N records")
     r.add_argument("--json", action="store_true",
                    help="print the summary as JSON on stdout (for scripts)")
+    src = r.add_mutually_exclusive_group()
+    src.add_argument("--source", default=None, metavar="ZID",
+                     help="write only records of this Zenoh session (default: the session "
+                     "that answers the machine's status queryable; others are refused)")
+    src.add_argument("--any-source", action="store_true",
+                     help="write records from every session (sources are still counted)")
+    r.add_argument("--foreign-out", type=Path, default=None, metavar="FILE",
+                   help="keep refused records (other sessions') in this JSON Lines file")
     r.set_defaults(func=cmd_record)
 
     pl = tsub.add_parser("plot", help="the hil simulate figures from a recording")
@@ -61,7 +70,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     pl.add_argument("--title", default="", help="figure title prefix")
     pl.set_defaults(func=cmd_plot)
 
-    s = tsub.add_parser("status", help="query the controller's status and pretty-print it")
+    s = tsub.add_parser("status", help="query the controller's status and pretty-print it",
+                        description="Asks every status queryable of the machine and reports "
+                        "each answer with the Zenoh session that sent it; more than one "
+                        "answer is an error (exit 2): someone else claims to be the "
+                        "controller.")
     _common(s)
     s.add_argument("--timeout", type=SECONDS, default=3.0, metavar="S",
                    help="give up after S seconds without an answer (default 3)")
@@ -92,15 +105,18 @@ def cmd_record(args: argparse.Namespace) -> int:
     check_output_file(args.out)
     if args.events is not None:
         check_output_file(args.events, "--events")
+    if args.foreign_out is not None:
+        check_output_file(args.foreign_out, "--foreign-out")
     con = Console(stderr=True)
     with StopSignals() as stop:
         summary = record(options_from_args(args), args.machine_id, args.out,
                          duration_s=args.duration, count=args.count, events_out=args.events,
-                         console=con, stop=stop.event)
+                         console=con, stop=stop.event, source=args.source,
+                         any_source=args.any_source, foreign_out=args.foreign_out)
     print_record_summary(summary, con)
     if args.json:
         print(json.dumps(summary.as_dict()), flush=True)
-    return 0
+    return 1 if summary.ambiguous else 0  # two sessions claimed to be the controller
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
@@ -118,10 +134,12 @@ def cmd_status(args: argparse.Namespace) -> int:
     from hil.telemetry.tools import query_status, render_status
 
     doc = query_status(options_from_args(args), args.machine_id, timeout_s=args.timeout)
+    source = (doc.get("session") or {}).get("replier_zid")
     if args.json:
         print(json.dumps(doc, indent=2))
     else:
         Console().print(render_status(doc))
+    print(f"one answer, from Zenoh session {source or 'unknown'}", file=sys.stderr)
     return 0
 
 

@@ -102,6 +102,9 @@ class ServiceTelemetry:
         self.config: dict[str, Any] = {}
         self.started = time.monotonic()
         self.versions = _versions()
+        #: more status fields, each a callable returning a dict merged into the status
+        #: (called on the publisher's drain thread, never on the tick)
+        self.extras: list[Callable[[], dict[str, Any]]] = []
 
     def attach(self, service: ControllerService, params: ControllerParams, controller: str,
                dbc_path: Path, extra: dict[str, Any] | None = None) -> None:
@@ -174,9 +177,20 @@ class ServiceTelemetry:
                 "frames_sent": dict(svc.sent), "frames_accepted": dict(svc.codec.accepted),
                 "frames_rejected": svc.codec.reject_totals(),
                 "frames_clipped": svc.codec.clip_totals(),
+                "cmd_clipped": svc.cmd_clipped,
                 "telemetry_dropped": self.publisher.dropped,
             },
+            **self._extras(),
         }
+
+    def _extras(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for extra in self.extras:
+            try:
+                out.update(extra())
+            except Exception as exc:  # noqa: BLE001 - a status field must not kill the status
+                out.setdefault("errors", []).append(str(exc))
+        return out
 
     def close(self) -> None:
         self.publisher.close()
@@ -189,8 +203,9 @@ def service_telemetry(opts: ZenohOptions, machine_id: str, enabled: bool,
     if not enabled:
         return ServiceTelemetry(NullPublisher()), "off"
     holder: list[ServiceTelemetry] = []
-    pub, where = open_publisher(opts, machine_id, status=lambda: holder[0].status(),
-                                fallback_listen=fallback_listen)
+    pub, where = open_publisher(
+        opts, machine_id, status=lambda: holder[0].status() if holder else {"state": "STARTING"},
+        fallback_listen=fallback_listen)
     tel = ServiceTelemetry(pub)
     holder.append(tel)
     return tel, where

@@ -11,7 +11,15 @@
   close, exit 0). Gaps in ``seq`` are reported live and in the summary.
 - :func:`load_recording` / :func:`plot_recording`: a recording back into columns and the same
   figures as ``hil simulate`` (via :mod:`hil.runs.plots`).
-- :func:`query_status`: one query of ``.../controller/status``, with a timeout.
+- :func:`query_status`: one query of ``.../controller/status``, with a timeout; every answer
+  is reported with the session that sent it, and two answers for one machine are an error.
+
+Who published what: each sample's Zenoh source info names the publishing session (its zid);
+the controller's session is the one that answers its status queryable. :class:`Recorder`
+writes only the controller's records and refuses (counts, reports, optionally keeps apart)
+everybody else's; :func:`watch` shows the sources it sees. In the ``open`` profile this is
+detection, not protection (a session that can publish can also claim a source); the
+``secure`` profile keeps other sessions from publishing at all (docs/telemetry.md).
 - :func:`run_router`: a Zenoh router (a session in mode ``router``) for many machines.
 """
 
@@ -102,6 +110,23 @@ def _payload_text(sample: Any) -> str:
     return sample.payload.to_string()
 
 
+def sample_source(sample: Any) -> str | None:
+    """The zid (hex) of the session that published ``sample``, from its source info (None
+    when the publisher sent none: not a swing-hil publisher)."""
+    info = getattr(sample, "source_info", None)
+    if info is None:
+        return None
+    try:
+        return str(info.source_id.zid)
+    except Exception:  # noqa: BLE001 - unstable API
+        return None
+
+
+def short_zid(zid: str | None) -> str:
+    """A zid for people (the first 8 hex digits), or ``unknown``."""
+    return zid[:8] if zid else "unknown"
+
+
 def _open_tool_session(opts: ZenohOptions) -> Any:
     if opts.config_file is None and not opts.connect and not opts.listen:
         raise ZenohConfigError(
@@ -122,14 +147,42 @@ class RecordSummary:
     invalid: int
     events: int
     wall_s: float
+    controller: str | None = None  #: the controller's session (zid) the records came from
+    sources: dict[str, int] = field(default_factory=dict)  #: zid -> records received
+    refused: dict[str, int] = field(default_factory=dict)  #: zid -> records not written
+    ambiguous: list[str] = field(default_factory=list)  #: sessions that all answered status
+    pinned_without_status: bool = False  #: nobody answered: the first publisher was taken
 
     def as_dict(self) -> dict[str, Any]:
         return {"out": str(self.out), **self.seq.summary(), "invalid_payloads": self.invalid,
-                "events": self.events, "wall_s": round(self.wall_s, 3)}
+                "events": self.events, "wall_s": round(self.wall_s, 3),
+                "controller_session": self.controller, "sources": dict(self.sources),
+                "refused_foreign": sum(self.refused.values()),
+                "refused_by_source": dict(self.refused),
+                "status_ambiguous": list(self.ambiguous),
+                "pinned_without_status": self.pinned_without_status}
+
+
+#: records held per unknown source until the controller's session is known (2 s at 200 Hz)
+PENDING_RECORDS = 400
+#: how long one "who is the controller" status query waits [s]
+IDENTIFY_TIMEOUT_S = 1.0
 
 
 class Recorder:
-    """Writes every telemetry record received on a session to a JSON Lines file.
+    """Writes every telemetry record of the controller's session to a JSON Lines file.
+
+    The controller's session is ``source`` (a zid) if given, else the one session that
+    answers the machine's status queryable (asked on a thread of its own when records from an
+    unknown session arrive; until then up to :data:`PENDING_RECORDS` records per session are
+    held and written once it is known, in order). Records from any other session are refused:
+    counted per source, reported through ``on_foreign`` (once per source) and, with
+    ``foreign_out``, kept in a file of their own; ``any_source`` writes everything (the old
+    behaviour; sources are still counted). A controller that restarts comes back with a new
+    session: its records are held, the status is asked again and the recording follows it.
+    When nobody answers the status and a held queue fills up, its session is taken (flagged
+    ``pinned_without_status``); when two sessions answer, the status is ambiguous (flagged,
+    reported through ``on_warning``) and the same rule applies.
 
     Use :meth:`start`, then :meth:`stop` (idempotent). ``on_gap`` is called (on a Zenoh
     thread) for each gap; ``on_done`` when ``count`` records have been written.
@@ -138,23 +191,49 @@ class Recorder:
     def __init__(self, session: Any, machine_id: str, out: Path, *,
                  events_out: Path | None = None, count: int | None = None,
                  on_gap: Callable[[int, int], None] | None = None,
-                 on_done: Callable[[], None] | None = None) -> None:
+                 on_done: Callable[[], None] | None = None,
+                 source: str | None = None, any_source: bool = False,
+                 foreign_out: Path | None = None,
+                 on_foreign: Callable[[str, int], None] | None = None,
+                 on_warning: Callable[[str], None] | None = None,
+                 identify: Callable[[], list[StatusReply]] | None = None) -> None:
         self.session = session
         self.machine_id = machine_id
         self.out = Path(out)
         self.events_out = Path(events_out) if events_out is not None else None
+        self.foreign_out = Path(foreign_out) if foreign_out is not None else None
         self.count = count
         self.on_gap = on_gap
         self.on_done = on_done
+        self.on_foreign = on_foreign
+        self.on_warning = on_warning
+        self.any_source = any_source
+        self.controller: str | None = source
+        self._fixed = source is not None
+        self._identify = identify or (lambda: query_status_replies(
+            self.session, self.machine_id, IDENTIFY_TIMEOUT_S, wait_for_match=False))
         self.seq = SeqTracker()
         self.invalid = 0
         self.events = 0
+        self.sources: collections.Counter[str] = collections.Counter()
+        self.refused: collections.Counter[str] = collections.Counter()
+        self.ambiguous: list[str] = []
+        self.pinned_without_status = False
+        self._pending: dict[str, collections.deque[tuple[str, dict[str, Any]]]] = {}
+        self._first_source: str | None = None
+        self._asked = 0  #: status questions asked by the identifier thread
+        self._unanswered = 0  #: ... that nobody answered
+        self.overflow = 0  #: held records dropped (a held queue was full)
         self._lock = threading.Lock()
         self._fh: TextIO | None = None
         self._efh: TextIO | None = None
+        self._ffh: TextIO | None = None
         self._subs: list[Any] = []
         self._t0 = 0.0
         self._t1: float | None = None
+        self._wake = threading.Event()
+        self._stopping = threading.Event()
+        self._thread: threading.Thread | None = None
 
     def start(self) -> None:
         self.out.parent.mkdir(parents=True, exist_ok=True)
@@ -162,15 +241,84 @@ class Recorder:
         if self.events_out is not None:
             self.events_out.parent.mkdir(parents=True, exist_ok=True)
             self._efh = self.events_out.open("w", buffering=1, encoding="utf-8")
+        if self.foreign_out is not None:
+            self.foreign_out.parent.mkdir(parents=True, exist_ok=True)
+            self._ffh = self.foreign_out.open("w", buffering=1, encoding="utf-8")
         self._t0 = time.monotonic()
+        if not self.any_source and not self._fixed:
+            self._thread = threading.Thread(target=self._identifier, name="record-identify",
+                                            daemon=True)
+            self._thread.start()
         self._subs.append(self.session.declare_subscriber(
             key_for(self.machine_id, TelemetryPublisher.TELEMETRY), self._on_record))
         if self._efh is not None:
             self._subs.append(self.session.declare_subscriber(
                 key_for(self.machine_id, TelemetryPublisher.EVENTS), self._on_event))
 
+    # -- who is the controller -------------------------------------------------------------
+
+    def _identifier(self) -> None:
+        """Ask the status who the controller's session is, whenever a record from a session
+        that is not (yet) the controller's arrives (at most once a second)."""
+        while not self._stopping.is_set():
+            if not self._wake.wait(0.5):
+                continue
+            self._wake.clear()
+            try:
+                replies = [r for r in self._identify() if r.doc is not None]
+            except Exception:  # noqa: BLE001 - the session may be closing
+                replies = []
+            zids = sorted({r.source or "unknown" for r in replies})
+            with self._lock:
+                self._asked += 1
+                if not zids:
+                    self._unanswered += 1
+                if len(zids) == 1:
+                    self._adopt(zids[0])
+                elif len(zids) > 1 and zids != self.ambiguous:
+                    self.ambiguous = zids
+                    if self.on_warning is not None:
+                        self.on_warning(
+                            f"{len(zids)} sessions answer the status of {self.machine_id}: "
+                            + ", ".join(short_zid(z) for z in zids)
+                            + "; someone else claims to be this controller")
+            self._stopping.wait(1.0)
+
+    def _adopt(self, zid: str) -> None:
+        """(lock held) ``zid`` is the controller's session: write what it had pending,
+        refuse what the others had."""
+        self.controller = zid
+        for src, queue in list(self._pending.items()):
+            for text, rec in queue:
+                if src == zid:
+                    self._write(text, rec)
+                else:
+                    self._refuse(src, text)
+        self._pending.clear()
+
+    # -- writing ---------------------------------------------------------------------------
+
+    def _write(self, text: str, rec: dict[str, Any]) -> None:
+        """(lock held) one record into the file."""
+        if self._fh is None or (self.count is not None and self.seq.count >= self.count):
+            return
+        self._fh.write(text + "\n")
+        seq = rec.get("seq")
+        gap = self.seq.update(int(seq)) if isinstance(seq, int) else None
+        if gap is not None and self.on_gap is not None:
+            self.on_gap(*gap)
+
+    def _refuse(self, src: str, text: str) -> None:
+        """(lock held) a record of another session: counted, reported, kept apart."""
+        self.refused[src] += 1
+        if self.refused[src] == 1 and self.on_foreign is not None:
+            self.on_foreign(src, 1)
+        if self._ffh is not None:
+            self._ffh.write(text + "\n")
+
     def _on_record(self, sample: Any) -> None:
         text = _payload_text(sample)
+        src = sample_source(sample) or "unknown"
         try:
             records = parse_payload(text)
         except ValueError:
@@ -178,50 +326,89 @@ class Recorder:
                 self.invalid += 1
             return
         done = False
+        wake = False
         with self._lock:
             if self._fh is None:
                 return  # stopped
+            self.sources[src] += len(records)
+            if self._first_source is None:
+                self._first_source = src
             for rec in records:
-                if self.count is not None and self.seq.count >= self.count:
-                    break
-                self._fh.write((text if len(records) == 1 else json.dumps(rec)) + "\n")
-                seq = rec.get("seq")
-                gap = self.seq.update(int(seq)) if isinstance(seq, int) else None
-                if gap is not None and self.on_gap is not None:
-                    self.on_gap(*gap)
+                line = text if len(records) == 1 else json.dumps(rec)
+                if self.any_source or src == self.controller:
+                    self._write(line, rec)
+                elif self.controller is not None and (self._fixed or src in self.refused):
+                    self._refuse(src, line)
+                else:  # not known yet (or a restarted controller?): hold it, ask the status
+                    queue = self._pending.setdefault(src, collections.deque())
+                    queue.append((line, rec))
+                    wake = True
+                    if len(queue) > PENDING_RECORDS:
+                        if self.controller is None and self._unanswered:
+                            # nobody answers the status: take the publisher (flagged)
+                            self.pinned_without_status = True
+                            self._adopt(src)
+                        elif self.controller is not None:
+                            self._refuse(src, queue.popleft()[0])
+                        else:
+                            queue.popleft()
+                            self.overflow += 1
             done = self.count is not None and self.seq.count >= self.count
+        if wake:
+            self._wake.set()
         if done and self.on_done is not None:
             self.on_done()
 
     def _on_event(self, sample: Any) -> None:
+        src = sample_source(sample)
         with self._lock:
             if self._efh is None:
+                return
+            if (not self.any_source and self.controller is not None
+                    and src != self.controller):
+                self.refused[src or "unknown"] += 1
                 return
             self._efh.write(_payload_text(sample) + "\n")
             self.events += 1
 
     def stop(self) -> RecordSummary:
+        self._stopping.set()
+        self._wake.set()
         for sub in self._subs:
             with contextlib.suppress(Exception):  # the session may be closing
                 sub.undeclare()
         self._subs.clear()
+        if self._thread is not None:
+            self._thread.join(timeout=IDENTIFY_TIMEOUT_S + 2.0)
         with self._lock:
-            for fh in (self._fh, self._efh):
+            if self._pending and self.controller is None and self._first_source is not None:
+                # nobody ever answered the status: keep what the first publisher sent
+                self.pinned_without_status = True
+                self._adopt(self._first_source)
+            for src, queue in self._pending.items():  # sessions that never became the one
+                for text, _ in queue:
+                    self._refuse(src, text)
+            self._pending.clear()
+            for fh in (self._fh, self._efh, self._ffh):
                 if fh is not None:
                     fh.flush()
                     fh.close()
-            self._fh = self._efh = None
+            self._fh = self._efh = self._ffh = None
             if self._t1 is None:
                 self._t1 = time.monotonic()
-        return RecordSummary(self.out, self.seq, self.invalid, self.events, self._t1 - self._t0)
+        return RecordSummary(self.out, self.seq, self.invalid, self.events, self._t1 - self._t0,
+                             self.controller, dict(self.sources), dict(self.refused),
+                             list(self.ambiguous), self.pinned_without_status)
 
 
 def record(opts: ZenohOptions, machine_id: str, out: Path, *, duration_s: float | None = None,
            count: int | None = None, events_out: Path | None = None,
            console: Any | None = None, ready: Callable[[], None] | None = None,
-           stop: threading.Event | None = None) -> RecordSummary:
+           stop: threading.Event | None = None, source: str | None = None,
+           any_source: bool = False, foreign_out: Path | None = None) -> RecordSummary:
     """Record until ``stop`` is set (the command sets it on SIGINT/SIGTERM), ``duration_s``
-    or ``count`` records; return the summary."""
+    or ``count`` records; return the summary (see :class:`Recorder` for ``source``,
+    ``any_source`` and ``foreign_out``)."""
     from rich.console import Console
 
     con = console or Console(stderr=True)
@@ -231,7 +418,12 @@ def record(opts: ZenohOptions, machine_id: str, out: Path, *, duration_s: float 
         rec = Recorder(session, machine_id, out, events_out=events_out, count=count,
                        on_gap=lambda a, b: con.print(
                            f"[yellow]gap: seq {a}..{b} missing ({b - a + 1})[/yellow]"),
-                       on_done=stop.set)
+                       on_done=stop.set, source=source, any_source=any_source,
+                       foreign_out=foreign_out,
+                       on_foreign=lambda z, _n: con.print(
+                           f"[bold red]refused: records from session {short_zid(z)}, not the "
+                           f"controller's[/bold red] (counted; see the summary)"),
+                       on_warning=lambda text: con.print(f"[bold red]{text}[/bold red]"))
         rec.start()
         con.print(f"recording {key_for(machine_id, TelemetryPublisher.TELEMETRY)} "
                   f"to {out} (Ctrl-C to stop)")
@@ -254,8 +446,18 @@ def print_record_summary(summary: RecordSummary, console: Any) -> None:
 
     tab = Table(title="telemetry recording", show_header=False)
     for k, v in summary.as_dict().items():
+        if isinstance(v, dict):
+            v = ", ".join(f"{short_zid(z)}: {n}" for z, n in v.items()) or "none"
         tab.add_row(k, str(v))
     console.print(tab)
+    if summary.refused:
+        console.print(f"[bold red]refused {sum(summary.refused.values())} record(s) from "
+                      f"{len(summary.refused)} session(s) other than the controller's "
+                      f"({short_zid(summary.controller)})[/bold red]")
+    if summary.ambiguous:
+        console.print("[bold red]the status was answered by "
+                      f"{len(summary.ambiguous)} sessions: someone else claims to be this "
+                      "controller (run it with the secure profile)[/bold red]")
     if summary.seq.gaps:
         shown = ", ".join(f"{a}..{b}" for a, b in summary.seq.gaps[:10])
         more = f" (+{len(summary.seq.gaps) - 10} more)" if len(summary.seq.gaps) > 10 else ""
@@ -375,37 +577,109 @@ def plot_recording(path: Path, out_dir: Path | None = None, title: str = "") -> 
 
 # -- status ----------------------------------------------------------------------------------
 
-def query_status_on(session: Any, machine_id: str, timeout_s: float) -> dict[str, Any]:
-    """Query ``swing-hil/<id>/controller/status`` on an open session (waits for a match)."""
+@dataclass
+class StatusReply:
+    """One answer to a status query and the session that sent it."""
+
+    source: str | None  #: the replying session's zid (Zenoh's replier id), None if unknown
+    doc: dict[str, Any] | None  #: the status document (None for an error or bad answer)
+    error: str | None = None  #: what was wrong with the answer
+
+    def describe(self) -> str:
+        if self.doc is None:
+            return f"session {short_zid(self.source)}: {self.error}"
+        claimed = (self.doc.get("session") or {}).get("zid")
+        note = "" if not claimed or claimed == self.source else (
+            f", claims session {short_zid(claimed)}")
+        return (f"session {short_zid(self.source)} (state {self.doc.get('state', '?')}, "
+                f"machine {self.doc.get('machine_id', '?')}{note})")
+
+
+def _replier(reply: Any) -> str | None:
+    try:
+        rid = reply.replier_id
+        return str(rid.zid) if rid is not None else None
+    except Exception:  # noqa: BLE001 - unstable API
+        return None
+
+
+#: after the first queryable matches, give the session this long to learn of others [s]
+STATUS_SETTLE_S = 1.0
+
+
+def query_status_replies(session: Any, machine_id: str, timeout_s: float, *,
+                         wait_for_match: bool = True,
+                         settle_s: float = STATUS_SETTLE_S) -> list[StatusReply]:
+    """Every answer to one query of ``swing-hil/<id>/controller/status`` (all queryables,
+    no consolidation: nobody's answer hides another's), each with its source. With
+    ``wait_for_match`` (a fresh session) it waits for a matching queryable and then
+    ``settle_s`` more, so that the routes to every other one are known too."""
+    import zenoh
+
     key = key_for(machine_id, TelemetryPublisher.STATUS)
     deadline = time.monotonic() + timeout_s
-    querier = session.declare_querier(key, timeout=timeout_s)
+    querier = session.declare_querier(key, timeout=timeout_s,
+                                      target=zenoh.QueryTarget.ALL,
+                                      consolidation=zenoh.ConsolidationMode.NONE)
+    out: list[StatusReply] = []
     try:
-        while not querier.matching_status.matching and time.monotonic() < deadline:
+        while wait_for_match and not querier.matching_status.matching and \
+                time.monotonic() < deadline:
             time.sleep(0.01)
         if not querier.matching_status.matching:
-            raise TelemetryToolError(
-                f"no answer on {key} within {timeout_s:g} s: is the controller running with "
-                "telemetry on, reachable through the endpoint given, with this --machine-id?")
+            return out
+        if wait_for_match and settle_s > 0:
+            time.sleep(min(settle_s, max(0.0, deadline - time.monotonic())))
         for reply in querier.get():
+            src = _replier(reply)
             if reply.ok is not None:
                 try:
                     doc = json.loads(reply.ok.payload.to_string())
                 except ValueError as exc:
-                    raise TelemetryToolError(f"{key}: the answer is not JSON: {exc}") from None
+                    out.append(StatusReply(src, None, f"the answer is not JSON: {exc}"))
+                    continue
                 if not isinstance(doc, dict):
-                    raise TelemetryToolError(f"{key}: the answer is not a JSON object")
-                return doc
-            if reply.err is not None:
-                raise TelemetryToolError(f"{key}: the controller answered with an error: "
-                                         f"{reply.err.payload.to_string()}")
+                    out.append(StatusReply(src, None, "the answer is not a JSON object"))
+                    continue
+                out.append(StatusReply(src, doc))
+            elif reply.err is not None:
+                out.append(StatusReply(src, None, "answered with an error: "
+                                       + reply.err.payload.to_string()))
     finally:
         querier.undeclare()
-    raise TelemetryToolError(f"no answer on {key} within {timeout_s:g} s")
+    return out
+
+
+def query_status_on(session: Any, machine_id: str, timeout_s: float) -> dict[str, Any]:
+    """The status document of ``machine_id`` on an open session (waits for a match).
+
+    Raises :class:`TelemetryToolError` when nobody answers, when the one answer is an error,
+    and when more than one session answers (naming each): two answers for one machine mean
+    someone else claims to be its controller."""
+    key = key_for(machine_id, TelemetryPublisher.STATUS)
+    replies = query_status_replies(session, machine_id, timeout_s)
+    if not replies:
+        raise TelemetryToolError(
+            f"no answer on {key} within {timeout_s:g} s: is the controller running with "
+            "telemetry on, reachable through the endpoint given, with this --machine-id?")
+    if len(replies) > 1:
+        raise TelemetryToolError(
+            f"{len(replies)} answers on {key}: " + "; ".join(r.describe() for r in replies)
+            + ": more than one session answers for this machine (someone else claims to be "
+            "its controller); run the controller with the secure profile (docs/telemetry.md)")
+    reply = replies[0]
+    if reply.doc is None:
+        raise TelemetryToolError(f"{key}: {reply.describe()}")
+    doc = dict(reply.doc)
+    doc.setdefault("session", {})
+    if isinstance(doc["session"], dict):
+        doc["session"] = {**doc["session"], "replier_zid": reply.source}
+    return doc
 
 
 def query_status(opts: ZenohOptions, machine_id: str, timeout_s: float = 3.0) -> dict[str, Any]:
-    """Open a session, query the status once, close; raises TelemetryToolError if no answer."""
+    """Open a session, query the status once, close; raises TelemetryToolError if no answer
+    or more than one (see :func:`query_status_on`)."""
     session = _open_tool_session(opts)
     try:
         return query_status_on(session, machine_id, timeout_s)
@@ -458,10 +732,14 @@ class WatchState:
         self.invalid = 0
         self.events: collections.deque[dict[str, Any]] = collections.deque(maxlen=WATCH_EVENTS)
         self._times: collections.deque[float] = collections.deque()
+        self.sources: collections.Counter[str] = collections.Counter()  #: zid -> records
+        self.latest_source: str | None = None
 
-    def on_record(self, rec: dict[str, Any]) -> None:
+    def on_record(self, rec: dict[str, Any], source: str | None = None) -> None:
         now = self._clock()
         with self._lock:
+            self.sources[source or "unknown"] += 1
+            self.latest_source = source
             self.latest = rec
             if isinstance(rec.get("seq"), int):
                 self.seq.update(rec["seq"])
@@ -489,7 +767,8 @@ class WatchState:
             return {"latest": dict(self.latest) if self.latest else None,
                     "truth": dict(self.truth) if self.truth else None,
                     "seq": self.seq.summary(), "invalid": self.invalid,
-                    "events": list(self.events)}
+                    "events": list(self.events), "sources": dict(self.sources),
+                    "latest_source": self.latest_source}
 
 
 def _fmt(value: Any, fmt: str) -> str:
@@ -541,6 +820,12 @@ def render_watch(state: WatchState, key: str, peers: int | None = None,
     rej = rec.get("rejects")
     if isinstance(rej, dict):
         vals.add_row("rejects", " ".join(f"{k}={v}" for k, v in rej.items() if v) or "none", "")
+    sources = snap.get("sources") or {}
+    head.add_row(f"source: session {short_zid(snap.get('latest_source'))}", "", "", "")
+    if len(sources) > 1:
+        who = ", ".join(f"{short_zid(z)} ({n})" for z, n in sources.items())
+        head.add_row(f"[bold red]{len(sources)} sessions publish on this key: {who}; only "
+                     "one is the controller[/bold red]", "", "", "")
     parts: list[Any] = [notice, head, vals] if notice else [head, vals]
     truth = snap["truth"]
     if truth:
@@ -581,10 +866,18 @@ def watch(opts: ZenohOptions, machine_id: str, *, duration_s: float | None = Non
                 state.invalid += 1
         return on_sample
 
+    def on_record_sample(sample: Any) -> None:
+        src = sample_source(sample)
+        try:
+            for rec in parse_payload(_payload_text(sample)):
+                state.on_record(rec, src)
+        except ValueError:
+            state.invalid += 1
+
     session = _open_tool_session(opts)
     subs = []
     try:
-        subs.append(session.declare_subscriber(key, handler(state.on_record)))
+        subs.append(session.declare_subscriber(key, on_record_sample))
         subs.append(session.declare_subscriber(
             key_for(machine_id, TelemetryPublisher.EVENTS), handler(state.on_event)))
         subs.append(session.declare_subscriber(key_for(machine_id, "plant/truth"),

@@ -39,6 +39,8 @@ HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
 OTHER_PROTOCOLS = ("unixsock-stream", "unixpipe", "vsock")
 #: the folder of the configs shipped with swing-hil
 SHIPPED_CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+#: telemetry profiles of the controller: name -> shipped config (None: the open default)
+PROFILES: dict[str, str | None] = {"open": None, "secure": "zenoh-secure-gateway.json5"}
 
 
 class ZenohConfigError(ValueError):
@@ -56,6 +58,17 @@ class ZenohOptions:
     mode: str | None = None
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
+
+
+def profile_config(profile: str) -> Path | None:
+    """The shipped config file of a telemetry profile (``secure``: the controller is a Zenoh
+    router on loopback whose access control lets other sessions only subscribe and query;
+    ``open``: None, the loopback peer default that lets any local session publish)."""
+    if profile not in PROFILES:
+        raise ZenohConfigError(f"unknown telemetry profile {profile!r}; allowed: "
+                               + ", ".join(PROFILES))
+    name = PROFILES[profile]
+    return SHIPPED_CONFIG_DIR / name if name else None
 
 
 def shipped_configs() -> list[Path]:

@@ -1,0 +1,244 @@
+"""A python-can bus wrapper that records every frame received and sent through it into a
+standard CAN log file, off the caller's thread: ``LoggingBus(bus, "run.blf")``.
+
+The controller service drains its bus on the 200 Hz tick thread (no :class:`can.Notifier`),
+so a logger cannot listen beside it. The wrapper's :meth:`~LoggingBus.send` and
+:meth:`~LoggingBus.recv` do what the inner bus does and then only append ``(time, frame,
+direction)`` to a bounded :class:`collections.deque` (no I/O, no lock, well under a
+microsecond); a writer thread wakes every :data:`WRITE_PERIOD_S` and hands the frames to
+python-can's own :class:`can.Logger`, which picks the format by the file's suffix:
+
+======== ================================================================ =============
+suffix   format                                                           python-can
+======== ================================================================ =============
+``.blf`` Vector binary logging format (compressed; CANalyzer, CANoe)       BLFWriter
+``.asc`` Vector ASCII                                                      ASCWriter
+``.log`` SocketCAN ``candump -L`` (can-utils ``canplayer`` reads it)       CanutilsLogWriter
+``.trc`` PEAK PCAN-View trace                                              TRCWriter
+``.csv`` python-can's CSV                                                  CSVWriter
+``.mf4`` ASAM MDF 4 (needs the ``asammdf`` package: ``pip install          MF4Writer
+         'swing-hil[mf4]'``)
+======== ================================================================ =============
+
+Every format keeps the identifier, the frame format, the data and (except CSV and the
+candump format) the direction (``Rx`` for frames the process received, ``Tx`` for those it
+sent). Frames are logged in the order the process *read* or *sent* them, so a controller's log
+shows exactly what each tick saw (the basis of ``hil replay``).
+
+Timestamps [s]: with a ``clock`` (a lockstep run's virtual clock) every frame is stamped
+``epoch + clock()``, ``epoch`` being the wall time when the wrapper was made (so the file's
+date is real and the spacing is the virtual time's); without one, a received frame keeps its
+receive timestamp where the interface gives one within :data:`MAX_SKEW_S` of the wall clock
+(SocketCAN: the kernel's), and everything else is stamped with ``time.time()`` when it passed
+through the wrapper.
+
+A full queue (the disk cannot keep up) drops the newest frames and counts them
+(:attr:`LoggingBus.dropped`), never blocking the caller. :meth:`shutdown` (the commands call it
+in their ``finally`` blocks, so SIGTERM/SIGINT close the file cleanly) writes what is queued,
+finalises the file and shuts the inner bus down.
+"""
+
+from __future__ import annotations
+
+import collections
+import importlib.util
+import logging
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import can
+
+log = logging.getLogger("hil.can.logtap")
+
+#: file suffix -> what it is (the formats python-can's Logger and LogReader both know)
+FORMATS: dict[str, str] = {
+    ".blf": "Vector BLF", ".asc": "Vector ASCII", ".log": "candump -L (can-utils)",
+    ".trc": "PEAK trace", ".csv": "python-can CSV", ".mf4": "ASAM MDF 4",
+}
+#: how often the writer thread wakes [s]
+WRITE_PERIOD_S = 0.05
+#: default queue capacity [frames] (~20 s of the swing loop's ~1000 frames/s)
+DEFAULT_QUEUE_FRAMES = 20_000
+#: a received frame's own timestamp is kept when it is this close to the wall clock [s]
+MAX_SKEW_S = 1.0
+
+
+class LogTapError(ValueError):
+    """The CAN log file cannot be written (message names the file and what to do)."""
+
+    user_error = True
+
+
+def check_log_path(path: Path | str, what: str = "--log") -> Path:
+    """``path`` if its suffix is a known format (and MF4's package is there), else a
+    :class:`LogTapError` naming the option and the allowed suffixes."""
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in FORMATS:
+        allowed = ", ".join(FORMATS)
+        raise LogTapError(f"{what} {p}: unknown CAN log format {p.suffix or '(no suffix)'!r}; "
+                          f"the suffix picks it: {allowed}")
+    if suffix == ".mf4" and importlib.util.find_spec("asammdf") is None:
+        raise LogTapError(f"{what} {p}: MF4 needs the asammdf package: "
+                          "pip install 'swing-hil[mf4]' (or pip install asammdf), or log to "
+                          ".blf instead")
+    return p
+
+
+def open_logger(path: Path | str, what: str = "--log") -> Any:
+    """python-can's writer for ``path`` (by suffix); errors are one line naming the file."""
+    p = check_log_path(path, what)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        return can.Logger(str(p))
+    except OSError as exc:
+        raise LogTapError(f"{what} {p}: cannot write: {exc.strerror or exc}") from None
+    except (ValueError, ImportError) as exc:
+        raise LogTapError(f"{what} {p}: {exc}") from None
+
+
+def open_reader(path: Path | str, what: str = "LOG") -> Any:
+    """python-can's reader for ``path`` (by suffix); errors are one line naming the file."""
+    p = Path(path)
+    if not p.is_file():
+        raise LogTapError(f"{what} {p}: no such file")
+    check_log_path(p, what)
+    try:
+        return can.LogReader(str(p))
+    except (OSError, ValueError, ImportError) as exc:
+        raise LogTapError(f"{what} {p}: cannot read: {exc}") from None
+
+
+class LoggingBus(can.BusABC):
+    """Wraps ``bus``; every frame it receives or sends is logged to ``path`` (module doc).
+
+    Args:
+        bus: the bus to wrap (shut down with the wrapper).
+        path: the log file; its suffix picks the format (:data:`FORMATS`).
+        clock: a virtual clock's ``now`` [s] for lockstep runs (see the module doc), or
+            None for wall time.
+        queue_frames: capacity of the queue between the caller and the writer [frames].
+        channel: the channel name written into the log (default: the inner bus's).
+    """
+
+    def __init__(self, bus: can.BusABC, path: Path | str, *,
+                 clock: Callable[[], float] | None = None,
+                 queue_frames: int = DEFAULT_QUEUE_FRAMES, channel: str | None = None,
+                 **kwargs: Any) -> None:
+        if queue_frames < 1:
+            raise ValueError("queue_frames must be >= 1")
+        self.bus = bus
+        self.path = Path(path)
+        self._writer = open_logger(self.path)
+        self._clock = clock
+        self._epoch = time.time()
+        self.queue_frames = queue_frames
+        self.log_channel = channel or str(getattr(bus, "channel", "") or "can0")
+        self._queue: collections.deque[tuple[float, can.Message, bool]] = collections.deque()
+        self.logged = 0  #: frames written to the file
+        self.dropped = 0  #: frames not logged because the queue was full
+        self.errors = 0  #: frames the writer failed to write
+        self._wake = threading.Event()
+        self._closing = False
+        self._closed = False
+        self.channel_info = f"logging to {self.path} on {getattr(bus, 'channel_info', bus)}"
+        super().__init__(channel=self.log_channel, **kwargs)
+        self._thread = threading.Thread(target=self._run, name="can-log-writer", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ caller side
+    def _stamp(self, msg: can.Message, rx: bool) -> float:
+        if self._clock is not None:
+            return self._epoch + self._clock()
+        now = time.time()
+        ts = msg.timestamp
+        if rx and ts and abs(now - ts) <= MAX_SKEW_S:
+            return float(ts)
+        return now
+
+    def _append(self, msg: can.Message, rx: bool) -> None:
+        if self._closing or len(self._queue) >= self.queue_frames:
+            self.dropped += 1
+            return
+        self._queue.append((self._stamp(msg, rx), msg, rx))
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Send on the inner bus, then queue the frame for the log (only if it was sent)."""
+        self.bus.send(msg, timeout)
+        self._append(msg, False)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        msg = self.bus.recv(timeout)
+        if msg is not None:
+            self._append(msg, True)
+        return msg, False
+
+    def fileno(self) -> int:
+        return self.bus.fileno()
+
+    @property
+    def queued(self) -> int:
+        """Frames waiting for the writer."""
+        return len(self._queue)
+
+    # ------------------------------------------------------------------ writer thread
+    def _write_pending(self) -> None:
+        q = self._queue
+        while q:
+            t, msg, rx = q.popleft()
+            out = can.Message(
+                timestamp=t, arbitration_id=msg.arbitration_id,
+                is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                is_error_frame=msg.is_error_frame, dlc=msg.dlc, data=bytes(msg.data or b""),
+                is_fd=msg.is_fd, bitrate_switch=msg.bitrate_switch,
+                error_state_indicator=msg.error_state_indicator, is_rx=rx,
+                channel=self.log_channel, check=False)
+            try:
+                self._writer.on_message_received(out)
+                self.logged += 1
+            except Exception as exc:  # noqa: BLE001 - a full disk must not kill the loop
+                self.errors += 1
+                if self.errors <= 3:
+                    log.warning("CAN log %s: writing failed: %s", self.path, exc)
+
+    def _run(self) -> None:
+        while not self._closing:
+            self._wake.wait(WRITE_PERIOD_S)
+            self._write_pending()
+        self._write_pending()
+
+    def flush(self) -> None:
+        """Write what is queued now (from any thread; for tests and tools)."""
+        deadline = time.monotonic() + 5.0
+        while self._queue and time.monotonic() < deadline:
+            self._wake.set()
+            time.sleep(0.005)
+            self._wake.clear()
+
+    def close_log(self) -> None:
+        """Write every queued frame and finalise the file (idempotent)."""
+        if self._closed:
+            return
+        self._closing = True
+        self._wake.set()
+        self._thread.join(timeout=30.0)
+        try:
+            self._writer.stop()
+        except Exception as exc:  # noqa: BLE001 - report, keep shutting down
+            log.warning("CAN log %s: closing failed: %s", self.path, exc)
+        self._closed = True
+        log.info("CAN log %s: %d frames written, %d dropped (queue full), %d write errors",
+                 self.path, self.logged, self.dropped, self.errors)
+
+    def shutdown(self) -> None:
+        """Close the log (everything queued is written), then shut the inner bus down."""
+        if self._is_shutdown:
+            return
+        try:
+            self.close_log()
+        finally:
+            self.bus.shutdown()
+            super().shutdown()

@@ -1,0 +1,68 @@
+"""``hil replay``: feed a controller CAN log's input frames through the controller in virtual
+time and compare its VALVE_CMD currents with the recorded ones (hil/rt/replay.py)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from hil.commands.args import add_controller_args, number
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from hil.rt.replay import CURRENT_LSB_MA, REFERENCE_LOG
+
+    p = sub.add_parser(
+        "replay", help="replay a controller CAN log through the controller and compare "
+        "the valve currents (regression)",
+        description="Feeds the input frames of LOG (hil controller --log FILE) through a fresh "
+        "controller service tick by tick at their recorded times (virtual time) and compares "
+        "its VALVE_CMD currents with the recorded ones: max |Δi| per solenoid and the first "
+        "tick beyond the tolerance. Exit 0 within the tolerance, 1 beyond it.")
+    p.add_argument("log", type=Path, nargs="?", default=None, metavar="LOG",
+                   help=f"controller CAN log (.blf .asc .log .trc .csv .mf4; default: the "
+                   f"reference log {REFERENCE_LOG.relative_to(REFERENCE_LOG.parents[2])})")
+    add_controller_args(p)
+    p.add_argument("--tolerance-ma", type=number(0.0, 1000.0), default=CURRENT_LSB_MA,
+                   metavar="X", help=f"largest accepted |Δi| [mA] (default {CURRENT_LSB_MA:g}, "
+                   "one LSB of the DBC's current signal)")
+    p.add_argument("--config", type=Path, default=None, metavar="FILE",
+                   help="service settings or gateway TOML the log was recorded with "
+                   "(default: hil/configs/service.toml)")
+    p.add_argument("--dbc", type=Path, default=None, help="DBC file (default: the shipped one)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
+    p.add_argument("--update-ref", action="store_true",
+                   help="record LOG (default: the reference log) anew with a lockstep run of "
+                   "hil controller and hil emulator (paper-flat, 10 s), then replay it")
+    p.set_defaults(func=cmd_replay)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from hil.rt.replay import REFERENCE_LOG, format_result, make_reference, replay
+
+    path = args.log or REFERENCE_LOG
+    config = None
+    if args.config is not None:
+        from hil.rt.gateway import load_gateway_config
+
+        config = load_gateway_config(args.config).service_config()
+    if args.update_ref:
+        from hil.can.logtap import check_log_path
+        from hil.runs.outputs import check_output_file
+
+        check_output_file(check_log_path(path, "LOG"), "LOG")
+        print(f"recording {path} (controller and emulator in lockstep, paper-flat) ...",
+              file=sys.stderr)
+        info = make_reference(path, controller=args.controller, params=args.params)
+        print(f"rewrote the reference log {info['path']} ({info['ticks']} ticks, "
+              f"{info['frames']} frames, {info['bytes']} bytes).", file=sys.stderr)
+        print("The reason must go into the commit message: say what changed in the "
+              "controller or the service and why the valve currents moved.", file=sys.stderr)
+    result = replay(path, args.controller, args.params, args.tolerance_ma, config, args.dbc)
+    if args.json:
+        print(json.dumps(result.as_dict(), indent=2))
+    else:
+        print(format_result(result))
+    return 0 if result.ok else 1
