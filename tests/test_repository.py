@@ -45,4 +45,4 @@ def test_no_tracked_file_points_outside_the_clone() -> None:
             continue
         if any(m in text for m in OUTSIDE):
             bad.append(name)
-    assert not bad, f"these files point to ../shared, which a clone does not have: {bad}"
+    assert not bad, f"these files point to the shared folder outside the clone: {bad}"
