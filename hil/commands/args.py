@@ -10,17 +10,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from controller.factory import CONTROLLER_KINDS
-from hil.telemetry.service import (
-    DEFAULT_MACHINE_ID,
-    ServiceTelemetry,
-    service_telemetry,
-    truth_publisher,
-)
-from hil.telemetry.zenoh_config import MODES, ZenohOptions
+from hil.telemetry.zenoh_config import DEFAULT_MACHINE_ID, MODES, ZenohOptions
 from plant_emulator.scenario import Scenario, load_scenario
 
 if TYPE_CHECKING:  # pragma: no cover
     from hil.telemetry.publisher import PlantTruthPublisher
+    from hil.telemetry.service import ServiceTelemetry
+# (the telemetry service, and with it the CAN stack and Zenoh, is imported only by the
+# functions that start telemetry: a batch command such as hil simulate never loads them)
 
 log = logging.getLogger("hil")
 
@@ -174,6 +171,8 @@ def wants_telemetry(args: argparse.Namespace) -> bool:
 def telemetry_from_args(args: argparse.Namespace, enabled: bool,
                         fallback_listen: str | None = None) -> tuple[ServiceTelemetry, str]:
     """:func:`hil.telemetry.service.service_telemetry` for a parsed command line."""
+    from hil.telemetry.service import service_telemetry
+
     return service_telemetry(options_from_args(args), args.machine_id, enabled,
                              fallback_listen=fallback_listen)
 
@@ -182,4 +181,6 @@ def truth_publisher_from_args(args: argparse.Namespace) -> PlantTruthPublisher |
     """The emulator's truth publisher when a --zenoh-* option or --telemetry asks for one."""
     if not wants_telemetry(args):
         return None
+    from hil.telemetry.service import truth_publisher
+
     return truth_publisher(options_from_args(args), args.machine_id)

@@ -30,7 +30,6 @@ from hil.telemetry.zenoh_config import ZenohOptions, build_config
 
 log = logging.getLogger("hil.telemetry.publisher")
 
-DEFAULT_MACHINE_ID = "excavator-1"
 #: where ``hil demo`` listens when nothing else is asked for
 DEMO_LISTEN = "tcp/127.0.0.1:7447"
 

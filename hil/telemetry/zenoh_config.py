@@ -33,6 +33,8 @@ import json5
 
 #: modes Zenoh knows
 MODES = ("peer", "client", "router")
+#: the machine id (key prefix swing-hil/<id>/...) when none is given
+DEFAULT_MACHINE_ID = "excavator-1"
 #: protocols whose address part is ``host:port``
 HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
 #: protocols without a host:port address (accepted, never a network bind)
