@@ -4,20 +4,29 @@ The law itself (eqs. 14-28 and the adaptation 23) is unchanged and runs in the s
 kernel; what changes is what it is fed and one rule after it (docs/tuning.md §5 states each
 against Theorem 1):
 
-1. velocity: the output of :class:`controller.observer.VelocityObserver` (eq. 1 driven by
-   the measured load pressure, corrected by the measured velocity at bandwidth
-   ``observer_f_Hz``) replaces the measured ``w`` everywhere in the law;
-2. pressures: ``p1``, ``p2`` and ``Ps`` are each the mean of their last two samples
+1. velocity: the output of an observer of eq. (1) driven by the measured load pressure and
+   corrected by the measured velocity at bandwidth ``observer_f_Hz``
+   (:class:`controller.observer.VelocityObserver`, orders 2 and 3, or with the payload as a
+   fourth state :class:`controller.observer.PayloadObserver`, order 4) replaces the
+   measured ``w`` everywhere in the law;
+2. pressures: ``p1``, ``p2`` and ``Ps`` each pass an adaptive notch at the pump ripple
+   frequency ``ripple_notch_f_Hz`` (:class:`controller.observer.RippleNotch`) when that is
+   > 0, and are each the mean of their last two samples
    (:class:`controller.observer.PairAverage`, a zero at 100 Hz where the 300 Hz pump ripple
    aliases) when ``pressure_pair_average`` is on;
 3. robust gain: the braces of eq. (28) are bounded by ``robust_gain_max`` when that is > 0
-   (``Q_Lds = -min(gain, gain_max) e_p``; the flow is inverted again with the same valve
-   functions);
-4. valve reversals: a spool command that would reverse the valve's direction with
+   (``Q_Lds = -min(gain, gain_max) e_p``);
+4. leakage: ``Q_loss^`` of eq. (24), which Table 3 sets to 0, is the nominal leakage of
+   Table 2, ``Q_loss^ = C_im P_L + C_em (p1 - p2) / 2`` (the spec's ``Q_loss`` with
+   ``C_em1 = C_em2``), when ``Q_loss_C_im`` or ``Q_loss_C_em`` is > 0; the adaptation's
+   ``b4``, ``b6`` then only learn the rest;
+
+   (3 and 4 change ``Q_Ld``; the flow is then inverted again with the same valve functions)
+5. valve reversals: a spool command that would reverse the valve's direction with
    ``|u| < u_reversal_band`` is held at ``u = 0`` (both solenoids off) instead: a
    hysteresis against noise-driven chatter of the two solenoids around zero flow.
 
-Everything else (trajectory, SVF on ``q``, inversion, estimates) is ARC's. With all four off
+Everything else (trajectory, SVF on ``q``, inversion, estimates) is ARC's. With all five off
 ARC-N computes exactly ARC's numbers. The options are the ``[noise]`` table of a parameter
 set (``controller/params/swing-hil-machine.toml``); :func:`controller.factory.make_controller`
 builds this class for ``"arc"`` (and for ``"drc"`` with ``Gamma = 0``) when the set turns any
@@ -31,7 +40,7 @@ import math
 
 from controller.arc import ARCController
 from controller.model import MachineModel
-from controller.observer import PairAverage, VelocityObserver
+from controller.observer import PairAverage, PayloadObserver, RippleNotch, VelocityObserver
 from controller.params import ControllerParams
 from controller.types import Command, Measurement, new_command, new_measurement
 
@@ -43,11 +52,25 @@ class ARCNController(ARCController):
                  adapt: bool = True) -> None:
         super().__init__(params, machine, adapt)
         f = params.observer_f_Hz
-        self.observer = (VelocityObserver(2.0 * math.pi * f, params.dt_s, params.observer_b_c,
-                                          params.observer_F_c, params.observer_w_s,
-                                          params.observer_order, params.observer_kalman)
-                         if f > 0.0 else None)
+        self.observer: VelocityObserver | PayloadObserver | None = None
+        if f > 0.0 and params.observer_order == 4:
+            # the payload starts at its upper bound (Table 3's b1max): the observer's inertia
+            # is then never below the true one, so the velocity loop closed through the
+            # observer model has at most its nominal gain while the payload is learnt
+            self.observer = PayloadObserver(
+                2.0 * math.pi * f, params.dt_s, 0.0, params.beta_max[0], params.beta_min[0],
+                params.beta_max[0], params.observer_b_c, params.observer_F_c,
+                params.observer_w_s,
+                (params.observer_payload_sigma0 / params.observer_sigma_omega) ** 2)
+        elif f > 0.0:
+            self.observer = VelocityObserver(
+                2.0 * math.pi * f, params.dt_s, params.observer_b_c, params.observer_F_c,
+                params.observer_w_s, params.observer_order, params.observer_kalman)
         self.gain_max = params.robust_gain_max
+        self.C_im, self.C_em = params.Q_loss_C_im, params.Q_loss_C_em
+        fr, bw = params.ripple_notch_f_Hz, params.ripple_notch_bandwidth_Hz
+        self._notch = tuple(RippleNotch(fr, bw, params.dt_s) for _ in range(3)) if (
+            fr > 0.0) else None
         self._avg = (PairAverage(), PairAverage(), PairAverage()) if (
             params.pressure_pair_average) else None
         self.u_band = params.u_reversal_band
@@ -60,6 +83,9 @@ class ARCNController(ARCController):
         on them (eq. 27)."""
         if self.observer is not None:
             self.observer.reset(m.omega)
+        if self._notch is not None:
+            for n in self._notch:
+                n.reset()
         if self._avg is not None:
             for f, x in zip(self._avg, (m.p1, m.p2, m.Ps), strict=True):
                 f.reset(x)
@@ -73,6 +99,9 @@ class ARCNController(ARCController):
         reset_sample = self._t_reset is not None and abs(m.t - self._t_reset) < (
             0.5 * self.params.dt_s)
         p1, p2, Ps = m.p1, m.p2, m.Ps
+        if self._notch is not None and not reset_sample:
+            n1, n2, ns = self._notch
+            p1, p2, Ps = n1.step(m.t, p1), n2.step(m.t, p2), ns.step(m.t, Ps)
         if self._avg is not None and not reset_sample:
             p1, p2, Ps = self._avg[0].step(p1), self._avg[1].step(p2), self._avg[2].step(Ps)
         w = m.omega
@@ -83,12 +112,16 @@ class ARCNController(ARCController):
             else:
                 # eq. (1) over the last period with the inertia terms and payload estimate
                 # the law used in it; the load pressure at mid-period is the pair mean
-                terms, b1 = self._terms, self.beta_hat[0]
-                P_L, last = m.p1 - m.p2, self._P_L_last
+                terms = self._terms
+                P_L, last = p1 - p2, self._P_L_last
                 P_mid = 0.5 * (P_L + last) if math.isfinite(last) else P_L
-                w = obs.step(m.omega, P_mid, terms[0] + terms[1] * b1,
-                             terms[2] + terms[3] * b1, self.params.D_mp)
-        self._P_L_last = m.p1 - m.p2
+                if isinstance(obs, PayloadObserver):
+                    w = obs.step(m.omega, P_mid, terms, self.params.D_mp)
+                else:
+                    b1 = self.beta_hat[0]
+                    w = obs.step(m.omega, P_mid, terms[0] + terms[1] * b1,
+                                 terms[2] + terms[3] * b1, self.params.D_mp)
+        self._P_L_last = p1 - p2
         return new_measurement(m.t, w, p1, p2, Ps, m.q, m.omega_input)
 
     def step(self, m: Measurement) -> Command:
@@ -96,12 +129,17 @@ class ARCNController(ARCController):
         mc = self.conditioned(m)
         cmd = super().step(mc)
         d = cmd.diag
-        if self.gain_max > 0.0 and d.robust_gain > self.gain_max:
-            Q_Lds = -self.gain_max * d.e_p  # eq. (28), braces bounded
-            Q_Ld = d.Q_Lda + Q_Lds
+        bound = self.gain_max > 0.0 and d.robust_gain > self.gain_max
+        if bound or self.C_im > 0.0 or self.C_em > 0.0:
+            gain = self.gain_max if bound else d.robust_gain
+            Q_Lds = -gain * d.e_p if bound else d.Q_Lds  # eq. (28), braces bounded
+            Q_loss = self.C_im * (mc.p1 - mc.p2) + 0.5 * self.C_em * (mc.p1 - mc.p2)
+            Q_Lda = d.Q_Lda + Q_loss  # eq. (24) with Q_loss^ from Table 2
+            Q_Ld = Q_Lda + Q_Lds
             u, _ = self.valve.flow_to_spool(Q_Ld, mc.p1, mc.p2, mc.Ps)
             i_a, i_b = self.valve.spool_to_currents(u)
-            d = dataclasses.replace(d, Q_Ld=Q_Ld, Q_Lds=Q_Lds, robust_gain=self.gain_max, u=u)
+            d = dataclasses.replace(d, Q_Ld=Q_Ld, Q_Lda=Q_Lda, Q_Lds=Q_Lds, robust_gain=gain,
+                                    u=u)
             cmd = new_command(i_a, i_b, d)
         u = d.u
         if not math.isfinite(u) or abs(u) <= 1e-9:

@@ -175,3 +175,122 @@ class PairAverage:
         last = self.last if math.isfinite(self.last) else x
         self.last = x
         return 0.5 * (x + last)
+
+
+class PayloadObserver:
+    """The 3-state observer (:func:`observer_update3`) extended by the payload ``m`` of the
+    inertia ``I = I_c + I_cb m`` (eq. 8) as a fourth, slowly varying state: an extended
+    Kalman filter, linearised each period about the estimate (``d w_pred / d m``), with the
+    process noise of the first three states as in :func:`kalman_gains3` (per unit measurement
+    variance) and ``q_m`` [(1000 kg)^2/s] on the payload. ``m`` stays in ``[m_lo, m_hi]``
+    (Table 3's bounds of ``b1``). Units as :func:`observer_update3`."""
+
+    def __init__(self, omega_o: float, dt: float, q_m: float, m0: float, m_lo: float,
+                 m_hi: float, b_c: float = 0.0, F_c: float = 0.0, w_s: float = 1e-3,
+                 p_m0: float = 1e7) -> None:
+        self.p_m0 = p_m0
+        if not (math.isfinite(omega_o) and omega_o > 0.0 and dt > 0.0):
+            raise ValueError(f"observer bandwidth must be > 0 rad/s, got {omega_o!r}")
+        self.dt = dt
+        q = omega_o ** 6 * dt
+        Q = np.zeros((4, 4))
+        Q[:3, :3] = q * np.array([[dt ** 5 / 20.0, dt ** 4 / 8.0, dt ** 3 / 6.0],
+                                  [dt ** 4 / 8.0, dt ** 3 / 3.0, dt ** 2 / 2.0],
+                                  [dt ** 3 / 6.0, dt ** 2 / 2.0, dt]])
+        Q[3, 3] = q_m * dt
+        self.Q = Q
+        self.m0, self.m_lo, self.m_hi = m0, m_lo, m_hi
+        self.b_c, self.F_c, self.w_s = b_c, F_c, w_s
+        self._P0 = np.diag([1.0, 1.0, 1.0, 0.0])
+        self.reset(0.0)
+
+    def reset(self, w: float) -> None:
+        self.x = np.array([w if math.isfinite(w) else 0.0, 0.0, 0.0, self.m0])
+        P = np.zeros((4, 4))
+        P[:3, :3] = _steady_covariance(self.Q[:3, :3], self.dt)
+        P[3, 3] = self.p_m0  # payload variance per unit measurement variance
+        self.P = P
+
+    @property
+    def w_hat(self) -> float:
+        return float(self.x[0])
+
+    @property
+    def m_hat(self) -> float:
+        return float(self.x[3])
+
+    def step(self, w_meas: float, P_L_mid: float, terms: tuple[float, ...], D_mp: float
+             ) -> float:
+        """Advance one period with the inertia terms ``(I_c, I_cb, I_c', I_cb', ...)``;
+        return the velocity estimate [rad/s]. Non-finite inputs leave the state as it was."""
+        w, d, r, m = (float(v) for v in self.x)
+        I_c, I_cb, I_c1, I_cb1 = terms[0], terms[1], terms[2], terms[3]
+        Ih = max(I_c + I_cb * m, 1e-9)
+        Ih1 = I_c1 + I_cb1 * m
+        T_f = self.b_c * w + self.F_c * math.tanh(w / self.w_s)  # nominal friction, Table 2
+        a_m = (D_mp * P_L_mid - Ih1 * w - T_f) / Ih  # eq. (1)
+        dt = self.dt
+        g = -(I_cb * a_m + I_cb1 * w) / Ih  # d a_m / d m
+        F = np.array([[1.0, dt, 0.5 * dt * dt, dt * g], [0.0, 1.0, dt, 0.0],
+                      [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+        x_pred = np.array([w + dt * (a_m + d) + 0.5 * dt * dt * r, d + dt * r, r, m])
+        P = F @ self.P @ F.T + self.Q
+        res = w_meas - x_pred[0]
+        K = P[:, 0] / (P[0, 0] + 1.0)
+        x_new = x_pred + K * res
+        if not (math.isfinite(res) and np.all(np.isfinite(x_new))):
+            return self.w_hat
+        P = P - np.outer(K, P[0, :])
+        if x_new[3] < self.m_lo:
+            x_new[3] = self.m_lo
+        elif x_new[3] > self.m_hi:
+            x_new[3] = self.m_hi
+        self.x = x_new
+        self.P = 0.5 * (P + P.T)
+        return float(x_new[0])
+
+
+def _steady_covariance(Q3: np.ndarray, dt: float, iterations: int = 20000) -> np.ndarray:
+    """The steady-state a-posteriori covariance of the 3-state Kalman filter (unit R)."""
+    A = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    P = np.eye(3)
+    for _ in range(iterations):
+        Pp = A @ P @ A.T + Q3
+        K = Pp[:, 0] / (Pp[0, 0] + 1.0)
+        P_new = Pp - np.outer(K, Pp[0, :])
+        if np.allclose(P_new, P, rtol=1e-12, atol=0.0):
+            return P_new
+        P = P_new
+    return P
+
+
+class RippleNotch:
+    """An adaptive notch at a known ripple frequency ``f_r`` [Hz] (the pump's piston
+    frequency; the controller knows it from the pump speed): the LMS estimate of the ripple,
+    ``a cos(2 pi f_r t) + b sin(2 pi f_r t)``, subtracted from the sample. Sampling aliases
+    the reference exactly as it aliases the ripple (300 Hz at 200 Hz gives the alternation
+    ``(-1)^k``), so no aliased frequency is needed. ``bandwidth_Hz`` sets the adaptation
+    step ``mu = 4 pi B dt``: a notch about ``B`` wide, so a signal away from the alias
+    frequency passes with almost no phase lag (the phase budget of the loop is untouched)."""
+
+    def __init__(self, f_r: float, bandwidth_Hz: float, dt: float) -> None:
+        if not (f_r > 0.0 and bandwidth_Hz > 0.0 and dt > 0.0):
+            raise ValueError(f"ripple notch needs f_r, bandwidth > 0, got {f_r!r}, "
+                             f"{bandwidth_Hz!r}")
+        self.w = 2.0 * math.pi * f_r
+        self.mu = 4.0 * math.pi * bandwidth_Hz * dt
+        self.a = 0.0
+        self.b = 0.0
+
+    def reset(self) -> None:
+        self.a = self.b = 0.0
+
+    def step(self, t: float, x: float) -> float:
+        """The sample ``x`` taken at time ``t`` [s] without the ripple estimate."""
+        c, s = math.cos(self.w * t), math.sin(self.w * t)
+        e = x - (self.a * c + self.b * s)
+        if not math.isfinite(e):
+            return x
+        self.a += self.mu * e * c
+        self.b += self.mu * e * s
+        return e

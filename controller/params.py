@@ -104,12 +104,18 @@ class ControllerParams:
     observer_f_Hz: float = 0.0  #: velocity observer bandwidth [Hz]; 0 = use the measured w
     pressure_pair_average: bool = False  #: p1, p2, Ps as the mean of their last two samples
     u_reversal_band: float = 0.0  #: hold u = 0 on a reversal with |u| below this [-]
-    observer_order: int = 2  #: 2: velocity + disturbance; 3: + disturbance rate
+    observer_order: int = 2  #: 2: w + disturbance; 3: + its rate; 4: + payload (EKF)
     observer_kalman: bool = False  #: order 3: steady-state Kalman gains, not a triple pole
     observer_b_c: float = 0.0  #: nominal viscous friction in the observer [kN*m/(rad/s)]
     observer_F_c: float = 0.0  #: nominal Coulomb friction in the observer [kN*m]
     observer_w_s: float = 1e-3  #: width of the observer's smooth sign(w) [rad/s]
+    observer_sigma_omega: float = 1e-3  #: order 4: velocity noise the EKF assumes [rad/s]
+    observer_payload_sigma0: float = 3.4  #: order 4: initial payload std [1000 kg]
     robust_gain_max: float = 0.0  #: bound on the braces of eq. (28) [(L/min)/bar]; 0 = none
+    ripple_notch_f_Hz: float = 0.0  #: pump ripple frequency the notch cancels [Hz]; 0 = off
+    ripple_notch_bandwidth_Hz: float = 1.0  #: width of that notch [Hz]
+    Q_loss_C_im: float = 0.0  #: nominal cross-port leakage in Q_loss^ of eq. (24) [(L/min)/bar]
+    Q_loss_C_em: float = 0.0  #: nominal external leakage per port in Q_loss^ [(L/min)/bar]
 
     # ---- derived quantities (formulas of eq. 28 and Table 3) ----
     @property
@@ -154,7 +160,9 @@ class ControllerParams:
     def conditioned(self) -> bool:
         """True when the set turns on any of ARC-N's measurement conditioning ([noise])."""
         return (self.observer_f_Hz > 0.0 or self.pressure_pair_average
-                or self.u_reversal_band > 0.0 or self.robust_gain_max > 0.0)
+                or self.u_reversal_band > 0.0 or self.robust_gain_max > 0.0
+                or self.Q_loss_C_im > 0.0 or self.Q_loss_C_em > 0.0
+                or self.ripple_notch_f_Hz > 0.0)
 
     @property
     def svf_omega_n(self) -> float:
@@ -215,11 +223,19 @@ _SCHEMA: dict[tuple[str, str], tuple[str, str, Range | None]] = {
     ("noise", "observer_f_Hz"): ("observer_f_Hz", "float", (0.0, 1e3, False)),
     ("noise", "pressure_pair_average"): ("pressure_pair_average", "bool", None),
     ("noise", "u_reversal_band"): ("u_reversal_band", "float", (0.0, 1.0, False)),
-    ("noise", "observer_order"): ("observer_order", "int", (2, 3, False)),
+    ("noise", "observer_order"): ("observer_order", "int", (2, 4, False)),
     ("noise", "observer_kalman"): ("observer_kalman", "bool", None),
     ("noise", "observer_b_c_kNm_per_rad_s"): ("observer_b_c", "float", (0.0, 1e4, False)),
     ("noise", "observer_F_c_kNm"): ("observer_F_c", "float", (0.0, 1e4, False)),
     ("noise", "observer_w_s_rad_s"): ("observer_w_s", "float", (0.0, 1.0, True)),
+    ("noise", "observer_sigma_omega_rad_s"): ("observer_sigma_omega", "float", (0.0, 1.0, True)),
+    ("noise", "observer_payload_sigma0_1000kg"): ("observer_payload_sigma0", "float",
+                                                  (0.0, 100.0, True)),
+    ("noise", "ripple_notch_f_Hz"): ("ripple_notch_f_Hz", "float", (0.0, 1e5, False)),
+    ("noise", "ripple_notch_bandwidth_Hz"): ("ripple_notch_bandwidth_Hz", "float",
+                                             (0.0, 100.0, True)),
+    ("noise", "Q_loss_C_im_Lmin_per_bar"): ("Q_loss_C_im", "float", (0.0, 1e3, False)),
+    ("noise", "Q_loss_C_em_Lmin_per_bar"): ("Q_loss_C_em", "float", (0.0, 1e3, False)),
     ("noise", "robust_gain_max_Lmin_per_bar"): ("robust_gain_max", "float", (0.0, 1e6, False)),
 }
 #: keys that may be left out (their dataclass defaults: ARC-N's conditioning off)

@@ -11,10 +11,15 @@ delay, and once per scenario with ideal sensors. Figures (units: rad/s, count, f
   sensor RMS of every scenario within ``ideal_tolerance`` (5 %) of the reference controller's
   (ARC with the reference set, ideal sensors, same delay) — "no worse with good sensors".
 
-The Pareto front is taken over the feasible candidates (both objectives minimised); the chosen
-candidate is the front's point with the lowest ``rms`` (the first objective; valve activity is
-the tie-break and what the front shows the price of). Deterministic: the same grid, seeds
-and scenarios give the same rows.
+With ``margin_s`` > 0 a candidate must also keep the spool out of saturation and the relief
+shut with ``margin_s`` more loop delay (first seed): the phase budget of the observer and the
+gains. A candidate *meets the goals* when every seed's RMS is within the scenario's goal
+(``goals``) and no run has more valve sign changes than the reference with ideal sensors.
+
+The Pareto front is taken over the feasible candidates (both objectives minimised). The
+chosen candidate is the one with the lowest ``rms`` among those that meet the goals, or, if
+none does, the front's point with the lowest ``rms`` (valve activity breaks ties).
+Deterministic: the same grid, seeds and scenarios give the same rows.
 """
 
 from __future__ import annotations
@@ -35,11 +40,13 @@ OBJECTIVES = ("rms", "valve_activity")
 
 #: the searched design parameters of ARC-N and their candidate values
 DEFAULT_GRID: dict[str, tuple[object, ...]] = {
-    "observer_f_Hz": (1.0, 1.5, 2.0, 2.5, 3.0),  # observer bandwidth [Hz]
-    "observer_kalman": (True, False),  # Kalman gains or a triple pole
-    "svf_f_n_Hz": (2.0, 5.0),  # SVF on q [Hz]
-    "u_reversal_band": (0.0, 0.005, 0.01),  # valve reversal hysteresis [-]
+    "observer_f_Hz": (1.0, 1.1, 1.25, 1.4),  # observer bandwidth [Hz]
+    "k_w": (70.0, 75.0, 80.0, 85.0),  # velocity feedback gain, eq. (14) [1/s]
+    "u_reversal_band": (0.0, 0.01, 0.02),  # valve reversal hysteresis [-]
+    "ripple_notch_f_Hz": (0.0, 300.0),  # pump ripple notch off / at 300 Hz
 }
+#: the issue's goals: largest RMS true e_w per scenario [rad/s] (machine sensors, 2 ms)
+DEFAULT_GOALS: dict[str, float] = {"paper-flat": 3.5e-4, "paper-slope": 4.5e-4}
 
 
 class TuneError(ValueError):
@@ -59,6 +66,7 @@ class Candidate:
     feasible: bool
     reasons: tuple[str, ...]  #: why not feasible
     per_scenario: dict[str, dict[str, Any]]  #: scenario -> figures (noisy means, ideal)
+    meets_goals: bool = False  #: every seed within the RMS goal, sign changes <= reference
     pareto: bool = False
 
     def as_dict(self) -> dict[str, Any]:
@@ -100,19 +108,27 @@ def _figures(run_metrics: dict[str, Any]) -> tuple[float, float, float, int]:
 
 
 def reference(scenarios: Sequence[Scenario], params: ControllerParams, delay_s: float,
-              plant_dt: float) -> dict[str, float]:
-    """The reference controller's ideal-sensor RMS e_w per scenario [rad/s]."""
+              plant_dt: float) -> dict[str, dict[str, float]]:
+    """The reference controller's ideal-sensor figures per scenario: ``rms_e_w`` [rad/s]
+    and ``sign_changes``."""
     ideal = SensorConfig()
-    return {sc.name: _figures(run_batch(with_sensors(sc, ideal), "arc", params,
-                                        plant_dt=plant_dt, delay_s=delay_s).metrics)[0]
-            for sc in scenarios}
+    out = {}
+    for sc in scenarios:
+        r, _sat, _rel, sign = _figures(run_batch(with_sensors(sc, ideal), "arc", params,
+                                                 plant_dt=plant_dt, delay_s=delay_s).metrics)
+        out[sc.name] = {"rms_e_w": r, "sign_changes": float(sign)}
+    return out
 
 
 def evaluate(params: ControllerParams, scenarios: Sequence[Scenario], sensors: SensorConfig,
-             seeds: Sequence[int], delay_s: float, ref: Mapping[str, float],
-             ideal_tolerance: float = 0.05, plant_dt: float = 0.0005
-             ) -> tuple[float, float, bool, tuple[str, ...], dict[str, dict[str, Any]]]:
-    """``(rms, valve_activity, feasible, reasons, per_scenario)`` of one parameter set."""
+             seeds: Sequence[int], delay_s: float, ref: Mapping[str, Mapping[str, float]],
+             ideal_tolerance: float = 0.05, plant_dt: float = 0.0005, margin_s: float = 0.0,
+             goals: Mapping[str, float] | None = None
+             ) -> tuple[float, float, bool, tuple[str, ...], dict[str, dict[str, Any]], bool]:
+    """``(rms, valve_activity, feasible, reasons, per_scenario, meets_goals)`` of one
+    parameter set (module doc; ``goals``: scenario -> largest mean RMS e_w [rad/s])."""
+    goals = goals or {}
+    met = True
     per: dict[str, dict[str, Any]] = {}
     reasons: list[str] = []
     sign_total = 0
@@ -137,19 +153,34 @@ def evaluate(params: ControllerParams, scenarios: Sequence[Scenario], sensors: S
                         "rms_e_w_per_seed": rms_s, "spool_saturated_max": max(sat_s),
                         "relief_open_s_max": max(rel_s), "sign_changes_per_seed": sign_s,
                         "ideal_rms_e_w": ri, "ideal_sign_changes": signi,
-                        "reference_ideal_rms_e_w": ref[sc.name]}
+                        "reference_ideal_rms_e_w": ref[sc.name]["rms_e_w"],
+                        "reference_ideal_sign_changes": ref[sc.name]["sign_changes"]}
+        if margin_s > 0.0:  # the phase budget: still no saturation/relief with more delay
+            rm, satm, relm, _ = _figures(run_batch(with_sensors(sc, sensors), "arc", params,
+                                                   plant_dt=plant_dt, seed=seeds[0],
+                                                   delay_s=delay_s + margin_s).metrics)
+            per[sc.name]["margin_rms_e_w"] = rm
+            if satm > 0.0 or relm > 0.0:
+                reasons.append(f"{sc.name}: saturates/relief with "
+                               f"{(delay_s + margin_s) * 1e3:g} ms delay")
+        goal = goals.get(sc.name)
+        if goal is not None and not max(rms_s) <= goal:
+            met = False
+        if max(sign_s) > ref[sc.name]["sign_changes"]:
+            met = False
         if not all(math.isfinite(x) for x in rms_s):
             reasons.append(f"{sc.name}: not finite")
         if max(sat_s) > 0.0 or sati > 0.0:
             reasons.append(f"{sc.name}: spool saturated")
         if max(rel_s) > 0.0 or reli > 0.0:
             reasons.append(f"{sc.name}: relief opened")
-        if not ri <= (1.0 + ideal_tolerance) * ref[sc.name]:
+        r_ref = ref[sc.name]["rms_e_w"]
+        if not ri <= (1.0 + ideal_tolerance) * r_ref:
             reasons.append(f"{sc.name}: ideal-sensor RMS {ri:.3e} > "
-                           f"{1.0 + ideal_tolerance:g} x {ref[sc.name]:.3e}")
+                           f"{1.0 + ideal_tolerance:g} x {r_ref:.3e}")
     rms = max(v["rms_e_w_mean"] for v in per.values())
     activity = sign_total / n_runs
-    return rms, activity, not reasons, tuple(reasons), per
+    return rms, activity, not reasons, tuple(reasons), per, met and not reasons
 
 
 def pareto_front(points: Sequence[tuple[float, float]]) -> list[bool]:
@@ -172,8 +203,9 @@ def tune(base: ControllerParams, grid: Mapping[str, Sequence[object]],
          scenarios: Sequence[Scenario], sensors: SensorConfig, seeds: Sequence[int],
          delay_s: float, objectives: Sequence[str] = OBJECTIVES,
          reference_params: ControllerParams | None = None, ideal_tolerance: float = 0.05,
-         plant_dt: float = 0.0005, on_progress: Callable[[float], None] | None = None
-         ) -> tuple[list[Candidate], int | None, dict[str, float]]:
+         plant_dt: float = 0.0005, on_progress: Callable[[float], None] | None = None,
+         margin_s: float = 0.0, goals: Mapping[str, float] | None = None
+         ) -> tuple[list[Candidate], int | None, dict[str, dict[str, float]]]:
     """Search ``grid`` on ``base`` (module doc). Returns the candidates (Pareto flags set),
     the index of the chosen one (None if no candidate is feasible) and the reference RMS."""
     grid = check_grid(grid)
@@ -185,9 +217,9 @@ def tune(base: ControllerParams, grid: Mapping[str, Sequence[object]],
     cands: list[Candidate] = []
     for i, values in enumerate(points):
         p = dataclasses.replace(base, **values)  # type: ignore[arg-type]
-        rms, act, ok, why, per = evaluate(p, scenarios, sensors, seeds, delay_s, ref,
-                                          ideal_tolerance, plant_dt)
-        cands.append(Candidate(i, values, rms, act, ok, why, per))
+        rms, act, ok, why, per, met = evaluate(p, scenarios, sensors, seeds, delay_s, ref,
+                                               ideal_tolerance, plant_dt, margin_s, goals)
+        cands.append(Candidate(i, values, rms, act, ok, why, per, met))
         if on_progress is not None:
             on_progress((i + 1) / len(points))
     feasible = [c for c in cands if c.feasible]
@@ -196,8 +228,8 @@ def tune(base: ControllerParams, grid: Mapping[str, Sequence[object]],
                           for c in feasible])
     front = {c.index for c, f in zip(feasible, flags, strict=True) if f}
     cands = [dataclasses.replace(c, pareto=c.index in front) for c in cands]
-    chosen = min((c for c in cands if c.pareto), key=lambda c: (c.rms, c.valve_activity),
-                 default=None)
+    pool = [c for c in cands if c.meets_goals] or [c for c in cands if c.pareto]
+    chosen = min(pool, key=lambda c: (c.rms, c.valve_activity), default=None)
     return cands, (chosen.index if chosen is not None else None), ref
 
 
@@ -243,15 +275,16 @@ def pareto_markdown(cands: Sequence[Candidate], chosen: int | None,
                     keys: Sequence[str]) -> str:
     """The candidates as a Markdown table, Pareto front first (rms ascending)."""
     head = ("| # | " + " | ".join(keys) + " | RMS e_w [rad/s] | valve sign changes / run | "
-            "feasible | Pareto | chosen |")
-    lines = [head, "|" + "---|" * (len(keys) + 6)]
+            "feasible | goals met | Pareto | chosen |")
+    lines = [head, "|" + "---|" * (len(keys) + 7)]
     order = sorted(cands, key=lambda c: (not c.pareto, not c.feasible, c.rms))
     for c in order:
         vals = " | ".join(f"{c.values[k]:g}" if isinstance(c.values[k], float)
                           else str(c.values[k]) for k in keys)
         why = "yes" if c.feasible else "no: " + "; ".join(c.reasons)
         lines.append(f"| {c.index} | {vals} | {c.rms:.3e} | {c.valve_activity:.1f} | {why} | "
-                     f"{'yes' if c.pareto else ''} | {'**yes**' if c.index == chosen else ''} |")
+                     f"{'yes' if c.meets_goals else ''} | {'yes' if c.pareto else ''} | "
+                     f"{'**yes**' if c.index == chosen else ''} |")
     return "\n".join(lines) + "\n"
 
 

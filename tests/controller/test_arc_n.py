@@ -1,0 +1,143 @@
+"""ARC-N (controller/arc_n.py): today's sets still build today's ARC; with the conditioning
+off ARC-N is ARC to the bit; the [noise] table is checked like every other key."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import pickle
+from pathlib import Path
+
+import pytest
+
+from controller.arc import ARCController
+from controller.arc_n import ARCNController
+from controller.baselines import DRCController
+from controller.factory import make_controller
+from controller.params import PARAM_SETS, ControllerParamsError, load_controller_params
+from controller.types import Measurement
+
+
+def _meas(k: int, dt: float = 0.005) -> Measurement:
+    t = k * dt
+    return Measurement(t=t, omega=0.3 * math.sin(0.7 * t) + 1e-3 * math.sin(37.0 * t),
+                       p1=120.0 + 10.0 * math.sin(3.0 * t), p2=80.0 - 5.0 * math.cos(2.0 * t),
+                       Ps=255.0, q=(0.5 + 0.1 * t, 2.0 - 0.05 * t, 1.5), omega_input=0.5)
+
+
+def _run(ctrl: ARCController, n: int = 300) -> list[tuple[float, ...]]:
+    out = []
+    ctrl.reset(_meas(0))
+    for k in range(n):
+        c = ctrl.step(_meas(k))
+        out.append((c.i_a_mA, c.i_b_mA, c.diag.u, c.diag.e_w, c.diag.Q_Ld, *c.diag.beta_hat))
+    return out
+
+
+@pytest.mark.parametrize("name", ["swing-hil", "swing-hil-tight", "paper-literal"])
+def test_existing_sets_build_todays_controllers(name: str) -> None:
+    p = load_controller_params(name)
+    assert not p.conditioned
+    assert type(make_controller("arc", p)) is ARCController
+    assert type(make_controller("drc", p)) is DRCController
+
+
+def test_machine_set_builds_arc_n() -> None:
+    p = load_controller_params("swing-hil-machine")
+    assert p.conditioned and "swing-hil-machine" in PARAM_SETS
+    arc = make_controller("arc", p)
+    drc = make_controller("drc", p)
+    assert isinstance(arc, ARCNController) and arc.adapt
+    assert isinstance(drc, ARCNController) and not drc.adapt
+
+
+def test_conditioning_off_is_arc_to_the_bit() -> None:
+    p = load_controller_params("swing-hil")
+    assert _run(ARCNController(p)) == _run(ARCController(p))
+
+
+def test_conditioning_on_changes_the_command_and_stays_finite() -> None:
+    p = load_controller_params("swing-hil-machine")
+    rows = _run(make_controller("arc", p))  # type: ignore[arg-type]
+    base = _run(ARCController(load_controller_params("swing-hil")))
+    assert rows != base
+    assert all(math.isfinite(x) for r in rows for x in r)
+
+
+def test_reset_sample_is_evaluated_without_advancing() -> None:
+    p = load_controller_params("swing-hil-machine")
+    a, b = make_controller("arc", p), make_controller("arc", p)
+    a.reset(_meas(0))
+    b.reset(_meas(0))
+    assert a.step(_meas(0)) == b.step(_meas(0))
+    assert a.observer is not None and a.observer.w_hat == _meas(0).omega  # type: ignore[attr-defined]
+
+
+def test_copy_and_pickle_continue_identically() -> None:
+    p = load_controller_params("swing-hil-machine")
+    c = make_controller("arc", p)
+    c.reset(_meas(0))
+    for k in range(50):
+        c.step(_meas(k))
+    twins = [copy.deepcopy(c), pickle.loads(pickle.dumps(c))]
+    ref = [c.step(_meas(k)) for k in range(50, 80)]
+    for t in twins:
+        assert [t.step(_meas(k)) for k in range(50, 80)] == ref
+
+
+def test_reversal_band_holds_small_reversals_at_zero() -> None:
+    def meas(k: int) -> Measurement:  # the operator reverses every second
+        return dataclasses.replace(_meas(k), omega_input=0.5 if (k // 200) % 2 == 0 else -0.5)
+
+    def reversals(c: ARCController) -> list[float]:
+        """|u| of every command that reversed the valve."""
+        c.reset(meas(0))
+        out, last = [], 0.0
+        for k in range(800):
+            u = c.step(meas(k)).diag.u
+            if u != 0.0:
+                if last and (u > 0) != (last > 0):
+                    out.append(abs(u))
+                last = u
+        return out
+
+    p = load_controller_params("swing-hil")
+    plain = reversals(ARCController(p))
+    assert any(a < 0.5 for a in plain)
+    c = ARCNController(dataclasses.replace(p, u_reversal_band=0.5))
+    held = reversals(c)
+    assert all(a >= 0.5 for a in held) and len(held) <= len(plain)
+    assert c.reversals_held > 0
+
+
+def test_robust_gain_bound() -> None:
+    p = dataclasses.replace(load_controller_params("swing-hil"), robust_gain_max=1e-6)
+    c = ARCNController(p)
+    c.reset(_meas(0))
+    for k in range(100):
+        d = c.step(_meas(k)).diag
+        assert d.robust_gain <= 1e-6
+        assert d.Q_Lds == pytest.approx(-d.robust_gain * d.e_p, abs=1e-12)
+
+
+def _write(tmp_path: Path, body: str) -> Path:
+    path = tmp_path / "p.toml"
+    path.write_text('base = "swing-hil"\nname = "x"\n' + body)
+    return path
+
+
+@pytest.mark.parametrize(("body", "words"), [
+    ("[noise]\nobserver_f_Hz = 150.0\n", "Nyquist"),
+    ("[noise]\nobserver_order = 5\n", "noise.observer_order"),
+    ("[noise]\nwhatever = 1\n", "unknown key 'noise.whatever'"),
+    ("[noise]\nu_reversal_band = -0.1\n", "noise.u_reversal_band"),
+])
+def test_bad_noise_keys_are_refused(tmp_path: Path, body: str, words: str) -> None:
+    with pytest.raises(ControllerParamsError, match=words):
+        load_controller_params(_write(tmp_path, body))
+
+
+def test_a_set_may_leave_the_noise_table_out(tmp_path: Path) -> None:
+    p = load_controller_params(_write(tmp_path, ""))
+    assert not p.conditioned and p.observer_f_Hz == 0.0
