@@ -115,6 +115,11 @@ class CampaignStore:
                                   f"({exc.strerror or exc})") from None
         atomic_text(doc_path, json.dumps({"spec": spec.to_doc(), "digest": spec.digest()},
                                          indent=2) + "\n")
+        # pyarrow loaded now, before any worker starts: imported at the first finished task
+        # instead, it held that task's part back for a second or more on a loaded machine
+        # while the workers ran on (a stop then found most of the work done, unsaved)
+        import pyarrow.parquet  # noqa: F401
+
         for stale in store.parts.glob(".part-*.tmp"):  # a write cut short by a kill
             with contextlib.suppress(OSError):
                 stale.unlink()

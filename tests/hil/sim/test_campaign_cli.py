@@ -86,7 +86,7 @@ def test_killed_midway_and_run_again_it_resumes(tmp_path: Path) -> None:
     assert proc.returncode == 128 + signal.SIGTERM, stderr
     assert "resumes" in stderr and "Traceback" not in stderr
     kept = len(read_rows(out / "results.parquet"))
-    assert 0 < kept < 2 * n  # what finished, merged; the rest not started
+    assert 0 < kept < 2 * n, (kept, stderr)  # what finished, merged; the rest not started
     assert main([*args, "--workers", "1"]) == 0
     rows = read_rows(out / "results.parquet")
     assert [(r["variant"], r["controller"]) for r in rows] == [
