@@ -101,7 +101,7 @@ class ARCNController(ARCController):
         p1, p2, Ps = m.p1, m.p2, m.Ps
         if self._notch is not None and not reset_sample:
             n1, n2, ns = self._notch
-            p1, p2, Ps = n1.step(m.t, p1), n2.step(m.t, p2), ns.step(m.t, Ps)
+            p1, p2, Ps = n1.step(p1), n2.step(p2), ns.step(Ps)
         if self._avg is not None and not reset_sample:
             p1, p2, Ps = self._avg[0].step(p1), self._avg[1].step(p2), self._avg[2].step(Ps)
         w = m.omega

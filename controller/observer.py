@@ -267,9 +267,11 @@ def _steady_covariance(Q3: np.ndarray, dt: float, iterations: int = 20000) -> np
 class RippleNotch:
     """An adaptive notch at a known ripple frequency ``f_r`` [Hz] (the pump's piston
     frequency; the controller knows it from the pump speed): the LMS estimate of the ripple,
-    ``a cos(2 pi f_r t) + b sin(2 pi f_r t)``, subtracted from the sample. Sampling aliases
-    the reference exactly as it aliases the ripple (300 Hz at 200 Hz gives the alternation
-    ``(-1)^k``), so no aliased frequency is needed. ``bandwidth_Hz`` sets the adaptation
+    ``a cos(2 pi f_r k dt) + b sin(2 pi f_r k dt)`` (``k`` the sample count since the
+    reset: the controller's own period, not a time stamp), subtracted from the sample.
+    Sampling aliases the reference exactly as it aliases the ripple (300 Hz at 200 Hz gives
+    the alternation ``(-1)^k``), so no aliased frequency is needed; the ripple's phase is
+    learnt in ``(a, b)``. ``bandwidth_Hz`` sets the adaptation
     step ``mu = 4 pi B dt``: a notch about ``B`` wide, so a signal away from the alias
     frequency passes with almost no phase lag (the phase budget of the loop is untouched)."""
 
@@ -277,17 +279,21 @@ class RippleNotch:
         if not (f_r > 0.0 and bandwidth_Hz > 0.0 and dt > 0.0):
             raise ValueError(f"ripple notch needs f_r, bandwidth > 0, got {f_r!r}, "
                              f"{bandwidth_Hz!r}")
-        self.w = 2.0 * math.pi * f_r
+        self.w_dt = 2.0 * math.pi * f_r * dt  #: reference phase per sample [rad]
         self.mu = 4.0 * math.pi * bandwidth_Hz * dt
         self.a = 0.0
         self.b = 0.0
+        self.k = 0  #: samples since the reset
 
     def reset(self) -> None:
         self.a = self.b = 0.0
+        self.k = 0
 
-    def step(self, t: float, x: float) -> float:
-        """The sample ``x`` taken at time ``t`` [s] without the ripple estimate."""
-        c, s = math.cos(self.w * t), math.sin(self.w * t)
+    def step(self, x: float) -> float:
+        """The next sample ``x`` without the ripple estimate."""
+        self.k += 1
+        ph = math.fmod(self.w_dt * self.k, 2.0 * math.pi)
+        c, s = math.cos(ph), math.sin(ph)
         e = x - (self.a * c + self.b * s)
         if not math.isfinite(e):
             return x

@@ -1,0 +1,116 @@
+"""Issue 15's figures at fixed seeds: ARC-N (set swing-hil-machine) with the sensors of a
+real excavator (preset ``machine``) and 2 ms of loop delay, against today's ARC and DRC.
+
+Batch runs are deterministic, so the bounds are the measured figures with a small margin
+(docs/tuning.md §5 has the table). Where the issue's goal is met the test asserts the goal;
+where it is not (flat ground, seed 1: 3.51e-4 against 3.5e-4; valve sign changes), the test
+asserts the measured bound and the goal is recorded as not reached in docs/tuning.md — a
+regression still fails the test.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import cache
+
+import numpy as np
+import pytest
+
+from controller.params import load_controller_params
+from hil.rt.demo import run_demo
+from hil.sim.batch import run_batch
+from plant_emulator.scenario import load_scenario
+from plant_emulator.sensors import SensorConfig, sensor_preset
+
+DELAY_S = 0.002
+SEEDS = (0, 1, 2)
+#: the issue's goal for the RMS of the true e_w [rad/s] with machine sensors and 2 ms
+GOAL = {"paper-flat": 3.5e-4, "paper-slope": 4.5e-4}
+#: measured (docs/tuning.md §5) plus ~2 %: what the tests hold where the goal is not met
+MEASURED_MAX = {"paper-flat": 3.58e-4, "paper-slope": 4.30e-4}
+
+
+@cache
+def _run(scenario: str, controller: str, params: str, sensors: str, seed: int,
+         delay_s: float = DELAY_S) -> dict:
+    sc = dataclasses.replace(load_scenario(scenario), sensors=sensor_preset(sensors))
+    return run_batch(sc, controller, load_controller_params(params), seed=seed,
+                     delay_s=delay_s).metrics
+
+
+@pytest.mark.parametrize("scenario", ["paper-flat", "paper-slope"])
+@pytest.mark.parametrize("seed", SEEDS)
+def test_machine_sensors_track_without_saturation_or_relief(scenario: str, seed: int) -> None:
+    m = _run(scenario, "arc", "swing-hil-machine", "machine", seed)
+    assert m["rms_e_w"] <= MEASURED_MAX[scenario], m["rms_e_w"]
+    assert m["spool_saturated_fraction"] == 0.0
+    assert m["relief_open_s"] == 0.0
+    assert m["max_p1"] < 250.0 and m["max_p2"] < 250.0
+
+
+@pytest.mark.parametrize("scenario", ["paper-flat", "paper-slope"])
+def test_the_goal_holds_on_average_over_seeds(scenario: str) -> None:
+    rms = [_run(scenario, "arc", "swing-hil-machine", "machine", s)["rms_e_w"] for s in SEEDS]
+    assert float(np.mean(rms)) <= GOAL[scenario], rms
+    if scenario == "paper-slope":  # every seed within the goal on the slope
+        assert max(rms) <= GOAL[scenario], rms
+
+
+@pytest.mark.parametrize("scenario", ["paper-flat", "paper-slope"])
+@pytest.mark.parametrize("seed", SEEDS)
+def test_five_times_better_than_drc_and_than_todays_arc(scenario: str, seed: int) -> None:
+    new = _run(scenario, "arc", "swing-hil-machine", "machine", seed)["rms_e_w"]
+    drc = _run(scenario, "drc", "swing-hil", "machine", seed)["rms_e_w"]
+    today = _run(scenario, "arc", "swing-hil", "machine", seed)["rms_e_w"]
+    assert drc >= 5.0 * new, (drc, new)
+    assert today >= 5.0 * new, (today, new)  # today's ARC saturates and opens the relief
+
+
+@pytest.mark.parametrize("scenario", ["paper-flat", "paper-slope"])
+def test_ideal_sensors_no_more_than_5_percent_worse(scenario: str) -> None:
+    for delay in (0.0, DELAY_S):
+        new = _run(scenario, "arc", "swing-hil-machine", "ideal", 0, delay)["rms_e_w"]
+        today = _run(scenario, "arc", "swing-hil", "ideal", 0, delay)["rms_e_w"]
+        assert new <= 1.05 * today, (delay, new, today)
+
+
+def test_valve_activity_far_below_todays_arc() -> None:
+    # not the issue's goal (<= ideal-sensor ARC's 2-3 sign changes): see docs/tuning.md §5
+    for scenario in ("paper-flat", "paper-slope"):
+        for seed in SEEDS:
+            new = _run(scenario, "arc", "swing-hil-machine", "machine", seed)
+            assert new["spool_sign_changes"] <= 160, new["spool_sign_changes"]
+
+
+def test_delay_margin_of_the_machine_set() -> None:
+    # the phase budget: 1 ms beyond the goal's 2 ms still neither saturates nor opens relief
+    for scenario in ("paper-flat", "paper-slope"):
+        m = _run(scenario, "arc", "swing-hil-machine", "machine", 0, 0.003)
+        assert m["spool_saturated_fraction"] == 0.0 and m["relief_open_s"] == 0.0
+
+
+def test_seed_selects_the_noise_and_scenario_overrides_apply() -> None:
+    a = _run("paper-flat", "arc", "swing-hil-machine", "machine", 0)
+    b = _run("paper-flat", "arc", "swing-hil-machine", "machine", 1)
+    assert a["rms_e_w"] != b["rms_e_w"]
+    quiet = dataclasses.replace(load_scenario("paper-flat"),
+                                sensors=SensorConfig.preset("machine", sigma_omega=2e-4))
+    q = run_batch(quiet, "arc", load_controller_params("swing-hil-machine"), seed=0,
+                  delay_s=DELAY_S).metrics
+    assert q["rms_e_w"] < a["rms_e_w"]
+
+
+@pytest.mark.parametrize("sensors", ["ideal", "machine"])
+def test_lockstep_bus_loop_reproduces_the_batch_run(sensors: str) -> None:
+    """The service path (hil demo --lockstep) with ARC-N equals the batch run within one
+    LSB of omega (the bus quantises ideal readings; machine readings are already on the
+    DBC's grid)."""
+    p = load_controller_params("swing-hil-machine")
+    sc = load_scenario("paper-flat")
+    batch = run_batch(dataclasses.replace(sc, sensors=sensor_preset(sensors)), "arc", p, seed=1)
+    bus = run_demo(sc, "arc", p, lockstep=True, sensors=sensor_preset(sensors), seed=1)
+    cb, cd = batch.columns, bus.run.columns
+    assert len(cd["t"]) == len(cb["t"])
+    assert float(np.max(np.abs(cd["omega"] - cb["omega"]))) <= 1e-4
+    rb, rd = batch.metrics["rms_e_w"], bus.run.metrics["rms_e_w"]
+    assert abs(rd - rb) <= 0.05 * rb, (rb, rd)
