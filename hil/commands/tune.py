@@ -25,6 +25,7 @@ from hil.runs.outputs import atomic_text, check_output_dir
 from hil.runs.results import default_run_dir
 from hil.sim.sweep import parse_value
 from hil.sim.tune import (
+    DEFAULT_GOALS,
     DEFAULT_GRID,
     TuneError,
     grid_points,
@@ -54,6 +55,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="sensor noise seeds (default 0,1,2)")
     p.add_argument("--delay-ms", type=number(0.0, 1000.0), default=2.0, metavar="MS",
                    help="loop delay of every run [ms] (default 2, the issue's bus)")
+    p.add_argument("--margin-ms", type=number(0.0, 1000.0), default=1.0, metavar="MS",
+                   help="phase budget: a candidate must also stay out of saturation and "
+                        "relief with MS ms more delay (default 1)")
+    p.add_argument("--goal", action="append", default=None, metavar="SCENARIO=RMS",
+                   help="largest RMS e_w [rad/s] of a scenario for 'goals met' (repeatable; "
+                        "default paper-flat=3.5e-4, paper-slope=4.5e-4)")
     p.add_argument("--params", default="swing-hil-machine",
                    help="base parameter set the grid is applied on (default swing-hil-machine)")
     p.add_argument("--grid", action="append", default=None, metavar="NAME=V1,V2,...",
@@ -82,6 +89,23 @@ def parse_grid(items: list[str] | None) -> dict[str, tuple[object, ...]]:
     return grid
 
 
+def parse_goals(items: list[str] | None) -> dict[str, float]:
+    """``["paper-flat=3.5e-4", ...]`` -> ``{"paper-flat": 3.5e-4}``; the default goals."""
+    if not items:
+        return dict(DEFAULT_GOALS)
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        try:
+            value = float(text)
+        except ValueError:
+            value = -1.0
+        if not sep or not name.strip() or not value > 0.0:
+            raise TuneError(f"--goal {item!r}: expected SCENARIO=RMS, e.g. paper-flat=3.5e-4")
+        out[name.strip()] = value
+    return out
+
+
 def parse_seeds(text: str) -> list[int]:
     try:
         seeds = [int(s) for s in text.split(",") if s.strip()]
@@ -95,6 +119,7 @@ def parse_seeds(text: str) -> list[int]:
 def cmd_tune(args: argparse.Namespace) -> int:
     objectives = parse_objectives(args.objective)
     seeds = parse_seeds(args.seeds)
+    goals = parse_goals(args.goal)
     grid = parse_grid(args.grid)
     scenarios = [load_checked_scenario(s) for s in (args.scenario or ["paper-flat",
                                                                      "paper-slope"])]
@@ -104,23 +129,25 @@ def cmd_tune(args: argparse.Namespace) -> int:
     delay_s = args.delay_ms * 1e-3
     with progress_bar(f"tune: {len(grid_points(grid))} candidates") as update:
         cands, chosen, ref = tune(base, grid, scenarios, sensors, seeds, delay_s, objectives,
-                                  plant_dt=args.plant_dt, on_progress=update)
+                                  plant_dt=args.plant_dt, on_progress=update,
+                                  margin_s=args.margin_ms * 1e-3, goals=goals)
     keys = list(grid)
     doc = {"sensors": args.sensors, "objectives": list(objectives), "seeds": seeds,
            "delay_s": delay_s, "scenarios": [s.name for s in scenarios],
            "base_params": base.name, "grid": {k: list(v) for k, v in grid.items()},
-           "reference_ideal_rms_e_w": ref, "chosen": chosen,
+           "margin_s": args.margin_ms * 1e-3, "goals": goals,
+           "reference_ideal": ref, "chosen": chosen,
            "candidates": [c.as_dict() for c in cands]}
     atomic_text(out / "tune.json", json.dumps(json_safe(doc), indent=2) + "\n")
     atomic_text(out / "pareto.md", pareto_markdown(cands, chosen, keys))
     plot_pareto(cands, chosen, out / "pareto.png",
                 f"hil tune: {args.sensors} sensors, {args.delay_ms:g} ms, seeds "
                 f"{','.join(map(str, seeds))}")
-    rows = [[c.index, *[c.values[k] for k in keys], f"{c.rms:.3e}", f"{c.valve_activity:.1f}",
-             "yes" if c.feasible else "no", "*" if c.index == chosen else ""]
+    rows = [[c.index, *[c.values[k] for k in keys], f"{c.rms:.3f}", f"{c.valve_activity:.1f}",
+             "yes" if c.meets_goals else "", "*" if c.index == chosen else ""]
             for c in sorted(cands, key=lambda c: c.rms) if c.pareto or c.index == chosen]
-    print_table(summary_table("hil tune: Pareto front", ("#", *keys, "RMS e_w", "sign ch.",
-                                                           "ok", "chosen"), rows))
+    print_table(summary_table("hil tune: Pareto front", ("#", *keys, "RMS/goal", "sign ch.",
+                                                           "goals", "chosen"), rows))
     if chosen is None:
         print("no candidate is feasible (pareto.md says why); no chosen.toml written")
         print(out)
@@ -128,7 +155,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     c = cands[chosen]
     header = (f"Chosen by: hil tune --sensors {args.sensors} --objective {args.objective} "
               f"--seeds {args.seeds} --delay-ms {args.delay_ms:g}\n"
-              f"candidate {chosen}: RMS e_w {c.rms:.3e} rad/s (worst scenario, mean over "
+              f"candidate {chosen}: RMS e_w / goal {c.rms:.3f} (worst scenario, mean over "
               f"seeds), {c.valve_activity:.1f} valve sign changes per run\n"
               "docs/tuning.md §5 has the Pareto front and the measured table.")
     atomic_text(out / "chosen.toml", parameter_file(base, c.values, "swing-hil-machine",

@@ -5,7 +5,9 @@ base parameter set. It runs the batch closed loop (:func:`hil.sim.batch.run_batc
 scenario x seed with the scenario's sensors replaced by the named preset and the given loop
 delay, and once per scenario with ideal sensors. Figures (units: rad/s, count, fraction, s):
 
-* ``rms``: the worst scenario's mean over seeds of RMS true e_w (noisy sensors);
+* ``rms``: the worst scenario's mean over seeds of RMS true e_w (noisy sensors) divided by
+  that scenario's goal (``goals``; a scenario without a goal counts in rad/s), so flat
+  ground and slope weigh by their own goals (<= 1: the mean meets every goal);
 * ``valve_activity``: mean number of spool sign changes per run (noisy sensors);
 * feasibility: spool never saturated, relief never open (noisy and ideal), and the ideal-
   sensor RMS of every scenario within ``ideal_tolerance`` (5 %) of the reference controller's
@@ -17,8 +19,9 @@ gains. A candidate *meets the goals* when every seed's RMS is within the scenari
 (``goals``) and no run has more valve sign changes than the reference with ideal sensors.
 
 The Pareto front is taken over the feasible candidates (both objectives minimised). The
-chosen candidate is the one with the lowest ``rms`` among those that meet the goals, or, if
-none does, the front's point with the lowest ``rms`` (valve activity breaks ties).
+chosen candidate is, among those that meet the goals (or, if none does, among the front's
+points), the one with the least valve activity whose ``rms`` is within ``rms_slack`` (1 %)
+of the lowest ``rms`` there: the knee where a little tracking buys much valve rest.
 Deterministic: the same grid, seeds and scenarios give the same rows.
 """
 
@@ -61,7 +64,7 @@ class Candidate:
 
     index: int
     values: dict[str, object]
-    rms: float  #: worst scenario's mean RMS e_w, noisy sensors [rad/s]
+    rms: float  #: worst scenario's mean RMS e_w / its goal, noisy sensors [-] (module doc)
     valve_activity: float  #: mean spool sign changes per run, noisy sensors
     feasible: bool
     reasons: tuple[str, ...]  #: why not feasible
@@ -178,7 +181,7 @@ def evaluate(params: ControllerParams, scenarios: Sequence[Scenario], sensors: S
         if not ri <= (1.0 + ideal_tolerance) * r_ref:
             reasons.append(f"{sc.name}: ideal-sensor RMS {ri:.3e} > "
                            f"{1.0 + ideal_tolerance:g} x {r_ref:.3e}")
-    rms = max(v["rms_e_w_mean"] for v in per.values())
+    rms = max(v["rms_e_w_mean"] / goals.get(name, 1.0) for name, v in per.items())
     activity = sign_total / n_runs
     return rms, activity, not reasons, tuple(reasons), per, met and not reasons
 
@@ -204,7 +207,8 @@ def tune(base: ControllerParams, grid: Mapping[str, Sequence[object]],
          delay_s: float, objectives: Sequence[str] = OBJECTIVES,
          reference_params: ControllerParams | None = None, ideal_tolerance: float = 0.05,
          plant_dt: float = 0.0005, on_progress: Callable[[float], None] | None = None,
-         margin_s: float = 0.0, goals: Mapping[str, float] | None = None
+         margin_s: float = 0.0, goals: Mapping[str, float] | None = None,
+         rms_slack: float = 0.01
          ) -> tuple[list[Candidate], int | None, dict[str, dict[str, float]]]:
     """Search ``grid`` on ``base`` (module doc). Returns the candidates (Pareto flags set),
     the index of the chosen one (None if no candidate is feasible) and the reference RMS."""
@@ -229,7 +233,9 @@ def tune(base: ControllerParams, grid: Mapping[str, Sequence[object]],
     front = {c.index for c, f in zip(feasible, flags, strict=True) if f}
     cands = [dataclasses.replace(c, pareto=c.index in front) for c in cands]
     pool = [c for c in cands if c.meets_goals] or [c for c in cands if c.pareto]
-    chosen = min(pool, key=lambda c: (c.rms, c.valve_activity), default=None)
+    best = min((c.rms for c in pool), default=math.inf)
+    knee = [c for c in pool if c.rms <= (1.0 + rms_slack) * best]
+    chosen = min(knee, key=lambda c: (c.valve_activity, c.rms), default=None)
     return cands, (chosen.index if chosen is not None else None), ref
 
 
@@ -274,15 +280,20 @@ def parameter_file(base: ControllerParams, values: Mapping[str, object], name: s
 def pareto_markdown(cands: Sequence[Candidate], chosen: int | None,
                     keys: Sequence[str]) -> str:
     """The candidates as a Markdown table, Pareto front first (rms ascending)."""
-    head = ("| # | " + " | ".join(keys) + " | RMS e_w [rad/s] | valve sign changes / run | "
-            "feasible | goals met | Pareto | chosen |")
-    lines = [head, "|" + "---|" * (len(keys) + 7)]
+    names = list(cands[0].per_scenario) if cands else []
+    head = ("| # | " + " | ".join(keys) + " | RMS / goal | "
+            + " | ".join(f"RMS e_w {n} per seed [rad/s]" for n in names)
+            + " | valve sign changes / run | feasible | goals met | Pareto | chosen |")
+    lines = [head, "|" + "---|" * (len(keys) + 7 + len(names))]
     order = sorted(cands, key=lambda c: (not c.pareto, not c.feasible, c.rms))
     for c in order:
         vals = " | ".join(f"{c.values[k]:g}" if isinstance(c.values[k], float)
                           else str(c.values[k]) for k in keys)
         why = "yes" if c.feasible else "no: " + "; ".join(c.reasons)
-        lines.append(f"| {c.index} | {vals} | {c.rms:.3e} | {c.valve_activity:.1f} | {why} | "
+        per = " | ".join(", ".join(f"{x:.2e}" for x in c.per_scenario[n]["rms_e_w_per_seed"])
+                         for n in names)
+        lines.append(f"| {c.index} | {vals} | {c.rms:.3f} | {per} | {c.valve_activity:.1f} | "
+                     f"{why} | "
                      f"{'yes' if c.meets_goals else ''} | {'yes' if c.pareto else ''} | "
                      f"{'**yes**' if c.index == chosen else ''} |")
     return "\n".join(lines) + "\n"
@@ -315,8 +326,7 @@ def plot_pareto(cands: Sequence[Candidate], chosen: int | None, path: Any, title
             ax.scatter([c.valve_activity], [c.rms], s=160, facecolors="none",
                        edgecolors="C3", linewidths=2, label="chosen")
     ax.set_xlabel("valve sign changes per 10 s run")
-    ax.set_ylabel("RMS true e_w, worst scenario, mean over seeds [rad/s]")
-    ax.set_yscale("log")
+    ax.set_ylabel("RMS true e_w / goal, worst scenario, mean over seeds [-]")
     ax.grid(True, which="both", alpha=0.3)
     ax.set_title(title)
     ax.legend()
