@@ -23,7 +23,7 @@ COMMANDS: dict[str, str] = {
     "dashboard": "dashboard",
     "dbc": "dbc", "demo": "demo", "emulator": "emulator", "faults": "faults", "plant": "plant",
     "soak": "soak",
-    "simulate": "simulate", "sweep": "sweep", "telemetry": "telemetry",
+    "simulate": "simulate", "sweep": "sweep", "telemetry": "telemetry", "tune": "tune",
     "config": "config", "log": "log", "replay": "replay",
 }
 
