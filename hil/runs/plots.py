@@ -32,6 +32,34 @@ from hil.runs.outputs import atomic_write
 #: figure size [inch] and resolution [dots per inch] of every PNG
 FIG_SIZE_IN = (8.0, 4.5)
 FIG_DPI = 120
+#: a line of more samples than twice this is drawn as its min/max band over this many bins
+#: (about two per pixel column of the 960 px figure), so no peak is hidden and a long run
+#: costs what a short one does. Drawn as a line, the dense zigzag of a long run cost Agg
+#: ~70 MB per figure that the process never got back (a 1-hour run ended 90 MB above a
+#: 1-minute one, benchmarks/bench_memory.py); a band is a polygon with two smooth edges.
+PLOT_BINS = 2000
+
+
+def envelope(t: np.ndarray, y: np.ndarray, bins: int = PLOT_BINS
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t_bin, y_min, y_max)``: the minimum and maximum of ``y`` in each of ``bins``
+    equal runs of samples, at the run's first time (NaN ignored; an all-NaN run is NaN, a
+    gap)."""
+    starts = np.linspace(0, t.size, bins + 1).astype(np.intp)[:-1]
+    with np.errstate(invalid="ignore"):
+        return t[starts], np.fmin.reduceat(y, starts), np.fmax.reduceat(y, starts)
+
+
+def _draw(ax: Any, t: np.ndarray, y: np.ndarray, label: str, style: dict) -> None:
+    """``y`` over ``t`` as a line, or as its min/max band when it is long (:data:`PLOT_BINS`)."""
+    if t.size <= 2 * PLOT_BINS:
+        ax.plot(t, y, label=label, **style)
+        return
+    tb, lo, hi = envelope(t, y)
+    (edge,) = ax.plot(tb, hi, label=label, **style)
+    color = edge.get_color()
+    ax.plot(tb, lo, **{**style, "color": color})
+    ax.fill_between(tb, lo, hi, color=color, alpha=0.3, linewidth=0)
 
 
 def default_relief_bar() -> float | None:
@@ -102,7 +130,7 @@ def _figure(
             ax.annotate(label, (a, 1.0), xycoords=("data", "axes fraction"), fontsize=6,
                         rotation=90, va="top", ha="right", color="tab:purple")
         for y, label, style in lines:
-            ax.plot(t, y, label=label, **style)
+            _draw(ax, t, y, label, style)
         for value, label in hlines:
             ax.axhline(value, color="0.3", linestyle=":", linewidth=1.0, label=label)
         _finish(fig, ax, ylabel, title, out_path, legend=True)
@@ -190,7 +218,7 @@ def plot_error_overlay(
             y = _series(cols, "e_w", t.size)
             if y is None:
                 continue
-            ax.plot(t, y, label=name, linewidth=1.0)
+            _draw(ax, t, y, name, {"linewidth": 1.0})
             drawn += 1
         if drawn == 0:
             ax.text(0.5, 0.5, "no e_w data", ha="center", va="center", transform=ax.transAxes)

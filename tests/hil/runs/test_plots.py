@@ -71,3 +71,24 @@ def test_error_overlay(tmp_path: Path, names: tuple[str, ...]) -> None:
     out = plot_error_overlay(runs, tmp_path / "sub" / "overlay.png", title="flat")
     assert out == tmp_path / "sub" / "overlay.png"
     assert _is_png(out)
+
+
+def test_long_lines_are_drawn_as_their_envelope_and_keep_every_peak(tmp_path: Path) -> None:
+    from hil.runs.plots import PLOT_BINS, envelope
+
+    n = 720_001  # an hour at 200 Hz
+    t = np.arange(n) * 0.005
+    y = np.sin(t)
+    y[123_457] = 7.0  # one sample spike
+    y[400_000:400_010] = np.nan
+    y[600_000:600_000 + 3 * (n // PLOT_BINS)] = np.nan  # a gap covering whole bins
+    tb, lo, hi = envelope(t, y)
+    assert tb.size == lo.size == hi.size == PLOT_BINS
+    assert np.nanmax(hi) == 7.0 and np.nanmin(lo) == pytest.approx(-1.0, abs=1e-6)
+    assert np.all(np.diff(tb) > 0) and tb[0] == 0.0
+    assert np.all((lo <= hi) | np.isnan(lo))
+    assert np.isnan(hi).any() and np.isnan(lo).any()  # the long gap stays a gap
+    assert not np.isnan(hi[np.searchsorted(tb, t[400_005]) - 1])  # the short one is bridged
+    paths = plot_run({"t": t, "omega": y, "omega_d": np.cos(t), "e_w": y - np.cos(t),
+                      "p1": 100 + y, "p2": 50 + y}, tmp_path)
+    assert [p.name for p in paths] == ["velocity.png", "pressures.png", "tracking_error.png"]
