@@ -561,14 +561,26 @@ def _run_local_pool(text: str, tasks: Iterable[list[int]], workers: int,
                     keep: Callable[[list[dict[str, Any]]], None],
                     stop: threading.Event) -> None:
     """The tasks on ``workers`` local processes (spawned: a fresh interpreter each, as a Dask
-    worker is; SIGINT is left to this process)."""
+    worker is; SIGINT is left to this process).
+
+    At most ``2 * workers`` tasks are submitted at a time, the next one only when this thread
+    has kept a finished one: the workers never run ahead of what is saved, so a stop (or a
+    slow disk, or a signal handler that waits for this thread) costs at most that window."""
     mp = multiprocessing.get_context("spawn")
+    window = 2 * workers
+    todo = iter(tasks)
     with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp, initializer=_worker_init,
                                 initargs=(os.getpid(),)) as pool:
-        futures = [pool.submit(run_task, text, t) for t in tasks]
+        pending: set[cf.Future[list[dict[str, Any]]]] = set()
         try:
-            pending = set(futures)
-            while pending:
+            while True:
+                while not stop.is_set() and len(pending) < window:
+                    task = next(todo, None)
+                    if task is None:
+                        break
+                    pending.add(pool.submit(run_task, text, task))
+                if not pending:
+                    return
                 finished, pending = cf.wait(pending, timeout=0.2,
                                             return_when=cf.FIRST_COMPLETED)
                 for f in finished:
@@ -581,5 +593,5 @@ def _run_local_pool(text: str, tasks: Iterable[list[int]], workers: int,
                         keep(f.result())
                     return
         finally:
-            for f in futures:
+            for f in pending:
                 f.cancel()
