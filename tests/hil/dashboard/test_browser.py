@@ -120,7 +120,12 @@ def test_live_demo_with_an_injected_safe_event(dashboard: Any, page: Any,
             assert any("ACTIVE→SAFE: injected by the test" in t for t in events.all_inner_texts())
 
             assert demo.wait(timeout=120) == 0, demo.communicate()[1]
-            wait(page, f"dash.machines['{mid}'].counters.records === 2001")
+            # every record arrived, or the publisher counted it as dropped (on a loaded machine
+            # its bounded queue drops rather than slow the loop): the last one, seq 2000, is in
+            # and the dashboard saw exactly the publisher's drops as gaps
+            c = f"dash.machines['{mid}'].counters"
+            wait(page, f"{c}.seq === 2000 && {c}.records + {c}.missing === 2001 && "
+                       f"{c}.missing === ({c}.dropped || 0)")
             wait(page, f"[...dash.machines['{mid}'].markers.values()].some(m => m.kind === 'stop')")
             time.sleep(0.3)  # one more frame
             lengths = js(page, f"dash.machines['{mid}'].charts.map(c => c.u.data[0].length)")
