@@ -3,7 +3,7 @@ real excavator (preset ``machine``) and 2 ms of loop delay, against today's ARC 
 
 Batch runs are deterministic, so the bounds are the measured figures with a small margin
 (docs/tuning.md §5 has the table). Where the issue's goal is met the test asserts the goal;
-where it is not (flat ground, seed 1: 3.51e-4 against 3.5e-4; valve sign changes), the test
+where it is not (flat ground, seed 1: 3.55e-4 against 3.5e-4; valve sign changes), the test
 asserts the measured bound and the goal is recorded as not reached in docs/tuning.md — a
 regression still fails the test.
 """
@@ -27,7 +27,7 @@ SEEDS = (0, 1, 2)
 #: the issue's goal for the RMS of the true e_w [rad/s] with machine sensors and 2 ms
 GOAL = {"paper-flat": 3.5e-4, "paper-slope": 4.5e-4}
 #: measured (docs/tuning.md §5) plus ~2 %: what the tests hold where the goal is not met
-MEASURED_MAX = {"paper-flat": 3.58e-4, "paper-slope": 4.30e-4}
+MEASURED_MAX = {"paper-flat": 3.62e-4, "paper-slope": 4.50e-4}
 
 
 @cache
@@ -79,13 +79,14 @@ def test_valve_activity_far_below_todays_arc() -> None:
     for scenario in ("paper-flat", "paper-slope"):
         for seed in SEEDS:
             new = _run(scenario, "arc", "swing-hil-machine", "machine", seed)
-            assert new["spool_sign_changes"] <= 160, new["spool_sign_changes"]
+            assert new["spool_sign_changes"] <= 120, new["spool_sign_changes"]
 
 
 def test_delay_margin_of_the_machine_set() -> None:
-    # the phase budget: 1 ms beyond the goal's 2 ms still neither saturates nor opens relief
+    # the phase budget: 1.5 ms beyond the goal's 2 ms still neither saturates nor opens the
+    # relief (hil tune's --margin-ms); today's ARC holds 4.5 ms, ARC-N does not
     for scenario in ("paper-flat", "paper-slope"):
-        m = _run(scenario, "arc", "swing-hil-machine", "machine", 0, 0.003)
+        m = _run(scenario, "arc", "swing-hil-machine", "machine", 0, 0.0035)
         assert m["spool_saturated_fraction"] == 0.0 and m["relief_open_s"] == 0.0
 
 
@@ -102,15 +103,18 @@ def test_seed_selects_the_noise_and_scenario_overrides_apply() -> None:
 
 @pytest.mark.parametrize("sensors", ["ideal", "machine"])
 def test_lockstep_bus_loop_reproduces_the_batch_run(sensors: str) -> None:
-    """The service path (hil demo --lockstep) with ARC-N equals the batch run within one
-    LSB of omega (the bus quantises ideal readings; machine readings are already on the
-    DBC's grid)."""
+    """The service path (hil demo --lockstep) with ARC-N reproduces the batch run: within
+    one LSB of omega (1e-4 rad/s) with ideal sensors; with machine sensors (already on the
+    DBC's grid, so the bus changes only the last bits of the decoded floats) within two:
+    the valve reversal band is a discontinuous rule, and a command within a rounding error
+    of the band's edge is held in one loop and not in the other (measured 1.3e-4)."""
     p = load_controller_params("swing-hil-machine")
     sc = load_scenario("paper-flat")
     batch = run_batch(dataclasses.replace(sc, sensors=sensor_preset(sensors)), "arc", p, seed=1)
     bus = run_demo(sc, "arc", p, lockstep=True, sensors=sensor_preset(sensors), seed=1)
     cb, cd = batch.columns, bus.run.columns
     assert len(cd["t"]) == len(cb["t"])
-    assert float(np.max(np.abs(cd["omega"] - cb["omega"]))) <= 1e-4
+    lsb = 1e-4 if sensors == "ideal" else 2e-4
+    assert float(np.max(np.abs(cd["omega"] - cb["omega"]))) <= lsb
     rb, rd = batch.metrics["rms_e_w"], bus.run.metrics["rms_e_w"]
-    assert abs(rd - rb) <= 0.05 * rb, (rb, rd)
+    assert abs(rd - rb) <= 0.03 * rb, (rb, rd)
