@@ -9,7 +9,11 @@ against Theorem 1):
    (:class:`controller.observer.VelocityObserver`, orders 2 and 3, or with the payload as a
    fourth state :class:`controller.observer.PayloadObserver`, order 4) replaces the
    measured ``w`` everywhere in the law;
-2. pressures: ``p1``, ``p2`` and ``Ps`` each pass an adaptive notch at the pump ripple
+2. pressures: the load pressure ``p1 - p2`` the law sees is the estimate of
+   :class:`controller.observer.PressureObserver` (the pressure dynamics driven by the
+   controller's own spool command through a nominal valve, corrected by the measurement at
+   ``pressure_observer_f_Hz``) when that is > 0, the mean ``(p1 + p2)/2`` stays measured;
+   ``p1``, ``p2`` and ``Ps`` each pass an adaptive notch at the pump ripple
    frequency ``ripple_notch_f_Hz`` (:class:`controller.observer.RippleNotch`) when that is
    > 0, and are each the mean of their last two samples
    (:class:`controller.observer.PairAverage`, a zero at 100 Hz where the 300 Hz pump ripple
@@ -40,7 +44,13 @@ import math
 
 from controller.arc import ARCController
 from controller.model import MachineModel
-from controller.observer import PairAverage, PayloadObserver, RippleNotch, VelocityObserver
+from controller.observer import (
+    PairAverage,
+    PayloadObserver,
+    PressureObserver,
+    RippleNotch,
+    VelocityObserver,
+)
 from controller.params import ControllerParams
 from controller.types import Command, Measurement, new_command, new_measurement
 
@@ -66,6 +76,12 @@ class ARCNController(ARCController):
             self.observer = VelocityObserver(
                 2.0 * math.pi * f, params.dt_s, params.observer_b_c, params.observer_F_c,
                 params.observer_w_s, params.observer_order, params.observer_kalman)
+        fp = params.pressure_observer_f_Hz
+        self.p_observer = PressureObserver(
+            fp, params.dt_s, params.pressure_observer_beta3, params.D_m, params.Kq,
+            params.p_ref, params.ssqrt_linear_bar, params.valve_f_n_Hz, params.valve_zeta,
+            params.Q_loss_C_im + 0.5 * params.Q_loss_C_em, 10,  # 0.5 ms spool sub-steps
+        ) if fp > 0.0 else None
         self.gain_max = params.robust_gain_max
         self.C_im, self.C_em = params.Q_loss_C_im, params.Q_loss_C_em
         fr, bw = params.ripple_notch_f_Hz, params.ripple_notch_bandwidth_Hz
@@ -90,6 +106,8 @@ class ARCNController(ARCController):
             for f, x in zip(self._avg, (m.p1, m.p2, m.Ps), strict=True):
                 f.reset(x)
         self._P_L_last = m.p1 - m.p2
+        if self.p_observer is not None:
+            self.p_observer.reset(m.p1 - m.p2)
         self._sign = 0.0
         self.reversals_held = 0
         super().reset(m)
@@ -122,10 +140,23 @@ class ARCNController(ARCController):
                     w = obs.step(m.omega, P_mid, terms[0] + terms[1] * b1,
                                  terms[2] + terms[3] * b1, self.params.D_mp)
         self._P_L_last = p1 - p2
+        po = self.p_observer
+        if po is not None and not reset_sample:
+            # the law sees the observed load pressure; the mean (p1 + p2)/2 stays measured
+            P_meas = p1 - p2
+            d = 0.5 * (P_meas - po.step(P_meas, 0.5 * (p1 + p2), Ps, w))
+            p1, p2 = p1 - d, p2 + d
         return new_measurement(m.t, w, p1, p2, Ps, m.q, m.omega_input)
 
     def step(self, m: Measurement) -> Command:
-        """One period: condition the measurement, ARC's step on it, the reversal band."""
+        """One period: condition the measurement, ARC's step on it, the reversal band; the
+        pressure observer is told the command sent."""
+        cmd = self._step(m)
+        if self.p_observer is not None:
+            self.p_observer.command(cmd.diag.u)
+        return cmd
+
+    def _step(self, m: Measurement) -> Command:
         mc = self.conditioned(m)
         cmd = super().step(mc)
         d = cmd.diag

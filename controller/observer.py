@@ -300,3 +300,66 @@ class RippleNotch:
         self.a += self.mu * e * c
         self.b += self.mu * e * s
         return e
+
+
+class PressureObserver:
+    """A load-pressure observer from the pressure dynamics of docs/spec/arc.md,
+    ``P_L' = beta3 (Q_L - D_m w - Q_loss)``, with ``Q_L`` from the controller's own spool
+    command through a nominal spool (2nd-order lag ``f_v`` [Hz], damping ``zeta_v``, opening
+    clipped to +-1) and the orifice equation of the valve inversion (``Kq``, ssqrt with
+    linear band ``lin`` [bar]); corrected by the measured ``P_L`` with the per-sample gain
+    ``l = 1 - exp(-2 pi f_p dt)``. The model carries the fast part of the pressure, the
+    measurement the slow part (units: bar, L/min, rad/s, s; ``beta3`` [bar/s per L/min])."""
+
+    def __init__(self, f_p: float, dt: float, beta3: float, D_m: float, Kq: float,
+                 p_ref: float, lin: float, f_v: float = 50.0, zeta_v: float = 0.71,
+                 C_loss: float = 0.0, substeps: int = 10) -> None:
+        if not (f_p > 0.0 and dt > 0.0 and beta3 > 0.0 and f_v > 0.0):
+            raise ValueError(f"pressure observer needs f_p, beta3, f_v > 0, got {f_p!r}, "
+                             f"{beta3!r}, {f_v!r}")
+        self.l = 1.0 - math.exp(-2.0 * math.pi * f_p * dt)
+        self.h = dt / substeps
+        self.n = substeps
+        self.beta3, self.D_m, self.Kq, self.p_ref, self.lin = beta3, D_m, Kq, p_ref, lin
+        self.wn = 2.0 * math.pi * f_v
+        self.zeta = zeta_v
+        self.C_loss = C_loss  #: Q_loss = C_loss P_L [(L/min)/bar]
+        self.P_hat = 0.0  #: load pressure estimate [bar]
+        self.x = 0.0  #: nominal spool opening [-]
+        self.v = 0.0  #: its rate [1/s]
+        self.u = 0.0  #: the spool command of the last period [-]
+
+    def reset(self, P_L: float) -> None:
+        """Estimate at the measured load pressure, spool at rest and closed."""
+        self.P_hat = P_L if math.isfinite(P_L) else 0.0
+        self.x = self.v = self.u = 0.0
+
+    def command(self, u: float) -> None:
+        """The spool command sent this period (held until the next)."""
+        self.u = u if math.isfinite(u) else 0.0
+
+    def step(self, P_meas: float, p_mean: float, Ps: float, w: float) -> float:
+        """Advance one period (``p_mean = (p1 + p2)/2``, ``Ps``, ``w`` of this sample) and
+        return the corrected load-pressure estimate [bar]."""
+        from controller.model import ssqrt
+
+        P, x, v = self.P_hat, self.x, self.v
+        h, wn2, c = self.h, self.wn * self.wn, 2.0 * self.zeta * self.wn
+        for _ in range(self.n):
+            a = wn2 * (self.u - x) - c * v
+            x += h * v
+            v += h * a
+            xc = 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
+            p1, p2 = p_mean + 0.5 * P, p_mean - 0.5 * P
+            if xc >= 0.0:
+                s = ssqrt(Ps - p1, self.lin) + ssqrt(p2 - self.p_ref, self.lin)
+            else:
+                s = ssqrt(p1 - self.p_ref, self.lin) + ssqrt(Ps - p2, self.lin)
+            Q_L = 0.5 * self.Kq * xc * s
+            P += h * self.beta3 * (Q_L - self.D_m * w - self.C_loss * P)
+        P_new = P + self.l * (P_meas - P)
+        if not (math.isfinite(P_new) and math.isfinite(x) and math.isfinite(v)):
+            self.reset(P_meas)
+            return P_meas
+        self.P_hat, self.x, self.v = P_new, x, v
+        return P_new

@@ -114,6 +114,10 @@ class ControllerParams:
     robust_gain_max: float = 0.0  #: bound on the braces of eq. (28) [(L/min)/bar]; 0 = none
     ripple_notch_f_Hz: float = 0.0  #: pump ripple frequency the notch cancels [Hz]; 0 = off
     ripple_notch_bandwidth_Hz: float = 1.0  #: width of that notch [Hz]
+    pressure_observer_f_Hz: float = 0.0  #: load-pressure observer correction [Hz]; 0 = off
+    pressure_observer_beta3: float = 55.26  #: its 2 beta_e / V0, Table 2 [bar/s per L/min]
+    valve_f_n_Hz: float = 50.0  #: its nominal spool natural frequency [Hz]
+    valve_zeta: float = 0.71  #: its nominal spool damping [-]
     Q_loss_C_im: float = 0.0  #: nominal cross-port leakage in Q_loss^ of eq. (24) [(L/min)/bar]
     Q_loss_C_em: float = 0.0  #: nominal external leakage per port in Q_loss^ [(L/min)/bar]
 
@@ -162,7 +166,7 @@ class ControllerParams:
         return (self.observer_f_Hz > 0.0 or self.pressure_pair_average
                 or self.u_reversal_band > 0.0 or self.robust_gain_max > 0.0
                 or self.Q_loss_C_im > 0.0 or self.Q_loss_C_em > 0.0
-                or self.ripple_notch_f_Hz > 0.0)
+                or self.ripple_notch_f_Hz > 0.0 or self.pressure_observer_f_Hz > 0.0)
 
     @property
     def svf_omega_n(self) -> float:
@@ -234,6 +238,11 @@ _SCHEMA: dict[tuple[str, str], tuple[str, str, Range | None]] = {
     ("noise", "ripple_notch_f_Hz"): ("ripple_notch_f_Hz", "float", (0.0, 1e5, False)),
     ("noise", "ripple_notch_bandwidth_Hz"): ("ripple_notch_bandwidth_Hz", "float",
                                              (0.0, 100.0, True)),
+    ("noise", "pressure_observer_f_Hz"): ("pressure_observer_f_Hz", "float", (0.0, 1e3, False)),
+    ("noise", "pressure_observer_beta3_bar_per_s_per_Lmin"): ("pressure_observer_beta3", "float",
+                                                              (0.0, 1e4, True)),
+    ("noise", "valve_f_n_Hz"): ("valve_f_n_Hz", "float", (0.0, 1e4, True)),
+    ("noise", "valve_zeta"): ("valve_zeta", "float", (0.0, 100.0, True)),
     ("noise", "Q_loss_C_im_Lmin_per_bar"): ("Q_loss_C_im", "float", (0.0, 1e3, False)),
     ("noise", "Q_loss_C_em_Lmin_per_bar"): ("Q_loss_C_em", "float", (0.0, 1e3, False)),
     ("noise", "robust_gain_max_Lmin_per_bar"): ("robust_gain_max", "float", (0.0, 1e6, False)),

@@ -55,9 +55,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="sensor noise seeds (default 0,1,2)")
     p.add_argument("--delay-ms", type=number(0.0, 1000.0), default=2.0, metavar="MS",
                    help="loop delay of every run [ms] (default 2, the issue's bus)")
-    p.add_argument("--margin-ms", type=number(0.0, 1000.0), default=1.5, metavar="MS",
+    p.add_argument("--margin-ms", type=number(0.0, 1000.0), default=2.5, metavar="MS",
                    help="phase budget: a candidate must also stay out of saturation and "
-                        "relief with MS ms more delay (default 1.5: 3.5 ms in all)")
+                        "relief with MS ms more delay (default 2.5: 4.5 ms in all, where the "
+                        "service switches to its long-delay gains)")
     p.add_argument("--goal", action="append", default=None, metavar="SCENARIO=RMS",
                    help="largest RMS e_w [rad/s] of a scenario for 'goals met' (repeatable; "
                         "default paper-flat=3.5e-4, paper-slope=4.5e-4)")

@@ -43,10 +43,10 @@ OBJECTIVES = ("rms", "valve_activity")
 
 #: the searched design parameters of ARC-N and their candidate values
 DEFAULT_GRID: dict[str, tuple[object, ...]] = {
-    "observer_f_Hz": (1.0, 1.1, 1.25, 1.4),  # observer bandwidth [Hz]
-    "k_w": (70.0, 75.0, 80.0, 85.0),  # velocity feedback gain, eq. (14) [1/s]
-    "u_reversal_band": (0.0, 0.01, 0.02),  # valve reversal hysteresis [-]
-    "ripple_notch_f_Hz": (0.0, 300.0),  # pump ripple notch off / at 300 Hz
+    "observer_f_Hz": (1.0, 1.1, 1.25),  # velocity observer bandwidth [Hz]
+    "k_w": (75.0, 80.0, 85.0, 90.0),  # velocity feedback gain, eq. (14) [1/s]
+    "u_reversal_band": (0.0, 0.01),  # valve reversal hysteresis [-]
+    "pressure_observer_f_Hz": (1.0, 1.6, 2.5),  # load-pressure observer correction [Hz]
 }
 #: the issue's goals: largest RMS true e_w per scenario [rad/s] (machine sensors, 2 ms)
 DEFAULT_GOALS: dict[str, float] = {"paper-flat": 3.5e-4, "paper-slope": 4.5e-4}

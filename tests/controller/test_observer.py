@@ -11,6 +11,7 @@ import pytest
 from controller.observer import (
     PairAverage,
     PayloadObserver,
+    PressureObserver,
     VelocityObserver,
     kalman_gains3,
     observer_gains,
@@ -112,3 +113,53 @@ def test_pair_average_cancels_a_nyquist_alternation() -> None:
     assert out == [100.0] * 19
     assert math.isnan(f.step(math.nan))
     assert f.step(101.0) == 0.5 * (101.0 + 98.0)  # the NaN was not kept
+
+
+def _pressure_model(obs_like: PressureObserver, P: float, x: float, v: float, u: float,
+                    p_mean: float, Ps: float, w: float) -> tuple[float, float, float]:
+    """One period of the observer's own model (a copy, no correction)."""
+    twin = PressureObserver(1.0, DT, obs_like.beta3, obs_like.D_m, obs_like.Kq,
+                            obs_like.p_ref, obs_like.lin, C_loss=obs_like.C_loss)
+    twin.l = 0.0
+    twin.P_hat, twin.x, twin.v = P, x, v
+    twin.command(u)
+    twin.step(0.0, p_mean, Ps, w)
+    return twin.P_hat, twin.x, twin.v
+
+
+def _pressure_observer() -> PressureObserver:
+    return PressureObserver(1.6, DT, 55.26, 491.1, 65.75, 1.0, 0.5, C_loss=0.0863)
+
+
+def test_pressure_observer_is_exact_on_model_data() -> None:
+    obs = _pressure_observer()
+    P, x, v = 20.0, 0.0, 0.0
+    obs.reset(P)
+    for k in range(600):
+        u = 0.3 * math.sin(0.01 * k)
+        w = 0.2 * math.sin(0.004 * k)
+        obs.command(u)
+        P, x, v = _pressure_model(obs, P, x, v, u, 100.0, 255.0, w)
+        est = obs.step(P, 100.0, 255.0, w)
+        assert abs(est - P) < 1e-9
+
+
+def test_pressure_observer_cuts_measurement_noise() -> None:
+    rng = np.random.default_rng(0)
+    obs = _pressure_observer()
+    P, x, v = 20.0, 0.0, 0.0
+    obs.reset(P)
+    err, raw = [], []
+    for k in range(2000):
+        u = 0.05 * math.sin(0.02 * k)
+        obs.command(u)
+        P, x, v = _pressure_model(obs, P, x, v, u, 100.0, 255.0, 0.0)
+        meas = P + rng.standard_normal() * 1.4
+        err.append(obs.step(meas, 100.0, 255.0, 0.0) - P)
+        raw.append(meas - P)
+    assert float(np.std(err[200:])) < 0.3 * float(np.std(raw[200:]))
+
+
+def test_pressure_observer_refuses_bad_settings() -> None:
+    with pytest.raises(ValueError):
+        PressureObserver(0.0, DT, 55.26, 491.1, 65.75, 1.0, 0.5)
