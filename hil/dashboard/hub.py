@@ -272,6 +272,12 @@ class Hub:
         with self._lock:
             return list(self._machines)
 
+    def has_status(self, machine_id: str) -> bool:
+        """True once the machine's status queryable has answered."""
+        with self._lock:
+            m = self._machines.get(machine_id)
+            return m is not None and m.status is not None
+
     def _machine(self, machine_id: str) -> Machine:
         m = self._machines.get(machine_id)
         if m is None:

@@ -35,6 +35,9 @@ log = logging.getLogger("hil.dashboard")
 
 #: how often each machine's status queryable is asked [s]
 STATUS_EVERY_S = 2.0
+#: how soon a machine that has not answered yet is asked again [s] (a short lockstep run, or
+#: an answer shed by the controller's rate limit, would otherwise show no status at all)
+STATUS_RETRY_S = 0.3
 #: how long one status query waits for its answer [s]
 STATUS_TIMEOUT_S = 1.0
 
@@ -187,9 +190,10 @@ class LiveSource:
             for mid in self.hub.machine_ids():
                 if now >= due.get(mid, 0.0):
                     self._query_status(mid)
-                    due[mid] = time.monotonic() + STATUS_EVERY_S
+                    due[mid] = time.monotonic() + (
+                        STATUS_EVERY_S if self.hub.has_status(mid) else STATUS_RETRY_S)
             if now - last_info >= 1.0:
                 last_info = now
                 self._publish_info()
             self.hub.flush_pending()
-            self._stop.wait(0.25)
+            self._stop.wait(0.1)
