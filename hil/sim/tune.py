@@ -14,14 +14,16 @@ delay, and once per scenario with ideal sensors. Figures (units: rad/s, count, f
   (ARC with the reference set, ideal sensors, same delay) — "no worse with good sensors".
 
 With ``margin_s`` > 0 a candidate must also keep the spool out of saturation and the relief
-shut with ``margin_s`` more loop delay (first seed): the phase budget of the observer and the
-gains. A candidate *meets the goals* when every seed's RMS is within the scenario's goal
-(``goals``) and no run has more valve sign changes than the reference with ideal sensors.
+shut with ``margin_s`` more loop delay (first seed): the phase budget of the observers and
+the gains. A candidate *meets the goals* when every seed's RMS is within its scenario's goal
+(``goals``: the issue states them as limits, not as something to minimise);
+``meets_sign_goal`` says whether, in addition, no run has more valve sign changes than the
+reference with ideal sensors.
 
 The Pareto front is taken over the feasible candidates (both objectives minimised). The
-chosen candidate is, among those that meet the goals (or, if none does, among the front's
-points), the one with the least valve activity whose ``rms`` is within ``rms_slack`` (1 %)
-of the lowest ``rms`` there: the knee where a little tracking buys much valve rest.
+chosen candidate is the one with the least valve activity among those that meet the goals
+(RMS breaks ties); if none does, the least valve activity among the front's points whose
+``rms`` is within ``rms_slack`` (1 %) of the front's best.
 Deterministic: the same grid, seeds and scenarios give the same rows.
 """
 
@@ -69,7 +71,8 @@ class Candidate:
     feasible: bool
     reasons: tuple[str, ...]  #: why not feasible
     per_scenario: dict[str, dict[str, Any]]  #: scenario -> figures (noisy means, ideal)
-    meets_goals: bool = False  #: every seed within the RMS goal, sign changes <= reference
+    meets_goals: bool = False  #: every seed within its scenario's RMS goal
+    meets_sign_goal: bool = False  #: and no more valve sign changes than the reference
     pareto: bool = False
 
     def as_dict(self) -> dict[str, Any]:
@@ -127,11 +130,14 @@ def evaluate(params: ControllerParams, scenarios: Sequence[Scenario], sensors: S
              seeds: Sequence[int], delay_s: float, ref: Mapping[str, Mapping[str, float]],
              ideal_tolerance: float = 0.05, plant_dt: float = 0.0005, margin_s: float = 0.0,
              goals: Mapping[str, float] | None = None
-             ) -> tuple[float, float, bool, tuple[str, ...], dict[str, dict[str, Any]], bool]:
-    """``(rms, valve_activity, feasible, reasons, per_scenario, meets_goals)`` of one
-    parameter set (module doc; ``goals``: scenario -> largest mean RMS e_w [rad/s])."""
+             ) -> tuple[float, float, bool, tuple[str, ...], dict[str, dict[str, Any]], bool,
+                        bool]:
+    """``(rms, valve_activity, feasible, reasons, per_scenario, meets_goals,
+    meets_sign_goal)`` of one parameter set (module doc; ``goals``: scenario -> largest RMS
+    e_w [rad/s])."""
     goals = goals or {}
     met = True
+    sign_met = True
     per: dict[str, dict[str, Any]] = {}
     reasons: list[str] = []
     sign_total = 0
@@ -170,7 +176,7 @@ def evaluate(params: ControllerParams, scenarios: Sequence[Scenario], sensors: S
         if goal is not None and not max(rms_s) <= goal:
             met = False
         if max(sign_s) > ref[sc.name]["sign_changes"]:
-            met = False
+            sign_met = False
         if not all(math.isfinite(x) for x in rms_s):
             reasons.append(f"{sc.name}: not finite")
         if max(sat_s) > 0.0 or sati > 0.0:
@@ -183,7 +189,8 @@ def evaluate(params: ControllerParams, scenarios: Sequence[Scenario], sensors: S
                            f"{1.0 + ideal_tolerance:g} x {r_ref:.3e}")
     rms = max(v["rms_e_w_mean"] / goals.get(name, 1.0) for name, v in per.items())
     activity = sign_total / n_runs
-    return rms, activity, not reasons, tuple(reasons), per, met and not reasons
+    ok = not reasons
+    return rms, activity, ok, tuple(reasons), per, met and ok, sign_met and met and ok
 
 
 def pareto_front(points: Sequence[tuple[float, float]]) -> list[bool]:
@@ -221,9 +228,10 @@ def tune(base: ControllerParams, grid: Mapping[str, Sequence[object]],
     cands: list[Candidate] = []
     for i, values in enumerate(points):
         p = dataclasses.replace(base, **values)  # type: ignore[arg-type]
-        rms, act, ok, why, per, met = evaluate(p, scenarios, sensors, seeds, delay_s, ref,
-                                               ideal_tolerance, plant_dt, margin_s, goals)
-        cands.append(Candidate(i, values, rms, act, ok, why, per, met))
+        rms, act, ok, why, per, met, sign_met = evaluate(
+            p, scenarios, sensors, seeds, delay_s, ref, ideal_tolerance, plant_dt, margin_s,
+            goals)
+        cands.append(Candidate(i, values, rms, act, ok, why, per, met, sign_met))
         if on_progress is not None:
             on_progress((i + 1) / len(points))
     feasible = [c for c in cands if c.feasible]
@@ -232,10 +240,12 @@ def tune(base: ControllerParams, grid: Mapping[str, Sequence[object]],
                           for c in feasible])
     front = {c.index for c, f in zip(feasible, flags, strict=True) if f}
     cands = [dataclasses.replace(c, pareto=c.index in front) for c in cands]
-    pool = [c for c in cands if c.meets_goals] or [c for c in cands if c.pareto]
-    best = min((c.rms for c in pool), default=math.inf)
-    knee = [c for c in pool if c.rms <= (1.0 + rms_slack) * best]
-    chosen = min(knee, key=lambda c: (c.valve_activity, c.rms), default=None)
+    pool = [c for c in cands if c.meets_goals]
+    if not pool:
+        front_pts = [c for c in cands if c.pareto]
+        best = min((c.rms for c in front_pts), default=math.inf)
+        pool = [c for c in front_pts if c.rms <= (1.0 + rms_slack) * best]
+    chosen = min(pool, key=lambda c: (c.valve_activity, c.rms), default=None)
     return cands, (chosen.index if chosen is not None else None), ref
 
 
@@ -285,16 +295,18 @@ def pareto_markdown(cands: Sequence[Candidate], chosen: int | None,
             + " | ".join(f"RMS e_w {n} per seed [rad/s]" for n in names)
             + " | valve sign changes / run | feasible | goals met | Pareto | chosen |")
     lines = [head, "|" + "---|" * (len(keys) + 7 + len(names))]
-    order = sorted(cands, key=lambda c: (not c.pareto, not c.feasible, c.rms))
+    order = sorted(cands, key=lambda c: (c.index != chosen, not c.pareto, not c.meets_goals,
+                                         not c.feasible, c.rms))
     for c in order:
         vals = " | ".join(f"{c.values[k]:g}" if isinstance(c.values[k], float)
                           else str(c.values[k]) for k in keys)
         why = "yes" if c.feasible else "no: " + "; ".join(c.reasons)
         per = " | ".join(", ".join(f"{x:.2e}" for x in c.per_scenario[n]["rms_e_w_per_seed"])
                          for n in names)
+        goal = ("yes, and sign changes" if c.meets_sign_goal
+                else ("yes" if c.meets_goals else ""))
         lines.append(f"| {c.index} | {vals} | {c.rms:.3f} | {per} | {c.valve_activity:.1f} | "
-                     f"{why} | "
-                     f"{'yes' if c.meets_goals else ''} | {'yes' if c.pareto else ''} | "
+                     f"{why} | {goal} | {'yes' if c.pareto else ''} | "
                      f"{'**yes**' if c.index == chosen else ''} |")
     return "\n".join(lines) + "\n"
 

@@ -60,9 +60,9 @@ def test_tune_command_writes_front_plot_json_and_the_chosen_set(tmp_path: Path) 
     out = tmp_path / "tune"
     args = _parser().parse_args([
         "tune", "--sensors", "machine", "--objective", "rms,valve_activity",
-        "--scenario", "paper-flat", "--seeds", "0", "--grid", "observer_f_Hz=1.25",
+        "--scenario", "paper-flat", "--seeds", "0", "--grid", "observer_f_Hz=1.1",
         "--grid", "k_w=80", "--grid", "u_reversal_band=0,0.01",
-        "--grid", "ripple_notch_f_Hz=300", "--out", str(out)])
+        "--grid", "pressure_observer_f_Hz=1.0", "--out", str(out)])
     assert args.func(args) == 0
     doc = json.loads((out / "tune.json").read_text())
     assert len(doc["candidates"]) == 2 and doc["chosen"] in (0, 1)
@@ -71,7 +71,11 @@ def test_tune_command_writes_front_plot_json_and_the_chosen_set(tmp_path: Path) 
     assert (out / "pareto.png").stat().st_size > 1000
     assert "| # |" in (out / "pareto.md").read_text()
     p = load_controller_params(out / "chosen.toml")
-    assert p.conditioned and p.observer_f_Hz == 1.25 and p.k_w == 80.0
+    assert p.conditioned and p.observer_f_Hz == 1.1 and p.k_w == 80.0
+    assert p.pressure_observer_f_Hz == 1.0
+    # both meet the flat goal on seed 0; the choice is the quieter valve (the band)
+    assert all(c["meets_goals"] for c in doc["candidates"])
+    assert p.u_reversal_band == 0.01
 
 
 @pytest.mark.parametrize("argv", [
