@@ -1,11 +1,10 @@
 """Issue 15's figures at fixed seeds: ARC-N (set swing-hil-machine) with the sensors of a
 real excavator (preset ``machine``) and 2 ms of loop delay, against today's ARC and DRC.
 
-Batch runs are deterministic, so the bounds are the measured figures with a small margin
-(docs/tuning.md §5 has the table). Where the issue's goal is met the test asserts the goal;
-where it is not (flat ground, seed 1: 3.55e-4 against 3.5e-4; valve sign changes), the test
-asserts the measured bound and the goal is recorded as not reached in docs/tuning.md — a
-regression still fails the test.
+Batch runs are deterministic, so the tests assert the issue's goals themselves where they
+are met (RMS on every seed, saturation, relief, ideal sensors, DRC, the slope's valve sign
+changes) and the measured bound where they are not (valve sign changes on flat ground:
+46-58 against ideal-sensor ARC's 2; docs/tuning.md §5) — a regression fails either way.
 """
 
 from __future__ import annotations
@@ -26,8 +25,8 @@ DELAY_S = 0.002
 SEEDS = (0, 1, 2)
 #: the issue's goal for the RMS of the true e_w [rad/s] with machine sensors and 2 ms
 GOAL = {"paper-flat": 3.5e-4, "paper-slope": 4.5e-4}
-#: measured (docs/tuning.md §5) plus ~2 %: what the tests hold where the goal is not met
-MEASURED_MAX = {"paper-flat": 3.62e-4, "paper-slope": 4.50e-4}
+#: valve sign changes of today's ARC with ideal sensors and 2 ms (the issue's valve goal)
+IDEAL_SIGN_CHANGES = {"paper-flat": 2, "paper-slope": 3}
 
 
 @cache
@@ -42,18 +41,10 @@ def _run(scenario: str, controller: str, params: str, sensors: str, seed: int,
 @pytest.mark.parametrize("seed", SEEDS)
 def test_machine_sensors_track_without_saturation_or_relief(scenario: str, seed: int) -> None:
     m = _run(scenario, "arc", "swing-hil-machine", "machine", seed)
-    assert m["rms_e_w"] <= MEASURED_MAX[scenario], m["rms_e_w"]
+    assert m["rms_e_w"] <= GOAL[scenario], m["rms_e_w"]
     assert m["spool_saturated_fraction"] == 0.0
     assert m["relief_open_s"] == 0.0
     assert m["max_p1"] < 250.0 and m["max_p2"] < 250.0
-
-
-@pytest.mark.parametrize("scenario", ["paper-flat", "paper-slope"])
-def test_the_goal_holds_on_average_over_seeds(scenario: str) -> None:
-    rms = [_run(scenario, "arc", "swing-hil-machine", "machine", s)["rms_e_w"] for s in SEEDS]
-    assert float(np.mean(rms)) <= GOAL[scenario], rms
-    if scenario == "paper-slope":  # every seed within the goal on the slope
-        assert max(rms) <= GOAL[scenario], rms
 
 
 @pytest.mark.parametrize("scenario", ["paper-flat", "paper-slope"])
@@ -74,19 +65,22 @@ def test_ideal_sensors_no_more_than_5_percent_worse(scenario: str) -> None:
         assert new <= 1.05 * today, (delay, new, today)
 
 
-def test_valve_activity_far_below_todays_arc() -> None:
-    # not the issue's goal (<= ideal-sensor ARC's 2-3 sign changes): see docs/tuning.md §5
-    for scenario in ("paper-flat", "paper-slope"):
-        for seed in SEEDS:
-            new = _run(scenario, "arc", "swing-hil-machine", "machine", seed)
-            assert new["spool_sign_changes"] <= 120, new["spool_sign_changes"]
+@pytest.mark.parametrize("seed", SEEDS)
+def test_valve_sign_changes(seed: int) -> None:
+    today = _run("paper-slope", "arc", "swing-hil", "ideal", 0)["spool_sign_changes"]
+    assert today == IDEAL_SIGN_CHANGES["paper-slope"]
+    slope = _run("paper-slope", "arc", "swing-hil-machine", "machine", seed)
+    assert slope["spool_sign_changes"] <= IDEAL_SIGN_CHANGES["paper-slope"]
+    # flat ground: not the goal (2), measured 46-58; today's ARC with these sensors 142-164
+    flat = _run("paper-flat", "arc", "swing-hil-machine", "machine", seed)
+    assert flat["spool_sign_changes"] <= 65, flat["spool_sign_changes"]
 
 
 def test_delay_margin_of_the_machine_set() -> None:
-    # the phase budget: 1.5 ms beyond the goal's 2 ms still neither saturates nor opens the
-    # relief (hil tune's --margin-ms); today's ARC holds 4.5 ms, ARC-N does not
+    # the phase budget: 4.5 ms (where the service switches to its long-delay gains) still
+    # neither saturates nor opens the relief (hil tune's --margin-ms 2.5)
     for scenario in ("paper-flat", "paper-slope"):
-        m = _run(scenario, "arc", "swing-hil-machine", "machine", 0, 0.0035)
+        m = _run(scenario, "arc", "swing-hil-machine", "machine", 0, 0.0045)
         assert m["spool_saturated_fraction"] == 0.0 and m["relief_open_s"] == 0.0
 
 
@@ -101,20 +95,24 @@ def test_seed_selects_the_noise_and_scenario_overrides_apply() -> None:
     assert q["rms_e_w"] < a["rms_e_w"]
 
 
-@pytest.mark.parametrize("sensors", ["ideal", "machine"])
-def test_lockstep_bus_loop_reproduces_the_batch_run(sensors: str) -> None:
-    """The service path (hil demo --lockstep) with ARC-N reproduces the batch run: within
-    one LSB of omega (1e-4 rad/s) with ideal sensors; with machine sensors (already on the
-    DBC's grid, so the bus changes only the last bits of the decoded floats) within two:
-    the valve reversal band is a discontinuous rule, and a command within a rounding error
-    of the band's edge is held in one loop and not in the other (measured 1.3e-4)."""
+@pytest.mark.parametrize(("sensors", "band", "lsb"), [
+    ("ideal", None, 1), ("machine", 0.0, 1), ("machine", None, 3)])
+def test_lockstep_bus_loop_reproduces_the_batch_run(sensors: str, band: float | None,
+                                                    lsb: int) -> None:
+    """The service path (hil demo --lockstep) with ARC-N reproduces the batch run within
+    one LSB of omega (1e-4 rad/s), with ideal sensors and with machine sensors (already on
+    the DBC's grid, so the bus changes only the last bits of the decoded floats) when the
+    valve reversal band is off. With the band (the shipped set) a command within a rounding
+    error of the band's edge can be held in one loop and not in the other, and the traces
+    part by up to 2.8 LSB (seeds 0-2) with the same RMS to 0.2 %: a discontinuous rule."""
     p = load_controller_params("swing-hil-machine")
+    if band is not None:
+        p = dataclasses.replace(p, u_reversal_band=band)
     sc = load_scenario("paper-flat")
     batch = run_batch(dataclasses.replace(sc, sensors=sensor_preset(sensors)), "arc", p, seed=1)
     bus = run_demo(sc, "arc", p, lockstep=True, sensors=sensor_preset(sensors), seed=1)
     cb, cd = batch.columns, bus.run.columns
     assert len(cd["t"]) == len(cb["t"])
-    lsb = 1e-4 if sensors == "ideal" else 2e-4
-    assert float(np.max(np.abs(cd["omega"] - cb["omega"]))) <= lsb
+    assert float(np.max(np.abs(cd["omega"] - cb["omega"]))) <= lsb * 1e-4
     rb, rd = batch.metrics["rms_e_w"], bus.run.metrics["rms_e_w"]
-    assert abs(rd - rb) <= 0.03 * rb, (rb, rd)
+    assert abs(rd - rb) <= 0.01 * rb, (rb, rd)
