@@ -9,15 +9,15 @@ against Theorem 1):
    (:class:`controller.observer.VelocityObserver`, orders 2 and 3, or with the payload as a
    fourth state :class:`controller.observer.PayloadObserver`, order 4) replaces the
    measured ``w`` everywhere in the law;
-2. pressures: the load pressure ``p1 - p2`` the law sees is the estimate of
-   :class:`controller.observer.PressureObserver` (the pressure dynamics driven by the
-   controller's own spool command through a nominal valve, corrected by the measurement at
-   ``pressure_observer_f_Hz``) when that is > 0, the mean ``(p1 + p2)/2`` stays measured;
-   ``p1``, ``p2`` and ``Ps`` each pass an adaptive notch at the pump ripple
-   frequency ``ripple_notch_f_Hz`` (:class:`controller.observer.RippleNotch`) when that is
-   > 0, and are each the mean of their last two samples
-   (:class:`controller.observer.PairAverage`, a zero at 100 Hz where the 300 Hz pump ripple
-   aliases) when ``pressure_pair_average`` is on;
+2. pressures, in this order: ``p1``, ``p2`` and ``Ps`` each pass an adaptive notch at the
+   pump ripple frequency ``ripple_notch_f_Hz`` (:class:`controller.observer.RippleNotch`)
+   when that is > 0, and are each the mean of their last two samples
+   (:class:`controller.observer.PairAverage`, a zero at 100 Hz where the 300 Hz pump
+   ripple aliases) when ``pressure_pair_average`` is on; then the load pressure
+   ``p1 - p2`` the law sees is the estimate of :class:`controller.observer.PressureObserver`
+   (the pressure dynamics driven by the controller's own spool command through a nominal
+   valve, corrected by the measurement at ``pressure_observer_f_Hz``) when that is > 0,
+   while the mean ``(p1 + p2)/2`` and ``Ps`` stay as measured;
 3. robust gain: the braces of eq. (28) are bounded by ``robust_gain_max`` when that is > 0
    (``Q_Lds = -min(gain, gain_max) e_p``);
 4. leakage: ``Q_loss^`` of eq. (24), which Table 3 sets to 0, is the nominal leakage of
@@ -30,7 +30,7 @@ against Theorem 1):
    ``|u| < u_reversal_band`` is held at ``u = 0`` (both solenoids off) instead: a
    hysteresis against noise-driven chatter of the two solenoids around zero flow.
 
-Everything else (trajectory, SVF on ``q``, inversion, estimates) is ARC's. With all five off
+Everything else (trajectory, SVF on ``q``, inversion, estimates) is ARC's. With all of them off
 ARC-N computes exactly ARC's numbers. The options are the ``[noise]`` table of a parameter
 set (``controller/params/swing-hil-machine.toml``); :func:`controller.factory.make_controller`
 builds this class for ``"arc"`` (and for ``"drc"`` with ``Gamma = 0``) when the set turns any

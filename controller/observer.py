@@ -3,13 +3,20 @@
 Pure functions and small state holders, numbers in and numbers out (no I/O, deterministic).
 Units are the paper's Table 1 units (bar, rad/s, kN*m, 1000 kg*m^2, s).
 
-* :class:`VelocityObserver`: a discrete 2-state Luenberger observer of the swing velocity
-  ``w`` and a lumped acceleration disturbance ``d`` from the measured (noisy) ``w`` and the
+* :class:`VelocityObserver`: a discrete observer of the swing velocity ``w`` and a lumped
+  acceleration disturbance ``d`` (order 2; order 3 adds the disturbance's rate; pole
+  placement or steady-state Kalman gains) from the measured (noisy) ``w`` and the
   measured load pressure, using the paper's swing dynamics, eq. (1):
   ``I w' = D_m P_L - I' w - T_loss + d_T`` (``d_T``: gravity, friction, payload error), i.e.
   ``w' = (D_mp P_L - Ih' w) / Ih + d``. The model does the fast part (the acceleration from
   the pressure), the correction only the slow part, so the observer bandwidth can be far
   below the loop's without its lag.
+* :class:`PayloadObserver`: the 3-state observer plus the payload ``m`` of the inertia
+  ``I = I_c + I_cb m`` (eq. 8) as a fourth state, an extended Kalman filter (order 4).
+* :class:`PressureObserver`: the load pressure from the pressure dynamics
+  ``P_L' = beta3 (Q_L - D_m w - Q_loss)`` driven by the controller's own spool command
+  through a nominal valve, corrected by the measured load pressure.
+* :class:`RippleNotch`: an LMS notch at the pump's ripple frequency.
 * :class:`PairAverage`: the mean of the last two samples of a pressure, ``(p_k + p_{k-1})/2``:
   a zero at the Nyquist frequency (100 Hz at 200 Hz), where a 300 Hz pump ripple aliases,
   and half the variance of white noise, for a phase lag of half a period at low frequency.
@@ -20,6 +27,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from controller.model import ssqrt
 
 
 def observer_gains(omega_o: float, dt: float) -> tuple[float, float]:
@@ -341,8 +350,6 @@ class PressureObserver:
     def step(self, P_meas: float, p_mean: float, Ps: float, w: float) -> float:
         """Advance one period (``p_mean = (p1 + p2)/2``, ``Ps``, ``w`` of this sample) and
         return the corrected load-pressure estimate [bar]."""
-        from controller.model import ssqrt
-
         P, x, v = self.P_hat, self.x, self.v
         h, wn2, c = self.h, self.wn * self.wn, 2.0 * self.zeta * self.wn
         for _ in range(self.n):
