@@ -249,7 +249,8 @@ class ControllerService:
         m: Measurement | None = None
         neutral = False
         if bits == 0:
-            m = frames.measurement(latest, now - (self._t0 or now))
+            t0 = now if self._t0 is None else self._t0  # (a virtual clock starts at 0.0)
+            m = frames.measurement(latest, now - t0)
             neutral = abs(m.omega_input) <= self.config.neutral_band_rad_s
             if not frames.operator_enabled(latest):
                 bits |= frames.FAULT_OPERATOR_DISABLED

@@ -70,6 +70,8 @@ DEFAULT_QUEUE_SIZE = 400
 DEFAULT_EVENT_QUEUE_SIZE = 256
 #: default time close() waits for the queues to drain [s]
 DEFAULT_CLOSE_TIMEOUT_S = 2.0
+#: after a telemetry subscriber matched, how long to wait for one on the events key [s]
+EVENTS_GRACE_S = 1.0
 #: how often the drain thread rebuilds the status snapshot [s]
 STATUS_REFRESH_S = 0.2
 #: status answers per second at most (and the burst allowed) [1/s]
@@ -509,8 +511,18 @@ class TelemetryPublisher(JsonPublisher):
                                  make_event(seq, self._clock(), self._wall_clock(), kind, fields))
 
     def wait_for_subscriber(self, key_suffix: str = TELEMETRY, timeout_s: float = 5.0) -> bool:
-        """Wait until a subscriber matches the telemetry key (or ``key_suffix``)."""
-        return super().wait_for_subscriber(key_suffix, timeout_s)
+        """Wait until a subscriber matches the telemetry key (or ``key_suffix``).
+
+        For the telemetry key, then up to :data:`EVENTS_GRACE_S` more for one on the events
+        key: a recorder declares both at once, and its telemetry subscriber matching first
+        must not make it miss the ``start`` event (a watcher without an events subscriber
+        costs that grace once)."""
+        t0 = time.monotonic()
+        matched = super().wait_for_subscriber(key_suffix, timeout_s)
+        if matched and key_suffix == self.TELEMETRY:
+            left = max(0.0, timeout_s - (time.monotonic() - t0))
+            super().wait_for_subscriber(self.EVENTS, min(EVENTS_GRACE_S, left))
+        return matched
 
     def counters(self) -> dict[str, int]:
         """Queue, publishing and status-query counters (for status and logs)."""
