@@ -18,14 +18,15 @@ Four measurements, each reported with its goal (numbers, never pass/fail asserts
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import os
 import platform
+import re
 import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -39,11 +40,10 @@ from hil.can import frames
 from hil.can.bus import id_filters, open_bus
 from hil.can.codec import Codec
 from hil.rt.clock import VirtualClock
-from hil.rt.demo import DemoResult, bus_metrics, demo_cpus, run_demo
+from hil.rt.demo import demo_cpus
 from hil.rt.service import ControllerService
 from hil.rt.stats import Histogram
-from plant_emulator.scenario import Scenario, load_scenario, scenario_from_dict
-from plant_emulator.sensors import sensor_preset
+from plant_emulator.scenario import load_scenario
 
 #: the goals of issue 11 (figure -> (comparison, value, unit))
 GOALS: dict[str, tuple[str, float, str]] = {
@@ -80,18 +80,6 @@ def machine_info() -> dict[str, Any]:
     return {"cpu": cpu, "cpus": os.cpu_count(), "kernel": platform.release(),
             "python": platform.python_version(), "load_average": os.getloadavg(),
             "versions": versions, "uid": os.getuid()}
-
-
-def _scenario(duration_s: float) -> Scenario:
-    base = load_scenario("paper-flat")
-    if duration_s == base.duration_s:
-        return base
-    import tomllib
-
-    data = tomllib.loads(Path(base.source).read_text())
-    data["duration_s"] = duration_s
-    data["name"] = f"paper-flat-{duration_s:g}s"
-    return scenario_from_dict(data, where=f"bench ({base.source}, {duration_s:g} s)")
 
 
 @contextlib.contextmanager
@@ -138,57 +126,83 @@ class DemoFigures:
         return self.rms_e_w / self.rms_lockstep if self.rms_lockstep else math.nan
 
 
-def _figures(res: DemoResult, seed: int) -> DemoFigures:
-    m, b = res.run.metrics, bus_metrics(res)
+def _figures(doc: dict[str, Any], seed: int) -> DemoFigures:
+    """The figures of one demo's ``metrics.json``."""
+    b = doc["bus"]
     return DemoFigures(
-        seed=seed, active_fraction=float(m["active_fraction"]),  # type: ignore[arg-type]
-        overruns=int(b["overruns"]),  # type: ignore[call-overload]
-        plant_clock_slips=int(m.get("plant_clock_slips", 0)),  # type: ignore[call-overload]
-        safe_episodes=int(m.get("safe_episodes", 0)),  # type: ignore[call-overload]
-        lateness_p99_ms=float(b["lateness_p99_ms"]),  # type: ignore[arg-type]
-        sample_to_command_p99_ms=float(b["sample_to_command_p99_ms"]),  # type: ignore[arg-type]
-        compute_p50_ms=float(b["compute_p50_ms"]),  # type: ignore[arg-type]
-        compute_p99_ms=float(b["compute_p99_ms"]),  # type: ignore[arg-type]
-        rms_e_w=float(m["rms_e_w"]),  # type: ignore[arg-type]
+        seed=seed, active_fraction=float(doc["active_fraction"]), overruns=int(b["overruns"]),
+        plant_clock_slips=int(doc.get("plant_clock_slips", 0)),
+        safe_episodes=int(doc.get("safe_episodes", 0)),
+        lateness_p99_ms=float(b["lateness_p99_ms"]),
+        sample_to_command_p99_ms=float(b["sample_to_command_p99_ms"]),
+        compute_p50_ms=float(b["compute_p50_ms"]), compute_p99_ms=float(b["compute_p99_ms"]),
+        rms_e_w=float(doc["rms_e_w"]),
     )
+
+
+def _scenario_file(folder: Path, duration_s: float) -> Path:
+    """paper-flat as a scenario file of ``duration_s`` seconds (checked by loading it)."""
+    base = load_scenario("paper-flat")
+    text = Path(base.source).read_text()
+    text = re.sub(r"(?m)^duration_s\s*=.*$", f"duration_s = {duration_s!r}", text)
+    text = re.sub(r'(?m)^name\s*=.*$', f'name = "paper-flat-{duration_s:g}s"', text)
+    path = folder / f"paper-flat-{duration_s:g}s.toml"
+    path.write_text(text)
+    if load_scenario(path).duration_s != duration_s:  # pragma: no cover - a changed file
+        raise RuntimeError(f"bench: could not set duration_s in {base.source}")
+    return path
 
 
 def demo_once(params: ControllerParams, seed: int, duration_s: float = 10.0,
               lockstep: bool = False, sample_rss: bool = False) -> DemoFigures:
-    """One demo (real time, telemetry on; or lockstep) and its figures."""
-    sc = _scenario(duration_s)
-    with tempfile.TemporaryDirectory(prefix="hil-bench-") as d, _telemetry() as tel:
+    """One ``hil demo`` (real time, telemetry on; or lockstep) in a fresh process, as a user
+    runs it, and the figures of its ``metrics.json``.
+
+    A fresh process each time: run inside this long-lived one, each demo shared the heap of
+    every run before it (hundreds of MB after a few runs), and the collector's passes over it
+    stalled the tick thread by up to 130 ms."""
+    from hil.telemetry.service import free_loopback_port
+
+    with tempfile.TemporaryDirectory(prefix="hil-bench-") as d:
+        folder = Path(d)
+        sc = _scenario_file(folder, duration_s)
+        out = folder / "run"
+        cmd = [sys.executable, "-m", "hil.cli", "demo", "--quiet", "--scenario", str(sc),
+               "--controller", "arc", "--params", params.source, "--sensors", "realistic",
+               "--seed", str(seed), "--zenoh-listen",
+               f"tcp/127.0.0.1:{free_loopback_port()}", "--out", str(out)]
+        if lockstep:
+            cmd.append("--lockstep")
         samples: list[tuple[float, float, float]] = []
-        stop = threading.Event()
-        sampler = None
-        if sample_rss:
-            t0 = time.monotonic()
-
-            def sample() -> None:
-                while not stop.wait(5.0):
-                    kids = _children()
-                    plant = _rss_mb(kids[0]) if kids else math.nan
-                    samples.append((time.monotonic() - t0, _rss_mb(os.getpid()), plant))
-
-            sampler = threading.Thread(target=sample, daemon=True)
-            sampler.start()
+        t0 = time.monotonic()
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                text=True)
         try:
-            res = run_demo(sc, "arc", params, lockstep=lockstep,
-                           sensors=sensor_preset("realistic"), sensors_name="realistic",
-                           seed=seed, telemetry=tel, out_dir=Path(d))
+            while proc.poll() is None:
+                time.sleep(5.0 if sample_rss else 0.2)
+                if sample_rss and proc.poll() is None:
+                    kids = _children(proc.pid)
+                    plant = _rss_mb(kids[0]) if kids else math.nan
+                    samples.append((time.monotonic() - t0, _rss_mb(proc.pid), plant))
+            _, err = proc.communicate()
         finally:
-            stop.set()
-            if sampler is not None:
-                sampler.join(timeout=10)
-        fig = _figures(res, seed)
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        if proc.returncode != 0:
+            raise RuntimeError(f"bench: hil demo exited {proc.returncode}: {err[-2000:]}")
+        for line in err.splitlines():
+            if "loop delay" in line:  # the service's long-delay switch: worth seeing here
+                print(f"  seed {seed}: {line.strip()}", file=sys.stderr)
+        fig = _figures(json.loads((out / "metrics.json").read_text()), seed)
         fig.rss = samples
         return fig
 
 
-def _children() -> list[int]:
-    """PIDs of this process's children (the demo's plant process)."""
+def _children(pid: int) -> list[int]:
+    """PIDs of the children of process ``pid`` (the demo's plant process)."""
     with contextlib.suppress(OSError):
-        text = Path(f"/proc/{os.getpid()}/task/{os.getpid()}/children").read_text()
+        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
         return [int(p) for p in text.split()]
     return []
 
