@@ -84,7 +84,9 @@ def add_plant_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="paper-flat",
                    help="built-in scenario name or scenario TOML file (default paper-flat)")
     p.add_argument("--sensors", default="realistic",
-                   help="sensor model: realistic (default), ideal, or scenario (as the file says)")
+                   help="sensor model: realistic (default), ideal, machine (machine-grade noise "
+                   "and pump ripple; pair it with --params swing-hil-machine), or scenario (as "
+                   "the file says)")
     p.add_argument("--seed", type=SEED, default=0, help="sensor noise seed (integer >= 0)")
 
 

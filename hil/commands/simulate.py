@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -14,6 +15,8 @@ from hil.commands.signals import StopSignals
 from hil.runs.outputs import atomic_text, check_output_dir
 from hil.runs.results import default_run_dir, metrics_document, write_run
 from hil.sim.batch import run_batch
+from plant_emulator.sensors import PRESETS as SENSOR_PRESETS
+from plant_emulator.sensors import sensor_preset
 
 CONTROLLERS = ("arc", "drc", "pi")
 
@@ -40,6 +43,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="batch closed-loop simulation (no bus, no clock)")
     p.add_argument("--scenario", default="paper-flat", help="built-in name or scenario TOML file")
     p.add_argument("--controller", choices=CONTROLLERS, default="arc")
+    p.add_argument("--sensors", default="scenario", choices=("scenario", *SENSOR_PRESETS),
+                   help="sensor model: the scenario's [sensors] (default) or a preset in its "
+                   "place (machine: machine-grade noise and pump ripple; pair it with "
+                   "--params swing-hil-machine)")
     p.add_argument("--seed", type=SEED, default=0,
                    help="sensor noise seed (integer >= 0; default 0)")
     p.add_argument("--delay-ms", type=number(0.0, 1000.0), default=0.0, metavar="MS",
@@ -64,6 +71,8 @@ def _row(doc: dict) -> list[object]:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     scenario = load_checked_scenario(args.scenario)
+    if args.sensors != "scenario":
+        scenario = dataclasses.replace(scenario, sensors=sensor_preset(args.sensors))
     params = load_controller_params(args.params)
     delay_s = args.delay_ms * 1e-3
     steps = delay_s / args.plant_dt
@@ -79,7 +88,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                             on_progress=update, delay_s=delay_s, seed=args.seed,
                             stop=stop.event, timeseries=out / "timeseries.csv")
         complete = bool(run.metrics.get("complete", True))
-        paths = write_run(run, out, extra={"delay_s": delay_s, "seed": args.seed},
+        paths = write_run(run, out, extra={"delay_s": delay_s, "seed": args.seed,
+                                           "sensors": args.sensors},
                           complete=complete)
     print_table(summary_table("hil simulate", HEADERS, [_row(metrics_document(run))]))
     for p in paths:
