@@ -15,7 +15,11 @@ t1=$(date +%s)
 echo "vcan-vm: prepare took $(( t1 - t0 )) s"
 
 rc=0
+# SWING_HIL_JIT=0: the plain-Python control law and plant (bit-identical to the compiled ones,
+# tests/controller/test_compiled.py). numba's cache is keyed on the CPU, so under software
+# emulation every process compiled the kernels anew: the first test alone took 9 minutes.
 tools/vcan-vm --venv "$venv" --timeout "${VCAN_VM_TIMEOUT_S:-1200}" -- \
+  env SWING_HIL_JIT=0 \
   python -m pytest -m vcan tests/vcan -q -rs -p no:cacheprovider -p no:hypothesispytest || rc=$?
 echo "vcan-vm: VM run took $(( $(date +%s) - t1 )) s, exit code $rc"
 exit "$rc"
