@@ -15,9 +15,9 @@ t1=$(date +%s)
 echo "vcan-vm: prepare took $(( t1 - t0 )) s"
 
 rc=0
-# SWING_HIL_JIT=0: the plain-Python control law and plant (bit-identical to the compiled ones,
-# tests/controller/test_compiled.py). numba's cache is keyed on the CPU, so under software
-# emulation every process compiled the kernels anew: the first test alone took 9 minutes.
+# The compiled kernels stay on: the real-time loop test needs their speed under emulation (the
+# plain-Python plant could not keep up: no sensor frames in candump's tail). numba's cache is
+# keyed on the CPU, so the guest's first process compiles once (minutes) and the rest load it.
 # And asammdf (a test extra, for the MF4 log test on the host) hidden from the guest: python-can
 # imports it with every `import can` when it is installed (its mf4 reader; an ImportError makes
 # python-can go on without it), seconds natively and minutes per process under emulation.
@@ -26,7 +26,7 @@ mkdir -p "$noasammdf/asammdf"
 echo 'raise ImportError("asammdf is hidden in the vcan VM (.ci/vcan-part.sh)")' \
   > "$noasammdf/asammdf/__init__.py"
 tools/vcan-vm --venv "$venv" --timeout "${VCAN_VM_TIMEOUT_S:-1200}" -- \
-  env SWING_HIL_JIT=0 PYTHONPATH="$noasammdf" \
+  env PYTHONPATH="$noasammdf" \
   python -m pytest -m vcan tests/vcan -q -rs -p no:cacheprovider -p no:hypothesispytest || rc=$?
 echo "vcan-vm: VM run took $(( $(date +%s) - t1 )) s, exit code $rc"
 exit "$rc"
