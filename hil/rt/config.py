@@ -113,17 +113,23 @@ def _suggest(word: str, allowed: list[str]) -> str:
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
+def read_toml(path: Path, error: type[Exception]) -> dict[str, object]:
+    """The TOML document at ``path``; one ``error`` line naming the file when it cannot be
+    read, is not text or is not valid TOML."""
+    try:
+        return tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise error(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise error(f"{path}: not a text file (expected TOML)") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{path}: not valid TOML: {exc}") from None
+
+
 def load_service_config(path: Path | str | None = None) -> ServiceConfig:
     """The settings of ``path`` (default: the shipped ``service.toml``) as a ServiceConfig."""
     path = Path(path) if path is not None else DEFAULT_SERVICE_CONFIG
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not a text file (expected TOML)") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, ConfigError)
     kwargs: dict[str, object] = {}
     for section, body in data.items():
         if section not in KEYS or not isinstance(body, dict):

@@ -62,9 +62,9 @@ if TYPE_CHECKING:  # pragma: no cover
     from hil.rt.service import ControllerService, ServiceConfig
 
 if sys.version_info >= (3, 11):
-    import tomllib
+    pass
 else:  # pragma: no cover
-    import tomli as tomllib
+    pass
 
 log = logging.getLogger("hil.rt.gateway")
 
@@ -283,17 +283,10 @@ def apply_param_overrides(params: str, overrides: Mapping[str, Any], where: str
 
 def load_gateway_config(path: Path | str) -> GatewayConfig:
     """Read and check a gateway (or service settings) file; see the module docstring."""
-    from hil.rt.config import load_service_config
+    from hil.rt.config import load_service_config, read_toml
 
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise GatewayConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except UnicodeDecodeError:
-        raise GatewayConfigError(f"{path}: not a text file (expected TOML)") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise GatewayConfigError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, GatewayConfigError)
     sections = [*GATEWAY_KEYS, *SERVICE_KEYS]
     values: dict[str, dict[str, Any]] = {}
     service_kwargs: dict[str, Any] = {}
