@@ -17,7 +17,17 @@ echo "vcan-vm: prepare took $(( t1 - t0 )) s"
 rc=0
 # The compiled kernels stay on: the real-time loop test needs their speed under emulation (the
 # plain-Python plant could not keep up: no sensor frames in candump's tail). numba's cache is
-# keyed on the CPU, so the guest's first process compiles once (minutes) and the rest load it.
+# keyed on the CPU it compiled for, and compiling in the guest takes minutes per kernel set
+# under software emulation (the first vcan test took 7-9 min). So the host compiles them once
+# for numba's portable "generic" x86-64 target into the in-tree caches the guest sees
+# (NUMBA_CPU_NAME=generic on both sides: same cache key), and the guest only loads them.
+t2=$(date +%s)
+NUMBA_CPU_NAME=generic "$venv/bin/python" -c '
+from controller import jit
+from plant_emulator import plant
+assert jit.kernels() is not None and plant.compiled_kernels() is not None, "numba missing"
+'
+echo "vcan-vm: kernels compiled for the generic CPU in $(( $(date +%s) - t2 )) s"
 # And asammdf (a test extra, for the MF4 log test on the host) hidden from the guest: python-can
 # imports it with every `import can` when it is installed (its mf4 reader; an ImportError makes
 # python-can go on without it), seconds natively and minutes per process under emulation.
@@ -26,7 +36,7 @@ mkdir -p "$noasammdf/asammdf"
 echo 'raise ImportError("asammdf is hidden in the vcan VM (.ci/vcan-part.sh)")' \
   > "$noasammdf/asammdf/__init__.py"
 tools/vcan-vm --venv "$venv" --timeout "${VCAN_VM_TIMEOUT_S:-1200}" -- \
-  env PYTHONPATH="$noasammdf" \
+  env PYTHONPATH="$noasammdf" NUMBA_CPU_NAME=generic \
   python -m pytest -m vcan tests/vcan -q -rs -p no:cacheprovider -p no:hypothesispytest || rc=$?
 echo "vcan-vm: VM run took $(( $(date +%s) - t1 )) s, exit code $rc"
 exit "$rc"

@@ -16,7 +16,13 @@ applied, what was refused and why), never silently assumed.
   and the threads they start later, which inherit it) get SCHED_FIFO priority
   :data:`HELPER_PRIORITY`, below the loop's: otherwise a thread holding the GIL can be
   pre-empted by any busy process on the machine while the real-time thread waits for that
-  GIL (a priority inversion; measured: tick lateness p99 3.7 ms with two busy processes).
+  GIL (a priority inversion; measured: tick lateness p99 3.7 ms with two busy processes);
+- with a CPU given, those other threads are pinned to it too: the process keeps to its core,
+  its helpers run only while the loop sleeps (so none of them takes the GIL while the loop
+  is between two system calls of a tick: no GIL convoy), and a busy helper at SCHED_FIFO can
+  never starve the processes on the other cores (seen under qemu's software emulation: the
+  tick log writer and the main thread, unpinned at SCHED_FIFO 5, held the plant emulator on
+  the other CPU back for up to 1.6 s).
 """
 
 from __future__ import annotations
@@ -92,15 +98,29 @@ def _other_threads() -> list[int]:
 def realtime_setup(s: RealtimeSettings, what: str = "tick thread") -> RealtimeReport:
     """Apply the settings to the calling thread/process; log and return what happened."""
     rep = RealtimeReport()
+    pinned = False
     if s.cpu >= 0:
         if hasattr(os, "sched_setaffinity"):
             try:
                 os.sched_setaffinity(0, {s.cpu})
                 rep.applied.append(f"pinned to CPU {s.cpu}")
+                pinned = True
             except OSError as exc:
                 rep.refused.append(f"CPU {s.cpu}: {exc.strerror or exc}")
         else:  # pragma: no cover - not Linux
             rep.refused.append("CPU pinning: not available on this OS")
+    if pinned:
+        helpers = _other_threads()
+        done = 0
+        for tid in helpers:
+            try:
+                os.sched_setaffinity(tid, {s.cpu})
+                done += 1
+            except OSError:
+                pass
+        if helpers:
+            rep.applied.append(f"{done} of {len(helpers)} other threads pinned to CPU {s.cpu} "
+                               "too (they run only while the loop sleeps)")
     if s.realtime_priority > 0:
         if hasattr(os, "sched_setscheduler"):
             try:
