@@ -447,14 +447,18 @@ class TelemetryPublisher(JsonPublisher):
         status_refresh_s: float = STATUS_REFRESH_S,
         status_max_rate_hz: float = STATUS_MAX_RATE_HZ,
     ) -> None:
+        # before the drain thread starts (in super().__init__), which polls the queryable
+        self._queryable: Any = None
+        self._token: Any = None
+        #: held while the drain thread takes queries and while close() undeclares: a Zenoh
+        #: queryable used from two threads at once raises 'Already mutably borrowed'
+        self._entities_lock = threading.Lock()
         super().__init__(session, machine_id, queue_size=queue_size,
                          event_queue_size=event_queue_size, owns_session=owns_session)
         self.status_provider = status_provider
         self._clock = clock
         self._wall_clock = wall_clock
         self._event_seq = 0
-        self._queryable = None
-        self._token = None
         self.status_refresh_s = status_refresh_s
         self._bucket = TokenBucket(status_max_rate_hz, max(1.0, status_max_rate_hz))
         self.status_queries = 0  #: status queries received
@@ -562,14 +566,15 @@ class TelemetryPublisher(JsonPublisher):
 
     def _poll(self) -> None:
         """On the drain thread: answer the status queries Zenoh holds (never blocks)."""
-        queryable = self._queryable
-        if queryable is None:
-            return
-        for _ in range(STATUS_QUEUE):
-            query = queryable.try_recv()
-            if query is None:
+        with self._entities_lock:
+            queryable = self._queryable
+            if queryable is None:
                 return
-            self._on_status_query(query)
+            for _ in range(STATUS_QUEUE):
+                query = queryable.try_recv()
+                if query is None:
+                    return
+                self._on_status_query(query)
 
     def _on_status_query(self, query: Any) -> None:
         """Send the cached snapshot (no build), within the rate; finalise the query."""
@@ -589,12 +594,13 @@ class TelemetryPublisher(JsonPublisher):
             query.drop()
 
     def _undeclare(self) -> None:
-        for name in ("_token", "_queryable"):
-            entity = getattr(self, name)
-            if entity is not None:
-                with contextlib.suppress(Exception):
-                    entity.undeclare()
-                setattr(self, name, None)
+        with self._entities_lock:  # never while the drain thread is inside try_recv()
+            for name in ("_token", "_queryable"):
+                entity = getattr(self, name)
+                if entity is not None:
+                    setattr(self, name, None)
+                    with contextlib.suppress(Exception):
+                        entity.undeclare()
 
     def close(self, timeout_s: float = DEFAULT_CLOSE_TIMEOUT_S) -> bool:
         if not self._closed:

@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -106,6 +107,39 @@ def test_close_drains_then_refuses(session: Any) -> None:
     assert tp.counters()["sent"] == 50 and tp.dropped == 0
     assert tp.publish({"seq": 99}) is False and tp.dropped == 1
     assert tp.close() is True  # idempotent
+
+
+class SlowQueryable:
+    """A queryable whose try_recv takes 50 ms and which notes an undeclare during one (what
+    Zenoh answers with 'Already mutably borrowed')."""
+
+    def __init__(self) -> None:
+        self.inside = threading.Event()
+        self.busy = False
+        self.conflicts: list[str] = []
+
+    def try_recv(self) -> None:
+        self.busy = True
+        self.inside.set()
+        time.sleep(0.05)
+        self.busy = False
+
+    def undeclare(self) -> None:
+        if self.busy:
+            self.conflicts.append("undeclare during try_recv")
+
+
+def test_close_waits_for_the_drain_thread_to_leave_the_queryable(session: Any) -> None:
+    tp = TelemetryPublisher(session, "m1")
+    real, fake = tp._queryable, SlowQueryable()
+    tp._queryable = fake
+    try:
+        assert fake.inside.wait(10)  # the drain thread polls it
+        assert tp.close(timeout_s=10) is True
+    finally:
+        real.undeclare()
+    assert fake.conflicts == []
+    assert tp._queryable is None
 
 
 def test_status_queryable_answers_provider_dict_plus_counters(session: Any) -> None:
