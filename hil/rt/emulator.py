@@ -347,10 +347,18 @@ class Emulator:
         sets: its clock slips (``t0`` moves forward by the time lost beyond the period being
         integrated), which is counted in ``slips`` / ``slipped_s`` and reported.
         """
-        n = round(self.scenario.duration_s / self.period)
-        dt = self.plant.dt
         if self.realtime_settings is not None:
             self.realtime = realtime_setup(self.realtime_settings, "plant loop")
+        try:
+            return self._step_realtime()
+        finally:
+            if self.realtime is not None:
+                self.realtime.restore()  # the process's threads as they were
+
+    def _step_realtime(self) -> EmulatorResult:
+        """The loop of :meth:`run_realtime` (after the real-time set-up)."""
+        n = round(self.scenario.duration_s / self.period)
+        dt = self.plant.dt
         wall0 = time.perf_counter()
         t0 = self.t0_mono = time.monotonic()
         k = 0

@@ -27,13 +27,16 @@ applied, what was refused and why), never silently assumed.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
+import functools
 import gc
 import logging
 import os
 import sys
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -60,13 +63,25 @@ class RealtimeSettings(Protocol):
 
 @dataclass
 class RealtimeReport:
-    """What :func:`realtime_setup` applied and what it could not."""
+    """What :func:`realtime_setup` applied and what it could not; :meth:`restore` undoes it."""
 
     applied: list[str] = field(default_factory=list)
     refused: list[str] = field(default_factory=list)
+    #: how to undo each change, newest last (restore() runs them in reverse)
+    _undo: list[Callable[[], None]] = field(default_factory=list, repr=False)
 
     def as_dict(self) -> dict[str, list[str]]:
         return {"applied": list(self.applied), "refused": list(self.refused)}
+
+    def restore(self) -> None:
+        """Put every thread's scheduling and CPUs, the switch interval and the memory lock
+        back as they were before :func:`realtime_setup` (when the loop ends: a process that
+        runs a loop in a thread, such as ``hil demo`` in-process or a test, must not go on
+        with its other threads at SCHED_FIFO on one CPU, and neither must the processes it
+        starts later, which would inherit both). Threads that have ended are skipped."""
+        while self._undo:
+            with contextlib.suppress(OSError):
+                self._undo.pop()()
 
     def __str__(self) -> str:
         parts = [", ".join(self.applied) or "nothing"]
@@ -86,6 +101,18 @@ def _mlockall() -> str | None:
     return None
 
 
+def _munlockall() -> None:
+    name = ctypes.util.find_library("c")
+    if name is not None:
+        ctypes.CDLL(name, use_errno=True).munlockall()
+
+
+def _scheduler_undo(tid: int) -> Callable[[], None]:
+    """A function that puts thread ``tid``'s scheduling policy and priority back."""
+    policy, param = os.sched_getscheduler(tid), os.sched_getparam(tid)
+    return functools.partial(os.sched_setscheduler, tid, policy, param)
+
+
 def _other_threads() -> list[int]:
     """Native ids of this process's threads other than the calling one."""
     me = threading.get_native_id()
@@ -102,7 +129,9 @@ def realtime_setup(s: RealtimeSettings, what: str = "tick thread") -> RealtimeRe
     if s.cpu >= 0:
         if hasattr(os, "sched_setaffinity"):
             try:
+                me, cpus = threading.get_native_id(), os.sched_getaffinity(0)
                 os.sched_setaffinity(0, {s.cpu})
+                rep._undo.append(functools.partial(os.sched_setaffinity, me, cpus))
                 rep.applied.append(f"pinned to CPU {s.cpu}")
                 pinned = True
             except OSError as exc:
@@ -114,7 +143,9 @@ def realtime_setup(s: RealtimeSettings, what: str = "tick thread") -> RealtimeRe
         done = 0
         for tid in helpers:
             try:
+                cpus = os.sched_getaffinity(tid)
                 os.sched_setaffinity(tid, {s.cpu})
+                rep._undo.append(functools.partial(os.sched_setaffinity, tid, cpus))
                 done += 1
             except OSError:
                 pass
@@ -124,7 +155,10 @@ def realtime_setup(s: RealtimeSettings, what: str = "tick thread") -> RealtimeRe
     if s.realtime_priority > 0:
         if hasattr(os, "sched_setscheduler"):
             try:
+                me = threading.get_native_id()
+                undo = _scheduler_undo(me)
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(s.realtime_priority))
+                rep._undo.append(undo)
                 rep.applied.append(f"SCHED_FIFO priority {s.realtime_priority}")
             except OSError as exc:
                 rep.refused.append(f"SCHED_FIFO {s.realtime_priority}: {exc.strerror or exc} "
@@ -136,7 +170,9 @@ def realtime_setup(s: RealtimeSettings, what: str = "tick thread") -> RealtimeRe
         done = 0
         for tid in helpers:
             try:
+                undo = _scheduler_undo(tid)
                 os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(HELPER_PRIORITY))
+                rep._undo.append(undo)
                 done += 1
             except OSError:
                 pass
@@ -146,11 +182,14 @@ def realtime_setup(s: RealtimeSettings, what: str = "tick thread") -> RealtimeRe
     if s.lock_memory:
         why = _mlockall()
         if why is None:
+            rep._undo.append(_munlockall)
             rep.applied.append("memory locked (mlockall)")
         else:
             rep.refused.append(f"mlockall: {why} (needs CAP_IPC_LOCK or RLIMIT_MEMLOCK)")
     if s.switch_interval_s > 0.0:
+        old_interval = sys.getswitchinterval()
         sys.setswitchinterval(s.switch_interval_s)
+        rep._undo.append(functools.partial(sys.setswitchinterval, old_interval))
         rep.applied.append(f"GIL switch interval {s.switch_interval_s * 1e6:g} us")
     gc.collect()
     gc.freeze()

@@ -397,10 +397,18 @@ class ControllerService:
         sender, the grid runs free and never waits. ``lateness`` is the wake-up's lateness
         after its deadline; the wait is reported apart (``stats.waited``).
         """
-        clock = self.clock
-        sleep_until = getattr(clock, "sleep_until")  # noqa: B009 - needs a real-time clock
+        sleep_until = getattr(self.clock, "sleep_until")  # noqa: B009 - needs a real-time clock
         self.realtime = realtime_setup(self.config)
-        self.ready.set()
+        try:
+            self.ready.set()
+            self._tick_realtime(duration_s, sleep_until)
+        finally:
+            self.realtime.restore()  # the process's threads as they were (module realtime)
+
+    def _tick_realtime(self, duration_s: float | None,
+                       sleep_until: Callable[[float, threading.Event], object]) -> None:
+        """The loop of :meth:`run_realtime` (after the real-time set-up)."""
+        clock = self.clock
         cfg, dt, st, inputs = self.config, self.dt_s, self.stats, self.inputs
         t0 = clock.now()
         phase = 0.0

@@ -5,6 +5,7 @@ tests/test_closed_loop.py; nothing here asserts timing.)"""
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -53,10 +54,22 @@ def test_demo_lockstep_writes_the_run(tmp_path: Path, capsys: pytest.CaptureFixt
     assert "RMS e_w [rad/s]" in printed and f"results in {out}" in printed
 
 
+def _scheduling() -> tuple[int, set[int]] | None:
+    """This thread's scheduling policy and CPUs (None where Linux's calls are missing)."""
+    if not hasattr(os, "sched_getaffinity"):
+        return None
+    return os.sched_getscheduler(0), os.sched_getaffinity(0)
+
+
 def test_demo_realtime_with_telemetry_default(tmp_path: Path, capsys) -> None:
     out = tmp_path / "rt"
     sc = short_scenario(tmp_path, 1.0)
+    before = _scheduling()
     assert main(["demo", "--scenario", str(sc), "--out", str(out), "--quiet"]) == 0
+    # the in-process demo's tick thread put this (main) thread at SCHED_FIFO 5 on its CPU while
+    # it ran; it must be back as it was (else every later test and the browser they start run
+    # at SCHED_FIFO on one CPU)
+    assert _scheduling() == before
     doc = check_run_dir(out)
     assert doc["mode"] == "real time"
     # the real-time figures under their stable keys (issue 11; values are not asserted:

@@ -34,18 +34,24 @@ PROBE = textwrap.dedent("""
     t = threading.Thread(target=helper, daemon=True)
     t.start()
     started.wait()
-    cpu, prio = int(sys.argv[1]), int(sys.argv[2])
-    out = {}
+    cpu, prio, restore = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3] == "1"
+    out = {"interval_before": sys.getswitchinterval()}
     def loop():
-        rep = realtime_setup(S(prio, cpu), "probe")
+        rep = realtime_setup(S(prio, cpu, switch_interval_s=2e-4), "probe")
         out["report"] = rep.as_dict()
         out["loop_cpus"] = sorted(os.sched_getaffinity(0))
+        if restore:
+            rep.restore()
+            out["loop_cpus_restored"] = sorted(os.sched_getaffinity(0))
+            out["loop_policy_restored"] = os.sched_getscheduler(0)
     lt = threading.Thread(target=loop)
     lt.start()
     lt.join()
     out["helper_cpus"] = sorted(os.sched_getaffinity(ids["helper"]))
     out["main_cpus"] = sorted(os.sched_getaffinity(threading.get_native_id()))
     out["helper_policy"] = os.sched_getscheduler(ids["helper"])
+    out["main_policy"] = os.sched_getscheduler(threading.get_native_id())
+    out["interval_after"] = sys.getswitchinterval()
     # a thread started after the set-up, from the main thread, inherits the main thread's CPUs
     late = {}
     lt2 = threading.Thread(target=lambda: late.update(cpus=sorted(os.sched_getaffinity(0))))
@@ -57,8 +63,8 @@ PROBE = textwrap.dedent("""
 """)
 
 
-def _probe(cpu: int, priority: int = 0) -> dict:
-    r = subprocess.run([sys.executable, "-c", PROBE, str(cpu), str(priority)],
+def _probe(cpu: int, priority: int = 0, restore: bool = False) -> dict:
+    r = subprocess.run([sys.executable, "-c", PROBE, str(cpu), str(priority), str(int(restore))],
                        capture_output=True, text=True, timeout=120, check=True)
     return json.loads(r.stdout.strip().splitlines()[-1])
 
@@ -90,3 +96,19 @@ def test_priority_puts_the_other_threads_at_the_helper_priority_or_says_why_not(
     assert "SCHED_FIFO priority 10" in rep["applied"]
     assert out["helper_policy"] == os.SCHED_FIFO
     assert any("other threads SCHED_FIFO 5" in a for a in rep["applied"]), rep
+
+
+def test_restore_puts_every_thread_back_when_the_loop_ends() -> None:
+    """An in-process loop (``hil demo``, a test) must not leave the process and what it starts
+    later at SCHED_FIFO on one CPU (seen: the test process after an in-process demo, its
+    browser then pinned to one CPU at SCHED_FIFO 5, crawling)."""
+    before = sorted(os.sched_getaffinity(0))
+    cpu = min(before)
+    out = _probe(cpu, priority=10, restore=True)
+    assert out["loop_cpus"] == [cpu]
+    assert out["loop_cpus_restored"] == before
+    assert out["helper_cpus"] == before and out["main_cpus"] == before
+    assert out["late_cpus"] == before
+    assert out["helper_policy"] == os.SCHED_OTHER and out["main_policy"] == os.SCHED_OTHER
+    assert out["loop_policy_restored"] == os.SCHED_OTHER
+    assert out["interval_after"] == out["interval_before"]
