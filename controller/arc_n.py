@@ -28,7 +28,13 @@ against Theorem 1):
    (3 and 4 change ``Q_Ld``; the flow is then inverted again with the same valve functions)
 5. valve reversals: a spool command that would reverse the valve's direction with
    ``|u| < u_reversal_band`` is held at ``u = 0`` (both solenoids off) instead: a
-   hysteresis against noise-driven chatter of the two solenoids around zero flow.
+   hysteresis against noise-driven chatter of the two solenoids around zero flow;
+6. rest park: at rest (operator neutral, ``|omega_d| < rest_omega_d_rad_s``) with nothing to
+   hold (``|P_Ld| < rest_load_max_bar``: unloaded ground; on a slope the law holds the
+   house against gravity and is left alone), a command with ``|u| < u_rest_band`` parks the
+   valve (``u = 0``) and the adaptation stops (the estimates keep their values: a dead zone
+   against adapting on sensor noise); the park ends when the operator commands, when a load
+   appears or when the law asks for ``|u| >= 2 u_rest_band``.
 
 Everything else (trajectory, SVF on ``q``, inversion, estimates) is ARC's. With all of them off
 ARC-N computes exactly ARC's numbers. The options are the ``[noise]`` table of a parameter
@@ -90,6 +96,11 @@ class ARCNController(ARCController):
         self._avg = (PairAverage(), PairAverage(), PairAverage()) if (
             params.pressure_pair_average) else None
         self.u_band = params.u_reversal_band
+        self.u_rest_band = params.u_rest_band
+        self.rest_load_max = params.rest_load_max_bar
+        self.rest_omega_d = params.rest_omega_d_rad_s
+        self.parked = False  #: at rest with the valve parked (u = 0, adaptation frozen)
+        self.rest_held = 0  #: commands held at 0 while parked
         self._P_L_last = math.nan  #: load pressure of the previous sample [bar]
         self._sign = 0.0  #: sign of the last non-zero spool command
         self.reversals_held = 0  #: commands held at 0 by the reversal band
@@ -110,6 +121,8 @@ class ARCNController(ARCController):
             self.p_observer.reset(m.p1 - m.p2)
         self._sign = 0.0
         self.reversals_held = 0
+        self.parked = False
+        self.rest_held = 0
         super().reset(m)
 
     def conditioned(self, m: Measurement) -> Measurement:
@@ -158,7 +171,25 @@ class ARCNController(ARCController):
 
     def _step(self, m: Measurement) -> Command:
         mc = self.conditioned(m)
-        cmd = super().step(mc)
+        at_rest = (self.u_rest_band > 0.0 and mc.omega_input == 0.0
+                   and abs(self.traj.w) < self.rest_omega_d)
+        if not at_rest:
+            self.parked = False
+        adapt = self.adapt
+        if self.parked:
+            self.adapt = False  # parked: no adaptation on the noise
+        try:
+            cmd = super().step(mc)
+        finally:
+            self.adapt = adapt
+        if at_rest:
+            u = cmd.diag.u
+            limit = 2.0 * self.u_rest_band if self.parked else self.u_rest_band
+            unloaded = abs(cmd.diag.P_Ld) < self.rest_load_max  # nothing to hold (flat)
+            self.parked = math.isfinite(u) and unloaded and abs(u) < limit
+            if self.parked:
+                self.rest_held += 1
+                return new_command(0.0, 0.0, dataclasses.replace(cmd.diag, u=0.0))
         d = cmd.diag
         bound = self.gain_max > 0.0 and d.robust_gain > self.gain_max
         if bound or self.C_im > 0.0 or self.C_em > 0.0:

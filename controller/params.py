@@ -104,6 +104,14 @@ class ControllerParams:
     observer_f_Hz: float = 0.0  #: velocity observer bandwidth [Hz]; 0 = use the measured w
     pressure_pair_average: bool = False  #: p1, p2, Ps as the mean of their last two samples
     u_reversal_band: float = 0.0  #: hold u = 0 on a reversal with |u| below this [-]
+    #: at rest (operator neutral, |omega_d| < rest_omega_d_rad_s) park the valve (u = 0, the
+    #: adaptation frozen) once |u| is below this; leave the park above twice this [-]
+    u_rest_band: float = 0.0
+    #: ... only while |P_Ld| is below this: no load to hold (on a slope the law holds it) [bar]
+    rest_load_max_bar: float = 20.0
+    #: the trajectory counts as at rest below this |omega_d| (its tail decays exponentially,
+    #: never to exactly 0) [rad/s]
+    rest_omega_d_rad_s: float = 2e-3
     observer_order: int = 2  #: 2: w + disturbance; 3: + its rate; 4: + payload (EKF)
     observer_kalman: bool = False  #: order 3: steady-state Kalman gains, not a triple pole
     observer_b_c: float = 0.0  #: nominal viscous friction in the observer [kN*m/(rad/s)]
@@ -164,7 +172,8 @@ class ControllerParams:
     def conditioned(self) -> bool:
         """True when the set turns on any of ARC-N's measurement conditioning ([noise])."""
         return (self.observer_f_Hz > 0.0 or self.pressure_pair_average
-                or self.u_reversal_band > 0.0 or self.robust_gain_max > 0.0
+                or self.u_reversal_band > 0.0 or self.u_rest_band > 0.0
+                or self.robust_gain_max > 0.0
                 or self.Q_loss_C_im > 0.0 or self.Q_loss_C_em > 0.0
                 or self.ripple_notch_f_Hz > 0.0 or self.pressure_observer_f_Hz > 0.0)
 
@@ -227,6 +236,9 @@ _SCHEMA: dict[tuple[str, str], tuple[str, str, Range | None]] = {
     ("noise", "observer_f_Hz"): ("observer_f_Hz", "float", (0.0, 1e3, False)),
     ("noise", "pressure_pair_average"): ("pressure_pair_average", "bool", None),
     ("noise", "u_reversal_band"): ("u_reversal_band", "float", (0.0, 1.0, False)),
+    ("noise", "u_rest_band"): ("u_rest_band", "float", (0.0, 1.0, False)),
+    ("noise", "rest_load_max_bar"): ("rest_load_max_bar", "float", (0.0, 1000.0, False)),
+    ("noise", "rest_omega_d_rad_s"): ("rest_omega_d_rad_s", "float", (0.0, 1.0, False)),
     ("noise", "observer_order"): ("observer_order", "int", (2, 4, False)),
     ("noise", "observer_kalman"): ("observer_kalman", "bool", None),
     ("noise", "observer_b_c_kNm_per_rad_s"): ("observer_b_c", "float", (0.0, 1e4, False)),

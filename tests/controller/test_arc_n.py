@@ -111,6 +111,49 @@ def test_reversal_band_holds_small_reversals_at_zero() -> None:
     assert c.reversals_held > 0
 
 
+def _at_rest(k: int, omega_input: float = 0.0) -> Measurement:
+    """Standstill on unloaded ground: omega is gyro-like noise, p1 ~ p2."""
+    t = k * 0.005
+    return Measurement(t=t, omega=1e-3 * math.sin(37.0 * t), p1=30.0 + 0.5 * math.sin(5.0 * t),
+                       p2=30.0 - 0.5 * math.cos(3.0 * t), Ps=255.0, q=(0.5, 2.0, 1.5),
+                       omega_input=omega_input)
+
+
+def _rest_run(p, n: int = 400, omega_input: float = 0.0) -> tuple[ARCNController, list]:
+    c = ARCNController(p)
+    c.reset(_at_rest(0, omega_input))
+    return c, [c.step(_at_rest(k, omega_input)) for k in range(1, n)]
+
+
+def test_rest_park_holds_the_valve_and_the_estimates_at_standstill() -> None:
+    base = load_controller_params("swing-hil")
+    _, free = _rest_run(base)
+    assert any(cmd.diag.u != 0.0 for cmd in free[100:])  # the law dithers on the noise
+    c, parked = _rest_run(dataclasses.replace(base, u_rest_band=0.5))
+    assert c.rest_held > 300 and c.parked
+    tail = parked[100:]
+    assert all(cmd.i_a_mA == 0.0 and cmd.i_b_mA == 0.0 and cmd.diag.u == 0.0 for cmd in tail)
+    frozen = [cmd.diag.beta_hat for cmd in tail]  # the estimates each step used
+    assert all(b == frozen[0] for b in frozen)  # no adaptation while parked
+
+
+@pytest.mark.parametrize("change", [
+    {"rest_load_max_bar": 0.0},  # every |P_Ld| counts as a load to hold (as on a slope)
+    {"u_rest_band": 1e-9},  # a band no command is below
+])
+def test_rest_park_needs_no_load_and_a_small_command(change: dict) -> None:
+    p = dataclasses.replace(load_controller_params("swing-hil"), **{"u_rest_band": 0.5, **change})
+    c, cmds = _rest_run(p)
+    assert c.rest_held == 0 and not c.parked
+    assert any(cmd.diag.u != 0.0 for cmd in cmds[100:])
+
+
+def test_rest_park_only_with_the_operator_neutral() -> None:
+    p = dataclasses.replace(load_controller_params("swing-hil"), u_rest_band=0.5)
+    c, _ = _rest_run(p, omega_input=0.3)  # a swing commanded: omega_d leaves 0
+    assert c.rest_held < 5 and not c.parked
+
+
 def test_robust_gain_bound() -> None:
     p = dataclasses.replace(load_controller_params("swing-hil"), robust_gain_max=1e-6)
     c = ARCNController(p)
@@ -132,6 +175,8 @@ def _write(tmp_path: Path, body: str) -> Path:
     ("[noise]\nobserver_order = 5\n", "noise.observer_order"),
     ("[noise]\nwhatever = 1\n", "unknown key 'noise.whatever'"),
     ("[noise]\nu_reversal_band = -0.1\n", "noise.u_reversal_band"),
+    ("[noise]\nu_rest_band = nan\n", "noise.u_rest_band"),
+    ("[noise]\nrest_load_max_bar = -1\n", "noise.rest_load_max_bar"),
 ])
 def test_bad_noise_keys_are_refused(tmp_path: Path, body: str, words: str) -> None:
     with pytest.raises(ControllerParamsError, match=words):

@@ -1,10 +1,9 @@
 """Issue 15's figures at fixed seeds: ARC-N (set swing-hil-machine) with the sensors of a
 real excavator (preset ``machine``) and 2 ms of loop delay, against today's ARC and DRC.
 
-Batch runs are deterministic, so the tests assert the issue's goals themselves where they
-are met (RMS on every seed, saturation, relief, ideal sensors, DRC, the slope's valve sign
-changes) and the measured bound where they are not (valve sign changes on flat ground:
-46-58 against ideal-sensor ARC's 2; docs/tuning.md §5) — a regression fails either way.
+Batch runs are deterministic, so the tests assert the issue's goals themselves (RMS on every
+seed, saturation, relief, ideal sensors, DRC, the valve sign changes on both grounds: on flat
+ground 46-58 before the valve was parked at rest, 0-2 since; docs/tuning.md §5).
 """
 
 from __future__ import annotations
@@ -71,9 +70,11 @@ def test_valve_sign_changes(seed: int) -> None:
     assert today == IDEAL_SIGN_CHANGES["paper-slope"]
     slope = _run("paper-slope", "arc", "swing-hil-machine", "machine", seed)
     assert slope["spool_sign_changes"] <= IDEAL_SIGN_CHANGES["paper-slope"]
-    # flat ground: not the goal (2), measured 46-58; today's ARC with these sensors 142-164
+    # flat ground: 46-58 before the rest park (all at standstill); today's ARC 142-164
     flat = _run("paper-flat", "arc", "swing-hil-machine", "machine", seed)
-    assert flat["spool_sign_changes"] <= 65, flat["spool_sign_changes"]
+    assert flat["spool_sign_changes"] <= IDEAL_SIGN_CHANGES["paper-flat"], flat
+    assert _run("paper-flat", "arc", "swing-hil", "ideal", 0)["spool_sign_changes"] == (
+        IDEAL_SIGN_CHANGES["paper-flat"])
 
 
 def test_delay_margin_of_the_machine_set() -> None:
@@ -102,12 +103,12 @@ def test_lockstep_bus_loop_reproduces_the_batch_run(sensors: str, band: float | 
     """The service path (hil demo --lockstep) with ARC-N reproduces the batch run within
     one LSB of omega (1e-4 rad/s), with ideal sensors and with machine sensors (already on
     the DBC's grid, so the bus changes only the last bits of the decoded floats) when the
-    valve reversal band is off. With the band (the shipped set) a command within a rounding
-    error of the band's edge can be held in one loop and not in the other, and the traces
-    part by up to 2.8 LSB (seeds 0-2) with the same RMS to 0.2 %: a discontinuous rule."""
+    valve reversal band and the rest park are off. With them (the shipped set) a command
+    within a rounding error of a band's edge can be held in one loop and not in the other,
+    and the traces part by a few LSB with the same RMS to 1 %: discontinuous rules."""
     p = load_controller_params("swing-hil-machine")
-    if band is not None:
-        p = dataclasses.replace(p, u_reversal_band=band)
+    if band is not None:  # both discontinuous rules off: the reversal band and the rest park
+        p = dataclasses.replace(p, u_reversal_band=band, u_rest_band=band)
     sc = load_scenario("paper-flat")
     batch = run_batch(dataclasses.replace(sc, sensors=sensor_preset(sensors)), "arc", p, seed=1)
     bus = run_demo(sc, "arc", p, lockstep=True, sensors=sensor_preset(sensors), seed=1)
