@@ -419,18 +419,29 @@ def _cycle_report(run: RealtimeRun, frames: list[LogFrame]) -> dict[str, float]:
 
 
 def _genuine(run: RealtimeRun) -> list[LogFrame]:
-    """The frames the two processes sent: injected and foreign frames removed (a duplicate
-    is every occurrence of the copied frame after its first)."""
-    out, seen_dup = [], False
+    """The frames the two processes sent: injected and foreign frames removed.
+
+    The injected copies have the same bytes as a genuine frame, and so can later genuine
+    frames: once the links stand still, LINK_ANGLES repeats itself every 16 frames (the
+    alive counter wraps; seen in the VM, 4.4 s apart). So a frame with the copied bytes is
+    kept only where it continues its message's counter sequence (the genuine original, and
+    a genuine repeat); the copies follow the original (the same counter) or come out of
+    sequence later, and are dropped.
+    """
+    out: list[LogFrame] = []
     ids = {m.frame_id for m in MESSAGES.values()}
+    last_counter: dict[int, int] = {}
     for f in run.frames:
         s = _frame_str(f)
         if not f.extended or f.can_id not in ids or s in run.injected_bad_crc:
             continue
-        if s == run.injected_dup:
-            if seen_dup:
-                continue
-            seen_dup = True
+        counter = int(f.signals["Counter"]) if "Counter" in f.signals else None
+        if s == run.injected_dup and counter is not None:
+            prev = last_counter.get(f.can_id)
+            if prev is not None and (counter - prev) % 16 != 1:
+                continue  # an injected copy
+        if counter is not None:
+            last_counter[f.can_id] = counter
         out.append(f)
     return out
 
