@@ -17,12 +17,15 @@ applied, what was refused and why), never silently assumed.
   :data:`HELPER_PRIORITY`, below the loop's: otherwise a thread holding the GIL can be
   pre-empted by any busy process on the machine while the real-time thread waits for that
   GIL (a priority inversion; measured: tick lateness p99 3.7 ms with two busy processes);
-- with a CPU given, those other threads are pinned to it too: the process keeps to its core,
-  its helpers run only while the loop sleeps (so none of them takes the GIL while the loop
-  is between two system calls of a tick: no GIL convoy), and a busy helper at SCHED_FIFO can
-  never starve the processes on the other cores (seen under qemu's software emulation: the
-  tick log writer and the main thread, unpinned at SCHED_FIFO 5, held the plant emulator on
-  the other CPU back for up to 1.6 s).
+- with a CPU given, those other threads are instead pinned to it and stay at normal
+  priority: the process keeps to its core, its helpers run while the loop sleeps (none of
+  them takes the GIL while the loop is between two system calls of a tick: no GIL convoy),
+  and no helper at SCHED_FIFO can starve the processes on the other cores (seen under qemu's
+  software emulation: the tick log writer and the main thread, unpinned at SCHED_FIFO 5, held
+  the plant emulator on the other CPU back for up to 1.6 s). They do not get SCHED_FIFO 5
+  there: SCHED_FIFO threads of one priority on one CPU do not share it (no time slice), and a
+  demo hung that way (its main thread running, the tick log writer and the telemetry thread
+  waiting behind it for minutes).
 """
 
 from __future__ import annotations
@@ -151,7 +154,7 @@ def realtime_setup(s: RealtimeSettings, what: str = "tick thread") -> RealtimeRe
                 pass
         if helpers:
             rep.applied.append(f"{done} of {len(helpers)} other threads pinned to CPU {s.cpu} "
-                               "too (they run only while the loop sleeps)")
+                               "too, at normal priority (they run while the loop sleeps)")
     if s.realtime_priority > 0:
         if hasattr(os, "sched_setscheduler"):
             try:
@@ -165,7 +168,10 @@ def realtime_setup(s: RealtimeSettings, what: str = "tick thread") -> RealtimeRe
                                    "(needs CAP_SYS_NICE)")
         else:  # pragma: no cover - not Linux
             rep.refused.append("SCHED_FIFO: not available on this OS")
-    if s.realtime_priority > 0 and hasattr(os, "sched_setscheduler"):
+    if s.realtime_priority > 0 and not pinned and hasattr(os, "sched_setscheduler"):
+        # unpinned helpers at SCHED_FIFO 5 (finding 3); pinned ones stay SCHED_OTHER: several
+        # SCHED_FIFO threads of one priority on one CPU never share it (no time slice), and a
+        # demo hung with its main thread running and the others waiting behind it
         helpers = _other_threads()
         done = 0
         for tid in helpers:

@@ -98,6 +98,16 @@ def test_priority_puts_the_other_threads_at_the_helper_priority_or_says_why_not(
     assert any("other threads SCHED_FIFO 5" in a for a in rep["applied"]), rep
 
 
+def test_pinned_helpers_stay_at_normal_priority() -> None:
+    """SCHED_FIFO threads of one priority on one CPU never share it: pinned with the loop, the
+    helpers stay SCHED_OTHER (the loop pre-empts them; they share what it leaves)."""
+    out = _probe(min(os.sched_getaffinity(0)), priority=10)
+    if any(r.startswith("SCHED_FIFO 10") for r in out["report"]["refused"]):
+        pytest.skip("no CAP_SYS_NICE here")
+    assert out["helper_policy"] == os.SCHED_OTHER and out["main_policy"] == os.SCHED_OTHER
+    assert not any("SCHED_FIFO 5" in a for a in out["report"]["applied"])
+
+
 def test_restore_puts_every_thread_back_when_the_loop_ends() -> None:
     """An in-process loop (``hil demo``, a test) must not leave the process and what it starts
     later at SCHED_FIFO on one CPU (seen: the test process after an in-process demo, its
