@@ -32,9 +32,35 @@ DEFAULT_MAX_ROWS = 20_000
 
 NAN = math.nan
 
+#: rows queued before they are processed as one block (a block of 32 columns is 128 kB)
+BLOCK_ROWS = 512
+
+
+def _max_abs(prev: float, x: np.ndarray, first: bool) -> float:
+    """Running max of |x|: NaN once a NaN was seen (``first``: no rows before)."""
+    m = float(np.max(np.abs(x)))
+    if first:
+        return m
+    return m if m != m or prev != prev else max(prev, m)
+
+
+def _fmax(x: np.ndarray) -> float:
+    """Max ignoring NaN (NaN only if all are)."""
+    return float(np.fmax.reduce(x))
+
+
+def _fmin(x: np.ndarray) -> float:
+    """Min ignoring NaN (NaN only if all are)."""
+    return float(np.fmin.reduce(x))
+
 
 class Metrics:
-    """Streaming accumulators of the run metrics (see the module docstring)."""
+    """Streaming accumulators of the run metrics (see the module docstring).
+
+    Rows arrive in blocks (:meth:`add_block`, columns as arrays: numpy does the per-row work);
+    :meth:`add` is the one-row form. The result does not depend on how the rows were cut into
+    blocks (the sum of squares behind the RMS is summed left to right, as row by row).
+    """
 
     def __init__(self) -> None:
         self.rows = 0
@@ -51,24 +77,39 @@ class Metrics:
 
     def add(self, e_w: float, p1: float, p2: float, P_L: float, u: float,
             beta: Sequence[float]) -> None:
-        self.active += 1
-        self._sq += e_w * e_w
-        a = abs(e_w)
-        if not a <= self.max_abs_e_w:
-            self.max_abs_e_w = a
-        self.max_p1, self.min_p1 = max(self.max_p1, p1), min(self.min_p1, p1)
-        self.max_p2, self.min_p2 = max(self.max_p2, p2), min(self.min_p2, p2)
-        ap = abs(P_L)
-        if not ap <= self.max_abs_P_L:
-            self.max_abs_P_L = ap
-        if abs(u) >= 1.0 - 1e-9:
-            self._saturated += 1
-        if abs(u) > 1e-9:
-            s = 1.0 if u > 0 else -1.0
-            if self._sign and s != self._sign:
+        """One row: |e_w| [rad/s], p1, p2, P_L [bar], spool command u [-1, 1], beta_hat."""
+        self.add_block(np.array([e_w]), np.array([p1]), np.array([p2]), np.array([P_L]),
+                       np.array([u]), beta)
+
+    def add_block(self, e_w: np.ndarray, p1: np.ndarray, p2: np.ndarray, P_L: np.ndarray,
+                  u: np.ndarray, beta_last: Sequence[float]) -> None:
+        """Rows as columns (same units as :meth:`add`); ``beta_last``: the last row's
+        beta_hat. A NaN e_w or P_L makes its maximum NaN (a broken run shows as broken);
+        NaN pressures are ignored in the extremes; |u| <= 1e-9 carries no sign."""
+        n = int(e_w.shape[0])
+        if n == 0:
+            return
+        first = self.active == 0
+        self.active += n
+        sq = np.empty(n + 1)
+        sq[0] = self._sq
+        np.multiply(e_w, e_w, out=sq[1:])
+        self._sq = float(np.cumsum(sq)[-1])  # left to right, as row by row: the same bits
+        self.max_abs_e_w = _max_abs(self.max_abs_e_w, e_w, first)
+        self.max_abs_P_L = _max_abs(self.max_abs_P_L, P_L, first)
+        self.max_p1 = max(self.max_p1, _fmax(p1))
+        self.min_p1 = min(self.min_p1, _fmin(p1))
+        self.max_p2 = max(self.max_p2, _fmax(p2))
+        self.min_p2 = min(self.min_p2, _fmin(p2))
+        au = np.abs(u)
+        self._saturated += int(np.count_nonzero(au >= 1.0 - 1e-9))
+        signs = np.sign(u[au > 1e-9])
+        if signs.size:
+            self.sign_changes += int(np.count_nonzero(signs[1:] != signs[:-1]))
+            if self._sign and signs[0] != self._sign:
                 self.sign_changes += 1
-            self._sign = s
-        self.beta_final = [None if math.isnan(b) else float(b) for b in beta]
+            self._sign = float(signs[-1])
+        self.beta_final = [None if math.isnan(b) else float(b) for b in beta_last]
 
     def as_dict(self, relief_open_s: float) -> dict[str, object]:
         if self.active == 0:  # the controller never ran (e.g. inputs never arrived)
@@ -91,19 +132,28 @@ class Metrics:
 
 
 class RunCollector:
-    """Collects rows of ``names`` (see the module docstring)."""
+    """Collects rows of ``names`` (see the module docstring).
+
+    :meth:`add` only queues the row; every :data:`BLOCK_ROWS` rows (and before anything is
+    read: :attr:`metrics`, :attr:`rows`, :meth:`columns`, :meth:`close`) the queued rows are
+    processed as one array (metrics, CSV, kept rows): per row that costs a list append instead
+    of ~30 us of Python per row (the batch loop's largest cost, issue 12).
+    """
 
     def __init__(self, names: Sequence[str], csv_path: Path | None = None,
                  max_rows: int = DEFAULT_MAX_ROWS, active_only: bool = False) -> None:
+        if max_rows < 2:
+            raise ValueError(f"max_rows must be >= 2, got {max_rows}")
         self.names = tuple(names)
         self._col = {n: i for i, n in enumerate(self.names)}
         self.max_rows = max_rows
         self.active_only = active_only
-        self.metrics = Metrics()
+        self._metrics = Metrics()
         self._buf = np.empty((min(1024, max_rows), len(self.names)))
         self._n = 0  #: rows kept
         self._stride = 1  #: every stride-th row is kept
-        self.rows = 0  #: rows seen
+        self._rows = 0  #: rows processed
+        self._queue: list[Sequence[float]] = []
         self.csv_path = Path(csv_path) if csv_path is not None else None
         self._fh: IO[str] | None = None
         self._tmp: str | None = None
@@ -119,52 +169,104 @@ class RunCollector:
         self._i = (c["e_w"], c["p1"], c["p2"], c["P_L"], c["u"], c["omega_d"])
         self._state = c.get("state")
         self._last_state = NAN
-        self.safe_episodes = 0  #: ACTIVE (1) -> SAFE (2) transitions among the rows
-        self._beta = tuple(c[f"beta_hat_{k}"] for k in range(1, 7))
+        self._safe_episodes = 0
+        self._beta = [c[f"beta_hat_{k}"] for k in range(1, 7)]
 
     def add(self, row: Sequence[float]) -> None:
-        """One row in ``names`` order."""
-        self.rows += 1
-        if self._state is not None:
-            st = row[self._state]
-            if st == 2.0 and self._last_state == 1.0:
-                self.safe_episodes += 1
-            self._last_state = st
-        ie, i1, i2, ipl, iu, iwd = self._i
-        if not self.active_only or row[iwd] == row[iwd]:  # omega_d finite: the controller ran
-            self.metrics.add(row[ie], row[i1], row[i2], row[ipl], row[iu],
-                             [row[i] for i in self._beta])
-        if self._writer is not None:
-            self._writer.writerow(["" if x != x else repr(float(x)) for x in row])
-        if (self.rows - 1) % self._stride:
+        """One row in ``names`` order (queued; processed in blocks)."""
+        q = self._queue
+        q.append(row)
+        if len(q) >= BLOCK_ROWS:
+            self._flush()
+
+    @property
+    def rows(self) -> int:
+        """Rows seen."""
+        return self._rows + len(self._queue)
+
+    @property
+    def metrics(self) -> Metrics:
+        """The metrics over every row added so far."""
+        self._flush()
+        return self._metrics
+
+    @property
+    def safe_episodes(self) -> int:
+        """ACTIVE (1) -> SAFE (2) transitions among the rows (with a ``state`` column)."""
+        self._flush()
+        return self._safe_episodes
+
+    def _flush(self) -> None:
+        """Process the queued rows as one block."""
+        q = self._queue
+        if not q:
             return
-        if self._n == self._buf.shape[0]:
-            if self._n < self.max_rows:  # grow up to max_rows
-                grown = np.empty((min(2 * self._n, self.max_rows), len(self.names)))
-                grown[: self._n] = self._buf
-                self._buf = grown
-            else:  # thin: keep every other kept row, and from now on every 2x stride-th
-                half = self._buf[::2].copy()
-                self._n = half.shape[0]
-                self._buf[: self._n] = half
-                self._stride *= 2
-                if (self.rows - 1) % self._stride:
-                    return
-        self._buf[self._n] = row
-        self._n += 1
+        self._queue = []
+        block = np.array(q, dtype=float)
+        if block.ndim != 2 or block.shape[1] != len(self.names):
+            raise ValueError(f"rows must have {len(self.names)} values ({', '.join(self.names)})")
+        if self._state is not None:
+            st = block[:, self._state]
+            prev = np.empty_like(st)
+            prev[0] = self._last_state
+            prev[1:] = st[:-1]
+            self._safe_episodes += int(np.count_nonzero((st == 2.0) & (prev == 1.0)))
+            self._last_state = float(st[-1])
+        ie, i1, i2, ipl, iu, iwd = self._i
+        act = block
+        if self.active_only:  # omega_d finite: the controller ran
+            w_d = block[:, iwd]
+            act = block[w_d == w_d]
+        if act.shape[0]:
+            self._metrics.add_block(act[:, ie], act[:, i1], act[:, i2], act[:, ipl],
+                                    act[:, iu], act[-1, self._beta].tolist())
+        if self._writer is not None:
+            self._writer.writerows(["" if x != x else repr(x) for x in r]
+                                   for r in block.tolist())
+        self._keep(block)
+        self._rows += block.shape[0]
+
+    def _keep(self, block: np.ndarray) -> None:
+        """Keep every stride-th row (by its index in the run), thinning when full."""
+        n = block.shape[0]
+        i = 0
+        while True:
+            i += (-(self._rows + i)) % self._stride  # next row to keep
+            if i >= n:
+                return
+            if self._n == self._buf.shape[0]:
+                if self._n < self.max_rows:  # grow up to max_rows
+                    grown = np.empty((min(2 * self._n, self.max_rows), len(self.names)))
+                    grown[: self._n] = self._buf[: self._n]
+                    self._buf = grown
+                else:  # thin: keep every other kept row, and from now on every 2x stride-th
+                    half = self._buf[::2].copy()
+                    self._n = half.shape[0]
+                    self._buf[: self._n] = half
+                    self._stride *= 2
+                continue
+            room = self._buf.shape[0] - self._n
+            take = block[i::self._stride][:room]
+            self._buf[self._n : self._n + take.shape[0]] = take
+            self._n += take.shape[0]
+            i += take.shape[0] * self._stride
 
     def columns(self) -> dict[str, np.ndarray]:
         """The kept rows as columns (every row of a short run; thinned for a long one)."""
+        self._flush()
         arr = self._buf[: self._n]
         return {name: arr[:, k].copy() for k, name in enumerate(self.names)}
 
     @property
     def stride(self) -> int:
         """1: the columns hold every row; n: every n-th."""
+        self._flush()
         return self._stride
 
     def close(self) -> Path | None:
-        """Finish the CSV (flush, sync, rename into place); returns its path."""
+        """Process what is queued, finish the CSV (flush, sync, rename into place); returns
+        its path."""
+        self._flush()
         if self._fh is None:
             return self.csv_path
         self._fh.flush()
@@ -177,6 +279,7 @@ class RunCollector:
 
     def abort(self) -> None:
         """Drop the unfinished CSV."""
+        self._queue = []
         if self._fh is not None:
             self._fh.close()
             self._fh = None
