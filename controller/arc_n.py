@@ -28,7 +28,9 @@ against Theorem 1):
    (3 and 4 change ``Q_Ld``; the flow is then inverted again with the same valve functions)
 5. valve reversals: a spool command that would reverse the valve's direction with
    ``|u| < u_reversal_band`` is held at ``u = 0`` (both solenoids off) instead: a
-   hysteresis against noise-driven chatter of the two solenoids around zero flow;
+   hysteresis against noise-driven chatter of the two solenoids around zero flow; before the
+   valve has a direction (after ``reset``) a command needs ``|u| >= u_reversal_band`` to give
+   it one (a first command from the noise would otherwise count as the direction);
 6. rest park: at rest (operator neutral, ``|omega_d| < rest_omega_d_rad_s``) with nothing to
    hold (``|P_Ld| < rest_load_max_bar``: unloaded ground; on a slope the law holds the
    house against gravity and is left alone), a command with ``|u| < u_rest_band`` parks the
@@ -182,15 +184,17 @@ class ARCNController(ARCController):
             cmd = super().step(mc)
         finally:
             self.adapt = adapt
+        d = cmd.diag
+        # the park decides on the law's own u (before the leakage term below): deciding on the
+        # final u was measured worse (flat RMS +6 % on seed 8, +4 % on seed 14; docs/tuning.md)
         if at_rest:
-            u = cmd.diag.u
+            u = d.u
             limit = 2.0 * self.u_rest_band if self.parked else self.u_rest_band
-            unloaded = abs(cmd.diag.P_Ld) < self.rest_load_max  # nothing to hold (flat)
+            unloaded = abs(d.P_Ld) < self.rest_load_max  # nothing to hold (flat)
             self.parked = math.isfinite(u) and unloaded and abs(u) < limit
             if self.parked:
                 self.rest_held += 1
-                return new_command(0.0, 0.0, dataclasses.replace(cmd.diag, u=0.0))
-        d = cmd.diag
+                return new_command(0.0, 0.0, dataclasses.replace(d, u=0.0))
         bound = self.gain_max > 0.0 and d.robust_gain > self.gain_max
         if bound or self.C_im > 0.0 or self.C_em > 0.0:
             gain = self.gain_max if bound else d.robust_gain
@@ -207,7 +211,7 @@ class ARCNController(ARCController):
         if not math.isfinite(u) or abs(u) <= 1e-9:
             return cmd
         s = 1.0 if u > 0.0 else -1.0
-        if self._sign and s != self._sign and abs(u) < self.u_band:
+        if s != self._sign and abs(u) < self.u_band:  # a reversal, or no direction yet
             self.reversals_held += 1
             return new_command(0.0, 0.0, dataclasses.replace(d, u=0.0))
         self._sign = s

@@ -111,6 +111,22 @@ def test_reversal_band_holds_small_reversals_at_zero() -> None:
     assert c.reversals_held > 0
 
 
+def test_a_small_first_command_gives_the_valve_no_direction() -> None:
+    """After reset the valve has no direction: commands below the band are held at 0 until
+    one reaches it (a first command from the noise would make the real one a reversal)."""
+    p = load_controller_params("swing-hil")
+    plain = ARCController(p)
+    plain.reset(_meas(0))
+    first = [abs(plain.step(_meas(k)).diag.u) for k in range(1, 60)]
+    band = 0.5 * max(first)
+    assert 0.0 < min(u for u in first if u > 0.0) < band  # the law starts below the band
+    c = ARCNController(dataclasses.replace(p, u_reversal_band=band))
+    c.reset(_meas(0))
+    us = [c.step(_meas(k)).diag.u for k in range(1, 60)]
+    k0 = next(i for i, u in enumerate(us) if u != 0.0)
+    assert abs(us[k0]) >= band  # the first command that moves the valve reaches the band
+    assert all(u == 0.0 for u in us[:k0]) and c.reversals_held == k0 > 0
+
 def _at_rest(k: int, omega_input: float = 0.0) -> Measurement:
     """Standstill on unloaded ground: omega is gyro-like noise, p1 ~ p2."""
     t = k * 0.005

@@ -21,7 +21,7 @@ from plant_emulator.scenario import load_scenario
 from plant_emulator.sensors import SensorConfig, sensor_preset
 
 DELAY_S = 0.002
-SEEDS = (0, 1, 2)
+SEEDS = tuple(range(8))
 #: the issue's goal for the RMS of the true e_w [rad/s] with machine sensors and 2 ms
 GOAL = {"paper-flat": 3.5e-4, "paper-slope": 4.5e-4}
 #: valve sign changes of today's ARC with ideal sensors and 2 ms (the issue's valve goal)
