@@ -36,7 +36,9 @@ against Theorem 1):
    house against gravity and is left alone), a command with ``|u| < u_rest_band`` parks the
    valve (``u = 0``) and the adaptation stops (the estimates keep their values: a dead zone
    against adapting on sensor noise); the park ends when the operator commands, when a load
-   appears or when the law asks for ``|u| >= 2 u_rest_band``.
+   appears or when the law asks for ``|u| >= 2 u_rest_band``; and at ``reset`` a measured
+   ``|w| < rest_omega_d_rad_s`` is taken as standstill (``w_d(0) = 0``, eq. 27 on the
+   standstill it reads: otherwise one gyro sample's noise is the trajectory's start).
 
 Everything else (trajectory, SVF on ``q``, inversion, estimates) is ARC's. With all of them off
 ARC-N computes exactly ARC's numbers. The options are the ``[noise]`` table of a parameter
@@ -108,8 +110,12 @@ class ARCNController(ARCController):
         self.reversals_held = 0  #: commands held at 0 by the reversal band
 
     def reset(self, m: Measurement) -> None:
-        """Observer at the measured velocity, filters at the first sample, then ARC's reset
-        on them (eq. 27)."""
+        """Observer at the measured velocity (0 inside the rest band, with the park on),
+        filters at the first sample, then ARC's reset on them (eq. 27)."""
+        if self.u_rest_band > 0.0 and abs(m.omega) < self.rest_omega_d:
+            # inside the rest band the reading is gyro noise on a machine at standstill:
+            # start the trajectory and the observer there (eq. 27 with w(0) = 0, item 6)
+            m = new_measurement(m.t, 0.0, m.p1, m.p2, m.Ps, m.q, m.omega_input)
         if self.observer is not None:
             self.observer.reset(m.omega)
         if self._notch is not None:

@@ -202,3 +202,20 @@ def test_bad_noise_keys_are_refused(tmp_path: Path, body: str, words: str) -> No
 def test_a_set_may_leave_the_noise_table_out(tmp_path: Path) -> None:
     p = load_controller_params(_write(tmp_path, ""))
     assert not p.conditioned and p.observer_f_Hz == 0.0
+
+
+@pytest.mark.parametrize("omega0, start", [(0.0015, 0.0), (-0.0019, 0.0), (0.0025, 0.0025),
+                                            (-0.3, -0.3)])
+def test_reset_inside_the_rest_band_starts_from_standstill(omega0: float, start: float) -> None:
+    """With the rest park on, a first |omega| below rest_omega_d (gyro noise at standstill)
+    starts the trajectory and the observer at 0; above it eq. (27) as the paper: w_d(0) = w(0)."""
+    p = load_controller_params("swing-hil-machine")
+    assert p.rest_omega_d_rad_s == 0.002
+    m0 = dataclasses.replace(_at_rest(0, 0.5), omega=omega0)
+    c = ARCNController(p)
+    c.reset(m0)
+    assert c.traj.w == start and c.observer.w_hat == start
+    assert c.step(m0).diag.omega_d == pytest.approx(start, abs=1e-3)
+    off = ARCNController(dataclasses.replace(p, u_rest_band=0.0))  # park off: eq. (27) always
+    off.reset(m0)
+    assert off.traj.w == omega0
