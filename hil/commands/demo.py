@@ -81,6 +81,11 @@ def _status_line(service: ControllerService, emulator: Emulator | None) -> None:
         p1 = p_.values["p1"] if p_ else float("nan")
         p2 = p_.values["p2"] if p_ else float("nan")
         src = " (measured)"
+        if s_ is None and p_ is None:  # the plant process has not sent a frame yet
+            _write_status(f"t={t:5.2f}s {service.state.name:<6} waiting for the plant "
+                          "emulator's first frames (its first start on this machine compiles "
+                          "the plant: up to ~15 s)")
+            return
     line = (
         f"t={t:5.2f}s {service.state.name:<6} "
         + (f"w_d={d.omega_d:+.4f} " if d else "w_d=   --   ")
@@ -88,8 +93,13 @@ def _status_line(service: ControllerService, emulator: Emulator | None) -> None:
         f"overruns={st.overruns} sent={sum(service.sent.values())} "
         f"rejected={sum(service.codec.reject_totals().values())}"
     )
+    _write_status(line)
+
+
+def _write_status(line: str) -> None:
+    """The status line: rewritten in place on a terminal, one line each otherwise."""
     if sys.stderr.isatty():
-        sys.stderr.write("\r" + line[:160])
+        sys.stderr.write("\r" + line[:160] + "\x1b[K")  # erase what a longer line left
     else:
         sys.stderr.write(line + "\n")
     sys.stderr.flush()

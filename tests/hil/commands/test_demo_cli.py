@@ -103,3 +103,25 @@ def test_simulate_and_compare(tmp_path: Path) -> None:
     assert (out / "tracking_error_short-flat.png").stat().st_size > 10_000
     for kind in ("arc", "drc", "pi"):
         check_run_dir(out / "short-flat" / kind)
+
+
+def test_status_line_says_it_waits_for_the_plant(capsys: pytest.CaptureFixture) -> None:
+    """Before the plant process's first frame the line says what it waits for (a first start
+    compiles the plant for seconds), not w=nan; once frames arrive, the measured values."""
+    from types import SimpleNamespace
+
+    from hil.commands.demo import _status_line
+
+    latest: dict = {}
+    svc = SimpleNamespace(
+        last_command=None, stats=SimpleNamespace(ticks=40, overruns=0), dt_s=0.005,
+        inputs=SimpleNamespace(latest=latest), state=SimpleNamespace(name="INIT"),
+        sent={"VALVE_CMD": 0}, codec=SimpleNamespace(reject_totals=lambda: {}))
+    _status_line(svc, None)
+    err = capsys.readouterr().err
+    assert "waiting for the plant emulator" in err and "nan" not in err
+    latest["SWING_STATE"] = SimpleNamespace(values={"omega": 0.25})
+    latest["MOTOR_PRESSURES"] = SimpleNamespace(values={"p1": 120.0, "p2": 80.0})
+    _status_line(svc, None)
+    err = capsys.readouterr().err
+    assert "w=+0.2500 rad/s p1= 120.0 p2=  80.0 bar (measured)" in err
