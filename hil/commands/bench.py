@@ -24,12 +24,16 @@ LABELS = {
     "rms_vs_lockstep": "RMS e_w / lockstep's (same seed)",
     "compute_p50_ms": "tick compute in the demo p50 [ms]",
     "compute_p99_ms": "tick compute in the demo p99 [ms]",
+    "host_steal_ms": "host CPU steal in a run, busiest CPU [ms]",
     "loaded_safe_episodes": "loaded: SAFE episodes",
     "loaded_lateness_p99_ms": "loaded: tick lateness p99 [ms]",
     "loaded_overruns": "loaded: overruns",
+    "loaded_host_steal_ms": "loaded: host CPU steal [ms]",
     "tick_p50_us": "controller alone: one tick p50 [us]",
     "tick_p99_us": "controller alone: one tick p99 [us]",
+    "tick_host_steal_ms": "controller alone: host CPU steal [ms]",
     "long_overruns": "long run: overruns",
+    "long_host_steal_ms": "long run: host CPU steal [ms]",
     "long_rss_growth_mb": "long run: RSS growth after 1 min [MB]",
 }
 

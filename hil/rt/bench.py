@@ -96,6 +96,37 @@ def _telemetry() -> Iterator[Any]:
         tel.close()
 
 
+#: a run whose busiest CPU lost at least this much to the host [ms] is named in the progress
+STEAL_REPORT_MS = 50.0
+
+
+def host_steal_ms(stat: Path = Path("/proc/stat")) -> list[float]:
+    """CPU time the hypervisor gave to others while this machine's CPUs wanted it
+    ("steal", the 8th field of each ``cpuN`` line of ``/proc/stat``), per CPU [ms] since
+    boot; empty where the kernel does not say (not Linux, no virtualisation accounting). A
+    tick that is late while its CPU was stolen was held back by the host, not by this
+    process (docs/realtime.md)."""
+    try:
+        text = stat.read_text()
+    except OSError:
+        return []
+    per_s = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    out = []
+    for line in text.splitlines():
+        f = line.split()
+        if len(f) > 8 and f[0].startswith("cpu") and f[0] != "cpu":
+            out.append(1e3 * int(f[8]) / per_s)
+    return out
+
+
+def steal_between(before: list[float], after: list[float]) -> float:
+    """The largest per-CPU steal between two :func:`host_steal_ms` readings [ms] (NaN when
+    the kernel does not say)."""
+    if not before or len(before) != len(after):
+        return math.nan
+    return max(a - b for a, b in zip(after, before, strict=True))
+
+
 def _rss_mb(pid: int) -> float:
     with contextlib.suppress(OSError):
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
@@ -119,6 +150,7 @@ class DemoFigures:
     compute_p99_ms: float
     rms_e_w: float
     rms_lockstep: float = math.nan
+    host_steal_ms: float = math.nan  #: the most any one CPU was stolen during the run [ms]
     rss: list[tuple[float, float, float]] = field(default_factory=list)  #: (t, ctrl, plant) MB
 
     @property
@@ -175,6 +207,7 @@ def demo_once(params: ControllerParams, seed: int, duration_s: float = 10.0,
             cmd.append("--lockstep")
         samples: list[tuple[float, float, float]] = []
         t0 = time.monotonic()
+        steal0 = host_steal_ms()
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                 text=True)
         try:
@@ -195,6 +228,10 @@ def demo_once(params: ControllerParams, seed: int, duration_s: float = 10.0,
             if "loop delay" in line:  # the service's long-delay switch: worth seeing here
                 print(f"  seed {seed}: {line.strip()}", file=sys.stderr)
         fig = _figures(json.loads((out / "metrics.json").read_text()), seed)
+        fig.host_steal_ms = steal_between(steal0, host_steal_ms())
+        if fig.host_steal_ms >= STEAL_REPORT_MS:
+            print(f"  seed {seed}: the host took {fig.host_steal_ms:.0f} ms of CPU time from "
+                  "this machine during the run (steal)", file=sys.stderr)
         fig.rss = samples
         return fig
 
@@ -294,9 +331,11 @@ def run_bench(runs: int = 20, loaded_runs: int = 3, long_s: float = 600.0,
             loaded.append(demo_once(p, seed=k))
     doc["loaded"] = [_as_dict(f) for f in loaded]
     say("controller alone: 4000 ticks")
+    steal0 = host_steal_ms()
     tick = tick_cost(p)
     doc["tick_us"] = {"p50": tick.percentile(50) * 1e6, "p99": tick.percentile(99) * 1e6,
-                      "max": tick.max * 1e6, "count": tick.count}
+                      "max": tick.max * 1e6, "count": tick.count,
+                      "host_steal_ms": steal_between(steal0, host_steal_ms())}
     if long_s > 0:
         say(f"long run: {long_s:g} s real time")
         lr = demo_once(p, seed=0, duration_s=long_s, sample_rss=True)
@@ -331,17 +370,23 @@ def figures(doc: dict[str, Any]) -> dict[str, dict[str, float]]:
     over("active_fraction", s, worst_is_max=False)
     for key in ("overruns", "plant_clock_slips", "safe_episodes", "lateness_p99_ms",
                 "sample_to_command_p99_ms", "rms_vs_lockstep", "compute_p50_ms",
-                "compute_p99_ms"):
+                "compute_p99_ms", "host_steal_ms"):
         over(key, s)
     loaded = doc.get("loaded", [])
-    for key in ("safe_episodes", "lateness_p99_ms", "overruns"):
+    for key in ("safe_episodes", "lateness_p99_ms", "overruns", "host_steal_ms"):
         over(key, loaded)
     if "tick_us" in doc:
         out["tick_p50_us"] = {"worst": doc["tick_us"]["p50"], "median": doc["tick_us"]["p50"]}
         out["tick_p99_us"] = {"worst": doc["tick_us"]["p99"], "median": doc["tick_us"]["p99"]}
+        st = doc["tick_us"].get("host_steal_ms")
+        if st is not None:
+            out["tick_host_steal_ms"] = {"worst": st, "median": st}
     if "long" in doc:
         lg = doc["long"]
         out["long_overruns"] = {"worst": lg["overruns"], "median": lg["overruns"]}
+        if lg.get("host_steal_ms") is not None:
+            out["long_host_steal_ms"] = {"worst": lg["host_steal_ms"],
+                                         "median": lg["host_steal_ms"]}
         g = max(lg["rss_growth_mb_controller"], lg["rss_growth_mb_plant"])
         out["long_rss_growth_mb"] = {"worst": g, "median": g}
     return out

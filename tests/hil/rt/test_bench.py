@@ -25,3 +25,36 @@ def test_worst_and_median_per_figure() -> None:
     assert meets("tick_p99_us", 160.0) is False and meets("tick_p50_us", 40.0) is True
     assert meets("compute_p50_ms", 1.0) is None  # reported, no goal
     assert set(GOALS) <= set(f) | {"loaded_overruns"}
+
+
+def test_host_steal_is_read_per_cpu(tmp_path) -> None:
+    import os
+
+    from hil.rt.bench import host_steal_ms, steal_between
+
+    hz = os.sysconf("SC_CLK_TCK")
+    stat = tmp_path / "stat"
+    stat.write_text("cpu  10 0 5 100 0 0 0 30 0 0\n"
+                    "cpu0 5 0 2 50 0 0 0 10 0 0\ncpu1 5 0 3 50 0 0 0 20 0 0\n"
+                    "intr 123\nctxt 456\n")
+    before = host_steal_ms(stat)
+    assert before == [1e3 * 10 / hz, 1e3 * 20 / hz]  # the total "cpu" line is not a CPU
+    stat.write_text("cpu  10 0 5 100 0 0 0 30 0 0\n"
+                    "cpu0 5 0 2 50 0 0 0 13 0 0\ncpu1 5 0 3 50 0 0 0 21 0 0\n")
+    assert steal_between(before, host_steal_ms(stat)) == 1e3 * 3 / hz  # the busiest CPU
+    assert host_steal_ms(tmp_path / "missing") == []
+    assert steal_between([], []) != steal_between([], [])  # NaN: not known
+
+
+def test_steal_is_a_reported_figure_without_a_goal() -> None:
+    run = {"active_fraction": 1.0, "overruns": 0, "plant_clock_slips": 0, "safe_episodes": 0,
+           "lateness_p99_ms": 0.1, "sample_to_command_p99_ms": 1.0, "rms_vs_lockstep": 1.0,
+           "compute_p50_ms": 0.05, "compute_p99_ms": 0.1, "host_steal_ms": 20.0}
+    doc = {"series": [run, {**run, "host_steal_ms": 300.0}], "loaded": [run],
+           "tick_us": {"p50": 40.0, "p99": 160.0, "host_steal_ms": 0.0},
+           "long": {"overruns": 0, "rss_growth_mb_controller": 1.0, "rss_growth_mb_plant": 1.0,
+                    "host_steal_ms": 900.0}}
+    f = figures(doc)
+    assert f["host_steal_ms"]["worst"] == 300.0 and f["loaded_host_steal_ms"]["worst"] == 20.0
+    assert f["long_host_steal_ms"]["worst"] == 900.0 and f["tick_host_steal_ms"]["worst"] == 0.0
+    assert meets("host_steal_ms", 300.0) is None
