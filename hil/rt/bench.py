@@ -230,8 +230,9 @@ def demo_once(params: ControllerParams, seed: int, duration_s: float = 10.0,
         fig = _figures(json.loads((out / "metrics.json").read_text()), seed)
         fig.host_steal_ms = steal_between(steal0, host_steal_ms())
         if fig.host_steal_ms >= STEAL_REPORT_MS:
+            kind = "lockstep run" if lockstep else "run"
             print(f"  seed {seed}: the host took {fig.host_steal_ms:.0f} ms of CPU time from "
-                  "this machine during the run (steal)", file=sys.stderr)
+                  f"this machine during the {kind} (steal)", file=sys.stderr)
         fig.rss = samples
         return fig
 
