@@ -4,8 +4,8 @@
 The columns keep every row up to ``max_rows`` (default 20 000: 100 s at 200 Hz, 5 MB for 32
 columns, and what the PNG figures can show anyway); past that the kept rows are thinned to
 every 2nd, then every 4th, ... so memory stays at ``max_rows`` rows whatever the run length
-(an eight-hour run is 5.8 M rows). The metrics (:class:`Metrics`) are accumulated row by row
-over *all* rows, so they are exact; the CSV, when asked for, holds all rows too (written as
+(an eight-hour run is 5.8 M rows). The metrics (:class:`Metrics`) are accumulated block by
+block over *all* rows, so they are exact; the CSV, when asked for, holds all rows too (written as
 they come to a temporary name, renamed into place by :meth:`RunCollector.close`).
 
 Metrics (units: rad/s, bar, s, fraction): RMS and max |e_w|, max/min p1 and p2, max |P_L|,
@@ -57,13 +57,12 @@ def _fmin(x: np.ndarray) -> float:
 class Metrics:
     """Streaming accumulators of the run metrics (see the module docstring).
 
-    Rows arrive in blocks (:meth:`add_block`, columns as arrays: numpy does the per-row work);
-    :meth:`add` is the one-row form. The result does not depend on how the rows were cut into
-    blocks (the sum of squares behind the RMS is summed left to right, as row by row).
+    Rows arrive in blocks (:meth:`add_block`, columns as arrays: numpy does the per-row
+    work). The result does not depend on how the rows were cut into blocks (the sum of
+    squares behind the RMS is summed left to right, as row by row).
     """
 
     def __init__(self) -> None:
-        self.rows = 0
         self.active = 0
         self._sq = 0.0
         self.max_abs_e_w = NAN
@@ -75,17 +74,12 @@ class Metrics:
         self.sign_changes = 0
         self.beta_final: list[float | None] = [None] * 6
 
-    def add(self, e_w: float, p1: float, p2: float, P_L: float, u: float,
-            beta: Sequence[float]) -> None:
-        """One row: |e_w| [rad/s], p1, p2, P_L [bar], spool command u [-1, 1], beta_hat."""
-        self.add_block(np.array([e_w]), np.array([p1]), np.array([p2]), np.array([P_L]),
-                       np.array([u]), beta)
-
     def add_block(self, e_w: np.ndarray, p1: np.ndarray, p2: np.ndarray, P_L: np.ndarray,
                   u: np.ndarray, beta_last: Sequence[float]) -> None:
-        """Rows as columns (same units as :meth:`add`); ``beta_last``: the last row's
-        beta_hat. A NaN e_w or P_L makes its maximum NaN (a broken run shows as broken);
-        NaN pressures are ignored in the extremes; |u| <= 1e-9 carries no sign."""
+        """Rows as columns: e_w [rad/s], p1, p2, P_L [bar], spool command u [-1, 1];
+        ``beta_last``: the last row's beta_hat. A NaN e_w or P_L makes its maximum NaN (a
+        broken run shows as broken); NaN pressures are ignored in the extremes; |u| <= 1e-9
+        carries no sign."""
         n = int(e_w.shape[0])
         if n == 0:
             return

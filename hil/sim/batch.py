@@ -23,7 +23,7 @@ from controller.factory import make_controller
 from controller.limits import CommandLimiter
 from controller.params import ControllerParams
 from controller.types import Command, Measurement
-from hil.runs.collector import DEFAULT_MAX_ROWS, Metrics, RunCollector
+from hil.runs.collector import DEFAULT_MAX_ROWS, RunCollector
 from hil.sim.loop import Delay, closed_loop
 from plant_emulator.plant import Plant, PlantTruth
 from plant_emulator.scenario import Scenario
@@ -65,17 +65,6 @@ def row_of(t: float, m: Measurement, cmd: Command, truth: PlantTruth) -> tuple[f
         truth.q[0], truth.q[1], truth.q[2], truth.theta, truth.T_g, cmd.i_a_mA, cmd.i_b_mA,
         d.robust_gain, *d.beta_hat,
     )
-
-
-def compute_metrics(cols: dict[str, np.ndarray], relief_open_s: float) -> dict[str, object]:
-    """Tracking and safety figures of columns (units: rad/s, bar, s, fraction); the same
-    accumulators as a streamed run (:class:`hil.runs.collector.Metrics`)."""
-    acc = Metrics()
-    beta = [cols[f"beta_hat_{k}"] for k in range(1, 7)]
-    for i in range(len(cols["e_w"])):
-        acc.add(cols["e_w"][i], cols["p1"][i], cols["p2"][i], cols["P_L"][i], cols["u"][i],
-                [b[i] for b in beta])
-    return acc.as_dict(relief_open_s)
 
 
 def run_batch(

@@ -56,6 +56,7 @@ import numpy as np
 from controller.factory import CONTROLLER_KINDS, make_controller
 from controller.limits import CommandLimiter
 from controller.params import ControllerParams, load_controller_params
+from hil.runs.collector import Metrics
 from hil.sim.loop import closed_loop
 from plant_emulator.machine import MachineTruth, default_machine_truth
 from plant_emulator.params import load_plant_params
@@ -251,7 +252,7 @@ class CampaignSpec:
                    ranges={k: (float(v[0]), float(v[1])) for k, v in doc["ranges"].items()},
                    controllers=tuple(doc["controllers"]), scenario=str(doc["scenario"]),
                    params=str(doc["params"]),
-                   grid=tuple(doc["grid"]) if doc.get("grid") else None,  # type: ignore[arg-type]
+                   grid=tuple(doc["grid"]) if doc.get("grid") else None,
                    plant_dt=float(doc["plant_dt"]), bound=float(doc["bound"]),
                    scenario_digest=str(doc.get("scenario_digest", "")))
 
@@ -396,27 +397,26 @@ def large_reversals(u: np.ndarray) -> int:
 def run_metrics(e_w: np.ndarray, p1: np.ndarray, p2: np.ndarray, u: np.ndarray,
                 relief_open_s: float, duration_s: float) -> dict[str, Any]:
     """The row's metrics from the per-period series (definitions: module doc; the shared
-    ones with the arithmetic of :class:`hil.runs.collector.Metrics`)."""
+    ones computed by :class:`hil.runs.collector.Metrics`, as for ``hil simulate``)."""
     n = e_w.shape[0]
     finite = bool(np.all(np.isfinite(e_w)) and np.all(np.isfinite(p1))
                   and np.all(np.isfinite(p2)) and np.all(np.isfinite(u)))
-    rms = math.sqrt(float(np.cumsum(e_w * e_w)[-1]) / n)  # left-to-right, as Metrics adds
-    abs_e = np.abs(e_w)
-    max_abs = float(np.max(abs_e)) if finite else math.nan
-    au = np.abs(u)
-    sign = np.where(au > 1e-9, np.sign(u), 0.0)
-    nz = sign[sign != 0.0]
-    sign_changes = int(np.count_nonzero(nz[1:] != nz[:-1])) if nz.size > 1 else 0
+    acc = Metrics()  # the shared figures, with the run collector's arithmetic
+    acc.add_block(e_w, p1, p2, np.zeros(n), u, ())
+    shared = acc.as_dict(relief_open_s)
+    rms = float(shared["rms_e_w"])
+    max_abs = float(shared["max_abs_e_w"]) if finite else math.nan
     chatter = bool(large_reversals(u) >= CHATTER_REVERSALS_PER_S * duration_s)
     unstable = bool(not finite or max_abs >= UNSTABLE_MAX_E_W
                     or relief_open_s >= UNSTABLE_RELIEF_FRACTION * duration_s)
     return {
         "rms_e_w": rms, "max_abs_e_w": max_abs,
-        "max_p1": float(np.max(p1)) if finite else math.nan,
-        "max_p2": float(np.max(p2)) if finite else math.nan,
+        "max_p1": shared["max_p1"] if finite else math.nan,
+        "max_p2": shared["max_p2"] if finite else math.nan,
         "relief_open_s": float(relief_open_s),
-        "spool_saturated_fraction": float(np.count_nonzero(au >= 1.0 - 1e-9)) / n,
-        "spool_sign_changes": sign_changes, "chatter": chatter, "unstable": unstable,
+        "spool_saturated_fraction": shared["spool_saturated_fraction"],
+        "spool_sign_changes": shared["spool_sign_changes"], "chatter": chatter,
+        "unstable": unstable,
     }
 
 
