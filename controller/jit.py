@@ -87,21 +87,31 @@ def package_stamp(folder: Path = PACKAGE_DIR) -> bytes:
 def _install_locator(numba_caching: Any, folder: Path) -> None:
     """Put :class:`_PackageLocator` (in-tree, then per-user) first in numba's locator list
     for functions defined in ``folder``."""
+    install_locator(numba_caching, folder, package_stamp(folder))
+
+
+def install_locator(numba_caching: Any, folder: Path, stamp: bytes,
+                    only: Path | None = None) -> None:
+    """numba cache locators keyed on ``stamp`` (in-tree, then per-user) first in numba's
+    list, for functions defined in ``folder`` (or only in the file ``only``): how the
+    compiled code of ``folder`` is keyed on the sources it calls, not only its own file
+    (also used by ``hil.sim.compiled_loop``, keyed on controller/ and plant_emulator/)."""
     impl = numba_caching.CacheImpl
-    if any(getattr(c, "_swing_hil_folder", None) == folder for c in impl._locator_classes):
+    mark = only or folder
+    if any(getattr(c, "_swing_hil_folder", None) == mark for c in impl._locator_classes):
         return
-    stamp = package_stamp(folder)
 
     def make(base: type) -> type:
         class _PackageLocator(base):
-            _swing_hil_folder = folder
+            _swing_hil_folder = mark
 
             def get_source_stamp(self) -> bytes:
                 return stamp
 
             @classmethod
             def from_function(cls, py_func: Any, py_file: str) -> Any:
-                if Path(py_file).resolve().parent != folder:
+                path = Path(py_file).resolve()
+                if (path != only) if only is not None else (path.parent != folder):
                     return None
                 return super().from_function(py_func, py_file)
 

@@ -36,7 +36,7 @@ import math
 from controller.model import ssqrt
 from controller.params import ControllerParams
 from controller.types import Command, Measurement
-from controller.valve import ValveInverter
+from controller.valve import ValveInverter, currents_of_spool, spool_of_currents
 
 
 def spool_limits(omega: float, p1: float, p2: float, Ps: float, p: ControllerParams
@@ -45,18 +45,25 @@ def spool_limits(omega: float, p1: float, p2: float, Ps: float, p: ControllerPar
 
     Units: omega [rad/s], pressures [bar]; u is the normalised spool opening.
     """
-    threshold = p.p_relief - p.relief_margin
+    return spool_limits_values(omega, p1, p2, Ps, p.p_relief - p.relief_margin, p.D_m, p.Kq,
+                               p.p_ref, p.ssqrt_linear_bar)
+
+
+def spool_limits_values(omega: float, p1: float, p2: float, Ps: float, threshold: float,
+                        D_m: float, Kq: float, p_ref: float, lin: float) -> tuple[float, float]:
+    """:func:`spool_limits` on plain numbers: ``threshold`` = p_relief - relief_margin [bar],
+    ``D_m`` [L/min per rad/s], ``Kq`` [L/min/sqrt(bar)], ``p_ref`` and ``lin`` [bar] (the
+    compiled batch loop, :mod:`hil.sim.compiled_loop`, runs this function)."""
     u_lo, u_hi = -1.0, 1.0
-    q = p.D_m * omega  # motor flow [L/min]
-    lin = p.ssqrt_linear_bar
+    q = D_m * omega  # motor flow [L/min]
     if p1 >= threshold:
         # Q1 = gain * u on the side of u that can balance q: inflow P->A for q >= 0, outflow
         # A->T for q < 0; without such a gain no u on that side raises p1 (1) or holds it (0)
-        gain = p.Kq * (ssqrt(Ps - p1, lin) if q >= 0.0 else ssqrt(p1 - p.p_ref, lin))
+        gain = Kq * (ssqrt(Ps - p1, lin) if q >= 0.0 else ssqrt(p1 - p_ref, lin))
         u_hi = q / gain if gain > 0.0 else (1.0 if q >= 0.0 else 0.0)
     if p2 >= threshold:
         # Q2 = gain * u: outflow B->T for q >= 0, inflow P->B for q < 0
-        gain = p.Kq * (ssqrt(p2 - p.p_ref, lin) if q >= 0.0 else ssqrt(Ps - p2, lin))
+        gain = Kq * (ssqrt(p2 - p_ref, lin) if q >= 0.0 else ssqrt(Ps - p2, lin))
         u_lo = q / gain if gain > 0.0 else (0.0 if q >= 0.0 else -1.0)
     u_lo, u_hi = max(-1.0, min(u_lo, 1.0)), max(-1.0, min(u_hi, 1.0))
     if u_lo > u_hi:  # both chambers at the relief: no command holds both; split the difference
@@ -87,6 +94,41 @@ def current_limits(i_a: float, i_b: float, last: tuple[float, float], i_max: flo
     return i_a, i_b
 
 
+def limit_constants(p: ControllerParams) -> tuple[float, ...]:
+    """The parameters :func:`limit_values` reads, in its argument order (units: its doc)."""
+    return (p.p_relief - p.relief_margin, p.D_m, p.Kq, p.p_ref, p.ssqrt_linear_bar, p.Ps,
+            p.i_deadband_mA, p.i_saturation_mA - p.i_deadband_mA, p.i_max_mA,
+            p.di_max_mA_per_tick)
+
+
+def limit_values(i_a: float, i_b: float, u: float, omega: float, p1: float, p2: float,
+                 Ps: float, last_a: float, last_b: float, threshold: float, D_m: float,
+                 Kq: float, p_ref: float, lin: float, Ps_nominal: float, i_db: float,
+                 i_span: float, i_max: float, di_max: float
+                 ) -> tuple[float, float, float, bool, bool]:
+    """The limits of the module docstring on one command, in plain numbers: currents
+    ``i_a, i_b`` [mA] and the spool opening ``u`` the law asked for, the measured
+    ``omega`` [rad/s] and pressures [bar] (a non-finite ``Ps`` -> ``Ps_nominal``), the last
+    currents sent ``last_a, last_b`` [mA], the parameters of :func:`limit_constants`.
+    Returns ``(i_a, i_b, u, pressure_limited, current_limited)``: what is sent, the opening
+    it asks for, and which limits changed it. :class:`CommandLimiter` and the compiled batch
+    loop (:mod:`hil.sim.compiled_loop`) both run this function."""
+    pressure_limited = False
+    if p1 >= threshold or p2 >= threshold:
+        Ps = Ps if math.isfinite(Ps) else Ps_nominal
+        u_lo, u_hi = spool_limits_values(omega, p1, p2, Ps, threshold, D_m, Kq, p_ref, lin)
+        u_v = spool_of_currents(i_a, i_b, i_db, i_span)
+        if not u_lo <= u_v <= u_hi:
+            u = u_lo if u_v < u_lo else u_hi
+            pressure_limited = True
+            i_a, i_b = currents_of_spool(u, i_db, i_span)
+    a, b = current_limits(i_a, i_b, (last_a, last_b), i_max, di_max)
+    current_limited = not (a == i_a and b == i_b)
+    if current_limited:
+        u = spool_of_currents(a, b, i_db, i_span)
+    return a, b, u, pressure_limited, current_limited
+
+
 class CommandLimiter:
     """Applies the limits of the module docstring to a controller's command
     (``limiter(cmd, m)``); call :meth:`neutral` whenever a neutral command is sent instead.
@@ -102,29 +144,20 @@ class CommandLimiter:
         self.active = 0
         self.current_limited = 0
         self._last = (0.0, 0.0)
+        self._k = limit_constants(params)
 
     def neutral(self) -> None:
         """The valve was commanded neutral (both 0): the rate limit starts from there."""
         self._last = (0.0, 0.0)
 
     def __call__(self, cmd: Command, m: Measurement) -> Command:
-        p = self.params
-        threshold = p.p_relief - p.relief_margin
-        p1, p2 = float(m.p1), float(m.p2)
-        if p1 >= threshold or p2 >= threshold:
-            Ps = float(m.Ps) if math.isfinite(m.Ps) else p.Ps
-            u_lo, u_hi = spool_limits(float(m.omega), p1, p2, Ps, p)
-            u = self.valve.currents_to_spool(cmd.i_a_mA, cmd.i_b_mA)
-            if not u_lo <= u <= u_hi:
-                u = u_lo if u < u_lo else u_hi
-                self.active += 1
-                i_a, i_b = self.valve.spool_to_currents(u)
-                cmd = Command(i_a, i_b, dataclasses.replace(cmd.diag, u=u))
-        i_a, i_b = current_limits(cmd.i_a_mA, cmd.i_b_mA, self._last, p.i_max_mA,
-                                  p.di_max_mA_per_tick)
+        la, lb = self._last
+        i_a, i_b, u, pressure_limited, current_limited = limit_values(
+            cmd.i_a_mA, cmd.i_b_mA, cmd.diag.u, float(m.omega), float(m.p1), float(m.p2),
+            float(m.Ps), la, lb, *self._k)
         self._last = (i_a, i_b)
-        if i_a == cmd.i_a_mA and i_b == cmd.i_b_mA:
+        if not (pressure_limited or current_limited):
             return cmd  # the common case: nothing changed, nothing allocated
-        self.current_limited += 1
-        u = self.valve.currents_to_spool(i_a, i_b)
+        self.active += pressure_limited
+        self.current_limited += current_limited
         return Command(i_a, i_b, dataclasses.replace(cmd.diag, u=u))

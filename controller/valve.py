@@ -54,11 +54,7 @@ class ValveInverter:
 
     def currents_to_spool(self, i_a: float, i_b: float) -> float:
         """The valve's calibration ``f(i_a) - f(i_b)`` (what a nominal valve would open to)."""
-
-        def f(i: float) -> float:
-            return min(max((i - self._i_db) / self._i_span, 0.0), 1.0)
-
-        return f(i_a) - f(i_b)
+        return spool_of_currents(i_a, i_b, self._i_db, self._i_span)
 
 
 def invert_flow(Q_Ld: float, p1: float, p2: float, Ps: float, Kq: float, Ps_nominal: float,
@@ -97,3 +93,11 @@ def currents_of_spool(u: float, i_db: float, i_span: float) -> tuple[float, floa
     if u == 0.0:
         return 0.0, 0.0
     return math.nan, math.nan
+
+
+def spool_of_currents(i_a: float, i_b: float, i_db: float, i_span: float) -> float:
+    """Solenoid currents ``(i_a, i_b)`` [mA] -> the opening a nominal valve gives,
+    ``f(i_a) - f(i_b)`` with ``f(i) = clip((i - i_db) / i_span, 0, 1)`` (module doc)."""
+    f_a = min(max((i_a - i_db) / i_span, 0.0), 1.0)
+    f_b = min(max((i_b - i_db) / i_span, 0.0), 1.0)
+    return f_a - f_b

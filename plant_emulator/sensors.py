@@ -179,6 +179,42 @@ class SensorModel:
             self._t_next = (k + 1) * self._period - 1e-9
         return self._last
 
+    @property
+    def exact(self) -> bool:
+        """True when a reading is the truth itself (no noise, ripple or quantisation)."""
+        return self._exact
+
+    @property
+    def quantised(self) -> bool:
+        """True when any quantisation step is on."""
+        return self._quantised
+
+    @property
+    def ripple(self) -> PumpRipple | None:
+        """The pump ripple of this run (None when off)."""
+        return self._ripple
+
+    def fresh_at_every(self, interval_s: float) -> bool:
+        """True when reads ``interval_s`` apart [s] each take a new sample (the rate is 0,
+        or its period is no longer than the interval)."""
+        return self._period <= interval_s * (1.0 + 1e-9)
+
+    def normals_ahead(self, count: int) -> np.ndarray:
+        """The standard normals of the next ``count`` noisy samples, ``(count, 8)``: the
+        rows :meth:`measure` would draw next, in order (the model moves past them, so reads
+        afterwards go on with the stream). For the compiled batch loop."""
+        out = np.empty((count, 8))
+        i = 0
+        while i < count:
+            if self._noise_at >= len(self._noise):
+                self._noise = self._rng.standard_normal((NOISE_BLOCK, 8)).tolist()
+                self._noise_at = 0
+            take = min(count - i, len(self._noise) - self._noise_at)
+            out[i:i + take] = self._noise[self._noise_at:self._noise_at + take]
+            self._noise_at += take
+            i += take
+        return out
+
     def _normals(self) -> list[float]:
         """The next 8 standard normals of the seeded stream (drawn NOISE_BLOCK at a time)."""
         i = self._noise_at
