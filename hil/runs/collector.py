@@ -190,13 +190,26 @@ class RunCollector:
         self._flush()
         return self._safe_episodes
 
+    def add_rows(self, block: np.ndarray) -> None:
+        """Many rows at once, an array of shape ``(n, len(names))`` (what the compiled batch
+        loop gives); the same processing as :meth:`add` row by row."""
+        self._flush()
+        block = np.asarray(block, dtype=float)
+        if block.ndim != 2:
+            raise ValueError(f"rows must have {len(self.names)} values ({', '.join(self.names)})")
+        for i in range(0, block.shape[0], BLOCK_ROWS):
+            self._process(block[i:i + BLOCK_ROWS])
+
     def _flush(self) -> None:
         """Process the queued rows as one block."""
         q = self._queue
         if not q:
             return
         self._queue = []
-        block = np.array(q, dtype=float)
+        self._process(np.array(q, dtype=float))
+
+    def _process(self, block: np.ndarray) -> None:
+        """Metrics, CSV and kept rows of one block of rows."""
         if block.ndim != 2 or block.shape[1] != len(self.names):
             raise ValueError(f"rows must have {len(self.names)} values ({', '.join(self.names)})")
         if self._state is not None:

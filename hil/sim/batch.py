@@ -24,18 +24,15 @@ from controller.limits import CommandLimiter
 from controller.params import ControllerParams
 from controller.types import Command, Measurement
 from hil.runs.collector import DEFAULT_MAX_ROWS, RunCollector
-from hil.sim.loop import Delay, closed_loop
+from hil.sim.compiled_loop import COLUMNS as LOOP_COLUMNS
+from hil.sim.compiled_loop import loop_rows
+from hil.sim.compiled_loop import row_of as step_row
+from hil.sim.loop import Delay, LoopStep
 from plant_emulator.plant import Plant, PlantTruth
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorModel
 
-#: timeseries.csv columns, in order (units: docs/spec/arc.md / Table 1)
-COLUMNS: tuple[str, ...] = (
-    "t", "omega_input", "omega_d", "omega", "e_w", "omega_meas", "p1", "p2", "P_L", "P_Ld",
-    "e_p", "Q_Ld", "u", "x_v", "Q1", "Q2", "q1", "q2", "q3", "theta", "T_g", "i_a_mA", "i_b_mA",
-    "robust_gain",
-    "beta_hat_1", "beta_hat_2", "beta_hat_3", "beta_hat_4", "beta_hat_5", "beta_hat_6",
-)
+COLUMNS = LOOP_COLUMNS  #: timeseries.csv columns, in order (units: docs/spec/arc.md)
 
 
 @dataclass
@@ -58,13 +55,11 @@ class RunResult:
 
 def row_of(t: float, m: Measurement, cmd: Command, truth: PlantTruth) -> tuple[float, ...]:
     """One timeseries row in :data:`COLUMNS` order (truth for plant columns)."""
-    d = cmd.diag
-    return (
-        t, m.omega_input, d.omega_d, truth.omega, truth.omega - d.omega_d, m.omega,
-        truth.p1, truth.p2, truth.P_L, d.P_Ld, d.e_p, d.Q_Ld, d.u, truth.x_v, truth.Q1, truth.Q2,
-        truth.q[0], truth.q[1], truth.q[2], truth.theta, truth.T_g, cmd.i_a_mA, cmd.i_b_mA,
-        d.robust_gain, *d.beta_hat,
-    )
+    return step_row(LoopStep(0, t, m, cmd, truth, 0.0))
+
+
+#: periods between progress reports and stop checks (a block of the compiled loop)
+PROGRESS_PERIODS = 2000
 
 
 def run_batch(
@@ -99,11 +94,13 @@ def run_batch(
     out = RunCollector(COLUMNS, timeseries, max_rows=max_rows)
     wall0 = time.perf_counter()
     limiter = CommandLimiter(params) if limits else None
-    for step in closed_loop(scenario, plant, sensors, ctrl, dt, delay=delay_s, limiter=limiter):
-        out.add(row_of(step.t, step.m, step.cmd, step.truth))
-        k = step.k
-        if on_progress is not None and k % 50 == 0:
-            on_progress(k / n_steps)
+    done = 0
+    for block in loop_rows(scenario, plant, sensors, ctrl, dt, delay=delay_s, limiter=limiter,
+                           max_periods=PROGRESS_PERIODS):
+        out.add_rows(block)
+        done += block.shape[0]
+        if on_progress is not None:
+            on_progress((done - 1) / n_steps)
         if stop is not None and stop.is_set():
             break
     wall = time.perf_counter() - wall0

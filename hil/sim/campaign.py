@@ -4,7 +4,8 @@ Every *variant* changes the emulated machine's truth (payload, bulk modulus, gro
 every inertia coefficient of Table 2, sensor noise, loop delay) while the controller keeps
 its nominal model and parameter set; every variant runs once per controller through
 :func:`hil.sim.loop.closed_loop` (the one closed-loop core: RK4 plant at 0.5 ms, the
-controller at 200 Hz with the supervisory limits, valve dynamics, sensors), exactly as
+controller at 200 Hz with the supervisory limits, valve dynamics, sensors; compiled in one
+call per run by :mod:`hil.sim.compiled_loop`, to the same bits), exactly as
 ``hil simulate`` runs it (:func:`hil.sim.batch.run_batch`: same scenario, seed and delay give
 the same numbers; ``tests/hil/sim/test_campaign.py`` checks it).
 
@@ -57,7 +58,8 @@ from controller.factory import CONTROLLER_KINDS, make_controller
 from controller.limits import CommandLimiter
 from controller.params import ControllerParams, load_controller_params
 from hil.runs.collector import Metrics
-from hil.sim.loop import closed_loop
+from hil.sim.compiled_loop import COLUMNS as ROW_COLUMNS
+from hil.sim.compiled_loop import loop_rows
 from plant_emulator.machine import MachineTruth, default_machine_truth
 from plant_emulator.params import load_plant_params
 from plant_emulator.plant import Plant
@@ -420,6 +422,9 @@ def run_metrics(e_w: np.ndarray, p1: np.ndarray, p2: np.ndarray, u: np.ndarray,
     }
 
 
+_E_W, _P1, _P2, _U = (ROW_COLUMNS.index(c) for c in ("e_w", "p1", "p2", "u"))
+
+
 def run_one(ctx: Context, variant: int, controller: str) -> dict[str, Any]:
     """One row: ``controller`` on the variant's plant through the batch closed loop."""
     v = ctx.variants[variant]
@@ -428,21 +433,12 @@ def run_one(ctx: Context, variant: int, controller: str) -> dict[str, Any]:
     plant = Plant.from_scenario(sc, dt=ctx.spec.plant_dt)
     sensors = SensorModel(sc.sensors, seed=variant_seed(ctx.spec.seed, variant))
     ctrl = make_controller(controller, p)
-    e_w: list[float] = []
-    p1: list[float] = []
-    p2: list[float] = []
-    u: list[float] = []
     t0 = time.perf_counter()
-    for step in closed_loop(sc, plant, sensors, ctrl, p.dt_s, delay=v["delay_ms"] * 1e-3,
-                            limiter=CommandLimiter(p)):
-        tr, d = step.truth, step.cmd.diag
-        e_w.append(tr.omega - d.omega_d)
-        p1.append(tr.p1)
-        p2.append(tr.p2)
-        u.append(d.u)
+    rows = np.concatenate(list(loop_rows(sc, plant, sensors, ctrl, p.dt_s,
+                                         delay=v["delay_ms"] * 1e-3, limiter=CommandLimiter(p))))
     seconds = time.perf_counter() - t0
-    m = run_metrics(np.array(e_w), np.array(p1), np.array(p2), np.array(u),
-                    plant.relief_open_time_s, (len(e_w) - 1) * p.dt_s)
+    m = run_metrics(rows[:, _E_W], rows[:, _P1], rows[:, _P2], rows[:, _U],
+                    plant.relief_open_time_s, (rows.shape[0] - 1) * p.dt_s)
     return {"variant": variant, "controller": controller, **v, **m, "seconds": seconds}
 
 

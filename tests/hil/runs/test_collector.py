@@ -78,6 +78,35 @@ def test_block_metrics_equal_row_by_row(monkeypatch, tmp_path, block, active_onl
     assert lines[1 + 3] == ["" if x != x else repr(x) for x in rows[3]]
 
 
+@pytest.mark.parametrize("sizes", [(1500,), (1, 700, 13, 786), (600, 1, 899)])
+def test_add_rows_equals_add_row_by_row(tmp_path, sizes) -> None:
+    """Blocks of rows (the compiled batch loop's) give the rows' own metrics, CSV and kept
+    rows, mixed with single rows too."""
+    rows = _rows(sum(sizes), seed=len(sizes))
+    one = RunCollector(NAMES, tmp_path / "a.csv", max_rows=300)
+    many = RunCollector(NAMES, tmp_path / "b.csv", max_rows=300)
+    for r in rows:
+        one.add(r)
+    at = 0
+    for i, n in enumerate(sizes):
+        if i % 2 and n == 1:
+            many.add(rows[at])  # a single row between blocks
+        else:
+            many.add_rows(np.array(rows[at:at + n]))
+        at += n
+    one.close()
+    many.close()
+    assert many.rows == one.rows == len(rows)
+    assert many.metrics.as_dict(0.0) == one.metrics.as_dict(0.0)
+    assert many.safe_episodes == one.safe_episodes
+    assert many.stride == one.stride
+    for k, v in one.columns().items():
+        np.testing.assert_array_equal(many.columns()[k], v)
+    assert (tmp_path / "a.csv").read_text() == (tmp_path / "b.csv").read_text()
+    with pytest.raises(ValueError, match="values"):
+        many.add_rows(np.zeros(5))
+
+
 @pytest.mark.parametrize("block", [1, 5, 512])
 @pytest.mark.parametrize("max_rows", [2, 3, 10, 1000])
 def test_kept_rows_are_every_stride_th(monkeypatch, block, max_rows) -> None:
