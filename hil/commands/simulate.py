@@ -13,6 +13,7 @@ from hil.commands.args import PLANT_DT, SEED, load_checked_scenario, number
 from hil.commands.progress import print_table, progress_bar, summary_table
 from hil.commands.signals import StopSignals
 from hil.runs.outputs import atomic_text, check_output_dir
+from hil.runs.plot_process import PlotProcess
 from hil.runs.results import default_run_dir, metrics_document, write_run
 from hil.sim.batch import run_batch
 from plant_emulator.sensors import PRESETS as SENSOR_PRESETS
@@ -70,6 +71,11 @@ def _row(doc: dict) -> list[object]:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    with PlotProcess() as plotter:  # imports matplotlib on the other core while the run goes
+        return _simulate(args, plotter)
+
+
+def _simulate(args: argparse.Namespace, plotter: PlotProcess) -> int:
     scenario = load_checked_scenario(args.scenario)
     if args.sensors != "scenario":
         scenario = dataclasses.replace(scenario, sensors=sensor_preset(args.sensors))
@@ -90,7 +96,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         complete = bool(run.metrics.get("complete", True))
         paths = write_run(run, out, extra={"delay_s": delay_s, "seed": args.seed,
                                            "sensors": args.sensors},
-                          complete=complete)
+                          complete=complete, plotter=plotter)
     print_table(summary_table("hil simulate", HEADERS, [_row(metrics_document(run))]))
     for p in paths:
         print(p)

@@ -16,6 +16,7 @@ Matplotlib runs on the non-interactive Agg backend (no display needed).
 
 from __future__ import annotations
 
+import io
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -107,6 +108,28 @@ def save_png(fig: Any, out_path: Path, dpi: int | None = None) -> Path:
     with atomic_write(out_path, "wb") as fh:
         fig.savefig(fh, format="png", dpi=dpi or FIG_DPI)
     return out_path
+
+
+def warm_up() -> None:
+    """Draw one small figure with every kind of artist the run figures use into memory, so
+    that the fonts, the text layout and the PNG writer are loaded (what makes a process's
+    first figure ~0.1 s slower than the next; :mod:`hil.runs.plot_process` calls it while the
+    run still goes)."""
+    t = np.linspace(0.0, 1.0, 50)
+    fig, ax = plt.subplots(figsize=FIG_SIZE_IN)
+    try:
+        ax.plot(t, t, label="ω − ω_d")
+        ax.axhline(0.5, color="0.3", linestyle=":", linewidth=1.0, label="relief")
+        ax.axvspan(0.2, 0.3, color="tab:purple", alpha=0.15, lw=0, label="faults")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("y")
+        ax.set_title("warm-up")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+        fig.tight_layout()
+        fig.savefig(io.BytesIO(), format="png", dpi=FIG_DPI)
+    finally:
+        plt.close(fig)
 
 
 def _figure(

@@ -13,6 +13,7 @@ import numpy as np
 from hil import __version__
 from hil.jsonsafe import json_safe
 from hil.runs.outputs import atomic_text, atomic_write
+from hil.runs.plot_process import PlotProcess
 from hil.sim.batch import COLUMNS, RunResult
 
 
@@ -61,12 +62,16 @@ def read_timeseries(path: Path) -> dict[str, np.ndarray]:
 
 
 def write_run(run: RunResult, out_dir: Path, extra: dict[str, object] | None = None,
-              complete: bool = True) -> list[Path]:
+              complete: bool = True, plotter: PlotProcess | None = None) -> list[Path]:
     """Write timeseries.csv, the PNG figures and metrics.json into ``out_dir``; return the
     paths. Every file is written atomically; metrics.json goes last and says
     ``"complete": false`` for a run that was stopped early (SIGINT/SIGTERM, a fault), so a
-    reader never mistakes a partial run for a whole one."""
-    from hil.runs.plots import plot_run  # matplotlib is imported only when figures are written
+    reader never mistakes a partial run for a whole one. ``plotter``: a helper process that
+    draws the figures (:mod:`hil.runs.plot_process`; the same files)."""
+    if plotter is not None:
+        plot_run = plotter.plot_run
+    else:
+        from hil.runs.plots import plot_run  # matplotlib only when figures are written
 
     out_dir.mkdir(parents=True, exist_ok=True)
     ts_path = out_dir / "timeseries.csv"

@@ -1,0 +1,117 @@
+"""The figures of a run drawn by a helper process that imports matplotlib while the run goes.
+
+``hil simulate`` spends about as long importing matplotlib and drawing its three figures
+(~0.9 s here) as on everything else (imports, numba's cached kernels, the run, the CSV).
+:class:`PlotProcess` forks a helper at the command's start: it imports matplotlib on the
+other core while the command runs, then draws the figures it is sent
+(:func:`hil.runs.plots.plot_run`, the same function, the same files) and answers with their
+paths. Where ``fork`` is not available, or the helper dies or fails, the figures are drawn in
+this process as before: the helper only ever makes the command faster.
+
+The helper ignores SIGINT (the command's own handler decides what a Ctrl-C does) and ends with
+the command (:meth:`PlotProcess.close`, also a daemon process).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import multiprocessing
+import signal
+from collections.abc import Mapping, Sequence
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+#: seconds close() waits for the helper to exit before terminating it
+JOIN_S = 2.0
+
+
+def _serve(conn: Connection) -> None:
+    """The helper: import matplotlib, then draw each figure request until told to stop."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from hil.runs.plots import plot_run, warm_up
+
+    warm_up()  # fonts, text layout and the PNG writer loaded before the run ends
+
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        cols, out_dir, kwargs = msg
+        try:
+            conn.send((True, plot_run(cols, out_dir, **kwargs)))
+        except Exception as exc:  # noqa: BLE001 - reported to the parent, which redraws
+            conn.send((False, f"{type(exc).__name__}: {exc}"))
+
+
+class PlotProcess:
+    """A helper process for :func:`hil.runs.plots.plot_run` (module doc); a context manager."""
+
+    def __init__(self) -> None:
+        self._proc: Any = None
+        self._conn: Connection | None = None
+        if "fork" not in multiprocessing.get_all_start_methods():
+            return  # pragma: no cover - not on Linux
+        ctx = multiprocessing.get_context("fork")
+        parent, child = ctx.Pipe()
+        proc = ctx.Process(target=_serve, args=(child,), daemon=True, name="hil-plots")
+        try:
+            proc.start()
+        except OSError as exc:  # pragma: no cover - no processes left
+            log.info("figures drawn in this process (no helper: %s)", exc)
+            return
+        child.close()
+        self._proc, self._conn = proc, parent
+
+    def __enter__(self) -> PlotProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def alive(self) -> bool:
+        """True while the helper can take a request."""
+        return self._conn is not None and self._proc is not None and self._proc.is_alive()
+
+    def plot_run(self, cols: Mapping[str, np.ndarray], out_dir: Path, *, title: str = "",
+                 relief_bar: float | None = None,
+                 faults: Sequence[tuple[float, float, str]] = ()) -> list[Path]:
+        """:func:`hil.runs.plots.plot_run` with these arguments, drawn by the helper (or
+        here, when it cannot)."""
+        kwargs = {"title": title, "relief_bar": relief_bar, "faults": list(faults)}
+        if self.alive:
+            try:
+                self._conn.send((dict(cols), Path(out_dir), kwargs))  # type: ignore[union-attr]
+                ok, value = self._conn.recv()  # type: ignore[union-attr]
+            except (EOFError, OSError) as exc:
+                ok, value = False, f"the helper stopped ({exc or type(exc).__name__})"
+            if ok:
+                return list(value)
+            log.info("figures drawn in this process: %s", value)
+            self.close()
+        from hil.runs.plots import plot_run
+
+        return plot_run(cols, out_dir, **kwargs)  # type: ignore[arg-type]
+
+    def close(self) -> None:
+        """Stop the helper (idempotent)."""
+        conn, proc = self._conn, self._proc
+        self._conn = self._proc = None
+        if conn is not None:
+            with contextlib.suppress(OSError):
+                conn.send(None)
+            conn.close()
+        if proc is not None:
+            proc.join(JOIN_S)
+            if proc.is_alive():  # pragma: no cover - a helper stuck in matplotlib
+                proc.terminate()
+                proc.join(JOIN_S)
