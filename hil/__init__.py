@@ -11,9 +11,23 @@ Subpackages (one-way dependencies; tests/test_layers.py checks them):
 - ``hil.commands`` + ``hil.cli``: the command line (argparse lives only there).
 """
 
-from importlib.metadata import PackageNotFoundError, version
+from functools import lru_cache
 
-try:
-    __version__ = version("swing-hil")
-except PackageNotFoundError:  # pragma: no cover - running from a source tree
-    __version__ = "0.0.0+unknown"
+
+@lru_cache(maxsize=1)
+def version() -> str:
+    """swing-hil's installed version (read once, when first asked: reading the package
+    metadata costs ~50 ms, which every command would otherwise pay at start-up)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("swing-hil")
+    except PackageNotFoundError:  # pragma: no cover - running from a source tree
+        return "0.0.0+unknown"
+
+
+def __getattr__(name: str) -> str:
+    if name == "__version__":  # the usual attribute, computed on first access
+        return version()
+    raise AttributeError(f"module 'hil' has no attribute {name!r}")

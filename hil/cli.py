@@ -15,7 +15,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from hil import __version__
+from hil import version
 
 #: subcommand -> module in hil.commands that registers it
 COMMANDS: dict[str, str] = {
@@ -28,13 +28,22 @@ COMMANDS: dict[str, str] = {
 }
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: the version is read only when asked (:func:`hil.version`)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, *_: object) -> None:
+        print(f"swing-hil {version()}")
+        parser.exit()
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The parser with every subcommand, or (``only``) just the module of that one."""
     parser = argparse.ArgumentParser(
         prog="hil",
         description="swing-hil: adaptive robust swing control of a hydraulic excavator over CAN",
     )
-    parser.add_argument("--version", action="version", version=f"swing-hil {__version__}")
+    parser.add_argument("--version", action=_VersionAction, nargs=0,
+                        help="show the installed version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     modules = [COMMANDS[only]] if only in COMMANDS else sorted(set(COMMANDS.values()))
     for name in modules:

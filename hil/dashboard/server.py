@@ -30,7 +30,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Protocol
 
-from hil import __version__
+from hil import version
 from hil.dashboard.hub import CHARTS, SERIES, Hub
 
 log = logging.getLogger("hil.dashboard")
@@ -139,7 +139,7 @@ def dumps(msg: Any) -> str:
 def init_message(hub: Hub, display_hz: float) -> dict[str, Any]:
     """The first message of every connection: what the page must build."""
     return {
-        "type": "init", "version": __version__, "window_s": hub.window_s,
+        "type": "init", "version": version(), "window_s": hub.window_s,
         "history_s": hub.history_s, "display_hz": display_hz,
         "series": [{"name": s.name, "label": s.label, "unit": s.unit} for s in SERIES],
         "charts": [{"id": cid, "title": title, "unit": unit, "left": list(left),

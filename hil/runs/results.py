@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hil import __version__
+from hil import version
 from hil.jsonsafe import json_safe
 from hil.runs.outputs import atomic_text, atomic_write
 from hil.runs.plot_process import PlotProcess
@@ -33,7 +33,7 @@ def metrics_document(run: RunResult, extra: dict[str, object] | None = None) -> 
         "scenario": run.scenario,
         "controller": run.controller,
         "params": run.params,
-        "version": __version__,
+        "version": version(),
     }
     doc.update(run.metrics)
     if extra:

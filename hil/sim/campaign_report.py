@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from hil import __version__
+from hil import version
 from hil.jsonsafe import json_safe
 from hil.runs.outputs import atomic_text, atomic_write
 from hil.sim.campaign import (
@@ -88,7 +88,7 @@ def summarize(rows: Sequence[dict[str, Any]], spec: CampaignSpec, ctx: Context, 
                                 **{d: r[d] for d in varied}} for r in worst],
         }
     return json_safe({  # type: ignore[no-any-return]
-        "version": __version__,
+        "version": version(),
         "complete": complete,
         "campaign": {**spec.to_doc(), "variants": len(ctx.variants),
                      "varied": varied, "nominal": ctx.nominal},

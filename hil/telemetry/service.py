@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from controller.params import ControllerParams
-from hil import __version__
+from hil import version as hil_version
 from hil.can import frames
 from hil.rt.service import ControllerService, TickRecord
 from hil.telemetry.publisher import NullPublisher, PlantTruthPublisher, TelemetryPublisher
@@ -41,7 +41,7 @@ class TelemetryError(RuntimeError):
 
 
 def _versions() -> dict[str, str]:
-    out = {"swing-hil": __version__, "python": platform.python_version()}
+    out = {"swing-hil": hil_version(), "python": platform.python_version()}
     for dist in ("python-can", "cantools", "eclipse-zenoh", "numpy"):
         try:
             out[dist] = version(dist)
