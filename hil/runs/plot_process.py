@@ -8,8 +8,8 @@ other core while the command runs, then draws the figures it is sent
 paths. Where ``fork`` is not available, or the helper dies or fails, the figures are drawn in
 this process as before: the helper only ever makes the command faster.
 
-The helper ignores SIGINT (the command's own handler decides what a Ctrl-C does) and ends with
-the command (:meth:`PlotProcess.close`, also a daemon process).
+The helper ignores SIGINT from its start (the command's own handler decides what a Ctrl-C
+does) and ends with the command (:meth:`PlotProcess.close`, also a daemon process).
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ JOIN_S = 2.0
 def _serve(conn: Connection) -> None:
     """The helper: import matplotlib, then draw each figure request until told to stop."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked across the fork
     from hil.runs.plots import plot_run, warm_up
 
     warm_up()  # fonts, text layout and the PNG writer loaded before the run ends
@@ -63,11 +64,16 @@ class PlotProcess:
         ctx = multiprocessing.get_context("fork")
         parent, child = ctx.Pipe()
         proc = ctx.Process(target=_serve, args=(child,), daemon=True, name="hil-plots")
+        # SIGINT blocked across the fork: the helper ignores it from its first instruction
+        # on (a Ctrl-C meanwhile stays pending here and is delivered when unblocked)
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:
             proc.start()
         except OSError as exc:  # pragma: no cover - no processes left
             log.info("figures drawn in this process (no helper: %s)", exc)
             return
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         child.close()
         self._proc, self._conn = proc, parent
 
