@@ -90,8 +90,8 @@ def _time(cols: Mapping[str, np.ndarray]) -> np.ndarray | None:
     return t if t.size > 0 else None
 
 
-def _finish(fig: Any, ax: Any, ylabel: str, title: str, out_path: Path, legend: bool) -> None:
-    """Labels, grid, optional legend, then write ``out_path`` (the figure is closed by caller)."""
+def _label(fig: Any, ax: Any, ylabel: str, title: str, legend: bool) -> None:
+    """Labels, grid, optional legend and the layout of a run figure."""
     ax.set_xlabel("t [s]")
     ax.set_ylabel(ylabel)
     if title:
@@ -100,6 +100,11 @@ def _finish(fig: Any, ax: Any, ylabel: str, title: str, out_path: Path, legend: 
     if legend:
         ax.legend(loc="best", fontsize="small")
     fig.tight_layout()
+
+
+def _finish(fig: Any, ax: Any, ylabel: str, title: str, out_path: Path, legend: bool) -> None:
+    """:func:`_label`, then write ``out_path`` (the figure is closed by the caller)."""
+    _label(fig, ax, ylabel, title, legend)
     save_png(fig, out_path)
 
 
@@ -121,12 +126,7 @@ def warm_up() -> None:
         ax.plot(t, t, label="ω − ω_d")
         ax.axhline(0.5, color="0.3", linestyle=":", linewidth=1.0, label="relief")
         ax.axvspan(0.2, 0.3, color="tab:purple", alpha=0.15, lw=0, label="faults")
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel("y")
-        ax.set_title("warm-up")
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize="small")
-        fig.tight_layout()
+        _label(fig, ax, "y", "warm-up", legend=True)
         fig.savefig(io.BytesIO(), format="png", dpi=FIG_DPI)
     finally:
         plt.close(fig)
