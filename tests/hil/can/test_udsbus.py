@@ -84,6 +84,7 @@ def test_python_can_logger_joins_from_another_process(bus_dir: Path, tmp_path: P
     try:
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline and not any((bus_dir / "tools").glob("*.sock")):
+            assert logger.poll() is None, logger.communicate()[0]  # it died: say why
             time.sleep(0.1)  # wait until the logger has joined
         with SwingHilBus("tools") as tx:
             codec = Codec()
@@ -92,6 +93,11 @@ def test_python_can_logger_joins_from_another_process(bus_dir: Path, tmp_path: P
             time.sleep(1.0)
     finally:
         logger.send_signal(signal.SIGINT)  # can.logger closes its file on Ctrl-C
-        logger.wait(timeout=30)
+        try:  # communicate: its output is read, so a full pipe cannot block it
+            out = logger.communicate(timeout=30)[0]
+        except subprocess.TimeoutExpired:
+            logger.kill()
+            out = logger.communicate()[0]
+            pytest.fail(f"can.logger did not stop within 30 s of SIGINT; it printed:\n{out}")
     frames = list(can.LogReader(str(log)))
     assert len(frames) == 5 and frames[0].arbitration_id == Codec().frame_id("SWING_STATE")
