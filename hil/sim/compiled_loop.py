@@ -125,14 +125,15 @@ def _apply_due(ist: np.ndarray, fst: np.ndarray, pl: np.ndarray, q_step: np.ndar
         _apply(i_a, i_b, ist, fst, pl)
 
 
-def _advance(n_steps: int, pc: np.ndarray, locked: bool, grids: np.ndarray, ist: np.ndarray,
-             fst: np.ndarray, pl: np.ndarray, s: np.ndarray) -> None:
-    """:meth:`Plant.advance_steps` (one kernel call per chunk of the link grid)."""
+def _advance(n_steps: int, pc: np.ndarray, locked: bool, grids: np.ndarray, ch0: int,
+             ist: np.ndarray, fst: np.ndarray, pl: np.ndarray, s: np.ndarray) -> None:
+    """:meth:`Plant.advance_steps` (one kernel call per chunk of the link grid; ``grids[i]``
+    is chunk ``ch0 + i``)."""
     while n_steps > 0:
         n = ist[I_STEPS]
         ch = n // CHUNK_STEPS
         m = min(n_steps, (ch + 1) * CHUNK_STEPS - n)
-        pplant.advance_kernel(pc, locked, grids[ch], 2 * (n - ch * CHUNK_STEPS), m, n,
+        pplant.advance_kernel(pc, locked, grids[ch - ch0], 2 * (n - ch * CHUNK_STEPS), m, n,
                               pl[P_GC], fst[F_XCMD], fst[F_EXPIRE], pl[P_H], s)
         ist[I_STEPS] = n + m
         n_steps -= m
@@ -142,7 +143,8 @@ def loop_kernel(
     kind: int, flag: bool, k0: int, m: int, n_per: int, lag: int, dt_s: float,
     cst: np.ndarray, c: np.ndarray, n_sub: int, raw: bool, tables: np.ndarray, n_c: int,
     limit: bool, lim: np.ndarray,
-    pc: np.ndarray, locked: bool, grids: np.ndarray, pl: np.ndarray, s: np.ndarray,
+    pc: np.ndarray, locked: bool, grids: np.ndarray, ch0: int, pl: np.ndarray,
+    s: np.ndarray,
     ist: np.ndarray, fst: np.ndarray, q_step: np.ndarray, q_a: np.ndarray, q_b: np.ndarray,
     exact: bool, noisy: bool, rippled: bool, quantised: bool, sen: np.ndarray,
     q_true: np.ndarray, w_in: np.ndarray, ripple: np.ndarray, noise: np.ndarray,
@@ -152,7 +154,8 @@ def loop_kernel(
     integrates the previous period, samples, steps the controller (``kind`` ARC/DRC with
     ``flag`` = adapt, or PI with ``flag`` = conditional anti-windup), limits, queues the
     command ``lag`` plant steps behind its sample and writes the period's row (:data:`COLUMNS`)
-    to ``out[j]``. ``q_true``, ``w_in``, ``ripple``, ``noise`` hold row ``j`` for period
+    to ``out[j]``. ``grids[i]`` is the link grid of chunk ``ch0 + i`` (the chunks the block
+    crosses). ``q_true``, ``w_in``, ``ripple``, ``noise`` hold row ``j`` for period
     ``k0 + j``. The state arrays (layout above) are updated in place."""
     size = q_step.shape[0]
     for j in range(m):
@@ -162,10 +165,10 @@ def loop_kernel(
         while ist[I_LEN] > 0 and q_step[ist[I_HEAD]] <= end:
             ahead = q_step[ist[I_HEAD]] - ist[I_STEPS]
             if ahead > 0:
-                _advance(ahead, pc, locked, grids, ist, fst, pl, s)
+                _advance(ahead, pc, locked, grids, ch0, ist, fst, pl, s)
             _apply_due(ist, fst, pl, q_step, q_a, q_b)
         if ist[I_STEPS] < end:
-            _advance(end - ist[I_STEPS], pc, locked, grids, ist, fst, pl, s)
+            _advance(end - ist[I_STEPS], pc, locked, grids, ch0, ist, fst, pl, s)
         # the sensors (SensorModel.read -> measure)
         w, p1, p2, Ps = s[1], s[2], s[3], sen[S_PS]
         q1, q2, q3 = q_true[j, 0], q_true[j, 1], q_true[j, 2]
@@ -289,19 +292,20 @@ def _compile() -> Any | None:
 
 # -- the Python side --------------------------------------------------------------------------
 
-#: per-process cache of the link angles and operator command on a run's sample grid (the
-#: variants of a campaign share them): key -> (q (N, 3), omega_input (N,))
+#: per-process cache of the link angles and operator command on a block's sample grid (the
+#: variants of a campaign share them): key -> (q (m, 3), omega_input (m,))
 _INPUTS: collections.OrderedDict[tuple[object, ...], tuple[np.ndarray, np.ndarray]] = (
     collections.OrderedDict())
-INPUTS_CACHE_RUNS = 8
+INPUTS_CACHE_BLOCKS = 8
 
 
-def _inputs(scenario: Scenario, plant: Plant, n_per: int, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Link angles and the operator's command at the sample instants of periods 0..n,
-    computed as :func:`closed_loop` does (``plant.links.q`` and ``scenario.omega_input`` at
-    the plant time ``k n_per dt``)."""
+def _inputs(scenario: Scenario, plant: Plant, n_per: int, k0: int, m: int
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Link angles and the operator's command at the sample instants of periods
+    ``k0 .. k0 + m - 1``, computed as :func:`closed_loop` does (``plant.links.q`` and
+    ``scenario.omega_input`` at the plant time ``k n_per dt``)."""
     try:
-        key: tuple[object, ...] | None = (plant.links, scenario.operator, plant.dt, n_per, n)
+        key: tuple[object, ...] | None = (plant.links, scenario.operator, plant.dt, n_per, k0, m)
         hit = _INPUTS.get(key)  # type: ignore[arg-type]
     except TypeError:  # unhashable: no sharing
         key, hit = None, None
@@ -309,13 +313,14 @@ def _inputs(scenario: Scenario, plant: Plant, n_per: int, n: int) -> tuple[np.nd
         _INPUTS.move_to_end(key)  # type: ignore[arg-type]
         return hit
     h, q_of, w_of = plant.dt, plant.links.q, scenario.omega_input
-    q = np.array([q_of(k * n_per * h) for k in range(n + 1)], dtype=float).reshape(n + 1, 3)
-    w = np.array([w_of(k * n_per * h) for k in range(n + 1)], dtype=float)
+    ks = range(k0, k0 + m)
+    q = np.array([q_of(k * n_per * h) for k in ks], dtype=float).reshape(m, 3)
+    w = np.array([w_of(k * n_per * h) for k in ks], dtype=float)
     q.setflags(write=False)
     w.setflags(write=False)
     if key is not None:
         _INPUTS[key] = (q, w)
-        while len(_INPUTS) > INPUTS_CACHE_RUNS:
+        while len(_INPUTS) > INPUTS_CACHE_BLOCKS:
             _INPUTS.popitem(last=False)
     return q, w
 
@@ -415,14 +420,6 @@ class _Compiled:
         fst = np.zeros(F_SIZE)
         if limiter is not None:
             fst[F_LAST_A], fst[F_LAST_B] = limiter._last
-        # plant: the link grid of every chunk the run crosses, as the plant loads them
-        total = n * n_per
-        n_chunks = max(1, -(-total // CHUNK_STEPS))
-        grids = np.empty((n_chunks, 3, 2 * CHUNK_STEPS + 1))
-        for ch in range(n_chunks):
-            plant._load_chunk(ch)
-            grids[ch] = plant._grid
-        self.grids = grids
         p = plant.params
         self.pl = np.array([plant._i_max, plant._i_db, plant._i_span, p.watchdog_s,
                             plant._g_c, h])
@@ -444,14 +441,15 @@ class _Compiled:
         self.rippled, self.quantised = sensors.ripple is not None, sensors.quantised
         self.sen = np.array([cfg.sigma_omega, cfg.sigma_p, cfg.sigma_q, cfg.quant_omega,
                              cfg.quant_p, cfg.quant_q, p.Ps])
-        self.q_true, self.w_in = _inputs(scenario, plant, n_per, n)
+        self.scenario = scenario
 
     def blocks(self, max_periods: int) -> Iterator[np.ndarray]:
         """The rows of the remaining periods, ``max_periods`` at a time."""
         while self.k <= self.n:
             k0 = self.k
             m = min(max_periods, self.n - k0 + 1)
-            sl = slice(k0, k0 + m)
+            q_true, w_in = _inputs(self.scenario, self.plant, self.n_per, k0, m)
+            ch0, grids = self._grids(k0, m)
             draw = self.noisy and not self.exact
             noise = self.sensors.normals_ahead(m) if draw else np.zeros((m, 8))
             ripple = np.zeros((m, 3))
@@ -463,13 +461,25 @@ class _Compiled:
             out = np.empty((m, N_COLS))
             self.fn(self.kind, self.flag, k0, m, self.n_per, self.lag, self.dt_s, self.cst,
                     self.c, self.n_sub, self.raw, self.tables, self.n_c, self.limit, self.lim,
-                    self.plant._pc, self.plant.locked_rotor, self.grids, self.pl,
+                    self.plant._pc, self.plant.locked_rotor, grids, ch0, self.pl,
                     self.plant._s, self.ist, self.fst, self.q_step, self.q_a, self.q_b,
                     self.exact, self.noisy, self.rippled, self.quantised, self.sen,
-                    self.q_true[sl], self.w_in[sl], ripple, noise, out)
+                    q_true, w_in, ripple, noise, out)
             self.k = k0 + m
             self._sync()
             yield out
+
+    def _grids(self, k0: int, m: int) -> tuple[int, np.ndarray]:
+        """``(ch0, grids)``: the link grid of every chunk that periods ``k0 - 1 .. k0 + m - 2``
+        integrate through (as the plant loads them), ``grids[i]`` for chunk ``ch0 + i``."""
+        plant, n_per = self.plant, self.n_per
+        ch0 = (k0 - 1) * n_per // CHUNK_STEPS
+        ch1 = ((k0 + m - 1) * n_per - 1) // CHUNK_STEPS
+        grids = np.empty((ch1 - ch0 + 1, 3, 2 * CHUNK_STEPS + 1))
+        for ch in range(ch0, ch1 + 1):
+            plant._load_chunk(ch)
+            grids[ch - ch0] = plant._grid
+        return ch0, grids
 
     def _sync(self) -> None:
         """The plant, controller and limiter objects as the reference loop leaves them."""

@@ -156,3 +156,21 @@ def test_normals_ahead_continues_the_stream() -> None:
     drawn = np.array([a._normals() for _ in range(700)])
     assert np.array_equal(ahead, drawn)
     assert a._normals() == b._normals()
+
+
+def test_memory_per_block_not_per_run() -> None:
+    """A 24-hour run holds the link grid and the inputs of one block at a time, never the
+    whole run's (8 GB of grid for 24 h)."""
+    sc = dataclasses.replace(load_scenario("paper-flat"), duration_s=86400.0)
+    plant = Plant.from_scenario(sc)
+    sensors = SensorModel(sc.sensors, seed=0)
+    ctrl = make_controller("arc", PARAMS)
+    rows = cl.loop_rows(sc, plant, sensors, ctrl, PARAMS.dt_s, 0.0, CommandLimiter(PARAMS),
+                        max_periods=500)
+    first = next(rows)  # period 0 and the first block only
+    assert first.shape == (501, len(COLUMNS))
+    loop = cl._Compiled(sc, plant, sensors, ctrl, PARAMS.dt_s, 0.0, None, None)
+    assert loop.n == 86400 * 200
+    _ch0, grids = loop._grids(10_000_001, 4000)
+    assert grids.shape[0] <= 4000 * 10 // 1000 + 1
+    rows.close()
