@@ -78,9 +78,12 @@ def test_pack_round_trip_keeps_flags() -> None:
 def test_python_can_logger_joins_from_another_process(bus_dir: Path, tmp_path: Path) -> None:
     log = tmp_path / "bus.log"
     env = dict(os.environ, SWINGHIL_BUS_DIR=str(bus_dir))
+    # SIGINT at its default in the child: a shell without job control starts background jobs
+    # with SIGINT ignored, which the child would inherit and never stop on Ctrl-C
     logger = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "swinghil", "-c",
                                "tools", "-f", str(log)], env=env, stdout=subprocess.PIPE,
-                              stderr=subprocess.STDOUT, text=True)
+                              stderr=subprocess.STDOUT, text=True,
+                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline and not any((bus_dir / "tools").glob("*.sock")):
