@@ -29,6 +29,8 @@ log = logging.getLogger(__name__)
 
 #: seconds close() waits for the helper to exit before terminating it
 JOIN_S = 2.0
+#: seconds a figure request may take the helper (~0.5 s here) before they are drawn here
+REPLY_TIMEOUT_S = 60.0
 
 
 def _serve(conn: Connection) -> None:
@@ -96,8 +98,12 @@ class PlotProcess:
         kwargs = {"title": title, "relief_bar": relief_bar, "faults": list(faults)}
         if self.alive:
             try:
-                self._conn.send((dict(cols), Path(out_dir), kwargs))  # type: ignore[union-attr]
-                ok, value = self._conn.recv()  # type: ignore[union-attr]
+                conn = self._conn
+                conn.send((dict(cols), Path(out_dir), kwargs))  # type: ignore[union-attr]
+                if conn.poll(REPLY_TIMEOUT_S):  # type: ignore[union-attr]
+                    ok, value = conn.recv()  # type: ignore[union-attr]
+                else:  # a helper stuck (e.g. a lock held across the fork): never wait forever
+                    ok, value = False, f"no answer from the helper in {REPLY_TIMEOUT_S:g} s"
             except (EOFError, OSError) as exc:
                 ok, value = False, f"the helper stopped ({exc or type(exc).__name__})"
             if ok:

@@ -68,3 +68,26 @@ def test_helper_ignores_ctrl_c(tmp_path: Path) -> None:
         time.sleep(0.3)
         assert pp.alive
         assert len(pp.plot_run(_cols(), tmp_path)) == 3
+
+
+def test_a_helper_that_does_not_answer_is_not_waited_for(tmp_path: Path, monkeypatch) -> None:
+    """A helper stuck in a request (here: its plot_run sleeps) is given up after the reply
+    timeout and terminated; the figures are drawn here."""
+    from hil.runs import plot_process, plots
+
+    parent = os.getpid()
+    draw = plots.plot_run
+
+    def stuck_in_the_helper(*args, **kwargs):
+        if os.getpid() != parent:
+            time.sleep(30)
+        return draw(*args, **kwargs)
+
+    monkeypatch.setattr(plots, "plot_run", stuck_in_the_helper)  # the fork inherits it
+    monkeypatch.setattr(plot_process, "REPLY_TIMEOUT_S", 1.0)
+    t0 = time.monotonic()
+    with PlotProcess() as pp:
+        paths = pp.plot_run(_cols(), tmp_path)
+        assert not pp.alive
+    assert time.monotonic() - t0 < 25  # not the helper's 30 s: it was given up
+    assert [p.name for p in paths] == ["velocity.png", "pressures.png", "tracking_error.png"]
