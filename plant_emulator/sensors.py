@@ -207,8 +207,7 @@ class SensorModel:
         i = 0
         while i < count:
             if self._noise_at >= len(self._noise):
-                self._noise = self._rng.standard_normal((NOISE_BLOCK, 8)).tolist()
-                self._noise_at = 0
+                self._refill()
             take = min(count - i, len(self._noise) - self._noise_at)
             out[i:i + take] = self._noise[self._noise_at:self._noise_at + take]
             self._noise_at += take
@@ -219,10 +218,15 @@ class SensorModel:
         """The next 8 standard normals of the seeded stream (drawn NOISE_BLOCK at a time)."""
         i = self._noise_at
         if i >= len(self._noise):
-            self._noise = self._rng.standard_normal((NOISE_BLOCK, 8)).tolist()
+            self._refill()
             i = 0
         self._noise_at = i + 1
         return self._noise[i]
+
+    def _refill(self) -> None:
+        """The next NOISE_BLOCK rows of 8 standard normals of the seeded stream."""
+        self._noise = self._rng.standard_normal((NOISE_BLOCK, 8)).tolist()
+        self._noise_at = 0
 
     def measure(
         self, t: float, omega: float, theta: float, p1: float, p2: float, Ps: float,

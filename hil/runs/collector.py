@@ -195,9 +195,7 @@ class RunCollector:
         loop gives); the same processing as :meth:`add` row by row."""
         self._flush()
         block = np.asarray(block, dtype=float)
-        if block.ndim != 2:
-            raise ValueError(f"rows must have {len(self.names)} values ({', '.join(self.names)})")
-        for i in range(0, block.shape[0], BLOCK_ROWS):
+        for i in range(0, block.shape[0], BLOCK_ROWS):  # _process checks the shape
             self._process(block[i:i + BLOCK_ROWS])
 
     def _flush(self) -> None:

@@ -7,14 +7,17 @@ import json
 import math
 from datetime import datetime
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hil import version
 from hil.jsonsafe import json_safe
 from hil.runs.outputs import atomic_text, atomic_write
-from hil.runs.plot_process import PlotProcess
 from hil.sim.batch import COLUMNS, RunResult
+
+if TYPE_CHECKING:  # pragma: no cover - the helper is only handed in
+    from hil.runs.plot_process import PlotProcess
 
 
 def default_run_dir(kind: str, root: Path | str = "runs") -> Path:

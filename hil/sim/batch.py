@@ -22,13 +22,11 @@ import numpy as np
 from controller.factory import make_controller
 from controller.limits import CommandLimiter
 from controller.params import ControllerParams
-from controller.types import Command, Measurement
 from hil.runs.collector import DEFAULT_MAX_ROWS, RunCollector
 from hil.sim.compiled_loop import COLUMNS as LOOP_COLUMNS
 from hil.sim.compiled_loop import loop_rows
-from hil.sim.compiled_loop import row_of as step_row
-from hil.sim.loop import Delay, LoopStep
-from plant_emulator.plant import Plant, PlantTruth
+from hil.sim.loop import Delay
+from plant_emulator.plant import Plant
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorModel
 
@@ -51,11 +49,6 @@ class RunResult:
     metrics: dict[str, object] = field(default_factory=dict)
     timeseries: Path | None = None  #: the full-resolution timeseries.csv, if streamed
     stride: int = 1
-
-
-def row_of(t: float, m: Measurement, cmd: Command, truth: PlantTruth) -> tuple[float, ...]:
-    """One timeseries row in :data:`COLUMNS` order (truth for plant columns)."""
-    return step_row(LoopStep(0, t, m, cmd, truth, 0.0))
 
 
 #: periods between progress reports and stop checks (a block of the compiled loop)

@@ -42,7 +42,7 @@ from controller import kernels as ckernels
 from controller import limits as climits
 from controller import valve as cvalve
 from controller.arc import ARCController
-from controller.baselines import PIController
+from controller.baselines import DRCController, PIController
 from controller.jit import enabled as jit_enabled
 from controller.limits import CommandLimiter, limit_constants
 from controller.types import SwingController
@@ -229,7 +229,7 @@ def loop_kernel(
         q_step[tail], q_a[tail], q_b[tail] = arrival, i_a, i_b
         ist[I_LEN] += 1
         _apply_due(ist, fst, pl, q_step, q_a, q_b)
-        # the row: the controller's view beside the plant's truth (batch.row_of)
+        # the row: the controller's view beside the plant's truth (row_of)
         th, wt, pt1, pt2 = s[0], s[1], s[2], s[3]
         r = out[j]
         r[0], r[1], r[2], r[3], r[4], r[5] = k * dt_s, w_in[j], w_d, wt, wt - w_d, w
@@ -514,9 +514,9 @@ def unsupported(plant: Plant, sensors: SensorModel, controller: SwingController,
     """Why the compiled loop does not cover this run, or None when it does."""
     if compiled() is None or plant._jit is None:
         return "numba is switched off"
-    if type(controller).__name__ not in ("ARCController", "DRCController", "PIController"):
+    if type(controller) not in (ARCController, DRCController, PIController):  # not subclasses
         return f"controller {type(controller).__name__} has no compiled loop"
-    if not isinstance(controller, (ARCController, PIController)) or controller._jit is None:
+    if controller._jit is None:  # type: ignore[attr-defined]
         return "the controller runs its plain-Python step"
     if callable(delay):
         return "the loop delay varies with the period"
