@@ -21,19 +21,28 @@ Two runs, each ``candump -L vcan0`` (can-utils) recording the whole bus to a log
   log is decoded with the cantools command line, CRCs are checked with the bitwise CRC-8/J1850
   of tests/vcan/helpers.py and the E2EDataIDs read from the DBC by cantools (item 2).
 
-Why the real-time run uses a VM fault policy (``stale_cycles = VM_STALE_CYCLES`` = 200, i.e.
-1 s for the 5 ms inputs): under qemu's software emulation the emulator runs ~5-6x slower than
+Why the real-time run uses a VM fault policy (``stale_cycles = VM_STALE_CYCLES`` = 600, i.e.
+3 s for the 5 ms inputs): under qemu's software emulation the emulator runs ~5-6x slower than
 real time (measured: 8 s of plant in ~64 s wall; numpy and syscalls are 30-90x slower than on
 the host, a frame send ~3 ms), so sensor frames arrive every ~21-27 ms (median) with gaps up
 to ~0.6 s (p99 ~0.2 s) instead of every 5 ms. With the default policy (stale after 3 cycles =
 15 ms) the controller is SAFE all the time (seen: ACTIVE for 26 ms, then SAFE to the end);
 with 40 cycles (200 ms) it still dropped to SAFE a dozen times. The VM config only scales the
-stale limit; everything else is the shipped policy. On a host with vcan0 (not in the VM) the
-default policy (3 cycles) and the strict bounds are used. Measured 2026-12-19 (numba kernels on, the
-controller's helper threads pinned with its tick thread): SWING_STATE every 10 ms (median),
-largest gap 0.41 s; 4.7 % of the ticks overran (a tick costs ~20x the host's: drain, encode and
-send are system calls and bytecode). Before the helpers were pinned, they ran at SCHED_FIFO 5 on
-CPU 0 and held the emulator back: gaps up to 1.6 s (SAFE mid-swing) and 44 % overruns.
+stale limit; everything else is the shipped policy. 200 cycles (1 s) was the
+limit until 2026-12-20: it failed CI twice in a day (ACTIVE 0.42 and 0.66 of the run) when the
+build machine was busier. Measured with one busy process on the host beside the VM: the
+emulator's second sensor set left 2.8 s after its first (its truth file's t_mono column), so
+the controller went SAFE one second after INIT -> ACTIVE and, by the policy, stayed SAFE until
+the operator command returned to neutral. The emulator alone in the VM keeps its 5 ms period
+(median 5.5 ms, first gap 91 ms): the gaps come from sharing the emulated CPUs with the
+controller, candump and pytest. _safe_report prints every state change and the largest wire
+gap of each sensor message before a failing assertion, so the cause shows in the CI log.
+On a host with vcan0 (not in the VM) the default policy (3 cycles) and the strict bounds are
+used. Measured 2026-12-19 (numba kernels on, the controller's helper threads pinned with its
+tick thread): SWING_STATE every 10 ms (median), largest gap 0.41 s; 4.7 % of the ticks overran
+(a tick costs ~20x the host's: drain, encode and send are system calls and bytecode). Before
+the helpers were pinned, they ran at SCHED_FIFO 5 on CPU 0 and held the emulator back: gaps up
+to 1.6 s (SAFE mid-swing) and 44 % overruns.
 
 Bounds of the real-time run (behaviour, not timing):
 
@@ -134,7 +143,7 @@ PERIOD_S = MESSAGES["SWING_STATE"].cycle_ms / 1000.0
 START_TIMEOUT_S = 300.0  # a hil process start takes 20-40 s in the VM; this is a hang guard
 LOCKSTEP_TIMEOUT_S = 1200.0
 REALTIME_RUN_TIMEOUT_S = 900.0
-VM_STALE_CYCLES = 200.0  # real-time run in the VM: 1 s for the 5 ms inputs (module doc)
+VM_STALE_CYCLES = 600.0  # real-time run in the VM: 3 s for the 5 ms inputs (module doc)
 STALE_CYCLES = VM_STALE_CYCLES if IN_VM else 3.0
 REALTIME_RMS_BOUND = 1.0e-3  # rad/s, on a host (module doc)
 VM_RMS_FRACTION = 0.6  # in the VM: of the RMS of omega_d (module doc)
@@ -446,6 +455,21 @@ def _genuine(run: RealtimeRun) -> list[LogFrame]:
     return out
 
 
+def _safe_report(run: RealtimeRun) -> str:
+    """Why the controller left ACTIVE before the kill, if it did: its logged state changes
+    and the largest gap of each sensor message on candump's clock before the kill (a gap
+    longer than the stale limit on the wire is the emulator starved, not the controller)."""
+    changes = [ln for ln in run.controller_log.splitlines() if " state " in ln and " -> " in ln]
+    gaps = []
+    for name in SENSOR_SET:
+        ts = np.array([f.ts for f in _by_name(run.frames, name) if f.ts < run.kill_time])
+        if ts.size > 1:
+            d = np.diff(ts)
+            gaps.append(f"{name} max gap {d.max():.3f} s at +{ts[int(d.argmax())] - ts[0]:.1f} s")
+    return (f"state changes: {changes[:8]}; wire gaps before the kill (stale limit "
+            f"{STALE_CYCLES * PERIOD_S:.3f} s): {gaps}")
+
+
 def test_realtime_controller_stops_cleanly_and_tracks(realtime_run: RealtimeRun) -> None:
     run = realtime_run
     assert run.controller_rc == 0, run.controller_log[-3000:]
@@ -475,7 +499,9 @@ def test_realtime_controller_stops_cleanly_and_tracks(realtime_run: RealtimeRun)
     print(f"real time on vcan0: {len(state)} ticks, active fraction {active_fraction:.3f}, "
           f"RMS e_w_meas {rms:.3e} rad/s ({rms / rms_d:.2f} of omega_d's {rms_d:.3f}), "
           f"max |e| {np.max(np.abs(e)):.3e}")
-    assert active_fraction > 0.9
+    report = _safe_report(run)
+    print(report)
+    assert active_fraction > 0.9, report
     assert e.size > 100
     assert rms <= (VM_RMS_FRACTION * rms_d if IN_VM else REALTIME_RMS_BOUND)
     # the loop really moved the swing and stopped it: omega follows omega_d up and back
@@ -572,7 +598,8 @@ def test_injected_bad_crc_and_stale_counter_are_rejected_and_control_goes_on(
           f"rej_crc {after[-1].signals['rej_crc']:.0f}, "
           f"rej_counter {after[-1].signals['rej_counter']:.0f}")
     # ...and it kept controlling: ACTIVE throughout, enabled VALVE_CMDs keep coming
-    assert all(f.signals["state"] == 1 for f in status if t0 - 0.5 < f.ts < run.kill_time)
+    assert all(f.signals["state"] == 1 for f in status if t0 - 0.5 < f.ts < run.kill_time), (
+        _safe_report(run))
     valve_after = [f for f in _by_name(run.frames, "VALVE_CMD") if t1 < f.ts < run.kill_time]
     assert len(valve_after) > 50
     assert all(f.signals["enable"] == 1 for f in valve_after)
@@ -598,7 +625,7 @@ def test_emulator_killed_controller_goes_safe_within_stale_limit(
     # deadlines lie on the 5 ms grid (no phase corrections without sensor sets), so at most
     # stale_cycles + 1 ticks fit before the limit; in the VM some more for the controller's
     # receive lag (its t_rx is when its notifier decoded the frame, after candump's stamp);
-    # since the grid free-runs at exactly 5 ms with the VM's slow sender, ~200 ticks fit in 1 s
+    # since the grid free-runs at exactly 5 ms with the VM's slow sender, ~600 ticks fit in the 3 s
     assert first_neutral <= math.floor(STALE_CYCLES) + 1 + (KILL_LAG_TICKS if IN_VM else 0)
     assert all(_is_neutral(f) for f in after[first_neutral:])
     status = [f for f in frames if f.name == "CTRL_STATUS" and f.ts > after[first_neutral].ts]
