@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import multiprocessing
+import os
 import signal
 from collections.abc import Mapping, Sequence
 from multiprocessing.connection import Connection
@@ -29,6 +30,9 @@ log = logging.getLogger(__name__)
 
 #: seconds close() waits for the helper to exit before terminating it
 JOIN_S = 2.0
+#: figures of a run drawn by a child the helper forks per request (hil.runs.plots.RUN_FIGURES;
+#: the three take about as long each, so one there and two here splits them best on 2 cores)
+FORKED_FIGURES = ("velocity",)
 #: seconds a figure request may take the helper (~0.5 s here) before they are drawn here
 REPLY_TIMEOUT_S = 60.0
 
@@ -50,9 +54,50 @@ def _serve(conn: Connection) -> None:
             return
         cols, out_dir, kwargs = msg
         try:
-            conn.send((True, plot_run(cols, out_dir, **kwargs)))
+            conn.send((True, _draw_split(plot_run, cols, out_dir, kwargs)))
         except Exception as exc:  # noqa: BLE001 - reported to the parent, which redraws
             conn.send((False, f"{type(exc).__name__}: {exc}"))
+
+
+def _draw_split(plot_run: Any, cols: Mapping[str, np.ndarray], out_dir: Path,
+                kwargs: dict[str, Any]) -> list[Path]:
+    """The run's figures, :data:`FORKED_FIGURES` drawn by a child forked from this warm
+    helper (copy-on-write: matplotlib is loaded there too) beside the others drawn here: the
+    parent waits idle meanwhile, so both cores draw. A child that fails or dies leaves its
+    figures to this process."""
+    from hil.runs.plots import RUN_FIGURES
+
+    here = [n for n in RUN_FIGURES if n not in FORKED_FIGURES]
+    rfd, wfd = os.pipe()
+    try:
+        pid = os.fork()
+    except OSError:
+        pid = -1
+    if pid == 0:  # the child: draw, report the paths through the pipe, never return
+        code = 1
+        try:
+            os.close(rfd)
+            paths = plot_run(cols, out_dir, only=FORKED_FIGURES, **kwargs)
+            os.write(wfd, "\n".join(str(q) for q in paths).encode())
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(wfd)
+    try:
+        drawn = {q.stem: q for q in plot_run(cols, out_dir, only=here, **kwargs)}
+        forked: list[Path] | None = None
+        if pid > 0:
+            with os.fdopen(rfd, "rb", closefd=False) as fh:
+                text = fh.read().decode()
+            _, status = os.waitpid(pid, 0)
+            if os.waitstatus_to_exitcode(status) == 0:
+                forked = [Path(q) for q in text.splitlines() if q]
+        if forked is None:  # no child, or it failed: draw its figures here
+            forked = plot_run(cols, out_dir, only=FORKED_FIGURES, **kwargs)
+    finally:
+        os.close(rfd)
+    drawn.update((q.stem, q) for q in forked)
+    return [drawn[n] for n in RUN_FIGURES if n in drawn]
 
 
 class PlotProcess:

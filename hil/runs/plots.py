@@ -17,7 +17,7 @@ Matplotlib runs on the non-interactive Agg backend (no display needed).
 from __future__ import annotations
 
 import io
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +33,13 @@ from hil.runs.outputs import atomic_write
 #: figure size [inch] and resolution [dots per inch] of every PNG
 FIG_SIZE_IN = (8.0, 4.5)
 FIG_DPI = 120
+#: fixed margins of the run figures (fractions of FIG_SIZE_IN): room for a title, the x label,
+#: the y label and tick labels up to "-0.0000" wide. Fixed instead of ``tight_layout``, which
+#: lays the text out once more per figure: ~40 % of a figure's time (0.54 -> 0.33 s for the
+#: three of ``plot_run``, measured; ``hil simulate`` waits for them)
+#: the figures of plot_run, in the order it draws them (file stems)
+RUN_FIGURES = ("velocity", "pressures", "tracking_error")
+FIG_MARGINS = {"left": 0.115, "right": 0.975, "bottom": 0.115, "top": 0.92}
 #: a line of more samples than twice this is drawn as its min/max band over this many bins
 #: (about two per pixel column of the 960 px figure), so no peak is hidden and a long run
 #: costs what a short one does. Drawn as a line, the dense zigzag of a long run cost Agg
@@ -99,7 +106,7 @@ def _label(fig: Any, ax: Any, ylabel: str, title: str, legend: bool) -> None:
     ax.grid(True, alpha=0.3)
     if legend:
         ax.legend(loc="best", fontsize="small")
-    fig.tight_layout()
+    fig.subplots_adjust(**FIG_MARGINS)
 
 
 def _finish(fig: Any, ax: Any, ylabel: str, title: str, out_path: Path, legend: bool) -> None:
@@ -169,13 +176,16 @@ def plot_run(
     *,
     relief_bar: float | None = None,
     faults: Sequence[tuple[float, float, str]] = (),
+    only: Collection[str] | None = None,
 ) -> list[Path]:
     """Write velocity.png, pressures.png and tracking_error.png into ``out_dir``.
 
     ``relief_bar`` is the relief line on the pressure figure [bar]; None reads the plant's
     setting (250 bar). ``faults``: ``(start_s, end_s, label)`` windows shaded on every
-    figure. Returns the paths written (a figure without any data is skipped).
+    figure. ``only``: the names of :data:`RUN_FIGURES` to draw (None: all). Returns the paths
+    written (a figure without any data is skipped).
     """
+    want = set(RUN_FIGURES if only is None else only)
     out_dir = Path(out_dir)
     t = _time(cols)
     if t is None:
@@ -193,7 +203,7 @@ def plot_run(
         )
         if (y := _series(cols, name, n)) is not None
     ]
-    if vel:
+    if vel and "velocity" in want:
         written.append(_figure(t, vel, "swing velocity [rad/s]", prefix + "velocity (Fig. 3)",
                                out_dir / "velocity.png", spans=faults))
 
@@ -205,7 +215,7 @@ def plot_run(
         )
         if (y := _series(cols, name, n)) is not None
     ]
-    if pres:
+    if pres and "pressures" in want:
         relief = default_relief_bar() if relief_bar is None else relief_bar
         hl = [(relief, f"relief {relief:g} bar")] if relief is not None else []
         written.append(_figure(t, pres, "pressure [bar]", prefix + "working pressures (Fig. 4)",
@@ -215,7 +225,7 @@ def plot_run(
     if e_w is None:
         w, wd = _series(cols, "omega", n), _series(cols, "omega_d", n)
         e_w = None if w is None or wd is None else w - wd
-    if e_w is not None:
+    if e_w is not None and "tracking_error" in want:
         written.append(_figure(t, [(e_w, "e_ω = ω − ω_d", {"color": "tab:red", "linewidth": 1.0})],
                                "tracking error [rad/s]", prefix + "velocity tracking error",
                                out_dir / "tracking_error.png", spans=faults))

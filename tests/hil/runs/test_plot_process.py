@@ -91,3 +91,43 @@ def test_a_helper_that_does_not_answer_is_not_waited_for(tmp_path: Path, monkeyp
         assert not pp.alive
     assert time.monotonic() - t0 < 25  # not the helper's 30 s: it was given up
     assert [p.name for p in paths] == ["velocity.png", "pressures.png", "tracking_error.png"]
+
+
+def test_split_draws_in_a_forked_child_and_the_helper(tmp_path: Path) -> None:
+    """_draw_split: the forked child's figure and the helper's in plot_run's order, the same
+    bytes as drawn in one process; the child really drew its own (another pid)."""
+    from hil.runs import plot_process
+
+    me = os.getpid()
+    pids: dict[str, int] = {}
+
+    def spy(cols, out_dir, only=None, **kw):  # type: ignore[no-untyped-def]
+        for name in only:
+            pids[name] = os.getpid()
+        paths = plot_run(cols, out_dir, only=only, **kw)
+        if os.getpid() != me:  # the child: its dict is its own, so say it in a file
+            (Path(out_dir) / "child.pid").write_text(str(os.getpid()))
+        return paths
+
+    here = plot_run(_cols(), tmp_path / "one", title="s")
+    split = plot_process._draw_split(spy, _cols(), tmp_path / "two", {"title": "s"})
+    assert [p.name for p in split] == [p.name for p in here]
+    for a, b in zip(here, split, strict=True):
+        assert a.read_bytes() == b.read_bytes()
+    assert int((tmp_path / "two" / "child.pid").read_text()) != me
+    assert set(pids) == {"pressures", "tracking_error"}  # drawn here, velocity in the child
+
+
+def test_split_redraws_what_a_failed_child_did_not(tmp_path: Path) -> None:
+    from hil.runs import plot_process
+
+    me = os.getpid()
+
+    def child_fails(cols, out_dir, only=None, **kw):  # type: ignore[no-untyped-def]
+        if os.getpid() != me:
+            raise RuntimeError("the forked child fails")
+        return plot_run(cols, out_dir, only=only, **kw)
+
+    split = plot_process._draw_split(child_fails, _cols(), tmp_path, {"title": "f"})
+    assert [p.name for p in split] == ["velocity.png", "pressures.png", "tracking_error.png"]
+    assert all(p.stat().st_size > 1000 for p in split)
