@@ -35,8 +35,13 @@ emulator's second sensor set left 2.8 s after its first (its truth file's t_mono
 the controller went SAFE one second after INIT -> ACTIVE and, by the policy, stayed SAFE until
 the operator command returned to neutral. The emulator alone in the VM keeps its 5 ms period
 (median 5.5 ms, first gap 91 ms): the gaps come from sharing the emulated CPUs with the
-controller, candump and pytest. _safe_report prints every state change and the largest wire
-gap of each sensor message before a failing assertion, so the cause shows in the CI log.
+controller, candump and pytest (with the controller running, the same stall follows the first
+set every time: 2.8 and 2.4 s in two runs beside a busy host process, where the 3 s limit kept
+the run ACTIVE throughout; the kernel dropped no frame, /proc/net/softnet_stat). _safe_report
+prints every state change and the largest wire gap of each sensor message before a failing
+assertion, so the cause shows in the CI log, with the kernel's receive-backlog drops. Beside a
+busy host process the run still fails on the controller's VALVE_CMD period (median 11 ms, 54 %
+overruns): the VM needs both host cores.
 On a host with vcan0 (not in the VM) the default policy (3 cycles) and the strict bounds are
 used. Measured 2026-12-19 (numba kernels on, the controller's helper threads pinned with its
 tick thread): SWING_STATE every 10 ms (median), largest gap 0.41 s; 4.7 % of the ticks overran
@@ -286,6 +291,16 @@ def _read_kernel_filters() -> list[tuple[str, int, int, int]]:
     return out
 
 
+def _softnet_drops() -> list[int]:
+    """Frames the kernel dropped per CPU because its receive backlog was full
+    (/proc/net/softnet_stat, 2nd column; netdev_max_backlog): a vcan frame that every
+    receiver misses, the controller included."""
+    path = Path("/proc/net/softnet_stat")
+    if not path.exists():
+        return []
+    return [int(line.split()[1], 16) for line in path.read_text().splitlines() if line.strip()]
+
+
 def _wait_sim(log: Path, sim_s: float, procs: list[subprocess.Popen], timeout_s: float) -> None:
     """Wait until candump logged the SWING_STATE frames of ``sim_s`` of plant time."""
     needle = f"{MESSAGES['SWING_STATE'].frame_id:08X}#".encode()
@@ -323,6 +338,7 @@ def realtime_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RealtimeR
     config.write_text(f"[fault_policy]\nstale_cycles = {STALE_CYCLES}\n" + REALTIME_SECTION)
     walls: dict[str, float] = {}
     procs: list[subprocess.Popen] = []
+    drops0 = _softnet_drops()
     t_start = time.monotonic()
     try:
         dump = start(candump_cmd(tools), log)
@@ -379,6 +395,8 @@ def realtime_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RealtimeR
     frames = cantools_decode(log)
     walls["cantools_decode_s"] = time.monotonic() - t_dec
     print(f"real-time run walls: {walls}")
+    print(f"kernel receive-backlog drops per CPU during the run: "
+          f"{[b - a for a, b in zip(drops0, _softnet_drops(), strict=False)]}")
     yield RealtimeRun(
         tmp=tmp, frames=frames, ticks=read_csv(tmp / "ticks.csv"),
         controller_log=(tmp / "controller.log").read_text(), controller_rc=controller_rc,
