@@ -85,19 +85,28 @@ def _draw_split(plot_run: Any, cols: Mapping[str, np.ndarray], out_dir: Path,
     os.close(wfd)
     try:
         drawn = {q.stem: q for q in plot_run(cols, out_dir, only=here, **kwargs)}
-        forked: list[Path] | None = None
-        if pid > 0:
-            with os.fdopen(rfd, "rb", closefd=False) as fh:
-                text = fh.read().decode()
-            _, status = os.waitpid(pid, 0)
-            if os.waitstatus_to_exitcode(status) == 0:
-                forked = [Path(q) for q in text.splitlines() if q]
-        if forked is None:  # no child, or it failed: draw its figures here
-            forked = plot_run(cols, out_dir, only=FORKED_FIGURES, **kwargs)
-    finally:
-        os.close(rfd)
+    finally:  # the child is waited for even when the figures here failed
+        forked = _child_paths(pid, rfd)
+    if forked is None:  # no child, or it failed: draw its figures here
+        forked = plot_run(cols, out_dir, only=FORKED_FIGURES, **kwargs)
     drawn.update((q.stem, q) for q in forked)
     return [drawn[n] for n in RUN_FIGURES if n in drawn]
+
+
+def _child_paths(pid: int, rfd: int) -> list[Path] | None:
+    """Wait for the child of :func:`_draw_split` (``pid``; <= 0: none was forked) and read the
+    paths it wrote from ``rfd`` (closed here); None when there was no child or it failed."""
+    try:
+        if pid <= 0:
+            return None
+        with os.fdopen(rfd, "rb", closefd=False) as fh:
+            text = fh.read().decode()
+        _, status = os.waitpid(pid, 0)
+        if os.waitstatus_to_exitcode(status) != 0:
+            return None
+        return [Path(q) for q in text.splitlines() if q]
+    finally:
+        os.close(rfd)
 
 
 class PlotProcess:

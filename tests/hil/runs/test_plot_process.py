@@ -131,3 +131,23 @@ def test_split_redraws_what_a_failed_child_did_not(tmp_path: Path) -> None:
     split = plot_process._draw_split(child_fails, _cols(), tmp_path, {"title": "f"})
     assert [p.name for p in split] == ["velocity.png", "pressures.png", "tracking_error.png"]
     assert all(p.stat().st_size > 1000 for p in split)
+
+
+def test_split_waits_for_the_child_when_the_helper_fails(tmp_path: Path) -> None:
+    """An error in the helper's own figures still waits for (reaps) the child first."""
+    from hil.runs import plot_process
+
+    me = os.getpid()
+
+    def helper_fails(cols, out_dir, only=None, **kw):  # type: ignore[no-untyped-def]
+        if os.getpid() == me:
+            raise RuntimeError("the helper's figures fail")
+        (Path(out_dir) / "child.pid").write_text(str(os.getpid()))
+        return plot_run(cols, out_dir, only=only, **kw)
+
+    with pytest.raises(RuntimeError, match="helper's figures"):
+        plot_process._draw_split(helper_fails, _cols(), tmp_path, {"title": "w"})
+    child = int((tmp_path / "child.pid").read_text())
+    with pytest.raises(ChildProcessError):  # already waited for: no zombie left
+        os.waitpid(child, os.WNOHANG)
+    assert (tmp_path / "velocity.png").stat().st_size > 1000
