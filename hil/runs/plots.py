@@ -37,9 +37,9 @@ FIG_DPI = 120
 #: the y label and tick labels up to "-0.0000" wide. Fixed instead of ``tight_layout``, which
 #: lays the text out once more per figure: ~40 % of a figure's time (0.54 -> 0.33 s for the
 #: three of ``plot_run``, measured; ``hil simulate`` waits for them)
+FIG_MARGINS = {"left": 0.115, "right": 0.975, "bottom": 0.115, "top": 0.92}
 #: the figures of plot_run, in the order it draws them (file stems)
 RUN_FIGURES = ("velocity", "pressures", "tracking_error")
-FIG_MARGINS = {"left": 0.115, "right": 0.975, "bottom": 0.115, "top": 0.92}
 #: a line of more samples than twice this is drawn as its min/max band over this many bins
 #: (about two per pixel column of the 960 px figure), so no peak is hidden and a long run
 #: costs what a short one does. Drawn as a line, the dense zigzag of a long run cost Agg
