@@ -136,14 +136,19 @@ class Step2:
 
 
 def step1(w: float, w_d: float, wd1: float, wd2: float, terms: Terms6, b1: float, b2: float,
-          D_mp: float, k_w: float, C_s1: float) -> Step1:
+          D_mp: float, k_w: float, C_s1: float, T_hat: float = T_LOSS_HAT,
+          T_hat_dot: float = 0.0) -> Step1:
     """Desired load pressure from the velocity error, eqs. (14), (16), (20), and the partial
-    derivatives of ``P_Ld`` that eq. (22) uses. Units: rad/s, 1000 kg*m^2, kN*m, bar."""
-    return Step1(*step1_values(w, w_d, wd1, wd2, terms, b1, b2, D_mp, k_w, C_s1))
+    derivatives of ``P_Ld`` that eq. (22) uses. ``T_hat`` is ``T_loss^`` of eq. (14) and
+    ``T_hat_dot`` its rate (Table 3: 0; ARC-N's loss feedforward: :func:`loss_hat_values`).
+    Units: rad/s, 1000 kg*m^2, kN*m, kN*m/s, bar."""
+    return Step1(*step1_values(w, w_d, wd1, wd2, terms, b1, b2, D_mp, k_w, C_s1, T_hat,
+                               T_hat_dot))
 
 
 def step1_values(w: float, w_d: float, wd1: float, wd2: float, terms: Terms6, b1: float,
-                 b2: float, D_mp: float, k_w: float, C_s1: float
+                 b2: float, D_mp: float, k_w: float, C_s1: float, T_hat: float,
+                 T_hat_dot: float
                  ) -> tuple[float, float, float, float, float, float, float, float]:
     """:func:`step1` as a plain tuple in :class:`Step1`'s field order (what the compiled
     controller step calls; :mod:`controller.jit`)."""
@@ -153,32 +158,35 @@ def step1_values(w: float, w_d: float, wd1: float, wd2: float, terms: Terms6, b1
     Ih2 = I_c2 + I_cb2 * b1
     e_w = w - w_d
     e_w2 = e_w * e_w
-    P_Lda = (Ih1 * w_d + Ih * wd1 + T_LOSS_HAT - b2 - k_w * I_c * e_w) / D_mp  # eq. (14)
+    P_Lda = (Ih1 * w_d + Ih * wd1 + T_hat - b2 - k_w * I_c * e_w) / D_mp  # eq. (14)
     P_Lds = -C_s1 * e_w2 * e_w / D_mp  # eq. (20)
     phi_w1 = -(I_cb1 * w_d + I_cb * wd1)  # eq. (16)
     dP_dw = -(k_w * I_c + 3.0 * C_s1 * e_w2) / D_mp
     dP_dt = (
         Ih2 * w_d + 2.0 * Ih1 * wd1 + Ih * wd2 - k_w * I_c1 * e_w + k_w * I_c * wd1
-        + 3.0 * C_s1 * e_w2 * wd1
+        + 3.0 * C_s1 * e_w2 * wd1 + T_hat_dot
     ) / D_mp
     dP_db1 = (I_cb1 * w_d + I_cb * wd1) / D_mp  # = -phi_w1 / D_mp
     dP_db2 = -1.0 / D_mp
     return e_w, P_Lda + P_Lds, P_Lds, phi_w1, dP_dw, dP_dt, dP_db1, dP_db2
 
 
-def step2(s1: Step1, w: float, P_L: float, terms: Terms6, beta_hat: Vec6, g: Gains) -> Step2:
-    """Desired load flow from the pressure error, eqs. (22), (24), (28)."""
+def step2(s1: Step1, w: float, P_L: float, terms: Terms6, beta_hat: Vec6, g: Gains,
+          T_hat: float = T_LOSS_HAT) -> Step2:
+    """Desired load flow from the pressure error, eqs. (22), (24), (28); ``T_hat`` as in
+    :func:`step1`."""
     return Step2(*step2_values(
         s1.e_w, s1.P_Ld, s1.phi_w1, s1.dP_dw, s1.dP_dt, s1.dP_db1, s1.dP_db2, w, P_L, terms,
         beta_hat, g.D_mp, g.D_m, g.k_p, g.w_p, g.den_floor, g.Gamma[0], g.Gamma[1], g.beta_M,
-        g.C_s2, g.C_s3, g.C_s4, g.C_s5))
+        g.C_s2, g.C_s3, g.C_s4, g.C_s5, T_hat))
 
 
 def step2_values(e_w: float, P_Ld: float, phi_w1: float, dP_dw: float, dP_dt: float,
                  dP_db1: float, dP_db2: float, w: float, P_L: float, terms: Terms6,
                  beta_hat: Vec6, D_mp: float, D_m: float, k_p: float, w_p: float,
                  den_floor: float, g1: float, g2: float, bM: Vec6, C_s2: float, C_s3: float,
-                 C_s4: float, C_s5: float) -> tuple[float, Vec6, float, float, float]:
+                 C_s4: float, C_s5: float, T_hat: float
+                 ) -> tuple[float, Vec6, float, float, float]:
     """:func:`step2` on plain numbers (Step 1's values, the gains of :class:`Gains`; ``g1``,
     ``g2`` the first two adaptation rates), returning :class:`Step2`'s fields as a tuple
     (what the compiled controller step calls; :mod:`controller.jit`)."""
@@ -187,7 +195,7 @@ def step2_values(e_w: float, P_Ld: float, phi_w1: float, dP_dw: float, dP_dt: fl
     Ih = I_c + I_cb * b1
     Ih1 = I_c1 + I_cb1 * b1
     e_p = P_L - P_Ld
-    IPLd = dP_dw * (D_mp * P_L - Ih1 * w - T_LOSS_HAT + b2) + Ih * dP_dt  # eq. (22)
+    IPLd = dP_dw * (D_mp * P_L - Ih1 * w - T_hat + b2) + Ih * dP_dt  # eq. (22)
     a2c = -(1.0 / w_p) * D_mp * e_w - I_c * b4 - I_cb * b6 + IPLd  # eq. (22)
     den = I_c * b3 + I_cb * b5
     if not den >= den_floor:
@@ -267,6 +275,25 @@ def adapt_values(b: Vec6, tau: Vec6, Gamma: Vec6, dt: float, lo: Vec6, hi: Vec6)
     )
 
 
+def loss_hat_values(w_d: float, wd1: float, terms: Terms6, b_c: float, F_c: float,
+                    w_s: float, d_hat: float, r_hat: float, m_hat: float
+                    ) -> tuple[float, float]:
+    """``T_loss^`` of eq. (14) and its rate, ``(T_hat, T_hat')`` [kN*m, kN*m/s], for ARC-N's
+    loss feedforward (docs/tuning.md §5): Table 2's friction on the desired trajectory,
+    ``b_c w_d + F_c tanh(w_d / w_s)``, minus the disturbance torque a velocity observer
+    estimates, ``(I_c + I_cb m^) d^`` (``d^`` [rad/s^2], its rate ``r^`` [rad/s^3], the
+    observer's payload ``m^`` [1000 kg]). All zero gives Table 3's ``T_loss^ = 0`` exactly."""
+    I_c, I_cb, I_c1, I_cb1, _, _ = terms
+    th = math.tanh(w_d / w_s)
+    T_f = b_c * w_d + F_c * th  # Table 2's friction at w_d
+    T_f_dot = (b_c + F_c * (1.0 - th * th) / w_s) * wd1
+    Io = I_c + I_cb * m_hat  # the observer's inertia (eq. 8)
+    Io1 = I_c1 + I_cb1 * m_hat
+    T_hat = T_LOSS_HAT + T_f - Io * d_hat
+    T_hat_dot = T_f_dot - (Io1 * d_hat + Io * r_hat)
+    return T_hat, T_hat_dot
+
+
 @dataclass(frozen=True, slots=True)
 class Gains:
     """The gains and bounds one ARC step uses (from ControllerParams, eq. 28's formulas)."""
@@ -284,14 +311,21 @@ class Gains:
     Gamma: Vec6
     beta_M: Vec6
     den_floor: float  #: smallest admissible I_c b3^ + I_cb b5^
+    #: friction of T_loss^ on w_d (ARC-N's friction feedforward; 0 = Table 3's T_loss^ = 0)
+    T_b_c: float = 0.0  #: viscous [kN*m/(rad/s)]
+    T_F_c: float = 0.0  #: Coulomb [kN*m]
+    T_w_s: float = 1e-3  #: width of its smooth sign [rad/s]
 
     @classmethod
     def of(cls, p: ControllerParams, adapt: bool = True) -> Gains:
+        ff = p.friction_feedforward
         return cls(
             D_mp=p.D_mp, D_m=p.D_m, k_w=p.k_w, k_p=p.k_p, w_p=p.w_p, C_s1=p.C_s1,
             C_s2=p.C_s2, C_s3=p.C_s3, C_s4=p.C_s4 if p.include_Cs4 else 0.0, C_s5=p.C_s5,
             Gamma=tuple(p.Gamma) if adapt else (0.0,) * 6,  # type: ignore[arg-type]
             beta_M=p.beta_M, den_floor=p.I_min * p.beta_min[2],
+            T_b_c=p.observer_b_c if ff else 0.0, T_F_c=p.observer_F_c if ff else 0.0,
+            T_w_s=p.observer_w_s,
         )
 
 
@@ -310,6 +344,9 @@ class ARCController(ControllerFrontEnd):
         self.gains = Gains.of(params, adapt)
         self.feedback_scale = 1.0
         self.beta_hat: list[float] = list(params.beta_hat_0)
+        #: (d^ [rad/s^2], r^ [rad/s^3], m^ [1000 kg]) of an observer's disturbance for
+        #: T_loss^ (:func:`loss_hat_values`); zeros but in ARC-N with the disturbance feedforward
+        self.disturbance: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def set_feedback_scale(self, scale: float) -> None:
         """Scale the feedback gains ``k_w`` (eq. 14) and ``k_p`` (eq. 22) by ``scale``; the
@@ -372,7 +409,7 @@ class ARCController(ControllerFrontEnd):
          P_Ld, P_Lds, e_p, Q_Ld, Q_Lda, Q_Lds, rg, u, i_a, i_b) = self._jit.arc(  # type: ignore[union-attr]
             advance, self.adapt, x[0], x[1], x[2], v[0], v[1], v[2], tr.w, tr.a, tr.j,
             self._terms, b, m.omega, m.p1, m.p2, m.Ps, q[0], q[1], q[2], m.omega_input, c,
-            tr._n, self.inertia._raw, self._consts[6], self._consts[7])
+            tr._n, self.inertia._raw, self._consts[6], self._consts[7], *self.disturbance)
         x[0], x[1], x[2] = x1, x2, x3
         v[0], v[1], v[2] = v1, v2, v3
         if self.adapt:
@@ -390,8 +427,10 @@ class ARCController(ControllerFrontEnd):
         w = float(m.omega)
         p1, p2 = float(m.p1), float(m.p2)
         P_L = p1 - p2
-        s1 = step1(w, w_d, wd1, wd2, terms, b[0], b[1], g.D_mp, g.k_w, g.C_s1)
-        s2 = step2(s1, w, P_L, terms, b, g)
+        T_hat, T_hat_dot = loss_hat_values(w_d, wd1, terms, g.T_b_c, g.T_F_c, g.T_w_s,
+                                           *self.disturbance)  # T_loss^ of eq. (14)
+        s1 = step1(w, w_d, wd1, wd2, terms, b[0], b[1], g.D_mp, g.k_w, g.C_s1, T_hat, T_hat_dot)
+        s2 = step2(s1, w, P_L, terms, b, g, T_hat)
         Q_Ld = s2.Q_Ld
         u, _ = self.valve.flow_to_spool(Q_Ld, p1, p2, float(m.Ps))
         i_a, i_b = self.valve.spool_to_currents(u)

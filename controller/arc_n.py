@@ -38,7 +38,15 @@ against Theorem 1):
    against adapting on sensor noise); the park ends when the operator commands, when a load
    appears or when the law asks for ``|u| >= 2 u_rest_band``; and at ``reset`` a measured
    ``|w| < rest_omega_d_rad_s`` is taken as standstill (``w_d(0) = 0``, eq. 27 on the
-   standstill it reads: otherwise one gyro sample's noise is the trajectory's start).
+   standstill it reads: otherwise one gyro sample's noise is the trajectory's start);
+7. loss feedforward: ``T_loss^`` of eqs. (14) and (22), which Table 3 sets to 0, is Table 2's
+   friction on the desired velocity, ``b_c w_d + F_c tanh(w_d / w_s)`` (the observer's
+   ``observer_b_c``, ``observer_F_c``, ``observer_w_s``), when ``friction_feedforward`` is
+   on, minus the disturbance torque the velocity observer estimates, ``(I_c + I_cb m^) d^``
+   (its rate from the observer's ``r^``), when ``disturbance_feedforward`` is on
+   (:func:`controller.arc.loss_hat_values`, inside the same kernel; ``b2`` then only learns
+   the rest). Without it the law starts every swing with ``b2^ = 0`` against the full
+   Coulomb friction, and on a slope ``b2^`` chases the gravity torque as the house turns.
 
 Everything else (trajectory, SVF on ``q``, inversion, estimates) is ARC's. With all of them off
 ARC-N computes exactly ARC's numbers. The options are the ``[noise]`` table of a parameter
@@ -177,8 +185,22 @@ class ARCNController(ARCController):
             self.p_observer.command(cmd.diag.u)
         return cmd
 
+    def _disturbance(self) -> tuple[float, float, float]:
+        """``(d^, r^, m^)`` of the velocity observer for ``T_loss^`` (item 7): its lumped
+        acceleration disturbance [rad/s^2], that one's rate [rad/s^3] and the payload
+        [1000 kg] of the inertia it is relative to (the observer's own, or the law's b1^)."""
+        obs = self.observer
+        if isinstance(obs, PayloadObserver):
+            _w, d, r, m = obs.x
+            return float(d), float(r), float(m)
+        if obs is None:
+            return 0.0, 0.0, 0.0
+        return obs.d_hat, obs.r_hat, self.beta_hat[0]
+
     def _step(self, m: Measurement) -> Command:
         mc = self.conditioned(m)
+        if self.params.disturbance_feedforward:
+            self.disturbance = self._disturbance()
         at_rest = (self.u_rest_band > 0.0 and mc.omega_input == 0.0
                    and abs(self.traj.w) < self.rest_omega_d)
         if not at_rest:

@@ -136,7 +136,8 @@ def _compile() -> Kernels | None:
     _install_locator(caching, PACKAGE_DIR)
     for f in (model.ssqrt, model.inertia_terms_arrays, trajectory._a1_max,
               trajectory.advance_trajectory, inertia.svf_update, valve.invert_flow,
-              valve.currents_of_spool, arc.step1_values, arc.step2_values, arc.tau_values,
+              valve.currents_of_spool, arc.loss_hat_values, arc.step1_values,
+              arc.step2_values, arc.tau_values,
               arc._project, arc.adapt_values, kernels._six, kernels.front_kernel):
         register_jitable(f)
     f8, b1, i8 = nt.float64, nt.boolean, nt.int64
@@ -148,7 +149,7 @@ def _compile() -> Kernels | None:
     tail = (consts, i8, b1, table, i8)
     out = {}
     for name, sig in (
-        ("arc", (b1, b1, *state, t6, t6, *meas, *tail)),
+        ("arc", (b1, b1, *state, t6, t6, *meas, *tail, f8, f8, f8)),
         ("pi", (b1, b1, *state, t6, f8, *meas, *tail)),
     ):
         func = getattr(kernels, f"{name}_kernel")

@@ -26,7 +26,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from controller.arc import adapt_values, step1_values, step2_values, tau_values
+from controller.arc import (
+    adapt_values,
+    loss_hat_values,
+    step1_values,
+    step2_values,
+    tau_values,
+)
 from controller.inertia import svf_update
 from controller.model import inertia_terms_arrays
 from controller.trajectory import advance_trajectory
@@ -55,7 +61,8 @@ GAMMA = FRONT + 11  #: 6 adaptation rates
 BETA_M = GAMMA + 6  #: 6 bound widths
 LO = BETA_M + 6  #: 6 lower bounds
 HI = LO + 6  #: 6 upper bounds
-ARC_SIZE = HI + 6
+T_BC, T_FC, T_WS = HI + 6, HI + 7, HI + 8  #: friction of T_loss^ on w_d (Gains.T_b_c ...)
+ARC_SIZE = HI + 9
 # PI (after the front end)
 PI_KP, PI_KI, PI_FF = FRONT, FRONT + 1, FRONT + 2
 PI_SIZE = FRONT + 3
@@ -85,6 +92,7 @@ def arc_constants(p: ControllerParams, g: Gains, traj: TrajectoryGenerator,
     c[BETA_M:BETA_M + 6] = g.beta_M
     c[LO:LO + 6] = p.beta_min
     c[HI:HI + 6] = p.beta_max
+    c[T_BC], c[T_FC], c[T_WS] = g.T_b_c, g.T_F_c, g.T_w_s
     c.setflags(write=False)
     return c
 
@@ -130,6 +138,7 @@ def arc_kernel(
     tw: float, ta: float, tj: float, terms: F6, beta: F6,
     omega: float, p1: float, p2: float, Ps: float, q1: float, q2: float, q3: float,
     omega_input: float, c: np.ndarray, n_sub: int, raw: bool, tables: np.ndarray, n_c: int,
+    d_hat: float, r_hat: float, m_hat: float,
 ) -> tuple[Any, ...]:
     """One ARC (``adapt``) or DRC step, as ``ARCController.step`` computes it.
 
@@ -146,12 +155,15 @@ def arc_kernel(
             tables, n_c)
     w_d, wd1, wd2 = tw, ta, tj
     P_L = p1 - p2
+    T_hat, T_hat_dot = loss_hat_values(w_d, wd1, terms, c[T_BC], c[T_FC], c[T_WS], d_hat,
+                                       r_hat, m_hat)
     e_w, P_Ld, P_Lds, phi_w1, dP_dw, dP_dt, dP_db1, dP_db2 = step1_values(
-        omega, w_d, wd1, wd2, terms, beta[0], beta[1], c[D_MP], c[K_W], c[C_S1])
+        omega, w_d, wd1, wd2, terms, beta[0], beta[1], c[D_MP], c[K_W], c[C_S1], T_hat,
+        T_hat_dot)
     e_p, phi_p, Q_Lda, Q_Lds, robust_gain = step2_values(
         e_w, P_Ld, phi_w1, dP_dw, dP_dt, dP_db1, dP_db2, omega, P_L, terms, beta, c[D_MP],
         c[D_M], c[K_P], c[W_P], c[DEN_FLOOR], c[GAMMA], c[GAMMA + 1], _six(c, BETA_M),
-        c[C_S2], c[C_S3], c[C_S4], c[C_S5])
+        c[C_S2], c[C_S3], c[C_S4], c[C_S5], T_hat)
     Q_Ld = Q_Lda + Q_Lds
     u, _u_raw = invert_flow(Q_Ld, p1, p2, Ps, c[V_KQ], c[V_PS], c[V_PREF], c[V_LIN],
                             c[V_FLOOR])

@@ -128,6 +128,11 @@ class ControllerParams:
     valve_zeta: float = 0.71  #: its nominal spool damping [-]
     Q_loss_C_im: float = 0.0  #: nominal cross-port leakage in Q_loss^ of eq. (24) [(L/min)/bar]
     Q_loss_C_em: float = 0.0  #: nominal external leakage per port in Q_loss^ [(L/min)/bar]
+    #: T_loss^ of eq. (14) gets the observer's friction (observer_b_c, observer_F_c,
+    #: observer_w_s) on the desired velocity w_d
+    friction_feedforward: bool = False
+    #: ... and the disturbance torque the velocity observer estimates (order 3 or 4)
+    disturbance_feedforward: bool = False
 
     # ---- derived quantities (formulas of eq. 28 and Table 3) ----
     @property
@@ -175,7 +180,8 @@ class ControllerParams:
                 or self.u_reversal_band > 0.0 or self.u_rest_band > 0.0
                 or self.robust_gain_max > 0.0
                 or self.Q_loss_C_im > 0.0 or self.Q_loss_C_em > 0.0
-                or self.ripple_notch_f_Hz > 0.0 or self.pressure_observer_f_Hz > 0.0)
+                or self.ripple_notch_f_Hz > 0.0 or self.pressure_observer_f_Hz > 0.0
+                or self.friction_feedforward or self.disturbance_feedforward)
 
     @property
     def svf_omega_n(self) -> float:
@@ -258,6 +264,8 @@ _SCHEMA: dict[tuple[str, str], tuple[str, str, Range | None]] = {
     ("noise", "Q_loss_C_im_Lmin_per_bar"): ("Q_loss_C_im", "float", (0.0, 1e3, False)),
     ("noise", "Q_loss_C_em_Lmin_per_bar"): ("Q_loss_C_em", "float", (0.0, 1e3, False)),
     ("noise", "robust_gain_max_Lmin_per_bar"): ("robust_gain_max", "float", (0.0, 1e6, False)),
+    ("noise", "friction_feedforward"): ("friction_feedforward", "bool", None),
+    ("noise", "disturbance_feedforward"): ("disturbance_feedforward", "bool", None),
 }
 #: keys that may be left out (their dataclass defaults: ARC-N's conditioning off)
 _OPTIONAL = {key for key in _SCHEMA if key[0] == "noise"}
@@ -466,6 +474,11 @@ def check_consistency(p: ControllerParams, path: Path) -> None:
         raise ControllerParamsError(
             f"{path}: key 'svf.f_n_Hz' must be below the Nyquist frequency {nyquist:g} Hz, "
             f"got {p.svf_f_n_Hz}"
+        )
+    if p.disturbance_feedforward and not p.observer_f_Hz > 0.0:
+        raise ControllerParamsError(
+            f"{path}: key 'noise.disturbance_feedforward' needs the velocity observer whose "
+            "disturbance it feeds forward: set 'noise.observer_f_Hz' > 0 (or turn it off)"
         )
 
 

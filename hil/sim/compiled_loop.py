@@ -198,7 +198,7 @@ def loop_kernel(
             (x1, x2, x3, v1, v2, v3, tw, ta, tj, terms, new_b, w_d, _wd1, _wd2, _e_w, _P_L,
              P_Ld, _P_Lds, e_p, Q_Ld, _Q_Lda, _Q_Lds, rg, u, i_a, i_b) = ckernels.arc_kernel(
                 True, flag, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], terms, b,
-                w, p1, p2, Ps, q1, q2, q3, w_in[j], c, n_sub, raw, tables, n_c)
+                w, p1, p2, Ps, q1, q2, q3, w_in[j], c, n_sub, raw, tables, n_c, 0.0, 0.0, 0.0)
             used = b
             if flag:
                 b = new_b

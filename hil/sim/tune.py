@@ -47,7 +47,7 @@ OBJECTIVES = ("rms", "valve_activity")
 DEFAULT_GRID: dict[str, tuple[object, ...]] = {
     "observer_f_Hz": (1.0, 1.1, 1.25),  # velocity observer bandwidth [Hz]
     "k_w": (75.0, 80.0, 85.0, 90.0),  # velocity feedback gain, eq. (14) [1/s]
-    "u_reversal_band": (0.0, 0.01),  # valve reversal hysteresis [-]
+    "u_reversal_band": (0.02, 0.03, 0.04),  # valve reversal hysteresis [-]
     "pressure_observer_f_Hz": (1.0, 1.6, 2.5),  # load-pressure observer correction [Hz]
 }
 #: the issue's goals: largest RMS true e_w per scenario [rad/s] (machine sensors, 2 ms)

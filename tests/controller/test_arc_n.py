@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from controller.arc import ARCController
+from controller.arc import ARCController, loss_hat_values
 from controller.arc_n import ARCNController
 from controller.baselines import DRCController
 from controller.factory import make_controller
@@ -193,6 +193,8 @@ def _write(tmp_path: Path, body: str) -> Path:
     ("[noise]\nu_reversal_band = -0.1\n", "noise.u_reversal_band"),
     ("[noise]\nu_rest_band = nan\n", "noise.u_rest_band"),
     ("[noise]\nrest_load_max_bar = -1\n", "noise.rest_load_max_bar"),
+    ("[noise]\ndisturbance_feedforward = true\n", "noise.disturbance_feedforward"),
+    ("[noise]\nfriction_feedforward = 1\n", "noise.friction_feedforward"),
 ])
 def test_bad_noise_keys_are_refused(tmp_path: Path, body: str, words: str) -> None:
     with pytest.raises(ControllerParamsError, match=words):
@@ -219,3 +221,63 @@ def test_reset_inside_the_rest_band_starts_from_standstill(omega0: float, start:
     off = ARCNController(dataclasses.replace(p, u_rest_band=0.0))  # park off: eq. (27) always
     off.reset(m0)
     assert off.traj.w == omega0
+
+
+TERMS = (220.0, 9.0, 3.0, -0.4, 1.5, 0.2)  #: I_c, I_cb and their rates [1000 kg*m^2 ...]
+
+
+def test_loss_hat_all_zero_is_table_3() -> None:
+    """Friction and disturbance off: T_loss^ = 0 and its rate 0, exactly (the paper's sets
+    compute the numbers they computed before)."""
+    assert loss_hat_values(0.37, -0.2, TERMS, 0.0, 0.0, 1e-3, 0.0, 0.0, 0.0) == (0.0, 0.0)
+
+
+def test_loss_hat_is_table_2_friction_on_w_d_minus_the_observed_torque() -> None:
+    b_c, F_c, w_s, d, r, m = 28.4, 8.652, 1e-3, 0.031, -0.4, 1.7
+    w_d, wd1 = 0.0004, 0.2
+    T, T_dot = loss_hat_values(w_d, wd1, TERMS, b_c, F_c, w_s, d, r, m)
+    want = b_c * w_d + F_c * math.tanh(w_d / w_s) - (TERMS[0] + TERMS[1] * m) * d
+    assert abs(T - want) <= 1e-12 * abs(want)
+
+    def T_at(h: float) -> float:  # along w_d' = wd1, d' = r, the inertia at its rate
+        terms = (TERMS[0] + h * TERMS[2], TERMS[1] + h * TERMS[3], *TERMS[2:])
+        return loss_hat_values(w_d + h * wd1, wd1, terms, b_c, F_c, w_s, d + h * r, r, m)[0]
+
+    h = 1e-7
+    assert T_dot == pytest.approx((T_at(h) - T_at(-h)) / (2 * h), rel=1e-5)
+
+
+def test_friction_feedforward_raises_P_Ld_by_the_friction_on_w_d() -> None:
+    """One step from the same state: the friction feedforward adds T_f(w_d) / D_mp to P_Ld
+    (eq. 14 with T_loss^), nothing else changes before it."""
+    p = load_controller_params("swing-hil-machine")
+    off = ARCNController(dataclasses.replace(p, friction_feedforward=False,
+                                             disturbance_feedforward=False))
+    on = ARCNController(dataclasses.replace(p, disturbance_feedforward=False))
+    for c in (off, on):
+        c.reset(_meas(0))
+        for k in range(1, 40):
+            c.step(_meas(k))
+    on.__setstate__(copy.deepcopy(off.__getstate__()) | {"params": on.params,
+                                                          "gains": on.gains})
+    d_off, d_on = off.step(_meas(40)).diag, on.step(_meas(40)).diag
+    assert d_on.omega_d == d_off.omega_d
+    w_d = d_on.omega_d
+    T_f = p.observer_b_c * w_d + p.observer_F_c * math.tanh(w_d / p.observer_w_s)
+    assert T_f > 1.0
+    assert d_on.P_Ld - d_off.P_Ld == pytest.approx(T_f / p.D_mp, rel=1e-9)
+
+
+def test_disturbance_feedforward_uses_the_observer_state() -> None:
+    p = load_controller_params("swing-hil-machine")
+    c = ARCNController(p)
+    c.reset(_meas(0))
+    for k in range(1, 60):
+        c.step(_meas(k))
+    _w, d, r, m = c.observer.x
+    assert c.disturbance == (float(d), float(r), float(m))
+    assert d != 0.0 and r != 0.0
+    off = ARCNController(dataclasses.replace(p, disturbance_feedforward=False))
+    off.reset(_meas(0))
+    off.step(_meas(1))
+    assert off.disturbance == (0.0, 0.0, 0.0)  # off: Table 3's T_loss^ part stays 0

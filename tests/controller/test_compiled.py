@@ -102,10 +102,12 @@ def test_compiled_step_equals_plain_python_on_random_states(cls: type, params: o
 
 
 def test_compiled_kernel_equals_its_own_python_source() -> None:
-    """The kernel's source run as plain Python (``py_func``) against the compiled code."""
+    """The kernel's source run as plain Python (``py_func``) against the compiled code, with
+    the loss feedforward's friction constants and a random observer disturbance in."""
     k = jit.kernels()
     assert k is not None
-    ctrl = ARCController(P)
+    ctrl = ARCController(dataclasses.replace(P, friction_feedforward=True, observer_b_c=28.4,
+                                             observer_F_c=8.652))
     rng = np.random.default_rng(3)
     m = random_measurement(rng, 0.0)
     ctrl.reset(m)
@@ -120,7 +122,8 @@ def test_compiled_kernel_equals_its_own_python_source() -> None:
         beta = tuple((lo + rng.random(6) * (hi - lo)).tolist())
         meas = random_measurement(rng, 0.0)
         args = (bool(rng.integers(2)), True, *state, terms, beta, meas.omega, meas.p1, meas.p2,
-                meas.Ps, *meas.q, meas.omega_input, c, 5, False, tables, n_c)
+                meas.Ps, *meas.q, meas.omega_input, c, 5, False, tables, n_c,
+                *rng.uniform(-0.5, 0.5, 2), rng.uniform(0.0, 3.4))
         got, want = flat(k.arc(*args)), flat(py(*args))
         assert all(close(x, y) for x, y in zip(got, want, strict=True))
 

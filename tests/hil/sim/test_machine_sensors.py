@@ -77,6 +77,46 @@ def test_valve_sign_changes(seed: int) -> None:
         IDEAL_SIGN_CHANGES["paper-flat"])
 
 
+#: seeds beyond SEEDS on which ARC-N must meet every goal too (0-63 measured, docs/tuning.md §5)
+MORE_SEEDS = tuple(range(8, 32))
+
+
+@pytest.mark.parametrize("scenario", ["paper-flat", "paper-slope"])
+def test_every_goal_on_more_seeds(scenario: str) -> None:
+    """RMS, saturation, relief and valve sign changes on seeds 8-31: before the loss
+    feedforward 5 of these 48 runs missed a goal (flat 23, 28; slope 11, 17, 23, 28)."""
+    sc = dataclasses.replace(load_scenario(scenario), sensors=sensor_preset("machine"))
+    p = load_controller_params("swing-hil-machine")
+    misses = []
+    for seed in MORE_SEEDS:
+        m = run_batch(sc, "arc", p, seed=seed, delay_s=DELAY_S).metrics
+        if not (m["rms_e_w"] <= GOAL[scenario] and m["spool_saturated_fraction"] == 0.0
+                and m["relief_open_s"] == 0.0
+                and m["spool_sign_changes"] <= IDEAL_SIGN_CHANGES[scenario]):
+            misses.append((seed, m["rms_e_w"], m["spool_sign_changes"]))
+    assert not misses
+
+
+@pytest.mark.parametrize("scenario", ["paper-flat", "paper-slope"])
+def test_loss_feedforward_shrinks_the_start_transient(scenario: str) -> None:
+    """The first 0.25 s (the trajectory starts at full jerk against Coulomb friction the
+    law's T_loss^ = 0 does not know): its share of the error, RMS-equivalent over the run,
+    falls by a third or more with the loss feedforward (measured: 1.44 -> 0.83e-4 flat seed
+    0, 1.92 -> 1.27e-4 flat seed 23; docs/tuning.md §5, item 9)."""
+    sc = dataclasses.replace(load_scenario(scenario), sensors=sensor_preset("machine"))
+    p = load_controller_params("swing-hil-machine")
+    off = dataclasses.replace(p, friction_feedforward=False, disturbance_feedforward=False,
+                              u_reversal_band=0.02)
+
+    def start(params: object, seed: int) -> float:
+        r = run_batch(sc, "arc", params, seed=seed, delay_s=DELAY_S)  # type: ignore[arg-type]
+        t, e = r.columns["t"], r.columns["e_w"]
+        return float(np.sqrt(np.sum(e[t < 0.25] ** 2) / e.size))
+
+    for seed in (0, 23):
+        assert start(p, seed) <= 0.7 * start(off, seed), seed
+
+
 def test_delay_margin_of_the_machine_set() -> None:
     # the phase budget: 4.5 ms (where the service switches to its long-delay gains) still
     # neither saturates nor opens the relief (hil tune's --margin-ms 2.5)
