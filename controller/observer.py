@@ -210,15 +210,18 @@ class PayloadObserver:
         self.Q = Q
         self.m0, self.m_lo, self.m_hi = m0, m_lo, m_hi
         self.b_c, self.F_c, self.w_s = b_c, F_c, w_s
-        self._P0 = np.diag([1.0, 1.0, 1.0, 0.0])
+        # the covariance a reset starts from: computed once here, since it depends only on Q
+        # and dt (iterating it takes ~30 ms; a reset runs inside a 5 ms tick of the service)
+        P = np.zeros((4, 4))
+        P[:3, :3] = _steady_covariance(self.Q[:3, :3], self.dt)
+        P[3, 3] = self.p_m0  # payload variance per unit measurement variance
+        P.setflags(write=False)
+        self._P_reset = P
         self.reset(0.0)
 
     def reset(self, w: float) -> None:
         self.x = np.array([w if math.isfinite(w) else 0.0, 0.0, 0.0, self.m0])
-        P = np.zeros((4, 4))
-        P[:3, :3] = _steady_covariance(self.Q[:3, :3], self.dt)
-        P[3, 3] = self.p_m0  # payload variance per unit measurement variance
-        self.P = P
+        self.P = self._P_reset.copy()
 
     @property
     def w_hat(self) -> float:

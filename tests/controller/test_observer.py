@@ -163,3 +163,26 @@ def test_pressure_observer_cuts_measurement_noise() -> None:
 def test_pressure_observer_refuses_bad_settings() -> None:
     with pytest.raises(ValueError):
         PressureObserver(0.0, DT, 55.26, 491.1, 65.75, 1.0, 0.5)
+
+
+def test_payload_observer_reset_does_no_iteration(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The reset covariance is computed at construction: the service resets the controller
+    inside a 5 ms tick when its inputs first arrive, and iterating the covariance there took
+    ~30 ms, six periods: every input went stale and a real-time ``hil demo --params
+    swing-hil-machine`` went SAFE at its start (0.5-34 % of the ticks ACTIVE)."""
+    from controller import observer
+
+    obs = PayloadObserver(2 * math.pi * 1.0, DT, 0.0, 3.4, 0.0, 3.4, p_m0=1e7)
+    obs.step(0.01, 10.0, (300.0, 40.0, 0.0, 0.0, 0.0, 0.0), 0.8185)
+    first = obs.P.copy()
+
+    def boom(*_a: object, **_k: object) -> None:
+        raise AssertionError("reset iterated the covariance")
+
+    monkeypatch.setattr(observer, "_steady_covariance", boom)
+    obs.reset(0.0)
+    assert obs.x[0] == 0.0 and obs.x[3] == 3.4
+    assert obs.P[3, 3] == 1e7 and not np.array_equal(obs.P, first)
+    obs.P[0, 0] += 1.0  # the reset state is a copy: stepping never changes what reset restores
+    obs.reset(0.0)
+    assert obs.P[0, 0] == obs._P_reset[0, 0]
