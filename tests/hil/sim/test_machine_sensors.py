@@ -84,7 +84,7 @@ MORE_SEEDS = tuple(range(8, 32))
 @pytest.mark.parametrize("scenario", ["paper-flat", "paper-slope"])
 def test_every_goal_on_more_seeds(scenario: str) -> None:
     """RMS, saturation, relief and valve sign changes on seeds 8-31: before the loss
-    feedforward 5 of these 48 runs missed a goal (flat 23, 28; slope 11, 17, 23, 28)."""
+    feedforward 6 of these 48 runs missed a goal (flat 23, 28; slope 11, 17, 23, 28)."""
     sc = dataclasses.replace(load_scenario(scenario), sensors=sensor_preset("machine"))
     p = load_controller_params("swing-hil-machine")
     misses = []
