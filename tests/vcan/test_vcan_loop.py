@@ -313,14 +313,23 @@ def _wait_sim(log: Path, sim_s: float, procs: list[subprocess.Popen], timeout_s:
 
 
 def _last_frame(log: Path, name: str) -> LogFrame:
-    """The newest logged frame of ``name`` (reads only the log's tail: the VM is slow)."""
+    """The newest logged frame of ``name``. It reads only the log's tail, since the VM is
+    slow. The tail grows 16 KB, then 256 KB, then the whole log, for when the sender was
+    silent for a while (a stall of ~1.5 s in the VM left none in the last 16 KB)."""
     fid = MESSAGES[name].frame_id
-    with log.open("rb") as fh:
-        fh.seek(max(0, log.stat().st_size - 16384))
-        tail = fh.read().decode(errors="replace").splitlines()[1:]
-    tail_log = log.with_suffix(".tail")
-    tail_log.write_text("\n".join(tail) + "\n")
-    return [f for f in read_candump(tail_log) if f.can_id == fid][-1]
+    size = log.stat().st_size
+    for span in (16384, 262144, size):
+        with log.open("rb") as fh:
+            fh.seek(max(0, size - span))
+            lines = fh.read().decode(errors="replace").splitlines()
+        tail = lines[1:] if span < size else lines  # the first line may be cut
+        tail_log = log.with_suffix(".tail")
+        tail_log.write_text("\n".join(tail) + "\n")
+        found = [f for f in read_candump(tail_log) if f.can_id == fid]
+        if found or span >= size:
+            break
+    assert found, f"no {name} frame in {log}"
+    return found[-1]
 
 
 def _cansend(tool: str, frames: list[str]) -> None:
