@@ -7,15 +7,19 @@ machine (:class:`Plausibility`), is *invalid* until a good frame arrives; a reje
 
 No receive thread: each tick starts by reading whatever the bus has queued
 (``bus.recv(timeout=0)`` until empty), so nothing competes with the tick for the GIL and the
-tick sees every frame that arrived before it. Arrival times come from the frames' own
-receive timestamps where the interface gives them (SocketCAN: the kernel's; python-can's
-virtual bus: the send time), mapped from wall to the service's clock; otherwise, and on a
-virtual (lockstep) clock, the drain time. A frame whose timestamp is off by more than
-:data:`MAX_TIMESTAMP_SKEW_S` (another clock, garbage) gets the drain time too.
+tick sees every frame that arrived before it. In real time the tick thread also decodes the
+frames that arrive while it waits for its deadline (:meth:`InputStore.receive_until`), so
+the tick that follows a sensor set has little left to decode before it sends its command.
+Arrival times come from the frames' own receive timestamps where the interface gives them
+(SocketCAN: the kernel's; python-can's virtual bus: the send time), mapped from wall to the
+service's clock; otherwise, and on a virtual (lockstep) clock, the drain time. A frame whose
+timestamp is off by more than :data:`MAX_TIMESTAMP_SKEW_S` (another clock, garbage) gets the
+drain time too.
 """
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -125,6 +129,24 @@ class InputStore:
             if msg is None:
                 break
             sets += self.feed(msg, now)
+        return sets
+
+    def receive_until(self, bus: can.BusABC, until: float,
+                      stop: threading.Event | None = None, limit: int = 1000) -> int:
+        """Real time, while the tick thread waits for its deadline: decode each frame as it
+        arrives until clock time ``until`` [s] (at most ``limit`` frames; returns early when
+        ``stop`` is set); return the number of new complete sensor sets. What arrives
+        later is drained by the tick itself."""
+        sets = 0
+        now = self.now
+        for _ in range(limit):
+            remaining = until - now()
+            if remaining <= 0.0 or (stop is not None and stop.is_set()):
+                break
+            msg = bus.recv(timeout=remaining)
+            if msg is None:
+                break
+            sets += self.feed(msg, now())
         return sets
 
     def wait_for_set(self, bus: can.BusABC, timeout_s: float) -> bool:

@@ -415,10 +415,13 @@ class ControllerService:
         last_arrival: float | None = None
         locked = False
         k = 0
+        spin_s = getattr(clock, "spin_s", None)  # a wall clock: receive while waiting
         while not self.stop_event.is_set():
             deadline = t0 + phase + k * dt
             if duration_s is not None and deadline - t0 > duration_s:
                 break
+            if spin_s is not None:  # decode what arrives now, not after the deadline
+                inputs.receive_until(self.bus, deadline - spin_s, self.stop_event)
             sleep_until(deadline, self.stop_event)
             if self.stop_event.is_set():
                 break

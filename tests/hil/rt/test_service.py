@@ -382,3 +382,74 @@ def test_clipped_valve_commands_reach_ctrl_status() -> None:
     assert counts == sorted(counts) and 0 < counts[-1] <= rig.svc.cmd_clipped
     assert frames.status_values(0, 0, 0, {}, 1000)["cmd_clipped"] == 63  # saturates
 
+
+
+class _SteppingClock:
+    """A wall-clock stand-in for the real-time loop: it has the spin margin of
+    :class:`hil.rt.clock.MonotonicClock` (so the loop receives while it waits) and its
+    ``sleep_until`` jumps to the deadline."""
+
+    spin_s = 0.0003
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep_until(self, deadline: float, stop: object = None) -> None:
+        self.t = max(self.t, deadline)
+
+
+def test_realtime_loop_decodes_the_frames_that_arrive_while_it_waits(monkeypatch) -> None:
+    """Frames that arrive before a deadline are decoded in the wait before it, not by the
+    tick after it (the tick that follows a sensor set then sends its command sooner)."""
+    from hil.rt.inputs import InputStore
+
+    rig = Rig()
+    rig.svc.close()
+    clock = _SteppingClock()
+    svc = ControllerService(rig.bus_svc, rig.codec_svc, rig.ctrl, DT, clock,
+                            config=ServiceConfig(hold_time_s=0.1))
+    ticks: list[object] = []
+
+    def after_tick(rec: object) -> None:
+        ticks.append(rec)
+        if len(ticks) == 1:
+            rig.send_inputs()  # after tick 0: they arrive while the loop waits for tick 1
+
+    svc.on_tick = after_tick
+    seen: list[int] = []
+    real = InputStore.receive_until
+
+    def counting(self, bus, until, stop=None, limit=1000):  # type: ignore[no-untyped-def]
+        before = self.frames
+        sets = real(self, bus, until, stop, limit)
+        seen.append(self.frames - before)
+        return sets
+
+    monkeypatch.setattr(InputStore, "receive_until", counting)
+    svc.start()
+    try:
+        svc.run_realtime(duration_s=2.5 * DT)
+    finally:
+        svc.close()
+        for b in (rig.bus_tx, rig.bus_mon):
+            b.shutdown()
+    assert seen and sum(seen) >= 3, seen  # the set sent after tick 0, decoded in the wait
+    assert svc.inputs.sets >= 1
+
+
+def test_receive_until_stops_at_once_when_asked() -> None:
+    import threading
+
+    rig = Rig()
+    try:
+        rig.send_inputs()
+        stop = threading.Event()
+        stop.set()
+        inputs = rig.svc.inputs
+        assert inputs.receive_until(rig.bus_svc, rig.clock.now() + 10.0, stop) == 0
+        assert inputs.drain(rig.bus_svc, rig.clock.now()) == 1  # the set is still queued
+    finally:
+        rig.close()
