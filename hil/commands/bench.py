@@ -25,6 +25,10 @@ LABELS = {
     "compute_p50_ms": "tick compute in the demo p50 [ms]",
     "compute_p99_ms": "tick compute in the demo p99 [ms]",
     "host_steal_ms": "host CPU steal in a run, busiest CPU [ms]",
+    "quiet_fraction": "ticks in intervals the host left alone (fraction)",
+    "quiet_lateness_p99_ms": "  their tick lateness p99 [ms]",
+    "quiet_late_ticks": "  their ticks woken > 1 period late",
+    "stolen_late_ticks": "ticks woken > 1 period late, host busy",
     "loaded_safe_episodes": "loaded: SAFE episodes",
     "loaded_lateness_p99_ms": "loaded: tick lateness p99 [ms]",
     "loaded_overruns": "loaded: overruns",
@@ -33,6 +37,9 @@ LABELS = {
     "tick_p99_us": "controller alone: one tick p99 [us]",
     "tick_host_steal_ms": "controller alone: host CPU steal [ms]",
     "long_overruns": "long run: overruns",
+    "long_quiet_fraction": "long run: ticks in intervals the host left alone",
+    "long_quiet_late_ticks": "long run: ticks > 1 period late, host quiet",
+    "long_stolen_late_ticks": "long run: ticks > 1 period late, host busy",
     "long_host_steal_ms": "long run: host CPU steal [ms]",
     "long_rss_growth_mb": "long run: RSS growth after 1 min [MB]",
 }
@@ -63,6 +70,28 @@ def _fmt(v: float) -> str:
     return f"{v:.3g}" if abs(v) < 1000 else f"{v:.0f}"
 
 
+def attribution_lines(host: dict | None) -> list[str]:
+    """The series' misses against the host's steal, in words (hil.rt.bench.attribution)."""
+    if not host or not host.get("runs"):
+        return []
+    rho = host["spearman_steal"]
+    lines = [
+        f"runs meeting every goal: {host['runs_meeting_every_goal']} of {host['runs']}; "
+        f"runs in which no CPU lost {host['quiet_run_ms']:g} ms or more to the host: "
+        f"{host['quiet_runs']}, of them meeting every goal: "
+        f"{host['quiet_runs_meeting_every_goal']}",
+        "rank correlation of a run's host steal with its lateness p99 "
+        f"{_fmt(rho['lateness_p99_ms'])}, set -> VALVE_CMD p99 "
+        f"{_fmt(rho['sample_to_command_p99_ms'])}, RMS / lockstep {_fmt(rho['rms_vs_lockstep'])}",
+    ]
+    if host["late_ticks_quiet"] == host["late_ticks_quiet"]:
+        lines.append("ticks woken more than a period late over the series: "
+                     f"{host['late_ticks_quiet']:g} while the host "
+                     f"left the machine alone, {host['late_ticks_stolen']:g} while it took "
+                     "CPU time (docs/realtime.md, finding 6)")
+    return lines
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from hil.rt.bench import GOALS, meets, run_bench
 
@@ -88,6 +117,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
              f"x{m['cpus']}, Linux {m['kernel']}, Python {m['python']}, "
              f"load {m['load_average'][0]:.2f}")
     print_table(summary_table(title, ("figure", "worst", "median", "goal", "met"), rows))
+    for line in attribution_lines(doc.get("host")):
+        print(line)
     atomic_text(args.json, json.dumps(json_safe(doc), indent=2) + "\n")
     print(args.json)
     return 0

@@ -13,6 +13,12 @@ Four measurements, each reported with its goal (numbers, never pass/fail asserts
    with recorded-like frames: p50 / p99;
 4. **long run**: one real-time demo of ``long_s`` seconds: overruns, and the resident memory
    of both processes sampled every few seconds after the first minute (max - min).
+
+While each real-time demo runs, the host's CPU steal is read a few times a second; the
+demo's ticks are then split into those that ran while the host left this machine alone and
+the rest (:mod:`hil.rt.hostsplit`), and :func:`attribution` says how many runs met every
+goal, how many of the quiet runs did, and how the misses rank with the host's steal: on a
+virtual machine a series can tell the host from the loop (docs/realtime.md, finding 6).
 """
 
 from __future__ import annotations
@@ -39,10 +45,12 @@ from controller.params import ControllerParams, load_controller_params
 from hil.can import frames
 from hil.can.bus import id_filters, open_bus
 from hil.can.codec import Codec
+from hil.rt import hostsplit
 from hil.rt.clock import VirtualClock
 from hil.rt.demo import demo_cpus
 from hil.rt.service import ControllerService
 from hil.rt.stats import Histogram
+from hil.runs.ticklog import read_csv
 from plant_emulator.scenario import load_scenario
 
 #: the goals of issue 11 (figure -> (comparison, value, unit))
@@ -98,6 +106,11 @@ def _telemetry() -> Iterator[Any]:
 
 #: a run whose busiest CPU lost at least this much to the host [ms] is named in the progress
 STEAL_REPORT_MS = 50.0
+#: how often the host's steal is read while a demo runs [s] (10 s demos / the long run), and
+#: the long run's resident memory [s]
+STEAL_POLL_S = 0.2
+STEAL_POLL_LONG_S = 0.5
+RSS_POLL_S = 5.0
 
 
 def host_steal_ms(stat: Path = Path("/proc/stat")) -> list[float]:
@@ -151,6 +164,12 @@ class DemoFigures:
     rms_e_w: float
     rms_lockstep: float = math.nan
     host_steal_ms: float = math.nan  #: the most any one CPU was stolen during the run [ms]
+    #: the ticks split by the host's steal (hil/rt/hostsplit.py): fraction of ticks in quiet
+    #: intervals, late ticks in quiet / stolen intervals, lateness p99 of the quiet ticks
+    quiet_fraction: float = math.nan
+    quiet_late_ticks: float = math.nan
+    stolen_late_ticks: float = math.nan
+    quiet_lateness_p99_ms: float = math.nan
     rss: list[tuple[float, float, float]] = field(default_factory=list)  #: (t, ctrl, plant) MB
 
     @property
@@ -208,12 +227,17 @@ def demo_once(params: ControllerParams, seed: int, duration_s: float = 10.0,
         samples: list[tuple[float, float, float]] = []
         t0 = time.monotonic()
         steal0 = host_steal_ms()
+        steals: list[hostsplit.Sample] = [(t0, steal0)]
+        poll_s = STEAL_POLL_LONG_S if sample_rss else STEAL_POLL_S
+        next_rss = t0 + RSS_POLL_S
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                 text=True)
         try:
             while proc.poll() is None:
-                time.sleep(5.0 if sample_rss else 0.2)
-                if sample_rss and proc.poll() is None:
+                time.sleep(poll_s)
+                steals.append((time.monotonic(), host_steal_ms()))
+                if sample_rss and proc.poll() is None and time.monotonic() >= next_rss:
+                    next_rss += RSS_POLL_S
                     kids = _children(proc.pid)
                     plant = _rss_mb(kids[0]) if kids else math.nan
                     samples.append((time.monotonic() - t0, _rss_mb(proc.pid), plant))
@@ -228,13 +252,29 @@ def demo_once(params: ControllerParams, seed: int, duration_s: float = 10.0,
             if "loop delay" in line:  # the service's long-delay switch: worth seeing here
                 print(f"  seed {seed}: {line.strip()}", file=sys.stderr)
         fig = _figures(json.loads((out / "metrics.json").read_text()), seed)
-        fig.host_steal_ms = steal_between(steal0, host_steal_ms())
+        steals.append((time.monotonic(), host_steal_ms()))
+        fig.host_steal_ms = steal_between(steal0, list(steals[-1][1]))
+        if not lockstep:
+            _split_by_host(fig, out / "ticks.csv", steals, params.dt_s)
         if fig.host_steal_ms >= STEAL_REPORT_MS:
             kind = "lockstep run" if lockstep else "run"
             print(f"  seed {seed}: the host took {fig.host_steal_ms:.0f} ms of CPU time from "
                   f"this machine during the {kind} (steal)", file=sys.stderr)
         fig.rss = samples
         return fig
+
+
+def _split_by_host(fig: DemoFigures, tick_log: Path, steals: list[hostsplit.Sample],
+                   dt_s: float) -> None:
+    """Fill ``fig``'s quiet/stolen figures from the demo's tick log (left NaN when the log
+    or the steal readings are missing)."""
+    if not tick_log.exists() or not steals or not steals[0][1]:
+        return
+    split = hostsplit.split_ticks(read_csv(tick_log), steals, dt_s)
+    fig.quiet_fraction = split["quiet_fraction"]
+    fig.quiet_late_ticks = split["quiet_late_ticks"]
+    fig.stolen_late_ticks = split["stolen_late_ticks"]
+    fig.quiet_lateness_p99_ms = split["quiet_lateness_p99_ms"]
 
 
 def _children(pid: int) -> list[int]:
@@ -346,6 +386,7 @@ def run_bench(runs: int = 20, loaded_runs: int = 3, long_s: float = 600.0,
         doc["long"] = {**_as_dict(lr), "duration_s": long_s,
                        "rss_growth_mb_controller": growth, "rss_growth_mb_plant": growth_p}
     doc["figures"] = figures(doc)
+    doc["host"] = attribution(doc["series"])
     return doc
 
 
@@ -363,6 +404,7 @@ def figures(doc: dict[str, Any]) -> dict[str, dict[str, float]]:
 
     def over(key: str, rows: list[dict[str, Any]], worst_is_max: bool = True) -> None:
         vals = [float(r[key]) for r in rows if r.get(key) is not None]
+        vals = [v for v in vals if v == v]  # NaN: not measured in that run
         if vals:
             out[key if rows is s else f"loaded_{key}"] = {
                 "worst": max(vals) if worst_is_max else min(vals),
@@ -371,8 +413,10 @@ def figures(doc: dict[str, Any]) -> dict[str, dict[str, float]]:
     over("active_fraction", s, worst_is_max=False)
     for key in ("overruns", "plant_clock_slips", "safe_episodes", "lateness_p99_ms",
                 "sample_to_command_p99_ms", "rms_vs_lockstep", "compute_p50_ms",
-                "compute_p99_ms", "host_steal_ms"):
+                "compute_p99_ms", "host_steal_ms", "quiet_lateness_p99_ms",
+                "quiet_late_ticks", "stolen_late_ticks"):
         over(key, s)
+    over("quiet_fraction", s, worst_is_max=False)
     loaded = doc.get("loaded", [])
     for key in ("safe_episodes", "lateness_p99_ms", "overruns", "host_steal_ms"):
         over(key, loaded)
@@ -385,12 +429,56 @@ def figures(doc: dict[str, Any]) -> dict[str, dict[str, float]]:
     if "long" in doc:
         lg = doc["long"]
         out["long_overruns"] = {"worst": lg["overruns"], "median": lg["overruns"]}
+        for key in ("quiet_fraction", "quiet_late_ticks", "stolen_late_ticks"):
+            v = lg.get(key)
+            if v is not None and v == v:
+                out[f"long_{key}"] = {"worst": v, "median": v}
         if lg.get("host_steal_ms") is not None:
             out["long_host_steal_ms"] = {"worst": lg["host_steal_ms"],
                                          "median": lg["host_steal_ms"]}
         g = max(lg["rss_growth_mb_controller"], lg["rss_growth_mb_plant"])
         out["long_rss_growth_mb"] = {"worst": g, "median": g}
     return out
+
+
+#: the goals every run of the series should meet (issue 11, goal 1)
+SERIES_GOALS = ("active_fraction", "overruns", "plant_clock_slips", "safe_episodes",
+                "lateness_p99_ms", "sample_to_command_p99_ms", "rms_vs_lockstep")
+#: a run in which no CPU lost more than this to the host counts as a quiet run [ms]
+QUIET_RUN_MS = 40.0
+
+
+def meets_every_goal(run: dict[str, Any]) -> bool:
+    """True when one run of the series meets each of :data:`SERIES_GOALS`."""
+    return all(meets(k, float(run.get(k, math.nan))) is True for k in SERIES_GOALS)
+
+
+def attribution(series: list[dict[str, Any]]) -> dict[str, Any]:
+    """What of the series' misses follows the host: runs meeting every goal (all, and the
+    quiet ones: < :data:`QUIET_RUN_MS` of steal), Spearman's rank correlation of each run's
+    steal with its lateness p99, set -> VALVE_CMD p99 and RMS ratio, and the late ticks in
+    quiet and in stolen intervals summed over the runs (hil/rt/hostsplit.py)."""
+    steal = [float(r.get("host_steal_ms", math.nan)) for r in series]
+    quiet = [r for r, st in zip(series, steal, strict=True) if st < QUIET_RUN_MS]
+
+    def total(key: str) -> float:
+        vals = [float(r.get(key, math.nan)) for r in series]
+        vals = [v for v in vals if v == v]
+        return float(sum(vals)) if vals else math.nan
+
+    return {
+        "runs": len(series),
+        "runs_meeting_every_goal": sum(meets_every_goal(r) for r in series),
+        "quiet_run_ms": QUIET_RUN_MS,
+        "quiet_runs": len(quiet),
+        "quiet_runs_meeting_every_goal": sum(meets_every_goal(r) for r in quiet),
+        "spearman_steal": {k: hostsplit.spearman(steal, [float(r.get(k, math.nan))
+                                                         for r in series])
+                           for k in ("lateness_p99_ms", "sample_to_command_p99_ms",
+                                     "rms_vs_lockstep")},
+        "late_ticks_quiet": total("quiet_late_ticks"),
+        "late_ticks_stolen": total("stolen_late_ticks"),
+    }
 
 
 def meets(name: str, value: float) -> bool | None:

@@ -3,6 +3,8 @@ themselves are wall-clock: they run in ``hil bench``, never as asserts here)."""
 
 from __future__ import annotations
 
+import math
+
 from hil.rt.bench import GOALS, figures, meets
 
 
@@ -58,3 +60,35 @@ def test_steal_is_a_reported_figure_without_a_goal() -> None:
     assert f["host_steal_ms"]["worst"] == 300.0 and f["loaded_host_steal_ms"]["worst"] == 20.0
     assert f["long_host_steal_ms"]["worst"] == 900.0 and f["tick_host_steal_ms"]["worst"] == 0.0
     assert meets("host_steal_ms", 300.0) is None
+
+
+def test_attribution_counts_quiet_runs_and_ranks_steal() -> None:
+    from hil.rt.bench import attribution, meets_every_goal
+
+    good = {"active_fraction": 1.0, "overruns": 0, "plant_clock_slips": 0, "safe_episodes": 0,
+            "lateness_p99_ms": 0.05, "sample_to_command_p99_ms": 1.1, "rms_vs_lockstep": 1.01,
+            "host_steal_ms": 10.0, "quiet_late_ticks": 0, "stolen_late_ticks": 0}
+    series = [
+        good,
+        {**good, "host_steal_ms": 20.0, "lateness_p99_ms": 0.08},
+        {**good, "host_steal_ms": 300.0, "lateness_p99_ms": 2.0, "overruns": 3,
+         "sample_to_command_p99_ms": 3.0, "stolen_late_ticks": 3},
+        {**good, "host_steal_ms": 30.0, "sample_to_command_p99_ms": 1.6},  # quiet, a miss
+        {**good, "host_steal_ms": 120.0, "lateness_p99_ms": 0.5, "quiet_late_ticks": 1},
+    ]
+    assert meets_every_goal(good) and not meets_every_goal(series[3])
+    assert not meets_every_goal({k: v for k, v in good.items() if k != "rms_vs_lockstep"})
+    a = attribution(series)
+    assert a["runs"] == 5 and a["runs_meeting_every_goal"] == 2
+    assert a["quiet_runs"] == 3 and a["quiet_runs_meeting_every_goal"] == 2
+    assert a["spearman_steal"]["lateness_p99_ms"] > 0.8
+    assert a["late_ticks_quiet"] == 1 and a["late_ticks_stolen"] == 3
+
+
+def test_unmeasured_split_figures_are_left_out() -> None:
+    run = {"active_fraction": 1.0, "overruns": 0, "plant_clock_slips": 0, "safe_episodes": 0,
+           "lateness_p99_ms": 0.1, "sample_to_command_p99_ms": 1.0, "rms_vs_lockstep": 1.0,
+           "compute_p50_ms": 0.05, "compute_p99_ms": 0.1, "quiet_lateness_p99_ms": math.nan}
+    f = figures({"series": [run, {**run, "quiet_lateness_p99_ms": 0.04}]})
+    assert f["quiet_lateness_p99_ms"] == {"worst": 0.04, "median": 0.04}  # NaN dropped
+    assert "quiet_late_ticks" not in f
