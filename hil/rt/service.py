@@ -289,11 +289,11 @@ class ControllerService:
         changed = self.state != state_before or bits != self.faults
         self.faults = bits
         self._send_valve(cmd)
+        if new_set and inputs.set_arrival is not None:  # stamped as VALVE_CMD left
+            self.stats.set_to_send.add(max(self.clock.now() - inputs.set_arrival, 0.0))
         if now >= self._next_status or changed:  # its cycle, and at once on a change
             self._send_status()
             self._next_status = now + self._status_period
-        if new_set and inputs.set_arrival is not None:
-            self.stats.set_to_send.add(max(self.clock.now() - inputs.set_arrival, 0.0))
         compute = time.perf_counter() - wall0
         return TickRecord(self.stats.ticks, now - self._t0, now, self.state, bits, m, cmd,
                           0.0, compute, estimate, self.delay.long_delay)

@@ -453,3 +453,23 @@ def test_receive_until_stops_at_once_when_asked() -> None:
         assert inputs.drain(rig.bus_svc, rig.clock.now()) == 1  # the set is still queued
     finally:
         rig.close()
+
+
+def test_set_to_command_is_stamped_when_valve_cmd_leaves_not_after_ctrl_status(
+        rig: Rig) -> None:
+    """sample_to_command ends at VALVE_CMD's send: a CTRL_STATUS sent after it in the same
+    tick (every tenth tick, and at once on a change) is not part of the latency."""
+    sends: list[str] = []
+    send = rig.svc.bus.send
+
+    def slow_send(msg: can.Message, timeout: float | None = None) -> None:
+        sends.append(rig.codec_svc.name_of(msg.arbitration_id) or "?")
+        send(msg, timeout)
+        rig.clock.advance(1e-3)  # a bus that takes 1 ms a frame
+
+    rig.svc.bus.send = slow_send  # type: ignore[method-assign]
+    rig.tick()  # INIT -> ACTIVE: VALVE_CMD, then CTRL_STATUS at once (a change)
+    assert sends == ["VALVE_CMD", "CTRL_STATUS"]
+    hist = rig.svc.stats.set_to_send
+    assert hist.count == 1
+    assert hist.max == pytest.approx(1e-3, abs=1e-9)  # not 2 ms
