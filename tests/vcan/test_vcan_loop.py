@@ -312,10 +312,11 @@ def _wait_sim(log: Path, sim_s: float, procs: list[subprocess.Popen], timeout_s:
         time.sleep(0.5)
 
 
-def _last_frame(log: Path, name: str) -> LogFrame:
-    """The newest logged frame of ``name``. It reads only the log's tail, since the VM is
-    slow. The tail grows 16 KB, then 256 KB, then the whole log, for when the sender was
-    silent for a while (a stall of ~1.5 s in the VM left none in the last 16 KB)."""
+def _last_frame(log: Path, name: str, exclude: frozenset[str] = frozenset()) -> LogFrame:
+    """The newest logged frame of ``name`` that is not one of ``exclude`` (frames the test
+    injected itself, as ``_frame_str`` gives them). It reads only the log's tail, since the
+    VM is slow. The tail grows 16 KB, then 256 KB, then the whole log, for when the sender
+    was silent for a while (a stall of ~1.5 s in the VM left none in the last 16 KB)."""
     fid = MESSAGES[name].frame_id
     size = log.stat().st_size
     for span in (16384, 262144, size):
@@ -325,7 +326,8 @@ def _last_frame(log: Path, name: str) -> LogFrame:
         tail = lines[1:] if span < size else lines  # the first line may be cut
         tail_log = log.with_suffix(".tail")
         tail_log.write_text("\n".join(tail) + "\n")
-        found = [f for f in read_candump(tail_log) if f.can_id == fid]
+        found = [f for f in read_candump(tail_log)
+                 if f.can_id == fid and _frame_str(f) not in exclude]
         if found or span >= size:
             break
     assert found, f"no {name} frame in {log}"
@@ -372,7 +374,10 @@ def realtime_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RealtimeR
         _cansend(tools["cansend"], [fr for fr in FOREIGN_FRAMES for _ in range(FOREIGN_REPEAT)])
         bad: list[str] = []
         for _ in range(BAD_CRC_FRAMES):  # a recent genuine frame with one payload bit flipped
-            f = _last_frame(log, "MOTOR_PRESSURES")
+            # not the last injected one: when no genuine frame has reached candump's log since
+            # (the emulator stalls in the VM), that is the newest, and flipping its bit back
+            # gives the genuine frame again: a counter repeat, not a CRC error (seen in CI)
+            f = _last_frame(log, "MOTOR_PRESSURES", exclude=frozenset(bad))
             data = bytearray(f.data)
             data[0] ^= 0x01
             bad.append(f"{f.can_id:08X}#{bytes(data).hex().upper()}")
