@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -29,6 +30,8 @@ LABELS = {
     "quiet_lateness_p99_ms": "  their tick lateness p99 [ms]",
     "quiet_late_ticks": "  their ticks woken > 1 period late",
     "stolen_late_ticks": "ticks woken > 1 period late, host busy",
+    "quiet_safe_entries": "SAFE episodes begun, host quiet",
+    "stolen_safe_entries": "SAFE episodes begun, host busy",
     "loaded_safe_episodes": "loaded: SAFE episodes",
     "loaded_lateness_p99_ms": "loaded: tick lateness p99 [ms]",
     "loaded_overruns": "loaded: overruns",
@@ -40,6 +43,8 @@ LABELS = {
     "long_quiet_fraction": "long run: ticks in intervals the host left alone",
     "long_quiet_late_ticks": "long run: ticks > 1 period late, host quiet",
     "long_stolen_late_ticks": "long run: ticks > 1 period late, host busy",
+    "long_quiet_safe_entries": "long run: SAFE episodes begun, host quiet",
+    "long_stolen_safe_entries": "long run: SAFE episodes begun, host busy",
     "long_host_steal_ms": "long run: host CPU steal [ms]",
     "long_rss_growth_mb": "long run: RSS growth after 1 min [MB]",
 }
@@ -89,6 +94,10 @@ def attribution_lines(host: dict | None) -> list[str]:
                      f"{host['late_ticks_quiet']:g} while the host "
                      f"left the machine alone, {host['late_ticks_stolen']:g} while it took "
                      "CPU time (docs/realtime.md, finding 6)")
+    if host.get("safe_entries_quiet", math.nan) == host.get("safe_entries_quiet", math.nan):
+        lines.append(f"SAFE episodes over the series: {host['safe_entries_quiet']:g} begun while "
+                     f"the host left the machine alone, {host['safe_entries_stolen']:g} while "
+                     "it took CPU time")
     return lines
 
 

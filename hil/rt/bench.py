@@ -170,6 +170,8 @@ class DemoFigures:
     quiet_late_ticks: float = math.nan
     stolen_late_ticks: float = math.nan
     quiet_lateness_p99_ms: float = math.nan
+    quiet_safe_entries: float = math.nan  #: SAFE episodes that began in a quiet interval
+    stolen_safe_entries: float = math.nan  #: ... while the host was taking CPU time
     rss: list[tuple[float, float, float]] = field(default_factory=list)  #: (t, ctrl, plant) MB
 
     @property
@@ -275,6 +277,8 @@ def _split_by_host(fig: DemoFigures, tick_log: Path, steals: list[hostsplit.Samp
     fig.quiet_late_ticks = split["quiet_late_ticks"]
     fig.stolen_late_ticks = split["stolen_late_ticks"]
     fig.quiet_lateness_p99_ms = split["quiet_lateness_p99_ms"]
+    fig.quiet_safe_entries = split.get("quiet_safe_entries", math.nan)
+    fig.stolen_safe_entries = split.get("stolen_safe_entries", math.nan)
 
 
 def _children(pid: int) -> list[int]:
@@ -414,7 +418,8 @@ def figures(doc: dict[str, Any]) -> dict[str, dict[str, float]]:
     for key in ("overruns", "plant_clock_slips", "safe_episodes", "lateness_p99_ms",
                 "sample_to_command_p99_ms", "rms_vs_lockstep", "compute_p50_ms",
                 "compute_p99_ms", "host_steal_ms", "quiet_lateness_p99_ms",
-                "quiet_late_ticks", "stolen_late_ticks"):
+                "quiet_late_ticks", "stolen_late_ticks", "quiet_safe_entries",
+                "stolen_safe_entries"):
         over(key, s)
     over("quiet_fraction", s, worst_is_max=False)
     loaded = doc.get("loaded", [])
@@ -429,7 +434,8 @@ def figures(doc: dict[str, Any]) -> dict[str, dict[str, float]]:
     if "long" in doc:
         lg = doc["long"]
         out["long_overruns"] = {"worst": lg["overruns"], "median": lg["overruns"]}
-        for key in ("quiet_fraction", "quiet_late_ticks", "stolen_late_ticks"):
+        for key in ("quiet_fraction", "quiet_late_ticks", "stolen_late_ticks",
+                    "quiet_safe_entries", "stolen_safe_entries"):
             v = lg.get(key)
             if v is not None and v == v:
                 out[f"long_{key}"] = {"worst": v, "median": v}
@@ -478,6 +484,8 @@ def attribution(series: list[dict[str, Any]]) -> dict[str, Any]:
                                      "rms_vs_lockstep")},
         "late_ticks_quiet": total("quiet_late_ticks"),
         "late_ticks_stolen": total("stolen_late_ticks"),
+        "safe_entries_quiet": total("quiet_safe_entries"),
+        "safe_entries_stolen": total("stolen_safe_entries"),
     }
 
 

@@ -29,6 +29,9 @@ STOLEN_MS = 10.0
 #: intervals either side of a stolen one that count as stolen too
 GUARD_INTERVALS = 1
 
+#: CTRL_STATUS state codes in the tick log (hil.rt.state.State; not imported: pure numbers)
+STATE_ACTIVE, STATE_SAFE = 1, 2
+
 #: one steal reading: (time.monotonic() [s], steal per CPU since boot [ms])
 Sample = tuple[float, Sequence[float]]
 
@@ -63,6 +66,9 @@ def split_ticks(ticks: dict[str, np.ndarray], samples: Sequence[Sample], dt_s: f
     ``ticks``: the tick log's columns ``t_mono`` [s] and ``lateness_s``. A tick is *late*
     when it woke more than a period after its deadline (most of the service's overruns; the
     service also counts a tick that ended after two deadlines, which the log does not show).
+    With a ``state`` column (CTRL_STATUS codes) it also counts the ticks that went from
+    ACTIVE to SAFE (a SAFE episode begins) on each side: ``quiet_safe_entries``,
+    ``stolen_safe_entries``.
     Returns ``quiet_fraction`` (of the ticks), ``quiet_late_ticks``, ``stolen_late_ticks``,
     ``quiet_lateness_p99_ms`` and ``quiet_lateness_max_ms`` (NaN when no tick was quiet)."""
     t = np.asarray(ticks["t_mono"], dtype=float)
@@ -72,7 +78,14 @@ def split_ticks(ticks: dict[str, np.ndarray], samples: Sequence[Sample], dt_s: f
     late = timed & (lateness > dt_s)
     n = int(timed.sum())
     q_late = lateness[quiet]
-    return {
+    out: dict[str, float] = {}
+    if "state" in ticks:
+        state = np.asarray(ticks["state"], dtype=float)
+        entry = np.zeros(state.shape, dtype=bool)
+        entry[1:] = (state[1:] == STATE_SAFE) & (state[:-1] == STATE_ACTIVE)
+        out["quiet_safe_entries"] = int((entry & quiet).sum())
+        out["stolen_safe_entries"] = int((entry & ~quiet).sum())
+    return out | {
         "quiet_fraction": float(quiet.sum() / n) if n else math.nan,
         "quiet_late_ticks": int((late & quiet).sum()),
         "stolen_late_ticks": int((late & ~quiet).sum()),

@@ -83,6 +83,11 @@ def test_attribution_counts_quiet_runs_and_ranks_steal() -> None:
     assert a["quiet_runs"] == 3 and a["quiet_runs_meeting_every_goal"] == 2
     assert a["spearman_steal"]["lateness_p99_ms"] > 0.8
     assert a["late_ticks_quiet"] == 1 and a["late_ticks_stolen"] == 3
+    assert a["safe_entries_quiet"] != a["safe_entries_quiet"]  # not measured: NaN
+    series[2]["stolen_safe_entries"] = 2
+    series[0]["quiet_safe_entries"] = 0
+    a = attribution(series)
+    assert a["safe_entries_stolen"] == 2 and a["safe_entries_quiet"] == 0
 
 
 def test_unmeasured_split_figures_are_left_out() -> None:

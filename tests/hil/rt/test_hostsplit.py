@@ -73,3 +73,17 @@ def test_spearman() -> None:
     assert math.isnan(spearman([1, 2], [1, 2]))  # too few pairs
     assert math.isnan(spearman([1, 1, 1], [1, 2, 3]))  # constant
     assert spearman([1, 2, math.nan, 3], [1, 2, 5, 3]) == pytest.approx(1.0)  # NaN pair dropped
+
+
+def test_safe_episodes_are_split_by_where_they_began() -> None:
+    r = _readings([[0, 0]] * 3 + [[0, 40]] + [[0, 0]] * 6)  # interval 3 stolen (2-4 not quiet)
+    t = 100.0 + DT * np.arange(400)
+    state = np.full(400, 1.0)  # ACTIVE
+    state[130:200] = 2.0  # SAFE from t = 100.65 s (interval 3: the host's)
+    state[300:320] = 2.0  # SAFE from t = 101.5 s (interval 7: quiet)
+    state[330:340] = 0.0  # INIT, then SAFE: not an ACTIVE -> SAFE entry
+    state[340:350] = 2.0
+    s = split_ticks({"t_mono": t, "lateness_s": np.zeros(400), "state": state}, r, DT)
+    assert s["stolen_safe_entries"] == 1 and s["quiet_safe_entries"] == 1
+    assert "quiet_safe_entries" not in split_ticks(
+        {"t_mono": t, "lateness_s": np.zeros(400)}, r, DT)  # no state column: not counted
