@@ -40,6 +40,8 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from controller.factory import make_controller
 from controller.params import ControllerParams, load_controller_params
 from hil.can import frames
@@ -268,11 +270,17 @@ def demo_once(params: ControllerParams, seed: int, duration_s: float = 10.0,
 
 def _split_by_host(fig: DemoFigures, tick_log: Path, steals: list[hostsplit.Sample],
                    dt_s: float) -> None:
-    """Fill ``fig``'s quiet/stolen figures from the demo's tick log (left NaN when the log
-    or the steal readings are missing)."""
+    """Fill ``fig``'s quiet/stolen figures from the demo's tick log, up to the plant's last
+    row in ``truth.csv`` (left NaN when the log or the steal readings are missing)."""
     if not tick_log.exists() or not steals or not steals[0][1]:
         return
-    split = hostsplit.split_ticks(read_csv(tick_log), steals, dt_s)
+    truth = tick_log.with_name("truth.csv")  # the plant's rows: its last frame ends the run
+    t_end = None
+    if truth.exists():
+        t_plant = read_csv(truth).get("t_mono")
+        if t_plant is not None and np.isfinite(t_plant).any():
+            t_end = float(np.nanmax(t_plant))
+    split = hostsplit.split_ticks(read_csv(tick_log), steals, dt_s, t_end=t_end)
     fig.quiet_fraction = split["quiet_fraction"]
     fig.quiet_late_ticks = split["quiet_late_ticks"]
     fig.stolen_late_ticks = split["stolen_late_ticks"]

@@ -60,7 +60,8 @@ def quiet_mask(t_mono: np.ndarray, samples: Sequence[Sample], stolen_ms: float =
 
 
 def split_ticks(ticks: dict[str, np.ndarray], samples: Sequence[Sample], dt_s: float,
-                stolen_ms: float = STOLEN_MS, guard: int = GUARD_INTERVALS) -> dict[str, float]:
+                stolen_ms: float = STOLEN_MS, guard: int = GUARD_INTERVALS,
+                t_end: float | None = None) -> dict[str, float]:
     """The tick figures of a run split into quiet and stolen intervals.
 
     ``ticks``: the tick log's columns ``t_mono`` [s] and ``lateness_s``. A tick is *late*
@@ -68,12 +69,15 @@ def split_ticks(ticks: dict[str, np.ndarray], samples: Sequence[Sample], dt_s: f
     service also counts a tick that ended after two deadlines, which the log does not show).
     With a ``state`` column (CTRL_STATUS codes) it also counts the ticks that went from
     ACTIVE to SAFE (a SAFE episode begins) on each side: ``quiet_safe_entries``,
-    ``stolen_safe_entries``.
+    ``stolen_safe_entries``. ``t_end`` [s]: only the ticks up to then (the plant's last
+    frame: after it the inputs go stale by design, and the run's own metrics stop there).
     Returns ``quiet_fraction`` (of the ticks), ``quiet_late_ticks``, ``stolen_late_ticks``,
     ``quiet_lateness_p99_ms`` and ``quiet_lateness_max_ms`` (NaN when no tick was quiet)."""
     t = np.asarray(ticks["t_mono"], dtype=float)
     lateness = np.asarray(ticks["lateness_s"], dtype=float)
     timed = np.isfinite(lateness) & np.isfinite(t)
+    if t_end is not None:
+        timed &= t <= t_end
     quiet = quiet_mask(t, samples, stolen_ms, guard) & timed
     late = timed & (lateness > dt_s)
     n = int(timed.sum())
@@ -83,6 +87,7 @@ def split_ticks(ticks: dict[str, np.ndarray], samples: Sequence[Sample], dt_s: f
         state = np.asarray(ticks["state"], dtype=float)
         entry = np.zeros(state.shape, dtype=bool)
         entry[1:] = (state[1:] == STATE_SAFE) & (state[:-1] == STATE_ACTIVE)
+        entry &= timed
         out["quiet_safe_entries"] = int((entry & quiet).sum())
         out["stolen_safe_entries"] = int((entry & ~quiet).sum())
     return out | {

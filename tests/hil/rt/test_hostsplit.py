@@ -87,3 +87,17 @@ def test_safe_episodes_are_split_by_where_they_began() -> None:
     assert s["stolen_safe_entries"] == 1 and s["quiet_safe_entries"] == 1
     assert "quiet_safe_entries" not in split_ticks(
         {"t_mono": t, "lateness_s": np.zeros(400)}, r, DT)  # no state column: not counted
+
+
+def test_ticks_after_the_plant_stopped_are_left_out() -> None:
+    r = _readings([[0]] * 10)
+    t = 100.0 + DT * np.arange(400)
+    state = np.full(400, 1.0)
+    state[390:] = 2.0  # SAFE after the plant's last frame (t = 101.9 s): by design
+    lateness = np.zeros(400)
+    lateness[395] = 0.02
+    ticks = {"t_mono": t, "lateness_s": lateness, "state": state}
+    s = split_ticks(ticks, r, DT, t_end=101.9)
+    assert s["quiet_safe_entries"] == 0 and s["quiet_late_ticks"] == 0
+    s = split_ticks(ticks, r, DT)
+    assert s["quiet_safe_entries"] == 1 and s["quiet_late_ticks"] == 1
