@@ -89,12 +89,12 @@ def attribution_lines(host: dict | None) -> list[str]:
         f"{_fmt(rho['lateness_p99_ms'])}, set -> VALVE_CMD p99 "
         f"{_fmt(rho['sample_to_command_p99_ms'])}, RMS / lockstep {_fmt(rho['rms_vs_lockstep'])}",
     ]
-    if host["late_ticks_quiet"] == host["late_ticks_quiet"]:
+    if not math.isnan(host.get("late_ticks_quiet", math.nan)):
         lines.append("ticks woken more than a period late over the series: "
                      f"{host['late_ticks_quiet']:g} while the host "
                      f"left the machine alone, {host['late_ticks_stolen']:g} while it took "
                      "CPU time (docs/realtime.md, finding 6)")
-    if host.get("safe_entries_quiet", math.nan) == host.get("safe_entries_quiet", math.nan):
+    if not math.isnan(host.get("safe_entries_quiet", math.nan)):
         lines.append(f"SAFE episodes over the series: {host['safe_entries_quiet']:g} begun while "
                      f"the host left the machine alone, {host['safe_entries_stolen']:g} while "
                      "it took CPU time")

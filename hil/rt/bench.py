@@ -111,6 +111,9 @@ STEAL_REPORT_MS = 50.0
 #: how often the host's steal is read while a demo runs [s] (10 s demos / the long run), and
 #: the long run's resident memory [s]
 STEAL_POLL_S = 0.2
+#: the DemoFigures fields filled from hostsplit.split_ticks (same names)
+SPLIT_FIGURES = ("quiet_fraction", "quiet_late_ticks", "stolen_late_ticks",
+                 "quiet_lateness_p99_ms", "quiet_safe_entries", "stolen_safe_entries")
 STEAL_POLL_LONG_S = 0.5
 RSS_POLL_S = 5.0
 
@@ -281,12 +284,8 @@ def _split_by_host(fig: DemoFigures, tick_log: Path, steals: list[hostsplit.Samp
         if t_plant is not None and np.isfinite(t_plant).any():
             t_end = float(np.nanmax(t_plant))
     split = hostsplit.split_ticks(read_csv(tick_log), steals, dt_s, t_end=t_end)
-    fig.quiet_fraction = split["quiet_fraction"]
-    fig.quiet_late_ticks = split["quiet_late_ticks"]
-    fig.stolen_late_ticks = split["stolen_late_ticks"]
-    fig.quiet_lateness_p99_ms = split["quiet_lateness_p99_ms"]
-    fig.quiet_safe_entries = split.get("quiet_safe_entries", math.nan)
-    fig.stolen_safe_entries = split.get("stolen_safe_entries", math.nan)
+    for key in SPLIT_FIGURES:
+        setattr(fig, key, split.get(key, math.nan))
 
 
 def _children(pid: int) -> list[int]:

@@ -97,3 +97,18 @@ def test_unmeasured_split_figures_are_left_out() -> None:
     f = figures({"series": [run, {**run, "quiet_lateness_p99_ms": 0.04}]})
     assert f["quiet_lateness_p99_ms"] == {"worst": 0.04, "median": 0.04}  # NaN dropped
     assert "quiet_late_ticks" not in f
+
+
+def test_attribution_lines_leave_out_what_was_not_split() -> None:
+    from hil.commands.bench import attribution_lines
+
+    host = {"runs": 2, "runs_meeting_every_goal": 1, "quiet_run_ms": 40.0, "quiet_runs": 1,
+            "quiet_runs_meeting_every_goal": 1,
+            "spearman_steal": {"lateness_p99_ms": math.nan, "sample_to_command_p99_ms": 0.5,
+                               "rms_vs_lockstep": 0.1},
+            "late_ticks_quiet": math.nan, "late_ticks_stolen": math.nan,
+            "safe_entries_quiet": 0.0, "safe_entries_stolen": 3.0}
+    lines = attribution_lines(host)
+    assert len(lines) == 3 and "1 of 2" in lines[0] and "lateness p99 -" in lines[1]
+    assert "0 begun while the host left the machine alone, 3 while" in lines[2]
+    assert attribution_lines(None) == [] and attribution_lines({"runs": 0}) == []
