@@ -384,6 +384,12 @@ def bus_metrics(result: DemoResult) -> dict[str, object]:
         "compute_p99_ms": comp.percentile(99) * 1e3,
         "sample_to_command_p50_ms": s2c.percentile(50) * 1e3,
         "sample_to_command_p99_ms": s2c.percentile(99) * 1e3,
+        # how the ticks used the sensor sets (docs/realtime.md, finding 10)
+        "ticks_without_new_set": st.ticks_without_new_set,
+        "sets_unused": st.sets_unused,
+        "late_sets": st.late_sets,
+        "late_sets_caught": st.late_sets_caught,
+        "late_set_wait_p99_ms": st.waited.percentile(99) * 1e3,
         "loop_delay_estimate_p99_ms": svc.delay.hist.percentile(99) * 1e3,
         "long_delay_switches": svc.delay.switches,
         "pressure_limited": svc.limiter.active if svc.limiter is not None else 0,

@@ -109,6 +109,11 @@ class TickStats:
     waited: Histogram = field(default_factory=Histogram)
     late_sets: int = 0  #: ticks that waited for a set; of them, the set came in time:
     late_sets_caught: int = 0
+    #: ticks that sent a controller command without a new sensor set since the tick before
+    #: (the controller used the previous sample again)
+    ticks_without_new_set: int = 0
+    #: complete sensor sets that no tick used: a newer one had arrived by the next tick
+    sets_unused: int = 0
 
     def record(self, lateness: float, compute: float) -> None:
         self.ticks += 1
@@ -267,6 +272,8 @@ class ControllerService:
         inputs.drain(self.bus, now)
         new_set = inputs.sets != self._sets_seen
         if new_set:
+            if self._sets_seen:  # (the sets before the first tick are not "unused")
+                self.stats.sets_unused += inputs.sets - self._sets_seen - 1
             self._sets_seen = inputs.sets
             assert inputs.set_arrival is not None
             self.delay.on_set(inputs.set_arrival, inputs.set_counter)
@@ -275,6 +282,8 @@ class ControllerService:
         decision = next_state(self.machine, checks, self.config.hold_time_s)
         self._set_machine(decision.machine, checks.faults)
         cmd = self._run_controller(decision, m) if m is not None else None
+        if cmd is not None and not new_set:
+            self.stats.ticks_without_new_set += 1
         estimate = math.nan
         if self.config.delay_monitor:
             estimate = self.delay.on_tick(now, record=self.state is State.ACTIVE)

@@ -79,6 +79,10 @@ def test_demo_realtime_with_telemetry_default(tmp_path: Path, capsys) -> None:
     for key in ("overruns", "lateness_p50_ms", "lateness_p99_ms", "compute_p50_ms",
                 "compute_p99_ms", "sample_to_command_p99_ms"):
         assert isinstance(doc["bus"][key], (int, float)), key
+    bus = doc["bus"]  # how the ticks used the sensor sets
+    for key in ("ticks_without_new_set", "sets_unused", "late_sets", "late_sets_caught"):
+        assert isinstance(bus[key], int) and 0 <= bus[key] <= bus["ticks"], key
+    assert bus["late_sets_caught"] <= bus["late_sets"]
     assert doc["plant_in_own_process"] is True  # the plant ran as a separate process
     rt = doc["bus"]["realtime"]
     assert set(rt) == {"applied", "refused"} and rt["applied"]  # what was applied is said

@@ -473,3 +473,28 @@ def test_set_to_command_is_stamped_when_valve_cmd_leaves_not_after_ctrl_status(
     hist = rig.svc.stats.set_to_send
     assert hist.count == 1
     assert hist.max == pytest.approx(1e-3, abs=1e-9)  # not 2 ms
+
+
+def test_ticks_count_how_they_used_the_sensor_sets(rig: Rig) -> None:
+    """metrics.json's ticks_without_new_set / sets_unused: a tick that sends a command
+    without a new set reused the previous sample; a set superseded before any tick used it
+    is unused. Sets before the first tick are not counted."""
+    rig.send_inputs()  # a set before the first tick: the first tick uses the newest
+    for _ in range(3):
+        rig.tick()
+    st = rig.svc.stats
+    assert rig.svc.state == State.ACTIVE
+    assert (st.ticks_without_new_set, st.sets_unused) == (0, 0)
+    cmd = rig.tick(skip=("SWING_STATE", "MOTOR_PRESSURES", "LINK_ANGLES"))
+    assert cmd is not None  # not stale yet (3 cycles): a command from the previous sample
+    assert (st.ticks_without_new_set, st.sets_unused) == (1, 0)
+    rig.send_inputs()
+    rig.send_inputs()
+    rig.tick()  # three sets since the last tick: the newest drives it, two were never used
+    assert (st.ticks_without_new_set, st.sets_unused) == (1, 2)
+    cmds = [rig.tick(skip=("SWING_STATE", "MOTOR_PRESSURES", "LINK_ANGLES"))
+            for _ in range(6)]  # no sets: SAFE once stale; a neutral SAFE tick is no reuse
+    assert rig.svc.state == State.SAFE
+    sent = sum(c is not None for c in cmds)
+    assert 1 <= sent < len(cmds)
+    assert st.ticks_without_new_set == 1 + sent
