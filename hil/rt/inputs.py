@@ -81,14 +81,20 @@ class InputStore:
         self.frames = 0  #: frames drained
 
     def _arrival(self, msg: can.Message, now: float) -> float:
+        """The frame's arrival on the service's clock: its wall timestamp mapped through both
+        clocks read *now* (a ``now`` read before the frame was taken, e.g. at the start of a
+        drain, would move every frame's arrival earlier by the time since: seen as sets
+        "arriving" up to ~0.1 ms before the plant sent them). ``now`` where the frame has no
+        usable timestamp, and on a virtual clock."""
         if not self.wall_timestamps:
             return now
         ts = msg.timestamp
         if not ts:
             return now
-        age = time.time() - ts
+        wall, mono = time.time(), self.now()
+        age = wall - ts
         if 0.0 <= age <= MAX_TIMESTAMP_SKEW_S:
-            return now - age
+            return mono - age
         return now
 
     def feed(self, msg: can.Message, now: float) -> bool:
