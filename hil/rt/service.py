@@ -139,6 +139,10 @@ class TickRecord:
     compute_s: float
     loop_delay_s: float = math.nan  #: the loop-delay estimate of this tick [s]
     long_delay: bool = False  #: the long-delay gains were in use
+    #: when the measurement's SWING_STATE frame arrived (service clock) [s]; NaN without a
+    #: measurement. It names the sensor sample the tick used (the tick log's join pairs
+    #: the tick with the plant's truth at that sample, whenever the tick ran)
+    sample_t_mono: float = math.nan
 
 
 class ControllerService:
@@ -304,8 +308,10 @@ class ControllerService:
             self._send_status()
             self._next_status = now + self._status_period
         compute = time.perf_counter() - wall0
+        sample = inputs.latest.get("SWING_STATE") if m is not None else None
         return TickRecord(self.stats.ticks, now - self._t0, now, self.state, bits, m, cmd,
-                          0.0, compute, estimate, self.delay.long_delay)
+                          0.0, compute, estimate, self.delay.long_delay,
+                          sample.t_rx if sample is not None else math.nan)
 
     def _run_controller(self, d: Decision, m: Measurement) -> Command | None:
         if d.reset:

@@ -4,14 +4,15 @@ Each tick the service hands a :class:`~hil.rt.service.TickRecord` to its sinks;
 :class:`TickRecorder` streams them as rows to ``ticks.csv`` (a background writer, so the
 200 Hz path only appends a tuple, and a crash leaves the rows up to the last flush).
 :func:`join` pairs every tick with the plant's truth at the sensor sample that tick used (the
-newest sample sent before the tick), streaming, which is the same pairing the batch
-simulation records, so a run over a bus gives the same ``timeseries.csv`` columns and metrics
-as ``hil simulate``.
+newest sample sent before that sample's SWING_STATE arrived), streaming, which is the same
+pairing the batch simulation records, so a run over a bus gives the same ``timeseries.csv``
+columns and metrics as ``hil simulate``.
 """
 
 from __future__ import annotations
 
 import csv
+from collections import deque
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -23,12 +24,18 @@ from hil.runs.rowstream import RowStream
 from hil.sim.batch import COLUMNS, RunResult
 
 NAN = float("nan")
+#: truth rows kept for ticks whose sample is older than the newest row already reached
+RECENT_TRUTH_ROWS = 64
+#: a sample belongs to the newest truth row sent at most this long after it arrived [s]
+#: (the two processes' clocks map to each other to microseconds; a frame leaves tens of
+#: microseconds after its row's stamp; the next row is a period later)
+SAMPLE_TOLERANCE_S = 1e-4
 
 TICK_COLUMNS: tuple[str, ...] = (
     "t", "t_mono", "state", "faults", "omega_input", "omega_meas", "omega_d", "e_w_meas",
     "P_L_meas", "P_Ld", "e_p", "Q_Ld", "u", "i_a_mA", "i_b_mA", "robust_gain",
     "beta_hat_1", "beta_hat_2", "beta_hat_3", "beta_hat_4", "beta_hat_5", "beta_hat_6",
-    "lateness_s", "compute_s", "loop_delay_s", "long_delay",
+    "lateness_s", "compute_s", "loop_delay_s", "long_delay", "sample_t_mono",
 )
 
 
@@ -43,7 +50,7 @@ def tick_row(rec: TickRecord) -> tuple[float, ...]:
         d.P_Ld if d else NAN, d.e_p if d else NAN, d.Q_Ld if d else NAN, d.u if d else 0.0,
         cmd.i_a_mA if cmd else 0.0, cmd.i_b_mA if cmd else 0.0, d.robust_gain if d else NAN,
         *(d.beta_hat if d else (NAN,) * 6), rec.lateness_s, rec.compute_s,
-        rec.loop_delay_s, 1.0 if rec.long_delay else 0.0,
+        rec.loop_delay_s, 1.0 if rec.long_delay else 0.0, rec.sample_t_mono,
     )
 
 
@@ -114,30 +121,43 @@ JOINED = (*COLUMNS, "state", "lateness_s")
 def _joined_rows(ticks: tuple[list[str], Iterator[list[float]]],
                  truth: tuple[list[str], Iterator[list[float]]],
                  lockstep: bool) -> Iterator[tuple[float, ...]]:
-    """Pair every tick with the newest truth row sent at or before it (streaming merge of
-    two time-ordered inputs; ticks before the first truth row, and after the plant's last
-    period, are not part of the run)."""
+    """Pair every tick with the plant's truth at the sensor sample that tick used (streaming
+    merge of two time-ordered inputs; ticks before the first truth row, and after the
+    plant's last period, are not part of the run).
+
+    Lockstep: the truth row at the tick's virtual time. Real time: the newest truth row sent
+    at or before the arrival of the tick's SWING_STATE (``sample_t_mono``; a tick log without
+    that column, or a tick without a measurement: the tick's start). Pairing by the tick's
+    start instead pairs a tick that starts while the plant is sending its next set with that
+    set's truth, though the tick used the one before (docs/realtime.md, finding 12)."""
     th, trows = truth
     kh, krows = ticks
     ti = {n: i for i, n in enumerate(th)}
     ki = {n: i for i, n in enumerate(kh)}
     t_of = ti["t"] if lockstep else ti["t_mono"]
     k_of = ki["t"] if lockstep else ki["t_mono"]
+    s_of = None if lockstep else ki.get("sample_t_mono")
     cur: list[float] | None = None
+    recent: deque[list[float]] = deque(maxlen=RECENT_TRUTH_ROWS)  # cur and the rows before
     nxt = next(trows, None)
     tr_get = [ti[n] for n in ("t", "omega_input")]
     period = None
     for tk in krows:
-        when = tk[k_of] + 1e-9
+        start = tk[k_of] + 1e-9
+        sample = tk[s_of] if s_of is not None else NAN
+        when = sample + SAMPLE_TOLERANCE_S if sample == sample else start
         while nxt is not None and nxt[t_of] <= when:
             prev, cur, nxt = cur, nxt, next(trows, None)
+            recent.append(cur)
             if prev is not None and period is None:
                 period = cur[t_of] - prev[t_of]
         if cur is None:
             continue
-        if nxt is None and period is not None and when > cur[t_of] + 1.5 * period:
+        if nxt is None and period is not None and start > cur[t_of] + 1.5 * period:
             break  # the plant has stopped: ticks after its last period are not part of the run
         tr = cur
+        if tr[t_of] > when:  # an earlier sample than a tick before used: look back
+            tr = next((r for r in reversed(recent) if r[t_of] <= when), recent[0])
         w_d = tk[ki["omega_d"]]
         yield (
             tr[tr_get[0]], tr[tr_get[1]], w_d, tr[ti["omega"]], tr[ti["omega"]] - w_d,
@@ -158,8 +178,9 @@ def join(ticks: tuple[list[str], Iterator[list[float]]],
     streamed (bounded memory for any run length; ``timeseries``: write every row there).
 
     Lockstep pairs by virtual time (tick ``t`` vs plant ``t``); real time by the common
-    monotonic clock (tick ``t_mono`` vs the truth row's ``t_mono``, the time its frames went
-    out). Metrics are computed over the ticks that ran the controller (``omega_d`` defined).
+    monotonic clock (the arrival of the tick's sample, ``sample_t_mono``, vs the truth row's
+    ``t_mono``, the time its frames went out; see :func:`_joined_rows`). Metrics are
+    computed over the ticks that ran the controller (``omega_d`` defined).
     """
     out = RunCollector(JOINED, timeseries, max_rows=max_rows, active_only=True)
     try:

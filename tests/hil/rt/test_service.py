@@ -498,3 +498,23 @@ def test_ticks_count_how_they_used_the_sensor_sets(rig: Rig) -> None:
     sent = sum(c is not None for c in cmds)
     assert 1 <= sent < len(cmds)
     assert st.ticks_without_new_set == 1 + sent
+
+
+def test_a_frames_arrival_is_mapped_through_both_clocks_read_together() -> None:
+    """A frame's wall timestamp is mapped to the service clock with both clocks read when
+    the frame is taken, not with a ``now`` read earlier (the start of a drain): that moved
+    the arrivals of frames drained late in a tick earlier by the time since, so sets
+    seemed to arrive before the plant sent them."""
+    from hil.rt.inputs import InputStore
+
+    mono = [1000.0]
+    store = InputStore(Codec(), lambda: mono[0], wall_timestamps=True)
+    tx = Codec()
+    msg = tx.encode("SWING_STATE", {"omega": 0.1, "theta": 0.0}, timestamp=time.time() - 0.002)
+    store.feed(msg, 999.9)  # a 'now' read 100 ms before this frame was taken
+    t_rx = store.latest["SWING_STATE"].t_rx
+    assert t_rx == pytest.approx(1000.0 - 0.002, abs=5e-4)
+    # no usable timestamp (or a virtual clock): the given 'now', as before
+    msg = tx.encode("SWING_STATE", {"omega": 0.1, "theta": 0.0}, timestamp=0.0)
+    store.feed(msg, 999.95)
+    assert store.latest["SWING_STATE"].t_rx == 999.95
