@@ -19,11 +19,14 @@ from pathlib import Path
 import numpy as np
 
 from hil.rt.service import TickRecord
+from hil.rt.state import State
 from hil.runs.collector import DEFAULT_MAX_ROWS, RunCollector
 from hil.runs.rowstream import RowStream
 from hil.sim.batch import COLUMNS, RunResult
 
 NAN = float("nan")
+#: the tick log's state column value of INIT (hil.rt.state.State.INIT)
+INIT_STATE = float(State.INIT)
 #: truth rows kept for ticks whose sample is older than the newest row already reached
 RECENT_TRUTH_ROWS = 64
 #: a sample belongs to the newest truth row sent at most this long after it arrived [s]
@@ -116,9 +119,33 @@ def _iter_columns(cols: dict[str, np.ndarray]) -> tuple[list[str], Iterator[list
 
 #: the joined run's columns: the timeseries plus the tick's state and lateness
 JOINED = (*COLUMNS, "state", "lateness_s")
+STATE_INDEX = JOINED.index("state")
+#: INIT rows at the start that are start-up, not a failure to be ACTIVE (1 s at 200 Hz)
+START_UP_ROWS = 200
 
 
 def _joined_rows(ticks: tuple[list[str], Iterator[list[float]]],
+                 truth: tuple[list[str], Iterator[list[float]]],
+                 lockstep: bool) -> Iterator[tuple[float, ...]]:
+    """:func:`_paired_rows` without the start-up: the ticks still in INIT before the service
+    first left it, if it did within :data:`START_UP_ROWS` rows (a real-time tick can start
+    after the plant's first stamp but before that set is complete; lockstep's first tick
+    never does). A run that stays in INIT longer keeps all its rows."""
+    pending: list[tuple[float, ...]] | None = []
+    for row in _paired_rows(ticks, truth, lockstep):
+        if pending is not None:
+            if row[STATE_INDEX] == INIT_STATE and len(pending) < START_UP_ROWS:
+                pending.append(row)
+                continue
+            if row[STATE_INDEX] == INIT_STATE:  # not a start-up race: keep the INIT rows
+                yield from pending
+            pending = None
+        yield row
+    if pending:  # the run ended in INIT
+        yield from pending
+
+
+def _paired_rows(ticks: tuple[list[str], Iterator[list[float]]],
                  truth: tuple[list[str], Iterator[list[float]]],
                  lockstep: bool) -> Iterator[tuple[float, ...]]:
     """Pair every tick with the plant's truth at the sensor sample that tick used (streaming

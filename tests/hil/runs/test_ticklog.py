@@ -81,3 +81,35 @@ def test_ticks_after_the_plant_stopped_are_not_part_of_the_run() -> None:
     res = join_run(_ticks(starts, samples), truth, False, 0.0, "s", "arc", "p")
     assert [float(w) for w in res.columns["omega"]] == [0.0, 1.0, 2.0, 2.0]
     assert res.metrics["active_fraction"] == pytest.approx(1.0)
+
+
+def test_start_up_ticks_in_init_are_not_part_of_the_run_but_a_run_stuck_in_init_is() -> None:
+    """A real-time tick can start after the plant's first stamp but before that set is
+    complete: it is still INIT, start-up, not a tick the service failed to be ACTIVE in
+    (lockstep's first tick never sees it). A later INIT-free drop (SAFE) still counts."""
+    truth = _truth(6)
+    starts = [100.0002, 100.0006, 100.0056, 100.0106, 100.0156]
+    samples = [math.nan, 100.00004, 100.00504, 100.01004, 100.01504]
+    ticks = _ticks(starts, samples)
+    ticks["state"][0] = 0.0  # INIT: the first set was not complete yet
+    ticks["omega_d"][0] = math.nan
+    ticks["state"][3] = 2.0  # SAFE later in the run: the controller did not run
+    ticks["omega_d"][3] = math.nan
+    res = join_run(ticks, truth, False, 0.0, "s", "arc", "p")
+    assert res.metrics["active_fraction"] == pytest.approx(3 / 4)
+    stuck = _ticks(starts, [math.nan] * len(starts))
+    stuck["state"][:] = 0.0
+    stuck["omega_d"][:] = math.nan
+    res = join_run(stuck, truth, False, 0.0, "s", "arc", "p")
+    assert res.metrics["active_fraction"] == 0.0
+
+
+def test_a_run_that_stays_in_init_past_the_start_up_keeps_its_init_rows() -> None:
+    n = 260  # more than START_UP_ROWS ticks in INIT, then ACTIVE
+    truth = _truth(n + 2)
+    starts = [100.0006 + k * P for k in range(n)]
+    ticks = _ticks(starts, [100.00004 + k * P for k in range(n)])
+    ticks["state"][:250] = 0.0
+    ticks["omega_d"][:250] = math.nan
+    res = join_run(ticks, truth, False, 0.0, "s", "arc", "p")
+    assert res.metrics["active_fraction"] == pytest.approx(10 / n)
