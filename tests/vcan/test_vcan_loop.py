@@ -467,20 +467,26 @@ def _genuine(run: RealtimeRun) -> list[LogFrame]:
     alive counter wraps; seen in the VM, 4.4 s apart). So a frame with the copied bytes is
     kept only where it continues its message's counter sequence (the genuine original, and
     a genuine repeat); the copies follow the original (the same counter) or come out of
-    sequence later, and are dropped.
+    sequence later, and are dropped. A copy can also land where its counter happens to
+    continue the sequence (the copied frame was a multiple of 16 frames old: candump's log
+    lags under qemu); then the genuine frame after it repeats that counter, so a copy is
+    also dropped when the next frame of its message with other bytes carries its counter.
     """
-    out: list[LogFrame] = []
     ids = {m.frame_id for m in MESSAGES.values()}
+    mine = [f for f in run.frames
+            if f.extended and f.can_id in ids and _frame_str(f) not in run.injected_bad_crc]
+    out: list[LogFrame] = []
     last_counter: dict[int, int] = {}
-    for f in run.frames:
-        s = _frame_str(f)
-        if not f.extended or f.can_id not in ids or s in run.injected_bad_crc:
-            continue
+    for i, f in enumerate(mine):
         counter = int(f.signals["Counter"]) if "Counter" in f.signals else None
-        if s == run.injected_dup and counter is not None:
+        if _frame_str(f) == run.injected_dup and counter is not None:
             prev = last_counter.get(f.can_id)
             if prev is not None and (counter - prev) % 16 != 1:
                 continue  # an injected copy
+            nxt = next((g for g in mine[i + 1:] if g.can_id == f.can_id
+                        and _frame_str(g) != run.injected_dup), None)
+            if nxt is not None and int(nxt.signals["Counter"]) == counter:
+                continue  # a copy in sequence by chance: the genuine frame follows it
         if counter is not None:
             last_counter[f.can_id] = counter
         out.append(f)
