@@ -21,8 +21,8 @@ Two runs, each ``candump -L vcan0`` (can-utils) recording the whole bus to a log
   log is decoded with the cantools command line, CRCs are checked with the bitwise CRC-8/J1850
   of tests/vcan/helpers.py and the E2EDataIDs read from the DBC by cantools (item 2).
 
-Why the real-time run uses a VM fault policy (``stale_cycles = VM_STALE_CYCLES`` = 600, i.e.
-3 s for the 5 ms inputs): under qemu's software emulation the emulator runs ~5-6x slower than
+Why the real-time run uses a VM fault policy (``stale_cycles = VM_STALE_CYCLES`` = 1000,
+i.e. 5 s for the 5 ms inputs, the largest the settings file accepts): under qemu's software emulation the emulator runs ~5-6x slower than
 real time (measured: 8 s of plant in ~64 s wall; numpy and syscalls are 30-90x slower than on
 the host, a frame send ~3 ms), so sensor frames arrive every ~21-27 ms (median) with gaps up
 to ~0.6 s (p99 ~0.2 s) instead of every 5 ms. With the default policy (stale after 3 cycles =
@@ -37,7 +37,10 @@ the operator command returned to neutral. The emulator alone in the VM keeps its
 (median 5.5 ms, first gap 91 ms): the gaps come from sharing the emulated CPUs with the
 controller, candump and pytest (with the controller running, the same stall follows the first
 set every time: 2.8 and 2.4 s in two runs beside a busy host process, where the 3 s limit kept
-the run ACTIVE throughout; the kernel dropped no frame, /proc/net/softnet_stat). _safe_report
+the run ACTIVE throughout; the kernel dropped no frame, /proc/net/softnet_stat). On
+2026-12-21, with the host taking up to 3 s per 10 s of CPU time from the build machine
+(docs/realtime.md, finding 6), the same stall reached 3.3 s on every sensor message at once
+and failed a fresh-clone CI at the 3 s limit: hence 5 s. _safe_report
 prints every state change and the largest wire gap of each sensor message before a failing
 assertion, so the cause shows in the CI log, with the kernel's receive-backlog drops. Beside a
 busy host process the run still fails on the controller's VALVE_CMD period (median 11 ms, 54 %
@@ -148,7 +151,7 @@ PERIOD_S = MESSAGES["SWING_STATE"].cycle_ms / 1000.0
 START_TIMEOUT_S = 300.0  # a hil process start takes 20-40 s in the VM; this is a hang guard
 LOCKSTEP_TIMEOUT_S = 1200.0
 REALTIME_RUN_TIMEOUT_S = 900.0
-VM_STALE_CYCLES = 600.0  # real-time run in the VM: 3 s for the 5 ms inputs (module doc)
+VM_STALE_CYCLES = 1000.0  # real-time run in the VM: 5 s for the 5 ms inputs (module doc)
 STALE_CYCLES = VM_STALE_CYCLES if IN_VM else 3.0
 REALTIME_RMS_BOUND = 1.0e-3  # rad/s, on a host (module doc)
 VM_RMS_FRACTION = 0.6  # in the VM: of the RMS of omega_d (module doc)
