@@ -22,8 +22,8 @@ Two runs, each ``candump -L vcan0`` (can-utils) recording the whole bus to a log
   of tests/vcan/helpers.py and the E2EDataIDs read from the DBC by cantools (item 2).
 
 Why the real-time run uses a VM fault policy (``stale_cycles = VM_STALE_CYCLES`` = 1000,
-i.e. 5 s for the 5 ms inputs, the largest the settings file accepts): under qemu's software emulation the emulator runs ~5-6x slower than
-real time (measured: 8 s of plant in ~64 s wall; numpy and syscalls are 30-90x slower than on
+i.e. 5 s for the 5 ms inputs, the largest the settings file accepts): under qemu's software
+emulation the emulator runs ~5-6x slower than real time (measured: 8 s of plant in ~64 s wall; numpy and syscalls are 30-90x slower than on
 the host, a frame send ~3 ms), so sensor frames arrive every ~21-27 ms (median) with gaps up
 to ~0.6 s (p99 ~0.2 s) instead of every 5 ms. With the default policy (stale after 3 cycles =
 15 ms) the controller is SAFE all the time (seen: ACTIVE for 26 ms, then SAFE to the end);
@@ -175,7 +175,7 @@ def candump_cmd(tools: dict[str, str]) -> list[str]:
     return [tools["candump"], "-L", *(["-r", str(4 << 20)] if IN_VM else []), CHANNEL]
 KILL_LAG_TICKS = 60  # VM only: 300 ms of receive lag behind candump's stamp (module doc)
 STOPPED_BOUND = 0.1  # VM only: mean |omega| [rad/s] of the last 30 samples (module doc)
-AFTER_KILL_WAIT_S = 8.0 if IN_VM else 1.0  # let the controller see the inputs go stale
+AFTER_KILL_WAIT_S = 10.0 if IN_VM else 1.0  # let the controller see the inputs go stale
 
 # item 5: identifiers the controller never subscribed to (29-bit, one bit away, 11-bit)
 FOREIGN_FRAMES = (
