@@ -21,36 +21,35 @@ Two runs, each ``candump -L vcan0`` (can-utils) recording the whole bus to a log
   log is decoded with the cantools command line, CRCs are checked with the bitwise CRC-8/J1850
   of tests/vcan/helpers.py and the E2EDataIDs read from the DBC by cantools (item 2).
 
-Why the real-time run uses a VM fault policy (``stale_cycles = VM_STALE_CYCLES`` = 1000,
-i.e. 5 s for the 5 ms inputs, the largest the settings file accepts): under qemu's software
-emulation the emulator runs ~5-6x slower than real time (measured: 8 s of plant in ~64 s wall; numpy and syscalls are 30-90x slower than on
-the host, a frame send ~3 ms), so sensor frames arrive every ~21-27 ms (median) with gaps up
-to ~0.6 s (p99 ~0.2 s) instead of every 5 ms. With the default policy (stale after 3 cycles =
-15 ms) the controller is SAFE all the time (seen: ACTIVE for 26 ms, then SAFE to the end);
-with 40 cycles (200 ms) it still dropped to SAFE a dozen times. The VM config only scales the
-stale limit; everything else is the shipped policy. 200 cycles (1 s) was the
-limit until 2026-12-20: it failed CI twice in a day (ACTIVE 0.42 and 0.66 of the run) when the
-build machine was busier. Measured with one busy process on the host beside the VM: the
-emulator's second sensor set left 2.8 s after its first (its truth file's t_mono column), so
-the controller went SAFE one second after INIT -> ACTIVE and, by the policy, stayed SAFE until
-the operator command returned to neutral. The emulator alone in the VM keeps its 5 ms period
-(median 5.5 ms, first gap 91 ms): the gaps come from sharing the emulated CPUs with the
+Why the real-time run uses a VM fault policy (``stale_cycles = VM_STALE_CYCLES`` = 1000, i.e. 5
+s for the 5 ms inputs, the largest the settings file accepts): under qemu's software emulation
+the emulator runs ~5-6x slower than real time (measured: 8 s of plant in ~64 s wall; numpy and
+syscalls are 30-90x slower than on the host, a frame send ~3 ms), so sensor frames arrive every
+~21-27 ms (median) with gaps up to ~0.6 s (p99 ~0.2 s) instead of every 5 ms. With the default
+policy (stale after 3 cycles = 15 ms) the controller is SAFE all the time (seen: ACTIVE for 26
+ms, then SAFE to the end); with 40 cycles (200 ms) it still dropped to SAFE a dozen times. The
+VM config only scales the stale limit; everything else is the shipped policy. 200 cycles (1 s)
+was the limit until 2026-12-20: it failed CI twice in a day (ACTIVE 0.42 and 0.66 of the run)
+when the build machine was busier. Measured with one busy process on the host beside the VM:
+the emulator's second sensor set left 2.8 s after its first (its truth file's t_mono column),
+so the controller went SAFE one second after INIT -> ACTIVE and, by the policy, stayed SAFE
+until the operator command returned to neutral. The emulator alone in the VM keeps its 5 ms
+period (median 5.5 ms, first gap 91 ms): the gaps come from sharing the emulated CPUs with the
 controller, candump and pytest (with the controller running, the same stall follows the first
 set every time: 2.8 and 2.4 s in two runs beside a busy host process, where the 3 s limit kept
-the run ACTIVE throughout; the kernel dropped no frame, /proc/net/softnet_stat). On
-2026-12-21, with the host taking up to 3 s per 10 s of CPU time from the build machine
-(docs/realtime.md, finding 6), the same stall reached 3.3 s on every sensor message at once
-and failed a fresh-clone CI at the 3 s limit: hence 5 s. _safe_report
-prints every state change and the largest wire gap of each sensor message before a failing
-assertion, so the cause shows in the CI log, with the kernel's receive-backlog drops. Beside a
-busy host process the run still fails on the controller's VALVE_CMD period (median 11 ms, 54 %
-overruns): the VM needs both host cores.
-On a host with vcan0 (not in the VM) the default policy (3 cycles) and the strict bounds are
-used. Measured 2026-12-19 (numba kernels on, the controller's helper threads pinned with its
-tick thread): SWING_STATE every 10 ms (median), largest gap 0.41 s; 4.7 % of the ticks overran
-(a tick costs ~20x the host's: drain, encode and send are system calls and bytecode). Before
-the helpers were pinned, they ran at SCHED_FIFO 5 on CPU 0 and held the emulator back: gaps up
-to 1.6 s (SAFE mid-swing) and 44 % overruns.
+the run ACTIVE throughout; the kernel dropped no frame, /proc/net/softnet_stat). On 2026-12-21,
+with the host taking up to 3 s per 10 s of CPU time from the build machine (docs/realtime.md,
+finding 6), the same stall reached 3.3 s on every sensor message at once and failed a
+fresh-clone CI at the 3 s limit: hence 5 s. _safe_report prints every state change and the
+largest wire gap of each sensor message before a failing assertion, so the cause shows in the
+CI log, with the kernel's receive-backlog drops. Beside a busy host process the run still fails
+on the controller's VALVE_CMD period (median 11 ms, 54 % overruns): the VM needs both host
+cores. On a host with vcan0 (not in the VM) the default policy (3 cycles) and the strict bounds
+are used. Measured 2026-12-19 (numba kernels on, the controller's helper threads pinned with
+its tick thread): SWING_STATE every 10 ms (median), largest gap 0.41 s; 4.7 % of the ticks
+overran (a tick costs ~20x the host's: drain, encode and send are system calls and bytecode).
+Before the helpers were pinned, they ran at SCHED_FIFO 5 on CPU 0 and held the emulator back:
+gaps up to 1.6 s (SAFE mid-swing) and 44 % overruns.
 
 Bounds of the real-time run (behaviour, not timing):
 
