@@ -384,7 +384,7 @@ def bus_metrics(result: DemoResult) -> dict[str, object]:
         "compute_p99_ms": comp.percentile(99) * 1e3,
         "sample_to_command_p50_ms": s2c.percentile(50) * 1e3,
         "sample_to_command_p99_ms": s2c.percentile(99) * 1e3,
-        # how the ticks used the sensor sets (docs/realtime.md, finding 10)
+        # how the ticks used the sensor sets (docs/realtime.md, finding 11)
         "ticks_without_new_set": st.ticks_without_new_set,
         "sets_unused": st.sets_unused,
         "late_sets": st.late_sets,
