@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from hil.dashboard.decimate import bucket_of, minmax_decimate
-from hil.telemetry.record import NUMERIC_FIELDS, STATES
+from hil.telemetry.record import NUMERIC_FIELDS, STARTING_STATE, STATES
 from hil.telemetry.tools import SeqTracker
 
 #: default length of the charts' window [s]
@@ -273,10 +273,13 @@ class Hub:
             return list(self._machines)
 
     def has_status(self, machine_id: str) -> bool:
-        """True once the machine's status queryable has answered."""
+        """True once the machine's status queryable has answered with a running service's
+        status (an answer of ``{"state": "STARTING"}``, given while the controller waits for
+        a subscriber before its service exists, does not count: it has no configuration)."""
         with self._lock:
             m = self._machines.get(machine_id)
-            return m is not None and m.status is not None
+            return (m is not None and m.status is not None
+                    and m.status.get("state") != STARTING_STATE)
 
     def _machine(self, machine_id: str) -> Machine:
         m = self._machines.get(machine_id)

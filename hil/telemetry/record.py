@@ -43,6 +43,9 @@ REJECT_REASONS: tuple[str, ...] = (
 
 #: the known controller states (CTRL_STATUS value table)
 STATES: tuple[str, ...] = ("INIT", "ACTIVE", "SAFE", "FAULT")
+#: the status queryable's ``state`` while the controller has no service yet (it waits for a
+#: subscriber, or is still building it): such an answer has no configuration or counters
+STARTING_STATE = "STARTING"
 
 #: the numeric fields of every record (null when not available)
 NUMERIC_FIELDS: tuple[str, ...] = (

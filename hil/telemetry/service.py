@@ -25,7 +25,7 @@ from hil import version as hil_version
 from hil.can import frames
 from hil.rt.service import ControllerService, TickRecord
 from hil.telemetry.publisher import NullPublisher, PlantTruthPublisher, TelemetryPublisher
-from hil.telemetry.record import make_record
+from hil.telemetry.record import STARTING_STATE, make_record
 from hil.telemetry.zenoh_config import ZenohOptions, build_config
 
 log = logging.getLogger("hil.telemetry.publisher")
@@ -149,7 +149,7 @@ class ServiceTelemetry:
     def status(self) -> dict[str, Any]:
         svc = self.service
         if svc is None:
-            return {"state": "STARTING"}
+            return {"state": STARTING_STATE}
         st = svc.stats
         return {
             "state": svc.state.name,
@@ -203,7 +203,8 @@ def service_telemetry(opts: ZenohOptions, machine_id: str, enabled: bool,
         return ServiceTelemetry(NullPublisher()), "off"
     holder: list[ServiceTelemetry] = []
     pub, where = open_publisher(
-        opts, machine_id, status=lambda: holder[0].status() if holder else {"state": "STARTING"},
+        opts, machine_id,
+        status=lambda: holder[0].status() if holder else {"state": STARTING_STATE},
         fallback_listen=fallback_listen)
     tel = ServiceTelemetry(pub)
     holder.append(tel)

@@ -313,6 +313,23 @@ def test_status_answers_reach_the_page_once_per_change() -> None:
     assert msgs[0]["error"] == "no answer" and msgs[0]["status"]["config"]
 
 
+def test_a_starting_answer_is_shown_but_asked_again_soon() -> None:
+    # the controller answers STARTING while it waits for a subscriber: no configuration yet,
+    # so the poller must keep asking at its short retry period (a lockstep demo can end
+    # within the long one, and the page would never show the configuration)
+    hub = Hub()
+    feed(hub, synth.records(2))
+    assert not hub.has_status("m1")
+    hub.set_status("m1", {"state": "STARTING"})
+    assert not hub.has_status("m1")
+    hub.set_status("m1", None, "no answer")
+    assert not hub.has_status("m1")
+    hub.set_status("m1", {"state": "ACTIVE", "config": {"controller": "arc"}})
+    assert hub.has_status("m1")
+    hub.set_status("m1", None, "no answer")
+    assert hub.has_status("m1")  # the last full answer is kept
+
+
 def test_ctrl_status_counters_and_fault_names() -> None:
     assert ctrl_status_rejects({"crc": 1, "counter_repeat": 2, "counter_jump": 3,
                                 "out_of_range": 4, "length": 5, "unknown_id": 9}) == {
