@@ -8,7 +8,27 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from typing import Protocol
+
+#: a frame timestamp further than this from "now" is not trusted (another clock, garbage) [s]
+MAX_TIMESTAMP_SKEW_S = 1.0
+
+
+def wall_to_clock(ts: float, clock: Callable[[], float],
+                  max_skew_s: float = MAX_TIMESTAMP_SKEW_S) -> float | None:
+    """A frame's wall-clock receive timestamp ``ts`` (``time.time()`` base [s], as python-can
+    gives it) on the monotonic ``clock`` [s]; None if ``ts`` is 0, in the future or older
+    than ``max_skew_s``. Both clocks are read here, together: a "now" read earlier (say at the
+    start of a drain) would move the arrival earlier by the time since (seen: sensor sets
+    "arriving" up to ~0.1 ms before the plant had sent them)."""
+    if not ts:
+        return None
+    wall, mono = time.time(), clock()
+    age = wall - ts
+    if 0.0 <= age <= max_skew_s:
+        return mono - age
+    return None
 
 
 class Clock(Protocol):

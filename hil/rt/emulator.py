@@ -36,6 +36,7 @@ from hil.can import frames
 from hil.can.codec import Codec
 from hil.can.faults import FaultInjectingBus
 from hil.logs import RateLimited
+from hil.rt.clock import wall_to_clock
 from hil.rt.faultplan import FaultPlan, PlantFaults, SensorFaults, fault_record
 from hil.rt.realtime import RealtimeReport, RealtimeSettings, realtime_setup
 from hil.runs.rowstream import RowStream
@@ -121,15 +122,10 @@ class ValveInbox:
 
 
 def _arrival(msg: can.Message) -> float:
-    """A frame's receive time on the monotonic clock: its own (wall) timestamp if it is
-    recent and not in the future, else now."""
-    now = time.monotonic()
-    ts = msg.timestamp
-    if ts:
-        age = time.time() - ts
-        if 0.0 <= age <= 1.0:
-            return now - age
-    return now
+    """A frame's receive time on the monotonic clock: its own (wall) timestamp mapped to it
+    (:func:`~hil.rt.clock.wall_to_clock`), else now."""
+    t = wall_to_clock(msg.timestamp, time.monotonic)
+    return time.monotonic() if t is None else t
 
 
 def sleep_until(deadline: float, stop: threading.Event, spin_s: float = 0.0003) -> None:

@@ -13,7 +13,7 @@ the tick that follows a sensor set has little left to decode before it sends its
 Arrival times come from the frames' own receive timestamps where the interface gives them
 (SocketCAN: the kernel's; python-can's virtual bus: the send time), mapped from wall to the
 service's clock; otherwise, and on a virtual (lockstep) clock, the drain time. A frame whose
-timestamp is off by more than :data:`MAX_TIMESTAMP_SKEW_S` (another clock, garbage) gets the
+timestamp is off by more than :data:`hil.rt.clock.MAX_TIMESTAMP_SKEW_S` (another clock) gets the
 drain time too.
 """
 
@@ -28,9 +28,7 @@ import can
 
 from hil.can import frames
 from hil.can.codec import Frame, Receiver
-
-#: a frame timestamp further than this from "now" is not trusted [s]
-MAX_TIMESTAMP_SKEW_S = 1.0
+from hil.rt.clock import wall_to_clock
 
 
 @dataclass(frozen=True)
@@ -81,21 +79,13 @@ class InputStore:
         self.frames = 0  #: frames drained
 
     def _arrival(self, msg: can.Message, now: float) -> float:
-        """The frame's arrival on the service's clock: its wall timestamp mapped through both
-        clocks read *now* (a ``now`` read before the frame was taken, e.g. at the start of a
-        drain, would move every frame's arrival earlier by the time since: seen as sets
-        "arriving" up to ~0.1 ms before the plant sent them). ``now`` where the frame has no
-        usable timestamp, and on a virtual clock."""
+        """The frame's arrival on the service's clock: its wall timestamp mapped to it
+        (:func:`~hil.rt.clock.wall_to_clock`); ``now`` where the frame has no usable
+        timestamp, and on a virtual clock."""
         if not self.wall_timestamps:
             return now
-        ts = msg.timestamp
-        if not ts:
-            return now
-        wall, mono = time.time(), self.now()
-        age = wall - ts
-        if 0.0 <= age <= MAX_TIMESTAMP_SKEW_S:
-            return mono - age
-        return now
+        t = wall_to_clock(msg.timestamp, self.now)
+        return now if t is None else t
 
     def feed(self, msg: can.Message, now: float) -> bool:
         """Decode one received frame; True if it completed a new sensor set."""
