@@ -168,6 +168,12 @@ class DemoFigures:
     compute_p99_ms: float
     rms_e_w: float
     rms_lockstep: float = math.nan
+    #: how the ticks used the sensor sets, and the loop-delay gains (``metrics.json``'s
+    #: ``bus.*``; NaN for a demo that does not write them): ticks that sent a command from
+    #: the previous sample, sets no tick used, and switches to or from the long-delay gains
+    ticks_without_new_set: float = math.nan
+    sets_unused: float = math.nan
+    long_delay_switches: float = math.nan
     host_steal_ms: float = math.nan  #: the most any one CPU was stolen during the run [ms]
     #: the ticks split by the host's steal (hil/rt/hostsplit.py): fraction of ticks in quiet
     #: intervals, late ticks in quiet / stolen intervals, lateness p99 of the quiet ticks
@@ -195,6 +201,9 @@ def _figures(doc: dict[str, Any], seed: int) -> DemoFigures:
         sample_to_command_p99_ms=float(b["sample_to_command_p99_ms"]),
         compute_p50_ms=float(b["compute_p50_ms"]), compute_p99_ms=float(b["compute_p99_ms"]),
         rms_e_w=float(doc["rms_e_w"]),
+        ticks_without_new_set=float(b.get("ticks_without_new_set", math.nan)),
+        sets_unused=float(b.get("sets_unused", math.nan)),
+        long_delay_switches=float(b.get("long_delay_switches", math.nan)),
     )
 
 
@@ -426,7 +435,8 @@ def figures(doc: dict[str, Any]) -> dict[str, dict[str, float]]:
                 "sample_to_command_p99_ms", "rms_vs_lockstep", "compute_p50_ms",
                 "compute_p99_ms", "host_steal_ms", "quiet_lateness_p99_ms",
                 "quiet_late_ticks", "stolen_late_ticks", "quiet_safe_entries",
-                "stolen_safe_entries"):
+                "stolen_safe_entries", "ticks_without_new_set", "sets_unused",
+                "long_delay_switches"):
         over(key, s)
     over("quiet_fraction", s, worst_is_max=False)
     loaded = doc.get("loaded", [])

@@ -112,3 +112,24 @@ def test_attribution_lines_leave_out_what_was_not_split() -> None:
     assert len(lines) == 3 and "1 of 2" in lines[0] and "lateness p99 -" in lines[1]
     assert "0 begun while the host left the machine alone, 3 while" in lines[2]
     assert attribution_lines(None) == [] and attribution_lines({"runs": 0}) == []
+
+
+def test_set_usage_and_delay_switches_are_reported_per_series() -> None:
+    from hil.rt.bench import _figures
+
+    base = {"active_fraction": 1.0, "rms_e_w": 3e-4, "plant_clock_slips": 0, "safe_episodes": 0}
+    bus = {"overruns": 0, "lateness_p99_ms": 0.1, "sample_to_command_p99_ms": 1.0,
+           "compute_p50_ms": 0.1, "compute_p99_ms": 0.2}
+    full = _figures({**base, "bus": {**bus, "ticks_without_new_set": 3, "sets_unused": 1,
+                                     "long_delay_switches": 2}}, seed=4)
+    assert (full.ticks_without_new_set, full.sets_unused, full.long_delay_switches) == (3, 1, 2)
+    old = _figures({**base, "bus": bus}, seed=5)  # a metrics.json from before these keys
+    assert math.isnan(old.ticks_without_new_set) and math.isnan(old.long_delay_switches)
+    run = {"active_fraction": 1.0, "overruns": 0, "rms_vs_lockstep": 1.0,
+           "ticks_without_new_set": 0, "sets_unused": 0, "long_delay_switches": 0}
+    f = figures({"series": [run, {**run, "ticks_without_new_set": 7, "long_delay_switches": 2},
+                            {**run, "sets_unused": math.nan}]})
+    assert f["ticks_without_new_set"] == {"worst": 7, "median": 0}
+    assert f["long_delay_switches"]["worst"] == 2
+    assert f["sets_unused"] == {"worst": 0, "median": 0}  # the unmeasured run is left out
+    assert meets("long_delay_switches", 2) is None  # reported, no goal
