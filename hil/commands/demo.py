@@ -175,6 +175,17 @@ def _run(args: argparse.Namespace, scenario: Scenario, params: ControllerParams,
     return result, extra
 
 
+def state_rows(b: dict) -> list[tuple[str, str]]:
+    """The summary's state rows from :func:`~hil.rt.demo.bus_metrics`: the state at the
+    plant's end, and the service's last one, with why it is SAFE when the plant's end was not
+    (the plant stops first, then its inputs go stale: by design, and outside every figure)."""
+    end, final = b.get("state_at_plant_end"), b["final_state"]
+    if end is None or end == final:
+        return [("final state", final)]
+    why = " (inputs stale once the plant stopped)" if final == "SAFE" else ""
+    return [("state at the plant's end", end), ("final state", final + why)]
+
+
 def _summary(result: DemoResult, extra: dict, name: str, paths: list[Path], out: Path) -> None:
     m = result.run.metrics
     b = extra["bus"]
@@ -190,7 +201,7 @@ def _summary(result: DemoResult, extra: dict, name: str, paths: list[Path], out:
          f"{b['frames_sent_controller']} + {b['frames_sent_emulator']}"),
         ("frames rejected", _rejects(b["frames_rejected_controller"])),
         ("ticks ACTIVE", f"{m.get('active_fraction', 0.0):.1%}"),
-        ("final state", b["final_state"]),
+        *state_rows(b),
     ]
     print_table(summary_table(f"hil demo: {name}", ("figure", "value"), rows))
     for p in paths:

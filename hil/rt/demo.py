@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import math
 import os
 import signal
 import subprocess
@@ -35,6 +36,7 @@ from hil.rt.clock import MonotonicClock, VirtualClock
 from hil.rt.emulator import Emulator, EmulatorResult
 from hil.rt.faultplan import FaultPlan, plant_side_plan
 from hil.rt.service import ControllerService, ServiceConfig, TickRecord
+from hil.rt.state import State
 from hil.runs.ticklog import TickRecorder, fanout, join_files
 from hil.sim.batch import RunResult
 from hil.telemetry.service import ServiceTelemetry
@@ -366,6 +368,16 @@ def emu_period(codec: Codec) -> float:
     return codec.cycle_time_s("SWING_STATE")
 
 
+def state_at_plant_end(run: RunResult) -> str | None:
+    """The controller's state in the run's last row, the plant's end (None: no such row).
+    The service itself ends SAFE in real time, by design: once the plant has stopped, its
+    inputs go stale."""
+    st = run.columns.get("state")
+    if st is None or len(st) == 0 or not math.isfinite(float(st[-1])):
+        return None
+    return State(int(st[-1])).name
+
+
 def bus_metrics(result: DemoResult) -> dict[str, object]:
     """Frames, rejects and tick timing of a demo (for metrics.json and the summary)."""
     svc = result.service
@@ -404,5 +416,6 @@ def bus_metrics(result: DemoResult) -> dict[str, object]:
         "valve_cmds_accepted_emulator": result.emulator.valve_cmds,
         "send_errors_controller": svc.send_errors,
         "final_state": svc.state.name,
+        "state_at_plant_end": state_at_plant_end(result.run),
         "realtime": svc.realtime.as_dict() if svc.realtime is not None else None,
     }

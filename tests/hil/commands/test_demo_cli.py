@@ -49,6 +49,7 @@ def test_demo_lockstep_writes_the_run(tmp_path: Path, capsys: pytest.CaptureFixt
     doc = check_run_dir(out)
     assert doc["mode"] == "lockstep" and doc["bus"]["ticks"] == 601
     assert doc["bus"]["final_state"] == "ACTIVE"
+    assert doc["bus"]["state_at_plant_end"] == "ACTIVE"
     assert doc["rms_e_w"] < 1e-3
     printed = capsys.readouterr().out
     assert "RMS e_w [rad/s]" in printed and f"results in {out}" in printed
@@ -129,3 +130,17 @@ def test_status_line_says_it_waits_for_the_plant(capsys: pytest.CaptureFixture) 
     _status_line(svc, None)
     err = capsys.readouterr().err
     assert "w=+0.2500 rad/s p1= 120.0 p2=  80.0 bar (measured)" in err
+
+
+def test_the_summary_says_why_a_demo_ends_safe_after_the_plant() -> None:
+    from hil.commands.demo import state_rows
+
+    assert state_rows({"final_state": "ACTIVE", "state_at_plant_end": "ACTIVE"}) == [
+        ("final state", "ACTIVE")]
+    rows = dict(state_rows({"final_state": "SAFE", "state_at_plant_end": "ACTIVE"}))
+    assert rows["state at the plant's end"] == "ACTIVE"
+    assert rows["final state"] == "SAFE (inputs stale once the plant stopped)"
+    # SAFE during the run as well: no excuse given
+    assert state_rows({"final_state": "SAFE", "state_at_plant_end": "SAFE"}) == [
+        ("final state", "SAFE")]
+    assert state_rows({"final_state": "SAFE"}) == [("final state", "SAFE")]  # older metrics
