@@ -402,6 +402,8 @@ def bus_metrics(result: DemoResult) -> dict[str, object]:
         "late_sets": st.late_sets,
         "late_sets_caught": st.late_sets_caught,
         "late_set_wait_p99_ms": st.waited.percentile(99) * 1e3,
+        # jumps of the tick grid to the sensor schedule: 1 at start-up, +1 per lost lock
+        "phase_lock_acquisitions": svc.lock.acquisitions if svc.lock is not None else 0,
         "loop_delay_estimate_p99_ms": svc.delay.hist.percentile(99) * 1e3,
         "long_delay_switches": svc.delay.switches,
         "pressure_limited": svc.limiter.active if svc.limiter is not None else 0,

@@ -40,6 +40,7 @@ from hil.logs import RateLimited
 from hil.rt.clock import Clock
 from hil.rt.delay import DelayMonitor
 from hil.rt.inputs import InputStore, Plausibility
+from hil.rt.phaselock import PhaseLock
 from hil.rt.realtime import RealtimeReport, realtime_setup
 from hil.rt.state import Checks, Decision, Machine, State, next_state, step_failed
 from hil.rt.stats import Histogram
@@ -194,6 +195,7 @@ class ControllerService:
         self.ready = threading.Event()
         self.last_command: Command | None = None
         self.realtime: RealtimeReport | None = None
+        self.lock: PhaseLock | None = None  #: the tick grid's phase lock (real time only)
 
     # ------------------------------------------------------------------ state (read-only)
     @property
@@ -400,9 +402,11 @@ class ControllerService:
     def run_realtime(self, duration_s: float | None = None) -> None:
         """Tick at absolute deadlines ``t0 + phase + k*dt`` until stopped (or ``duration_s``).
 
-        The grid is phase-locked to the sensor schedule: after each tick the phase moves by a
-        bounded fraction of the error between the deadline and ``sync_offset_s`` after the
-        newest sensor set's arrival, so the controller uses each sample ~0.5 ms after it was
+        The grid is phase-locked to the sensor schedule (:class:`~hil.rt.phaselock.PhaseLock`:
+        a jump to the lock point when the schedule is first seen, then after each tick the
+        phase moves by a bounded fraction of the error between the deadline and
+        ``sync_offset_s`` after the newest sensor set's arrival), so the controller uses each
+        sample ~0.5 ms after it was
         sent instead of up to a whole period later (loop delay eats the e_p loop's margin:
         see docs/tuning.md). While locked, a tick whose set has not arrived by its deadline
         waits for it up to ``sync_wait_s`` (blocking on the bus, so it runs the moment the set
@@ -426,13 +430,12 @@ class ControllerService:
         clock = self.clock
         cfg, dt, st, inputs = self.config, self.dt_s, self.stats, self.inputs
         t0 = clock.now()
-        phase = 0.0
-        last_arrival: float | None = None
-        locked = False
+        lock = self.lock = PhaseLock(dt, cfg.sync_offset_s, cfg.sync_gain, cfg.sync_max_step_s,
+                                     enabled=cfg.sync_enabled)
         k = 0
         spin_s = getattr(clock, "spin_s", None)  # a wall clock: receive while waiting
         while not self.stop_event.is_set():
-            deadline = t0 + phase + k * dt
+            deadline = t0 + lock.phase + k * dt
             if duration_s is not None and deadline - t0 > duration_s:
                 break
             if spin_s is not None:  # decode what arrives now, not after the deadline
@@ -442,7 +445,7 @@ class ControllerService:
                 break
             start = clock.now()
             lateness = start - deadline
-            if locked and cfg.sync_wait_s > 0.0:
+            if lock.locked and cfg.sync_wait_s > 0.0:
                 inputs.drain(self.bus, start)
                 if inputs.sets == self._sets_seen:  # the set is late: wait for it, briefly
                     st.late_sets += 1
@@ -454,19 +457,8 @@ class ControllerService:
             rec = self.tick(start)
             self._finish_tick(rec, lateness)
             k += 1
-            arrival = inputs.set_arrival
-            if cfg.sync_enabled and arrival is not None and arrival != last_arrival:
-                # lock only to a regular schedule at our period (sets arriving dt +- 20 % apart);
-                # a slow or irregular sender leaves the grid free-running at exactly dt
-                regular = last_arrival is not None and abs(arrival - last_arrival - dt) <= 0.2 * dt
-                last_arrival = arrival
-                locked = regular
-                if regular:
-                    err = deadline - arrival - cfg.sync_offset_s
-                    err = (err + 0.5 * dt) % dt - 0.5 * dt  # wrapped into [-dt/2, dt/2)
-                    step = max(-cfg.sync_max_step_s, min(cfg.sync_max_step_s, cfg.sync_gain * err))
-                    phase -= step
-            late_periods = int((clock.now() - t0 - phase) / dt) - k
+            lock.after_tick(deadline, inputs.set_arrival, clock.now())
+            late_periods = int((clock.now() - t0 - lock.phase) / dt) - k
             if lateness > dt or late_periods > 0:
                 st.overruns += 1
             if late_periods > 0:  # skip the deadlines already missed; count them

@@ -84,6 +84,10 @@ def test_demo_realtime_with_telemetry_default(tmp_path: Path, capsys) -> None:
     for key in ("ticks_without_new_set", "sets_unused", "late_sets", "late_sets_caught"):
         assert isinstance(bus[key], int) and 0 <= bus[key] <= bus["ticks"], key
     assert bus["late_sets_caught"] <= bus["late_sets"]
+    # how often the tick grid jumped to the sets (timing-dependent: only its type is checked
+    # here; tests/hil/rt/test_phaselock.py tests the lock itself)
+    assert isinstance(bus["phase_lock_acquisitions"], int)
+    assert 0 <= bus["phase_lock_acquisitions"] <= bus["ticks"]
     assert doc["plant_in_own_process"] is True  # the plant ran as a separate process
     rt = doc["bus"]["realtime"]
     assert set(rt) == {"applied", "refused"} and rt["applied"]  # what was applied is said
