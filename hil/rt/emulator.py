@@ -88,6 +88,24 @@ class ValveInbox:
             n += self.feed(msg, _arrival(msg))
         return n
 
+    def discard_queued(self, bus: can.BusABC, limit: int = 100_000) -> int:
+        """Drop every frame already queued, undecoded, and forget the counter references:
+        what was sent before the plant's time began is stale. Returns the frames dropped.
+
+        Why: a bus's receive queue may hold only a few frames (a ``swinghil`` member's Unix
+        datagram socket: ``net.unix.max_dgram_qlen``, 10 by default), so a plant that joins
+        the bus seconds before its loop starts holds the controller's first few frames and
+        loses the rest. Decoded, those set the E2E counter reference; in a quarter of the
+        starts the live sender's counter then fell 0-3 steps behind it, a "repeat", and its
+        first 1-4 commands after going ACTIVE were rejected (docs/realtime.md, finding 16)."""
+        n = 0
+        for _ in range(limit):
+            if bus.recv(timeout=0.0) is None:
+                break
+            n += 1
+        self.codec.reset_rx()
+        return n
+
     def wait(self, bus: can.BusABC, timeout_s: float) -> bool:
         """Lockstep: block until an accepted VALVE_CMD (True) or ``timeout_s`` passed."""
         deadline = time.monotonic() + timeout_s
@@ -356,9 +374,12 @@ class Emulator:
         n = round(self.scenario.duration_s / self.period)
         dt = self.plant.dt
         wall0 = time.perf_counter()
+        inbox = self.inbox
+        stale = inbox.discard_queued(self.bus)
+        if stale:
+            log.debug("dropped %d frames queued before the plant's start", stale)
         t0 = self.t0_mono = time.monotonic()
         k = 0
-        inbox = self.inbox
         self._send_period(0)
         self._record(inbox.accepted)
         while k < n and not self.stop_event.is_set():

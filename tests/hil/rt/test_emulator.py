@@ -41,6 +41,41 @@ def test_inbox_hands_out_commands_by_arrival_time() -> None:
     assert inbox.take_arrived(time.monotonic() + 1.0) is None
 
 
+def test_frames_queued_before_the_start_do_not_set_the_counter_reference() -> None:
+    """A plant that joined the bus early holds the controller's first frames (a Unix datagram
+    queue keeps 10) and lost the rest. If those stale frames set the counter reference, a live
+    sender whose counter sits 0-3 steps behind it looks like a replay: its first commands are
+    rejected. Dropped undecoded at the start, the first live frame is a resync."""
+    from hil.can.bus import open_bus
+
+    def queued_then_live(discard: bool) -> list[bool]:
+        ch = f"test-emulator-stale-{discard}"
+        rx, tx = open_bus("virtual", ch), open_bus("virtual", ch)
+        try:
+            stale, live = Codec(), Codec()
+            for _ in range(10):  # counters 0..9, queued before the plant's loop starts
+                tx.send(_valve_msg(stale, 0.0))
+            for _ in range(7):  # the live sender has moved on to counter 7: 2 behind 9
+                _valve_msg(live, 0.0)
+            inbox = ValveInbox(Codec())
+            if discard:
+                assert inbox.discard_queued(rx) == 10
+            else:
+                inbox.drain(rx)
+            accepted = []
+            for i in range(4):
+                before = inbox.accepted
+                inbox.feed(_valve_msg(live, 100.0 + i), time.monotonic())
+                accepted.append(inbox.accepted > before)
+            return accepted
+        finally:
+            rx.shutdown()
+            tx.shutdown()
+
+    assert queued_then_live(discard=False) == [False, False, False, True]  # the old start
+    assert queued_then_live(discard=True) == [True, True, True, True]
+
+
 def _run_with_one_command(duration_s: float, send_after_s: float, step_wall_s: float = 0.0
                           ) -> tuple[Emulator, EmulatorResult, list[int]]:
     """Run the emulator in real time on a virtual bus (const-flat cut to ``duration_s``);
