@@ -21,8 +21,9 @@ def test_a_timestamp_in_the_future_or_too_old_is_not_used(offset_s: float) -> No
     assert wall_to_clock(time.time() + offset_s, VirtualClock(5.0).now) is None
 
 
-def test_no_timestamp_is_not_used() -> None:
-    assert wall_to_clock(0.0, VirtualClock(5.0).now) is None
+@pytest.mark.parametrize("ts", [0.0, float("nan"), float("inf"), -float("inf")])
+def test_no_or_a_garbage_timestamp_is_not_used(ts: float) -> None:
+    assert wall_to_clock(ts, VirtualClock(5.0).now) is None
 
 
 def test_the_two_clocks_are_read_together_at_the_call(monkeypatch: pytest.MonkeyPatch) -> None:

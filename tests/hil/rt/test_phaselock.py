@@ -66,15 +66,25 @@ def test_slewing_from_the_start_skipped_a_set_where_the_jump_does_not() -> None:
 
 
 def test_tracking_is_bounded_per_tick_and_jitter_does_not_make_it_jump() -> None:
-    pll = lock()
+    # (gain 0.5: with the default 0.2 the wrapped error, at most dt/2, never reaches the bound)
+    pll = PhaseLock(DT, OFFSET, gain=0.5, max_step_s=0.0005)
     simulate(pll, first_set_s=0.0021, ticks=20)
-    assert pll.acquisitions == 1
+    assert pll.acquisitions == 1 and pll.locked
+    last = pll._last_arrival
+    assert last is not None
+    # the next set on time, but a tick 2 ms late: 0.5 x 2 ms is more than the 0.5 ms bound
     before = pll.phase
-    # a set 0.4 ms late (within the 20 % band): tracked, at most max_step_s per tick
-    pll.after_tick(pll.phase + 20 * DT, 0.0021 + 19 * DT + 0.0004 + 0.0, 0.2)
-    assert abs(pll.phase - before) <= 0.0005 + 1e-12
-    used, _ = simulate(lock(), first_set_s=0.0021, ticks=80, jitter=0.0004)
+    pll.after_tick(last + DT + OFFSET + 0.002, last + DT, 0.2)
+    assert pll.phase == pytest.approx(before - 0.0005, abs=1e-12)
+    # a set 0.4 ms late (within the 20 % band) with the tick on time: a fraction of the error
+    before = pll.phase
+    pll.after_tick(last + 2 * DT + OFFSET, last + 2 * DT + 0.0004, 0.2)
+    assert pll.phase == pytest.approx(before + 0.5 * 0.0004, abs=1e-12)
+    assert pll.locked and pll.acquisitions == 1  # tracked, not re-acquired
+    jittery = lock()
+    used, _ = simulate(jittery, first_set_s=0.0021, ticks=80, jitter=0.0004)
     assert used[-1] - used[20] == 59  # still one set per tick with a jittery sender
+    assert jittery.acquisitions == 1
 
 
 def test_an_irregular_sender_leaves_the_grid_free_and_a_new_schedule_is_acquired_again() -> None:
