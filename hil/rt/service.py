@@ -457,8 +457,9 @@ class ControllerService:
             rec = self.tick(start)
             self._finish_tick(rec, lateness)
             k += 1
-            lock.after_tick(deadline, inputs.set_arrival, clock.now())
-            late_periods = int((clock.now() - t0 - lock.phase) / dt) - k
+            end = clock.now()
+            lock.after_tick(deadline, inputs.set_arrival, end)
+            late_periods = int((end - t0 - lock.phase) / dt) - k
             if lateness > dt or late_periods > 0:
                 st.overruns += 1
             if late_periods > 0:  # skip the deadlines already missed; count them
