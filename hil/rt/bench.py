@@ -10,7 +10,8 @@ Four measurements, each reported with its goal (numbers, never pass/fail asserts
    stopped here): SAFE episodes and lateness p99;
 3. **controller alone**: one tick of the service (drain and decode the inputs, ARC step,
    limits, encode, send, telemetry hand-off to a real Zenoh publisher), on virtual time fed
-   with recorded-like frames: p50 / p99;
+   with recorded-like frames: p50 / p99; and the floor under it in CPython, the tick's bare
+   system calls (:mod:`hil.rt.iofloor`), back to back and once per control period;
 4. **long run**: one real-time demo of ``long_s`` seconds: overruns, and the resident memory
    of both processes sampled every few seconds after the first minute (max - min).
 
@@ -47,7 +48,7 @@ from controller.params import ControllerParams, load_controller_params
 from hil.can import frames
 from hil.can.bus import id_filters, open_bus
 from hil.can.codec import Codec
-from hil.rt import hostsplit
+from hil.rt import hostsplit, iofloor
 from hil.rt.clock import VirtualClock
 from hil.rt.demo import demo_cpus
 from hil.rt.service import ControllerService
@@ -361,6 +362,11 @@ def tick_cost(params: ControllerParams, ticks: int = 4000,
     return hist
 
 
+def _hist_us(h: Histogram) -> dict[str, float]:
+    return {"p50": h.percentile(50) * 1e6, "p99": h.percentile(99) * 1e6, "max": h.max * 1e6,
+            "count": h.count}
+
+
 def _summary(values: list[float]) -> dict[str, float]:
     clean = [v for v in values if v == v]
     if not clean:
@@ -397,6 +403,10 @@ def run_bench(runs: int = 20, loaded_runs: int = 3, long_s: float = 600.0,
     doc["tick_us"] = {"p50": tick.percentile(50) * 1e6, "p99": tick.percentile(99) * 1e6,
                       "max": tick.max * 1e6, "count": tick.count,
                       "host_steal_ms": steal_between(steal0, host_steal_ms())}
+    say("controller alone: the floor (the tick's bare system calls, back to back and every "
+        f"{p.dt_s * 1e3:g} ms)")
+    doc["floor_us"] = {name: _hist_us(iofloor.io_floor(period_s=period))
+                       for name, period in (("back_to_back", 0.0), ("periodic", p.dt_s))}
     if long_s > 0:
         say(f"long run: {long_s:g} s real time")
         lr = demo_once(p, seed=0, duration_s=long_s, sample_rss=True)
@@ -448,6 +458,9 @@ def figures(doc: dict[str, Any]) -> dict[str, dict[str, float]]:
         st = doc["tick_us"].get("host_steal_ms")
         if st is not None:
             out["tick_host_steal_ms"] = {"worst": st, "median": st}
+    for regime, fl in doc.get("floor_us", {}).items():
+        for q in ("p50", "p99"):
+            out[f"floor_{regime}_{q}_us"] = {"worst": fl[q], "median": fl[q]}
     if "long" in doc:
         lg = doc["long"]
         out["long_overruns"] = {"worst": lg["overruns"], "median": lg["overruns"]}

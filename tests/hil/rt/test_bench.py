@@ -62,6 +62,19 @@ def test_steal_is_a_reported_figure_without_a_goal() -> None:
     assert meets("host_steal_ms", 300.0) is None
 
 
+def test_the_floor_is_reported_per_regime_without_a_goal() -> None:
+    doc = {"series": [], "loaded": [], "tick_us": {"p50": 240.0, "p99": 410.0},
+           "floor_us": {"back_to_back": {"p50": 18.0, "p99": 50.0},
+                        "periodic": {"p50": 100.0, "p99": 204.0}}}
+    f = figures(doc)
+    assert f["floor_back_to_back_p50_us"] == {"worst": 18.0, "median": 18.0}
+    assert f["floor_periodic_p99_us"]["worst"] == 204.0
+    assert meets("floor_periodic_p50_us", 100.0) is None  # context for goal 3, not a goal
+    from hil.commands.bench import LABELS
+
+    assert {k for k in f if k.startswith("floor_")} <= set(LABELS)
+
+
 def test_attribution_counts_quiet_runs_and_ranks_steal() -> None:
     from hil.rt.bench import attribution, meets_every_goal
 
