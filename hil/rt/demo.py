@@ -329,7 +329,8 @@ def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_na
         wall_s=sm["wall_s"], sim_s=sm["sim_s"], slips=sm.get("clock_slips", 0),
         slipped_s=sm.get("clock_slipped_s", 0.0), clipped=sm.get("clipped"), truth_path=truth,
         truth_rows=sm.get("truth_rows", 0), realtime=sm.get("realtime"),
-        faults=sm.get("faults", []),
+        faults=sm.get("faults", []), rejected=sm.get("rejected"),
+        discarded_at_start=sm.get("discarded_at_start", 0),
     )
 
 
@@ -416,6 +417,10 @@ def bus_metrics(result: DemoResult) -> dict[str, object]:
         "frames_clipped_controller": svc.codec.clip_totals(),
         "frames_clipped_emulator": result.emulator.clipped,
         "valve_cmds_accepted_emulator": result.emulator.valve_cmds,
+        # the plant's side of E2E: VALVE_CMDs it rejected (per reason), and the stale frames
+        # it dropped undecoded when its real-time loop began (docs/realtime.md, finding 16)
+        "frames_rejected_emulator": result.emulator.rejected,
+        "frames_discarded_at_start_emulator": result.emulator.discarded_at_start,
         "send_errors_controller": svc.send_errors,
         "final_state": svc.state.name,
         "state_at_plant_end": state_at_plant_end(result.run),

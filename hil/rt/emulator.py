@@ -179,6 +179,10 @@ class EmulatorResult:
     failed: str = ""  #: the plant process died: why (what it streamed before is kept)
     #: every fault edge injected, as :func:`hil.rt.faultplan.fault_record` s
     faults: list[dict] = field(default_factory=list)
+    #: frames the plant's codec rejected, per reason (crc, counter_repeat, ...; None: not known)
+    rejected: dict[str, int] | None = None
+    #: frames found queued when the real-time loop began, dropped undecoded (stale)
+    discarded_at_start: int = 0
 
 
 class Emulator:
@@ -242,6 +246,8 @@ class Emulator:
         #: forward when the plant clock slips
         self.t0_mono: float | None = None
         self.slips = 0  #: times the plant clock slipped (it lost more than a period)
+        #: frames queued before the real-time loop began, dropped undecoded
+        self.discarded_at_start = 0
         self.slipped_s = 0.0  #: wall time the plant clock lost to slips [s]
         self.last_applied: tuple[float, float] | None = None
         self._created = time.perf_counter()
@@ -375,7 +381,7 @@ class Emulator:
         dt = self.plant.dt
         wall0 = time.perf_counter()
         inbox = self.inbox
-        stale = inbox.discard_queued(self.bus)
+        stale = self.discarded_at_start = inbox.discard_queued(self.bus)
         if stale:
             log.debug("dropped %d frames queued before the plant's start", stale)
         t0 = self.t0_mono = time.monotonic()
@@ -426,6 +432,7 @@ class Emulator:
             truth_rows=self.truth_rows,
             realtime=self.realtime.as_dict() if self.realtime is not None else None,
             faults=[fault_record(e) for e in self.fault_log],
+            rejected=self.codec.reject_totals(), discarded_at_start=self.discarded_at_start,
         )
 
 

@@ -88,6 +88,14 @@ def test_demo_realtime_with_telemetry_default(tmp_path: Path, capsys) -> None:
     # here; tests/hil/rt/test_phaselock.py tests the lock itself)
     assert isinstance(bus["phase_lock_acquisitions"], int)
     assert 0 <= bus["phase_lock_acquisitions"] <= bus["ticks"]
+    # the plant's side of E2E (docs/realtime.md, finding 16): its rejects per reason, and
+    # the stale frames it dropped at its start
+    from hil.can.codec import REASONS
+
+    rej = bus["frames_rejected_emulator"]
+    assert set(rej) == set(REASONS) and all(isinstance(v, int) and v >= 0 for v in rej.values())
+    assert isinstance(bus["frames_discarded_at_start_emulator"], int)
+    assert bus["frames_discarded_at_start_emulator"] >= 0
     assert doc["plant_in_own_process"] is True  # the plant ran as a separate process
     rt = doc["bus"]["realtime"]
     assert set(rt) == {"applied", "refused"} and rt["applied"]  # what was applied is said

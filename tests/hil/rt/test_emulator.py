@@ -76,6 +76,41 @@ def test_frames_queued_before_the_start_do_not_set_the_counter_reference() -> No
     assert queued_then_live(discard=True) == [True, True, True, True]
 
 
+def test_the_result_counts_stale_frames_and_the_plants_rejects() -> None:
+    """What the plant's side of E2E saw reaches the result (and so metrics.json): frames
+    dropped undecoded at the start, and VALVE_CMDs rejected, per reason."""
+    sc = replace(load_scenario("const-flat"), duration_s=0.4)
+    channel = f"emu-rejects-{time.monotonic_ns()}"
+    plant_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    ctrl_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    try:
+        emu = Emulator(plant_bus, Codec(), sc)
+        tx = Codec()
+        for _ in range(3):  # queued before the plant's loop: stale
+            ctrl_bus.send(_valve_msg(tx, 100.0))
+        result: dict = {}
+        th = threading.Thread(target=lambda: result.setdefault("r", emu.run_realtime()))
+        th.start()
+        time.sleep(0.1)
+        good = _valve_msg(tx, 200.0)
+        bad = bytearray(good.data)
+        bad[0] ^= 0x01  # one bit flipped: the CRC no longer matches
+        ctrl_bus.send(can.Message(arbitration_id=good.arbitration_id, data=bytes(bad),
+                                  is_extended_id=good.is_extended_id))
+        time.sleep(0.05)
+        ctrl_bus.send(good)
+        th.join(timeout=60)
+        assert not th.is_alive()
+    finally:
+        plant_bus.shutdown()
+        ctrl_bus.shutdown()
+    r: EmulatorResult = result["r"]
+    assert r.discarded_at_start == 3
+    assert r.rejected is not None and r.rejected["crc"] == 1
+    assert sum(r.rejected.values()) == 1
+    assert r.valve_cmds == 1  # the good frame after the bad one
+
+
 def _run_with_one_command(duration_s: float, send_after_s: float, step_wall_s: float = 0.0
                           ) -> tuple[Emulator, EmulatorResult, list[int]]:
     """Run the emulator in real time on a virtual bus (const-flat cut to ``duration_s``);
