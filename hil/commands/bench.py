@@ -101,6 +101,10 @@ def attribution_lines(host: dict | None) -> list[str]:
                      f"{host['late_ticks_quiet']:g} while the host "
                      f"left the machine alone, {host['late_ticks_stolen']:g} while it took "
                      "CPU time (docs/realtime.md, finding 6)")
+    for miss in host.get("misses", []):
+        what = ", ".join(f"{k} {_fmt(float(v))}" for k, v in miss["missed"].items())
+        lines.append(f"  missed: seed {miss['seed']} ({_fmt(float(miss['host_steal_ms']))} ms "
+                     f"of steal): {what}")
     if not math.isnan(host.get("safe_entries_quiet", math.nan)):
         lines.append(f"SAFE episodes over the series: {host['safe_entries_quiet']:g} begun while "
                      f"the host left the machine alone, {host['safe_entries_stolen']:g} while "

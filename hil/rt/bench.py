@@ -18,8 +18,9 @@ Four measurements, each reported with its goal (numbers, never pass/fail asserts
 While each real-time demo runs, the host's CPU steal is read a few times a second; the
 demo's ticks are then split into those that ran while the host left this machine alone and
 the rest (:mod:`hil.rt.hostsplit`), and :func:`attribution` says how many runs met every
-goal, how many of the quiet runs did, and how the misses rank with the host's steal: on a
-virtual machine a series can tell the host from the loop (docs/realtime.md, finding 6).
+goal (and for each run that missed: which goals, with how much steal), how many of the quiet
+runs did, and how the misses rank with the host's steal: on a virtual machine a series can
+tell the host from the loop (docs/realtime.md, finding 6).
 """
 
 from __future__ import annotations
@@ -489,6 +490,17 @@ def meets_every_goal(run: dict[str, Any]) -> bool:
     return all(meets(k, float(run.get(k, math.nan))) is True for k in SERIES_GOALS)
 
 
+def missed_goals(run: dict[str, Any]) -> dict[str, float]:
+    """The :data:`SERIES_GOALS` one run of the series missed, with its values (a figure not
+    measured, NaN, counts as missed: a run cannot be shown to meet it)."""
+    out: dict[str, float] = {}
+    for k in SERIES_GOALS:
+        v = float(run.get(k, math.nan))
+        if meets(k, v) is not True:
+            out[k] = v
+    return out
+
+
 def attribution(series: list[dict[str, Any]]) -> dict[str, Any]:
     """What of the series' misses follows the host: runs meeting every goal (all, and the
     quiet ones: < :data:`QUIET_RUN_MS` of steal), Spearman's rank correlation of each run's
@@ -516,6 +528,9 @@ def attribution(series: list[dict[str, Any]]) -> dict[str, Any]:
         "late_ticks_stolen": total("stolen_late_ticks"),
         "safe_entries_quiet": total("quiet_safe_entries"),
         "safe_entries_stolen": total("stolen_safe_entries"),
+        # each run that missed a goal: its seed, the host's steal and the goals it missed
+        "misses": [{"seed": r.get("seed"), "host_steal_ms": st, "missed": missed_goals(r)}
+                   for r, st in zip(series, steal, strict=True) if not meets_every_goal(r)],
     }
 
 

@@ -103,6 +103,25 @@ def test_attribution_counts_quiet_runs_and_ranks_steal() -> None:
     assert a["safe_entries_stolen"] == 2 and a["safe_entries_quiet"] == 0
 
 
+def test_each_miss_names_its_seed_steal_and_goals() -> None:
+    from hil.commands.bench import attribution_lines
+    from hil.rt.bench import attribution, missed_goals
+
+    good = {"seed": 0, "active_fraction": 1.0, "overruns": 0, "plant_clock_slips": 0,
+            "safe_episodes": 0, "lateness_p99_ms": 0.05, "sample_to_command_p99_ms": 1.1,
+            "rms_vs_lockstep": 1.01, "host_steal_ms": 10.0}
+    bad = {**good, "seed": 3, "host_steal_ms": 300.0, "lateness_p99_ms": 2.0, "overruns": 3}
+    assert missed_goals(good) == {}
+    assert missed_goals(bad) == {"overruns": 3.0, "lateness_p99_ms": 2.0}
+    unmeasured = {k: v for k, v in good.items() if k != "rms_vs_lockstep"}
+    assert list(missed_goals(unmeasured)) == ["rms_vs_lockstep"]  # NaN: not shown to meet
+    a = attribution([good, bad, {**good, "seed": 5}])
+    assert a["misses"] == [{"seed": 3, "host_steal_ms": 300.0,
+                            "missed": {"overruns": 3.0, "lateness_p99_ms": 2.0}}]
+    lines = attribution_lines(a)
+    assert "  missed: seed 3 (300 ms of steal): overruns 3, lateness_p99_ms 2" in lines
+
+
 def test_unmeasured_split_figures_are_left_out() -> None:
     run = {"active_fraction": 1.0, "overruns": 0, "plant_clock_slips": 0, "safe_episodes": 0,
            "lateness_p99_ms": 0.1, "sample_to_command_p99_ms": 1.0, "rms_vs_lockstep": 1.0,
