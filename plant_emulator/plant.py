@@ -320,6 +320,8 @@ class Plant:
         self._g_sin_alpha = sa
         self._p_relief = params.p_relief
         self._chunk = -1
+        #: a chunk's grid computed ahead by prepare(): (chunk, grid, rows for the Python step)
+        self._ahead: tuple[int, np.ndarray, list[list[float]] | None] | None = None
         self._I: list[float] = []
         self._Id: list[float] = []
         self._gs: list[float] = []
@@ -368,6 +370,7 @@ class Plant:
             self._pc = np.array(self._c)
             self._pc.setflags(write=False)
         self._chunk = -1  # the grid rows are rebuilt for the path now in use
+        self._ahead = None
 
     # --- state -----------------------------------------------------------------------------
     @property
@@ -439,6 +442,7 @@ class Plant:
             self._x[4] = self._s[4] = x
             self._x[5] = self._s[5] = 0.0
         self._chunk = -1  # the inertia and gravity grid hold m_L and the slope
+        self._ahead = None  # ... and so does a grid computed ahead
         self._end = (-1, 0.0, 0.0, 0.0, 0.0, 0.0)  # truth() recomputes with the new values
 
     def _opening(self, i_mA: float) -> float:
@@ -451,21 +455,49 @@ class Plant:
         return 1.0 if f > 1.0 else f
 
     # --- precomputed link-motion terms ------------------------------------------------------
-    def _load_chunk(self, c: int) -> None:
-        """I, I' and the gravity sin(theta) coefficient on the half-step grid of chunk c."""
+    def _compute_chunk(self, c: int) -> tuple[np.ndarray, list[list[float]] | None]:
+        """I, I' and the gravity sin(theta) coefficient on the half-step grid of chunk c
+        (and, for the Python step, the same rows as lists)."""
         K = CHUNK_STEPS
         k = self._jit
         if k is None:
             j = np.arange(2 * c * K, 2 * (c + 1) * K + 1)
             q, qd, _ = self.links.sample(j * (0.5 * self.dt))
             grid = along_grid(self.machine, q, qd, self.params.m_L, self._g_sin_alpha)
-            self._I, self._Id, self._gs = grid.tolist()  # the Python step reads lists
+            return grid, grid.tolist()  # the Python step reads lists
+        fT, fdT = self._factor_rows(c)
+        return grid_from_rows(self.machine, fT, fdT, self.params.m_L, self._g_sin_alpha,
+                              k.grid), None
+
+    def _load_chunk(self, c: int) -> None:
+        """Make chunk c's grid the current one (computed by :meth:`prepare` ahead of time,
+        or now)."""
+        ahead = self._ahead
+        if ahead is not None and ahead[0] == c:
+            grid, rows = ahead[1], ahead[2]
+            self._ahead = None
         else:
-            fT, fdT = self._factor_rows(c)
-            grid = grid_from_rows(self.machine, fT, fdT, self.params.m_L, self._g_sin_alpha,
-                                  k.grid)
+            grid, rows = self._compute_chunk(c)
+        if rows is not None:
+            self._I, self._Id, self._gs = rows
         self._grid = grid  # rows: eq. (8) I = I_c + I_cb m_L, I', T_g's sin(theta) moment
         self._chunk = c
+
+    def prepare(self, n_steps: int) -> None:
+        """Compute now the link-motion grid that the next ``n_steps`` steps, and the state
+        after them (what :meth:`truth` reads), will need, when that is a chunk not loaded
+        yet. It changes no number: the same chunk is loaded, only earlier.
+
+        A real-time loop calls this in its idle time, after the period's frames are out:
+        the step that crosses a chunk boundary (every :data:`CHUNK_STEPS` steps, 0.5 s at
+        the default 0.5 ms) would otherwise spend about a millisecond on it, between the
+        wake-up and the sensor set (docs/realtime.md, finding 18)."""
+        if n_steps <= 0:
+            return
+        c = (self._n + n_steps) // CHUNK_STEPS  # the chunk that holds the steps' end
+        if c == self._chunk or (self._ahead is not None and self._ahead[0] == c):
+            return
+        self._ahead = (c, *self._compute_chunk(c))
 
     def _factor_rows(self, c: int) -> tuple[np.ndarray, np.ndarray]:
         """The link motion's factor rows on chunk c's grid (compiled path), from a small

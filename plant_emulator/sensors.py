@@ -223,6 +223,14 @@ class SensorModel:
         self._noise_at = i + 1
         return self._noise[i]
 
+    def prepare(self) -> None:
+        """Draw the next block of noise now if the next noisy sample would have to (every
+        :data:`NOISE_BLOCK` samples). The stream is the same, drawn earlier: a real-time
+        loop calls this in its idle time, after the period's frames are out, so that no
+        sample waits for the draw (docs/realtime.md, finding 18)."""
+        if self._noisy and self._noise_at >= len(self._noise):
+            self._refill()
+
     def _refill(self) -> None:
         """The next NOISE_BLOCK rows of 8 standard normals of the seeded stream."""
         self._noise = self._rng.standard_normal((NOISE_BLOCK, 8)).tolist()

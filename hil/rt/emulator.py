@@ -207,6 +207,8 @@ class Emulator:
         self.plant = Plant.from_scenario(scenario, dt=plant_dt)
         self.sensors = SensorModel(sensors if sensors is not None else scenario.sensors, seed=seed)
         self.period = codec.cycle_time_s("SWING_STATE")
+        #: RK4 steps per control period (what Plant.prepare looks ahead by)
+        self._steps_per_period = max(1, round(self.period / self.plant.dt))
         self.op_every = max(1, round(codec.cycle_time_s("OPERATOR_CMD") / self.period))
         self.inbox = ValveInbox(codec)
         self.rows: deque[tuple[float, ...]] = deque(maxlen=KEEP_ROWS)
@@ -404,6 +406,10 @@ class Emulator:
                     k += 1
                     self._send_period(k)
                     self._record(inbox.accepted)
+            # idle time, the period's frames out: what the next period's steps and sample
+            # would otherwise compute between the wake-up and the sensor set (finding 18)
+            self.plant.prepare(self._steps_per_period)
+            self.sensors.prepare()
             sleep_until(t0 + (k + 1) * self.period, self.stop_event)
         if self.slips:
             log.warning("plant clock slipped %d times, %.3f s in total (stalls, or a machine "

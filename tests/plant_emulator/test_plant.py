@@ -247,3 +247,60 @@ def test_grid_terms_equal_controller_model_along_the_paper_motion():
     np.testing.assert_allclose(I_dot, I_c_dot + 3.0 * I_cb_dot, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(AB, np.asarray(A) + 3.0 * np.asarray(B), rtol=1e-12)
     assert np.ptp(I) > 50.0 and np.max(np.abs(I_dot)) > 10.0  # the inertia really varies
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_prepare_computes_the_next_chunk_ahead_and_changes_no_number(compiled: bool,
+                                                                     monkeypatch) -> None:
+    """Plant.prepare (called by the real-time loop in its idle time) loads the link-motion
+    grid the next steps need before they need it: the steps that cross a chunk boundary then
+    compute nothing, and every state is the same, bit for bit, as without it."""
+    from plant_emulator.plant import CHUNK_STEPS
+
+    def run(prepare: bool) -> tuple[list[tuple[float, ...]], list[str]]:
+        p = make()
+        if not compiled:
+            p._jit = None  # the plain-Python path
+        computed: list[str] = []
+        real = p._compute_chunk
+
+        def counting(c: int):  # which call computed chunk c: prepare, or a step
+            import inspect
+
+            computed.append(f"{inspect.stack()[1].function}:{c}")
+            return real(c)
+
+        monkeypatch.setattr(p, "_compute_chunk", counting)
+        states = []
+        i_a, i_b = currents_for_opening(0.4, p.params)
+        for _ in range(round(1.2 * CHUNK_STEPS / 10)):  # 10 steps a period, two boundaries
+            p.set_valve_currents(i_a, i_b)
+            for _ in range(10):
+                p.step()
+            states.append(tuple(p._x) + (p.truth().I,))
+            if prepare:
+                p.prepare(10)
+        return states, computed
+
+    plain, computed_plain = run(prepare=False)
+    ahead, computed_ahead = run(prepare=True)
+    assert ahead == plain  # the same numbers, to the last bit
+    assert computed_plain == ["_load_chunk:0", "_load_chunk:1"]
+    assert computed_ahead == ["_load_chunk:0", "prepare:1"]  # the boundary step computed none
+
+
+def test_a_chunk_prepared_before_set_params_is_not_used() -> None:
+    """The grid holds the payload and the slope: a change of parameters after prepare()
+    discards what was computed ahead."""
+    from dataclasses import replace
+
+    from plant_emulator.plant import CHUNK_STEPS
+
+    a, b = make(), make()
+    for p in (a, b):
+        p.advance_steps(CHUNK_STEPS - 5)
+    a.prepare(10)
+    for p in (a, b):
+        p.set_params(replace(p.params, m_L=p.params.m_L + 1.0))
+        p.advance_steps(10)
+    assert a._x == b._x and a.truth().I == b.truth().I

@@ -91,6 +91,36 @@ def test_seeded_noise_is_deterministic():
     assert seq(7) != seq(8)
 
 
+def test_prepare_draws_the_next_block_early_and_keeps_the_stream(monkeypatch):
+    """SensorModel.prepare (the real-time loop's idle time) draws the next noise block when
+    the next sample would have to: the samples are the same, and none of them draws."""
+    from plant_emulator.sensors import NOISE_BLOCK
+
+    cfg = sensor_preset("realistic")
+    plain, early = SensorModel(cfg, seed=3), SensorModel(cfg, seed=3)
+    draws: list[str] = []
+    real = early._refill
+
+    def counting() -> None:
+        import inspect
+
+        draws.append(inspect.stack()[1].function)
+        real()
+
+    monkeypatch.setattr(early, "_refill", counting)
+    early.prepare()  # the first block, before the first sample
+    a, b = [], []
+    for _ in range(2 * NOISE_BLOCK + 5):
+        a.append(plain.measure(0.0, 0.1, 0.0, 100.0, 50.0, 255.0, Q))
+        b.append(early.measure(0.0, 0.1, 0.0, 100.0, 50.0, 255.0, Q))
+        early.prepare()
+    assert a == b
+    assert draws == ["prepare"] * 3  # blocks 1, 2 and 3, each before a sample needed it
+    ideal = SensorModel(sensor_preset("ideal"))
+    ideal.prepare()  # no noise: nothing to draw
+    assert ideal._noise == []
+
+
 def test_bad_configs():
     with pytest.raises(SensorConfigError, match="allowed: ideal, realistic"):
         sensor_preset("noisy")

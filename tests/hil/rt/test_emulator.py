@@ -16,6 +16,7 @@ from hil.can import frames
 from hil.can.codec import Codec
 from hil.rt.emulator import Emulator, EmulatorResult, ValveInbox, truth_columns
 from plant_emulator.scenario import load_scenario
+from plant_emulator.sensors import sensor_preset
 
 
 def _valve_msg(codec: Codec, i_a: float, i_b: float = 0.0) -> can.Message:
@@ -109,6 +110,32 @@ def test_the_result_counts_stale_frames_and_the_plants_rejects() -> None:
     assert r.rejected is not None and r.rejected["crc"] == 1
     assert sum(r.rejected.values()) == 1
     assert r.valve_cmds == 1  # the good frame after the bad one
+
+
+def test_the_realtime_loop_prepares_the_next_chunk_in_its_idle_time(monkeypatch) -> None:
+    """The plant's link-motion grid for the next 0.5 s was computed by the step that crossed
+    into it, between the wake-up and the sensor set: every 0.5 s that set went out ~1 ms late
+    (docs/realtime.md, finding 18). The loop now prepares it after the period's frames."""
+    sc = replace(load_scenario("const-flat"), duration_s=0.7)
+    channel = f"emu-prepare-{time.monotonic_ns()}"
+    bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    try:
+        emu = Emulator(bus, Codec(), sc, sensors=sensor_preset("realistic"))
+        computed: list[str] = []
+        real = emu.plant._compute_chunk
+
+        def counting(c: int):
+            import inspect
+
+            computed.append(f"{inspect.stack()[1].function}:{c}")
+            return real(c)
+
+        monkeypatch.setattr(emu.plant, "_compute_chunk", counting)
+        emu.run_realtime()
+    finally:
+        bus.shutdown()
+    assert "prepare:1" in computed  # chunk 1 (from t = 0.5 s) was computed ahead ...
+    assert not [c for c in computed if c.startswith("_load_chunk:") and c != "_load_chunk:0"]
 
 
 def _run_with_one_command(duration_s: float, send_after_s: float, step_wall_s: float = 0.0
