@@ -277,7 +277,7 @@ def test_prepare_computes_the_next_chunk_ahead_and_changes_no_number(compiled: b
             p.set_valve_currents(i_a, i_b)
             for _ in range(10):
                 p.step()
-            states.append(tuple(p._x) + (p.truth().I,))
+            states.append((*p._x, p.truth().I))
             if prepare:
                 p.prepare(10)
         return states, computed
