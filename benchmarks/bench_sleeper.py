@@ -156,6 +156,8 @@ def main() -> int:
     ap.add_argument("--seconds", type=int, default=600)
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
+    if args.seconds < 1:
+        ap.error(f"--seconds must be at least 1, got {args.seconds}")
     r = measure(args.seconds)
     print(f"a C loop sleeping to a 5 ms grid for {args.seconds} s ({r['wakeups']} wake-ups; "
           f"applied: {r['applied']})")

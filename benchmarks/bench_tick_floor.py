@@ -118,6 +118,8 @@ def main() -> int:
     ap.add_argument("--ticks", type=int, default=2000)
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
+    if args.ticks < 1:
+        ap.error(f"--ticks must be at least 1, got {args.ticks}")
     load0 = os.getloadavg()[0]
     res = measure(args.ticks)
     doc = {"load_avg_1min": [load0, os.getloadavg()[0]], "python": platform.python_version(),

@@ -109,7 +109,7 @@ def cmd_emulator(args: argparse.Namespace) -> int:
     summary = {
         "scenario": result.scenario, "sim_s": result.sim_s, "wall_s": result.wall_s,
         "frames_sent": result.frames_sent, "valve_cmds_accepted": result.valve_cmds,
-        "relief_open_s": result.relief_open_s, "rejected": codec.reject_totals(),
+        "relief_open_s": result.relief_open_s, "rejected": result.rejected,
         "discarded_at_start": result.discarded_at_start,
         "clipped": codec.clip_totals(),
         "clock_slips": result.slips, "clock_slipped_s": result.slipped_s,

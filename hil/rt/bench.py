@@ -401,9 +401,7 @@ def run_bench(runs: int = 20, loaded_runs: int = 3, long_s: float = 600.0,
     say("controller alone: 4000 ticks")
     steal0 = host_steal_ms()
     tick = tick_cost(p)
-    doc["tick_us"] = {"p50": tick.percentile(50) * 1e6, "p99": tick.percentile(99) * 1e6,
-                      "max": tick.max * 1e6, "count": tick.count,
-                      "host_steal_ms": steal_between(steal0, host_steal_ms())}
+    doc["tick_us"] = {**_hist_us(tick), "host_steal_ms": steal_between(steal0, host_steal_ms())}
     say("controller alone: the floor (the tick's bare system calls, back to back and every "
         f"{p.dt_s * 1e3:g} ms)")
     doc["floor_us"] = {name: _hist_us(iofloor.io_floor(period_s=period))
