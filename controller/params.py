@@ -24,12 +24,28 @@ PARAMS_DIR = Path(__file__).with_name("params")
 
 #: shipped parameter sets: name -> data file
 PARAM_SETS: dict[str, Path] = {
-    "swing-hil": PARAMS_DIR / "swing-hil.toml",
+    "arc-n": PARAMS_DIR / "arc-n.toml",
+    "arc-paper": PARAMS_DIR / "arc-paper.toml",
+    "arc-paper-tight": PARAMS_DIR / "arc-paper-tight.toml",
     "paper-literal": PARAMS_DIR / "paper-literal.toml",
-    "swing-hil-tight": PARAMS_DIR / "swing-hil-tight.toml",
-    "swing-hil-machine": PARAMS_DIR / "swing-hil-machine.toml",
 }
-DEFAULT_SET = "swing-hil"
+#: ARC-N (the paper's law on conditioned measurements): with a real excavator's sensors the
+#: paper's ARC on raw measurements drives the pressures into the relief (docs/tuning.md)
+DEFAULT_SET = "arc-n"
+#: the sets' former names, still accepted: old name -> set. Loading an alias gives exactly
+#: that set, and its ``name`` is the set's (new) name, so results are labelled with it.
+PARAM_ALIASES: dict[str, str] = {
+    "swing-hil": "arc-paper",
+    "swing-hil-tight": "arc-paper-tight",
+    "swing-hil-machine": "arc-n",
+}
+
+
+def set_file(name: str) -> Path | None:
+    """The data file of the shipped set (or former name, :data:`PARAM_ALIASES`) ``name``;
+    None when ``name`` is neither."""
+    return PARAM_SETS.get(PARAM_ALIASES.get(name, name))
+
 
 ANTI_WINDUP_MODES = ("conditional", "none")
 
@@ -378,7 +394,7 @@ def _resolve(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
         raise ControllerParamsError(
             f"{path}: key 'base': expected a set name or file, got {base!r}"
         )
-    base_path = PARAM_SETS.get(base)
+    base_path = set_file(base)
     if base_path is None:
         candidate = Path(base)
         if not candidate.is_absolute():
@@ -483,15 +499,17 @@ def check_consistency(p: ControllerParams, path: Path) -> None:
 
 
 def load_controller_params(name_or_path: str | Path = DEFAULT_SET) -> ControllerParams:
-    """Load a parameter set by name (``"swing-hil"``, ``"paper-literal"``) or from a TOML file.
+    """Load a parameter set by name (``"arc-n"``, ``"arc-paper"``, a former name of
+    :data:`PARAM_ALIASES`) or from a TOML file.
 
     Raises:
         ControllerParamsError: unknown name, unreadable file, bad key or value (the message
         names the file, the key and what is allowed).
     """
     key = str(name_or_path)
-    if key in PARAM_SETS:
-        path = PARAM_SETS[key]
+    shipped = set_file(key)
+    if shipped is not None:
+        path = shipped
     else:
         path = Path(name_or_path)
         if not path.is_file():

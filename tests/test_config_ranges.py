@@ -34,7 +34,7 @@ HOSTILE = (float("nan"), float("inf"), 1e308, -1.0)
 FILES: dict[str, tuple[Path, Any, type[Exception], tuple[tuple[str, ...], ...]]] = {
     "service": (DEFAULT_SERVICE_CONFIG, load_service_config, ConfigError,
                 (("realtime", "cpu"), ("plausibility", "p_min_bar"))),
-    "controller": (PARAM_SETS["swing-hil"], load_controller_params, ControllerParamsError,
+    "controller": (PARAM_SETS["arc-paper"], load_controller_params, ControllerParamsError,
                    tuple(("bounds", b, str(i)) for b in ("beta_min", "beta_max")
                          for i in (1, 3, 5))),
     "plant": (PARAMS_FILE, load_plant_params, PlantParamsError,

@@ -13,7 +13,7 @@ from controller.model import swing_inertia
 from controller.params import load_controller_params
 from controller.types import Measurement
 
-P = load_controller_params("swing-hil")
+P = load_controller_params("arc-paper")
 LIT = load_controller_params("paper-literal")
 Q0 = (math.radians(30.0), math.radians(120.0), math.radians(90.0))
 
@@ -89,7 +89,7 @@ def test_robust_terms_passive(data) -> None:
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.data(), st.sampled_from(["swing-hil", "paper-literal"]))
+@given(st.data(), st.sampled_from(["arc-paper", "paper-literal"]))
 def test_projection_keeps_estimates_in_bounds(data, name) -> None:
     params = load_controller_params(name)
     ctrl = ARCController(params)
@@ -141,7 +141,7 @@ def test_robust_gain_is_the_braces_of_eq28() -> None:
 def test_paper_literal_Cs5_group_magnitude() -> None:
     """docs/spec/arc.md: at a typical state the C_s5 group of paper-literal is ~600 (L/min)/bar."""
     groups = {}
-    for name in ("paper-literal", "swing-hil"):
+    for name in ("paper-literal", "arc-paper"):
         params = load_controller_params(name)
         ctrl = ARCController(params)
         # typical cruise: w = w_d = 0.5 rad/s, ~100 bar load pressure, paper link pose
@@ -156,7 +156,7 @@ def test_paper_literal_Cs5_group_magnitude() -> None:
         s = sum(abs(f) * b for f, b in zip(phi_p, bM, strict=True))
         groups[name] = params.C_s5 * s * s  # C_s5 (|phi_p|^T beta_M)^2, eq. (28)
     assert 100.0 < groups["paper-literal"] < 5000.0  # order of magnitude of docs/spec/arc.md's ~600
-    assert groups["swing-hil"] < 7.0  # below the ~1-7 stable limit at 200 Hz (docs/spec/arc.md)
+    assert groups["arc-paper"] < 7.0  # below the ~1-7 stable limit at 200 Hz (docs/spec/arc.md)
 
 
 @settings(max_examples=60, deadline=None)

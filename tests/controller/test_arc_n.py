@@ -35,7 +35,7 @@ def _run(ctrl: ARCController, n: int = 300) -> list[tuple[float, ...]]:
     return out
 
 
-@pytest.mark.parametrize("name", ["swing-hil", "swing-hil-tight", "paper-literal"])
+@pytest.mark.parametrize("name", ["arc-paper", "arc-paper-tight", "paper-literal"])
 def test_existing_sets_build_todays_controllers(name: str) -> None:
     p = load_controller_params(name)
     assert not p.conditioned
@@ -44,8 +44,8 @@ def test_existing_sets_build_todays_controllers(name: str) -> None:
 
 
 def test_machine_set_builds_arc_n() -> None:
-    p = load_controller_params("swing-hil-machine")
-    assert p.conditioned and "swing-hil-machine" in PARAM_SETS
+    p = load_controller_params("arc-n")
+    assert p.conditioned and "arc-n" in PARAM_SETS
     arc = make_controller("arc", p)
     drc = make_controller("drc", p)
     assert isinstance(arc, ARCNController) and arc.adapt
@@ -53,20 +53,20 @@ def test_machine_set_builds_arc_n() -> None:
 
 
 def test_conditioning_off_is_arc_to_the_bit() -> None:
-    p = load_controller_params("swing-hil")
+    p = load_controller_params("arc-paper")
     assert _run(ARCNController(p)) == _run(ARCController(p))
 
 
 def test_conditioning_on_changes_the_command_and_stays_finite() -> None:
-    p = load_controller_params("swing-hil-machine")
+    p = load_controller_params("arc-n")
     rows = _run(make_controller("arc", p))  # type: ignore[arg-type]
-    base = _run(ARCController(load_controller_params("swing-hil")))
+    base = _run(ARCController(load_controller_params("arc-paper")))
     assert rows != base
     assert all(math.isfinite(x) for r in rows for x in r)
 
 
 def test_reset_sample_is_evaluated_without_advancing() -> None:
-    p = load_controller_params("swing-hil-machine")
+    p = load_controller_params("arc-n")
     a, b = make_controller("arc", p), make_controller("arc", p)
     a.reset(_meas(0))
     b.reset(_meas(0))
@@ -75,7 +75,7 @@ def test_reset_sample_is_evaluated_without_advancing() -> None:
 
 
 def test_copy_and_pickle_continue_identically() -> None:
-    p = load_controller_params("swing-hil-machine")
+    p = load_controller_params("arc-n")
     c = make_controller("arc", p)
     c.reset(_meas(0))
     for k in range(50):
@@ -102,7 +102,7 @@ def test_reversal_band_holds_small_reversals_at_zero() -> None:
                 last = u
         return out
 
-    p = load_controller_params("swing-hil")
+    p = load_controller_params("arc-paper")
     plain = reversals(ARCController(p))
     assert any(a < 0.5 for a in plain)
     c = ARCNController(dataclasses.replace(p, u_reversal_band=0.5))
@@ -114,7 +114,7 @@ def test_reversal_band_holds_small_reversals_at_zero() -> None:
 def test_a_small_first_command_gives_the_valve_no_direction() -> None:
     """After reset the valve has no direction: commands below the band are held at 0 until
     one reaches it (a first command from the noise would make the real one a reversal)."""
-    p = load_controller_params("swing-hil")
+    p = load_controller_params("arc-paper")
     plain = ARCController(p)
     plain.reset(_meas(0))
     first = [abs(plain.step(_meas(k)).diag.u) for k in range(1, 60)]
@@ -142,7 +142,7 @@ def _rest_run(p, n: int = 400, omega_input: float = 0.0) -> tuple[ARCNController
 
 
 def test_rest_park_holds_the_valve_and_the_estimates_at_standstill() -> None:
-    base = load_controller_params("swing-hil")
+    base = load_controller_params("arc-paper")
     _, free = _rest_run(base)
     assert any(cmd.diag.u != 0.0 for cmd in free[100:])  # the law dithers on the noise
     c, parked = _rest_run(dataclasses.replace(base, u_rest_band=0.5))
@@ -158,20 +158,20 @@ def test_rest_park_holds_the_valve_and_the_estimates_at_standstill() -> None:
     {"u_rest_band": 1e-9},  # a band no command is below
 ])
 def test_rest_park_needs_no_load_and_a_small_command(change: dict) -> None:
-    p = dataclasses.replace(load_controller_params("swing-hil"), **{"u_rest_band": 0.5, **change})
+    p = dataclasses.replace(load_controller_params("arc-paper"), **{"u_rest_band": 0.5, **change})
     c, cmds = _rest_run(p)
     assert c.rest_held == 0 and not c.parked
     assert any(cmd.diag.u != 0.0 for cmd in cmds[100:])
 
 
 def test_rest_park_only_with_the_operator_neutral() -> None:
-    p = dataclasses.replace(load_controller_params("swing-hil"), u_rest_band=0.5)
+    p = dataclasses.replace(load_controller_params("arc-paper"), u_rest_band=0.5)
     c, _ = _rest_run(p, omega_input=0.3)  # a swing commanded: omega_d leaves 0
     assert c.rest_held < 5 and not c.parked
 
 
 def test_robust_gain_bound() -> None:
-    p = dataclasses.replace(load_controller_params("swing-hil"), robust_gain_max=1e-6)
+    p = dataclasses.replace(load_controller_params("arc-paper"), robust_gain_max=1e-6)
     c = ARCNController(p)
     c.reset(_meas(0))
     for k in range(100):
@@ -182,7 +182,7 @@ def test_robust_gain_bound() -> None:
 
 def _write(tmp_path: Path, body: str) -> Path:
     path = tmp_path / "p.toml"
-    path.write_text('base = "swing-hil"\nname = "x"\n' + body)
+    path.write_text('base = "arc-paper"\nname = "x"\n' + body)
     return path
 
 
@@ -211,7 +211,7 @@ def test_a_set_may_leave_the_noise_table_out(tmp_path: Path) -> None:
 def test_reset_inside_the_rest_band_starts_from_standstill(omega0: float, start: float) -> None:
     """With the rest park on, a first |omega| below rest_omega_d (gyro noise at standstill)
     starts the trajectory and the observer at 0; above it eq. (27) as the paper: w_d(0) = w(0)."""
-    p = load_controller_params("swing-hil-machine")
+    p = load_controller_params("arc-n")
     assert p.rest_omega_d_rad_s == 0.002
     m0 = dataclasses.replace(_at_rest(0, 0.5), omega=omega0)
     c = ARCNController(p)
@@ -250,7 +250,7 @@ def test_loss_hat_is_table_2_friction_on_w_d_minus_the_observed_torque() -> None
 def test_friction_feedforward_raises_P_Ld_by_the_friction_on_w_d() -> None:
     """One step from the same state: the friction feedforward adds T_f(w_d) / D_mp to P_Ld
     (eq. 14 with T_loss^), nothing else changes before it."""
-    p = load_controller_params("swing-hil-machine")
+    p = load_controller_params("arc-n")
     off = ARCNController(dataclasses.replace(p, friction_feedforward=False,
                                              disturbance_feedforward=False))
     on = ARCNController(dataclasses.replace(p, disturbance_feedforward=False))
@@ -269,7 +269,7 @@ def test_friction_feedforward_raises_P_Ld_by_the_friction_on_w_d() -> None:
 
 
 def test_disturbance_feedforward_uses_the_observer_state() -> None:
-    p = load_controller_params("swing-hil-machine")
+    p = load_controller_params("arc-n")
     c = ARCNController(p)
     c.reset(_meas(0))
     for k in range(1, 60):

@@ -20,7 +20,7 @@ from controller.arc import (
 )
 from controller.params import load_controller_params
 
-P = load_controller_params("swing-hil")
+P = load_controller_params("arc-paper")
 G = Gains.of(P)
 TERMS = (210.0, 8.7, -3.1, 0.4, 1.7, -0.05)  # I_c, I_cb, I_c', I_cb', I_c'', I_cb''
 B = (1.2, 3.0, 60.0, 10.0, 70.0, -20.0)  # estimates inside Table 3's bounds

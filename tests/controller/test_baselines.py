@@ -13,7 +13,7 @@ from controller.factory import make_controller
 from controller.params import load_controller_params
 from controller.types import Measurement
 
-P = load_controller_params("swing-hil")
+P = load_controller_params("arc-paper")
 Q0 = (math.radians(30.0), math.radians(120.0), math.radians(90.0))
 
 

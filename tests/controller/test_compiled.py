@@ -22,7 +22,7 @@ from controller.params import load_controller_params
 from controller.types import Measurement
 
 REPO = Path(__file__).resolve().parents[2]
-P = load_controller_params("swing-hil")
+P = load_controller_params("arc-paper")
 LIT = load_controller_params("paper-literal")
 REL = 1e-12
 
@@ -71,7 +71,7 @@ def twins(cls: type, params: object) -> tuple:
 
 @pytest.mark.parametrize("cls", [ARCController, DRCController, PIController])
 @pytest.mark.parametrize("params", [P, LIT, dataclasses.replace(P, use_raw_q_for_inertia=True)],
-                         ids=["swing-hil", "paper-literal", "raw-q"])
+                         ids=["arc-paper", "paper-literal", "raw-q"])
 def test_compiled_step_equals_plain_python_on_random_states(cls: type, params: object) -> None:
     rng = np.random.default_rng(12)
     for trial in range(25):
@@ -152,7 +152,7 @@ def test_a_fresh_process_imports_without_numba_then_loads_the_kernels_from_the_c
             "from controller.arc import ARCController\n"
             "from controller.params import load_controller_params\n"
             "from controller import jit\n"
-            "ARCController(load_controller_params('swing-hil'))\n"
+            "ARCController(load_controller_params('arc-paper'))\n"
             "s = jit.kernels().dispatchers['arc'].stats\n"
             "print(sum(s.cache_hits.values()), sum(s.cache_misses.values()), s.cache_path)")
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
@@ -177,7 +177,7 @@ def test_switched_off_runs_the_plain_path_with_the_same_numbers() -> None:
             "from controller.arc import ARCController\n"
             "from controller.params import load_controller_params\n"
             "from controller.types import Measurement\n"
-            "c = ARCController(load_controller_params('swing-hil'))\n"
+            "c = ARCController(load_controller_params('arc-paper'))\n"
             "m = Measurement(0.0, 0.1, 80.0, 30.0, 255.0, (0.5, 2.1, 1.6), 0.5)\n"
             "c.reset(m)\n"
             "for k in range(1, 20):\n"

@@ -19,7 +19,7 @@ from controller.inertia import (
 )
 from controller.params import load_controller_params
 
-P = load_controller_params("swing-hil")
+P = load_controller_params("arc-paper")
 WN, ZETA, DT = P.svf_omega_n, P.svf_zeta, P.dt_s
 
 

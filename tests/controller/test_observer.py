@@ -169,7 +169,7 @@ def test_payload_observer_reset_does_no_iteration(monkeypatch: pytest.MonkeyPatc
     """The reset covariance is computed at construction: the service resets the controller
     inside a 5 ms tick when its inputs first arrive, and iterating the covariance there took
     ~30 ms, six periods: every input went stale and a real-time ``hil demo --params
-    swing-hil-machine`` went SAFE at its start (0.5-50 % of the ticks ACTIVE)."""
+    arc-n`` went SAFE at its start (0.5-50 % of the ticks ACTIVE)."""
     from controller import observer
 
     obs = PayloadObserver(2 * math.pi * 1.0, DT, 0.0, 3.4, 0.0, 3.4, p_m0=1e7)

@@ -9,6 +9,8 @@ from pathlib import Path
 import pytest
 
 from controller.params import (
+    DEFAULT_SET,
+    PARAM_ALIASES,
     PARAM_SETS,
     ControllerParams,
     ControllerParamsError,
@@ -16,18 +18,44 @@ from controller.params import (
 )
 
 
-@pytest.mark.parametrize(("other", "w_p"), [("paper-literal", 4e-5), ("swing-hil-tight", 4e-8)])
+@pytest.mark.parametrize(("other", "w_p"), [("paper-literal", 4e-5), ("arc-paper-tight", 4e-8)])
 def test_sets_load_and_differ_only_in_w_p(other: str, w_p: float) -> None:
-    a = load_controller_params("swing-hil")
+    a = load_controller_params("arc-paper")
     b = load_controller_params(other)
-    assert isinstance(a, ControllerParams) and set(PARAM_SETS) >= {"swing-hil", other}
-    assert (a.name, b.name) == ("swing-hil", other)
+    assert isinstance(a, ControllerParams) and set(PARAM_SETS) >= {"arc-paper", other}
+    assert (a.name, b.name) == ("arc-paper", other)
     assert (a.w_p, b.w_p) == (1e-8, w_p)
     da, db = dataclasses.asdict(a), dataclasses.asdict(b)
     diff = {k for k in da if da[k] != db[k]}
     assert diff == {"name", "description", "source", "w_p"}
     with pytest.raises(dataclasses.FrozenInstanceError):
         a.w_p = 1.0  # type: ignore[misc]
+
+
+def test_default_is_arc_n() -> None:
+    """The default set is ARC-N (conditioned measurements), the paper's ARC is a named set."""
+    p = load_controller_params()
+    assert DEFAULT_SET == "arc-n" and p.name == "arc-n" and p.conditioned
+    assert not load_controller_params("arc-paper").conditioned
+    assert set(PARAM_SETS) == {"arc-n", "arc-paper", "arc-paper-tight", "paper-literal"}
+
+
+@pytest.mark.parametrize(("old", "new"), [("swing-hil", "arc-paper"),
+                                          ("swing-hil-tight", "arc-paper-tight"),
+                                          ("swing-hil-machine", "arc-n")])
+def test_former_names_load_the_renamed_set(old: str, new: str) -> None:
+    """A former set name is an alias: the same parameters, labelled with the new name."""
+    assert PARAM_ALIASES[old] == new and old not in PARAM_SETS
+    assert load_controller_params(old) == load_controller_params(new)
+    assert load_controller_params(old).name == new
+
+
+def test_user_file_may_name_a_former_set_as_base(tmp_path: Path) -> None:
+    f = tmp_path / "mine.toml"
+    f.write_text('base = "swing-hil-machine"\nname = "mine"\n[arc]\nk_w = 70.0\n')
+    p = load_controller_params(f)
+    ref = load_controller_params("arc-n")
+    assert (p.name, p.k_w, p.observer_f_Hz) == ("mine", 70.0, ref.observer_f_Hz)
 
 
 def test_table3_values() -> None:
@@ -43,7 +71,7 @@ def test_table3_values() -> None:
 
 
 def test_robust_gains_follow_their_formulas() -> None:
-    for name in ("swing-hil", "paper-literal"):
+    for name in ("arc-paper", "paper-literal"):
         p = load_controller_params(name)
         b3min, b3max = p.beta_min[2], p.beta_max[2]
         assert math.isclose(p.C_s2, p.w_p * p.I_max / (2 * p.k_w * p.I_min * b3min))
@@ -51,7 +79,7 @@ def test_robust_gains_follow_their_formulas() -> None:
         assert math.isclose(p.C_s4, p.k_p / (2 * p.I_max * b3max))
         assert math.isclose(p.C_s5, p.w_p / (4 * p.I_min * b3min * p.eps_p))
     # recomputed, not stored: changing w_p changes C_s5
-    p = load_controller_params("swing-hil")
+    p = load_controller_params("arc-paper")
     assert math.isclose(dataclasses.replace(p, w_p=2 * p.w_p).C_s5, 2 * p.C_s5)
 
 
@@ -62,7 +90,7 @@ def _write(tmp_path: Path, text: str) -> Path:
 
 
 def test_user_file_with_base(tmp_path: Path) -> None:
-    f = _write(tmp_path, 'base = "swing-hil"\nname = "mine"\n[arc]\nw_p = 1e-8\n')
+    f = _write(tmp_path, 'base = "arc-paper"\nname = "mine"\n[arc]\nw_p = 1e-8\n')
     p = load_controller_params(f)
     assert (p.name, p.w_p, p.k_w) == ("mine", 1e-8, 62.8)
     assert load_controller_params(str(f)).w_p == 1e-8
@@ -71,15 +99,15 @@ def test_user_file_with_base(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("text", "needles"),
     [
-        ('base = "swing-hil"\n[arc]\nw_q = 1.0\n', ["arc.w_q", "allowed", "w_p"]),
-        ('base = "swing-hil"\n[arcc]\nw_p = 1.0\n', ["[arcc]", "allowed"]),
-        ('base = "swing-hil"\n[arc]\nw_p = -1.0\n', ["arc.w_p", "> 0"]),
-        ('base = "swing-hil"\n[arc]\nw_p = "big"\n', ["arc.w_p", "number"]),
-        ('base = "swing-hil"\n[arc]\nGamma = [1, 2]\n', ["arc.Gamma", "6"]),
-        ('base = "swing-hil"\n[pi]\nanti_windup = "maybe"\n', ["pi.anti_windup", "conditional"]),
-        ('base = "nope"\n', ["base", "nope", "swing-hil"]),
+        ('base = "arc-paper"\n[arc]\nw_q = 1.0\n', ["arc.w_q", "allowed", "w_p"]),
+        ('base = "arc-paper"\n[arcc]\nw_p = 1.0\n', ["[arcc]", "allowed"]),
+        ('base = "arc-paper"\n[arc]\nw_p = -1.0\n', ["arc.w_p", "> 0"]),
+        ('base = "arc-paper"\n[arc]\nw_p = "big"\n', ["arc.w_p", "number"]),
+        ('base = "arc-paper"\n[arc]\nGamma = [1, 2]\n', ["arc.Gamma", "6"]),
+        ('base = "arc-paper"\n[pi]\nanti_windup = "maybe"\n', ["pi.anti_windup", "conditional"]),
+        ('base = "nope"\n', ["base", "nope", "arc-paper"]),
         ('name = "x"\n[arc]\nw_p = 1e-8\n', ["missing", "timing.dt_s"]),
-        ('base = "swing-hil"\n[bounds]\nbeta_min = [0, 0, 27.6, 0, 0, 20000]\n',
+        ('base = "arc-paper"\n[bounds]\nbeta_min = [0, 0, 27.6, 0, 0, 20000]\n',
          ["beta_min", "element 6"]),
         ("this is = = not toml", ["TOML"]),
     ],

@@ -13,7 +13,7 @@ from controller.params import load_controller_params
 from controller.trajectory import TrajectoryGenerator, initial_acceleration
 from controller.types import Measurement
 
-P = load_controller_params("swing-hil")
+P = load_controller_params("arc-paper")
 TOL_A = 1e-12
 TOL_J = 1e-9
 Q0 = (math.radians(30.0), math.radians(120.0), math.radians(90.0))

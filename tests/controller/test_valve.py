@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from controller.params import load_controller_params
 from controller.valve import ValveInverter, ssqrt
 
-P = load_controller_params("swing-hil")
+P = load_controller_params("arc-paper")
 INV = ValveInverter(P)
 
 
