@@ -264,7 +264,10 @@ def _plant_in_thread(service: ControllerService, scenario: Scenario,
         res.failed = str(exc)
         return res
     finally:
-        emulator.stop_event.set()
+        if emulator.stop_event is not stop:
+            # ends this emulator only: the caller's ``stop`` says whether a signal stopped
+            # the run, so setting it here would mark every finished run incomplete
+            emulator.stop_event.set()
         stop_status.set()
         if status_thread is not None:
             status_thread.join(timeout=1.0)
