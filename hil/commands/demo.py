@@ -186,6 +186,14 @@ def state_rows(b: dict) -> list[tuple[str, str]]:
     return [("state at the plant's end", end), ("final state", final + why)]
 
 
+def _frames_sent(b: dict) -> str:
+    """``ctrl + plant`` frames sent; the plant's count is only known from its summary (a plant
+    process stopped or dead before it wrote one: said so, not a number)."""
+    plant = b["frames_sent_emulator"]
+    return (f"{b['frames_sent_controller']} + "
+            + ("? (the plant process left no summary)" if plant is None else f"{plant}"))
+
+
 def _summary(result: DemoResult, extra: dict, name: str, paths: list[Path], out: Path) -> None:
     m = result.run.metrics
     b = extra["bus"]
@@ -197,8 +205,7 @@ def _summary(result: DemoResult, extra: dict, name: str, paths: list[Path], out:
         ("ticks / overruns", f"{b['ticks']} / {b['overruns']}"),
         ("tick lateness p50 / p99 [ms]",
          f"{b['lateness_p50_ms']:.3f} / {b['lateness_p99_ms']:.3f}"),
-        ("frames sent (ctrl + plant)",
-         f"{b['frames_sent_controller']} + {b['frames_sent_emulator']}"),
+        ("frames sent (ctrl + plant)", _frames_sent(b)),
         ("frames rejected", _rejects(b["frames_rejected_controller"])),
         ("ticks ACTIVE", f"{m.get('active_fraction', 0.0):.1%}"),
         *state_rows(b),

@@ -341,7 +341,7 @@ def _partial_plant_result(scenario: Scenario, truth: Path, code: int | None
                           ) -> EmulatorResult:
     """What a plant process that died (or was stopped, ``code`` None) left: its streamed
     truth rows."""
-    rows, sim_s, relief_rows, period = 0, 0.0, 0, 0.005
+    rows, sim_s, relief_rows, period, valve_cmds = 0, 0.0, 0, 0.005, 0
     if not truth.is_file():  # stopped or died before its first row: an empty table
         from hil.rt.emulator import TRUTH_COLUMNS
         from hil.runs.outputs import atomic_text
@@ -352,15 +352,20 @@ def _partial_plant_result(scenario: Scenario, truth: Path, code: int | None
 
         header, it = iter_csv(truth)
         ti, ri = header.index("t"), header.index("relief_open")
+        vi = header.index("valve_cmds")  # VALVE_CMDs accepted so far, in every row
         prev = None
         for r in it:
             rows += 1
+            valve_cmds = int(r[vi])
             if prev is not None:
                 period = r[ti] - prev
             prev = r[ti]
             sim_s = r[ti]
             relief_rows += r[ri] > 0.0
-    return EmulatorResult(rows=[], scenario=scenario.name, frames_sent=-1, valve_cmds=-1,
+    # the frames it sent are only counted in its summary: not known here (None), never a
+    # number that was not measured
+    return EmulatorResult(rows=[], scenario=scenario.name, frames_sent=None,
+                          valve_cmds=valve_cmds,
                           relief_open_s=relief_rows * period, wall_s=sim_s, sim_s=sim_s,
                           truth_path=truth if truth.is_file() else None, truth_rows=rows,
                           failed="" if code is None else
@@ -413,8 +418,9 @@ def bus_metrics(result: DemoResult) -> dict[str, object]:
         "pressure_limited": svc.limiter.active if svc.limiter is not None else 0,
         "current_limited": svc.limiter.current_limited if svc.limiter is not None else 0,
         "frames_sent_controller": sent_ctrl,
-        "frames_sent_emulator": result.emulator.frames_sent,
-        "frames_per_s": (sent_ctrl + result.emulator.frames_sent) / wall,
+        "frames_sent_emulator": result.emulator.frames_sent,  # None: not known
+        "frames_per_s": (None if result.emulator.frames_sent is None
+                         else (sent_ctrl + result.emulator.frames_sent) / wall),
         "frames_accepted_controller": dict(svc.codec.accepted),
         "frames_rejected_controller": svc.codec.reject_totals(),
         "frames_clipped_controller": svc.codec.clip_totals(),

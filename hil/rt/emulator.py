@@ -165,7 +165,7 @@ KEEP_ROWS = 12_000
 class EmulatorResult:
     rows: list[tuple[float, ...]]  #: the newest truth rows (<= KEEP_ROWS), TRUTH_COLUMNS order
     scenario: str
-    frames_sent: int
+    frames_sent: int | None  #: None: not known (a plant process that ended without a summary)
     valve_cmds: int
     relief_open_s: float
     wall_s: float
