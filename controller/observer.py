@@ -25,6 +25,7 @@ Units are the paper's Table 1 units (bar, rad/s, kN*m, 1000 kg*m^2, s).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -129,8 +130,12 @@ def observer_update(w_hat: float, d_hat: float, w_meas: float, P_L_mid: float, I
 class VelocityObserver:
     """State ``(w_hat, d_hat)`` of :func:`observer_update`; ``omega_o`` [rad/s], ``dt`` [s]."""
 
+    #: length of the state array ``(w_hat, d_hat, r_hat)``
+    STATE_SIZE = 3
+
     def __init__(self, omega_o: float, dt: float, b_c: float = 0.0, F_c: float = 0.0,
-                 w_s: float = 1e-3, order: int = 2, kalman: bool = False) -> None:
+                 w_s: float = 1e-3, order: int = 2, kalman: bool = False,
+                 state: np.ndarray | None = None) -> None:
         if order not in (2, 3):
             raise ValueError(f"observer order must be 2 or 3, got {order!r}")
         self.order = order
@@ -141,11 +146,39 @@ class VelocityObserver:
             self.l1, self.l2, self.l3 = kalman_gains3(omega_o, dt)
         else:
             self.l1, self.l2, self.l3 = observer_gains3(omega_o, dt)
-        self.r_hat = 0.0  #: disturbance rate estimate (order 3) [rad/s^3]
+        #: the state ``(w_hat, d_hat, r_hat)``, in ``state`` when given (a slice of the
+        #: compiled ARC-N step's state array, controller.kernels_arc_n), else its own array
+        self.s = state if state is not None else np.zeros(self.STATE_SIZE)
+        self.s[:self.STATE_SIZE] = 0.0
         self.b_c, self.F_c, self.w_s = b_c, F_c, w_s
         self.dt = dt
-        self.w_hat = 0.0  #: velocity estimate [rad/s]
-        self.d_hat = 0.0  #: lumped acceleration disturbance estimate [rad/s^2]
+
+    @property
+    def w_hat(self) -> float:
+        """Velocity estimate [rad/s]."""
+        return float(self.s[0])
+
+    @w_hat.setter
+    def w_hat(self, v: float) -> None:
+        self.s[0] = v
+
+    @property
+    def d_hat(self) -> float:
+        """Lumped acceleration disturbance estimate [rad/s^2]."""
+        return float(self.s[1])
+
+    @d_hat.setter
+    def d_hat(self, v: float) -> None:
+        self.s[1] = v
+
+    @property
+    def r_hat(self) -> float:
+        """Disturbance rate estimate (order 3) [rad/s^3]."""
+        return float(self.s[2])
+
+    @r_hat.setter
+    def r_hat(self, v: float) -> None:
+        self.s[2] = v
 
     def reset(self, w: float) -> None:
         """Start at the measured velocity with no disturbance."""
@@ -167,23 +200,100 @@ class VelocityObserver:
         return self.w_hat
 
 
+def pair_average_update(last: float, x: float) -> tuple[float, float]:
+    """:meth:`PairAverage.step` on numbers: ``(mean, new last)`` for the sample ``x`` after
+    ``last`` (a non-finite ``x`` passes through and is not kept; units of x)."""
+    if not math.isfinite(x):
+        return x, last
+    prev = last if math.isfinite(last) else x
+    return 0.5 * (x + prev), x
+
+
 class PairAverage:
     """``(x_k + x_{k-1}) / 2`` of one signal (a non-finite sample passes through as is and
     is not kept)."""
 
-    def __init__(self) -> None:
-        self.last = math.nan
+    STATE_SIZE = 1  #: the state array holds the previous sample
+
+    def __init__(self, state: np.ndarray | None = None) -> None:
+        self.s = state if state is not None else np.zeros(self.STATE_SIZE)
+        self.s[0] = math.nan
+
+    @property
+    def last(self) -> float:
+        """The previous sample [units of x] (NaN before the first)."""
+        return float(self.s[0])
+
+    @last.setter
+    def last(self, x: float) -> None:
+        self.s[0] = x
 
     def reset(self, x: float) -> None:
         self.last = x
 
     def step(self, x: float) -> float:
         """The mean of ``x`` and the previous sample [units of x]."""
-        if not math.isfinite(x):
-            return x
-        last = self.last if math.isfinite(self.last) else x
-        self.last = x
-        return 0.5 * (x + last)
+        out, self.last = pair_average_update(self.last, x)
+        return out
+
+
+def payload_update(s: Any, Q: Any, w_meas: float, P_L_mid: float, I_c: float, I_cb: float,
+                   I_c1: float, I_cb1: float, D_mp: float, dt: float, b_c: float, F_c: float,
+                   w_s: float, m_lo: float, m_hi: float) -> bool:
+    """One period of :class:`PayloadObserver` in place on ``s``: ``s[0:4]`` the estimate
+    ``(w, d, r, m)``, ``s[4:20]`` its covariance row by row; ``Q`` the process noise row by
+    row (16 numbers); the inertia terms ``I_c, I_cb, I_c', I_cb'`` of eq. (8). The
+    covariance products are written out for the structure of the transition matrix
+    ``F = [[1, dt, dt^2/2, dt g], [0, 1, dt, 0], [0, 0, 1, 0], [0, 0, 0, 1]]``
+    (``g = d a_m / d m``). Returns False (and leaves ``s`` as it was) for a non-finite
+    innovation or estimate. Plain arithmetic on an indexable ``s``: the Python class and the
+    compiled ARC-N step (controller.kernels_arc_n) run this one function."""
+    w, d, r, m = s[0], s[1], s[2], s[3]
+    Ih = I_c + I_cb * m
+    if Ih < 1e-9:  # max(Ih, 1e-9): a NaN stays NaN
+        Ih = 1e-9
+    Ih1 = I_c1 + I_cb1 * m
+    T_f = b_c * w + F_c * math.tanh(w / w_s)  # nominal friction, Table 2
+    a_m = (D_mp * P_L_mid - Ih1 * w - T_f) / Ih  # eq. (1)
+    g = -(I_cb * a_m + I_cb1 * w) / Ih  # d a_m / d m
+    h2 = 0.5 * dt * dt
+    dg = dt * g
+    x0 = w + dt * (a_m + d) + 0.5 * dt * dt * r
+    x1 = d + dt * r
+    # A = F P (rows 2 and 3 of F are those of the identity)
+    A = [0.0] * 16
+    for j in range(4):
+        A[j] = s[4 + j] + dt * s[8 + j] + h2 * s[12 + j] + dg * s[16 + j]
+        A[4 + j] = s[8 + j] + dt * s[12 + j]
+        A[8 + j] = s[12 + j]
+        A[12 + j] = s[16 + j]
+    # P_pred = A F' + Q
+    Pp = [0.0] * 16
+    for i in range(4):
+        k = 4 * i
+        Pp[k] = A[k] + dt * A[k + 1] + h2 * A[k + 2] + dg * A[k + 3] + Q[k]
+        Pp[k + 1] = A[k + 1] + dt * A[k + 2] + Q[k + 1]
+        Pp[k + 2] = A[k + 2] + Q[k + 2]
+        Pp[k + 3] = A[k + 3] + Q[k + 3]
+    res = w_meas - x0
+    den = Pp[0] + 1.0
+    K0, K1, K2, K3 = Pp[0] / den, Pp[4] / den, Pp[8] / den, Pp[12] / den
+    n0, n1, n2, n3 = x0 + K0 * res, x1 + K1 * res, r + K2 * res, m + K3 * res
+    if not (math.isfinite(res) and math.isfinite(n0) and math.isfinite(n1)
+            and math.isfinite(n2) and math.isfinite(n3)):
+        return False
+    if n3 < m_lo:
+        n3 = m_lo
+    elif n3 > m_hi:
+        n3 = m_hi
+    s[0], s[1], s[2], s[3] = n0, n1, n2, n3
+    K = (K0, K1, K2, K3)
+    for i in range(4):
+        for j in range(i, 4):
+            v = 0.5 * ((Pp[4 * i + j] - K[i] * Pp[j]) + (Pp[4 * j + i] - K[j] * Pp[i]))
+            s[4 + 4 * i + j] = v
+            s[4 + 4 * j + i] = v
+    return True
 
 
 class PayloadObserver:
@@ -192,11 +302,15 @@ class PayloadObserver:
     Kalman filter, linearised each period about the estimate (``d w_pred / d m``), with the
     process noise of the first three states as in :func:`kalman_gains3` (per unit measurement
     variance) and ``q_m`` [(1000 kg)^2/s] on the payload. ``m`` stays in ``[m_lo, m_hi]``
-    (Table 3's bounds of ``b1``). Units as :func:`observer_update3`."""
+    (Table 3's bounds of ``b1``). Units as :func:`observer_update3`. The state (estimate
+    and covariance, :func:`payload_update`) is one array ``s``, a slice of the compiled
+    ARC-N step's state when ``state`` is given."""
+
+    STATE_SIZE = 20  #: (w, d, r, m) and the 4 x 4 covariance
 
     def __init__(self, omega_o: float, dt: float, q_m: float, m0: float, m_lo: float,
                  m_hi: float, b_c: float = 0.0, F_c: float = 0.0, w_s: float = 1e-3,
-                 p_m0: float = 1e7) -> None:
+                 p_m0: float = 1e7, state: np.ndarray | None = None) -> None:
         self.p_m0 = p_m0
         if not (math.isfinite(omega_o) and omega_o > 0.0 and dt > 0.0):
             raise ValueError(f"observer bandwidth must be > 0 rad/s, got {omega_o!r}")
@@ -208,6 +322,7 @@ class PayloadObserver:
                                   [dt ** 3 / 6.0, dt ** 2 / 2.0, dt]])
         Q[3, 3] = q_m * dt
         self.Q = Q
+        self._Q_flat = Q.ravel().tolist()
         self.m0, self.m_lo, self.m_hi = m0, m_lo, m_hi
         self.b_c, self.F_c, self.w_s = b_c, F_c, w_s
         # the covariance a reset starts from: computed once here, since it depends only on Q
@@ -217,49 +332,49 @@ class PayloadObserver:
         P[3, 3] = self.p_m0  # payload variance per unit measurement variance
         P.setflags(write=False)
         self._P_reset = P
+        self.s = state if state is not None else np.zeros(self.STATE_SIZE)
         self.reset(0.0)
 
+    @property
+    def x(self) -> np.ndarray:
+        """The estimate ``(w [rad/s], d [rad/s^2], r [rad/s^3], m [1000 kg])`` (a view)."""
+        return self.s[0:4]
+
+    @x.setter
+    def x(self, v: np.ndarray) -> None:
+        self.s[0:4] = v
+
+    @property
+    def P(self) -> np.ndarray:
+        """Its covariance per unit measurement variance, 4 x 4 (a view)."""
+        return self.s[4:20].reshape(4, 4)
+
+    @P.setter
+    def P(self, v: np.ndarray) -> None:
+        self.s[4:20] = np.asarray(v).ravel()
+
     def reset(self, w: float) -> None:
-        self.x = np.array([w if math.isfinite(w) else 0.0, 0.0, 0.0, self.m0])
-        self.P = self._P_reset.copy()
+        self.s[0:4] = (w if math.isfinite(w) else 0.0, 0.0, 0.0, self.m0)
+        self.s[4:20] = self._P_reset.ravel()
 
     @property
     def w_hat(self) -> float:
-        return float(self.x[0])
+        return float(self.s[0])
 
     @property
     def m_hat(self) -> float:
-        return float(self.x[3])
+        return float(self.s[3])
 
     def step(self, w_meas: float, P_L_mid: float, terms: tuple[float, ...], D_mp: float
              ) -> float:
         """Advance one period with the inertia terms ``(I_c, I_cb, I_c', I_cb', ...)``;
         return the velocity estimate [rad/s]. Non-finite inputs leave the state as it was."""
-        w, d, r, m = (float(v) for v in self.x)
-        I_c, I_cb, I_c1, I_cb1 = terms[0], terms[1], terms[2], terms[3]
-        Ih = max(I_c + I_cb * m, 1e-9)
-        Ih1 = I_c1 + I_cb1 * m
-        T_f = self.b_c * w + self.F_c * math.tanh(w / self.w_s)  # nominal friction, Table 2
-        a_m = (D_mp * P_L_mid - Ih1 * w - T_f) / Ih  # eq. (1)
-        dt = self.dt
-        g = -(I_cb * a_m + I_cb1 * w) / Ih  # d a_m / d m
-        F = np.array([[1.0, dt, 0.5 * dt * dt, dt * g], [0.0, 1.0, dt, 0.0],
-                      [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
-        x_pred = np.array([w + dt * (a_m + d) + 0.5 * dt * dt * r, d + dt * r, r, m])
-        P = F @ self.P @ F.T + self.Q
-        res = w_meas - x_pred[0]
-        K = P[:, 0] / (P[0, 0] + 1.0)
-        x_new = x_pred + K * res
-        if not (math.isfinite(res) and np.all(np.isfinite(x_new))):
-            return self.w_hat
-        P = P - np.outer(K, P[0, :])
-        if x_new[3] < self.m_lo:
-            x_new[3] = self.m_lo
-        elif x_new[3] > self.m_hi:
-            x_new[3] = self.m_hi
-        self.x = x_new
-        self.P = 0.5 * (P + P.T)
-        return float(x_new[0])
+        s = self.s.tolist()
+        if payload_update(s, self._Q_flat, w_meas, P_L_mid, terms[0], terms[1], terms[2],
+                          terms[3], D_mp, self.dt, self.b_c, self.F_c, self.w_s, self.m_lo,
+                          self.m_hi):
+            self.s[:] = s
+        return float(self.s[0])
 
 
 def _steady_covariance(Q3: np.ndarray, dt: float, iterations: int = 20000) -> np.ndarray:
@@ -287,31 +402,56 @@ class RippleNotch:
     step ``mu = 4 pi B dt``: a notch about ``B`` wide, so a signal away from the alias
     frequency passes with almost no phase lag (the phase budget of the loop is untouched)."""
 
-    def __init__(self, f_r: float, bandwidth_Hz: float, dt: float) -> None:
+    STATE_SIZE = 3  #: the state array holds ``(a, b, k)`` (``k`` as a float)
+
+    def __init__(self, f_r: float, bandwidth_Hz: float, dt: float,
+                 state: np.ndarray | None = None) -> None:
         if not (f_r > 0.0 and bandwidth_Hz > 0.0 and dt > 0.0):
             raise ValueError(f"ripple notch needs f_r, bandwidth > 0, got {f_r!r}, "
                              f"{bandwidth_Hz!r}")
         self.w_dt = 2.0 * math.pi * f_r * dt  #: reference phase per sample [rad]
         self.mu = 4.0 * math.pi * bandwidth_Hz * dt
-        self.a = 0.0
-        self.b = 0.0
-        self.k = 0  #: samples since the reset
+        self.s = state if state is not None else np.zeros(self.STATE_SIZE)
+        self.reset()
+
+    @property
+    def a(self) -> float:
+        """Cosine weight of the ripple estimate [units of x]."""
+        return float(self.s[0])
+
+    @property
+    def b(self) -> float:
+        """Sine weight of the ripple estimate [units of x]."""
+        return float(self.s[1])
+
+    @property
+    def k(self) -> int:
+        """Samples since the reset."""
+        return int(self.s[2])
 
     def reset(self) -> None:
-        self.a = self.b = 0.0
-        self.k = 0
+        self.s[0:3] = 0.0
 
     def step(self, x: float) -> float:
         """The next sample ``x`` without the ripple estimate."""
-        self.k += 1
-        ph = math.fmod(self.w_dt * self.k, 2.0 * math.pi)
-        c, s = math.cos(ph), math.sin(ph)
-        e = x - (self.a * c + self.b * s)
-        if not math.isfinite(e):
-            return x
-        self.a += self.mu * e * c
-        self.b += self.mu * e * s
+        s = self.s
+        e, s[0], s[1], s[2] = notch_update(float(s[0]), float(s[1]), float(s[2]), x,
+                                           self.w_dt, self.mu)
         return e
+
+
+def notch_update(a: float, b: float, k: float, x: float, w_dt: float, mu: float
+                 ) -> tuple[float, float, float, float]:
+    """:meth:`RippleNotch.step` on numbers: ``(x without the ripple, a, b, k)`` after the
+    sample ``x`` (``k`` the sample count since the reset, as a float; a non-finite result
+    passes ``x`` through and keeps ``a, b``)."""
+    k = k + 1.0
+    ph = math.fmod(w_dt * k, 2.0 * math.pi)
+    c, s = math.cos(ph), math.sin(ph)
+    e = x - (a * c + b * s)
+    if not math.isfinite(e):
+        return x, a, b, k
+    return e, a + mu * e * c, b + mu * e * s, k
 
 
 class PressureObserver:
@@ -323,9 +463,12 @@ class PressureObserver:
     ``l = 1 - exp(-2 pi f_p dt)``. The model carries the fast part of the pressure, the
     measurement the slow part (units: bar, L/min, rad/s, s; ``beta3`` [bar/s per L/min])."""
 
+    STATE_SIZE = 4  #: the state array holds ``(P_hat, x, v, u)``
+
     def __init__(self, f_p: float, dt: float, beta3: float, D_m: float, Kq: float,
                  p_ref: float, lin: float, f_v: float = 50.0, zeta_v: float = 0.71,
-                 C_loss: float = 0.0, substeps: int = 10) -> None:
+                 C_loss: float = 0.0, substeps: int = 10, state: np.ndarray | None = None
+                 ) -> None:
         if not (f_p > 0.0 and dt > 0.0 and beta3 > 0.0 and f_v > 0.0):
             raise ValueError(f"pressure observer needs f_p, beta3, f_v > 0, got {f_p!r}, "
                              f"{beta3!r}, {f_v!r}")
@@ -336,40 +479,87 @@ class PressureObserver:
         self.wn = 2.0 * math.pi * f_v
         self.zeta = zeta_v
         self.C_loss = C_loss  #: Q_loss = C_loss P_L [(L/min)/bar]
-        self.P_hat = 0.0  #: load pressure estimate [bar]
-        self.x = 0.0  #: nominal spool opening [-]
-        self.v = 0.0  #: its rate [1/s]
-        self.u = 0.0  #: the spool command of the last period [-]
+        #: ``(P_hat, x, v, u)``: the load pressure estimate [bar], the nominal spool opening
+        #: [-] and its rate [1/s], the spool command of the last period [-]
+        self.s = state if state is not None else np.zeros(self.STATE_SIZE)
+        self.s[0:4] = 0.0
+
+    @property
+    def P_hat(self) -> float:
+        """Load pressure estimate [bar]."""
+        return float(self.s[0])
+
+    @P_hat.setter
+    def P_hat(self, val: float) -> None:
+        self.s[0] = val
+
+    @property
+    def x(self) -> float:
+        """Nominal spool opening [-]."""
+        return float(self.s[1])
+
+    @x.setter
+    def x(self, val: float) -> None:
+        self.s[1] = val
+
+    @property
+    def v(self) -> float:
+        """Its rate [1/s]."""
+        return float(self.s[2])
+
+    @v.setter
+    def v(self, val: float) -> None:
+        self.s[2] = val
+
+    @property
+    def u(self) -> float:
+        """The spool command of the last period [-]."""
+        return float(self.s[3])
 
     def reset(self, P_L: float) -> None:
         """Estimate at the measured load pressure, spool at rest and closed."""
-        self.P_hat = P_L if math.isfinite(P_L) else 0.0
-        self.x = self.v = self.u = 0.0
+        self.s[0:4] = (P_L if math.isfinite(P_L) else 0.0, 0.0, 0.0, 0.0)
 
     def command(self, u: float) -> None:
         """The spool command sent this period (held until the next)."""
-        self.u = u if math.isfinite(u) else 0.0
+        self.s[3] = u if math.isfinite(u) else 0.0
 
     def step(self, P_meas: float, p_mean: float, Ps: float, w: float) -> float:
         """Advance one period (``p_mean = (p1 + p2)/2``, ``Ps``, ``w`` of this sample) and
         return the corrected load-pressure estimate [bar]."""
-        P, x, v = self.P_hat, self.x, self.v
-        h, wn2, c = self.h, self.wn * self.wn, 2.0 * self.zeta * self.wn
-        for _ in range(self.n):
-            a = wn2 * (self.u - x) - c * v
-            x += h * v
-            v += h * a
-            xc = 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
-            p1, p2 = p_mean + 0.5 * P, p_mean - 0.5 * P
-            if xc >= 0.0:
-                s = ssqrt(Ps - p1, self.lin) + ssqrt(p2 - self.p_ref, self.lin)
-            else:
-                s = ssqrt(p1 - self.p_ref, self.lin) + ssqrt(Ps - p2, self.lin)
-            Q_L = 0.5 * self.Kq * xc * s
-            P += h * self.beta3 * (Q_L - self.D_m * w - self.C_loss * P)
-        P_new = P + self.l * (P_meas - P)
-        if not (math.isfinite(P_new) and math.isfinite(x) and math.isfinite(v)):
+        s = self.s
+        ok, P, x, v = pressure_update(
+            float(s[0]), float(s[1]), float(s[2]), float(s[3]), P_meas, p_mean, Ps, w,
+            self.l, self.h, self.n, self.beta3, self.D_m, self.Kq, self.p_ref, self.lin,
+            self.wn, self.zeta, self.C_loss)
+        if not ok:
             self.reset(P_meas)
             return P_meas
-        self.P_hat, self.x, self.v = P_new, x, v
-        return P_new
+        s[0], s[1], s[2] = P, x, v
+        return P
+
+
+def pressure_update(P: float, x: float, v: float, u: float, P_meas: float, p_mean: float,
+                    Ps: float, w: float, gain: float, h: float, n: int, beta3: float, D_m: float,
+                    Kq: float, p_ref: float, lin: float, wn: float, zeta: float,
+                    C_loss: float) -> tuple[bool, float, float, float]:
+    """:meth:`PressureObserver.step` on numbers: ``(ok, P_hat, x, v)`` after ``n`` spool
+    sub-steps of ``h`` [s] and the correction ``gain`` (the class's ``l``); ``ok`` False
+    when the result is not finite (the caller then resets at ``P_meas``). Units as
+    :class:`PressureObserver`."""
+    wn2, c = wn * wn, 2.0 * zeta * wn
+    for _ in range(n):
+        a = wn2 * (u - x) - c * v
+        x += h * v
+        v += h * a
+        xc = 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
+        p1, p2 = p_mean + 0.5 * P, p_mean - 0.5 * P
+        if xc >= 0.0:
+            s = ssqrt(Ps - p1, lin) + ssqrt(p2 - p_ref, lin)
+        else:
+            s = ssqrt(p1 - p_ref, lin) + ssqrt(Ps - p2, lin)
+        Q_L = 0.5 * Kq * xc * s
+        P += h * beta3 * (Q_L - D_m * w - C_loss * P)
+    P_new = P + gain * (P_meas - P)
+    ok = math.isfinite(P_new) and math.isfinite(x) and math.isfinite(v)
+    return ok, P_new, x, v
