@@ -100,16 +100,77 @@ def open_logger(path: Path | str, what: str = "--log") -> Any:
         raise LogTapError(f"{what} {p}: {exc}") from None
 
 
-def open_reader(path: Path | str, what: str = "LOG") -> Any:
-    """python-can's reader for ``path`` (by suffix); errors are one line naming the file."""
+#: how much of a text log's end is read to check that it is complete [bytes]
+_TAIL_BYTES = 4096
+
+
+def log_defect(path: Path | str) -> str | None:
+    """What makes the CAN log ``path`` incomplete, as far as its format can tell, or None.
+
+    Per format: an empty file; a BLF whose header gives another file size than the file has
+    (cut short, or never finalised because its writer was killed: python-can writes the size
+    when it closes the file); an ASC without its closing ``End TriggerBlock`` line; a
+    candump, CSV or PEAK text log whose last line is cut (no final newline). MF4 is left to
+    asammdf's reader. A log cut exactly at a line end is not detectable from the file alone
+    (``hil replay`` also requires the controller's stop command at the end)."""
+    p = Path(path)
+    try:
+        size = p.stat().st_size
+        if size == 0:
+            return "empty file (0 bytes)"
+        suffix = p.suffix.lower()
+        with p.open("rb") as fh:
+            if suffix == ".blf":
+                from can.io.blf import FILE_HEADER_SIZE, FILE_HEADER_STRUCT
+
+                head = fh.read(FILE_HEADER_STRUCT.size)
+                if len(head) < FILE_HEADER_STRUCT.size or head[:4] != b"LOGG":
+                    return (f"not a BLF file (no complete 'LOGG' header in its {size} "
+                            "bytes)")
+                declared = int(FILE_HEADER_STRUCT.unpack(head)[10])  # the file size field
+                if declared == FILE_HEADER_SIZE and size > declared:
+                    return (f"not finalised: the header was never updated ({size} bytes, "
+                            "the header counts none of them), so the writer was stopped "
+                            "before it closed the file (killed?) and the end may be missing")
+                if declared != size:
+                    return (f"truncated or damaged: the BLF header says {declared} bytes, "
+                            f"the file has {size}")
+                return None
+            if suffix not in (".asc", ".log", ".csv", ".trc"):
+                return None
+            fh.seek(max(0, size - _TAIL_BYTES))
+            tail = fh.read()
+    except OSError as exc:
+        return f"cannot read ({exc.strerror or exc})"
+    if not tail.endswith(b"\n"):
+        return "truncated: its last line is cut short (no final newline)"
+    if suffix == ".asc":
+        lines = [x.strip() for x in tail.splitlines() if x.strip()]
+        if not lines or lines[-1].lower() != b"end triggerblock":
+            return "truncated: no closing 'End TriggerBlock' line (the end of the log is missing)"
+    return None
+
+
+def open_reader(path: Path | str, what: str = "LOG", *, complete: bool = False) -> Any:
+    """python-can's reader for ``path`` (by suffix); errors are one line naming the file.
+
+    With ``complete`` a log that :func:`log_defect` finds incomplete is refused too."""
     p = Path(path)
     if not p.is_file():
         raise LogTapError(f"{what} {p}: no such file")
     check_log_path(p, what)
+    if p.stat().st_size == 0:
+        raise LogTapError(f"{what} {p}: empty file (0 bytes): not a CAN log")
+    if complete:
+        defect = log_defect(p)
+        if defect is not None:
+            raise LogTapError(f"{what} {p}: {defect}")
     try:
         return can.LogReader(str(p))
-    except (OSError, ValueError, ImportError) as exc:
-        raise LogTapError(f"{what} {p}: cannot read: {exc}") from None
+    except Exception as exc:  # noqa: BLE001 - python-can's readers raise struct.error,
+        # BLFParseError (not ValueErrors) and more on a file of another format
+        raise LogTapError(f"{what} {p}: cannot read it as {FORMATS[p.suffix.lower()]}: "
+                          f"{exc or type(exc).__name__}") from None
 
 
 class LoggingBus(can.BusABC):

@@ -41,23 +41,62 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_convert(args: argparse.Namespace) -> int:
-    from hil.can.logtap import LogTapError, open_logger, open_reader
+    """Convert IN to OUT. OUT is written under a temporary name beside it (same suffix: it
+    picks python-can's writer) and renamed only when every frame is written and the file is
+    closed: a bad or cut input, a full disk or an interrupt leaves OUT as it was."""
+    import contextlib
+    import os
+    import tempfile
+
+    from hil.can.logtap import LogTapError, check_log_path, open_logger, open_reader
     from hil.runs.outputs import check_output_file
 
     if args.input.resolve() == args.output.resolve():
         raise LogTapError(f"OUT {args.output}: the same file as IN; give another name")
-    reader = open_reader(args.input, "IN")
-    check_output_file(args.output, "OUT")
-    writer = open_logger(args.output, "OUT")
+    reader = open_reader(args.input, "IN", complete=True)
+    out = check_output_file(check_log_path(args.output, "OUT"), "OUT")
+    folder = out.parent if str(out.parent) else Path(".")
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=f".part{out.suffix}",
+                                    dir=folder)
+    os.close(fd)
+    tmp = Path(tmp_name)
+
+    def write_error(exc: OSError) -> LogTapError:
+        return LogTapError(f"OUT {out}: cannot write: {exc.strerror or exc}; nothing was "
+                           "written (free some space or choose another place)")
+
     n = 0
+    writer = None
     try:
-        for msg in reader:
-            writer.on_message_received(msg)
+        writer = open_logger(tmp, "OUT")
+        frames = iter(reader)
+        while True:
+            try:
+                msg = next(frames)
+            except StopIteration:
+                break
+            except Exception as exc:  # noqa: BLE001 - python-can readers raise many kinds
+                raise LogTapError(f"IN {args.input}: cannot read frame {n + 1}: "
+                                  f"{exc or type(exc).__name__}; {out} not written") from None
+            try:
+                writer.on_message_received(msg)
+            except OSError as exc:
+                raise write_error(exc) from None
             n += 1
-    except (ValueError, OSError, EOFError) as exc:
-        raise LogTapError(f"IN {args.input}: cannot read frame {n + 1}: {exc}") from None
+        try:
+            w, writer = writer, None
+            w.stop()
+            with tmp.open("rb") as fh:
+                os.fsync(fh.fileno())
+            os.replace(tmp, out)
+        except OSError as exc:
+            raise write_error(exc) from None
     finally:
-        writer.stop()
+        if writer is not None:
+            with contextlib.suppress(Exception):
+                writer.stop()
+        with contextlib.suppress(OSError):
+            tmp.unlink()
         stop = getattr(reader, "stop", None)
         if stop is not None:
             stop()
@@ -81,7 +120,7 @@ def decode_frame(db: Any, msg: Any) -> tuple[str | None, dict[str, Any]]:
 
 def cmd_decode(args: argparse.Namespace) -> int:
     from hil.can.dbc import load_cantools
-    from hil.can.logtap import LogTapError, open_reader
+    from hil.can.logtap import LogTapError, log_defect, open_reader
 
     if args.dbc is None:
         from dbc import DEFAULT_DBC
@@ -91,6 +130,9 @@ def cmd_decode(args: argparse.Namespace) -> int:
         dbc_path = args.dbc
     db = load_cantools(dbc_path)  # a bad file is one line naming it
     reader = open_reader(args.log)
+    defect = log_defect(args.log)
+    if defect is not None:  # decode what is there (a look at a damaged log), but say so
+        print(f"hil log decode: warning: LOG {args.log}: {defect}", file=sys.stderr)
     t0 = None
     n = 0
     out = sys.stdout
@@ -117,8 +159,9 @@ def cmd_decode(args: argparse.Namespace) -> int:
                           f"{sig or bytes(msg.data).hex()}\n")
     except BrokenPipeError:  # `| head`
         return 0
-    except (ValueError, OSError, EOFError) as exc:
-        raise LogTapError(f"LOG {args.log}: cannot read frame {n + 1}: {exc}") from None
+    except Exception as exc:  # noqa: BLE001 - python-can readers raise many kinds
+        raise LogTapError(f"LOG {args.log}: cannot read frame {n + 1}: "
+                          f"{exc or type(exc).__name__}") from None
     finally:
         stop = getattr(reader, "stop", None)
         if stop is not None:

@@ -45,7 +45,7 @@ import can
 from hil.can import frames
 from hil.can.codec import Codec
 from hil.can.dbc import MessageSpec
-from hil.can.logtap import open_reader
+from hil.can.logtap import MAX_SKEW_S, open_reader
 from hil.rt.clock import VirtualClock
 
 #: the reference log the test suite replays
@@ -127,7 +127,16 @@ def _physical(spec: MessageSpec, data: bytes) -> dict[str, float]:
 
 
 def read_controller_log(path: Path | str, codec: Codec | None = None) -> ReplayLog:
-    """Split a controller's CAN log into ticks (module docstring)."""
+    """Split a controller's CAN log into ticks (module docstring).
+
+    Only a whole, ordered log is accepted: a file its format shows to be incomplete
+    (:func:`~hil.can.logtap.log_defect`: a BLF shorter than its header says, an ASC without
+    its closing line, a cut last line), time going backwards (a VALVE_CMD earlier than the
+    one before it, or any frame more than :data:`~hil.can.logtap.MAX_SKEW_S` earlier than the
+    latest one: a real-time log keeps a received frame's own timestamp, which may lag a
+    little behind the frame sent before it), or a log that does not end with the
+    controller's stop command (cut short, or the controller was killed) is a
+    :class:`ReplayError` naming the file; never a verdict over part of a run."""
     codec = codec or Codec()
     path = Path(path)
     input_ids = {codec.frame_id(n) for n in frames.INPUTS}
@@ -136,29 +145,40 @@ def read_controller_log(path: Path | str, codec: Codec | None = None) -> ReplayL
     ticks: list[LoggedTick] = []
     pending: list[can.Message] = []
     t0: float | None = None
+    latest = prev_valve = -math.inf
     n = other = 0
-    reader = open_reader(path)
+    reader = open_reader(path, complete=True)
     try:
         for msg in reader:
             n += 1
+            ts = float(msg.timestamp)
             if t0 is None:
-                t0 = float(msg.timestamp)
+                t0 = ts
             fid = msg.arbitration_id
+            is_valve = msg.is_extended_id and fid == valve_spec.frame_id
+            if ts < latest - MAX_SKEW_S or (is_valve and ts < prev_valve):
+                before = prev_valve if is_valve and ts < prev_valve else latest
+                raise ReplayError(
+                    f"{path}: time goes backwards at frame {n} (t = {ts - t0:.6f} s after "
+                    f"{before - t0:.6f} s): frames out of order, not a log as the controller "
+                    "wrote it")
+            latest = max(latest, ts)
             if msg.is_extended_id and fid in input_ids:
                 pending.append(msg)
-            elif msg.is_extended_id and fid == valve_spec.frame_id:
+            elif is_valve:
                 if len(msg.data) != valve_spec.length:
                     raise ReplayError(f"{path}: a VALVE_CMD frame of {len(msg.data)} bytes "
                                       f"(frame {n}); not a log of this DBC's controller?")
-                ticks.append(LoggedTick(float(msg.timestamp) - t0, pending,
-                                        _physical(valve_spec, msg.data)))
+                prev_valve = ts
+                ticks.append(LoggedTick(ts - t0, pending, _physical(valve_spec, msg.data)))
                 pending = []
             elif not (msg.is_extended_id and fid == status_id):
                 other += 1
     except ReplayError:
         raise
     except Exception as exc:  # noqa: BLE001 - python-can readers raise many kinds
-        raise ReplayError(f"{path}: cannot read frame {n + 1}: {exc}") from None
+        raise ReplayError(f"{path}: cannot read frame {n + 1}: {exc or type(exc).__name__}"
+                          ) from None
     finally:
         stop = getattr(reader, "stop", None)
         if stop is not None:
@@ -170,6 +190,12 @@ def read_controller_log(path: Path | str, codec: Codec | None = None) -> ReplayL
     last = ticks[-1]
     if not last.inputs and not last.valve.get("enable", 1) and len(ticks) > 1:
         stop_tick = ticks.pop()
+    else:
+        raise ReplayError(
+            f"{path}: ends after {len(ticks)} ticks (t = {last.t:.3f} s) without the "
+            "controller's stop command (the neutral VALVE_CMD it sends when it stops): the "
+            "log is cut short or the controller was killed; record the run again (a verdict "
+            "over part of a run would be wrong)")
     return ReplayLog(path, ticks, stop_tick, n, other, len(pending))
 
 
