@@ -62,7 +62,9 @@ def one_run(tmp: Path, monitor: bool) -> dict:
         cfg.write_text(POLICY.format(monitor="true" if monitor else "false"))
         with (tmp / "c.log").open("w") as clog, (tmp / "e.log").open("w") as elog:
             ctrl = subprocess.Popen([PY, "-m", "hil.cli", "controller", "--interface", "remote",
-                                     "--channel", channel, "--config", str(cfg), "--record",
+                                     "--channel", channel, "--config", str(cfg),
+                                     # 40 cycles: beyond the fault reaction limit, a bench only
+                                     "--test-slow-fault-reaction", "--record",
                                      str(tmp / "ticks.csv"), "--no-telemetry"], stdout=clog,
                                     stderr=subprocess.STDOUT)
             time.sleep(2.0)

@@ -32,6 +32,9 @@ PARAM_SETS: dict[str, Path] = {
 #: ARC-N (the paper's law on conditioned measurements): with a real excavator's sensors the
 #: paper's ARC on raw measurements drives the pressures into the relief (docs/tuning.md)
 DEFAULT_SET = "arc-n"
+#: the paper's ARC law (Table 3 with w_p = 1e-8) on the raw measurements: the reference ARC-N
+#: is measured against and the base its set file builds on
+PAPER_SET = "arc-paper"
 #: the sets' former names, still accepted: old name -> set. Loading an alias gives exactly
 #: that set, and its ``name`` is the set's (new) name, so results are labelled with it.
 PARAM_ALIASES: dict[str, str] = {

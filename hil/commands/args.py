@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from controller.factory import CONTROLLER_KINDS
+from controller.params import DEFAULT_SET
 from hil.telemetry.zenoh_config import DEFAULT_MACHINE_ID, MODES, ZenohOptions
 from plant_emulator.scenario import Scenario, load_scenario
 
@@ -75,8 +76,8 @@ def add_controller_args(p: argparse.ArgumentParser) -> None:
     """``--controller`` and ``--params``."""
     p.add_argument("--controller", choices=CONTROLLER_KINDS, default="arc",
                    help="control law (default arc)")
-    p.add_argument("--params", default="swing-hil",
-                   help="controller parameter set name or TOML file (default: swing-hil)")
+    p.add_argument("--params", default=DEFAULT_SET,
+                   help=f"controller parameter set name or TOML file (default: {DEFAULT_SET})")
 
 
 def add_plant_args(p: argparse.ArgumentParser) -> None:
@@ -85,7 +86,7 @@ def add_plant_args(p: argparse.ArgumentParser) -> None:
                    help="built-in scenario name or scenario TOML file (default paper-flat)")
     p.add_argument("--sensors", default="realistic",
                    help="sensor model: realistic (default), ideal, machine (machine-grade noise "
-                   "and pump ripple; pair it with --params swing-hil-machine), or scenario (as "
+                   "and pump ripple), or scenario (as "
                    "the file says)")
     p.add_argument("--seed", type=SEED, default=0, help="sensor noise seed (integer >= 0)")
 

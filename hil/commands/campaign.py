@@ -20,6 +20,7 @@ import re
 import sys
 from pathlib import Path
 
+from controller.params import DEFAULT_SET
 from hil.commands.signals import StopSignals
 from hil.sim.campaign import (
     DEFAULT_BOUND,
@@ -77,8 +78,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="controllers, comma-separated (default arc,drc,pi)")
     p.add_argument("--scenario", default="paper-flat",
                    help="built-in scenario name or scenario TOML file (default paper-flat)")
-    p.add_argument("--params", default="swing-hil",
-                   help="controller parameter set name or TOML file (default swing-hil)")
+    p.add_argument("--params", default=DEFAULT_SET,
+                   help=f"controller parameter set name or TOML file (default {DEFAULT_SET})")
     p.add_argument("--bound", default=str(DEFAULT_BOUND), metavar="RAD_S",
                    help=f"tracking bound on RMS e_w for the pass fraction (default "
                         f"{DEFAULT_BOUND:g} rad/s)")

@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 
 from controller.factory import CONTROLLER_KINDS
-from controller.params import load_controller_params
+from controller.params import DEFAULT_SET, load_controller_params
 from hil.commands.args import PLANT_DT, SEED, load_checked_scenario
 from hil.commands.progress import print_table, summary_table
 from hil.jsonsafe import json_safe
@@ -63,8 +63,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         + ", or a TOML file; default: paper-flat and paper-slope)")
     p.add_argument("--controller", choices=CONTROLLER_KINDS, default="arc",
                    help="controller (default arc)")
-    p.add_argument("--params", default="swing-hil",
-                   help="base parameter set name or TOML file (default: swing-hil)")
+    p.add_argument("--params", default=DEFAULT_SET,
+                   help=f"base parameter set name or TOML file (default: {DEFAULT_SET})")
     p.add_argument("--set", action="append", default=None, metavar="NAME=VALUE",
                    help="hold another parameter at VALUE during the sweep (repeatable)")
     p.add_argument("--plant-dt", type=PLANT_DT, default=0.0005, metavar="S",

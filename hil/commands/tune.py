@@ -2,11 +2,11 @@
 
 Runs the batch simulation of every grid point on every scenario x seed with the named sensor
 preset and loop delay (plus once with ideal sensors), keeps the candidates that never saturate
-the spool, never open the relief and stay within 5 % of today's ARC with ideal sensors, and
-writes into ``--out``: ``pareto.md`` (every candidate, the Pareto front of tracking against
-valve activity first), ``tune.json`` (request, reference, every candidate's figures),
-``pareto.png`` and ``chosen.toml`` (the chosen candidate as a parameter file, ``base =
-"swing-hil"``). Example (the search behind ``swing-hil-machine``, docs/tuning.md §5)::
+the spool, never open the relief and stay within 5 % of the paper's ARC (arc-paper) with ideal
+sensors, and writes into ``--out``: ``pareto.md`` (every candidate, the Pareto front of
+tracking against valve activity first), ``tune.json`` (request, reference, every
+candidate's figures), ``pareto.png`` and ``chosen.toml`` (the chosen candidate as a
+parameter file, ``base = "arc-paper"``). Example (the search behind ``arc-n``, docs/tuning.md §5)::
 
     hil tune --sensors machine --objective rms,valve_activity --out runs/tune
 """
@@ -17,7 +17,7 @@ import argparse
 import json
 from pathlib import Path
 
-from controller.params import load_controller_params
+from controller.params import DEFAULT_SET, load_controller_params
 from hil.commands.args import PLANT_DT, load_checked_scenario, number
 from hil.commands.progress import print_table, progress_bar, summary_table
 from hil.jsonsafe import json_safe
@@ -62,8 +62,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--goal", action="append", default=None, metavar="SCENARIO=RMS",
                    help="largest RMS e_w [rad/s] of a scenario for 'goals met' (repeatable; "
                         "default paper-flat=3.5e-4, paper-slope=4.5e-4)")
-    p.add_argument("--params", default="swing-hil-machine",
-                   help="base parameter set the grid is applied on (default swing-hil-machine)")
+    p.add_argument("--params", default=DEFAULT_SET,
+                   help=f"base parameter set the grid is applied on (default {DEFAULT_SET})")
     p.add_argument("--grid", action="append", default=None, metavar="NAME=V1,V2,...",
                    help="replace the values of one design parameter, or add one (repeatable; "
                         "default grid: " + "; ".join(
@@ -159,7 +159,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
               f"candidate {chosen}: RMS e_w / goal {c.rms:.3f} (worst scenario, mean over "
               f"seeds), {c.valve_activity:.1f} valve sign changes per run\n"
               "docs/tuning.md §5 has the Pareto front and the measured table.")
-    atomic_text(out / "chosen.toml", parameter_file(base, c.values, "swing-hil-machine",
+    atomic_text(out / "chosen.toml", parameter_file(base, c.values, DEFAULT_SET,
                                                     header))
     print(out / "chosen.toml")
     print(out)

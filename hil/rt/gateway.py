@@ -386,8 +386,14 @@ def check_gateway_config(cfg: GatewayConfig) -> list[str]:
                      "(set it to the actual_sha256 shown)")
     from hil.can.codec import Codec
 
-    Codec(cfg.dbc_path)  # the DBC's own rules
-    cfg.controller_params()
+    codec = Codec(cfg.dbc_path)  # the DBC's own rules
+    params = cfg.controller_params()
+    from hil.can import frames
+    from hil.rt.config import check_fault_reaction
+
+    check_fault_reaction(cfg.service_config(),
+                         {n: codec.cycle_time_s(n) for n in frames.INPUTS}, params.dt_s,
+                         where, str(codec.path))
     log_path = cfg.can_log_path()
     if log_path is not None:
         try:

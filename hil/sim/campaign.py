@@ -56,7 +56,7 @@ import numpy as np
 
 from controller.factory import CONTROLLER_KINDS, make_controller
 from controller.limits import CommandLimiter
-from controller.params import ControllerParams, load_controller_params
+from controller.params import DEFAULT_SET, ControllerParams, load_controller_params
 from hil.runs.collector import Metrics
 from hil.sim.compiled_loop import COLUMNS as ROW_COLUMNS
 from hil.sim.compiled_loop import loop_rows
@@ -201,7 +201,7 @@ class CampaignSpec:
     ranges: Mapping[str, tuple[float, float]]  #: dimension -> (lo, hi); only these vary
     controllers: tuple[str, ...] = ("arc", "drc", "pi")
     scenario: str = "paper-flat"
-    params: str = "swing-hil"
+    params: str = DEFAULT_SET
     grid: tuple[str, str] | None = None
     plant_dt: float = 0.0005
     bound: float = DEFAULT_BOUND  #: only for the summary (may change on a resume)
@@ -271,7 +271,7 @@ class CampaignSpec:
 
 def make_spec(samples: int, seed: int, ranges: Mapping[str, tuple[float, float]],
               controllers: Sequence[str] = ("arc", "drc", "pi"), scenario: str = "paper-flat",
-              params: str = "swing-hil", grid: tuple[str, str] | None = None,
+              params: str = DEFAULT_SET, grid: tuple[str, str] | None = None,
               plant_dt: float = 0.0005, bound: float = DEFAULT_BOUND) -> CampaignSpec:
     """A checked :class:`CampaignSpec` (the default box when ``ranges`` is empty)."""
     return CampaignSpec(samples=samples, seed=seed, ranges=dict(ranges or DEFAULT_BOX),

@@ -11,7 +11,8 @@ delay, and once per scenario with ideal sensors. Figures (units: rad/s, count, f
 * ``valve_activity``: mean number of spool sign changes per run (noisy sensors);
 * feasibility: spool never saturated, relief never open (noisy and ideal), and the ideal-
   sensor RMS of every scenario within ``ideal_tolerance`` (5 %) of the reference controller's
-  (ARC with the reference set, ideal sensors, same delay) — "no worse with good sensors".
+  (ARC with the reference set, by default the paper's ARC ``arc-paper``, ideal sensors,
+  same delay) — "no worse with good sensors".
 
 With ``margin_s`` > 0 a candidate must also keep the spool out of saturation and the relief
 shut with ``margin_s`` more loop delay (first seed): the phase budget of the observers and
@@ -36,10 +37,20 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from controller.params import FIELD_KEYS, ControllerParams, check_field, load_controller_params
+from controller.params import (
+    FIELD_KEYS,
+    PAPER_SET,
+    ControllerParams,
+    check_field,
+    load_controller_params,
+)
 from hil.sim.batch import run_batch
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorConfig
+
+#: the reference of "no worse with good sensors" and the base of ARC-N's set files: the
+#: paper's ARC law on raw measurements
+REFERENCE_SET = PAPER_SET
 
 OBJECTIVES = ("rms", "valve_activity")
 
@@ -222,7 +233,7 @@ def tune(base: ControllerParams, grid: Mapping[str, Sequence[object]],
     grid = check_grid(grid)
     if not seeds:
         raise TuneError("give at least one seed")
-    ref_p = reference_params or load_controller_params("swing-hil")
+    ref_p = reference_params or load_controller_params(REFERENCE_SET)
     ref = reference(scenarios, ref_p, delay_s, plant_dt)
     points = grid_points(grid)
     cands: list[Candidate] = []
@@ -265,7 +276,7 @@ def _toml_value(v: object) -> str:
 
 
 def parameter_file(base: ControllerParams, values: Mapping[str, object], name: str,
-                   header: str, base_set: str = "swing-hil") -> str:
+                   header: str, base_set: str = REFERENCE_SET) -> str:
     """A parameter file ``base = base_set`` that sets every field of ``base`` (the tune's
     base set with the chosen values applied) that differs from ``base_set``'s, by section."""
     p = dataclasses.replace(base, **values)  # type: ignore[arg-type]

@@ -152,6 +152,7 @@ class RecordSummary:
     refused: dict[str, int] = field(default_factory=dict)  #: zid -> records not written
     ambiguous: list[str] = field(default_factory=list)  #: sessions that all answered status
     pinned_without_status: bool = False  #: nobody answered: the first publisher was taken
+    held_dropped: int = 0  #: records dropped while held (a held queue was full)
 
     def as_dict(self) -> dict[str, Any]:
         return {"out": str(self.out), **self.seq.summary(), "invalid_payloads": self.invalid,
@@ -160,11 +161,14 @@ class RecordSummary:
                 "refused_foreign": sum(self.refused.values()),
                 "refused_by_source": dict(self.refused),
                 "status_ambiguous": list(self.ambiguous),
-                "pinned_without_status": self.pinned_without_status}
+                "pinned_without_status": self.pinned_without_status,
+                "held_dropped": self.held_dropped}
 
 
-#: records held per unknown source until the controller's session is known (2 s at 200 Hz)
-PENDING_RECORDS = 400
+#: records held per unknown source until the controller's session is known (30 s at 200 Hz;
+#: a full-speed burst of a few thousand while a busy machine answers the status late); only
+#: the text and ``seq`` are kept, ~1 kB a record
+PENDING_RECORDS = 6000
 #: how long one "who is the controller" status query waits [s]
 IDENTIFY_TIMEOUT_S = 1.0
 
@@ -175,7 +179,10 @@ class Recorder:
     The controller's session is ``source`` (a zid) if given, else the one session that
     answers the machine's status queryable (asked on a thread of its own when records from an
     unknown session arrive; until then up to :data:`PENDING_RECORDS` records per session are
-    held and written once it is known, in order). Records from any other session are refused:
+    held and written once it is known, in order; the status is asked as soon as the recorder
+    starts, so a controller already running is usually known before its first record; a held
+    record that does not fit is counted in ``held_dropped`` and reported). Records from any
+    other session are refused:
     counted per source, reported through ``on_foreign`` (once per source) and, with
     ``foreign_out``, kept in a file of their own; ``any_source`` writes everything (the old
     behaviour; sources are still counted). A controller that restarts comes back with a new
@@ -223,7 +230,7 @@ class Recorder:
         self._first_source: str | None = None
         self._asked = 0  #: status questions asked by the identifier thread
         self._unanswered = 0  #: ... that nobody answered
-        self.overflow = 0  #: held records dropped (a held queue was full)
+        self.overflow = 0  #: held records dropped (a held queue was full): held_dropped
         self._lock = threading.Lock()
         self._fh: TextIO | None = None
         self._efh: TextIO | None = None
@@ -249,6 +256,7 @@ class Recorder:
             self._thread = threading.Thread(target=self._identifier, name="record-identify",
                                             daemon=True)
             self._thread.start()
+            self._wake.set()  # ask at once: no record need wait for the answer
         self._subs.append(self.session.declare_subscriber(
             key_for(self.machine_id, TelemetryPublisher.TELEMETRY), self._on_record))
         if self._efh is not None:
@@ -271,7 +279,7 @@ class Recorder:
             zids = sorted({r.source or "unknown" for r in replies})
             with self._lock:
                 self._asked += 1
-                if not zids:
+                if not zids and self._pending:  # a record waited and nobody answered
                     self._unanswered += 1
                 if len(zids) == 1:
                     self._adopt(zids[0])
@@ -341,7 +349,7 @@ class Recorder:
                     self._refuse(src, line)
                 else:  # not known yet (or a restarted controller?): hold it, ask the status
                     queue = self._pending.setdefault(src, collections.deque())
-                    queue.append((line, rec))
+                    queue.append((line, {"seq": rec.get("seq")}))  # all _write needs later
                     wake = True
                     if len(queue) > PENDING_RECORDS:
                         if self.controller is None and self._unanswered:
@@ -398,7 +406,7 @@ class Recorder:
                 self._t1 = time.monotonic()
         return RecordSummary(self.out, self.seq, self.invalid, self.events, self._t1 - self._t0,
                              self.controller, dict(self.sources), dict(self.refused),
-                             list(self.ambiguous), self.pinned_without_status)
+                             list(self.ambiguous), self.pinned_without_status, self.overflow)
 
 
 def record(opts: ZenohOptions, machine_id: str, out: Path, *, duration_s: float | None = None,
@@ -458,6 +466,10 @@ def print_record_summary(summary: RecordSummary, console: Any) -> None:
         console.print("[bold red]the status was answered by "
                       f"{len(summary.ambiguous)} sessions: someone else claims to be this "
                       "controller (run it with the secure profile)[/bold red]")
+    if summary.held_dropped:
+        console.print(f"[bold red]{summary.held_dropped} record(s) dropped by the recorder "
+                      "while it waited to learn the controller's session (its status answer "
+                      "came late); the file starts after them[/bold red]")
     if summary.seq.gaps:
         shown = ", ".join(f"{a}..{b}" for a, b in summary.seq.gaps[:10])
         more = f" (+{len(summary.seq.gaps) - 10} more)" if len(summary.seq.gaps) > 10 else ""

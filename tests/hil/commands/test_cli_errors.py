@@ -54,7 +54,7 @@ def test_bad_scenario_names_file_and_key(tmp_path: Path) -> None:
 
 def test_bad_params_file(tmp_path: Path) -> None:
     p = tmp_path / "p.toml"
-    p.write_text('base = "swing-hil"\nname = "p"\n[arc]\nw_p = "fast"\n')
+    p.write_text('base = "arc-paper"\nname = "p"\n[arc]\nw_p = "fast"\n')
     res = run_hil("simulate", "--params", str(p), "--out", str(tmp_path / "o"))
     assert_one_line_error(res, str(p), "w_p")
 

@@ -110,16 +110,32 @@ def test_simulate_and_compare(tmp_path: Path) -> None:
     assert main(["simulate", "--scenario", str(sc), "--controller", "drc",
                  "--out", str(tmp_path / "s")]) == 0
     doc = check_run_dir(tmp_path / "s")
-    assert doc["controller"] == "drc" and doc["params"] == "swing-hil"
+    assert doc["controller"] == "drc" and doc["params"] == "arc-n"
     out = tmp_path / "c"
     assert main(["compare", "--scenario", str(sc), "--out", str(out)]) == 0
     table = json.loads((out / "comparison.json").read_text())
-    assert [d["controller"] for d in table] == ["arc", "drc", "pi"]
+    # by default ARC-N (the default set) beside the paper's ARC, DRC and PI
+    assert [(d["label"], d["controller"], d["params"]) for d in table] == [
+        ("ARC-N", "arc", "arc-n"), ("ARC", "arc", "arc-paper"), ("DRC", "drc", "arc-paper"),
+        ("PI", "pi", "arc-paper")]
     md = (out / "comparison.md").read_text()
-    assert md.count("| short-flat |") == 3
+    assert md.count("| short-flat |") == 4
+    assert "| short-flat | ARC-N | arc-n |" in md and "| short-flat | ARC | arc-paper |" in md
+    assert "RMS vs ARC-N" in md
     assert (out / "tracking_error_short-flat.png").stat().st_size > 10_000
-    for kind in ("arc", "drc", "pi"):
-        check_run_dir(out / "short-flat" / kind)
+    for folder in ("arc-n", "arc", "drc", "pi"):
+        check_run_dir(out / "short-flat" / folder)
+
+
+def test_compare_with_params_runs_the_controllers_on_that_set(tmp_path: Path) -> None:
+    sc = short_scenario(tmp_path, 0.5)
+    out = tmp_path / "c"
+    assert main(["compare", "--scenario", str(sc), "--params", "arc-paper",
+                 "--controller", "arc", "--controller", "pi", "--out", str(out)]) == 0
+    table = json.loads((out / "comparison.json").read_text())
+    assert [(d["label"], d["params"]) for d in table] == [("ARC", "arc-paper"),
+                                                          ("PI", "arc-paper")]
+    check_run_dir(out / "short-flat" / "arc")
 
 
 def test_status_line_says_it_waits_for_the_plant(capsys: pytest.CaptureFixture) -> None:

@@ -13,18 +13,21 @@ def _metrics(out: Path) -> dict:
 
 
 def test_the_machine_preset_with_arc_n_meets_the_issue_15_bound(tmp_path: Path) -> None:
+    """ARC-N is the default set: on machine sensors it keeps the bound, the paper's ARC
+    (``--params arc-paper``) does not."""
     runs = {}
     for name, extra in (("default", []),
-                        ("machine-arc", ["--sensors", "machine"]),
-                        ("machine-arcn", ["--sensors", "machine", "--params",
-                                          "swing-hil-machine"])):
+                        ("machine-arc", ["--sensors", "machine", "--params", "arc-paper"]),
+                        ("machine-arcn", ["--sensors", "machine"])):
         out = tmp_path / name
         assert main(["simulate", "--scenario", "paper-flat", "--delay-ms", "2", "--seed", "1",
                      *extra, "--out", str(out)]) == 0
         runs[name] = _metrics(out)
     assert runs["default"]["sensors"] == "scenario"
     assert runs["machine-arcn"]["sensors"] == "machine"
-    # today's ARC on machine sensors chatters (issue 15's table); ARC-N keeps the bound
+    assert runs["machine-arcn"]["params"] == "arc-n"
+    assert runs["machine-arc"]["params"] == "arc-paper"
+    # the paper's ARC on machine sensors chatters (issue 15's table); ARC-N keeps the bound
     assert runs["machine-arc"]["rms_e_w"] > 3 * runs["default"]["rms_e_w"]
     assert runs["machine-arcn"]["rms_e_w"] <= 3.5e-4
     assert runs["machine-arcn"]["relief_open_s"] == 0.0

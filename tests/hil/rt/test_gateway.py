@@ -17,6 +17,7 @@ from typing import Any
 
 import pytest
 
+from controller.params import DEFAULT_SET
 from hil.rt.config import KEYS as SERVICE_KEYS
 from hil.rt.gateway import (
     CONTROLLER_KINDS,
@@ -116,6 +117,22 @@ def test_the_example_is_valid_and_says_what_a_gateway_runs() -> None:
     assert res.returncode == 0, res.stderr
     assert "valid gateway configuration" in res.stdout and "[zenoh]" in res.stdout
     assert 'profile = "secure"' in res.stdout and "[fault_policy]" in res.stdout
+
+
+def test_the_gateway_runs_arc_n_by_default(tmp_path: Path) -> None:
+    """The shipped file and a file without [controller] params run ARC-N (the default set);
+    a former set name stays a set name (not a path next to the file)."""
+    cfg = load_gateway_config(EXAMPLE)
+    assert cfg.params == DEFAULT_SET == "arc-n" and cfg.controller_params().conditioned
+    data = example()
+    del data["controller"]["params"]
+    f = tmp_path / "gateway.toml"
+    f.write_text(dumps(data))
+    assert load_gateway_config(f).params == "arc-n"
+    data["controller"]["params"] = "swing-hil"
+    f.write_text(dumps(data))
+    cfg = load_gateway_config(f)
+    assert cfg.params == "swing-hil" and cfg.controller_params().name == "arc-paper"
 
 
 def test_every_section_of_the_example_is_known_and_every_key_is_there() -> None:
