@@ -13,7 +13,8 @@ belongs to one node and lives in :class:`hil.can.codec.Sender` / :class:`~hil.ca
 
 Loading checks everything a node will rely on, so a bad file fails at start-up with one line
 naming the file, the message, the signal and what to do: classic CAN only, no multiplexing, no
-float signals, a positive ``GenMsgCycleTime``, complete E2E protection (4-bit ``Counter``,
+float signals, a positive ``GenMsgCycleTime`` (for the controller's inputs within the range of
+``hil/configs/safety.toml``, 1..100 ms), complete E2E protection (4-bit ``Counter``,
 8-bit ``CRC`` in the last byte, an ``E2EDataID``, unique per message), and every signal able to
 carry its declared ``[min|max]`` with its width and scale.
 
@@ -25,6 +26,7 @@ big-endian signal fall back to cantools. Both paths are checked against cantools
 from __future__ import annotations
 
 import math
+import re
 import warnings
 from dataclasses import dataclass
 from functools import lru_cache
@@ -42,6 +44,11 @@ CRC_SIGNAL = "CRC"  #: name of the 8-bit CRC signal (last byte)
 DATA_ID_ATTRIBUTE = "E2EDataID"  #: DBC message attribute holding the 16-bit data ID
 CYCLE_ATTRIBUTE = "GenMsgCycleTime"  #: DBC message attribute, cycle time [ms]
 
+#: the controller's input messages (hil.can.frames.INPUTS): their cycle times must lie in the
+#: range of hil/configs/safety.toml
+CONTROLLER_INPUTS: tuple[str, ...] = ("SWING_STATE", "MOTOR_PRESSURES", "LINK_ANGLES",
+                                      "OPERATOR_CMD")
+
 #: Messages (and their data signals, besides Counter/CRC) the service and emulator rely on.
 REQUIRED_SIGNALS: dict[str, tuple[str, ...]] = {
     "SWING_STATE": ("omega", "theta"),
@@ -50,7 +57,7 @@ REQUIRED_SIGNALS: dict[str, tuple[str, ...]] = {
     "OPERATOR_CMD": ("omega_input", "enable"),
     "VALVE_CMD": ("i_a", "i_b", "enable"),
     "CTRL_STATUS": (
-        "state",
+        "state", "test_slow_fault_reaction",
         "flt_swing_state_stale", "flt_swing_state_invalid",
         "flt_motor_pressures_stale", "flt_motor_pressures_invalid",
         "flt_link_angles_stale", "flt_link_angles_invalid",
@@ -125,7 +132,10 @@ class MessageSpec:
             raise DbcError(f"{where}: only classic CAN frames (length <= 8) are supported")
         cycle_ms = m.cycle_time
         if not cycle_ms or cycle_ms <= 0:
-            raise DbcError(f"{where}: needs a positive {CYCLE_ATTRIBUTE} attribute [ms], e.g. "
+            raw = _attribute_text(path, CYCLE_ATTRIBUTE, self.dbc_id)
+            got = f", got {raw}" if raw is not None else ""
+            raise DbcError(f"{where}: needs a positive whole-millisecond {CYCLE_ATTRIBUTE} "
+                           f"attribute [ms]{got}, e.g. "
                            f'BA_ "{CYCLE_ATTRIBUTE}" BO_ {self.dbc_id} 5;')
         self.cycle_s: float = cycle_ms / 1000.0
         names = [s.name for s in m.signals]
@@ -315,6 +325,23 @@ class Database:
             if missing:
                 raise DbcError(f"DBC file {self.path}: message {name} lacks signal(s) "
                                f"{', '.join(missing)}; add them (see dbc/excavator_swing.dbc)")
+            if name in CONTROLLER_INPUTS:
+                self._check_input_cycle(spec)
+
+    def _check_input_cycle(self, spec: MessageSpec) -> None:
+        """A controller input's cycle time must lie in the safety limits' range
+        (hil/configs/safety.toml): its stale limit, hence the fault reaction time, is a
+        multiple of it, and a cycle shorter than 1 ms would flood the bus."""
+        from hil.safety import safety_limits
+
+        lim = safety_limits()
+        ms = spec.cycle_s * 1000.0
+        if not lim.input_cycle_min_ms <= ms <= lim.input_cycle_max_ms:
+            raise DbcError(
+                f"DBC file {self.path}: message {spec.name}: {CYCLE_ATTRIBUTE} {ms:g} ms is "
+                f"outside [{lim.input_cycle_min_ms:g}, {lim.input_cycle_max_ms:g}] ms for a "
+                f"controller input (hil/configs/safety.toml); set BA_ \"{CYCLE_ATTRIBUTE}\" "
+                f"BO_ {spec.dbc_id} to the sender's real cycle time within that range")
 
     def _check_unique_data_ids(self) -> None:
         seen: dict[int, str] = {}
@@ -349,6 +376,18 @@ class Database:
         else:
             spec = self.by_id.get((frame_id, is_extended))
         return spec.name if spec is not None else None
+
+
+def _attribute_text(path: Path, attribute: str, dbc_id: int) -> str | None:
+    """The value of ``BA_ "attribute" BO_ dbc_id VALUE;`` as the file writes it (cantools
+    reads a non-integer as 0), for error messages; None when absent or unreadable."""
+    try:
+        text = Path(path).read_text(errors="replace")
+    except OSError:
+        return None
+    found = re.search(rf'BA_\s+"{re.escape(attribute)}"\s+BO_\s+{dbc_id}\s+([^;\s]+)\s*;',
+                      text)
+    return found.group(1) if found else None
 
 
 @lru_cache(maxsize=16)

@@ -75,10 +75,12 @@ def valve_currents(frame: Frame) -> tuple[float, float]:
 
 
 def status_values(state: int, faults: int, overruns: int, rejects: Mapping[str, int],
-                  cmd_clipped: int = 0) -> dict:
+                  cmd_clipped: int = 0, *, test_slow_fault_reaction: bool = False) -> dict:
     """CTRL_STATUS signals; the counters saturate at their DBC maximum here (so that the
-    codec's clip, which counts every saturation, never sees them out of range)."""
-    values: dict[str, float] = {"state": state, "overruns": min(overruns, 255)}
+    codec's clip, which counts every saturation, never sees them out of range).
+    ``test_slow_fault_reaction``: the service runs with the test-bench switch."""
+    values: dict[str, float] = {"state": state, "overruns": min(overruns, 255),
+                                "test_slow_fault_reaction": int(test_slow_fault_reaction)}
     for name, bit in _BIT.items():
         values[name] = 1 if faults & bit else 0
     values["rej_crc"] = min(rejects.get("crc", 0), 63)

@@ -8,6 +8,7 @@ the defaults: an option given on the command line wins over the file.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 from pathlib import Path
 from typing import Any
@@ -26,8 +27,10 @@ from hil.commands.args import (
 from hil.commands.signals import StopSignals
 from hil.logs import setup_logging
 from hil.rt.clock import MonotonicClock, VirtualClock
+from hil.rt.config import check_fault_reaction
 from hil.rt.gateway import (
     GatewayConfig,
+    GatewayConfigError,
     StartupMonitor,
     apply_param_overrides,
     check_can_interface,
@@ -61,6 +64,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="one step per received sensor set (virtual time) instead of a wall clock")
     p.add_argument("--duration", type=SECONDS, default=None, metavar="S",
                    help="stop after S seconds (default: run until SIGTERM/SIGINT)")
+    p.add_argument("--test-slow-fault-reaction", action="store_true",
+                   help="TEST BENCHES ONLY (a slow VM): allow a fault reaction time beyond the "
+                   "safety limit (hil/configs/safety.toml), e.g. stale_cycles = 1000; logs a "
+                   "WARNING at every start and sets CTRL_STATUS test_slow_fault_reaction; "
+                   "refused with a gateway configuration")
     p.add_argument("--idle-timeout", type=SECONDS, default=None, metavar="S",
                    help="lockstep: stop when no sensor frames arrive for S seconds")
     p.add_argument("--startup-window", type=SECONDS, default=None, metavar="S",
@@ -115,10 +123,20 @@ def cmd_controller(args: argparse.Namespace) -> int:
     where = str(cfg.path or "--dbc")
     dbc_sha = check_dbc(dbc_path, cfg.dbc_sha256, where)  # refuses a mismatch
     config = cfg.service_config()
+    if args.test_slow_fault_reaction:
+        if cfg.is_gateway:
+            raise GatewayConfigError(
+                f"{cfg.path}: --test-slow-fault-reaction is a test-bench switch and is refused "
+                "with a gateway configuration: remove it (a machine keeps the fault reaction "
+                "time within the safety limit)")
+        config = dataclasses.replace(config, test_slow_fault_reaction=True)
     params = apply_param_overrides(args.params or cfg.params, cfg.param_overrides,
                                    str(cfg.path or "--params"))
     kind = args.controller or cfg.controller
     codec = Codec(dbc_path)
+    check_fault_reaction(config, {n: codec.cycle_time_s(n) for n in frames.INPUTS},
+                         params.dt_s, str(cfg.path or "the default service settings "
+                                          "(hil/configs/service.toml)"), str(codec.path))
     input_ids = [codec.frame_id(n) for n in frames.INPUTS]
     check_can_interface(interface, channel)
     bus: Any = open_bus(interface, channel, can_filters=id_filters(input_ids))

@@ -12,6 +12,7 @@ from __future__ import annotations
 import difflib
 import math
 import sys
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -65,7 +66,9 @@ class Key:
 #: section -> key -> rule (units in the key names; ranges are what the service can honour)
 KEYS: dict[str, dict[str, Key]] = {
     "fault_policy": {
-        # at least one cycle (a shorter limit would call every input stale)
+        # at least one cycle (a shorter limit would call every input stale); the upper end is
+        # the fault reaction time's (check_fault_reaction: 12 with the shipped DBC), 1000 only
+        # with the test-bench switch (ServiceConfig.test_slow_fault_reaction)
         "stale_cycles": Key("stale_cycles", float, 1.0, 1000.0),
         "hold_time_s": Key("hold_time_s", float, 0.0, 60.0, lo_open=True),
         "neutral_band_rad_s": Key("neutral_band_rad_s", float, 0.0, 0.5),
@@ -149,3 +152,80 @@ def load_service_config(path: Path | str | None = None) -> ServiceConfig:
     from hil.rt.service import ServiceConfig
 
     return ServiceConfig(**kwargs)  # type: ignore[arg-type]
+
+
+class FaultReactionError(ConfigError):
+    """A configuration whose fault reaction time exceeds the safety limit."""
+
+
+@dataclass(frozen=True)
+class FaultReaction:
+    """The fault reaction time bound of one configuration (docs/spec/architecture.md,
+    "Fault policy"): ``bound_s = stale_s + detection_s``.
+
+    ``stale_s`` is the largest stale limit of the inputs (``stale_cycles`` x the input's
+    GenMsgCycleTime), the one of ``input``; ``detection_s`` the longest time from the moment
+    an input crosses its limit to the tick that sees it and sends the neutral VALVE_CMD: one
+    control period, and with the phase lock on its largest shift of a deadline
+    (max(``sync_offset_s``, ``sync_max_step_s``)) plus its wait for a late sensor set
+    (``sync_wait_s``). A tick that overruns is outside the bound (CTRL_STATUS counts it).
+    """
+
+    stale_cycles: float
+    input: str  #: the input with the largest stale limit
+    cycle_s: float  #: its cycle time [s]
+    stale_s: float  #: its stale limit [s]
+    detection_s: float  #: the tick's detection latency [s]
+    limit_s: float  #: the safety limit [s] (hil/configs/safety.toml)
+
+    @property
+    def bound_s(self) -> float:
+        """Last fresh input frame -> neutral VALVE_CMD, at most [s]."""
+        return self.stale_s + self.detection_s
+
+    @property
+    def ok(self) -> bool:
+        return self.bound_s <= self.limit_s + 1e-12
+
+    @property
+    def max_stale_cycles(self) -> float:
+        """The largest ``stale_cycles`` this configuration's cycle times allow."""
+        return (self.limit_s - self.detection_s) / self.cycle_s
+
+    def as_dict(self) -> dict[str, object]:
+        """For the status answer and ``hil config check`` [ms]."""
+        return {"bound_ms": self.bound_s * 1e3, "limit_ms": self.limit_s * 1e3,
+                "slowest_input": self.input, "slowest_cycle_ms": self.cycle_s * 1e3,
+                "stale_limit_ms": self.stale_s * 1e3, "detection_ms": self.detection_s * 1e3}
+
+
+def fault_reaction(config: ServiceConfig, cycle_times_s: Mapping[str, float],
+                   dt_s: float) -> FaultReaction:
+    """The fault reaction bound of ``config`` with the inputs' cycle times [s] (input name ->
+    GenMsgCycleTime) and the control period ``dt_s`` [s] (see :class:`FaultReaction`)."""
+    from hil.safety import safety_limits
+
+    name = max(cycle_times_s, key=lambda n: cycle_times_s[n])
+    cycle = cycle_times_s[name]
+    detection = dt_s
+    if config.sync_enabled:
+        detection += max(config.sync_offset_s, config.sync_max_step_s) + config.sync_wait_s
+    return FaultReaction(config.stale_cycles, name, cycle, config.stale_cycles * cycle,
+                         detection, safety_limits().fault_reaction_max_s)
+
+
+def check_fault_reaction(config: ServiceConfig, cycle_times_s: Mapping[str, float],
+                         dt_s: float, where: str, dbc: str = "the DBC") -> FaultReaction:
+    """:func:`fault_reaction`; a :class:`FaultReactionError` (one line: ``where``, the limit,
+    the computed value and the input and cycle time behind it) when it exceeds the limit,
+    unless ``config.test_slow_fault_reaction`` allows it."""
+    r = fault_reaction(config, cycle_times_s, dt_s)
+    if r.ok or config.test_slow_fault_reaction:
+        return r
+    raise FaultReactionError(
+        f"{where}: fault reaction time {r.bound_s * 1e3:.1f} ms exceeds the limit of "
+        f"{r.limit_s * 1e3:g} ms (hil/configs/safety.toml): fault_policy.stale_cycles = "
+        f"{r.stale_cycles:g} x {r.input}'s cycle time {r.cycle_s * 1e3:g} ms in {dbc} = "
+        f"{r.stale_s * 1e3:.1f} ms + {r.detection_s * 1e3:.1f} ms detection; set "
+        f"fault_policy.stale_cycles to at most {math.floor(r.max_stale_cycles * 100) / 100:g}"
+        + (" (or shorten that input's GenMsgCycleTime)" if r.max_stale_cycles < 1 else ""))

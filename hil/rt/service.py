@@ -38,6 +38,7 @@ from hil.can import frames
 from hil.can.codec import Codec, Frame
 from hil.logs import RateLimited
 from hil.rt.clock import Clock
+from hil.rt.config import FaultReaction, check_fault_reaction
 from hil.rt.delay import DelayMonitor
 from hil.rt.inputs import InputStore, Plausibility
 from hil.rt.phaselock import PhaseLock
@@ -77,6 +78,10 @@ class ServiceConfig:
     cpu: int = -1  #: pin the control thread to this CPU when permitted (-1: off)
     lock_memory: bool = False  #: mlockall(MCL_CURRENT | MCL_FUTURE) when permitted
     switch_interval_s: float = 2e-4  #: sys.setswitchinterval [s] (0: Python's default, 5 ms)
+    #: a test bench's switch (``hil controller --test-slow-fault-reaction``, never in a file):
+    #: allows a fault reaction time beyond the safety limit (hil/configs/safety.toml), with a
+    #: WARNING at every start and the flag in CTRL_STATUS and the status answer
+    test_slow_fault_reaction: bool = False
 
     def __post_init__(self) -> None:
         # the same rules as the settings file (hil/rt/config.py), so no caller can build a
@@ -185,6 +190,11 @@ class ControllerService:
         self._next_status = 0.0
         self._status_period = codec.cycle_time_s("CTRL_STATUS")
         self._stale_after = {n: cfg.stale_cycles * codec.cycle_time_s(n) for n in frames.INPUTS}
+        #: the fault reaction bound of this configuration (refused above the safety limit
+        #: unless the test-bench switch allows it)
+        self.fault_reaction: FaultReaction = check_fault_reaction(
+            cfg, {n: codec.cycle_time_s(n) for n in frames.INPUTS}, dt_s,
+            "controller service settings", str(codec.path))
         self.delay = DelayMonitor(
             codec.cycle_time_s("SWING_STATE"), cfg.delay_margin_ms * 1e-3,
             window=cfg.delay_window_ticks, trigger_fraction=cfg.delay_trigger_fraction,
@@ -216,7 +226,13 @@ class ControllerService:
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
-        """Announce the start (kept for symmetry with :meth:`close`; nothing to spawn)."""
+        """Announce the start (kept for symmetry with :meth:`close`; nothing to spawn); with
+        the test-bench switch, a WARNING with the fault reaction bound."""
+        if self.config.test_slow_fault_reaction:
+            r = self.fault_reaction
+            log.warning("TEST BENCH ONLY: --test-slow-fault-reaction: fault reaction time up "
+                        "to %.0f ms (limit %.0f ms; %s stale after %.0f ms): never on a "
+                        "machine", r.bound_s * 1e3, r.limit_s * 1e3, r.input, r.stale_s * 1e3)
         self._event("start", state=self.state.name)
 
     def close(self) -> None:
@@ -381,7 +397,7 @@ class ControllerService:
     def _send_status(self) -> None:
         self._send("CTRL_STATUS", frames.status_values(
             int(self.state), self.faults, self.stats.overruns, self.codec.reject_totals(),
-            self.cmd_clipped))
+            self.cmd_clipped, test_slow_fault_reaction=self.config.test_slow_fault_reaction))
 
     @property
     def cmd_clipped(self) -> int:

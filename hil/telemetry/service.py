@@ -120,6 +120,8 @@ class ServiceTelemetry:
                 "stale_cycles": service.config.stale_cycles,
                 "hold_time_s": service.config.hold_time_s,
                 "neutral_band_rad_s": service.config.neutral_band_rad_s,
+                # last fresh input frame -> neutral VALVE_CMD, at most (and the limit)
+                "fault_reaction": service.fault_reaction.as_dict(),
             },
             **(extra or {}),
         }
@@ -155,6 +157,8 @@ class ServiceTelemetry:
             "state": svc.state.name,
             "reason": svc.reason,
             "faults": frames.fault_list(svc.faults),
+            # the test-bench switch: the fault reaction time may exceed the safety limit
+            "test_slow_fault_reaction": svc.config.test_slow_fault_reaction,
             "loop_delay": {
                 "long_delay_gains": svc.delay.long_delay,
                 "estimate_ms": svc.delay.estimate_s * 1e3,

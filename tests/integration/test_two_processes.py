@@ -66,8 +66,11 @@ class Monitor:
 #: p50 0.5 ms, p99 9.7 ms, max 35 ms on an idle loopback, and its client's send blocks while the
 #: server is busy (a 49 ms tick seen under CI load). The shipped 3-cycle (15 ms) stale limit
 #: would trip on that transport alone, so real-time runs over it use this service config; only
-#: the stale limit differs (the shipped one is tested on the virtual bus and on vcan0).
+#: the stale limit differs (the shipped one is tested on the virtual bus and on vcan0). Its
+#: fault reaction time (40 x OPERATOR_CMD's 20 ms + 7.5 ms) is beyond the 250 ms safety limit,
+#: so the controller runs with the test-bench switch (REMOTE_SWITCH).
 REMOTE_POLICY = "[fault_policy]\nstale_cycles = 40.0   # 200 ms: python-can-remote's jitter\n"
+REMOTE_SWITCH = "--test-slow-fault-reaction"
 
 
 def run_pair(channel: str, tmp: Path, lockstep: bool, sensors: str, scenario: str):
@@ -75,7 +78,7 @@ def run_pair(channel: str, tmp: Path, lockstep: bool, sensors: str, scenario: st
     config: list[str] = []
     if not lockstep:
         (tmp / "service.toml").write_text(REMOTE_POLICY)
-        config = ["--config", str(tmp / "service.toml")]
+        config = ["--config", str(tmp / "service.toml"), REMOTE_SWITCH]
     mon = Monitor(channel)
     ctrl = hil("controller", "--interface", "remote", "--channel", channel, *mode, *config,
                "--record", str(tmp / "ticks.csv"), "--no-telemetry", log=tmp / "controller.log")

@@ -22,7 +22,10 @@ Two runs, each ``candump -L vcan0`` (can-utils) recording the whole bus to a log
   of tests/vcan/helpers.py and the E2EDataIDs read from the DBC by cantools (item 2).
 
 Why the real-time run uses a VM fault policy (``stale_cycles = VM_STALE_CYCLES`` = 1000, i.e. 5
-s for the 5 ms inputs, the largest the settings file accepts): under qemu's software emulation
+s for the 5 ms inputs, the largest the settings file accepts; its fault reaction time is far
+beyond the 250 ms safety limit, so the VM's controller runs with the test-bench switch
+``--test-slow-fault-reaction``, and the run checks its WARNING and its CTRL_STATUS bit
+``test_slow_fault_reaction``; on a host neither): under qemu's software emulation
 the emulator runs ~5-6x slower than real time (measured: 8 s of plant in ~64 s wall; numpy and
 syscalls are 30-90x slower than on the host, a frame send ~3 ms), so sensor frames arrive every
 ~21-27 ms (median) with gaps up to ~0.6 s (p99 ~0.2 s) instead of every 5 ms. With the default
@@ -152,6 +155,8 @@ LOCKSTEP_TIMEOUT_S = 1200.0
 REALTIME_RUN_TIMEOUT_S = 900.0
 VM_STALE_CYCLES = 1000.0  # real-time run in the VM: 5 s for the 5 ms inputs (module doc)
 STALE_CYCLES = VM_STALE_CYCLES if IN_VM else 3.0
+#: the VM's stale limit is beyond the fault reaction limit: only with the test-bench switch
+SLOW_SWITCH = ["--test-slow-fault-reaction"] if IN_VM else []
 REALTIME_RMS_BOUND = 1.0e-3  # rad/s, on a host (module doc)
 VM_RMS_FRACTION = 0.6  # in the VM: of the RMS of omega_d (module doc)
 CYCLE_TOLERANCE = 0.20
@@ -357,7 +362,7 @@ def realtime_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RealtimeR
         dump = start(candump_cmd(tools), log)
         procs.append(dump)
         ctrl = hil("controller", "--interface", "socketcan", "--channel", CHANNEL,
-                   "--config", str(config), "--record", str(tmp / "ticks.csv"),
+                   "--config", str(config), *SLOW_SWITCH, "--record", str(tmp / "ticks.csv"),
                    "--no-telemetry", log=tmp / "controller.log")
         procs.append(ctrl)
         wait_for_text(tmp / "controller.log", "mode=realtime", ctrl, START_TIMEOUT_S)
@@ -520,6 +525,10 @@ def test_realtime_controller_stops_cleanly_and_tracks(realtime_run: RealtimeRun)
         assert "SCHED_FIFO priority 50" in run.controller_log, run.controller_log[:3000]
     valve = _by_name(run.frames, "VALVE_CMD")
     assert _is_neutral(valve[-1]), valve[-1].line
+    # the test-bench switch (VM only) is loud: a WARNING at the start and its CTRL_STATUS bit
+    assert ("TEST BENCH ONLY: --test-slow-fault-reaction" in run.controller_log) == IN_VM
+    status = _by_name(run.frames, "CTRL_STATUS")
+    assert status and all(f.signals["test_slow_fault_reaction"] == int(IN_VM) for f in status)
 
     tk = run.ticks
     state = tk["state"]
