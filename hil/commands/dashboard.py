@@ -128,5 +128,5 @@ def cmd_dashboard(args: argparse.Namespace) -> int:
 
     with StopSignals() as stop:
         run_dashboard(sock, hub, source, stop.event, display_hz=args.display_hz,
-                      duration_s=args.duration, on_ready=ready)
+                      duration_s=args.duration, on_ready=ready, host_names=(host,))
     return 0

@@ -14,12 +14,26 @@ dashboard process (never in the controller's). Routes:
   count) and ``{"type": "replay", "action": ...}``;
 - ``GET /api/export.csv?machine=ID&x0=S&x1=S``: the raw rows of that window as CSV;
 - ``GET /api/health``: a JSON summary (machines, record counts, source).
+
+Who may ask (:class:`HostGuard`, in front of every route): the page has no login, so the
+server answers only requests addressed to it by a name it listens on. The ``Host`` header
+must be ``NAME:PORT`` with this server's port and a name from: the listen address (and the
+name given to ``--listen``), ``localhost``, ``127.0.0.1``, ``[::1]``; when listening on every
+interface (``0.0.0.0`` / ``::``) also this machine's host name and any IP literal (a page
+cannot rebind an IP literal through DNS). Anything else (``Host: evil.example.com``, the DNS
+rebinding attack that would let a foreign page read ``/api/export.csv``) gets 403. A request
+or WebSocket that carries an ``Origin`` must come from this same origin (``http://`` or
+``https://`` plus the very ``Host`` it was sent to); a foreign page's WebSocket (which would
+get all the data and could drive the replay) is refused with 403. A WebSocket without
+``Origin`` is allowed: browsers always send one on a WebSocket handshake, so its absence
+means a non-browser client (a script, the tests), which could read the same data over HTTP.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import ipaddress
 import json
 import logging
 import math
@@ -29,6 +43,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Protocol
+from urllib.parse import urlsplit
 
 from hil import version
 from hil.dashboard.hub import CHARTS, SERIES, Hub
@@ -41,6 +56,16 @@ STATIC_DIR = Path(__file__).resolve().parent / "static"
 DEFAULT_DISPLAY_HZ = 10.0
 #: how long the server waits for a new page's first ``view`` message [s]
 FIRST_VIEW_WAIT_S = 1.0
+#: names every server answers to (with its port), whatever address it listens on
+LOOPBACK_NAMES = ("localhost", "127.0.0.1", "[::1]")
+#: the listen addresses that mean "every interface"
+WILDCARD_HOSTS = ("0.0.0.0", "::", "")
+#: the port a browser leaves out of ``Host`` for ``http://``
+HTTP_DEFAULT_PORT = 80
+#: WebSocket close code of a refused handshake (the server answers it with HTTP 403)
+WS_POLICY_VIOLATION = 1008
+#: refusals logged as warnings (the rest at debug level: a flood must not flood the log)
+REFUSALS_LOGGED = 10
 
 
 class DashboardError(RuntimeError):
@@ -84,6 +109,106 @@ def is_loopback_host(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
+
+
+def _split_host(value: str) -> tuple[str, int | None] | None:
+    """``Host`` header ``"name:port"`` / ``"[v6]:port"`` / ``"name"`` -> (lower-case name,
+    port or None); None if malformed. IPv6 names keep their brackets."""
+    value = value.strip().lower()
+    if value.startswith("["):
+        name, sep, rest = value.partition("]")
+        if not sep:
+            return None
+        name += "]"
+    else:
+        name, sep, rest = value.partition(":")
+        rest = sep + rest
+    if not name:
+        return None
+    if not rest:
+        return name.rstrip("."), None
+    if not rest.startswith(":") or not rest[1:].isdigit():
+        return None
+    return name.rstrip("."), int(rest[1:])
+
+
+def _is_ip_literal(name: str) -> bool:
+    try:
+        ipaddress.ip_address(name[1:-1] if name.startswith("[") else name)
+    except ValueError:
+        return False
+    return True
+
+
+class HostGuard:
+    """ASGI middleware: 403 unless ``Host`` names this server and any ``Origin`` is this same
+    origin (the rules are in the module docstring).
+
+    ``listen_host``: the address the socket is bound to; ``port``: its port; ``names``: more
+    host names the server was asked to listen on (e.g. the ``--listen`` name).
+    """
+
+    def __init__(self, app: Any, listen_host: str, port: int, names: tuple[str, ...] = ()
+                 ) -> None:
+        self.app = app
+        self.port = port
+        self.any_ip = listen_host in WILDCARD_HOSTS
+        allowed = {*LOOPBACK_NAMES, *(n.lower().rstrip(".") for n in names if n)}
+        if not self.any_ip:
+            allowed.add(f"[{listen_host.lower()}]" if ":" in listen_host else listen_host.lower())
+        else:
+            with contextlib.suppress(OSError):
+                allowed.add(socket.gethostname().lower())
+        self.allowed = frozenset(allowed)
+        self.refused = 0  #: requests and WebSockets answered with 403
+
+    def host_ok(self, host: str | None) -> bool:
+        """True if a ``Host`` header value addresses this server."""
+        parsed = _split_host(host or "")
+        if parsed is None:
+            return False
+        name, port = parsed
+        if (port if port is not None else HTTP_DEFAULT_PORT) != self.port:
+            return False
+        return name in self.allowed or (self.any_ip and _is_ip_literal(name))
+
+    @staticmethod
+    def origin_ok(origin: str | None, host: str | None) -> bool:
+        """True if there is no ``Origin`` or it is the origin of ``host`` itself."""
+        if origin is None:
+            return True
+        try:
+            parts = urlsplit(origin.strip())
+        except ValueError:
+            return False
+        return (parts.scheme in ("http", "https") and bool(parts.netloc) and host is not None
+                and parts.netloc.lower() == host.strip().lower())
+
+    async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
+        if scope["type"] not in ("http", "websocket"):
+            await self.app(scope, receive, send)
+            return
+        headers: dict[str, str] = {}
+        for k, v in scope.get("headers", ()):
+            headers.setdefault(k.decode("latin-1").lower(), v.decode("latin-1"))
+        host, origin = headers.get("host"), headers.get("origin")
+        if self.host_ok(host) and self.origin_ok(origin, host):
+            await self.app(scope, receive, send)
+            return
+        self.refused += 1
+        log.log(logging.WARNING if self.refused <= REFUSALS_LOGGED else logging.DEBUG,
+                "dashboard: refused %s %s (Host %r, Origin %r; %d refused so far)",
+                scope["type"], scope.get("path"), host, origin, self.refused)
+        if scope["type"] == "websocket":
+            await receive()  # websocket.connect
+            await send({"type": "websocket.close", "code": WS_POLICY_VIOLATION})
+            return
+        body = (b"403 forbidden: this dashboard answers only requests addressed to the host "
+                b"and port it listens on, from its own page\n")
+        await send({"type": "http.response.start", "status": 403,
+                    "headers": [(b"content-type", b"text/plain; charset=utf-8"),
+                                (b"content-length", str(len(body)).encode())]})
+        await send({"type": "http.response.body", "body": body})
 
 
 def bind_socket(host: str, port: int) -> socket.socket:
@@ -236,13 +361,16 @@ def make_app(hub: Hub, source: Source | None, display_hz: float = DEFAULT_DISPLA
 
 
 class WebServer:
-    """uvicorn serving the app on an already bound socket, in a thread of its own."""
+    """uvicorn serving the app on an already bound socket, in a thread of its own, behind a
+    :class:`HostGuard` for the socket's address (plus ``host_names``)."""
 
-    def __init__(self, app: Any, sock: socket.socket) -> None:
+    def __init__(self, app: Any, sock: socket.socket, host_names: tuple[str, ...] = ()) -> None:
         import uvicorn
 
         self.sock = sock
         self.url = url_of(sock)
+        host, port = sock.getsockname()[:2]
+        app = HostGuard(app, host, port, host_names)
         config = uvicorn.Config(app, log_level="warning", ws="websockets-sansio",
                                 lifespan="off", access_log=False)
         self.server = uvicorn.Server(config)
@@ -284,10 +412,12 @@ def run_dashboard(
     display_hz: float = DEFAULT_DISPLAY_HZ,
     duration_s: float | None = None,
     on_ready: Callable[[str], None] | None = None,
+    host_names: tuple[str, ...] = (),
 ) -> None:
     """Serve ``hub`` on ``sock`` with ``source`` (a started LiveSource or ReplayPlayer is
-    stopped here) until ``stop`` is set or ``duration_s`` [s] has passed."""
-    server = WebServer(make_app(hub, source, display_hz), sock)
+    stopped here) until ``stop`` is set or ``duration_s`` [s] has passed; ``host_names``: the
+    names it was asked to listen on (accepted in ``Host`` besides the socket's address)."""
+    server = WebServer(make_app(hub, source, display_hz), sock, host_names)
     try:
         source.start()
         server.start()
