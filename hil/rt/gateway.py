@@ -54,6 +54,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from controller.params import DEFAULT_SET, set_file
 from hil.rt.config import KEYS as SERVICE_KEYS
 from hil.rt.config import Key
 
@@ -164,7 +165,7 @@ class GatewayConfig:
     dbc_path: Path | None = None  #: None = the shipped DBC
     dbc_sha256: str = ""  #: "" = not checked
     controller: str = "arc"
-    params: str = "swing-hil"
+    params: str = DEFAULT_SET
     param_overrides: Mapping[str, Any] = field(default_factory=dict)  #: field -> value
     #: the [limits] keys the file set (their values are in param_overrides)
     limit_keys: tuple[str, ...] = ()
@@ -345,10 +346,8 @@ def load_gateway_config(path: Path | str) -> GatewayConfig:
     def get(section: str, key: str, default: Any) -> Any:
         return values.get(section, {}).get(key, default)
 
-    params = get("controller", "params", "swing-hil")
-    from controller.params import PARAM_SETS
-
-    if params not in PARAM_SETS:
+    params = get("controller", "params", DEFAULT_SET)
+    if set_file(params) is None:
         params = str(rel(params))
     cfg = GatewayConfig(
         path=path, is_gateway=is_gateway,
