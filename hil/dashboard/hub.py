@@ -26,6 +26,7 @@ from __future__ import annotations
 import bisect
 import contextlib
 import csv
+import datetime as dt
 import io
 import math
 import threading
@@ -121,6 +122,30 @@ def _num(v: Any) -> float:
         f = float(v)
         return f if math.isfinite(f) else math.nan
     return math.nan
+
+
+def wall_time_text(t_wall: Any) -> str | None:
+    """A Unix time [s] as people read it: ISO 8601 in UTC to the millisecond
+    (``1798000000.25`` -> ``"2026-12-23T04:26:40.250Z"``); None for no time or a bad one."""
+    if isinstance(t_wall, bool) or not isinstance(t_wall, (int, float)):
+        return None
+    try:
+        when = dt.datetime.fromtimestamp(float(t_wall), tz=dt.timezone.utc)
+    except (OverflowError, OSError, ValueError):
+        return None
+    return when.isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+def with_wall_times_as_text(doc: Any) -> Any:
+    """A copy of a JSON-able document where every ``t_wall`` (at any depth) is
+    :func:`wall_time_text` of it: the page shows the status document as it comes, and a Unix
+    time as ``1.798e+9`` tells nobody anything."""
+    if isinstance(doc, Mapping):
+        return {k: (wall_time_text(v) if k == "t_wall" and not isinstance(v, (Mapping, list))
+                    else with_wall_times_as_text(v)) for k, v in doc.items()}
+    if isinstance(doc, list):
+        return [with_wall_times_as_text(v) for v in doc]
+    return doc
 
 
 def _rejects(rec: Mapping[str, Any]) -> dict[str, int]:
@@ -573,13 +598,16 @@ class Hub:
                 status = None
                 if m.status_rev != cur.status_rev:
                     cur.status_rev = m.status_rev
-                    status = {"type": "status", "machine": m.id, "status": m.status,
+                    status = {"type": "status", "machine": m.id,
+                              "status": with_wall_times_as_text(m.status),
                               "error": m.status_error, "t_wall": m.status_t}
                 counters = None
                 if now - cur.counters_t >= counters_every_s:
                     cur.counters_t = now
+                    # a fresh reading under the lock: ``now`` was read before records that
+                    # other threads added since (their receive time is later)
                     counters = {"type": "counters", "machine": m.id,
-                                "counters": self._counters(m, now)}
+                                "counters": self._counters(m, self._clock())}
             if states is not None:
                 out.append(states)
             if markers:
@@ -648,8 +676,9 @@ class Hub:
             "seq": rec.get("seq"),
             "records": m.received,
             "rate_hz": sum(1 for t in m.recv_times if t >= now - RATE_WINDOW_S) / RATE_WINDOW_S,
-            "last_record_age_s": None if m.last_recv is None else now - m.last_recv,
-            "t_wall": rec.get("t_wall"),
+            # >= 0: a clock read before the record's arrival must not make it look early
+            "last_record_age_s": None if m.last_recv is None else max(0.0, now - m.last_recv),
+            "t_wall": wall_time_text(rec.get("t_wall")),
             "gaps": seq["gaps"],
             "missing": seq["missing"],
             "restarts": m.epoch,
