@@ -63,7 +63,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--lockstep", action="store_true",
                    help="one step per received sensor set (virtual time) instead of a wall clock")
     p.add_argument("--duration", type=SECONDS, default=None, metavar="S",
-                   help="stop after S seconds (default: run until SIGTERM/SIGINT)")
+                   help="stop after S seconds of wall time, also with --lockstep (default: "
+                   "run until SIGTERM/SIGINT)")
     p.add_argument("--test-slow-fault-reaction", action="store_true",
                    help="TEST BENCHES ONLY (a slow VM): allow a fault reaction time beyond the "
                    "safety limit (hil/configs/safety.toml), e.g. stale_cycles = 1000; logs a "
@@ -192,7 +193,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
     try:
         with StopSignals(service.stop_event):  # SIGTERM/SIGINT end the loop cleanly: exit 0
             if args.lockstep:
-                service.run_lockstep(idle_timeout_s=idle)
+                service.run_lockstep(idle_timeout_s=idle, duration_s=args.duration)
             else:
                 service.run_realtime(duration_s=args.duration)
     finally:

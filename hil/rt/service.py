@@ -482,13 +482,19 @@ class ControllerService:
                 st.missed_deadlines += late_periods
                 k += late_periods
 
-    def run_lockstep(self, idle_timeout_s: float | None = None) -> None:
-        """One tick per complete new sensor set; virtual time advances by dt per tick."""
+    def run_lockstep(self, idle_timeout_s: float | None = None,
+                     duration_s: float | None = None) -> None:
+        """One tick per complete new sensor set; virtual time advances by dt per tick.
+        Stops after ``duration_s`` [s] of wall time (None: until stopped), sensor frames or
+        not, and after ``idle_timeout_s`` [s] of wall time without sensor frames."""
         clock = self.clock
         advance = getattr(clock, "advance")  # noqa: B009 - needs a virtual clock
         self.ready.set()
-        idle_since = time.monotonic()
+        idle_since = started = time.monotonic()
         while not self.stop_event.is_set():
+            if duration_s is not None and time.monotonic() - started >= duration_s:
+                log.info("lockstep: %.1f s of wall time (--duration), stopping", duration_s)
+                break
             if not self.inputs.wait_for_set(self.bus, timeout_s=0.05):
                 if idle_timeout_s is not None and time.monotonic() - idle_since > idle_timeout_s:
                     log.info("lockstep: no sensor frames for %.1f s, stopping", idle_timeout_s)
