@@ -23,6 +23,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from hil.child import hil_command
+
 TARGET_S = 60.0
 
 
@@ -41,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
         if (out / "campaign.json").exists():
             print(f"{out} already holds a campaign: it would resume, not run", file=sys.stderr)
             return 2
-        cmd = [sys.executable, "-m", "hil.cli", "campaign", "--samples", str(args.samples),
+        cmd = [*hil_command("campaign"), "--samples", str(args.samples),
                "--seed", str(args.seed), "--workers", str(args.workers), "--controller",
                args.controller, "--scenario", args.scenario, "--quiet", "--out", str(out)]
         load0 = os.getloadavg()[0]

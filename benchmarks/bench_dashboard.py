@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from controller.params import load_controller_params
+from hil.child import code_command, hil_command
 from hil.rt.demo import bus_metrics, run_demo
 from hil.telemetry.service import ServiceTelemetry, free_loopback_port, open_publisher
 from hil.telemetry.zenoh_config import ZenohOptions
@@ -108,7 +109,7 @@ def scenario(seconds: float) -> Any:
 
 def start_dashboard(endpoint: str) -> tuple[subprocess.Popen[str], str]:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "hil.cli", "dashboard", "--connect", endpoint, "--listen",
+        [*hil_command("dashboard"), "--connect", endpoint, "--listen",
          "127.0.0.1:0"], cwd=REPO, stdout=subprocess.PIPE, text=True)
     assert proc.stdout is not None
     line = proc.stdout.readline()
@@ -134,10 +135,10 @@ def case(name: str, seconds: float, attach: str) -> dict[str, Any]:
                 raise RuntimeError("the dashboard did not subscribe within 30 s")
             if attach == "ws":
                 ws = url.replace("http://", "ws://") + "ws"
-                viewer = subprocess.Popen([sys.executable, "-c", WS_CLIENT, ws, "5"],
+                viewer = subprocess.Popen(code_command(WS_CLIENT, ws, "5"),
                                           stdout=subprocess.PIPE, text=True)
             else:
-                viewer = subprocess.Popen([sys.executable, "-c", BROWSER, url, CHROMIUM,
+                viewer = subprocess.Popen([*code_command(BROWSER), url, CHROMIUM,
                                            str(seconds + 3)], stdout=subprocess.PIPE, text=True)
             assert viewer.stdout is not None
             if viewer.stdout.readline().strip() != "ready":

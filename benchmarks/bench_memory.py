@@ -21,6 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from hil.child import code_command, hil_command
 from tests.tomlwrite import dumps
 
 if sys.version_info >= (3, 11):
@@ -65,7 +66,7 @@ def main() -> int:
                         "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
                 t0 = time.perf_counter()
                 out = subprocess.run(
-                    [sys.executable, "-c", code, sys.executable, "-m", "hil.cli", kind,
+                    [*code_command(code), *hil_command(kind),
                      *extra, "--scenario", str(sc), "--out", str(folder / f"{kind}-{dur:g}")],
                     capture_output=True, text=True)
                 wall = time.perf_counter() - t0

@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from controller.params import load_controller_params
+from hil.child import code_command
 from hil.rt.demo import bus_metrics, run_demo
 from hil.telemetry import publisher as publisher_module
 from hil.telemetry.service import ServiceTelemetry, free_loopback_port, open_publisher
@@ -160,7 +161,7 @@ def case(name: str, seconds: float, flood: bool, profile: str, per_query: bool,
     proc = None
     try:
         if flood:
-            proc = subprocess.Popen([sys.executable, "-c", FLOOD, endpoint, MACHINE,
+            proc = subprocess.Popen([*code_command(FLOOD), endpoint, MACHINE,
                                      str(seconds + 2), kinds], cwd=REPO, stdout=subprocess.PIPE,
                                     text=True)
             assert proc.stdout is not None

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hil.child import code_command, hil_command, module_command
 from hil.runs.ticklog import join_run, read_csv
 
 PY = sys.executable
@@ -52,8 +53,8 @@ def wait_port(port: int) -> None:
 
 def one_run(tmp: Path, monitor: bool) -> dict:
     port = free_port()
-    server = subprocess.Popen([PY, "-m", "can_remote", "-i", "virtual", "-c", f"b{port}", "-H",
-                               "127.0.0.1", "-p", str(port)], stdout=subprocess.DEVNULL,
+    server = subprocess.Popen([*module_command("can_remote"), "-i", "virtual", "-c", f"b{port}",
+                               "-H", "127.0.0.1", "-p", str(port)], stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL)
     try:
         wait_port(port)
@@ -61,14 +62,14 @@ def one_run(tmp: Path, monitor: bool) -> dict:
         cfg = tmp / "service.toml"
         cfg.write_text(POLICY.format(monitor="true" if monitor else "false"))
         with (tmp / "c.log").open("w") as clog, (tmp / "e.log").open("w") as elog:
-            ctrl = subprocess.Popen([PY, "-m", "hil.cli", "controller", "--interface", "remote",
+            ctrl = subprocess.Popen([*hil_command("controller"), "--interface", "remote",
                                      "--channel", channel, "--config", str(cfg),
                                      # 40 cycles: beyond the fault reaction limit, a bench only
                                      "--test-slow-fault-reaction", "--record",
                                      str(tmp / "ticks.csv"), "--no-telemetry"], stdout=clog,
                                     stderr=subprocess.STDOUT)
             time.sleep(2.0)
-            emu = subprocess.Popen([PY, "-m", "hil.cli", "emulator", "--interface", "remote",
+            emu = subprocess.Popen([*hil_command("emulator"), "--interface", "remote",
                                     "--channel", channel, "--scenario", "paper-flat",
                                     "--sensors", "realistic", "--out", str(tmp / "truth.csv")],
                                    stdout=elog, stderr=subprocess.STDOUT)
@@ -110,7 +111,7 @@ def main() -> int:
     for hogs in (int(h) for h in args.hogs.split(",")):
         for monitor in (False, True):
             for _ in range(args.runs):
-                procs = [subprocess.Popen([PY, "-c", "while True: pass"]) for _ in range(hogs)]
+                procs = [subprocess.Popen(code_command("while True: pass")) for _ in range(hogs)]
                 try:
                     with tempfile.TemporaryDirectory() as d:
                         r = one_run(Path(d), monitor)

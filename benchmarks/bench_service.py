@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 from controller.params import load_controller_params
+from hil.child import code_command
 from hil.rt.demo import bus_metrics, run_demo
 from hil.telemetry.service import ServiceTelemetry, free_loopback_port, open_publisher
 from hil.telemetry.zenoh_config import ZenohOptions
@@ -70,7 +71,7 @@ def case(name: str, seconds: float, telemetry: str) -> dict:
         pub, _ = open_publisher(ZenohOptions(listen=(endpoint,)), "bench", status=None)
         tel = ServiceTelemetry(pub)
         if telemetry == "slow-subscriber":
-            sub = subprocess.Popen([sys.executable, "-c", SLOW_SUBSCRIBER % endpoint,
+            sub = subprocess.Popen([*code_command(SLOW_SUBSCRIBER % endpoint),
                                     str(seconds + 30)], stdout=subprocess.PIPE, text=True)
             assert sub.stdout is not None and sub.stdout.readline().strip() == "ready"
             pub.wait_for_subscriber(timeout_s=10)

@@ -68,6 +68,7 @@ def run_once(field: str, value: float, seconds: float) -> dict[str, Any]:
     from hil.can import frames
     from hil.can.bus import id_filters, open_bus
     from hil.can.codec import Codec
+    from hil.child import code_command
     from hil.rt import bench
     from hil.rt.clock import MonotonicClock
     from hil.rt.demo import DEMO_CONTROLLER_RT, demo_cpus
@@ -87,7 +88,7 @@ def run_once(field: str, value: float, seconds: float) -> dict[str, Any]:
                                 MonotonicClock(), config=cfg, on_tick=tel.on_tick,
                                 params=params)
         tel.attach(svc, params, "arc", codec.path)
-        sender = subprocess.Popen([sys.executable, "-c", SENDER, channel, str(seconds + 0.5),
+        sender = subprocess.Popen([*code_command(SENDER), channel, str(seconds + 0.5),
                                    str(sender_cpu)])
         try:
             time.sleep(0.3)  # the sender's start-up

@@ -49,6 +49,7 @@ from controller.params import ControllerParams, load_controller_params
 from hil.can import frames
 from hil.can.bus import id_filters, open_bus
 from hil.can.codec import Codec
+from hil.child import code_command, hil_command
 from hil.rt import hostsplit, iofloor
 from hil.rt.clock import VirtualClock
 from hil.rt.demo import demo_cpus
@@ -236,7 +237,7 @@ def demo_once(params: ControllerParams, seed: int, duration_s: float = 10.0,
         folder = Path(d)
         sc = _scenario_file(folder, duration_s)
         out = folder / "run"
-        cmd = [sys.executable, "-m", "hil.cli", "demo", "--quiet", "--scenario", str(sc),
+        cmd = [*hil_command("demo"), "--quiet", "--scenario", str(sc),
                "--controller", "arc", "--params", params.source, "--sensors", "realistic",
                "--seed", str(seed), "--zenoh-listen",
                f"tcp/127.0.0.1:{free_loopback_port()}", "--out", str(out)]
@@ -313,7 +314,7 @@ def busy_core(cpu: int) -> Iterator[None]:
     code = ("import os, sys\n"
             f"os.sched_setaffinity(0, {{{cpu}}}) if {cpu} >= 0 else None\n"
             "while True: pass\n")
-    proc = subprocess.Popen([sys.executable, "-c", code])
+    proc = subprocess.Popen(code_command(code))
     try:
         time.sleep(0.5)
         yield

@@ -18,7 +18,6 @@ import math
 import os
 import signal
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -32,6 +31,7 @@ from controller.params import ControllerParams
 from hil.can import frames
 from hil.can.bus import id_filters, open_bus
 from hil.can.codec import Codec
+from hil.child import hil_command
 from hil.rt.clock import MonotonicClock, VirtualClock
 from hil.rt.emulator import Emulator, EmulatorResult
 from hil.rt.faultplan import FaultPlan, plant_side_plan
@@ -284,7 +284,7 @@ def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_na
                       faults: Sequence[str] = ()) -> EmulatorResult:
     """``hil emulator`` as a child process on the same bus; its summary JSON is the result."""
     truth = folder / "truth.csv"
-    cmd = [sys.executable, "-m", "hil.cli", "emulator", "--interface", interface,
+    cmd = [*hil_command("emulator"), "--interface", interface,
            "--channel", channel, "--scenario", scenario.source or scenario.name,
            "--sensors", sensors_name, "--seed", str(seed), "--plant-dt", repr(plant_dt),
            "--out", str(truth), "--log-level", "WARNING"]

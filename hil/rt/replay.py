@@ -32,7 +32,6 @@ import math
 import os
 import signal
 import subprocess
-import sys
 import tempfile
 import time
 from collections.abc import Iterable, Sequence
@@ -46,6 +45,7 @@ from hil.can import frames
 from hil.can.codec import Codec
 from hil.can.dbc import MessageSpec
 from hil.can.logtap import MAX_SKEW_S, open_reader
+from hil.child import hil_command
 from hil.rt.clock import VirtualClock
 
 #: the reference log the test suite replays
@@ -299,7 +299,7 @@ def format_result(r: ReplayResult) -> str:
 
 
 def _hil(*args: str) -> list[str]:
-    return [sys.executable, "-m", "hil.cli", *args]
+    return hil_command(*args)
 
 
 def make_reference(out: Path = REFERENCE_LOG, scenario: str = "paper-flat",

@@ -1,0 +1,43 @@
+"""Command lines that start a Python child (``hil ...`` or any module) in a fresh interpreter
+that never imports from the current directory.
+
+``python -m hil.cli`` puts the current directory first on ``sys.path``, so a user's ``dbc/``
+or ``hil/`` folder there shadows this package in the child (an ImportError, or somebody
+else's code running as the plant). ``-P`` (safe path) exists only from Python 3.11, and
+``-I`` also ignores PYTHONPATH and every PYTHON* variable the caller set. So the child runs a
+tiny ``-c`` program that drops the current-directory entry ``python -c`` puts first on
+``sys.path`` before it imports anything, then runs the module as ``-m`` would. The child
+keeps the caller's working directory, so relative paths in its arguments keep their meaning.
+"""
+
+from __future__ import annotations
+
+import sys
+
+# ``sys`` is built in, so nothing is looked up on the path before the entry is gone; the ''
+# entry is only there when the interpreter put it (PYTHONSAFEPATH or -P leave it out).
+_BOOT = ("import sys\n"
+         "if sys.path and sys.path[0] == '':\n"
+         "    del sys.path[0]\n"
+         "import runpy\n"
+         "runpy.run_module(sys.argv.pop(1), run_name='__main__', alter_sys=True)\n")
+
+# The same guard in front of a caller's own ``-c`` program.
+_STRIP = "import sys\nif sys.path and sys.path[0] == '':\n    del sys.path[0]\n"
+
+
+def module_command(module: str, *args: str) -> list[str]:
+    """The argv of ``python -m MODULE ARGS`` run by this interpreter, minus the current
+    directory on ``sys.path`` (module docstring)."""
+    return [sys.executable, "-c", _BOOT, module, *args]
+
+
+def hil_command(*args: str) -> list[str]:
+    """The argv of ``hil ARGS`` in a child interpreter that ignores the current directory."""
+    return module_command("hil.cli", *args)
+
+
+def code_command(code: str, *args: str) -> list[str]:
+    """The argv of ``python -c CODE ARGS``, minus the current directory on ``sys.path``
+    before CODE runs (``sys.argv[1:]`` is ARGS, as for ``-c``)."""
+    return [sys.executable, "-c", _STRIP + code, *args]
