@@ -12,13 +12,21 @@ websocket server (milliseconds of jitter). This interface is registered through 
     hil controller --interface swinghil --channel demo
     hil emulator --interface swinghil --channel demo
 
-How: each bus object binds a Unix datagram socket in the channel's folder
+How: each bus object binds a Unix datagram socket (mode 0600) in the channel's folder
 (``$SWINGHIL_BUS_DIR`` or ``$XDG_RUNTIME_DIR/swing-hil-bus`` or ``/tmp/swing-hil-bus-<uid>``,
-then ``<channel>/``, mode 0700), and a send is one ``sendto`` per other member (non-blocking:
-a member that does not read loses frames, it never stalls the sender; counted in
-:attr:`SwingHilBus.dropped`). Members are found by listing the folder, cached until the
-folder changes. A member that died leaves its socket file; the first send that finds nobody
-behind it removes it. No network, no port, nothing leaves the machine.
+then ``<channel>/``, both created with mode 0700), and a send is one ``sendto`` per other
+member (non-blocking: a member that does not read loses frames, it never stalls the sender;
+counted in :attr:`SwingHilBus.dropped`). Members are found by listing the folder, cached
+until the folder changes. A member that died leaves its socket file; the first send that
+finds nobody behind it removes it. No network, no port, nothing leaves the machine.
+
+Only the user's own folders are joined: in a shared temp folder another user could create
+``swing-hil-bus-<uid>/<channel>`` first, open to everyone, and then read every frame sent on
+it and delete the members' sockets. So the root and the channel folder must belong to the
+current user (a symbolic link too) and be writable by nobody else, or the bus refuses to
+open with one line naming the folder. Every process of one user with the same environment
+(the demo's plant child, the controller, ``python -m can.logger -i swinghil``) computes the
+same folder.
 
 Frame format (one datagram per frame, little-endian): ``timestamp f64`` (the send time,
 ``time.time()``, as python-can's virtual bus stamps it: receivers use it as the arrival
@@ -35,6 +43,7 @@ import os
 import re
 import select
 import socket
+import stat
 import struct
 import tempfile
 import time
@@ -51,6 +60,12 @@ _EXT, _RTR, _ERR, _FD, _BRS, _ESI = 1, 2, 4, 8, 16, 32
 _CHANNEL = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 #: receive buffer asked for [bytes] (a slow reader keeps this much queued)
 RCVBUF = 1 << 20
+#: mode of the folders this interface creates (owner only)
+DIR_MODE = 0o700
+#: mode of each member's socket file (owner only; sendto needs write permission)
+SOCKET_MODE = 0o600
+#: permission bits that let another user into a folder: group or world write
+_FOREIGN_WRITE = stat.S_IWGRP | stat.S_IWOTH
 
 
 def bus_root() -> Path:
@@ -62,6 +77,40 @@ def bus_root() -> Path:
     if runtime and Path(runtime).is_dir():
         return Path(runtime) / "swing-hil-bus"
     return Path(tempfile.gettempdir()) / f"swing-hil-bus-{os.getuid()}"
+
+
+def _refusal(folder: Path, why: str) -> can.CanInitializationError:
+    return can.CanInitializationError(
+        f"swinghil bus folder {folder} {why}: it must belong to you and be writable by you "
+        "only; remove it (or set SWINGHIL_BUS_DIR to a folder of your own) and start again")
+
+
+def _own_folder(folder: Path, create: bool = True) -> None:
+    """Create ``folder`` with mode 0700 if it is missing (and ``create``); refuse one that is
+    not a folder of the current user, or that others may write into (module docstring)."""
+    if create:
+        try:
+            os.mkdir(folder, DIR_MODE)
+        except FileExistsError:
+            pass
+        except OSError as exc:
+            raise can.CanInitializationError(
+                f"swinghil bus folder {folder}: cannot create it: {exc.strerror}") from None
+    try:
+        st = os.lstat(folder)
+        if stat.S_ISLNK(st.st_mode):
+            if st.st_uid != os.getuid():
+                raise _refusal(folder, f"is a link owned by uid {st.st_uid}")
+            st = os.stat(folder)
+    except OSError as exc:
+        raise can.CanInitializationError(
+            f"swinghil bus folder {folder}: cannot read it: {exc.strerror}") from None
+    if not stat.S_ISDIR(st.st_mode):
+        raise _refusal(folder, "is not a folder")
+    if st.st_uid != os.getuid():
+        raise _refusal(folder, f"belongs to uid {st.st_uid}, not to you (uid {os.getuid()})")
+    if st.st_mode & _FOREIGN_WRITE:
+        raise _refusal(folder, f"has mode {stat.S_IMODE(st.st_mode):04o} (others may write)")
 
 
 def pack(msg: Message, timestamp: float | None = None) -> bytes:
@@ -106,19 +155,21 @@ class SwingHilBus(BusABC):
         if not _CHANNEL.match(name):
             raise can.CanInitializationError(
                 f"swinghil channel {name!r}: use 1-64 letters, digits, '.', '_' or '-'")
-        self._dir = Path(bus_dir) if bus_dir is not None else bus_root()
-        self._dir = self._dir / name
-        try:
-            self._dir.mkdir(parents=True, exist_ok=True, mode=0o700)
-        except OSError as exc:
-            raise can.CanInitializationError(
-                f"swinghil channel {name!r}: cannot create {self._dir}: {exc.strerror}") from None
+        root = Path(bus_dir) if bus_dir is not None else bus_root()
+        # the root's own parent (/tmp, $XDG_RUNTIME_DIR, a folder the user chose) may be
+        # missing; it is made as mkdir -p would, the two folders that hold sockets are checked
+        with contextlib.suppress(OSError):
+            root.parent.mkdir(parents=True, exist_ok=True)
+        _own_folder(root)
+        self._dir = root / name
+        _own_folder(self._dir)
         self._path = self._dir / f"{os.getpid()}-{uuid.uuid4().hex[:8]}.sock"
         self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         with contextlib.suppress(OSError):
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF)
         try:
             self._sock.bind(str(self._path))
+            os.chmod(self._path, SOCKET_MODE)
         except OSError as exc:
             self._sock.close()
             raise can.CanInitializationError(
@@ -221,7 +272,8 @@ class SwingHilBus(BusABC):
     def _detect_available_configs() -> list[AutoDetectedConfig]:
         root = bus_root()
         try:
+            _own_folder(root, create=False)
             names = sorted(p.name for p in root.iterdir() if p.is_dir())
-        except OSError:
+        except (OSError, can.CanInitializationError):
             return []
         return [AutoDetectedConfig(interface="swinghil", channel=n) for n in names]

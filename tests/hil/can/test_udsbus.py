@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import stat
 import subprocess
 import sys
 import time
@@ -104,3 +105,61 @@ def test_python_can_logger_joins_from_another_process(bus_dir: Path, tmp_path: P
             pytest.fail(f"can.logger did not stop within 30 s of SIGINT; it printed:\n{out}")
     frames = list(can.LogReader(str(log)))
     assert len(frames) == 5 and frames[0].arbitration_id == Codec().frame_id("SWING_STATE")
+
+
+def test_new_bus_folders_and_sockets_are_the_users_only(bus_dir: Path) -> None:
+    with SwingHilBus("mine") as bus:
+        sock = next((bus_dir / "mine").glob("*.sock"))
+        assert stat.S_IMODE(os.stat(bus_dir).st_mode) == 0o700
+        assert stat.S_IMODE(os.stat(bus_dir / "mine").st_mode) == 0o700
+        assert stat.S_IMODE(os.stat(sock).st_mode) == 0o600
+        assert bus.channel_info.endswith(f"({bus_dir / 'mine'})")
+
+
+@pytest.mark.parametrize("which", ["root", "channel"])
+def test_a_folder_others_may_write_into_is_refused(bus_dir: Path, which: str) -> None:
+    folder = bus_dir if which == "root" else bus_dir / "chan"
+    folder.mkdir(parents=True)
+    os.chmod(folder, 0o777)  # as another user of a shared sticky /tmp would leave it
+    with pytest.raises(can.CanInitializationError) as err:
+        SwingHilBus("chan")
+    text = str(err.value)
+    assert "\n" not in text and str(folder) in text and "0777" in text
+    assert "SWINGHIL_BUS_DIR" in text
+    assert not list((bus_dir / "chan").glob("*.sock"))  # nothing joined it
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0,
+                    reason="needs root to give a folder to another user")
+@pytest.mark.parametrize("which", ["root", "channel"])
+def test_a_folder_of_another_user_is_refused(bus_dir: Path, which: str) -> None:
+    (bus_dir / "chan").mkdir(parents=True, mode=0o700)
+    folder = bus_dir if which == "root" else bus_dir / "chan"
+    os.chown(folder, 65534, 65534)  # nobody
+    with pytest.raises(can.CanInitializationError, match="belongs to uid 65534") as err:
+        SwingHilBus("chan")
+    assert str(folder) in str(err.value)
+
+
+def test_the_cli_says_which_folder_in_one_line(bus_dir: Path,
+                                               capsys: pytest.CaptureFixture) -> None:
+    from hil.cli import main
+
+    (bus_dir / "shared").mkdir(parents=True)
+    os.chmod(bus_dir / "shared", 0o777)
+    assert main(["controller", "--interface", "swinghil", "--channel", "shared",
+                 "--no-telemetry", "--duration", "1"]) != 0
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(bus_dir / "shared") in err, err
+    assert "Traceback" not in err
+
+
+def test_the_bus_root_prefers_the_users_runtime_dir(tmp_path: Path,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    from hil.can.udsbus import bus_root
+
+    monkeypatch.delenv("SWINGHIL_BUS_DIR", raising=False)
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+    assert bus_root() == tmp_path / "swing-hil-bus"
+    monkeypatch.delenv("XDG_RUNTIME_DIR")
+    assert bus_root().name == f"swing-hil-bus-{os.getuid()}"
