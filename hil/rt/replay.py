@@ -22,7 +22,8 @@ used wall-clock arrival times), so compare it with a looser tolerance.
 
 :func:`make_reference` records the reference log the test suite replays
 (``tests/data/paper-flat-ref.blf``): ``hil controller --lockstep --log`` and ``hil emulator
---lockstep`` as two processes on a ``swinghil`` bus, paper-flat, 10 s.
+--lockstep`` as two processes on a ``swinghil`` bus, paper-flat, 10 s, with the default
+parameter set (:data:`controller.params.DEFAULT_SET`); :func:`replay` uses the same default.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ from typing import Any
 
 import can
 
+from controller.params import DEFAULT_SET
 from hil.can import frames
 from hil.can.codec import Codec
 from hil.can.dbc import MessageSpec
@@ -222,7 +224,7 @@ class ReplayBus(can.BusABC):
         return out
 
 
-def replay(path: Path | str, controller: str = "arc", params: str = "swing-hil",
+def replay(path: Path | str, controller: str = "arc", params: str = DEFAULT_SET,
            tolerance_mA: float = CURRENT_LSB_MA, config: Any = None,
            dbc: Path | None = None) -> ReplayResult:
     """Replay ``path`` through a fresh service (module docstring); ``config`` is the
@@ -304,7 +306,7 @@ def _hil(*args: str) -> list[str]:
 
 def make_reference(out: Path = REFERENCE_LOG, scenario: str = "paper-flat",
                    sensors: str = "realistic", controller: str = "arc",
-                   params: str = "swing-hil", timeout_s: float = 300.0) -> dict[str, Any]:
+                   params: str = DEFAULT_SET, timeout_s: float = 300.0) -> dict[str, Any]:
     """Record a reference log: controller and emulator in lockstep as two processes on a
     ``swinghil`` bus of their own (module docstring). Returns a summary."""
     out = Path(out)

@@ -32,7 +32,7 @@ def test_replay_of_the_reference_is_within_one_lsb(capsys: pytest.CaptureFixture
 
 
 def test_a_different_controller_is_found_and_located(capsys: pytest.CaptureFixture) -> None:
-    rc = main(["replay", str(REFERENCE_LOG), "--params", "swing-hil-tight"])
+    rc = main(["replay", str(REFERENCE_LOG), "--params", "arc-paper"])
     text = capsys.readouterr().out
     assert rc == 1, text
     assert "DIFFERENT" in text and "first tick beyond 0.02 mA" in text
