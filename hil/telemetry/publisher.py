@@ -278,7 +278,8 @@ class JsonPublisher:
     def close(self, timeout_s: float = DEFAULT_CLOSE_TIMEOUT_S) -> bool:
         """Stop accepting, drain what is queued (up to ``timeout_s``), undeclare, close.
 
-        Returns True if everything queued was sent. Idempotent.
+        Returns True if everything queued was sent; what was not is counted in
+        :attr:`dropped` / :attr:`dropped_events`. Idempotent.
         """
         if self._closed:
             return True
@@ -288,8 +289,15 @@ class JsonPublisher:
             left = len(self._records) + len(self._events)
             self._cond.notify_all()
         self._thread.join(timeout=max(0.1, timeout_s))
+        with self._cond:  # what the thread did not send in time is dropped: count it
+            lost, lost_events = len(self._records), len(self._events)
+            self._dropped += lost
+            self._dropped_events += lost_events
+            self._records.clear()
+            self._events.clear()
         if left:
-            log.warning("telemetry: %d queued item(s) not sent at close", left)
+            log.warning("telemetry: %d queued item(s) at close; %d record(s) and %d event(s) "
+                        "not sent (counted as dropped)", left, lost, lost_events)
         self._close_entities()
         self._closed = True
         if self._owns_session:

@@ -252,3 +252,18 @@ def test_to_json_maps_non_finite_to_null() -> None:
 def test_queue_size_must_be_positive(session: Any) -> None:
     with pytest.raises(ValueError):
         JsonPublisher(session, "m", queue_size=0)
+
+
+def test_what_close_could_not_send_is_counted_as_dropped(session: Any, monkeypatch) -> None:
+    tp = TelemetryPublisher(session, "m1", queue_size=10)
+    fake = BlockingPut()
+    monkeypatch.setattr(tp, "_publisher", lambda suffix: fake)
+    assert tp.publish({"seq": 0})
+    assert fake.entered.wait(10)  # the drain thread is stuck inside put (a stalled link)
+    assert tp.publish({"seq": 1}) and tp.publish({"seq": 2})
+    assert tp.publish_event("stop", reason="test")
+    assert tp.close(timeout_s=0.2) is False
+    counters = tp.counters()
+    assert counters["dropped"] == 2 and counters["queued"] == 0  # never sent, now counted
+    assert counters["dropped_events"] == 1 and tp.dropped == 2
+    fake.release.set()  # let the thread finish the put it was in
