@@ -53,12 +53,14 @@ def cmd_faults(args: argparse.Namespace) -> int:
     atomic_text(out / "matrix.json",
                 json.dumps(json_safe([r.as_dict() for r in rows]), indent=2) + "\n")
     table = [(r.fault, r.expected, "yes" if r.detected else "no",
-              "-" if r.time_to_safe_ms is None else r.time_to_safe_ms, r.max_abs_e_w,
+              "-" if r.time_to_safe_ms is None else r.time_to_safe_ms,
+              "-" if r.reaction_ms is None else r.reaction_ms, r.max_abs_e_w,
               r.max_p_bar, "yes" if r.recovered else "no", r.lost_records,
               "yes" if r.ok else "NO: " + "; ".join(r.why)) for r in rows]
     print_table(summary_table(
         "hil faults: the fault matrix (paper-flat, fault at 2 s)",
-        ("fault", "expected", "detected", "to SAFE [ms]", "max |e_w| [rad/s]", "max p [bar]",
+        ("fault", "expected", "detected", "to SAFE [ms]", "reaction [ms]",
+         "max |e_w| [rad/s]", "max p [bar]",
          "recovered", "lost", "ok"), table))
     bad = [r for r in rows if not r.ok]
     print(out / "matrix.md")

@@ -12,7 +12,13 @@ by the policy: inputs fresh for the hold time *and* the lever at neutral). A row
 - ``detected``: it went SAFE after the fault started; ``time_to_safe_ms``; ``recovered``: it
   was ACTIVE at the end; ``max_abs_e_w`` [rad/s] and ``max_p_bar`` over the ACTIVE ticks from
   the fault's start on; ``lost_records``: ticks or truth rows missing from the files;
-- ``ok``: every expectation of the row holds.
+- ``reaction_ms`` (``"safe"`` rows): the measured fault reaction time, from the last fresh
+  frame of the faulted input(s) (the newest valid one the service held when it reacted, at
+  the latest the fault's start) to the first tick after the fault's start that sent a neutral
+  VALVE_CMD or was SAFE; against ``reaction_bound_ms``, the bound the service computed for its
+  configuration, and ``reaction_limit_ms``, the safety limit (hil/configs/safety.toml);
+- ``ok``: every expectation of the row holds (a ``"safe"`` row also fails when its reaction
+  time exceeds the bound or the limit).
 """
 
 from __future__ import annotations
@@ -26,9 +32,12 @@ from typing import Any
 import numpy as np
 
 from controller.params import ControllerParams, load_controller_params
+from hil.can import frames
 from hil.can.faults import Fault
 from hil.rt.cosim import CosimResult, first_state_after, run_cosim
 from hil.rt.faultplan import FaultPlan, PlantFault, SensorFault
+from hil.rt.service import ControllerService, State, TickRecord
+from hil.safety import safety_limits
 from plant_emulator.scenario import Scenario, load_scenario, scenario_from_dict
 
 T_FAULT = 2.0  #: when every fault starts [s]
@@ -127,6 +136,31 @@ CASES: tuple[Case, ...] = (
 )
 
 
+class ReactionProbe:
+    """Watches a co-simulated service from ``T_FAULT`` on: the first tick that sent a neutral
+    VALVE_CMD or was not ACTIVE, and the last fresh frame of the inputs it flagged (module
+    docstring, ``reaction_ms``)."""
+
+    def __init__(self) -> None:
+        self.service: ControllerService | None = None
+        self.reaction_s: float | None = None
+
+    def on_service(self, service: ControllerService) -> None:
+        self.service = service
+
+    def on_tick(self, rec: TickRecord) -> None:
+        svc = self.service
+        if self.reaction_s is not None or svc is None or rec.t_mono < T_FAULT - 1e-9:
+            return
+        if rec.command is not None and rec.state is State.ACTIVE:
+            return  # still commanding: no reaction yet
+        flagged = [n for n in frames.INPUTS
+                   if rec.faults & (frames.fault_bit(n, "stale") | frames.fault_bit(n, "invalid"))]
+        fresh = [svc.inputs.latest[n].t_rx for n in flagged if n in svc.inputs.latest]
+        last_fresh = min([T_FAULT, *fresh])
+        self.reaction_s = rec.t_mono - last_fresh
+
+
 @dataclass
 class Row:
     """One line of the matrix (the keys of matrix.json)."""
@@ -143,10 +177,16 @@ class Row:
     why: list[str] = field(default_factory=list)
     reason: str = ""  #: the reason the service gave for going SAFE
     fault_bits: int = 0  #: CTRL_STATUS fault bits with that transition
+    #: "safe" rows: last fresh input frame -> first neutral VALVE_CMD / SAFE [ms] (measured)
+    reaction_ms: float | None = None
+    reaction_bound_ms: float = math.nan  #: the service's computed bound for its config [ms]
+    reaction_limit_ms: float = math.nan  #: the safety limit (hil/configs/safety.toml) [ms]
 
     def as_dict(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in ("fault", "expected", "detected",
-                                              "time_to_safe_ms", "max_abs_e_w", "max_p_bar",
+                                              "time_to_safe_ms", "reaction_ms",
+                                              "reaction_bound_ms", "reaction_limit_ms",
+                                              "max_abs_e_w", "max_p_bar",
                                               "recovered", "lost_records", "ok", "why",
                                               "reason", "fault_bits")}
 
@@ -162,8 +202,9 @@ def scenario() -> Scenario:
     return scenario_from_dict(data, where=f"fault matrix ({base.source})")
 
 
-def judge(case: Case, res: CosimResult) -> Row:
-    """The row of ``case`` from its run (the expectation is the case's, not the run's)."""
+def judge(case: Case, res: CosimResult, reaction_s: float | None = None) -> Row:
+    """The row of ``case`` from its run (the expectation is the case's, not the run's);
+    ``reaction_s``: the measured reaction time of the run (:class:`ReactionProbe`)."""
     cols = res.run.columns
     t = cols["t"]
     after = t >= T_FAULT - 1e-9
@@ -177,6 +218,10 @@ def judge(case: Case, res: CosimResult) -> Row:
     reason, bits = str(ev.get("reason", "")), int(ev.get("faults", 0))
     tts = max((t_safe - T_FAULT) * 1e3, 0.0) if detected else None
     recovered = res.service.state.name == "ACTIVE"
+    reaction_ms = (reaction_s * 1e3 if case.expected == "safe" and reaction_s is not None
+                   else None)
+    bound_ms = res.service.fault_reaction.bound_s * 1e3
+    limit_ms = safety_limits().fault_reaction_max_ms
     why: list[str] = []
     if case.expected == "safe":
         if not detected:
@@ -189,6 +234,14 @@ def judge(case: Case, res: CosimResult) -> Row:
             why.append(f"reason {reason!r} does not name {case.reason!r}")
         if detected and not bits:
             why.append("no fault bit in CTRL_STATUS")
+        if reaction_ms is None:
+            why.append("no reaction measured")
+        else:
+            if reaction_ms > bound_ms + 1e-6:
+                why.append(f"reaction {reaction_ms:.1f} ms > the configuration's bound "
+                           f"{bound_ms:.1f} ms")
+            if reaction_ms > limit_ms + 1e-6:
+                why.append(f"reaction {reaction_ms:.1f} ms > the {limit_ms:g} ms limit")
     else:
         if detected:
             why.append("went SAFE")
@@ -199,7 +252,7 @@ def judge(case: Case, res: CosimResult) -> Row:
     if res.lost_records:
         why.append(f"{res.lost_records} records lost")
     return Row(case.name, case.expected, detected, tts, e_max, p_max, recovered,
-               res.lost_records, not why, why, reason, bits)
+               res.lost_records, not why, why, reason, bits, reaction_ms, bound_ms, limit_ms)
 
 
 def run_matrix(cases: Sequence[Case] = CASES, params: ControllerParams | None = None,
@@ -213,23 +266,27 @@ def run_matrix(cases: Sequence[Case] = CASES, params: ControllerParams | None = 
         if progress is not None:
             progress(i, len(cases), case.name)
         folder = None if out_dir is None else out_dir / f"{i:02d}"
+        probe = ReactionProbe()
         res = run_cosim(sc, p, plant_faults=case.plant_faults,
                         controller_faults=case.controller_faults,
                         sensor_faults=case.sensor_faults, out_dir=folder,
-                        plant_hook=case.plant_hook, plan=FaultPlan(plant=case.changes))
-        rows.append(judge(case, res))
+                        plant_hook=case.plant_hook, plan=FaultPlan(plant=case.changes),
+                        on_tick=probe.on_tick, on_service=probe.on_service)
+        rows.append(judge(case, res, probe.reaction_s))
     return rows
 
 
 def markdown(rows: Sequence[Row]) -> str:
     """matrix.md: one line per fault."""
-    out = ["| fault | expected | detected | time to SAFE [ms] | max abs e_w [rad/s] | "
-           "max p [bar] | recovered | lost records | ok |",
-           "|---|---|---|---|---|---|---|---|---|"]
+    out = ["| fault | expected | detected | time to SAFE [ms] | reaction [ms] (bound, limit) "
+           "| max abs e_w [rad/s] | max p [bar] | recovered | lost records | ok |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         tts = "-" if r.time_to_safe_ms is None else f"{r.time_to_safe_ms:.0f}"
+        react = "-" if r.reaction_ms is None else (
+            f"{r.reaction_ms:.1f} ({r.reaction_bound_ms:.1f}, {r.reaction_limit_ms:g})")
         ok = "yes" if r.ok else "NO: " + "; ".join(r.why)
         out.append(f"| {r.fault} | {r.expected} | {'yes' if r.detected else 'no'} | {tts} | "
-                   f"{r.max_abs_e_w:.3g} | {r.max_p_bar:.0f} | "
+                   f"{react} | {r.max_abs_e_w:.3g} | {r.max_p_bar:.0f} | "
                    f"{'yes' if r.recovered else 'no'} | {r.lost_records} | {ok} |")
     return "\n".join(out) + "\n"

@@ -16,6 +16,17 @@ from hil.rt.faultmatrix import CASES, Row, run_matrix
 
 CYCLE_MS = 5.0  #: SWING_STATE / MOTOR_PRESSURES / LINK_ANGLES cycle
 OPERATOR_CYCLE_MS = 20.0
+REACTION_LIMIT_MS = 250.0  #: hil/configs/safety.toml
+#: the shipped policy's bound: 3 x the slowest input's (OPERATOR_CMD) cycle + one period + the
+#: phase lock's 0.5 ms shift and 2 ms wait
+REACTION_BOUND_MS = 3 * OPERATOR_CYCLE_MS + CYCLE_MS + 0.5 + 2.0
+#: the measured reaction (last fresh frame -> neutral VALVE_CMD) in the co-simulation, where
+#: ticks come exactly one period apart: a stale input is seen at the first tick after its
+#: limit (3 cycles + at most one period), an invalid value at the next tick (one period)
+#: (keyed by the word the reason names; the MOTOR_PRESSURES row is the out-of-range one)
+REACTION_MS = {"SWING_STATE": 3 * CYCLE_MS + CYCLE_MS, "MOTOR_PRESSURES": CYCLE_MS,
+               "LINK_ANGLES": 3 * CYCLE_MS + CYCLE_MS,
+               "OPERATOR_CMD": 3 * OPERATOR_CYCLE_MS + CYCLE_MS, "stale": 3 * CYCLE_MS + CYCLE_MS}
 
 #: fault -> ("safe", at most this long to SAFE [ms], a word the reason must contain) or
 #: ("ride", |e_w| bound [rad/s], relief allowed)
@@ -80,6 +91,10 @@ def test_row_meets_its_written_expectation(rows: dict[str, Row], name: str) -> N
         assert isinstance(extra, str) and extra in r.reason, r.reason
         assert r.fault_bits != 0  # the reason reaches CTRL_STATUS
         assert r.recovered, f"{name}: not ACTIVE again after the fault and lever neutral"
+        assert isinstance(extra, str)
+        assert r.reaction_ms is not None and r.reaction_ms <= REACTION_MS[extra] + 1e-6, r
+        assert r.reaction_bound_ms == pytest.approx(REACTION_BOUND_MS)
+        assert r.reaction_limit_ms == REACTION_LIMIT_MS
     else:
         assert not r.detected, f"{name}: went SAFE ({r.reason})"
         assert r.max_abs_e_w <= bound, r
@@ -111,7 +126,13 @@ def test_hil_faults_writes_the_matrix(tmp_path: Path, capsys: pytest.CaptureFixt
     assert [d["fault"] for d in doc] == [c.name for c in CASES if "SWING_STATE" in c.name]
     for d in doc:
         assert set(d) >= {"fault", "expected", "detected", "time_to_safe_ms", "max_abs_e_w",
-                          "max_p_bar", "recovered", "lost_records", "ok"}
+                          "max_p_bar", "recovered", "lost_records", "ok", "reaction_ms",
+                          "reaction_bound_ms", "reaction_limit_ms"}
+        assert d["reaction_limit_ms"] == REACTION_LIMIT_MS
+        if d["expected"] == "safe":
+            assert 0.0 < d["reaction_ms"] <= d["reaction_bound_ms"] <= REACTION_LIMIT_MS, d
+        else:
+            assert d["reaction_ms"] is None, d
     md = (out / "matrix.md").read_text()
     assert md.count("\n") == len(doc) + 2
     log = (out / "00" / "faults.csv").read_text().splitlines()
@@ -130,6 +151,19 @@ def test_hil_faults_exits_1_when_a_row_is_not_ok(tmp_path: Path,
     assert main(["faults", "--out", str(tmp_path / "m")]) == 1
     doc = json.loads((tmp_path / "m" / "matrix.json").read_text())
     assert doc[0]["ok"] is False and "went SAFE" in doc[0]["why"]
+
+
+def test_a_reaction_beyond_the_limit_fails_the_row(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The judge holds each "safe" row's measured reaction time against the safety limit: with
+    a limit below what the run measures (20 ms for a dropped SWING_STATE) the row fails."""
+    from hil.safety import SafetyLimits
+
+    case = next(c for c in CASES if c.name == "drop SWING_STATE 100 ms")
+    monkeypatch.setattr(faultmatrix, "safety_limits", lambda: SafetyLimits(10.0, 1.0, 100.0))
+    [row] = run_matrix([case])
+    assert row.reaction_ms == pytest.approx(REACTION_MS["SWING_STATE"])
+    assert not row.ok and any("> the 10 ms limit" in w for w in row.why), row.why
+    assert row.reaction_limit_ms == 10.0
 
 
 def test_hil_faults_unknown_filter(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
