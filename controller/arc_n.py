@@ -60,6 +60,9 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
+
+from controller import kernels_arc_n as kn
 from controller.arc import ARCController
 from controller.model import MachineModel
 from controller.observer import (
@@ -70,7 +73,13 @@ from controller.observer import (
     VelocityObserver,
 )
 from controller.params import ControllerParams
-from controller.types import Command, Measurement, new_command, new_measurement
+from controller.types import (
+    Command,
+    Measurement,
+    new_command,
+    new_diagnostics,
+    new_measurement,
+)
 
 
 class ARCNController(ARCController):
@@ -78,6 +87,11 @@ class ARCNController(ARCController):
 
     def __init__(self, params: ControllerParams, machine: MachineModel | None = None,
                  adapt: bool = True) -> None:
+        #: every piece of ARC-N's own state, one array (layout: controller.kernels_arc_n);
+        #: the filters below keep theirs in slices of it, the compiled step updates it
+        self._ns = np.zeros(kn.S_SIZE)
+        self._ns[kn.S_PL_LAST] = math.nan
+        ns = self._ns
         super().__init__(params, machine, adapt)
         f = params.observer_f_Hz
         self.observer: VelocityObserver | PayloadObserver | None = None
@@ -89,33 +103,103 @@ class ARCNController(ARCController):
                 2.0 * math.pi * f, params.dt_s, 0.0, params.beta_max[0], params.beta_min[0],
                 params.beta_max[0], params.observer_b_c, params.observer_F_c,
                 params.observer_w_s,
-                (params.observer_payload_sigma0 / params.observer_sigma_omega) ** 2)
+                (params.observer_payload_sigma0 / params.observer_sigma_omega) ** 2,
+                state=ns[kn.S_OBS:kn.S_OBS + PayloadObserver.STATE_SIZE])
         elif f > 0.0:
             self.observer = VelocityObserver(
                 2.0 * math.pi * f, params.dt_s, params.observer_b_c, params.observer_F_c,
-                params.observer_w_s, params.observer_order, params.observer_kalman)
+                params.observer_w_s, params.observer_order, params.observer_kalman,
+                state=ns[kn.S_OBS:kn.S_OBS + VelocityObserver.STATE_SIZE])
         fp = params.pressure_observer_f_Hz
         self.p_observer = PressureObserver(
             fp, params.dt_s, params.pressure_observer_beta3, params.D_m, params.Kq,
             params.p_ref, params.ssqrt_linear_bar, params.valve_f_n_Hz, params.valve_zeta,
             params.Q_loss_C_im + 0.5 * params.Q_loss_C_em, 10,  # 0.5 ms spool sub-steps
+            state=ns[kn.S_POBS:kn.S_POBS + PressureObserver.STATE_SIZE],
         ) if fp > 0.0 else None
         self.gain_max = params.robust_gain_max
         self.C_im, self.C_em = params.Q_loss_C_im, params.Q_loss_C_em
         fr, bw = params.ripple_notch_f_Hz, params.ripple_notch_bandwidth_Hz
-        self._notch = tuple(RippleNotch(fr, bw, params.dt_s) for _ in range(3)) if (
-            fr > 0.0) else None
-        self._avg = (PairAverage(), PairAverage(), PairAverage()) if (
-            params.pressure_pair_average) else None
+        self._notch = tuple(
+            RippleNotch(fr, bw, params.dt_s, state=ns[kn.S_NOTCH + 3 * i:kn.S_NOTCH + 3 * i + 3])
+            for i in range(3)) if fr > 0.0 else None
+        self._avg = tuple(PairAverage(state=ns[kn.S_AVG + i:kn.S_AVG + i + 1])
+                          for i in range(3)) if params.pressure_pair_average else None
         self.u_band = params.u_reversal_band
         self.u_rest_band = params.u_rest_band
         self.rest_load_max = params.rest_load_max_bar
         self.rest_omega_d = params.rest_omega_d_rad_s
-        self.parked = False  #: at rest with the valve parked (u = 0, adaptation frozen)
-        self.rest_held = 0  #: commands held at 0 while parked
-        self._P_L_last = math.nan  #: load pressure of the previous sample [bar]
-        self._sign = 0.0  #: sign of the last non-zero spool command
-        self.reversals_held = 0  #: commands held at 0 by the reversal band
+        self._nconst = kn.arc_n_constants(self)  #: the compiled step's constants
+
+    # the controller's own state, in its slots of the state array
+    @property
+    def parked(self) -> bool:
+        """At rest with the valve parked (u = 0, adaptation frozen)."""
+        return bool(self._ns[kn.S_PARKED])
+
+    @parked.setter
+    def parked(self, v: bool) -> None:
+        self._ns[kn.S_PARKED] = 1.0 if v else 0.0
+
+    @property
+    def rest_held(self) -> int:
+        """Commands held at 0 while parked."""
+        return int(self._ns[kn.S_REST_HELD])
+
+    @rest_held.setter
+    def rest_held(self, v: int) -> None:
+        self._ns[kn.S_REST_HELD] = v
+
+    @property
+    def reversals_held(self) -> int:
+        """Commands held at 0 by the reversal band."""
+        return int(self._ns[kn.S_REV_HELD])
+
+    @reversals_held.setter
+    def reversals_held(self, v: int) -> None:
+        self._ns[kn.S_REV_HELD] = v
+
+    @property
+    def _P_L_last(self) -> float:
+        """Load pressure of the previous sample [bar]."""
+        return float(self._ns[kn.S_PL_LAST])
+
+    @_P_L_last.setter
+    def _P_L_last(self, v: float) -> None:
+        self._ns[kn.S_PL_LAST] = v
+
+    @property
+    def _sign(self) -> float:
+        """Sign of the last non-zero spool command (0 before the first)."""
+        return float(self._ns[kn.S_SIGN])
+
+    @_sign.setter
+    def _sign(self, v: float) -> None:
+        self._ns[kn.S_SIGN] = v
+
+    @property  # type: ignore[override]
+    def disturbance(self) -> tuple[float, float, float]:
+        """``(d^, r^, m^)`` the loss feedforward uses (:meth:`_disturbance`)."""
+        d = self._ns
+        return float(d[kn.S_DIST]), float(d[kn.S_DIST + 1]), float(d[kn.S_DIST + 2])
+
+    @disturbance.setter
+    def disturbance(self, v: tuple[float, float, float]) -> None:
+        self._ns[kn.S_DIST:kn.S_DIST + 3] = v
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        """Unpickled (or copied): the filters' state slices point into this copy's state
+        array again (a pickle holds each slice as an array of its own)."""
+        super().__setstate__(state)
+        ns = self._ns
+        if self.observer is not None:
+            self.observer.s = ns[kn.S_OBS:kn.S_OBS + self.observer.s.shape[0]]
+        for i, n in enumerate(self._notch or ()):
+            n.s = ns[kn.S_NOTCH + 3 * i:kn.S_NOTCH + 3 * i + 3]
+        for i, a in enumerate(self._avg or ()):
+            a.s = ns[kn.S_AVG + i:kn.S_AVG + i + 1]
+        if self.p_observer is not None:
+            self.p_observer.s = ns[kn.S_POBS:kn.S_POBS + PressureObserver.STATE_SIZE]
 
     def reset(self, m: Measurement) -> None:
         """Observer at the measured velocity (0 inside the rest band, with the park on),
@@ -179,11 +263,45 @@ class ARCNController(ARCController):
 
     def step(self, m: Measurement) -> Command:
         """One period: condition the measurement, ARC's step on it, the reversal band; the
-        pressure observer is told the command sent."""
+        pressure observer is told the command sent. One compiled call
+        (:func:`controller.kernels_arc_n.arc_n_kernel`) unless numba is off."""
+        if self._jit is not None:
+            return self._step_compiled_n(m)
         cmd = self._step(m)
         if self.p_observer is not None:
             self.p_observer.command(cmd.diag.u)
         return cmd
+
+    def _step_compiled_n(self, m: Measurement) -> Command:
+        """:meth:`step` in one compiled call, as ARC's ``_step_compiled`` calls ARC's kernel."""
+        t_reset = self._t_reset
+        if t_reset is None:
+            advance = True
+        else:
+            self._t_reset = None
+            advance = not abs(m.t - t_reset) < 0.5 * self.params.dt_s
+        k = self._consts
+        if (k and k[0] is self.params and k[1] is self.gains and k[2] is self.traj
+                and k[3] is self.inertia and k[4] is self.valve):
+            c = k[5]
+        else:
+            c = self._constants()
+            k = self._consts
+        bh = self.beta_hat
+        b = (bh[0], bh[1], bh[2], bh[3], bh[4], bh[5])
+        svf, tr, q = self.inertia.svf, self.traj, m.q
+        x, v = svf.x, svf.v
+        (x1, x2, x3, v1, v2, v3, tr.w, tr.a, tr.j, self._terms, new_b, w_d, wd1, wd2, e_w, P_L,
+         P_Ld, P_Lds, e_p, Q_Ld, Q_Lda, Q_Lds, rg, u, i_a, i_b) = self._jit.arc_n(  # type: ignore[union-attr]
+            advance, self.adapt, x[0], x[1], x[2], v[0], v[1], v[2], tr.w, tr.a, tr.j,
+            self._terms, b, m.omega, m.p1, m.p2, m.Ps, q[0], q[1], q[2], m.omega_input, c,
+            tr._n, self.inertia._raw, k[6], k[7], self._nconst, self._ns)
+        x[0], x[1], x[2] = x1, x2, x3
+        v[0], v[1], v[2] = v1, v2, v3
+        if self.adapt:
+            bh[:] = new_b
+        return new_command(i_a, i_b, new_diagnostics(
+            w_d, wd1, wd2, e_w, P_L, P_Ld, P_Lds, e_p, Q_Ld, Q_Lda, Q_Lds, rg, u, b))
 
     def _disturbance(self) -> tuple[float, float, float]:
         """``(d^, r^, m^)`` of the velocity observer for ``T_loss^`` (item 7): its lumped

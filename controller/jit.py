@@ -47,6 +47,7 @@ class Kernels:
 
     arc: Any  #: :func:`controller.kernels.arc_kernel`
     pi: Any  #: :func:`controller.kernels.pi_kernel`
+    arc_n: Any  #: :func:`controller.kernels_arc_n.arc_n_kernel`
     dispatchers: dict[str, Any]
 
 
@@ -131,14 +132,17 @@ def _compile() -> Kernels | None:
         warnings.warn("numba is not installed: the controllers run their plain-Python path",
                       RuntimeWarning, stacklevel=3)
         return None
-    from controller import arc, inertia, kernels, model, trajectory, valve
+    from controller import arc, inertia, kernels, kernels_arc_n, model, observer, trajectory, valve
 
     _install_locator(caching, PACKAGE_DIR)
     for f in (model.ssqrt, model.inertia_terms_arrays, trajectory._a1_max,
               trajectory.advance_trajectory, inertia.svf_update, valve.invert_flow,
               valve.currents_of_spool, arc.loss_hat_values, arc.step1_values,
               arc.step2_values, arc.tau_values,
-              arc._project, arc.adapt_values, kernels._six, kernels.front_kernel):
+              arc._project, arc.adapt_values, kernels._six, kernels.front_kernel,
+              kernels.arc_kernel, observer.notch_update, observer.pair_average_update,
+              observer.observer_update, observer.observer_update3, observer.payload_update,
+              observer.pressure_update, kernels_arc_n.condition_kernel):
         register_jitable(f)
     f8, b1, i8 = nt.float64, nt.boolean, nt.int64
     t6 = nt.UniTuple(f8, 6)
@@ -147,13 +151,16 @@ def _compile() -> Kernels | None:
     state = (f8,) * 9  # svf x (3), svf x' (3), trajectory (3)
     meas = (f8,) * 8  # omega, p1, p2, Ps, q1, q2, q3, omega_input
     tail = (consts, i8, b1, table, i8)
+    mutable = nt.Array(f8, 1, "C")
     out = {}
-    for name, sig in (
-        ("arc", (b1, b1, *state, t6, t6, *meas, *tail, f8, f8, f8)),
-        ("pi", (b1, b1, *state, t6, f8, *meas, *tail)),
+    for module, name, sig in (
+        (kernels, "arc", (b1, b1, *state, t6, t6, *meas, *tail, f8, f8, f8)),
+        (kernels, "pi", (b1, b1, *state, t6, f8, *meas, *tail)),
+        (kernels_arc_n, "arc_n", (b1, b1, *state, t6, t6, *meas, *tail, consts, mutable)),
     ):
-        func = getattr(kernels, f"{name}_kernel")
+        func = getattr(module, f"{name}_kernel")
         d = numba.njit(sig, cache=True)(func)
         d.disable_compile()
         out[name] = d
-    return Kernels(arc=entry_point(out["arc"]), pi=entry_point(out["pi"]), dispatchers=out)
+    return Kernels(arc=entry_point(out["arc"]), pi=entry_point(out["pi"]),
+                   arc_n=entry_point(out["arc_n"]), dispatchers=out)

@@ -24,6 +24,7 @@ Units are the paper's Table 1 units (bar, rad/s, kN*m, 1000 kg*m^2, s).
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -328,7 +329,7 @@ class PayloadObserver:
         # the covariance a reset starts from: computed once here, since it depends only on Q
         # and dt (iterating it takes ~30 ms; a reset runs inside a 5 ms tick of the service)
         P = np.zeros((4, 4))
-        P[:3, :3] = _steady_covariance(self.Q[:3, :3], self.dt)
+        P[:3, :3] = _steady_covariance_of(self.Q[:3, :3].tobytes(), self.dt)
         P[3, 3] = self.p_m0  # payload variance per unit measurement variance
         P.setflags(write=False)
         self._P_reset = P
@@ -375,6 +376,16 @@ class PayloadObserver:
                           self.m_hi):
             self.s[:] = s
         return float(self.s[0])
+
+
+@functools.lru_cache(maxsize=16)
+def _steady_covariance_of(Q3_bytes: bytes, dt: float) -> np.ndarray:
+    """:func:`_steady_covariance` of the 3 x 3 ``Q3`` given as its bytes, once per process
+    for each ``(Q3, dt)``: every run of a campaign builds its observer, and iterating the
+    Riccati equation takes ~30 ms (read-only result)."""
+    P = _steady_covariance(np.frombuffer(Q3_bytes).reshape(3, 3), dt)
+    P.setflags(write=False)
+    return P
 
 
 def _steady_covariance(Q3: np.ndarray, dt: float, iterations: int = 20000) -> np.ndarray:
@@ -446,7 +457,7 @@ def notch_update(a: float, b: float, k: float, x: float, w_dt: float, mu: float
     sample ``x`` (``k`` the sample count since the reset, as a float; a non-finite result
     passes ``x`` through and keeps ``a, b``)."""
     k = k + 1.0
-    ph = math.fmod(w_dt * k, 2.0 * math.pi)
+    ph = float(np.fmod(w_dt * k, 2.0 * math.pi))  # math.fmod's exact result (numba has np's)
     c, s = math.cos(ph), math.sin(ph)
     e = x - (a * c + b * s)
     if not math.isfinite(e):

@@ -9,18 +9,20 @@ everything): the same pure functions in the same order, so the rows equal the re
 the last bit (``tests/hil/sim/test_compiled_loop.py`` holds every column of both, for ARC,
 DRC and PI, ideal, realistic and machine sensors, with and without delay and limits).
 
-What it calls, compiled: :func:`controller.kernels.arc_kernel` / ``pi_kernel`` (the
-controllers' own compiled step), :func:`controller.limits.limit_values` (what
-:class:`~controller.limits.CommandLimiter` runs), :func:`plant_emulator.plant.advance_kernel`
-(what :meth:`~plant_emulator.plant.Plant.advance_steps` runs, chunk by chunk on the same link
-grid). What it precomputes in Python before the loop, with the reference's own functions:
+What it calls, compiled: :func:`controller.kernels.arc_kernel` / ``pi_kernel`` /
+:func:`controller.kernels_arc_n.arc_n_kernel` (the controllers' own compiled step; ARC-N's
+filter state stays in the controller's own state array, updated in place),
+:func:`controller.limits.limit_values` (what :class:`~controller.limits.CommandLimiter` runs),
+:func:`plant_emulator.plant.advance_kernel` (what
+:meth:`~plant_emulator.plant.Plant.advance_steps` runs, chunk by chunk on the same link grid).
+What it precomputes in Python before the loop, with the reference's own functions:
 the link angles and the operator command at every sample time, the pump ripple, the sensor
 noise (the same seeded stream, :meth:`~plant_emulator.sensors.SensorModel.normals_ahead`).
 
 Period 0 (the controller's reset, eq. 27) runs through :func:`closed_loop` itself; the
 compiled loop takes over from there (:meth:`CompiledLoop.start`). Where the run is one it
 does not cover (a delay that varies with ``k``, a sensor sampled slower than the control
-period, ARC-N, numba switched off) :meth:`~CompiledLoop.start` says why and the caller keeps
+period, numba switched off) :meth:`~CompiledLoop.start` says why and the caller keeps
 iterating :func:`closed_loop`.
 
 This module is ``hil`` glue: it imports ``controller`` and ``plant_emulator`` (which never
@@ -39,9 +41,11 @@ from typing import Any
 import numpy as np
 
 from controller import kernels as ckernels
+from controller import kernels_arc_n as ckn
 from controller import limits as climits
 from controller import valve as cvalve
 from controller.arc import ARCController
+from controller.arc_n import ARCNController
 from controller.baselines import DRCController, PIController
 from controller.jit import enabled as jit_enabled
 from controller.limits import CommandLimiter, limit_constants
@@ -64,7 +68,7 @@ N_COLS = len(COLUMNS)
 #: periods per compiled call (rows of one block: bounded memory for any duration)
 BLOCK_PERIODS = 4000
 
-KIND_ARC, KIND_PI = 0, 1
+KIND_ARC, KIND_PI, KIND_ARCN = 0, 1, 2
 
 # layout of the state arrays carried from block to block
 # cst (float): SVF x (3), x' (3), trajectory (3), inertia terms (6), estimates (6), integral
@@ -142,7 +146,7 @@ def _advance(n_steps: int, pc: np.ndarray, locked: bool, grids: np.ndarray, ch0:
 def loop_kernel(
     kind: int, flag: bool, k0: int, m: int, n_per: int, lag: int, dt_s: float,
     cst: np.ndarray, c: np.ndarray, n_sub: int, raw: bool, tables: np.ndarray, n_c: int,
-    limit: bool, lim: np.ndarray,
+    cn: np.ndarray, ns: np.ndarray, limit: bool, lim: np.ndarray,
     pc: np.ndarray, locked: bool, grids: np.ndarray, ch0: int, pl: np.ndarray,
     s: np.ndarray,
     ist: np.ndarray, fst: np.ndarray, q_step: np.ndarray, q_a: np.ndarray, q_b: np.ndarray,
@@ -151,8 +155,9 @@ def loop_kernel(
     out: np.ndarray,
 ) -> None:
     """Periods ``k0 .. k0 + m - 1`` of :func:`hil.sim.loop.closed_loop` (``k0 >= 1``): each
-    integrates the previous period, samples, steps the controller (``kind`` ARC/DRC with
-    ``flag`` = adapt, or PI with ``flag`` = conditional anti-windup), limits, queues the
+    integrates the previous period, samples, steps the controller (``kind`` ARC/DRC or ARC-N
+    with ``flag`` = adapt, its constants ``cn`` and state ``ns``; or PI with ``flag`` =
+    conditional anti-windup), limits, queues the
     command ``lag`` plant steps behind its sample and writes the period's row (:data:`COLUMNS`)
     to ``out[j]``. ``grids[i]`` is the link grid of chunk ``ch0 + i`` (the chunks the block
     crosses). ``q_true``, ``w_in``, ``ripple``, ``noise`` hold row ``j`` for period
@@ -199,6 +204,14 @@ def loop_kernel(
              P_Ld, _P_Lds, e_p, Q_Ld, _Q_Lda, _Q_Lds, rg, u, i_a, i_b) = ckernels.arc_kernel(
                 True, flag, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], terms, b,
                 w, p1, p2, Ps, q1, q2, q3, w_in[j], c, n_sub, raw, tables, n_c, 0.0, 0.0, 0.0)
+            used = b
+            if flag:
+                b = new_b
+        elif kind == KIND_ARCN:
+            (x1, x2, x3, v1, v2, v3, tw, ta, tj, terms, new_b, w_d, _wd1, _wd2, _e_w, _P_L,
+             P_Ld, _P_Lds, e_p, Q_Ld, _Q_Lda, _Q_Lds, rg, u, i_a, i_b) = ckn.arc_n_kernel(
+                True, flag, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], terms, b,
+                w, p1, p2, Ps, q1, q2, q3, w_in[j], c, n_sub, raw, tables, n_c, cn, ns)
             used = b
             if flag:
                 b = new_b
@@ -283,7 +296,8 @@ def _compile() -> Any | None:
     if kernels() is None or pplant.compiled_kernels() is None:  # registers their functions
         return None  # pragma: no cover - switched off above
     install_locator(caching, HERE.parent, _stamp(), only=HERE)
-    for f in (ckernels.arc_kernel, ckernels.pi_kernel, climits.spool_limits_values,
+    # controller.jit registered arc_kernel (arc_n_kernel calls it)
+    for f in (ckernels.pi_kernel, ckn.arc_n_kernel, climits.spool_limits_values,
               climits.current_limits, climits.limit_values, cvalve.spool_of_currents,
               pplant.advance_kernel, _opening, _quantise, _apply, _apply_due, _advance):
         register_jitable(f)
@@ -378,6 +392,13 @@ def loop_rows(
         yield pending
 
 
+#: what the loop kernel gets for ARC-N's constants and state when the controller is not ARC-N
+#: (the constants read-only, as ARC-N's are: one compiled signature for every kind)
+_NO_CONSTS = np.zeros(ckn.N_SIZE)
+_NO_CONSTS.setflags(write=False)
+_NO_STATE = np.zeros(ckn.S_SIZE)
+
+
 class _Compiled:
     """The state of one run from period 1 on (:func:`loop_rows`)."""
 
@@ -394,7 +415,11 @@ class _Compiled:
         self.k = 1  # the next period
         self.fn = compiled()
         # controller
-        if isinstance(controller, ARCController):
+        self.cn, self.ns = _NO_CONSTS, _NO_STATE
+        if isinstance(controller, ARCNController):
+            self.kind, self.flag = KIND_ARCN, bool(controller.adapt)
+            self.cn, self.ns = controller._nconst, controller._ns
+        elif isinstance(controller, ARCController):
             self.kind, self.flag = KIND_ARC, bool(controller.adapt)
         else:
             self.kind, self.flag = KIND_PI, bool(controller._conditional)  # type: ignore[attr-defined]
@@ -407,7 +432,7 @@ class _Compiled:
         svf, tr = controller.inertia.svf, controller.traj  # type: ignore[attr-defined]
         cst[0:3], cst[3:6], cst[6:9] = svf.x, svf.v, (tr.w, tr.a, tr.j)
         cst[C_TERMS:C_TERMS + 6] = controller._terms  # type: ignore[attr-defined]
-        if self.kind == KIND_ARC:
+        if self.kind != KIND_PI:
             cst[C_BETA:C_BETA + 6] = controller.beta_hat  # type: ignore[attr-defined]
         else:
             cst[C_INT] = controller.integral  # type: ignore[attr-defined]
@@ -460,7 +485,8 @@ class _Compiled:
                     ripple[j] = rip.values((k0 + j) * self.n_per * h)
             out = np.empty((m, N_COLS))
             self.fn(self.kind, self.flag, k0, m, self.n_per, self.lag, self.dt_s, self.cst,
-                    self.c, self.n_sub, self.raw, self.tables, self.n_c, self.limit, self.lim,
+                    self.c, self.n_sub, self.raw, self.tables, self.n_c, self.cn, self.ns,
+                    self.limit, self.lim,
                     self.plant._pc, self.plant.locked_rotor, grids, ch0, self.pl,
                     self.plant._s, self.ist, self.fst, self.q_step, self.q_a, self.q_b,
                     self.exact, self.noisy, self.rippled, self.quantised, self.sen,
@@ -497,7 +523,7 @@ class _Compiled:
         svf.x[:], svf.v[:] = cst[0:3], cst[3:6]
         tr.w, tr.a, tr.j = cst[6:9]
         ctrl._terms = tuple(cst[C_TERMS:C_TERMS + 6])  # type: ignore[attr-defined]
-        if self.kind == KIND_ARC:
+        if self.kind != KIND_PI:
             if self.flag:
                 ctrl.beta_hat[:] = cst[C_BETA:C_BETA + 6]  # type: ignore[attr-defined]
         else:
@@ -514,7 +540,8 @@ def unsupported(plant: Plant, sensors: SensorModel, controller: SwingController,
     """Why the compiled loop does not cover this run, or None when it does."""
     if compiled() is None or plant._jit is None:
         return "numba is switched off"
-    if type(controller) not in (ARCController, DRCController, PIController):  # not subclasses
+    if type(controller) not in (ARCController, DRCController, PIController,
+                                ARCNController):  # not other subclasses
         return f"controller {type(controller).__name__} has no compiled loop"
     if controller._jit is None:  # type: ignore[attr-defined]
         return "the controller runs its plain-Python step"

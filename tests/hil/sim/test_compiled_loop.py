@@ -21,21 +21,24 @@ from plant_emulator.scenario import load_scenario
 from plant_emulator.sensors import SensorConfig, SensorModel
 
 PARAMS = load_controller_params("swing-hil")
+ARC_N = load_controller_params("arc-n")
 pytestmark = pytest.mark.skipif(cl.compiled() is None, reason="numba switched off")
 
 
-def _setup(kind: str, scenario: str, preset: str | None, seed: int, m_L: float | None = None):
+def _setup(kind: str, scenario: str, preset: str | None, seed: int, m_L: float | None = None,
+           params=PARAMS):
     sc = load_scenario(scenario)
     if preset is not None:
         sc = dataclasses.replace(sc, sensors=SensorConfig.preset(preset))
     if m_L is not None:
         sc = dataclasses.replace(sc, m_L=m_L)
     return (sc, Plant.from_scenario(sc, dt=0.0005), SensorModel(sc.sensors, seed=seed),
-            make_controller(kind, PARAMS), CommandLimiter(PARAMS))
+            make_controller(kind, params), CommandLimiter(params))
 
 
-def _reference(kind, scenario, preset, seed, delay, periods=None, m_L=None, limits=True):
-    sc, plant, sensors, ctrl, lim = _setup(kind, scenario, preset, seed, m_L)
+def _reference(kind, scenario, preset, seed, delay, periods=None, m_L=None, limits=True,
+               params=PARAMS):
+    sc, plant, sensors, ctrl, lim = _setup(kind, scenario, preset, seed, m_L, params)
     rows = np.array([cl.row_of(s) for s in closed_loop(
         sc, plant, sensors, ctrl, PARAMS.dt_s, delay=delay, limiter=lim if limits else None,
         periods=periods)])
@@ -43,8 +46,8 @@ def _reference(kind, scenario, preset, seed, delay, periods=None, m_L=None, limi
 
 
 def _compiled(kind, scenario, preset, seed, delay, periods=None, m_L=None, limits=True,
-              block=cl.BLOCK_PERIODS):
-    sc, plant, sensors, ctrl, lim = _setup(kind, scenario, preset, seed, m_L)
+              block=cl.BLOCK_PERIODS, params=PARAMS):
+    sc, plant, sensors, ctrl, lim = _setup(kind, scenario, preset, seed, m_L, params)
     assert cl.unsupported(plant, sensors, ctrl, PARAMS.dt_s, delay, lim) is None
     rows = np.concatenate(list(cl.loop_rows(
         sc, plant, sensors, ctrl, PARAMS.dt_s, delay=delay, limiter=lim if limits else None,
@@ -89,6 +92,29 @@ def test_rows_equal_the_reference_to_the_bit(kind, scenario, preset, delay) -> N
         assert c_got.integral == c_ref.integral
 
 
+@pytest.mark.parametrize("kind", ["arc", "drc"])
+@pytest.mark.parametrize(("scenario", "preset", "delay"), [
+    ("paper-flat", None, 0.0),
+    ("paper-slope", "realistic", 0.0073),
+    ("paper-flat", "machine", 0.002),
+])
+def test_arc_n_rows_equal_the_reference_to_the_bit(kind, scenario, preset, delay) -> None:
+    """ARC-N (and DRC on its conditioning) in the compiled loop, blocks of 333 periods: the
+    rows, the estimates and every filter state as the reference leaves them."""
+    ref, p_ref, c_ref, l_ref = _reference(kind, scenario, preset, 5, delay, periods=900,
+                                          params=ARC_N)
+    got, p_got, c_got, l_got = _compiled(kind, scenario, preset, 5, delay, periods=900,
+                                         block=333, params=ARC_N)
+    assert type(c_got).__name__ == "ARCNController"
+    _same(ref, got)
+    assert p_got.truth() == p_ref.truth()
+    assert (l_got.active, l_got.current_limited) == (l_ref.active, l_ref.current_limited)
+    assert c_got.traj.output == c_ref.traj.output
+    assert c_got.beta_hat == c_ref.beta_hat
+    assert np.array_equal(c_got._ns, c_ref._ns, equal_nan=True)
+    assert c_got.reversals_held == c_ref.reversals_held > 0
+
+
 def test_limits_and_relief_with_a_long_delay_and_small_blocks() -> None:
     """10.3 ms of delay chatters into the relief: both limits act, three commands in flight;
     blocks of 37 periods carry every piece of state across block ends."""
@@ -120,8 +146,14 @@ def test_runs_it_does_not_cover_go_through_the_reference() -> None:
     _same(ref, got)
     slow = SensorModel(SensorConfig(rate_hz=100.0), seed=0)
     assert "slower" in cl.unsupported(plant, slow, ctrl, PARAMS.dt_s, 0.0, lim)
-    arcn = make_controller("arc", load_controller_params("swing-hil-machine"))
-    assert "no compiled loop" in cl.unsupported(plant, sensors, arcn, PARAMS.dt_s, 0.0, lim)
+    assert cl.unsupported(plant, sensors, make_controller("arc", ARC_N), PARAMS.dt_s, 0.0,
+                          lim) is None
+
+    class Other(type(make_controller("arc", ARC_N))):  # a subclass the loop does not know
+        pass
+
+    other = Other(ARC_N)
+    assert "no compiled loop" in cl.unsupported(plant, sensors, other, PARAMS.dt_s, 0.0, lim)
 
 
 def test_numba_switched_off_is_a_reason(monkeypatch) -> None:
