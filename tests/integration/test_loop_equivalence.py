@@ -29,7 +29,7 @@ OMEGA_LSB = Codec().signal("SWING_STATE", "omega").scale
 
 @pytest.mark.parametrize("scenario", ["paper-flat", "paper-slope"])
 def test_lockstep_bus_loop_reproduces_batch(scenario: str) -> None:
-    params = load_controller_params("swing-hil")
+    params = load_controller_params("arc-paper")
     sc = load_scenario(scenario)
     batch = run_batch(sc, "arc", params)
     bus = run_demo(sc, "arc", params, lockstep=True, sensors=sensor_preset("ideal"))
@@ -47,7 +47,7 @@ def test_lockstep_bus_loop_reproduces_batch(scenario: str) -> None:
 
 @pytest.mark.parametrize(("scenario", "bound"), [("paper-flat", 4.0e-4), ("paper-slope", 5.5e-4)])
 def test_realistic_sensors_still_meet_targets(scenario: str, bound: float) -> None:
-    params = load_controller_params("swing-hil")
+    params = load_controller_params("arc-paper")
     res = run_demo(load_scenario(scenario), "arc", params, lockstep=True,
                    sensors=sensor_preset("realistic"), seed=1)
     m = res.run.metrics

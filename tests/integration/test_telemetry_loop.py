@@ -98,7 +98,7 @@ def test_every_tick_reaches_the_recorder_and_status_answers(remote_bus: str, tmp
     assert "start" in kinds and "state" in kinds and kinds[-1] == "stop", kinds
     # the status queryable answered while the service ran
     assert st["state"] == "ACTIVE"
-    assert st["config"]["params"] == "swing-hil" and st["config"]["controller"] == "arc"
+    assert st["config"]["params"] == "arc-n" and st["config"]["controller"] == "arc"
     from dbc import DEFAULT_DBC
 
     assert st["config"]["dbc_sha256"] == file_sha256(DEFAULT_DBC)

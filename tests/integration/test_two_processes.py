@@ -28,6 +28,7 @@ from pathlib import Path
 import can
 import numpy as np
 
+from controller.params import DEFAULT_SET
 from hil.can.codec import Codec
 from hil.runs.ticklog import join_run, read_csv
 
@@ -99,7 +100,7 @@ def run_pair(channel: str, tmp: Path, lockstep: bool, sensors: str, scenario: st
         mon.close()
     summary = json.loads((tmp / "truth.json").read_text())
     run = join_run(read_csv(tmp / "ticks.csv"), read_csv(tmp / "truth.csv"), lockstep,
-                   summary["relief_open_s"], scenario, "arc", "swing-hil")
+                   summary["relief_open_s"], scenario, "arc", DEFAULT_SET)
     return run, mon.frames, (tmp / "controller.log").read_text()
 
 

@@ -121,6 +121,7 @@ import cantools
 import numpy as np
 import pytest
 
+from controller.params import DEFAULT_SET
 from hil.runs.ticklog import join_run, read_csv
 from tests.vcan.helpers import (
     DBC_PATH,
@@ -242,7 +243,7 @@ def test_lockstep_loop_tracks(tmp_path: Path) -> None:
     summary = json.loads((tmp_path / "truth.json").read_text())
     assert summary["stopped_early"] is False and summary["sim_s"] == pytest.approx(10.0)
     run = join_run(read_csv(tmp_path / "ticks.csv"), read_csv(tmp_path / "truth.csv"), True,
-                   summary["relief_open_s"], "paper-flat", "arc", "swing-hil")
+                   summary["relief_open_s"], "paper-flat", "arc", DEFAULT_SET)
     m = run.metrics
     print(f"lockstep on vcan0: RMS e_w {m['rms_e_w']:.3e} rad/s, active "
           f"{m['active_fraction']:.4f}, emulator start+run {emu_wall:.0f} s wall")
