@@ -91,7 +91,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scheduler-timeout", default="10", metavar="S",
                    help="seconds to wait for the Dask scheduler (default 10)")
     p.add_argument("--out", required=True, type=Path, metavar="DIR",
-                   help="output folder (resumed when it holds the same campaign)")
+                   help="output folder (resumed when it holds the same campaign over the same "
+                        "inputs)")
+    p.add_argument("--fresh", action="store_true",
+                   help="discard the rows of an earlier campaign in --out and start again "
+                        "(needed when its arguments, parameter or scenario values, or the "
+                        "code changed)")
     p.add_argument("--no-maps", dest="maps", action="store_false",
                    help="write results.parquet and summary.json only (no PNG maps)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -177,9 +182,15 @@ def cmd_campaign(args: argparse.Namespace) -> int:
             progress.update(task, completed=done)
 
         try:
+            def say(message: str) -> None:
+                (progress.console if progress is not None else console).print(
+                    f"hil campaign: {message}", highlight=False, markup=False,
+                    soft_wrap=True)
+
             result = run_campaign(spec, out, workers=workers, scheduler=args.scheduler,
                                   stop=stop.event, on_progress=update,
-                                  scheduler_timeout_s=scheduler_timeout, maps=args.maps)
+                                  scheduler_timeout_s=scheduler_timeout, maps=args.maps,
+                                  fresh=args.fresh, on_notice=say)
         finally:
             if progress is not None:
                 progress.stop()

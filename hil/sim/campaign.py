@@ -81,6 +81,9 @@ ROWS_VERSION = 1
 MAX_VARIANTS = 1_000_000
 #: runs (variant x controller) one task holds, about a second of work
 RUNS_PER_TASK = 12
+#: variants run first in the command's own process to time one (the first pays for loading
+#: or compiling the loop, so the last of them is the one timed); their rows are kept
+CALIBRATION_VARIANTS = 2
 
 
 class CampaignError(ValueError):
@@ -181,6 +184,71 @@ def parse_controllers(text: str) -> tuple[str, ...]:
     return tuple(names)
 
 
+#: the modules outside ``controller/`` and ``plant_emulator/`` (hashed whole) whose code
+#: computes a row; part of the code digest that a resume checks (:func:`code_digest`)
+ROW_CODE_MODULES = ("hil.sim.campaign", "hil.sim.compiled_loop", "hil.sim.loop",
+                    "hil.runs.collector")
+#: what each entry of :attr:`CampaignSpec.inputs` is, for the message when one changed
+INPUT_NAMES: dict[str, str] = {
+    "params": "the controller parameters (--params: the values of the set or file)",
+    "scenario": "the scenario (--scenario: its values)",
+    "plant": "the plant parameters (plant_emulator/params.toml)",
+    "machine": "the emulated machine (plant_emulator/machine.toml or the scenario's own)",
+    "code": "the code that computes a row (controller/, plant_emulator/, the batch loop)",
+}
+
+
+def _plain(x: Any) -> Any:
+    """JSON for what :func:`dataclasses.asdict` leaves (arrays, mappings, paths)."""
+    if hasattr(x, "tolist"):
+        return x.tolist()
+    if isinstance(x, Mapping):
+        return dict(x)
+    return str(x)
+
+
+def _value_digest(obj: Any) -> str:
+    """A digest of a loaded parameter object's values (a frozen dataclass): what a run uses,
+    not the file's bytes, so a comment edit keeps it and a base set's change is seen."""
+    doc = dataclasses.asdict(obj)
+    for label in ("source", "description"):  # where it came from, not what it is
+        doc.pop(label, None)
+    text = json.dumps(doc, sort_keys=True, default=_plain)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=1)
+def code_digest() -> str:
+    """A digest of the source that computes a row: every ``.py`` file of ``controller/`` and
+    ``plant_emulator/`` and the modules of :data:`ROW_CODE_MODULES`, with the version (once
+    per process: the code that runs is the code that was imported)."""
+    import importlib
+
+    import controller
+    import plant_emulator
+    from hil import version
+
+    files: list[Path] = []
+    for pkg in (controller, plant_emulator):
+        files += sorted(Path(pkg.__file__).parent.rglob("*.py"))
+    files += [Path(importlib.import_module(m).__file__ or "") for m in ROW_CODE_MODULES]
+    h = hashlib.sha256(version().encode())
+    for f in files:
+        h.update(f"{f.parent.name}/{f.name}".encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def input_digests(params: str, scenario: str) -> dict[str, str]:
+    """The digests of everything a row depends on besides the request's own numbers: the
+    loaded controller parameters, scenario, plant parameters and machine, and the code."""
+    sc = load_scenario(scenario)
+    return {"params": _value_digest(load_controller_params(params)),
+            "scenario": _value_digest(sc), "plant": _value_digest(load_plant_params()),
+            "machine": _value_digest(sc.machine or default_machine_truth()),
+            "code": code_digest()}
+
+
 def _scenario_digest(name_or_path: str) -> str:
     s = str(name_or_path)
     builtin = SCENARIO_DIR / f"{s}.toml"
@@ -206,6 +274,8 @@ class CampaignSpec:
     plant_dt: float = 0.0005
     bound: float = DEFAULT_BOUND  #: only for the summary (may change on a resume)
     scenario_digest: str = ""
+    #: digests of the inputs the rows depend on (:func:`input_digests`; keys: INPUT_NAMES)
+    inputs: Mapping[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not 1 <= self.samples <= MAX_VARIANTS:
@@ -243,7 +313,7 @@ class CampaignSpec:
                 "controllers": list(self.controllers), "scenario": self.scenario,
                 "params": self.params, "grid": list(self.grid) if self.grid else None,
                 "plant_dt": self.plant_dt, "bound": self.bound,
-                "scenario_digest": self.scenario_digest}
+                "scenario_digest": self.scenario_digest, "inputs": dict(self.inputs)}
 
     @classmethod
     def from_doc(cls, doc: Mapping[str, Any]) -> CampaignSpec:
@@ -256,12 +326,15 @@ class CampaignSpec:
                    params=str(doc["params"]),
                    grid=tuple(doc["grid"]) if doc.get("grid") else None,
                    plant_dt=float(doc["plant_dt"]), bound=float(doc["bound"]),
-                   scenario_digest=str(doc.get("scenario_digest", "")))
+                   scenario_digest=str(doc.get("scenario_digest", "")),
+                   inputs={str(k): str(v) for k, v in (doc.get("inputs") or {}).items()})
 
     def rows_key(self) -> dict[str, Any]:
         """What must match for finished rows to be reused (everything but the bound)."""
         doc = self.to_doc()
         doc.pop("bound")
+        if self.inputs:  # the scenario's values are in there: a comment edit of its file
+            doc.pop("scenario_digest")  # (a change of its bytes only) must not refuse
         return doc
 
     def digest(self) -> str:
@@ -277,7 +350,8 @@ def make_spec(samples: int, seed: int, ranges: Mapping[str, tuple[float, float]]
     return CampaignSpec(samples=samples, seed=seed, ranges=dict(ranges or DEFAULT_BOX),
                         controllers=tuple(controllers), scenario=scenario, params=params,
                         grid=grid, plant_dt=plant_dt, bound=bound,
-                        scenario_digest=_scenario_digest(scenario))
+                        scenario_digest=_scenario_digest(scenario),
+                        inputs=input_digests(params, scenario))
 
 
 # -- sampling ---------------------------------------------------------------------------------
@@ -475,6 +549,7 @@ class CampaignResult:
     complete: bool
     wall_s: float
     files: list[Path]
+    notices: list[str] = field(default_factory=list)  #: what was said (estimates, repairs)
 
 
 def _tasks(todo: Sequence[int], n_controllers: int, workers: int) -> list[list[int]]:
@@ -483,11 +558,27 @@ def _tasks(todo: Sequence[int], n_controllers: int, workers: int) -> list[list[i
     return [list(todo[i:i + per]) for i in range(0, len(todo), per)]
 
 
+def _size(n: float) -> str:
+    """Bytes for a person: '620 kB', '1.2 GB'."""
+    for unit, scale in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= scale:
+            return f"{n / scale:.3g} {unit}"
+    return f"{n:.0f} B"
+
+
+def _duration(s: float) -> str:
+    """Seconds for a person: '45 s', '12 min', '3.5 h'."""
+    if s < 120:
+        return f"{s:.2g} s" if s < 10 else f"{s:.0f} s"
+    return f"{s / 60:.0f} min" if s < 7200 else f"{s / 3600:.1f} h"
+
+
 def run_campaign(
     spec: CampaignSpec, out: Path, workers: int = 1, scheduler: str | None = None,
     stop: threading.Event | None = None,
     on_progress: Callable[[int, int], None] | None = None,
     report: bool = True, scheduler_timeout_s: float = 10.0, maps: bool = True,
+    fresh: bool = False, on_notice: Callable[[str], None] | None = None,
 ) -> CampaignResult:
     """Run (or resume) the campaign into folder ``out`` (:mod:`hil.sim.campaign_store`).
 
@@ -497,20 +588,50 @@ def run_campaign(
     ``scheduler`` (reached within ``scheduler_timeout_s``). Persists each finished task's rows
     at once, then merges ``results.parquet`` and writes ``summary.json`` (``report``) and the
     maps (``maps``). ``stop`` (set by SIGINT/SIGTERM) ends it cleanly: no new task starts,
-    running ones finish and are kept. ``on_progress(done, total)`` counts runs."""
-    from hil.sim.campaign_store import CampaignStore
+    running ones finish and are kept. ``on_progress(done, total)`` counts runs.
+
+    Before any run: the disk space the rest needs (:func:`~hil.sim.campaign_store.disk_needed`)
+    is estimated and checked against the free space of ``out``'s disk (a
+    :class:`CampaignError` when it cannot hold it); then :data:`CALIBRATION_VARIANTS`
+    variants run here and the last one is timed for an estimate of the rest. Both estimates,
+    and any repair of the folder, go to ``on_notice`` as one line each (and into
+    :attr:`CampaignResult.notices`). ``fresh`` discards an earlier campaign in ``out``."""
+    import shutil
+
+    from hil.sim.campaign_report import MAX_MAPS
+    from hil.sim.campaign_store import CampaignStore, disk_needed
+
+    notices: list[str] = []
+
+    def notify(message: str) -> None:
+        notices.append(message)
+        if on_notice is not None:
+            on_notice(message)
 
     stop = stop or threading.Event()
     t0 = time.perf_counter()
-    store = CampaignStore.open(out, spec)
+    store = CampaignStore.open(out, spec, fresh=fresh, notify=notify)
     text = spec_json(spec)
-    ctx = context(text)
     n_c = len(spec.controllers)
     finished = store.finished_variants(n_c)
-    todo = [k for k in range(len(ctx.variants)) if k not in finished]
-    total = len(ctx.variants) * n_c
+    todo = [k for k in range(spec.n_variants) if k not in finished]
+    total = spec.n_variants * n_c
     done = total - len(todo) * n_c
     skipped = done
+    pool_workers = workers if scheduler is None else 8
+    head, rest = todo[:CALIBRATION_VARIANTS], todo[CALIBRATION_VARIANTS:]
+    tasks = _tasks(rest, n_c, pool_workers)
+    need = disk_needed(store.root, [n_c] * len(head) + [len(t) * n_c for t in tasks], total,
+                       n_c, MAX_MAPS if report and maps else 0)
+    free = shutil.disk_usage(store.root).free
+    if need > free:
+        raise CampaignError(
+            f"--out {store.root}: the {len(todo) * n_c} runs need about {_size(need)} on disk "
+            f"(parts, results.parquet, summary and maps), only {_size(free)} are free there; "
+            "free some space, choose another --out or fewer --samples")
+    notify(f"estimate: {len(todo) * n_c} runs to do ({skipped} finished), about "
+           f"{_size(need)} more on disk in {store.root} ({_size(free)} free)")
+    ctx = context(text)
     if on_progress is not None:
         on_progress(done, total)
 
@@ -523,8 +644,25 @@ def run_campaign(
         if on_progress is not None:
             on_progress(done, total)
 
-    if todo:
-        tasks = _tasks(todo, n_c, workers if scheduler is None else 8)
+    timed: list[float] = []
+    for k in head:  # the calibration variants (kept like any other)
+        if stop.is_set():
+            break
+        t_variant = time.perf_counter()
+        rows_of_variant = [run_one(ctx, k, c) for c in spec.controllers]
+        timed.append(time.perf_counter() - t_variant)
+        keep(rows_of_variant)
+    if rest and len(timed) == len(head) and not stop.is_set():
+        per_variant = timed[-1]
+        where = ("on the Dask cluster: divide by its number of workers" if scheduler
+                 else f"on {workers} worker process(es)" + (
+                     ", plus each one's start (loading or compiling the loop)"
+                     if workers > 1 else ""))
+        spread = per_variant * len(rest) / (1 if scheduler else max(1, workers))
+        notify(f"estimate: about {_duration(spread)} for the other {len(rest) * n_c} runs "
+               f"({per_variant / n_c:.3g} s per run, timed here on variant {head[-1]}; "
+               f"{where})")
+    if rest and not stop.is_set():
         if scheduler is not None:
             from hil.sim.campaign_dask import run_on_dask
 
@@ -546,11 +684,18 @@ def run_campaign(
     files = store.merge(rows)
     wall = time.perf_counter() - t0
     if report:
+        from hil.runs.outputs import OutputPathError
         from hil.sim.campaign_report import write_report
 
-        files += write_report(rows, spec, ctx, out, wall_s=wall, complete=complete,
-                              ran=done - skipped, skipped=skipped, maps=maps)
-    return CampaignResult(rows, done - skipped, skipped, complete, wall, files)
+        try:
+            files += write_report(rows, spec, ctx, out, wall_s=wall, complete=complete,
+                                  ran=done - skipped, skipped=skipped, maps=maps)
+        except OSError as exc:
+            raise OutputPathError(
+                f"--out {out}: cannot write the summary or a map "
+                f"({exc.filename or out}): {exc.strerror or exc}; results.parquet is "
+                "written (free some space and run the same command again)") from None
+    return CampaignResult(rows, done - skipped, skipped, complete, wall, files, notices)
 
 
 def _run_local_pool(text: str, tasks: Iterable[list[int]], workers: int,
