@@ -9,12 +9,15 @@ paths. Where ``fork`` is not available, or the helper dies or fails, the figures
 this process as before: the helper only ever makes the command faster.
 
 The helper ignores SIGINT from its start (the command's own handler decides what a Ctrl-C
-does) and ends with the command (:meth:`PlotProcess.close`, also a daemon process).
+does) and ends with the command: :meth:`PlotProcess.close` stops it, and when the command
+dies without its clean-up (a SIGTERM before its handlers are installed, a SIGKILL) the kernel
+kills the helper too (``PR_SET_PDEATHSIG``), and its pipe from the command reads EOF.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import logging
 import multiprocessing
 import os
@@ -35,10 +38,32 @@ JOIN_S = 2.0
 FORKED_FIGURES = ("velocity",)
 #: seconds a figure request may take the helper (~0.5 s here) before they are drawn here
 REPLY_TIMEOUT_S = 60.0
+#: Linux prctl(2) option: the signal this process gets when its parent ends
+PR_SET_PDEATHSIG = 1
 
 
-def _serve(conn: Connection) -> None:
-    """The helper: import matplotlib, then draw each figure request until told to stop."""
+def _die_with_parent(parent_pid: int) -> None:
+    """Have the kernel kill this process when the one that forked it ends (Linux
+    ``PR_SET_PDEATHSIG``): a command killed by a signal before its handlers were installed
+    runs no clean-up, and the helper, busy importing or waiting, would outlive it. Ends this
+    process at once if that parent is already gone."""
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != parent_pid:  # the parent died before the request took effect
+        os._exit(0)
+
+
+def _serve(conn: Connection, parent_end: Connection | None = None,
+           parent_pid: int | None = None) -> None:
+    """The helper: import matplotlib, then draw each figure request until told to stop.
+    ``parent_end``: the parent's end of the pipe, inherited across the fork and closed here,
+    so the parent's end going away (the parent died) ends :meth:`Connection.recv` with EOF;
+    ``parent_pid``: the command's process (the helper dies with it)."""
+    if parent_pid is not None:
+        _die_with_parent(parent_pid)
+    if parent_end is not None:
+        parent_end.close()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked across the fork
     from hil.runs.plots import plot_run, warm_up
@@ -119,7 +144,8 @@ class PlotProcess:
             return  # pragma: no cover - not on Linux
         ctx = multiprocessing.get_context("fork")
         parent, child = ctx.Pipe()
-        proc = ctx.Process(target=_serve, args=(child,), daemon=True, name="hil-plots")
+        proc = ctx.Process(target=_serve, args=(child, parent, os.getpid()), daemon=True,
+                           name="hil-plots")
         # SIGINT blocked across the fork: the helper ignores it from its first instruction
         # on (a Ctrl-C meanwhile stays pending here and is delivered when unblocked)
         mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})

@@ -3,8 +3,11 @@ in the process itself, and drawn here when the helper is gone."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -151,3 +154,76 @@ def test_split_waits_for_the_child_when_the_helper_fails(tmp_path: Path) -> None
     with pytest.raises(ChildProcessError):  # already waited for: no zombie left
         os.waitpid(child, os.WNOHANG)
     assert (tmp_path / "velocity.png").stat().st_size > 1000
+
+
+def _gone(pid: int, within_s: float) -> bool:
+    """True once process ``pid`` has ended (a zombie waiting for its reaper counts as ended)
+    within ``within_s`` seconds."""
+    import psutil
+
+    deadline = time.monotonic() + within_s
+    while time.monotonic() < deadline:
+        try:
+            if psutil.Process(pid).status() == psutil.STATUS_ZOMBIE:
+                return True
+        except psutil.NoSuchProcess:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def _children(pid: int, timeout_s: float) -> list[int]:
+    """The child pids of ``pid`` once it has one (polling; [] after ``timeout_s``)."""
+    import psutil
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with contextlib.suppress(psutil.NoSuchProcess):
+            kids = [c.pid for c in psutil.Process(pid).children(recursive=True)]
+            if kids:
+                return kids
+        time.sleep(0.01)
+    return []
+
+
+def test_a_simulate_stopped_at_its_start_leaves_no_helper(tmp_path: Path) -> None:
+    """SIGTERM right after ``hil simulate`` forked its helper (before the command's own
+    handlers are in place): the command ends, and so does the helper."""
+    proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "simulate", "--out",
+                             str(tmp_path / "sim")], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        kids = _children(proc.pid, 60.0)
+        assert kids, "hil simulate did not start its plot helper"
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=60)
+        left = [pid for pid in kids if not _gone(pid, 5.0)]
+        assert not left, f"processes outlived hil simulate: {left}"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_the_helper_ends_when_its_parent_is_killed(tmp_path: Path) -> None:
+    """A parent killed outright (no clean-up at all) takes its helper with it."""
+    code = ("import os, signal, sys\n"
+            "from hil.runs.plot_process import PlotProcess\n"
+            "pp = PlotProcess()\n"
+            "print(pp._proc.pid, flush=True)\n"
+            "sys.stdin.readline()\n"
+            "os.kill(os.getpid(), signal.SIGKILL)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        helper = int(proc.stdout.readline())  # type: ignore[union-attr]
+        assert not _gone(helper, 0.2)  # it runs while its parent does
+        proc.stdin.write("\n")  # type: ignore[union-attr]
+        proc.stdin.flush()  # type: ignore[union-attr]
+        proc.wait(timeout=30)
+        assert proc.returncode == -signal.SIGKILL
+        assert _gone(helper, 5.0), "the helper outlived its parent"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
