@@ -346,11 +346,28 @@ def make_reference(out: Path = REFERENCE_LOG, scenario: str = "paper-flat",
                 if ctrl.poll() is None:
                     ctrl.kill()
                     ctrl.wait()
-        out.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(part, out)
+        install_log(part, out)
     logged = read_controller_log(out)
     return {"path": str(out), "ticks": len(logged.ticks), "frames": logged.frames,
             "bytes": out.stat().st_size, "scenario": scenario, "sensors": sensors}
+
+
+def install_log(src: Path, out: Path) -> Path:
+    """Copy the finished log ``src`` to ``out`` atomically (a temporary file beside ``out``,
+    renamed when whole: ``src`` may be on another file system, where a rename fails); a
+    failed write (a full disk) is a :class:`ReplayError` naming ``out``, which is then left
+    as it was."""
+    import shutil
+
+    from hil.runs.outputs import atomic_write
+
+    try:
+        with atomic_write(out, "wb") as dst, Path(src).open("rb") as fh:
+            shutil.copyfileobj(fh, dst)
+    except OSError as exc:
+        raise ReplayError(f"LOG {out}: cannot write the new log: {exc.strerror or exc}; "
+                          "the old one is left as it was") from None
+    return out
 
 
 def tolerance_ok(value: float) -> bool:

@@ -156,3 +156,30 @@ def test_decode_of_a_cut_log_warns_and_shows_what_is_there(
     assert len(captured.out.splitlines()) == 3
     assert "warning" in captured.err and "truncated" in captured.err and "half.blf" in \
         captured.err
+
+
+def test_a_new_reference_that_does_not_fit_leaves_the_old_one(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``--update-ref`` copies the recorded log into place; a full disk names the log and
+    keeps the old file whole."""
+    import errno
+    import os
+    import shutil
+
+    from hil.rt.replay import install_log
+
+    old = tmp_path / "ref.blf"
+    old.write_bytes(b"the old reference")
+    new = tmp_path / "new.blf"
+    new.write_bytes(REFERENCE_LOG.read_bytes())
+
+    def full(src: object, dst: object, *args: object) -> None:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(shutil, "copyfileobj", full)
+    with pytest.raises(ReplayError, match=f"LOG {old}: cannot write .*No space"):
+        install_log(new, old)
+    assert old.read_bytes() == b"the old reference"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["new.blf", "ref.blf"]
+    monkeypatch.undo()
+    assert install_log(new, old) == old and old.read_bytes() == REFERENCE_LOG.read_bytes()
