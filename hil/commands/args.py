@@ -60,6 +60,20 @@ PLANT_DT = number(1e-6, 0.01)  #: plant RK4 step [s]
 COUNT = number(1, 2**31 - 1, integer=True)  #: a positive count
 
 
+def _machine_id(text: str) -> str:
+    """An argparse ``type``: a machine id by the one rule of every place an id enters
+    (:data:`hil.telemetry.record.MACHINE_ID_PATTERN`; a usage error naming it otherwise)."""
+    from hil.telemetry.record import MACHINE_ID_RULE, is_machine_id
+
+    if not is_machine_id(text):
+        raise argparse.ArgumentTypeError(f"got {text!r}: use {MACHINE_ID_RULE}")
+    return text
+
+
+_machine_id.__name__ = "machine id"  # argparse names it in messages
+MACHINE_ID = _machine_id  #: a machine id (argparse type)
+
+
 def add_bus_args(p: argparse.ArgumentParser, default_interface: str = "socketcan",
                  default_channel: str = "vcan0") -> None:
     """``--interface``, ``--channel``, ``--dbc``, ``--log-level``."""
@@ -156,7 +170,7 @@ def options_from_args(args: argparse.Namespace) -> ZenohOptions:
 
 def add_telemetry_arguments(p: argparse.ArgumentParser, default_on: bool) -> None:
     add_zenoh_arguments(p)
-    p.add_argument("--machine-id", default=DEFAULT_MACHINE_ID,
+    p.add_argument("--machine-id", type=MACHINE_ID, default=DEFAULT_MACHINE_ID,
                    help=f"key prefix swing-hil/<machine-id>/... (default {DEFAULT_MACHINE_ID})")
     if default_on:
         p.add_argument("--no-telemetry", dest="telemetry", action="store_false",

@@ -17,7 +17,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from hil.commands.args import SECONDS, add_zenoh_arguments, number, options_from_args
+from hil.commands.args import (
+    MACHINE_ID,
+    SECONDS,
+    add_zenoh_arguments,
+    number,
+    options_from_args,
+)
 from hil.commands.signals import StopSignals
 
 #: where the page is served by default (loopback only)
@@ -49,7 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    metavar="HOST:PORT",
                    help=f"serve the web page here (default {DEFAULT_HTTP_LISTEN}, loopback; "
                         "port 0 picks a free port, printed at start)")
-    p.add_argument("--machine-id", default=None, metavar="ID",
+    p.add_argument("--machine-id", type=MACHINE_ID, default=None, metavar="ID",
                    help="live: show only this machine (default: every swing-hil/*/ machine); "
                         "replay: the name shown (default: the file name)")
     r = p.add_argument_group("replay (no Zenoh)")

@@ -16,6 +16,7 @@ from pathlib import Path
 from hil.commands.args import (
     COUNT,
     DEFAULT_MACHINE_ID,
+    MACHINE_ID,
     SECONDS,
     add_zenoh_arguments,
     options_from_args,
@@ -25,7 +26,7 @@ from hil.runs.outputs import check_output_dir, check_output_file
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--machine-id", default=DEFAULT_MACHINE_ID,
+    p.add_argument("--machine-id", type=MACHINE_ID, default=DEFAULT_MACHINE_ID,
                    help=f"machine id in the key swing-hil/<id>/... (default {DEFAULT_MACHINE_ID})")
     add_zenoh_arguments(p, short_aliases=True)
 

@@ -22,6 +22,7 @@ from typing import Any
 
 from hil.dashboard.hub import Hub
 from hil.telemetry.publisher import KEY_ROOT, TelemetryPublisher, key_for
+from hil.telemetry.record import is_machine_id
 from hil.telemetry.tools import is_record, parse_payload
 from hil.telemetry.zenoh_config import (
     ZenohConfigError,
@@ -43,9 +44,11 @@ STATUS_TIMEOUT_S = 1.0
 
 
 def machine_of(key: str) -> str | None:
-    """``swing-hil/<id>/controller/...`` -> ``<id>`` (None for another key)."""
+    """``swing-hil/<id>/controller/...`` -> ``<id>`` (None for another key, or an id that
+    breaks the machine id rule: no swing-hil publisher sends one)."""
     parts = key.split("/")
-    return parts[1] if len(parts) >= 3 and parts[0] == KEY_ROOT and parts[1] else None
+    ok = len(parts) >= 3 and parts[0] == KEY_ROOT and is_machine_id(parts[1])
+    return parts[1] if ok else None
 
 
 def describe_endpoints(opts: ZenohOptions) -> str:

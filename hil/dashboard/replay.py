@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.dashboard.hub import Hub
+from hil.telemetry.record import is_machine_id
 from hil.telemetry.tools import RECORD_KEYS, TelemetryToolError, is_record, read_jsonl
 
 #: playback speeds the page offers (any positive speed works from the command line)
@@ -38,9 +39,10 @@ class ReplayError(TelemetryToolError):
 
 
 def machine_id_for(path: Path) -> str:
-    """A machine id from a file name (``run-7.jsonl`` -> ``run-7``), one key chunk."""
+    """A machine id from a file name (``run-7.jsonl`` -> ``run-7``): every character the
+    machine id rule refuses becomes ``_``, cut to the rule's 64 characters."""
     stem = Path(path).stem or "replay"
-    return "".join("_" if c in "/*$?# " else c for c in stem)
+    return "".join(c if is_machine_id(c) else "_" for c in stem)[:64]
 
 
 def is_event(obj: Mapping[str, Any]) -> bool:

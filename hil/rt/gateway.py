@@ -57,6 +57,7 @@ from typing import TYPE_CHECKING, Any
 from controller.params import DEFAULT_SET, set_file
 from hil.rt.config import KEYS as SERVICE_KEYS
 from hil.rt.config import Key
+from hil.telemetry.record import MACHINE_ID_PATTERN, MACHINE_ID_RULE
 
 if TYPE_CHECKING:  # pragma: no cover
     from controller.params import ControllerParams
@@ -126,8 +127,7 @@ Rule = Key | Str | StrList
 
 #: the gateway-only sections: section -> key -> rule (units in the key names)
 GATEWAY_KEYS: dict[str, dict[str, Rule]] = {
-    "machine": {"id": Str(pattern=r"[^/*$?#\s]{1,64}",
-                          what="one key chunk of 1..64 characters without / * $ ? # or spaces")},
+    "machine": {"id": Str(pattern=MACHINE_ID_PATTERN, what=MACHINE_ID_RULE)},
     "can": {"interface": Str(pattern=r"[A-Za-z0-9_]{1,32}", what="a python-can interface name"),
             "channel": Str(pattern=r".{1,256}", what="a non-empty channel name")},
     "dbc": {"path": Str(), "sha256": Str(pattern=r"(|[0-9a-fA-F]{64})",

@@ -58,7 +58,7 @@ import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from hil.telemetry.record import SCHEMA_VERSION, json_safe, make_event
+from hil.telemetry.record import SCHEMA_VERSION, check_machine_id, json_safe, make_event
 
 log = logging.getLogger(__name__)
 
@@ -135,10 +135,9 @@ class TokenBucket:
 
 
 def key_for(machine_id: str, suffix: str) -> str:
-    """``swing-hil/<machine_id>/<suffix>``; the machine id must be one key chunk."""
-    if not machine_id or any(c in machine_id for c in "/*$?#"):
-        raise ValueError(f"machine id {machine_id!r} must be non-empty, without / * $ ? #")
-    return f"{KEY_ROOT}/{machine_id}/{suffix}"
+    """``swing-hil/<machine_id>/<suffix>``; the machine id must pass
+    :func:`~hil.telemetry.record.check_machine_id` (:class:`MachineIdError` otherwise)."""
+    return f"{KEY_ROOT}/{check_machine_id(machine_id)}/{suffix}"
 
 
 def to_json(record: Mapping[str, Any]) -> str:

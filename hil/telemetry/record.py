@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import enum
 import math
+import re
 from collections.abc import Iterable, Mapping
 from typing import Any
 
@@ -40,6 +41,37 @@ SCHEMA_VERSION = 1
 REJECT_REASONS: tuple[str, ...] = (
     "crc", "counter_repeat", "counter_jump", "out_of_range", "length", "unknown_id",
 )
+
+#: a machine id: one Zenoh key chunk of ``swing-hil/<id>/...``, 1..64 characters, no space
+#: or control character (an id is printed in logs and summaries: a newline would forge a
+#: line), none of Zenoh's separators and wildcards / * $ ? #, not starting with @ (Zenoh's
+#: verbatim chunks). The one rule for every place an id enters: the command line, the
+#: gateway configuration ([machine] id), the telemetry tools and the dashboard.
+MACHINE_ID_PATTERN = r"(?!@)[^/*$?#\s\x00-\x1f\x7f-\x9f]{1,64}"
+#: the rule in words (the error messages say it)
+MACHINE_ID_RULE = ("1-64 characters without spaces, control characters or / * $ ? #, not "
+                   "starting with @ (e.g. excavator-1)")
+_MACHINE_ID = re.compile(MACHINE_ID_PATTERN)
+
+
+class MachineIdError(ValueError):
+    """A machine id that breaks :data:`MACHINE_ID_PATTERN` (the message says the rule)."""
+
+    user_error = True
+
+
+def is_machine_id(value: object) -> bool:
+    """True if ``value`` is a usable machine id (:data:`MACHINE_ID_PATTERN`)."""
+    return isinstance(value, str) and _MACHINE_ID.fullmatch(value) is not None
+
+
+def check_machine_id(value: object, what: str = "machine id") -> str:
+    """``value`` if it is a usable machine id, else :class:`MachineIdError` naming ``what``
+    (the option or field) and the rule in one line."""
+    if not is_machine_id(value):
+        raise MachineIdError(f"{what} {value!r}: use {MACHINE_ID_RULE}")
+    return str(value)
+
 
 #: the known controller states (CTRL_STATUS value table)
 STATES: tuple[str, ...] = ("INIT", "ACTIVE", "SAFE", "FAULT")

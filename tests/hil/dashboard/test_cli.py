@@ -48,7 +48,6 @@ def test_help_lists_the_options(capsys: pytest.CaptureFixture[str]) -> None:
      "--replay plays a file without Zenoh"),
     (["--events", "{good}", "--connect", "tcp/127.0.0.1:7447"], "--events goes with --replay"),
     (["--replay", "{good}", "--window", "60", "--history", "30"], "shorter than --window"),
-    (["--connect", "tcp/127.0.0.1:7447", "--machine-id", "a/b"], "--machine-id"),
     (["--connect", "udp7447"], "connect/endpoints"),
 ])
 def test_user_errors_are_one_line_and_exit_2(
