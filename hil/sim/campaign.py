@@ -415,8 +415,22 @@ def variants_of(spec: CampaignSpec, nominal: Mapping[str, float]) -> list[dict[s
 
 @functools.lru_cache(maxsize=4)
 def context(spec_json: str) -> Context:
-    """The shared part of the runs of a campaign (cached per process)."""
+    """The shared part of the runs of a campaign (cached per process).
+
+    A process whose inputs differ from the request's (:attr:`CampaignSpec.inputs`: a Dask
+    worker on another checkout, a file edited since the command started) refuses with a
+    :class:`CampaignError` instead of computing rows of another campaign."""
     spec = CampaignSpec.from_doc(json.loads(spec_json))
+    if spec.inputs:
+        here = input_digests(spec.params, spec.scenario)
+        changed = [INPUT_NAMES.get(k, k) for k in spec.inputs if here.get(k) != spec.inputs[k]]
+        if changed:
+            import socket
+
+            raise CampaignError(
+                f"a process on {socket.gethostname()} (pid {os.getpid()}) has other inputs "
+                f"than the campaign was started with: {'; '.join(changed)}; run every worker "
+                "from the same checkout and files, and leave them unchanged while it runs")
     scenario = load_scenario(spec.scenario)
     nominal = _nominal(scenario)
     beta_e = scenario.beta_e if scenario.beta_e is not None else load_plant_params().beta_e

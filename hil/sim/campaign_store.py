@@ -205,8 +205,11 @@ class CampaignStore:
         except OSError as exc:
             raise OutputPathError(f"--out {root}: cannot create {PARTS}/ "
                                   f"({exc.strerror or exc})") from None
-        atomic_text(doc_path, json.dumps({"spec": spec.to_doc(), "digest": spec.digest()},
-                                         indent=2) + "\n")
+        try:
+            atomic_text(doc_path, json.dumps({"spec": spec.to_doc(), "digest": spec.digest()},
+                                             indent=2) + "\n")
+        except OSError as exc:
+            raise _write_error(doc_path, exc) from None
         # pyarrow loaded now, before any worker starts: imported at the first finished task
         # instead, it held that task's part back for a second or more on a loaded machine
         # while the workers ran on (a stop then found most of the work done, unsaved)

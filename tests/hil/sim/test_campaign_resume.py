@@ -140,6 +140,18 @@ def test_a_full_disk_is_one_line_naming_the_file(tmp_path: Path,
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     sc = short_scenario(tmp_path)
+    from hil.sim import campaign_store
+
+    with monkeypatch.context() as m:
+        m.setattr(campaign_store, "atomic_text", full)
+        with pytest.raises(OutputPathError, match=r"cannot write .*campaign\.json: No space"):
+            run_campaign(_spec(sc), tmp_path / "z", report=False)
+    from hil.sim import campaign_report
+
+    with monkeypatch.context() as m:
+        m.setattr(campaign_report, "atomic_text", full)
+        with pytest.raises(OutputPathError, match=r"cannot write the summary .*No space"):
+            run_campaign(_spec(sc), tmp_path / "y", maps=False)
     monkeypatch.setattr(pq, "write_table", full)
     with pytest.raises(OutputPathError, match=r"cannot write .*part-.*\.parquet: No space"):
         run_campaign(_spec(sc), tmp_path / "a", report=False)
@@ -192,3 +204,14 @@ def test_the_estimates_come_first_and_hold(tmp_path: Path) -> None:
     assert need >= written, (need, written)
     size = (out / RESULTS).stat().st_size
     assert 0.5 * size <= parquet_bytes(len(res.rows), 2) <= 2 * size
+
+
+def test_a_worker_with_other_code_refuses_to_compute_rows(tmp_path: Path,
+                                                          monkeypatch: pytest.MonkeyPatch
+                                                          ) -> None:
+    """What a Dask worker on another checkout (or a local worker after an edit) would see."""
+    spec = _spec(short_scenario(tmp_path))
+    monkeypatch.setattr(campaign, "code_digest", lambda: "a-worker-elsewhere")
+    with pytest.raises(CampaignError, match=r"other inputs than the campaign was started "
+                                            r"with: the code that computes a row"):
+        campaign.run_task(campaign.spec_json(spec), [0])
