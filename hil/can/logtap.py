@@ -173,6 +173,18 @@ def open_reader(path: Path | str, what: str = "LOG", *, complete: bool = False) 
                           f"{exc or type(exc).__name__}") from None
 
 
+def frames_in_log(path: Path | str) -> int:
+    """The frames python-can reads from CAN log ``path`` up to its first unreadable part
+    (0 when none is readable)."""
+    n = 0
+    try:
+        for _ in can.LogReader(str(path)):
+            n += 1
+    except Exception:  # noqa: BLE001 - a damaged end (struct.error, zlib.error, ...) ends it
+        log.debug("CAN log %s: unreadable after %d frames", path, n)
+    return n
+
+
 class LoggingBus(can.BusABC):
     """Wraps ``bus``; every frame it receives or sends is logged to ``path`` (module doc).
 
@@ -199,9 +211,15 @@ class LoggingBus(can.BusABC):
         self.queue_frames = queue_frames
         self.log_channel = channel or str(getattr(bus, "channel", "") or "can0")
         self._queue: collections.deque[tuple[float, can.Message, bool]] = collections.deque()
-        self.logged = 0  #: frames written to the file
+        #: frames written to the file; after a failed write, the frames the file really
+        #: holds (read back when it is closed: what the writer had buffered is lost)
+        self.logged = 0
         self.dropped = 0  #: frames not logged because the queue was full
-        self.errors = 0  #: frames the writer failed to write
+        self.errors = 0  #: write attempts that failed (the first one ends the writing)
+        #: frames handed to the log but not in its file (the writer failed: a full disk)
+        self.unwritten = 0
+        #: why the log could not be written, one line naming the file (None: no failure)
+        self.error: str | None = None
         self._wake = threading.Event()
         self._closing = False
         self._closed = False
@@ -250,6 +268,9 @@ class LoggingBus(can.BusABC):
         q = self._queue
         while q:
             t, msg, rx = q.popleft()
+            if self.error is not None:  # the writer failed: no frame is written after it
+                self.unwritten += 1
+                continue
             out = can.Message(
                 timestamp=t, arbitration_id=msg.arbitration_id,
                 is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
@@ -261,9 +282,18 @@ class LoggingBus(can.BusABC):
                 self._writer.on_message_received(out)
                 self.logged += 1
             except Exception as exc:  # noqa: BLE001 - a full disk must not kill the loop
-                self.errors += 1
-                if self.errors <= 3:
-                    log.warning("CAN log %s: writing failed: %s", self.path, exc)
+                # a writer that failed once has a buffer and a file in an unknown state:
+                # writing on would only add frames after a gap, or damage the file further
+                self._failed(exc)
+                self.unwritten += 1
+
+    def _failed(self, exc: BaseException) -> None:
+        self.errors += 1
+        if self.error is None:
+            why = (exc.strerror if isinstance(exc, OSError) and exc.strerror
+                   else str(exc) or type(exc).__name__)
+            self.error = f"CAN log {self.path}: writing failed: {why}"
+            log.warning("%s; no more frames are written to it", self.error)
 
     def _run(self) -> None:
         while not self._closing:
@@ -289,10 +319,20 @@ class LoggingBus(can.BusABC):
         try:
             self._writer.stop()
         except Exception as exc:  # noqa: BLE001 - report, keep shutting down
-            log.warning("CAN log %s: closing failed: %s", self.path, exc)
+            self._failed(exc)
         self._closed = True
-        log.info("CAN log %s: %d frames written, %d dropped (queue full), %d write errors",
-                 self.path, self.logged, self.dropped, self.errors)
+        if self.error is None:
+            log.info("CAN log %s: %d frames written, %d dropped (queue full)",
+                     self.path, self.logged, self.dropped)
+            return
+        # the frames the writer took are not all in the file (its buffer was lost): count
+        # what really is there
+        handed = self.logged
+        self.logged = frames_in_log(self.path)
+        self.unwritten += max(0, handed - self.logged)
+        self.error += (f"; the file holds the first {self.logged} frames, {self.unwritten} "
+                       f"were not written")
+        log.error("%s, %d dropped (queue full)", self.error, self.dropped)
 
     def shutdown(self) -> None:
         """Close the log (everything queued is written), then shut the inner bus down."""
