@@ -165,10 +165,12 @@ class FaultReaction:
 
     ``stale_s`` is the largest stale limit of the inputs (``stale_cycles`` x the input's
     GenMsgCycleTime), the one of ``input``; ``detection_s`` the longest time from the moment
-    an input crosses its limit to the tick that sees it and sends the neutral VALVE_CMD: one
-    control period, and with the phase lock on its largest shift of a deadline
-    (max(``sync_offset_s``, ``sync_max_step_s``)) plus its wait for a late sensor set
-    (``sync_wait_s``). A tick that overruns is outside the bound (CTRL_STATUS counts it).
+    an input crosses its limit to the tick that sees it and sends the neutral VALVE_CMD, i.e.
+    the longest time between two tick starts: one control period, and with the phase lock on
+    its largest move of a deadline (a tracking step ``sync_max_step_s``, or the acquisition
+    jump, at most ``sync_offset_s + sync_wait_s`` later) plus its wait for a late sensor set
+    (``sync_wait_s``). Ticks are taken to start at their deadlines: a late wake-up adds its
+    lateness (reported per tick; beyond one period it is an overrun in CTRL_STATUS).
     """
 
     stale_cycles: float
@@ -209,7 +211,8 @@ def fault_reaction(config: ServiceConfig, cycle_times_s: Mapping[str, float],
     cycle = cycle_times_s[name]
     detection = dt_s
     if config.sync_enabled:
-        detection += max(config.sync_offset_s, config.sync_max_step_s) + config.sync_wait_s
+        detection += (max(config.sync_max_step_s, config.sync_offset_s + config.sync_wait_s)
+                      + config.sync_wait_s)
     return FaultReaction(config.stale_cycles, name, cycle, config.stale_cycles * cycle,
                          detection, safety_limits().fault_reaction_max_s)
 

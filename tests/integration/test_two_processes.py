@@ -68,7 +68,7 @@ class Monitor:
 #: server is busy (a 49 ms tick seen under CI load). The shipped 3-cycle (15 ms) stale limit
 #: would trip on that transport alone, so real-time runs over it use this service config; only
 #: the stale limit differs (the shipped one is tested on the virtual bus and on vcan0). Its
-#: fault reaction time (40 x OPERATOR_CMD's 20 ms + 7.5 ms) is beyond the 250 ms safety limit,
+#: fault reaction time (40 x OPERATOR_CMD's 20 ms + 9.5 ms) is beyond the 250 ms safety limit,
 #: so the controller runs with the test-bench switch (REMOTE_SWITCH).
 REMOTE_POLICY = "[fault_policy]\nstale_cycles = 40.0   # 200 ms: python-can-remote's jitter\n"
 REMOTE_SWITCH = "--test-slow-fault-reaction"

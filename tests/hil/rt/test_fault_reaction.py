@@ -80,34 +80,35 @@ def test_bad_safety_file_is_refused(tmp_path: Path) -> None:
 
 def test_the_shipped_policy_reacts_within_the_slowest_input_plus_the_detection() -> None:
     r = fault_reaction(ServiceConfig(), CYCLES, DT)
-    # 3 x OPERATOR_CMD's 20 ms + one period + the phase lock's shift (0.5 ms) and wait (2 ms)
+    # 3 x OPERATOR_CMD's 20 ms + one period + the phase lock's largest deadline move (its
+    # acquisition jump: offset 0.5 ms + wait 2 ms) and its wait for a late set (2 ms)
     assert r.input == "OPERATOR_CMD"
     assert r.stale_s == pytest.approx(0.060)
-    assert r.detection_s == pytest.approx(0.0075)
-    assert r.bound_s == pytest.approx(0.0675) and r.ok
+    assert r.detection_s == pytest.approx(0.0095)
+    assert r.bound_s == pytest.approx(0.0695) and r.ok
     free = fault_reaction(ServiceConfig(sync_enabled=False), CYCLES, DT)
     assert free.detection_s == pytest.approx(DT)
 
 
 def test_twelve_cycles_fit_thirteen_do_not() -> None:
-    assert fault_reaction(ServiceConfig(stale_cycles=12.0), CYCLES, DT).ok  # 247.5 ms
-    r = fault_reaction(ServiceConfig(stale_cycles=13.0), CYCLES, DT)  # 267.5 ms
+    assert fault_reaction(ServiceConfig(stale_cycles=12.0), CYCLES, DT).ok  # 249.5 ms
+    r = fault_reaction(ServiceConfig(stale_cycles=13.0), CYCLES, DT)  # 269.5 ms
     assert not r.ok
     with pytest.raises(FaultReactionError) as exc:
         check_fault_reaction(ServiceConfig(stale_cycles=13.0), CYCLES, DT, "here.toml")
     msg = str(exc.value)
     assert "\n" not in msg
-    for part in ("here.toml", "267.5 ms", "250 ms", "stale_cycles = 13", "OPERATOR_CMD",
-                 "20 ms", "at most 12.12"):
+    for part in ("here.toml", "269.5 ms", "250 ms", "stale_cycles = 13", "OPERATOR_CMD",
+                 "20 ms", "at most 12.02"):
         assert part in msg, (part, msg)
 
 
 def test_the_service_refuses_a_slow_reaction_unless_the_test_switch_is_on() -> None:
-    with pytest.raises(FaultReactionError, match=r"3007\.5 ms exceeds the limit of 250 ms"):
+    with pytest.raises(FaultReactionError, match=r"3009\.5 ms exceeds the limit of 250 ms"):
         Rig(ServiceConfig(stale_cycles=150.0))
     rig = Rig(ServiceConfig(stale_cycles=150.0, test_slow_fault_reaction=True))
     try:
-        assert rig.svc.fault_reaction.bound_s == pytest.approx(3.0075)
+        assert rig.svc.fault_reaction.bound_s == pytest.approx(3.0095)
     finally:
         rig.close()
 
@@ -122,7 +123,7 @@ def test_the_test_switch_warns_at_start_and_shows_in_ctrl_status(
         rig = Rig(ServiceConfig(stale_cycles=1000.0, test_slow_fault_reaction=True))
     try:
         warned = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
-        assert any("--test-slow-fault-reaction" in m and "20008 ms" in m for m in warned), warned
+        assert any("--test-slow-fault-reaction" in m and "20010 ms" in m for m in warned), warned
         rig.tick()
         status = _status_frames(rig)
         assert status and all(s["test_slow_fault_reaction"] == 1 for s in status)
@@ -156,7 +157,7 @@ def test_the_status_answer_carries_the_switch_and_the_bound() -> None:
             assert doc["test_slow_fault_reaction"] is switch
             reaction = doc["config"]["fault_policy"]["fault_reaction"]
             assert reaction["limit_ms"] == 250.0
-            assert reaction["bound_ms"] == pytest.approx(10007.5 if switch else 67.5)
+            assert reaction["bound_ms"] == pytest.approx(10009.5 if switch else 69.5)
             assert reaction["slowest_input"] == "OPERATOR_CMD"
         finally:
             rig.close()
@@ -171,7 +172,7 @@ def test_service_settings_with_large_stale_cycles_are_refused_in_one_line(
     f.write_text("[fault_policy]\nstale_cycles = 1000\n")
     rc, errors = run_cli(capsys, monkeypatch, *_controller("--config", str(f)))
     assert rc == 2 and len(errors) == 1, errors
-    for part in (str(f), "20007.5 ms", "limit of 250 ms", "OPERATOR_CMD", "20 ms"):
+    for part in (str(f), "20009.5 ms", "limit of 250 ms", "OPERATOR_CMD", "20 ms"):
         assert part in errors[0], (part, errors[0])
 
 
@@ -184,9 +185,9 @@ def test_gateway_file_with_large_stale_cycles_is_refused_by_check_and_controller
     gw.write_text(text.replace("\nstale_cycles = 3.0", "\nstale_cycles = 13.0"))
     rc, errors = run_cli(capsys, monkeypatch, "config", "check", str(gw))
     assert rc == 2 and len(errors) == 1, errors
-    assert str(gw) in errors[0] and "267.5 ms" in errors[0]
+    assert str(gw) in errors[0] and "269.5 ms" in errors[0]
     rc, errors = run_cli(capsys, monkeypatch, *_controller("--config", str(gw)))
-    assert rc == 2 and len(errors) == 1 and "267.5 ms" in errors[0], errors
+    assert rc == 2 and len(errors) == 1 and "269.5 ms" in errors[0], errors
     ok = tmp_path / "ok.toml"
     ok.write_text(text.replace("\nstale_cycles = 3.0", "\nstale_cycles = 12.0"))
     rc, errors = run_cli(capsys, monkeypatch, "config", "check", str(ok))
@@ -196,11 +197,11 @@ def test_gateway_file_with_large_stale_cycles_is_refused_by_check_and_controller
 def test_a_dbc_whose_cycle_times_make_the_reaction_slow_is_refused(
         tmp_path: Path, capsys: pytest.CaptureFixture[str],
         monkeypatch: pytest.MonkeyPatch) -> None:
-    # 100 ms is an allowed cycle time, but 3 of them + 7.5 ms is beyond 250 ms
+    # 100 ms is an allowed cycle time, but 3 of them + 9.5 ms is beyond 250 ms
     slow = _dbc_variant(tmp_path, OPERATOR_CMD_ID, "100")
     rc, errors = run_cli(capsys, monkeypatch, *_controller("--dbc", str(slow)))
     assert rc == 2 and len(errors) == 1, errors
-    for part in ("307.5 ms", "OPERATOR_CMD's cycle time 100 ms", str(slow)):
+    for part in ("309.5 ms", "OPERATOR_CMD's cycle time 100 ms", str(slow)):
         assert part in errors[0], (part, errors[0])
 
 

@@ -18,8 +18,8 @@ CYCLE_MS = 5.0  #: SWING_STATE / MOTOR_PRESSURES / LINK_ANGLES cycle
 OPERATOR_CYCLE_MS = 20.0
 REACTION_LIMIT_MS = 250.0  #: hil/configs/safety.toml
 #: the shipped policy's bound: 3 x the slowest input's (OPERATOR_CMD) cycle + one period + the
-#: phase lock's 0.5 ms shift and 2 ms wait
-REACTION_BOUND_MS = 3 * OPERATOR_CYCLE_MS + CYCLE_MS + 0.5 + 2.0
+#: phase lock's largest deadline move (offset 0.5 ms + wait 2 ms) and its 2 ms wait
+REACTION_BOUND_MS = 3 * OPERATOR_CYCLE_MS + CYCLE_MS + (0.5 + 2.0) + 2.0
 #: the measured reaction (last fresh frame -> neutral VALVE_CMD) in the co-simulation, where
 #: ticks come exactly one period apart: a stale input is seen at the first tick after its
 #: limit (3 cycles + at most one period), an invalid value at the next tick (one period)
