@@ -81,9 +81,9 @@ ROWS_VERSION = 1
 MAX_VARIANTS = 1_000_000
 #: runs (variant x controller) one task holds, about a second of work
 RUNS_PER_TASK = 12
-#: variants run first in the command's own process to time one (the first pays for loading
-#: or compiling the loop, so the last of them is the one timed); their rows are kept
-CALIBRATION_VARIANTS = 2
+#: variants run first in the command's own process to time them (the first pays for loading
+#: or compiling the loop, so the others are the ones timed); their rows are kept
+CALIBRATION_VARIANTS = 4
 
 
 class CampaignError(ValueError):
@@ -607,7 +607,7 @@ def run_campaign(
     Before any run: the disk space the rest needs (:func:`~hil.sim.campaign_store.disk_needed`)
     is estimated and checked against the free space of ``out``'s disk (a
     :class:`CampaignError` when it cannot hold it); then :data:`CALIBRATION_VARIANTS`
-    variants run here and the last one is timed for an estimate of the rest. Both estimates,
+    variants run here and all but the first are timed for an estimate of the rest. Both estimates,
     and any repair of the folder, go to ``on_notice`` as one line each (and into
     :attr:`CampaignResult.notices`). ``fresh`` discards an earlier campaign in ``out``."""
     import shutil
@@ -667,15 +667,16 @@ def run_campaign(
         timed.append(time.perf_counter() - t_variant)
         keep(rows_of_variant)
     if rest and len(timed) == len(head) and not stop.is_set():
-        per_variant = timed[-1]
+        per_variant = sum(timed[1:]) / len(timed[1:]) if len(timed) > 1 else timed[0]
         where = ("on the Dask cluster: divide by its number of workers" if scheduler
                  else f"on {workers} worker process(es)" + (
                      ", plus each one's start (loading or compiling the loop)"
                      if workers > 1 else ""))
         spread = per_variant * len(rest) / (1 if scheduler else max(1, workers))
         notify(f"estimate: about {_duration(spread)} for the other {len(rest) * n_c} runs "
-               f"({per_variant / n_c:.3g} s per run, timed here on variant {head[-1]}; "
-               f"{where})")
+               f"({per_variant / n_c:.3g} s per run, the mean of variants "
+               f"{', '.join(map(str, head[1:] or head))} here; {where}; the pace follows the "
+               "machine's load)")
     if rest and not stop.is_set():
         if scheduler is not None:
             from hil.sim.campaign_dask import run_on_dask

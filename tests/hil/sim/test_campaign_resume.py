@@ -197,7 +197,8 @@ def test_the_estimates_come_first_and_hold(tmp_path: Path) -> None:
     assert len(disk) == 1 and disk[0][1] == 0, said  # before any part was written
     assert "24 runs to do" in disk[0][0]
     timing = [m for m, _ in said if "s per run" in m]
-    assert len(timing) == 1 and "other 20 runs" in timing[0], said
+    n_timed = campaign.CALIBRATION_VARIANTS
+    assert len(timing) == 1 and f"other {2 * (12 - n_timed)} runs" in timing[0], said
     written = sum(p.stat().st_size for p in out.rglob("*") if p.is_file()
                   and p.name != SPEC_FILE)
     need = float(disk[0][0].split("about ")[1].split(" kB")[0]) * 1e3
