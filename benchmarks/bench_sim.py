@@ -20,8 +20,9 @@ every period by ``hil.runs.collector``). ``--baseline DIR``: also run the same b
 another checkout (e.g. ``git archive`` of an older commit unpacked in DIR), alternating old
 and new runs in fresh processes so both see the same load, and print the speed-up.
 ``--plain`` runs with ``SWING_HIL_JIT=0`` (the plain-Python path of the same code).
-``--startup N``: N fresh processes, each timing the imports and the first construction of a
-plant and a controller (numba loading its cached machine code). ``--command N``: N runs of
+``--startup N``: N fresh processes, each timing the imports, the first construction of a
+plant and an ARC controller of ``--params`` (numba loading its cached machine code) and a
+first run of 0.05 s (the batch loop kernel's load). ``--command N``: N runs of
 the whole ``hil simulate --scenario paper-flat --controller arc`` command (start-up, run,
 CSV, figures). ``--profile KIND:SCENARIO`` prints a cProfile of one run. Targets (issue 12):
 >= 200x real time on one core; ``hil simulate`` <= 2 s for the whole command.
@@ -153,23 +154,33 @@ from plant_emulator.scenario import load_scenario
 t1 = time.perf_counter()
 sc = load_scenario("paper-flat")
 Plant.from_scenario(sc)
-make_controller("arc", load_controller_params("swing-hil"))
+make_controller("arc", load_controller_params(PARAMS))
 t2 = time.perf_counter()
-print(json.dumps({"imports_s": t1 - t0, "first_construction_s": t2 - t1}))
+import dataclasses
+run_batch(dataclasses.replace(sc, duration_s=0.05), "arc", load_controller_params(PARAMS))
+t3 = time.perf_counter()
+print(json.dumps({"imports_s": t1 - t0, "first_construction_s": t2 - t1,
+                  "loop_kernel_s": t3 - t2}))
 """
 
 
-def startup(n: int, env: dict[str, str]) -> dict:
-    """Median import time and first-construction time over n fresh processes."""
-    imports, first = [], []
+def startup(n: int, env: dict[str, str], params: str = "swing-hil") -> dict:
+    """Median import time, first-construction time (plant and an ARC controller of
+    ``params``: the controller kernels loaded from numba's cache, or compiled) and the batch
+    loop kernel's load (or compile) time, as the rest of a first run of 0.05 s, over n fresh
+    processes."""
+    imports, first, loop = [], [], []
+    code = STARTUP_CODE.replace("PARAMS", repr(params))
     for _ in range(n):
-        out = subprocess.run([sys.executable, "-c", STARTUP_CODE], capture_output=True,
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True,
                              text=True, check=True, env=env).stdout
         d = json.loads(out.strip().splitlines()[-1])
         imports.append(d["imports_s"])
         first.append(d["first_construction_s"])
+        loop.append(d["loop_kernel_s"])
     return {"imports_s": statistics.median(imports),
-            "first_construction_s": statistics.median(first)}
+            "first_construction_s": statistics.median(first),
+            "loop_kernel_s": statistics.median(loop)}
 
 
 def command(n: int, env: dict[str, str]) -> dict:
@@ -296,10 +307,11 @@ def main(argv: list[str] | None = None) -> int:
                   f"{'OK' if worst >= TARGET_REALTIME else 'BELOW TARGET'}")
     env = dict(os.environ)
     if args.startup:
-        doc["startup"] = st = startup(args.startup, env)
+        doc["startup"] = st = startup(args.startup, env, args.params)
         print(f"start-up (median of {args.startup} fresh processes): imports "
               f"{st['imports_s']:.2f} s, first plant + controller construction (compiled "
-              f"kernels from numba's cache) {st['first_construction_s']:.2f} s")
+              f"kernels from numba's cache) {st['first_construction_s']:.2f} s, a first run "
+              f"of 0.05 s (the batch loop kernel from the cache) {st['loop_kernel_s']:.2f} s")
     if args.command:
         doc["command"] = cm = command(args.command, env)
         print(f"hil simulate --scenario paper-flat --controller arc, whole command: median "
