@@ -186,3 +186,27 @@ def test_payload_observer_reset_does_no_iteration(monkeypatch: pytest.MonkeyPatc
     obs.P[0, 0] += 1.0  # the reset state is a copy: stepping never changes what reset restores
     obs.reset(0.0)
     assert obs.P[0, 0] == obs._P_reset[0, 0]
+
+
+def test_payload_observer_iterates_the_covariance_once_per_process(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every run of a campaign builds its controller: the ~30 ms iteration of the reset
+    covariance is done once for a given ``(Q, dt)``, with the same numbers."""
+    from controller import observer
+
+    calls: list[int] = []
+    real = observer._steady_covariance
+
+    def counted(Q3: np.ndarray, dt: float) -> np.ndarray:
+        calls.append(1)
+        return real(Q3, dt)
+
+    monkeypatch.setattr(observer, "_steady_covariance", counted)
+    observer._steady_covariance_of.cache_clear()
+    a = PayloadObserver(2 * math.pi * 1.3, DT, 0.0, 3.4, 0.0, 3.4, p_m0=1e7)
+    b = PayloadObserver(2 * math.pi * 1.3, DT, 0.0, 3.4, 0.0, 3.4, p_m0=1e7)
+    assert len(calls) == 1
+    assert np.array_equal(a.P, b.P)
+    assert np.array_equal(a.P[:3, :3], real(a.Q[:3, :3], DT))
+    PayloadObserver(2 * math.pi * 1.7, DT, 0.0, 3.4, 0.0, 3.4, p_m0=1e7)  # another Q
+    assert len(calls) == 2
