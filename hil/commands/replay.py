@@ -20,7 +20,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Feeds the input frames of LOG (hil controller --log FILE) through a fresh "
         "controller service tick by tick at their recorded times (virtual time) and compares "
         "its VALVE_CMD currents with the recorded ones: max |Δi| per solenoid and the first "
-        "tick beyond the tolerance. Exit 0 within the tolerance, 1 beyond it.")
+        "tick beyond the tolerance. Exit 0 within the tolerance, 1 beyond it, 2 when LOG "
+        "is not a whole controller log in its own order (empty, another format, cut short, "
+        "time going backwards, no stop command at the end): no verdict then.")
     p.add_argument("log", type=Path, nargs="?", default=None, metavar="LOG",
                    help=f"controller CAN log (.blf .asc .log .trc .csv .mf4; default: the "
                    f"reference log {REFERENCE_LOG.relative_to(REFERENCE_LOG.parents[2])})")
