@@ -22,7 +22,7 @@ from hil.commands.args import (
     options_from_args,
 )
 from hil.commands.signals import StopSignals
-from hil.runs.outputs import check_output_dir, check_output_file
+from hil.runs.outputs import OutputPathError, check_output_dir, check_output_file
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -45,7 +45,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     r = tsub.add_parser("record", help="write every telemetry record to a JSON Lines file")
     _common(r)
     r.add_argument("--out", type=Path, required=True, metavar="FILE",
-                   help="JSON Lines file to write (one record per line; overwritten)")
+                   help="JSON Lines file to write (one record per line, written as they "
+                   "arrive; an existing FILE is replaced only when the recording stops, by a "
+                   "recording that holds something: until then the new one is FILE.*.part)")
     r.add_argument("--events", type=Path, default=None, metavar="FILE",
                    help="also write the controller's events to this JSON Lines file")
     r.add_argument("--duration", type=SECONDS, default=None, metavar="S",
@@ -108,6 +110,13 @@ def cmd_record(args: argparse.Namespace) -> int:
         check_output_file(args.events, "--events")
     if args.foreign_out is not None:
         check_output_file(args.foreign_out, "--foreign-out")
+    named = [("--out", args.out), ("--events", args.events), ("--foreign-out", args.foreign_out)]
+    given = [(opt, path.resolve()) for opt, path in named if path is not None]
+    for i, (opt, path) in enumerate(given):
+        for other, path2 in given[:i]:
+            if path == path2:
+                raise OutputPathError(f"{opt} {path}: the same file as {other}; give each "
+                                      "its own file")
     con = Console(stderr=True)
     with StopSignals() as stop:
         summary = record(options_from_args(args), args.machine_id, args.out,

@@ -29,6 +29,9 @@ import collections
 import contextlib
 import json
 import math
+import os
+import stat
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -39,6 +42,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from hil.telemetry.publisher import TelemetryPublisher, key_for
+from hil.telemetry.record import check_machine_id
 from hil.telemetry.zenoh_config import ZenohConfigError, ZenohOptions, open_session
 
 #: how long the live view keeps receive times for the rate [s]
@@ -173,6 +177,66 @@ PENDING_RECORDS = 6000
 IDENTIFY_TIMEOUT_S = 1.0
 
 
+class RecordOutput:
+    """One output file of a recording, written line by line as records arrive.
+
+    A new file is written under its own name (it can be followed while it grows, and a
+    recorder that is killed leaves everything it wrote). An existing regular file is never
+    touched before the new recording is complete: the lines go into ``partial``
+    (``FILE.<random>.part`` beside it), which replaces the file when the recorder stops, and
+    only if something was recorded (else the old file stays and ``kept_old`` says so). A
+    recorder killed meanwhile leaves the old file and its data in ``partial``. Anything that
+    is not a regular file (a FIFO, ``/dev/stdout``) is opened and written directly.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self.partial: Path | None = None
+        self.created = False  #: this recorder made ``path`` (removed again on a failed start)
+        self.kept_old = False
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+            self.created = True
+        except FileExistsError:
+            st = os.stat(self.path)
+            if stat.S_ISREG(st.st_mode):
+                fd, name = tempfile.mkstemp(prefix=f"{self.path.name}.", suffix=".part",
+                                            dir=self.path.parent)
+                self.partial = Path(name)
+                with contextlib.suppress(OSError):  # the replacement keeps the old mode
+                    os.chmod(fd, stat.S_IMODE(st.st_mode))
+            else:
+                fd = os.open(self.path, os.O_WRONLY)
+        self.fh: TextIO = os.fdopen(fd, "w", buffering=1, encoding="utf-8")  # line-buffered
+
+    def finish(self) -> None:
+        """Close; a partial file replaces the old one if it holds at least one line."""
+        if self.fh.closed:
+            return
+        self.fh.flush()
+        with contextlib.suppress(OSError):
+            os.fsync(self.fh.fileno())
+        self.fh.close()
+        if self.partial is not None:
+            if self.partial.stat().st_size > 0:
+                os.replace(self.partial, self.path)
+            else:
+                self.partial.unlink()
+                self.kept_old = True
+
+    def discard(self) -> None:
+        """Close after a failed start: remove what this recorder created (nothing was
+        recorded), leave an existing file as it was."""
+        with contextlib.suppress(OSError):
+            self.fh.close()
+        with contextlib.suppress(OSError):
+            if self.partial is not None:
+                self.partial.unlink()
+            elif self.created:
+                self.path.unlink()
+
+
 class Recorder:
     """Writes every telemetry record of the controller's session to a JSON Lines file.
 
@@ -192,7 +256,9 @@ class Recorder:
     reported through ``on_warning``) and the same rule applies.
 
     Use :meth:`start`, then :meth:`stop` (idempotent). ``on_gap`` is called (on a Zenoh
-    thread) for each gap; ``on_done`` when ``count`` records have been written.
+    thread) for each gap; ``on_done`` when ``count`` records have been written. The files are
+    written as :class:`RecordOutput` says: an existing file is replaced only when the
+    recorder stops, by a recording that holds something.
     """
 
     def __init__(self, session: Any, machine_id: str, out: Path, *,
@@ -235,6 +301,7 @@ class Recorder:
         self._fh: TextIO | None = None
         self._efh: TextIO | None = None
         self._ffh: TextIO | None = None
+        self.outputs: list[RecordOutput] = []  #: out, then events and foreign if given
         self._subs: list[Any] = []
         self._t0 = 0.0
         self._t1: float | None = None
@@ -243,14 +310,31 @@ class Recorder:
         self._thread: threading.Thread | None = None
 
     def start(self) -> None:
-        self.out.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = self.out.open("w", buffering=1, encoding="utf-8")  # line-buffered
+        check_machine_id(self.machine_id, "--machine-id")  # before any file is opened
+        try:
+            self._start()
+        except BaseException:
+            for sub in self._subs:
+                with contextlib.suppress(Exception):
+                    sub.undeclare()
+            self._subs.clear()
+            self._stopping.set()
+            self._wake.set()
+            with self._lock:
+                for o in self.outputs:
+                    o.discard()
+                self._fh = self._efh = self._ffh = None
+            raise
+
+    def _start(self) -> None:
+        self.outputs.append(RecordOutput(self.out))
+        self._fh = self.outputs[-1].fh
         if self.events_out is not None:
-            self.events_out.parent.mkdir(parents=True, exist_ok=True)
-            self._efh = self.events_out.open("w", buffering=1, encoding="utf-8")
+            self.outputs.append(RecordOutput(self.events_out))
+            self._efh = self.outputs[-1].fh
         if self.foreign_out is not None:
-            self.foreign_out.parent.mkdir(parents=True, exist_ok=True)
-            self._ffh = self.foreign_out.open("w", buffering=1, encoding="utf-8")
+            self.outputs.append(RecordOutput(self.foreign_out))
+            self._ffh = self.outputs[-1].fh
         self._t0 = time.monotonic()
         if not self.any_source and not self._fixed:
             self._thread = threading.Thread(target=self._identifier, name="record-identify",
@@ -397,10 +481,8 @@ class Recorder:
                 for text, _ in queue:
                     self._refuse(src, text)
             self._pending.clear()
-            for fh in (self._fh, self._efh, self._ffh):
-                if fh is not None:
-                    fh.flush()
-                    fh.close()
+            for o in self.outputs:
+                o.finish()
             self._fh = self._efh = self._ffh = None
             if self._t1 is None:
                 self._t1 = time.monotonic()
@@ -421,6 +503,7 @@ def record(opts: ZenohOptions, machine_id: str, out: Path, *, duration_s: float 
 
     con = console or Console(stderr=True)
     stop = stop or threading.Event()
+    check_machine_id(machine_id, "--machine-id")  # before the session and any file
     session = _open_tool_session(opts)
     try:
         rec = Recorder(session, machine_id, out, events_out=events_out, count=count,
@@ -435,6 +518,10 @@ def record(opts: ZenohOptions, machine_id: str, out: Path, *, duration_s: float 
         rec.start()
         con.print(f"recording {key_for(machine_id, TelemetryPublisher.TELEMETRY)} "
                   f"to {out} (Ctrl-C to stop)")
+        for o in rec.outputs:
+            if o.partial is not None:
+                con.print(f"{o.path} exists: it stays until the recording stops; until then "
+                          f"the new one is {o.partial}")
         if ready is not None:
             ready()
         deadline = None if duration_s is None else time.monotonic() + duration_s
@@ -444,6 +531,10 @@ def record(opts: ZenohOptions, machine_id: str, out: Path, *, duration_s: float 
                 break
             stop.wait(wait)
         summary = rec.stop()
+        for o in rec.outputs:
+            if o.kept_old:
+                con.print(f"[yellow]nothing recorded for {o.path}: the file there was left "
+                          "as it was[/yellow]")
     finally:
         session.close()
     return summary
