@@ -24,3 +24,6 @@ def read_toml(path: Path, error: type[Exception], what: str = "") -> dict[str, A
         raise error(f"{path}: not a text file (expected TOML{what})") from None
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:  # the parser recurses once per nested array or inline table
+        raise error(f"{path}: cannot read{what}: arrays or inline tables nested too "
+                    "deeply; flatten them") from None

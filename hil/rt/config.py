@@ -127,6 +127,9 @@ def read_toml(path: Path, error: type[Exception]) -> dict[str, object]:
         raise error(f"{path}: not a text file (expected TOML)") from None
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:  # the parser recurses once per nested array or inline table
+        raise error(f"{path}: cannot read: arrays or inline tables nested too "
+                    "deeply; flatten them") from None
 
 
 def load_service_config(path: Path | str | None = None) -> ServiceConfig:

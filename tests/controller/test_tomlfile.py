@@ -1,0 +1,26 @@
+"""A TOML file nested too deeply for the parser is one error naming the file, not a
+RecursionError traceback (controller/tomlfile.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from controller.model import ModelDataError, load_machine
+from controller.params import ControllerParamsError, load_controller_params
+
+DEPTH = 100_000  # far beyond the interpreter's recursion limit
+
+
+@pytest.mark.parametrize("value", ["[" * DEPTH + "]" * DEPTH,
+                                   "{ a = " * DEPTH + "1" + " }" * DEPTH], ids=["array", "table"])
+def test_deep_nesting_is_one_line_naming_the_file(value: str, tmp_path: Path) -> None:
+    f = tmp_path / "deep.toml"
+    f.write_text(f"x = {value}\n")
+    with pytest.raises(ControllerParamsError) as info:
+        load_controller_params(f)
+    msg = str(info.value)
+    assert msg.startswith(f"{f}: ") and "nested too deeply" in msg and "\n" not in msg
+    with pytest.raises(ModelDataError, match="nested too deeply"):
+        load_machine(f)
