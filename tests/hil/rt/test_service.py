@@ -279,7 +279,7 @@ def test_stalled_telemetry_never_stalls_the_loop_and_drops_show_in_status(monkey
     from controller.params import load_controller_params
     from dbc import DEFAULT_DBC
 
-    tel.attach(rig.svc, load_controller_params("swing-hil"), "fixed", DEFAULT_DBC)
+    tel.attach(rig.svc, load_controller_params("arc-paper"), "fixed", DEFAULT_DBC)
     try:
         for _ in range(60):
             assert rig.tick() is not None  # each tick completes and commands the valve

@@ -177,7 +177,8 @@ def test_a_row_is_the_batch_run_of_that_truth(tmp_path: Path, ranges: dict) -> N
     ctx = context(spec_json(spec))
     v = ctx.variants[0]
     row = run_one(ctx, 0, "arc")
-    run = run_batch(variant_scenario(ctx, 0, v), "arc", load_controller_params("swing-hil"),
+    assert spec.params == "arc-n"  # the default set
+    run = run_batch(variant_scenario(ctx, 0, v), "arc", load_controller_params(spec.params),
                     delay_s=v["delay_ms"] * 1e-3, seed=variant_seed(5, 0))
     m = run.metrics
     for key in ("rms_e_w", "max_abs_e_w", "max_p1", "max_p2", "relief_open_s",

@@ -5,9 +5,9 @@ exact numbers. Runs are cached per module: about 15 closed-loop runs of 10-12 s 
 time, ~10-20 s in total on the reference machine, hence the module-wide ``slow`` marker (they
 still run by default).
 
-Measured values at the time of writing (swing-hil parameters, w_p = 1e-8, docs/tuning.md):
+Measured values at the time of writing (arc-paper parameters, w_p = 1e-8, docs/tuning.md):
 ARC 2.84e-4 / 3.93e-4 rad/s RMS e_w (flat / 7 deg slope), DRC 2.02e-3 / 3.77e-3,
-PI (tuned: Kp 1500, Ki 1000) 3.04e-3 / 3.10e-3. (swing-hil-tight, w_p = 4e-8: ARC
+PI (tuned: Kp 1500, Ki 1000) 3.04e-3 / 3.10e-3. (arc-paper-tight, w_p = 4e-8: ARC
 2.53e-4 / 3.69e-4, but no delay margin.)
 """
 
@@ -75,16 +75,16 @@ def scenario(name: str) -> Scenario:
 
 
 @functools.cache
-def run(scen: str, kind: str, pset: str = "swing-hil", limits: bool = True) -> RunResult:
+def run(scen: str, kind: str, pset: str = "arc-paper", limits: bool = True) -> RunResult:
     return run_batch(scenario(scen), kind, params(pset), limits=limits)
 
 
-def rms(scen: str, kind: str, pset: str = "swing-hil") -> float:
+def rms(scen: str, kind: str, pset: str = "arc-paper") -> float:
     return float(run(scen, kind, pset).metrics["rms_e_w"])  # type: ignore[arg-type]
 
 
 @functools.cache
-def drive(scen: str, pset: str = "swing-hil", include_Cs4: bool | None = None
+def drive(scen: str, pset: str = "arc-paper", include_Cs4: bool | None = None
           ) -> tuple[Diagnostics, ...]:
     """The loop of :func:`hil.sim.batch.run_batch`, keeping every ARC Diagnostics record."""
     p = params(pset)
@@ -131,7 +131,7 @@ def test_arc_at_least_7_5x_better_than_tuned_pi(ground: str) -> None:
 
 def test_pi_gains_are_the_tuned_ones() -> None:
     """The comparisons above are against the tuned PI of docs/tuning.md, not a detuned one."""
-    p = params("swing-hil")
+    p = params("arc-paper")
     assert (p.pi_Kp, p.pi_Ki, p.pi_feedforward) == (1500.0, 1000.0, True)
 
 
@@ -151,9 +151,9 @@ def test_paper_literal_chatters_at_200_hz(ground: str, kind: str) -> None:
 @pytest.mark.parametrize("ground", GROUNDS)
 def test_paper_literal_estimates_slam_into_projection_bounds(ground: str) -> None:
     """b2^, b4^, b6^ start at 0 (inside); with paper-literal they sit on a bound most of the
-    time, with swing-hil they never touch one."""
+    time, with arc-paper they never touch one."""
     free = [1, 3, 5]  # 0-based indices of b2, b4, b6
-    for pset, lo_frac, hi_frac in (("paper-literal", 0.8, 1.0), ("swing-hil", 0.0, 0.0)):
+    for pset, lo_frac, hi_frac in (("paper-literal", 0.8, 1.0), ("arc-paper", 0.0, 0.0)):
         p = params(pset)
         est = betas(run(ground, "arc", pset))[:, free]
         lo, hi = np.asarray(p.beta_min)[free], np.asarray(p.beta_max)[free]
@@ -183,7 +183,7 @@ def test_eq27_initialisation_gives_zero_initial_errors(scen: str) -> None:
     assert abs(r.columns["e_w"][0]) <= 1e-12 and abs(r.columns["e_p"][0]) <= 1e-9 * 30.0
 
 
-@pytest.mark.parametrize("pset", ["swing-hil", "paper-literal"])
+@pytest.mark.parametrize("pset", ["arc-paper", "paper-literal"])
 @pytest.mark.parametrize("ground", GROUNDS)
 def test_estimates_never_leave_projection_bounds(ground: str, pset: str) -> None:
     p = params(pset)
@@ -214,7 +214,7 @@ def test_robust_terms_are_passive_without_Cs4(ground: str) -> None:
     assert np.count_nonzero(e_p * Q_Lds < 0.0) > 0.9 * len(diags)  # really acting
 
 
-@pytest.mark.parametrize("pset", ["swing-hil", "paper-literal"])
+@pytest.mark.parametrize("pset", ["arc-paper", "paper-literal"])
 @pytest.mark.parametrize("ground", GROUNDS)
 def test_robust_terms_passive_up_to_Cs4(ground: str, pset: str) -> None:
     """With the printed -C_s4 I_c term: e_p Q_Lds <= C_s4 I_c e_p^2 <= C_s4 I_max e_p^2."""

@@ -20,7 +20,7 @@ from plant_emulator.plant import Plant
 from plant_emulator.scenario import load_scenario
 from plant_emulator.sensors import SensorConfig, SensorModel
 
-PARAMS = load_controller_params("swing-hil")
+PARAMS = load_controller_params("arc-paper")
 ARC_N = load_controller_params("arc-n")
 pytestmark = pytest.mark.skipif(cl.compiled() is None, reason="numba switched off")
 

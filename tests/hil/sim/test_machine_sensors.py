@@ -1,4 +1,4 @@
-"""Issue 15's figures at fixed seeds: ARC-N (set swing-hil-machine) with the sensors of a
+"""Issue 15's figures at fixed seeds: ARC-N (set arc-n) with the sensors of a
 real excavator (preset ``machine``) and 2 ms of loop delay, against today's ARC and DRC.
 
 Batch runs are deterministic, so the tests assert the issue's goals themselves (RMS on every
@@ -39,7 +39,7 @@ def _run(scenario: str, controller: str, params: str, sensors: str, seed: int,
 @pytest.mark.parametrize("scenario", ["paper-flat", "paper-slope"])
 @pytest.mark.parametrize("seed", SEEDS)
 def test_machine_sensors_track_without_saturation_or_relief(scenario: str, seed: int) -> None:
-    m = _run(scenario, "arc", "swing-hil-machine", "machine", seed)
+    m = _run(scenario, "arc", "arc-n", "machine", seed)
     assert m["rms_e_w"] <= GOAL[scenario], m["rms_e_w"]
     assert m["spool_saturated_fraction"] == 0.0
     assert m["relief_open_s"] == 0.0
@@ -49,9 +49,9 @@ def test_machine_sensors_track_without_saturation_or_relief(scenario: str, seed:
 @pytest.mark.parametrize("scenario", ["paper-flat", "paper-slope"])
 @pytest.mark.parametrize("seed", SEEDS)
 def test_five_times_better_than_drc_and_than_todays_arc(scenario: str, seed: int) -> None:
-    new = _run(scenario, "arc", "swing-hil-machine", "machine", seed)["rms_e_w"]
-    drc = _run(scenario, "drc", "swing-hil", "machine", seed)["rms_e_w"]
-    today = _run(scenario, "arc", "swing-hil", "machine", seed)["rms_e_w"]
+    new = _run(scenario, "arc", "arc-n", "machine", seed)["rms_e_w"]
+    drc = _run(scenario, "drc", "arc-paper", "machine", seed)["rms_e_w"]
+    today = _run(scenario, "arc", "arc-paper", "machine", seed)["rms_e_w"]
     assert drc >= 5.0 * new, (drc, new)
     assert today >= 5.0 * new, (today, new)  # today's ARC saturates and opens the relief
 
@@ -59,21 +59,21 @@ def test_five_times_better_than_drc_and_than_todays_arc(scenario: str, seed: int
 @pytest.mark.parametrize("scenario", ["paper-flat", "paper-slope"])
 def test_ideal_sensors_no_more_than_5_percent_worse(scenario: str) -> None:
     for delay in (0.0, DELAY_S):
-        new = _run(scenario, "arc", "swing-hil-machine", "ideal", 0, delay)["rms_e_w"]
-        today = _run(scenario, "arc", "swing-hil", "ideal", 0, delay)["rms_e_w"]
+        new = _run(scenario, "arc", "arc-n", "ideal", 0, delay)["rms_e_w"]
+        today = _run(scenario, "arc", "arc-paper", "ideal", 0, delay)["rms_e_w"]
         assert new <= 1.05 * today, (delay, new, today)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_valve_sign_changes(seed: int) -> None:
-    today = _run("paper-slope", "arc", "swing-hil", "ideal", 0)["spool_sign_changes"]
+    today = _run("paper-slope", "arc", "arc-paper", "ideal", 0)["spool_sign_changes"]
     assert today == IDEAL_SIGN_CHANGES["paper-slope"]
-    slope = _run("paper-slope", "arc", "swing-hil-machine", "machine", seed)
+    slope = _run("paper-slope", "arc", "arc-n", "machine", seed)
     assert slope["spool_sign_changes"] <= IDEAL_SIGN_CHANGES["paper-slope"]
     # flat ground: 46-58 before the rest park (all at standstill); today's ARC 142-164
-    flat = _run("paper-flat", "arc", "swing-hil-machine", "machine", seed)
+    flat = _run("paper-flat", "arc", "arc-n", "machine", seed)
     assert flat["spool_sign_changes"] <= IDEAL_SIGN_CHANGES["paper-flat"], flat
-    assert _run("paper-flat", "arc", "swing-hil", "ideal", 0)["spool_sign_changes"] == (
+    assert _run("paper-flat", "arc", "arc-paper", "ideal", 0)["spool_sign_changes"] == (
         IDEAL_SIGN_CHANGES["paper-flat"])
 
 
@@ -86,7 +86,7 @@ def test_every_goal_on_more_seeds(scenario: str) -> None:
     """RMS, saturation, relief and valve sign changes on seeds 8-31: before the loss
     feedforward 6 of these 48 runs missed a goal (flat 23, 28; slope 11, 17, 23, 28)."""
     sc = dataclasses.replace(load_scenario(scenario), sensors=sensor_preset("machine"))
-    p = load_controller_params("swing-hil-machine")
+    p = load_controller_params("arc-n")
     misses = []
     for seed in MORE_SEEDS:
         m = run_batch(sc, "arc", p, seed=seed, delay_s=DELAY_S).metrics
@@ -104,7 +104,7 @@ def test_loss_feedforward_shrinks_the_start_transient(scenario: str) -> None:
     falls by a third or more with the loss feedforward (measured: 1.44 -> 0.83e-4 flat seed
     0, 1.92 -> 1.27e-4 flat seed 23; docs/tuning.md §5, item 9)."""
     sc = dataclasses.replace(load_scenario(scenario), sensors=sensor_preset("machine"))
-    p = load_controller_params("swing-hil-machine")
+    p = load_controller_params("arc-n")
     off = dataclasses.replace(p, friction_feedforward=False, disturbance_feedforward=False,
                               u_reversal_band=0.02)
 
@@ -121,17 +121,17 @@ def test_delay_margin_of_the_machine_set() -> None:
     # the phase budget: 4.5 ms (where the service switches to its long-delay gains) still
     # neither saturates nor opens the relief (hil tune's --margin-ms 2.5)
     for scenario in ("paper-flat", "paper-slope"):
-        m = _run(scenario, "arc", "swing-hil-machine", "machine", 0, 0.0045)
+        m = _run(scenario, "arc", "arc-n", "machine", 0, 0.0045)
         assert m["spool_saturated_fraction"] == 0.0 and m["relief_open_s"] == 0.0
 
 
 def test_seed_selects_the_noise_and_scenario_overrides_apply() -> None:
-    a = _run("paper-flat", "arc", "swing-hil-machine", "machine", 0)
-    b = _run("paper-flat", "arc", "swing-hil-machine", "machine", 1)
+    a = _run("paper-flat", "arc", "arc-n", "machine", 0)
+    b = _run("paper-flat", "arc", "arc-n", "machine", 1)
     assert a["rms_e_w"] != b["rms_e_w"]
     quiet = dataclasses.replace(load_scenario("paper-flat"),
                                 sensors=SensorConfig.preset("machine", sigma_omega=2e-4))
-    q = run_batch(quiet, "arc", load_controller_params("swing-hil-machine"), seed=0,
+    q = run_batch(quiet, "arc", load_controller_params("arc-n"), seed=0,
                   delay_s=DELAY_S).metrics
     assert q["rms_e_w"] < a["rms_e_w"]
 
@@ -146,7 +146,7 @@ def test_lockstep_bus_loop_reproduces_the_batch_run(sensors: str, band: float | 
     valve reversal band and the rest park are off. With them (the shipped set) a command
     within a rounding error of a band's edge can be held in one loop and not in the other,
     and the traces part by a few LSB with the same RMS to 1 %: discontinuous rules."""
-    p = load_controller_params("swing-hil-machine")
+    p = load_controller_params("arc-n")
     if band is not None:  # both discontinuous rules off: the reversal band and the rest park
         p = dataclasses.replace(p, u_reversal_band=band, u_rest_band=band)
     sc = load_scenario("paper-flat")

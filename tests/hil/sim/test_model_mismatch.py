@@ -71,7 +71,7 @@ def test_arc_tracks_a_machine_heavier_than_its_model(tmp_path: Path) -> None:
     no relief opening, spool never saturated."""
     _heavier_machine(tmp_path / "heavier.toml")
     sc = load_scenario(_scenario_file(tmp_path, 'machine = "heavier.toml"'))
-    params = load_controller_params("swing-hil")
+    params = load_controller_params("arc-paper")
     arc = run_batch(sc, "arc", params).metrics
     drc = run_batch(sc, "drc", params).metrics
     assert arc["rms_e_w"] <= 4.5e-4  # the paper-slope target; flat with a matched model: 3e-4

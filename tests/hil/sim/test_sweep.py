@@ -68,7 +68,7 @@ def test_cli_sweep_switch_with_fixed_override(tmp_path: Path) -> None:
 def test_sweep_api_matches_single_runs() -> None:
     from hil.sim.batch import run_batch
 
-    p = load_controller_params("swing-hil")
+    p = load_controller_params("arc-paper")
     sc = scenario_from_dict(SHORT)
     rows = sweep(p, "k_w", [31.4, 62.8], [sc], show_progress=False)
     assert [r["value"] for r in rows] == [31.4, 62.8]
@@ -78,7 +78,7 @@ def test_sweep_api_matches_single_runs() -> None:
 
 
 def test_with_param_recomputes_derived_gains() -> None:
-    p = load_controller_params("swing-hil")
+    p = load_controller_params("arc-paper")
     q = with_param(p, "w_p", 4e-5)
     assert q.w_p == 4e-5 and q.C_s5 == pytest.approx(4e-5 / p.w_p * p.C_s5)
     assert p.w_p == 1e-8  # the original is untouched (frozen dataclass)
@@ -108,7 +108,7 @@ def test_parse_value_accepts() -> None:
 
 
 def test_inconsistent_value_is_a_user_error() -> None:
-    p = load_controller_params("swing-hil")
+    p = load_controller_params("arc-paper")
     with pytest.raises(SweepError, match="I_min"):
         with_param(p, "I_min", 1000.0)  # above I_max = 752
 

@@ -38,8 +38,8 @@ def test_objectives_and_grid_are_checked() -> None:
 
 
 def test_parameter_file_round_trips(tmp_path: Path) -> None:
-    base = load_controller_params("swing-hil-machine")
-    text = parameter_file(base, {"observer_f_Hz": 1.1, "k_w": 85.0}, "swing-hil-machine",
+    base = load_controller_params("arc-n")
+    text = parameter_file(base, {"observer_f_Hz": 1.1, "k_w": 85.0}, "arc-n",
                           "a header\nsecond line")
     path = tmp_path / "chosen.toml"
     path.write_text(text)
