@@ -50,7 +50,7 @@ against Theorem 1):
 
 Everything else (trajectory, SVF on ``q``, inversion, estimates) is ARC's. With all of them off
 ARC-N computes exactly ARC's numbers. The options are the ``[noise]`` table of a parameter
-set (``controller/params/swing-hil-machine.toml``); :func:`controller.factory.make_controller`
+set (``controller/params/arc-n.toml``, the default); :func:`controller.factory.make_controller`
 builds this class for ``"arc"`` (and for ``"drc"`` with ``Gamma = 0``) when the set turns any
 of them on.
 """
