@@ -12,7 +12,10 @@ keeps the caller's working directory, so relative paths in its arguments keep th
 
 from __future__ import annotations
 
+import contextlib
+import os
 import sys
+from collections.abc import Iterator
 
 # ``sys`` is built in, so nothing is looked up on the path before the entry is gone; the ''
 # entry is only there when the interpreter put it (PYTHONSAFEPATH or -P leave it out).
@@ -41,3 +44,26 @@ def code_command(code: str, *args: str) -> list[str]:
     """The argv of ``python -c CODE ARGS``, minus the current directory on ``sys.path``
     before CODE runs (``sys.argv[1:]`` is ARGS, as for ``-c``)."""
     return [sys.executable, "-c", _STRIP + code, *args]
+
+
+@contextlib.contextmanager
+def spawn_children_ignore_cwd() -> Iterator[None]:
+    """While active, ``multiprocessing`` "spawn" children started by this process do not put
+    the current directory on ``sys.path``.
+
+    Such a child starts as ``python -c 'from multiprocessing.spawn import ...'``, so until it
+    takes over its parent's ``sys.path`` a ``multiprocessing/`` (or any standard module's
+    name) in the current directory runs instead of the standard library. The command line
+    is multiprocessing's own; its environment is inherited, so ``PYTHONSAFEPATH=1`` (Python
+    3.11 and later; ignored by 3.10) keeps the directory off the path. The variable is put
+    back as it was on exit.
+    """
+    before = os.environ.get("PYTHONSAFEPATH")
+    os.environ["PYTHONSAFEPATH"] = "1"
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop("PYTHONSAFEPATH", None)
+        else:
+            os.environ["PYTHONSAFEPATH"] = before

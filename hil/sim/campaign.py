@@ -57,6 +57,7 @@ import numpy as np
 from controller.factory import CONTROLLER_KINDS, make_controller
 from controller.limits import CommandLimiter
 from controller.params import DEFAULT_SET, ControllerParams, load_controller_params
+from hil.child import spawn_children_ignore_cwd
 from hil.runs.collector import Metrics
 from hil.sim.compiled_loop import COLUMNS as ROW_COLUMNS
 from hil.sim.compiled_loop import loop_rows
@@ -725,8 +726,9 @@ def _run_local_pool(text: str, tasks: Iterable[list[int]], workers: int,
     mp = multiprocessing.get_context("spawn")
     window = 2 * workers
     todo = iter(tasks)
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp, initializer=_worker_init,
-                                initargs=(os.getpid(),)) as pool:
+    with spawn_children_ignore_cwd(), cf.ProcessPoolExecutor(
+            max_workers=workers, mp_context=mp, initializer=_worker_init,
+            initargs=(os.getpid(),)) as pool:
         pending: set[cf.Future[list[dict[str, Any]]]] = set()
         try:
             while True:

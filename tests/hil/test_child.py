@@ -5,14 +5,17 @@ child (hil/child.py)."""
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 from hil.child import code_command, hil_command, module_command
 from hil.cli import main
+from hil.sim.campaign import CALIBRATION_VARIANTS
 from plant_emulator.scenario import SCENARIO_DIR
 
 REPO = Path(__file__).resolve().parents[2]
@@ -58,6 +61,20 @@ def test_demo_real_time_runs_with_a_dbc_and_hil_folder_in_the_cwd(decoy_cwd: Pat
     doc = json.loads((decoy_cwd / "run" / "metrics.json").read_text())
     assert doc["mode"] == "real time" and doc.get("complete", True) is not False
     assert "decoy" not in (decoy_cwd / "run" / "emulator.log").read_text()
+
+
+@pytest.mark.skipif(sys.version_info < (3, 11), reason="PYTHONSAFEPATH is Python 3.11+")
+def test_campaign_workers_ignore_a_standard_module_name_in_the_cwd(decoy_cwd: Path) -> None:
+    # a spawned worker starts as python -c 'from multiprocessing.spawn import ...'; the first
+    # CALIBRATION_VARIANTS run in this process, the rest on the workers
+    (decoy_cwd / "multiprocessing").mkdir()
+    (decoy_cwd / "multiprocessing" / "__init__.py").write_text(
+        "raise SystemExit('decoy multiprocessing imported')\n")
+    samples = CALIBRATION_VARIANTS + 2
+    assert main(["campaign", "--samples", str(samples), "--seed", "1", "--workers", "2",
+                 "--controller", "arc", "--no-maps", "--quiet", "--out", "camp"]) == 0
+    assert json.loads((decoy_cwd / "camp" / "summary.json").read_text())
+    assert "PYTHONSAFEPATH" not in os.environ  # put back as it was
 
 
 def test_no_python_child_is_started_with_the_cwd_on_its_path() -> None:
