@@ -11,6 +11,7 @@ class attribute ``user_error = True``; they are printed as one clear line, never
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import sys
 from collections.abc import Sequence
@@ -26,6 +27,10 @@ COMMANDS: dict[str, str] = {
     "simulate": "simulate", "sweep": "sweep", "telemetry": "telemetry", "tune": "tune",
     "config": "config", "log": "log", "replay": "replay",
 }
+
+
+#: errors of a disk, not of the command: no space, over quota, read-only, an I/O error
+DISK_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EIO})
 
 
 class _VersionAction(argparse.Action):
@@ -76,6 +81,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:
         if getattr(exc, "user_error", False):
             print(f"hil {args.command}: error: {exc}", file=sys.stderr)
+            return 2
+        if isinstance(exc, OSError) and exc.errno in DISK_ERRNOS:
+            # a full (or failing) disk anywhere a command writes: one line, not a traceback
+            from hil.runs.outputs import OutputWriteError, write_failure
+
+            print(f"hil {args.command}: error: {OutputWriteError(write_failure(None, exc))}",
+                  file=sys.stderr)
             return 2
         raise
 

@@ -39,7 +39,7 @@ from hil.rt.gateway import (
 )
 from hil.rt.sdnotify import ServiceNotifier
 from hil.rt.service import ControllerService
-from hil.runs.outputs import check_output_file
+from hil.runs.outputs import OutputWriteError, check_output_file
 from hil.runs.ticklog import TickRecorder, fanout
 from hil.telemetry.service import DEMO_LISTEN, print_endpoint, service_telemetry
 from hil.telemetry.zenoh_config import PROFILES, ZenohOptions, profile_config
@@ -209,4 +209,9 @@ def cmd_controller(args: argparse.Namespace) -> int:
         if ticklog is not None:
             path = ticklog.close()
             log.info("wrote %s (%d ticks)", path, ticklog.rows_written)
+    # a record that could not be written (a full disk) is not a clean exit: say which file
+    failed = [e for e in (getattr(bus, "error", None),
+                          ticklog.stream.error if ticklog is not None else None) if e]
+    if failed:
+        raise OutputWriteError(failed[0])
     return 0

@@ -136,6 +136,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
               f"wrote what ran (complete: false) to {out}; see {out / 'emulator.log'}",
               file=sys.stderr)
         return 1
+    if not complete:  # the plant stopped short of the scenario's end without saying why
+        print(f"hil demo: error: the run ended at t = {result.emulator.sim_s:.2f} s, before "
+              f"the scenario's end; wrote what ran (complete: false) to {out}; see "
+              f"{out / 'emulator.log'}", file=sys.stderr)
+        return 1
     return 0
 
 

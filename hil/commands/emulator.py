@@ -24,7 +24,7 @@ from hil.commands.signals import StopSignals
 from hil.logs import setup_logging
 from hil.rt.emulator import Emulator
 from hil.rt.faultplan import fault_record, plant_side_plan
-from hil.runs.outputs import atomic_text, check_output_file
+from hil.runs.outputs import OutputWriteError, atomic_text, check_output_file, write_failure
 from hil.telemetry.service import truth_record
 from plant_emulator.sensors import sensor_preset
 
@@ -106,6 +106,8 @@ def cmd_emulator(args: argparse.Namespace) -> int:
         if truth_pub is not None:
             truth_pub.close()
     path = args.out  # streamed while it ran
+    # the truth file or the CAN log could not be written (a full disk)
+    write_error = result.write_error or getattr(bus, "error", None) or ""
     summary = {
         "scenario": result.scenario, "sim_s": result.sim_s, "wall_s": result.wall_s,
         "frames_sent": result.frames_sent, "valve_cmds_accepted": result.valve_cmds,
@@ -115,10 +117,17 @@ def cmd_emulator(args: argparse.Namespace) -> int:
         "clock_slips": result.slips, "clock_slipped_s": result.slipped_s,
         "stopped_early": emu.stop_event.is_set(), "truth_rows": result.truth_rows,
         "send_errors": emu.send_errors, "realtime": result.realtime,
-        "faults": result.faults,
+        "faults": result.faults, "write_error": write_error or None,
     }
     summary_path = path.with_suffix(".json")
-    atomic_text(summary_path, json.dumps(summary, indent=2) + "\n")
+    try:
+        atomic_text(summary_path, json.dumps(summary, indent=2) + "\n")
+    except OSError as exc:
+        what = (f"{write_error}; {summary_path} could not be written either"
+                if write_error else write_failure(summary_path, exc))
+        raise OutputWriteError(what) from None
+    if write_error:  # what was recorded is kept; the summary says what failed
+        raise OutputWriteError(f"{write_error}; {summary_path} says so")
     log.info("wrote %s and %s (sim %.3f s in %.3f s wall, %d frames sent)", path, summary_path,
              result.sim_s, result.wall_s, result.frames_sent)
     return rc

@@ -124,6 +124,9 @@ def run_cosim(
     emu = Emulator(inner_p, codec_p, scenario, sensors=sensors, seed=seed,
                    truth_path=folder / "truth.csv", faults=plant_side)
     bus_p = emu.bus  # the FaultInjectingBus when there are frame faults
+    # a tick log or truth file that cannot be written (a full disk) ends the run
+    emu.stop_event = halt = threading.Event()
+    ticklog.stream.on_error = lambda _why: halt.set()
     n = round(scenario.duration_s / emu.period)
     per_second = max(1, round(1.0 / emu.period))
     if on_service is not None:
@@ -145,7 +148,7 @@ def run_cosim(
             if k % per_second == 0:
                 if on_period is not None:
                     on_period(k * emu.period)
-                if stop is not None and stop.is_set():
+                if (stop is not None and stop.is_set()) or halt.is_set():
                     break
             if k < n:
                 if plant_hook is not None:
@@ -162,10 +165,15 @@ def run_cosim(
                      timeseries=folder / "timeseries.csv" if timeseries else None)
     log = sorted([*emu.fault_log, *bus_c.log], key=lambda x: x[0])
     write_fault_log(folder / "faults.csv", log)
-    run.metrics["complete"] = periods == n + 1
+    errors = [e for e in (ticklog.stream.error, emu_result.write_error,
+                          run.metrics.get("write_error")) if e]
+    complete = periods == n + 1 and not errors
+    run.metrics["complete"] = complete
+    if errors:
+        run.metrics["write_error"] = errors[0]  # the first: the others follow from it
     return CosimResult(run, service, folder, events, log, periods=periods,
-                       ticks_written=ticklog.rows_written, truth_written=emu.truth_rows,
-                       complete=periods == n + 1, emulator=emu_result)
+                       ticks_written=ticklog.rows_written, truth_written=emu_result.truth_rows,
+                       complete=complete, emulator=emu_result)
 
 
 def write_fault_log(path: Path, log: Sequence[tuple[float, str, str | None, str]]) -> None:

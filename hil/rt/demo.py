@@ -11,11 +11,13 @@ diagnostics beside the plant's ground truth at the sensor sample that tick used.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
 import math
 import os
+import shutil
 import signal
 import subprocess
 import tempfile
@@ -121,6 +123,8 @@ def run_demo(
     if channel is None:
         channel = f"swing-hil-demo-{os.getpid()}"
     in_process = lockstep or interface == "virtual"
+    # ends the run: a signal (the caller's ``stop``), or a record that cannot be written
+    stop = stop if stop is not None else threading.Event()
     plant_cpu, ctrl_cpu = demo_cpus()
     if service_config is None:
         service_config = ServiceConfig()
@@ -130,6 +134,7 @@ def run_demo(
     input_ids = [codec_c.frame_id(n) for n in frames.INPUTS]
     bus_c = open_bus(interface, channel, can_filters=id_filters(input_ids))
     ticklog = TickRecorder(folder / "ticks.csv")
+    ticklog.stream.on_error = lambda _why: stop.set()  # a full disk: stop, keep what is there
 
     def collect(rec: TickRecord) -> None:
         ticklog(rec)
@@ -178,8 +183,12 @@ def run_demo(
                      scenario.name, controller, params.name,
                      timeseries=folder / "timeseries.csv")
     period = codec_c.cycle_time_s("SWING_STATE")
+    errors = [e for e in (ticklog.stream.error, emu.write_error, run.metrics.get("write_error"))
+              if e]
+    if errors:
+        run.metrics["write_error"] = errors[0]  # the first: the others follow from it
     run.metrics.update(
-        complete=not (stop is not None and stop.is_set()) and emu.sim_s + 1e-9 >= (
+        complete=not stop.is_set() and not errors and emu.sim_s + 1e-9 >= (
             round(scenario.duration_s / period) * period),
         sim_seconds=emu.sim_s, wall_seconds=emu.wall_s,
         realtime_factor=emu.sim_s / emu.wall_s if emu.wall_s > 0 else float("inf"),
@@ -320,12 +329,18 @@ def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_na
     if stopped and not summary_path.is_file():
         # stopped before the plant had installed its signal handler (still importing)
         return _partial_plant_result(scenario, truth, None)
-    if proc.returncode not in (0, -signal.SIGTERM) or not summary_path.is_file():
+    sm = _plant_summary(summary_path)
+    wrote_error = sm is not None and bool(sm.get("write_error"))  # its summary says what failed
+    if (proc.returncode not in (0, -signal.SIGTERM) and not wrote_error) or sm is None:
         # the plant died: keep what it streamed (truth.csv up to its last flush)
+        if _disk_full(folder):  # it could not write its truth, summary or log: say that once
+            res = _partial_plant_result(scenario, truth, proc.returncode)
+            res.write_error = (f"writing {truth} failed: no space left on the disk (the plant "
+                               f"process exited with {proc.returncode})")
+            return res
         log.error("the plant emulator process failed (exit %s); its log %s: %s",
-                  proc.returncode, log_path, log_path.read_text()[-400:].strip())
+                  proc.returncode, log_path, _tail(log_path))
         return _partial_plant_result(scenario, truth, proc.returncode)
-    sm = json.loads(summary_path.read_text())
     return EmulatorResult(
         rows=[], scenario=sm["scenario"], frames_sent=sm["frames_sent"],
         valve_cmds=sm["valve_cmds_accepted"], relief_open_s=sm["relief_open_s"],
@@ -334,7 +349,36 @@ def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_na
         truth_rows=sm.get("truth_rows", 0), realtime=sm.get("realtime"),
         faults=sm.get("faults", []), rejected=sm.get("rejected"),
         discarded_at_start=sm.get("discarded_at_start", 0),
+        write_error=sm.get("write_error") or "",
     )
+
+
+#: free space below which a folder's disk counts as full [bytes] (a few file-system blocks)
+DISK_FULL_BYTES = 64 * 1024
+
+
+def _disk_full(folder: Path) -> bool:
+    """True when the disk of ``folder`` has (almost) no space left for unprivileged writes."""
+    try:
+        return shutil.disk_usage(folder).free < DISK_FULL_BYTES
+    except OSError:
+        return False
+
+
+def _plant_summary(path: Path) -> dict[str, Any] | None:
+    """The plant process's summary JSON (None: missing or unreadable, e.g. cut short)."""
+    try:
+        return json.loads(path.read_text())  # type: ignore[no-any-return]
+    except (OSError, ValueError):
+        return None
+
+
+def _tail(path: Path, chars: int = 400) -> str:
+    """The end of a log file (empty when it cannot be read)."""
+    try:
+        return path.read_text(errors="replace")[-chars:].strip()
+    except OSError:
+        return ""
 
 
 def _partial_plant_result(scenario: Scenario, truth: Path, code: int | None
@@ -346,7 +390,8 @@ def _partial_plant_result(scenario: Scenario, truth: Path, code: int | None
         from hil.rt.emulator import TRUTH_COLUMNS
         from hil.runs.outputs import atomic_text
 
-        atomic_text(truth, ",".join(TRUTH_COLUMNS) + "\n")
+        with contextlib.suppress(OSError):  # a full disk: the join then has no truth file
+            atomic_text(truth, ",".join(TRUTH_COLUMNS) + "\n")
     if truth.is_file():
         from hil.runs.ticklog import iter_csv
 

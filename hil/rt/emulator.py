@@ -183,6 +183,8 @@ class EmulatorResult:
     rejected: dict[str, int] | None = None
     #: frames found queued when the real-time loop began, dropped undecoded (stale)
     discarded_at_start: int = 0
+    #: the truth CSV could not be written (a full disk): why, one line; the run stopped there
+    write_error: str = ""
 
 
 class Emulator:
@@ -215,6 +217,8 @@ class Emulator:
         self.truth_rows = 0
         self.truth_path = Path(truth_path) if truth_path is not None else None
         self._truth = RowStream(truth_path, TRUTH_COLUMNS) if truth_path is not None else None
+        if self._truth is not None:  # the truth cannot be written (a full disk): stop the run
+            self._truth.on_error = lambda _why: self.stop_event.set()
         #: the faults it injects (hil/rt/faultplan.py): frame and bus faults through a
         #: FaultInjectingBus on plant time, sensor faults on the reading, plant faults at
         #: the period boundaries
@@ -435,10 +439,12 @@ class Emulator:
             valve_cmds=self.inbox.accepted, relief_open_s=self.plant.relief_open_time_s,
             wall_s=wall, sim_s=self.plant.t, slips=self.slips, slipped_s=self.slipped_s,
             clipped=self.codec.clip_totals(), truth_path=self.truth_path,
-            truth_rows=self.truth_rows,
+            # the rows on disk when streamed (a full disk or a slow one loses some)
+            truth_rows=self._truth.written if self._truth is not None else self.truth_rows,
             realtime=self.realtime.as_dict() if self.realtime is not None else None,
             faults=[fault_record(e) for e in self.fault_log],
             rejected=self.codec.reject_totals(), discarded_at_start=self.discarded_at_start,
+            write_error=(self._truth.error or "") if self._truth is not None else "",
         )
 
 

@@ -27,6 +27,8 @@ from typing import IO
 
 import numpy as np
 
+from hil.runs.outputs import keep_whole_lines, write_failure
+
 #: rows kept in memory before thinning starts (measured: plotting 100 000 rows took ~190 MB)
 DEFAULT_MAX_ROWS = 20_000
 
@@ -152,6 +154,10 @@ class RunCollector:
         self._fh: IO[str] | None = None
         self._tmp: str | None = None
         self._writer = None
+        #: why the CSV could not be written (one line naming it; None: no failure). The run's
+        #: metrics and kept columns go on; the CSV keeps the whole rows written before.
+        self.error: str | None = None
+        self._failure: OSError | None = None
         if self.csv_path is not None:
             self.csv_path.parent.mkdir(parents=True, exist_ok=True)
             fd, self._tmp = tempfile.mkstemp(prefix=f".{self.csv_path.name}.", suffix=".part",
@@ -226,8 +232,11 @@ class RunCollector:
             self._metrics.add_block(act[:, ie], act[:, i1], act[:, i2], act[:, ipl],
                                     act[:, iu], act[-1, self._beta].tolist())
         if self._writer is not None:
-            self._writer.writerows(["" if x != x else repr(x) for x in r]
-                                   for r in block.tolist())
+            try:
+                self._writer.writerows(["" if x != x else repr(x) for x in r]
+                                       for r in block.tolist())
+            except OSError as exc:
+                self._write_failed(exc)
         self._keep(block)
         self._rows += block.shape[0]
 
@@ -268,18 +277,46 @@ class RunCollector:
         self._flush()
         return self._stride
 
+    def _write_failed(self, exc: OSError) -> None:
+        """The CSV cannot be written (e.g. the disk is full): stop writing it, say why
+        (:attr:`error`); :meth:`close` keeps the whole rows that reached it."""
+        if self._failure is None:
+            self._failure = exc
+            self.error = write_failure(self.csv_path, exc)
+        self._writer = None
+        if self._fh is not None:
+            with contextlib.suppress(OSError):  # its buffer cannot be written either
+                self._fh.close()
+            self._fh = None
+
     def close(self) -> Path | None:
         """Process what is queued, finish the CSV (flush, sync, rename into place); returns
-        its path."""
+        its path. After a failed write (:attr:`error`) the file keeps the whole rows that
+        were written, renamed into place all the same: recorded data is never dropped."""
         self._flush()
-        if self._fh is None:
+        if self._fh is not None:
+            try:
+                self._fh.flush()
+                os.fsync(self._fh.fileno())
+                self._fh.close()
+                self._fh = None
+            except OSError as exc:
+                self._write_failed(exc)
+        elif self._failure is None or self._tmp is None:
             return self.csv_path
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
-        self._fh.close()
-        self._fh = None
         assert self._tmp is not None and self.csv_path is not None
+        if self._failure is not None:
+            lines = keep_whole_lines(self._tmp)
+            if lines == 0:  # not even the header: no file rather than an empty one
+                self.error = write_failure(self.csv_path, self._failure, "nothing of it is kept")
+                with contextlib.suppress(OSError):
+                    os.unlink(self._tmp)
+                self._tmp = None
+                return None
+            self.error = write_failure(self.csv_path, self._failure,
+                                       f"its first {lines - 1} rows are kept there")
         os.replace(self._tmp, self.csv_path)
+        self._tmp = None
         return self.csv_path
 
     def abort(self) -> None:

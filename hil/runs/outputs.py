@@ -26,6 +26,55 @@ class OutputPathError(ValueError):
     user_error = True
 
 
+#: what to do about a failed write, the end of every such message
+WRITE_ADVICE = "free space there (or choose another --out) and run it again"
+
+
+class OutputWriteError(RuntimeError):
+    """Results could not be written (a full disk, an I/O error): one line naming the file
+    and what was kept (:func:`write_failure`), then what to do (:data:`WRITE_ADVICE`)."""
+
+    user_error = True
+
+    def __init__(self, what: str) -> None:
+        super().__init__(f"{what}; {WRITE_ADVICE}")
+
+
+def reason(exc: OSError) -> str:
+    """An OSError's reason without its errno prefix ("No space left on device")."""
+    return exc.strerror or str(exc) or type(exc).__name__
+
+
+def write_failure(path: Path | str | None, exc: OSError, kept: str = "") -> str:
+    """One line: ``path`` (else the file the error names), why writing it failed, and
+    ``kept`` (what is on disk)."""
+    where = path if path is not None else (exc.filename or "a result file")
+    return f"writing {where} failed: {reason(exc)}" + (f"; {kept}" if kept else "")
+
+
+def keep_whole_lines(path: Path | str) -> int:
+    """Cut file ``path`` after its last newline (a write that failed part-way leaves half a
+    line, which could even parse as a shorter number); return the lines it holds."""
+    with open(path, "r+b") as fh:
+        size = fh.seek(0, os.SEEK_END)
+        pos, chunk = size, 65536
+        while pos > 0:
+            start = max(0, pos - chunk)
+            fh.seek(start)
+            block = fh.read(pos - start)
+            nl = block.rfind(b"\n")
+            if nl >= 0:
+                end = start + nl + 1
+                break
+            pos = start
+        else:
+            end = 0
+        if end < size:
+            fh.truncate(end)
+        fh.seek(0)
+        return sum(block.count(b"\n") for block in iter(lambda: fh.read(1 << 20), b""))
+
+
 def _probe(folder: Path, what: str) -> None:
     try:
         fd, probe = tempfile.mkstemp(prefix=".write-check-", dir=folder)
@@ -75,9 +124,11 @@ def atomic_write(path: Path | str, mode: str = "w", **open_kwargs: object) -> It
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.filename is None:
+            exc.filename = str(path)  # a failed write() names no file: name the one it was for
         raise
 
 

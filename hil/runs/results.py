@@ -13,7 +13,7 @@ import numpy as np
 
 from hil import version
 from hil.jsonsafe import json_safe
-from hil.runs.outputs import atomic_text, atomic_write
+from hil.runs.outputs import OutputWriteError, atomic_text, atomic_write, write_failure
 from hil.sim.batch import COLUMNS, RunResult
 
 if TYPE_CHECKING:  # pragma: no cover - the helper is only handed in
@@ -69,8 +69,12 @@ def write_run(run: RunResult, out_dir: Path, extra: dict[str, object] | None = N
     """Write timeseries.csv, the PNG figures and metrics.json into ``out_dir``; return the
     paths. Every file is written atomically; metrics.json goes last and says
     ``"complete": false`` for a run that was stopped early (SIGINT/SIGTERM, a fault), so a
-    reader never mistakes a partial run for a whole one. ``plotter``: a helper process that
-    draws the figures (:mod:`hil.runs.plot_process`; the same files)."""
+    reader never mistakes a partial run for a whole one. A result that could not be written
+    (a full disk: ``run.metrics["write_error"]`` from the run's streaming writers, or a file
+    here) skips the figures, still tries metrics.json (``"complete": false`` and the
+    ``write_error``) and raises :class:`OutputWriteError`, one line naming the file.
+    ``plotter``: a helper process that draws the figures (:mod:`hil.runs.plot_process`; the
+    same files)."""
     if plotter is not None:
         plot_run = plotter.plot_run
     else:
@@ -78,20 +82,35 @@ def write_run(run: RunResult, out_dir: Path, extra: dict[str, object] | None = N
 
     out_dir.mkdir(parents=True, exist_ok=True)
     ts_path = out_dir / "timeseries.csv"
-    if run.timeseries is None or Path(run.timeseries).resolve() != ts_path.resolve():
-        write_timeseries(run.columns, ts_path)  # not streamed there during the run
-    title = f"{run.controller.upper()} on {run.scenario} ({run.params})"
-    faults = list(run.metrics.get("faults") or [])  # type: ignore[call-overload]
+    #: a result that could not be written, during the run (``metrics["write_error"]``, from
+    #: the streaming writers) or here; then only metrics.json is still tried, saying so
+    failed = run.metrics.get("write_error") or None
     extra_paths: list[Path] = []
-    if faults:
-        extra_paths.append(write_fault_csv(faults, out_dir / "faults.csv"))
-    windows = _windows(faults)
-    figures = (plot_run(run.columns, out_dir, title=title, faults=windows)
-               if len(run.columns.get("t", ())) else [])
+    figures: list[Path] = []
+    try:
+        if not failed and (run.timeseries is None
+                           or Path(run.timeseries).resolve() != ts_path.resolve()):
+            write_timeseries(run.columns, ts_path)  # not streamed there during the run
+        title = f"{run.controller.upper()} on {run.scenario} ({run.params})"
+        faults = list(run.metrics.get("faults") or [])  # type: ignore[call-overload]
+        if faults:
+            extra_paths.append(write_fault_csv(faults, out_dir / "faults.csv"))
+        if not failed and len(run.columns.get("t", ())):
+            figures = plot_run(run.columns, out_dir, title=title, faults=_windows(faults))
+    except OSError as exc:
+        failed = write_failure(None, exc)
     metrics_path = out_dir / "metrics.json"
-    doc = metrics_document(run, {**(extra or {}), "complete": complete,
-                                 "plotted_every_nth_row": run.stride})
-    atomic_text(metrics_path, json.dumps(doc, indent=2) + "\n")
+    more: dict[str, object] = {"complete": complete and not failed}
+    if failed:
+        more["write_error"] = failed
+    doc = metrics_document(run, {**(extra or {}), **more, "plotted_every_nth_row": run.stride})
+    try:
+        atomic_text(metrics_path, json.dumps(doc, indent=2) + "\n")
+    except OSError as exc:
+        raise OutputWriteError(f"{failed}; {metrics_path} could not be written either" if failed
+                               else write_failure(metrics_path, exc)) from None
+    if failed:
+        raise OutputWriteError(f"{failed}; {metrics_path} says complete: false")
     return [metrics_path, ts_path, *extra_paths, *figures]
 
 

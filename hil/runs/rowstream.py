@@ -10,12 +10,15 @@ and counted (:attr:`RowStream.dropped`) instead of blocking the caller or growin
 from __future__ import annotations
 
 import collections
+import contextlib
 import csv
 import logging
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+
+from hil.runs.outputs import keep_whole_lines, write_failure
 
 log = logging.getLogger("hil.runs.rowstream")
 
@@ -46,6 +49,12 @@ class RowStream:
         self._closing = False
         self.written = 0
         self.dropped = 0
+        #: why the file could not be written (one line naming it; None: no failure): rows
+        #: after it are counted in :attr:`dropped`, the whole rows before it are kept
+        self.error: str | None = None
+        self._failure: OSError | None = None
+        #: called once (from the writer thread) when a write fails, with :attr:`error`
+        self.on_error: Callable[[str], None] | None = None
         self._thread = threading.Thread(target=self._run, name="rowstream", daemon=True)
         self._thread.start()
 
@@ -72,16 +81,32 @@ class RowStream:
             q = self._queue
             while q:
                 rows.append(q.popleft())
-            if rows:
-                self._writer.writerows([_cell(x) for x in r] for r in rows)
-                self.written += len(rows)
-                dirty = True
-            now = time.monotonic()
-            if dirty and (not rows or now - last_flush >= FLUSH_EVERY_S):
-                self._fh.flush()  # at least once a second, and whenever the queue runs dry
-                last_flush, dirty = now, False
+            try:
+                if rows and self._failure is None:
+                    self._writer.writerows([_cell(x) for x in r] for r in rows)
+                    self.written += len(rows)
+                    dirty = True
+                elif rows:  # the file cannot be written: counted, never blocking the caller
+                    self.dropped += len(rows)
+                now = time.monotonic()
+                if dirty and (not rows or now - last_flush >= FLUSH_EVERY_S):
+                    self._fh.flush()  # at least once a second, and whenever the queue runs dry
+                    last_flush, dirty = now, False
+            except OSError as exc:  # e.g. the disk is full
+                self._failed(exc)
+                dirty = False
             if closing and not q:
                 return
+
+    def _failed(self, exc: OSError) -> None:
+        """A write failed: stop writing, say why (:attr:`error`, :attr:`on_error`)."""
+        if self._failure is not None:
+            return
+        self._failure = exc
+        self.error = write_failure(self.path, exc)
+        log.info("%s", self.error)  # the command reports it once, in its one-line error
+        if self.on_error is not None:
+            self.on_error(self.error)
 
     def close(self) -> Path:
         """Write what is queued, flush and close; returns the path. Idempotent."""
@@ -91,9 +116,20 @@ class RowStream:
             self._closing = True
             self._cond.notify()
         self._thread.join()
-        self._fh.flush()
-        self._fh.close()
-        if self.dropped:
+        try:
+            if self._failure is None:
+                self._fh.flush()
+        except OSError as exc:
+            self._failed(exc)
+        with contextlib.suppress(OSError):  # a buffer that cannot be written is lost
+            self._fh.close()
+        if self._failure is not None:
+            # rows written before the failure stay; a line cut part-way is not a row
+            rows = max(0, keep_whole_lines(self.path) - 1)
+            self.written = rows
+            self.error = write_failure(self.path, self._failure,
+                                       f"its first {rows} rows are kept there")
+        if self.dropped and self._failure is None:
             log.warning("%s: %d rows dropped (the disk did not keep up)", self.path,
                         self.dropped)
         return self.path

@@ -220,6 +220,8 @@ def join(ticks: tuple[list[str], Iterator[list[float]]],
     metrics = out.metrics.as_dict(relief_open_s)
     metrics["active_fraction"] = out.metrics.active / out.rows if out.rows else 0.0
     metrics["safe_episodes"] = out.safe_episodes
+    if out.error is not None:  # timeseries.csv holds the whole rows written before it
+        metrics["write_error"] = out.error
     return RunResult(scenario, controller, params, out.columns(), metrics, timeseries=path,
                      stride=out.stride)
 

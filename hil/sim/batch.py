@@ -94,14 +94,16 @@ def run_batch(
         done += block.shape[0]
         if on_progress is not None:
             on_progress((done - 1) / n_steps)
-        if stop is not None and stop.is_set():
-            break
+        if (stop is not None and stop.is_set()) or out.error is not None:
+            break  # a signal, or the timeseries cannot be written (a full disk)
     wall = time.perf_counter() - wall0
     path = out.close()
     metrics = out.metrics.as_dict(plant.relief_open_time_s)
     n = out.rows
+    if out.error is not None:
+        metrics["write_error"] = out.error  # what was written is kept (RunCollector.close)
     metrics.update(
-        complete=n == n_steps + 1,
+        complete=n == n_steps + 1 and out.error is None,
         pressure_limited=limiter.active if limiter is not None else 0,
         sim_seconds=(n - 1) * dt,
         wall_seconds=wall,
