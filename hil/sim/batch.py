@@ -54,6 +54,28 @@ class RunResult:
 #: periods between progress reports and stop checks (a block of the compiled loop)
 PROGRESS_PERIODS = 2000
 
+#: the kinds of run whose compiled loop this process has loaded: (controller, ARC-N or not)
+_LOADED: set[tuple[str, bool]] = set()
+
+
+def load_loop(scenario: Scenario, controller: str, params: ControllerParams,
+              plant_dt: float) -> float:
+    """Load (from numba's cache, or compile) the compiled loop this kind of run calls, by one
+    period of a throw-away run of it (numba loads the machine code at the first call:
+    ~0.1 s from the cache, seconds to compile), once per process and kind. Returns the
+    seconds it took (0 when loaded before)."""
+    key = (controller.strip().lower(), params.conditioned)
+    if key in _LOADED:
+        return 0.0
+    t0 = time.perf_counter()
+    plant = Plant.from_scenario(scenario, dt=plant_dt)
+    for _ in loop_rows(scenario, plant, SensorModel(scenario.sensors, seed=0),
+                       make_controller(controller, params), params.dt_s,
+                       limiter=CommandLimiter(params), periods=1):
+        pass
+    _LOADED.add(key)
+    return time.perf_counter() - t0
+
 
 def run_batch(
     scenario: Scenario,
@@ -78,7 +100,15 @@ def run_batch(
     control law, as the service does (:mod:`controller.limits`); the count of limited
     commands is ``metrics["pressure_limited"]``. ``timeseries``: stream every row to this
     CSV as the run goes (memory stays bounded for any duration: ``max_rows``).
+
+    ``metrics["realtime_factor"]`` is simulated time over the wall time of the whole run
+    (the loop, recording every row, streaming ``timeseries``: formatting 30 exact floats a
+    row costs more than the compiled loop); ``metrics["loop_realtime_factor"]`` over the
+    wall time inside the closed loop alone (``loop_wall_seconds``). Neither includes loading
+    (or compiling) the compiled loop, once per process and kind of controller, before the
+    run (:func:`load_loop`; ``metrics["loop_load_seconds"]``, 0 when it was loaded before).
     """
+    load_s = load_loop(scenario, controller, params, plant_dt)
     plant = Plant.from_scenario(scenario, dt=plant_dt)
     sensors = SensorModel(scenario.sensors, seed=seed)
     ctrl = make_controller(controller, params)
@@ -88,8 +118,15 @@ def run_batch(
     wall0 = time.perf_counter()
     limiter = CommandLimiter(params) if limits else None
     done = 0
-    for block in loop_rows(scenario, plant, sensors, ctrl, dt, delay=delay_s, limiter=limiter,
-                           max_periods=PROGRESS_PERIODS):
+    blocks = loop_rows(scenario, plant, sensors, ctrl, dt, delay=delay_s, limiter=limiter,
+                       max_periods=PROGRESS_PERIODS)
+    loop_wall = 0.0  # in the closed loop itself, without recording and streaming its rows
+    while True:
+        t0 = time.perf_counter()
+        block = next(blocks, None)
+        loop_wall += time.perf_counter() - t0
+        if block is None:
+            break
         out.add_rows(block)
         done += block.shape[0]
         if on_progress is not None:
@@ -108,6 +145,9 @@ def run_batch(
         sim_seconds=(n - 1) * dt,
         wall_seconds=wall,
         realtime_factor=((n - 1) * dt) / wall if wall > 0 else float("inf"),
+        loop_wall_seconds=loop_wall,
+        loop_load_seconds=load_s,
+        loop_realtime_factor=((n - 1) * dt) / loop_wall if loop_wall > 0 else float("inf"),
     )
     if on_progress is not None:
         on_progress(1.0)

@@ -206,3 +206,22 @@ def test_memory_per_block_not_per_run() -> None:
     _ch0, grids = loop._grids(10_000_001, 4000)
     assert grids.shape[0] <= 4000 * 10 // 1000 + 1
     rows.close()
+
+
+def test_run_batch_reports_the_loop_alone_beside_the_whole_run(tmp_path) -> None:
+    """The realtime factor of the whole run includes recording and streaming every row;
+    the loop's own wall time is reported beside it (a part of the whole)."""
+    from hil.sim import batch
+
+    sc = dataclasses.replace(load_scenario("paper-flat"), duration_s=1.0)
+    batch._LOADED.clear()  # as in a fresh process
+    m = run_batch(sc, "arc", ARC_N, timeseries=tmp_path / "timeseries.csv").metrics
+    assert 0.0 < m["loop_wall_seconds"] <= m["wall_seconds"]
+    assert m["loop_realtime_factor"] == m["sim_seconds"] / m["loop_wall_seconds"]
+    assert m["loop_realtime_factor"] >= m["realtime_factor"]
+    # the compiled loop is loaded once, before the first run's clock starts
+    assert m["loop_load_seconds"] > 0.0
+    again = run_batch(sc, "arc", ARC_N).metrics
+    assert again["loop_load_seconds"] == 0.0
+    assert {k: again[k] for k in ("rms_e_w", "max_abs_e_w")} == {
+        k: m[k] for k in ("rms_e_w", "max_abs_e_w")}
