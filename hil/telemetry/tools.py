@@ -101,8 +101,13 @@ class SeqTracker:
 
 
 def parse_payload(text: str) -> list[dict[str, Any]]:
-    """A sample's JSON payload as a list of records (an object, or an array of objects)."""
-    data = json.loads(text)
+    """A sample's JSON payload as a list of records (an object, or an array of objects); a
+    ValueError for anything else, also for one nested too deeply to parse (a payload comes
+    from any session on the network, a line from any file)."""
+    try:
+        data = json.loads(text)
+    except RecursionError:
+        raise ValueError("arrays or objects nested too deeply") from None
     if isinstance(data, dict):
         return [data]
     if isinstance(data, list) and all(isinstance(x, dict) for x in data):

@@ -89,6 +89,9 @@ def load_config_file(path: Path) -> dict[str, Any]:
         data = json5.loads(text)
     except ValueError as exc:
         raise ZenohConfigError(f"zenoh config {path}: not valid JSON5: {exc}") from None
+    except RecursionError:  # the parser recurses once per nested array or object
+        raise ZenohConfigError(f"zenoh config {path}: cannot read: arrays or objects nested "
+                               "too deeply; flatten them") from None
     if not isinstance(data, dict):
         raise ZenohConfigError(
             f"zenoh config {path}: the top level must be an object {{...}}, "
