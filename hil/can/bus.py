@@ -31,6 +31,9 @@ def _hint(interface: str, channel: str) -> str:
             f"python -m can_remote -i virtual -c {channel or 'bus0'} -H 127.0.0.1 -p 54701, "
             "then pass --channel 127.0.0.1:54701"
         )
+    if interface == "swinghil":
+        return ("swinghil keeps one folder per channel under $SWINGHIL_BUS_DIR, else "
+                "$XDG_RUNTIME_DIR/swing-hil-bus, else the temp folder's swing-hil-bus-<uid>")
     return f"check --interface (one of: {', '.join(sorted(can.VALID_INTERFACES))}) and --channel"
 
 

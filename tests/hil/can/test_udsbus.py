@@ -151,7 +151,7 @@ def test_the_cli_says_which_folder_in_one_line(bus_dir: Path,
                  "--no-telemetry", "--duration", "1"]) != 0
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and str(bus_dir / "shared") in err, err
-    assert "Traceback" not in err
+    assert "Traceback" not in err and "check --interface" not in err
 
 
 def test_the_bus_root_prefers_the_users_runtime_dir(tmp_path: Path,
