@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.params import load_controller_params
+from controller.params import DEFAULT_SET, load_controller_params
 from hil.can.codec import Codec
 from hil.rt.demo import run_demo
 from hil.sim.batch import run_batch
@@ -27,9 +27,10 @@ from plant_emulator.sensors import sensor_preset
 OMEGA_LSB = Codec().signal("SWING_STATE", "omega").scale
 
 
+@pytest.mark.parametrize("pset", ["arc-paper", DEFAULT_SET])
 @pytest.mark.parametrize("scenario", ["paper-flat", "paper-slope"])
-def test_lockstep_bus_loop_reproduces_batch(scenario: str) -> None:
-    params = load_controller_params("arc-paper")
+def test_lockstep_bus_loop_reproduces_batch(scenario: str, pset: str) -> None:
+    params = load_controller_params(pset)
     sc = load_scenario(scenario)
     batch = run_batch(sc, "arc", params)
     bus = run_demo(sc, "arc", params, lockstep=True, sensors=sensor_preset("ideal"))
