@@ -5,6 +5,9 @@ is killed. No Zenoh here: a stand-in session and samples (as in test_recorder_ho
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import time
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -119,3 +122,44 @@ def test_two_outputs_on_one_file_are_refused(tmp_path: Path,
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and "--events" in err, err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("how", ["SIGINT", "SIGKILL"])
+def test_a_recorder_stopped_or_killed_mid_stream_over_an_existing_file(tmp_path: Path,
+                                                                      how: str) -> None:
+    """Over Zenoh on loopback: SIGINT replaces the old file with the recording; SIGKILL
+    leaves the old file whole and what was recorded in the partial file beside it."""
+    from tests.hil.telemetry.test_tools import free_port, recorder_cmd, start_producer
+
+    port = free_port()
+    prod = start_producer(port, "--n", "3000", "--rate", "500")
+    out = tmp_path / "rec.jsonl"
+    out.write_text(OLD)
+    rec = subprocess.Popen(recorder_cmd(port, out), stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            found = parts(tmp_path)
+            if found and found[0].read_text().count("\n") >= 100:
+                break
+            time.sleep(0.05)
+        else:
+            pytest.fail("recorder received fewer than 100 records in 30 s")
+        assert out.read_text() == OLD  # untouched while it records
+        rec.send_signal(getattr(signal, how))
+        _, stderr = rec.communicate(timeout=20)
+    finally:
+        if rec.poll() is None:
+            rec.kill()
+        prod.kill()
+        prod.communicate()
+    if how == "SIGINT":
+        assert rec.returncode == 0, stderr
+        seqs = [json.loads(x)["seq"] for x in out.read_text().splitlines()]
+        assert len(seqs) >= 100 and not parts(tmp_path)
+    else:
+        assert out.read_text() == OLD
+        (partial,) = parts(tmp_path)
+        lines = partial.read_text().splitlines()
+        assert len(lines) >= 100 and all(json.loads(x)["schema"] == 1 for x in lines[:-1])
