@@ -23,7 +23,7 @@ import subprocess
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -67,6 +67,31 @@ def demo_cpus() -> tuple[int, int]:
     """(plant CPU, controller CPU), or (-1, -1) on a single-CPU machine (no pinning)."""
     cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     return (cpus[0], cpus[-1]) if len(cpus) >= 2 else (-1, -1)
+
+
+@contextlib.contextmanager
+def spawn_affinity(cpu: int) -> Iterator[None]:
+    """Within: this thread runs on ``cpu`` only (< 0, or no affinity calls: unchanged), so a
+    process spawned here starts there. The service's real-time set-up pins this thread to
+    the controller's CPU; the plant process would otherwise inherit that and spend its
+    start-up (imports, the plant's compilation: seconds in a fresh install) on the tick
+    thread's CPU, competing with the threads that must hand the tick thread the GIL, while
+    the first ticks run (a tick 18 ms late in INIT was seen). It pins itself to ``cpu``
+    only once its loop starts."""
+    if cpu < 0 or not hasattr(os, "sched_setaffinity"):
+        yield
+        return
+    before = os.sched_getaffinity(0)  # pid 0: this thread
+    try:
+        os.sched_setaffinity(0, {cpu})
+    except OSError as exc:  # a CPU not allowed here: spawn as before
+        log.info("plant process not started on CPU %d: %s", cpu, exc)
+        yield
+        return
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, before)
 
 
 def run_demo(
@@ -308,7 +333,8 @@ def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_na
     log_path = folder / "emulator.log"
     stop_status, status_thread = _status_loop(service, None, on_status, status_every_s)
     with log_path.open("w") as logf:
-        proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT)
+        with spawn_affinity(plant_rt.get("cpu", -1)):
+            proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT)
         stopped = False
         try:
             while proc.poll() is None:
