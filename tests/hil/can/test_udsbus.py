@@ -163,3 +163,17 @@ def test_the_bus_root_prefers_the_users_runtime_dir(tmp_path: Path,
     assert bus_root() == tmp_path / "swing-hil-bus"
     monkeypatch.delenv("XDG_RUNTIME_DIR")
     assert bus_root().name == f"swing-hil-bus-{os.getuid()}"
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0,
+                    reason="needs root to give a link to another user")
+def test_a_link_planted_by_another_user_is_refused(tmp_path: Path,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    target = tmp_path / "theirs"
+    target.mkdir(mode=0o700)
+    link = tmp_path / "bus"
+    link.symlink_to(target)
+    os.lchown(link, 65534, 65534)  # nobody's link, pointing at a folder of ours
+    monkeypatch.setenv("SWINGHIL_BUS_DIR", str(link))
+    with pytest.raises(can.CanInitializationError, match="link owned by uid 65534"):
+        SwingHilBus("chan")
