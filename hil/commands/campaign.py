@@ -215,4 +215,10 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         print(f"stopped by a signal; {len(result.rows)} of "
               f"{spec.n_variants * len(controllers)} rows are in {out}; the same command "
               "resumes", file=sys.stderr)
-    return stop.exit_code
+        return stop.exit_code
+    if not result.complete:  # summary.json says complete: false; so does the exit status
+        print(f"hil campaign: error: {len(result.rows)} of "
+              f"{spec.n_variants * len(controllers)} rows are in {out} (complete: false); the "
+              "same command runs the missing ones", file=sys.stderr)
+        return 1
+    return 0

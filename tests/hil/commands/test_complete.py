@@ -51,3 +51,28 @@ def test_a_finished_compare_is_complete(tmp_path: Path) -> None:
     assert _metrics(out / "short-flat" / "pi")["complete"] is True
     docs = json.loads((out / "comparison.json").read_text())
     assert [d["complete"] for d in docs] == [True]
+
+
+def test_a_campaign_with_rows_missing_is_not_a_success(tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch,
+                                                       capsys: pytest.CaptureFixture) -> None:
+    """Rows that never reached the store (a lost task): summary.json says complete: false,
+    and the exit status says so too."""
+    from hil.sim.campaign_store import CampaignStore
+    from tests.hil.sim.test_campaign import short_scenario as campaign_scenario
+
+    keep = CampaignStore.write_part
+    parts = [0]
+
+    def lose_the_first(self: CampaignStore, rows: list[dict]) -> Path | None:
+        parts[0] += 1
+        return None if parts[0] == 1 else keep(self, rows)
+
+    monkeypatch.setattr(CampaignStore, "write_part", lose_the_first)
+    out = tmp_path / "camp"
+    rc = main(["campaign", "--samples", "2", "--seed", "1", "--controller", "pi",
+               "--scenario", campaign_scenario(tmp_path, 0.3), "--out", str(out)])
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["complete"] is False
+    assert rc == 1
+    assert "complete: false" in capsys.readouterr().err
