@@ -114,14 +114,16 @@ def test_simulate_on_a_full_disk_injected(tmp_path: Path, monkeypatch: pytest.Mo
     assert not list(out.glob(".*.part"))
 
 
+@pytest.mark.parametrize("extra", [(), ("--fault", "drop:SWING_STATE@0.2+0.1")],
+                         ids=["lockstep", "cosim"])
 @pytest.mark.parametrize("name", ["ticks.csv", "truth.csv"])
 def test_lockstep_demo_on_a_full_disk_injected(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                capsys: pytest.CaptureFixture,
-                                               name: str) -> None:
+                                               name: str, extra: tuple[str, ...]) -> None:
     _fill_file_of(monkeypatch, RowStream, name, 100_000)
     out = tmp_path / "demo"
     rc = main(["demo", "--lockstep", "--no-telemetry", "--quiet", "--scenario",
-               str(short_scenario(tmp_path, 30.0)), "--out", str(out)])
+               str(short_scenario(tmp_path, 30.0)), "--out", str(out), *extra])
     assert rc != 0
     _one_error_line(capsys.readouterr().err, str(out / name), "No space left")
     doc = json.loads((out / "metrics.json").read_text())
