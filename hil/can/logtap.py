@@ -41,6 +41,7 @@ finalises the file and shuts the inner bus down.
 from __future__ import annotations
 
 import collections
+import contextlib
 import importlib.util
 import logging
 import threading
@@ -51,6 +52,8 @@ from typing import Any
 
 import can
 
+from hil.runs.outputs import keep_whole_lines
+
 log = logging.getLogger("hil.can.logtap")
 
 #: file suffix -> what it is (the formats python-can's Logger and LogReader both know)
@@ -58,6 +61,8 @@ FORMATS: dict[str, str] = {
     ".blf": "Vector BLF", ".asc": "Vector ASCII", ".log": "candump -L (can-utils)",
     ".trc": "PEAK trace", ".csv": "python-can CSV", ".mf4": "ASAM MDF 4",
 }
+#: the formats that are lines of text (a write that failed part-way leaves half a line)
+TEXT_FORMATS = (".asc", ".log", ".trc", ".csv")
 #: how often the writer thread wakes [s]
 WRITE_PERIOD_S = 0.05
 #: default queue capacity [frames] (~20 s of the swing loop's ~1000 frames/s)
@@ -320,6 +325,12 @@ class LoggingBus(can.BusABC):
             self._writer.stop()
         except Exception as exc:  # noqa: BLE001 - report, keep shutting down
             self._failed(exc)
+            # a stop() that failed leaves its file open: close it now (its buffer goes to
+            # the disk if it can), so the count below is what the file holds for good
+            fh = getattr(self._writer, "file", None)
+            if fh is not None:
+                with contextlib.suppress(Exception):
+                    fh.close()
         self._closed = True
         if self.error is None:
             log.info("CAN log %s: %d frames written, %d dropped (queue full)",
@@ -328,6 +339,9 @@ class LoggingBus(can.BusABC):
         # the frames the writer took are not all in the file (its buffer was lost): count
         # what really is there
         handed = self.logged
+        if self.path.suffix.lower() in TEXT_FORMATS:
+            with contextlib.suppress(OSError):  # a line cut part-way is not a frame
+                keep_whole_lines(self.path)
         self.logged = frames_in_log(self.path)
         self.unwritten += max(0, handed - self.logged)
         self.error += (f"; the file holds the first {self.logged} frames, {self.unwritten} "

@@ -163,3 +163,31 @@ def test_a_disk_error_anywhere_is_one_line(monkeypatch: pytest.MonkeyPatch,
     monkeypatch.setattr(simulate, "_simulate", full)
     assert main(["simulate"]) == 2
     _one_error_line(capsys.readouterr().err, "/some/where/file.csv", "No space left")
+
+
+def test_controller_record_and_can_log_on_a_full_disk(tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch,
+                                                      capsys: pytest.CaptureFixture) -> None:
+    """``hil controller`` keeps controlling when its logs cannot be written (a log is not a
+    reason to stop a machine's controller), and at its end says so: one line, non-zero."""
+    from hil.can.logtap import LoggingBus, frames_in_log
+
+    init = LoggingBus.__init__
+
+    def filling(self, *a, **kw) -> None:  # type: ignore[no-untyped-def]
+        init(self, *a, **kw)
+        self._writer.file = FillingFile(self._writer.file, 6_000)
+
+    monkeypatch.setattr(LoggingBus, "__init__", filling)
+    log = tmp_path / "ctrl.asc"
+    rc = main(["controller", "--interface", "virtual", "--channel", "disk-full-ctrl",
+               "--no-telemetry", "--duration", "1", "--log", str(log)])
+    assert rc != 0
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    # a service logs the failure when it happens (its journal), and ends with one line
+    line = err.strip().splitlines()[-1]
+    assert line.startswith("hil controller: error: ") and f"CAN log {log}" in line
+    assert "No space left on device" in line and "free space" in line
+    held = frames_in_log(log)
+    assert held > 0 and f"the file holds the first {held} frames" in line
