@@ -171,7 +171,10 @@ def judge_soak(res: CosimResult, seed: int, duration_s: float, n_faults: int,
         rep.why.append(f"{res.lost_records} records lost")
     if unexplained:
         rep.why.append(f"SAFE without a fault at {', '.join(f'{t:.2f}' for t in unexplained)} s")
-    if not res.complete:
+    write_error = res.run.metrics.get("write_error")
+    if write_error:  # a full disk: the run stopped there, the file is named
+        rep.why.append(str(write_error))
+    elif not res.complete:
         rep.why.append("stopped before the end")
     if rep.final_state != "ACTIVE":
         rep.why.append(f"ended {rep.final_state}, not ACTIVE")

@@ -91,3 +91,12 @@ def test_hil_soak_command(tmp_path: Path) -> None:
     doc = json.loads((out / "soak.json").read_text())
     assert doc["ok"] is True and doc["simulated_s"] == 60.0
     assert (out / "memory.png").stat().st_size > 1000
+
+
+def test_judge_names_a_record_that_could_not_be_written() -> None:
+    res = _fake([(0.0, "state", {"new": "ACTIVE"})])
+    res.complete = False
+    res.run.metrics["write_error"] = "writing /x/ticks.csv failed: No space left on device"
+    rep = judge_soak(res, 1, 120.0, 0, [(0.0, 1.0)], 1.0, [])
+    assert not rep.ok and not rep.complete
+    assert rep.why == ["writing /x/ticks.csv failed: No space left on device"]
