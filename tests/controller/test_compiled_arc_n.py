@@ -173,3 +173,23 @@ def test_one_compiled_signature() -> None:
     d = k.dispatchers["arc_n"]
     assert len(d.signatures) == 1 and not d._can_compile
     assert d.py_func is kernels_arc_n.arc_n_kernel
+
+
+@pytest.mark.parametrize("name", ["arc-n", "notch-pairs", "velocity-3"])
+def test_compiled_step_equals_the_python_step_through_non_finite_samples(name: str) -> None:
+    """A NaN or infinite sensor value now and then (a dropout): every filter's own rule for
+    a non-finite sample, the same in both paths."""
+    a, b = twins(VARIANTS[name], True)
+    rng = np.random.default_rng(21)
+    m0 = swing(0, rng)
+    a.reset(m0)
+    b.reset(m0)
+    fields = ("omega", "p1", "p2", "Ps")
+    for k in range(1, 500):
+        m = swing(k, rng)
+        if k % 37 == 0:
+            bad = math.nan if k % 2 else math.inf
+            m = dataclasses.replace(m, **{fields[(k // 37) % 4]: bad})
+        ca, cb = a.step(m), b.step(m)
+        assert same(command_numbers(ca), command_numbers(cb)), (k, ca, cb)
+    assert_same_state(a, b)
