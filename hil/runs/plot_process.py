@@ -46,7 +46,9 @@ def _die_with_parent(parent_pid: int) -> None:
     """Have the kernel kill this process when the one that forked it ends (Linux
     ``PR_SET_PDEATHSIG``): a command killed by a signal before its handlers were installed
     runs no clean-up, and the helper, busy importing or waiting, would outlive it. Ends this
-    process at once if that parent is already gone."""
+    process at once if that parent is already gone. (The kernel follows the *thread* that
+    forked: a :class:`PlotProcess` is made by a thread that lives as long as the command,
+    its main thread.)"""
     with contextlib.suppress(OSError, AttributeError):
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
