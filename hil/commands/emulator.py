@@ -21,6 +21,7 @@ from hil.commands.args import (
     truth_publisher_from_args,
 )
 from hil.commands.signals import StopSignals
+from hil.lifetime import die_with_parent_if_asked
 from hil.logs import setup_logging
 from hil.rt.emulator import Emulator
 from hil.rt.faultplan import fault_record, plant_side_plan
@@ -68,6 +69,7 @@ class PlantRealtime:
 
 
 def cmd_emulator(args: argparse.Namespace) -> int:
+    die_with_parent_if_asked()  # the demo's plant process: SIGTERM when the demo is gone
     setup_logging(args.log_level)
     check_output_file(args.out)
     if args.log is not None:

@@ -34,6 +34,7 @@ from hil.can import frames
 from hil.can.bus import id_filters, open_bus
 from hil.can.codec import Codec
 from hil.child import hil_command
+from hil.lifetime import child_env
 from hil.rt.clock import MonotonicClock, VirtualClock
 from hil.rt.emulator import Emulator, EmulatorResult
 from hil.rt.faultplan import FaultPlan, plant_side_plan
@@ -334,7 +335,8 @@ def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_na
     stop_status, status_thread = _status_loop(service, None, on_status, status_every_s)
     with log_path.open("w") as logf:
         with spawn_affinity(plant_rt.get("cpu", -1)):
-            proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT)
+            # child_env: the plant process ends with this one, even if this one is killed
+            proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, env=child_env())
         stopped = False
         try:
             while proc.poll() is None:

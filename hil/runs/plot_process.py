@@ -17,7 +17,6 @@ kills the helper too (``PR_SET_PDEATHSIG``), and its pipe from the command reads
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import logging
 import multiprocessing
 import os
@@ -29,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from hil.lifetime import die_with_parent
+
 log = logging.getLogger(__name__)
 
 #: seconds close() waits for the helper to exit before terminating it
@@ -38,22 +39,6 @@ JOIN_S = 2.0
 FORKED_FIGURES = ("velocity",)
 #: seconds a figure request may take the helper (~0.5 s here) before they are drawn here
 REPLY_TIMEOUT_S = 60.0
-#: Linux prctl(2) option: the signal this process gets when its parent ends
-PR_SET_PDEATHSIG = 1
-
-
-def _die_with_parent(parent_pid: int) -> None:
-    """Have the kernel kill this process when the one that forked it ends (Linux
-    ``PR_SET_PDEATHSIG``): a command killed by a signal before its handlers were installed
-    runs no clean-up, and the helper, busy importing or waiting, would outlive it. Ends this
-    process at once if that parent is already gone. (The kernel follows the *thread* that
-    forked: a :class:`PlotProcess` is made by a thread that lives as long as the command,
-    its main thread.)"""
-    with contextlib.suppress(OSError, AttributeError):
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-    if os.getppid() != parent_pid:  # the parent died before the request took effect
-        os._exit(0)
 
 
 def _serve(conn: Connection, parent_end: Connection | None = None,
@@ -63,7 +48,8 @@ def _serve(conn: Connection, parent_end: Connection | None = None,
     so the parent's end going away (the parent died) ends :meth:`Connection.recv` with EOF;
     ``parent_pid``: the command's process (the helper dies with it)."""
     if parent_pid is not None:
-        _die_with_parent(parent_pid)
+        # SIGKILL: the helper holds nothing worth a clean-up, and may be deep in an import
+        die_with_parent(parent_pid, signal.SIGKILL)
     if parent_end is not None:
         parent_end.close()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
