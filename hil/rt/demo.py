@@ -12,6 +12,7 @@ diagnostics beside the plant's ground truth at the sensor sample that tick used.
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import json
 import logging
@@ -23,6 +24,7 @@ import subprocess
 import tempfile
 import threading
 import time
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +32,7 @@ from typing import Any
 
 from controller.factory import make_controller
 from controller.params import ControllerParams
+from controller.types import Measurement
 from hil.can import frames
 from hil.can.bus import id_filters, open_bus
 from hil.can.codec import Codec
@@ -68,6 +71,28 @@ def demo_cpus() -> tuple[int, int]:
     """(plant CPU, controller CPU), or (-1, -1) on a single-CPU machine (no pinning)."""
     cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     return (cpus[0], cpus[-1]) if len(cpus) >= 2 else (-1, -1)
+
+
+#: the measurement a warm-up step is given: at rest, no pressure, no command (its result
+#: is thrown away; only the code paths matter)
+WARM_UP_MEASUREMENT = Measurement(t=0.0, omega=0.0, p1=0.0, p2=0.0, Ps=0.0, q=(0.0, 0.0, 0.0),
+                                  omega_input=0.0)
+
+
+def warm_up(controller: Any) -> None:
+    """One ``reset`` and one ``step`` of a copy of ``controller`` (its own state untouched:
+    the service resets it when it first goes ACTIVE): the first call of the control law's
+    compiled kernels and Python paths costs ~0.3 ms more than the next (measured here: reset
+    0.25 -> 0.09 ms, step 0.20 -> 0.06 ms), paid now instead of in the first ACTIVE tick. A
+    controller that cannot be copied or fails on this input is simply not warmed up."""
+    try:
+        twin = copy.deepcopy(controller)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # e.g. a division by the zero pressures
+            twin.reset(WARM_UP_MEASUREMENT)
+            twin.step(WARM_UP_MEASUREMENT)
+    except Exception as exc:  # noqa: BLE001 - a warm-up never stops a run
+        log.debug("controller warm-up skipped: %s", exc)
 
 
 @contextlib.contextmanager
@@ -183,6 +208,7 @@ def run_demo(
         telemetry.attach(service, params, controller, codec_c.path,
                          extra={"scenario": scenario.name, "mode": "lockstep" if lockstep
                                 else "realtime", "interface": interface, "channel": channel})
+    warm_up(service.controller)  # first-call costs before the loop's first deadline
     service.start()
     runner = (lambda: service.run_lockstep()) if lockstep else (lambda: service.run_realtime())
     thread = threading.Thread(target=runner, name="controller-service", daemon=True)

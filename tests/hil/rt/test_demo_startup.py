@@ -73,3 +73,38 @@ def test_spawn_affinity_is_the_childs_and_restored(tmp_path: Path) -> None:
     assert os.sched_getaffinity(0) == before
     with demo.spawn_affinity(-1):  # no pinning asked: nothing changes
         assert os.sched_getaffinity(0) == before
+
+
+def test_the_control_law_is_warmed_up_before_the_first_tick(tmp_path: Path,
+                                                            monkeypatch: pytest.MonkeyPatch
+                                                            ) -> None:
+    """The controller's first reset and step (first-call costs) run before the service's
+    loop starts, on a copy: the service's own controller is first reset by the loop."""
+    from controller.factory import make_controller
+    from hil.rt.service import ControllerService
+
+    params = load_controller_params()
+    cls = type(make_controller("arc", params))
+    seen: list[str] = []
+    step, loop = cls.step, ControllerService.run_realtime
+
+    def spy_step(self, m):  # type: ignore[no-untyped-def]
+        seen.append("step")
+        return step(self, m)
+
+    def spy_loop(self, *a, **kw):  # type: ignore[no-untyped-def]
+        seen.append("loop")
+        return loop(self, *a, **kw)
+
+    real = subprocess.Popen
+
+    def popen(cmd: list[str], *a: object, **kw: object) -> object:
+        if "emulator" in cmd:
+            return _ExitedPlant()
+        return real(cmd, *a, **kw)  # type: ignore[call-overload]
+
+    monkeypatch.setattr(cls, "step", spy_step)
+    monkeypatch.setattr(ControllerService, "run_realtime", spy_loop)
+    monkeypatch.setattr(demo.subprocess, "Popen", popen)
+    demo.run_demo(load_scenario("paper-flat"), "arc", params, out_dir=tmp_path)
+    assert seen[:2] == ["step", "loop"]
