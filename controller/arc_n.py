@@ -191,6 +191,7 @@ class ARCNController(ARCController):
         """Unpickled (or copied): the filters' state slices point into this copy's state
         array again (a pickle holds each slice as an array of its own)."""
         super().__setstate__(state)
+        self._nconst = kn.arc_n_constants(self)  # read-only again (a copy is writable)
         ns = self._ns
         if self.observer is not None:
             self.observer.s = ns[kn.S_OBS:kn.S_OBS + self.observer.s.shape[0]]

@@ -165,6 +165,8 @@ def test_a_copy_has_one_state_of_its_own(clone) -> None:
     got = [command_numbers(b.step(m)) for m in meas]
     assert same(got, [command_numbers(a.step(m)) for m in meas])
     assert not np.shares_memory(a._ns, b._ns)
+    # the constants stay read-only: the compiled batch loop's one signature takes them so
+    assert not b._nconst.flags.writeable and np.array_equal(b._nconst, a._nconst)
 
 
 def test_one_compiled_signature() -> None:
