@@ -15,11 +15,31 @@ from collections.abc import Callable
 FORMAT = "%(asctime)s.%(msecs)03d %(levelname)s %(name)s: %(message)s"
 
 
+class _StderrHandler(logging.StreamHandler):
+    """A stream handler that writes to whatever ``sys.stderr`` is when a record is emitted.
+
+    ``logging.basicConfig(stream=sys.stderr)`` binds the stream object of the moment: a
+    command run in-process (tests, an embedding program) that later swaps or closes that
+    object would then log into a closed file ("--- Logging error ---" tracebacks)."""
+
+    def __init__(self) -> None:
+        super().__init__(sys.stderr)
+
+    @property
+    def stream(self) -> object:
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value: object) -> None:  # StreamHandler.__init__ assigns it
+        pass
+
+
 def setup_logging(level: str = "INFO") -> None:
-    logging.basicConfig(
-        level=getattr(logging, level.upper(), logging.INFO), format=FORMAT,
-        datefmt="%Y-%m-%dT%H:%M:%S", stream=sys.stderr, force=True,
-    )
+    """Root logger: one line per record on the current ``sys.stderr`` at ``level``."""
+    handler = _StderrHandler()
+    handler.setFormatter(logging.Formatter(FORMAT, datefmt="%Y-%m-%dT%H:%M:%S"))
+    logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
+                        handlers=[handler], force=True)
 
 
 class RateLimited:

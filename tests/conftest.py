@@ -33,3 +33,16 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if item.get_closest_marker("vcan") is not None:
             item.add_marker(skip)
+
+
+@pytest.fixture(autouse=True)
+def _restore_root_logging():
+    """A command run in-process (``hil.cli.main``) may set up the root logger; give the next
+    test the root logger's handlers and level as they were before."""
+    import logging
+
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
+    yield
+    root.handlers[:] = handlers
+    root.setLevel(level)
