@@ -13,7 +13,7 @@ summary, maps) and prints the wall time, runs per second, the load average befor
 and the summary's fractions; ``--repeat N`` runs it N times (each in a fresh output folder)
 and prints the median. ``--params`` is the command's own default when not given (the default
 set: ARC-N for arc and drc). Target: 1000 variants x 3 controllers in <= 20 s with
-``--workers 2`` (issue 12 asked 60 s of the paper's ARC; ARC-N runs compiled as fast).
+``--workers 2`` (the first goal was 60 s, for the paper's ARC; ARC-N runs compiled as fast).
 """
 
 from __future__ import annotations

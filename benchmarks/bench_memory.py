@@ -6,7 +6,7 @@ A script, not a test (it takes minutes)::
     .venv/bin/python benchmarks/bench_memory.py [--long-s 3600] [--short-s 60] [--json FILE]
 
 The scenario swings back and forth (+0.5, 0, -0.5, 0 rad/s, 5 s each) with the paper's link
-motion. Goal (issue 10): the 1-hour lockstep run ends within 50 MB of the 1-minute one.
+motion. Goal: the 1-hour lockstep run ends within 50 MB of the 1-minute one.
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ loopback port, as benchmarks/bench_dashboard.py does):
 - ``flood, open``: the loopback default (a peer); a flood process (its own Zenoh client
   session) sends status queries as fast as it can (up to 2000/s, never more than 64 in
   flight) and puts 64 KB blobs at 100/s onto the controller's telemetry key and beside it;
-- ``flood, open, per-query status``: the same against the behaviour before issue 14 (a Python
+- ``flood, open, per-query status``: the same against the former behaviour (a Python
   callback on a Zenoh thread built the status for every query, unlimited, and Zenoh's threads
   ran SCHED_FIFO like every thread of the demo), for comparison;
 - ``flood, secure``: the ``secure`` profile (the controller is a router whose access control
@@ -107,7 +107,7 @@ s.close()
 
 
 class PerQueryStatusPublisher(publisher_module.TelemetryPublisher):
-    """The status answer as it was before issue 14: a Python callback on a Zenoh thread that
+    """The status answer as it used to be built: a Python callback on a Zenoh thread that
     builds the status per query, unlimited; Zenoh's threads left as the real-time set-up
     made them (SCHED_FIFO)."""
 

@@ -24,8 +24,8 @@ and new runs in fresh processes so both see the same load, and print the speed-u
 plant and an ARC controller of ``--params`` (numba loading its cached machine code) and a
 first run of 0.05 s (the batch loop kernel's load). ``--command N``: N runs of
 the whole ``hil simulate --scenario paper-flat --controller arc`` command (start-up, run,
-CSV, figures). ``--profile KIND:SCENARIO`` prints a cProfile of one run. Targets (issue 12):
->= 200x real time on one core; ``hil simulate`` <= 2 s for the whole command.
+CSV, figures). ``--profile KIND:SCENARIO`` prints a cProfile of one run. Targets
+(docs/tuning.md §4): >= 200x real time on one core; ``hil simulate`` <= 2 s for the whole command.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ It prints the wake-up lateness p50 / p99 / max, the wake-ups more than one perio
 the host took CPU time from this machine (>= 10 ms on a CPU, as ``hil bench`` splits the
 demo's ticks, hil/rt/hostsplit.py) and the seconds it did not. If a C loop with no work
 misses deadlines only while the host steals, then so will the demo, whatever its code
-(docs/realtime.md, finding 17).
+(docs/realtime.md, the floor under the one-tick goal).
 
 Needs a C compiler (``cc``); without one it says so and exits 2.
 """

@@ -7,8 +7,9 @@ A script, not a test (timings are reported, never asserted)::
 
     .venv/bin/python benchmarks/bench_tick_floor.py [--ticks 2000] [--json F]
 
-What it shows (docs/realtime.md, finding 17): whether issue 11's goal 3 (one tick p50 50 us,
-p99 150 us) is reachable at all in CPython on this machine. If the system calls alone,
+What it shows (docs/realtime.md, the floor under the one-tick goal): whether the goal for
+one controller tick alone (p50 50 us, p99 150 us) is reachable at all in CPython on this
+machine. If the system calls alone,
 with nothing decoded and nothing computed, cost more than the goal in CPython and less in
 C, the rest of the tick cannot be written fast enough in Python, whatever its code.
 """

@@ -1,4 +1,4 @@
-"""ARC-N: the ARC law of :mod:`controller.arc` on conditioned measurements (issue 15).
+"""ARC-N: the ARC law of :mod:`controller.arc` on conditioned measurements (docs/tuning.md §5).
 
 The law itself (eqs. 14-28 and the adaptation 23) is unchanged and runs in the same compiled
 kernel; what changes is what it is fed and one rule after it (docs/tuning.md §5 states each

@@ -1,4 +1,4 @@
-"""Measurement conditioning for ARC on a machine's sensors (issue 15; docs/tuning.md §5).
+"""Measurement conditioning for ARC on a machine's sensors (docs/tuning.md §5).
 
 Pure functions and small state holders, numbers in and numbers out (no I/O, deterministic).
 Units are the paper's Table 1 units (bar, rad/s, kN*m, 1000 kg*m^2, s).

@@ -491,7 +491,7 @@ class Plant:
         A real-time loop calls this in its idle time, after the period's frames are out:
         the step that crosses a chunk boundary (every :data:`CHUNK_STEPS` steps, 0.5 s at
         the default 0.5 ms) would otherwise spend about a millisecond on it, between the
-        wake-up and the sensor set (docs/realtime.md, finding 18)."""
+        wake-up and the sensor set (docs/realtime.md, the sensor set late every 0.5 s)."""
         if n_steps <= 0:
             return
         c = (self._n + n_steps) // CHUNK_STEPS  # the chunk that holds the steps' end

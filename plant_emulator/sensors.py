@@ -15,8 +15,8 @@ Presets (docs/spec/architecture.md "Sensor model defaults"):
 * ``realistic`` (default in the emulator): sigma_omega 2e-4 rad/s, sigma_p 0.2 bar (each of
   p1, p2, Ps), sigma_q 0.5 mrad (each link angle), then quantisation at the DBC-like
   resolutions 1e-4 rad/s, 0.02 bar, 1e-4 rad (idempotent if the DBC encodes the same steps).
-* ``machine`` (the sensors of a real excavator, issue 15): sigma_omega 1e-3 rad/s (a MEMS gyro
-  at this bandwidth), sigma_p 1 bar (0-400 bar transducers), sigma_q 1 mrad, the same
+* ``machine`` (the sensors of a real excavator, docs/tuning.md §5): sigma_omega 1e-3 rad/s (a
+  MEMS gyro at this bandwidth), sigma_p 1 bar (0-400 bar transducers), sigma_q 1 mrad, the same
   quantisation, plus the pump's pressure ripple (:mod:`plant_emulator.ripple`: 300 Hz =
   9 pistons x 2000 rpm / 60, 2 bar, on p1, p2 and Ps, aliased by the 200 Hz sampling).
 
@@ -227,7 +227,7 @@ class SensorModel:
         """Draw the next block of noise now if the next noisy sample would have to (every
         :data:`NOISE_BLOCK` samples). The stream is the same, drawn earlier: a real-time
         loop calls this in its idle time, after the period's frames are out, so that no
-        sample waits for the draw (docs/realtime.md, finding 18)."""
+        sample waits for the draw (docs/realtime.md, the sensor set late every 0.5 s)."""
         if self._noisy and self._noise_at >= len(self._noise):
             self._refill()
 

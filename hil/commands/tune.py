@@ -1,4 +1,4 @@
-"""``hil tune``: search ARC-N's design parameters under a sensor noise model (issue 15).
+"""``hil tune``: search ARC-N's design parameters under a sensor noise model (docs/tuning.md §5).
 
 Runs the batch simulation of every grid point on every scenario x seed with the named sensor
 preset and loop delay (plus once with ideal sensors), keeps the candidates that never saturate

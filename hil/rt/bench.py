@@ -1,4 +1,4 @@
-"""``hil bench``: the real-time figures of issue 11, measured on this machine.
+"""``hil bench``: the real-time figures and their goals, measured on this machine.
 
 Four measurements, each reported with its goal (numbers, never pass/fail asserts in tests):
 
@@ -20,7 +20,7 @@ demo's ticks are then split into those that ran while the host left this machine
 the rest (:mod:`hil.rt.hostsplit`), and :func:`attribution` says how many runs met every
 goal (and for each run that missed: which goals, with how much steal), how many of the quiet
 runs did, and how the misses rank with the host's steal: on a virtual machine a series can
-tell the host from the loop (docs/realtime.md, finding 6).
+tell the host from the loop (docs/realtime.md, the host's CPU steal).
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ from hil.rt.stats import Histogram
 from hil.runs.ticklog import read_csv
 from plant_emulator.scenario import load_scenario
 
-#: the goals of issue 11 (figure -> (comparison, value, unit))
+#: the real-time goals (figure -> (comparison, value, unit)); docs/performance.md lists them
 GOALS: dict[str, tuple[str, float, str]] = {
     "active_fraction": (">=", 1.0, ""),
     "overruns": ("<=", 0, ""),
@@ -477,7 +477,7 @@ def figures(doc: dict[str, Any]) -> dict[str, dict[str, float]]:
     return out
 
 
-#: the goals every run of the series should meet (issue 11, goal 1)
+#: the goals every run of the demo series should meet (:func:`meets_every_goal`)
 SERIES_GOALS = ("active_fraction", "overruns", "plant_clock_slips", "safe_episodes",
                 "lateness_p99_ms", "sample_to_command_p99_ms", "rms_vs_lockstep")
 #: a run in which no CPU lost more than this to the host counts as a quiet run [ms]

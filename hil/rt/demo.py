@@ -504,7 +504,7 @@ def bus_metrics(result: DemoResult) -> dict[str, object]:
         "compute_p99_ms": comp.percentile(99) * 1e3,
         "sample_to_command_p50_ms": s2c.percentile(50) * 1e3,
         "sample_to_command_p99_ms": s2c.percentile(99) * 1e3,
-        # how the ticks used the sensor sets (docs/realtime.md, finding 11)
+        # how the ticks used the sensor sets (docs/realtime.md, the lock offset)
         "ticks_without_new_set": st.ticks_without_new_set,
         "sets_unused": st.sets_unused,
         "late_sets": st.late_sets,
@@ -526,7 +526,8 @@ def bus_metrics(result: DemoResult) -> dict[str, object]:
         "frames_clipped_emulator": result.emulator.clipped,
         "valve_cmds_accepted_emulator": result.emulator.valve_cmds,
         # the plant's side of E2E: VALVE_CMDs it rejected (per reason), and the stale frames
-        # it dropped undecoded when its real-time loop began (docs/realtime.md, finding 16)
+        # it dropped undecoded when its real-time loop began (docs/realtime.md, the plant
+        # rejecting the first commands)
         "frames_rejected_emulator": result.emulator.rejected,
         "frames_discarded_at_start_emulator": result.emulator.discarded_at_start,
         "send_errors_controller": svc.send_errors,

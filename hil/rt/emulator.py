@@ -97,7 +97,8 @@ class ValveInbox:
         the bus seconds before its loop starts holds the controller's first few frames and
         loses the rest. Decoded, those set the E2E counter reference; in a quarter of the
         starts the live sender's counter then fell 0-3 steps behind it, a "repeat", and its
-        first 1-4 commands after going ACTIVE were rejected (docs/realtime.md, finding 16)."""
+        first 1-4 commands after going ACTIVE were rejected (docs/realtime.md, the plant
+        rejecting the first commands)."""
         n = 0
         for _ in range(limit):
             if bus.recv(timeout=0.0) is None:
@@ -411,7 +412,8 @@ class Emulator:
                     self._send_period(k)
                     self._record(inbox.accepted)
             # idle time, the period's frames out: what the next period's steps and sample
-            # would otherwise compute between the wake-up and the sensor set (finding 18)
+            # would otherwise compute between the wake-up and the sensor set, which then went out
+            # late (docs/realtime.md, the sensor set late every 0.5 s)
             self.plant.prepare(self._steps_per_period)
             self.sensors.prepare()
             sleep_until(t0 + (k + 1) * self.period, self.stop_event)

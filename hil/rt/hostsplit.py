@@ -1,7 +1,8 @@
 """Split a real-time run's ticks by whether the host was taking CPU time from this machine.
 
 On a virtual machine the hypervisor runs other guests on this guest's CPUs in bursts
-("steal", the 8th field of each ``cpuN`` line of ``/proc/stat``; docs/realtime.md finding 6).
+("steal", the 8th field of each ``cpuN`` line of ``/proc/stat``; docs/realtime.md, the host's
+CPU steal).
 A tick that is late while its CPU was stolen was held back by the host, not by this process.
 ``hil bench`` samples the steal of every CPU while a demo runs (a few times a second) and
 then, with the demo's tick log (``ticks.csv``: ``t_mono``, ``lateness_s``),

@@ -6,7 +6,7 @@ one VALVE_CMD. :func:`io_floor` times exactly that, on a pair of Unix datagram s
 carry the ``swinghil`` bus's frames (:mod:`hil.can.udsbus`), with no decoding, no E2E check,
 no controller, no encoding, no telemetry: ``sock.recv`` until ``BlockingIOError``, then one
 ``sock.sendto``. Whatever a tick costs beyond this is the work the tick does; this part no
-Python code can avoid (docs/realtime.md, finding 17).
+Python code can avoid (docs/realtime.md, the floor under the one-tick goal).
 
 Two regimes:
 

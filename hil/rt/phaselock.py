@@ -12,7 +12,7 @@ arrive (docs/realtime.md, findings 2 and 11):
   next set's arrival, whenever the first tick came more than ``dt/2 + offset_s`` after its
   set (about 40 % of the starts): that set was used by no tick, and the controller's
   trajectory (eq. 7, one step per tick) stayed one period behind the plant's for the rest of
-  the ramp (docs/realtime.md, finding 15). The jump
+  the ramp (docs/realtime.md, the phase lock's start). The jump
   makes one tick interval shorter or longer than ``dt`` (between ``offset_s`` and
   ``dt + offset_s`` after the previous set's arrival), and every set is used by one tick.
 

@@ -169,9 +169,10 @@ def realtime_setup(s: RealtimeSettings, what: str = "tick thread") -> RealtimeRe
         else:  # pragma: no cover - not Linux
             rep.refused.append("SCHED_FIFO: not available on this OS")
     if s.realtime_priority > 0 and not pinned and hasattr(os, "sched_setscheduler"):
-        # unpinned helpers at SCHED_FIFO 5 (finding 3); pinned ones stay SCHED_OTHER: several
-        # SCHED_FIFO threads of one priority on one CPU never share it (no time slice), and a
-        # demo hung with its main thread running and the others waiting behind it
+        # unpinned helpers at SCHED_FIFO 5 (else the GIL inverts priorities); pinned ones stay
+        # SCHED_OTHER: several SCHED_FIFO threads of one priority on one CPU never share it
+        # (no time slice), and a demo hung with its main thread running and the others
+        # waiting behind it
         helpers = _other_threads()
         done = 0
         for tid in helpers:

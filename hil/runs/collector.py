@@ -133,7 +133,7 @@ class RunCollector:
     :meth:`add` only queues the row; every :data:`BLOCK_ROWS` rows (and before anything is
     read: :attr:`metrics`, :attr:`rows`, :meth:`columns`, :meth:`close`) the queued rows are
     processed as one array (metrics, CSV, kept rows): per row that costs a list append instead
-    of ~30 us of Python per row (the batch loop's largest cost, issue 12).
+    of ~30 us of Python per row (the batch loop's largest cost; docs/tuning.md §4).
     """
 
     def __init__(self, names: Sequence[str], csv_path: Path | None = None,

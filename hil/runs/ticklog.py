@@ -156,7 +156,8 @@ def _paired_rows(ticks: tuple[list[str], Iterator[list[float]]],
     at or before the arrival of the tick's SWING_STATE (``sample_t_mono``; a tick log without
     that column, or a tick without a measurement: the tick's start). Pairing by the tick's
     start instead pairs a tick that starts while the plant is sending its next set with that
-    set's truth, though the tick used the one before (docs/realtime.md, finding 12)."""
+    set's truth, though the tick used the one before (docs/realtime.md, the RMS figure's
+    pairing)."""
     th, trows = truth
     kh, krows = ticks
     ti = {n: i for i, n in enumerate(th)}

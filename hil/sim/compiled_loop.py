@@ -4,7 +4,7 @@
 controller, applies the supervisory limits, queues the command behind the loop delay and
 integrates the plant, with ~20 us of Python glue around the two compiled kernels (controller
 step, plant RK4) that take 6 us. :class:`CompiledLoop` runs the same periods as one numba
-function per block (issue 12: the campaign's 3000 runs of 10 s need ~20 us per period with
+function per block (docs/tuning.md §4: the campaign's 3000 runs of 10 s need ~20 us per period with
 everything): the same pure functions in the same order, so the rows equal the reference's to
 the last bit (``tests/hil/sim/test_compiled_loop.py`` holds every column of both, for ARC,
 DRC and PI, ideal, realistic and machine sensors, with and without delay and limits).

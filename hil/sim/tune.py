@@ -1,4 +1,4 @@
-"""Design-parameter search for ARC-N under a sensor noise model (``hil tune``, issue 15).
+"""Design-parameter search for ARC-N under a sensor noise model (``hil tune``; docs/tuning.md §5).
 
 Every candidate is a grid point of :data:`DEFAULT_GRID` (or the caller's grid) applied on a
 base parameter set. It runs the batch closed loop (:func:`hil.sim.batch.run_batch`) on every

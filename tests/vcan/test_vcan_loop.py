@@ -42,7 +42,7 @@ controller, candump and pytest (with the controller running, the same stall foll
 set every time: 2.8 and 2.4 s in two runs beside a busy host process, where the 3 s limit kept
 the run ACTIVE throughout; the kernel dropped no frame, /proc/net/softnet_stat). On 2026-12-21,
 with the host taking up to 3 s per 10 s of CPU time from the build machine (docs/realtime.md,
-finding 6), the same stall reached 3.3 s on every sensor message at once and failed a
+the host's CPU steal), the same stall reached 3.3 s on every sensor message at once and failed a
 fresh-clone CI at the 3 s limit: hence 5 s. _safe_report prints every state change and the
 largest wire gap of each sensor message before a failing assertion, so the cause shows in the
 CI log, with the kernel's receive-backlog drops. Beside a busy host process the run still fails

@@ -73,7 +73,7 @@ def test_demo_realtime_with_telemetry_default(tmp_path: Path, capsys) -> None:
     assert _scheduling() == before
     doc = check_run_dir(out)
     assert doc["mode"] == "real time"
-    # the real-time figures under their stable keys (issue 11; values are not asserted:
+    # the real-time figures under their stable keys (values are not asserted:
     # they depend on the machine's load; hil bench measures them)
     for key in ("active_fraction", "plant_clock_slips", "safe_episodes"):
         assert isinstance(doc[key], (int, float)), key
@@ -88,8 +88,8 @@ def test_demo_realtime_with_telemetry_default(tmp_path: Path, capsys) -> None:
     # here; tests/hil/rt/test_phaselock.py tests the lock itself)
     assert isinstance(bus["phase_lock_acquisitions"], int)
     assert 0 <= bus["phase_lock_acquisitions"] <= bus["ticks"]
-    # the plant's side of E2E (docs/realtime.md, finding 16): its rejects per reason, and
-    # the stale frames it dropped at its start
+    # the plant's side of E2E (docs/realtime.md, the plant rejecting the first commands): its
+    # rejects per reason, and the stale frames it dropped at its start
     from hil.can.codec import REASONS
 
     rej = bus["frames_rejected_emulator"]

@@ -27,7 +27,7 @@ def test_the_machine_preset_with_arc_n_meets_the_issue_15_bound(tmp_path: Path) 
     assert runs["machine-arcn"]["sensors"] == "machine"
     assert runs["machine-arcn"]["params"] == "arc-n"
     assert runs["machine-arc"]["params"] == "arc-paper"
-    # the paper's ARC on machine sensors chatters (issue 15's table); ARC-N keeps the bound
+    # the paper's ARC on machine sensors chatters (docs/tuning.md §5); ARC-N keeps the bound
     assert runs["machine-arc"]["rms_e_w"] > 3 * runs["default"]["rms_e_w"]
     assert runs["machine-arcn"]["rms_e_w"] <= 3.5e-4
     assert runs["machine-arcn"]["relief_open_s"] == 0.0

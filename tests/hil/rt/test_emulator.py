@@ -115,7 +115,8 @@ def test_the_result_counts_stale_frames_and_the_plants_rejects() -> None:
 def test_the_realtime_loop_prepares_the_next_chunk_in_its_idle_time(monkeypatch) -> None:
     """The plant's link-motion grid for the next 0.5 s was computed by the step that crossed
     into it, between the wake-up and the sensor set: every 0.5 s that set went out ~1 ms late
-    (docs/realtime.md, finding 18). The loop now prepares it after the period's frames."""
+    (docs/realtime.md, the sensor set late every 0.5 s). The loop now prepares it after the
+    period's frames."""
     sc = replace(load_scenario("const-flat"), duration_s=0.7)
     channel = f"emu-prepare-{time.monotonic_ns()}"
     bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)

@@ -1,4 +1,4 @@
-"""Closed-loop targets and theory checks on the batch simulation (docs/spec/arc.md, issue 3).
+"""Closed-loop targets and theory checks on the batch simulation (docs/spec/arc.md).
 
 The batch simulation is deterministic (ideal sensors, fixed-step RK4), so thresholds are
 exact numbers. Runs are cached per module: about 15 closed-loop runs of 10-12 s simulated
