@@ -59,9 +59,9 @@ LABELS = {
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="measure the real-time figures on this machine",
-                       description="Runs the real-time benchmark of issue 11: a series of "
-                       "real-time demos (each against a lockstep run with the same seed), "
-                       "demos with the other core loaded, the cost of one controller tick, "
+                       description="Runs the real-time benchmark (docs/performance.md): a "
+                       "series of real-time demos (each against a lockstep run with the same "
+                       "seed), demos with the other core loaded, the cost of one controller tick, "
                        "and a long run; prints a table with the goals and writes JSON.")
     p.add_argument("--runs", type=number(1, 1000, integer=True), default=20,
                    help="real-time demos in the series (default 20)")
@@ -100,7 +100,7 @@ def attribution_lines(host: dict | None) -> list[str]:
         lines.append("ticks woken more than a period late over the series: "
                      f"{host['late_ticks_quiet']:g} while the host "
                      f"left the machine alone, {host['late_ticks_stolen']:g} while it took "
-                     "CPU time (docs/realtime.md, finding 6)")
+                     "CPU time (docs/realtime.md, host steal and late ticks)")
     for miss in host.get("misses", []):
         what = ", ".join(f"{k} {_fmt(float(v))}" for k, v in miss["missed"].items())
         lines.append(f"  missed: seed {miss['seed']} ({_fmt(float(miss['host_steal_ms']))} ms "
