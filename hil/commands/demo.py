@@ -119,7 +119,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out or default_run_dir(f"demo-{scenario.name}-{args.controller}"))
     mode = "lockstep" if args.lockstep else "real time"
     bus = args.interface or ("virtual" if args.lockstep else "swinghil (plant in its own process)")
-    print(f"hil demo: {args.controller.upper()} on {scenario.name}, {mode}, {bus}, "
+    law = args.controller.upper() + ("-N" if params.conditioned and args.controller == "arc"
+                                     else "")
+    print(f"hil demo: {law} (parameter set {params.name}) on {scenario.name}, {mode}, {bus}, "
           f"sensors {args.sensors}", file=sys.stderr)
     status = None if args.quiet or (args.lockstep and not sys.stderr.isatty()) else _status_line
     with StopSignals() as stop:

@@ -51,8 +51,11 @@ def test_demo_lockstep_writes_the_run(tmp_path: Path, capsys: pytest.CaptureFixt
     assert doc["bus"]["final_state"] == "ACTIVE"
     assert doc["bus"]["state_at_plant_end"] == "ACTIVE"
     assert doc["rms_e_w"] < 1e-3
-    printed = capsys.readouterr().out
+    captured = capsys.readouterr()
+    printed = captured.out
     assert "RMS e_w [rad/s]" in printed and f"results in {out}" in printed
+    # the header names the law and the set it runs: the default is ARC-N, not the paper's ARC
+    assert "hil demo: ARC-N (parameter set arc-n) on " in captured.err
 
 
 def _scheduling() -> tuple[int, set[int]] | None:
