@@ -177,7 +177,7 @@ class ARCNController(ARCController):
     def _sign(self, v: float) -> None:
         self._ns[kn.S_SIGN] = v
 
-    @property  # type: ignore[override]
+    @property
     def disturbance(self) -> tuple[float, float, float]:
         """``(d^, r^, m^)`` the loss feedforward uses (:meth:`_disturbance`)."""
         d = self._ns
