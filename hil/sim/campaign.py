@@ -62,7 +62,7 @@ from hil.runs.collector import Metrics
 from hil.sim.compiled_loop import COLUMNS as ROW_COLUMNS
 from hil.sim.compiled_loop import loop_rows
 from plant_emulator.machine import MachineTruth, default_machine_truth
-from plant_emulator.params import load_plant_params
+from plant_emulator.params import PlantParams, load_plant_params
 from plant_emulator.plant import Plant
 from plant_emulator.scenario import SCENARIO_DIR, Scenario, load_scenario
 from plant_emulator.sensors import SensorModel
@@ -376,6 +376,9 @@ class Context:
     beta_e: float  #: the plant's nominal bulk modulus [bar]
     machine: MachineTruth
     variants: list[dict[str, float]] = field(repr=False)
+    #: the shipped plant parameters, read once per process (every run's plant starts from
+    #: them; reading the TOML per run cost ~9 % of a run)
+    plant_params: PlantParams | None = field(default=None, repr=False)
 
 
 def _nominal(scenario: Scenario) -> dict[str, float]:
@@ -434,9 +437,11 @@ def context(spec_json: str) -> Context:
                 "from the same checkout and files, and leave them unchanged while it runs")
     scenario = load_scenario(spec.scenario)
     nominal = _nominal(scenario)
-    beta_e = scenario.beta_e if scenario.beta_e is not None else load_plant_params().beta_e
+    plant_params = load_plant_params()
+    beta_e = scenario.beta_e if scenario.beta_e is not None else plant_params.beta_e
     return Context(spec, scenario, load_controller_params(spec.params), nominal, beta_e,
-                   scenario.machine or default_machine_truth(), variants_of(spec, nominal))
+                   scenario.machine or default_machine_truth(), variants_of(spec, nominal),
+                   plant_params)
 
 
 def spec_json(spec: CampaignSpec) -> str:
@@ -519,7 +524,7 @@ def run_one(ctx: Context, variant: int, controller: str) -> dict[str, Any]:
     v = ctx.variants[variant]
     sc = variant_scenario(ctx, variant, v)
     p = ctx.params
-    plant = Plant.from_scenario(sc, dt=ctx.spec.plant_dt)
+    plant = Plant.from_scenario(sc, params=ctx.plant_params, dt=ctx.spec.plant_dt)
     sensors = SensorModel(sc.sensors, seed=variant_seed(ctx.spec.seed, variant))
     ctrl = make_controller(controller, p)
     t0 = time.perf_counter()
