@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import signal
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -69,7 +70,10 @@ class PlantRealtime:
 
 
 def cmd_emulator(args: argparse.Namespace) -> int:
-    die_with_parent_if_asked()  # the demo's plant process: SIGTERM when the demo is gone
+    # The demo's plant process ends when the demo is gone, with SIGKILL: nothing reads its
+    # outputs any more, and its SIGTERM path (a graceful stop across its threads) could be
+    # caught mid-lock and wait for ever (seen in about one of seven killed demos here).
+    die_with_parent_if_asked(signal.SIGKILL)
     setup_logging(args.log_level)
     check_output_file(args.out)
     if args.log is not None:
