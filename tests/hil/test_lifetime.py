@@ -16,18 +16,7 @@ import pytest
 
 from hil.lifetime import PARENT_ENV, child_env, die_with_parent_if_asked
 from tests.hil.commands.test_demo_cli import short_scenario
-
-
-def _gone(pid: int, within_s: float) -> bool:
-    deadline = time.monotonic() + within_s
-    while time.monotonic() < deadline:
-        try:
-            if psutil.Process(pid).status() == psutil.STATUS_ZOMBIE:
-                return True
-        except psutil.NoSuchProcess:
-            return True
-        time.sleep(0.05)
-    return False
+from tests.hil.processes import process_gone
 
 
 def test_the_demos_plant_process_ends_with_a_killed_demo(tmp_path: Path) -> None:
@@ -48,7 +37,7 @@ def test_the_demos_plant_process_ends_with_a_killed_demo(tmp_path: Path) -> None
         assert plant is not None, "the demo did not start its plant process"
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
-        assert _gone(plant, 10.0), "the plant process outlived the demo"
+        assert process_gone(plant, 10.0), "the plant process outlived the demo"
     finally:
         if proc.poll() is None:
             proc.kill()

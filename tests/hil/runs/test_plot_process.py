@@ -16,6 +16,7 @@ import pytest
 
 from hil.runs.plot_process import PlotProcess
 from hil.runs.plots import plot_run
+from tests.hil.processes import process_gone
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")
 
@@ -156,22 +157,6 @@ def test_split_waits_for_the_child_when_the_helper_fails(tmp_path: Path) -> None
     assert (tmp_path / "velocity.png").stat().st_size > 1000
 
 
-def _gone(pid: int, within_s: float) -> bool:
-    """True once process ``pid`` has ended (a zombie waiting for its reaper counts as ended)
-    within ``within_s`` seconds."""
-    import psutil
-
-    deadline = time.monotonic() + within_s
-    while time.monotonic() < deadline:
-        try:
-            if psutil.Process(pid).status() == psutil.STATUS_ZOMBIE:
-                return True
-        except psutil.NoSuchProcess:
-            return True
-        time.sleep(0.05)
-    return False
-
-
 def _children(pid: int, timeout_s: float) -> list[int]:
     """The child pids of ``pid`` once it has one (polling; [] after ``timeout_s``)."""
     import psutil
@@ -197,7 +182,7 @@ def test_a_simulate_stopped_at_its_start_leaves_no_helper(tmp_path: Path) -> Non
         assert kids, "hil simulate did not start its plot helper"
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=60)
-        left = [pid for pid in kids if not _gone(pid, 5.0)]
+        left = [pid for pid in kids if not process_gone(pid, 5.0)]
         assert not left, f"processes outlived hil simulate: {left}"
     finally:
         if proc.poll() is None:
@@ -217,12 +202,12 @@ def test_the_helper_ends_when_its_parent_is_killed(tmp_path: Path) -> None:
                             stdout=subprocess.PIPE, text=True)
     try:
         helper = int(proc.stdout.readline())  # type: ignore[union-attr]
-        assert not _gone(helper, 0.2)  # it runs while its parent does
+        assert not process_gone(helper, 0.2)  # it runs while its parent does
         proc.stdin.write("\n")  # type: ignore[union-attr]
         proc.stdin.flush()  # type: ignore[union-attr]
         proc.wait(timeout=30)
         assert proc.returncode == -signal.SIGKILL
-        assert _gone(helper, 5.0), "the helper outlived its parent"
+        assert process_gone(helper, 5.0), "the helper outlived its parent"
     finally:
         if proc.poll() is None:
             proc.kill()
