@@ -28,7 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from hil.child import hil_command
+from hil.common.child import hil_command
 
 TARGET_S = 20.0
 

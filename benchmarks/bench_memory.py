@@ -21,7 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hil.child import code_command, hil_command
+from hil.common.child import code_command, hil_command
 from tests.tomlwrite import dumps
 
 if sys.version_info >= (3, 11):

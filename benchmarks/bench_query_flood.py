@@ -38,8 +38,8 @@ from pathlib import Path
 from typing import Any
 
 from controller.params import load_controller_params
-from hil.child import code_command
-from hil.rt.demo import bus_metrics, run_demo
+from hil.common.child import code_command
+from hil.harness.demo import bus_metrics, run_demo
 from hil.telemetry import publisher as publisher_module
 from hil.telemetry.service import ServiceTelemetry, free_loopback_port, open_publisher
 from hil.telemetry.zenoh_config import ZenohOptions, profile_config

@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.child import code_command, hil_command, module_command
-from hil.runs.ticklog import join_run, read_csv
+from hil.common.child import code_command, hil_command, module_command
+from hil.runs.join import join_run, read_csv
 
 PY = sys.executable
 POLICY = "[fault_policy]\nstale_cycles = 40.0\n[delay]\nmonitor = {monitor}\n"

@@ -22,8 +22,8 @@ import time
 from pathlib import Path
 
 from controller.params import load_controller_params
-from hil.child import code_command
-from hil.rt.demo import bus_metrics, run_demo
+from hil.common.child import code_command
+from hil.harness.demo import bus_metrics, run_demo
 from hil.telemetry.service import ServiceTelemetry, free_loopback_port, open_publisher
 from hil.telemetry.zenoh_config import ZenohOptions
 from plant_emulator.scenario import load_scenario, scenario_from_dict

@@ -10,7 +10,7 @@ A script, not a test (timings are reported, never asserted)::
 It prints the wake-up lateness p50 / p99 / max, the wake-ups more than one period late
 (what the service counts as an overrun), and how those split between the seconds in which
 the host took CPU time from this machine (>= 10 ms on a CPU, as ``hil bench`` splits the
-demo's ticks, hil/rt/hostsplit.py) and the seconds it did not. If a C loop with no work
+demo's ticks, hil/bench/hostsplit.py) and the seconds it did not. If a C loop with no work
 misses deadlines only while the host steals, then so will the demo, whatever its code
 (docs/realtime.md, the floor under the one-tick goal).
 
@@ -33,8 +33,8 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hil.rt.bench import host_steal_ms
-from hil.rt.hostsplit import STOLEN_MS
+from hil.bench.hostsplit import STOLEN_MS
+from hil.bench.suite import host_steal_ms
 
 #: argv = period [s], seconds, cpu (-1: no pinning); prints one JSON document at the end:
 #: every wake-up's lateness would be 120 000 numbers for 10 min, so it keeps per-second

@@ -1,6 +1,6 @@
 """The floor under one controller tick: the tick's bare system calls (three frames received,
 the empty queue found, one frame sent, on the ``swinghil`` bus's Unix datagram sockets),
-timed in CPython (:func:`hil.rt.iofloor.io_floor`) and in C (the same calls, compiled here
+timed in CPython (:func:`hil.bench.iofloor.io_floor`) and in C (the same calls, compiled here
 with the system's C compiler when there is one), back to back and once per 5 ms period.
 
 A script, not a test (timings are reported, never asserted)::
@@ -29,7 +29,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hil.rt.iofloor import FRAMES_PER_TICK, io_floor
+from hil.bench.iofloor import FRAMES_PER_TICK, io_floor
 
 #: the same tick in C: argv = period [s], ticks, frames per tick, spin (0/1); prints JSON
 C_SOURCE = r"""

@@ -1,5 +1,5 @@
 """Where the time of one controller tick goes: ``hil bench``'s "controller alone" tick
-(:func:`hil.rt.bench.tick_cost`: the demo's ``swinghil`` bus, virtual time, telemetry handed
+(:func:`hil.bench.suite.tick_cost`: the demo's ``swinghil`` bus, virtual time, telemetry handed
 to a real Zenoh publisher) with each part of :meth:`ControllerService.tick` timed apart.
 
 A script, not a test (timings are reported, never asserted)::
@@ -32,9 +32,9 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from controller.params import load_controller_params
-from hil.rt import bench
-from hil.rt import service as service_mod
-from hil.rt.inputs import InputStore
+from hil.bench import suite as bench
+from hil.service import service as service_mod
+from hil.service.inputs import InputStore
 
 PARTS = {"drain": (InputStore, "drain"), "checks": (service_mod.ControllerService, "_check_inputs"),
          "controller": (service_mod.ControllerService, "_run_controller"),

@@ -36,7 +36,7 @@ SENDER = r"""
 import math, os, sys, threading, time
 from hil.can.bus import open_bus
 from hil.can.codec import Codec
-from hil.rt.emulator import sleep_until
+from hil.emulator.node import sleep_until
 channel, duration, cpu = sys.argv[1], float(sys.argv[2]), int(sys.argv[3])
 if cpu >= 0:
     os.sched_setaffinity(0, {cpu})
@@ -65,14 +65,14 @@ def run_once(field: str, value: float, seconds: float) -> dict[str, Any]:
     """One run in this process: the service for ``seconds`` with ``field`` = ``value``."""
     from controller.factory import make_controller
     from controller.params import load_controller_params
+    from hil.bench import suite as bench
     from hil.can import frames
     from hil.can.bus import id_filters, open_bus
     from hil.can.codec import Codec
-    from hil.child import code_command
-    from hil.rt import bench
+    from hil.common.child import code_command
+    from hil.harness.demo import DEMO_CONTROLLER_RT, demo_cpus
     from hil.rt.clock import MonotonicClock
-    from hil.rt.demo import DEMO_CONTROLLER_RT, demo_cpus
-    from hil.rt.service import ControllerService, ServiceConfig
+    from hil.service.service import ControllerService, ServiceConfig
 
     params = load_controller_params()
     sender_cpu, ctrl_cpu = demo_cpus()

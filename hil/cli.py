@@ -84,7 +84,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         if isinstance(exc, OSError) and exc.errno in DISK_ERRNOS:
             # a full (or failing) disk anywhere a command writes: one line, not a traceback
-            from hil.runs.outputs import OutputWriteError, write_failure
+            from hil.common.outputs import OutputWriteError, write_failure
 
             print(f"hil {args.command}: error: {OutputWriteError(write_failure(None, exc))}",
                   file=sys.stderr)

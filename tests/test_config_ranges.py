@@ -17,7 +17,7 @@ import pytest
 from controller.model import MACHINE_FILE as NOMINAL_MACHINE_FILE
 from controller.model import ModelDataError, load_machine
 from controller.params import PARAM_SETS, ControllerParamsError, load_controller_params
-from hil.rt.config import DEFAULT_SERVICE_CONFIG, ConfigError, load_service_config
+from hil.service.config import DEFAULT_SERVICE_CONFIG, ConfigError, load_service_config
 from plant_emulator.machine import MACHINE_FILE, MachineFileError, load_machine_truth
 from plant_emulator.params import PARAMS_FILE, PlantParamsError, load_plant_params
 from plant_emulator.scenario import SCENARIO_DIR, ScenarioError, load_scenario
@@ -99,7 +99,7 @@ def test_nan_stale_limit_cannot_switch_the_safety_off(tmp_path: Path) -> None:
     bad.write_text("[fault_policy]\nstale_cycles = nan\n")
     with pytest.raises(ConfigError, match=r"fault_policy\.stale_cycles"):
         load_service_config(bad)
-    from hil.rt.service import ServiceConfig
+    from hil.service.service import ServiceConfig
 
     with pytest.raises(ConfigError, match="stale_cycles"):
         ServiceConfig(stale_cycles=float("nan"))

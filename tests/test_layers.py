@@ -70,9 +70,8 @@ def test_pure_layers_load_without_the_others(package: str) -> None:
 
 HEAVY = {"zenoh", "matplotlib", "rich", "json5"}
 LEAN_MODULES = sorted(
-    [*(REPO / "hil" / "can").glob("*.py"),
-     *(REPO / "hil" / "rt" / m for m in ("service.py", "state.py", "inputs.py", "clock.py",
-                                        "config.py", "realtime.py", "delay.py", "stats.py"))]
+    [*(REPO / "hil" / "can").glob("*.py"), *(REPO / "hil" / "rt").glob("*.py"),
+     *(REPO / "hil" / "service").glob("*.py")]
 )
 
 

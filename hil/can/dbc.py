@@ -332,7 +332,7 @@ class Database:
         """A controller input's cycle time must lie in the safety limits' range
         (hil/configs/safety.toml): its stale limit, hence the fault reaction time, is a
         multiple of it, and a cycle shorter than 1 ms would flood the bus."""
-        from hil.safety import safety_limits
+        from hil.common.safety import safety_limits
 
         lim = safety_limits()
         ms = spec.cycle_s * 1000.0

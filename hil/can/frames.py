@@ -8,11 +8,22 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from enum import IntEnum
 
 from controller.types import Command, Measurement
 from hil.can.codec import Codec, Frame
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorReading
+
+
+class State(IntEnum):
+    """CTRL_STATUS state (the DBC's value table)."""
+
+    INIT = 0
+    ACTIVE = 1
+    SAFE = 2
+    FAULT = 3
+
 
 #: the controller's input messages and the lockstep "sensor set" (one per control period)
 INPUTS: tuple[str, ...] = ("SWING_STATE", "MOTOR_PRESSURES", "LINK_ANGLES", "OPERATOR_CMD")

@@ -52,7 +52,7 @@ from typing import Any
 
 import can
 
-from hil.runs.outputs import keep_whole_lines
+from hil.common.outputs import keep_whole_lines
 
 log = logging.getLogger("hil.can.logtap")
 

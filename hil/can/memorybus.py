@@ -1,4 +1,4 @@
-"""An in-memory CAN bus for the single-threaded co-simulation (hil/rt/cosim.py).
+"""An in-memory CAN bus for the single-threaded co-simulation (hil/harness/cosim.py).
 
 python-can's ``virtual`` interface deep-copies every frame for every receiver and passes it
 through a locked ``queue.Queue``: right for threads sharing a bus, and a third of the

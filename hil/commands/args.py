@@ -113,14 +113,14 @@ def load_checked_scenario(name_or_path: str | Path, dbc: Path | None = None) -> 
     scenario = load_scenario(name_or_path)
     codec = Codec(dbc)
     check_scenario_fits(scenario, codec)
-    from hil.rt.faultplan import plant_side_plan
+    from hil.faults.plan import plant_side_plan
 
     plant_side_plan(scenario, (), codec)  # its [[faults]], checked at start-up
     return scenario
 
 
 def add_fault_args(parser: argparse.ArgumentParser) -> None:
-    """``--fault KIND[:TARGET]@START+DURATION[=PARAM]`` (repeatable; hil/rt/faultplan.py)."""
+    """``--fault KIND[:TARGET]@START+DURATION[=PARAM]`` (repeatable; hil/faults/plan.py)."""
     parser.add_argument("--fault", action="append", default=[], metavar="SPEC",
                         help="inject a fault on the plant's side, e.g. drop:SWING_STATE@2+0.05, "
                         "stuck:omega@2+0.2, payload@3+5=2 (repeatable; with the scenario's "

@@ -1,5 +1,5 @@
 """``hil bench``: the real-time figures (demo series, loaded demo, one tick, long run) with
-their goals, in one table, and the whole measurement as JSON (hil/rt/bench.py)."""
+their goals, in one table, and the whole measurement as JSON (hil/bench/suite.py)."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import sys
 from pathlib import Path
 
 from hil.commands.args import number
-from hil.commands.progress import print_table, summary_table
-from hil.jsonsafe import json_safe
-from hil.runs.outputs import atomic_text, check_output_file
+from hil.common.jsonsafe import json_safe
+from hil.common.outputs import atomic_text, check_output_file
+from hil.common.progress import print_table, summary_table
 
 #: figure -> what the table calls it
 LABELS = {
@@ -83,7 +83,7 @@ def _fmt(v: float) -> str:
 
 
 def attribution_lines(host: dict | None) -> list[str]:
-    """The series' misses against the host's steal, in words (hil.rt.bench.attribution)."""
+    """The series' misses against the host's steal, in words (hil.bench.suite.attribution)."""
     if not host or not host.get("runs"):
         return []
     rho = host["spearman_steal"]
@@ -113,7 +113,7 @@ def attribution_lines(host: dict | None) -> list[str]:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from hil.rt.bench import GOALS, meets, run_bench
+    from hil.bench.suite import GOALS, meets, run_bench
 
     check_output_file(args.json, "--json")
     runs, loaded, long_s = args.runs, args.loaded_runs, args.long_s

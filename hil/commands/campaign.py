@@ -126,8 +126,8 @@ def _grid(text: str | None, ranges: dict[str, tuple[float, float]]) -> tuple[str
 
 
 def cmd_campaign(args: argparse.Namespace) -> int:
-    from hil.commands.progress import console, print_table, summary_table
-    from hil.runs.outputs import check_output_dir
+    from hil.common.outputs import check_output_dir
+    from hil.common.progress import console, print_table, summary_table
     from hil.sim.campaign import run_campaign
 
     samples = _int("--samples", args.samples, 1, 1_000_000)

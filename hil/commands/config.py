@@ -1,5 +1,5 @@
 """``hil config check FILE``: validate a gateway configuration (or service settings) file and
-print the effective configuration (hil/rt/gateway.py)."""
+print the effective configuration (hil/deploy/gateway.py)."""
 
 from __future__ import annotations
 
@@ -55,7 +55,7 @@ def render_toml(doc: dict[str, Any]) -> str:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from hil.rt.gateway import check_gateway_config, load_gateway_config
+    from hil.deploy.gateway import check_gateway_config, load_gateway_config
 
     cfg = load_gateway_config(args.file)
     notes = check_gateway_config(cfg)

@@ -25,10 +25,9 @@ from hil.commands.args import (
     add_telemetry_arguments,
 )
 from hil.commands.signals import StopSignals
-from hil.logs import setup_logging
-from hil.rt.clock import MonotonicClock, VirtualClock
-from hil.rt.config import check_fault_reaction
-from hil.rt.gateway import (
+from hil.common.logs import setup_logging
+from hil.common.outputs import OutputWriteError, check_output_file
+from hil.deploy.gateway import (
     GatewayConfig,
     GatewayConfigError,
     StartupMonitor,
@@ -37,10 +36,11 @@ from hil.rt.gateway import (
     check_dbc,
     load_gateway_config,
 )
-from hil.rt.sdnotify import ServiceNotifier
-from hil.rt.service import ControllerService
-from hil.runs.outputs import OutputWriteError, check_output_file
-from hil.runs.ticklog import TickRecorder, fanout
+from hil.deploy.sdnotify import ServiceNotifier
+from hil.rt.clock import MonotonicClock, VirtualClock
+from hil.service.config import check_fault_reaction
+from hil.service.service import ControllerService
+from hil.service.ticklog import TickRecorder, fanout
 from hil.telemetry.service import DEMO_LISTEN, print_endpoint, service_telemetry
 from hil.telemetry.zenoh_config import PROFILES, ZenohOptions, profile_config
 

@@ -111,7 +111,7 @@ def cmd_dashboard(args: argparse.Namespace) -> int:
     hub = Hub(window_s=args.window, history_s=args.history)
     source: object
     if args.replay is not None:
-        from hil.dashboard.replay import ReplayPlayer, load_replay
+        from hil.dashboard.recording import ReplayPlayer, load_replay
 
         recording = load_replay(args.replay, args.events, args.machine_id)
         source = ReplayPlayer(hub, recording, speed=args.speed, paused=args.paused)

@@ -18,14 +18,14 @@ from hil.commands.args import (
     load_checked_scenario,
     telemetry_from_args,
 )
-from hil.commands.progress import print_table, summary_table
 from hil.commands.signals import StopSignals
-from hil.rt.demo import DemoResult, bus_metrics, run_demo
-from hil.rt.emulator import Emulator
-from hil.rt.faultplan import plant_side_plan
-from hil.rt.service import ControllerService
-from hil.runs.outputs import check_output_dir
+from hil.common.outputs import check_output_dir
+from hil.common.progress import print_table, summary_table
+from hil.emulator.node import Emulator
+from hil.faults.plan import plant_side_plan
+from hil.harness.demo import DemoResult, bus_metrics, run_demo
 from hil.runs.results import default_run_dir, write_run
+from hil.service.service import ControllerService
 from hil.telemetry.publisher import PlantTruthPublisher
 from hil.telemetry.service import DEMO_LISTEN, print_endpoint, truth_record
 from plant_emulator.scenario import Scenario
@@ -183,7 +183,7 @@ def _run(args: argparse.Namespace, scenario: Scenario, params: ControllerParams,
 
 
 def state_rows(b: dict) -> list[tuple[str, str]]:
-    """The summary's state rows from :func:`~hil.rt.demo.bus_metrics`: the state at the
+    """The summary's state rows from :func:`~hil.harness.demo.bus_metrics`: the state at the
     plant's end, and the service's last one, with why it is SAFE when the plant's end was not
     (the plant stops first, then its inputs go stale: by design, and outside every figure)."""
     end, final = b.get("state_at_plant_end"), b["final_state"]

@@ -22,15 +22,15 @@ from hil.commands.args import (
     truth_publisher_from_args,
 )
 from hil.commands.signals import StopSignals
-from hil.lifetime import die_with_parent_if_asked
-from hil.logs import setup_logging
-from hil.rt.emulator import Emulator
-from hil.rt.faultplan import fault_record, plant_side_plan
-from hil.runs.outputs import OutputWriteError, atomic_text, check_output_file, write_failure
+from hil.common.lifetime import die_with_parent_if_asked
+from hil.common.logs import setup_logging
+from hil.common.outputs import OutputWriteError, atomic_text, check_output_file, write_failure
+from hil.emulator.node import Emulator
+from hil.faults.plan import fault_record, plant_side_plan
 from hil.telemetry.service import truth_record
 from plant_emulator.sensors import sensor_preset
 
-log = logging.getLogger("hil.rt.emulator")
+log = logging.getLogger("hil.emulator.node")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -1,4 +1,4 @@
-"""``hil faults``: the fault matrix (hil/rt/faultmatrix.py): every fault of the fault policy
+"""``hil faults``: the fault matrix (hil/harness/faultmatrix.py): every fault of the fault policy
 on the paper scenario in the deterministic co-simulation, each against its written-down
 expectation; ``DIR/matrix.md`` + ``DIR/matrix.json``, exit code 1 when a row is not ok."""
 
@@ -9,9 +9,9 @@ import json
 import sys
 from pathlib import Path
 
-from hil.commands.progress import print_table, progress_bar, summary_table
-from hil.jsonsafe import json_safe
-from hil.runs.outputs import atomic_text, check_output_dir
+from hil.common.jsonsafe import json_safe
+from hil.common.outputs import atomic_text, check_output_dir
+from hil.common.progress import print_table, progress_bar, summary_table
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -35,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_faults(args: argparse.Namespace) -> int:
     import tempfile
 
-    from hil.rt.faultmatrix import CASES, markdown, run_matrix
+    from hil.harness.faultmatrix import CASES, markdown, run_matrix
 
     out = check_output_dir(args.out)
     cases = [c for c in CASES if args.only.lower() in c.name.lower()]

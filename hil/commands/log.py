@@ -49,7 +49,7 @@ def cmd_convert(args: argparse.Namespace) -> int:
     import tempfile
 
     from hil.can.logtap import LogTapError, check_log_path, open_logger, open_reader
-    from hil.runs.outputs import check_output_file
+    from hil.common.outputs import check_output_file
 
     if args.input.resolve() == args.output.resolve():
         raise LogTapError(f"OUT {args.output}: the same file as IN; give another name")

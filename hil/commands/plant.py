@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from hil.commands.args import PLANT_DT, number
-from hil.runs.outputs import check_output_dir
+from hil.common.outputs import check_output_dir
 from hil.sim.plant_step import default_out_dir, run_plant_step, summary_lines, write_step
 from plant_emulator.scenario import builtin_scenarios, load_scenario
 

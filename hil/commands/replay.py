@@ -1,5 +1,5 @@
 """``hil replay``: feed a controller CAN log's input frames through the controller in virtual
-time and compare its VALVE_CMD currents with the recorded ones (hil/rt/replay.py)."""
+time and compare its VALVE_CMD currents with the recorded ones (hil/harness/replay.py)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from hil.commands.args import add_controller_args, number
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from hil.rt.replay import CURRENT_LSB_MA, REFERENCE_LOG
+    from hil.harness.replay import CURRENT_LSB_MA, REFERENCE_LOG
 
     p = sub.add_parser(
         "replay", help="replay a controller CAN log through the controller and compare "
@@ -42,17 +42,17 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from hil.rt.replay import REFERENCE_LOG, format_result, make_reference, replay
+    from hil.harness.replay import REFERENCE_LOG, format_result, make_reference, replay
 
     path = args.log or REFERENCE_LOG
     config = None
     if args.config is not None:
-        from hil.rt.gateway import load_gateway_config
+        from hil.deploy.gateway import load_gateway_config
 
         config = load_gateway_config(args.config).service_config()
     if args.update_ref:
         from hil.can.logtap import check_log_path
-        from hil.runs.outputs import check_output_file
+        from hil.common.outputs import check_output_file
 
         check_output_file(check_log_path(path, "LOG"), "LOG")
         print(f"recording {path} (controller and emulator in lockstep, paper-flat) ...",

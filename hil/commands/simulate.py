@@ -10,9 +10,9 @@ from pathlib import Path
 
 from controller.params import DEFAULT_SET, PAPER_SET, ControllerParams, load_controller_params
 from hil.commands.args import PLANT_DT, SEED, load_checked_scenario, number
-from hil.commands.progress import print_table, progress_bar, summary_table
 from hil.commands.signals import StopSignals
-from hil.runs.outputs import atomic_text, check_output_dir
+from hil.common.outputs import atomic_text, check_output_dir
+from hil.common.progress import print_table, progress_bar, summary_table
 from hil.runs.plot_process import PlotProcess
 from hil.runs.results import default_run_dir, metrics_document, write_run
 from hil.sim.batch import run_batch

@@ -1,4 +1,4 @@
-"""``hil soak``: a long co-simulated run with a random fault schedule (hil/rt/soak.py):
+"""``hil soak``: a long co-simulated run with a random fault schedule (hil/harness/soak.py):
 no crash, traced memory flat after the first minute, no record lost, SAFE only on a fault;
 ``DIR/soak.json`` and ``DIR/memory.png``, exit code 1 when it is not ok."""
 
@@ -10,10 +10,10 @@ import sys
 from pathlib import Path
 
 from hil.commands.args import SEED, number
-from hil.commands.progress import progress_bar
 from hil.commands.signals import StopSignals
-from hil.jsonsafe import json_safe
-from hil.runs.outputs import atomic_text, check_output_dir
+from hil.common.jsonsafe import json_safe
+from hil.common.outputs import atomic_text, check_output_dir
+from hil.common.progress import progress_bar
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -35,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_soak(args: argparse.Namespace) -> int:
-    from hil.rt.soak import run_soak
+    from hil.harness.soak import run_soak
 
     out = check_output_dir(args.out)
     with StopSignals() as signals, progress_bar(f"soak {args.minutes:g} min") as update:

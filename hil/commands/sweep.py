@@ -16,9 +16,9 @@ from pathlib import Path
 from controller.factory import CONTROLLER_KINDS
 from controller.params import DEFAULT_SET, load_controller_params
 from hil.commands.args import PLANT_DT, SEED, load_checked_scenario
-from hil.commands.progress import print_table, summary_table
-from hil.jsonsafe import json_safe
-from hil.runs.outputs import atomic_text, check_output_dir
+from hil.common.jsonsafe import json_safe
+from hil.common.outputs import atomic_text, check_output_dir
+from hil.common.progress import print_table, summary_table
 from hil.runs.plots import save_png
 from hil.runs.results import default_run_dir
 from hil.sim.sweep import ROW_KEYS, SweepError, parse_value, sweep, sweepable_params

@@ -22,7 +22,7 @@ from hil.commands.args import (
     options_from_args,
 )
 from hil.commands.signals import StopSignals
-from hil.runs.outputs import OutputPathError, check_output_dir, check_output_file
+from hil.common.outputs import OutputPathError, check_output_dir, check_output_file
 
 
 def _common(p: argparse.ArgumentParser) -> None:

@@ -19,9 +19,9 @@ from pathlib import Path
 
 from controller.params import DEFAULT_SET, load_controller_params
 from hil.commands.args import PLANT_DT, load_checked_scenario, number
-from hil.commands.progress import print_table, progress_bar, summary_table
-from hil.jsonsafe import json_safe
-from hil.runs.outputs import atomic_text, check_output_dir
+from hil.common.jsonsafe import json_safe
+from hil.common.outputs import atomic_text, check_output_dir
+from hil.common.progress import print_table, progress_bar, summary_table
 from hil.runs.results import default_run_dir
 from hil.sim.sweep import parse_value
 from hil.sim.tune import (

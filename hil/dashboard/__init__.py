@@ -4,7 +4,7 @@ A separate process, a Zenoh subscriber like any other (never imported by the con
 
 - :mod:`hil.dashboard.live`: subscribers on ``swing-hil/*/controller/{telemetry,events}`` and
   a poller of each machine's ``status`` queryable;
-- :mod:`hil.dashboard.replay`: a JSON Lines recording played at 1x/10x or stepped, no Zenoh;
+- :mod:`hil.dashboard.recording`: a JSON Lines recording played at 1x/10x or stepped, no Zenoh;
 - :mod:`hil.dashboard.hub`: per machine, the recent rows, the state timeline and the event
   markers, and what each browser has been sent;
 - :mod:`hil.dashboard.decimate`: min/max per pixel column (no peak is hidden);

@@ -252,11 +252,11 @@ def _finite_query(value: str | None) -> float | None:
 
 
 def dumps(msg: Any) -> str:
-    """Strict JSON (no NaN/inf); odd values are mapped to null by hil.jsonsafe."""
+    """Strict JSON (no NaN/inf); odd values are mapped to null by hil.common.jsonsafe."""
     try:
         return json.dumps(msg, allow_nan=False, separators=(",", ":"))
     except (ValueError, TypeError):
-        from hil.jsonsafe import json_safe
+        from hil.common.jsonsafe import json_safe
 
         return json.dumps(json_safe(msg), allow_nan=False, separators=(",", ":"))
 

@@ -27,7 +27,7 @@ from typing import IO
 
 import numpy as np
 
-from hil.runs.outputs import keep_whole_lines, write_failure
+from hil.common.outputs import keep_whole_lines, write_failure
 
 #: rows kept in memory before thinning starts (measured: plotting 100 000 rows took ~190 MB)
 DEFAULT_MAX_ROWS = 20_000

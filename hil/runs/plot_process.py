@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from hil.lifetime import die_with_parent
+from hil.common.lifetime import die_with_parent
 
 log = logging.getLogger(__name__)
 

@@ -28,7 +28,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from hil.runs.outputs import atomic_write
+from hil.common.outputs import atomic_write
 
 #: figure size [inch] and resolution [dots per inch] of every PNG
 FIG_SIZE_IN = (8.0, 4.5)

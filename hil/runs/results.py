@@ -12,9 +12,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from hil import version
-from hil.jsonsafe import json_safe
-from hil.runs.outputs import OutputWriteError, atomic_text, atomic_write, write_failure
-from hil.sim.batch import COLUMNS, RunResult
+from hil.common.jsonsafe import json_safe
+from hil.common.outputs import OutputWriteError, atomic_text, atomic_write, write_failure
+from hil.runs.run import COLUMNS, RunResult
 
 if TYPE_CHECKING:  # pragma: no cover - the helper is only handed in
     from hil.runs.plot_process import PlotProcess
@@ -124,6 +124,6 @@ def write_fault_csv(faults: list[dict], path: Path) -> Path:
 def _windows(faults: list[dict]) -> list[tuple[float, float, str]]:
     if not faults:
         return []
-    from hil.rt.faultplan import windows_from_records
+    from hil.faults.plan import windows_from_records
 
     return windows_from_records(faults)

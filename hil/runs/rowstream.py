@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from hil.runs.outputs import keep_whole_lines, write_failure
+from hil.common.outputs import keep_whole_lines, write_failure
 
 log = logging.getLogger("hil.runs.rowstream")
 

@@ -14,42 +14,18 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
-
-import numpy as np
 
 from controller.factory import make_controller
 from controller.limits import CommandLimiter
 from controller.params import ControllerParams
 from hil.runs.collector import DEFAULT_MAX_ROWS, RunCollector
-from hil.sim.compiled_loop import COLUMNS as LOOP_COLUMNS
+from hil.runs.run import COLUMNS, RunResult
 from hil.sim.compiled_loop import loop_rows
 from hil.sim.loop import Delay
 from plant_emulator.plant import Plant
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorModel
-
-COLUMNS = LOOP_COLUMNS  #: timeseries.csv columns, in order (units: docs/spec/arc.md)
-
-
-@dataclass
-class RunResult:
-    """One closed-loop run: per-period columns plus its summary metrics.
-
-    ``columns`` holds every row of a short run; a long one is thinned to every
-    ``stride``-th row (bounded memory, :mod:`hil.runs.collector`); the metrics and the
-    ``timeseries`` CSV (when one was streamed) cover every row.
-    """
-
-    scenario: str
-    controller: str
-    params: str
-    columns: dict[str, np.ndarray]
-    metrics: dict[str, object] = field(default_factory=dict)
-    timeseries: Path | None = None  #: the full-resolution timeseries.csv, if streamed
-    stride: int = 1
-
 
 #: periods between progress reports and stop checks (a block of the compiled loop)
 PROGRESS_PERIODS = 2000

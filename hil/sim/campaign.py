@@ -57,9 +57,9 @@ import numpy as np
 from controller.factory import CONTROLLER_KINDS, make_controller
 from controller.limits import CommandLimiter
 from controller.params import DEFAULT_SET, ControllerParams, load_controller_params
-from hil.child import spawn_children_ignore_cwd
+from hil.common.child import spawn_children_ignore_cwd
 from hil.runs.collector import Metrics
-from hil.sim.compiled_loop import COLUMNS as ROW_COLUMNS
+from hil.runs.run import COLUMNS as ROW_COLUMNS
 from hil.sim.compiled_loop import loop_rows
 from plant_emulator.machine import MachineTruth, default_machine_truth
 from plant_emulator.params import PlantParams, load_plant_params
@@ -705,7 +705,7 @@ def run_campaign(
     files = store.merge(rows)
     wall = time.perf_counter() - t0
     if report:
-        from hil.runs.outputs import OutputPathError
+        from hil.common.outputs import OutputPathError
         from hil.sim.campaign_report import write_report
 
         try:

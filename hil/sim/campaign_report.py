@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 
 from hil import version
-from hil.jsonsafe import json_safe
-from hil.runs.outputs import atomic_text, atomic_write
+from hil.common.jsonsafe import json_safe
+from hil.common.outputs import atomic_text, atomic_write
 from hil.sim.campaign import (
     CHATTER_PEAK,
     CHATTER_REVERSALS_PER_S,

@@ -31,7 +31,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from hil.runs.outputs import OutputPathError, atomic_text, check_output_dir
+from hil.common.outputs import OutputPathError, atomic_text, check_output_dir
 from hil.sim.campaign import COLUMNS, DIMENSIONS, INPUT_NAMES, CampaignError, CampaignSpec
 
 SPEC_FILE = "campaign.json"

@@ -50,6 +50,7 @@ from controller.baselines import DRCController, PIController
 from controller.jit import enabled as jit_enabled
 from controller.limits import CommandLimiter, limit_constants
 from controller.types import SwingController
+from hil.runs.run import COLUMNS
 from hil.sim.loop import Delay, LoopStep, closed_loop
 from plant_emulator import plant as pplant
 from plant_emulator.plant import CHUNK_STEPS, Plant
@@ -57,12 +58,6 @@ from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorModel
 
 #: the row of one period, in order (timeseries.csv; units: docs/spec/arc.md / Table 1)
-COLUMNS: tuple[str, ...] = (
-    "t", "omega_input", "omega_d", "omega", "e_w", "omega_meas", "p1", "p2", "P_L", "P_Ld",
-    "e_p", "Q_Ld", "u", "x_v", "Q1", "Q2", "q1", "q2", "q3", "theta", "T_g", "i_a_mA", "i_b_mA",
-    "robust_gain",
-    "beta_hat_1", "beta_hat_2", "beta_hat_3", "beta_hat_4", "beta_hat_5", "beta_hat_6",
-)
 N_COLS = len(COLUMNS)
 
 #: periods per compiled call (rows of one block: bounded memory for any duration)

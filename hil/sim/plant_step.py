@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.runs.outputs import atomic_text
+from hil.common.outputs import atomic_text
 from plant_emulator.plant import Plant
 from plant_emulator.scenario import Scenario
 from plant_emulator.valve import currents_for_opening, spool_command

@@ -29,7 +29,7 @@ from controller.params import (
     check_field,
     describe_field,
 )
-from hil.commands.progress import progress_bar
+from hil.common.progress import progress_bar
 from hil.sim.batch import run_batch
 from plant_emulator.scenario import Scenario
 

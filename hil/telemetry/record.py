@@ -32,7 +32,7 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 from controller.types import Command, Measurement
-from hil.jsonsafe import json_safe
+from hil.common.jsonsafe import json_safe
 
 #: version of the record/event/status layout; bump on any incompatible change
 SCHEMA_VERSION = 1

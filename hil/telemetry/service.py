@@ -1,6 +1,6 @@
 """Wiring the Zenoh telemetry into the controller service, the demo and the emulator.
 
-The service hands every :class:`~hil.rt.service.TickRecord` and every event to a
+The service hands every :class:`~hil.service.service.TickRecord` and every event to a
 :class:`ServiceTelemetry`, which turns them into JSON records (``hil.telemetry.record``) and
 queues them on a non-blocking :class:`~hil.telemetry.publisher.TelemetryPublisher`; the status
 queryable answers from :meth:`ServiceTelemetry.status`. With telemetry off the same object wraps a
@@ -23,7 +23,7 @@ from typing import Any
 from controller.params import ControllerParams
 from hil import version as hil_version
 from hil.can import frames
-from hil.rt.service import ControllerService, TickRecord
+from hil.service.service import ControllerService, TickRecord
 from hil.telemetry.publisher import NullPublisher, PlantTruthPublisher, TelemetryPublisher
 from hil.telemetry.record import STARTING_STATE, make_record
 from hil.telemetry.zenoh_config import ZenohOptions, build_config

@@ -19,7 +19,7 @@ import pytest
 
 from controller.params import DEFAULT_SET, load_controller_params
 from hil.can.codec import Codec
-from hil.rt.demo import run_demo
+from hil.harness.demo import run_demo
 from hil.sim.batch import run_batch
 from plant_emulator.scenario import load_scenario
 from plant_emulator.sensors import sensor_preset

@@ -17,7 +17,7 @@ from pathlib import Path
 import jsonschema
 import pytest
 
-from hil.runs.ticklog import read_csv
+from hil.runs.join import read_csv
 from hil.telemetry.service import file_sha256
 
 from .conftest import PY, free_port, hil

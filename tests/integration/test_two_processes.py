@@ -12,7 +12,7 @@ behaviour only: whether it tracks over this transport depends on how loaded the 
 measured and reported by benchmarks/bench_remote.py, not asserted here. The websocket
 transport's latency spikes (up to 35 ms measured) would trip the shipped 15 ms stale limit by
 themselves, so the real-time run uses a service config with a 200 ms limit (REMOTE_POLICY);
-the shipped limit is checked on the virtual bus (tests/hil/rt/test_service.py) and on vcan0.
+the shipped limit is checked on the virtual bus (tests/hil/service/test_service.py) and on vcan0.
 Both processes must exit 0 on their own (emulator) or on SIGTERM
 (controller), and the controller's last VALVE_CMD must be neutral.
 """
@@ -30,7 +30,7 @@ import numpy as np
 
 from controller.params import DEFAULT_SET
 from hil.can.codec import Codec
-from hil.runs.ticklog import join_run, read_csv
+from hil.runs.join import join_run, read_csv
 
 from .conftest import hil
 

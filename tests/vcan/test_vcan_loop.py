@@ -122,7 +122,7 @@ import numpy as np
 import pytest
 
 from controller.params import DEFAULT_SET
-from hil.runs.ticklog import join_run, read_csv
+from hil.runs.join import join_run, read_csv
 from tests.vcan.helpers import (
     DBC_PATH,
     IN_VM,

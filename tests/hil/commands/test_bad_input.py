@@ -18,7 +18,7 @@ import pytest
 
 from dbc import DEFAULT_DBC
 from hil.can.codec import Codec, DbcError
-from hil.runs.outputs import atomic_write
+from hil.common.outputs import atomic_write
 from hil.runs.rowstream import RowStream
 from plant_emulator.scenario import SCENARIO_DIR, ScenarioError, load_scenario
 from tests.tomlwrite import dumps

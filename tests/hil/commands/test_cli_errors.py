@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.rt.config import ConfigError, load_service_config
+from hil.service.config import ConfigError, load_service_config
 
 
 def run_hil(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:

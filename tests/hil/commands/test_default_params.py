@@ -7,7 +7,7 @@ import pytest
 
 from controller.params import DEFAULT_SET, load_controller_params
 from hil.cli import build_parser
-from hil.rt.gateway import GatewayConfig
+from hil.deploy.gateway import GatewayConfig
 
 #: command line -> the options it needs besides --params
 COMMANDS = {

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from hil.cli import main
-from hil.sim.batch import COLUMNS
+from hil.runs.run import COLUMNS
 from plant_emulator.scenario import SCENARIO_DIR
 
 METRICS = ("rms_e_w", "max_abs_e_w", "max_p1", "max_p2", "max_abs_P_L", "relief_open_s",

@@ -12,7 +12,7 @@ import can
 import pytest
 
 from hil.cli import main
-from hil.rt.replay import REFERENCE_LOG
+from hil.harness.replay import REFERENCE_LOG
 
 
 def _asc(path: Path) -> Path:

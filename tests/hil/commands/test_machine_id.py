@@ -10,8 +10,8 @@ import pytest
 
 from hil.cli import main
 from hil.dashboard.live import machine_of
-from hil.dashboard.replay import machine_id_for
-from hil.rt.gateway import GatewayConfigError, load_gateway_config
+from hil.dashboard.recording import machine_id_for
+from hil.deploy.gateway import GatewayConfigError, load_gateway_config
 from hil.telemetry.publisher import key_for
 from hil.telemetry.record import MACHINE_ID_RULE, MachineIdError, is_machine_id
 

@@ -11,7 +11,7 @@ import can
 import pytest
 
 from hil.cli import main
-from hil.rt.replay import REFERENCE_LOG, ReplayError, read_controller_log, replay
+from hil.harness.replay import REFERENCE_LOG, ReplayError, read_controller_log, replay
 
 
 def test_reference_log_is_committed_and_small() -> None:

@@ -100,7 +100,7 @@ def test_the_controller_never_loads_the_dashboard() -> None:
     ``hil dashboard --help`` does not either (it is imported when the command runs)."""
     code = (
         "import sys\n"
-        "import hil.commands.controller, hil.commands.demo, hil.rt.service, hil.rt.demo\n"
+        "import hil.commands.controller, hil.commands.demo, hil.service.service, hil.harness.demo\n"
         "from hil.cli import build_parser\n"
         "build_parser('controller'); build_parser('demo'); build_parser('dashboard')\n"
         "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in "

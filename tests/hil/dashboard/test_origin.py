@@ -16,7 +16,7 @@ from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
 from hil.dashboard.hub import Hub
-from hil.dashboard.replay import ReplayPlayer, load_replay
+from hil.dashboard.recording import ReplayPlayer, load_replay
 from hil.dashboard.server import HostGuard, WebServer, bind_socket, make_app
 from tests.hil.dashboard import synth
 

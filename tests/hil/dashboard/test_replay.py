@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from hil.dashboard.hub import Hub
-from hil.dashboard.replay import ReplayError, ReplayPlayer, load_replay, machine_id_for
+from hil.dashboard.recording import ReplayError, ReplayPlayer, load_replay, machine_id_for
 from tests.hil.dashboard import synth
 
 

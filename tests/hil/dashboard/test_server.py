@@ -17,7 +17,7 @@ import pytest
 from websockets.sync.client import connect
 
 from hil.dashboard.hub import CHARTS, SERIES, Hub
-from hil.dashboard.replay import ReplayPlayer, load_replay
+from hil.dashboard.recording import ReplayPlayer, load_replay
 from hil.dashboard.server import (
     STATIC_DIR,
     DashboardError,

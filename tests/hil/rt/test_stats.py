@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hil.logs import RateLimited
+from hil.common.logs import RateLimited
 from hil.rt.stats import Histogram, Ring
 
 

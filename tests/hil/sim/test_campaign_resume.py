@@ -15,7 +15,7 @@ import pytest
 
 from controller.params import DEFAULT_SET
 from hil.cli import main
-from hil.runs.outputs import OutputPathError
+from hil.common.outputs import OutputPathError
 from hil.sim import campaign
 from hil.sim.campaign import CampaignError, make_spec, run_campaign
 from hil.sim.campaign_store import RESULTS, SPEC_FILE, parquet_bytes, read_rows

@@ -23,7 +23,8 @@ import pytest
 from controller.factory import make_controller
 from controller.params import ControllerParams, load_controller_params
 from controller.types import Diagnostics
-from hil.sim.batch import RunResult, run_batch
+from hil.runs.run import RunResult
+from hil.sim.batch import run_batch
 from hil.sim.loop import closed_loop
 from plant_emulator.plant import Plant
 from plant_emulator.scenario import SCENARIO_DIR, Scenario, load_scenario, scenario_from_dict

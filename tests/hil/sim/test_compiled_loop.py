@@ -13,8 +13,9 @@ from controller.factory import make_controller
 from controller.limits import CommandLimiter
 from controller.params import load_controller_params
 from hil.runs.collector import RunCollector
+from hil.runs.run import COLUMNS
 from hil.sim import compiled_loop as cl
-from hil.sim.batch import COLUMNS, run_batch
+from hil.sim.batch import run_batch
 from hil.sim.loop import closed_loop
 from plant_emulator.plant import Plant
 from plant_emulator.scenario import load_scenario

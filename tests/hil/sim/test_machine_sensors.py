@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from controller.params import load_controller_params
-from hil.rt.demo import run_demo
+from hil.harness.demo import run_demo
 from hil.sim.batch import run_batch
 from plant_emulator.scenario import load_scenario
 from plant_emulator.sensors import SensorConfig, sensor_preset

@@ -1,0 +1,461 @@
+"""The plant emulator process: the plant on a CAN bus.
+
+It integrates the plant with fixed-step RK4, sends the sensor frames (SWING_STATE,
+MOTOR_PRESSURES, LINK_ANGLES every control period) and OPERATOR_CMD (from the scenario, at its
+own cycle) through the sensor model — the DBC's scaling then quantises — and applies each
+accepted VALVE_CMD through the valve dynamics (the plant's watchdog springs the spool back to
+neutral when commands stop). Two clocks, same code paths:
+
+* real time (:meth:`Emulator.run_realtime`): the plant follows the wall clock; it wakes once
+  per control period, integrates the steps that have ended on the wall clock and applies each
+  VALVE_CMD from the first step starting at or after its arrival; a plant that falls behind
+  slips its clock instead of catching up in a burst;
+* lockstep (:meth:`Emulator.run_lockstep`): virtual time; exactly one control period is
+  integrated per accepted VALVE_CMD, so the loop is deterministic.
+
+The plant's ground truth (true spool opening and port flows included) is recorded per control
+period: streamed to a CSV as it runs (``truth_path``, written by a background thread, so
+memory stays bounded and a crash leaves the rows so far), and the newest
+``KEEP_ROWS`` rows are kept in memory for callers (:func:`truth_columns`).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+import numpy as np
+
+from hil.can import frames
+from hil.can.codec import Codec
+from hil.common.logs import RateLimited
+from hil.faults.inject import FaultInjectingBus
+from hil.faults.plan import FaultPlan, PlantFaults, SensorFaults, fault_record
+from hil.rt.clock import wall_to_clock
+from hil.rt.realtime import RealtimeReport, RealtimeSettings, realtime_setup
+from hil.runs.rowstream import RowStream
+from plant_emulator.plant import Plant, PlantTruth
+from plant_emulator.scenario import Scenario
+from plant_emulator.sensors import SensorConfig, SensorModel, SensorReading
+
+log = logging.getLogger("hil.emulator.node")
+
+TRUTH_COLUMNS = (
+    "t", "t_mono", "omega_input", "theta", "omega", "p1", "p2", "Ps", "P_L", "x_v", "x_cmd",
+    "Q1", "Q2", "Q_L", "T_g", "I", "q1", "q2", "q3", "i_a_mA", "i_b_mA", "valve_cmds",
+    "relief_open",
+)
+
+
+class ValveInbox:
+    """Accepted VALVE_CMDs with their arrival times (time.monotonic() [s]), drained from the
+    bus by the emulator's own loop (no receive thread competes with the plant for the GIL):
+    the newest one for lockstep (:meth:`take`), all of them by arrival for real time
+    (:meth:`take_arrived`). Arrival times come from the frames' receive timestamps where the
+    interface gives them (mapped from wall to monotonic time), else the drain time."""
+
+    def __init__(self, codec: Codec) -> None:
+        self.codec = codec
+        self._pending: tuple[float, float] | None = None
+        self._arrived: deque[tuple[float, tuple[float, float]]] = deque()
+        self.accepted = 0
+        self.last_rx: float | None = None  #: time.monotonic() of the newest accepted one [s]
+
+    def feed(self, msg: can.Message, t_rx: float) -> bool:
+        """Decode one frame received at ``t_rx``; True if it was an accepted VALVE_CMD."""
+        frame = self.codec.decode(msg, t_rx)
+        if frame is None or frame.name != "VALVE_CMD":
+            return False
+        self._pending = frames.valve_currents(frame)
+        self._arrived.append((t_rx, self._pending))
+        self.last_rx = t_rx
+        self.accepted += 1
+        return True
+
+    def drain(self, bus: can.BusABC, limit: int = 1000) -> int:
+        """Read every queued frame (real time); return the accepted VALVE_CMDs."""
+        n = 0
+        for _ in range(limit):
+            msg = bus.recv(timeout=0.0)
+            if msg is None:
+                break
+            n += self.feed(msg, _arrival(msg))
+        return n
+
+    def discard_queued(self, bus: can.BusABC, limit: int = 100_000) -> int:
+        """Drop every frame already queued, undecoded, and forget the counter references:
+        what was sent before the plant's time began is stale. Returns the frames dropped.
+
+        Why: a bus's receive queue may hold only a few frames (a ``swinghil`` member's Unix
+        datagram socket: ``net.unix.max_dgram_qlen``, 10 by default), so a plant that joins
+        the bus seconds before its loop starts holds the controller's first few frames and
+        loses the rest. Decoded, those set the E2E counter reference; in a quarter of the
+        starts the live sender's counter then fell 0-3 steps behind it, a "repeat", and its
+        first 1-4 commands after going ACTIVE were rejected (docs/realtime.md, the plant
+        rejecting the first commands)."""
+        n = 0
+        for _ in range(limit):
+            if bus.recv(timeout=0.0) is None:
+                break
+            n += 1
+        self.codec.reset_rx()
+        return n
+
+    def wait(self, bus: can.BusABC, timeout_s: float) -> bool:
+        """Lockstep: block until an accepted VALVE_CMD (True) or ``timeout_s`` passed."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                return False
+            msg = bus.recv(timeout=remaining)
+            if msg is None:
+                return False
+            if self.feed(msg, time.monotonic()):
+                return True
+
+    def take_arrived(self, t_mono: float) -> tuple[float, float] | None:
+        """The newest command received at or before ``t_mono`` (time.monotonic() [s]) that
+        was not taken yet; the older ones are dropped. None: none arrived by then."""
+        q = self._arrived
+        if not q or q[0][0] > t_mono:  # the common case per RK4 step: nothing new
+            return None
+        cmd = None
+        while q and q[0][0] <= t_mono:
+            cmd = q.popleft()[1]
+        if cmd is not None:
+            self._pending = None
+        return cmd
+
+    def take(self) -> tuple[float, float] | None:
+        """The newest command since the last take (None: none)."""
+        cmd, self._pending = self._pending, None
+        self._arrived.clear()
+        return cmd
+
+
+def _arrival(msg: can.Message) -> float:
+    """A frame's receive time on the monotonic clock: its own (wall) timestamp mapped to it
+    (:func:`~hil.rt.clock.wall_to_clock`), else now."""
+    t = wall_to_clock(msg.timestamp, time.monotonic)
+    return time.monotonic() if t is None else t
+
+
+def sleep_until(deadline: float, stop: threading.Event, spin_s: float = 0.0003) -> None:
+    """Return at ``deadline`` (time.monotonic() [s]) or when ``stop`` is set: sleep most of
+    the way, spin the last ``spin_s``."""
+    while not stop.is_set():
+        remaining = deadline - time.monotonic()
+        if remaining <= 0.0:
+            return
+        if remaining > spin_s:
+            time.sleep(min(remaining - spin_s, 0.05))
+
+
+#: truth rows kept in memory (the newest; one minute at 200 Hz); the CSV holds them all
+KEEP_ROWS = 12_000
+
+
+@dataclass
+class EmulatorResult:
+    rows: list[tuple[float, ...]]  #: the newest truth rows (<= KEEP_ROWS), TRUTH_COLUMNS order
+    scenario: str
+    frames_sent: int | None  #: None: not known (a plant process that ended without a summary)
+    valve_cmds: int
+    relief_open_s: float
+    wall_s: float
+    sim_s: float
+    slips: int = 0  #: real time: times the plant clock slipped (lost > 1 period)
+    slipped_s: float = 0.0  #: real time: wall time lost to slips [s]
+    clipped: dict[str, int] | None = None  #: sends saturated to the DBC range, MESSAGE.signal
+    truth_path: Path | None = None  #: the streamed truth CSV (every row)
+    truth_rows: int = 0  #: rows recorded in all
+    realtime: dict | None = None  #: what the plant loop's real-time set-up applied
+    failed: str = ""  #: the plant process died: why (what it streamed before is kept)
+    #: every fault edge injected, as :func:`hil.faults.plan.fault_record` s
+    faults: list[dict] = field(default_factory=list)
+    #: frames the plant's codec rejected, per reason (crc, counter_repeat, ...; None: not known)
+    rejected: dict[str, int] | None = None
+    #: frames found queued when the real-time loop began, dropped undecoded (stale)
+    discarded_at_start: int = 0
+    #: the truth CSV could not be written (a full disk): why, one line; the run stopped there
+    write_error: str = ""
+
+
+class Emulator:
+    """The plant, its sensors and its frames on one bus."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        codec: Codec,
+        scenario: Scenario,
+        sensors: SensorConfig | None = None,
+        plant_dt: float = 0.0005,
+        seed: int = 0,
+        on_truth: object = None,
+        truth_path: Path | None = None,
+        realtime: RealtimeSettings | None = None,
+        faults: FaultPlan | None = None,
+    ) -> None:
+        self.bus = bus
+        self.codec = codec
+        self.scenario = scenario
+        self.plant = Plant.from_scenario(scenario, dt=plant_dt)
+        self.sensors = SensorModel(sensors if sensors is not None else scenario.sensors, seed=seed)
+        self.period = codec.cycle_time_s("SWING_STATE")
+        #: RK4 steps per control period (what Plant.prepare looks ahead by)
+        self._steps_per_period = max(1, round(self.period / self.plant.dt))
+        self.op_every = max(1, round(codec.cycle_time_s("OPERATOR_CMD") / self.period))
+        self.inbox = ValveInbox(codec)
+        self.rows: deque[tuple[float, ...]] = deque(maxlen=KEEP_ROWS)
+        self.truth_rows = 0
+        self.truth_path = Path(truth_path) if truth_path is not None else None
+        self._truth = RowStream(truth_path, TRUTH_COLUMNS) if truth_path is not None else None
+        if self._truth is not None:  # the truth cannot be written (a full disk): stop the run
+            self._truth.on_error = lambda _why: self.stop_event.set()
+        #: the faults it injects (hil/faults/plan.py): frame and bus faults through a
+        #: FaultInjectingBus on plant time, sensor faults on the reading, plant faults at
+        #: the period boundaries
+        self.faults = faults or FaultPlan()
+        self._fault_bus: FaultInjectingBus | None = None
+        if self.faults.frame:
+            self._fault_bus = FaultInjectingBus(bus, self.faults.frame,
+                                                clock=lambda: self.plant.t, db=codec.db,
+                                                owns_bus=False)  # the caller shuts ``bus``
+            self.bus = self._fault_bus
+        self._sensor_faults = (SensorFaults(self.faults.sensor, seed=seed)
+                               if self.faults.sensor else None)
+        #: sensor faults: the reading and the plant time in, the reading that is sent out
+        self.reading_filter: Callable[[SensorReading, float], SensorReading] | None = (
+            self._sensor_faults)
+        self._plant_changes = PlantFaults(self.faults.plant) if self.faults.plant else None
+        #: called with each fault edge ``(t, kind, target, "begin"|"end")`` as it happens
+        self.on_fault: Callable[[tuple[float, str, str | None, str]], None] | None = None
+        self._fault_seen = [0, 0, 0]
+        #: real-time set-up of the plant loop (pinning, SCHED_FIFO, ...), applied at its start
+        self.realtime_settings = realtime
+        self.realtime: RealtimeReport | None = None
+        self.frames_sent = 0
+        self.send_errors = 0
+        self._warn = RateLimited(log)
+        self.stop_event = threading.Event()
+        self.on_truth = on_truth
+        self._currents = (0.0, 0.0)
+        self._sent_wall = 0.0  #: time.monotonic() when the newest sensor set went out
+        #: real time: the clock origin, plant time t is time.monotonic() t0 + t [s]; it moves
+        #: forward when the plant clock slips
+        self.t0_mono: float | None = None
+        self.slips = 0  #: times the plant clock slipped (it lost more than a period)
+        #: frames queued before the real-time loop began, dropped undecoded
+        self.discarded_at_start = 0
+        self.slipped_s = 0.0  #: wall time the plant clock lost to slips [s]
+        self.last_applied: tuple[float, float] | None = None
+        self._created = time.perf_counter()
+
+    # ------------------------------------------------------------------ frames
+    def _send(self, name: str, values: dict[str, float]) -> None:
+        try:
+            self.bus.send(self.codec.encode(name, values, timestamp=self.plant.t, clip=True))
+            self.frames_sent += 1
+        except (can.CanError, OSError) as exc:
+            self.send_errors += 1
+            self._warn.warning(f"send {name}", "send %s failed: %s", name, exc)
+
+    def _send_period(self, k: int) -> None:
+        """OPERATOR_CMD when due, then the sensor set (LINK_ANGLES last); plant faults
+        begin and end here, at the period boundary."""
+        t = self.plant.t
+        if self._plant_changes is not None:
+            self._plant_changes.step(self.plant, t)
+        if k % self.op_every == 0:
+            self._send("OPERATOR_CMD", frames.operator_values(self.scenario.omega_input(t), True))
+        reading = self.sensors.read(self.plant)
+        if self.reading_filter is not None:  # sensor faults (hil.harness.cosim)
+            reading = self.reading_filter(reading, t)
+        self._sent_wall = time.monotonic()
+        for name, values in frames.sensor_values(reading).items():
+            self._send(name, values)
+        if self.faults:
+            self._report_faults()
+
+    def _fault_logs(self) -> tuple[list[tuple[float, str, str | None, str]], ...]:
+        return (self._fault_bus.log if self._fault_bus is not None else [],
+                self._sensor_faults.log if self._sensor_faults is not None else [],
+                self._plant_changes.log if self._plant_changes is not None else [])
+
+    def _report_faults(self) -> None:
+        for i, lg in enumerate(self._fault_logs()):
+            while self._fault_seen[i] < len(lg):
+                edge = lg[self._fault_seen[i]]
+                self._fault_seen[i] += 1
+                log.info("fault %s %s%s at t = %.3f s", edge[3], edge[1],
+                         f" ({edge[2]})" if edge[2] else "", edge[0])
+                if self.on_fault is not None:
+                    try:
+                        self.on_fault(edge)
+                    except Exception:
+                        log.exception("fault sink failed")
+
+    @property
+    def fault_log(self) -> list[tuple[float, str, str | None, str]]:
+        """Every fault edge so far ``(t [s], kind, target, "begin"|"end")``, in time order."""
+        return sorted((e for lg in self._fault_logs() for e in lg), key=lambda e: e[0])
+
+    def _apply(self, cmd: tuple[float, float] | None) -> None:
+        if cmd is not None:
+            #: (plant time [s], its wall time t0 + t [s]) of the newest applied command
+            self.last_applied = (self.plant.t, (self.t0_mono or 0.0) + self.plant.t)
+            self._currents = cmd
+            self.plant.set_valve_currents(*cmd)
+
+    def _record(self, valve_cmds: int) -> None:
+        tr: PlantTruth = self.plant.truth()
+        row = (
+            tr.t, self._sent_wall, self.scenario.omega_input(tr.t), tr.theta, tr.omega, tr.p1,
+            tr.p2, tr.Ps, tr.P_L, tr.x_v, tr.x_cmd, tr.Q1, tr.Q2, tr.Q_L, tr.T_g, tr.I,
+            tr.q[0], tr.q[1], tr.q[2], self._currents[0], self._currents[1], float(valve_cmds),
+            float(tr.relief_open),
+        )
+        self.rows.append(row)
+        self.truth_rows += 1
+        if self._truth is not None:
+            self._truth.append(row)
+        if self.on_truth is not None:
+            try:
+                self.on_truth(tr)  # type: ignore[operator]
+            except Exception:
+                log.exception("truth sink failed")
+
+    # ------------------------------------------------------------------ run loops
+    def run_lockstep(self, resend_after_s: float = 0.5, give_up_s: float = 30.0) -> EmulatorResult:
+        """Virtual time: send a sensor set, wait for one VALVE_CMD, integrate one period."""
+        n = round(self.scenario.duration_s / self.period)
+        wall0 = time.perf_counter()
+        inbox = self.inbox
+        for k in range(n + 1):
+            if self.stop_event.is_set():
+                break
+            self._send_period(k)
+            waited = 0.0
+            got = inbox.wait(self.bus, resend_after_s)
+            while not got and not self.stop_event.is_set():
+                waited += resend_after_s
+                if waited >= give_up_s:
+                    raise TimeoutError(
+                        f"no VALVE_CMD for {give_up_s:.0f} s at t = {self.plant.t:.3f} s: "
+                        "is the controller running on the same bus (hil controller --lockstep)?"
+                    )
+                self._send_period(k)  # the controller may have started late: resend
+                got = inbox.wait(self.bus, resend_after_s)
+            self._apply(inbox.take())
+            self._record(inbox.accepted)
+            if k < n:
+                self.plant.advance(self.period)
+        return self._result(time.perf_counter() - wall0)
+
+    def run_realtime(self) -> EmulatorResult:
+        """Real time: plant time t runs on the wall clock as ``t0 + t``; the sensor set of
+        period k goes out once the plant has reached ``k * period``.
+
+        The loop sleeps until the next period's boundary, then integrates every RK4 step
+        that has ended on the wall clock (``t0 + (n+1)*dt`` passed; a set never goes out
+        early), applying before each the newest VALVE_CMD received (monotonic receive time)
+        by the step's start ``t0 + n*dt``: a command acts from the first step
+        starting at or after its arrival, exactly as with a wake-up per step, with a tenth of
+        the wake-ups. A plant more than one period behind the wall clock (a stall, or a
+        machine too slow for real time) does not race to catch up with a burst of sensor
+        sets: its clock slips (``t0`` moves forward by the time lost beyond the period being
+        integrated), which is counted in ``slips`` / ``slipped_s`` and reported.
+        """
+        if self.realtime_settings is not None:
+            self.realtime = realtime_setup(self.realtime_settings, "plant loop")
+        try:
+            return self._step_realtime()
+        finally:
+            if self.realtime is not None:
+                self.realtime.restore()  # the process's threads as they were
+
+    def _step_realtime(self) -> EmulatorResult:
+        """The loop of :meth:`run_realtime` (after the real-time set-up)."""
+        n = round(self.scenario.duration_s / self.period)
+        dt = self.plant.dt
+        wall0 = time.perf_counter()
+        inbox = self.inbox
+        stale = self.discarded_at_start = inbox.discard_queued(self.bus)
+        if stale:
+            log.debug("dropped %d frames queued before the plant's start", stale)
+        t0 = self.t0_mono = time.monotonic()
+        k = 0
+        self._send_period(0)
+        self._record(inbox.accepted)
+        while k < n and not self.stop_event.is_set():
+            inbox.drain(self.bus)
+            now = time.monotonic()
+            # at a wake the plant is one period behind the wall clock; more is a stall
+            lost = now - t0 - self.plant.t - self.period
+            if lost > self.period:  # slip (keep the one period) instead of a burst
+                t0 = self.t0_mono = t0 + lost
+                self.slips += 1
+                self.slipped_s += lost
+            while k < n and t0 + self.plant.t + dt <= now:  # steps that have ended
+                self._apply(inbox.take_arrived(t0 + self.plant.t))
+                self.plant.step()
+                if self.plant.t + 1e-9 >= (k + 1) * self.period:
+                    k += 1
+                    self._send_period(k)
+                    self._record(inbox.accepted)
+            # idle time, the period's frames out: what the next period's steps and sample
+            # would otherwise compute between the wake-up and the sensor set, which then went out
+            # late (docs/realtime.md, the sensor set late every 0.5 s)
+            self.plant.prepare(self._steps_per_period)
+            self.sensors.prepare()
+            sleep_until(t0 + (k + 1) * self.period, self.stop_event)
+        if self.slips:
+            log.warning("plant clock slipped %d times, %.3f s in total (stalls, or a machine "
+                        "too slow for real time)", self.slips, self.slipped_s)
+        return self._result(time.perf_counter() - wall0)
+
+    def partial_result(self) -> EmulatorResult:
+        """What was recorded so far (after an aborted run)."""
+        return self._result(time.perf_counter() - self._created)
+
+    def close(self) -> None:
+        """Finish the truth CSV (idempotent)."""
+        if self._truth is not None:
+            self._truth.close()
+        if self._fault_bus is not None:
+            self._fault_bus.shutdown()
+
+    def _result(self, wall: float) -> EmulatorResult:
+        self.close()
+        return EmulatorResult(
+            rows=list(self.rows), scenario=self.scenario.name,
+            frames_sent=self.frames_sent,
+            valve_cmds=self.inbox.accepted, relief_open_s=self.plant.relief_open_time_s,
+            wall_s=wall, sim_s=self.plant.t, slips=self.slips, slipped_s=self.slipped_s,
+            clipped=self.codec.clip_totals(), truth_path=self.truth_path,
+            # the rows on disk when streamed (a full disk or a slow one loses some)
+            truth_rows=self._truth.written if self._truth is not None else self.truth_rows,
+            realtime=self.realtime.as_dict() if self.realtime is not None else None,
+            faults=[fault_record(e) for e in self.fault_log],
+            rejected=self.codec.reject_totals(), discarded_at_start=self.discarded_at_start,
+            write_error=(self._truth.error or "") if self._truth is not None else "",
+        )
+
+
+def truth_columns(result: EmulatorResult) -> dict[str, np.ndarray]:
+    """The truth as columns: every row from the CSV when one was streamed, else the newest
+    rows kept in memory."""
+    if result.truth_path is not None and result.truth_path.is_file():
+        from hil.runs.join import read_csv
+
+        return read_csv(result.truth_path)
+    arr = np.asarray(result.rows, dtype=float).reshape(-1, len(TRUTH_COLUMNS))
+    return {name: arr[:, k] for k, name in enumerate(TRUTH_COLUMNS)}

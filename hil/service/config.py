@@ -1,0 +1,237 @@
+"""The controller service's settings file (``hil/configs/service.toml``).
+
+Every key of :class:`~hil.service.service.ServiceConfig` can be set from the file; each number
+must be finite and inside the range stated in :data:`KEYS` (NaN, inf, 1e308 and out-of-range values
+are refused with one line naming the file and the key: a NaN stale limit would otherwise
+switch the stale-input safety off, since ``age > nan`` is never true). Unknown sections and
+keys are errors with a suggestion.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # pragma: no cover
+    from hil.service.service import ServiceConfig
+
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+DEFAULT_SERVICE_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "service.toml"
+
+
+@dataclass(frozen=True)
+class Key:
+    """One settings key: the ServiceConfig field, its type and its allowed range."""
+
+    field: str
+    kind: type  #: int, float or bool
+    lo: float = -math.inf
+    hi: float = math.inf
+    lo_open: bool = False
+    hi_open: bool = False
+
+    def describe(self) -> str:
+        if self.kind is bool:
+            return "true or false"
+        kind = "an integer" if self.kind is int else "a finite number"
+        lo = f"{'>' if self.lo_open else '>='} {self.lo:g}"
+        hi = f"{'<' if self.hi_open else '<='} {self.hi:g}"
+        return f"{kind} {lo} and {hi}"
+
+    def accepts(self, value: object) -> bool:
+        if self.kind is bool:
+            return isinstance(value, bool)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return False
+        if self.kind is int and not isinstance(value, int):
+            return False
+        x = float(value)
+        if not math.isfinite(x):
+            return False
+        above = x > self.lo if self.lo_open else x >= self.lo
+        below = x < self.hi if self.hi_open else x <= self.hi
+        return above and below
+
+
+#: section -> key -> rule (units in the key names; ranges are what the service can honour)
+KEYS: dict[str, dict[str, Key]] = {
+    "fault_policy": {
+        # at least one cycle (a shorter limit would call every input stale); the upper end is
+        # the fault reaction time's (check_fault_reaction: 12 with the shipped DBC), 1000 only
+        # with the test-bench switch (ServiceConfig.test_slow_fault_reaction)
+        "stale_cycles": Key("stale_cycles", float, 1.0, 1000.0),
+        "hold_time_s": Key("hold_time_s", float, 0.0, 60.0, lo_open=True),
+        "neutral_band_rad_s": Key("neutral_band_rad_s", float, 0.0, 0.5),
+        "max_step_errors": Key("max_step_errors", int, 1, 1000),
+    },
+    "plausibility": {
+        "omega_max_rad_s": Key("omega_max_rad_s", float, 0.0, 3.0, lo_open=True),
+        "p_min_bar": Key("p_min_bar", float, -50.0, 0.0),
+        "p_max_bar": Key("p_max_bar", float, 1.0, 600.0),
+        "q_max_rad": Key("q_max_rad", float, 0.0, 6.2832, lo_open=True),
+    },
+    "sync": {
+        "enabled": Key("sync_enabled", bool),
+        "offset_s": Key("sync_offset_s", float, 0.0, 0.005, hi_open=True),
+        "gain": Key("sync_gain", float, 0.0, 1.0, lo_open=True),
+        "max_step_s": Key("sync_max_step_s", float, 0.0, 0.005),
+        "wait_s": Key("sync_wait_s", float, 0.0, 0.005, hi_open=True),
+    },
+    "delay": {
+        "monitor": Key("delay_monitor", bool),
+        "margin_ms": Key("delay_margin_ms", float, 0.5, 100.0),
+        "long_delay_feedback_scale": Key("long_delay_feedback_scale", float, 0.0, 1.0,
+                                         lo_open=True),
+        "window_ticks": Key("delay_window_ticks", int, 10, 100_000),
+        "trigger_fraction": Key("delay_trigger_fraction", float, 0.0, 1.0, lo_open=True),
+        "recover_s": Key("delay_recover_s", float, 0.0, 600.0),
+    },
+    "realtime": {
+        "priority": Key("realtime_priority", int, 0, 99),
+        "cpu": Key("cpu", int, -1, 1023),
+        "lock_memory": Key("lock_memory", bool),
+        "switch_interval_s": Key("switch_interval_s", float, 0.0, 0.1),
+    },
+}
+
+
+class ConfigError(ValueError):
+    """A bad service settings file (the message names the file and the key)."""
+
+    user_error = True
+
+
+def _suggest(word: str, allowed: list[str]) -> str:
+    close = difflib.get_close_matches(word, allowed, n=1, cutoff=0.5)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def read_toml(path: Path, error: type[Exception]) -> dict[str, object]:
+    """The TOML document at ``path``; one ``error`` line naming the file when it cannot be
+    read, is not text or is not valid TOML."""
+    try:
+        return tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise error(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise error(f"{path}: not a text file (expected TOML)") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:  # the parser recurses once per nested array or inline table
+        raise error(f"{path}: cannot read: arrays or inline tables nested too "
+                    "deeply; flatten them") from None
+
+
+def load_service_config(path: Path | str | None = None) -> ServiceConfig:
+    """The settings of ``path`` (default: the shipped ``service.toml``) as a ServiceConfig."""
+    path = Path(path) if path is not None else DEFAULT_SERVICE_CONFIG
+    data = read_toml(path, ConfigError)
+    kwargs: dict[str, object] = {}
+    for section, body in data.items():
+        if section not in KEYS or not isinstance(body, dict):
+            raise ConfigError(f"{path}: unknown section [{section}]"
+                              f"{_suggest(section, list(KEYS))}; allowed: "
+                              + ", ".join(f"[{s}]" for s in KEYS))
+        for key, value in body.items():
+            rule = KEYS[section].get(key)
+            if rule is None:
+                raise ConfigError(f"{path}: unknown key {section}.{key}"
+                                  f"{_suggest(key, list(KEYS[section]))}; allowed: "
+                                  + ", ".join(KEYS[section]))
+            if not rule.accepts(value):
+                raise ConfigError(f"{path}: {section}.{key} must be {rule.describe()}, "
+                                  f"got {value!r}")
+            kwargs[rule.field] = rule.kind(value)
+    from hil.service.service import ServiceConfig
+
+    return ServiceConfig(**kwargs)  # type: ignore[arg-type]
+
+
+class FaultReactionError(ConfigError):
+    """A configuration whose fault reaction time exceeds the safety limit."""
+
+
+@dataclass(frozen=True)
+class FaultReaction:
+    """The fault reaction time bound of one configuration (docs/spec/architecture.md,
+    "Fault policy"): ``bound_s = stale_s + detection_s``.
+
+    ``stale_s`` is the largest stale limit of the inputs (``stale_cycles`` x the input's
+    GenMsgCycleTime), the one of ``input``; ``detection_s`` the longest time from the moment
+    an input crosses its limit to the tick that sees it and sends the neutral VALVE_CMD, i.e.
+    the longest time between two tick starts: one control period, and with the phase lock on
+    its largest move of a deadline (a tracking step ``sync_max_step_s``, or the acquisition
+    jump, at most ``sync_offset_s + sync_wait_s`` later) plus its wait for a late sensor set
+    (``sync_wait_s``). Ticks are taken to start at their deadlines: a late wake-up adds its
+    lateness (reported per tick; beyond one period it is an overrun in CTRL_STATUS).
+    """
+
+    stale_cycles: float
+    input: str  #: the input with the largest stale limit
+    cycle_s: float  #: its cycle time [s]
+    stale_s: float  #: its stale limit [s]
+    detection_s: float  #: the tick's detection latency [s]
+    limit_s: float  #: the safety limit [s] (hil/configs/safety.toml)
+
+    @property
+    def bound_s(self) -> float:
+        """Last fresh input frame -> neutral VALVE_CMD, at most [s]."""
+        return self.stale_s + self.detection_s
+
+    @property
+    def ok(self) -> bool:
+        return self.bound_s <= self.limit_s + 1e-12
+
+    @property
+    def max_stale_cycles(self) -> float:
+        """The largest ``stale_cycles`` this configuration's cycle times allow."""
+        return (self.limit_s - self.detection_s) / self.cycle_s
+
+    def as_dict(self) -> dict[str, object]:
+        """For the status answer and ``hil config check`` [ms]."""
+        return {"bound_ms": self.bound_s * 1e3, "limit_ms": self.limit_s * 1e3,
+                "slowest_input": self.input, "slowest_cycle_ms": self.cycle_s * 1e3,
+                "stale_limit_ms": self.stale_s * 1e3, "detection_ms": self.detection_s * 1e3}
+
+
+def fault_reaction(config: ServiceConfig, cycle_times_s: Mapping[str, float],
+                   dt_s: float) -> FaultReaction:
+    """The fault reaction bound of ``config`` with the inputs' cycle times [s] (input name ->
+    GenMsgCycleTime) and the control period ``dt_s`` [s] (see :class:`FaultReaction`)."""
+    from hil.common.safety import safety_limits
+
+    name = max(cycle_times_s, key=lambda n: cycle_times_s[n])
+    cycle = cycle_times_s[name]
+    detection = dt_s
+    if config.sync_enabled:
+        detection += (max(config.sync_max_step_s, config.sync_offset_s + config.sync_wait_s)
+                      + config.sync_wait_s)
+    return FaultReaction(config.stale_cycles, name, cycle, config.stale_cycles * cycle,
+                         detection, safety_limits().fault_reaction_max_s)
+
+
+def check_fault_reaction(config: ServiceConfig, cycle_times_s: Mapping[str, float],
+                         dt_s: float, where: str, dbc: str = "the DBC") -> FaultReaction:
+    """:func:`fault_reaction`; a :class:`FaultReactionError` (one line: ``where``, the limit,
+    the computed value and the input and cycle time behind it) when it exceeds the limit,
+    unless ``config.test_slow_fault_reaction`` allows it."""
+    r = fault_reaction(config, cycle_times_s, dt_s)
+    if r.ok or config.test_slow_fault_reaction:
+        return r
+    raise FaultReactionError(
+        f"{where}: fault reaction time {r.bound_s * 1e3:.1f} ms exceeds the limit of "
+        f"{r.limit_s * 1e3:g} ms (hil/configs/safety.toml): fault_policy.stale_cycles = "
+        f"{r.stale_cycles:g} x {r.input}'s cycle time {r.cycle_s * 1e3:g} ms in {dbc} = "
+        f"{r.stale_s * 1e3:.1f} ms + {r.detection_s * 1e3:.1f} ms detection; set "
+        f"fault_policy.stale_cycles to at most {math.floor(r.max_stale_cycles * 100) / 100:g}"
+        + (" (or shorten that input's GenMsgCycleTime)" if r.max_stale_cycles < 1 else ""))

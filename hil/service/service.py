@@ -1,0 +1,511 @@
+"""The 200 Hz controller service: CAN inputs -> one controller step -> VALVE_CMD, with the
+fault policy of docs/spec/architecture.md.
+
+Time-triggered against absolute deadlines (real time) or one step per received sensor set
+(lockstep, virtual time); both run the same :meth:`ControllerService.tick`, which
+
+1. drains and decodes every queued frame on the tick thread (:mod:`hil.service.inputs`; no receive
+   thread competes with the tick);
+2. checks the inputs (stale: newest valid frame older than ``stale_cycles`` of its cycle;
+   invalid: the newest frame was out of range; operator disabled);
+3. asks the pure state machine (:func:`hil.service.state.next_state`) what to do;
+4. resets / steps the controller, then applies the supervisory limits
+   (:class:`controller.limits.CommandLimiter`);
+5. updates the loop-delay estimate and, beyond the nominal gains' delay margin, switches the
+   controller to its long-delay gains (:mod:`hil.service.delay`; CTRL_STATUS ``flt_input_delay``);
+6. sends VALVE_CMD (neutral outside ACTIVE) and CTRL_STATUS (at its cycle and at once on a
+   change), and hands a :class:`TickRecord` to the sinks (telemetry, tick log).
+
+Nothing per tick is kept without bound: timing goes into fixed-size histograms
+(:mod:`hil.rt.stats`); a failing send is logged at most once a second with a count.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import can
+
+from controller.limits import CommandLimiter
+from controller.params import ControllerParams
+from controller.types import Command, Measurement, SwingController
+from hil.can import frames
+from hil.can.codec import Codec, Frame
+from hil.common.logs import RateLimited
+from hil.rt.clock import Clock
+from hil.rt.phaselock import PhaseLock
+from hil.rt.realtime import RealtimeReport, realtime_setup
+from hil.rt.stats import Histogram
+from hil.service.config import FaultReaction, check_fault_reaction
+from hil.service.delay import DelayMonitor
+from hil.service.inputs import InputStore, Plausibility
+from hil.service.state import Checks, Decision, Machine, State, next_state, step_failed
+
+__all__ = ["ControllerService", "ServiceConfig", "State", "TickRecord", "TickStats"]
+
+log = logging.getLogger("hil.service.service")
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    """Fault-policy, timing and real-time settings (``hil/configs/service.toml``)."""
+
+    stale_cycles: float = 3.0  #: an input older than this many of its cycles is stale
+    hold_time_s: float = 0.5  #: inputs fresh this long before SAFE -> ACTIVE [s]
+    neutral_band_rad_s: float = 0.005  #: |omega_input| below this counts as neutral [rad/s]
+    max_step_errors: int = 3  #: step exceptions/non-finite results before latched FAULT
+    sync_enabled: bool = True  #: phase-lock the tick grid to the sensor schedule
+    sync_offset_s: float = 0.0005  #: tick this long after the sensor set arrives [s]
+    sync_gain: float = 0.2  #: fraction of the phase error corrected per tick
+    sync_max_step_s: float = 0.0005  #: largest phase correction per tick [s]
+    sync_wait_s: float = 0.002  #: locked: wait this long past the deadline for a late set [s]
+    delay_monitor: bool = True  #: estimate the loop delay and schedule the long-delay gains
+    delay_margin_ms: float = 4.5  #: the nominal gains' delay margin [ms] (docs/tuning.md)
+    long_delay_feedback_scale: float = 0.5  #: k_w, k_p scale beyond the margin
+    delay_window_ticks: int = 200  #: ticks the delay decision looks back over
+    delay_trigger_fraction: float = 0.25  #: fraction of them above the margin to switch
+    delay_recover_s: float = 2.0  #: below 0.8 x margin this long to switch back [s]
+    omega_max_rad_s: float = 2.0  #: plausibility: largest |omega| this machine can have
+    p_min_bar: float = -10.0  #: plausibility: lowest absolute pressure [bar]
+    p_max_bar: float = 400.0  #: plausibility: highest absolute pressure [bar]
+    q_max_rad: float = 6.28  #: plausibility: largest |link angle| [rad]
+    realtime_priority: int = 0  #: SCHED_FIFO priority when permitted (0: off)
+    cpu: int = -1  #: pin the control thread to this CPU when permitted (-1: off)
+    lock_memory: bool = False  #: mlockall(MCL_CURRENT | MCL_FUTURE) when permitted
+    switch_interval_s: float = 2e-4  #: sys.setswitchinterval [s] (0: Python's default, 5 ms)
+    #: a test bench's switch (``hil controller --test-slow-fault-reaction``, never in a file):
+    #: allows a fault reaction time beyond the safety limit (hil/configs/safety.toml), with a
+    #: WARNING at every start and the flag in CTRL_STATUS and the status answer
+    test_slow_fault_reaction: bool = False
+
+    def __post_init__(self) -> None:
+        # the same rules as the settings file (hil/service/config.py), so no caller can build a
+        # config whose NaN or inf silently disables a check
+        from hil.service.config import KEYS, ConfigError
+
+        for section, keys in KEYS.items():
+            for key, rule in keys.items():
+                value = getattr(self, rule.field)
+                if not rule.accepts(value):
+                    raise ConfigError(f"ServiceConfig.{rule.field} ([{section}] {key}) must "
+                                      f"be {rule.describe()}, got {value!r}")
+
+
+@dataclass
+class TickStats:
+    """Tick timing [s] and counters of the service (bounded memory, any run length)."""
+
+    ticks: int = 0
+    overruns: int = 0
+    missed_deadlines: int = 0
+    last_lateness_s: float = 0.0
+    last_compute_s: float = 0.0
+    max_lateness_s: float = 0.0
+    max_compute_s: float = 0.0
+    lateness: Histogram = field(default_factory=Histogram)
+    compute: Histogram = field(default_factory=Histogram)
+    #: newest sensor set received -> VALVE_CMD sent, per tick that used a new set [s]
+    set_to_send: Histogram = field(default_factory=Histogram)
+    #: time a locked tick waited past its deadline for a late sensor set [s]
+    waited: Histogram = field(default_factory=Histogram)
+    late_sets: int = 0  #: ticks that waited for a set; of them, the set came in time:
+    late_sets_caught: int = 0
+    #: ticks that sent a controller command without a new sensor set since the tick before
+    #: (the controller used the previous sample again)
+    ticks_without_new_set: int = 0
+    #: complete sensor sets that no tick used: a newer one had arrived by the next tick
+    sets_unused: int = 0
+
+    def record(self, lateness: float, compute: float) -> None:
+        self.ticks += 1
+        self.last_lateness_s, self.last_compute_s = lateness, compute
+        self.max_lateness_s = max(self.max_lateness_s, lateness)
+        self.max_compute_s = max(self.max_compute_s, compute)
+        self.lateness.add(max(lateness, 0.0))
+        self.compute.add(compute)
+
+
+@dataclass
+class TickRecord:
+    """What one tick saw and did (for telemetry and the tick log)."""
+
+    seq: int
+    t: float  #: service time since start [s]
+    t_mono: float  #: clock reading at tick start [s]
+    state: State
+    faults: int
+    measurement: Measurement | None
+    command: Command | None
+    lateness_s: float
+    compute_s: float
+    loop_delay_s: float = math.nan  #: the loop-delay estimate of this tick [s]
+    long_delay: bool = False  #: the long-delay gains were in use
+    #: when the measurement's SWING_STATE frame arrived (service clock) [s]; NaN without a
+    #: measurement. It names the sensor sample the tick used (the tick log's join pairs
+    #: the tick with the plant's truth at that sample, whenever the tick ran)
+    sample_t_mono: float = math.nan
+
+
+class ControllerService:
+    """Orchestrates inputs, the controller, the state machine and the output frames."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        codec: Codec,
+        controller: SwingController,
+        dt_s: float,
+        clock: Clock,
+        config: ServiceConfig | None = None,
+        on_tick: Callable[[TickRecord], None] | None = None,
+        on_event: Callable[[str, dict], None] | None = None,
+        params: ControllerParams | None = None,
+    ) -> None:
+        self.bus = bus
+        self.codec = codec
+        self.controller = controller
+        self.dt_s = dt_s
+        self.clock = clock
+        self.config = cfg = config or ServiceConfig()
+        self.on_tick = on_tick
+        self.on_event = on_event
+        self.limiter = CommandLimiter(params) if params is not None else None
+        self.inputs = InputStore(codec, clock.now,
+                                 wall_timestamps=hasattr(clock, "sleep_until"),
+                                 plausibility=Plausibility(cfg.omega_max_rad_s, cfg.p_min_bar,
+                                                           cfg.p_max_bar, cfg.q_max_rad))
+        self.machine = Machine()
+        self.safe_episodes = 0  #: times the service went SAFE from ACTIVE
+        self.faults = 0
+        self.stats = TickStats()
+        self.sent: dict[str, int] = {}
+        self.send_errors = 0
+        self._warn = RateLimited(log)
+        self._t0: float | None = None
+        self._next_status = 0.0
+        self._status_period = codec.cycle_time_s("CTRL_STATUS")
+        self._stale_after = {n: cfg.stale_cycles * codec.cycle_time_s(n) for n in frames.INPUTS}
+        #: the fault reaction bound of this configuration (refused above the safety limit
+        #: unless the test-bench switch allows it)
+        self.fault_reaction: FaultReaction = check_fault_reaction(
+            cfg, {n: codec.cycle_time_s(n) for n in frames.INPUTS}, dt_s,
+            "controller service settings", str(codec.path))
+        self.delay = DelayMonitor(
+            codec.cycle_time_s("SWING_STATE"), cfg.delay_margin_ms * 1e-3,
+            window=cfg.delay_window_ticks, trigger_fraction=cfg.delay_trigger_fraction,
+            recover_s=cfg.delay_recover_s)
+        self._sets_seen = 0
+        self.stop_event = threading.Event()
+        #: set once a run loop finished its start-up (affinity, scheduler, gc) and ticks
+        self.ready = threading.Event()
+        self.last_command: Command | None = None
+        self.realtime: RealtimeReport | None = None
+        self.lock: PhaseLock | None = None  #: the tick grid's phase lock (real time only)
+
+    # ------------------------------------------------------------------ state (read-only)
+    @property
+    def state(self) -> State:
+        return self.machine.state
+
+    @property
+    def reason(self) -> str:
+        return self.machine.reason
+
+    @property
+    def step_errors(self) -> int:
+        return self.machine.step_errors
+
+    @property
+    def long_delay(self) -> bool:
+        return self.delay.long_delay
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        """Announce the start (kept for symmetry with :meth:`close`; nothing to spawn); with
+        the test-bench switch, a WARNING with the fault reaction bound."""
+        if self.config.test_slow_fault_reaction:
+            r = self.fault_reaction
+            log.warning("TEST BENCH ONLY: --test-slow-fault-reaction: fault reaction time up "
+                        "to %.0f ms (limit %.0f ms; %s stale after %.0f ms): never on a "
+                        "machine", r.bound_s * 1e3, r.limit_s * 1e3, r.input, r.stale_s * 1e3)
+        self._event("start", state=self.state.name)
+
+    def close(self) -> None:
+        """Neutral valve command and a final status."""
+        self._send_valve(None)
+        self._send_status()
+        self._event("stop", state=self.state.name, reason=self.reason)
+
+    # ------------------------------------------------------------------ helpers
+    def _event(self, kind: str, **fields: object) -> None:
+        if self.on_event is not None:
+            try:
+                self.on_event(kind, dict(fields))
+            except Exception:
+                log.exception("event sink failed")
+
+    def _set_machine(self, new: Machine, faults: int | None = None) -> None:
+        """Take the state machine's new state; ``faults``: the CTRL_STATUS fault bits that
+        go with it (the state event carries them)."""
+        old = self.machine
+        if new.state != old.state:
+            if old.state is State.ACTIVE and new.state is State.SAFE:
+                self.safe_episodes += 1
+            log.info("state %s -> %s: %s", old.state.name, new.state.name, new.reason)
+            self._event("state", old=old.state.name, new=new.state.name, reason=new.reason,
+                        faults=self.faults if faults is None else faults)
+        self.machine = new
+
+    def _check_inputs(self, now: float) -> tuple[Checks, Measurement | None]:
+        latest, invalid = self.inputs.latest, self.inputs.invalid
+        bits = 0
+        why: list[str] = []
+        for name in frames.INPUTS:
+            f = latest.get(name)
+            if invalid[name]:
+                bits |= frames.fault_bit(name, "invalid")
+                why.append(f"{name} out of range or implausible")
+            elif f is None or now - f.t_rx > self._stale_after[name]:
+                bits |= frames.fault_bit(name, "stale")
+                why.append(f"{name} stale" if f is not None else f"{name} missing")
+        m: Measurement | None = None
+        neutral = False
+        if bits == 0:
+            t0 = now if self._t0 is None else self._t0  # (a virtual clock starts at 0.0)
+            m = frames.measurement(latest, now - t0)
+            neutral = abs(m.omega_input) <= self.config.neutral_band_rad_s
+            if not frames.operator_enabled(latest):
+                bits |= frames.FAULT_OPERATOR_DISABLED
+                why.append("operator disabled")
+        return Checks(now, bits, ", ".join(why), neutral), m
+
+    # ------------------------------------------------------------------ the tick
+    def tick(self, now: float) -> TickRecord:
+        """One control period at clock time ``now`` (deadline start)."""
+        wall0 = time.perf_counter()
+        if self._t0 is None:
+            self._t0 = now
+        inputs = self.inputs
+        inputs.drain(self.bus, now)
+        new_set = inputs.sets != self._sets_seen
+        if new_set:
+            if self._sets_seen:  # (the sets before the first tick are not "unused")
+                self.stats.sets_unused += inputs.sets - self._sets_seen - 1
+            self._sets_seen = inputs.sets
+            assert inputs.set_arrival is not None
+            self.delay.on_set(inputs.set_arrival, inputs.set_counter)
+        state_before = self.state
+        checks, m = self._check_inputs(now)
+        decision = next_state(self.machine, checks, self.config.hold_time_s)
+        self._set_machine(decision.machine, checks.faults)
+        cmd = self._run_controller(decision, m) if m is not None else None
+        if cmd is not None and not new_set:
+            self.stats.ticks_without_new_set += 1
+        estimate = math.nan
+        if self.config.delay_monitor:
+            estimate = self.delay.on_tick(now, record=self.state is State.ACTIVE)
+            self._schedule_gains()
+        bits = checks.faults
+        if self.state is State.SAFE and self.machine.fresh_since is not None:
+            bits |= frames.FAULT_RECOVERY_PENDING
+        if self.step_errors and self.state is not State.ACTIVE:
+            bits |= frames.FAULT_STEP_ERROR
+        if self.delay.long_delay:
+            bits |= frames.FAULT_INPUT_DELAY
+        changed = self.state != state_before or bits != self.faults
+        self.faults = bits
+        self._send_valve(cmd)
+        if new_set and inputs.set_arrival is not None:  # stamped as VALVE_CMD left
+            self.stats.set_to_send.add(max(self.clock.now() - inputs.set_arrival, 0.0))
+        if now >= self._next_status or changed:  # its cycle, and at once on a change
+            self._send_status()
+            self._next_status = now + self._status_period
+        compute = time.perf_counter() - wall0
+        sample = inputs.latest.get("SWING_STATE") if m is not None else None
+        return TickRecord(self.stats.ticks, now - self._t0, now, self.state, bits, m, cmd,
+                          0.0, compute, estimate, self.delay.long_delay,
+                          sample.t_rx if sample is not None else math.nan)
+
+    def _run_controller(self, d: Decision, m: Measurement) -> Command | None:
+        if d.reset:
+            try:
+                self.controller.reset(m)
+            except Exception as exc:  # noqa: BLE001 - never crash the loop
+                self._step_failed(f"controller reset raised {exc!r}")
+                return None
+        if not d.step or self.state is not State.ACTIVE:
+            return None
+        try:
+            cmd = self.controller.step(m)
+        except Exception as exc:  # noqa: BLE001 - an exception in a step -> SAFE, never a crash
+            self._step_failed(f"controller step raised {exc!r}")
+            return None
+        if not (math.isfinite(cmd.i_a_mA) and math.isfinite(cmd.i_b_mA)):
+            self._step_failed("controller step produced a non-finite command")
+            return None
+        if self.limiter is not None:
+            cmd = self.limiter(cmd, m)
+        return cmd
+
+    def _step_failed(self, reason: str) -> None:
+        log.error("step error %d: %s", self.step_errors + 1, reason)
+        self._set_machine(step_failed(self.machine, reason, self.config.max_step_errors))
+
+    def _schedule_gains(self) -> None:
+        want = self.config.long_delay_feedback_scale if self.delay.long_delay else 1.0
+        ctrl = self.controller
+        if getattr(ctrl, "feedback_scale", 1.0) == want:
+            return
+        setter = getattr(ctrl, "set_feedback_scale", None)
+        if setter is None:
+            return
+        try:
+            setter(want)
+        except Exception as exc:  # noqa: BLE001 - a controller without the schedule
+            self._warn.warning("gains", "cannot switch the controller's gains: %s", exc)
+            return
+        est = self.delay.estimate_s * 1e3
+        if want < 1.0:
+            log.warning("loop delay %.1f ms beyond the %.1f ms margin of the nominal gains: "
+                        "long-delay gains (k_w, k_p x %g)", est, self.config.delay_margin_ms,
+                        want)
+        else:
+            log.info("loop delay back within the margin (%.1f ms): nominal gains", est)
+        self._event("gains", scale=want, loop_delay_ms=est)
+
+    # ------------------------------------------------------------------ output frames
+    def _send(self, name: str, values: dict[str, float]) -> None:
+        try:
+            msg = self.codec.encode(name, values, timestamp=self.clock.now(), clip=True)
+            self.bus.send(msg)
+            self.sent[name] = self.sent.get(name, 0) + 1
+        except (can.CanError, OSError) as exc:
+            self.send_errors += 1
+            self._warn.warning(f"send {name}", "send %s failed: %s", name, exc)
+
+    def _send_valve(self, cmd: Command | None) -> None:
+        self.last_command = cmd
+        if cmd is None and self.limiter is not None:
+            self.limiter.neutral()  # the current rate limit ramps up again from 0
+        self._send("VALVE_CMD", frames.valve_values(cmd))
+
+    def _send_status(self) -> None:
+        self._send("CTRL_STATUS", frames.status_values(
+            int(self.state), self.faults, self.stats.overruns, self.codec.reject_totals(),
+            self.cmd_clipped, test_slow_fault_reaction=self.config.test_slow_fault_reaction))
+
+    @property
+    def cmd_clipped(self) -> int:
+        """VALVE_CMD frames sent with a value clipped to its DBC range (CTRL_STATUS
+        ``cmd_clipped``, telemetry, the status queryable)."""
+        return self.codec.sender.clipped_frames.get("VALVE_CMD", 0)
+
+    # ------------------------------------------------------------------ run loops
+    def _finish_tick(self, rec: TickRecord, lateness: float) -> None:
+        rec.lateness_s = lateness
+        self.stats.record(lateness, rec.compute_s)
+        if self.on_tick is not None:
+            try:
+                self.on_tick(rec)
+            except Exception:
+                log.exception("tick sink failed")
+
+    def run_realtime(self, duration_s: float | None = None) -> None:
+        """Tick at absolute deadlines ``t0 + phase + k*dt`` until stopped (or ``duration_s``).
+
+        The grid is phase-locked to the sensor schedule (:class:`~hil.rt.phaselock.PhaseLock`:
+        a jump to the lock point when the schedule is first seen, then after each tick the
+        phase moves by a bounded fraction of the error between the deadline and
+        ``sync_offset_s`` after the newest sensor set's arrival), so the controller uses each
+        sample ~0.5 ms after it was
+        sent instead of up to a whole period later (loop delay eats the e_p loop's margin:
+        see docs/tuning.md). While locked, a tick whose set has not arrived by its deadline
+        waits for it up to ``sync_wait_s`` (blocking on the bus, so it runs the moment the set
+        completes): on a jittery transport a set 1 ms late would otherwise be used a whole
+        period later, which alone doubles the loop's delay. It locks only while the sets
+        arrive one period (+- 20 %) apart; without sensor frames, or with a slow or irregular
+        sender, the grid runs free and never waits. ``lateness`` is the wake-up's lateness
+        after its deadline; the wait is reported apart (``stats.waited``).
+        """
+        sleep_until = getattr(self.clock, "sleep_until")  # noqa: B009 - needs a real-time clock
+        self.realtime = realtime_setup(self.config)
+        try:
+            self.ready.set()
+            self._tick_realtime(duration_s, sleep_until)
+        finally:
+            self.realtime.restore()  # the process's threads as they were (module realtime)
+
+    def _tick_realtime(self, duration_s: float | None,
+                       sleep_until: Callable[[float, threading.Event], object]) -> None:
+        """The loop of :meth:`run_realtime` (after the real-time set-up)."""
+        clock = self.clock
+        cfg, dt, st, inputs = self.config, self.dt_s, self.stats, self.inputs
+        t0 = clock.now()
+        lock = self.lock = PhaseLock(dt, cfg.sync_offset_s, cfg.sync_gain, cfg.sync_max_step_s,
+                                     enabled=cfg.sync_enabled)
+        k = 0
+        spin_s = getattr(clock, "spin_s", None)  # a wall clock: receive while waiting
+        while not self.stop_event.is_set():
+            deadline = t0 + lock.phase + k * dt
+            if duration_s is not None and deadline - t0 > duration_s:
+                break
+            if spin_s is not None:  # decode what arrives now, not after the deadline
+                inputs.receive_until(self.bus, deadline - spin_s, self.stop_event)
+            sleep_until(deadline, self.stop_event)
+            if self.stop_event.is_set():
+                break
+            start = clock.now()
+            lateness = start - deadline
+            if lock.locked and cfg.sync_wait_s > 0.0:
+                inputs.drain(self.bus, start)
+                if inputs.sets == self._sets_seen:  # the set is late: wait for it, briefly
+                    st.late_sets += 1
+                    caught = inputs.wait_for_set(self.bus, deadline + cfg.sync_wait_s - start)
+                    st.late_sets_caught += caught
+                    now = clock.now()
+                    st.waited.add(now - start)
+                    start = now
+            rec = self.tick(start)
+            self._finish_tick(rec, lateness)
+            k += 1
+            end = clock.now()
+            lock.after_tick(deadline, inputs.set_arrival, end)
+            late_periods = int((end - t0 - lock.phase) / dt) - k
+            if lateness > dt or late_periods > 0:
+                st.overruns += 1
+            if late_periods > 0:  # skip the deadlines already missed; count them
+                st.missed_deadlines += late_periods
+                k += late_periods
+
+    def run_lockstep(self, idle_timeout_s: float | None = None,
+                     duration_s: float | None = None) -> None:
+        """One tick per complete new sensor set; virtual time advances by dt per tick.
+        Stops after ``duration_s`` [s] of wall time (None: until stopped), sensor frames or
+        not, and after ``idle_timeout_s`` [s] of wall time without sensor frames."""
+        clock = self.clock
+        advance = getattr(clock, "advance")  # noqa: B009 - needs a virtual clock
+        self.ready.set()
+        idle_since = started = time.monotonic()
+        while not self.stop_event.is_set():
+            if duration_s is not None and time.monotonic() - started >= duration_s:
+                log.info("lockstep: %.1f s of wall time (--duration), stopping", duration_s)
+                break
+            if not self.inputs.wait_for_set(self.bus, timeout_s=0.05):
+                if idle_timeout_s is not None and time.monotonic() - idle_since > idle_timeout_s:
+                    log.info("lockstep: no sensor frames for %.1f s, stopping", idle_timeout_s)
+                    break
+                continue
+            idle_since = time.monotonic()
+            rec = self.tick(clock.now())
+            self._finish_tick(rec, 0.0)
+            advance(self.dt_s)
+
+
+def latest_frames(service: ControllerService) -> dict[str, Frame]:
+    """A copy of the newest valid input frames (for tools and tests)."""
+    return dict(service.inputs.latest)

@@ -1,0 +1,219 @@
+"""The emulator's real-time loop (hil.emulator.node): one wake-up per period, each VALVE_CMD applied
+from the first RK4 step starting at or after its arrival, frames on cycle, a slipping clock
+(no catch-up burst) when the plant falls behind; the inbox's arrival bookkeeping."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import replace
+
+import can
+import numpy as np
+import pytest
+
+from hil.can import frames
+from hil.can.codec import Codec
+from hil.emulator.node import Emulator, EmulatorResult, ValveInbox, truth_columns
+from plant_emulator.scenario import load_scenario
+from plant_emulator.sensors import sensor_preset
+
+
+def _valve_msg(codec: Codec, i_a: float, i_b: float = 0.0) -> can.Message:
+    return codec.encode("VALVE_CMD", {"i_a": i_a, "i_b": i_b, "enable": 1}, clip=True)
+
+
+def test_inbox_hands_out_commands_by_arrival_time() -> None:
+    tx, inbox = Codec(), ValveInbox(Codec())
+    assert inbox.take_arrived(time.monotonic()) is None
+    before = time.monotonic()
+    inbox.feed(_valve_msg(tx, 100.0), time.monotonic())
+    first = inbox.last_rx
+    inbox.feed(_valve_msg(tx, 200.0), time.monotonic())
+    second = inbox.last_rx
+    assert first is not None and second is not None and before <= first <= second
+    assert inbox.take_arrived(before - 1.0) is None  # nothing had arrived by then
+    assert inbox.take_arrived(first) == (100.0, 0.0)
+    assert inbox.take_arrived(second + 1.0) == (200.0, 0.0)
+    assert inbox.take_arrived(second + 1.0) is None  # taken
+    assert inbox.accepted == 2
+    inbox.feed(_valve_msg(tx, 300.0), time.monotonic())
+    assert inbox.take() == (300.0, 0.0)  # lockstep: the newest; clears the queue too
+    assert inbox.take_arrived(time.monotonic() + 1.0) is None
+
+
+def test_frames_queued_before_the_start_do_not_set_the_counter_reference() -> None:
+    """A plant that joined the bus early holds the controller's first frames (a Unix datagram
+    queue keeps 10) and lost the rest. If those stale frames set the counter reference, a live
+    sender whose counter sits 0-3 steps behind it looks like a replay: its first commands are
+    rejected. Dropped undecoded at the start, the first live frame is a resync."""
+    from hil.can.bus import open_bus
+
+    def queued_then_live(discard: bool) -> list[bool]:
+        ch = f"test-emulator-stale-{discard}"
+        rx, tx = open_bus("virtual", ch), open_bus("virtual", ch)
+        try:
+            stale, live = Codec(), Codec()
+            for _ in range(10):  # counters 0..9, queued before the plant's loop starts
+                tx.send(_valve_msg(stale, 0.0))
+            for _ in range(7):  # the live sender has moved on to counter 7: 2 behind 9
+                _valve_msg(live, 0.0)
+            inbox = ValveInbox(Codec())
+            if discard:
+                assert inbox.discard_queued(rx) == 10
+            else:
+                inbox.drain(rx)
+            accepted = []
+            for i in range(4):
+                before = inbox.accepted
+                inbox.feed(_valve_msg(live, 100.0 + i), time.monotonic())
+                accepted.append(inbox.accepted > before)
+            return accepted
+        finally:
+            rx.shutdown()
+            tx.shutdown()
+
+    assert queued_then_live(discard=False) == [False, False, False, True]  # the old start
+    assert queued_then_live(discard=True) == [True, True, True, True]
+
+
+def test_the_result_counts_stale_frames_and_the_plants_rejects() -> None:
+    """What the plant's side of E2E saw reaches the result (and so metrics.json): frames
+    dropped undecoded at the start, and VALVE_CMDs rejected, per reason."""
+    sc = replace(load_scenario("const-flat"), duration_s=0.4)
+    channel = f"emu-rejects-{time.monotonic_ns()}"
+    plant_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    ctrl_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    try:
+        emu = Emulator(plant_bus, Codec(), sc)
+        tx = Codec()
+        for _ in range(3):  # queued before the plant's loop: stale
+            ctrl_bus.send(_valve_msg(tx, 100.0))
+        result: dict = {}
+        th = threading.Thread(target=lambda: result.setdefault("r", emu.run_realtime()))
+        th.start()
+        time.sleep(0.1)
+        good = _valve_msg(tx, 200.0)
+        bad = bytearray(good.data)
+        bad[0] ^= 0x01  # one bit flipped: the CRC no longer matches
+        ctrl_bus.send(can.Message(arbitration_id=good.arbitration_id, data=bytes(bad),
+                                  is_extended_id=good.is_extended_id))
+        time.sleep(0.05)
+        ctrl_bus.send(good)
+        th.join(timeout=60)
+        assert not th.is_alive()
+    finally:
+        plant_bus.shutdown()
+        ctrl_bus.shutdown()
+    r: EmulatorResult = result["r"]
+    assert r.discarded_at_start == 3
+    assert r.rejected is not None and r.rejected["crc"] == 1
+    assert sum(r.rejected.values()) == 1
+    assert r.valve_cmds == 1  # the good frame after the bad one
+
+
+def test_the_realtime_loop_prepares_the_next_chunk_in_its_idle_time(monkeypatch) -> None:
+    """The plant's link-motion grid for the next 0.5 s was computed by the step that crossed
+    into it, between the wake-up and the sensor set: every 0.5 s that set went out ~1 ms late
+    (docs/realtime.md, the sensor set late every 0.5 s). The loop now prepares it after the
+    period's frames."""
+    sc = replace(load_scenario("const-flat"), duration_s=0.7)
+    channel = f"emu-prepare-{time.monotonic_ns()}"
+    bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    try:
+        emu = Emulator(bus, Codec(), sc, sensors=sensor_preset("realistic"))
+        computed: list[str] = []
+        real = emu.plant._compute_chunk
+
+        def counting(c: int):
+            import inspect
+
+            computed.append(f"{inspect.stack()[1].function}:{c}")
+            return real(c)
+
+        monkeypatch.setattr(emu.plant, "_compute_chunk", counting)
+        emu.run_realtime()
+    finally:
+        bus.shutdown()
+    assert "prepare:1" in computed  # chunk 1 (from t = 0.5 s) was computed ahead ...
+    assert not [c for c in computed if c.startswith("_load_chunk:") and c != "_load_chunk:0"]
+
+
+def _run_with_one_command(duration_s: float, send_after_s: float, step_wall_s: float = 0.0
+                          ) -> tuple[Emulator, EmulatorResult, list[int]]:
+    """Run the emulator in real time on a virtual bus (const-flat cut to ``duration_s``);
+    ``send_after_s`` after the start a controller stand-in sends one VALVE_CMD (i_a 450 mA).
+    ``step_wall_s`` > 0 makes every RK4 step that much slower (a slow machine). Returns the
+    emulator, its result and the identifiers of every frame it sent."""
+    sc = replace(load_scenario("const-flat"), duration_s=duration_s)
+    channel = f"emu-rt-{time.monotonic_ns()}"
+    plant_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    ctrl_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    try:
+        emu = Emulator(plant_bus, Codec(), sc)
+        if step_wall_s > 0.0:
+            fast_step = emu.plant.step
+
+            def slow_step() -> None:
+                fast_step()
+                time.sleep(step_wall_s)
+
+            emu.plant.step = slow_step  # type: ignore[method-assign]
+        result: dict = {}
+        th = threading.Thread(target=lambda: result.setdefault("r", emu.run_realtime()))
+        th.start()
+        time.sleep(send_after_s)
+        ctrl_bus.send(_valve_msg(Codec(), 450.0))
+        th.join(timeout=60)
+        assert not th.is_alive()
+        seen = []
+        while (m := ctrl_bus.recv(timeout=0.0)) is not None:
+            seen.append(m.arbitration_id)
+    finally:
+        plant_bus.shutdown()
+        ctrl_bus.shutdown()
+    return emu, result["r"], seen
+
+
+def test_realtime_applies_a_command_at_its_arrival_and_sends_each_period() -> None:
+    emu, r, seen = _run_with_one_command(0.6, 0.25)
+    sc = emu.scenario
+    tr = truth_columns(r)
+    n_periods = round(sc.duration_s / emu.period)
+    assert len(tr["t"]) == n_periods + 1 and r.sim_s == pytest.approx(sc.duration_s)
+    codec = Codec()
+    ids = [codec.frame_id(n) for n in frames.SENSOR_SET]
+    assert [seen.count(i) for i in ids] == [n_periods + 1] * 3  # one set per period
+    # the command acts from the first RK4 step starting at or after its arrival (in the
+    # plant clock's wall time t0 + t); row k (plant time t_k) holds it iff that step < t_k
+    arrival, applied = emu.inbox.last_rx, emu.last_applied
+    assert arrival is not None and applied is not None
+    t_step, wall_step = applied
+    assert wall_step >= arrival  # never before it arrived
+    if emu.slips == 0:  # (a stall > 1 period slips the clock: then the next step takes it)
+        assert wall_step - emu.plant.dt < arrival, (wall_step, arrival)
+    has_it = tr["i_a_mA"] == 450.0
+    assert has_it.any() and not has_it[0]
+    k = int(np.argmax(has_it))
+    assert has_it[k:].all()
+    assert tr["t"][k - 1] <= t_step + 1e-9 < tr["t"][k], (tr["t"][k - 1], t_step, tr["t"][k])
+    assert np.all(np.diff(tr["t"]) == pytest.approx(emu.period))
+    assert np.all(np.diff(tr["t_mono"]) > 0.0)
+
+
+def test_a_plant_behind_the_wall_clock_charges_a_command_only_its_own_delay() -> None:
+    """A slow machine (each RK4 step 1 ms of wall: the plant runs ~2x slower than real time):
+    the plant clock slips instead of racing to catch up, and the command acts a few periods
+    of plant time after the set it answered (its own delay on that slow clock), not at its
+    wall-clock time since the start, which would add the whole backlog (>= 0.2 s here) as
+    loop delay."""
+    emu, r, _ = _run_with_one_command(0.5, 0.4, step_wall_s=0.001)  # plant at <= 0.2 s by then
+    tr = truth_columns(r)
+    assert r.slips > 0 and r.slipped_s > 0.2, (r.slips, r.slipped_s)
+    arrival, applied = emu.inbox.last_rx, emu.last_applied
+    assert arrival is not None and applied is not None and applied[1] >= arrival
+    j = int(np.searchsorted(tr["t_mono"], arrival, side="right")) - 1  # the set it followed
+    k = int(np.argmax(tr["i_a_mA"] == 450.0))  # the first row holding it
+    # set j went out >= 10 ms of wall before set j + 1, so the command's delay after it maps
+    # to at most ~3 periods; 10 periods leave room for a loaded machine
+    assert 0 < tr["t"][k] - tr["t"][j] <= 10 * emu.period + 1e-9, (tr["t"][j], tr["t"][k])
