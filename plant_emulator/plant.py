@@ -26,7 +26,7 @@ Speed: link motion is known in advance, so ``I``, ``I'`` and the gravity moments
 it against :func:`reference_derivative`). The same functions run compiled by numba
 (:func:`compiled_kernels`, loaded when a plant is constructed): :meth:`Plant.advance_steps`
 integrates many steps in one call (:func:`advance_kernel`) and the grid comes from compiled
-loops, with the same numbers to the last bit (``tests/controller/test_compiled_plant.py``);
+loops, with the same numbers to the last bit (``tests/plant_emulator/test_compiled_plant.py``);
 ``SWING_HIL_JIT=0`` keeps everything in plain Python.
 """
 

@@ -128,7 +128,7 @@ class Scenario:
     #: the emulated machine (Table 2 polynomials); None: plant_emulator/machine.toml
     machine: MachineTruth | None = None
     #: the ``[[faults]]`` tables as written (kinds and targets are checked by hil, which
-    #: injects them: hil/rt/faultplan.py)
+    #: injects them: hil/faults/plan.py)
     faults: tuple[Mapping[str, Any], ...] = ()
 
     def omega_input(self, t: float) -> float:
