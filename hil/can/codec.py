@@ -45,6 +45,7 @@ from hil.can.dbc import (
     CRC_SIGNAL,
     Database,
     DbcError,
+    EncodeError,
     MessageSpec,
     SignalSpec,
     load_dbc,
@@ -75,12 +76,6 @@ class RejectReason(str, enum.Enum):
 
 
 REASONS: tuple[str, ...] = tuple(r.value for r in RejectReason)
-
-
-class EncodeError(ValueError):
-    """A frame could not be encoded: unknown message, missing or unknown signal names."""
-
-    user_error = True
 
 
 class EncodeRangeError(EncodeError):

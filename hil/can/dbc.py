@@ -75,6 +75,15 @@ class DbcError(ValueError):
     user_error = True
 
 
+class EncodeError(ValueError):
+    """A frame could not be encoded: unknown message, missing or unknown signal names.
+
+    Defined here, beside the lookups that raise it, so that :mod:`hil.can.codec` imports the
+    database and never the other way round (codec re-exports it)."""
+
+    user_error = True
+
+
 @dataclass(frozen=True, slots=True)
 class SignalSpec:
     """A data signal's layout, scaling and limits on the raw integer grid."""
@@ -360,8 +369,6 @@ class Database:
         return list(self.specs)
 
     def spec(self, name: str) -> MessageSpec:
-        from hil.can.codec import EncodeError
-
         try:
             return self.specs[name]
         except KeyError:
