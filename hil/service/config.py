@@ -1,6 +1,6 @@
 """The controller service's settings file (``hil/configs/service.toml``).
 
-Every key of :class:`~hil.service.service.ServiceConfig` can be set from the file; each number
+Every key of :class:`ServiceConfig` can be set from the file; each number
 must be finite and inside the range stated in :data:`KEYS` (NaN, inf, 1e308 and out-of-range values
 are refused with one line naming the file and the key: a NaN stale limit would otherwise
 switch the stale-input safety off, since ``age > nan`` is never true). Unknown sections and
@@ -15,11 +15,6 @@ import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:  # pragma: no cover
-    from hil.service.service import ServiceConfig
-
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -111,6 +106,52 @@ class ConfigError(ValueError):
     user_error = True
 
 
+@dataclass(frozen=True)
+class ServiceConfig:
+    """Fault-policy, timing and real-time settings (``hil/configs/service.toml``).
+
+    Defined here, with the file's keys and checks, so that the service imports its
+    settings and the settings never import the service."""
+
+    stale_cycles: float = 3.0  #: an input older than this many of its cycles is stale
+    hold_time_s: float = 0.5  #: inputs fresh this long before SAFE -> ACTIVE [s]
+    neutral_band_rad_s: float = 0.005  #: |omega_input| below this counts as neutral [rad/s]
+    max_step_errors: int = 3  #: step exceptions/non-finite results before latched FAULT
+    sync_enabled: bool = True  #: phase-lock the tick grid to the sensor schedule
+    sync_offset_s: float = 0.0005  #: tick this long after the sensor set arrives [s]
+    sync_gain: float = 0.2  #: fraction of the phase error corrected per tick
+    sync_max_step_s: float = 0.0005  #: largest phase correction per tick [s]
+    sync_wait_s: float = 0.002  #: locked: wait this long past the deadline for a late set [s]
+    delay_monitor: bool = True  #: estimate the loop delay and schedule the long-delay gains
+    delay_margin_ms: float = 4.5  #: the nominal gains' delay margin [ms] (docs/tuning.md)
+    long_delay_feedback_scale: float = 0.5  #: k_w, k_p scale beyond the margin
+    delay_window_ticks: int = 200  #: ticks the delay decision looks back over
+    delay_trigger_fraction: float = 0.25  #: fraction of them above the margin to switch
+    delay_recover_s: float = 2.0  #: below 0.8 x margin this long to switch back [s]
+    omega_max_rad_s: float = 2.0  #: plausibility: largest |omega| this machine can have
+    p_min_bar: float = -10.0  #: plausibility: lowest absolute pressure [bar]
+    p_max_bar: float = 400.0  #: plausibility: highest absolute pressure [bar]
+    q_max_rad: float = 6.28  #: plausibility: largest |link angle| [rad]
+    realtime_priority: int = 0  #: SCHED_FIFO priority when permitted (0: off)
+    cpu: int = -1  #: pin the control thread to this CPU when permitted (-1: off)
+    lock_memory: bool = False  #: mlockall(MCL_CURRENT | MCL_FUTURE) when permitted
+    switch_interval_s: float = 2e-4  #: sys.setswitchinterval [s] (0: Python's default, 5 ms)
+    #: a test bench's switch (``hil controller --test-slow-fault-reaction``, never in a file):
+    #: allows a fault reaction time beyond the safety limit (hil/configs/safety.toml), with a
+    #: WARNING at every start and the flag in CTRL_STATUS and the status answer
+    test_slow_fault_reaction: bool = False
+
+    def __post_init__(self) -> None:
+        # the same rules as the settings file (KEYS), so no caller can build a config whose NaN
+        # or inf silently disables a check
+        for section, keys in KEYS.items():
+            for key, rule in keys.items():
+                value = getattr(self, rule.field)
+                if not rule.accepts(value):
+                    raise ConfigError(f"ServiceConfig.{rule.field} ([{section}] {key}) must "
+                                      f"be {rule.describe()}, got {value!r}")
+
+
 def _suggest(word: str, allowed: list[str]) -> str:
     close = difflib.get_close_matches(word, allowed, n=1, cutoff=0.5)
     return f" (did you mean {close[0]!r}?)" if close else ""
@@ -152,8 +193,6 @@ def load_service_config(path: Path | str | None = None) -> ServiceConfig:
                 raise ConfigError(f"{path}: {section}.{key} must be {rule.describe()}, "
                                   f"got {value!r}")
             kwargs[rule.field] = rule.kind(value)
-    from hil.service.service import ServiceConfig
-
     return ServiceConfig(**kwargs)  # type: ignore[arg-type]
 
 
