@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.tomlfile import read_toml
+from purekit.tomlfile import read_toml
 
 MACHINE_FILE = Path(__file__).with_name("params") / "machine_table2.toml"
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from controller.tomlfile import read_toml
+from purekit.tomlfile import read_toml
 
 PARAMS_DIR = Path(__file__).with_name("params")
 

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from plant_emulator.tomlfile import read_toml
+from purekit.tomlfile import read_toml
 
 MACHINE_FILE = Path(__file__).with_name("machine.toml")
 #: largest |coefficient| of a Table 2 term (the paper's largest is ~200)

@@ -8,14 +8,14 @@ state, or anything else) with ``overrides={"m_L": 2.0, "initial": {"p1": 50.0}}`
 
 from __future__ import annotations
 
-import difflib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from plant_emulator.tomlfile import read_toml
+from purekit.suggest import did_you_mean
+from purekit.tomlfile import read_toml
 
 PARAMS_FILE = Path(__file__).with_name("params.toml")
 
@@ -112,14 +112,6 @@ _INITIAL_MAP = {
 }
 _STATE_FIELDS = tuple(f.name for f in fields(PlantState))
 _PARAM_FIELDS = tuple(f.name for f in fields(PlantParams))
-
-
-def did_you_mean(word: str, allowed: list[str] | tuple[str, ...]) -> str:
-    """`` (did you mean 'x'?)`` for a close match of ``word`` in ``allowed``, else ``""``."""
-    close = difflib.get_close_matches(word, list(allowed), n=1, cutoff=0.5)
-    if not close:
-        close = [a for a in allowed if a.startswith(word) or word.startswith(a)][:1]
-    return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 def _number(value: object, where: str) -> float:

@@ -52,7 +52,6 @@ import numpy as np
 
 from plant_emulator.links import ConstantLinks, CosineLinks, LinkMotion, WaypointLinks
 from plant_emulator.machine import MACHINE_FILE, MachineFileError, MachineTruth, load_machine_truth
-from plant_emulator.params import did_you_mean
 from plant_emulator.sensors import (
     PRESETS,
     SENSOR_FIELDS,
@@ -60,7 +59,8 @@ from plant_emulator.sensors import (
     SensorConfig,
     SensorConfigError,
 )
-from plant_emulator.tomlfile import read_toml
+from purekit.suggest import did_you_mean
+from purekit.tomlfile import read_toml
 
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
 _DEG = math.pi / 180.0

@@ -7,18 +7,16 @@ raise them (docs/spec/architecture.md, "Fault policy").
 
 from __future__ import annotations
 
-import math
-import sys
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from purekit.schema import Key
+from purekit.tomlfile import read_toml
 
 SAFETY_FILE = Path(__file__).resolve().parents[1] / "configs" / "safety.toml"
+#: every limit: a positive finite number of milliseconds
+_LIMIT = Key("limit_ms", float, 0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -38,18 +36,12 @@ class SafetyLimits:
 def read_safety_limits(path: Path = SAFETY_FILE) -> SafetyLimits:
     """The limits of ``path``; a ValueError naming the file and key when one is missing,
     not a positive finite number, or the cycle range is empty."""
-    try:
-        data = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ValueError(f"{path}: cannot read the safety limits: {exc}") from None
+    data = read_toml(path, ValueError, "the safety limits")
 
     def get(section: str, key: str) -> float:
-        value = data.get(section, {}).get(key)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-                math.isfinite(value) and value > 0):
-            raise ValueError(f"{path}: {section}.{key} must be a positive finite number, "
-                             f"got {value!r}")
-        return float(value)
+        table = data.get(section)
+        value = table.get(key) if isinstance(table, dict) else None
+        return float(_LIMIT.check(value, f"{path}: {section}.{key}", ValueError))
 
     limits = SafetyLimits(get("fault_reaction", "max_ms"), get("input_cycle", "min_ms"),
                           get("input_cycle", "max_ms"))

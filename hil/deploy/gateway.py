@@ -42,7 +42,6 @@ which frames are missing).
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import hashlib
 import logging
 import re
@@ -56,8 +55,10 @@ from typing import TYPE_CHECKING, Any
 
 from controller.params import DEFAULT_SET, set_file
 from hil.service.config import KEYS as SERVICE_KEYS
-from hil.service.config import Key
 from hil.telemetry.record import MACHINE_ID_PATTERN, MACHINE_ID_RULE
+from purekit.schema import Key
+from purekit.suggest import did_you_mean
+from purekit.tomlfile import read_toml
 
 if TYPE_CHECKING:  # pragma: no cover
     from controller.params import ControllerParams
@@ -245,18 +246,13 @@ def file_sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def _suggest(word: str, allowed: list[str]) -> str:
-    close = difflib.get_close_matches(word, allowed, n=1, cutoff=0.5)
-    return f" (did you mean {close[0]!r}?)" if close else ""
-
-
 def _check_param_field(name: str, value: object, where: str) -> Any:
     from controller.params import FIELD_SPECS, ControllerParamsError, check_field
 
     if name not in FIELD_SPECS or name in ("name", "description", "source"):
         allowed = [f for f in FIELD_SPECS if f not in ("name", "description", "source")]
         raise GatewayConfigError(f"{where}: unknown parameter field {name!r}"
-                                 f"{_suggest(name, allowed)}; allowed: {', '.join(allowed)}")
+                                 f"{did_you_mean(name, allowed)}; allowed: {', '.join(allowed)}")
     try:
         return check_field(name, value, where)
     except ControllerParamsError as exc:
@@ -284,7 +280,7 @@ def apply_param_overrides(params: str, overrides: Mapping[str, Any], where: str
 
 def load_gateway_config(path: Path | str) -> GatewayConfig:
     """Read and check a gateway (or service settings) file; see the module docstring."""
-    from hil.service.config import load_service_config, read_toml
+    from hil.service.config import load_service_config
 
     path = Path(path)
     data = read_toml(path, GatewayConfigError)
@@ -296,7 +292,7 @@ def load_gateway_config(path: Path | str) -> GatewayConfig:
     for section, body in data.items():
         if section not in sections or not isinstance(body, dict):
             raise GatewayConfigError(f"{path}: unknown section [{section}]"
-                                     f"{_suggest(section, sections)}; allowed: "
+                                     f"{did_you_mean(section, sections)}; allowed: "
                                      + ", ".join(f"[{s}]" for s in sections))
         rules: Mapping[str, Rule] = GATEWAY_KEYS.get(section) or SERVICE_KEYS[section]
         for key, value in body.items():
@@ -313,7 +309,7 @@ def load_gateway_config(path: Path | str) -> GatewayConfig:
             if rule is None:
                 allowed = [*rules, *(k for s, k in PARAM_TABLES if s == section)]
                 raise GatewayConfigError(f"{path}: unknown key {section}.{key}"
-                                         f"{_suggest(key, allowed)}; allowed: "
+                                         f"{did_you_mean(key, allowed)}; allowed: "
                                          + ", ".join(allowed))
             if section == "limits":
                 limit_keys.append(key)
@@ -321,10 +317,7 @@ def load_gateway_config(path: Path | str) -> GatewayConfig:
                                                                   where)
                 continue
             if isinstance(rule, Key):
-                if not rule.accepts(value):
-                    raise GatewayConfigError(f"{where} must be {rule.describe()}, "
-                                             f"got {value!r}")
-                checked: Any = rule.kind(value)
+                checked: Any = rule.check(value, where, GatewayConfigError)
             else:
                 checked = rule.check(value)
                 if checked is None:

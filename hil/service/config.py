@@ -9,53 +9,16 @@ keys are errors with a suggestion.
 
 from __future__ import annotations
 
-import difflib
 import math
-import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from purekit.schema import Key
+from purekit.suggest import did_you_mean
+from purekit.tomlfile import read_toml
 
 DEFAULT_SERVICE_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "service.toml"
-
-
-@dataclass(frozen=True)
-class Key:
-    """One settings key: the ServiceConfig field, its type and its allowed range."""
-
-    field: str
-    kind: type  #: int, float or bool
-    lo: float = -math.inf
-    hi: float = math.inf
-    lo_open: bool = False
-    hi_open: bool = False
-
-    def describe(self) -> str:
-        if self.kind is bool:
-            return "true or false"
-        kind = "an integer" if self.kind is int else "a finite number"
-        lo = f"{'>' if self.lo_open else '>='} {self.lo:g}"
-        hi = f"{'<' if self.hi_open else '<='} {self.hi:g}"
-        return f"{kind} {lo} and {hi}"
-
-    def accepts(self, value: object) -> bool:
-        if self.kind is bool:
-            return isinstance(value, bool)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            return False
-        if self.kind is int and not isinstance(value, int):
-            return False
-        x = float(value)
-        if not math.isfinite(x):
-            return False
-        above = x > self.lo if self.lo_open else x >= self.lo
-        below = x < self.hi if self.hi_open else x <= self.hi
-        return above and below
 
 
 #: section -> key -> rule (units in the key names; ranges are what the service can honour)
@@ -152,27 +115,6 @@ class ServiceConfig:
                                       f"be {rule.describe()}, got {value!r}")
 
 
-def _suggest(word: str, allowed: list[str]) -> str:
-    close = difflib.get_close_matches(word, allowed, n=1, cutoff=0.5)
-    return f" (did you mean {close[0]!r}?)" if close else ""
-
-
-def read_toml(path: Path, error: type[Exception]) -> dict[str, object]:
-    """The TOML document at ``path``; one ``error`` line naming the file when it cannot be
-    read, is not text or is not valid TOML."""
-    try:
-        return tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise error(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except UnicodeDecodeError:
-        raise error(f"{path}: not a text file (expected TOML)") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise error(f"{path}: not valid TOML: {exc}") from None
-    except RecursionError:  # the parser recurses once per nested array or inline table
-        raise error(f"{path}: cannot read: arrays or inline tables nested too "
-                    "deeply; flatten them") from None
-
-
 def load_service_config(path: Path | str | None = None) -> ServiceConfig:
     """The settings of ``path`` (default: the shipped ``service.toml``) as a ServiceConfig."""
     path = Path(path) if path is not None else DEFAULT_SERVICE_CONFIG
@@ -181,18 +123,15 @@ def load_service_config(path: Path | str | None = None) -> ServiceConfig:
     for section, body in data.items():
         if section not in KEYS or not isinstance(body, dict):
             raise ConfigError(f"{path}: unknown section [{section}]"
-                              f"{_suggest(section, list(KEYS))}; allowed: "
+                              f"{did_you_mean(section, list(KEYS))}; allowed: "
                               + ", ".join(f"[{s}]" for s in KEYS))
         for key, value in body.items():
             rule = KEYS[section].get(key)
             if rule is None:
                 raise ConfigError(f"{path}: unknown key {section}.{key}"
-                                  f"{_suggest(key, list(KEYS[section]))}; allowed: "
+                                  f"{did_you_mean(key, list(KEYS[section]))}; allowed: "
                                   + ", ".join(KEYS[section]))
-            if not rule.accepts(value):
-                raise ConfigError(f"{path}: {section}.{key} must be {rule.describe()}, "
-                                  f"got {value!r}")
-            kwargs[rule.field] = rule.kind(value)
+            kwargs[rule.field] = rule.check(value, f"{path}: {section}.{key}", ConfigError)
     return ServiceConfig(**kwargs)  # type: ignore[arg-type]
 
 

@@ -33,12 +33,12 @@ from controller.types import (
     Command,
     Measurement,
     SwingController,
-    fast_constructor,
     new_measurement,
 )
 from plant_emulator.plant import Plant, PlantTruth
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorModel, SensorReading
+from purekit.records import fast_constructor
 
 Delay = float | Callable[[int], float]
 Limiter = Callable[[Command, Measurement], Command]

@@ -1,5 +1,5 @@
 """A TOML file nested too deeply for the parser is one error naming the file, not a
-RecursionError traceback (controller/tomlfile.py)."""
+RecursionError traceback (purekit/tomlfile.py)."""
 
 from __future__ import annotations
 
