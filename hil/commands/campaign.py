@@ -128,7 +128,7 @@ def _grid(text: str | None, ranges: dict[str, tuple[float, float]]) -> tuple[str
 def cmd_campaign(args: argparse.Namespace) -> int:
     from hil.common.outputs import check_output_dir
     from hil.common.progress import console, print_table, summary_table
-    from hil.sim.campaign import run_campaign
+    from hil.sim.campaign_run import run_campaign
 
     samples = _int("--samples", args.samples, 1, 1_000_000)
     seed = _int("--seed", args.seed, 0, 2**32 - 1)

@@ -27,13 +27,13 @@ from hil.sim.campaign import (
     make_spec,
     parse_controllers,
     parse_range,
-    run_campaign,
     run_metrics,
     run_one,
     spec_json,
     variant_scenario,
     variant_seed,
 )
+from hil.sim.campaign_run import run_campaign
 from hil.sim.campaign_store import read_rows
 from plant_emulator.scenario import SCENARIO_DIR
 

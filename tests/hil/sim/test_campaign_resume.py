@@ -17,7 +17,8 @@ from controller.params import DEFAULT_SET
 from hil.cli import main
 from hil.common.outputs import OutputPathError
 from hil.sim import campaign
-from hil.sim.campaign import CampaignError, make_spec, run_campaign
+from hil.sim.campaign import CampaignError, make_spec
+from hil.sim.campaign_run import run_campaign
 from hil.sim.campaign_store import RESULTS, SPEC_FILE, parquet_bytes, read_rows
 from tests.hil.sim.test_campaign import comparable, short_scenario
 
