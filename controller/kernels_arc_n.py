@@ -22,7 +22,7 @@ This module imports no numba (plain Python when numba is absent or switched off)
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -38,9 +38,6 @@ from controller.observer import (
     pressure_update,
 )
 from controller.valve import currents_of_spool, invert_flow
-
-if TYPE_CHECKING:  # pragma: no cover
-    from controller.arc_n import ARCNController
 
 # -- the state array --------------------------------------------------------------------------
 S_OBS = 0  #: velocity observer (w, d, r) or payload observer (w, d, r, m, 4 x 4 covariance)
@@ -70,9 +67,10 @@ N_POBS = N_AVG + 1  #: 1 when the pressure observer is on
 N_SIZE = N_D_MP + 1
 
 
-def arc_n_constants(ctrl: ARCNController) -> np.ndarray:
+def arc_n_constants(ctrl: Any) -> np.ndarray:
     """The constants one ARC-N step reads, from the controller's filters and options
-    (read-only array, layout ``N_*``)."""
+    (read-only array, layout ``N_*``). ``ctrl`` is a :class:`controller.arc_n.ARCNController`
+    (not imported: it imports this module)."""
     p = ctrl.params
     c = np.zeros(N_SIZE)
     obs = ctrl.observer
