@@ -92,7 +92,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_watch(args: argparse.Namespace) -> int:
-    from hil.telemetry.tools import watch
+    from hil.telemetry.watch import watch
 
     with StopSignals() as stop:
         watch(options_from_args(args), args.machine_id, duration_s=args.duration,
@@ -103,7 +103,7 @@ def cmd_watch(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from hil.telemetry.tools import print_record_summary, record
+    from hil.telemetry.recorder import print_record_summary, record
 
     check_output_file(args.out)
     if args.events is not None:
@@ -130,7 +130,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from hil.telemetry.tools import default_plot_dir, plot_recording
+    from hil.telemetry.plot import default_plot_dir, plot_recording
 
     check_output_dir(args.out or default_plot_dir(args.file))
     for p in plot_recording(args.file, args.out, title=args.title):
@@ -141,7 +141,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 def cmd_status(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from hil.telemetry.tools import query_status, render_status
+    from hil.telemetry.status import query_status, render_status
 
     doc = query_status(options_from_args(args), args.machine_id, timeout_s=args.timeout)
     source = (doc.get("session") or {}).get("replier_zid")
@@ -154,7 +154,7 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    from hil.telemetry.tools import run_router
+    from hil.telemetry.router import run_router
 
     with StopSignals() as stop:
         return run_router(options_from_args(args), duration_s=args.duration, stop=stop.event)

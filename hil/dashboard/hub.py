@@ -41,7 +41,7 @@ import numpy as np
 
 from hil.dashboard.decimate import bucket_of, minmax_decimate
 from hil.telemetry.record import NUMERIC_FIELDS, STARTING_STATE, STATES
-from hil.telemetry.tools import SeqTracker
+from hil.telemetry.wire import SeqTracker
 
 #: default length of the charts' window [s]
 DEFAULT_WINDOW_S = 30.0

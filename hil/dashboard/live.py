@@ -23,7 +23,7 @@ from typing import Any
 from hil.dashboard.hub import Hub
 from hil.telemetry.publisher import KEY_ROOT, TelemetryPublisher, key_for
 from hil.telemetry.record import is_machine_id
-from hil.telemetry.tools import is_record, parse_payload
+from hil.telemetry.wire import is_record, parse_payload
 from hil.telemetry.zenoh_config import (
     ZenohConfigError,
     ZenohOptions,

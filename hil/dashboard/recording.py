@@ -24,7 +24,7 @@ from typing import Any
 
 from hil.dashboard.hub import Hub
 from hil.telemetry.record import is_machine_id
-from hil.telemetry.tools import RECORD_KEYS, TelemetryToolError, is_record, read_jsonl
+from hil.telemetry.wire import RECORD_KEYS, TelemetryToolError, is_record, read_jsonl
 
 #: playback speeds the page offers (any positive speed works from the command line)
 SPEEDS = (1.0, 10.0)

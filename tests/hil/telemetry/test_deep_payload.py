@@ -9,7 +9,8 @@ from types import SimpleNamespace
 
 import pytest
 
-from hil.telemetry.tools import Recorder, TelemetryToolError, parse_payload, read_jsonl
+from hil.telemetry.recorder import Recorder
+from hil.telemetry.wire import TelemetryToolError, parse_payload, read_jsonl
 from hil.telemetry.zenoh_config import ZenohConfigError, load_config_file
 
 DEPTH = 100_000  # far beyond the interpreter's recursion limit

@@ -13,7 +13,7 @@ import time
 import pytest
 import zenoh
 
-from hil.telemetry.tools import query_status_replies
+from hil.telemetry.status import query_status_replies
 from hil.telemetry.zenoh_config import ZenohOptions, build_config, build_config_dict
 from tests.hil.telemetry.test_fleet_support import (
     PY,

@@ -16,7 +16,8 @@ import pytest
 
 from hil.cli import main
 from hil.telemetry.record import MachineIdError
-from hil.telemetry.tools import Recorder, StatusReply
+from hil.telemetry.recorder import Recorder
+from hil.telemetry.status import StatusReply
 
 CONTROLLER = "c0" * 16
 OLD = '{"schema": 1, "seq": 7, "old": true}\n'
@@ -129,7 +130,7 @@ def test_a_recorder_stopped_or_killed_mid_stream_over_an_existing_file(tmp_path:
                                                                       how: str) -> None:
     """Over Zenoh on loopback: SIGINT replaces the old file with the recording; SIGKILL
     leaves the old file whole and what was recorded in the partial file beside it."""
-    from tests.hil.telemetry.test_tools import free_port, recorder_cmd, start_producer
+    from tests.hil.telemetry.test_record_status import free_port, recorder_cmd, start_producer
 
     port = free_port()
     prod = start_producer(port, "--n", "3000", "--rate", "500")

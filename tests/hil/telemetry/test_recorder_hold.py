@@ -12,8 +12,9 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
-from hil.telemetry import tools
-from hil.telemetry.tools import Recorder, StatusReply
+from hil.telemetry import recorder
+from hil.telemetry.recorder import Recorder
+from hil.telemetry.status import StatusReply
 
 CONTROLLER = "a1" * 16
 
@@ -63,7 +64,7 @@ def test_records_held_while_the_status_answers_late_are_all_written(tmp_path: Pa
 
 def test_held_records_beyond_the_bound_are_counted_and_reported(tmp_path: Path,
                                                                 monkeypatch) -> None:
-    monkeypatch.setattr(tools, "PENDING_RECORDS", 10)
+    monkeypatch.setattr(recorder, "PENDING_RECORDS", 10)
     late = LateStatus()
     out = tmp_path / "rec.jsonl"
     rec = Recorder(FakeSession(), "m", out, identify=late)
@@ -77,5 +78,5 @@ def test_held_records_beyond_the_bound_are_counted_and_reported(tmp_path: Path,
     assert seqs == list(range(15, 25))  # the oldest went; the file says where it starts
     assert summary.as_dict()["held_dropped"] == 15
     lines: list[str] = []
-    tools.print_record_summary(summary, SimpleNamespace(print=lambda x: lines.append(str(x))))
+    recorder.print_record_summary(summary, SimpleNamespace(print=lambda x: lines.append(str(x))))
     assert any("15 record(s) dropped" in x for x in lines)

@@ -21,7 +21,8 @@ from typing import Any
 import pytest
 import zenoh
 
-from hil.telemetry.tools import TelemetryToolError, query_status, query_status_replies
+from hil.telemetry.status import query_status, query_status_replies
+from hil.telemetry.wire import TelemetryToolError
 from hil.telemetry.zenoh_config import ZenohOptions, build_config
 from tests.hil.telemetry.test_fleet_support import (
     PY,

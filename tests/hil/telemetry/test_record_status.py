@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 import subprocess
@@ -11,20 +10,10 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-from hil.telemetry.tools import (
-    SeqTracker,
-    TelemetryToolError,
-    WatchState,
-    load_recording,
-    parse_payload,
-    plot_recording,
-    query_status,
-    read_jsonl,
-    records_to_columns,
-)
+from hil.telemetry.status import query_status
+from hil.telemetry.wire import TelemetryToolError
 from hil.telemetry.zenoh_config import ZenohConfigError, ZenohOptions
 
 HERE = Path(__file__).resolve().parent
@@ -129,90 +118,3 @@ def test_status_with_nobody_answering_is_a_clear_user_error() -> None:
 def test_tools_need_an_endpoint() -> None:
     with pytest.raises(ZenohConfigError, match="--connect"):
         query_status(ZenohOptions(), MACHINE, 0.1)
-
-
-def test_seq_tracker_gaps_and_restarts() -> None:
-    t = SeqTracker()
-    got = [t.update(s) for s in (5, 6, 7, 10, 11, 20, 3, 4)]
-    assert got == [None, None, None, (8, 9), None, (12, 19), None, None]
-    assert t.summary() == {"records": 8, "first_seq": 5, "last_seq": 4, "gaps": 2,
-                           "missing": 10, "restarts": 1}
-
-
-def test_parse_payload_object_or_array() -> None:
-    assert parse_payload('{"seq": 1}') == [{"seq": 1}]
-    assert parse_payload('[{"seq": 1}, {"seq": 2}]') == [{"seq": 1}, {"seq": 2}]
-    with pytest.raises(ValueError):
-        parse_payload("[1, 2]")
-
-
-def _write_recording(path: Path, n: int, with_t: bool = True) -> None:
-    with path.open("w") as fh:
-        for k in range(n):
-            rec = {"schema": 1, "seq": k, "t_mono": 100.0 + 0.005 * k, "state": "ACTIVE",
-                   "omega_input": 0.5, "omega_d": 0.5 * np.tanh(k / 100), "omega": None,
-                   "e_w": 1e-4, "p1": 120.0, "p2": 20.0, "beta_hat": [1, 2, 3, 4, 5, None],
-                   "q": [0.1, 0.2, 0.3], "rejects": {"crc": k // 10}}
-            if with_t:
-                rec["t"] = 0.005 * k + 7.0
-            fh.write(json.dumps(rec) + "\n")
-        fh.write("\n")
-
-
-def test_records_to_columns(tmp_path: Path) -> None:
-    f = tmp_path / "r.jsonl"
-    _write_recording(f, 50)
-    cols = load_recording(f)
-    assert cols["t"][0] == pytest.approx(7.0) and cols["t"].size == 50
-    assert np.all(np.isnan(cols["omega"]))
-    assert np.isnan(cols["beta_hat_6"][0]) and cols["beta_hat_5"][0] == 5
-    assert cols["q3"][0] == pytest.approx(0.3) and cols["rejects_crc"][-1] == 4
-    assert "state" not in cols
-    _write_recording(f, 10, with_t=False)
-    cols = load_recording(f)
-    assert cols["t"][0] == 0.0 and cols["t"][-1] == pytest.approx(0.045)
-    assert records_to_columns([]) == {}
-
-
-def test_plot_recording_writes_the_simulate_figures(tmp_path: Path) -> None:
-    f = tmp_path / "run.jsonl"
-    _write_recording(f, 200)
-    paths = plot_recording(f)
-    assert sorted(p.name for p in paths) == ["pressures.png", "tracking_error.png",
-                                             "velocity.png"]
-    assert all(p.parent == tmp_path / "run-plots" and p.stat().st_size > 1000 for p in paths)
-
-
-def test_bad_recording_names_file_and_line(tmp_path: Path) -> None:
-    f = tmp_path / "bad.jsonl"
-    f.write_text('{"seq": 0}\nnot json\n')
-    with pytest.raises(TelemetryToolError, match=r"bad\.jsonl:2"):
-        read_jsonl(f)
-    f.write_text("")
-    with pytest.raises(TelemetryToolError, match="no records"):
-        load_recording(f)
-
-
-def test_plot_cli_on_bad_file_is_one_line_error(tmp_path: Path) -> None:
-    f = tmp_path / "bad.jsonl"
-    f.write_text("[1]\n")
-    r = subprocess.run([sys.executable, "-m", "hil.cli", "telemetry", "plot", str(f)],
-                       capture_output=True, text=True, timeout=60,
-                       env={**os.environ, "PYTHONWARNINGS": "ignore"})
-    assert r.returncode == 2
-    assert r.stderr.strip().startswith("hil telemetry: error:") and "bad.jsonl:1" in r.stderr
-    assert "Traceback" not in r.stderr
-
-
-def test_watch_state_rate_and_gaps() -> None:
-    now = [0.0]
-    w = WatchState(clock=lambda: now[0])
-    for k in range(400):
-        now[0] = k * 0.005
-        if k != 100:
-            w.on_record({"seq": k, "state": "ACTIVE", "omega": 0.1})
-    snap = w.snapshot()
-    assert snap["latest"]["seq"] == 399 and snap["seq"]["missing"] == 1
-    assert w.rate_hz() == pytest.approx(200.0, rel=0.02)
-    now[0] += 10.0
-    assert w.rate_hz() == 0.0
