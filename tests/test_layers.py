@@ -122,3 +122,247 @@ def test_the_controller_process_never_loads_plotting_or_web_code() -> None:
     assert "hil" in mods and "can" in mods  # it did run
     for heavy in ("matplotlib", "PIL", "starlette", "uvicorn", "rich"):
         assert heavy not in mods, heavy
+
+
+# -- inside hil: which subpackage may import which (a DAG) -------------------------------------
+
+#: What each hil subpackage may import of hil (besides itself and ``from hil import version``).
+#: ``hil/cli.py`` is the entry point; every other module lives in a subpackage. Kept in step
+#: with the Layout section of README.md and docs/spec/architecture.md ("Packages").
+HIL_SUBPACKAGES = ("common", "rt", "can", "faults", "runs", "service", "telemetry", "emulator",
+                   "sim", "app", "harness", "bench", "deploy", "dashboard", "commands")
+HIL_MAY_IMPORT: dict[str, frozenset[str]] = {
+    "common": frozenset(),
+    "rt": frozenset({"common"}),
+    "can": frozenset({"common"}),
+    "faults": frozenset({"can", "common"}),
+    "runs": frozenset({"can", "faults", "common"}),
+    "service": frozenset({"rt", "can", "runs", "common"}),
+    "telemetry": frozenset({"service", "can", "runs", "common"}),
+    "emulator": frozenset({"rt", "can", "faults", "runs", "common"}),
+    "sim": frozenset({"runs", "common"}),
+    "app": frozenset({"service", "telemetry", "deploy", "emulator", "can", "faults", "runs",
+                      "rt", "common"}),
+    "harness": frozenset({"app", "service", "emulator", "telemetry", "sim", "runs", "faults",
+                          "can", "rt", "common"}),
+    "bench": frozenset({"harness", "app", "service", "telemetry", "runs", "can", "rt",
+                        "common"}),
+    "deploy": frozenset({"service", "telemetry", "can", "runs", "common"}),
+    "dashboard": frozenset({"telemetry", "can", "common"}),
+    "commands": frozenset(HIL_SUBPACKAGES) - {"commands"},
+    "cli": frozenset({"commands", "common"}),
+}
+
+
+def shipped_packages() -> tuple[str, ...]:
+    """The top-level packages the wheel ships (pyproject's ``packages.find`` include)."""
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover
+        import tomli as tomllib
+    with (REPO / "pyproject.toml").open("rb") as f:
+        include = tomllib.load(f)["tool"]["setuptools"]["packages"]["find"]["include"]
+    return tuple(sorted({name.rstrip("*") for name in include}))
+
+
+SHIPPED = shipped_packages()
+#: cycles another change is breaking (the test fails, strictly, once they are gone: then drop
+#: the entry)
+CYCLES_BEING_BROKEN = {
+    "controller": "arc -> jit -> arc, kernels -> arc: the shared pieces move to their modules",
+    "plant_emulator": "plant -> scenario -> sensors -> plant: likewise",
+}
+
+
+def module_name(path: Path, root: Path) -> str:
+    """Dotted module name of a source file under ``root`` (a package is its ``__init__``)."""
+    parts = path.relative_to(root).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _is_module(name: str, root: Path) -> bool:
+    base = root.joinpath(*name.split("."))
+    return base.with_suffix(".py").is_file() or (base / "__init__.py").is_file()
+
+
+def imported_modules(path: Path, root: Path) -> list[tuple[str, int]]:
+    """Absolute dotted names of what a module imports, with line numbers, from every import
+    statement (function-level and ``TYPE_CHECKING`` ones too): relative imports are resolved,
+    and ``from P import x`` names ``P.x`` when that is a module under ``root``, else ``P``."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    package = module_name(path, root)
+    if path.name != "__init__.py":
+        package = package.rpartition(".")[0]
+    found: list[tuple[str, int]] = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found += [(a.name, node.lineno) for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - (node.level - 1)]
+                source = ".".join([*base, *([node.module] if node.module else [])])
+            else:
+                source = node.module or ""
+            for alias in node.names:
+                sub = f"{source}.{alias.name}"
+                found.append((sub if _is_module(sub, root) else source, node.lineno))
+    return list(dict.fromkeys(found))  # one entry per name and line
+
+
+def hil_layer_offences(root: Path) -> list[str]:
+    """Every import inside ``root/hil`` that the table ``HIL_MAY_IMPORT`` does not allow, and
+    every module directly in ``hil/`` other than ``__init__`` and ``cli``."""
+    offences: list[str] = []
+    for path in sorted((root / "hil").rglob("*.py")):
+        rel = path.relative_to(root)
+        where = rel.parts[1] if len(rel.parts) > 2 else rel.stem
+        if where == "__init__":
+            continue
+        if where not in HIL_MAY_IMPORT:
+            offences.append(f"{rel}: not in a hil subpackage (put it in one of: "
+                            f"{', '.join(sorted(HIL_SUBPACKAGES))})")
+            continue
+        allowed = HIL_MAY_IMPORT[where]
+        for name, line in imported_modules(path, root):
+            parts = name.split(".")
+            if parts[0] != "hil" or len(parts) == 1 or parts[1] in (where, "version"):
+                continue
+            if parts[1] not in allowed:
+                offences.append(f"{rel}:{line} imports {name} ({where} may import: "
+                                f"{', '.join(sorted(allowed)) or 'nothing in hil'})")
+    return offences
+
+
+def test_hil_subpackages_import_only_what_the_table_allows() -> None:
+    offences = hil_layer_offences(REPO)
+    assert not offences, "\n".join(offences)
+
+
+def test_the_table_has_every_hil_subpackage_and_is_a_dag() -> None:
+    on_disk = {p.parent.name for p in (REPO / "hil").glob("*/__init__.py")}
+    assert on_disk <= set(HIL_SUBPACKAGES), on_disk - set(HIL_SUBPACKAGES)
+    assert set(HIL_MAY_IMPORT) == {*HIL_SUBPACKAGES, "cli"}
+    assert not cycles({k: set(v) for k, v in HIL_MAY_IMPORT.items()})
+
+
+def _tree(root: Path, files: dict[str, str]) -> Path:
+    for rel, text in files.items():
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_text(text)
+    return root
+
+
+def test_the_layer_check_names_file_line_and_what_is_allowed(tmp_path: Path) -> None:
+    root = _tree(tmp_path, {
+        "hil/__init__.py": "", "hil/can/__init__.py": "", "hil/service/__init__.py": "",
+        "hil/service/x.py": "",
+        "hil/can/ok.py": "from hil import version\nfrom hil.common import outputs\n"
+                         "from . import bad\n",
+        "hil/can/bad.py": "import os\n\ndef f():\n    from ..service import x\n",
+        "hil/can/worse.py": "import hil.service.x\n",
+    })
+    assert hil_layer_offences(root) == [
+        "hil/can/bad.py:4 imports hil.service.x (can may import: common)",
+        "hil/can/worse.py:1 imports hil.service.x (can may import: common)",
+    ]
+
+
+def test_a_module_directly_in_hil_fails_the_layer_check(tmp_path: Path) -> None:
+    root = _tree(tmp_path, {"hil/__init__.py": "", "hil/cli.py": "import hil.commands\n",
+                            "hil/stray.py": "import os\n"})
+    [offence] = hil_layer_offences(root)
+    assert offence.startswith("hil/stray.py: not in a hil subpackage"), offence
+
+
+# -- no import cycle between modules anywhere --------------------------------------------------
+
+def module_graph(root: Path, packages: tuple[str, ...]) -> dict[str, dict[str, int]]:
+    """Module -> {module it imports: line of the first such import}, over the packages' modules
+    (an import of a name inside a module counts as an import of that module)."""
+    paths = {module_name(p, root): p
+             for pkg in packages for p in sorted((root / pkg).rglob("*.py"))}
+    graph: dict[str, dict[str, int]] = {}
+    for module, path in paths.items():
+        edges = graph.setdefault(module, {})
+        for name, line in imported_modules(path, root):
+            parts = name.split(".")
+            target = next((".".join(parts[:n]) for n in range(len(parts), 0, -1)
+                           if ".".join(parts[:n]) in paths), None)
+            if target is not None and target != module:
+                edges.setdefault(target, line)
+    return graph
+
+
+def cycles(graph: dict[str, dict[str, int]] | dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components with more than one node (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(node: str) -> None:
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        on_stack.add(node)
+        for nxt in graph.get(node, ()):
+            if nxt not in index:
+                visit(nxt)
+                low[node] = min(low[node], low[nxt])
+            elif nxt in on_stack:
+                low[node] = min(low[node], index[nxt])
+        if low[node] == index[node]:
+            component = []
+            while True:
+                top = stack.pop()
+                on_stack.discard(top)
+                component.append(top)
+                if top == node:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for node in sorted(graph):
+        if node not in index:
+            visit(node)
+    return sorted(found)
+
+
+def _source_of(module: str, root: Path) -> str:
+    base = Path(*module.split("."))
+    return str(base.with_suffix(".py") if (root / base).with_suffix(".py").is_file()
+               else base / "__init__.py")
+
+
+def describe_cycles(graph: dict[str, dict[str, int]], root: Path) -> list[str]:
+    """One entry per cycle: its modules, then each import inside it with its file and line."""
+    described = []
+    for component in cycles(graph):
+        members = set(component)
+        edges = [f"{a} -> {b} ({_source_of(a, root)}:{line})"
+                 for a in component for b, line in sorted(graph[a].items()) if b in members]
+        described.append(f"cycle of {len(component)}: {', '.join(component)}\n    "
+                         + "\n    ".join(edges))
+    return described
+
+
+def test_the_cycle_finder_finds_function_level_and_relative_cycles(tmp_path: Path) -> None:
+    root = _tree(tmp_path, {
+        "pkg/__init__.py": "", "pkg/a.py": "from . import b\n",
+        "pkg/b.py": "def f():\n    from pkg.c import thing\n", "pkg/c.py": "import pkg.a\n",
+        "pkg/d.py": "from pkg import a\n", "pkg/e.py": "from .f import x\n",
+        "pkg/f.py": "from pkg.e import y\n",
+    })
+    graph = module_graph(root, ("pkg",))
+    assert cycles(graph) == [["pkg.a", "pkg.b", "pkg.c"], ["pkg.e", "pkg.f"]]
+    assert "pkg.b -> pkg.c (pkg/b.py:2)" in describe_cycles(graph, root)[0]
+
+
+@pytest.mark.parametrize("package", [
+    pytest.param(p, marks=pytest.mark.xfail(strict=True, reason=CYCLES_BEING_BROKEN[p]))
+    if p in CYCLES_BEING_BROKEN else p for p in SHIPPED])
+def test_no_import_cycle_between_modules(package: str) -> None:
+    graph = module_graph(REPO, SHIPPED)
+    found = [c for c, component in zip(describe_cycles(graph, REPO), cycles(graph), strict=True)
+             if component[0].split(".")[0] == package]
+    assert not found, "\n".join(found)
