@@ -17,6 +17,7 @@ import math
 
 import numpy as np
 
+from controller import kernels
 from controller.arc import ARCController, ControllerFrontEnd
 from controller.model import MachineModel, inertia_tables
 from controller.params import ControllerParams
@@ -71,7 +72,6 @@ class PIController(ControllerFrontEnd):
         if (c and c[0] is self.params and c[1] == (self._Kp, self._Ki, self._ff)
                 and c[2] is self.traj and c[3] is self.inertia and c[4] is self.valve):
             return c[5]  # type: ignore[return-value]
-        from controller import kernels  # kernels imports controller.arc, which this imports
 
         arr = kernels.pi_constants(self.params, self.traj, self.inertia, self.valve, self._Kp,
                                    self._Ki, self._ff)

@@ -11,11 +11,12 @@ Start-up cost (docs/tuning.md §4): the first compilation in a fresh checkout ta
 numba's on-disk cache (``cache=True``) keeps the machine code next to the sources
 (``controller/__pycache__``, or numba's per-user cache folder when the package folder is not
 writable, e.g. an installed wheel), so later processes only load it. The cache entry is keyed
-on the content of *every* ``controller/*.py`` file (:class:`_PackageLocator`; numba's own key
-is only the file of the compiled function, which would keep stale code after an edit of a
-function it calls).
+on the content of *every* ``controller/*.py`` file (:func:`purekit.jit.install_locator`;
+numba's own key is only the file of the compiled function, which would keep stale code after
+an edit of a function it calls).
 
-``SWING_HIL_JIT=0`` in the environment (or numba missing) gives ``None``: the controllers then
+``SWING_HIL_JIT=0`` in the environment (:func:`purekit.jit.enabled`; or numba missing) gives
+``None``: the controllers then
 run their plain-Python path, with the same numbers.
 
 numba itself loads ``threading`` and ``socket``; importing this module does not import numba
@@ -25,15 +26,13 @@ numba itself loads ``threading`` and ``socket``; importing this module does not 
 
 from __future__ import annotations
 
-import hashlib
-import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-#: environment switch: "0", "false", "no" or "off" run the plain-Python path
-ENV_VAR = "SWING_HIL_JIT"
+from purekit.jit import enabled, entry_point, install_locator
+
 PACKAGE_DIR = Path(__file__).resolve().parent
 
 _loaded: dict[str, Kernels | None] = {}
@@ -51,75 +50,12 @@ class Kernels:
     dispatchers: dict[str, Any]
 
 
-def entry_point(dispatcher: Any) -> Any:
-    """The compiled function behind a dispatcher with exactly one signature: calling it skips
-    numba's per-call type resolution (2-3 us of a 5 us call here; the arguments are still
-    converted by the compiled signature), or the dispatcher itself if numba hides it."""
-    try:
-        (cres,) = dispatcher.overloads.values()
-        ep = cres.entry_point
-    except (AttributeError, ValueError):  # pragma: no cover - another numba layout
-        return dispatcher
-    return ep if callable(ep) else dispatcher
-
-
-def enabled() -> bool:
-    """False when ``SWING_HIL_JIT`` switches compilation off."""
-    return os.environ.get(ENV_VAR, "1").strip().lower() not in ("0", "false", "no", "off")
-
-
 def kernels() -> Kernels | None:
     """The compiled kernels (compiled or loaded from the cache on the first call), or None
     when switched off or numba is not installed."""
     if "k" not in _loaded:
         _loaded["k"] = _compile() if enabled() else None
     return _loaded["k"]
-
-
-def package_stamp(folder: Path = PACKAGE_DIR) -> bytes:
-    """SHA-256 over the names and contents of every ``*.py`` file in ``folder``."""
-    h = hashlib.sha256()
-    for path in sorted(folder.glob("*.py")):
-        h.update(path.name.encode())
-        h.update(path.read_bytes())
-    return h.digest()
-
-
-def _install_locator(numba_caching: Any, folder: Path) -> None:
-    """Put :class:`_PackageLocator` (in-tree, then per-user) first in numba's locator list
-    for functions defined in ``folder``."""
-    install_locator(numba_caching, folder, package_stamp(folder))
-
-
-def install_locator(numba_caching: Any, folder: Path, stamp: bytes,
-                    only: Path | None = None) -> None:
-    """numba cache locators keyed on ``stamp`` (in-tree, then per-user) first in numba's
-    list, for functions defined in ``folder`` (or only in the file ``only``): how the
-    compiled code of ``folder`` is keyed on the sources it calls, not only its own file
-    (also used by ``hil.sim.compiled_loop``, keyed on controller/ and plant_emulator/)."""
-    impl = numba_caching.CacheImpl
-    mark = only or folder
-    if any(getattr(c, "_swing_hil_folder", None) == mark for c in impl._locator_classes):
-        return
-
-    def make(base: type) -> type:
-        class _PackageLocator(base):
-            _swing_hil_folder = mark
-
-            def get_source_stamp(self) -> bytes:
-                return stamp
-
-            @classmethod
-            def from_function(cls, py_func: Any, py_file: str) -> Any:
-                path = Path(py_file).resolve()
-                if (path != only) if only is not None else (path.parent != folder):
-                    return None
-                return super().from_function(py_func, py_file)
-
-        return _PackageLocator
-
-    impl._locator_classes[:0] = [make(numba_caching.InTreeCacheLocator),
-                                 make(numba_caching.UserWideCacheLocator)]
 
 
 def _compile() -> Kernels | None:
@@ -132,14 +68,23 @@ def _compile() -> Kernels | None:
         warnings.warn("numba is not installed: the controllers run their plain-Python path",
                       RuntimeWarning, stacklevel=3)
         return None
-    from controller import arc, inertia, kernels, kernels_arc_n, model, observer, trajectory, valve
+    from controller import (
+        arc_law,
+        inertia,
+        kernels,
+        kernels_arc_n,
+        model,
+        observer,
+        trajectory,
+        valve,
+    )
 
-    _install_locator(caching, PACKAGE_DIR)
+    install_locator(caching, PACKAGE_DIR)  # keyed on every controller/*.py
     for f in (model.ssqrt, model.inertia_terms_arrays, trajectory._a1_max,
               trajectory.advance_trajectory, inertia.svf_update, valve.invert_flow,
-              valve.currents_of_spool, arc.loss_hat_values, arc.step1_values,
-              arc.step2_values, arc.tau_values,
-              arc._project, arc.adapt_values, kernels._six, kernels.front_kernel,
+              valve.currents_of_spool, arc_law.loss_hat_values, arc_law.step1_values,
+              arc_law.step2_values, arc_law.tau_values,
+              arc_law._project, arc_law.adapt_values, kernels._six, kernels.front_kernel,
               kernels.arc_kernel, observer.notch_update, observer.pair_average_update,
               observer.observer_update, observer.observer_update3, observer.payload_update,
               observer.pressure_update, kernels_arc_n.condition_kernel):

@@ -4,8 +4,8 @@ compiles with numba, so a step costs one call instead of dozens.
 The kernels hold no equations of their own: they call the same pure functions the Python
 classes use, in the same order (front end: :func:`controller.inertia.svf_update`,
 :func:`controller.model.inertia_terms_arrays`, :func:`controller.trajectory.advance_trajectory`;
-ARC: :func:`controller.arc.step1_values`, :func:`~controller.arc.step2_values`,
-:func:`~controller.arc.tau_values`, :func:`~controller.arc.adapt_values`; valve:
+ARC: :func:`controller.arc_law.step1_values`, :func:`~controller.arc_law.step2_values`,
+:func:`~controller.arc_law.tau_values`, :func:`~controller.arc_law.adapt_values`; valve:
 :func:`controller.valve.invert_flow`, :func:`~controller.valve.currents_of_spool`).
 Compiled, they give the plain-Python path's numbers (``tests/controller/test_compiled.py``
 checks both to 1e-12 on random states; in practice they agree to the last bit).
@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from controller.arc import (
+from controller.arc_law import (
     adapt_values,
     loss_hat_values,
     step1_values,
@@ -39,7 +39,7 @@ from controller.trajectory import advance_trajectory
 from controller.valve import currents_of_spool, invert_flow
 
 if TYPE_CHECKING:  # pragma: no cover
-    from controller.arc import Gains
+    from controller.arc_law import Gains
     from controller.inertia import InertiaTermsFilter
     from controller.params import ControllerParams
     from controller.trajectory import TrajectoryGenerator

@@ -163,7 +163,7 @@ def factor_rows_kernel(q: np.ndarray, q_dot: np.ndarray, fT: np.ndarray, fdT: np
     """:func:`factors` transposed: fill ``fT``, ``fdT`` (7, N) from link angles ``q`` (N, 3)
     [rad] and rates ``q_dot`` [rad/s], with the same operations (libm's cos/sin, which numpy's
     equal on x86-64; the tests compare the two paths). Loops: slow in plain Python;
-    :func:`plant_emulator.plant.compiled_kernels` compiles it."""
+    :func:`plant_emulator.jit.compiled_kernels` compiles it."""
     for k in range(q.shape[0]):
         a1 = q[k, 0]
         a2 = a1 + q[k, 1]
@@ -185,7 +185,7 @@ def grid_kernel(t_Ic: np.ndarray, t_Icb: np.ndarray, t_A: np.ndarray, t_B: np.nd
     """The plant's precomputed rows ``out = (I, I', (A + m_L B) g sin(alpha))`` from the
     factor rows of :func:`factor_rows_kernel`: :func:`evaluate` term by term, with the same
     operations per point in the same order as the numpy path (so the same numbers to the
-    last bit). Loops: compiled by :func:`plant_emulator.plant.compiled_kernels`."""
+    last bit). Loops: compiled by :func:`plant_emulator.jit.compiled_kernels`."""
     n = fT.shape[1]
     acc = np.zeros((6, n))  # I_c, I_c', I_cb, I_cb', A, B
     for p in range(4):

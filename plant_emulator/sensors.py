@@ -28,16 +28,13 @@ of its own (the noise draws are the same with or without it).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from plant_emulator.ripple import PumpRipple
-
-if TYPE_CHECKING:  # pragma: no cover
-    from plant_emulator.plant import Plant
+from purekit.records import fast_constructor
 
 
 class SensorConfigError(ValueError):
@@ -147,6 +144,14 @@ def quantise(x: float, step: float) -> float:
 NOISE_BLOCK = 512
 
 
+class Sampled(Protocol):
+    """What a sensor reads: a :class:`~plant_emulator.plant.Plant` (its :meth:`sample`)."""
+
+    def sample(self) -> tuple[float, float, float, float, float, float,
+                              tuple[float, float, float]]:
+        """``(t, theta, omega, p1, p2, Ps, q)`` now [s, rad, rad/s, bar, bar, bar, rad]."""
+
+
 class SensorModel:
     """Samples a :class:`~plant_emulator.plant.Plant` like the machine's sensors would."""
 
@@ -165,7 +170,7 @@ class SensorModel:
         self._noisy = c.noisy
         self._quantised = any((c.quant_omega, c.quant_theta, c.quant_p, c.quant_q))
 
-    def read(self, plant: Plant) -> SensorReading:
+    def read(self, plant: Sampled) -> SensorReading:
         """The latest sample at the plant's current time (a new one if one is due)."""
         t, th, w, p1, p2, Ps, q = plant.sample()
         if self._last is not None and t < self._t_next:
@@ -267,10 +272,4 @@ class SensorModel:
         )
 
 
-def _reading_constructor() -> Callable[..., SensorReading]:
-    from plant_emulator.plant import fast_constructor  # plant imports nothing of this module
-
-    return fast_constructor(SensorReading)
-
-
-_new_reading = _reading_constructor()
+_new_reading = fast_constructor(SensorReading)

@@ -13,7 +13,7 @@ What it calls, compiled: :func:`controller.kernels.arc_kernel` / ``pi_kernel`` /
 :func:`controller.kernels_arc_n.arc_n_kernel` (the controllers' own compiled step; ARC-N's
 filter state stays in the controller's own state array, updated in place),
 :func:`controller.limits.limit_values` (what :class:`~controller.limits.CommandLimiter` runs),
-:func:`plant_emulator.plant.advance_kernel` (what
+:func:`plant_emulator.physics.advance_kernel` (what
 :meth:`~plant_emulator.plant.Plant.advance_steps` runs, chunk by chunk on the same link grid).
 What it precomputes in Python before the loop, with the reference's own functions:
 the link angles and the operator command at every sample time, the pump ripple, the sensor
@@ -47,15 +47,17 @@ from controller import valve as cvalve
 from controller.arc import ARCController
 from controller.arc_n import ARCNController
 from controller.baselines import DRCController, PIController
-from controller.jit import enabled as jit_enabled
 from controller.limits import CommandLimiter, limit_constants
 from controller.types import SwingController
 from hil.runs.run import COLUMNS
 from hil.sim.loop import Delay, LoopStep, closed_loop
-from plant_emulator import plant as pplant
+from plant_emulator import jit as pjit
+from plant_emulator import physics as pphysics
 from plant_emulator.plant import CHUNK_STEPS, Plant
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorModel
+from purekit.jit import enabled as jit_enabled
+from purekit.jit import install_locator, package_stamp
 
 #: the row of one period, in order (timeseries.csv; units: docs/spec/arc.md / Table 1)
 N_COLS = len(COLUMNS)
@@ -132,8 +134,8 @@ def _advance(n_steps: int, pc: np.ndarray, locked: bool, grids: np.ndarray, ch0:
         n = ist[I_STEPS]
         ch = n // CHUNK_STEPS
         m = min(n_steps, (ch + 1) * CHUNK_STEPS - n)
-        pplant.advance_kernel(pc, locked, grids[ch - ch0], 2 * (n - ch * CHUNK_STEPS), m, n,
-                              pl[P_GC], fst[F_XCMD], fst[F_EXPIRE], pl[P_H], s)
+        pphysics.advance_kernel(pc, locked, grids[ch - ch0], 2 * (n - ch * CHUNK_STEPS), m, n,
+                                pl[P_GC], fst[F_XCMD], fst[F_EXPIRE], pl[P_H], s)
         ist[I_STEPS] = n + m
         n_steps -= m
 
@@ -258,12 +260,12 @@ _compiled: dict[str, Any] = {}
 
 def _stamp() -> bytes:
     """The cache key: this file and every ``*.py`` of the two layers it calls into."""
-    from controller.jit import package_stamp as controller_stamp
-    from plant_emulator.plant import package_stamp as plant_stamp
+    from controller.jit import PACKAGE_DIR as CONTROLLER_DIR
+    from plant_emulator.jit import PACKAGE_DIR as PLANT_DIR
 
     h = hashlib.sha256(HERE.read_bytes())
-    h.update(controller_stamp())
-    h.update(plant_stamp())
+    h.update(package_stamp(CONTROLLER_DIR))
+    h.update(package_stamp(PLANT_DIR))
     return h.digest()
 
 
@@ -273,7 +275,7 @@ def compiled() -> Any | None:
     if "k" in _compiled:
         return _compiled["k"]
     fn = None
-    if jit_enabled() and pplant.jit_enabled():
+    if jit_enabled():
         fn = _compile()
     _compiled["k"] = fn
     return fn
@@ -286,15 +288,15 @@ def _compile() -> Any | None:
         from numba.extending import register_jitable
     except ImportError:  # pragma: no cover - numba is a dependency
         return None
-    from controller.jit import install_locator, kernels
+    from controller.jit import kernels
 
-    if kernels() is None or pplant.compiled_kernels() is None:  # registers their functions
+    if kernels() is None or pjit.compiled_kernels() is None:  # registers their functions
         return None  # pragma: no cover - switched off above
     install_locator(caching, HERE.parent, _stamp(), only=HERE)
     # controller.jit registered arc_kernel (arc_n_kernel calls it)
     for f in (ckernels.pi_kernel, ckn.arc_n_kernel, climits.spool_limits_values,
               climits.current_limits, climits.limit_values, cvalve.spool_of_currents,
-              pplant.advance_kernel, _opening, _quantise, _apply, _apply_due, _advance):
+              pphysics.advance_kernel, _opening, _quantise, _apply, _apply_due, _advance):
         register_jitable(f)
     return numba.njit(cache=True)(loop_kernel)
 

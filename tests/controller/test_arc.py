@@ -1,4 +1,4 @@
-"""The ARC law (eqs. 14-28, 23) of controller.arc."""
+"""The ARC law (eqs. 14-28, 23) of controller.arc and controller.arc_law."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ import math
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.arc import ARCController, step1, step2
+from controller.arc import ARCController
+from controller.arc_law import step1, step2
 from controller.model import swing_inertia
 from controller.params import load_controller_params
 from controller.types import Measurement

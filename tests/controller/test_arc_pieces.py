@@ -9,9 +9,9 @@ import math
 
 import pytest
 
-from controller.arc import (
+from controller.arc import ARCController
+from controller.arc_law import (
     T_LOSS_HAT,
-    ARCController,
     Gains,
     adapt,
     adaptation_function,

@@ -20,6 +20,7 @@ from controller.arc import ARCController
 from controller.baselines import DRCController, PIController
 from controller.params import load_controller_params
 from controller.types import Measurement
+from purekit.jit import package_stamp
 
 REPO = Path(__file__).resolve().parents[2]
 P = load_controller_params("arc-paper")
@@ -166,10 +167,10 @@ def test_a_fresh_process_imports_without_numba_then_loads_the_kernels_from_the_c
 def test_the_cache_key_covers_every_file_of_the_package(tmp_path: Path) -> None:
     for f in sorted((REPO / "controller").glob("*.py")):
         (tmp_path / f.name).write_bytes(f.read_bytes())
-    base = jit.package_stamp(tmp_path)
-    assert base == jit.package_stamp(REPO / "controller")
+    base = package_stamp(tmp_path)
+    assert base == package_stamp(REPO / "controller")
     (tmp_path / "trajectory.py").write_text((tmp_path / "trajectory.py").read_text() + "\n# x\n")
-    assert jit.package_stamp(tmp_path) != base  # an edit of a called function recompiles
+    assert package_stamp(tmp_path) != base  # an edit of a called function recompiles
 
 
 def test_switched_off_runs_the_plain_path_with_the_same_numbers() -> None:

@@ -1,4 +1,4 @@
-"""The compiled plant (plant_emulator.plant.compiled_kernels) against its plain-Python path:
+"""The compiled plant (plant_emulator.jit.compiled_kernels) against its plain-Python path:
 RK4 with the valve, relief, stops and watchdog, the precomputed link terms and the truth, on
 random states and valve commands (to 1e-12; in fact bit for bit). Kept beside the compiled
 controller's test (tests/controller/test_compiled.py): the same promise for the other pure
@@ -11,9 +11,10 @@ import math
 import numpy as np
 import pytest
 
-from plant_emulator import plant as plant_module
+from plant_emulator import physics
+from plant_emulator.jit import compiled_kernels
 from plant_emulator.machine import along_grid, factor_rows, grid_from_rows
-from plant_emulator.plant import Plant, compiled_kernels
+from plant_emulator.plant import Plant
 from plant_emulator.scenario import load_scenario
 from plant_emulator.valve import currents_for_opening
 
@@ -75,4 +76,4 @@ def test_plant_kernels_never_compile_after_construction() -> None:
     assert k is not None
     for d in k.dispatchers.values():
         assert len(d.signatures) == 1 and not d._can_compile
-    assert k.dispatchers["advance"].py_func is plant_module.advance_kernel
+    assert k.dispatchers["advance"].py_func is physics.advance_kernel

@@ -12,9 +12,10 @@ from hypothesis import strategies as st
 from controller import model
 from plant_emulator.links import ConstantLinks
 from plant_emulator.params import PlantState, load_plant_params
-from plant_emulator.plant import Plant, reference_derivative
+from plant_emulator.plant import Plant
 from plant_emulator.scenario import load_scenario
 from plant_emulator.valve import currents_for_opening
+from tests.plant_emulator.reference import link_terms_along, reference_derivative
 
 DEG = math.pi / 180
 PAPER_LINKS = load_scenario("paper-flat").links
@@ -236,11 +237,9 @@ def test_from_scenario_applies_payload_slope_beta_and_initial_state():
 
 
 def test_grid_terms_equal_controller_model_along_the_paper_motion():
-    from plant_emulator.plant import _along_grid
-
     t = np.linspace(0.0, 10.0, 401)
     q, qd, _ = PAPER_LINKS.sample(t)
-    I, I_dot, AB = _along_grid(q, qd, 3.0, True)  # noqa: E741
+    I, I_dot, AB = link_terms_along(q, qd, 3.0, True)  # noqa: E741
     I_c, I_cb, I_c_dot, I_cb_dot = model.inertia_along(q, qd)
     A, B = model.gravity_moments(q)
     np.testing.assert_allclose(I, I_c + 3.0 * I_cb, rtol=1e-12)
