@@ -13,33 +13,32 @@ own time whatever the playback or network speed. Events are stamped by the publi
 another clock, so they are placed by their wall time ``t_wall``: between the two records
 whose ``t_wall`` bracket it (interpolated), which is exact in real time and in lockstep alike.
 
-Markers on the timeline: the controller's events (``start``, ``stop``, ``state`` with reason
-and faults, ``gains``, any other kind), plus what the records themselves show: state changes
-(merged with the controller's ``state`` event for the same change), rejected CAN frames
-(growth of the cumulative ``rejects`` counters) and lost records (gaps in ``seq``). A change
-of ``seq`` or ``t_mono`` backwards is a restart of the publisher: the machine's buffers start
-again (a ``restart`` marker says so).
+Markers on the timeline: the controller's events and what the records themselves show
+(state changes, rejected CAN frames, lost records), derived and merged by
+:mod:`hil.dashboard.markers`. A change of ``seq`` or ``t_mono`` backwards is a restart of the
+publisher: the machine's buffers start again (a ``restart`` marker says so). The CSV export's
+format is :mod:`hil.dashboard.export`'s.
 """
 
 from __future__ import annotations
 
 import bisect
-import contextlib
-import csv
 import datetime as dt
-import io
+import itertools
 import math
 import threading
 import time
 from array import array
 from collections import deque
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from hil.dashboard.decimate import bucket_of, minmax_decimate
+from hil.dashboard.export import export_rows, row_range, to_csv
+from hil.dashboard.markers import Timeline, place_event, rejects_delta
 from hil.telemetry.record import NUMERIC_FIELDS, STARTING_STATE, STATES
 from hil.telemetry.wire import SeqTracker
 
@@ -51,20 +50,15 @@ DEFAULT_HISTORY_S = 120.0
 DEFAULT_COLUMNS = 1000
 #: the column count a browser may ask for is clamped to this range
 COLUMNS_RANGE = (50, 4000)
-#: a controller ``state`` event and a state change seen in the records within this time [s]
-#: are one marker
-MERGE_STATE_S = 1.0
-#: reject / gap markers closer than this [s] are merged into one (a burst is one marker)
-MERGE_BURST_S = 0.5
 #: an event with no later record after this long [s of wall time] is placed at the last record
 PENDING_EVENT_S = 1.0
-#: markers kept per machine
-MAX_MARKERS = 2000
 #: the record rate is measured over this window [s of wall time]
 RATE_WINDOW_S = 2.0
 
 #: state -> small integer stored per row (-1: a state this version does not know)
 STATE_CODE: dict[str, int] = {s: i for i, s in enumerate(STATES)}
+#: small integer -> state (the CSV export's state column)
+STATE_NAME: dict[int, str] = {i: s for s, i in STATE_CODE.items()}
 
 
 @dataclass(frozen=True)
@@ -167,39 +161,12 @@ def ctrl_status_rejects(rejects: Mapping[str, int]) -> dict[str, int]:
     }
 
 
-def fault_names(faults: Any) -> list[str]:
-    """A ``faults`` field (CTRL_STATUS bits as an int, or already a list of names) as names."""
-    if isinstance(faults, list):
-        return [str(f) for f in faults]
-    if isinstance(faults, int) and not isinstance(faults, bool):
-        from hil.can.frames import fault_list
-
-        return fault_list(faults)
-    return []
-
-
-@dataclass
-class Marker:
-    """One mark on the timeline."""
-
-    id: int
-    x: float  #: position on the machine's time axis [s]
-    kind: str  #: start, stop, state, gains, reject, gap, restart, or the event's own kind
-    label: str  #: short text on the chart
-    detail: dict[str, Any]  #: everything known about it (the event's fields, counts, ...)
-    source: str  #: "controller" (an event), "records" (seen in the records) or "both"
-    rev: int = 0  #: hub revision of its last change (clients resend changed markers)
-    new: str | None = None  #: for state markers: the state entered
-
-    def as_dict(self) -> dict[str, Any]:
-        return {"id": self.id, "x": self.x, "kind": self.kind, "label": self.label,
-                "detail": self.detail, "source": self.source, "new": self.new}
-
-
 class Machine:
-    """Everything the dashboard knows about one ``machine_id`` (guarded by the hub's lock)."""
+    """Everything the dashboard knows about one ``machine_id`` (guarded by the hub's lock);
+    ``next_marker_id`` hands out the ids of its timeline's markers."""
 
-    def __init__(self, machine_id: str, history_s: float) -> None:
+    def __init__(self, machine_id: str, history_s: float,
+                 next_marker_id: Callable[[], int]) -> None:
         self.id = machine_id
         self.history_s = history_s
         self.epoch = 0  #: +1 at every restart (clients then start over)
@@ -210,8 +177,7 @@ class Machine:
         self.status_error: str | None = None
         self.status_t: float | None = None  #: wall time of that answer [s]
         self.status_rev = 0
-        self.markers: dict[int, Marker] = {}
-        self.marker_rev = 0
+        self.timeline = Timeline(next_marker_id)
         self.restart_why: str | None = None  #: why the buffers started over (for a marker)
         self._reset_buffers()
 
@@ -286,7 +252,7 @@ class Hub:
         self._clock = clock
         self._lock = threading.Lock()
         self._machines: dict[str, Machine] = {}
-        self._next_marker = 1
+        self._marker_ids = itertools.count(1)  #: marker ids, unique across machines
         self._next_client = 1
         self.source_info: dict[str, Any] = {}  #: what the source says about itself (live/replay)
         self.source_rev = 0
@@ -309,7 +275,8 @@ class Hub:
     def _machine(self, machine_id: str) -> Machine:
         m = self._machines.get(machine_id)
         if m is None:
-            m = self._machines[machine_id] = Machine(machine_id, self.history_s)
+            m = self._machines[machine_id] = Machine(machine_id, self.history_s,
+                                                     self._marker_ids.__next__)
         return m
 
     def add_invalid(self, machine_id: str) -> None:
@@ -398,8 +365,7 @@ class Hub:
             m = self._machine(machine_id)
             m.epoch += 1
             m._reset_buffers()
-            m.markers.clear()
-            m.marker_rev += 1
+            m.timeline.clear()
 
     def flush_pending(self) -> None:
         """Place events that waited more than :data:`PENDING_EVENT_S` for a later record."""
@@ -411,132 +377,39 @@ class Hub:
 
     # -- markers (lock held) -----------------------------------------------------------------
 
-    def _add_marker(self, m: Machine, x: float, kind: str, label: str, detail: dict[str, Any],
-                    source: str, new: str | None = None) -> Marker:
-        m.marker_rev += 1
-        mk = Marker(self._next_marker, x, kind, label, detail, source, m.marker_rev, new)
-        self._next_marker += 1
-        m.markers[mk.id] = mk
-        if len(m.markers) > MAX_MARKERS:
-            for old in sorted(m.markers)[: len(m.markers) - MAX_MARKERS]:
-                del m.markers[old]
-        return mk
-
-    def _touch(self, m: Machine, mk: Marker) -> None:
-        m.marker_rev += 1
-        mk.rev = m.marker_rev
-
-    def _recent(self, m: Machine, n: int = 32) -> list[Marker]:
-        return [m.markers[k] for k in sorted(m.markers)[-n:]]
-
     def _restart(self, m: Machine, why: str) -> None:
         pending = m.pending  # events of the new run may have come before its first record
         m.epoch += 1
         m._reset_buffers()
         m.pending = pending
-        m.markers.clear()
-        m.marker_rev += 1
+        m.timeline.clear()
         m.restart_why = why
 
     def _derive_markers(self, m: Machine, x: float, seq: int, state: str,
                         rejects: dict[str, int], rec: Mapping[str, Any]) -> None:
+        restart_why = None
         if m.restart_why is not None and len(m.x) == 1:
-            self._add_marker(m, x, "restart", "restart", {"why": m.restart_why}, "records")
-            m.restart_why = None
+            restart_why, m.restart_why = m.restart_why, None
         gap = m.seq_tracker.update(seq)
-        if gap is not None:
-            lost = gap[1] - gap[0] + 1
-            self._burst(m, x, "gap", lost, {"first_missing_seq": gap[0]},
-                        lambda n: f"lost {n} record{'s' if n != 1 else ''}")
         prev = m.states[-1][1] if m.states else None
         if state != prev:
             m.states.append((x, state))
-            if prev is not None:
-                self._state_change(m, x, prev, state, None, "records")
-        if m.last_rejects is not None and rejects:
-            delta = {k: v - m.last_rejects.get(k, 0) for k, v in rejects.items()
-                     if v > m.last_rejects.get(k, 0)}
-            if delta:
-                self._burst(m, x, "reject", sum(delta.values()), delta,
-                            lambda n: f"{n} CAN frame{'s' if n != 1 else ''} rejected")
+        rejected = rejects_delta(m.last_rejects, rejects)
         if rejects:
             m.last_rejects = rejects
-
-    def _burst(self, m: Machine, x: float, kind: str, n: int, detail: dict[str, Any],
-               label: Callable[[int], str]) -> None:
-        for mk in reversed(self._recent(m, 8)):
-            if mk.kind == kind and x - mk.x <= MERGE_BURST_S:
-                mk.detail["count"] = mk.detail.get("count", 0) + n
-                for k, v in detail.items():
-                    if isinstance(v, int) and k != "first_missing_seq":
-                        mk.detail[k] = mk.detail.get(k, 0) + v
-                mk.label = label(mk.detail["count"])
-                self._touch(m, mk)
-                return
-        self._add_marker(m, x, kind, label(n), {"count": n, **detail}, "records")
-
-    def _state_change(self, m: Machine, x: float, old: str, new: str,
-                      ev: Mapping[str, Any] | None, source: str) -> None:
-        """A state change seen in the records (``ev`` None) or announced by an event."""
-        for mk in reversed(self._recent(m)):
-            if (mk.kind == "state" and mk.new == new and mk.source != "both"
-                    and mk.source != source and abs(mk.x - x) <= MERGE_STATE_S):
-                if source == "records":
-                    mk.x = x  # the records give the exact tick
-                else:
-                    mk.detail.update(_event_detail(ev or {}))
-                    mk.label = _state_label(old, new, mk.detail)
-                mk.source = "both"
-                self._touch(m, mk)
-                return
-        detail = _event_detail(ev) if ev is not None else {"old": old, "new": new}
-        self._add_marker(m, x, "state", _state_label(old, new, detail), detail, source, new)
+        m.timeline.from_record(x, restart_why=restart_why, gap=gap, old_state=prev,
+                               state=state, rejected=rejected)
 
     def _resolve_pending(self, m: Machine, now: float) -> None:
         keep: list[tuple[float, dict[str, Any]]] = []
         for recv, ev in m.pending:
-            x = self._place(m, _num(ev.get("t_wall")), force=now - recv >= PENDING_EVENT_S)
+            x = place_event(m.x, m.t_wall, _num(ev.get("t_wall")),
+                            force=now - recv >= PENDING_EVENT_S)
             if x is None:
                 keep.append((recv, ev))
             else:
-                self._event_marker(m, x, ev)
+                m.timeline.from_event(x, ev)
         m.pending = keep
-
-    def _place(self, m: Machine, t_wall: float, force: bool) -> float | None:
-        """x of an event with wall time ``t_wall``: interpolated between the records that
-        bracket it; None while no record after it has arrived (unless ``force``)."""
-        n = len(m.x)
-        if n == 0:
-            return None
-        if not math.isfinite(t_wall):
-            return m.x[-1]
-        i = bisect.bisect_left(m.t_wall, t_wall)
-        if i >= n:
-            return m.x[-1] if force else None
-        if i == 0:
-            return m.x[0]
-        w0, w1 = m.t_wall[i - 1], m.t_wall[i]
-        if not (math.isfinite(w0) and math.isfinite(w1)) or w1 <= w0:
-            return m.x[i]
-        f = (t_wall - w0) / (w1 - w0)
-        return m.x[i - 1] + f * (m.x[i] - m.x[i - 1])
-
-    def _event_marker(self, m: Machine, x: float, ev: Mapping[str, Any]) -> None:
-        kind = str(ev.get("kind", "event"))
-        if kind in ("state", "state_change"):
-            old = str(ev.get("old", ev.get("from", "?")))
-            new = str(ev.get("new", ev.get("to", "?")))
-            self._state_change(m, x, old, new, ev, "controller")
-            return
-        detail = _event_detail(ev)
-        if kind == "gains":
-            label = f"gains ×{detail.get('scale', '?')}"
-        elif kind in ("start", "stop"):
-            label = kind + (f" ({detail['reason']})" if detail.get("reason") and kind == "stop"
-                            else "")
-        else:
-            label = kind
-        self._add_marker(m, x, kind, label, detail, "controller")
 
     # -- trimming (lock held) ----------------------------------------------------------------
 
@@ -554,8 +427,7 @@ class Hub:
         if keep_from:
             del m.states[:keep_from]
             m.states_offset += keep_from
-        for k in [k for k, mk in m.markers.items() if mk.x < first - 1.0]:
-            del m.markers[k]
+        m.timeline.forget_before(first - 1.0)
 
     # -- reading (the web server) ------------------------------------------------------------
 
@@ -593,8 +465,8 @@ class Hub:
                 out.append(data)
             with self._lock:
                 states = self._states_since(m, cur)
-                markers = [mk.as_dict() for mk in m.markers.values() if mk.rev > cur.marker_rev]
-                cur.marker_rev = m.marker_rev
+                markers = m.timeline.changed_since(cur.marker_rev)
+                cur.marker_rev = m.timeline.rev
                 status = None
                 if m.status_rev != cur.status_rev:
                     cur.status_rev = m.status_rev
@@ -703,7 +575,7 @@ class Hub:
         with self._lock:
             return {"source": dict(self.source_info), "machines": {
                 m.id: {"records": m.received, "rows": len(m.x), "epoch": m.epoch,
-                       "markers": len(m.markers), "state": (m.last or {}).get("state"),
+                       "markers": len(m.timeline.markers), "state": (m.last or {}).get("state"),
                        "invalid": m.invalid, "events": m.events_received}
                 for m in self._machines.values()}}
 
@@ -711,46 +583,13 @@ class Hub:
 
     def export_csv(self, machine_id: str, x0: float | None = None,
                    x1: float | None = None) -> str:
-        """The raw rows of ``x0 <= x <= x1`` [s] (all kept rows by default) as CSV text."""
+        """The raw rows of ``x0 <= x <= x1`` [s] (all kept rows by default) as CSV text
+        (:mod:`hil.dashboard.export`)."""
         with self._lock:
             m = self._machines.get(machine_id)
             if m is None:
                 raise KeyError(machine_id)
-            n = len(m.x)
-            i0 = 0 if x0 is None else bisect.bisect_left(m.x, x0)
-            i1 = n if x1 is None else bisect.bisect_right(m.x, x1)
-            rows = _rows(m, i0, i1)
-        buf = io.StringIO()
-        w = csv.writer(buf, lineterminator="\n")
-        w.writerow(("x_s", "seq", "t_mono", "t_wall", "state", *STORED))
-        w.writerows(rows)
-        return buf.getvalue()
-
-
-def _rows(m: Machine, i0: int, i1: int) -> Iterable[tuple[Any, ...]]:
-    names = {v: k for k, v in STATE_CODE.items()}
-    cols = [m.cols[name] for name in STORED]
-    out = []
-    for i in range(i0, i1):
-        vals = [_csv_num(c[i]) for c in cols]
-        out.append((repr(m.x[i]), m.seq[i], repr(m.t_mono[i]), _csv_num(m.t_wall[i]),
-                    names.get(m.state[i], "?"), *vals))
-    return out
-
-
-def _csv_num(v: float) -> str:
-    return "" if not math.isfinite(v) else repr(v)
-
-
-def _event_detail(ev: Mapping[str, Any]) -> dict[str, Any]:
-    detail = {k: v for k, v in ev.items() if k not in ("schema", "seq", "t_mono")}
-    if "faults" in detail:
-        with contextlib.suppress(Exception):  # a foreign faults value: shown as it is
-            detail["fault_names"] = fault_names(detail["faults"])
-    return detail
-
-
-def _state_label(old: str, new: str, detail: Mapping[str, Any]) -> str:
-    label = f"{old}→{new}"
-    reason = detail.get("reason")
-    return f"{label}: {reason}" if reason else label
+            i0, i1 = row_range(m.x, x0, x1)
+            rows = export_rows(m.x, m.seq, m.t_mono, m.t_wall, m.state, STATE_NAME,
+                               [m.cols[name] for name in STORED], i0, i1)
+        return to_csv(STORED, rows)

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from hil.dashboard.decimate import minmax_decimate
-from hil.dashboard.hub import SERIES, STORED, Client, Hub, ctrl_status_rejects, fault_names
+from hil.dashboard.hub import SERIES, STORED, Client, Hub, ctrl_status_rejects
+from hil.dashboard.markers import fault_names
 from tests.hil.dashboard import synth
 
 
