@@ -17,6 +17,10 @@ REPO = Path(__file__).resolve().parents[1]
 FORBIDDEN = {
     "controller": {"plant_emulator", "hil", "can", "cantools", "zenoh", "threading", "socket"},
     "plant_emulator": {"controller", "hil", "can", "cantools", "zenoh", "socket"},
+    # the pure layers' helpers: the standard library only (numba only in its callers' compile
+    # steps, so importing it loads no threading or socket either)
+    "purekit": {"controller", "plant_emulator", "hil", "can", "cantools", "zenoh", "numba",
+                "threading", "socket"},
 }
 
 
