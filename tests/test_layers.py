@@ -170,12 +170,6 @@ def shipped_packages() -> tuple[str, ...]:
 
 
 SHIPPED = shipped_packages()
-#: cycles another change is breaking (the test fails, strictly, once they are gone: then drop
-#: the entry)
-CYCLES_BEING_BROKEN = {
-    "controller": "arc -> jit -> arc, kernels -> arc: the shared pieces move to their modules",
-    "plant_emulator": "plant -> scenario -> sensors -> plant: likewise",
-}
 
 
 def module_name(path: Path, root: Path) -> str:
@@ -362,9 +356,7 @@ def test_the_cycle_finder_finds_function_level_and_relative_cycles(tmp_path: Pat
     assert "pkg.b -> pkg.c (pkg/b.py:2)" in describe_cycles(graph, root)[0]
 
 
-@pytest.mark.parametrize("package", [
-    pytest.param(p, marks=pytest.mark.xfail(strict=True, reason=CYCLES_BEING_BROKEN[p]))
-    if p in CYCLES_BEING_BROKEN else p for p in SHIPPED])
+@pytest.mark.parametrize("package", SHIPPED)
 def test_no_import_cycle_between_modules(package: str) -> None:
     graph = module_graph(REPO, SHIPPED)
     found = [c for c, component in zip(describe_cycles(graph, REPO), cycles(graph), strict=True)
