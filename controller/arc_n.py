@@ -47,6 +47,14 @@ against Theorem 1):
    (:func:`controller.arc.loss_hat_values`, inside the same kernel; ``b2`` then only learns
    the rest). Without it the law starts every swing with ``b2^ = 0`` against the full
    Coulomb friction, and on a slope ``b2^`` chases the gravity torque as the house turns.
+8. delay prediction: told the loop's sample-to-valve delay ``tau`` (:meth:`set_loop_delay`,
+   at most ``delay_prediction_max_ms``; the batch loop tells it its delay), the pressure
+   observer's nominal spool gets each command ``tau`` after its sample, as the valve does,
+   and the law is evaluated at the instant its command reaches the valve: the velocity and
+   load pressure predicted ``tau`` ahead by the observers' own models (eq. 1 and the
+   pressure dynamics with the command in flight), the desired trajectory and the inertia
+   terms ``tau`` ahead (Taylor, ``w_d''`` and ``I''`` held). The trajectory itself, the
+   filters and the runs' ``omega_d`` stay at the sample.
 
 Everything else (trajectory, SVF on ``q``, inversion, estimates) is ARC's. With all of them off
 ARC-N computes exactly ARC's numbers. The options are the ``[noise]`` table of a parameter
@@ -71,6 +79,7 @@ from controller.observer import (
     PressureObserver,
     RippleNotch,
     VelocityObserver,
+    pressure_update,
 )
 from controller.params import ControllerParams
 from controller.types import (
@@ -129,6 +138,8 @@ class ARCNController(ARCController):
         self.u_rest_band = params.u_rest_band
         self.rest_load_max = params.rest_load_max_bar
         self.rest_omega_d = params.rest_omega_d_rad_s
+        #: the longest loop delay the law predicts over (module doc, item 8) [s]; 0 = off
+        self.delay_prediction_max_s = params.delay_prediction_max_ms * 1e-3
         self._nconst = kn.arc_n_constants(self)  #: the compiled step's constants
 
     # the controller's own state, in its slots of the state array
@@ -187,6 +198,18 @@ class ARCNController(ARCController):
     def disturbance(self, v: tuple[float, float, float]) -> None:
         self._ns[kn.S_DIST:kn.S_DIST + 3] = v
 
+    @property
+    def delay_prediction_s(self) -> float:
+        """The horizon the law predicts over [s] (:meth:`set_loop_delay`; 0: none)."""
+        return float(self._ns[kn.S_TAU])
+
+    def set_loop_delay(self, delay_s: float) -> None:
+        """The loop's delay from a sample to its command at the valve [s]: the law predicts
+        its states that far ahead (module doc, item 8), at most ``delay_prediction_max_ms``
+        (0 there: never); a non-finite or negative delay predicts nothing."""
+        tau = float(delay_s) if math.isfinite(delay_s) and delay_s > 0.0 else 0.0
+        self._ns[kn.S_TAU] = min(tau, self.delay_prediction_max_s)
+
     def __setstate__(self, state: dict[str, object]) -> None:
         """Unpickled (or copied): the filters' state slices point into this copy's state
         array again (a pickle holds each slice as an array of its own)."""
@@ -221,6 +244,7 @@ class ARCNController(ARCController):
         if self.p_observer is not None:
             self.p_observer.reset(m.p1 - m.p2)
         self._sign = 0.0
+        self._ns[kn.S_U_PREV] = 0.0
         self.reversals_held = 0
         self.parked = False
         self.rest_held = 0
@@ -258,9 +282,39 @@ class ARCNController(ARCController):
         if po is not None and not reset_sample:
             # the law sees the observed load pressure; the mean (p1 + p2)/2 stays measured
             P_meas = p1 - p2
-            d = 0.5 * (P_meas - po.step(P_meas, 0.5 * (p1 + p2), Ps, w))
+            tau = float(self._ns[kn.S_TAU])
+            if tau > 0.0:
+                P_hat = self._pressure_step_delayed(P_meas, 0.5 * (p1 + p2), Ps, w, tau)
+            else:
+                P_hat = po.step(P_meas, 0.5 * (p1 + p2), Ps, w)
+            d = 0.5 * (P_meas - P_hat)
             p1, p2 = p1 - d, p2 + d
         return new_measurement(m.t, w, p1, p2, Ps, m.q, m.omega_input)
+
+    def _pressure_step_delayed(self, P_meas: float, p_mean: float, Ps: float, w: float,
+                               tau: float) -> float:
+        """:meth:`PressureObserver.step` with the valve ``tau`` [s] behind the commands (item
+        8): the command before the last one for the first ``tau`` of the period, then the
+        last one; the corrected estimate [bar]."""
+        po = self.p_observer
+        assert po is not None
+        s = po.s
+        n_a = math.ceil(tau / po.h)
+        ok, P, x, v = pressure_update(
+            float(s[0]), float(s[1]), float(s[2]), float(self._ns[kn.S_U_PREV]), P_meas,
+            p_mean, Ps, w, 0.0, tau / n_a, n_a, po.beta3, po.D_m, po.Kq, po.p_ref, po.lin,
+            po.wn, po.zeta, po.C_loss)
+        if ok:
+            rest = self.params.dt_s - tau
+            n_b = math.ceil(rest / po.h)
+            ok, P, x, v = pressure_update(
+                P, x, v, float(s[3]), P_meas, p_mean, Ps, w, po.l, rest / n_b, n_b, po.beta3,
+                po.D_m, po.Kq, po.p_ref, po.lin, po.wn, po.zeta, po.C_loss)
+        if not ok:
+            po.reset(P_meas)
+            return P_meas
+        s[0], s[1], s[2] = P, x, v
+        return P
 
     def step(self, m: Measurement) -> Command:
         """One period: condition the measurement, ARC's step on it, the reversal band; the
@@ -270,6 +324,7 @@ class ARCNController(ARCController):
             return self._step_compiled_n(m)
         cmd = self._step(m)
         if self.p_observer is not None:
+            self._ns[kn.S_U_PREV] = self.p_observer.u
             self.p_observer.command(cmd.diag.u)
         return cmd
 
@@ -316,7 +371,66 @@ class ARCNController(ARCController):
             return 0.0, 0.0, 0.0
         return obs.d_hat, obs.r_hat, self.beta_hat[0]
 
+    def _law_ahead(self, mc: Measurement) -> tuple[Command, Measurement]:
+        """ARC's step on the states ``tau`` ahead (item 8), as the compiled step evaluates
+        it; returns the command (``omega_d`` and its rates those of this sample) and the
+        measurement the law saw."""
+        tau = float(self._ns[kn.S_TAU])
+        terms, (tw, ta, tj) = self.advance_front(mc)  # this sample's front end
+        w, p1, p2, Ps = mc.omega, mc.p1, mc.p2, mc.Ps
+        # the load pressure by the pressure observer's model with the command in flight (the
+        # last one), from its state now
+        dP = 0.0
+        po = self.p_observer
+        if po is not None:
+            n_p = math.ceil(tau / po.h)
+            ps = po.s
+            ok, P, _x, _v = pressure_update(
+                float(ps[0]), float(ps[1]), float(ps[2]), float(ps[3]), 0.0, 0.5 * (p1 + p2),
+                Ps, w, 0.0, tau / n_p, n_p, po.beta3, po.D_m, po.Kq, po.p_ref, po.lin, po.wn,
+                po.zeta, po.C_loss)
+            if ok:
+                dP = P - float(ps[0])
+        # the velocity by the velocity observer's model of eq. (1) on the mean load pressure
+        # of now and then, plus its disturbance (and that one's rate)
+        obs = self.observer
+        m_o, d_o, r_o = self.beta_hat[0], 0.0, 0.0
+        if isinstance(obs, PayloadObserver):
+            _w, d_o, r_o, m_o = (float(v) for v in obs.x)
+        elif obs is not None:
+            d_o = obs.d_hat
+            if obs.order == 3:
+                r_o = obs.r_hat
+        Ih = terms[0] + terms[1] * m_o
+        if Ih < 1e-9:  # max(Ih, 1e-9): a NaN stays NaN
+            Ih = 1e-9
+        Ih1 = terms[2] + terms[3] * m_o
+        T_f = 0.0
+        if obs is not None:
+            T_f = obs.b_c * w + obs.F_c * math.tanh(w / obs.w_s)  # Table 2's friction
+        a_o = (self.params.D_mp * (p1 - p2 + 0.5 * dP) - Ih1 * w - T_f) / Ih + d_o  # eq. (1)
+        w = w + tau * a_o + 0.5 * tau * tau * r_o
+        mp = new_measurement(mc.t, w, p1 + 0.5 * dP, p2 - 0.5 * dP, Ps, mc.q, mc.omega_input)
+        # the desired trajectory and the inertia terms tau ahead (w_d'' and I'' held)
+        h2 = 0.5 * tau * tau
+        twp, tap = tw + tau * ta + h2 * tj, ta + tau * tj
+        tp = (terms[0] + tau * terms[2] + h2 * terms[4], terms[1] + tau * terms[3] + h2 * terms[5],
+              terms[2] + tau * terms[4], terms[3] + tau * terms[5], terms[4], terms[5])
+        tr = self.traj
+        tr.w, tr.a, self._terms = twp, tap, tp
+        self._t_reset = mc.t  # ARC's step then evaluates the front end as set, no advance
+        try:
+            cmd = ARCController.step(self, mp)
+        finally:
+            tr.w, tr.a, self._terms = tw, ta, terms
+            self._t_reset = None
+        d = dataclasses.replace(cmd.diag, omega_d=tw, omega_d_dot=ta, omega_d_ddot=tj)
+        return new_command(cmd.i_a_mA, cmd.i_b_mA, d), mp
+
     def _step(self, m: Measurement) -> Command:
+        t_reset = self._t_reset
+        ahead = self._ns[kn.S_TAU] > 0.0 and (
+            t_reset is None or not abs(m.t - t_reset) < 0.5 * self.params.dt_s)
         mc = self.conditioned(m)
         if self.params.disturbance_feedforward:
             self.disturbance = self._disturbance()
@@ -328,7 +442,7 @@ class ARCNController(ARCController):
         if self.parked:
             self.adapt = False  # parked: no adaptation on the noise
         try:
-            cmd = super().step(mc)
+            cmd, mc = self._law_ahead(mc) if ahead else (super().step(mc), mc)
         finally:
             self.adapt = adapt
         d = cmd.diag

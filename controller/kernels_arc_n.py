@@ -26,7 +26,18 @@ from typing import Any
 
 import numpy as np
 
-from controller.kernels import F6, V_FLOOR, V_IDB, V_ISPAN, V_KQ, V_LIN, V_PREF, V_PS, arc_kernel
+from controller.kernels import (
+    F6,
+    V_FLOOR,
+    V_IDB,
+    V_ISPAN,
+    V_KQ,
+    V_LIN,
+    V_PREF,
+    V_PS,
+    arc_kernel,
+    front_kernel,
+)
 from controller.observer import (
     PayloadObserver,
     VelocityObserver,
@@ -51,7 +62,9 @@ S_PARKED = S_SIGN + 1  #: 1 while parked at rest
 S_REST_HELD = S_PARKED + 1  #: commands held at 0 while parked
 S_REV_HELD = S_REST_HELD + 1  #: commands held at 0 by the reversal band
 S_DIST = S_REV_HELD + 1  #: (d^, r^, m^) of the loss feedforward
-S_SIZE = S_DIST + 3
+S_TAU = S_DIST + 3  #: delay prediction horizon [s] (ARCNController.set_loop_delay; 0: off)
+S_U_PREV = S_TAU + 1  #: the spool command before the last one [-] (the valve's for tau)
+S_SIZE = S_U_PREV + 1
 
 # -- the constants array ----------------------------------------------------------------------
 OBS_NONE, OBS_PAYLOAD = 0, 4  #: N_OBS_KIND; 2 and 3 are the velocity observer's order
@@ -151,10 +164,28 @@ def condition_kernel(reset_sample: bool, omega: float, p1: float, p2: float, Ps:
         # the law sees the observed load pressure; the mean (p1 + p2)/2 stays measured
         P_meas = p1 - p2
         i = S_POBS
-        ok, P, x, v = pressure_update(
-            s[i], s[i + 1], s[i + 2], s[i + 3], P_meas, 0.5 * (p1 + p2), Ps, w, cn[N_PO_L],
-            cn[N_PO_H], int(cn[N_PO_N]), cn[N_PO_BETA3], cn[N_PO_DM], cn[N_PO_KQ],
-            cn[N_PO_PREF], cn[N_PO_LIN], cn[N_PO_WN], cn[N_PO_ZETA], cn[N_PO_CLOSS])
+        tau = s[S_TAU]
+        if tau > 0.0:
+            # the valve got the last command tau after its sample: the one before it for the
+            # first tau of the period, then the last one (docs/tuning.md §5, delay prediction)
+            h = cn[N_PO_H]
+            n_a = math.ceil(tau / h)
+            ok, P, x, v = pressure_update(
+                s[i], s[i + 1], s[i + 2], s[S_U_PREV], P_meas, 0.5 * (p1 + p2), Ps, w, 0.0,
+                tau / n_a, n_a, cn[N_PO_BETA3], cn[N_PO_DM], cn[N_PO_KQ], cn[N_PO_PREF],
+                cn[N_PO_LIN], cn[N_PO_WN], cn[N_PO_ZETA], cn[N_PO_CLOSS])
+            if ok:
+                rest = cn[N_DT] - tau
+                n_b = math.ceil(rest / h)
+                ok, P, x, v = pressure_update(
+                    P, x, v, s[i + 3], P_meas, 0.5 * (p1 + p2), Ps, w, cn[N_PO_L], rest / n_b,
+                    n_b, cn[N_PO_BETA3], cn[N_PO_DM], cn[N_PO_KQ], cn[N_PO_PREF],
+                    cn[N_PO_LIN], cn[N_PO_WN], cn[N_PO_ZETA], cn[N_PO_CLOSS])
+        else:
+            ok, P, x, v = pressure_update(
+                s[i], s[i + 1], s[i + 2], s[i + 3], P_meas, 0.5 * (p1 + p2), Ps, w, cn[N_PO_L],
+                cn[N_PO_H], int(cn[N_PO_N]), cn[N_PO_BETA3], cn[N_PO_DM], cn[N_PO_KQ],
+                cn[N_PO_PREF], cn[N_PO_LIN], cn[N_PO_WN], cn[N_PO_ZETA], cn[N_PO_CLOSS])
         if ok:
             s[i], s[i + 1], s[i + 2] = P, x, v
         else:  # PressureObserver.reset(P_meas)
@@ -192,11 +223,62 @@ def arc_n_kernel(
     u_rest = cn[N_U_REST]
     at_rest = u_rest > 0.0 and omega_input == 0.0 and abs(tw) < cn[N_REST_OMEGA]
     parked = at_rest and s[S_PARKED] != 0.0
-    (x1, x2, x3, v1, v2, v3, tw, ta, tj, terms, new_beta, w_d, wd1, wd2, e_w, P_L, P_Ld, P_Lds,
-     e_p, Q_Ld, Q_Lda, Q_Lds, rg, u, i_a, i_b) = arc_kernel(
-        advance, adapt and not parked, x1, x2, x3, v1, v2, v3, tw, ta, tj, terms, beta, w, p1,
-        p2, Ps, q1, q2, q3, omega_input, c, n_sub, raw, tables, n_c, s[S_DIST], s[S_DIST + 1],
-        s[S_DIST + 2])
+    tau = s[S_TAU]
+    if tau > 0.0 and advance:
+        # the law on the states tau ahead, when this command reaches the valve (delay
+        # prediction): the front end advances here, the law evaluates the shifted instant
+        (x1, x2, x3), (v1, v2, v3), terms, (tw, ta, tj) = front_kernel(
+            x1, x2, x3, v1, v2, v3, tw, ta, tj, q1, q2, q3, omega_input, c, n_sub, raw,
+            tables, n_c)
+        # the load pressure by the pressure observer's model with the command in flight (the
+        # last one), from its state now
+        dP = 0.0
+        if cn[N_POBS] != 0.0:
+            i = S_POBS
+            n_p = math.ceil(tau / cn[N_PO_H])
+            ok, P, _x, _v = pressure_update(
+                s[i], s[i + 1], s[i + 2], s[i + 3], 0.0, 0.5 * (p1 + p2), Ps, w, 0.0,
+                tau / n_p, n_p, cn[N_PO_BETA3], cn[N_PO_DM], cn[N_PO_KQ], cn[N_PO_PREF],
+                cn[N_PO_LIN], cn[N_PO_WN], cn[N_PO_ZETA], cn[N_PO_CLOSS])
+            if ok:
+                dP = P - s[i]
+        # the velocity by the velocity observer's model of eq. (1) on the mean load pressure
+        # of now and then, plus its disturbance (and that one's rate)
+        kind = int(cn[N_OBS_KIND])
+        m_o, d_o, r_o = beta[0], 0.0, 0.0
+        if kind == OBS_PAYLOAD:
+            m_o, d_o, r_o = s[S_OBS + 3], s[S_OBS + 1], s[S_OBS + 2]
+        elif kind != OBS_NONE:
+            d_o = s[S_OBS + 1]
+            if kind == 3:
+                r_o = s[S_OBS + 2]
+        Ih = terms[0] + terms[1] * m_o
+        if Ih < 1e-9:  # max(Ih, 1e-9): a NaN stays NaN
+            Ih = 1e-9
+        Ih1 = terms[2] + terms[3] * m_o
+        T_f = 0.0
+        if kind != OBS_NONE:
+            T_f = cn[N_BC] * w + cn[N_FC] * math.tanh(w / cn[N_WS])  # Table 2's friction
+        a_o = (cn[N_D_MP] * (p1 - p2 + 0.5 * dP) - Ih1 * w - T_f) / Ih + d_o  # eq. (1)
+        w = w + tau * a_o + 0.5 * tau * tau * r_o
+        p1, p2 = p1 + 0.5 * dP, p2 - 0.5 * dP
+        # the desired trajectory and the inertia terms tau ahead (w_d'' and I'' held)
+        h2 = 0.5 * tau * tau
+        twp, tap = tw + tau * ta + h2 * tj, ta + tau * tj
+        tp = (terms[0] + tau * terms[2] + h2 * terms[4], terms[1] + tau * terms[3] + h2 * terms[5],
+              terms[2] + tau * terms[4], terms[3] + tau * terms[5], terms[4], terms[5])
+        (x1, x2, x3, v1, v2, v3, _tw, _ta, _tj, _tp, new_beta, w_d, wd1, wd2, e_w, P_L, P_Ld,
+         P_Lds, e_p, Q_Ld, Q_Lda, Q_Lds, rg, u, i_a, i_b) = arc_kernel(
+            False, adapt and not parked, x1, x2, x3, v1, v2, v3, twp, tap, tj, tp, beta, w, p1,
+            p2, Ps, q1, q2, q3, omega_input, c, n_sub, raw, tables, n_c, s[S_DIST],
+            s[S_DIST + 1], s[S_DIST + 2])
+        w_d, wd1, wd2 = tw, ta, tj  # the trajectory of this sample (the runs' e_w)
+    else:
+        (x1, x2, x3, v1, v2, v3, tw, ta, tj, terms, new_beta, w_d, wd1, wd2, e_w, P_L, P_Ld,
+         P_Lds, e_p, Q_Ld, Q_Lda, Q_Lds, rg, u, i_a, i_b) = arc_kernel(
+            advance, adapt and not parked, x1, x2, x3, v1, v2, v3, tw, ta, tj, terms, beta, w,
+            p1, p2, Ps, q1, q2, q3, omega_input, c, n_sub, raw, tables, n_c, s[S_DIST],
+            s[S_DIST + 1], s[S_DIST + 2])
     held = False
     if at_rest:
         # the park decides on the law's own u, before the leakage term
@@ -229,6 +311,7 @@ def arc_n_kernel(
     if held:
         u, i_a, i_b = 0.0, 0.0, 0.0
     if cn[N_POBS] != 0.0:  # the pressure observer is told the command sent
+        s[S_U_PREV] = s[S_POBS + 3]
         s[S_POBS + 3] = u if math.isfinite(u) else 0.0
     return (x1, x2, x3, v1, v2, v3, tw, ta, tj, terms, new_beta, w_d, wd1, wd2, e_w, P_L,
             P_Ld, P_Lds, e_p, Q_Ld, Q_Lda, Q_Lds, rg, u, i_a, i_b)

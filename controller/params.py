@@ -152,6 +152,9 @@ class ControllerParams:
     friction_feedforward: bool = False
     #: ... and the disturbance torque the velocity observer estimates (order 3 or 4)
     disturbance_feedforward: bool = False
+    #: the law predicts its states over the loop delay it is told, at most this far [ms];
+    #: 0 = no prediction (controller.arc_n, item 8)
+    delay_prediction_max_ms: float = 0.0
 
     # ---- derived quantities (formulas of eq. 28 and Table 3) ----
     @property
@@ -200,7 +203,8 @@ class ControllerParams:
                 or self.robust_gain_max > 0.0
                 or self.Q_loss_C_im > 0.0 or self.Q_loss_C_em > 0.0
                 or self.ripple_notch_f_Hz > 0.0 or self.pressure_observer_f_Hz > 0.0
-                or self.friction_feedforward or self.disturbance_feedforward)
+                or self.friction_feedforward or self.disturbance_feedforward
+                or self.delay_prediction_max_ms > 0.0)
 
     @property
     def svf_omega_n(self) -> float:
@@ -285,6 +289,8 @@ _SCHEMA: dict[tuple[str, str], tuple[str, str, Range | None]] = {
     ("noise", "robust_gain_max_Lmin_per_bar"): ("robust_gain_max", "float", (0.0, 1e6, False)),
     ("noise", "friction_feedforward"): ("friction_feedforward", "bool", None),
     ("noise", "disturbance_feedforward"): ("disturbance_feedforward", "bool", None),
+    ("noise", "delay_prediction_max_ms"): ("delay_prediction_max_ms", "float",
+                                           (0.0, 1e3, False)),
 }
 #: keys that may be left out (their dataclass defaults: ARC-N's conditioning off)
 _OPTIONAL = {key for key in _SCHEMA if key[0] == "noise"}
@@ -493,6 +499,11 @@ def check_consistency(p: ControllerParams, path: Path) -> None:
         raise ControllerParamsError(
             f"{path}: key 'svf.f_n_Hz' must be below the Nyquist frequency {nyquist:g} Hz, "
             f"got {p.svf_f_n_Hz}"
+        )
+    if not p.delay_prediction_max_ms < 1e3 * p.dt_s:
+        raise ControllerParamsError(
+            f"{path}: key 'noise.delay_prediction_max_ms' must be below the control period "
+            f"{1e3 * p.dt_s:g} ms, got {p.delay_prediction_max_ms}"
         )
     if p.disturbance_feedforward and not p.observer_f_Hz > 0.0:
         raise ControllerParamsError(

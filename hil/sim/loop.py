@@ -83,6 +83,9 @@ def closed_loop(
                          f"({plant.dt} s)")
     n = round(scenario.duration_s / dt_s) if periods is None else periods
     delay_of = delay if callable(delay) else (lambda _k, d=float(delay): d)
+    tell = getattr(controller, "set_loop_delay", None)
+    if tell is not None and not callable(delay):
+        tell(float(delay))  # a law that predicts over the loop delay (ARC-N) is told it
     # (arrival step, k, currents), in arrival order: arrivals never decrease (FIFO) and k
     # grows, so appending keeps the queue sorted
     pending: collections.deque[tuple[int, int, tuple[float, float]]] = collections.deque()

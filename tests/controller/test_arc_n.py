@@ -195,6 +195,8 @@ def _write(tmp_path: Path, body: str) -> Path:
     ("[noise]\nrest_load_max_bar = -1\n", "noise.rest_load_max_bar"),
     ("[noise]\ndisturbance_feedforward = true\n", "noise.disturbance_feedforward"),
     ("[noise]\nfriction_feedforward = 1\n", "noise.friction_feedforward"),
+    ("[noise]\ndelay_prediction_max_ms = 5.0\n", "noise.delay_prediction_max_ms.*5 ms"),
+    ("[noise]\ndelay_prediction_max_ms = -1.0\n", "noise.delay_prediction_max_ms"),
 ])
 def test_bad_noise_keys_are_refused(tmp_path: Path, body: str, words: str) -> None:
     with pytest.raises(ControllerParamsError, match=words):
@@ -281,3 +283,37 @@ def test_disturbance_feedforward_uses_the_observer_state() -> None:
     off.reset(_meas(0))
     off.step(_meas(1))
     assert off.disturbance == (0.0, 0.0, 0.0)  # off: Table 3's T_loss^ part stays 0
+
+
+def test_the_law_predicts_over_the_delay_it_is_told_up_to_its_maximum() -> None:
+    """set_loop_delay (controller.arc_n, item 8): the horizon is the delay told, at most
+    delay_prediction_max_ms; none for a non-finite or negative delay or with the maximum 0;
+    a reset keeps it; told nothing (the service today), the law is the one without it."""
+    n = load_controller_params("arc-n")
+    c = ARCNController(n)
+    assert c.delay_prediction_s == 0.0
+    c.set_loop_delay(0.0015)
+    assert c.delay_prediction_s == 0.0015
+    c.reset(_meas(0))
+    assert c.delay_prediction_s == 0.0015
+    c.set_loop_delay(0.02)
+    assert c.delay_prediction_s == n.delay_prediction_max_ms * 1e-3
+    for bad in (math.nan, math.inf, -0.001):
+        c.set_loop_delay(bad)
+        assert c.delay_prediction_s == 0.0
+    off = ARCNController(dataclasses.replace(n, delay_prediction_max_ms=0.0))
+    off.set_loop_delay(0.0015)
+    assert off.delay_prediction_s == 0.0
+    assert _run(off) == _run(ARCNController(n))
+    told = ARCNController(n)
+    told.set_loop_delay(0.0015)
+    ran = _run(told)
+    assert ran != _run(ARCNController(n)) and all(math.isfinite(v) for r in ran for v in r)
+    # omega_d stays the trajectory's at the sample, the law's error is the one tau ahead
+    ahead, plain = ARCNController(n), ARCNController(n)
+    ahead.set_loop_delay(0.0015)
+    for c in (ahead, plain):
+        c.reset(_meas(0))
+    for k in range(40):
+        ca, cp = ahead.step(_meas(k)), plain.step(_meas(k))
+    assert ca.diag.omega_d == cp.diag.omega_d and ca.diag.e_w != cp.diag.e_w

@@ -195,3 +195,29 @@ def test_compiled_step_equals_the_python_step_through_non_finite_samples(name: s
         ca, cb = a.step(m), b.step(m)
         assert same(command_numbers(ca), command_numbers(cb)), (k, ca, cb)
     assert_same_state(a, b)
+
+
+@pytest.mark.parametrize("delay_ms", [0.5, 1.5, 4.5])
+@pytest.mark.parametrize("name", ["arc-n", "velocity-2", "velocity-3", "no-observer",
+                                  "notch-pairs"])
+def test_compiled_step_equals_the_python_step_with_delay_prediction(name: str,
+                                                                     delay_ms: float) -> None:
+    """The law on the states predicted over the loop delay (controller.arc_n, item 8), and the
+    pressure observer's valve behind the commands: the same in both paths, through a NaN or
+    infinite sample now and then."""
+    a, b = twins(VARIANTS[name], True)
+    for c in (a, b):
+        c.set_loop_delay(delay_ms * 1e-3)
+        assert c.delay_prediction_s == delay_ms * 1e-3
+    rng = np.random.default_rng(31)
+    m0 = swing(0, rng)
+    a.reset(m0)
+    b.reset(m0)
+    fields = ("omega", "p1", "p2", "Ps")
+    for k in range(900):
+        m = swing(k, rng)
+        if k % 97 == 50:
+            m = dataclasses.replace(m, **{fields[(k // 97) % 4]: math.nan if k % 2 else math.inf})
+        ca, cb = a.step(m), b.step(m)
+        assert same(command_numbers(ca), command_numbers(cb)), (k, ca, cb)
+    assert_same_state(a, b)
