@@ -31,10 +31,10 @@ DEFAULT_HTTP_LISTEN = "127.0.0.1:8050"
 
 
 def _listen(text: str) -> tuple[str, int]:
-    from hil.dashboard.server import parse_listen
+    from hil.common.netaddr import parse_host_port
 
     try:
-        return parse_listen(text)
+        return parse_host_port(text, example=DEFAULT_HTTP_LISTEN)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
@@ -104,8 +104,9 @@ def _check(args: argparse.Namespace) -> None:
 
 
 def cmd_dashboard(args: argparse.Namespace) -> int:
+    from hil.common.netaddr import is_loopback_host
     from hil.dashboard.hub import Hub
-    from hil.dashboard.server import bind_socket, is_loopback_host, run_dashboard
+    from hil.dashboard.server import bind_socket, run_dashboard
 
     _check(args)
     hub = Hub(window_s=args.window, history_s=args.history)

@@ -80,37 +80,6 @@ class Source(Protocol):
     def control(self, msg: dict[str, Any]) -> None: ...
 
 
-def parse_listen(text: str) -> tuple[str, int]:
-    """``"127.0.0.1:8050"`` / ``"[::1]:8050"`` / ``"localhost:0"`` -> (host, port)."""
-    if text.startswith("["):
-        host, sep, rest = text[1:].partition("]")
-        ok = bool(sep) and rest.startswith(":")
-        port_s = rest[1:]
-    else:
-        host, sep, port_s = text.rpartition(":")
-        ok = bool(sep)
-    if not ok or not host:
-        raise ValueError(f"expected HOST:PORT, e.g. 127.0.0.1:8050, got {text!r}")
-    try:
-        port = int(port_s)
-    except ValueError:
-        raise ValueError(f"port {port_s!r} is not a number (in {text!r})") from None
-    if not 0 <= port <= 65535:
-        raise ValueError(f"port {port} is outside 0..65535")
-    return host, port
-
-
-def is_loopback_host(host: str) -> bool:
-    import ipaddress
-
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
 def _split_host(value: str) -> tuple[str, int | None] | None:
     """``Host`` header ``"name:port"`` / ``"[v6]:port"`` / ``"name"`` -> (lower-case name,
     port or None); None if malformed. IPv6 names keep their brackets."""

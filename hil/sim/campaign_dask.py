@@ -13,26 +13,35 @@ both). Start a cluster on one machine, all on loopback, dashboards off::
 
 from __future__ import annotations
 
-import re
 import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from hil.common.netaddr import AddressError, parse_host_port
 from hil.sim.campaign import CampaignError, run_task
 
 #: seconds to wait for the scheduler before giving up
 CONNECT_TIMEOUT_S = 10.0
 
-_ADDRESS = re.compile(r"^tcp://(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.\-]+):([0-9]{1,5})$")
+#: what a scheduler address looks like (in its error)
+EXAMPLE_ADDRESS = "tcp://127.0.0.1:8786"
 
 
 def check_address(address: str) -> str:
-    """``tcp://HOST:PORT`` or a CampaignError naming ``--scheduler``."""
-    m = _ADDRESS.match(address.strip())
-    if m is None or not 0 < int(m.group(2)) < 65536:
-        raise CampaignError(f"--scheduler {address!r}: expected tcp://HOST:PORT, e.g. "
-                            "tcp://127.0.0.1:8786")
-    return address.strip()
+    """``tcp://HOST:PORT`` (port > 0; the host as :func:`hil.common.netaddr.parse_host_port`
+    reads it) or a CampaignError naming ``--scheduler``."""
+    text = address.strip()
+    scheme, sep, host_port = text.partition("://")
+    try:
+        if scheme != "tcp" or not sep:
+            raise AddressError("not tcp://")
+        _, port = parse_host_port(host_port, example=EXAMPLE_ADDRESS.removeprefix("tcp://"))
+        if port == 0:
+            raise AddressError("port 0")
+    except AddressError as exc:
+        raise CampaignError(f"--scheduler {address!r}: expected tcp://HOST:PORT with a port "
+                            f"> 0, e.g. {EXAMPLE_ADDRESS} ({exc})") from None
+    return text
 
 
 def connect(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> Any:

@@ -22,7 +22,6 @@ config shipped in ``hil/configs/`` is loopback only (a test checks that). Any pr
 
 from __future__ import annotations
 
-import ipaddress
 import json
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -30,6 +29,8 @@ from pathlib import Path
 from typing import Any
 
 import json5
+
+from hil.common.netaddr import is_loopback_host, parse_host_port
 
 #: modes Zenoh knows
 MODES = ("peer", "client", "router")
@@ -109,25 +110,6 @@ def split_endpoint(endpoint: str) -> tuple[str, str]:
     return proto, address
 
 
-def _host_port(address: str) -> tuple[str, int]:
-    if address.startswith("["):
-        host, sep, rest = address[1:].partition("]")
-        if not sep or not rest.startswith(":"):
-            raise ValueError("an IPv6 address is written [addr]:port")
-        port_s = rest[1:]
-    else:
-        host, sep, port_s = address.rpartition(":")
-        if not sep or not host:
-            raise ValueError("expected host:port, e.g. 127.0.0.1:7447")
-    try:
-        port = int(port_s)
-    except ValueError:
-        raise ValueError(f"port {port_s!r} is not a number") from None
-    if not 0 <= port <= 65535:
-        raise ValueError(f"port {port} is outside 0..65535")
-    return host, port
-
-
 def check_endpoint(endpoint: object, *, listen: bool) -> str:
     """Validate one endpoint string; raises ValueError with what is allowed."""
     if not isinstance(endpoint, str):
@@ -138,7 +120,7 @@ def check_endpoint(endpoint: object, *, listen: bool) -> str:
     if proto not in HOST_PORT_PROTOCOLS:
         allowed = ", ".join(HOST_PORT_PROTOCOLS + OTHER_PROTOCOLS)
         raise ValueError(f"unknown protocol {proto!r} (allowed: {allowed})")
-    _, port = _host_port(address)
+    _, port = parse_host_port(address)
     if port == 0 and not listen:
         raise ValueError("a connect endpoint needs a port > 0")
     return endpoint
@@ -149,13 +131,8 @@ def is_loopback_endpoint(endpoint: str) -> bool:
     proto, address = split_endpoint(endpoint)
     if proto in OTHER_PROTOCOLS:
         return True  # local IPC, never a network address
-    host, _ = _host_port(address)
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False  # a host name other than localhost may resolve anywhere
+    host, _ = parse_host_port(address)
+    return is_loopback_host(host)
 
 
 def endpoint_lists(section: object) -> list[object]:

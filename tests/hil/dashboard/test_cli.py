@@ -83,7 +83,7 @@ def test_a_bad_listen_address_is_a_usage_error(capsys: pytest.CaptureFixture[str
     with pytest.raises(SystemExit) as info:
         main(["dashboard", "--listen", "8050"])
     assert info.value.code == 2
-    assert "expected HOST:PORT" in capsys.readouterr().err
+    assert "'8050': expected host:port, e.g. 127.0.0.1:8050" in capsys.readouterr().err
 
 
 def test_a_replay_starts_serves_and_stops(replay_file: Path,

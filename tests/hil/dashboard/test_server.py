@@ -24,7 +24,6 @@ from hil.dashboard.server import (
     WebServer,
     bind_socket,
     make_app,
-    parse_listen,
 )
 from tests.hil.dashboard import synth
 from tests.hil.dashboard.test_hub import Page
@@ -142,17 +141,3 @@ def test_a_port_in_use_and_a_bad_address_are_clear_errors() -> None:
     # an address this machine does not have (TEST-NET-1: bind fails, nothing is sent)
     with pytest.raises(DashboardError, match=r"cannot serve on 192\.0\.2\.1:0"):
         bind_socket("192.0.2.1", 0)
-
-
-@pytest.mark.parametrize(("text", "want"), [
-    ("127.0.0.1:8050", ("127.0.0.1", 8050)), ("[::1]:0", ("::1", 0)),
-    ("localhost:80", ("localhost", 80)),
-])
-def test_listen_addresses(text: str, want: tuple[str, int]) -> None:
-    assert parse_listen(text) == want
-
-
-@pytest.mark.parametrize("text", ["8050", ":8050", "127.0.0.1:x", "127.0.0.1:70000", "[::1]"])
-def test_bad_listen_addresses(text: str) -> None:
-    with pytest.raises(ValueError):
-        parse_listen(text)

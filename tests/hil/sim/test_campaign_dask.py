@@ -78,6 +78,9 @@ def test_the_cluster_gives_the_local_rows(tmp_path: Path) -> None:
 def test_an_unreachable_scheduler_is_one_clear_error() -> None:
     with pytest.raises(CampaignError, match=r"--scheduler tcp://127\.0\.0\.1:.*cannot reach"):
         connect(f"tcp://127.0.0.1:{free_port()}", timeout_s=1.0)
-    for bad in ("127.0.0.1:8786", "tcp://127.0.0.1", "tcp://127.0.0.1:0", "http://x:1"):
+    for bad in ("127.0.0.1:8786", "tcp://127.0.0.1", "tcp://127.0.0.1:0", "http://x:1",
+                "tcp://127.0.0.1:65536", "tcp://::1:8786", "tcp://a b:1"):
         with pytest.raises(CampaignError, match="--scheduler"):
             check_address(bad)
+    for good in ("tcp://127.0.0.1:8786", "tcp://[::1]:8786", " tcp://dask-1.lab:8786 "):
+        assert check_address(good) == good.strip()
