@@ -24,14 +24,16 @@ from pathlib import Path
 
 import numpy as np
 
+from purekit.schema import Key
 from purekit.tomlfile import read_toml
 
 MACHINE_FILE = Path(__file__).with_name("machine.toml")
 #: largest |coefficient| of a Table 2 term (the paper's largest is ~200)
 MAX_COEFFICIENT = 1e6
-#: constant -> allowed range (g in m/s^2, the cos(theta) moments in 1000 kg*m and m)
-CONSTANT_RANGES = {"g_m_s2": (0.0, 100.0), "cos_const_1000kgm": (-1e6, 1e6),
-                   "cos_per_mL_m": (-1e6, 1e6)}
+#: constant -> rule (g in m/s^2, the cos(theta) moments in 1000 kg*m and m)
+CONSTANT_RANGES = {"g_m_s2": Key("g_m_s2", float, 0.0, 100.0),
+                   "cos_const_1000kgm": Key("cos_const_1000kgm", float, -1e6, 1e6),
+                   "cos_per_mL_m": Key("cos_per_mL_m", float, -1e6, 1e6)}
 
 #: factor name -> index into f = (1, C1, S1, C12, S12, C123, S123)
 FACTORS = {"C1": 1, "S1": 2, "C12": 3, "S12": 4, "C123": 5, "S123": 6}
@@ -108,13 +110,8 @@ def load_machine_truth(path: Path | str = MACHINE_FILE) -> MachineTruth:
         for name, where in _POLYNOMIALS.items()
     }
     for name, (section, key) in _CONSTANTS.items():
-        v = value(section, key)
-        lo, hi = CONSTANT_RANGES[name]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
-                math.isfinite(v) and lo <= v <= hi):
-            raise MachineFileError(f"{path}: {section}.{key} must be a finite number in "
-                                   f"[{lo:g}, {hi:g}], got {v!r}")
-        fields[name] = float(v)
+        fields[name] = CONSTANT_RANGES[name].check(value(section, key), f"{path}: {section}.{key}",
+                                                   MachineFileError)
     return MachineTruth(**fields)  # type: ignore[arg-type]
 
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
+from purekit.schema import Key, is_number, message
 from purekit.suggest import did_you_mean
 from purekit.tomlfile import read_toml
 
@@ -114,18 +115,17 @@ _STATE_FIELDS = tuple(f.name for f in fields(PlantState))
 _PARAM_FIELDS = tuple(f.name for f in fields(PlantParams))
 
 
+#: an override's type: any finite number (its range is checked with the whole set)
+_FINITE = Key("value", float)
+
+
 def _number(value: object, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise PlantParamsError(f"{where}: expected a number, got {value!r}")
-    x = float(value)
-    if not math.isfinite(x):
-        raise PlantParamsError(f"{where}: expected a finite number, got {value!r}")
-    return x
+    return float(_FINITE.check(value, where, PlantParamsError))
 
 
-#: field -> (lo, hi, lo_open): the physical range of every parameter (in the field's unit,
-#: after the key's scale); NaN, inf and anything outside are refused naming the field
-RANGES: dict[str, tuple[float, float, bool]] = {
+#: field -> rule: the physical range of every parameter (in the field's unit, after the key's
+#: scale); NaN, inf and anything outside are refused naming the field
+RANGES: dict[str, Key] = {f: Key(f, float, lo, hi, lo_open=lo_open) for f, (lo, hi, lo_open) in {
     "m_L": (0.0, 100.0, False), "D_mp": (0.0, 100.0, True), "b_c": (0.0, 1e4, False),
     "F_c": (0.0, 1e4, False), "omega_smooth": (0.0, 10.0, True),
     "alpha": (-math.pi / 2, math.pi / 2, True),
@@ -137,32 +137,35 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "i_sat": (0.0, 1e4, True), "i_max": (0.0, 1e4, True), "watchdog_s": (0.0, 60.0, True),
     "p_relief": (0.0, 1000.0, True), "G_relief": (0.0, 1e5, False),
     "G_anticav": (0.0, 1e5, False),
-}
-#: initial state field -> (lo, hi); pressures additionally at most the relief setting
-INITIAL_RANGES: dict[str, tuple[float, float]] = {
+}.items()}
+#: initial state field -> rule (closed ranges); pressures additionally at most the relief
+#: setting (:func:`initial_rule`)
+INITIAL_RANGES: dict[str, Key] = {f: Key(f, float, lo, hi) for f, (lo, hi) in {
     "theta": (-1e4, 1e4), "omega": (-3.0, 3.0), "p1": (0.0, 1000.0), "p2": (0.0, 1000.0),
     "x_v": (-1.0, 1.0), "v_v": (-1e4, 1e4),
-}
+}.items()}
 
 
-def _in(x: float, lo: float, hi: float, lo_open: bool = False) -> bool:
-    return math.isfinite(x) and (x > lo if lo_open else x >= lo) and x <= hi
+def initial_rule(name: str, p_relief: float) -> Key:
+    """The rule of initial state field ``name``: its range, for the pressures p1, p2 also at
+    most the relief setting ``p_relief`` [bar] (physical: vacuum to the relief setting)."""
+    rule = INITIAL_RANGES[name]
+    if name in ("p1", "p2"):
+        return replace(rule, hi=min(rule.hi, p_relief))
+    return rule
+
+
+def _scaled(rule: Key, scale: float) -> Key:
+    """``rule`` in the unit of a file key that is ``scale`` times the field's unit."""
+    return replace(rule, lo=rule.lo / scale, hi=rule.hi / scale)
 
 
 def _validate(p: PlantParams, where: str) -> PlantParams:
-    for name, (lo, hi, lo_open) in RANGES.items():
-        v = getattr(p, name)
-        if not _in(v, lo, hi, lo_open):
-            raise PlantParamsError(f"{where}: {name} must be {'>' if lo_open else '>='} "
-                                   f"{lo:g} and <= {hi:g}, got {v!r}")
-    for name, (lo, hi) in INITIAL_RANGES.items():
-        v = getattr(p.initial, name)
-        if name in ("p1", "p2"):
-            hi = min(hi, p.p_relief)
-        if not _in(v, lo, hi):
-            raise PlantParamsError(f"{where}: initial {name} must be within [{lo:g}, {hi:g}]"
-                                   + (" (0 to the relief setting)" if name in ("p1", "p2")
-                                      else "") + f", got {v!r}")
+    for name, rule in RANGES.items():
+        rule.check(getattr(p, name), f"{where}: {name}", PlantParamsError)
+    for name in INITIAL_RANGES:
+        initial_rule(name, p.p_relief).check(getattr(p.initial, name), f"{where}: initial {name}",
+                                              PlantParamsError)
     if not p.i_deadband < p.i_sat <= p.i_max:
         raise PlantParamsError(
             f"{where}: currents must satisfy i_deadband < i_sat <= i_max, got "
@@ -201,23 +204,18 @@ def _parse(data: Mapping[str, Any], where: str) -> PlantParams:
             raw = data[section][key]
         except KeyError:
             raise PlantParamsError(f"{where}: missing key {section}.{key}") from None
-        x = _number(raw, f"{where}: {section}.{key}") * scale
-        lo, hi, lo_open = RANGES[name]
-        if not _in(x, lo, hi, lo_open):
-            raise PlantParamsError(f"{where}: {section}.{key} must be {'>' if lo_open else '>='} "
-                                   f"{lo / scale:g} and <= {hi / scale:g}, got {raw!r}")
-        values[name] = x
+        rule = RANGES[name]
+        if not (is_number(raw) and rule.in_range(float(raw) * scale)):
+            raise PlantParamsError(message(f"{where}: {section}.{key}",
+                                           _scaled(rule, scale).describe(), raw))
+        values[name] = float(raw) * scale
     init = {}
     for key, name in _INITIAL_MAP.items():
         try:
             raw = data["initial"][key]
         except KeyError:
             raise PlantParamsError(f"{where}: missing key initial.{key}") from None
-        init[name] = _number(raw, f"{where}: initial.{key}")
-        lo, hi = INITIAL_RANGES[name]
-        if not _in(init[name], lo, hi):
-            raise PlantParamsError(f"{where}: initial.{key} must be within [{lo:g}, {hi:g}], "
-                                   f"got {raw!r}")
+        init[name] = INITIAL_RANGES[name].check(raw, f"{where}: initial.{key}", PlantParamsError)
     values["initial"] = PlantState(**init)
     return PlantParams(**values)
 

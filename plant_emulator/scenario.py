@@ -55,10 +55,11 @@ from plant_emulator.machine import MACHINE_FILE, MachineFileError, MachineTruth,
 from plant_emulator.sensors import (
     PRESETS,
     SENSOR_FIELDS,
-    SENSOR_LIMITS,
+    SENSOR_RULES,
     SensorConfig,
     SensorConfigError,
 )
+from purekit.schema import Key
 from purekit.suggest import did_you_mean
 from purekit.tomlfile import read_toml
 
@@ -158,15 +159,12 @@ class _Checker:
 
     def number(self, value: Any, key: str, lo: float | None = None, hi: float | None = None,
                lo_open: bool = False) -> float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or \
-                not math.isfinite(float(value)):
-            raise self.fail(key, f"expected a finite number, got {value!r}")
-        x = float(value)
-        if (lo is not None and (x < lo or (lo_open and x == lo))) or (hi is not None and x > hi):
-            parts = ([f"{'>' if lo_open else '>='} {lo:g}"] if lo is not None else []) + (
-                [f"<= {hi:g}"] if hi is not None else [])
-            raise self.fail(key, f"must be {' and '.join(parts)}, got {x:g}")
-        return x
+        rule = Key(key, float, -math.inf if lo is None else lo, math.inf if hi is None else hi,
+                   lo_open=lo_open)
+        return self.checked(value, key, rule)
+
+    def checked(self, value: Any, key: str, rule: Key) -> float:
+        return float(rule.check(value, f"{self.where}: {key}", ScenarioError))
 
     def table(self, data: Mapping[str, Any], key: str, required: bool) -> Mapping[str, Any]:
         if key not in data:
@@ -241,7 +239,7 @@ def _sensors(c: _Checker, t: Mapping[str, Any]) -> SensorConfig:
         raise c.fail("sensors.preset", f"unknown preset {preset!r}"
                      f"{did_you_mean(str(preset), tuple(PRESETS))}; "
                      f"allowed: {', '.join(PRESETS)}")
-    fields_ = {k: c.number(v, f"sensors.{k}", 0.0, SENSOR_LIMITS[k]) for k, v in t.items()
+    fields_ = {k: c.checked(v, f"sensors.{k}", SENSOR_RULES[k]) for k, v in t.items()
                if k != "preset"}
     try:
         return SensorConfig.preset(preset, **fields_)
@@ -292,14 +290,11 @@ def scenario_from_dict(data: Mapping[str, Any], where: str = "<scenario>",
     init_t = c.table(data, "initial", required=False)
     c.keys(init_t, tuple(_INITIAL_KEYS), "initial.")
     initial = {_INITIAL_KEYS[k]: c.number(v, f"initial.{k}") for k, v in init_t.items()}
-    from plant_emulator.params import INITIAL_RANGES, load_plant_params
+    from plant_emulator.params import initial_rule, load_plant_params
 
     plant = load_plant_params()
-    for k, v in init_t.items():
-        lo, hi = INITIAL_RANGES[_INITIAL_KEYS[k]]
-        if _INITIAL_KEYS[k] in ("p1", "p2"):  # physical: vacuum to the relief setting
-            hi = min(hi, plant.p_relief)
-        c.number(v, f"initial.{k}", lo, hi)
+    for k, v in init_t.items():  # pressures: vacuum to the relief setting
+        c.checked(v, f"initial.{k}", initial_rule(_INITIAL_KEYS[k], plant.p_relief))
 
     sensors = _sensors(c, c.table(data, "sensors", required=False))
     machine = None

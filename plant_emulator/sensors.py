@@ -35,6 +35,7 @@ import numpy as np
 
 from plant_emulator.ripple import PumpRipple
 from purekit.records import fast_constructor
+from purekit.schema import Key
 
 
 class SensorConfigError(ValueError):
@@ -49,6 +50,8 @@ SENSOR_LIMITS: dict[str, float] = {
     "sigma_q": 1.0, "quant_omega": 3.0, "quant_theta": 10.0, "quant_p": 100.0, "quant_q": 1.0,
     "ripple_hz": 1e5, "ripple_bar": 100.0,
 }
+#: field -> rule: >= 0 (0 = off) and at most its limit
+SENSOR_RULES: dict[str, Key] = {f: Key(f, float, 0.0, hi) for f, hi in SENSOR_LIMITS.items()}
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,12 +72,8 @@ class SensorConfig:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise SensorConfigError(f"sensors.{f.name}: expected a number, got {v!r}")
-            if not 0.0 <= v <= SENSOR_LIMITS[f.name]:
-                raise SensorConfigError(f"sensors.{f.name}: must be >= 0 and <= "
-                                        f"{SENSOR_LIMITS[f.name]:g}, got {v!r}")
+            SENSOR_RULES[f.name].check(getattr(self, f.name), f"sensors.{f.name}",
+                                       SensorConfigError)
 
     @property
     def noisy(self) -> bool:

@@ -71,7 +71,7 @@ def test_a_different_machine_file_changes_only_the_plant(tmp_path: Path) -> None
     (("[123.0, \"\"]", "[true, \"\"]"), "bad term [True, '']"),
     (("g_m_s2 = 9.81", ""), "missing key gravity.g_m_s2"),
     (("g_m_s2 = 9.81", "g_m_s2 = \"9.81\""),
-     "gravity.g_m_s2 must be a finite number in [0, 100], got '9.81'"),
+     "gravity.g_m_s2 must be a finite number >= 0 and <= 100, got '9.81'"),
     (("[inertia]", "[inertia"), "machine.toml: "),
 ])
 def test_bad_machine_file_names_file_and_key(tmp_path: Path, edit: tuple[str, str],

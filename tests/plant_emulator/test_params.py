@@ -35,7 +35,8 @@ def test_overrides():
         load_plant_params(overrides={"beta": 1.0})
     with pytest.raises(PlantParamsError, match="i_deadband < i_sat"):
         load_plant_params(overrides={"i_deadband": 700.0})
-    with pytest.raises(PlantParamsError, match="m_L must be >= 0"):
+    with pytest.raises(PlantParamsError,
+                       match=r"m_L must be a finite number >= 0 and <= 100, got -1\.0"):
         load_plant_params(overrides={"m_L": -1.0})
     with pytest.raises(PlantParamsError, match="unknown initial state 'p3'"):
         load_plant_params(overrides={"initial": {"p3": 1.0}})
@@ -46,7 +47,8 @@ def test_overrides():
     [
         ("beta_e_bar = 2625.0", "beta_e_bars = 2625.0",
          ["motor.beta_e_bars", "did you mean 'beta_e_bar'"]),
-        ("beta_e_bar = 2625.0", 'beta_e_bar = "high"', ["motor.beta_e_bar", "expected a number"]),
+        ("beta_e_bar = 2625.0", 'beta_e_bar = "high"',
+         ["motor.beta_e_bar must be a finite number > 0", "got 'high'"]),
         ("Ps_bar = 255.0", "", ["missing key supply.Ps_bar"]),
         ("[relief]", "[relif]", ["unknown section [relif]", "did you mean 'relief'"]),
     ],
