@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from purekit.schema import Key
 from purekit.tomlfile import read_toml
 
 MACHINE_FILE = Path(__file__).with_name("params") / "machine_table2.toml"
@@ -87,13 +88,14 @@ class MachineModel:
     cos_theta_per_mL_m: float  # cos(theta) coefficient per payload mass [m]
 
 
-def _constant(table: dict, key: str, lo: float, hi: float, path: Path) -> float:
-    v = table[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
-            math.isfinite(v) and lo <= v <= hi):
-        raise ModelDataError(f"{path}: gravity.{key} must be a finite number in "
-                             f"[{lo:g}, {hi:g}], got {v!r}")
-    return float(v)
+#: gravity constant -> rule (g in m/s^2, the cos(theta) moments in 1000 kg*m and m)
+_CONSTANTS = {"g_m_s2": Key("g_m_s2", float, 0.0, 100.0),
+              "cos_theta_const_1000kgm": Key("cos_theta_const_1000kgm", float, -1e6, 1e6),
+              "cos_theta_per_mL_m": Key("cos_theta_per_mL_m", float, -1e6, 1e6)}
+
+
+def _constant(table: dict, key: str, path: Path) -> float:
+    return float(_CONSTANTS[key].check(table[key], f"{path}: gravity.{key}", ModelDataError))
 
 
 def load_machine(path: Path | str = MACHINE_FILE) -> MachineModel:
@@ -107,9 +109,9 @@ def load_machine(path: Path | str = MACHINE_FILE) -> MachineModel:
             M_Icb=_quadratic_form(inertia["I_cb_m2"], f"{path}: inertia.I_cb_m2"),
             M_A=_quadratic_form(gravity["A_1000kgm"], f"{path}: gravity.A_1000kgm"),
             M_B=_quadratic_form(gravity["B_m"], f"{path}: gravity.B_m"),
-            g_m_s2=_constant(gravity, "g_m_s2", 0.0, 100.0, path),
-            cos_theta_const_1000kgm=_constant(gravity, "cos_theta_const_1000kgm", -1e6, 1e6, path),
-            cos_theta_per_mL_m=_constant(gravity, "cos_theta_per_mL_m", -1e6, 1e6, path),
+            g_m_s2=_constant(gravity, "g_m_s2", path),
+            cos_theta_const_1000kgm=_constant(gravity, "cos_theta_const_1000kgm", path),
+            cos_theta_per_mL_m=_constant(gravity, "cos_theta_per_mL_m", path),
         )
     except KeyError as exc:
         raise ModelDataError(f"{path}: missing key {exc}") from None

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from purekit.schema import Key, message
 from purekit.tomlfile import read_toml
 
 PARAMS_DIR = Path(__file__).with_name("params")
@@ -213,9 +214,9 @@ class ControllerParams:
 
 
 # (section, key) -> (field, kind, range); kind: "float", "int", "bool", "str", "vec6", "aw";
-# range (lo, hi, lo_open) for numbers and for every element of a vec6: a value outside it,
-# NaN or inf is refused with one line naming the file and key (the ranges are generous
-# physical/numerical limits, not tuning advice).
+# range (lo, hi, lo_open) for numbers and for every element of a vec6, checked by the field's
+# purekit.schema.Key (RULES): a value outside it, NaN or inf is refused with one line naming
+# the file and key (the ranges are generous physical/numerical limits, not tuning advice).
 Range = tuple[float, float, bool]
 _POS = (0.0, 1e9, True)  #: > 0, at most 1e9
 _NONNEG = (0.0, 1e9, False)  #: >= 0, at most 1e9
@@ -302,79 +303,51 @@ FIELD_KEYS: dict[str, tuple[str, str]] = {f: sk for sk, (f, _, _) in _SCHEMA.ite
 SCALAR_KINDS = ("float", "int", "bool", "aw")
 
 
-def _range_text(r: Range) -> str:
-    lo, hi, lo_open = r
-    return f"{'>' if lo_open else '>='} {lo:g} and <= {hi:g}"
+_KIND_TYPES: dict[str, type] = {"float": float, "int": int, "vec6": float, "bool": bool,
+                                "str": str, "aw": str}
 
 
-def _kind_text(kind: str, r: Range | None) -> str:
-    if kind == "float":
-        return f"a finite number {_range_text(r)}" if r else "a finite number"
-    if kind == "int":
-        return f"an integer {_range_text(r)}" if r else "an integer"
+def _rule(field: str, kind: str, r: Range | None) -> Key:
+    """The :class:`purekit.schema.Key` of a schema entry (a vec6's range is each element's)."""
+    lo, hi, lo_open = r if r is not None else (-math.inf, math.inf, False)
+    return Key(field, _KIND_TYPES[kind], lo, hi, lo_open=lo_open)
+
+
+#: field name -> its rule (type and range)
+RULES: dict[str, Key] = {f: _rule(f, k, r) for f, k, r in _SCHEMA.values()}
+
+
+def _kind_text(kind: str, rule: Key) -> str:
     if kind == "vec6":
-        return f"a list of 6 finite numbers, each {_range_text(r)}" if r else "6 numbers"
-    if kind == "bool":
-        return "true or false"
-    if kind == "str":
-        return "a string"
-    return "one of " + ", ".join(repr(m) for m in ANTI_WINDUP_MODES)
+        bounds = rule.bounds_text()
+        return f"a list of 6 finite numbers, each {bounds}" if bounds else "6 numbers"
+    if kind == "aw":
+        return "one of " + ", ".join(repr(m) for m in ANTI_WINDUP_MODES)
+    return rule.describe()
 
 
-def _in_range(x: float, r: Range | None) -> bool:
-    if r is None:
-        return True
-    lo, hi, lo_open = r
-    return (x > lo if lo_open else x >= lo) and x <= hi
-
-
-def _is_num(x: Any) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
-
-def _convert(value: Any, kind: str, r: Range | None, where: str) -> Any:
-    bad = ControllerParamsError(f"{where}: expected {_kind_text(kind, r)}, got {value!r}")
-    if kind == "float":
-        if not _is_num(value) or not _in_range(float(value), r):
-            raise bad
-        return float(value)
-    if kind == "int":
-        if not isinstance(value, int) or isinstance(value, bool) or not _in_range(value, r):
-            raise bad
-        return int(value)
-    if kind == "bool":
-        if not isinstance(value, bool):
-            raise bad
-        return value
-    if kind == "str":
-        if not isinstance(value, str):
-            raise bad
-        return value
+def _convert(value: Any, kind: str, rule: Key, where: str) -> Any:
     if kind == "vec6":
         if not isinstance(value, list) or len(value) != 6 or not all(
-                _is_num(x) and _in_range(float(x), r) for x in value):
-            raise bad
+                rule.accepts(x) for x in value):
+            raise ControllerParamsError(message(where, _kind_text(kind, rule), value))
         return tuple(float(x) for x in value)
     if kind == "aw":
         if value not in ANTI_WINDUP_MODES:
-            raise bad
+            raise ControllerParamsError(message(where, _kind_text(kind, rule), value))
         return value
-    raise AssertionError(kind)  # pragma: no cover
+    return rule.check(value, where, ControllerParamsError)
 
 
 def check_field(name: str, value: Any, where: str) -> Any:
     """``value`` for field ``name`` converted and checked by the file's rule (kind and
     range); :class:`ControllerParamsError` naming ``where`` otherwise."""
-    kind, r = FIELD_SPECS[name]
-    if kind == "float" and isinstance(value, int) and not isinstance(value, bool):
-        value = float(value)
-    return _convert(value, kind, r, where)
+    return _convert(value, FIELD_SPECS[name][0], RULES[name], where)
 
 
 def describe_field(name: str) -> str:
     """What field ``name`` accepts, in words (``"a finite number > 0 and <= 1"``)."""
-    kind, r = FIELD_SPECS[name]
-    return _kind_text(kind, r)
+    return _kind_text(FIELD_SPECS[name][0], RULES[name])
 
 
 def _read(path: Path) -> dict[str, Any]:
@@ -432,7 +405,7 @@ def _build(data: dict[str, Any], path: Path) -> ControllerParams:
                     raise ControllerParamsError(
                         f"{path}: unknown key '{key}.{sub}'; allowed in [{key}]: {allowed}"
                     )
-                fields[spec[0]] = _convert(v, spec[1], spec[2], f"{path}: key '{key}.{sub}'")
+                fields[spec[0]] = _convert(v, spec[1], RULES[spec[0]], f"{path}: key '{key}.{sub}'")
         else:
             spec = _SCHEMA.get(("", key))
             if spec is None:
@@ -440,7 +413,7 @@ def _build(data: dict[str, Any], path: Path) -> ControllerParams:
                     f"{path}: unknown top-level key '{key}'; allowed: base, name, description, "
                     f"and the tables {', '.join(sorted(_SECTIONS))}"
                 )
-            fields[spec[0]] = _convert(value, spec[1], spec[2], f"{path}: key '{key}'")
+            fields[spec[0]] = _convert(value, spec[1], RULES[spec[0]], f"{path}: key '{key}'")
     missing = [
         (f"{s}.{k}" if s else k) for (s, k), (f, _, _) in _SCHEMA.items()
         if f not in fields and (s, k) not in _OPTIONAL
