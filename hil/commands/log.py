@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -45,63 +46,63 @@ def cmd_convert(args: argparse.Namespace) -> int:
     picks python-can's writer) and renamed only when every frame is written and the file is
     closed: a bad or cut input, a full disk or an interrupt leaves OUT as it was."""
     import contextlib
-    import os
-    import tempfile
 
     from hil.can.logtap import LogTapError, check_log_path, open_logger, open_reader
-    from hil.common.outputs import check_output_file
+    from hil.common.outputs import atomic_path, check_output_file
 
     if args.input.resolve() == args.output.resolve():
         raise LogTapError(f"OUT {args.output}: the same file as IN; give another name")
     reader = open_reader(args.input, "IN", complete=True)
     out = check_output_file(check_log_path(args.output, "OUT"), "OUT")
-    folder = out.parent if str(out.parent) else Path(".")
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=f".part{out.suffix}",
-                                    dir=folder)
-    os.close(fd)
-    tmp = Path(tmp_name)
 
     def write_error(exc: OSError) -> LogTapError:
         return LogTapError(f"OUT {out}: cannot write: {exc.strerror or exc}; nothing was "
                            "written (free some space or choose another place)")
 
     n = 0
-    writer = None
     try:
-        writer = open_logger(tmp, "OUT")
-        frames = iter(reader)
-        while True:
+        # the temporary name ends in OUT's suffix: it picks python-can's writer
+        with atomic_path(out, suffix=f".part{out.suffix}") as tmp:
+            writer = open_logger(tmp, "OUT")
             try:
-                msg = next(frames)
-            except StopIteration:
-                break
-            except Exception as exc:  # noqa: BLE001 - python-can readers raise many kinds
-                raise LogTapError(f"IN {args.input}: cannot read frame {n + 1}: "
-                                  f"{exc or type(exc).__name__}; {out} not written") from None
-            try:
-                writer.on_message_received(msg)
-            except OSError as exc:
-                raise write_error(exc) from None
-            n += 1
-        try:
-            w, writer = writer, None
-            w.stop()
-            with tmp.open("rb") as fh:
-                os.fsync(fh.fileno())
-            os.replace(tmp, out)
-        except OSError as exc:
-            raise write_error(exc) from None
+                for msg in _frames(reader, args.input, out):
+                    try:
+                        writer.on_message_received(msg)
+                    except OSError as exc:
+                        raise write_error(exc) from None
+                    n += 1
+            except BaseException:
+                with contextlib.suppress(Exception):  # closed before the file is removed
+                    writer.stop()
+                raise
+            writer.stop()
+    except OSError as exc:  # closing, syncing or renaming OUT
+        raise write_error(exc) from None
     finally:
-        if writer is not None:
-            with contextlib.suppress(Exception):
-                writer.stop()
-        with contextlib.suppress(OSError):
-            tmp.unlink()
         stop = getattr(reader, "stop", None)
         if stop is not None:
             stop()
     print(f"{args.input} -> {args.output}: {n} frames", file=sys.stderr)
     return 0
+
+
+def _frames(reader: Any, source: Path, out: Path) -> Iterator[Any]:
+    """The frames of ``reader``; a frame it cannot read is one LogTapError naming ``source``
+    (IN) and saying that ``out`` is not written."""
+    from hil.can.logtap import LogTapError
+
+    frames = iter(reader)
+    n = 0
+    while True:
+        try:
+            msg = next(frames)
+        except StopIteration:
+            return
+        except Exception as exc:  # noqa: BLE001 - python-can readers raise many kinds
+            raise LogTapError(f"IN {source}: cannot read frame {n + 1}: "
+                              f"{exc or type(exc).__name__}; {out} not written") from None
+        n += 1
+        yield msg
 
 
 def decode_frame(db: Any, msg: Any) -> tuple[str | None, dict[str, Any]]:

@@ -112,16 +112,19 @@ def check_output_file(path: Path | str, what: str = "--out") -> Path:
 
 
 @contextlib.contextmanager
-def atomic_write(path: Path | str, mode: str = "w", **open_kwargs: object) -> Iterator[IO]:
-    """Open a temporary file beside ``path``; on a clean exit it is flushed, synced and
-    renamed to ``path``, on an exception it is removed (``path`` is left as it was)."""
+def atomic_path(path: Path | str, suffix: str = ".part") -> Iterator[Path]:
+    """The name of a new empty temporary file beside ``path`` (``.NAME.<random><suffix>``),
+    for a writer that wants a file name (pyarrow, python-can's loggers); on a clean exit the
+    file is synced and renamed to ``path``, on an exception it is removed (``path`` is left
+    as it was). ``suffix`` ends the temporary name: a writer that picks its format by the
+    suffix picks the right one. The one atomic write of hil (:func:`atomic_write` too)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    os.close(fd)
     try:
-        with os.fdopen(fd, mode, **open_kwargs) as fh:  # type: ignore[call-overload]
-            yield fh
-            fh.flush()
+        yield Path(tmp)
+        with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException as exc:
@@ -130,6 +133,16 @@ def atomic_write(path: Path | str, mode: str = "w", **open_kwargs: object) -> It
         if isinstance(exc, OSError) and exc.filename is None:
             exc.filename = str(path)  # a failed write() names no file: name the one it was for
         raise
+
+
+@contextlib.contextmanager
+def atomic_write(path: Path | str, mode: str = "w", **open_kwargs: object) -> Iterator[IO]:
+    """Open a temporary file beside ``path`` (:func:`atomic_path`); on a clean exit it is
+    closed, synced and renamed to ``path``, on an exception it is removed (``path`` is left
+    as it was)."""
+    with (atomic_path(path) as tmp,
+          open(tmp, mode, **open_kwargs) as fh):  # type: ignore[call-overload]
+        yield fh
 
 
 def atomic_text(path: Path | str, text: str) -> Path:

@@ -24,14 +24,12 @@ import contextlib
 import functools
 import json
 import math
-import os
-import tempfile
 import uuid
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from hil.common.outputs import OutputPathError, atomic_text, check_output_dir
+from hil.common.outputs import OutputPathError, atomic_path, atomic_text, check_output_dir
 from hil.sim.campaign import COLUMNS, DIMENSIONS, INPUT_NAMES, CampaignError, CampaignSpec
 
 SPEC_FILE = "campaign.json"
@@ -71,23 +69,10 @@ def _write_parquet(path: Path, rows: Sequence[dict[str, Any]]) -> None:
 
     table = pa.Table.from_pylist([{c: r[c] for c in COLUMNS} for r in rows], schema=schema())
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        os.close(fd)
-    except OSError as exc:
-        raise _write_error(path, exc) from None
-    try:
-        pq.write_table(table, tmp)
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        with atomic_path(path, suffix=".tmp") as tmp:  # (.tmp: what a repair looks for)
+            pq.write_table(table, tmp)
     except OSError as exc:  # pyarrow's write errors are OSErrors too
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
         raise _write_error(path, exc) from None
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 def _write_error(path: Path, exc: OSError) -> OutputPathError:
