@@ -17,6 +17,11 @@ import sys
 from collections.abc import Sequence
 
 from hil import version
+from hil.common.pythoncan import install as _defer_asammdf
+
+# before any command imports python-can or cantools: asammdf (with pandas and pyarrow) loads
+# only for an MF4 log (hil/common/pythoncan.py)
+_defer_asammdf()
 
 #: subcommand -> module in hil.commands that registers it
 COMMANDS: dict[str, str] = {

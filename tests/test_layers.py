@@ -112,7 +112,8 @@ def test_lean_modules_load_without_heavy_packages() -> None:
 
 def test_the_controller_process_never_loads_plotting_or_web_code() -> None:
     """``hil controller`` as a process (the gateway's): run it briefly and list what it
-    imported."""
+    imported. Neither the lab extra's packages (tests/test_core_install.py runs it without
+    them) nor python-can's MF4 support (asammdf, pandas: hil/common/pythoncan.py)."""
     code = ("import sys\n"
             "from hil.cli import main\n"
             "rc = main(['controller', '--interface', 'virtual', '--channel', 'layers',\n"
@@ -124,7 +125,8 @@ def test_the_controller_process_never_loads_plotting_or_web_code() -> None:
     rc, *mods = res.stdout.split()
     assert rc == "0"
     assert "hil" in mods and "can" in mods  # it did run
-    for heavy in ("matplotlib", "PIL", "starlette", "uvicorn", "rich"):
+    for heavy in ("matplotlib", "PIL", "starlette", "uvicorn", "rich", "pyarrow", "dask",
+                  "distributed", "asammdf", "pandas"):
         assert heavy not in mods, heavy
 
 

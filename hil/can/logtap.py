@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import collections
 import contextlib
-import importlib.util
 import logging
 import threading
 import time
@@ -53,6 +52,7 @@ from typing import Any
 import can
 
 from hil.common.outputs import keep_whole_lines
+from hil.common.pythoncan import enable_mf4
 
 log = logging.getLogger("hil.can.logtap")
 
@@ -86,7 +86,7 @@ def check_log_path(path: Path | str, what: str = "--log") -> Path:
         allowed = ", ".join(FORMATS)
         raise LogTapError(f"{what} {p}: unknown CAN log format {p.suffix or '(no suffix)'!r}; "
                           f"the suffix picks it: {allowed}")
-    if suffix == ".mf4" and importlib.util.find_spec("asammdf") is None:
+    if suffix == ".mf4" and not enable_mf4():  # asammdf loads only now (hil/common/pythoncan.py)
         raise LogTapError(f"{what} {p}: MF4 needs the asammdf package: "
                           "pip install 'swing-hil[mf4]' (or pip install asammdf), or log to "
                           ".blf instead")
