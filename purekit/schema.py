@@ -11,6 +11,7 @@ number; an int key takes only integers. Units are in the key names (``hold_time_
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 from typing import Any, Final
 
@@ -24,6 +25,8 @@ class _Required:
 
 #: :attr:`Key.default` of a key without a default
 REQUIRED: Final = _Required()
+#: the largest finite float
+_FLOAT_MAX = sys.float_info.max
 
 
 @dataclass(frozen=True)
@@ -54,8 +57,8 @@ class Key:
         return " and ".join(parts)
 
     def in_range(self, x: float) -> bool:
-        """``x`` is finite and inside the range."""
-        if not math.isfinite(x):
+        """``x`` is finite and inside the range (an int of any size is compared exactly)."""
+        if isinstance(x, float) and not math.isfinite(x):
             return False
         above = x > self.lo if self.lo_open else x >= self.lo
         below = x < self.hi if self.hi_open else x <= self.hi
@@ -79,7 +82,11 @@ class Key:
             return isinstance(value, str)
         if not is_number(value):
             return False
-        if self.kind is int and not isinstance(value, int):
+        if isinstance(value, int):
+            if self.kind is float and abs(value) > _FLOAT_MAX:
+                return False  # beyond any float: float(value) would raise
+            return self.in_range(value)
+        if self.kind is int:
             return False
         return self.in_range(float(value))  # type: ignore[arg-type]
 

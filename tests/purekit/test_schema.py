@@ -45,3 +45,12 @@ def test_descriptions() -> None:
 def test_defaults() -> None:
     assert Key("x").required and Key("x").default is REQUIRED
     assert not Key("x", default=2.0).required
+
+
+def test_an_integer_of_any_size_is_compared_exactly_never_overflows() -> None:
+    big = 10**400  # TOML integers are not bounded by Python's parser
+    assert not Key("n", int, 0, 10).accepts(big)
+    assert Key("n", int).accepts(big)
+    assert not Key("x", float).accepts(big) and not Key("x", float, 0.0, 1.0).accepts(big)
+    with pytest.raises(BadFileError, match="must be a finite number"):
+        Key("x").check(-big, "w", BadFileError)
