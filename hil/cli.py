@@ -6,6 +6,12 @@ Only the module of the command being run is imported (``hil controller`` on a ga
 loads plotting or web code; tests/test_layers.py checks it); ``hil --help`` imports them all.
 Errors caused by the user's input (a bad file, field or value) are raised as exceptions with a
 class attribute ``user_error = True``; they are printed as one clear line, never a traceback.
+
+``pip install swing-hil`` is what a gateway runs (the controller service, the emulator,
+telemetry, CAN logs); plots, the dashboard and campaigns need the ``lab`` extra
+(pyproject.toml, :mod:`hil.commands.lab`). A command that needs one on a core install says
+so in one line (exit 2); no command module imports one at its top, so ``hil --help`` works
+on a core install (tests/test_core_install.py).
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ import sys
 from collections.abc import Sequence
 
 from hil import version
+from hil.commands import lab
 from hil.common.pythoncan import install as _defer_asammdf
 
 # before any command imports python-can or cantools: asammdf (with pandas and pyarrow) loads
@@ -32,6 +39,16 @@ COMMANDS: dict[str, str] = {
     "simulate": "simulate", "sweep": "sweep", "telemetry": "telemetry", "tune": "tune",
     "config": "config", "log": "log", "replay": "replay",
 }
+
+
+def _command_words(argv: Sequence[str], args: argparse.Namespace | None) -> str:
+    """``hil dashboard``, ``hil telemetry plot``: the command as typed, for messages."""
+    if args is None:
+        words = [next((a for a in argv if not a.startswith("-")), "")]
+    else:
+        words = [str(args.command)] + [str(v) for k, v in sorted(vars(args).items())
+                                       if k.endswith("_command") and isinstance(v, str)]
+    return " ".join(["hil", *filter(None, words)])
 
 
 #: errors of a disk, not of the command: no space, over quota, read-only, an I/O error
@@ -72,7 +89,13 @@ def _command_of(argv: Sequence[str]) -> str | None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser(_command_of(argv))
+    try:
+        parser = build_parser(_command_of(argv))
+    except ModuleNotFoundError as exc:
+        if not lab.missing(exc):
+            raise
+        print(lab.hint(_command_words(argv, None)), file=sys.stderr)
+        return 2
     args = parser.parse_args(argv)
     func = getattr(args, "func", None)
     if func is None:
@@ -84,6 +107,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("interrupted", file=sys.stderr)
         return 130
     except Exception as exc:
+        if lab.missing(exc):
+            print(lab.hint(_command_words(argv, args)), file=sys.stderr)
+            return 2
         if getattr(exc, "user_error", False):
             print(f"hil {args.command}: error: {exc}", file=sys.stderr)
             return 2

@@ -9,6 +9,7 @@ import math
 import sys
 from pathlib import Path
 
+from hil.commands import lab
 from hil.commands.args import number
 from hil.common.jsonsafe import json_safe
 from hil.common.outputs import atomic_text, check_output_file
@@ -113,6 +114,7 @@ def attribution_lines(host: dict | None) -> list[str]:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    lab.require(*lab.PLOTS)  # each demo of the series writes its figures
     from hil.bench.suite import GOALS, meets, run_bench
 
     check_output_file(args.json, "--json")

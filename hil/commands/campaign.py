@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 from controller.params import DEFAULT_SET
+from hil.commands import lab
 from hil.commands.signals import StopSignals
 from hil.sim.campaign import (
     DEFAULT_BOUND,
@@ -126,6 +127,8 @@ def _grid(text: str | None, ranges: dict[str, tuple[float, float]]) -> tuple[str
 
 
 def cmd_campaign(args: argparse.Namespace) -> int:
+    lab.require(*lab.CAMPAIGN, *(lab.PLOTS if args.maps else ()),
+                *(lab.CLUSTER if args.scheduler is not None else ()))
     from hil.common.outputs import check_output_dir
     from hil.common.progress import console, print_table, summary_table
     from hil.sim.campaign_run import run_campaign

@@ -17,6 +17,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from hil.commands import lab
 from hil.commands.args import (
     MACHINE_ID,
     SECONDS,
@@ -104,6 +105,7 @@ def _check(args: argparse.Namespace) -> None:
 
 
 def cmd_dashboard(args: argparse.Namespace) -> int:
+    lab.require(*lab.DASHBOARD)
     from hil.common.netaddr import is_loopback_host
     from hil.dashboard.hub import Hub
     from hil.dashboard.server import bind_socket, run_dashboard

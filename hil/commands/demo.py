@@ -9,6 +9,7 @@ from pathlib import Path
 
 from controller.params import ControllerParams, load_controller_params
 from hil.can.codec import Codec
+from hil.commands import lab
 from hil.commands.args import (
     SECONDS0,
     add_controller_args,
@@ -112,6 +113,7 @@ def _rejects(counts: dict[str, int]) -> str:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    lab.require(*lab.PLOTS)  # the paper's figures in the run folder
     scenario = load_checked_scenario(args.scenario)
     plant_side_plan(scenario, args.fault, Codec())  # a bad --fault stops here, not mid-run
     params = load_controller_params(args.params)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from hil.commands import lab
 from hil.commands.args import PLANT_DT, number
 from hil.common.outputs import check_output_dir
 from hil.sim.plant_step import default_out_dir, run_plant_step, summary_lines, write_step
@@ -35,6 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_step(args: argparse.Namespace) -> int:
+    lab.require(*lab.PLOTS)
     scenario = load_scenario(args.scenario)
     out = check_output_dir(args.out if args.out is not None else default_out_dir())
     result = run_plant_step(scenario, args.opening, args.duration, dt=args.dt)

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from controller.params import DEFAULT_SET, PAPER_SET, ControllerParams, load_controller_params
+from hil.commands import lab
 from hil.commands.args import PLANT_DT, SEED, load_checked_scenario, number
 from hil.commands.signals import StopSignals
 from hil.common.outputs import atomic_text, check_output_dir
@@ -79,6 +80,7 @@ def _row(doc: dict) -> list[object]:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    lab.require(*lab.PLOTS)
     with PlotProcess() as plotter:  # imports matplotlib on the other core while the run goes
         return _simulate(args, plotter)
 
@@ -146,6 +148,7 @@ def comparison_markdown(docs: list[dict]) -> str:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
+    lab.require(*lab.PLOTS)
     from hil.runs.plots import plot_error_overlay
 
     scenarios = [load_checked_scenario(s) for s in (args.scenario or ["paper-flat", "paper-slope"])]

@@ -9,6 +9,7 @@ import json
 import sys
 from pathlib import Path
 
+from hil.commands import lab
 from hil.commands.args import SEED, number
 from hil.commands.signals import StopSignals
 from hil.common.jsonsafe import json_safe
@@ -35,6 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_soak(args: argparse.Namespace) -> int:
+    lab.require(*lab.PLOTS)  # memory.png
     from hil.harness.soak import run_soak
 
     out = check_output_dir(args.out)

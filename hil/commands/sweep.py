@@ -15,11 +15,11 @@ from pathlib import Path
 
 from controller.factory import CONTROLLER_KINDS
 from controller.params import DEFAULT_SET, load_controller_params
+from hil.commands import lab
 from hil.commands.args import PLANT_DT, SEED, load_checked_scenario
 from hil.common.jsonsafe import json_safe
 from hil.common.outputs import atomic_text, check_output_dir
 from hil.common.progress import print_table, summary_table
-from hil.runs.plots import save_png
 from hil.runs.results import default_run_dir
 from hil.sim.sweep import ROW_KEYS, SweepError, parse_value, sweep, sweepable_params
 from plant_emulator.scenario import builtin_scenarios
@@ -101,6 +101,8 @@ def plot_sweep(rows: list[dict[str, object]], path: Path, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from hil.runs.plots import save_png  # matplotlib (the lab extra) only when plotting
+
     values = list(dict.fromkeys(r["value"] for r in rows))
     numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0
                   for v in values)
@@ -129,6 +131,7 @@ def plot_sweep(rows: list[dict[str, object]], path: Path, title: str) -> None:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
+    lab.require(*lab.PLOTS)
     values = parse_values(args.param, args.values)
     overrides = parse_overrides(args.set)
     scenarios = [load_checked_scenario(s) for s in (args.scenario or ["paper-flat", "paper-slope"])]

@@ -13,6 +13,7 @@ import json
 import sys
 from pathlib import Path
 
+from hil.commands import lab
 from hil.commands.args import (
     COUNT,
     DEFAULT_MACHINE_ID,
@@ -130,6 +131,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
+    lab.require(*lab.PLOTS)
     from hil.telemetry.plot import default_plot_dir, plot_recording
 
     check_output_dir(args.out or default_plot_dir(args.file))

@@ -18,6 +18,7 @@ import json
 from pathlib import Path
 
 from controller.params import DEFAULT_SET, load_controller_params
+from hil.commands import lab
 from hil.commands.args import PLANT_DT, load_checked_scenario, number
 from hil.common.jsonsafe import json_safe
 from hil.common.outputs import atomic_text, check_output_dir
@@ -118,6 +119,7 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
+    lab.require(*lab.PLOTS)
     objectives = parse_objectives(args.objective)
     seeds = parse_seeds(args.seeds)
     goals = parse_goals(args.goal)
