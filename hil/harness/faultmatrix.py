@@ -38,7 +38,8 @@ from hil.faults.inject import Fault
 from hil.faults.plan import FaultPlan, PlantFault, SensorFault
 from hil.harness.cosim import CosimResult, first_state_after, run_cosim
 from hil.service.service import ControllerService, State, TickRecord
-from plant_emulator.scenario import Scenario, load_scenario, scenario_from_dict
+from plant_emulator.scenario import Scenario, ScenarioError, load_scenario, scenario_from_dict
+from purekit.tomlfile import read_toml
 
 T_FAULT = 2.0  #: when every fault starts [s]
 DURATION_S = 6.0  #: the shortened paper-flat scenario [s]
@@ -193,10 +194,8 @@ class Row:
 
 def scenario() -> Scenario:
     """paper-flat shortened to DURATION_S."""
-    import tomllib
-
     base = load_scenario("paper-flat")
-    data = tomllib.loads(Path(base.source).read_text())
+    data = read_toml(Path(base.source), ScenarioError)
     data["duration_s"] = DURATION_S
     data["name"] = f"paper-flat-{DURATION_S:g}s"
     return scenario_from_dict(data, where=f"fault matrix ({base.source})")
