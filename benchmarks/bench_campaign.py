@@ -7,7 +7,7 @@ A script, not a test (wall-clock numbers vary with the machine and its load)::
         [--json FILE]
 
 Runs ``hil campaign --samples N --seed S --workers K --controller ... [--params SET] --out
-DIR`` in a fresh process (the default box of :data:`hil.sim.campaign.DEFAULT_BOX`, 10 s of
+DIR`` in a fresh process (the default box of :data:`hil.sim.campaign_spec.DEFAULT_BOX`, 10 s of
 paper-flat per run), times it from start to exit (imports, worker start-up, runs, merge,
 summary, maps) and prints the wall time, runs per second, the load average before and after,
 and the summary's fractions; ``--repeat N`` runs it N times (each in a fresh output folder)

@@ -9,7 +9,7 @@
 
 Writes ``DIR/results.parquet`` (one row per variant and controller), ``DIR/summary.json``
 and ``DIR/map_*.png``; resumable (the same command again skips what finished; SIGINT/SIGTERM
-stop cleanly). Everything else: :mod:`hil.sim.campaign`, docs/campaign.md.
+stop cleanly). Everything else: :mod:`hil.sim.campaign_spec`, docs/campaign.md.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from pathlib import Path
 from controller.params import DEFAULT_SET
 from hil.commands import lab
 from hil.commands.signals import StopSignals
-from hil.sim.campaign import (
+from hil.sim.campaign_spec import (
     DEFAULT_BOUND,
     DEFAULT_BOX,
     DIMENSIONS,

@@ -1,7 +1,7 @@
 """A campaign's tasks on a running Dask cluster (``hil campaign --scheduler tcp://HOST:PORT``).
 
 The workers need this package importable (the same checkout or install as here): each task
-is :func:`hil.sim.campaign.run_task` by reference, with the request as JSON, so a worker
+is :func:`hil.sim.campaign_task.run_task` by reference, with the request as JSON, so a worker
 computes exactly what a local process computes (the same rows, bit for bit; the test runs
 both). Start a cluster on one machine, all on loopback, dashboards off::
 
@@ -18,7 +18,8 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from hil.common.netaddr import AddressError, parse_host_port
-from hil.sim.campaign import CampaignError, run_task
+from hil.sim.campaign_spec import CampaignError
+from hil.sim.campaign_task import run_task
 
 #: seconds to wait for the scheduler before giving up
 CONNECT_TIMEOUT_S = 10.0

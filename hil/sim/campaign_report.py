@@ -27,15 +27,14 @@ import numpy as np
 from hil import version
 from hil.common.jsonsafe import json_safe
 from hil.common.outputs import atomic_text, atomic_write
-from hil.sim.campaign import (
+from hil.sim.campaign_metrics import (
     CHATTER_PEAK,
     CHATTER_REVERSALS_PER_S,
-    DIMENSIONS,
     UNSTABLE_MAX_E_W,
     UNSTABLE_RELIEF_FRACTION,
-    CampaignSpec,
-    Context,
 )
+from hil.sim.campaign_spec import DIMENSIONS, CampaignSpec
+from hil.sim.campaign_variants import Context
 
 #: most map files one campaign writes (pairs of the three most influential dimensions)
 MAX_MAPS = 3

@@ -1,4 +1,4 @@
-"""Running a campaign (:mod:`hil.sim.campaign`) into an output folder: the calibration
+"""Running a campaign (:mod:`hil.sim.campaign_spec`) into an output folder: the calibration
 variants in this process, the rest in this process, on a pool of spawned local processes or on
 a Dask cluster (:mod:`hil.sim.campaign_dask`), each finished task's rows kept at once
 (:mod:`hil.sim.campaign_store`), then the summary and maps (:mod:`hil.sim.campaign_report`).
@@ -22,16 +22,15 @@ from pathlib import Path
 from typing import Any
 
 from hil.common.child import spawn_children_ignore_cwd
-from hil.sim.campaign import (
-    CALIBRATION_VARIANTS,
-    RUNS_PER_TASK,
-    CampaignError,
-    CampaignSpec,
-    context,
-    run_one,
-    run_task,
-    spec_json,
-)
+from hil.sim.campaign_spec import CampaignError, CampaignSpec, spec_json
+from hil.sim.campaign_task import run_one, run_task
+from hil.sim.campaign_variants import context
+
+#: runs (variant x controller) one task holds, about a second of work
+RUNS_PER_TASK = 12
+#: variants run first in the command's own process to time them (the first pays for loading
+#: or compiling the loop, so the others are the ones timed); their rows are kept
+CALIBRATION_VARIANTS = 4
 
 
 def _worker_init(parent: int) -> None:

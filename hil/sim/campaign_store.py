@@ -2,7 +2,7 @@
 
 Layout of ``DIR`` (``hil campaign --out DIR``)::
 
-    campaign.json          the request (hil.sim.campaign.CampaignSpec) and its digest
+    campaign.json          the request (hil.sim.campaign_spec.CampaignSpec) and its digest
     parts/part-*.parquet   the rows of each finished task, one small file each, written to a
                            temporary name and renamed (a kill leaves only whole parts)
     results.parquet        every finished row, one per variant and controller, sorted
@@ -30,7 +30,8 @@ from pathlib import Path
 from typing import Any
 
 from hil.common.outputs import OutputPathError, atomic_path, atomic_text, check_output_dir
-from hil.sim.campaign import COLUMNS, DIMENSIONS, INPUT_NAMES, CampaignError, CampaignSpec
+from hil.sim.campaign_metrics import COLUMNS
+from hil.sim.campaign_spec import DIMENSIONS, INPUT_NAMES, CampaignError, CampaignSpec
 
 SPEC_FILE = "campaign.json"
 PARTS = "parts"

@@ -15,7 +15,7 @@ import pytest
 
 from hil.cli import main
 from hil.common.child import code_command, hil_command, module_command
-from hil.sim.campaign import CALIBRATION_VARIANTS
+from hil.sim.campaign_run import CALIBRATION_VARIANTS
 from plant_emulator.scenario import SCENARIO_DIR
 
 REPO = Path(__file__).resolve().parents[3]

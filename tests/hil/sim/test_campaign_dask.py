@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from hil.sim.campaign import CampaignError, make_spec
 from hil.sim.campaign_dask import check_address, connect
 from hil.sim.campaign_run import run_campaign
+from hil.sim.campaign_spec import CampaignError, make_spec
 from tests.hil.sim.test_campaign import comparable, short_scenario
 
 pytest.importorskip("distributed")

@@ -1,4 +1,4 @@
-"""hil.sim.campaign resuming and its outputs: a resume never reuses rows computed from other
+"""Campaign resuming and its outputs: a resume never reuses rows computed from other
 inputs (parameter values, scenario values, code), a part cut short is rebuilt and said so, a
 full disk is one line naming the file, and the disk space is estimated and checked before any
 run. The runs use the 1 s scenario of test_campaign.py."""
@@ -16,9 +16,9 @@ import pytest
 from controller.params import DEFAULT_SET
 from hil.cli import main
 from hil.common.outputs import OutputPathError
-from hil.sim import campaign
-from hil.sim.campaign import CampaignError, make_spec
+from hil.sim import campaign_run, campaign_spec, campaign_task
 from hil.sim.campaign_run import run_campaign
+from hil.sim.campaign_spec import CampaignError, make_spec
 from hil.sim.campaign_store import RESULTS, SPEC_FILE, parquet_bytes, read_rows
 from tests.hil.sim.test_campaign import comparable, short_scenario
 
@@ -35,7 +35,7 @@ def _params(folder: Path, k_w: float, comment: str = "") -> str:
     return str(path)
 
 
-def _spec(sc: str, params: str = DEFAULT_SET, samples: int = 2) -> campaign.CampaignSpec:
+def _spec(sc: str, params: str = DEFAULT_SET, samples: int = 2) -> campaign_spec.CampaignSpec:
     return make_spec(samples, 5, {"payload_1000kg": (0.0, 6.0)}, controllers=("arc",),
                      scenario=sc, params=params)
 
@@ -88,7 +88,7 @@ def test_changed_scenario_values_and_code_are_refused(tmp_path: Path,
     path.write_text(path.read_text().replace("m_L_1000kg = 3.5", "m_L_1000kg = 3.0")
                     + "# a comment: the same values\n")
     assert run_campaign(_spec(sc), out, report=False).ran == 0
-    monkeypatch.setattr(campaign, "code_digest", lambda: "another-version")
+    monkeypatch.setattr(campaign_spec, "code_digest", lambda: "another-version")
     with pytest.raises(CampaignError, match="the code that computes a row"):
         run_campaign(_spec(sc), out, report=False)
 
@@ -105,13 +105,14 @@ def test_a_folder_without_recorded_inputs_is_refused(tmp_path: Path) -> None:
 
 
 def test_the_code_digest_covers_the_row_code() -> None:
-    assert campaign.code_digest() == campaign.code_digest()
-    assert {"hil.sim.compiled_loop", "hil.sim.loop"} <= set(campaign.ROW_CODE_MODULES)
-    assert _spec_inputs_keys() == set(campaign.INPUT_NAMES)
+    assert campaign_spec.code_digest() == campaign_spec.code_digest()
+    assert {"hil.sim.campaign_variants", "hil.sim.campaign_metrics", "hil.sim.campaign_task",
+            "hil.sim.compiled_loop", "hil.sim.loop"} <= set(campaign_spec.ROW_CODE_MODULES)
+    assert _spec_inputs_keys() == set(campaign_spec.INPUT_NAMES)
 
 
 def _spec_inputs_keys() -> set[str]:
-    return set(campaign.input_digests(DEFAULT_SET, "paper-flat"))
+    return set(campaign_spec.input_digests(DEFAULT_SET, "paper-flat"))
 
 
 def test_a_truncated_part_is_rebuilt_and_said(tmp_path: Path) -> None:
@@ -198,7 +199,7 @@ def test_the_estimates_come_first_and_hold(tmp_path: Path) -> None:
     assert len(disk) == 1 and disk[0][1] == 0, said  # before any part was written
     assert "24 runs to do" in disk[0][0]
     timing = [m for m, _ in said if "s per run" in m]
-    n_timed = campaign.CALIBRATION_VARIANTS
+    n_timed = campaign_run.CALIBRATION_VARIANTS
     assert len(timing) == 1 and f"other {2 * (12 - n_timed)} runs" in timing[0], said
     written = sum(p.stat().st_size for p in out.rglob("*") if p.is_file()
                   and p.name != SPEC_FILE)
@@ -213,7 +214,7 @@ def test_a_worker_with_other_code_refuses_to_compute_rows(tmp_path: Path,
                                                           ) -> None:
     """What a Dask worker on another checkout (or a local worker after an edit) would see."""
     spec = _spec(short_scenario(tmp_path))
-    monkeypatch.setattr(campaign, "code_digest", lambda: "a-worker-elsewhere")
+    monkeypatch.setattr(campaign_spec, "code_digest", lambda: "a-worker-elsewhere")
     with pytest.raises(CampaignError, match=r"other inputs than the campaign was started "
                                             r"with: the code that computes a row"):
-        campaign.run_task(campaign.spec_json(spec), [0])
+        campaign_task.run_task(campaign_spec.spec_json(spec), [0])
