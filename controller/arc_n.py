@@ -90,6 +90,10 @@ from controller.types import (
     new_measurement,
 )
 
+#: the pressure observer's sub-steps per control period (0.5 ms at 200 Hz); the delay
+#: prediction's horizon is a whole number of them (:meth:`ARCNController.set_loop_delay`)
+PRESSURE_SUBSTEPS = 10
+
 
 class ARCNController(ARCController):
     """ARC (``adapt=True``) or DRC on observer and filter outputs (module doc)."""
@@ -123,7 +127,7 @@ class ARCNController(ARCController):
         self.p_observer = PressureObserver(
             fp, params.dt_s, params.pressure_observer_beta3, params.D_m, params.Kq,
             params.p_ref, params.ssqrt_linear_bar, params.valve_f_n_Hz, params.valve_zeta,
-            params.Q_loss_C_im + 0.5 * params.Q_loss_C_em, 10,  # 0.5 ms spool sub-steps
+            params.Q_loss_C_im + 0.5 * params.Q_loss_C_em, PRESSURE_SUBSTEPS,
             state=ns[kn.S_POBS:kn.S_POBS + PressureObserver.STATE_SIZE],
         ) if fp > 0.0 else None
         self.gain_max = params.robust_gain_max
@@ -205,9 +209,12 @@ class ARCNController(ARCController):
 
     def set_loop_delay(self, delay_s: float) -> None:
         """The loop's delay from a sample to its command at the valve [s]: the law predicts
-        its states that far ahead (module doc, item 8), at most ``delay_prediction_max_ms``
-        (0 there: never); a non-finite or negative delay predicts nothing."""
-        tau = float(delay_s) if math.isfinite(delay_s) and delay_s > 0.0 else 0.0
+        its states that far ahead (module doc, item 8), rounded to whole sub-steps of the
+        pressure observer (0.5 ms at 200 Hz: an estimate's jitter and rounding below that
+        do not move the horizon) and at most ``delay_prediction_max_ms`` (0 there: never); a
+        non-finite or negative delay predicts nothing."""
+        h = self.params.dt_s / PRESSURE_SUBSTEPS
+        tau = round(delay_s / h) * h if math.isfinite(delay_s) and delay_s > 0.0 else 0.0
         self._ns[kn.S_TAU] = min(tau, self.delay_prediction_max_s)
 
     def __setstate__(self, state: dict[str, object]) -> None:

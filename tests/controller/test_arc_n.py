@@ -293,9 +293,14 @@ def test_the_law_predicts_over_the_delay_it_is_told_up_to_its_maximum() -> None:
     c = ARCNController(n)
     assert c.delay_prediction_s == 0.0
     c.set_loop_delay(0.0015)
-    assert c.delay_prediction_s == 0.0015
+    assert c.delay_prediction_s == pytest.approx(0.0015, abs=1e-15)
     c.reset(_meas(0))
-    assert c.delay_prediction_s == 0.0015
+    assert c.delay_prediction_s == pytest.approx(0.0015, abs=1e-15)
+    # whole 0.5 ms sub-steps of the pressure observer: an estimate's jitter or a rounding
+    # error (the lockstep service's estimate is ~1e-13 s) does not move the horizon
+    for told, horizon in ((0.0012, 0.001), (0.0014, 0.0015), (3e-13, 0.0), (0.0002, 0.0)):
+        c.set_loop_delay(told)
+        assert c.delay_prediction_s == pytest.approx(horizon, abs=1e-15), told
     c.set_loop_delay(0.02)
     assert c.delay_prediction_s == n.delay_prediction_max_ms * 1e-3
     for bad in (math.nan, math.inf, -0.001):

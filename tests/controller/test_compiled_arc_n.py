@@ -208,7 +208,7 @@ def test_compiled_step_equals_the_python_step_with_delay_prediction(name: str,
     a, b = twins(VARIANTS[name], True)
     for c in (a, b):
         c.set_loop_delay(delay_ms * 1e-3)
-        assert c.delay_prediction_s == delay_ms * 1e-3
+        assert c.delay_prediction_s == pytest.approx(delay_ms * 1e-3, abs=1e-15)
     rng = np.random.default_rng(31)
     m0 = swing(0, rng)
     a.reset(m0)
