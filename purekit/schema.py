@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import sys
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Final
 
@@ -96,6 +97,18 @@ class Key:
         if not self.accepts(value):
             raise error(message(where, self.describe(), value))
         return self.kind(value)
+
+
+    def pick(self, table: Mapping[str, object], name: str, where: str,
+             error: type[Exception]) -> Any:
+        """Key ``name`` of ``table`` checked (:meth:`check`, ``where`` naming the file and
+        the key), or the default when it is left out; a left-out required key raises
+        ``error`` with ``"<where>: missing key"``."""
+        if name not in table:
+            if self.required:
+                raise error(f"{where}: missing key")
+            return self.default
+        return self.check(table[name], where, error)
 
 
 def is_number(value: object) -> bool:

@@ -40,8 +40,8 @@ def read_safety_limits(path: Path = SAFETY_FILE) -> SafetyLimits:
 
     def get(section: str, key: str) -> float:
         table = data.get(section)
-        value = table.get(key) if isinstance(table, dict) else None
-        return float(_LIMIT.check(value, f"{path}: {section}.{key}", ValueError))
+        return float(_LIMIT.pick(table if isinstance(table, dict) else {}, key,
+                                 f"{path}: {section}.{key}", ValueError))
 
     limits = SafetyLimits(get("fault_reaction", "max_ms"), get("input_cycle", "min_ms"),
                           get("input_cycle", "max_ms"))

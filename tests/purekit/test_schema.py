@@ -54,3 +54,14 @@ def test_an_integer_of_any_size_is_compared_exactly_never_overflows() -> None:
     assert not Key("x", float).accepts(big) and not Key("x", float, 0.0, 1.0).accepts(big)
     with pytest.raises(BadFileError, match="must be a finite number"):
         Key("x").check(-big, "w", BadFileError)
+
+
+def test_pick_a_key_or_its_default() -> None:
+    table = {"gain": 0.5}
+    assert Key("gain", float, 0.0, 1.0).pick(table, "gain", "f: s.gain", BadFileError) == 0.5
+    assert Key("wait_s", float, default=0.25).pick(table, "wait_s", "f: s.wait_s",
+                                                   BadFileError) == 0.25
+    with pytest.raises(BadFileError, match=r"^f: s\.wait_s: missing key$"):
+        Key("wait_s").pick(table, "wait_s", "f: s.wait_s", BadFileError)
+    with pytest.raises(BadFileError, match=r"must be a finite number <= 0\.1"):
+        Key("gain", float, hi=0.1).pick(table, "gain", "f: s.gain", BadFileError)

@@ -78,6 +78,23 @@ def test_bad_safety_file_is_refused(tmp_path: Path) -> None:
         read_safety_limits(bad)
 
 
+@pytest.mark.parametrize(("content", "words"), [
+    (b"fault_reaction = 3\n[input_cycle]\nmin_ms = 1\nmax_ms = 100\n",
+     "fault_reaction.max_ms: missing key"),
+    (b"[fault_reaction]\nmax_ms = 250\n[input_cycle]\nmin_ms = 1\n",
+     "input_cycle.max_ms: missing key"),
+    (b"\xff\xfe\x00", "not a text file"),
+])
+def test_a_safety_file_missing_a_key_or_not_text_is_one_line(tmp_path: Path, content: bytes,
+                                                              words: str) -> None:
+    bad = tmp_path / "safety.toml"
+    bad.write_bytes(content)
+    with pytest.raises(ValueError) as info:
+        read_safety_limits(bad)
+    msg = str(info.value)
+    assert msg.startswith(f"{bad}: ") and words in msg and "\n" not in msg, msg
+
+
 def test_the_shipped_policy_reacts_within_the_slowest_input_plus_the_detection() -> None:
     r = fault_reaction(ServiceConfig(), CYCLES, DT)
     # 3 x OPERATOR_CMD's 20 ms + one period + the phase lock's largest deadline move (its
