@@ -45,7 +45,6 @@ import dataclasses
 import hashlib
 import logging
 import re
-import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -63,11 +62,6 @@ from purekit.tomlfile import read_toml
 if TYPE_CHECKING:  # pragma: no cover
     from controller.params import ControllerParams
     from hil.service.service import ControllerService, ServiceConfig
-
-if sys.version_info >= (3, 11):
-    pass
-else:  # pragma: no cover
-    pass
 
 log = logging.getLogger("hil.deploy.gateway")
 
