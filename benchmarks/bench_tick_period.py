@@ -63,31 +63,23 @@ bus.shutdown()
 
 def run_once(field: str, value: float, seconds: float) -> dict[str, Any]:
     """One run in this process: the service for ``seconds`` with ``field`` = ``value``."""
-    from controller.factory import make_controller
     from controller.params import load_controller_params
+    from hil.app import ServiceSetup, build_service, input_bus
     from hil.bench import suite as bench
-    from hil.can import frames
-    from hil.can.bus import id_filters, open_bus
-    from hil.can.codec import Codec
     from hil.common.child import code_command
     from hil.harness.demo import DEMO_CONTROLLER_RT, demo_cpus
-    from hil.rt.clock import MonotonicClock
-    from hil.service.service import ControllerService, ServiceConfig
+    from hil.service.service import ServiceConfig
 
     params = load_controller_params()
     sender_cpu, ctrl_cpu = demo_cpus()
     cfg = dataclasses.replace(ServiceConfig(cpu=ctrl_cpu, **DEMO_CONTROLLER_RT),
                               **{field: value})
     channel = f"tick-period-{os.getpid()}"
-    codec = Codec()
-    bus = open_bus("swinghil", channel,
-                   can_filters=id_filters([codec.frame_id(n) for n in frames.INPUTS]))
     steal0 = bench.host_steal_ms()
     with bench._telemetry() as tel:
-        svc = ControllerService(bus, codec, make_controller("arc", params), params.dt_s,
-                                MonotonicClock(), config=cfg, on_tick=tel.on_tick,
-                                params=params)
-        tel.attach(svc, params, "arc", codec.path)
+        running = build_service(ServiceSetup(params, "arc", cfg), input_bus("swinghil", channel),
+                                telemetry=tel)
+        svc = running.service
         sender = subprocess.Popen([*code_command(SENDER), channel, str(seconds + 0.5),
                                    str(sender_cpu)])
         try:
@@ -95,7 +87,7 @@ def run_once(field: str, value: float, seconds: float) -> dict[str, Any]:
             svc.run_realtime(seconds)
         finally:
             sender.wait(timeout=30)
-    bus.shutdown()
+            running.close()
     st = svc.stats
     return {field: value, "host_steal_ms": bench.steal_between(steal0, bench.host_steal_ms()),
             "compute_p50_us": st.compute.percentile(50) * 1e6,

@@ -44,18 +44,16 @@ from typing import Any
 
 import numpy as np
 
-from controller.factory import make_controller
 from controller.params import ControllerParams, load_controller_params
+from hil.app import ServiceSetup, build_service, input_bus
 from hil.bench import hostsplit, iofloor
-from hil.can import frames
-from hil.can.bus import id_filters, open_bus
+from hil.can.bus import open_bus
 from hil.can.codec import Codec
 from hil.common.child import code_command, hil_command
 from hil.harness.demo import demo_cpus
 from hil.rt.clock import VirtualClock
 from hil.rt.stats import Histogram
 from hil.runs.join import read_csv
-from hil.service.service import ControllerService
 from plant_emulator.scenario import load_scenario
 
 #: the real-time goals (figure -> (comparison, value, unit)); docs/performance.md lists them
@@ -328,17 +326,15 @@ def tick_cost(params: ControllerParams, ticks: int = 4000,
     """One service tick on virtual time with telemetry handed to a real publisher [s], on
     the demo's bus (``swinghil``; python-can's ``virtual`` deep-copies every frame it sends,
     ~30 us a frame, which no real interface does)."""
-    codec_s, codec_tx = Codec(), Codec()
+    codec_tx = Codec()
     ch = f"bench-tick-{os.getpid()}"
-    bus_s = open_bus(interface, ch, can_filters=id_filters(
-        [codec_s.frame_id(n) for n in frames.INPUTS]))
-    bus_tx = open_bus(interface, ch)
     clock = VirtualClock()
     hist = Histogram()
     with _telemetry() as tel:
-        svc = ControllerService(bus_s, codec_s, make_controller("arc", params), params.dt_s,
-                                clock, on_tick=tel.on_tick, params=params)
-        tel.attach(svc, params, "arc", codec_s.path)
+        running = build_service(ServiceSetup(params, "arc", lockstep=True),
+                                input_bus(interface, ch), telemetry=tel, clock=clock)
+        svc = running.service
+        bus_tx = open_bus(interface, ch)
         try:
             for k in range(ticks):
                 if k % 4 == 0:
@@ -359,7 +355,7 @@ def tick_cost(params: ControllerParams, ticks: int = 4000,
                     hist.add(time.perf_counter() - t0)
                 clock.advance(params.dt_s)
         finally:
-            bus_s.shutdown()
+            running.close()
             bus_tx.shutdown()
     return hist
 

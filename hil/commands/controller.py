@@ -11,11 +11,11 @@ import argparse
 import dataclasses
 import logging
 from pathlib import Path
-from typing import Any
 
-from controller.factory import make_controller
+import can
+
+from hil.app import CanLog, ServiceSetup, TelemetrySetup, build_service, input_bus
 from hil.can import frames
-from hil.can.bus import id_filters, open_bus
 from hil.can.codec import Codec
 from hil.commands.args import (
     SECONDS,
@@ -37,11 +37,8 @@ from hil.deploy.gateway import (
     load_gateway_config,
 )
 from hil.deploy.sdnotify import ServiceNotifier
-from hil.rt.clock import MonotonicClock, VirtualClock
-from hil.service.config import check_fault_reaction
-from hil.service.service import ControllerService
-from hil.service.ticklog import TickRecorder, fanout
-from hil.telemetry.service import DEMO_LISTEN, print_endpoint, service_telemetry
+from hil.rt.clock import Clock
+from hil.telemetry.service import DEMO_LISTEN, print_endpoint
 from hil.telemetry.zenoh_config import PROFILES, ZenohOptions, profile_config
 
 log = logging.getLogger("hil.controller")
@@ -134,48 +131,36 @@ def cmd_controller(args: argparse.Namespace) -> int:
     params = apply_param_overrides(args.params or cfg.params, cfg.param_overrides,
                                    str(cfg.path or "--params"))
     kind = args.controller or cfg.controller
-    codec = Codec(dbc_path)
-    check_fault_reaction(config, {n: codec.cycle_time_s(n) for n in frames.INPUTS},
-                         params.dt_s, str(cfg.path or "the default service settings "
-                                          "(hil/configs/service.toml)"), str(codec.path))
-    input_ids = [codec.frame_id(n) for n in frames.INPUTS]
-    check_can_interface(interface, channel)
-    bus: Any = open_bus(interface, channel, can_filters=id_filters(input_ids))
-    clock = VirtualClock() if args.lockstep else MonotonicClock()
-    if can_log is not None:
-        from hil.can.logtap import LoggingBus
-
-        try:
-            bus = LoggingBus(bus, can_log, clock=clock.now if args.lockstep else None,
-                             queue_frames=cfg.can_log_queue_frames, channel=channel)
-        except BaseException:
-            bus.shutdown()
-            raise
-    ticklog = TickRecorder(args.record) if args.record is not None else None
     profile = args.zenoh_profile or cfg.zenoh_profile
     enabled = args.telemetry and cfg.zenoh_enabled
-    try:
-        telemetry, endpoint = service_telemetry(zenoh_options(args, cfg), machine_id, enabled,
-                                                fallback_listen=DEMO_LISTEN)
-    except BaseException:
-        bus.shutdown()
-        raise
-    service = ControllerService(
-        bus, codec, make_controller(kind, params), params.dt_s, clock, config=config,
-        on_tick=fanout(ticklog, telemetry.on_tick), on_event=telemetry.on_event, params=params,
-    )
-    window = args.startup_window or cfg.startup_window_s
-    startup = StartupMonitor(service, window)
-    telemetry.attach(service, params, kind, codec.path, extra={
+    setup = ServiceSetup(
+        params, kind, config, dbc=dbc_path, lockstep=args.lockstep, tick_log=args.record,
+        can_log=(CanLog(can_log, cfg.can_log_queue_frames, channel)
+                 if can_log is not None else None),
+        telemetry=TelemetrySetup(zenoh_options(args, cfg), machine_id, enabled,
+                                 fallback_listen=DEMO_LISTEN),
+        config_source=str(cfg.path or "the default service settings "
+                          "(hil/configs/service.toml)"))
+
+    def open_bus(codec: Codec, clock: Clock) -> can.BusABC:
+        # after the settings were checked (the builder refuses a slow fault reaction first)
+        check_can_interface(interface, channel)
+        return input_bus(interface, channel)(codec, clock)
+
+    running = build_service(setup, open_bus, telemetry_extra={
         "machine_id": machine_id, "interface": interface, "channel": channel,
         "zenoh_profile": profile if enabled else "off",
         "config_file": str(cfg.path) if cfg.path else None,
         "can_log": str(can_log) if can_log is not None else None,
         "dbc_sha256_expected": cfg.dbc_sha256 or None,
     })
+    service, codec, telemetry = running.service, running.codec, running.telemetry
+    assert telemetry is not None  # setup.telemetry: opened (or a null publisher)
+    window = args.startup_window or cfg.startup_window_s
+    startup = StartupMonitor(service, window)
     telemetry.extras.append(startup.status)
     if enabled:
-        print_endpoint(endpoint, machine_id)
+        print_endpoint(running.endpoint, machine_id)
         wait = args.wait_for_subscriber
         wait = cfg.wait_for_subscriber_s if wait is None else wait
         if wait > 0:
@@ -185,33 +170,28 @@ def cmd_controller(args: argparse.Namespace) -> int:
              "sha256=%s telemetry=%s can_log=%s inputs=%s", kind, params.name, interface,
              channel, "lockstep" if args.lockstep else "realtime", machine_id, codec.path,
              dbc_sha[:12], profile if enabled else "off", can_log or "-",
-             ",".join(f"{n}:0x{i:08X}" for n, i in zip(frames.INPUTS, input_ids, strict=True)))
+             ",".join(f"{n}:0x{codec.frame_id(n):08X}" for n in frames.INPUTS))
     notifier = ServiceNotifier(service, state=lambda: service.state.name,
                                hooks=[startup.check], idle_ok=args.lockstep).start()
     idle = args.idle_timeout or (cfg.idle_timeout_s or None)
-    service.start()
+    running.start()
     try:
         with StopSignals(service.stop_event):  # SIGTERM/SIGINT end the loop cleanly: exit 0
-            if args.lockstep:
-                service.run_lockstep(idle_timeout_s=idle, duration_s=args.duration)
-            else:
-                service.run_realtime(duration_s=args.duration)
+            running.run(duration_s=args.duration, idle_timeout_s=idle)
     finally:
         notifier.stop()
-        service.close()  # neutral valve command and a final status (logged too)
+        # neutral valve command and a final status (logged too), then the bus (with --log:
+        # every queued frame written, the file finalised), the telemetry, the tick log
+        running.close()
         st = service.stats
         log.info("stopped state=%s ticks=%d overruns=%d max_lateness_ms=%.3f "
                  "max_compute_ms=%.3f accepted=%s rejected=%s", service.state.name, st.ticks,
                  st.overruns, st.max_lateness_s * 1e3, st.max_compute_s * 1e3,
                  dict(codec.accepted), codec.reject_totals())
-        bus.shutdown()  # with --log: every queued frame written, the file finalised
-        telemetry.close()
-        if ticklog is not None:
-            path = ticklog.close()
-            log.info("wrote %s (%d ticks)", path, ticklog.rows_written)
+        if running.ticklog is not None:
+            log.info("wrote %s (%d ticks)", args.record, running.ticklog.rows_written)
     # a record that could not be written (a full disk) is not a clean exit: say which file
-    failed = [e for e in (getattr(bus, "error", None),
-                          ticklog.stream.error if ticklog is not None else None) if e]
+    failed = running.write_error
     if failed:
-        raise OutputWriteError(failed[0])
+        raise OutputWriteError(failed)
     return 0

@@ -29,18 +29,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from controller.factory import make_controller
 from controller.params import ControllerParams
+from hil.app import ServiceSetup, build_service
 from hil.can.codec import Codec
 from hil.can.memorybus import MemoryBus
 from hil.emulator.node import Emulator, EmulatorResult
 from hil.faults.inject import Fault, FaultInjectingBus
 from hil.faults.plan import FaultPlan, SensorFault
-from hil.rt.clock import VirtualClock
+from hil.rt.clock import Clock, VirtualClock
 from hil.runs.join import join_files
 from hil.runs.run import RunResult
 from hil.service.service import ControllerService, ServiceConfig, TickRecord
-from hil.service.ticklog import TickRecorder, fanout
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorConfig
 
@@ -104,22 +103,27 @@ def run_cosim(
     folder = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="hil-cosim-"))
     folder.mkdir(parents=True, exist_ok=True)
     channel = f"cosim-{next(_channels)}-{id(folder)}"
-    codec_c, codec_p = Codec(), Codec()
+    codec_p = Codec()
     inner_c = MemoryBus(channel)  # the receivers drop foreign identifiers themselves
     inner_p = MemoryBus(channel)
     clock = VirtualClock()
-    bus_c = FaultInjectingBus(inner_c, controller_faults, clock=clock.now, db=codec_c.db)
     events: list[tuple[float, str, dict[str, Any]]] = []
-    ticklog = TickRecorder(folder / "ticks.csv")
+
+    def faulty_bus(codec: Codec, clock: Clock) -> FaultInjectingBus:
+        return FaultInjectingBus(inner_c, controller_faults, clock=clock.now, db=codec.db)
 
     def event(kind: str, fields_: dict[str, Any]) -> None:
         events.append((clock.now(), kind, fields_))
         if on_event is not None:
             on_event(kind, fields_)
 
-    service = ControllerService(bus_c, codec_c, make_controller(controller, params),
-                                params.dt_s, clock, config=service_config,
-                                on_tick=fanout(ticklog, on_tick), on_event=event, params=params)
+    running = build_service(
+        ServiceSetup(params, controller, service_config or ServiceConfig(), lockstep=True,
+                     tick_log=folder / "ticks.csv"),
+        faulty_bus, on_tick=(on_tick,), on_event=(event,), clock=clock)
+    service, ticklog = running.service, running.ticklog
+    bus_c = running.bus
+    assert isinstance(bus_c, FaultInjectingBus) and ticklog is not None
     plant_side = FaultPlan(frame=tuple(plant_faults), sensor=tuple(sensor_faults),
                            plant=plan.plant if plan is not None else ())
     emu = Emulator(inner_p, codec_p, scenario, sensors=sensors, seed=seed,
@@ -156,10 +160,8 @@ def run_cosim(
                     plant_hook(emu, emu.plant.t)
                 emu.plant.advance(emu.period)
     finally:
-        service.close()
-        ticklog.close()
+        running.close()  # neutral, status; the service's bus; the tick log
         emu_result = emu._result(time.perf_counter() - wall0)
-        bus_c.shutdown()
         inner_p.shutdown()
     run = join_files(folder / "ticks.csv", folder / "truth.csv", True,
                      emu.plant.relief_open_time_s, scenario.name, controller, params.name,

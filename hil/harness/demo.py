@@ -30,22 +30,20 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from controller.factory import make_controller
 from controller.params import ControllerParams
 from controller.types import Measurement
-from hil.can import frames
+from hil.app import ServiceSetup, build_service, input_bus
 from hil.can.bus import id_filters, open_bus
 from hil.can.codec import Codec
 from hil.common.child import hil_command
 from hil.common.lifetime import child_env
 from hil.emulator.node import Emulator, EmulatorResult
 from hil.faults.plan import FaultPlan, plant_side_plan
-from hil.rt.clock import MonotonicClock, VirtualClock
 from hil.runs.join import join_files
 from hil.runs.run import RunResult
 from hil.service.service import ControllerService, ServiceConfig, TickRecord
 from hil.service.state import State
-from hil.service.ticklog import TickRecorder, fanout
+from hil.service.ticklog import fanout
 from hil.telemetry.service import ServiceTelemetry
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorConfig
@@ -73,6 +71,10 @@ def demo_cpus() -> tuple[int, int]:
     cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     return (cpus[0], cpus[-1]) if len(cpus) >= 2 else (-1, -1)
 
+
+#: after the service's neutral command and final status, this long before its bus is shut
+#: down [s] (the frames leave the socket first)
+CLOSE_SETTLE_S = 0.02
 
 #: the measurement a warm-up step is given: at rest, no pressure, no command (its result
 #: is thrown away; only the code paths matter)
@@ -182,37 +184,19 @@ def run_demo(
         service_config = ServiceConfig()
     if realtime_defaults and not lockstep:
         service_config = dataclasses.replace(service_config, cpu=ctrl_cpu, **DEMO_CONTROLLER_RT)
-    codec_c = Codec()
-    input_ids = [codec_c.frame_id(n) for n in frames.INPUTS]
-    bus_c = open_bus(interface, channel, can_filters=id_filters(input_ids))
-    ticklog = TickRecorder(folder / "ticks.csv")
+    running = build_service(
+        ServiceSetup(params, controller, service_config, lockstep=lockstep,
+                     tick_log=folder / "ticks.csv"),
+        input_bus(interface, channel), on_tick=(on_tick,), on_event=(on_event,),
+        telemetry=telemetry,
+        telemetry_extra={"scenario": scenario.name, "mode": "lockstep" if lockstep
+                         else "realtime", "interface": interface, "channel": channel})
+    service, codec_c, ticklog = running.service, running.codec, running.ticklog
+    assert ticklog is not None  # setup.tick_log
     ticklog.stream.on_error = lambda _why: stop.set()  # a full disk: stop, keep what is there
-
-    def collect(rec: TickRecord) -> None:
-        ticklog(rec)
-        if on_tick is not None:
-            on_tick(rec)
-
-    clock = VirtualClock() if lockstep else MonotonicClock()
-    events = [e for e in (on_event, telemetry.on_event if telemetry else None) if e]
-
-    def event(kind: str, fields: dict) -> None:
-        for sink in events:
-            sink(kind, fields)
-
-    service = ControllerService(
-        bus_c, codec_c, make_controller(controller, params), params.dt_s, clock,
-        config=service_config, on_tick=fanout(collect, telemetry.on_tick if telemetry else None),
-        on_event=event, params=params,
-    )
-    if telemetry is not None:
-        telemetry.attach(service, params, controller, codec_c.path,
-                         extra={"scenario": scenario.name, "mode": "lockstep" if lockstep
-                                else "realtime", "interface": interface, "channel": channel})
     warm_up(service.controller)  # first-call costs before the loop's first deadline
-    service.start()
-    runner = (lambda: service.run_lockstep()) if lockstep else (lambda: service.run_realtime())
-    thread = threading.Thread(target=runner, name="controller-service", daemon=True)
+    running.start()
+    thread = threading.Thread(target=running.run, name="controller-service", daemon=True)
     thread.start()
     service.ready.wait(timeout=10.0)  # start the plant's clock once the service ticks
     try:
@@ -226,12 +210,9 @@ def run_demo(
                                     folder, interface, channel, on_status, status_every_s,
                                     plant_rt, truth_connect, machine_id, faults)
     finally:
-        service.stop_event.set()
+        running.stop()
         thread.join(timeout=5.0)
-        service.close()
-        time.sleep(0.02)
-        bus_c.shutdown()
-        ticklog.close()
+        running.close(settle_s=CLOSE_SETTLE_S)  # neutral, status; the bus; the tick log
     run = join_files(folder / "ticks.csv", folder / "truth.csv", lockstep, emu.relief_open_s,
                      scenario.name, controller, params.name,
                      timeseries=folder / "timeseries.csv")

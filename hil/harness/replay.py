@@ -229,20 +229,19 @@ def replay(path: Path | str, controller: str = "arc", params: str = DEFAULT_SET,
            dbc: Path | None = None) -> ReplayResult:
     """Replay ``path`` through a fresh service (module docstring); ``config`` is the
     :class:`~hil.service.service.ServiceConfig` (default: the shipped service.toml)."""
-    from controller.factory import make_controller
     from controller.params import load_controller_params
+    from hil.app import ServiceSetup, build_service
     from hil.service.config import load_service_config
-    from hil.service.service import ControllerService
 
     wall0 = time.perf_counter()
-    codec = Codec(dbc)
     logged = read_controller_log(path, Codec(dbc))
     p = load_controller_params(params)
     cfg = config if config is not None else load_service_config()
     bus = ReplayBus()
     clock = VirtualClock()
-    svc = ControllerService(bus, codec, make_controller(controller, p), p.dt_s, clock,
-                            config=cfg, params=p)
+    running = build_service(ServiceSetup(p, controller, cfg, dbc=dbc, lockstep=True), bus,
+                            clock=clock)
+    svc, codec = running.service, running.codec
     valve_spec = codec.db.spec("VALVE_CMD")
     result = ReplayResult(logged, controller, p.name, tolerance_mA)
     eps = 1e-9  # float noise of the decoded grid values
@@ -271,7 +270,7 @@ def replay(path: Path | str, controller: str = "arc", params: str = DEFAULT_SET,
         result.replayed += 1
     if logged.stop is not None:
         clock.set(logged.stop.t)
-        svc.close()
+        svc.close()  # the recorded stop: its neutral command is compared too
         compare(len(logged.ticks), logged.stop)
     bus.shutdown()
     result.wall_s = time.perf_counter() - wall0

@@ -114,22 +114,29 @@ class ControllerService:
         bus: can.BusABC,
         codec: Codec,
         controller: SwingController,
-        dt_s: float,
         clock: Clock,
+        params: ControllerParams,
         config: ServiceConfig | None = None,
         on_tick: Callable[[TickRecord], None] | None = None,
         on_event: Callable[[str, dict], None] | None = None,
-        params: ControllerParams | None = None,
     ) -> None:
+        """``params``: the controller's parameter set; the control period is its ``dt_s``
+        [s] and the supervisory limits (:class:`~controller.limits.CommandLimiter`) are its
+        ``[limits]``, always applied. Build a service with :func:`hil.app.build_service`
+        (the composition root); construct it directly only in tests of the service."""
+        if not isinstance(params, ControllerParams):
+            raise TypeError("ControllerService: params must be a ControllerParams (the "
+                            "parameter set: controller.params.load_controller_params()), "
+                            f"got {type(params).__name__}")
         self.bus = bus
         self.codec = codec
         self.controller = controller
-        self.dt_s = dt_s
+        self.params = params
         self.clock = clock
         self.config = cfg = config or ServiceConfig()
         self.on_tick = on_tick
         self.on_event = on_event
-        self.limiter = CommandLimiter(params) if params is not None else None
+        self.limiter = CommandLimiter(params)
         self.inputs = InputStore(codec, clock.now,
                                  wall_timestamps=hasattr(clock, "sleep_until"),
                                  plausibility=Plausibility(cfg.omega_max_rad_s, cfg.p_min_bar,
@@ -148,7 +155,7 @@ class ControllerService:
         #: the fault reaction bound of this configuration (refused above the safety limit
         #: unless the test-bench switch allows it)
         self.fault_reaction: FaultReaction = check_fault_reaction(
-            cfg, {n: codec.cycle_time_s(n) for n in frames.INPUTS}, dt_s,
+            cfg, {n: codec.cycle_time_s(n) for n in frames.INPUTS}, params.dt_s,
             "controller service settings", str(codec.path))
         self.delay = DelayMonitor(
             codec.cycle_time_s("SWING_STATE"), cfg.delay_margin_ms * 1e-3,
@@ -178,6 +185,11 @@ class ControllerService:
     @property
     def long_delay(self) -> bool:
         return self.delay.long_delay
+
+    @property
+    def dt_s(self) -> float:
+        """The control period [s]: the parameter set's ``dt_s``."""
+        return self.params.dt_s
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -303,9 +315,7 @@ class ControllerService:
         if not (math.isfinite(cmd.i_a_mA) and math.isfinite(cmd.i_b_mA)):
             self._step_failed("controller step produced a non-finite command")
             return None
-        if self.limiter is not None:
-            cmd = self.limiter(cmd, m)
-        return cmd
+        return self.limiter(cmd, m)
 
     def _step_failed(self, reason: str) -> None:
         log.error("step error %d: %s", self.step_errors + 1, reason)
@@ -345,7 +355,7 @@ class ControllerService:
 
     def _send_valve(self, cmd: Command | None) -> None:
         self.last_command = cmd
-        if cmd is None and self.limiter is not None:
+        if cmd is None:
             self.limiter.neutral()  # the current rate limit ramps up again from 0
         self._send("VALVE_CMD", frames.valve_values(cmd))
 

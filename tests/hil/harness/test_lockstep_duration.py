@@ -7,6 +7,7 @@ import threading
 
 import pytest
 
+import hil.app.assembly as assembly
 import hil.commands.controller as controller_cmd
 from hil.cli import main
 from hil.service.service import ControllerService, ServiceConfig
@@ -43,7 +44,7 @@ def test_cli_lockstep_duration_ends_the_controller(monkeypatch: pytest.MonkeyPat
             super().__init__(*a, **kw)  # type: ignore[arg-type]
             services.append(self)
 
-    monkeypatch.setattr(controller_cmd, "ControllerService", Recorded)
+    monkeypatch.setattr(assembly, "ControllerService", Recorded)  # the one builder
     monkeypatch.setattr(controller_cmd, "setup_logging", lambda level: None)
     result: list[int] = []
     t = threading.Thread(target=lambda: result.append(main([

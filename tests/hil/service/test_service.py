@@ -4,6 +4,7 @@ the service only; the closed loop with ARC is in tests/integration/."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import time
@@ -11,6 +12,7 @@ import time
 import can
 import pytest
 
+from controller.params import ControllerParams, load_controller_params
 from controller.types import Command, Diagnostics, Measurement
 from hil.can import frames
 from hil.can.bus import id_filters, open_bus
@@ -19,7 +21,13 @@ from hil.rt.clock import VirtualClock
 from hil.service.service import ControllerService, ServiceConfig, State
 
 NAN = float("nan")
-DT = 0.005
+#: a parameter set whose current limits never bind on the stand-in's output (the service
+#: always applies the supervisory limits; these tests look at its fault policy, so what the
+#: controller outputs is what goes out; the pressure limit stays away below the relief)
+WIDE_OPEN_MA = 1e4  #: i_max_mA and di_max_mA_per_tick [mA]: the parameter files' upper end
+PARAMS: ControllerParams = dataclasses.replace(
+    load_controller_params(), i_max_mA=WIDE_OPEN_MA, di_max_mA_per_tick=WIDE_OPEN_MA)
+DT = PARAMS.dt_s  #: the control period [s]
 
 
 class FixedController:
@@ -60,8 +68,8 @@ class Rig:
         self.bus_mon = open_bus("virtual", channel)
         self.clock = VirtualClock()
         self.ctrl = FixedController()
-        self.svc = ControllerService(self.bus_svc, self.codec_svc, self.ctrl, DT, self.clock,
-                                     config=config or ServiceConfig(hold_time_s=0.1))
+        self.svc = ControllerService(self.bus_svc, self.codec_svc, self.ctrl, self.clock,
+                                     PARAMS, config=config or ServiceConfig(hold_time_s=0.1))
         self.svc.start()
         self.omega_input = 0.0
         self.k = 0
@@ -365,7 +373,7 @@ def test_an_interface_that_goes_down_at_run_time_means_safe_not_a_crash(
 
 
 def test_clipped_valve_commands_reach_ctrl_status() -> None:
-    """Without command limits (no params), a current beyond the DBC's 1000 mA is clipped on
+    """With current limits beyond it (PARAMS), a current beyond the DBC's 1000 mA is clipped on
     the bus; CTRL_STATUS cmd_clipped counts those frames (the status queryable and the
     telemetry read the same counter)."""
     rig = Rig()
@@ -409,7 +417,7 @@ def test_realtime_loop_decodes_the_frames_that_arrive_while_it_waits(monkeypatch
     rig = Rig()
     rig.svc.close()
     clock = _SteppingClock()
-    svc = ControllerService(rig.bus_svc, rig.codec_svc, rig.ctrl, DT, clock,
+    svc = ControllerService(rig.bus_svc, rig.codec_svc, rig.ctrl, clock, PARAMS,
                             config=ServiceConfig(hold_time_s=0.1))
     ticks: list[object] = []
 
