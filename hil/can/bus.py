@@ -1,8 +1,10 @@
-"""Opening a python-can bus with one clear message when it cannot be opened."""
+"""Opening a python-can bus with one clear message when it cannot be opened, and the
+lockstep wait on a bus (the controller's for a sensor set, the plant's for a valve command)."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import can
@@ -65,6 +67,23 @@ def open_bus(
             f"cannot open CAN interface {interface!r} channel {channel!r}: {exc}. "
             + _hint(interface, channel)
         ) from None
+
+
+def recv_until(bus: can.BusABC, accept: Callable[[can.Message], bool],
+               timeout_s: float) -> bool:
+    """Lockstep: hand each frame received on ``bus`` to ``accept`` until it returns True
+    (True), or until ``timeout_s`` [s] of wall time (``time.monotonic``) have passed without
+    that (False). Frames ``accept`` does not want are consumed."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0.0:
+            return False
+        msg = bus.recv(timeout=remaining)
+        if msg is None:
+            return False
+        if accept(msg):
+            return True
 
 
 def id_filters(frame_ids: Sequence[int]) -> list[dict]:

@@ -33,6 +33,7 @@ import can
 import numpy as np
 
 from hil.can import frames
+from hil.can.bus import recv_until
 from hil.can.codec import Codec
 from hil.common.logs import RateLimited
 from hil.faults.inject import FaultInjectingBus
@@ -109,16 +110,7 @@ class ValveInbox:
 
     def wait(self, bus: can.BusABC, timeout_s: float) -> bool:
         """Lockstep: block until an accepted VALVE_CMD (True) or ``timeout_s`` passed."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0.0:
-                return False
-            msg = bus.recv(timeout=remaining)
-            if msg is None:
-                return False
-            if self.feed(msg, time.monotonic()):
-                return True
+        return recv_until(bus, lambda msg: self.feed(msg, time.monotonic()), timeout_s)
 
     def take_arrived(self, t_mono: float) -> tuple[float, float] | None:
         """The newest command received at or before ``t_mono`` (time.monotonic() [s]) that

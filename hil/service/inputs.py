@@ -20,13 +20,13 @@ drain time too.
 from __future__ import annotations
 
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import can
 
 from hil.can import frames
+from hil.can.bus import recv_until
 from hil.can.codec import Frame, Receiver
 from hil.rt.clock import wall_to_clock
 
@@ -148,16 +148,7 @@ class InputStore:
     def wait_for_set(self, bus: can.BusABC, timeout_s: float) -> bool:
         """Lockstep: block until a complete new sensor set has arrived (True) or
         ``timeout_s`` of wall time passed (False)."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0.0:
-                return False
-            msg = bus.recv(timeout=remaining)
-            if msg is None:
-                return False
-            if self.feed(msg, self.now()):
-                return True
+        return recv_until(bus, lambda msg: self.feed(msg, self.now()), timeout_s)
 
     def take_fresh(self, names: tuple[str, ...]) -> bool:
         """True (and forget them) when each of ``names`` got a new valid frame since the
