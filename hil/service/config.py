@@ -109,10 +109,8 @@ class ServiceConfig:
         # or inf silently disables a check
         for section, keys in KEYS.items():
             for key, rule in keys.items():
-                value = getattr(self, rule.field)
-                if not rule.accepts(value):
-                    raise ConfigError(f"ServiceConfig.{rule.field} ([{section}] {key}) must "
-                                      f"be {rule.describe()}, got {value!r}")
+                rule.check(getattr(self, rule.field),
+                           f"ServiceConfig.{rule.field} ([{section}] {key})", ConfigError)
 
 
 def load_service_config(path: Path | str | None = None) -> ServiceConfig:
