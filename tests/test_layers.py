@@ -7,6 +7,7 @@ function-level ones included), and by importing each pure package in a fresh int
 from __future__ import annotations
 
 import ast
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -243,6 +244,35 @@ def test_the_table_has_every_hil_subpackage_and_is_a_dag() -> None:
     assert on_disk <= set(HIL_SUBPACKAGES), on_disk - set(HIL_SUBPACKAGES)
     assert set(HIL_MAY_IMPORT) == {*HIL_SUBPACKAGES, "cli"}
     assert not cycles({k: set(v) for k, v in HIL_MAY_IMPORT.items()})
+
+
+def documented_table(text: str) -> dict[str, set[str] | None]:
+    """The hil rows of the package table in docs/spec/architecture.md: package -> the hil
+    packages its last column names (None: "any")."""
+    table: dict[str, set[str] | None] = {}
+    for line in text.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) < 3 or not re.fullmatch(r"`hil/(\w+)(\.py)?`", cells[0]):
+            continue
+        name = cells[0].strip("`").removeprefix("hil/").removesuffix(".py")
+        named = set(re.findall(r"`(\w+)`", cells[-1])) & set(HIL_SUBPACKAGES)
+        table[name] = None if cells[-1].startswith("any") else named
+    return table
+
+
+def test_the_architecture_docs_show_the_same_table() -> None:
+    table = documented_table((REPO / "docs" / "spec" / "architecture.md").read_text())
+    assert set(table) == set(HIL_MAY_IMPORT), set(table) ^ set(HIL_MAY_IMPORT)
+    for name, allowed in table.items():
+        want = None if name == "commands" else set(HIL_MAY_IMPORT[name])
+        assert allowed == want, (name, allowed, want)
+
+
+def test_a_row_that_differs_from_the_table_is_seen() -> None:
+    table = documented_table("| `hil/sim` | the core | `runs`, `can`, `common` |\n"
+                             "| `hil/commands` | the command line | any `hil` package |\n")
+    assert table == {"sim": {"runs", "can", "common"}, "commands": None}
+    assert table["sim"] != set(HIL_MAY_IMPORT["sim"])
 
 
 def _tree(root: Path, files: dict[str, str]) -> Path:

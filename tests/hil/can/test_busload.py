@@ -1,4 +1,4 @@
-"""Worst-case bus load (hil/busload.py) and ``hil dbc busload``."""
+"""Worst-case bus load (hil/can/busload.py) and ``hil dbc busload``."""
 
 from __future__ import annotations
 

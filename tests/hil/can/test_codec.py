@@ -1,4 +1,4 @@
-"""The frame codec (hil/codec.py): round trips, E2E checks, reject reasons, DBC validation."""
+"""The frame codec (hil/can/codec.py): round trips, E2E checks, reject reasons, DBC validation."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""CRC-8/SAE-J1850 and the alive-counter rule (hil/e2e.py)."""
+"""CRC-8/SAE-J1850 and the alive-counter rule (hil/can/e2e.py)."""
 
 from __future__ import annotations
 
