@@ -277,6 +277,7 @@ class ControllerService:
         if self.config.delay_monitor:
             estimate = self.delay.on_tick(now, record=self.state is State.ACTIVE)
             self._schedule_gains()
+            self._tell_loop_delay(estimate)
         bits = checks.faults
         if self.state is State.SAFE and self.machine.fresh_since is not None:
             bits |= frames.FAULT_RECOVERY_PENDING
@@ -320,6 +321,13 @@ class ControllerService:
     def _step_failed(self, reason: str) -> None:
         log.error("step error %d: %s", self.step_errors + 1, reason)
         self._set_machine(step_failed(self.machine, reason, self.config.max_step_errors))
+
+    def _tell_loop_delay(self, estimate_s: float) -> None:
+        """A control law that predicts its states over the loop delay (ARC-N, docs/tuning.md
+        §5, "The delay prediction") is told this tick's estimate [s] for its next command."""
+        tell = getattr(self.controller, "set_loop_delay", None)
+        if tell is not None and math.isfinite(estimate_s):
+            tell(estimate_s)
 
     def _schedule_gains(self) -> None:
         want = self.config.long_delay_feedback_scale if self.delay.long_delay else 1.0

@@ -526,3 +526,32 @@ def test_a_frames_arrival_is_mapped_through_both_clocks_read_together() -> None:
     msg = tx.encode("SWING_STATE", {"omega": 0.1, "theta": 0.0}, timestamp=0.0)
     store.feed(msg, 999.95)
     assert store.latest["SWING_STATE"].t_rx == 999.95
+
+
+class DelayPredictingController(FixedController):
+    """The stand-in with ARC-N's set_loop_delay: records what it is told [s]."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.told: list[float] = []
+
+    def set_loop_delay(self, delay_s: float) -> None:
+        self.told.append(delay_s)
+
+
+def test_a_law_that_predicts_over_the_loop_delay_is_told_each_ticks_estimate(rig: Rig) -> None:
+    """ARC-N's delay prediction (docs/tuning.md §5): after every tick with an estimate the
+    controller is told it, for its next command; no estimate (no set yet), nothing told."""
+    ctrl = DelayPredictingController()
+    rig.svc.controller = ctrl  # type: ignore[assignment]
+    rig.svc.tick(rig.clock.now())  # no sensor set yet: no estimate
+    assert ctrl.told == [] and math.isnan(rig.svc.delay.estimate_s)
+    rig.clock.advance(DT)
+    for k in range(5):
+        rig.send_inputs()
+        rig.clock.advance(0.0005 * k)  # the tick later after its set each time
+        rig.svc.tick(rig.clock.now())
+        rig.clock.advance(DT - 0.0005 * k)
+        assert len(ctrl.told) == k + 1
+        assert ctrl.told[-1] == rig.svc.delay.estimate_s and math.isfinite(ctrl.told[-1])
+    assert ctrl.told[-1] > ctrl.told[0]
