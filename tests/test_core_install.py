@@ -172,3 +172,19 @@ def test_the_controller_and_the_emulator_run_on_a_core_install(tmp_path: Path) -
     state = ticks[0].split(",").index("state")
     active = sum(1 for row in ticks[1:] if row.split(",")[state] in ("1", "1.0"))
     assert active >= 100, f"{active} ACTIVE ticks of {len(ticks) - 1}"  # 1 s at 200 Hz: ~200
+
+
+def test_the_gateways_other_commands_run_on_a_core_install(tmp_path: Path) -> None:
+    """``hil replay`` (the reference log), ``hil config check``, ``hil dbc show`` and ``hil log
+    decode`` in one interpreter with the lab packages unimportable."""
+    commands = [["replay"], ["config", "check", str(REPO / "deploy" / "gateway.toml")],
+                ["dbc", "show"], ["log", "decode", str(REPO / "tests" / "data" /
+                                                        "paper-flat-ref.blf")]]
+    code = ("import sys\n"
+            "from hil.cli import main\n"
+            f"print('rcs', *(main(argv) for argv in {commands!r}))\n")
+    res = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=core_env(tmp_path),
+                         capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert res.returncode == 0, res.stderr[-3000:]
+    last = res.stdout.strip().splitlines()[-1]
+    assert last == "rcs 0 0 0 0", (last, res.stderr[-3000:])

@@ -24,6 +24,8 @@ def test_the_quick_start_has_exactly_two_commands() -> None:
     assert len(commands) == 2, commands
     assert all("\n" not in c for c in commands), commands
     assert commands[1].endswith("-m pytest") and "'.[test]'" in commands[1]
+    # the demo writes the paper's figures: matplotlib comes with the lab extra (pyproject.toml)
+    assert commands[0].endswith("hil demo") and "'.[lab]'" in commands[0]
 
 
 def test_ci_runs_the_readme_test_command_verbatim() -> None:
