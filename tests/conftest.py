@@ -1,10 +1,16 @@
-"""Top-level pytest hooks: the `vcan` marker skips tests unless a real SocketCAN vcan0 exists.
+"""Top-level pytest hooks: the `vcan` marker skips tests unless a real SocketCAN vcan0 exists;
+the run is split over pytest-xdist workers (pyproject.toml addopts: ``-n 2 --dist
+loadgroup``) with the real-time tests kept together on one worker; the compiled kernels are
+loaded once per worker; ``hil_cli`` runs a ``hil`` command in this process.
 
 Fixtures of individual areas live in their own conftest files (e.g. tests/vcan/conftest.py).
 """
 
 from __future__ import annotations
 
+import signal
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -25,8 +31,38 @@ def vcan_available(channel: str = VCAN_CHANNEL) -> bool:
     return Path("/sys/class/net", channel).exists()
 
 
+#: the pytest-xdist group of every ``realtime`` test: one worker runs them one after another
+REALTIME_GROUP = "realtime"
+#: fixture scopes that are set up once per worker: a test module whose tests share one is kept
+#: on one worker, so its (often expensive) set-up runs once
+_SHARED_SCOPES = frozenset({"module", "package"})
+
+
+def xdist_group_of(item: pytest.Item) -> str | None:
+    """The pytest-xdist group ``item`` belongs to, or None (any worker may run it).
+
+    ``realtime`` tests (wall-clock or lateness-sensitive runs) form one group, so no two of
+    them compete for the CPUs. The tests of a module that share a module- or package-scoped
+    fixture of this test tree form one group per fixture, so that fixture is set up once
+    (a fleet of controller processes, a browser, the fault matrix), not once per worker."""
+    if item.get_closest_marker("realtime") is not None:
+        return REALTIME_GROUP
+    defs = getattr(getattr(item, "_fixtureinfo", None), "name2fixturedefs", {})
+    for name in sorted(defs):
+        for fdef in defs[name]:
+            # baseid: the test file or folder that defines it ("" for pytest's own fixtures)
+            if fdef.scope in _SHARED_SCOPES and fdef.baseid:
+                return f"{fdef.baseid}::{name}"
+    return None
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Mark every `vcan` test as skipped when vcan0 does not exist here."""
+    """Mark every `vcan` test as skipped when vcan0 does not exist here, and put every test
+    that needs it into its pytest-xdist group (:func:`xdist_group_of`; with xdist installed)."""
+    for item in items if config.pluginmanager.hasplugin("xdist") else ():
+        group = xdist_group_of(item)
+        if group is not None and item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(group))
     if vcan_available(VCAN_CHANNEL):
         return
     skip = pytest.mark.skip(reason=VCAN_SKIP_REASON)
@@ -46,3 +82,64 @@ def _restore_root_logging():
     yield
     root.handlers[:] = handlers
     root.setLevel(level)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels() -> None:
+    """The numba kernels (controller step, plant RK4 and grids, the batch loop) compiled or
+    loaded from numba's on-disk cache once per test process (each xdist worker), before its
+    first test: no test pays for them, whichever runs first (docs/tuning.md §4). With
+    ``SWING_HIL_JIT=0`` each returns None and nothing is compiled."""
+    from controller import jit
+    from hil.sim import compiled_loop
+    from plant_emulator.plant import compiled_kernels as plant_kernels
+
+    jit.kernels()
+    plant_kernels()
+    compiled_loop.compiled()
+
+
+@dataclass(frozen=True)
+class CliRun:
+    """What a ``hil`` command run in this process gave: its exit code and its output."""
+
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+#: longest an in-process command may take [s] before its test fails (a command that should
+#: have refused its input at once and instead runs)
+CLI_TIMEOUT_S = 120.0
+
+
+class CliTimeoutError(BaseException):
+    """An in-process ``hil`` command ran longer than :data:`CLI_TIMEOUT_S` (a BaseException:
+    no ``except Exception`` of the command swallows it)."""
+
+
+@pytest.fixture()
+def hil_cli(capsys: pytest.CaptureFixture[str]) -> Callable[..., CliRun]:
+    """``hil_cli("simulate", "--seed", "-1")``: runs ``hil.cli.main`` in this process and
+    returns its exit code (argparse's ``SystemExit`` included) and what it printed. An
+    exception that escapes ``main`` (what a user would see as a traceback) fails the test."""
+    from hil.cli import main
+
+    def run(*args: str, timeout_s: float = CLI_TIMEOUT_S) -> CliRun:
+        def too_long(_sig: int, _frame: object) -> None:
+            raise CliTimeoutError(f"hil {' '.join(args)} ran longer than {timeout_s:g} s")
+
+        capsys.readouterr()
+        old = signal.signal(signal.SIGALRM, too_long)
+        signal.setitimer(signal.ITIMER_REAL, timeout_s)
+        try:
+            code = main(list(args))
+        except SystemExit as exc:  # argparse: --help (0) and usage errors (2)
+            code = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
+        finally:
+            signal.setitimer(signal.ITIMER_REAL, 0.0)
+            signal.signal(signal.SIGALRM, old)
+        out, err = capsys.readouterr()
+        return CliRun(int(code), out, err)
+
+    return run

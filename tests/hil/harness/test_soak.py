@@ -1,6 +1,7 @@
-"""The soak (hil/harness/soak.py, ``hil soak``): the CI's shortened form (5 simulated minutes
-under tracemalloc) and the judge's checks on made-up results. The full hour is
-``hil soak --minutes 60`` (docs/faults.md)."""
+"""The soak (hil/harness/soak.py, ``hil soak``): a 90 s soak through the command in every test
+run, the CI's 5 simulated minutes under tracemalloc (marked ``soak_long``: deselected by
+default, ``pytest -m soak_long``; .ci/run runs it), and the judge's checks on made-up results.
+The full hour is ``hil soak --minutes 60`` (docs/faults.md)."""
 
 from __future__ import annotations
 
@@ -69,6 +70,7 @@ def test_judge_flags_safe_without_fault_lost_records_and_growth() -> None:
     assert not stuck.ok
 
 
+@pytest.mark.soak_long
 def test_soak_five_simulated_minutes(tmp_path: Path) -> None:
     """The CI soak: 5 simulated minutes, 15 random faults, under tracemalloc."""
     rep = run_soak(300.0, seed=1, out_dir=tmp_path)
@@ -83,13 +85,32 @@ def test_soak_five_simulated_minutes(tmp_path: Path) -> None:
     assert ticks == rep.periods + 1  # header + every tick on disk
 
 
+#: the soak of every test run [min]: 4 work cycles, the traced memory judged from the sample at
+#: 60 s (the end of the warm-up) to the end
+SHORT_SOAK_MIN = 1.5
+
+
 def test_hil_soak_command(tmp_path: Path) -> None:
+    """``hil soak`` for 90 simulated seconds: the soak's properties on the files it wrote (the
+    same checks as the 5-minute soak, on 4 faults and 30 s of memory after the warm-up)."""
     from hil.cli import main
 
     out = tmp_path / "s"
-    assert main(["soak", "--minutes", "1", "--out", str(out)]) == 0
+    assert main(["soak", "--minutes", str(SHORT_SOAK_MIN), "--out", str(out)]) == 0
     doc = json.loads((out / "soak.json").read_text())
-    assert doc["ok"] is True and doc["simulated_s"] == 60.0
+    cycles = int(SHORT_SOAK_MIN * 60.0 // CYCLE_S)
+    periods = 18001  # 90 s at 200 Hz, both ends
+    assert doc["ok"] is True and doc["simulated_s"] == SHORT_SOAK_MIN * 60.0, doc["why"]
+    assert doc["periods"] == periods
+    assert doc["ticks_written"] == doc["truth_written"] == periods
+    assert doc["faults"] == cycles and doc["safe_episodes"] >= 1
+    assert doc["unexplained_safe"] == [] and doc["final_state"] == "ACTIVE"
+    # growth measured (a number: NaN, written as null, would mean no sample after the warm-up)
+    assert isinstance(doc["growth_mb"], float) and doc["growth_mb"] <= GROWTH_BOUND_MB
+    assert [t for t, _mb in doc["traced_mb"]][-2:] == [60.0, 90.0]
+    log = (out / "faults.csv").read_text().splitlines()
+    assert len(log) == 1 + 2 * cycles  # every fault's begin and end
+    assert (out / "ticks.csv").read_text().count("\n") == periods + 1  # header + every tick
     assert (out / "memory.png").stat().st_size > 1000
 
 

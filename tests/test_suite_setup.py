@@ -1,0 +1,74 @@
+"""How the test run itself is set up (tests/conftest.py, pyproject.toml's pytest options,
+.ci/run): the xdist groups, the long soak left out of the default run but run by CI, and
+``hil_cli`` (a ``hil`` command in this process)."""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import REALTIME_GROUP, CliTimeoutError, xdist_group_of
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def shared_by_this_module() -> str:
+    """A module-scoped fixture: the tests using it belong on one worker."""
+    return "shared"
+
+
+@pytest.mark.realtime
+def test_a_realtime_test_is_in_the_realtime_group(request: pytest.FixtureRequest) -> None:
+    assert xdist_group_of(request.node) == REALTIME_GROUP
+    if request.config.pluginmanager.hasplugin("xdist"):
+        assert request.node.get_closest_marker("xdist_group").args == (REALTIME_GROUP,)
+
+
+def test_tests_sharing_a_module_fixture_share_a_group(request: pytest.FixtureRequest,
+                                                      shared_by_this_module: str) -> None:
+    assert xdist_group_of(request.node) == "tests/test_suite_setup.py::shared_by_this_module"
+
+
+def test_any_other_test_may_run_on_any_worker(request: pytest.FixtureRequest,
+                                              tmp_path: Path) -> None:
+    assert xdist_group_of(request.node) is None  # pytest's own fixtures do not group
+    assert request.node.get_closest_marker("xdist_group") is None
+
+
+def test_the_default_run_is_parallel_and_leaves_the_long_soak_out() -> None:
+    ini = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]
+    opts = shlex.split(ini["addopts"])
+    assert opts[opts.index("--dist") + 1] == "loadgroup" and "-n" in opts
+    assert opts[opts.index("-m") + 1] == "not soak_long"
+    for marker in ("realtime", "soak_long"):
+        assert any(m.startswith(f"{marker}:") for m in ini["markers"]), marker
+
+
+def test_ci_runs_the_long_soak() -> None:
+    lines = [shlex.split(line) for line in (REPO / ".ci" / "run").read_text().splitlines()
+             if "pytest" in line and not line.lstrip().startswith(("#", "echo"))]
+    assert any(w[i:i + 2] == ["-m", "soak_long"] for w in lines for i in range(len(w))), lines
+
+
+def test_hil_cli_gives_the_exit_code_and_output_of_argparse_and_of_main(hil_cli) -> None:
+    res = hil_cli("simulate", "--seed", "-1")
+    assert res.returncode == 2 and "--seed" in res.stderr and res.stdout == ""
+    res = hil_cli("dbc", "busload", "--help")
+    assert res.returncode == 0 and "usage: hil dbc busload" in res.stdout
+    res = hil_cli("dbc", "show")
+    assert res.returncode == 0 and "VALVE_CMD" in res.stdout
+
+
+def test_hil_cli_stops_a_command_that_runs_too_long(hil_cli) -> None:
+    with pytest.raises(CliTimeoutError, match=r"ran longer than 0\.5 s"):
+        hil_cli("controller", "--interface", "virtual", "--channel", "hil-cli-timeout",
+                "--no-telemetry", "--duration", "60", timeout_s=0.5)
