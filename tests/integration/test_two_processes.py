@@ -27,6 +27,7 @@ from pathlib import Path
 
 import can
 import numpy as np
+import pytest
 
 from controller.params import DEFAULT_SET
 from hil.can.codec import Codec
@@ -117,6 +118,7 @@ def test_two_processes_lockstep(remote_bus: str, tmp_path: Path) -> None:
     assert "signal SIGTERM" in log and "stopped state=" in log
 
 
+@pytest.mark.realtime
 def test_two_processes_realtime(remote_bus: str, tmp_path: Path) -> None:
     """Real time over python-can-remote: what holds whatever the scheduling (the tracking
     figures depend on the machine's load and are reported by benchmarks/bench_remote.py):

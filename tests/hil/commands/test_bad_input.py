@@ -154,7 +154,8 @@ def _wait_for_rows(path: Path, proc: subprocess.Popen, min_rows: int = 300,
 @pytest.mark.parametrize(("command", "sig", "code"), [
     (("simulate",), signal.SIGINT, 130),
     (("simulate",), signal.SIGTERM, 143),
-    (("demo", "--no-telemetry", "--quiet"), signal.SIGTERM, 143),
+    pytest.param(("demo", "--no-telemetry", "--quiet"), signal.SIGTERM, 143,
+                 marks=pytest.mark.realtime),
     (("demo", "--no-telemetry", "--quiet", "--lockstep"), signal.SIGINT, 130),
 ])
 def test_an_interrupted_run_writes_what_ran(tmp_path: Path, command: tuple[str, ...],
@@ -255,6 +256,7 @@ def test_controller_record_streams_instead_of_holding_ticks(tmp_path: Path) -> N
     assert _csv_rows(path)[-1] == ["499.0", "998.0"]
 
 
+@pytest.mark.realtime
 def test_the_demo_keeps_what_ran_when_the_plant_process_dies(tmp_path: Path) -> None:
     sc = scenario_file(tmp_path, duration_s=60.0)
     out = tmp_path / "out"

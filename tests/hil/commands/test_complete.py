@@ -28,6 +28,7 @@ def test_a_finished_lockstep_demo_is_complete(tmp_path: Path, extra: tuple[str, 
     assert _metrics(out)["complete"] is True
 
 
+@pytest.mark.realtime
 def test_a_finished_realtime_demo_is_complete(tmp_path: Path) -> None:
     out = tmp_path / "rt"
     sc = short_scenario(tmp_path, 0.5)

@@ -65,6 +65,7 @@ def _scheduling() -> tuple[int, set[int]] | None:
     return os.sched_getscheduler(0), os.sched_getaffinity(0)
 
 
+@pytest.mark.realtime
 def test_demo_realtime_with_telemetry_default(tmp_path: Path, capsys) -> None:
     out = tmp_path / "rt"
     sc = short_scenario(tmp_path, 1.0)

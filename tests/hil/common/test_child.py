@@ -51,6 +51,7 @@ def test_module_and_code_children_ignore_the_cwd(decoy_cwd: Path) -> None:
     assert done.returncode == 0 and json.loads(done.stdout) == {"a": [1, 2]}
 
 
+@pytest.mark.realtime
 def test_demo_real_time_runs_with_a_dbc_and_hil_folder_in_the_cwd(decoy_cwd: Path) -> None:
     text = (SCENARIO_DIR / "paper-flat.toml").read_text()
     sc = decoy_cwd / "short.toml"

@@ -19,6 +19,7 @@ from tests.hil.commands.test_demo_cli import short_scenario
 from tests.hil.processes import process_gone
 
 
+@pytest.mark.realtime
 def test_the_demos_plant_process_ends_with_a_killed_demo(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "demo", "--no-telemetry",

@@ -112,6 +112,7 @@ def test_the_result_counts_stale_frames_and_the_plants_rejects() -> None:
     assert r.valve_cmds == 1  # the good frame after the bad one
 
 
+@pytest.mark.realtime
 def test_the_realtime_loop_prepares_the_next_chunk_in_its_idle_time(monkeypatch) -> None:
     """The plant's link-motion grid for the next 0.5 s was computed by the step that crossed
     into it, between the wake-up and the sensor set: every 0.5 s that set went out ~1 ms late
@@ -175,6 +176,7 @@ def _run_with_one_command(duration_s: float, send_after_s: float, step_wall_s: f
     return emu, result["r"], seen
 
 
+@pytest.mark.realtime
 def test_realtime_applies_a_command_at_its_arrival_and_sends_each_period() -> None:
     emu, r, seen = _run_with_one_command(0.6, 0.25)
     sc = emu.scenario
@@ -201,6 +203,7 @@ def test_realtime_applies_a_command_at_its_arrival_and_sends_each_period() -> No
     assert np.all(np.diff(tr["t_mono"]) > 0.0)
 
 
+@pytest.mark.realtime
 def test_a_plant_behind_the_wall_clock_charges_a_command_only_its_own_delay() -> None:
     """A slow machine (each RK4 step 1 ms of wall: the plant runs ~2x slower than real time):
     the plant clock slips instead of racing to catch up, and the command acts a few periods

@@ -15,9 +15,9 @@ import hil.harness.demo as demo
 from controller.params import load_controller_params
 from plant_emulator.scenario import load_scenario
 
-pytestmark = pytest.mark.skipif(
+pytestmark = [pytest.mark.skipif(
     not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
-    reason="needs two CPUs and Linux's affinity calls")
+    reason="needs two CPUs and Linux's affinity calls"), pytest.mark.realtime]
 
 
 class _ExitedPlant:
