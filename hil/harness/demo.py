@@ -496,8 +496,8 @@ def bus_metrics(result: DemoResult) -> dict[str, object]:
         "phase_lock_acquisitions": svc.lock.acquisitions if svc.lock is not None else 0,
         "loop_delay_estimate_p99_ms": svc.delay.hist.percentile(99) * 1e3,
         "long_delay_switches": svc.delay.switches,
-        "pressure_limited": svc.limiter.active if svc.limiter is not None else 0,
-        "current_limited": svc.limiter.current_limited if svc.limiter is not None else 0,
+        "pressure_limited": svc.limiter.active,
+        "current_limited": svc.limiter.current_limited,
         "frames_sent_controller": sent_ctrl,
         "frames_sent_emulator": result.emulator.frames_sent,  # None: not known
         "frames_per_s": (None if result.emulator.frames_sent is None

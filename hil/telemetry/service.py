@@ -176,7 +176,7 @@ class ServiceTelemetry:
                 "lateness": st.lateness.summary_ms(), "compute": st.compute.summary_ms(),
                 "sample_to_command": st.set_to_send.summary_ms(),
                 "send_errors": svc.send_errors,
-                "pressure_limited": svc.limiter.active if svc.limiter is not None else 0,
+                "pressure_limited": svc.limiter.active,
                 "frames_sent": dict(svc.sent), "frames_accepted": dict(svc.codec.accepted),
                 "frames_rejected": svc.codec.reject_totals(),
                 "frames_clipped": svc.codec.clip_totals(),
