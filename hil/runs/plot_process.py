@@ -128,6 +128,7 @@ class PlotProcess:
     def __init__(self) -> None:
         self._proc: Any = None
         self._conn: Connection | None = None
+        self._asked = False  #: a figure request was sent (else close() need not wait)
         if "fork" not in multiprocessing.get_all_start_methods():
             return  # pragma: no cover - not on Linux
         ctx = multiprocessing.get_context("fork")
@@ -165,6 +166,7 @@ class PlotProcess:
         here, when it cannot)."""
         kwargs = {"title": title, "relief_bar": relief_bar, "faults": list(faults)}
         if self.alive:
+            self._asked = True
             try:
                 conn = self._conn
                 conn.send((dict(cols), Path(out_dir), kwargs))  # type: ignore[union-attr]
@@ -183,9 +185,13 @@ class PlotProcess:
         return plot_run(cols, out_dir, **kwargs)  # type: ignore[arg-type]
 
     def close(self) -> None:
-        """Stop the helper (idempotent)."""
+        """Stop the helper (idempotent). One that was never sent a figure (a command that
+        refused its input, or stopped before its run ended) is killed at once: the command
+        does not wait the seconds of its matplotlib import to print its error."""
         conn, proc = self._conn, self._proc
         self._conn = self._proc = None
+        if proc is not None and not self._asked:
+            proc.kill()  # SIGKILL: it holds nothing worth a clean-up (see _serve)
         if conn is not None:
             with contextlib.suppress(OSError):
                 conn.send(None)

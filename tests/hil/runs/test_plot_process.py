@@ -44,6 +44,19 @@ def test_helper_draws_the_same_files(tmp_path: Path) -> None:
             time.sleep(0.05)
 
 
+def test_a_helper_never_asked_for_a_figure_is_not_waited_for(tmp_path: Path) -> None:
+    """A command that ends before its run does (a refused input) kills its helper at close()
+    instead of waiting for its matplotlib import; one that drew figures lets it end itself."""
+    pp = PlotProcess()
+    proc = pp._proc
+    pp.close()
+    assert proc.exitcode == -signal.SIGKILL
+    with PlotProcess() as pp:
+        assert len(pp.plot_run(_cols(), tmp_path, title="z")) == 3
+        proc = pp._proc
+    assert proc.exitcode == 0
+
+
 def test_dead_helper_means_drawn_here(tmp_path: Path) -> None:
     pp = PlotProcess()
     pp._proc.kill()
