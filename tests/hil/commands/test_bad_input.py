@@ -1,5 +1,7 @@
 """Bad input that used to get through (probing the CLI and files): each case gets one clear
-message, a safe state, and nothing lost. One test (or a few) per finding."""
+message, a safe state, and nothing lost. One test (or a few) per finding. Commands whose
+error is the point run in process (``hil_cli``); the interrupted and killed runs run as
+``hil`` processes."""
 
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ from hil.can.codec import Codec, DbcError
 from hil.common.outputs import atomic_write
 from hil.runs.rowstream import RowStream
 from plant_emulator.scenario import SCENARIO_DIR, ScenarioError, load_scenario
+from tests.conftest import CliRun
 from tests.tomlwrite import dumps
 
 if sys.version_info >= (3, 11):
@@ -63,7 +66,8 @@ def run_hil(*args: str, timeout: float = 120, cwd: Path | None = None
                           text=True, timeout=timeout, cwd=cwd)
 
 
-def assert_one_line_error(res: subprocess.CompletedProcess, *fragments: str) -> None:
+def assert_one_line_error(res: subprocess.CompletedProcess | CliRun, *fragments: str
+                          ) -> None:
     assert res.returncode == 2, (res.returncode, res.stdout[-2000:], res.stderr[-2000:])
     assert "Traceback" not in res.stderr, res.stderr
     errors = [line for line in res.stderr.splitlines() if "error:" in line]
@@ -101,20 +105,21 @@ def scenario_file(tmp_path: Path, name: str = "long", **changes: object) -> Path
      "--out", "/proc/x/r.jsonl"),
     ("plant", "step", "--out", "/proc/x"),
 ])
-def test_an_unusable_output_path_is_refused_before_any_work(args: tuple[str, ...]) -> None:
-    res = run_hil(*args, timeout=60)
+def test_an_unusable_output_path_is_refused_before_any_work(args: tuple[str, ...],
+                                                            hil_cli) -> None:
+    res = hil_cli(*args)
     assert_one_line_error(res, "/proc/x")
     assert "results in" not in res.stdout
 
 
-def test_out_naming_a_file_is_refused(tmp_path: Path) -> None:
+def test_out_naming_a_file_is_refused(tmp_path: Path, hil_cli) -> None:
     f = tmp_path / "a-file"
     f.write_text("x")
-    res = run_hil("simulate", "--out", str(f))
+    res = hil_cli("simulate", "--out", str(f))
     assert_one_line_error(res, str(f), "is a file, not a folder")
     d = tmp_path / "a-folder"
     d.mkdir()
-    res = run_hil("emulator", "--interface", "virtual", "--channel", "c", "--out", str(d))
+    res = hil_cli("emulator", "--interface", "virtual", "--channel", "c", "--out", str(d))
     assert_one_line_error(res, str(d), "is a folder, not a file")
 
 
@@ -184,8 +189,8 @@ def test_an_interrupted_run_writes_what_ran(tmp_path: Path, command: tuple[str, 
 
 # -- tracebacks and silent success -------------------------------------------------------------
 
-def test_busload_help_prints() -> None:
-    res = run_hil("dbc", "busload", "--help")
+def test_busload_help_prints(hil_cli) -> None:
+    res = hil_cli("dbc", "busload", "--help")
     assert res.returncode == 0 and "30 %" in res.stdout, res.stderr
 
 
@@ -196,26 +201,26 @@ def test_busload_help_prints() -> None:
     ("telemetry", "status", "--connect", "tcp/127.0.0.1:1", "--timeout", "inf"),
     ("controller", "--duration", "nan"), ("simulate", "--plant-dt", "0"),
 ])
-def test_bad_numbers_on_the_command_line(args: tuple[str, ...]) -> None:
-    res = run_hil(*args)
+def test_bad_numbers_on_the_command_line(args: tuple[str, ...], hil_cli) -> None:
+    res = hil_cli(*args)
     assert_one_line_error(res, args[-2])
 
 
-def test_plot_of_a_binary_file(tmp_path: Path) -> None:
+def test_plot_of_a_binary_file(tmp_path: Path, hil_cli) -> None:
     f = tmp_path / "run.jsonl"
     f.write_bytes(bytes(range(256)) * 4)
-    assert_one_line_error(run_hil("telemetry", "plot", str(f)), str(f), "not a text file")
+    assert_one_line_error(hil_cli("telemetry", "plot", str(f)), str(f), "not a text file")
 
 
-def test_plot_of_json_lines_of_the_wrong_shape(tmp_path: Path) -> None:
+def test_plot_of_json_lines_of_the_wrong_shape(tmp_path: Path, hil_cli) -> None:
     f = tmp_path / "other.jsonl"
     f.write_text('{"a": 1}\n{"b": [1, 2]}\n')
-    res = run_hil("telemetry", "plot", str(f), "--out", str(tmp_path / "plots"))
+    res = hil_cli("telemetry", "plot", str(f), "--out", str(tmp_path / "plots"))
     assert_one_line_error(res, str(f), "no telemetry record")
 
 
-def test_watch_without_a_peer_says_it_is_not_connected() -> None:
-    res = run_hil("telemetry", "watch", "--connect", "tcp/127.0.0.1:1", "--duration", "4")
+def test_watch_without_a_peer_says_it_is_not_connected(hil_cli) -> None:
+    res = hil_cli("telemetry", "watch", "--connect", "tcp/127.0.0.1:1", "--duration", "4")
     assert res.returncode == 0, res.stderr
     assert "not connected" in res.stdout, res.stdout[-2000:]
 
@@ -235,11 +240,11 @@ def test_impossible_scenarios_are_refused_at_load(tmp_path: Path, changes: dict,
         load_scenario(sc)
 
 
-def test_a_command_the_bus_cannot_carry_is_refused(tmp_path: Path) -> None:
+def test_a_command_the_bus_cannot_carry_is_refused(tmp_path: Path, hil_cli) -> None:
     sc = scenario_file(tmp_path, "fast", **{"operator.points": [[0.0, 5.0], [5.0, 0.0]]})
     load_scenario(sc)  # physically possible...
     for cmd in (("simulate",), ("demo", "--lockstep", "--no-telemetry")):
-        res = run_hil(*cmd, "--scenario", str(sc), "--out", str(sc.parent / "o"))
+        res = hil_cli(*cmd, "--scenario", str(sc), "--out", str(sc.parent / "o"))
         assert_one_line_error(res, "omega_input 5", "OPERATOR_CMD")  # ...but not on the bus
 
 

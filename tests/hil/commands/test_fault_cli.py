@@ -11,7 +11,7 @@ import pytest
 
 from hil.cli import main
 from plant_emulator.scenario import load_scenario
-from tests.hil.commands.test_bad_input import assert_one_line_error, run_hil, scenario_file
+from tests.hil.commands.test_bad_input import assert_one_line_error, scenario_file
 
 
 @pytest.mark.parametrize(("args", "fragment"), [
@@ -23,16 +23,16 @@ from tests.hil.commands.test_bad_input import assert_one_line_error, run_hil, sc
     (("--fault", "drop:SWING_STATE"), "KIND[:TARGET]@START+DURATION"),
 ])
 def test_bad_fault_is_refused_at_start(tmp_path: Path, args: tuple[str, ...],
-                                       fragment: str) -> None:
+                                       fragment: str, hil_cli) -> None:
     for cmd in (("demo", "--lockstep", "--no-telemetry", "--out", str(tmp_path / "d")),
                 ("emulator", "--out", str(tmp_path / "t.csv"))):
-        assert_one_line_error(run_hil(*cmd, *args), fragment)
+        assert_one_line_error(hil_cli(*cmd, *args), fragment)
 
 
-def test_bad_scenario_faults_name_the_file(tmp_path: Path) -> None:
+def test_bad_scenario_faults_name_the_file(tmp_path: Path, hil_cli) -> None:
     sc = scenario_file(tmp_path, "f", faults=[{"kind": "payload", "start_s": 1.0,
                                                "duration_s": 1.0, "colour": 2}])
-    res = run_hil("demo", "--lockstep", "--no-telemetry", "--scenario", str(sc),
+    res = hil_cli("demo", "--lockstep", "--no-telemetry", "--scenario", str(sc),
                   "--out", str(tmp_path / "d"))
     assert_one_line_error(res, str(sc), "faults[0]", "colour")
 
