@@ -19,10 +19,14 @@ import pytest
 
 from hil.runs.join import read_csv
 from hil.telemetry.service import file_sha256
+from tests.hil.commands.test_demo_cli import short_scenario
 
 from .conftest import PY, free_port, hil
 
 SCHEMA = Path(__file__).resolve().parents[2] / "docs" / "telemetry.schema.json"
+#: the loop's length [s] (paper-flat cut short): every tick of a run reaches the recorder
+#: whatever its length; 4 s hold the start, the swing and its stop
+LOOP_S = 4.0
 
 
 def wait_for_line(path: Path, text: str, timeout: float, proc: subprocess.Popen) -> None:
@@ -59,7 +63,7 @@ def test_every_tick_reaches_the_recorder_and_status_answers(remote_bus: str, tmp
         procs.append(rec)
         wait_for_line(ctrl_log, "telemetry subscriber matched", 60, ctrl)
         emu = hil("emulator", "--interface", "remote", "--channel", remote_bus, "--lockstep",
-                  "--scenario", "paper-flat", "--sensors", "ideal",
+                  "--scenario", str(short_scenario(tmp_path, LOOP_S)), "--sensors", "ideal",
                   "--out", str(tmp_path / "truth.csv"), log=emu_log)
         procs.append(emu)
         assert emu.wait(timeout=240) == 0, emu_log.read_text()[-3000:]
@@ -81,7 +85,7 @@ def test_every_tick_reaches_the_recorder_and_status_answers(remote_bus: str, tmp
 
     ticks = read_csv(tmp_path / "ticks.csv")
     n_ticks = len(ticks["t"])
-    assert n_ticks >= 2001  # 10 s at 200 Hz (+ the ticks of resent sets, if any)
+    assert n_ticks >= round(LOOP_S * 200) + 1  # at 200 Hz (+ the ticks of resent sets, if any)
     records = [json.loads(line) for line in (tmp_path / "rec.jsonl").read_text().splitlines()
                if line.strip()]
     assert len(records) == n_ticks
