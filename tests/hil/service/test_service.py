@@ -540,8 +540,9 @@ class DelayPredictingController(FixedController):
 
 
 def test_a_law_that_predicts_over_the_loop_delay_is_told_each_ticks_estimate(rig: Rig) -> None:
-    """ARC-N's delay prediction (docs/tuning.md §5): after every tick with an estimate the
-    controller is told it, for its next command; no estimate (no set yet), nothing told."""
+    """ARC-N's delay prediction (docs/tuning.md, "The delay prediction"): after every tick
+    with an estimate the controller is told it, for its next command; no estimate (no set
+    yet), nothing told."""
     ctrl = DelayPredictingController()
     rig.svc.controller = ctrl  # type: ignore[assignment]
     rig.svc.tick(rig.clock.now())  # no sensor set yet: no estimate

@@ -1,5 +1,5 @@
-"""ARC-N's delay prediction in the batch loop (controller.arc_n, item 8; docs/tuning.md §5,
-"Delay costs ARC-N more"): told the loop delay, the law loses little to it.
+"""ARC-N's delay prediction in the batch loop (controller.arc_n, item 8; docs/tuning.md,
+"The delay prediction"): told the loop delay, the law loses little to it.
 
 Batch runs are deterministic, so the bound is asserted on the RMS itself: realistic sensors,
 seeds 0-2, RMS of the true e_w at 1.5 ms of loop delay against the same run without delay.
