@@ -180,7 +180,7 @@ def build_service(
     clock: Clock | None = None,
 ) -> RunningService:
     """The service of ``setup`` on ``bus`` (an open bus, or :func:`input_bus` and the like:
-    opened here after the settings were checked; shut down if the build fails).
+    opened here after the settings were checked); the bus is shut down if the build fails.
 
     Tick sinks are called in this order: the tick log, ``on_tick``, the telemetry; event
     sinks: ``on_event``, the telemetry. ``telemetry``: a telemetry the caller made and
@@ -188,13 +188,19 @@ def build_service(
     closes); either is attached to the service with ``telemetry_extra`` in its status.
     ``clock``: the service's clock (default: a virtual one in lockstep, else monotonic).
     """
-    if telemetry is not None and setup.telemetry is not None:
-        raise ValueError("build_service: give either setup.telemetry or telemetry, not both")
     params = setup.params
-    codec = Codec(setup.dbc)
-    # a refused configuration stops here, before a bus, a log or a session is opened
-    check_fault_reaction(setup.config, {n: codec.cycle_time_s(n) for n in frames.INPUTS},
-                         params.dt_s, setup.config_source, str(codec.path))
+    try:
+        if telemetry is not None and setup.telemetry is not None:
+            raise ValueError("build_service: give either setup.telemetry or telemetry, "
+                             "not both")
+        codec = Codec(setup.dbc)
+        # a refused configuration stops here, before a bus, a log or a session is opened
+        check_fault_reaction(setup.config, {n: codec.cycle_time_s(n) for n in frames.INPUTS},
+                             params.dt_s, setup.config_source, str(codec.path))
+    except BaseException:
+        if isinstance(bus, can.BusABC):  # the caller's open bus: this build owned it
+            bus.shutdown()
+        raise
     if clock is None:
         clock = VirtualClock() if setup.lockstep else MonotonicClock()
     service_bus = bus if isinstance(bus, can.BusABC) else bus(codec, clock)

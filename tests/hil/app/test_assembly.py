@@ -16,7 +16,7 @@ import pytest
 import hil.app.assembly as assembly
 from controller.params import ControllerParams, load_controller_params
 from controller.types import Command, Diagnostics, Measurement
-from hil.app import RunningService, ServiceSetup, build_service, input_bus
+from hil.app import CanLog, RunningService, ServiceSetup, TelemetrySetup, build_service, input_bus
 from hil.can.bus import open_bus
 from hil.can.codec import Codec
 from hil.rt.clock import Clock, VirtualClock
@@ -227,6 +227,11 @@ def test_a_refused_configuration_opens_no_bus() -> None:
         build_service(ServiceSetup(PARAMS, config=ServiceConfig(stale_cycles=150.0),
                                    config_source="here.toml"), bus)
     assert opened == []
+    journal: list[str] = []  # an open bus given to the builder is shut down
+    with pytest.raises(FaultReactionError):
+        build_service(ServiceSetup(PARAMS, config=ServiceConfig(stale_cycles=150.0)),
+                      _Recording(journal))
+    assert journal == ["shutdown"]
 
 
 def test_a_failed_build_shuts_the_bus(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -260,3 +265,52 @@ def test_only_the_composition_root_constructs_the_service() -> None:
         "\n".join(offenders)
     # the check sees a construction (it would catch one)
     assert CONSTRUCTION.search("svc = ControllerService(bus, codec, ctrl, clock, params)")
+
+
+def test_the_can_log_is_written_out_with_the_closing_frames(tmp_path: Path) -> None:
+    from hil.can.logtap import LoggingBus, open_reader
+
+    journal: list[str] = []
+    codec = Codec()
+    path = tmp_path / "bus.asc"
+    running = build_service(ServiceSetup(PARAMS, lockstep=True, can_log=CanLog(path)),
+                            _Recording(journal))
+    assert isinstance(running.bus, LoggingBus)
+    running.start()
+    running.close()
+    assert running.write_error is None
+    ids = [m.arbitration_id for m in open_reader(path)]
+    assert ids == [codec.frame_id("VALVE_CMD"), codec.frame_id("CTRL_STATUS")]
+    assert journal[-1] == "shutdown"  # the wrapped bus too
+
+
+def test_telemetry_opened_here_is_attached_and_closed_here() -> None:
+    running = build_service(
+        ServiceSetup(PARAMS, "pi", lockstep=True, telemetry=TelemetrySetup(enabled=False)),
+        _Recording([]), telemetry_extra={"machine_id": "m-1"})
+    tel = running.telemetry
+    assert tel is not None and running.owns_telemetry and running.endpoint == "off"
+    closed: list[bool] = []
+    tel.close = lambda: closed.append(True)
+    running.close()
+    config = tel.status()["config"]
+    assert config["controller"] == "pi" and config["machine_id"] == "m-1"
+    assert config["dt_s"] == PARAMS.dt_s and closed == [True]
+
+
+def test_a_callers_telemetry_is_attached_but_left_open() -> None:
+    from hil.telemetry.publisher import NullPublisher
+    from hil.telemetry.service import ServiceTelemetry
+
+    tel = ServiceTelemetry(NullPublisher())
+    closed: list[bool] = []
+    tel.close = lambda: closed.append(True)
+    running = build_service(ServiceSetup(PARAMS, lockstep=True), _Recording([]),
+                            telemetry=tel)
+    running.close()
+    assert tel.service is running.service and closed == []
+    journal: list[str] = []
+    with pytest.raises(ValueError, match=r"either setup\.telemetry or telemetry"):
+        build_service(ServiceSetup(PARAMS, telemetry=TelemetrySetup(enabled=False)),
+                      _Recording(journal), telemetry=tel)
+    assert journal == ["shutdown"]
