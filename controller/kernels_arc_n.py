@@ -1,7 +1,9 @@
 """One ARC-N step as a single function of plain numbers (what :mod:`controller.jit` compiles):
 the measurement conditioning of :mod:`controller.arc_n`, ARC's own kernel
-(:func:`controller.kernels.arc_kernel`) on the conditioned measurement, then ARC-N's rules
-after the law (bounded robust gain, leakage, rest park, reversal band).
+(:func:`controller.kernels.arc_kernel`) on the conditioned measurement (with the delay
+prediction: on the states predicted to the instant the command reaches the valve, by the
+observers' own models; :mod:`controller.arc_n` item 8), then ARC-N's rules after the law
+(bounded robust gain, leakage, rest park, reversal band).
 
 Like :mod:`controller.kernels` it holds no equations of its own: the filters are the pure
 functions the classes of :mod:`controller.observer` step through
@@ -167,7 +169,8 @@ def condition_kernel(reset_sample: bool, omega: float, p1: float, p2: float, Ps:
         tau = s[S_TAU]
         if tau > 0.0:
             # the valve got the last command tau after its sample: the one before it for the
-            # first tau of the period, then the last one (docs/tuning.md §5, delay prediction)
+            # first tau of the period, then the last one (docs/tuning.md, "The delay
+            # prediction")
             h = cn[N_PO_H]
             n_a = math.ceil(tau / h)
             ok, P, x, v = pressure_update(
@@ -210,7 +213,9 @@ def arc_n_kernel(
     In: as :func:`controller.kernels.arc_kernel` (the raw measurement), without the
     disturbance (it comes from the observer in ``s``), plus the ARC-N constants ``cn`` and
     state ``s`` (updated in place). Out: :func:`~controller.kernels.arc_kernel`'s tuple, the
-    diagnostics those of the command ARC-N sends (``P_L`` the conditioned load pressure)."""
+    diagnostics those of the command ARC-N sends (``P_L`` the conditioned load pressure; with
+    the delay prediction ``e_w``, ``P_L``, ``P_Ld``, ``e_p`` those the law saw ``tau`` ahead,
+    ``w_d`` and its rates the trajectory's at the sample)."""
     w, p1, p2, Ps = condition_kernel(not advance, omega, p1, p2, Ps, terms, beta[0], cn, s)
     if cn[N_DIST_FF] != 0.0:
         kind = int(cn[N_OBS_KIND])

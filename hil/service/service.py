@@ -323,8 +323,8 @@ class ControllerService:
         self._set_machine(step_failed(self.machine, reason, self.config.max_step_errors))
 
     def _tell_loop_delay(self, estimate_s: float) -> None:
-        """A control law that predicts its states over the loop delay (ARC-N, docs/tuning.md
-        §5, "The delay prediction") is told this tick's estimate [s] for its next command."""
+        """A control law that predicts its states over the loop delay (ARC-N, docs/tuning.md,
+        "The delay prediction") is told this tick's estimate [s] for its next command."""
         tell = getattr(self.controller, "set_loop_delay", None)
         if tell is not None and math.isfinite(estimate_s):
             tell(estimate_s)
