@@ -23,6 +23,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -53,6 +54,10 @@ CHUNK_STEPS = 1000
 ROWS_CACHE_CHUNKS = 64
 _ROWS_CACHE: collections.OrderedDict[tuple[object, ...], tuple[np.ndarray, np.ndarray]] = (
     collections.OrderedDict())
+#: chunks of link-motion grids kept per process (compiled path; 48 kB each): the plants of
+#: one truth (the runs of a campaign variant, one per controller) share them
+GRID_CACHE_CHUNKS = 64
+_GRID_CACHE: collections.OrderedDict[tuple[object, ...], np.ndarray] = collections.OrderedDict()
 
 
 @dataclass(frozen=True, slots=True)
@@ -268,9 +273,30 @@ class Plant:
             q, qd, _ = self.links.sample(j * (0.5 * self.dt))
             grid = along_grid(self.machine, q, qd, self.params.m_L, self._g_sin_alpha)
             return grid, grid.tolist()  # the Python step reads lists
+        return self._shared_grid(c, k.grid), None
+
+    def _shared_grid(self, c: int, kernel: Callable[..., None]) -> np.ndarray:
+        """Chunk c's grid (compiled path) from a small per-process cache keyed on what it is
+        computed from: the link motion, the step, the machine's polynomials, the payload and
+        the slope (equal inputs give the same bits; no kernel writes a grid). The runs of a
+        campaign variant (one per controller, same plant truth) compute it once."""
+        try:
+            key: tuple[object, ...] | None = (self.links, self.dt, c, self.machine,
+                                              self.params.m_L, self._g_sin_alpha)
+            grid = _GRID_CACHE.get(key)  # type: ignore[arg-type]
+        except TypeError:  # an unhashable link motion or machine: no sharing
+            key, grid = None, None
+        if grid is not None:
+            _GRID_CACHE.move_to_end(key)  # type: ignore[arg-type]
+            return grid
         fT, fdT = self._factor_rows(c)
-        return grid_from_rows(self.machine, fT, fdT, self.params.m_L, self._g_sin_alpha,
-                              k.grid), None
+        grid = grid_from_rows(self.machine, fT, fdT, self.params.m_L, self._g_sin_alpha,
+                              kernel)
+        if key is not None:
+            _GRID_CACHE[key] = grid
+            while len(_GRID_CACHE) > GRID_CACHE_CHUNKS:
+                _GRID_CACHE.popitem(last=False)
+        return grid
 
     def _load_chunk(self, c: int) -> None:
         """Make chunk c's grid the current one (computed by :meth:`prepare` ahead of time,

@@ -1,0 +1,52 @@
+"""A campaign task's runs share what depends only on the variant (the plant's link-motion
+grid): a variant's controllers compute it once, and the rows are those computed without
+sharing, to the last bit."""
+
+from __future__ import annotations
+
+import collections
+from pathlib import Path
+
+import pytest
+
+from hil.sim.campaign_spec import make_spec, spec_json
+from hil.sim.campaign_task import run_task
+from plant_emulator import plant as pplant
+from plant_emulator.jit import compiled_kernels
+from tests.hil.sim.test_campaign import comparable, short_scenario
+
+pytestmark = pytest.mark.skipif(compiled_kernels() is None,
+                                reason="numba switched off or missing")
+
+#: the short scenario's length [s]: 2400 plant steps, the grid's chunks 0, 1 and 2
+DURATION_S = 1.2
+CHUNKS_PER_RUN = 3
+VARIANTS = 3
+
+
+def test_a_variants_controllers_share_the_grid_and_the_rows_stay(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    spec = make_spec(VARIANTS, 7, {}, scenario=short_scenario(tmp_path, DURATION_S))
+    text = spec_json(spec)
+    computed: list[int] = []
+    real = pplant.grid_from_rows
+
+    def counting(*args):  # type: ignore[no-untyped-def]
+        computed.append(1)
+        return real(*args)
+
+    monkeypatch.setattr(pplant, "grid_from_rows", counting)
+
+    def rows(share: bool) -> list[dict]:
+        monkeypatch.setattr(pplant, "_GRID_CACHE", collections.OrderedDict())
+        monkeypatch.setattr(pplant, "GRID_CACHE_CHUNKS", 64 if share else 0)
+        computed.clear()
+        return comparable(run_task(text, range(VARIANTS)))
+
+    shared = rows(share=True)
+    assert len(computed) == VARIANTS * CHUNKS_PER_RUN  # once per variant, not per controller
+    alone = rows(share=False)
+    assert len(computed) >= VARIANTS * CHUNKS_PER_RUN * len(spec.controllers)  # each run's own
+    assert shared == alone
+    assert len(shared) == VARIANTS * len(spec.controllers)
+    assert len({r["rms_e_w"] for r in shared}) == len(shared)  # distinct runs, not one copied
