@@ -164,7 +164,10 @@ class SensorModel:
         self._exact = not c.noisy and not c.rippled and not any(
             (c.quant_omega, c.quant_theta, c.quant_p, c.quant_q))  # reading = truth
         self._ripple = PumpRipple(c.ripple_hz, c.ripple_bar, seed) if c.rippled else None
-        self._noise: list[list[float]] = []
+        #: the current block of NOISE_BLOCK rows of 8 normals, its rows as lists (what
+        #: measure() reads; made when first needed) and the next row's index in it
+        self._block = np.empty((0, 8))
+        self._noise: list[list[float]] | None = []
         self._noise_at = 0
         self._noisy = c.noisy
         self._quantised = any((c.quant_omega, c.quant_theta, c.quant_p, c.quant_q))
@@ -206,24 +209,31 @@ class SensorModel:
     def normals_ahead(self, count: int) -> np.ndarray:
         """The standard normals of the next ``count`` noisy samples, ``(count, 8)``: the
         rows :meth:`measure` would draw next, in order (the model moves past them, so reads
-        afterwards go on with the stream). For the compiled batch loop."""
+        afterwards go on with the stream). For the compiled batch loop: the blocks it needs
+        are drawn in one call (the same stream as one block at a time) and stay arrays."""
         out = np.empty((count, 8))
-        i = 0
-        while i < count:
-            if self._noise_at >= len(self._noise):
-                self._refill()
-            take = min(count - i, len(self._noise) - self._noise_at)
-            out[i:i + take] = self._noise[self._noise_at:self._noise_at + take]
-            self._noise_at += take
-            i += take
+        at, block = self._noise_at, self._block
+        take = min(count, block.shape[0] - at)
+        out[:take] = block[at:at + take]
+        rest = count - take
+        if rest <= 0:
+            self._noise_at = at + take
+            return out
+        n_blocks = -(-rest // NOISE_BLOCK)
+        drawn = self._rng.standard_normal((n_blocks * NOISE_BLOCK, 8))
+        out[take:] = drawn[:rest]
+        last = (n_blocks - 1) * NOISE_BLOCK  # the last block drawn is the current one
+        self._block, self._noise, self._noise_at = drawn[last:], None, rest - last
         return out
 
     def _normals(self) -> list[float]:
         """The next 8 standard normals of the seeded stream (drawn NOISE_BLOCK at a time)."""
         i = self._noise_at
-        if i >= len(self._noise):
+        if i >= self._block.shape[0]:
             self._refill()
             i = 0
+        if self._noise is None:  # a block normals_ahead() drew
+            self._noise = self._block.tolist()
         self._noise_at = i + 1
         return self._noise[i]
 
@@ -232,12 +242,13 @@ class SensorModel:
         :data:`NOISE_BLOCK` samples). The stream is the same, drawn earlier: a real-time
         loop calls this in its idle time, after the period's frames are out, so that no
         sample waits for the draw (docs/realtime.md, the sensor set late every 0.5 s)."""
-        if self._noisy and self._noise_at >= len(self._noise):
+        if self._noisy and self._noise_at >= self._block.shape[0]:
             self._refill()
 
     def _refill(self) -> None:
         """The next NOISE_BLOCK rows of 8 standard normals of the seeded stream."""
-        self._noise = self._rng.standard_normal((NOISE_BLOCK, 8)).tolist()
+        self._block = self._rng.standard_normal((NOISE_BLOCK, 8))
+        self._noise = self._block.tolist()
         self._noise_at = 0
 
     def measure(

@@ -127,3 +127,33 @@ def test_bad_configs():
     with pytest.raises(SensorConfigError, match="sigma_p"):
         SensorConfig(sigma_p=-1.0)
     assert SensorConfigError.user_error is True
+
+
+@pytest.mark.parametrize("blocks, rows", [(0, 0), (0, 5), (3, 17)])
+def test_normals_ahead_draws_its_blocks_at_once_on_the_same_stream(blocks: int, rows: int,
+                                                                   monkeypatch) -> None:
+    """normals_ahead (the compiled batch loop's noise) draws every block it needs in one call
+    and keeps them as arrays, never block by block through the samples' lists: the rows are
+    those the samples would have drawn, and the samples after them go on with the stream."""
+    from plant_emulator.sensors import NOISE_BLOCK
+
+    count = blocks * NOISE_BLOCK + rows  # (3, 17): across three block boundaries
+    cfg = sensor_preset("realistic")
+    a, b = SensorModel(cfg, seed=11), SensorModel(cfg, seed=11)
+    a.measure(0.0, 0.1, 0.0, 100.0, 50.0, 255.0, Q)  # the first block, one row used
+    b.measure(0.0, 0.1, 0.0, 100.0, 50.0, 255.0, Q)
+    refills: list[int] = []
+    real = b._refill
+
+    def counting() -> None:
+        refills.append(b._noise_at)
+        real()
+
+    monkeypatch.setattr(b, "_refill", counting)
+    ahead = b.normals_ahead(count)
+    assert ahead.shape == (count, 8)
+    assert np.array_equal(ahead, np.array([a._normals() for _ in range(count)]).reshape(-1, 8))
+    assert refills == []
+    for _ in range(NOISE_BLOCK + 3):  # the samples after them, into the next block
+        ra = a.measure(0.0, 0.1, 0.0, 100.0, 50.0, 255.0, Q)
+        assert b.measure(0.0, 0.1, 0.0, 100.0, 50.0, 255.0, Q) == ra
