@@ -156,14 +156,21 @@ class Plant:
         """A plant for ``scenario``: its payload, slope, beta_e (if set) and initial state
         override ``params`` (default: the shipped ``params.toml``); its machine (if set)
         replaces ``machine.toml``."""
+        return cls(cls.scenario_params(scenario, params), scenario.links, dt,
+                   machine=scenario.machine, **kwargs)
+
+    @staticmethod
+    def scenario_params(scenario: Scenario, params: PlantParams | None = None) -> PlantParams:
+        """The true parameters of :meth:`from_scenario`'s plant (built once, they serve
+        every plant of that scenario: ``Plant(them, scenario.links, dt,
+        machine=scenario.machine)``)."""
         base = params if params is not None else load_plant_params()
         over: dict[str, object] = {"m_L": scenario.m_L, "alpha": scenario.slope_rad}
         if scenario.beta_e is not None:
             over["beta_e"] = scenario.beta_e
         if scenario.initial:
             over["initial"] = dict(scenario.initial)
-        return cls(with_overrides(base, over, f"scenario {scenario.name}"), scenario.links,
-                   dt, machine=scenario.machine, **kwargs)
+        return with_overrides(base, over, f"scenario {scenario.name}")
 
     def __getstate__(self) -> dict[str, object]:
         """Picklable and copyable: the compiled kernels are fetched again on unpickling."""

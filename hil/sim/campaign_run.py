@@ -23,7 +23,7 @@ from typing import Any
 
 from hil.common.child import spawn_children_ignore_cwd
 from hil.sim.campaign_spec import CampaignError, CampaignSpec, spec_json
-from hil.sim.campaign_task import run_one, run_task
+from hil.sim.campaign_task import run_task, run_variant
 from hil.sim.campaign_variants import context
 
 #: runs (variant x controller) one task holds, about a second of work
@@ -159,7 +159,7 @@ def run_campaign(
         if stop.is_set():
             break
         t_variant = time.perf_counter()
-        rows_of_variant = [run_one(ctx, k, c) for c in spec.controllers]
+        rows_of_variant = run_variant(ctx, k, spec.controllers)
         timed.append(time.perf_counter() - t_variant)
         keep(rows_of_variant)
     if rest and len(timed) == len(head) and not stop.is_set():
@@ -184,7 +184,7 @@ def run_campaign(
                 for k in task:
                     if stop.is_set():
                         break
-                    rows_of_task += [run_one(ctx, k, c) for c in spec.controllers]
+                    rows_of_task += run_variant(ctx, k, spec.controllers)
                 keep(rows_of_task)  # (a stop keeps the variants it finished)
                 if stop.is_set():
                     break

@@ -1,6 +1,6 @@
-"""A campaign task's runs share what depends only on the variant (the plant's link-motion
-grid): a variant's controllers compute it once, and the rows are those computed without
-sharing, to the last bit."""
+"""A campaign task's runs share what depends only on the variant (its scenario, the plant's
+parameters and link-motion grid): a variant's controllers build or compute them once, and
+the rows are those computed without sharing, to the last bit."""
 
 from __future__ import annotations
 
@@ -9,8 +9,10 @@ from pathlib import Path
 
 import pytest
 
+from hil.sim import campaign_task
 from hil.sim.campaign_spec import make_spec, spec_json
-from hil.sim.campaign_task import run_task
+from hil.sim.campaign_task import run_one, run_task, run_variant
+from hil.sim.campaign_variants import context
 from plant_emulator import plant as pplant
 from plant_emulator.jit import compiled_kernels
 from tests.hil.sim.test_campaign import comparable, short_scenario
@@ -50,3 +52,24 @@ def test_a_variants_controllers_share_the_grid_and_the_rows_stay(
     assert shared == alone
     assert len(shared) == VARIANTS * len(spec.controllers)
     assert len({r["rms_e_w"] for r in shared}) == len(shared)  # distinct runs, not one copied
+
+
+def test_a_variant_is_built_once_for_its_controllers(tmp_path: Path,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    """run_variant (what a task and the calibration runs call) gives run_one's row for each
+    controller, in order, with the variant's scenario built once, not once per controller."""
+    spec = make_spec(2, 3, {}, scenario=short_scenario(tmp_path, 0.6))
+    ctx = context(spec_json(spec))
+    alone = [run_one(ctx, 1, c) for c in spec.controllers]
+    built: list[int] = []
+    real = campaign_task.variant_scenario
+
+    def counting(ctx, variant, v):  # type: ignore[no-untyped-def]
+        built.append(variant)
+        return real(ctx, variant, v)
+
+    monkeypatch.setattr(campaign_task, "variant_scenario", counting)
+    rows = run_variant(ctx, 1, spec.controllers)
+    assert [r["controller"] for r in rows] == list(spec.controllers)
+    assert comparable(rows) == comparable(alone)
+    assert built == [1]
