@@ -133,8 +133,11 @@ def parse_controllers(text: str) -> tuple[str, ...]:
     return tuple(names)
 
 
-#: the modules outside ``controller/`` and ``plant_emulator/`` (hashed whole) whose code
-#: computes a row; part of the code digest that a resume checks (:func:`code_digest`)
+#: the packages whose every ``.py`` file computes a row (the pure layers and their helpers:
+#: purekit builds the per-step records); part of the code digest a resume checks
+ROW_CODE_PACKAGES = ("controller", "plant_emulator", "purekit")
+#: the modules outside :data:`ROW_CODE_PACKAGES` (hashed whole) whose code computes a row;
+#: part of the code digest that a resume checks (:func:`code_digest`)
 ROW_CODE_MODULES = ("hil.sim.campaign_spec", "hil.sim.campaign_variants",
                     "hil.sim.campaign_metrics", "hil.sim.campaign_task",
                     "hil.sim.compiled_loop", "hil.sim.loop", "hil.runs.collector")
@@ -144,7 +147,8 @@ INPUT_NAMES: dict[str, str] = {
     "scenario": "the scenario (--scenario: its values)",
     "plant": "the plant parameters (plant_emulator/params.toml)",
     "machine": "the emulated machine (plant_emulator/machine.toml or the scenario's own)",
-    "code": "the code that computes a row (controller/, plant_emulator/, the batch loop)",
+    "code": "the code that computes a row (controller/, plant_emulator/, purekit/, the batch "
+            "loop)",
 }
 
 
@@ -169,18 +173,17 @@ def _value_digest(obj: Any) -> str:
 
 @functools.lru_cache(maxsize=1)
 def code_digest() -> str:
-    """A digest of the source that computes a row: every ``.py`` file of ``controller/`` and
-    ``plant_emulator/`` and the modules of :data:`ROW_CODE_MODULES`, with the version (once
-    per process: the code that runs is the code that was imported)."""
+    """A digest of the source that computes a row: every ``.py`` file of the packages of
+    :data:`ROW_CODE_PACKAGES` and the modules of :data:`ROW_CODE_MODULES`, with the version
+    (once per process: the code that runs is the code that was imported)."""
     import importlib
 
-    import controller
-    import plant_emulator
     from hil import version
 
     files: list[Path] = []
-    for pkg in (controller, plant_emulator):
-        files += sorted(Path(pkg.__file__).parent.rglob("*.py"))
+    for name in ROW_CODE_PACKAGES:
+        pkg_file = importlib.import_module(name).__file__ or ""
+        files += sorted(Path(pkg_file).parent.rglob("*.py"))
     files += [Path(importlib.import_module(m).__file__ or "") for m in ROW_CODE_MODULES]
     h = hashlib.sha256(version().encode())
     for f in files:

@@ -106,6 +106,7 @@ def test_a_folder_without_recorded_inputs_is_refused(tmp_path: Path) -> None:
 
 def test_the_code_digest_covers_the_row_code() -> None:
     assert campaign_spec.code_digest() == campaign_spec.code_digest()
+    assert {"controller", "plant_emulator", "purekit"} <= set(campaign_spec.ROW_CODE_PACKAGES)
     assert {"hil.sim.campaign_variants", "hil.sim.campaign_metrics", "hil.sim.campaign_task",
             "hil.sim.compiled_loop", "hil.sim.loop"} <= set(campaign_spec.ROW_CODE_MODULES)
     assert _spec_inputs_keys() == set(campaign_spec.INPUT_NAMES)
