@@ -121,9 +121,12 @@ def test_a_clean_run_tracks_and_the_faults_change_it(rows: dict[str, Row]) -> No
 def test_hil_faults_writes_the_matrix(tmp_path: Path, capsys: pytest.CaptureFixture[str]
                                       ) -> None:
     out = tmp_path / "m"
-    assert main(["faults", "--out", str(out), "--only", "SWING_STATE", "--keep-runs"]) == 0
+    # one row through the command (every row's run is judged by the tests above)
+    only = "drop SWING_STATE"
+    assert main(["faults", "--out", str(out), "--only", only, "--keep-runs"]) == 0
     doc = json.loads((out / "matrix.json").read_text())
-    assert [d["fault"] for d in doc] == [c.name for c in CASES if "SWING_STATE" in c.name]
+    assert [d["fault"] for d in doc] == [c.name for c in CASES if only in c.name]
+    assert len(doc) == 1
     for d in doc:
         assert set(d) >= {"fault", "expected", "detected", "time_to_safe_ms", "max_abs_e_w",
                           "max_p_bar", "recovered", "lost_records", "ok", "reaction_ms",
