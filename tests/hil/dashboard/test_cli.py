@@ -124,7 +124,7 @@ def test_setuptools_ships_every_static_file() -> None:
             "dashboard/static/uPlot.LICENSE"} <= set(files)
     missing = [f for f in files if not any(fnmatch.fnmatch(f, p) for p in patterns)]
     assert not missing, f"not in [tool.setuptools.package-data] hil: {missing}"
-    deps = " ".join(cfg["project"]["dependencies"])
+    deps = " ".join(cfg["project"]["optional-dependencies"]["lab"])  # the dashboard is lab
     for dist in ("starlette", "uvicorn", "websockets"):
         assert dist in deps
 
