@@ -1,7 +1,8 @@
 """Top-level pytest hooks: the `vcan` marker skips tests unless a real SocketCAN vcan0 exists;
-the run is split over pytest-xdist workers (pyproject.toml addopts: ``-n 2 --dist
-loadgroup``) with the real-time tests kept together on one worker; the compiled kernels are
-loaded once per worker; ``hil_cli`` runs a ``hil`` command in this process.
+the run is split over pytest-xdist workers (pyproject.toml addopts: ``-n auto`` (one per CPU,
+at most 4) ``--dist loadgroup``) with the real-time tests kept together on one worker; the
+compiled kernels are loaded once per worker; ``hil_cli`` runs a ``hil`` command in this
+process. ``-n 0`` runs everything in this one process.
 
 Fixtures of individual areas live in their own conftest files (e.g. tests/vcan/conftest.py).
 """
