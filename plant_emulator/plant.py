@@ -58,6 +58,10 @@ _ROWS_CACHE: collections.OrderedDict[tuple[object, ...], tuple[np.ndarray, np.nd
 #: one truth (the runs of a campaign variant, one per controller) share them
 GRID_CACHE_CHUNKS = 64
 _GRID_CACHE: collections.OrderedDict[tuple[object, ...], np.ndarray] = collections.OrderedDict()
+#: stacks of consecutive chunks' grids kept per process (what the compiled batch loop reads
+#: for a block of periods: 1 MB for 10 s of run)
+GRID_STACKS_CACHED = 2
+_STACK_CACHE: collections.OrderedDict[tuple[object, ...], np.ndarray] = collections.OrderedDict()
 
 
 @dataclass(frozen=True, slots=True)
@@ -304,6 +308,30 @@ class Plant:
             while len(_GRID_CACHE) > GRID_CACHE_CHUNKS:
                 _GRID_CACHE.popitem(last=False)
         return grid
+
+    def link_grids(self, ch0: int, ch1: int) -> np.ndarray:
+        """The grids of chunks ``ch0 .. ch1`` stacked, ``(ch1 - ch0 + 1, 3, 2 CHUNK_STEPS +
+        1)``, each as :meth:`_load_chunk` loads it (it loads them in turn; compiled path: the
+        compiled batch loop's link terms). Shared like the chunks' own grids, keyed on the
+        same inputs (never to be written): the runs of one truth stack them once."""
+        try:
+            key: tuple[object, ...] | None = (self.links, self.dt, ch0, ch1, self.machine,
+                                              self.params.m_L, self._g_sin_alpha)
+            grids = _STACK_CACHE.get(key)  # type: ignore[arg-type]
+        except TypeError:  # an unhashable link motion or machine: no sharing
+            key, grids = None, None
+        if grids is not None:
+            _STACK_CACHE.move_to_end(key)  # type: ignore[arg-type]
+            return grids
+        grids = np.empty((ch1 - ch0 + 1, 3, 2 * CHUNK_STEPS + 1))
+        for ch in range(ch0, ch1 + 1):
+            self._load_chunk(ch)
+            grids[ch - ch0] = self._grid
+        if key is not None and self._jit is not None:
+            _STACK_CACHE[key] = grids
+            while len(_STACK_CACHE) > GRID_STACKS_CACHED:
+                _STACK_CACHE.popitem(last=False)
+        return grids
 
     def _load_chunk(self, c: int) -> None:
         """Make chunk c's grid the current one (computed by :meth:`prepare` ahead of time,

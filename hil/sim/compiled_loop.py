@@ -495,14 +495,10 @@ class _Compiled:
     def _grids(self, k0: int, m: int) -> tuple[int, np.ndarray]:
         """``(ch0, grids)``: the link grid of every chunk that periods ``k0 - 1 .. k0 + m - 2``
         integrate through (as the plant loads them), ``grids[i]`` for chunk ``ch0 + i``."""
-        plant, n_per = self.plant, self.n_per
+        n_per = self.n_per
         ch0 = (k0 - 1) * n_per // CHUNK_STEPS
         ch1 = ((k0 + m - 1) * n_per - 1) // CHUNK_STEPS
-        grids = np.empty((ch1 - ch0 + 1, 3, 2 * CHUNK_STEPS + 1))
-        for ch in range(ch0, ch1 + 1):
-            plant._load_chunk(ch)
-            grids[ch - ch0] = plant._grid
-        return ch0, grids
+        return ch0, self.plant.link_grids(ch0, ch1)  # (the runs of one truth share them)
 
     def _sync(self) -> None:
         """The plant, controller and limiter objects as the reference loop leaves them."""

@@ -1,11 +1,13 @@
-"""The compiled plant's link-motion grids are shared between plants of one truth (the runs of
-a campaign variant, one per controller): computed once, the same numbers as computed anew."""
+"""The compiled plant's link-motion grids (and their stacks, what the compiled batch loop
+reads) are shared between plants of one truth (the runs of a campaign variant, one per
+controller): computed once, the same numbers as computed anew."""
 
 from __future__ import annotations
 
 import collections
 import dataclasses
 
+import numpy as np
 import pytest
 
 from plant_emulator import plant as pplant
@@ -33,6 +35,7 @@ def _run(p: Plant) -> tuple[list[float], pplant.PlantTruth]:
 def computed(monkeypatch: pytest.MonkeyPatch) -> list[float]:
     """An empty grid cache; the payload of every grid computed from now on."""
     monkeypatch.setattr(pplant, "_GRID_CACHE", collections.OrderedDict())
+    monkeypatch.setattr(pplant, "_STACK_CACHE", collections.OrderedDict())
     calls: list[float] = []
     real = pplant.grid_from_rows
 
@@ -72,3 +75,20 @@ def test_another_payload_slope_or_machine_gets_its_own_grid(computed: list[float
     assert all(r != base for r in shared)
     pplant._GRID_CACHE.clear()
     assert [_run(Plant.from_scenario(s)) for s in others] == shared
+
+
+def test_the_stacked_grids_are_the_chunks_and_shared_by_one_truth(computed: list[float]
+                                                                  ) -> None:
+    """link_grids (the compiled batch loop's link terms for a block) stacks the chunks as
+    the plant loads them; a second plant of that truth gets the same stack without computing
+    or copying, a plant of another payload its own."""
+    sc = load_scenario("paper-slope")
+    a, b = Plant.from_scenario(sc), Plant.from_scenario(sc)
+    stack = a.link_grids(1, 3)
+    assert stack.shape == (3, 3, 2 * CHUNK_STEPS + 1) and len(computed) == 3
+    assert b.link_grids(1, 3) is stack and len(computed) == 3
+    for ch in (1, 2, 3):
+        b._load_chunk(ch)
+        assert np.array_equal(stack[ch - 1], b._grid)
+    other = Plant.from_scenario(dataclasses.replace(sc, m_L=sc.m_L + 1.0)).link_grids(1, 3)
+    assert other is not stack and not np.array_equal(other, stack)

@@ -41,7 +41,9 @@ def test_a_variants_controllers_share_the_grid_and_the_rows_stay(
 
     def rows(share: bool) -> list[dict]:
         monkeypatch.setattr(pplant, "_GRID_CACHE", collections.OrderedDict())
+        monkeypatch.setattr(pplant, "_STACK_CACHE", collections.OrderedDict())
         monkeypatch.setattr(pplant, "GRID_CACHE_CHUNKS", 64 if share else 0)
+        monkeypatch.setattr(pplant, "GRID_STACKS_CACHED", 2 if share else 0)
         computed.clear()
         return comparable(run_task(text, range(VARIANTS)))
 
