@@ -85,19 +85,33 @@ def _restore_root_logging():
     root.setLevel(level)
 
 
+#: the kinds of batch loop the tests run (controller, parameter set): numba compiles one
+#: machine code per kind (the plain ARC and PI, and ARC-N on conditioned measurements)
+LOOP_KINDS = (("arc", "arc-n"), ("arc", "arc-paper"), ("pi", "arc-paper"))
+
+
 @pytest.fixture(scope="session", autouse=True)
 def compiled_kernels() -> None:
-    """The numba kernels (controller step, plant RK4 and grids, the batch loop) compiled or
-    loaded from numba's on-disk cache once per test process (each xdist worker), before its
-    first test: no test pays for them, whichever runs first (docs/tuning.md §4). With
-    ``SWING_HIL_JIT=0`` each returns None and nothing is compiled."""
+    """The numba kernels (controller step, plant RK4 and grids, the batch loop of each kind in
+    :data:`LOOP_KINDS`) compiled or loaded from numba's on-disk cache once per test process
+    (each xdist worker), before its first test: no test pays for them, whichever runs first,
+    and in a fresh checkout the ``hil`` processes the tests start find them compiled
+    (docs/tuning.md §4). With ``SWING_HIL_JIT=0`` nothing is compiled."""
+    import inspect
+
     from controller import jit
-    from hil.sim import compiled_loop
+    from controller.params import load_controller_params
+    from hil.sim import batch, compiled_loop
     from plant_emulator.plant import compiled_kernels as plant_kernels
+    from plant_emulator.scenario import load_scenario
 
     jit.kernels()
     plant_kernels()
     compiled_loop.compiled()
+    plant_dt = inspect.signature(batch.run_batch).parameters["plant_dt"].default
+    scenario = load_scenario("const-flat")
+    for controller, params in LOOP_KINDS:
+        batch.load_loop(scenario, controller, load_controller_params(params), plant_dt)
 
 
 @dataclass(frozen=True)

@@ -59,6 +59,21 @@ def test_ci_runs_the_long_soak() -> None:
     assert any(w[i:i + 2] == ["-m", "soak_long"] for w in lines for i in range(len(w))), lines
 
 
+def test_the_kernels_and_every_loop_kind_are_loaded_before_the_first_test() -> None:
+    """The session fixture ``compiled_kernels`` (autouse) loaded them in this process."""
+    from controller import jit
+    from controller.params import load_controller_params
+    from hil.sim import batch, compiled_loop
+    from tests.conftest import LOOP_KINDS
+
+    if not jit.enabled():
+        pytest.skip("numba switched off")
+    assert "k" in jit._loaded and "k" in compiled_loop._compiled  # (no call here loads them)
+    kinds = {(c, load_controller_params(p).conditioned) for c, p in LOOP_KINDS}
+    assert kinds == {("arc", True), ("arc", False), ("pi", False)}
+    assert kinds <= batch._LOADED
+
+
 def test_hil_cli_gives_the_exit_code_and_output_of_argparse_and_of_main(hil_cli) -> None:
     res = hil_cli("simulate", "--seed", "-1")
     assert res.returncode == 2 and "--seed" in res.stderr and res.stdout == ""
