@@ -62,9 +62,10 @@ def schema() -> Any:
     return s
 
 
-def _write_parquet(path: Path, rows: Sequence[dict[str, Any]]) -> None:
+def _write_parquet(path: Path, rows: Sequence[dict[str, Any]]) -> Any:
     """``rows`` as a parquet file at ``path``, written to a temporary name and renamed; a
-    failed write (a full disk) is an :class:`OutputPathError` naming ``path``."""
+    failed write (a full disk) is an :class:`OutputPathError` naming ``path``. Returns the
+    table written (a ``pyarrow.Table``)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -74,6 +75,7 @@ def _write_parquet(path: Path, rows: Sequence[dict[str, Any]]) -> None:
             pq.write_table(table, tmp)
     except OSError as exc:  # pyarrow's write errors are OSErrors too
         raise _write_error(path, exc) from None
+    return table
 
 
 def _write_error(path: Path, exc: OSError) -> OutputPathError:
@@ -140,6 +142,9 @@ class CampaignStore:
         self.spec = spec
         self.parts = root / PARTS
         self.notify = notify or (lambda message: None)
+        #: the rows of the parts this store wrote, as read_rows gives them back (rows()
+        #: reads only the others: 250 part files of a 1000-variant campaign cost ~0.5 s)
+        self._written: dict[Path, list[dict[str, Any]]] = {}
 
     @classmethod
     def open(cls, root: Path | str, spec: CampaignSpec, fresh: bool = False,
@@ -216,7 +221,7 @@ class CampaignStore:
         seen: dict[tuple[int, str], dict[str, Any]] = {}
         for path in self.part_files():
             try:
-                part = read_rows(path)
+                part = self._written.get(path) or read_rows(path)
             except (OSError, ValueError) as exc:  # pyarrow.ArrowInvalid is a ValueError
                 with contextlib.suppress(OSError):
                     path.unlink()
@@ -240,7 +245,7 @@ class CampaignStore:
             return None
         first = min(r["variant"] for r in rows)
         path = self.parts / f"part-{first:07d}-{uuid.uuid4().hex[:8]}.parquet"
-        _write_parquet(path, rows)
+        self._written[path] = _write_parquet(path, rows).to_pylist()
         return path
 
     def merge(self, rows: Sequence[dict[str, Any]]) -> list[Path]:
