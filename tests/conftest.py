@@ -9,7 +9,10 @@ Fixtures of individual areas live in their own conftest files (e.g. tests/vcan/c
 
 from __future__ import annotations
 
+import fcntl
 import signal
+import tempfile
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,6 +60,60 @@ def xdist_group_of(item: pytest.Item) -> str | None:
     return None
 
 
+def _lock_path(uid: str) -> Path:
+    """The lock file of the xdist run ``uid`` (its gate: the same name + ``.gate``)."""
+    return Path(tempfile.gettempdir()) / f"swing-hil-tests-{uid}.lock"
+
+
+def _run_lock(config: pytest.Config) -> Path | None:
+    """The lock file the workers of this one run share (None outside an xdist worker): keyed
+    on xdist's run id, so two runs (two people in one checkout) never wait for each other."""
+    uid = getattr(config, "workerinput", {}).get("testrunuid")
+    return None if uid is None else _lock_path(uid)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """The controller process of an xdist run names the run (xdist's ``--testrunuid``, given
+    to every worker), so that it can remove the run's lock files at the end."""
+    if getattr(config, "workerinput", None) is None and hasattr(config.option, "testrunuid") \
+            and config.option.testrunuid is None:
+        config.option.testrunuid = uuid.uuid4().hex
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None):
+    """A ``realtime`` test runs alone: while it (with its fixtures) runs, no other worker runs
+    a test, so its processes get the CPUs a real-time run is made for. Every other test holds
+    the run's lock shared, a realtime test exclusively; a realtime test first takes the gate
+    (a second lock) so that no new test starts while it waits for the running ones to end."""
+    lock = _run_lock(item.config)
+    if lock is None:
+        yield
+        return
+    realtime = item.get_closest_marker("realtime") is not None
+    with open(f"{lock}.gate", "a+b") as gate, open(lock, "a+b") as main:
+        fcntl.flock(gate, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(main, fcntl.LOCK_EX if realtime else fcntl.LOCK_SH)
+        finally:
+            if not realtime:
+                fcntl.flock(gate, fcntl.LOCK_UN)
+        try:
+            yield
+        finally:
+            fcntl.flock(main, fcntl.LOCK_UN)
+            if realtime:
+                fcntl.flock(gate, fcntl.LOCK_UN)
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    """The controller process of an xdist run removes the workers' lock files."""
+    uid = getattr(session.config.option, "testrunuid", None)
+    if getattr(session.config, "workerinput", None) is None and uid:
+        for suffix in ("", ".gate"):
+            Path(f"{_lock_path(uid)}{suffix}").unlink(missing_ok=True)
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Mark every `vcan` test as skipped when vcan0 does not exist here, and put every test
     that needs it into its pytest-xdist group (:func:`xdist_group_of`; with xdist installed)."""
@@ -88,6 +145,8 @@ def _restore_root_logging():
 #: the kinds of batch loop the tests run (controller, parameter set): numba compiles one
 #: machine code per kind (the plain ARC and PI, and ARC-N on conditioned measurements)
 LOOP_KINDS = (("arc", "arc-n"), ("arc", "arc-paper"), ("pi", "arc-paper"))
+#: the loop kinds (hil.sim.batch's keys) :func:`compiled_kernels` loaded at the session start
+LOADED_AT_START: set[tuple[str, bool]] = set()
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -112,6 +171,7 @@ def compiled_kernels() -> None:
     scenario = load_scenario("const-flat")
     for controller, params in LOOP_KINDS:
         batch.load_loop(scenario, controller, load_controller_params(params), plant_dt)
+    LOADED_AT_START.update(batch._LOADED)
 
 
 @dataclass(frozen=True)

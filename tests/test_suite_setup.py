@@ -4,13 +4,14 @@
 
 from __future__ import annotations
 
+import fcntl
 import shlex
 import sys
 from pathlib import Path
 
 import pytest
 
-from tests.conftest import REALTIME_GROUP, CliTimeoutError, xdist_group_of
+from tests.conftest import REALTIME_GROUP, CliTimeoutError, _run_lock, xdist_group_of
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -63,15 +64,41 @@ def test_the_kernels_and_every_loop_kind_are_loaded_before_the_first_test() -> N
     """The session fixture ``compiled_kernels`` (autouse) loaded them in this process."""
     from controller import jit
     from controller.params import load_controller_params
-    from hil.sim import batch, compiled_loop
-    from tests.conftest import LOOP_KINDS
+    from hil.sim import compiled_loop
+    from tests.conftest import LOADED_AT_START, LOOP_KINDS
 
     if not jit.enabled():
         pytest.skip("numba switched off")
     assert "k" in jit._loaded and "k" in compiled_loop._compiled  # (no call here loads them)
     kinds = {(c, load_controller_params(p).conditioned) for c, p in LOOP_KINDS}
     assert kinds == {("arc", True), ("arc", False), ("pi", False)}
-    assert kinds <= batch._LOADED
+    assert kinds <= LOADED_AT_START
+
+
+def _try_lock(path: Path, how: int) -> bool:
+    """Whether this run's lock ``path`` can be taken ``how`` right now (a new open file)."""
+    with open(path, "a+b") as fh:
+        try:
+            fcntl.flock(fh, how | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return False
+        fcntl.flock(fh, fcntl.LOCK_UN)
+        return True
+
+
+@pytest.mark.realtime
+def test_a_realtime_test_holds_the_runs_lock_alone(request: pytest.FixtureRequest) -> None:
+    lock = _run_lock(request.config)
+    if lock is None:
+        pytest.skip("not an xdist worker")
+    assert not _try_lock(lock, fcntl.LOCK_SH)  # no other test may start or run meanwhile
+
+
+def test_other_tests_share_the_runs_lock(request: pytest.FixtureRequest) -> None:
+    lock = _run_lock(request.config)
+    if lock is None:
+        pytest.skip("not an xdist worker")
+    assert _try_lock(lock, fcntl.LOCK_SH) and not _try_lock(lock, fcntl.LOCK_EX)
 
 
 def test_hil_cli_gives_the_exit_code_and_output_of_argparse_and_of_main(hil_cli) -> None:
