@@ -150,12 +150,14 @@ LOADED_AT_START: set[tuple[str, bool]] = set()
 
 
 @pytest.fixture(scope="session", autouse=True)
-def compiled_kernels() -> None:
+def compiled_kernels(request: pytest.FixtureRequest) -> None:
     """The numba kernels (controller step, plant RK4 and grids, the batch loop of each kind in
     :data:`LOOP_KINDS`) compiled or loaded from numba's on-disk cache once per test process
     (each xdist worker), before its first test: no test pays for them, whichever runs first,
     and in a fresh checkout the ``hil`` processes the tests start find them compiled
-    (docs/tuning.md §4). With ``SWING_HIL_JIT=0`` nothing is compiled."""
+    (docs/tuning.md §4). With ``SWING_HIL_JIT=0`` nothing is compiled. A run of only `vcan`
+    tests (the qemu VM, .ci/vcan-part.sh) loads just the step and plant kernels the host
+    compiled for it: compiling the batch loops under software emulation takes many minutes."""
     import inspect
 
     from controller import jit
@@ -166,6 +168,9 @@ def compiled_kernels() -> None:
 
     jit.kernels()
     plant_kernels()
+    items = request.session.items
+    if items and all(item.get_closest_marker("vcan") is not None for item in items):
+        return
     compiled_loop.compiled()
     plant_dt = inspect.signature(batch.run_batch).parameters["plant_dt"].default
     scenario = load_scenario("const-flat")
