@@ -1,5 +1,5 @@
-"""Issue 15's table: ARC today, ARC-N (set swing-hil-machine) and DRC at each sensor noise
-level and seed, flat and slope (batch simulation; figures are deterministic).
+"""The sensor-noise table (docs/tuning.md): the paper's ARC, ARC-N (set arc-n) and DRC at each
+sensor noise level and seed, flat and slope (batch simulation; figures are deterministic).
 
 Rows: the issue's noise levels (``realistic`` with the sigmas overridden, no delay), the
 1e-3 / 1 bar / 1 mrad level with 2 ms of loop delay, and the ``machine`` preset (with the

@@ -1,7 +1,7 @@
 """The figures of a run drawn by a helper process that imports matplotlib while the run goes.
 
 ``hil simulate`` spends about as long importing matplotlib and drawing its three figures
-(~0.9 s here) as on everything else (imports, numba's cached kernels, the run, the CSV).
+(about a second) as on everything else (imports, numba's cached kernels, the run, the CSV).
 :class:`PlotProcess` forks a helper at the command's start: it imports matplotlib on the
 other core while the command runs, then draws the figures it is sent
 (:func:`hil.runs.plots.plot_run`, the same function, the same files) and answers with their
@@ -37,7 +37,8 @@ JOIN_S = 2.0
 #: figures of a run drawn by a child the helper forks per request (hil.runs.plots.RUN_FIGURES;
 #: the three take about as long each, so one there and two here splits them best on 2 cores)
 FORKED_FIGURES = ("velocity",)
-#: seconds a figure request may take the helper (~0.5 s here) before they are drawn here
+#: seconds a figure request may take the helper (a figure takes about half a second) before
+#: they are drawn here
 REPLY_TIMEOUT_S = 60.0
 
 

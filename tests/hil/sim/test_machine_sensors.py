@@ -1,7 +1,8 @@
-"""Issue 15's figures at fixed seeds: ARC-N (set arc-n) with the sensors of a
-real excavator (preset ``machine``) and 2 ms of loop delay, against today's ARC and DRC.
+"""The machine-sensor figures at fixed seeds (docs/tuning.md, the default parameter set):
+ARC-N (set arc-n) with the sensors of a real excavator (preset ``machine``) and 2 ms of
+loop delay, against the paper's ARC and DRC.
 
-Batch runs are deterministic, so the tests assert the issue's goals themselves (RMS on every
+Batch runs are deterministic, so the tests assert the goals themselves (RMS on every
 seed, saturation, relief, ideal sensors, DRC, the valve sign changes on both grounds: on flat
 ground 46-58 before the valve was parked at rest, 0-2 since; docs/tuning.md §5).
 """
