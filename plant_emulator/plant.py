@@ -25,7 +25,7 @@ import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 
@@ -48,6 +48,8 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = ["Plant", "PlantState", "PlantTruth"]
 
+_V = TypeVar("_V")
+
 #: RK4 steps per chunk of precomputed link-motion terms
 CHUNK_STEPS = 1000
 #: chunks of link-motion factor rows kept per process (compiled path; 224 kB each)
@@ -62,6 +64,26 @@ _GRID_CACHE: collections.OrderedDict[tuple[object, ...], np.ndarray] = collectio
 #: for a block of periods: 1 MB for 10 s of run)
 GRID_STACKS_CACHED = 2
 _STACK_CACHE: collections.OrderedDict[tuple[object, ...], np.ndarray] = collections.OrderedDict()
+
+
+def _memo(cache: collections.OrderedDict[tuple[object, ...], _V], key: tuple[object, ...],
+          limit: int, make: Callable[[], _V], keep: bool = True) -> _V:
+    """``cache[key]``, or ``make()`` kept there (when ``keep``) with the least recently used
+    entries beyond ``limit`` dropped. An unhashable key (a link motion or machine that is
+    not a frozen value) shares nothing: ``make()`` each time."""
+    try:
+        hit = cache.get(key)
+    except TypeError:
+        return make()
+    if hit is not None:
+        cache.move_to_end(key)
+        return hit
+    value = make()
+    if keep:
+        cache[key] = value
+        while len(cache) > limit:
+            cache.popitem(last=False)
+    return value
 
 
 @dataclass(frozen=True, slots=True)
@@ -291,47 +313,28 @@ class Plant:
         computed from: the link motion, the step, the machine's polynomials, the payload and
         the slope (equal inputs give the same bits; no kernel writes a grid). The runs of a
         campaign variant (one per controller, same plant truth) compute it once."""
-        try:
-            key: tuple[object, ...] | None = (self.links, self.dt, c, self.machine,
-                                              self.params.m_L, self._g_sin_alpha)
-            grid = _GRID_CACHE.get(key)  # type: ignore[arg-type]
-        except TypeError:  # an unhashable link motion or machine: no sharing
-            key, grid = None, None
-        if grid is not None:
-            _GRID_CACHE.move_to_end(key)  # type: ignore[arg-type]
-            return grid
-        fT, fdT = self._factor_rows(c)
-        grid = grid_from_rows(self.machine, fT, fdT, self.params.m_L, self._g_sin_alpha,
-                              kernel)
-        if key is not None:
-            _GRID_CACHE[key] = grid
-            while len(_GRID_CACHE) > GRID_CACHE_CHUNKS:
-                _GRID_CACHE.popitem(last=False)
-        return grid
+        def make() -> np.ndarray:
+            fT, fdT = self._factor_rows(c)
+            return grid_from_rows(self.machine, fT, fdT, self.params.m_L, self._g_sin_alpha,
+                                  kernel)
+
+        key = (self.links, self.dt, c, self.machine, self.params.m_L, self._g_sin_alpha)
+        return _memo(_GRID_CACHE, key, GRID_CACHE_CHUNKS, make)
 
     def link_grids(self, ch0: int, ch1: int) -> np.ndarray:
         """The grids of chunks ``ch0 .. ch1`` stacked, ``(ch1 - ch0 + 1, 3, 2 CHUNK_STEPS +
         1)``, each as :meth:`_load_chunk` loads it (it loads them in turn; compiled path: the
         compiled batch loop's link terms). Shared like the chunks' own grids, keyed on the
         same inputs (never to be written): the runs of one truth stack them once."""
-        try:
-            key: tuple[object, ...] | None = (self.links, self.dt, ch0, ch1, self.machine,
-                                              self.params.m_L, self._g_sin_alpha)
-            grids = _STACK_CACHE.get(key)  # type: ignore[arg-type]
-        except TypeError:  # an unhashable link motion or machine: no sharing
-            key, grids = None, None
-        if grids is not None:
-            _STACK_CACHE.move_to_end(key)  # type: ignore[arg-type]
+        def make() -> np.ndarray:
+            grids = np.empty((ch1 - ch0 + 1, 3, 2 * CHUNK_STEPS + 1))
+            for ch in range(ch0, ch1 + 1):
+                self._load_chunk(ch)
+                grids[ch - ch0] = self._grid
             return grids
-        grids = np.empty((ch1 - ch0 + 1, 3, 2 * CHUNK_STEPS + 1))
-        for ch in range(ch0, ch1 + 1):
-            self._load_chunk(ch)
-            grids[ch - ch0] = self._grid
-        if key is not None and self._jit is not None:
-            _STACK_CACHE[key] = grids
-            while len(_STACK_CACHE) > GRID_STACKS_CACHED:
-                _STACK_CACHE.popitem(last=False)
-        return grids
+
+        key = (self.links, self.dt, ch0, ch1, self.machine, self.params.m_L, self._g_sin_alpha)
+        return _memo(_STACK_CACHE, key, GRID_STACKS_CACHED, make, keep=self._jit is not None)
 
     def _load_chunk(self, c: int) -> None:
         """Make chunk c's grid the current one (computed by :meth:`prepare` ahead of time,
@@ -368,22 +371,13 @@ class Plant:
         per-process cache: they depend only on the link motion, so the runs of a campaign
         share them (the cos/sin are most of the cost of a chunk)."""
         K = CHUNK_STEPS
-        try:
-            key: tuple[object, ...] | None = (self.links, self.dt, c)
-            rows = _ROWS_CACHE.get(key)  # type: ignore[arg-type]
-        except TypeError:  # an unhashable link motion: no sharing
-            key, rows = None, None
-        if rows is None:
+
+        def make() -> tuple[np.ndarray, np.ndarray]:
             j = np.arange(2 * c * K, 2 * (c + 1) * K + 1)
             q, qd, _ = self.links.sample(j * (0.5 * self.dt))
-            rows = factor_rows(q, qd, self._jit.rows)  # type: ignore[union-attr]
-            if key is not None:
-                _ROWS_CACHE[key] = rows
-                while len(_ROWS_CACHE) > ROWS_CACHE_CHUNKS:
-                    _ROWS_CACHE.popitem(last=False)
-        elif key is not None:
-            _ROWS_CACHE.move_to_end(key)
-        return rows
+            return factor_rows(q, qd, self._jit.rows)  # type: ignore[union-attr]
+
+        return _memo(_ROWS_CACHE, (self.links, self.dt, c), ROWS_CACHE_CHUNKS, make)
 
     def _grid_values(self, k: int) -> tuple[float, float, float]:
         """``(I, I', sin moment)`` at local grid index ``k`` of the loaded chunk."""
