@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import can
 
@@ -28,6 +28,7 @@ from hil.can import frames
 from hil.can.bus import id_filters, open_bus
 from hil.can.codec import Codec
 from hil.can.logtap import DEFAULT_QUEUE_FRAMES
+from hil.can.routes import Routes
 from hil.rt.clock import Clock, MonotonicClock, VirtualClock
 from hil.service.config import check_fault_reaction
 from hil.service.service import ControllerService, ServiceConfig, TickRecord
@@ -35,14 +36,28 @@ from hil.service.ticklog import TickRecorder, fanout
 from hil.telemetry.service import ServiceTelemetry, service_telemetry
 from hil.telemetry.zenoh_config import ZenohOptions
 
-__all__ = ["BusSource", "CanLog", "RunningService", "ServiceSetup", "TelemetrySetup",
-           "build_service", "input_bus"]
+__all__ = ["BusSource", "CanLog", "RunningService", "ServiceSetup", "Sidecar",
+           "SidecarFactory", "TelemetrySetup", "build_service", "input_bus"]
 
 log = logging.getLogger("hil.app")
 
 #: what the service's bus comes from: an open bus, or a function of the codec and the clock
 #: that opens one (its filters from the codec's frame ids, a fault injector on the clock)
 BusSource = can.BusABC | Callable[[Codec, Clock], can.BusABC]
+
+
+class Sidecar(Protocol):
+    """A protocol node beside the control loop (J1939 network management, UDS, XCP): it
+    registers its PGNs on the service's :class:`~hil.can.routes.Routes` when it is made and
+    does its work on its own thread between :meth:`start` and :meth:`close`."""
+
+    def start(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+#: makes a sidecar for the built service (its routes are ``service.routes``)
+SidecarFactory = Callable[[ControllerService], Sidecar]
 
 
 @dataclass(frozen=True)
@@ -81,6 +96,9 @@ class ServiceSetup:
     telemetry: TelemetrySetup | None = None  #: None: no telemetry opened here
     #: names the settings in a refused fault reaction time (a file, or what was used)
     config_source: str = "controller service settings"
+    #: protocol nodes beside the loop, made after the service in this order, started by
+    #: :meth:`RunningService.start` and closed (in reverse) before the bus is shut down
+    sidecars: tuple[SidecarFactory, ...] = ()
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, ControllerParams):
@@ -114,6 +132,7 @@ class RunningService:
     telemetry: ServiceTelemetry | None  #: the telemetry the service feeds (opened or given)
     endpoint: str = "off"  #: where the opened telemetry listens or connects
     owns_telemetry: bool = False  #: opened by the builder: closed by :meth:`close`
+    sidecars: list[Sidecar] = field(default_factory=list)  #: ServiceSetup.sidecars, made
     closed: bool = False
 
     @property
@@ -121,8 +140,10 @@ class RunningService:
         return self.setup.params
 
     def start(self) -> None:
-        """Announce the start (:meth:`ControllerService.start`)."""
+        """Announce the start (:meth:`ControllerService.start`), then start the sidecars."""
         self.service.start()
+        for sidecar in self.sidecars:
+            sidecar.start()
 
     def run(self, duration_s: float | None = None, idle_timeout_s: float | None = None
             ) -> None:
@@ -150,6 +171,11 @@ class RunningService:
             if settle_s > 0.0:
                 time.sleep(settle_s)
         finally:
+            for sidecar in reversed(self.sidecars):
+                try:
+                    sidecar.close()
+                except Exception:
+                    log.exception("closing %s failed", type(sidecar).__name__)
             try:
                 self.bus.shutdown()
             finally:
@@ -203,7 +229,8 @@ def build_service(
         raise
     if clock is None:
         clock = VirtualClock() if setup.lockstep else MonotonicClock()
-    service_bus = bus if isinstance(bus, can.BusABC) else bus(codec, clock)
+    service_bus = raw_bus = bus if isinstance(bus, can.BusABC) else bus(codec, clock)
+    sidecars: list[Sidecar] = []
     ticklog: TickRecorder | None = None
     owned: ServiceTelemetry | None = None
     try:
@@ -233,8 +260,13 @@ def build_service(
         if telemetry is not None:
             telemetry.attach(service, params, setup.controller, codec.path,
                              extra=dict(telemetry_extra or {}))
+        for make in setup.sidecars:
+            sidecars.append(make(service))
+        _let_routes_through(raw_bus, service.routes)
     except BaseException:
         try:
+            for sidecar in reversed(sidecars):
+                sidecar.close()
             service_bus.shutdown()
         finally:
             if owned is not None:
@@ -243,7 +275,16 @@ def build_service(
                 ticklog.close()
         raise
     return RunningService(service, setup, codec, clock, service_bus, ticklog, telemetry,
-                          endpoint=endpoint, owns_telemetry=owned is not None)
+                          endpoint=endpoint, owns_telemetry=owned is not None,
+                          sidecars=sidecars)
+
+
+def _let_routes_through(bus: can.BusABC, routes: Routes) -> None:
+    """Add the routed protocols' receive filters to a bus that filters (one opened by
+    :func:`input_bus`); a bus without filters passes every frame already."""
+    current = bus.filters
+    if routes and current:
+        bus.set_filters([*current, *routes.filters()])
 
 
 def _event_fanout(sinks: Sequence[Callable[[str, dict], None]]) -> Callable[[str, dict], None]:

@@ -28,6 +28,7 @@ import can
 from hil.can import frames
 from hil.can.bus import recv_until
 from hil.can.codec import Frame, Receiver
+from hil.can.routes import Routes
 from hil.rt.clock import wall_to_clock
 
 
@@ -61,8 +62,11 @@ class InputStore:
 
     def __init__(self, receiver: Receiver, clock_now: Callable[[], float],
                  inputs: tuple[str, ...] = frames.INPUTS, wall_timestamps: bool = True,
-                 plausibility: Plausibility | None = None) -> None:
+                 plausibility: Plausibility | None = None,
+                 routes: Routes | None = None) -> None:
         self.receiver = receiver
+        #: protocol frames (J1939, UDS, XCP) handed to their threads before decoding
+        self.routes = routes if routes is not None else Routes()
         self.plausibility = plausibility or Plausibility()
         self.implausible = 0  #: frames that passed the codec but not the plausibility check
         self.now = clock_now
@@ -90,6 +94,8 @@ class InputStore:
     def feed(self, msg: can.Message, now: float) -> bool:
         """Decode one received frame; True if it completed a new sensor set."""
         self.frames += 1
+        if self.routes.dispatch(msg):
+            return False
         t_rx = self._arrival(msg, now)
         frame, name, reason = self.receiver.decode_with_reason(msg, t_rx)
         if frame is None:

@@ -36,6 +36,7 @@ from controller.params import ControllerParams
 from controller.types import Command, Measurement, SwingController
 from hil.can import frames
 from hil.can.codec import Codec, Frame
+from hil.can.routes import Routes
 from hil.common.logs import RateLimited
 from hil.rt.clock import Clock
 from hil.rt.phaselock import PhaseLock
@@ -137,10 +138,13 @@ class ControllerService:
         self.on_tick = on_tick
         self.on_event = on_event
         self.limiter = CommandLimiter(params)
+        #: protocol frames (J1939, UDS, XCP) the tick's drain hands to their own threads
+        self.routes = Routes()
         self.inputs = InputStore(codec, clock.now,
                                  wall_timestamps=hasattr(clock, "sleep_until"),
                                  plausibility=Plausibility(cfg.omega_max_rad_s, cfg.p_min_bar,
-                                                           cfg.p_max_bar, cfg.q_max_rad))
+                                                           cfg.p_max_bar, cfg.q_max_rad),
+                                 routes=self.routes)
         self.machine = Machine()
         self.safe_episodes = 0  #: times the service went SAFE from ACTIVE
         self.faults = 0
