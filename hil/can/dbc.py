@@ -66,6 +66,11 @@ REQUIRED_SIGNALS: dict[str, tuple[str, ...]] = {
         "flt_input_delay",
         "overruns", "rej_crc", "rej_counter", "rej_range", "rej_length", "cmd_clipped",
     ),
+    "CTRL_HEALTH": (
+        "bus_state", "flt_bus_off", "flt_error_passive", "flt_tx_queue_full",
+        "flt_tx_stalled", "flt_addr_lost", "rx_err", "tx_err", "err_frames", "tx_full",
+        "rej_source", "j1939_address",
+    ),
 }
 
 

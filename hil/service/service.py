@@ -36,7 +36,7 @@ from controller.params import ControllerParams
 from controller.types import Command, Measurement, SwingController
 from hil.can import frames
 from hil.can.codec import Codec, Frame
-from hil.can.routes import Routes
+from hil.can.routes import Routes, source_of
 from hil.common.logs import RateLimited
 from hil.rt.clock import Clock
 from hil.rt.phaselock import PhaseLock
@@ -44,6 +44,7 @@ from hil.rt.realtime import RealtimeReport, realtime_setup
 from hil.rt.stats import Histogram
 from hil.service.config import FaultReaction, ServiceConfig, check_fault_reaction
 from hil.service.delay import DelayMonitor
+from hil.service.health import Health
 from hil.service.inputs import InputStore, Plausibility
 from hil.service.state import Checks, Decision, Machine, State, next_state, step_failed
 
@@ -140,6 +141,9 @@ class ControllerService:
         self.limiter = CommandLimiter(params)
         #: protocol frames (J1939, UDS, XCP) the tick's drain hands to their own threads
         self.routes = Routes()
+        #: bus and J1939 network health (CTRL_HEALTH); a J1939 node writes rej_source,
+        #: j1939_address and addr_lost (hil.service.health)
+        self.health = Health(j1939_address=source_of(codec.frame_id("VALVE_CMD")))
         self.inputs = InputStore(codec, clock.now,
                                  wall_timestamps=hasattr(clock, "sleep_until"),
                                  plausibility=Plausibility(cfg.omega_max_rad_s, cfg.p_min_bar,

@@ -103,9 +103,10 @@ def test_shipped_dbc_is_under_30_percent() -> None:
     report = busload()
     assert report.bitrate == 500000
     # hand-computed: 2 x 140 bits / 5 ms + 2 x 160 / 5 ms + 120 / 20 ms + 160 / 50 ms
-    #              = 56000 + 64000 + 6000 + 3200 = 129200 bit/s = 25.84 % of 500 kbit/s
-    assert report.total_bits_per_s == pytest.approx(129200.0)
-    assert report.total_load == pytest.approx(0.2584)
+    #                + 160 / 100 ms (CTRL_HEALTH)
+    #              = 56000 + 64000 + 6000 + 3200 + 1600 = 130800 bit/s = 26.16 % of 500 kbit/s
+    assert report.total_bits_per_s == pytest.approx(130800.0)
+    assert report.total_load == pytest.approx(0.2616)
     assert report.total_load < LOAD_LIMIT
     rows = {r.name: r for r in report.rows}
     assert rows["MOTOR_PRESSURES"].bits == 160 and rows["OPERATOR_CMD"].bits == 120
@@ -156,14 +157,14 @@ def test_hil_dbc_busload_prints_table(capsys: pytest.CaptureFixture[str]) -> Non
     assert _run(["dbc", "busload"]) == 0
     out = capsys.readouterr().out
     for name in ("VALVE_CMD", "SWING_STATE", "MOTOR_PRESSURES", "LINK_ANGLES", "OPERATOR_CMD",
-                 "CTRL_STATUS"):
+                 "CTRL_STATUS", "CTRL_HEALTH"):
         assert name in out
     assert "500 kbit/s" in out
-    assert "OK: total 25.84 %" in out
+    assert "OK: total 26.16 %" in out
     assert format_report(busload()) in out
 
 
 def test_hil_dbc_busload_over_limit_exits_1(capsys: pytest.CaptureFixture[str]) -> None:
     assert _run(["dbc", "busload", "--bitrate", "250000"]) == 1
-    assert "OVER: total 51.68 %" in capsys.readouterr().out
+    assert "OVER: total 52.32 %" in capsys.readouterr().out
     assert _run(["dbc", "busload", "--limit", "20"]) == 1

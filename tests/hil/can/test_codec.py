@@ -381,8 +381,10 @@ def test_encode_signal_name_errors() -> None:
 def test_lookups() -> None:
     codec = Codec()
     assert codec.message_names == ["VALVE_CMD", "SWING_STATE", "MOTOR_PRESSURES", "LINK_ANGLES",
-                                   "OPERATOR_CMD", "CTRL_STATUS"]
+                                   "OPERATOR_CMD", "CTRL_STATUS", "CTRL_HEALTH"]
     assert codec.frame_id("VALVE_CMD") == 0x0CFF1021
+    assert codec.frame_id("CTRL_HEALTH") == 0x18FF4121  # PGN 0xFF41, priority 6, SA 0x21
+    assert codec.cycle_time_s("CTRL_HEALTH") == pytest.approx(0.100)
     assert codec.cycle_time_s("OPERATOR_CMD") == pytest.approx(0.020)
     assert codec.cycle_time_s("CTRL_STATUS") == pytest.approx(0.050)
     assert codec.signal_names("VALVE_CMD") == ["i_a", "i_b", "enable"]

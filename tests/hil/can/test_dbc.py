@@ -21,8 +21,9 @@ from hil.can.dbc import REQUIRED_SIGNALS
 from hil.commands import dbc as dbc_command
 
 CYCLE_MS = {"VALVE_CMD": 5, "SWING_STATE": 5, "MOTOR_PRESSURES": 5, "LINK_ANGLES": 5,
-            "OPERATOR_CMD": 20, "CTRL_STATUS": 50}
-SENDER = {"VALVE_CMD": "CONTROLLER", "CTRL_STATUS": "CONTROLLER", "OPERATOR_CMD": "OPERATOR",
+            "OPERATOR_CMD": 20, "CTRL_STATUS": 50, "CTRL_HEALTH": 100}
+SENDER = {"VALVE_CMD": "CONTROLLER", "CTRL_STATUS": "CONTROLLER", "CTRL_HEALTH": "CONTROLLER",
+          "OPERATOR_CMD": "OPERATOR",
           "SWING_STATE": "PLANT", "MOTOR_PRESSURES": "PLANT", "LINK_ANGLES": "PLANT"}
 
 
@@ -77,7 +78,7 @@ def test_identifiers_are_j1939_proprietary_b(db: cantools.database.Database) -> 
             (fid >> 8) & 0xFF, fid & 0xFF
         assert m.is_extended_frame and fid < 2**29
         assert dp_edp == 0 and pf == 0xFF, m.name  # PGN 0xFFxx: proprietary B
-        assert priority == (6 if m.name == "CTRL_STATUS" else 3), m.name
+        assert priority == (6 if m.name in ("CTRL_STATUS", "CTRL_HEALTH") else 3), m.name
         assert m.senders == [SENDER[m.name]]
         assert sa == addresses[SENDER[m.name]], m.name
         assert ps >= 0x10
@@ -142,6 +143,9 @@ def test_value_tables_and_comments(db: cantools.database.Database) -> None:
     status = db.get_message_by_name("CTRL_STATUS")
     assert dict(status.get_signal_by_name("state").choices) == {
         0: "INIT", 1: "ACTIVE", 2: "SAFE", 3: "FAULT"}
+    health = db.get_message_by_name("CTRL_HEALTH")
+    assert dict(health.get_signal_by_name("bus_state").choices) == {
+        0: "ERROR_ACTIVE", 1: "ERROR_WARNING", 2: "ERROR_PASSIVE", 3: "BUS_OFF"}
     for msg in ("VALVE_CMD", "OPERATOR_CMD"):
         choices = db.get_message_by_name(msg).get_signal_by_name("enable").choices
         assert dict(choices) == {0: "DISABLED", 1: "ENABLED"}
@@ -170,6 +174,9 @@ def test_cantools_cli_decodes_a_candump_log(tmp_path: Path) -> None:
         "VALVE_CMD": {"i_a": 0.0, "i_b": 432.1, "enable": 1},
         "CTRL_STATUS": {s: 0 for s in codec.signal_names("CTRL_STATUS")} | {"state": 2,
                                                                           "rej_crc": 5},
+        "CTRL_HEALTH": {s: 0 for s in codec.signal_names("CTRL_HEALTH")} | {
+            "bus_state": 2, "flt_error_passive": 1, "rx_err": 130, "err_frames": 17,
+            "rej_source": 3, "j1939_address": 0x21},
     }
     lines = [candump_line(codec.encode(n, v, timestamp=1700000000.0 + 0.005 * k), "vcan0")
              for k, (n, v) in enumerate(values.items())]
