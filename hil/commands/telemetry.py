@@ -49,8 +49,15 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="JSON Lines file to write (one record per line, written as they "
                    "arrive; an existing FILE is replaced only when the recording stops, by a "
                    "recording that holds something: until then the new one is FILE.*.part)")
-    r.add_argument("--events", type=Path, default=None, metavar="FILE",
-                   help="also write the controller's events to this JSON Lines file")
+    ev = r.add_mutually_exclusive_group()
+    ev.add_argument("--events", type=Path, default=None, metavar="FILE",
+                    help="write the controller's events to this JSON Lines file (default: "
+                    "OUT's name with .events.jsonl, e.g. run.events.jsonl)")
+    ev.add_argument("--no-events", action="store_true",
+                    help="do not write the events (the stop event still ends the recording)")
+    r.add_argument("--keep-recording", action="store_true",
+                   help="go on after the controller's stop event (default: the recording "
+                   "ends once the controller has stopped and its last record is in)")
     r.add_argument("--duration", type=SECONDS, default=None, metavar="S",
                    help="stop after S seconds")
     r.add_argument("--count", type=COUNT, default=None, metavar="N",
@@ -104,9 +111,11 @@ def cmd_watch(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from hil.telemetry.recorder import print_record_summary, record
+    from hil.telemetry.recorder import default_events_path, print_record_summary, record
 
     check_output_file(args.out)
+    if args.events is None and not args.no_events:
+        args.events = default_events_path(args.out)
     if args.events is not None:
         check_output_file(args.events, "--events")
     if args.foreign_out is not None:
@@ -123,7 +132,8 @@ def cmd_record(args: argparse.Namespace) -> int:
         summary = record(options_from_args(args), args.machine_id, args.out,
                          duration_s=args.duration, count=args.count, events_out=args.events,
                          console=con, stop=stop.event, source=args.source,
-                         any_source=args.any_source, foreign_out=args.foreign_out)
+                         any_source=args.any_source, foreign_out=args.foreign_out,
+                         stop_on_controller_stop=not args.keep_recording)
     print_record_summary(summary, con)
     if args.json:
         print(json.dumps(summary.as_dict()), flush=True)

@@ -8,6 +8,13 @@ is written verbatim as published (lossless, nulls kept). The file is line-buffer
 record is flushed to the OS as it arrives; SIGINT/SIGTERM stop cleanly (undeclare, flush,
 close, exit 0). Gaps in ``seq`` are reported live and in the summary.
 
+When the recording ends: on the controller's ``stop`` event (it says the ``seq`` of its last
+record, ``last_seq``; the recorder stops once it has written that record, or
+:data:`STOP_GRACE_S` after the event when some never come; a stop event without it ends the
+recording once no record came for :data:`STOP_QUIET_S`), unless told to keep recording;
+else on ``duration_s``, ``count`` or a signal. The events go to a file of their own (by
+default the recording's name with ``.events.jsonl``, :func:`default_events_path`).
+
 Who published what: each sample's Zenoh source info names the publishing session (its zid);
 the controller's session is the one that answers its status queryable. :class:`Recorder`
 writes only the controller's records and refuses (counts, reports, optionally keeps apart)
@@ -54,6 +61,8 @@ class RecordSummary:
     ambiguous: list[str] = field(default_factory=list)  #: sessions that all answered status
     pinned_without_status: bool = False  #: nobody answered: the first publisher was taken
     held_dropped: int = 0  #: records dropped while held (a held queue was full)
+    stopped_by_controller: bool = False  #: the recording ended on the controller's stop
+    controller_last_seq: int | None = None  #: the last record's seq its stop event named
 
     def as_dict(self) -> dict[str, Any]:
         return {"out": str(self.out), **self.seq.summary(), "invalid_payloads": self.invalid,
@@ -63,7 +72,9 @@ class RecordSummary:
                 "refused_by_source": dict(self.refused),
                 "status_ambiguous": list(self.ambiguous),
                 "pinned_without_status": self.pinned_without_status,
-                "held_dropped": self.held_dropped}
+                "held_dropped": self.held_dropped,
+                "stopped_by_controller": self.stopped_by_controller,
+                "controller_last_seq": self.controller_last_seq}
 
 
 #: records held per unknown source until the controller's session is known (30 s at 200 Hz;
@@ -72,6 +83,21 @@ class RecordSummary:
 PENDING_RECORDS = 6000
 #: how long one "who is the controller" status query waits [s]
 IDENTIFY_TIMEOUT_S = 1.0
+#: after the controller's stop event, how long the recorder waits for the records up to its
+#: ``last_seq`` (they travel on another key and may arrive after the event) [s]
+STOP_GRACE_S = 3.0
+#: a stop event that names no last record: the recording ends once no record came for this
+#: long after it [s]
+STOP_QUIET_S = 1.0
+#: the name of the events file beside a recording ``run.jsonl`` -> ``run.events.jsonl``
+EVENTS_SUFFIX = ".events.jsonl"
+
+
+def default_events_path(out: Path) -> Path:
+    """The events file of the recording ``out`` (``run.jsonl`` -> ``run.events.jsonl``)."""
+    out = Path(out)
+    stem = out.name[:-len(".jsonl")] if out.name.endswith(".jsonl") else out.name
+    return out.with_name(stem + EVENTS_SUFFIX)
 
 
 class RecordOutput:
@@ -153,7 +179,10 @@ class Recorder:
     reported through ``on_warning``) and the same rule applies.
 
     Use :meth:`start`, then :meth:`stop` (idempotent). ``on_gap`` is called (on a Zenoh
-    thread) for each gap; ``on_done`` when ``count`` records have been written. The files are
+    thread) for each gap; ``on_done`` when ``count`` records have been written, and (with
+    ``stop_on_controller_stop``) when the controller's ``stop`` event came and every record
+    up to its ``last_seq`` is written (:meth:`poll_controller_stop` ends a wait for records
+    that never come). The files are
     written as :class:`RecordOutput` says: an existing file is replaced only when the
     recorder stops, by a recording that holds something.
     """
@@ -166,7 +195,8 @@ class Recorder:
                  foreign_out: Path | None = None,
                  on_foreign: Callable[[str, int], None] | None = None,
                  on_warning: Callable[[str], None] | None = None,
-                 identify: Callable[[], list[StatusReply]] | None = None) -> None:
+                 identify: Callable[[], list[StatusReply]] | None = None,
+                 stop_on_controller_stop: bool = False) -> None:
         self.session = session
         self.machine_id = machine_id
         self.out = Path(out)
@@ -205,6 +235,13 @@ class Recorder:
         self._wake = threading.Event()
         self._stopping = threading.Event()
         self._thread: threading.Thread | None = None
+        self.stop_on_controller_stop = stop_on_controller_stop
+        #: the controller's stop event came (monotonic time of its arrival), and the seq of
+        #: its last record it named (None: it named none)
+        self.controller_stop_at: float | None = None
+        self.controller_last_seq: int | None = None
+        self.stopped_by_controller = False
+        self._last_record_at = 0.0  #: monotonic time of the newest record
 
     def start(self) -> None:
         check_machine_id(self.machine_id, "--machine-id")  # before any file is opened
@@ -240,7 +277,7 @@ class Recorder:
             self._wake.set()  # ask at once: no record need wait for the answer
         self._subs.append(self.session.declare_subscriber(
             key_for(self.machine_id, TelemetryPublisher.TELEMETRY), self._on_record))
-        if self._efh is not None:
+        if self._efh is not None or self.stop_on_controller_stop:
             self._subs.append(self.session.declare_subscriber(
                 key_for(self.machine_id, TelemetryPublisher.EVENTS), self._on_event))
 
@@ -320,6 +357,7 @@ class Recorder:
             if self._fh is None:
                 return  # stopped
             self.sources[src] += len(records)
+            self._last_record_at = time.monotonic()
             if self._first_source is None:
                 self._first_source = src
             for rec in records:
@@ -342,7 +380,8 @@ class Recorder:
                         else:
                             queue.popleft()
                             self.overflow += 1
-            done = self.count is not None and self.seq.count >= self.count
+            done = ((self.count is not None and self.seq.count >= self.count)
+                    or self._stop_complete())
         if wake:
             self._wake.set()
         if done and self.on_done is not None:
@@ -350,15 +389,65 @@ class Recorder:
 
     def _on_event(self, sample: Any) -> None:
         src = sample_source(sample)
+        text = payload_text(sample)
+        done = False
         with self._lock:
-            if self._efh is None:
-                return
+            if self._fh is None:
+                return  # stopped
             if (not self.any_source and self.controller is not None
                     and src != self.controller):
                 self.refused[src or "unknown"] += 1
                 return
-            self._efh.write(payload_text(sample) + "\n")
-            self.events += 1
+            if self._efh is not None:
+                self._efh.write(text + "\n")
+                self.events += 1
+            if self.stop_on_controller_stop and self.controller_stop_at is None:
+                self._note_stop(text)
+                done = self._stop_complete()
+        if done and self.on_done is not None:
+            self.on_done()
+
+    def _note_stop(self, text: str) -> None:
+        """(lock held) an event of the controller: if it is its ``stop``, remember it."""
+        try:
+            events = parse_payload(text)
+        except ValueError:
+            return
+        for ev in events:
+            if ev.get("kind") == "stop":
+                self.controller_stop_at = time.monotonic()
+                last = ev.get("last_seq")
+                self.controller_last_seq = (last if isinstance(last, int)
+                                            and not isinstance(last, bool) else None)
+                return
+
+    def _stop_complete(self) -> bool:
+        """(lock held) the controller stopped and its last record is written (a stop that
+        names none: no record came for :data:`STOP_QUIET_S` since, and none is held)."""
+        if self.controller_stop_at is None:
+            return False
+        if self.controller_last_seq is None:
+            quiet = time.monotonic() - max(self.controller_stop_at, self._last_record_at)
+            self.stopped_by_controller = not self._pending and quiet >= STOP_QUIET_S
+        else:
+            self.stopped_by_controller = (self.seq.last is not None
+                                          and self.seq.last >= self.controller_last_seq)
+        return self.stopped_by_controller
+
+    def poll_controller_stop(self, grace_s: float | None = None) -> bool:
+        """True when the recording should end on the controller's stop: every record up to
+        its ``last_seq`` is written, or ``grace_s`` (default :data:`STOP_GRACE_S`) passed
+        since the stop event (the records still missing are reported as a gap)."""
+        with self._lock:
+            if self.controller_stop_at is None:
+                return False
+            if self._stop_complete():
+                return True
+            grace = STOP_GRACE_S if grace_s is None else grace_s
+            if time.monotonic() - self.controller_stop_at >= grace:
+                self.stopped_by_controller = True
+                return True
+            return False
 
     def stop(self) -> RecordSummary:
         self._stopping.set()
@@ -385,17 +474,20 @@ class Recorder:
                 self._t1 = time.monotonic()
         return RecordSummary(self.out, self.seq, self.invalid, self.events, self._t1 - self._t0,
                              self.controller, dict(self.sources), dict(self.refused),
-                             list(self.ambiguous), self.pinned_without_status, self.overflow)
+                             list(self.ambiguous), self.pinned_without_status, self.overflow,
+                             self.stopped_by_controller, self.controller_last_seq)
 
 
 def record(opts: ZenohOptions, machine_id: str, out: Path, *, duration_s: float | None = None,
            count: int | None = None, events_out: Path | None = None,
            console: Any | None = None, ready: Callable[[], None] | None = None,
            stop: threading.Event | None = None, source: str | None = None,
-           any_source: bool = False, foreign_out: Path | None = None) -> RecordSummary:
-    """Record until ``stop`` is set (the command sets it on SIGINT/SIGTERM), ``duration_s``
-    or ``count`` records; return the summary (see :class:`Recorder` for ``source``,
-    ``any_source`` and ``foreign_out``)."""
+           any_source: bool = False, foreign_out: Path | None = None,
+           stop_on_controller_stop: bool = True) -> RecordSummary:
+    """Record until ``stop`` is set (the command sets it on SIGINT/SIGTERM), ``duration_s``,
+    ``count`` records or (``stop_on_controller_stop``) the controller's stop event and its
+    last record; return the summary (see :class:`Recorder` for ``source``, ``any_source``
+    and ``foreign_out``)."""
     from rich.console import Console
 
     con = console or Console(stderr=True)
@@ -411,10 +503,14 @@ def record(opts: ZenohOptions, machine_id: str, out: Path, *, duration_s: float 
                        on_foreign=lambda z, _n: con.print(
                            f"[bold red]refused: records from session {short_zid(z)}, not the "
                            f"controller's[/bold red] (counted; see the summary)"),
-                       on_warning=lambda text: con.print(f"[bold red]{text}[/bold red]"))
+                       on_warning=lambda text: con.print(f"[bold red]{text}[/bold red]"),
+                       stop_on_controller_stop=stop_on_controller_stop)
         rec.start()
+        until = " until the controller stops" if stop_on_controller_stop else ""
         con.print(f"recording {key_for(machine_id, TelemetryPublisher.TELEMETRY)} "
-                  f"to {out} (Ctrl-C to stop)")
+                  f"to {out}{until} (Ctrl-C to stop)")
+        if events_out is not None:
+            con.print(f"events to {events_out}")
         for o in rec.outputs:
             if o.partial is not None:
                 con.print(f"{o.path} exists: it stays until the recording stops; until then "
@@ -427,7 +523,11 @@ def record(opts: ZenohOptions, machine_id: str, out: Path, *, duration_s: float 
             if wait <= 0:
                 break
             stop.wait(wait)
+            if rec.poll_controller_stop():
+                break
         summary = rec.stop()
+        if summary.stopped_by_controller:
+            con.print("the controller stopped: recording ended")
         for o in rec.outputs:
             if o.kept_old:
                 con.print(f"[yellow]nothing recorded for {o.path}: the file there was left "

@@ -146,6 +146,12 @@ class ServiceTelemetry:
         self.publisher.publish_lazy(TelemetryPublisher.TELEMETRY, build)
 
     def on_event(self, kind: str, fields: dict) -> None:
+        svc = self.service
+        if kind == "stop" and svc is not None and self.enabled:
+            # the seq of the last tick record (seq counts ticks from 0): a recorder stops
+            # once it has it (hil.telemetry.recorder)
+            ticks = svc.stats.ticks
+            fields = {**fields, "last_seq": ticks - 1 if ticks > 0 else None}
         self.publisher.publish_event(kind, **fields)
 
     def status(self) -> dict[str, Any]:

@@ -4,6 +4,7 @@ tcp/127.0.0.1 endpoints), while the plant emulator, a third process, closes the 
 lockstep over python-can-remote. The recorder must hold exactly one record per tick with
 contiguous sequence numbers, every record must validate against the shipped JSON Schema, the
 events must tell the story (start, state changes, stop) and the status queryable must answer.
+The recorder records the events by default and ends by itself when the controller stops.
 """
 
 from __future__ import annotations
@@ -58,8 +59,7 @@ def test_every_tick_reaches_the_recorder_and_status_answers(remote_bus: str, tmp
     try:
         wait_for_line(ctrl_log, "telemetry: zenoh listen", 60, ctrl)
         rec = hil("telemetry", "record", "--connect", endpoint, "--out",
-                  str(tmp_path / "rec.jsonl"), "--events", str(tmp_path / "events.jsonl"),
-                  log=rec_log)
+                  str(tmp_path / "rec.jsonl"), log=rec_log)  # the events beside it
         procs.append(rec)
         wait_for_line(ctrl_log, "telemetry subscriber matched", 60, ctrl)
         emu = hil("emulator", "--interface", "remote", "--channel", remote_bus, "--lockstep",
@@ -73,11 +73,12 @@ def test_every_tick_reaches_the_recorder_and_status_answers(remote_bus: str, tmp
              "--timeout", "10"], capture_output=True, text=True, timeout=60)
         assert status.returncode == 0, status.stderr
         st = json.loads(status.stdout)
+        assert rec.poll() is None  # the controller still runs: so does the recorder
         ctrl.send_signal(signal.SIGTERM)
         assert ctrl.wait(timeout=60) == 0, ctrl_log.read_text()[-3000:]
-        time.sleep(1.0)  # let the last records and the stop event cross
-        rec.send_signal(signal.SIGINT)
+        # the recorder ends by itself on the controller's stop event, every record in
         assert rec.wait(timeout=60) == 0, rec_log.read_text()[-3000:]
+        assert "the controller stopped: recording ended" in rec_log.read_text()
     finally:
         for p in procs:
             if p.poll() is None:
@@ -96,10 +97,12 @@ def test_every_tick_reaches_the_recorder_and_status_answers(remote_bus: str, tmp
     assert all(r["dropped"] == 0 for r in records)
     assert records[-1]["state"] == "ACTIVE"
     assert records[100]["omega_d"] == pytest.approx(ticks["omega_d"][100], abs=1e-12)
-    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()
+    events = [json.loads(line)
+              for line in (tmp_path / "rec.events.jsonl").read_text().splitlines()
               if line.strip()]
     kinds = [e.get("kind") for e in events]
     assert "start" in kinds and "state" in kinds and kinds[-1] == "stop", kinds
+    assert events[-1]["last_seq"] == n_ticks - 1
     # the status queryable answered while the service ran
     assert st["state"] == "ACTIVE"
     assert st["config"]["params"] == "arc-n" and st["config"]["controller"] == "arc"
