@@ -45,6 +45,7 @@ from controller.arc_law import (
 from controller.inertia import InertiaTermsFilter
 from controller.model import MachineModel, inertia_tables
 from controller.params import ControllerParams
+from controller.retune import ARC_LIVE_FIELDS, check_live
 from controller.trajectory import TrajectoryGenerator, initial_acceleration
 from controller.types import Command, Diagnostics, Measurement, new_command, new_diagnostics
 from controller.valve import ValveInverter
@@ -137,6 +138,22 @@ class ARCController(ControllerFrontEnd):
         self.params = dataclasses.replace(p, k_w=p.k_w * scale, k_p=p.k_p * scale)
         self.gains = Gains.of(self.params, self.adapt)
         self.feedback_scale = scale
+
+    #: the fields :meth:`set_params` takes while running (controller.retune)
+    live_fields = ARC_LIVE_FIELDS
+
+    def set_params(self, params: ControllerParams) -> None:
+        """Take a new parameter set between two steps, without a reset: the gains of
+        eq. (14), (22), (28) and the adaptation rates of eq. (23) change from the next step on
+        (the long-delay scale of :meth:`set_feedback_scale` kept); the trajectory, the SVF and
+        the estimates go on as they are. :class:`~controller.retune.RetuneError` (nothing
+        changed) when the set changes any field outside :attr:`live_fields`."""
+        check_live(self.nominal, params, self.live_fields)
+        scale = self.feedback_scale
+        self.nominal = params
+        self.params = (params if scale == 1.0 else dataclasses.replace(
+            params, k_w=params.k_w * scale, k_p=params.k_p * scale))
+        self.gains = Gains.of(self.params, self.adapt)
 
     def reset(self, m: Measurement) -> None:
         """Estimates to their initial values (docs/spec/arc.md), SVF at rest, trajectory by

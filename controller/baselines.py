@@ -21,6 +21,7 @@ from controller import kernels
 from controller.arc import ARCController, ControllerFrontEnd
 from controller.model import MachineModel, inertia_tables
 from controller.params import ControllerParams
+from controller.retune import PI_LIVE_FIELDS, check_live
 from controller.types import Command, Diagnostics, Measurement, new_command, new_diagnostics
 
 NAN = math.nan
@@ -54,6 +55,18 @@ class PIController(ControllerFrontEnd):
         self._Kp = self.params.pi_Kp * scale
         self._Ki = self.params.pi_Ki * scale
         self.feedback_scale = scale
+
+    #: the fields :meth:`set_params` takes while running (controller.retune)
+    live_fields = PI_LIVE_FIELDS
+
+    def set_params(self, params: ControllerParams) -> None:
+        """Take new ``Kp``, ``Ki`` between two steps (the integrator and the long-delay scale
+        kept); :class:`~controller.retune.RetuneError` (nothing changed) for any other
+        field."""
+        check_live(self.params, params, self.live_fields)
+        self.params = params
+        self._Kp = params.pi_Kp * self.feedback_scale
+        self._Ki = params.pi_Ki * self.feedback_scale
 
     def reset(self, m: Measurement) -> None:
         """Integrator to 0; SVF at rest; trajectory by eq. (27) with the nominal estimates."""
