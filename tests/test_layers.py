@@ -137,7 +137,7 @@ def test_the_controller_process_never_loads_plotting_or_web_code() -> None:
 #: ``hil/cli.py`` is the entry point; every other module lives in a subpackage. Kept in step
 #: with the Layout section of README.md and docs/spec/architecture.md ("Packages").
 HIL_SUBPACKAGES = ("common", "rt", "can", "faults", "runs", "service", "telemetry", "emulator",
-                   "sim", "app", "harness", "bench", "deploy", "dashboard", "commands")
+                   "sim", "app", "harness", "bench", "deploy", "dashboard", "diag", "commands")
 HIL_MAY_IMPORT: dict[str, frozenset[str]] = {
     "common": frozenset(),
     "rt": frozenset({"common"}),
@@ -148,14 +148,15 @@ HIL_MAY_IMPORT: dict[str, frozenset[str]] = {
     "telemetry": frozenset({"service", "can", "runs", "common"}),
     "emulator": frozenset({"rt", "can", "faults", "runs", "common"}),
     "sim": frozenset({"runs", "common"}),
-    "app": frozenset({"service", "telemetry", "deploy", "emulator", "can", "faults", "runs",
-                      "rt", "common"}),
-    "harness": frozenset({"app", "service", "emulator", "telemetry", "sim", "runs", "faults",
-                          "can", "rt", "common"}),
+    "app": frozenset({"service", "telemetry", "deploy", "emulator", "diag", "can", "faults",
+                      "runs", "rt", "common"}),
+    "harness": frozenset({"app", "service", "emulator", "telemetry", "diag", "sim", "runs",
+                          "faults", "can", "rt", "common"}),
     "bench": frozenset({"harness", "app", "service", "telemetry", "runs", "can", "rt",
                         "common"}),
     "deploy": frozenset({"service", "telemetry", "can", "runs", "common"}),
     "dashboard": frozenset({"telemetry", "can", "common"}),
+    "diag": frozenset({"service", "can", "common"}),
     "commands": frozenset(HIL_SUBPACKAGES) - {"commands"},
     "cli": frozenset({"commands", "common"}),
 }
