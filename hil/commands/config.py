@@ -21,9 +21,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "range, the DBC against its sha256, the parameter set with its overrides, the CAN "
         "log's format and the Zenoh configuration; prints the effective configuration "
         "(defaults filled in). Exit 0 if valid, 2 with one line naming the file and key if "
-        "not. The bus and Zenoh are not opened.")
+        "not. The bus and Zenoh are not opened. A gateway configuration whose loop would run "
+        "without its real-time set-up ([realtime] priority 0, cpu -1, lock_memory false) "
+        "gets a warning line each (exit 0; with --strict exit 1).")
     c.add_argument("file", type=Path, metavar="FILE", help="the configuration file (TOML)")
     c.add_argument("--json", action="store_true", help="print the configuration as JSON")
+    c.add_argument("--strict", action="store_true",
+                   help="exit 1 when there is a warning (a gateway without real-time set-up)")
     c.set_defaults(func=cmd_check)
 
 
@@ -54,6 +58,27 @@ def render_toml(doc: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def realtime_warnings(cfg: Any) -> list[str]:
+    """One line per real-time set-up a gateway configuration leaves off (its [realtime]
+    section; deploy/gateway.toml sets all three, docs/first-machine.md says why); none for a
+    service settings file (a lab run on a workstation)."""
+    if not cfg.is_gateway:
+        return []
+    svc = cfg.service_config()
+    where = str(cfg.path or "configuration")
+    out = []
+    if svc.realtime_priority == 0:
+        out.append(f"{where}: realtime.priority = 0: the tick thread runs without SCHED_FIFO, "
+                   "so any other process can delay a tick (set e.g. 80, as deploy/gateway.toml)")
+    if svc.cpu < 0:
+        out.append(f"{where}: realtime.cpu = -1: the tick thread is not pinned to a CPU (set "
+                   "the isolated CPU, e.g. 1, as deploy/gateway.toml)")
+    if not svc.lock_memory:
+        out.append(f"{where}: realtime.lock_memory = false: a page fault can stall a tick "
+                   "(set true, as deploy/gateway.toml)")
+    return out
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     from hil.deploy.gateway import check_gateway_config, load_gateway_config
 
@@ -68,4 +93,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         print(render_toml(doc), end="")
     for note in notes:
         print(f"note: {note}", file=sys.stderr)
-    return 0
+    warnings = realtime_warnings(cfg)
+    for warning in warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    return 1 if warnings and args.strict else 0
