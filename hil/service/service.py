@@ -22,6 +22,7 @@ Nothing per tick is kept without bound: timing goes into fixed-size histograms
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import threading
@@ -33,6 +34,7 @@ import can
 
 from controller.limits import CommandLimiter
 from controller.params import ControllerParams
+from controller.retune import changed_fields
 from controller.types import Command, Measurement, SwingController
 from hil.can import frames
 from hil.can.codec import Codec, Frame
@@ -51,6 +53,15 @@ from hil.service.state import Checks, Decision, Machine, State, next_state, step
 __all__ = ["ControllerService", "ServiceConfig", "State", "TickRecord", "TickStats"]
 
 log = logging.getLogger("hil.service.service")
+
+
+@dataclass(frozen=True)
+class ParamsRequest:
+    """A new parameter set for the running loop (:meth:`ControllerService.request_params`)."""
+
+    params: ControllerParams
+    who: str  #: the writer (a calibration tool's session), named in the event and the log
+    done: Callable[[bool, str], None] | None = None  #: (taken, why not), on the tick thread
 
 
 @dataclass
@@ -176,6 +187,9 @@ class ControllerService:
         self.last_command: Command | None = None
         self.realtime: RealtimeReport | None = None
         self.lock: PhaseLock | None = None  #: the tick grid's phase lock (real time only)
+        #: a new parameter set handed over by a calibration tool (:meth:`request_params`), taken
+        #: at the start of the next tick; a newer request replaces one not yet taken
+        self._param_requests: collections.deque[ParamsRequest] = collections.deque(maxlen=1)
 
     # ------------------------------------------------------------------ state (read-only)
     @property
@@ -265,6 +279,8 @@ class ControllerService:
         wall0 = time.perf_counter()
         if self._t0 is None:
             self._t0 = now
+        if self._param_requests:  # a calibration write, taken whole at a tick boundary
+            self._take_params(self._param_requests.popleft())
         inputs = self.inputs
         inputs.drain(self.bus, now)
         new_set = inputs.sets != self._sets_seen
@@ -306,6 +322,37 @@ class ControllerService:
         return TickRecord(self.stats.ticks, now - self._t0, now, self.state, bits, m, cmd,
                           0.0, compute, estimate, self.delay.long_delay,
                           sample.t_rx if sample is not None else math.nan)
+
+    def request_params(self, params: ControllerParams, who: str,
+                       done: Callable[[bool, str], None] | None = None) -> None:
+        """Hand a new parameter set to the loop (any thread): the next tick swaps it in at
+        its start, before the controller steps, so a tick runs wholly on the old set or
+        wholly on the new one. ``params`` was checked by the caller (the file rules and
+        :func:`controller.params.check_consistency`); the controller takes it without a reset
+        (its ``set_params``) or refuses it and nothing changes. ``who`` names the writer in
+        the ``params`` event and the log; ``done(ok, reason)`` is called on the tick thread
+        (it must return at once)."""
+        self._param_requests.append(ParamsRequest(params, who, done))
+
+    def _take_params(self, req: ParamsRequest) -> None:
+        old = self.params
+        try:
+            setter = getattr(self.controller, "set_params")  # noqa: B009 - optional method
+            setter(req.params)
+        except Exception as exc:  # noqa: BLE001 - a refused set never stops the loop
+            log.warning("parameters from %s refused: %s", req.who, exc)
+            self._event("params_refused", who=req.who, reason=str(exc))
+            if req.done is not None:
+                req.done(False, str(exc))
+            return
+        self.params = req.params
+        changes = {k: [a, b] for k, (a, b) in changed_fields(old, req.params).items()
+                   if k != "source"}
+        log.info("parameters changed by %s: %s", req.who,
+                 "; ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in changes.items()))
+        self._event("params", who=req.who, changes=changes)
+        if req.done is not None:
+            req.done(True, "")
 
     def _run_controller(self, d: Decision, m: Measurement) -> Command | None:
         if d.reset:
