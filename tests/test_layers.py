@@ -137,7 +137,8 @@ def test_the_controller_process_never_loads_plotting_or_web_code() -> None:
 #: ``hil/cli.py`` is the entry point; every other module lives in a subpackage. Kept in step
 #: with the Layout section of README.md and docs/spec/architecture.md ("Packages").
 HIL_SUBPACKAGES = ("common", "rt", "can", "faults", "runs", "service", "telemetry", "emulator",
-                   "sim", "app", "harness", "bench", "deploy", "dashboard", "diag", "commands")
+                   "sim", "app", "harness", "bench", "deploy", "dashboard", "diag", "j1939",
+                   "commands")
 HIL_MAY_IMPORT: dict[str, frozenset[str]] = {
     "common": frozenset(),
     "rt": frozenset({"common"}),
@@ -146,17 +147,18 @@ HIL_MAY_IMPORT: dict[str, frozenset[str]] = {
     "runs": frozenset({"can", "faults", "common"}),
     "service": frozenset({"rt", "can", "runs", "common"}),
     "telemetry": frozenset({"service", "can", "runs", "common"}),
-    "emulator": frozenset({"rt", "can", "faults", "runs", "common"}),
+    "emulator": frozenset({"rt", "can", "faults", "runs", "j1939", "common"}),
     "sim": frozenset({"runs", "common"}),
-    "app": frozenset({"service", "telemetry", "deploy", "emulator", "diag", "can", "faults",
-                      "runs", "rt", "common"}),
-    "harness": frozenset({"app", "service", "emulator", "telemetry", "diag", "sim", "runs",
-                          "faults", "can", "rt", "common"}),
+    "app": frozenset({"service", "telemetry", "deploy", "emulator", "diag", "j1939", "can",
+                      "faults", "runs", "rt", "common"}),
+    "harness": frozenset({"app", "service", "emulator", "telemetry", "diag", "j1939", "sim",
+                          "runs", "faults", "can", "rt", "common"}),
     "bench": frozenset({"harness", "app", "service", "telemetry", "runs", "can", "rt",
                         "common"}),
     "deploy": frozenset({"service", "telemetry", "can", "runs", "common"}),
     "dashboard": frozenset({"telemetry", "can", "common"}),
     "diag": frozenset({"service", "can", "common"}),
+    "j1939": frozenset({"can", "common"}),
     "commands": frozenset(HIL_SUBPACKAGES) - {"commands"},
     "cli": frozenset({"commands", "common"}),
 }

@@ -1,0 +1,282 @@
+"""hil.j1939's node against an independent J1939 stack: python-can-j1939 (PyPI
+``can-j1939``, module ``j1939``) as a second ECU on a ``swinghil`` bus (its own bus object,
+its own threads): it sees the address claim, requests data and gets them (single frame, BAM,
+RTS/CTS with CTS windows), sends us TP messages, and wins or loses the contention as the
+NAMEs say. The timeouts of the transport protocol run on a driven clock."""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+from collections.abc import Iterator
+
+import can
+import j1939
+import pytest
+
+from hil.can.routes import j1939_id
+from hil.j1939.name import J1939Name
+from hil.j1939.node import (
+    NULL_ADDRESS,
+    PGN_ACKNOWLEDGMENT,
+    PGN_ADDRESS_CLAIMED,
+    PGN_REQUEST,
+    PGN_TP_CM,
+    T3_S,
+    CanLink,
+    J1939Node,
+    NodeConfig,
+)
+
+PGN_SOFT = 65242  # Software Identification (J1939-71)
+PGN_PROP = 0xEF00  # Proprietary A (PDU1): a destination-specific message to our node
+
+OURS = J1939Name(identity_number=0x1234, manufacturer_code=0x7FF, function=0x81,
+                 industry_group=3, arbitrary_address_capable=True)
+
+
+def wait_for(cond, timeout_s: float = 5.0) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return cond()
+
+
+class Peer:
+    """python-can-j1939's ECU on the bus, recording what it receives."""
+
+    def __init__(self, channel: str, *, max_cmdt_packets: int = 1) -> None:
+        self.ecu = j1939.ElectronicControlUnit(max_cmdt_packets=max_cmdt_packets)
+        self.ecu.connect(interface="swinghil", channel=channel)
+        self.got: list[tuple[int, int, int, bytes]] = []  # (pgn, source, dest, data)
+        self.lock = threading.Lock()
+        self.ecu.subscribe(self._rx)
+        self.ca: j1939.ControllerApplication | None = None
+        self.claims: list[tuple[int, bytes]] = []  # (source, NAME) of Address Claimed seen
+
+    def _rx(self, priority, pgn, sa, timestamp, data) -> None:
+        with self.lock:
+            self.got.append((pgn, sa, -1, bytes(data)))
+
+    def received(self, pgn: int, source: int | None = None) -> list[bytes]:
+        if pgn == PGN_ADDRESS_CLAIMED:
+            with self.lock:
+                return [n for s, n in self.claims if source is None or s == source]
+        with self.lock:
+            return [d for p, s, _d, d in self.got
+                    if p == pgn and (source is None or s == source)]
+
+    def add_ca(self, name: j1939.Name, address: int) -> j1939.ControllerApplication:
+        self.ca = SeeingCA(name, address, self)
+        self.ecu.add_ca(controller_application=self.ca)
+        self.ca.start()
+        return self.ca
+
+    def close(self) -> None:
+        if self.ca is not None:
+            self.ca.stop()
+        self.ecu.disconnect()
+        self.ecu.stop()
+
+
+class SeeingCA(j1939.ControllerApplication):
+    """The stack's controller application, noting each Address Claimed it parses (the stack
+    hands claims to its CAs only, not to the ECU's subscribers)."""
+
+    def __init__(self, name: j1939.Name, address: int, peer: Peer) -> None:
+        super().__init__(name, address)
+        self._peer = peer
+
+    def _process_addressclaim(self, mid, data, timestamp):
+        with self._peer.lock:
+            self._peer.claims.append((mid.source_address, bytes(data)))
+        super()._process_addressclaim(mid, data, timestamp)
+
+
+@pytest.fixture
+def channel() -> str:
+    return f"j1939-{uuid.uuid4().hex[:8]}"
+
+
+@pytest.fixture
+def node_bus(channel: str) -> Iterator[can.BusABC]:
+    bus = can.Bus(interface="swinghil", channel=channel)
+    yield bus
+    bus.shutdown()
+
+
+def make_node(bus: can.BusABC, name: J1939Name = OURS, address: int = 0x21, **kw) -> J1939Node:
+    return J1939Node(NodeConfig(name, address, **kw), CanLink(bus))
+
+
+def test_name_bits_are_those_of_an_independent_stack() -> None:
+    fields = dict(identity_number=0x1ABCDE, manufacturer_code=0x5A5, ecu_instance=5,
+                  function_instance=17, function=0x81, vehicle_system=0x55,
+                  vehicle_system_instance=9, industry_group=3, arbitrary_address_capable=True)
+    ours = J1939Name(**fields)
+    theirs = j1939.Name(**{**fields, "arbitrary_address_capable": 1})
+    assert ours.to_int() == theirs.value
+    assert ours.to_bytes() == bytes(theirs.bytes)
+    assert J1939Name.from_bytes(bytes(theirs.bytes)) == ours
+    with pytest.raises(ValueError, match="function"):
+        J1939Name(function=256)
+
+
+def test_claim_is_seen_and_requests_are_answered(channel: str, node_bus: can.BusABC) -> None:
+    peer = Peer(channel)
+    node = make_node(node_bus)
+    soft = b"1.2.3*" + b"a" * 64 + b"*arc-n*"  # 77 bytes: 11 TP packets
+    requesters: list[int] = []
+    node.provide(PGN_SOFT, lambda sa: (requesters.append(sa), soft)[1])
+    addresses: list[tuple[int | None, str]] = []
+    node.on_address(lambda a, s: addresses.append((a, s)))
+    try:
+        ca = peer.add_ca(j1939.Name(identity_number=7, arbitrary_address_capable=0), 0x30)
+        assert wait_for(lambda: ca.state == j1939.ControllerApplication.State.NORMAL)
+        node.start()
+        # Address Claimed from the preferred address, with our NAME, at once
+        assert wait_for(lambda: peer.received(PGN_ADDRESS_CLAIMED, 0x21))
+        assert peer.received(PGN_ADDRESS_CLAIMED, 0x21)[0] == OURS.to_bytes()
+        assert node.address is None or node.state == "claimed"
+        assert wait_for(lambda: node.state == "claimed")
+        assert node.address == 0x21 and addresses[-1] == (0x21, "claimed")
+        # a request to global: BAM to global
+        ca.send_request(0, PGN_SOFT, 0xFF)
+        assert wait_for(lambda: peer.received(PGN_SOFT, 0x21))
+        assert peer.received(PGN_SOFT, 0x21) == [soft]
+        # a request to our address: RTS/CTS to the requester, one packet per CTS
+        ca.send_request(0, PGN_SOFT, 0x21)
+        assert wait_for(lambda: len(peer.received(PGN_SOFT, 0x21)) == 2)
+        assert peer.received(PGN_SOFT, 0x21)[1] == soft
+        assert requesters == [0x30, 0x30]
+        # a request for our claim, to global
+        before = len(peer.received(PGN_ADDRESS_CLAIMED, 0x21))
+        ca.send_request(0, PGN_ADDRESS_CLAIMED, 0xFF)
+        assert wait_for(lambda: len(peer.received(PGN_ADDRESS_CLAIMED, 0x21)) > before)
+        # an unsupported PGN: NACK to a request to us, nothing to a global one
+        ca.send_request(0, 0xFEDB, 0xFF)
+        ca.send_request(0, 0xFEDC, 0x21)
+        assert wait_for(lambda: peer.received(PGN_ACKNOWLEDGMENT, 0x21))
+        time.sleep(0.2)
+        nacks = peer.received(PGN_ACKNOWLEDGMENT, 0x21)
+        assert len(nacks) == 1 and nacks[0][0] == 1 and nacks[0][4] == 0x30
+        assert int.from_bytes(nacks[0][5:8], "little") == 0xFEDC
+        assert node.tp_aborts == 0 and node.send_errors == 0
+    finally:
+        node.close()
+        peer.close()
+
+
+def test_transport_messages_from_the_other_stack_are_reassembled(
+        channel: str, node_bus: can.BusABC) -> None:
+    peer = Peer(channel)
+    node = make_node(node_bus, cts_window_packets=3)
+    got: list[tuple[bytes, int, int]] = []
+    node.on_pgn(PGN_PROP, lambda d, s, dst: got.append((d, s, dst)))
+    node.on_pgn(0xFF50, lambda d, s, dst: got.append((d, s, dst)))
+    try:
+        node.start()
+        assert wait_for(lambda: node.state == "claimed")
+        ca = peer.add_ca(j1939.Name(identity_number=7), 0x30)
+        assert wait_for(lambda: ca.state == j1939.ControllerApplication.State.NORMAL)
+        cmdt = bytes(range(40))  # RTS/CTS to us, in CTS windows of 3 packets
+        ca.send_pgn(0, PGN_PROP >> 8, 0x21, 6, list(cmdt))
+        assert wait_for(lambda: len(got) == 1)
+        assert got[0] == (cmdt, 0x30, 0x21)
+        bam = bytes(range(100, 130))  # BAM (a PDU2 PGN)
+        ca.send_pgn(0, 0xFF, 0x50, 6, list(bam))
+        assert wait_for(lambda: len(got) == 2)
+        assert got[1] == (bam, 0x30, 0xFF)
+    finally:
+        node.close()
+        peer.close()
+
+
+@pytest.mark.parametrize("capable", [True, False])
+def test_a_lower_name_takes_our_address(channel: str, node_bus: can.BusABC,
+                                        capable: bool) -> None:
+    peer = Peer(channel)
+    ours = J1939Name(identity_number=0x1234, function=0x81, arbitrary_address_capable=capable)
+    node = make_node(node_bus, ours, address_range=(0x80, 0x82))
+    states: list[tuple[int | None, str]] = []
+    node.on_address(lambda a, s: states.append((a, s)))
+    try:
+        node.start()
+        assert wait_for(lambda: node.state == "claimed")
+        ca = peer.add_ca(j1939.Name(identity_number=1), 0x21)  # a lower NAME
+        if capable:
+            assert wait_for(lambda: node.state == "claimed" and node.address == 0x80)
+            assert peer.received(PGN_ADDRESS_CLAIMED, 0x80) == [ours.to_bytes()]
+            assert (None, "claiming") in states
+        else:
+            assert wait_for(lambda: node.state == "cannot_claim")
+            assert node.address is None
+            assert wait_for(lambda: peer.received(PGN_ADDRESS_CLAIMED, NULL_ADDRESS))
+            assert node.send_pgn(0xFF10, b"\0" * 8) is False
+        assert ca.state == j1939.ControllerApplication.State.NORMAL and ca.device_address == 0x21
+    finally:
+        node.close()
+        peer.close()
+
+
+def test_a_higher_name_loses_to_us(channel: str, node_bus: can.BusABC) -> None:
+    peer = Peer(channel)
+    node = make_node(node_bus)
+    try:
+        node.start()
+        assert wait_for(lambda: node.state == "claimed")
+        ca = peer.add_ca(j1939.Name(identity_number=0x1FFFFF, manufacturer_code=0x7FF,
+                                    function=0xFF, industry_group=7,
+                                    arbitrary_address_capable=1), 0x21)
+        # the other stack moves on (to its next address), we keep 0x21 and say so again
+        assert wait_for(lambda: ca.state == j1939.ControllerApplication.State.NORMAL)
+        assert ca.device_address == 0x22
+        assert peer.received(PGN_ADDRESS_CLAIMED, 0x21)  # our claim again
+        assert node.state == "claimed" and node.address == 0x21
+    finally:
+        node.close()
+        peer.close()
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_rts_cts_sender_aborts_after_t3_without_cts() -> None:
+    a = can.Bus(interface="virtual", channel="t3", receive_own_messages=False)
+    b = can.Bus(interface="virtual", channel="t3")
+    clock = Clock()
+    node = J1939Node(NodeConfig(OURS, 0x21), CanLink(a, reader=False), clock=clock)
+    node.provide(PGN_SOFT, lambda sa: b"z" * 30)
+    try:
+        node.begin(0.0)
+        clock.t = 0.3
+        node.poll(clock.t)
+        assert node.state == "claimed"
+        b.send(can.Message(arbitration_id=j1939_id(PGN_REQUEST, 0x30, 0x21),
+                           data=PGN_SOFT.to_bytes(3, "little"), is_extended_id=True))
+        node.poll(clock.t)
+        seen = []
+        while (m := b.recv(0.0)) is not None:
+            seen.append(m)
+        rts = [m for m in seen if m.arbitration_id == j1939_id(PGN_TP_CM, 0x21, 0x30, 7)]
+        assert len(rts) == 1 and rts[0].data[0] == 16  # RTS, no DT before a CTS
+        clock.t += T3_S - 0.01
+        node.poll(clock.t)
+        assert b.recv(0.0) is None and node.tp_aborts == 0
+        clock.t += 0.02
+        node.poll(clock.t)
+        abort = b.recv(0.0)
+        assert abort is not None and abort.data[0] == 255 and abort.data[1] == 3  # timeout
+        assert node.tp_aborts == 1
+    finally:
+        node.close()
+        a.shutdown()
+        b.shutdown()
