@@ -230,8 +230,8 @@ class Sender(_Lookups):
             if v != v:  # NaN
                 raise EncodeRangeError(f"message {name}: signal {sname} is NaN; "
                                        f"allowed [{s.minimum}, {s.maximum}] {s.unit}")
-            if v == math.inf or v == -math.inf:
-                r = s.raw_max if v > 0 else s.raw_min
+            if v == math.inf or v == -math.inf:  # one step beyond the range: clipped below
+                r = s.raw_max + 1 if v > 0 else s.raw_min - 1
                 out = True
             else:
                 r = round((v - s.offset) / s.scale)

@@ -368,6 +368,16 @@ def test_encode_clip_saturates_and_counts() -> None:
     assert rx.decode(msg, 0.0).values["omega"] == 3.0
 
 
+def test_encode_clip_minus_inf_saturates_to_the_minimum() -> None:
+    tx, rx = Codec(), Codec()
+    msg = tx.encode("SWING_STATE", {"omega": -math.inf, "theta": 0.0}, clip=True)
+    assert rx.decode(msg, 0.0).values["omega"] == -3.0
+    msg = tx.encode("VALVE_CMD", {"i_a": -math.inf, "i_b": math.inf, "enable": 1}, clip=True)
+    frame = rx.decode(msg, 0.0)
+    assert frame is not None and (frame.values["i_a"], frame.values["i_b"]) == (0.0, 1000.0)
+    assert tx.clipped["VALVE_CMD"] == {"i_a": 1, "i_b": 1, "enable": 0}
+
+
 def test_encode_signal_name_errors() -> None:
     codec = Codec()
     with pytest.raises(EncodeError, match=r"missing signal.*theta"):
