@@ -16,6 +16,7 @@ torque [kN*m], angles [rad].
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -63,6 +64,14 @@ class MachineTruth:
     def cos_coefficient(self, m_L: float) -> float:
         """``c0 + c_mL m_L`` [1000 kg*m]: T_g's cos(theta) moment at payload m_L [1000 kg]."""
         return self.cos_const_1000kgm + self.cos_per_mL_m * m_L
+
+
+def scaled_inertia(m: MachineTruth, scale: float) -> MachineTruth:
+    """``m`` with every inertia coefficient (the I_c and I_cb terms) times ``scale`` (the
+    gravity moments A, B are kept): a scenario's ``inertia_scale`` and the campaign
+    dimension of the same name."""
+    return dataclasses.replace(m, I_c=tuple((c * scale, i, j) for c, i, j in m.I_c),
+                               I_cb=tuple((c * scale, i, j) for c, i, j in m.I_cb))
 
 
 def _parse_terms(raw: object, where: str) -> Terms:

@@ -8,9 +8,13 @@ A scenario is a TOML file (built-ins in ``plant_emulator/scenarios/``; load eith
     duration_s = 10.0              # required, > 0 [s]
     slope_deg = 0.0                # optional (default 0), ground slope alpha in (-90, 90) [deg]
     m_L_1000kg = 3.0               # optional (default: params.toml), true payload >= 0 [1000 kg]
+                                   # (or payload_1000kg, the campaign's name; not both)
     beta_e_bar = 2625.0            # optional (default: params.toml), true bulk modulus > 0 [bar]
+                                   # (or beta_e_scale: times params.toml's; not both)
     machine = "heavier.toml"       # optional (default: plant_emulator/machine.toml), the emulated
                                    # machine's Table 2 polynomials; relative to this file
+    inertia_scale = 1.0            # optional (default 1): every I_c and I_cb coefficient of the
+                                   # machine times this, (0, 100]
 
     [operator]                     # required: the operator's omega_input(t) [rad/s]
     interpolation = "step"         # "step": hold each value from its time on;
@@ -31,9 +35,15 @@ A scenario is a TOML file (built-ins in ``plant_emulator/scenarios/``; load eith
     p1_bar = 30.0                  # x_v, v_v_per_s (default: params.toml [initial])
 
     [sensors]                      # optional: what a controller reads (plant_emulator.sensors)
-    preset = "ideal"               # "ideal" (default) or "realistic"; then any field overrides:
+    preset = "ideal"               # "ideal" (default), "realistic" or "machine" (PRESETS in
+                                   # plant_emulator.sensors); then any field overrides:
     # rate_hz, sigma_omega, sigma_theta, sigma_p, sigma_q, quant_omega, quant_theta, quant_p,
-    # quant_q  (rad/s, rad, bar; >= 0)
+    # quant_q, ripple_hz, ripple_bar  (Hz, rad/s, rad, bar; >= 0)
+
+``payload_1000kg``, ``beta_e_scale`` and ``inertia_scale`` mean exactly what the dimensions
+of the same names of ``hil campaign`` mean (:data:`TRUTH_KEYS`, the same ranges; the inertia
+scaled by :func:`plant_emulator.machine.scaled_inertia`, as the campaign does). The reference
+with every key: docs/scenarios.md.
 
 A bad file raises :class:`ScenarioError` with one message naming the file, the key and what is
 allowed.
@@ -51,7 +61,14 @@ from typing import Any
 import numpy as np
 
 from plant_emulator.links import ConstantLinks, CosineLinks, LinkMotion, WaypointLinks
-from plant_emulator.machine import MACHINE_FILE, MachineFileError, MachineTruth, load_machine_truth
+from plant_emulator.machine import (
+    MACHINE_FILE,
+    MachineFileError,
+    MachineTruth,
+    default_machine_truth,
+    load_machine_truth,
+    scaled_inertia,
+)
 from plant_emulator.sensors import (
     PRESETS,
     SENSOR_FIELDS,
@@ -73,8 +90,15 @@ MAX_OMEGA_INPUT_RAD_S = 10.0
 #: largest link angle a scenario may give [deg] (two turns)
 _MAX_DEG = 720.0
 
+#: the plant's truth in the campaign's terms (hil/sim/campaign_spec.py DIMENSIONS has the same
+#: names and ranges): payload [1000 kg], bulk modulus / params.toml's, inertia / the machine's
+TRUTH_KEYS: dict[str, Key] = {
+    "payload_1000kg": Key("m_L", float, 0.0, 100.0),
+    "beta_e_scale": Key("beta_e_scale", float, 0.0, 100.0, lo_open=True),
+    "inertia_scale": Key("inertia_scale", float, 0.0, 100.0, lo_open=True),
+}
 _TOP_KEYS = ("name", "description", "duration_s", "slope_deg", "m_L_1000kg", "beta_e_bar",
-             "machine", "operator", "links", "initial", "sensors", "faults")
+             *TRUTH_KEYS, "machine", "operator", "links", "initial", "sensors", "faults")
 _OPERATOR_KEYS = ("interpolation", "points")
 _INTERPOLATIONS = ("step", "linear")
 _LINK_KEYS = {
@@ -126,8 +150,11 @@ class Scenario:
     initial: Mapping[str, float] = field(default_factory=dict)  #: PlantState field -> value
     description: str = ""
     source: str = ""  #: the file it came from
-    #: the emulated machine (Table 2 polynomials); None: plant_emulator/machine.toml
+    #: the emulated machine (Table 2 polynomials, ``inertia_scale`` applied); None:
+    #: plant_emulator/machine.toml
     machine: MachineTruth | None = None
+    #: the factor the machine's inertia coefficients carry (key ``inertia_scale``)
+    inertia_scale: float = 1.0
     #: the ``[[faults]]`` tables as written (kinds and targets are checked by hil, which
     #: injects them: hil/faults/plan.py)
     faults: tuple[Mapping[str, Any], ...] = ()
@@ -265,10 +292,20 @@ def scenario_from_dict(data: Mapping[str, Any], where: str = "<scenario>",
     slope = c.number(data.get("slope_deg", 0.0), "slope_deg")
     if not abs(slope) < 90.0:
         raise c.fail("slope_deg", f"must be in (-90, 90) deg, got {slope:g}")
+    for a, b in (("m_L_1000kg", "payload_1000kg"), ("beta_e_bar", "beta_e_scale")):
+        if a in data and b in data:
+            raise c.fail(b, f"give {a} or {b}, not both (they set the same truth)")
     m_L = (c.number(data["m_L_1000kg"], "m_L_1000kg", 0.0, 100.0) if "m_L_1000kg" in data
            else None)
+    if "payload_1000kg" in data:
+        m_L = c.checked(data["payload_1000kg"], "payload_1000kg", TRUTH_KEYS["payload_1000kg"])
     beta_e = (c.number(data["beta_e_bar"], "beta_e_bar", 0.0, 1e6, lo_open=True)
               if "beta_e_bar" in data else None)
+    beta_e_scale = (c.checked(data["beta_e_scale"], "beta_e_scale", TRUTH_KEYS["beta_e_scale"])
+                    if "beta_e_scale" in data else None)
+    inertia_scale = (c.checked(data["inertia_scale"], "inertia_scale",
+                               TRUTH_KEYS["inertia_scale"])
+                     if "inertia_scale" in data else 1.0)
 
     op = c.table(data, "operator", required=True)
     c.keys(op, _OPERATOR_KEYS, "operator.")
@@ -309,6 +346,10 @@ def scenario_from_dict(data: Mapping[str, Any], where: str = "<scenario>",
             machine = load_machine_truth(path)
         except MachineFileError as exc:
             raise c.fail("machine", str(exc)) from None
+    if inertia_scale != 1.0:
+        machine = scaled_inertia(machine or default_machine_truth(), inertia_scale)
+    if beta_e_scale is not None:
+        beta_e = plant.beta_e * beta_e_scale
     raw_faults = data.get("faults", [])
     if not isinstance(raw_faults, list) or not all(isinstance(f, Mapping) for f in raw_faults):
         raise c.fail("faults", "expected [[faults]] tables (kind, target, start_s, "
@@ -322,7 +363,7 @@ def scenario_from_dict(data: Mapping[str, Any], where: str = "<scenario>",
     return Scenario(name=name, duration_s=duration, slope_rad=slope * _DEG, m_L=m_L,
                     beta_e=beta_e, sensors=sensors, links=links, operator=operator,
                     initial=initial, description=description, source=where, machine=machine,
-                    faults=tuple(dict(f) for f in raw_faults))
+                    inertia_scale=inertia_scale, faults=tuple(dict(f) for f in raw_faults))
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:

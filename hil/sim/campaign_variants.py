@@ -30,7 +30,7 @@ from hil.sim.campaign_spec import (
     CampaignSpec,
     input_digests,
 )
-from plant_emulator.machine import MachineTruth, default_machine_truth
+from plant_emulator.machine import MachineTruth, default_machine_truth, scaled_inertia
 from plant_emulator.params import PlantParams, load_plant_params
 from plant_emulator.scenario import Scenario, load_scenario
 
@@ -51,17 +51,21 @@ class Context:
     scenario: Scenario
     params: ControllerParams
     nominal: dict[str, float]  #: the value of every dimension when it is not varied
-    beta_e: float  #: the plant's nominal bulk modulus [bar]
-    machine: MachineTruth
+    beta_e: float  #: the plant's nominal bulk modulus [bar] (params.toml: beta_e_scale 1)
+    machine: MachineTruth  #: the scenario's machine (its ``inertia_scale`` applied)
     variants: list[dict[str, float]] = field(repr=False)
     #: the shipped plant parameters, read once per process (every run's plant starts from
     #: them; reading the TOML per run cost ~9 % of a run)
     plant_params: PlantParams | None = field(default=None, repr=False)
 
 
-def _nominal(scenario: Scenario) -> dict[str, float]:
-    return {"payload_1000kg": scenario.m_L, "beta_e_scale": 1.0,
-            "slope_deg": math.degrees(scenario.slope_rad), "inertia_scale": 1.0,
+def _nominal(scenario: Scenario, beta_e_nominal: float) -> dict[str, float]:
+    """The scenario's own value of every dimension (its ``inertia_scale``, and its bulk
+    modulus over the plant's nominal ``beta_e_nominal`` [bar]: the dimensions' meaning)."""
+    beta_scale = 1.0 if scenario.beta_e is None else scenario.beta_e / beta_e_nominal
+    return {"payload_1000kg": scenario.m_L, "beta_e_scale": beta_scale,
+            "slope_deg": math.degrees(scenario.slope_rad),
+            "inertia_scale": scenario.inertia_scale,
             "sigma_omega": scenario.sensors.sigma_omega,
             "sigma_p_bar": scenario.sensors.sigma_p, "delay_ms": 0.0}
 
@@ -114,9 +118,9 @@ def context(spec_json: str) -> Context:
                 f"than the campaign was started with: {'; '.join(changed)}; run every worker "
                 "from the same checkout and files, and leave them unchanged while it runs")
     scenario = load_scenario(spec.scenario)
-    nominal = _nominal(scenario)
     plant_params = load_plant_params()
-    beta_e = scenario.beta_e if scenario.beta_e is not None else plant_params.beta_e
+    beta_e = plant_params.beta_e
+    nominal = _nominal(scenario, beta_e)
     return Context(spec, scenario, load_controller_params(spec.params), nominal, beta_e,
                    scenario.machine or default_machine_truth(), variants_of(spec, nominal),
                    plant_params)
@@ -127,10 +131,9 @@ def variant_seed(seed: int, variant: int) -> int:
     return int(np.random.SeedSequence([seed, variant]).generate_state(1)[0])
 
 
-def scaled_machine(m: MachineTruth, scale: float) -> MachineTruth:
-    """``m`` with every inertia coefficient (I_c and I_cb terms) times ``scale``."""
-    return dataclasses.replace(m, I_c=tuple((c * scale, i, j) for c, i, j in m.I_c),
-                               I_cb=tuple((c * scale, i, j) for c, i, j in m.I_cb))
+#: ``m`` with every inertia coefficient (I_c and I_cb terms) times ``scale``: the one
+#: definition, shared with a scenario's ``inertia_scale``
+scaled_machine = scaled_inertia
 
 
 def variant_scenario(ctx: Context, variant: int, v: Mapping[str, float]) -> Scenario:
@@ -140,10 +143,12 @@ def variant_scenario(ctx: Context, variant: int, v: Mapping[str, float]) -> Scen
     changes: dict[str, Any] = {"name": f"{sc.name}#{variant}", "m_L": v["payload_1000kg"]}
     if v["slope_deg"] != nom["slope_deg"]:
         changes["slope_rad"] = math.radians(v["slope_deg"])
-    if v["beta_e_scale"] != 1.0:
+    if v["beta_e_scale"] != nom["beta_e_scale"]:  # the dimension: / the plant's nominal
         changes["beta_e"] = ctx.beta_e * v["beta_e_scale"]
-    if v["inertia_scale"] != 1.0:
-        changes["machine"] = scaled_machine(ctx.machine, v["inertia_scale"])
+    if v["inertia_scale"] != nom["inertia_scale"]:  # ... / the machine file's inertia
+        changes["machine"] = scaled_inertia(ctx.machine,
+                                            v["inertia_scale"] / nom["inertia_scale"])
+        changes["inertia_scale"] = v["inertia_scale"]
     if (v["sigma_omega"], v["sigma_p_bar"]) != (nom["sigma_omega"], nom["sigma_p_bar"]):
         changes["sensors"] = dataclasses.replace(sc.sensors, sigma_omega=v["sigma_omega"],
                                                  sigma_p=v["sigma_p_bar"])
