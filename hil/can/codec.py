@@ -61,6 +61,7 @@ log = logging.getLogger("hil.can.codec")
 
 UNKNOWN_MESSAGE = "<unknown>"  #: the rejects key under which unknown identifiers are counted
 DEFAULT_TIMEOUT_CYCLES = 3.0  #: resync after a gap of more than this many cycles
+_BYTES = tuple(bytes((b,)) for b in range(256))  #: the one-byte strings (the CRC byte)
 
 
 class RejectReason(str, enum.Enum):
@@ -197,6 +198,9 @@ class Sender(_Lookups):
         self.clipped_total = 0  #: encodes (all messages) that saturated a value to its range
         #: frames per message with at least one value saturated to its range
         self.clipped_frames: dict[str, int] = dict.fromkeys(db.specs, 0)
+        #: per Intel message: (a copy of the last values encoded, their payload integer
+        #: without counter and CRC, the signals clipped): a repeat reuses the payload
+        self._last: dict[str, tuple[dict[str, float], int, tuple[str, ...]]] = {}
 
     def encode(self, name: str, values: dict[str, float], timestamp: float = 0.0, *,
                clip: bool = False, counter: int | None = None) -> can.Message:
@@ -210,6 +214,11 @@ class Sender(_Lookups):
         With ``clip=False`` a value outside its DBC range raises :class:`EncodeRangeError`;
         with ``clip=True`` it is saturated to the range and counted in :attr:`clipped`.
         A non-finite value (NaN) raises in both modes (+-inf saturate with ``clip=True``).
+
+        An Intel message is encoded on its compiled layout (one integer, shifts and masks;
+        :meth:`_payload`); values equal to the message's last encode reuse that payload, so
+        a periodic status that did not change costs only its counter and CRC (the clips it
+        had are counted again, as a fresh encode counts them).
         """
         spec = self.db.specs.get(name) or self.db.spec(name)
         sigs = spec.signal_map
@@ -222,6 +231,32 @@ class Sender(_Lookups):
                               + (f"unknown signal(s) {', '.join(map(str, extra))}" if extra
                                  else "")
                               + f" (signals: {', '.join(sigs)})")
+        if spec.intel:
+            last = self._last.get(name)
+            if last is not None and last[0] == values and (clip or not last[2]):
+                x, clipped = last[1], last[2]
+                if clipped:
+                    per = self.clipped[name]
+                    for sname in clipped:
+                        per[sname] += 1
+                    self.clipped_total += len(clipped)
+                    self.clipped_frames[name] += 1
+            else:
+                x, clipped = self._payload(spec, values, clip)
+                self._last[name] = (dict(values), x, clipped)
+            n = spec.length
+            if spec.protected:
+                tx = self._tx[name]
+                if counter is not None:
+                    tx.set(counter)
+                x |= tx.next() << spec.counter_field[1]  # type: ignore[index]
+                buf = x.to_bytes(n, "little")
+                data = buf[:-1] + _BYTES[crc8_continue(spec.crc_register, buf, n - 1)]
+            else:
+                data = x.to_bytes(n, "little")
+            return can.Message(timestamp=timestamp, arbitration_id=spec.frame_id,
+                               is_extended_id=spec.is_extended, dlc=n, data=data,
+                               is_rx=False, check=False)
         raw: dict[str, int] = {}
         any_clip = False
         for sname, value in values.items():
@@ -261,6 +296,40 @@ class Sender(_Lookups):
         return can.Message(timestamp=timestamp, arbitration_id=spec.frame_id,
                            is_extended_id=spec.is_extended, dlc=spec.length, data=data,
                            is_rx=False, check=False)
+
+    def _payload(self, spec: MessageSpec, values: dict[str, float], clip: bool
+                 ) -> tuple[int, tuple[str, ...]]:
+        """The payload integer of an Intel message's data signals (counter and CRC 0) and
+        the signals clipped; the checks, the rounding and the clip counts of the dict path
+        of :meth:`encode`, in the order of ``values``."""
+        name = spec.name
+        encoders = spec.encoders
+        x = 0
+        clipped: list[str] = []
+        for sname, value in values.items():
+            start, mask, raw_min, raw_max, offset, scale = encoders[sname]
+            v = float(value)
+            if v != v:  # NaN
+                s = spec.signal_map[sname]
+                raise EncodeRangeError(f"message {name}: signal {sname} is NaN; "
+                                       f"allowed [{s.minimum}, {s.maximum}] {s.unit}")
+            if v == math.inf or v == -math.inf:  # one step beyond the range: clipped below
+                r = raw_max + 1 if v > 0 else raw_min - 1
+            else:
+                r = round((v - offset) / scale)
+            if r < raw_min or r > raw_max:
+                if not clip:
+                    s = spec.signal_map[sname]
+                    raise EncodeRangeError(f"message {name}: signal {sname} = {v} {s.unit} is "
+                                           f"outside [{s.minimum}, {s.maximum}] {s.unit}")
+                r = raw_min if r < raw_min else raw_max
+                self.clipped[name][sname] += 1
+                self.clipped_total += 1
+                clipped.append(sname)
+            x |= (r & mask) << start
+        if clipped:
+            self.clipped_frames[name] += 1
+        return x, tuple(clipped)
 
     def reset_tx(self, name: str | None = None, start: int = 0) -> None:
         """Restart the TX counter of ``name`` (all messages when None) at ``start``."""
@@ -305,6 +374,9 @@ class Receiver(_Lookups):
         self.accepted: dict[str, int] = dict.fromkeys(db.specs, 0)
         self.unknown_ids: dict[int, int] = {}  #: unknown identifier -> count (first 256 ids)
         self.last_reject: tuple[str, str] | None = None  #: (message name, reason) of the last
+        #: rejects per reason over all messages, kept as they are counted (CTRL_STATUS reads
+        #: them every cycle: no sum over every message's counters)
+        self._reject_totals: dict[str, int] = dict.fromkeys(REASONS, 0)
 
     def timeout_s(self, name: str) -> float:
         """The resync gap of the message's counter check [s] (timeout_cycles x cycle time)."""
@@ -335,6 +407,7 @@ class Receiver(_Lookups):
     def _reject(self, name: str, spec: MessageSpec | None, reason: str
                 ) -> tuple[None, str, str]:
         self.rejects[name][reason] += 1
+        self._reject_totals[reason] += 1
         self.last_reject = (name, reason)
         if spec is not None:
             rx = self._rx[name]
@@ -420,12 +493,8 @@ class Receiver(_Lookups):
         return sum(per.values()) if reason is None else per.get(reason, 0)
 
     def reject_totals(self) -> dict[str, int]:
-        """Rejects per reason, summed over all messages (unknown ids included)."""
-        totals = dict.fromkeys(REASONS, 0)
-        for per in self.rejects.values():
-            for reason, n in per.items():
-                totals[reason] += n
-        return totals
+        """Rejects per reason, summed over all messages (unknown ids included); a copy."""
+        return dict(self._reject_totals)
 
 
 class Codec(Receiver):

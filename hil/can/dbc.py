@@ -128,8 +128,8 @@ class MessageSpec:
 
     __slots__ = (
         "counter_field", "crc_field", "crc_register", "cycle_s", "data_id", "data_id_prefix",
-        "db_message", "decoders", "fields", "frame_id", "intel", "is_extended", "length",
-        "name", "protected", "signal_map", "signals",
+        "db_message", "decoders", "encoders", "fields", "frame_id", "intel", "is_extended",
+        "length", "name", "protected", "signal_map", "signals",
     )
 
     def __init__(self, db_message: CanMessage, path: Path) -> None:
@@ -195,6 +195,12 @@ class MessageSpec:
             (s.name, *by[s.name][1:], s.raw_min, s.raw_max, s.divisor, s.scale, s.offset)
             for s in self.signals
         )
+        #: per data signal: name -> (start, mask, raw_min, raw_max, offset, scale): what the
+        #: sender's encode loop needs (the compiled layout of Intel messages), in one tuple
+        self.encoders = {
+            s.name: (by[s.name][1], by[s.name][2], s.raw_min, s.raw_max, s.offset, s.scale)
+            for s in self.signals
+        }
         self.counter_field = by.get(COUNTER_SIGNAL) if self.protected else None
         self.crc_field = by.get(CRC_SIGNAL) if self.protected else None
 

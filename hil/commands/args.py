@@ -98,11 +98,63 @@ def add_plant_args(p: argparse.ArgumentParser) -> None:
     """``--scenario``, ``--sensors`` and ``--seed`` of a plant that runs on a bus."""
     p.add_argument("--scenario", default="paper-flat",
                    help="built-in scenario name or scenario TOML file (default paper-flat)")
-    p.add_argument("--sensors", default="realistic",
-                   help="sensor model: realistic (default), ideal, machine (machine-grade noise "
-                   "and pump ripple), or scenario (as "
-                   "the file says)")
+    p.add_argument("--sensors", default=SENSORS_DEFAULT,
+                   help="sensor model: scenario (the file's [sensors], the default, as hil "
+                   "simulate and hil compare), or a preset in its place: ideal, realistic, "
+                   "machine (machine-grade noise and pump ripple)")
     p.add_argument("--seed", type=SEED, default=0, help="sensor noise seed (integer >= 0)")
+
+
+#: the ``--sensors`` default of every command that runs the plant (hil demo, hil emulator,
+#: hil simulate, hil compare): the scenario file's own ``[sensors]``, so one scenario gives
+#: comparable figures on every command; a preset is one ``--sensors`` away, and every
+#: summary says which sensors ran (:func:`sensors_label`)
+SENSORS_DEFAULT = "scenario"
+
+
+def add_batch_loop_args(p: argparse.ArgumentParser) -> None:
+    """``--sensors``, ``--seed`` and ``--delay-ms`` of a batch closed loop (``hil simulate``,
+    ``hil compare``; one definition for both). Read ``--delay-ms`` back with
+    :func:`delay_seconds`."""
+    from plant_emulator.sensors import PRESETS
+
+    p.add_argument("--sensors", default=SENSORS_DEFAULT, choices=(SENSORS_DEFAULT, *PRESETS),
+                   help="sensor model: the scenario's [sensors] (default) or a preset in its "
+                   "place (machine: machine-grade noise and pump ripple)")
+    p.add_argument("--seed", type=SEED, default=0,
+                   help="sensor noise seed (integer >= 0; default 0)")
+    p.add_argument("--delay-ms", type=number(0.0, 1000.0), default=0.0, metavar="MS",
+                   help="hold each valve command back MS ms after its sample (0..1000, a "
+                   "multiple of --plant-dt; more than one period means several commands in "
+                   "flight): the loop delay of a real bus, for delay-margin studies (default 0)")
+
+
+class LoopDelayError(ValueError):
+    """``--delay-ms`` is not a whole number of plant steps (one line naming both options)."""
+
+    user_error = True
+
+
+def delay_seconds(delay_ms: float, plant_dt_s: float) -> float:
+    """``--delay-ms`` in seconds, checked to be a whole number of plant steps of
+    ``plant_dt_s`` [s] (the loop applies a command at a plant step)."""
+    steps = delay_ms * 1e-3 / plant_dt_s
+    if abs(steps - round(steps)) > 1e-9:
+        raise LoopDelayError(f"--delay-ms {delay_ms:g}: must be a multiple of --plant-dt "
+                             f"({plant_dt_s * 1e3:g} ms)")
+    return delay_ms * 1e-3
+
+
+def sensors_label(choice: str, scenario: Scenario) -> str:
+    """Which sensors a run used, in words for a summary: the preset's name, or for the
+    scenario's own ``[sensors]`` ``scenario (PRESET)`` when they equal a preset, else
+    ``scenario (own values)``."""
+    if choice != SENSORS_DEFAULT:
+        return choice
+    from plant_emulator.sensors import PRESETS
+
+    same = [name for name, cfg in PRESETS.items() if cfg == scenario.sensors]
+    return f"{SENSORS_DEFAULT} ({same[0] if same else 'own values'})"
 
 
 def load_checked_scenario(name_or_path: str | Path, dbc: Path | None = None) -> Scenario:

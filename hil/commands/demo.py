@@ -17,6 +17,7 @@ from hil.commands.args import (
     add_plant_args,
     add_telemetry_arguments,
     load_checked_scenario,
+    sensors_label,
     telemetry_from_args,
 )
 from hil.commands.signals import StopSignals
@@ -26,6 +27,7 @@ from hil.emulator.node import Emulator
 from hil.faults.plan import plant_side_plan
 from hil.harness.demo import DemoResult, bus_metrics, run_demo
 from hil.runs.results import default_run_dir, write_run
+from hil.runs.verdict import load_bounds, verdict_line
 from hil.service.service import ControllerService
 from hil.telemetry.publisher import PlantTruthPublisher
 from hil.telemetry.service import DEMO_LISTEN, print_endpoint, truth_record
@@ -123,14 +125,18 @@ def cmd_demo(args: argparse.Namespace) -> int:
     bus = args.interface or ("virtual" if args.lockstep else "swinghil (plant in its own process)")
     law = args.controller.upper() + ("-N" if params.conditioned and args.controller == "arc"
                                      else "")
+    used = sensors_label(args.sensors, scenario)
     print(f"hil demo: {law} (parameter set {params.name}) on {scenario.name}, {mode}, {bus}, "
-          f"sensors {args.sensors}", file=sys.stderr)
+          f"sensors {used}", file=sys.stderr)
     status = None if args.quiet or (args.lockstep and not sys.stderr.isatty()) else _status_line
     with StopSignals() as stop:
         result, extra = _run(args, scenario, params, sensors, status, mode, stop, out)
+        extra["sensors_used"] = used
         complete = bool(result.run.metrics.get("complete", True))
-        paths = write_run(result.run, out, extra=extra, complete=complete)
-    _summary(result, extra, scenario.name, paths, out)
+        bounds = load_bounds(scenario.name)
+        paths = write_run(result.run, out, extra=extra, complete=complete, bounds=bounds)
+    _summary(result, extra, scenario.name, paths, out,
+             verdict_line(result.run.metrics["verdict"], bounds))  # type: ignore[arg-type]
     if stop.signum is not None:
         print(f"stopped by a signal at t = {result.emulator.sim_s:.2f} s: wrote what ran "
               "(complete: false)", file=sys.stderr)
@@ -184,15 +190,41 @@ def _run(args: argparse.Namespace, scenario: Scenario, params: ControllerParams,
     return result, extra
 
 
+#: the summary's last row: what the service did when it was stopped (ControllerService.close)
+STOPPED = "neutral valve command and final status sent"
+
+
 def state_rows(b: dict) -> list[tuple[str, str]]:
     """The summary's state rows from :func:`~hil.harness.demo.bus_metrics`: the state at the
-    plant's end, and the service's last one, with why it is SAFE when the plant's end was not
-    (the plant stops first, then its inputs go stale: by design, and outside every figure)."""
+    plant's end (what judges the run), then what the service did at its stop. A service
+    that went SAFE only after the plant's end is no alarm: the plant stops first, then its
+    inputs go stale and the service goes SAFE by design, outside every figure; at its stop it
+    sends the neutral valve command and a final status (the state stays as it was)."""
     end, final = b.get("state_at_plant_end"), b["final_state"]
-    if end is None or end == final:
-        return [("final state", final)]
-    why = " (inputs stale once the plant stopped)" if final == "SAFE" else ""
-    return [("state at the plant's end", end), ("final state", final + why)]
+    rows: list[tuple[str, str]] = []
+    if end is not None:
+        rows.append(("state at the plant's end", end))
+    if end is not None and final == "SAFE" and end != "SAFE":
+        rows.append(("stopped", f"{STOPPED} (SAFE once the plant stopped: its inputs went "
+                     "stale, by design)"))
+    else:
+        rows.append(("stopped", f"{STOPPED} (state {final})"))
+    return rows
+
+
+def tick_rows(b: dict) -> list[tuple[str, str]]:
+    """``ticks / overruns`` and why the ticks outnumber the valve commands the plant applied:
+    the service ticks from its start (INIT, before the plant's first frames) until it is
+    stopped, the plant applies one VALVE_CMD per period while it runs."""
+    ticks, applied = b["ticks"], b.get("valve_cmds_accepted_emulator")
+    rows = [("controller ticks / overruns", f"{ticks} / {b['overruns']}")]
+    if isinstance(applied, int):
+        more = max(ticks - applied, 0)
+        rows.append(("VALVE_CMDs the plant applied",
+                     f"{applied} (one per plant period)" + (
+                         f"; {more} ticks before its first frames or after its end"
+                         if more else "")))
+    return rows
 
 
 def _frames_sent(b: dict) -> str:
@@ -203,7 +235,8 @@ def _frames_sent(b: dict) -> str:
             + ("? (the plant process left no summary)" if plant is None else f"{plant}"))
 
 
-def _summary(result: DemoResult, extra: dict, name: str, paths: list[Path], out: Path) -> None:
+def _summary(result: DemoResult, extra: dict, name: str, paths: list[Path], out: Path,
+             verdict: str = "") -> None:
     m = result.run.metrics
     b = extra["bus"]
     rows = [
@@ -211,7 +244,8 @@ def _summary(result: DemoResult, extra: dict, name: str, paths: list[Path], out:
         ("max |e_w| [rad/s]", f"{m['max_abs_e_w']:.3e}"),
         ("max p1 / p2 [bar]", f"{m['max_p1']:.1f} / {m['max_p2']:.1f}"),
         ("relief open [s]", f"{m['relief_open_s']:.3f}"),
-        ("ticks / overruns", f"{b['ticks']} / {b['overruns']}"),
+        ("sensors", str(extra.get("sensors_used", extra.get("sensors", "")))),
+        *tick_rows(b),
         ("tick lateness p50 / p99 [ms]",
          f"{b['lateness_p50_ms']:.3f} / {b['lateness_p99_ms']:.3f}"),
         ("frames sent (ctrl + plant)", _frames_sent(b)),
@@ -220,6 +254,8 @@ def _summary(result: DemoResult, extra: dict, name: str, paths: list[Path], out:
         *state_rows(b),
     ]
     print_table(summary_table(f"hil demo: {name}", ("figure", "value"), rows))
+    if verdict:
+        print(verdict)
     for p in paths:
         print(p)
     print(f"results in {out}")

@@ -6,18 +6,27 @@ import argparse
 import dataclasses
 import json
 import sys
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from controller.params import DEFAULT_SET, PAPER_SET, ControllerParams, load_controller_params
 from hil.commands import lab
-from hil.commands.args import PLANT_DT, SEED, load_checked_scenario, number
+from hil.commands.args import (
+    PLANT_DT,
+    add_batch_loop_args,
+    delay_seconds,
+    load_checked_scenario,
+    sensors_label,
+)
 from hil.commands.signals import StopSignals
 from hil.common.outputs import atomic_text, check_output_dir
 from hil.common.progress import print_table, progress_bar, summary_table
 from hil.runs.plot_process import PlotProcess
-from hil.runs.results import default_run_dir, metrics_document, write_run
-from hil.sim.batch import run_batch
-from plant_emulator.sensors import PRESETS as SENSOR_PRESETS
+from hil.runs.results import default_run_dir, error_bounds, metrics_document, write_run
+from hil.runs.verdict import load_bounds, verdict_line
+from hil.sim.batch import load_loop, run_batch
+from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import sensor_preset
 
 CONTROLLERS = ("arc", "drc", "pi")
@@ -27,18 +36,16 @@ COMPARE_DEFAULT_ROWS = (("arc", DEFAULT_SET), ("arc", PAPER_SET), ("drc", PAPER_
                         ("pi", PAPER_SET))
 
 
-class SimulateArgError(ValueError):
-    user_error = True
 SUMMARY = ("scenario", "controller", "rms_e_w", "max_abs_e_w", "max_p1", "max_p2",
-           "relief_open_s", "spool_saturated_fraction", "realtime_factor")
+           "relief_open_s", "spool_saturated_fraction", "realtime_factor", "verdict")
 #: short column headers for an 80-column terminal (units: rad/s, bar, s, fraction, x)
 HEADERS = ("scenario", "ctrl", "RMS e_w", "max|e_w|", "max p1", "max p2", "relief s", "sat",
-           "RT x")
+           "RT x", "verdict")
 
 
 def _add_common(p: argparse.ArgumentParser, params_help: str = f"default: {DEFAULT_SET}",
-                params_default: str | None = DEFAULT_SET) -> None:
-    p.add_argument("--params", default=params_default,
+                params_default: str | None = DEFAULT_SET, repeat: bool = False) -> None:
+    p.add_argument("--params", default=params_default, action="append" if repeat else "store",
                    help=f"controller parameter set name or TOML file ({params_help})")
     p.add_argument("--plant-dt", type=PLANT_DT, default=0.0005, metavar="S",
                    help="plant RK4 step [s] (default 0.0005)")
@@ -50,15 +57,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="batch closed-loop simulation (no bus, no clock)")
     p.add_argument("--scenario", default="paper-flat", help="built-in name or scenario TOML file")
     p.add_argument("--controller", choices=CONTROLLERS, default="arc")
-    p.add_argument("--sensors", default="scenario", choices=("scenario", *SENSOR_PRESETS),
-                   help="sensor model: the scenario's [sensors] (default) or a preset in its "
-                   "place (machine: machine-grade noise and pump ripple)")
-    p.add_argument("--seed", type=SEED, default=0,
-                   help="sensor noise seed (integer >= 0; default 0)")
-    p.add_argument("--delay-ms", type=number(0.0, 1000.0), default=0.0, metavar="MS",
-                   help="hold each valve command back MS ms after its sample (0..1000, a "
-                   "multiple of --plant-dt; more than one period means several commands in "
-                   "flight): the loop delay of a real bus, for delay-margin studies (default 0)")
+    add_batch_loop_args(p)
     _add_common(p)
     p.set_defaults(func=cmd_simulate)
 
@@ -67,16 +66,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--scenario", action="append", default=None,
                    help="scenario (repeatable; default: paper-flat and paper-slope)")
     c.add_argument("--controller", action="append", choices=CONTROLLERS, default=None,
-                   help="controller (repeatable; default: arc, drc, pi on --params; with "
+                   help="controller (repeatable; default: arc, drc, pi on each --params; with "
                    f"neither option: arc on {DEFAULT_SET} (ARC-N), then arc, drc and pi on "
                    f"{PAPER_SET})")
-    _add_common(c, f"default: {DEFAULT_SET}; with neither --controller nor --params the "
-                "rows of --controller's default", params_default=None)
+    add_batch_loop_args(c)
+    _add_common(c, f"repeatable: every --controller on every set, each row labelled by its "
+                f"set; default: {DEFAULT_SET}; with neither --controller nor --params the "
+                "rows of --controller's default", params_default=None, repeat=True)
     c.set_defaults(func=cmd_compare)
 
 
 def _row(doc: dict) -> list[object]:
-    return [doc.get(k, "") for k in SUMMARY]
+    return [(doc.get(k) or {}).get("result", "") if k == "verdict" else doc.get(k, "")
+            for k in SUMMARY]
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -87,15 +89,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def _simulate(args: argparse.Namespace, plotter: PlotProcess) -> int:
     scenario = load_checked_scenario(args.scenario)
+    sensors = sensors_label(args.sensors, scenario)
     if args.sensors != "scenario":
         scenario = dataclasses.replace(scenario, sensors=sensor_preset(args.sensors))
     params = load_controller_params(args.params)
-    delay_s = args.delay_ms * 1e-3
-    steps = delay_s / args.plant_dt
-    if abs(steps - round(steps)) > 1e-9:
-        raise SimulateArgError(
-            f"--delay-ms {args.delay_ms}: must be a multiple of --plant-dt "
-            f"({args.plant_dt * 1e3:g} ms)")
+    delay_s = delay_seconds(args.delay_ms, args.plant_dt)
     out = check_output_dir(args.out or default_run_dir(
         f"simulate-{scenario.name}-{args.controller}"))
     with StopSignals() as stop:
@@ -104,10 +102,15 @@ def _simulate(args: argparse.Namespace, plotter: PlotProcess) -> int:
                             on_progress=update, delay_s=delay_s, seed=args.seed,
                             stop=stop.event, timeseries=out / "timeseries.csv")
         complete = bool(run.metrics.get("complete", True))
+        bounds = load_bounds(scenario.name)
         paths = write_run(run, out, extra={"delay_s": delay_s, "seed": args.seed,
-                                           "sensors": args.sensors},
-                          complete=complete, plotter=plotter)
+                                           "sensors": args.sensors,
+                                           "sensors_used": sensors},
+                          complete=complete, plotter=plotter, bounds=bounds)
     print_table(summary_table("hil simulate", HEADERS, [_row(metrics_document(run))]))
+    print(f"{law_label(args.controller, params)} (parameter set {params.name}), sensors "
+          f"{sensors}, loop delay {args.delay_ms:g} ms, seed {args.seed}")
+    print(verdict_line(run.metrics["verdict"], bounds))  # type: ignore[arg-type]
     for p in paths:
         print(p)
     if stop.signum is not None:
@@ -123,28 +126,106 @@ def law_label(kind: str, params: ControllerParams) -> str:
     return f"{name}-N" if kind in ("arc", "drc") and params.conditioned else name
 
 
-def comparison_markdown(docs: list[dict]) -> str:
-    """The compare rows as a Markdown table; the ratio column is against each scenario's
-    first ARC row (ARC-N by default)."""
+@dataclass(frozen=True)
+class CompareRow:
+    """One row of ``hil compare`` per scenario: a control law on a parameter set."""
+
+    kind: str  #: arc, drc, pi
+    params: ControllerParams
+    law: str  #: what runs, in words (:func:`law_label`: ARC-N, ARC, DRC, PI)
+    folder: str  #: its run folder under the scenario's: ``<set>/<law>``
+
+    @property
+    def label(self) -> str:
+        """The row's name in the table and the plot: the law and its set, ``ARC-N (arc-n)``,
+        ``ARC (arc-paper)``: two sets never share a label."""
+        return f"{self.law} ({self.params.name})"
+
+
+def compare_rows(controllers: list[str] | None, sets: list[str] | None) -> list[CompareRow]:
+    """The rows of a comparison: every controller (default arc, drc, pi) on every set
+    (default :data:`DEFAULT_SET`), set-major; with neither, :data:`COMPARE_DEFAULT_ROWS`."""
+    if controllers is None and sets is None:
+        wanted = list(COMPARE_DEFAULT_ROWS)
+    else:
+        wanted = [(k, name) for name in dict.fromkeys(sets or [DEFAULT_SET])
+                  for k in dict.fromkeys(controllers or CONTROLLERS)]
+    loaded = {name: load_controller_params(name) for _, name in wanted}
+    # a folder per set: its name, numbered when two files give the same name
+    folders: dict[str, str] = {}
+    for name, p in loaded.items():
+        base, n = p.name, 1
+        while (folder := base if n == 1 else f"{base}-{n}") in folders.values():
+            n += 1
+        folders[name] = folder
+    return [CompareRow(k, loaded[name], law_label(k, loaded[name]),
+                       f"{folders[name]}/{law_label(k, loaded[name]).lower()}")
+            for k, name in wanted]
+
+
+#: what the speed columns of the comparison measure (the table's note)
+SPEED_NOTE = (
+    "RT x: simulated time over the wall time of the row's run (the compiled loop, recording "
+    "every row, writing timeseries.csv); loop RT x: over the closed loop alone. Neither counts "
+    "a one-time cost: before the rows of each scenario the compiled loop of every kind was "
+    "loaded (or compiled) and the scenario's first row was run once untimed (the plant's "
+    "per-scenario grids), {warm_s:.2f} s in all.")
+
+
+def comparison_markdown(docs: list[dict], conditions: str = "", warm_s: float = 0.0) -> str:
+    """The compare rows as one Markdown table: ``conditions`` (sensors, delay, seed) above
+    it, the speed and verdict notes below; the ratio column is against each scenario's first
+    ARC row (ARC-N by default)."""
     arc: dict[str, float] = {}
     ref_label = "ARC"
     for d in docs:
         if d["controller"] == "arc" and d["scenario"] not in arc:
             arc[d["scenario"]] = d["rms_e_w"]
             ref_label = d.get("label", "ARC")
-    lines = ["| scenario | controller | parameter set | RMS e_w [rad/s] | max abs e_w [rad/s] |"
-             f" max p1 [bar] | max p2 [bar] | relief open [s] | spool saturated |"
-             f" RMS vs {ref_label} |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [conditions, ""] if conditions else []
+    lines += ["| scenario | controller (parameter set) | RMS e_w [rad/s] | max abs e_w [rad/s] |"
+              " max p1 [bar] | max p2 [bar] | relief open [s] | spool saturated |"
+              f" RMS vs {ref_label} | verdict | RT x | loop RT x |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for d in docs:
         ratio = d["rms_e_w"] / arc[d["scenario"]] if d["scenario"] in arc else float("nan")
         lines.append(
-            f"| {d['scenario']} | {d.get('label', d['controller'])} | {d['params']}"
+            f"| {d['scenario']} | {d.get('label', d['controller'])}"
             f" | {d['rms_e_w']:.3e} | {d['max_abs_e_w']:.3e}"
             f" | {d['max_p1']:.1f} | {d['max_p2']:.1f} | {d['relief_open_s']:.3f}"
-            f" | {d['spool_saturated_fraction']:.1%} | {ratio:.1f}x |"
+            f" | {d['spool_saturated_fraction']:.1%} | {ratio:.1f}x | {_verdict_cell(d)}"
+            f" | {_speed(d.get('realtime_factor'))} | {_speed(d.get('loop_realtime_factor'))} |"
         )
+    lines += ["", SPEED_NOTE.format(warm_s=warm_s),
+              "verdict: against the bounds of hil/configs/bounds.toml (docs/outputs.md, "
+              "\"The verdict\"); a fail names the checks that failed (their values and bounds in "
+              "comparison.json and each run's metrics.json)."]
     return "\n".join(lines) + "\n"
+
+
+def _verdict_cell(d: dict) -> str:
+    v = d.get("verdict") or {}
+    if not v:
+        return ""
+    failed = v.get("failed_checks") or []
+    return str(v["result"]) + (f" ({', '.join(failed)})" if failed else "")
+
+
+def _speed(x: object) -> str:
+    return f"{x:.0f}" if isinstance(x, (int, float)) else ""
+
+
+def warm_up(scenario: Scenario, rows: list[CompareRow], plant_dt: float, delay_s: float,
+            seed: int) -> float:
+    """Pay the one-time costs before the timed rows of ``scenario``: load (or compile) the
+    compiled loop of every kind of row, then run the first row once untimed (the plant's
+    per-scenario caches); returns the seconds it took."""
+    t0 = time.perf_counter()
+    for row in rows:
+        load_loop(scenario, row.kind, row.params, plant_dt)
+    run_batch(scenario, rows[0].kind, rows[0].params, plant_dt=plant_dt, delay_s=delay_s,
+              seed=seed)
+    return time.perf_counter() - t0
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -152,39 +233,53 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from hil.runs.plots import plot_error_overlay
 
     scenarios = [load_checked_scenario(s) for s in (args.scenario or ["paper-flat", "paper-slope"])]
-    if args.controller is None and args.params is None:
-        wanted = list(COMPARE_DEFAULT_ROWS)
-    else:
-        wanted = [(k, args.params or DEFAULT_SET) for k in args.controller or CONTROLLERS]
-    loaded = {name: load_controller_params(name) for _, name in wanted}
-    # (kind, params, label); a row's folder is its label in lower case (arc-n, arc, drc, pi)
-    rows = [(k, loaded[name], law_label(k, loaded[name])) for k, name in wanted]
+    delay_s = delay_seconds(args.delay_ms, args.plant_dt)
+    rows = compare_rows(args.controller, args.params)
+    used = {sc.name: sensors_label(args.sensors, sc) for sc in scenarios}
+    if args.sensors != "scenario":
+        scenarios = [dataclasses.replace(sc, sensors=sensor_preset(args.sensors))
+                     for sc in scenarios]
+    conditions = (f"Sensors {', '.join(sorted(set(used.values())))}; loop delay "
+                  f"{args.delay_ms:g} ms; seed {args.seed}; plant step {args.plant_dt * 1e3:g} ms.")
     out: Path = check_output_dir(args.out or default_run_dir("compare"))
     docs: list[dict] = []
     total = len(scenarios) * len(rows)
+    warm_s = 0.0
     with StopSignals() as stop, progress_bar(f"compare: {total} runs") as update:
         n = 0
         for sc in scenarios:
+            if stop.stopped:
+                break
+            warm_s += warm_up(sc, rows, args.plant_dt, delay_s, args.seed)
+            bounds = load_bounds(sc.name)
             runs = {}
-            for kind, params, label in rows:
+            for row in rows:
                 if stop.stopped:
                     break
-                folder = out / sc.name / label.lower()
-                run = run_batch(sc, kind, params, plant_dt=args.plant_dt,
+                folder = out / sc.name / row.folder
+                run = run_batch(sc, row.kind, row.params, plant_dt=args.plant_dt,
                                 on_progress=lambda f, n=n: update((n + f) / total),
+                                delay_s=delay_s, seed=args.seed,
                                 stop=stop.event, timeseries=folder / "timeseries.csv")
                 n += 1
-                write_run(run, folder, complete=bool(run.metrics.get("complete", True)))
-                runs[f"{label} ({params.name})"] = run.columns
-                docs.append({"label": label, **metrics_document(run)})
+                extra = {"delay_s": delay_s, "seed": args.seed, "sensors": args.sensors,
+                         "sensors_used": used[sc.name]}
+                write_run(run, folder, extra=extra,
+                          complete=bool(run.metrics.get("complete", True)), bounds=bounds)
+                runs[row.label] = run.columns
+                docs.append({"label": row.label, "law": row.law, "folder": row.folder,
+                             **metrics_document(run, extra)})
             if runs:
-                sets = ", ".join(dict.fromkeys(p.name for _, p, _ in rows))
                 plot_error_overlay(runs, out / f"tracking_error_{sc.name}.png",
-                                   title=f"Velocity tracking error, {sc.name} ({sets})")
+                                   title=f"Velocity tracking error, {sc.name} (sensors "
+                                   f"{used[sc.name]}, delay {args.delay_ms:g} ms)",
+                                   e_w_bounds=error_bounds(bounds))
     atomic_text(out / "comparison.json", json.dumps(docs, indent=2) + "\n")
-    atomic_text(out / "comparison.md", comparison_markdown(docs))
+    atomic_text(out / "comparison.md", comparison_markdown(docs, conditions, warm_s))
     print_table(summary_table("hil compare", HEADERS,
                               [_row({**d, "controller": d["label"]}) for d in docs]))
+    print(conditions)
+    print(SPEED_NOTE.format(warm_s=warm_s))
     print(out / "comparison.md")
     print(out)
     return stop.exit_code

@@ -162,10 +162,12 @@ class PlotProcess:
 
     def plot_run(self, cols: Mapping[str, np.ndarray], out_dir: Path, *, title: str = "",
                  relief_bar: float | None = None,
-                 faults: Sequence[tuple[float, float, str]] = ()) -> list[Path]:
+                 faults: Sequence[tuple[float, float, str]] = (),
+                 e_w_bounds: Mapping[str, float] | None = None) -> list[Path]:
         """:func:`hil.runs.plots.plot_run` with these arguments, drawn by the helper (or
         here, when it cannot)."""
-        kwargs = {"title": title, "relief_bar": relief_bar, "faults": list(faults)}
+        kwargs = {"title": title, "relief_bar": relief_bar, "faults": list(faults),
+                  "e_w_bounds": dict(e_w_bounds) if e_w_bounds else None}
         if self.alive:
             self._asked = True
             try:

@@ -5,7 +5,8 @@ Used by ``hil simulate`` / ``hil compare`` (columns of ``timeseries.csv``) and b
 
 - ``velocity.png``: ω_input, ω_d and ω against t [rad/s] (paper Fig. 3);
 - ``pressures.png``: p1, p2 against t [bar] with the line relief setting (paper Fig. 4);
-- ``tracking_error.png``: e_ω = ω − ω_d against t [rad/s] (paper Figs. 5/6);
+- ``tracking_error.png``: e_ω = ω − ω_d against t [rad/s] (paper Figs. 5/6), with the
+  run's bounds (:mod:`hil.runs.verdict`) as ± lines when given;
 - :func:`plot_error_overlay`: e_ω of several controllers on one axis (paper Figs. 5 and 6).
 
 Column names: ``t`` [s], ``omega_input``, ``omega_d``, ``omega``, ``e_w`` [rad/s], ``p1``,
@@ -145,7 +146,7 @@ def _figure(
     ylabel: str,
     title: str,
     out_path: Path,
-    hlines: Sequence[tuple[float, str]] = (),
+    hlines: Sequence[tuple[float, str | None] | tuple[float, str | None, dict]] = (),
     spans: Sequence[tuple[float, float, str]] = (),
 ) -> Path:
     fig, ax = plt.subplots(figsize=FIG_SIZE_IN)
@@ -161,8 +162,9 @@ def _figure(
                         rotation=90, va="top", ha="right", color="tab:purple")
         for y, label, style in lines:
             _draw(ax, t, y, label, style)
-        for value, label in hlines:
-            ax.axhline(value, color="0.3", linestyle=":", linewidth=1.0, label=label)
+        for value, label, *style in hlines:
+            ax.axhline(value, **{"color": "0.3", "linestyle": ":", "linewidth": 1.0,
+                                 **(style[0] if style else {})}, label=label)
         _finish(fig, ax, ylabel, title, out_path, legend=True)
     finally:
         plt.close(fig)
@@ -177,13 +179,16 @@ def plot_run(
     relief_bar: float | None = None,
     faults: Sequence[tuple[float, float, str]] = (),
     only: Collection[str] | None = None,
+    e_w_bounds: Mapping[str, float] | None = None,
 ) -> list[Path]:
     """Write velocity.png, pressures.png and tracking_error.png into ``out_dir``.
 
     ``relief_bar`` is the relief line on the pressure figure [bar]; None reads the plant's
     setting (250 bar). ``faults``: ``(start_s, end_s, label)`` windows shaded on every
-    figure. ``only``: the names of :data:`RUN_FIGURES` to draw (None: all). Returns the paths
-    written (a figure without any data is skipped).
+    figure. ``only``: the names of :data:`RUN_FIGURES` to draw (None: all). ``e_w_bounds``:
+    the run's bounds on e_ω [rad/s] drawn as ± lines on the tracking error
+    (:func:`error_bound_lines`; keys ``max_abs`` and ``rms``). Returns the paths written (a
+    figure without any data is skipped).
     """
     want = set(RUN_FIGURES if only is None else only)
     out_dir = Path(out_dir)
@@ -228,17 +233,41 @@ def plot_run(
     if e_w is not None and "tracking_error" in want:
         written.append(_figure(t, [(e_w, "e_ω = ω − ω_d", {"color": "tab:red", "linewidth": 1.0})],
                                "tracking error [rad/s]", prefix + "velocity tracking error",
-                               out_dir / "tracking_error.png", spans=faults))
+                               out_dir / "tracking_error.png",
+                               hlines=error_bound_lines(e_w_bounds), spans=faults))
     return written
 
 
+#: line styles of the bounds on the tracking error: the bound on |e_ω| dashed, the RMS
+#: bound dotted (both grey, behind the data's red)
+BOUND_STYLES = {"max_abs": {"color": "0.25", "linestyle": "--"},
+                "rms": {"color": "0.45", "linestyle": ":"}}
+
+
+def error_bound_lines(bounds: Mapping[str, float] | None
+                      ) -> list[tuple[float, str | None, dict]]:
+    """The ± lines of the bounds on e_ω [rad/s] (``{"max_abs": b, "rms": r}``, either may be
+    left out): ``(value, legend label or None, style)``, the label on the + line only."""
+    lines: list[tuple[float, str | None, dict]] = []
+    names = {"max_abs": "bound on |e_ω|", "rms": "RMS bound"}
+    for key in ("max_abs", "rms"):
+        b = (bounds or {}).get(key)
+        if b is None or not np.isfinite(b):
+            continue
+        lines.append((float(b), f"{names[key]} ±{b:.2g} rad/s", BOUND_STYLES[key]))
+        lines.append((-float(b), None, BOUND_STYLES[key]))
+    return lines
+
+
 def plot_error_overlay(
-    runs: Mapping[str, Mapping[str, np.ndarray]], out_path: Path, title: str
+    runs: Mapping[str, Mapping[str, np.ndarray]], out_path: Path, title: str,
+    e_w_bounds: Mapping[str, float] | None = None,
 ) -> Path:
     """e_ω [rad/s] of several runs (e.g. ``{"ARC": cols, "DRC": cols, "PI": cols}``) on one axis.
 
     Runs without ``t`` or ``e_w`` are left out; the figure is written even if none is left
-    (an empty axis says so). Returns ``out_path``.
+    (an empty axis says so). ``e_w_bounds``: the scenario's bounds drawn as ± lines
+    (:func:`error_bound_lines`). Returns ``out_path``.
     """
     out_path = Path(out_path)
     fig, ax = plt.subplots(figsize=FIG_SIZE_IN)
@@ -253,6 +282,9 @@ def plot_error_overlay(
                 continue
             _draw(ax, t, y, name, {"linewidth": 1.0})
             drawn += 1
+        if drawn:
+            for value, label, style in error_bound_lines(e_w_bounds):
+                ax.axhline(value, **{"linewidth": 1.0, **style}, label=label)
         if drawn == 0:
             ax.text(0.5, 0.5, "no e_w data", ha="center", va="center", transform=ax.transAxes)
         _finish(fig, ax, "tracking error e_ω [rad/s]", title, out_path, legend=drawn > 0)

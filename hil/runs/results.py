@@ -15,6 +15,7 @@ from hil import version
 from hil.common.jsonsafe import json_safe
 from hil.common.outputs import OutputWriteError, atomic_text, atomic_write, write_failure
 from hil.runs.run import COLUMNS, RunResult
+from hil.runs.verdict import Bounds, bounds_document, judge, load_bounds
 
 if TYPE_CHECKING:  # pragma: no cover - the helper is only handed in
     from hil.runs.plot_process import PlotProcess
@@ -64,8 +65,14 @@ def read_timeseries(path: Path) -> dict[str, np.ndarray]:
     return {name: arr[:, k] for k, name in enumerate(header)}
 
 
+def error_bounds(bounds: Bounds) -> dict[str, float]:
+    """The bounds on e_ω [rad/s] the tracking-error figures draw (:func:`plot_run`)."""
+    return {"max_abs": bounds.max_abs_e_w_max_rad_s, "rms": bounds.rms_e_w_max_rad_s}
+
+
 def write_run(run: RunResult, out_dir: Path, extra: dict[str, object] | None = None,
-              complete: bool = True, plotter: PlotProcess | None = None) -> list[Path]:
+              complete: bool = True, plotter: PlotProcess | None = None,
+              bounds: Bounds | None = None) -> list[Path]:
     """Write timeseries.csv, the PNG figures and metrics.json into ``out_dir``; return the
     paths. Every file is written atomically; metrics.json goes last and says
     ``"complete": false`` for a run that was stopped early (SIGINT/SIGTERM, a fault), so a
@@ -74,7 +81,11 @@ def write_run(run: RunResult, out_dir: Path, extra: dict[str, object] | None = N
     here) skips the figures, still tries metrics.json (``"complete": false`` and the
     ``write_error``) and raises :class:`OutputWriteError`, one line naming the file.
     ``plotter``: a helper process that draws the figures (:mod:`hil.runs.plot_process`; the
-    same files)."""
+    same files). ``bounds`` (default: the shipped bounds of the run's scenario,
+    :mod:`hil.runs.verdict`) judge the run: ``bounds`` and ``verdict`` go into metrics.json
+    and into ``run.metrics`` (so a caller prints the verdict and a table shows it), and the
+    bounds on e_ω are drawn on tracking_error.png."""
+    bounds = bounds if bounds is not None else load_bounds(run.scenario)
     if plotter is not None:
         plot_run = plotter.plot_run
     else:
@@ -96,13 +107,16 @@ def write_run(run: RunResult, out_dir: Path, extra: dict[str, object] | None = N
         if faults:
             extra_paths.append(write_fault_csv(faults, out_dir / "faults.csv"))
         if not failed and len(run.columns.get("t", ())):
-            figures = plot_run(run.columns, out_dir, title=title, faults=_windows(faults))
+            figures = plot_run(run.columns, out_dir, title=title, faults=_windows(faults),
+                               e_w_bounds=error_bounds(bounds))
     except OSError as exc:
         failed = write_failure(None, exc)
     metrics_path = out_dir / "metrics.json"
     more: dict[str, object] = {"complete": complete and not failed}
     if failed:
         more["write_error"] = failed
+    run.metrics["bounds"] = bounds_document(bounds)
+    run.metrics["verdict"] = judge({**run.metrics, **(extra or {}), **more}, bounds)
     doc = metrics_document(run, {**(extra or {}), **more, "plotted_every_nth_row": run.stride})
     try:
         atomic_text(metrics_path, json.dumps(doc, indent=2) + "\n")

@@ -49,7 +49,7 @@ def test_a_finished_compare_is_complete(tmp_path: Path) -> None:
     out = tmp_path / "cmp"
     sc = short_scenario(tmp_path, 0.3)
     assert main(["compare", "--scenario", str(sc), "--controller", "pi", "--out", str(out)]) == 0
-    assert _metrics(out / "short-flat" / "pi")["complete"] is True
+    assert _metrics(out / "short-flat" / "arc-n" / "pi")["complete"] is True  # <set>/<law>
     docs = json.loads((out / "comparison.json").read_text())
     assert [d["complete"] for d in docs] == [True]
 

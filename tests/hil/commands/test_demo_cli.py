@@ -51,9 +51,14 @@ def test_demo_lockstep_writes_the_run(tmp_path: Path, capsys: pytest.CaptureFixt
     assert doc["bus"]["final_state"] == "ACTIVE"
     assert doc["bus"]["state_at_plant_end"] == "ACTIVE"
     assert doc["rms_e_w"] < 1e-3
+    # judged against the stated bounds; the sensors it ran with said
+    assert doc["verdict"]["result"] == "pass" and doc["verdict"]["failed"] == []
+    assert doc["bounds"]["rms_e_w_max_rad_s"] > 0
+    assert doc["sensors"] == "scenario" and doc["sensors_used"] == "scenario (ideal)"
     captured = capsys.readouterr()
     printed = captured.out
     assert "RMS e_w [rad/s]" in printed and f"results in {out}" in printed
+    assert "verdict: PASS (rms_e_w " in printed and "scenario (ideal)" in printed
     # the header names the law and the set it runs: the default is ARC-N, not the paper's ARC
     assert "hil demo: ARC-N (parameter set arc-n) on " in captured.err
 
@@ -119,15 +124,18 @@ def test_simulate_and_compare(tmp_path: Path) -> None:
     assert main(["compare", "--scenario", str(sc), "--out", str(out)]) == 0
     table = json.loads((out / "comparison.json").read_text())
     # by default ARC-N (the default set) beside the paper's ARC, DRC and PI
-    assert [(d["label"], d["controller"], d["params"]) for d in table] == [
+    assert [(d["law"], d["controller"], d["params"]) for d in table] == [
         ("ARC-N", "arc", "arc-n"), ("ARC", "arc", "arc-paper"), ("DRC", "drc", "arc-paper"),
         ("PI", "pi", "arc-paper")]
+    # each row labelled by its set as well
+    assert [d["label"] for d in table] == ["ARC-N (arc-n)", "ARC (arc-paper)",
+                                           "DRC (arc-paper)", "PI (arc-paper)"]
     md = (out / "comparison.md").read_text()
     assert md.count("| short-flat |") == 4
-    assert "| short-flat | ARC-N | arc-n |" in md and "| short-flat | ARC | arc-paper |" in md
-    assert "RMS vs ARC-N" in md
+    assert "| short-flat | ARC-N (arc-n) |" in md and "| short-flat | ARC (arc-paper) |" in md
+    assert "RMS vs ARC-N (arc-n)" in md
     assert (out / "tracking_error_short-flat.png").stat().st_size > 10_000
-    for folder in ("arc-n", "arc", "drc", "pi"):
+    for folder in ("arc-n/arc-n", "arc-paper/arc", "arc-paper/drc", "arc-paper/pi"):
         check_run_dir(out / "short-flat" / folder)
 
 
@@ -137,9 +145,9 @@ def test_compare_with_params_runs_the_controllers_on_that_set(tmp_path: Path) ->
     assert main(["compare", "--scenario", str(sc), "--params", "arc-paper",
                  "--controller", "arc", "--controller", "pi", "--out", str(out)]) == 0
     table = json.loads((out / "comparison.json").read_text())
-    assert [(d["label"], d["params"]) for d in table] == [("ARC", "arc-paper"),
-                                                          ("PI", "arc-paper")]
-    check_run_dir(out / "short-flat" / "arc")
+    assert [(d["label"], d["params"]) for d in table] == [("ARC (arc-paper)", "arc-paper"),
+                                                          ("PI (arc-paper)", "arc-paper")]
+    check_run_dir(out / "short-flat" / "arc-paper" / "arc")
 
 
 def test_status_line_says_it_waits_for_the_plant(capsys: pytest.CaptureFixture) -> None:
@@ -165,14 +173,34 @@ def test_status_line_says_it_waits_for_the_plant(capsys: pytest.CaptureFixture) 
 
 
 def test_the_summary_says_why_a_demo_ends_safe_after_the_plant() -> None:
+    """SAFE after the plant's end is the design, not an alarm: the summary says what the
+    service did at its stop (neutral valve command, final status) and why it is SAFE."""
     from hil.commands.demo import state_rows
 
+    stopped = "neutral valve command and final status sent"
     assert state_rows({"final_state": "ACTIVE", "state_at_plant_end": "ACTIVE"}) == [
-        ("final state", "ACTIVE")]
+        ("state at the plant's end", "ACTIVE"), ("stopped", f"{stopped} (state ACTIVE)")]
     rows = dict(state_rows({"final_state": "SAFE", "state_at_plant_end": "ACTIVE"}))
     assert rows["state at the plant's end"] == "ACTIVE"
-    assert rows["final state"] == "SAFE (inputs stale once the plant stopped)"
-    # SAFE during the run as well: no excuse given
+    assert rows["stopped"] == (f"{stopped} (SAFE once the plant stopped: its inputs went "
+                               "stale, by design)")
+    assert "final state" not in rows  # no bare "final state SAFE" to alarm anyone
+    # SAFE during the run as well: no excuse given, the state at the plant's end says it
     assert state_rows({"final_state": "SAFE", "state_at_plant_end": "SAFE"}) == [
-        ("final state", "SAFE")]
-    assert state_rows({"final_state": "SAFE"}) == [("final state", "SAFE")]  # older metrics
+        ("state at the plant's end", "SAFE"), ("stopped", f"{stopped} (state SAFE)")]
+    assert state_rows({"final_state": "SAFE"}) == [("stopped", f"{stopped} (state SAFE)")]
+
+
+def test_the_summary_explains_ticks_beside_the_commands_the_plant_applied() -> None:
+    from hil.commands.demo import tick_rows
+
+    rows = dict(tick_rows({"ticks": 2459, "overruns": 0,
+                           "valve_cmds_accepted_emulator": 2000}))
+    assert rows["controller ticks / overruns"] == "2459 / 0"
+    assert rows["VALVE_CMDs the plant applied"] == (
+        "2000 (one per plant period); 459 ticks before its first frames or after its end")
+    rows = dict(tick_rows({"ticks": 601, "overruns": 0, "valve_cmds_accepted_emulator": 601}))
+    assert rows["VALVE_CMDs the plant applied"] == "601 (one per plant period)"
+    # a plant that left no count: no number that was not measured
+    assert tick_rows({"ticks": 5, "overruns": 1, "valve_cmds_accepted_emulator": None}) == [
+        ("controller ticks / overruns", "5 / 1")]

@@ -31,3 +31,30 @@ def test_the_machine_preset_with_arc_n_meets_the_issue_15_bound(tmp_path: Path) 
     assert runs["machine-arc"]["rms_e_w"] > 3 * runs["default"]["rms_e_w"]
     assert runs["machine-arcn"]["rms_e_w"] <= 3.5e-4
     assert runs["machine-arcn"]["relief_open_s"] == 0.0
+
+
+def test_every_command_that_runs_the_plant_has_one_sensor_default() -> None:
+    """hil demo, hil emulator, hil simulate and hil compare default to the scenario's own
+    [sensors]: one scenario gives comparable figures on every command (a preset is one
+    --sensors away, and each summary says which sensors ran)."""
+    from hil.cli import build_parser
+
+    for command in ("demo", "emulator", "simulate", "compare"):
+        assert build_parser(command).parse_args([command]).sensors == "scenario", command
+
+
+def test_the_sensors_a_run_used_are_named() -> None:
+    import dataclasses
+
+    from hil.commands.args import sensors_label
+    from plant_emulator.scenario import load_scenario
+    from plant_emulator.sensors import sensor_preset
+
+    sc = load_scenario("paper-flat")
+    assert sensors_label("scenario", sc) == "scenario (ideal)"
+    assert sensors_label("machine", sc) == "machine"
+    noisy = dataclasses.replace(sc, sensors=sensor_preset("realistic"))
+    assert sensors_label("scenario", noisy) == "scenario (realistic)"
+    own = dataclasses.replace(sc, sensors=dataclasses.replace(sensor_preset("ideal"),
+                                                              sigma_omega=5e-4))
+    assert sensors_label("scenario", own) == "scenario (own values)"

@@ -1,0 +1,132 @@
+"""The codec's compiled layout against cantools' own encode and decode: every message of the
+DBC, random values (in range, out of range, on the edges, +-inf), clipped and not, and a
+repeat of the last values (which reuses the payload) against a fresh encode."""
+
+from __future__ import annotations
+
+import math
+
+import can
+import cantools
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dbc import DEFAULT_DBC
+from hil.can.codec import Codec, EncodeRangeError
+from hil.can.e2e import crc8_j1850
+
+CANTOOLS = cantools.database.load_file(str(DEFAULT_DBC))
+CODEC = Codec()
+NAMES = tuple(CODEC.message_names)
+DATA_SIGNALS = {n: CODEC.signal_names(n) for n in NAMES}
+
+
+def _value(name: str, signal: str) -> st.SearchStrategy[float]:
+    s = CODEC.signal(name, signal)
+    span = s.maximum - s.minimum
+    return st.one_of(
+        st.floats(s.minimum, s.maximum),
+        st.floats(s.minimum - span, s.maximum + span),
+        st.integers(s.raw_min, s.raw_max).map(s.to_phys),
+        st.sampled_from([s.minimum, s.maximum, math.inf, -math.inf,
+                         s.to_phys(s.raw_min) - s.scale, s.to_phys(s.raw_max) + s.scale]),
+    )
+
+
+@st.composite
+def message_values(draw: st.DrawFn) -> tuple[str, dict[str, float]]:
+    name = draw(st.sampled_from(NAMES))
+    return name, {sig: draw(_value(name, sig)) for sig in DATA_SIGNALS[name]}
+
+
+def cantools_payload(name: str, values: dict[str, float], counter: int) -> bytes:
+    """The payload as cantools encodes it: its own scaling of every in-range value (an
+    out-of-range one at the bound of its raw grid), the counter, and the CRC of the DBC's
+    comment over the data ID and the payload."""
+    m = CANTOOLS.get_message_by_name(name)
+    raw: dict[str, int] = {s.name: 0 for s in m.signals}
+    for sig in m.signals:
+        if sig.name not in values:
+            continue
+        spec = CODEC.signal(name, sig.name)
+        v = values[sig.name]
+        if v == math.inf:
+            raw[sig.name] = spec.raw_max
+            continue
+        if v == -math.inf:
+            raw[sig.name] = spec.raw_min
+            continue
+        r = int(sig.conversion.numeric_scaled_to_raw(v))
+        raw[sig.name] = min(max(r, spec.raw_min), spec.raw_max)
+    if CODEC.is_protected(name):
+        raw["Counter"] = counter
+    data = bytearray(m.encode(raw, scaling=False, strict=False))
+    if CODEC.is_protected(name):
+        data_id = CODEC.data_id(name)
+        data[-1] = crc8_j1850(bytes([data_id & 0xFF, data_id >> 8]) + bytes(data[:-1]))
+    return bytes(data)
+
+
+@settings(max_examples=400, deadline=None)
+@given(mv=message_values(), counter=st.integers(0, 15))
+def test_encode_equals_cantools(mv: tuple[str, dict[str, float]], counter: int) -> None:
+    name, values = mv
+    tx = Codec()
+    msg = tx.encode(name, values, clip=True, counter=counter)
+    assert bytes(msg.data) == cantools_payload(name, values, counter)
+    assert msg.dlc == CODEC.length(name) and msg.arbitration_id == CODEC.frame_id(name)
+    decoded = CANTOOLS.decode_message(msg.arbitration_id, bytes(msg.data),
+                                      decode_choices=False)
+    for sig, v in values.items():
+        assert decoded[sig] == pytest.approx(CODEC.quantize(name, {sig: v})[sig], abs=1e-9)
+
+
+@settings(max_examples=200, deadline=None)
+@given(mv=message_values(), repeats=st.integers(2, 4))
+def test_a_repeat_of_the_last_values_is_a_fresh_encode(mv: tuple[str, dict[str, float]],
+                                                        repeats: int) -> None:
+    """The payload reused for the same values: the same frames and clip counts as encodes
+    that each start afresh (a new Sender per frame, its counter forced)."""
+    name, values = mv
+    tx = Codec()
+    for k in range(repeats):
+        msg = tx.encode(name, dict(values), clip=True)
+        fresh = Codec()
+        ref = fresh.encode(name, values, clip=True, counter=k)
+        assert bytes(msg.data) == bytes(ref.data)
+        assert tx.clipped[name] == {s: n * (k + 1) for s, n in fresh.clipped[name].items()}
+        assert tx.sender.clipped_frames[name] == fresh.sender.clipped_frames[name] * (k + 1)
+        assert tx.clipped_total == fresh.clipped_total * (k + 1)
+
+
+def test_the_reused_payload_follows_changes_and_clip_mode() -> None:
+    tx, rx = Codec(), Codec()
+    values = {"i_a": 1500.0, "i_b": 10.0, "enable": 1}
+    tx.encode("VALVE_CMD", values, clip=True)
+    with pytest.raises(EncodeRangeError, match="i_a"):  # clipped before: refused unclipped
+        tx.encode("VALVE_CMD", values)
+    values["i_a"] = 20.0  # the caller's dict changed after the encode: a new payload
+    frame = rx.decode(tx.encode("VALVE_CMD", values, clip=True), 0.0)
+    assert frame is not None and frame.values == {"i_a": 20.0, "i_b": 10.0, "enable": 1}
+    assert tx.clipped["VALVE_CMD"]["i_a"] == 1
+
+
+@settings(max_examples=50, deadline=None)
+@given(frames=st.lists(st.tuples(st.sampled_from([*NAMES, "unknown"]),
+                                 st.binary(min_size=0, max_size=8), st.booleans()),
+                       max_size=40))
+def test_reject_totals_are_the_sums_over_the_messages(
+        frames: list[tuple[str, bytes, bool]]) -> None:
+    """The totals CTRL_STATUS reads, kept as rejects are counted, against summing every
+    message's counters."""
+    rx = Codec()
+    for k, (name, data, remote) in enumerate(frames):
+        fid = 0x123 if name == "unknown" else CODEC.frame_id(name)
+        rx.decode(can.Message(arbitration_id=fid, is_extended_id=name != "unknown", data=data,
+                              is_remote_frame=remote, check=False), 0.005 * k)
+    sums = dict.fromkeys(rx.reject_totals(), 0)
+    for per in rx.rejects.values():
+        for reason, n in per.items():
+            sums[reason] += n
+    assert rx.reject_totals() == sums
