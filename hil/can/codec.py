@@ -18,6 +18,14 @@ nothing is ever raised:
 5. ``out_of_range``: any signal's raw value outside the DBC's ``[min|max]`` (checked on the
    integer grid, so values exactly at min/max pass).
 
+Source-address trust (J1939): cantools and the DBC match whole 29-bit identifiers, so a
+frame whose PGN is a DBC message's but whose source address is not the one trusted for that
+message (the DBC's, or the sender's claimed address: :meth:`Receiver.trust_source`) is not
+"unknown": it is rejected as ``source`` (counted per message and in
+:attr:`Receiver.source_rejects`) and never decoded; the genuine sender's state is untouched.
+A node that claimed another address stamps it into its frames' identifiers
+(:meth:`Sender.set_source`).
+
 Range checks and scaling are done on raw integers (``raw = round((value - offset)/scale)``),
 so a value on the resolution grid survives a round trip exactly (to the float nearest to
 ``raw*scale + offset``).
@@ -51,6 +59,7 @@ from hil.can.dbc import (
     load_dbc,
 )
 from hil.can.e2e import CounterCheck, E2EState, TxCounter, crc8_continue
+from hil.can.routes import pgn_of, source_of
 
 __all__ = [
     "REASONS", "UNKNOWN_MESSAGE", "Codec", "DbcError", "EncodeError", "EncodeRangeError",
@@ -73,6 +82,7 @@ class RejectReason(str, enum.Enum):
     OUT_OF_RANGE = "out_of_range"
     LENGTH = "length"
     UNKNOWN_ID = "unknown_id"
+    SOURCE = "source"  #: a DBC message's PGN from a source address not trusted for it
     DECODE_ERROR = "decode_error"  #: internal error while decoding (a bug; logged)
 
 
@@ -192,6 +202,9 @@ class Sender(_Lookups):
     def __init__(self, db: Database) -> None:
         self.db = db
         self._tx: dict[str, TxCounter] = {n: TxCounter() for n in db.specs}
+        #: the identifier each message goes out with: the DBC's, or with the source address
+        #: this node claimed stamped in (:meth:`set_source`)
+        self._frame_id: dict[str, int] = {n: s.frame_id for n, s in db.specs.items()}
         self.clipped: dict[str, dict[str, int]] = {
             n: dict.fromkeys(s.signal_map, 0) for n, s in db.specs.items()
         }
@@ -254,7 +267,7 @@ class Sender(_Lookups):
                 data = buf[:-1] + _BYTES[crc8_continue(spec.crc_register, buf, n - 1)]
             else:
                 data = x.to_bytes(n, "little")
-            return can.Message(timestamp=timestamp, arbitration_id=spec.frame_id,
+            return can.Message(timestamp=timestamp, arbitration_id=self._frame_id[name],
                                is_extended_id=spec.is_extended, dlc=n, data=data,
                                is_rx=False, check=False)
         raw: dict[str, int] = {}
@@ -293,7 +306,7 @@ class Sender(_Lookups):
             buf = spec.pack(raw)
             buf[-1] = crc8_continue(spec.crc_register, buf, len(buf) - 1)
             data = bytes(buf)
-        return can.Message(timestamp=timestamp, arbitration_id=spec.frame_id,
+        return can.Message(timestamp=timestamp, arbitration_id=self._frame_id[name],
                            is_extended_id=spec.is_extended, dlc=spec.length, data=data,
                            is_rx=False, check=False)
 
@@ -331,6 +344,20 @@ class Sender(_Lookups):
             self.clipped_frames[name] += 1
         return x, tuple(clipped)
 
+    def set_source(self, names: Iterable[str], address: int) -> None:
+        """Send the 29-bit messages ``names`` from J1939 source ``address`` (0..253) from now
+        on: the node claimed that address instead of the DBC's (J1939-81)."""
+        if not 0 <= address <= 253:
+            raise ValueError(f"J1939 source address {address} not in 0..253")
+        for n in names:
+            spec = self.db.spec(n)
+            if spec.is_extended:
+                self._frame_id[spec.name] = (spec.frame_id & ~0xFF) | address
+
+    def frame_id_sent(self, name: str) -> int:
+        """The identifier ``name`` goes out with now (the DBC's, or re-addressed)."""
+        return self._frame_id[self.db.spec(name).name]
+
     def reset_tx(self, name: str | None = None, start: int = 0) -> None:
         """Restart the TX counter of ``name`` (all messages when None) at ``start``."""
         names = self.db.specs if name is None else (self.db.spec(name).name,)
@@ -367,6 +394,13 @@ class Receiver(_Lookups):
             for n, s in db.specs.items()
         }
         self._rx: dict[str, RxInfo] = {n: RxInfo() for n in db.specs}
+        #: the identifiers accepted, to their message: the DBC's, or with the source address
+        #: the sender claimed (:meth:`trust_source`)
+        self._ids: dict[tuple[int, bool], MessageSpec] = dict(db.by_id)
+        #: 29-bit messages by PGN: a known PGN from an untrusted source is ``source``
+        self._by_pgn: dict[int, MessageSpec] = {
+            pgn_of(s.frame_id): s for s in db.specs.values() if s.is_extended}
+        self.source_rejects = 0  #: frames rejected as ``source`` (all messages)
         self._lock = threading.Lock()
         self.rejects: dict[str, dict[str, int]] = {
             n: dict.fromkeys(REASONS, 0) for n in [*db.specs, UNKNOWN_MESSAGE]
@@ -420,8 +454,11 @@ class Receiver(_Lookups):
         fid = msg.arbitration_id
         spec = None
         if not msg.is_error_frame:
-            spec = self.db.by_id.get((fid, bool(msg.is_extended_id)))
+            spec = self._ids.get((fid, bool(msg.is_extended_id)))
         if spec is None:
+            if msg.is_extended_id and (known := self._by_pgn.get(pgn_of(fid))) is not None:
+                self.source_rejects += 1  # a spoofed or misaddressed sender: never decoded
+                return self._reject(known.name, None, RejectReason.SOURCE.value)
             if len(self.unknown_ids) < 256 or fid in self.unknown_ids:
                 self.unknown_ids[fid] = self.unknown_ids.get(fid, 0) + 1
             return self._reject(UNKNOWN_MESSAGE, None, RejectReason.UNKNOWN_ID.value)
@@ -466,6 +503,26 @@ class Receiver(_Lookups):
         rx.last_reason = None
         rx.valid = True
         return frame, name, None
+
+    def trust_source(self, names: Iterable[str], address: int) -> None:
+        """Accept the 29-bit messages ``names`` only from J1939 source ``address`` from now
+        on (the sender claimed it, J1939-81); the same PGN from any other address is
+        rejected as ``source``. Thread-safe (the decode's lock)."""
+        with self._lock:
+            for n in names:
+                spec = self.db.spec(n)
+                if not spec.is_extended:
+                    continue
+                for key in [k for k, s in self._ids.items() if s is spec]:
+                    del self._ids[key]
+                self._ids[((spec.frame_id & ~0xFF) | address, True)] = spec
+
+    def trusted_source(self, name: str) -> int | None:
+        """The source address ``name`` is accepted from (None: an 11-bit message)."""
+        spec = self.db.spec(name)
+        with self._lock:
+            return next((source_of(fid) for (fid, ext), s in self._ids.items()
+                         if s is spec and ext), None)
 
     def reset_rx(self, name: str | None = None) -> None:
         """Forget the RX counter state of ``name`` (all messages when None): the next frame
