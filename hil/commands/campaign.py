@@ -199,18 +199,14 @@ def cmd_campaign(args: argparse.Namespace) -> int:
                 progress.stop()
     import json
 
+    from hil.sim.campaign_report import TABLE_COLUMNS, ranking_lines, table_rows
+
     summary = json.loads((out / "summary.json").read_text())
-    rows = []
-    for c in controllers:
-        s = summary["controllers"][c]
-        q = s["rms_e_w"] or {}
-        rows.append([c, s["runs"], s["within_bound_fraction"], s["pass_fraction"],
-                     s["chatter"], s["unstable"], q.get("median", float("nan")),
-                     q.get("max", float("nan"))])
     title = (f"hil campaign: {spec.n_variants} variants on {spec.scenario} "
              f"(bound {bound:g} rad/s){'' if result.complete else ' - INCOMPLETE'}")
-    print_table(summary_table(title, ("controller", "runs", "within bound", "pass",
-                                      "chatter", "unstable", "median RMS", "max RMS"), rows))
+    print_table(summary_table(title, TABLE_COLUMNS, table_rows(summary)))
+    for line in ranking_lines(summary):
+        print(line)
     print(f"{result.ran} runs now, {result.skipped} found finished, {result.wall_s:.1f} s")
     for path in result.files:
         print(path)

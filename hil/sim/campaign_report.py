@@ -2,13 +2,21 @@
 
 ``summary.json``: the request, the definitions of chatter / unstable / pass, counts per
 controller, the fractions of variants within the tracking bound and passing, RMS e_w
-quantiles, the worst variants of each controller with their truth, wall time.
+quantiles, the worst variants of each controller with their truth, the sensitivity ranking
+(:func:`sensitivity`: Spearman's rank correlation of each varied dimension with log RMS e_w)
+and where the failures lie (:func:`failure_regions`), the sign conventions, wall time.
+
+Every count of a run's outcome comes from :func:`outcome` (one outcome per run, the worst:
+unstable, then chatter, then over the bound, else pass): the summary's ``outcomes``, the
+printed table and the maps' legends are the same numbers. ``flagged`` counts the two flags
+of :mod:`hil.sim.campaign_metrics` as set (a chattering run can also be unstable).
 
 Maps (matplotlib, Agg): one PNG per pair of the three most influential varied dimensions
 (:func:`influential`; with ``--grid`` the grid's pair), ``map_<a>__<b>.png``, one column per
 controller (ARC beside DRC beside PI): the top row colours
 each variant by log10 RMS e_w on one colour scale (the bound marked on the colour bar), the
-bottom row shows its flags (pass, over the bound, chatter, unstable). With ``--grid`` the
+bottom row shows its outcome (pass, over the bound shaded by its RMS, chatter, unstable:
+so a controller that fails everywhere still shows where it fails worst). With ``--grid`` the
 map is the 2-D slice itself (an image); for Latin-hypercube samples it is the projection of
 all variants onto the pair (the other dimensions vary within each point's neighbourhood).
 """
@@ -53,8 +61,141 @@ DEFINITIONS = {
 }
 
 
+#: what each dimension's sign and scale mean (the maps' legend and summary.json)
+CONVENTIONS = {
+    "payload_1000kg": "true payload m_L [1000 kg], >= 0",
+    "beta_e_scale": "true bulk modulus / the plant's nominal (params.toml); 1 = nominal",
+    "slope_deg": ("ground slope alpha of Table 2's T_g = {...} g sin(alpha): > 0 pushes the "
+                  "swing towards +omega at theta = 0 (the command's direction)"),
+    "inertia_scale": "every I_c and I_cb coefficient / the machine file's; 1 = nominal",
+    "sigma_omega": "white-noise std on the measured omega [rad/s], >= 0",
+    "sigma_p_bar": "white-noise std on p1, p2, Ps [bar], >= 0",
+    "delay_ms": "sample-to-valve delay [ms], >= 0 (whole plant steps)",
+    "rms_e_w": "e_w = omega_d - omega [rad/s]; RMS over the whole run",
+}
+#: the outcomes of a run, worst first (:func:`outcome`)
+OUTCOMES = ("unstable", "chatter", "over_bound", "pass")
+#: fewest finite runs for a rank correlation
+MIN_RANKED = 3
+#: the share of failing runs a failure region's second threshold covers
+REGION_SHARE = 0.9
+
+
 def passes(r: dict[str, Any], bound: float) -> bool:
     return bool(r["rms_e_w"] <= bound and not r["chatter"] and not r["unstable"])
+
+
+def outcome(r: dict[str, Any], bound: float) -> str:
+    """The run's one outcome, the worst that applies: ``unstable``, ``chatter``,
+    ``over_bound`` (RMS e_w above the bound, or not finite) or ``pass``."""
+    if r["unstable"]:
+        return "unstable"
+    if r["chatter"]:
+        return "chatter"
+    if not r["rms_e_w"] <= bound:
+        return "over_bound"
+    return "pass"
+
+
+def outcome_counts(rows: Sequence[dict[str, Any]], bound: float) -> dict[str, int]:
+    """How many of ``rows`` have each outcome (:data:`OUTCOMES`; they add up to the rows)."""
+    counts = dict.fromkeys(OUTCOMES, 0)
+    for r in rows:
+        counts[outcome(r, bound)] += 1
+    return counts
+
+
+def _avg_rank(x: np.ndarray) -> np.ndarray:
+    """Ranks 0..n-1 of ``x``, ties sharing their mean rank (Spearman's convention)."""
+    order = np.argsort(x, kind="stable")
+    ranks = np.empty(x.shape[0])
+    ranks[order] = np.arange(x.shape[0], dtype=float)
+    _, inverse, counts = np.unique(x, return_inverse=True, return_counts=True)
+    sums = np.bincount(inverse, weights=ranks)
+    return (sums / counts)[inverse]  # type: ignore[no-any-return]
+
+
+def spearman(x: np.ndarray, y: np.ndarray) -> float | None:
+    """Spearman's rank correlation of ``x`` and ``y`` (None when either is constant)."""
+    rx, ry = _avg_rank(x), _avg_rank(y)
+    if np.std(rx) == 0 or np.std(ry) == 0:
+        return None
+    return float(np.corrcoef(rx, ry)[0, 1])
+
+
+def _log_rms(rs: Sequence[dict[str, Any]]) -> np.ndarray:
+    """log10 RMS e_w per run; a non-finite RMS (a run that diverged) ranks above all."""
+    rms = np.array([r["rms_e_w"] for r in rs], dtype=float)
+    ok = np.isfinite(rms) & (rms > 0)
+    out = np.full(rms.shape, np.inf)
+    out[ok] = np.log10(rms[ok])
+    out[np.isfinite(rms) & (rms <= 0)] = -np.inf
+    return out
+
+
+def _varied(spec: CampaignSpec) -> list[str]:
+    return [d for d in DIMENSIONS if d in spec.ranges and spec.ranges[d][0] != spec.ranges[d][1]]
+
+
+def sensitivity(rows: Sequence[dict[str, Any]], spec: CampaignSpec, controller: str
+                ) -> list[dict[str, Any]]:
+    """The varied dimensions of ``controller``'s runs, most influential first: Spearman's
+    rank correlation ``rho`` of the dimension with log10 RMS e_w (> 0: a larger value, a
+    larger error; a diverged run ranks as the largest error)."""
+    rs = [r for r in rows if r["controller"] == controller]
+    if len(rs) < MIN_RANKED:
+        return []
+    z = _log_rms(rs)
+    out = []
+    for d in _varied(spec):
+        rho = spearman(np.array([r[d] for r in rs], dtype=float), z)
+        if rho is not None:
+            out.append({"dimension": d, "rho": rho})
+    return sorted(out, key=lambda e: -abs(e["rho"]))
+
+
+def failure_regions(rows: Sequence[dict[str, Any]], spec: CampaignSpec, controller: str
+                    ) -> list[dict[str, Any]]:
+    """Where ``controller``'s failures lie: for the chattering or unstable runs, and for the
+    runs over the bound, the varied dimension that tells them best from the others (the
+    largest |rank correlation| with the failure), its direction and the value beyond which
+    all of them (and :data:`REGION_SHARE` of them) lie; ``text`` says it in one line."""
+    rs = [r for r in rows if r["controller"] == controller]
+    kinds = (("chatter/unstable", ("chatter", "unstable")), ("over bound", ("over_bound",)))
+    out: list[dict[str, Any]] = []
+    for label, which in kinds:
+        fail = np.array([outcome(r, spec.bound) in which for r in rs], dtype=bool)
+        n = int(fail.sum())
+        if n == 0:
+            continue
+        entry: dict[str, Any] = {"outcome": label, "runs": n, "of": len(rs)}
+        best: tuple[float, str] | None = None
+        if 0 < n < len(rs):
+            for d in _varied(spec):
+                rho = spearman(np.array([r[d] for r in rs], dtype=float), fail.astype(float))
+                if rho is not None and (best is None or abs(rho) > abs(best[0])):
+                    best = (rho, d)
+        if best is None:
+            entry["text"] = (f"{label}: {n} of {len(rs)} runs"
+                             + (", everywhere in the box" if n == len(rs) else ""))
+            out.append(entry)
+            continue
+        rho, d = best
+        x = np.array([r[d] for r in rs], dtype=float)[fail]
+        unit = DIMENSIONS[d].unit
+        if rho > 0:
+            edge, share = float(x.min()), float(np.quantile(x, 1.0 - REGION_SHARE))
+            op = ">="
+        else:
+            edge, share = float(x.max()), float(np.quantile(x, REGION_SHARE))
+            op = "<="
+        entry.update(dimension=d, rho=rho, direction="above" if rho > 0 else "below",
+                     all_beyond=edge, share_beyond=share, share=REGION_SHARE)
+        entry["text"] = (f"{label}: {n} of {len(rs)} runs, all at {d} {op} {edge:.3g} {unit}, "
+                         f"{REGION_SHARE:.0%} at {op} {share:.3g} {unit} "
+                         f"(rank correlation {rho:+.2f})")
+        out.append(entry)
+    return out
 
 
 def summarize(rows: Sequence[dict[str, Any]], spec: CampaignSpec, ctx: Context, wall_s: float,
@@ -68,14 +209,15 @@ def summarize(rows: Sequence[dict[str, Any]], spec: CampaignSpec, ctx: Context, 
         rms = np.array([r["rms_e_w"] for r in rs], dtype=float)
         n = len(rs)
         within = sum(1 for r in rs if r["rms_e_w"] <= bound)
-        chatter = sum(1 for r in rs if r["chatter"])
-        unstable = sum(1 for r in rs if r["unstable"])
-        ok = sum(1 for r in rs if passes(r, bound))
+        outcomes = outcome_counts(rs, bound)
+        ok = outcomes["pass"]
         worst = sorted(rs, key=lambda r: (-r["rms_e_w"] if math.isfinite(r["rms_e_w"])
                                           else -math.inf))[:WORST]
         per[c] = {
-            "runs": n, "within_bound": within, "chatter": chatter, "unstable": unstable,
-            "pass": ok, "within_bound_fraction": within / n if n else None,
+            "runs": n, "within_bound": within, "pass": ok, "outcomes": outcomes,
+            "flagged": {"chatter": sum(1 for r in rs if r["chatter"]),
+                        "unstable": sum(1 for r in rs if r["unstable"])},
+            "within_bound_fraction": within / n if n else None,
             "pass_fraction": ok / n if n else None,
             "rms_e_w": ({"median": float(np.nanmedian(rms)),
                          "p90": float(np.nanpercentile(rms, 90)),
@@ -85,6 +227,8 @@ def summarize(rows: Sequence[dict[str, Any]], spec: CampaignSpec, ctx: Context, 
                                 "max_abs_e_w": r["max_abs_e_w"], "chatter": r["chatter"],
                                 "unstable": r["unstable"],
                                 **{d: r[d] for d in varied}} for r in worst],
+            "sensitivity": sensitivity(rs, spec, c),
+            "failure_regions": failure_regions(rs, spec, c),
         }
     return json_safe({  # type: ignore[no-any-return]
         "version": version(),
@@ -92,7 +236,12 @@ def summarize(rows: Sequence[dict[str, Any]], spec: CampaignSpec, ctx: Context, 
         "campaign": {**spec.to_doc(), "variants": len(ctx.variants),
                      "varied": varied, "nominal": ctx.nominal},
         "bound_rms_e_w": bound,
-        "definitions": DEFINITIONS,
+        "definitions": {**DEFINITIONS,
+                        "outcomes": "one per run, the worst that applies: " + ", ".join(OUTCOMES),
+                        "sensitivity": ("Spearman's rank correlation of each varied dimension "
+                                        "with log10 RMS e_w per controller, largest |rho| "
+                                        "first (> 0: a larger value, a larger error)")},
+        "conventions": {d: CONVENTIONS[d] for d in (*varied, "rms_e_w")},
         "counts": {"variants": len(ctx.variants), "rows": len(rows),
                    "rows_expected": len(ctx.variants) * len(spec.controllers),
                    "ran_now": ran, "found_finished": skipped},
@@ -104,27 +253,15 @@ def summarize(rows: Sequence[dict[str, Any]], spec: CampaignSpec, ctx: Context, 
     })
 
 
-def _rank(x: np.ndarray) -> np.ndarray:
-    r = np.empty(x.shape[0])
-    r[np.argsort(x, kind="stable")] = np.arange(x.shape[0])
-    return r
-
-
 def influential(rows: Sequence[dict[str, Any]], spec: CampaignSpec) -> list[str]:
     """The varied dimensions, most influential first: by the largest |rank correlation|
-    between a dimension and log RMS e_w over the controllers."""
-    varied = [d for d in DIMENSIONS if d in spec.ranges
-              and spec.ranges[d][0] != spec.ranges[d][1]]
+    between a dimension and log RMS e_w over the controllers (:func:`sensitivity`, the
+    ranking summary.json and the printout give)."""
+    varied = _varied(spec)
     score = dict.fromkeys(varied, 0.0)
     for c in spec.controllers:
-        rs = [r for r in rows if r["controller"] == c and math.isfinite(r["rms_e_w"])]
-        if len(rs) < 3:
-            continue
-        z = _rank(np.array([r["rms_e_w"] for r in rs]))
-        for d in varied:
-            x = _rank(np.array([r[d] for r in rs], dtype=float))
-            if np.std(x) > 0 and np.std(z) > 0:
-                score[d] = max(score[d], abs(float(np.corrcoef(x, z)[0, 1])))
+        for e in sensitivity(rows, spec, c):
+            score[e["dimension"]] = max(score[e["dimension"]], abs(e["rho"]))
     return sorted(varied, key=lambda d: -score[d])
 
 
@@ -157,7 +294,7 @@ def plot_maps(rows: Sequence[dict[str, Any]], spec: CampaignSpec, out_dir: Path
         FigureCanvasAgg(fig)
         axes = fig.subplots(2, len(ctrls), squeeze=False, sharex=True, sharey=True)
         right = 1.0 - 1.1 / width
-        fig.subplots_adjust(left=0.7 / width, right=right - 0.02, bottom=0.08, top=0.9,
+        fig.subplots_adjust(left=0.7 / width, right=right - 0.02, bottom=0.12, top=0.9,
                             wspace=0.12, hspace=0.22)
         image = None
         for j, c in enumerate(ctrls):
@@ -178,20 +315,27 @@ def plot_maps(rows: Sequence[dict[str, Any]], spec: CampaignSpec, out_dir: Path
                                    edgecolors="none")
             ax.set_title(f"{c.upper()}: log10 RMS e_w")
             ax2 = axes[1, j]
-            ok = np.array([passes(r, spec.bound) for r in rs], dtype=bool)
-            over = np.array([r["rms_e_w"] > spec.bound and not r["chatter"]
-                             and not r["unstable"] for r in rs], dtype=bool)
-            ch = np.array([bool(r["chatter"]) and not r["unstable"] for r in rs], dtype=bool)
-            un = np.array([bool(r["unstable"]) for r in rs], dtype=bool)
-            for mask, style, label in ((ok, dict(c="tab:green", marker="o"), "pass"),
-                                       (over, dict(c="tab:orange", marker="o"), "over bound"),
-                                       (ch, dict(c="tab:red", marker="^"), "chatter"),
-                                       (un, dict(c="black", marker="x"), "unstable")):
+            kinds = np.array([outcome(r, spec.bound) for r in rs])
+            counts = outcome_counts(rs, spec.bound)
+            over = kinds == "over_bound"
+            if np.any(over):  # shaded by RMS: a controller failing everywhere still shows
+                zo = z[over]  # where it fails worst
+                zo = np.where(np.isfinite(zo), zo, np.nanmax(z) if np.any(np.isfinite(z))
+                              else 0.0)
+                ax2.scatter(x[over], y[over], s=16, c=zo, cmap="Oranges",
+                            vmin=float(np.min(zo)) - 0.3 * float(np.ptp(zo)) - 1e-9,
+                            vmax=float(np.max(zo)), marker="o",
+                            label=f"over bound ({counts['over_bound']}; darker: larger RMS)")
+            for kind, style, label in (("pass", dict(c="tab:green", marker="o"), "pass"),
+                                       ("chatter", dict(c="tab:red", marker="^"), "chatter"),
+                                       ("unstable", dict(c="black", marker="x"), "unstable")):
+                mask = kinds == kind
                 if np.any(mask):
-                    ax2.scatter(x[mask], y[mask], s=16, label=f"{label} ({mask.sum()})",
+                    ax2.scatter(x[mask], y[mask], s=16, label=f"{label} ({counts[kind]})",
                                 **style)  # type: ignore[arg-type]
             n = len(rs)
-            ax2.set_title(f"{c.upper()}: pass {ok.sum()}/{n} ({ok.sum() / max(n, 1):.0%})")
+            ax2.set_title(f"{c.upper()}: pass {counts['pass']}/{n} "
+                          f"({counts['pass'] / max(n, 1):.0%})")
             ax2.legend(loc="best", fontsize=7)
             for axx in (ax, ax2):
                 axx.grid(True, alpha=0.3)
@@ -207,11 +351,42 @@ def plot_maps(rows: Sequence[dict[str, Any]], spec: CampaignSpec, out_dir: Path
             f"projection of {len(rows) // max(len(ctrls), 1)} variants"
         fig.suptitle(f"campaign on {spec.scenario}: {b} over {a} ({kind}; bound "
                      f"{spec.bound:g} rad/s, red line)")
+        fig.text(0.7 / width, 0.005, f"{a}: {CONVENTIONS[a]}\n{b}: {CONVENTIONS[b]}",
+                 fontsize=7, va="bottom")
         path = out_dir / f"map_{a}__{b}.png"
         with atomic_write(path, "wb") as fh:
             fig.savefig(fh, format="png", dpi=90)
         files.append(path)
     return files
+
+
+#: the printed table's columns (:func:`table_rows`)
+TABLE_COLUMNS = ("controller", "runs", "within bound", "pass", "over bound", "chatter",
+                 "unstable", "median RMS", "max RMS")
+
+
+def table_rows(summary: dict[str, Any]) -> list[list[Any]]:
+    """The printed table, one row per controller, from ``summary.json``'s document (the
+    outcome counts the maps' legends show)."""
+    rows = []
+    for c, s in summary["controllers"].items():
+        q = s["rms_e_w"] or {}
+        o = s["outcomes"]
+        rows.append([c, s["runs"], s["within_bound_fraction"], s["pass_fraction"],
+                     o["over_bound"], o["chatter"], o["unstable"],
+                     q.get("median", float("nan")), q.get("max", float("nan"))])
+    return rows
+
+
+def ranking_lines(summary: dict[str, Any]) -> list[str]:
+    """The sensitivity ranking and the failure regions of each controller, one line each."""
+    lines = []
+    for c, s in summary["controllers"].items():
+        ranked = ", ".join(f"{e['dimension']} {e['rho']:+.2f}" for e in s["sensitivity"])
+        lines.append(f"{c.upper()} sensitivity (Spearman rho with log RMS e_w): "
+                     f"{ranked or 'none (fewer than 3 runs or nothing varied)'}")
+        lines.extend(f"  {e['text']}" for e in s["failure_regions"])
+    return lines
 
 
 def write_report(rows: Sequence[dict[str, Any]], spec: CampaignSpec, ctx: Context,

@@ -39,7 +39,7 @@ SCHEMA_VERSION = 1
 
 #: reasons a CAN frame is rejected (hil.can.codec.RejectReason); always present in ``rejects``
 REJECT_REASONS: tuple[str, ...] = (
-    "crc", "counter_repeat", "counter_jump", "out_of_range", "length", "unknown_id",
+    "crc", "counter_repeat", "counter_jump", "out_of_range", "length", "unknown_id", "source",
 )
 
 #: a machine id: one Zenoh key chunk of ``swing-hil/<id>/...``, 1..64 characters, no space
