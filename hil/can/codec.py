@@ -456,7 +456,8 @@ class Receiver(_Lookups):
         if not msg.is_error_frame:
             spec = self._ids.get((fid, bool(msg.is_extended_id)))
         if spec is None:
-            if msg.is_extended_id and (known := self._by_pgn.get(pgn_of(fid))) is not None:
+            if (msg.is_extended_id and not msg.is_error_frame
+                    and (known := self._by_pgn.get(pgn_of(fid))) is not None):
                 self.source_rejects += 1  # a spoofed or misaddressed sender: never decoded
                 return self._reject(known.name, None, RejectReason.SOURCE.value)
             if len(self.unknown_ids) < 256 or fid in self.unknown_ids:

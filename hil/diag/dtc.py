@@ -38,6 +38,7 @@ _ROW: dict[str, Key] = {
     "text": Key("text", str),
 }
 _CONDITION: dict[str, Key] = {"key": Key("key", str), "why": Key("why", str)}
+_TABLES = ("memory", "feed", "dtc", "condition")  #: [feed]: hil/diag/feed.py reads it
 _MEMORY: dict[str, Key] = {"heal_s": Key("heal_s", float, 0.0, 3600.0, default=2.0)}
 
 
@@ -99,9 +100,9 @@ def load_dtc_table(path: Path = DTC_TABLE_PATH) -> DtcTable:
     a lamp of :data:`LAMPS`; :class:`DtcTableError` with one line otherwise."""
     data = read_toml(path, DtcTableError, "the DTC table")
     for name in data:
-        if name not in ("memory", "dtc", "condition"):
+        if name not in _TABLES:
             raise DtcTableError(f"{path}: unknown table [{name}]"
-                                f"{did_you_mean(name, ('memory', 'dtc', 'condition'))}")
+                                f"{did_you_mean(name, _TABLES)}")
     memory = _pick(data.get("memory", {}), _MEMORY, f"{path}: memory")
     rows = data.get("dtc", [])
     if not isinstance(rows, list) or not rows:

@@ -190,10 +190,8 @@ class FaultMemory:
             changed = write
             self._tested_since_clear = self._tested_this_cycle = True
             frame = dict(snapshot)
-            for key in active_keys:
-                if key not in self._defs:
-                    self.unknown_keys.add(key)
-                    continue
+            self.unknown_keys.update(k for k in active_keys if k not in self._defs)
+            for key in [k for k in self._defs if k in active_keys]:  # (the table's order)
                 e = self._entries.get(key)
                 if e is None:
                     e = self._new_entry(key)
