@@ -56,12 +56,13 @@ def cmd_faults(args: argparse.Namespace) -> int:
               "-" if r.time_to_safe_ms is None else r.time_to_safe_ms,
               "-" if r.reaction_ms is None else r.reaction_ms, r.max_abs_e_w,
               r.max_p_bar, "yes" if r.recovered else "no", r.lost_records,
-              "yes" if r.ok else "NO: " + "; ".join(r.why)) for r in rows]
+              _dtcs(r.expected_dtcs), "yes" if r.ok else "NO: " + "; ".join(r.why))
+             for r in rows]
     print_table(summary_table(
         "hil faults: the fault matrix (paper-flat, fault at 2 s)",
         ("fault", "expected", "detected", "to SAFE [ms]", "reaction [ms]",
          "max |e_w| [rad/s]", "max p [bar]",
-         "recovered", "lost", "ok"), table))
+         "recovered", "lost", "DTC SPN/FMI (UDS)", "ok"), table))
     bad = [r for r in rows if not r.ok]
     print(out / "matrix.md")
     print(out / "matrix.json")
@@ -70,3 +71,12 @@ def cmd_faults(args: argparse.Namespace) -> int:
               + "; ".join(f"{r.fault}: {', '.join(r.why)}" for r in bad), file=sys.stderr)
         return 1
     return 0
+
+
+def _dtcs(keys: list[str]) -> str:
+    """The DTCs of a row as ``SPN/FMI (0xUDS)``, or ``-``."""
+    from hil.diag.dtc import dtc_by_key
+
+    table = dtc_by_key()
+    return ", ".join(f"{table[k].spn}/{table[k].fmi} (0x{table[k].uds_dtc:06X})"
+                     for k in keys) or "-"

@@ -17,8 +17,11 @@ by the policy: inputs fresh for the hold time *and* the lever at neutral). A row
   the latest the fault's start) to the first tick after the fault's start that sent a neutral
   VALVE_CMD or was SAFE; against ``reaction_bound_ms``, the bound the service computed for its
   configuration, and ``reaction_limit_ms``, the safety limit (hil/configs/safety.toml);
+- ``dtcs``: the DTCs the fault memory reported active (hil/diag: the feed of a running
+  service, stepped with each tick here) from the fault's start on, against
+  ``expected_dtcs``, those the DTC table (docs/spec/diagnostics.md) says the fault causes;
 - ``ok``: every expectation of the row holds (a ``"safe"`` row also fails when its reaction
-  time exceeds the bound or the limit).
+  time exceeds the bound or the limit; any row when an expected DTC was not reported).
 """
 
 from __future__ import annotations
@@ -34,6 +37,9 @@ import numpy as np
 from controller.params import ControllerParams, load_controller_params
 from hil.can import frames
 from hil.common.safety import safety_limits
+from hil.diag.dtc import dtc_by_key
+from hil.diag.feed import FaultFeed, FeedSettings
+from hil.diag.memory import FaultMemory
 from hil.faults.inject import Fault
 from hil.faults.plan import FaultPlan, PlantFault, SensorFault
 from hil.harness.cosim import CosimResult, first_state_after, run_cosim
@@ -62,6 +68,7 @@ class Case:
     reason: str = ""  #: "safe": the SAFE event's reason (and CTRL_STATUS) must name this
     plant_hook: Callable[[Any, float], None] | None = None
     note: str = ""
+    dtcs: tuple[str, ...] = ()  #: the DTCs (table keys) the fault must make active
 
 
 def _f(kind: str, message: str | None, dur: float = 0.1, param: float = math.nan) -> Fault:
@@ -75,25 +82,29 @@ def _p(kind: str, dur: float, param: float = math.nan) -> tuple[PlantFault, ...]
 #: the matrix (docs/faults.md explains each expectation)
 CASES: tuple[Case, ...] = (
     Case("drop SWING_STATE 100 ms", "safe", (_f("drop", "SWING_STATE"),),
-         reason="SWING_STATE stale"),
+         reason="SWING_STATE stale", dtcs=("swing_state_stale",)),
     Case("delay SWING_STATE 30 ms", "safe", (_f("delay", "SWING_STATE", 0.5, 30.0),),
-         reason="SWING_STATE stale"),
+         reason="SWING_STATE stale", dtcs=("swing_state_stale",)),
     Case("duplicate MOTOR_PRESSURES", "ride", (_f("duplicate", "MOTOR_PRESSURES", 0.5),),
-         note="the copies are counter repeats: rejected, the originals arrive"),
+         note="the copies are counter repeats: rejected, the originals arrive",
+         dtcs=("counter_reject",)),
     Case("corrupt LINK_ANGLES (CRC)", "safe", (_f("corrupt", "LINK_ANGLES", param=5),),
-         reason="LINK_ANGLES stale"),
+         reason="LINK_ANGLES stale", dtcs=("crc_reject", "link_angles_stale")),
     Case("freeze counter SWING_STATE", "safe", (_f("freeze_counter", "SWING_STATE"),),
-         reason="SWING_STATE stale"),
+         reason="SWING_STATE stale", dtcs=("counter_reject", "swing_state_stale")),
     Case("jump counter MOTOR_PRESSURES", "ride", (_f("jump_counter", "MOTOR_PRESSURES"),),
-         note="one frame rejected as a jump, then in sequence again: never stale"),
+         note="one frame rejected as a jump, then in sequence again: never stale",
+         dtcs=("counter_reject",)),
     Case("out of range MOTOR_PRESSURES", "safe", (_f("out_of_range", "MOTOR_PRESSURES", 0.05),),
-         budget_ms=5.0, reason="MOTOR_PRESSURES out of range"),
+         budget_ms=5.0, reason="MOTOR_PRESSURES out of range",
+         dtcs=("range_reject", "motor_pressures_invalid")),
     Case("wrong length SWING_STATE", "safe", (_f("wrong_length", "SWING_STATE"),),
-         reason="SWING_STATE stale"),
+         reason="SWING_STATE stale", dtcs=("length_reject", "swing_state_stale")),
     Case("drop OPERATOR_CMD 200 ms", "safe", (_f("drop", "OPERATOR_CMD", 0.2),),
-         budget_ms=80.0, reason="OPERATOR_CMD stale",
+         budget_ms=80.0, reason="OPERATOR_CMD stale", dtcs=("operator_cmd_stale",),
          note="its cycle is 20 ms: stale after 60 ms (3 of its cycles)"),
-    Case("silent bus 100 ms (plant side)", "safe", (_f("silent", None),), reason="stale"),
+    Case("silent bus 100 ms (plant side)", "safe", (_f("silent", None),), reason="stale",
+         dtcs=("swing_state_stale", "motor_pressures_stale", "link_angles_stale")),
     Case("flood 50 % (plant side)", "ride", (_f("flood", None, 1.0, 0.5),),
          note="foreign frames, filtered by the controller's receive filters"),
     Case("drop VALVE_CMD 100 ms", "ride", controller_faults=(_f("drop", "VALVE_CMD"),),
@@ -104,7 +115,7 @@ CASES: tuple[Case, ...] = (
          e_w_bound=0.05),
     Case("spike omega +2.5 rad/s", "safe",
          sensor_faults=(SensorFault("spike", "omega", T_FAULT, 0.1, 2.5),), budget_ms=5.0,
-         reason="SWING_STATE out of range or implausible",
+         reason="SWING_STATE out of range or implausible", dtcs=("swing_state_invalid",),
          note="beyond the plausibility limit (2 rad/s): invalid at once"),
     Case("stuck omega 200 ms", "ride",
          sensor_faults=(SensorFault("stuck", "omega", T_FAULT, 0.2),), e_w_bound=0.15,
@@ -162,6 +173,37 @@ class ReactionProbe:
         self.reaction_s = rec.t_mono - last_fresh
 
 
+class DtcProbe:
+    """The fault memory of a co-simulated service, fed as a running service feeds it
+    (:class:`~hil.diag.feed.FaultFeed`), its pass run after every tick on the virtual clock:
+    the DTCs active from ``T_FAULT`` on."""
+
+    def __init__(self) -> None:
+        self.feed: FaultFeed | None = None
+        self.seen: set[str] = set()
+
+    def on_service(self, service: ControllerService) -> None:
+        memory = FaultMemory(None)
+        self.feed = FaultFeed(service, memory, settings=FeedSettings(),
+                              clock=service.clock.now, monotonic=service.clock.now)
+        memory.new_operation_cycle()
+
+    def on_tick(self, rec: TickRecord) -> None:
+        feed = self.feed
+        if feed is None:
+            return
+        feed.on_tick(rec)
+        feed.step()
+        if rec.t_mono >= T_FAULT - 1e-9:
+            self.seen.update(r.defn.key for r in feed.memory.active())
+
+
+def dtc_text(key: str) -> str:
+    """``key SPN/FMI (UDS 0xXXXXXX)`` of a table DTC."""
+    d = dtc_by_key()[key]
+    return f"{key} {d.spn}/{d.fmi} (0x{d.uds_dtc:06X})"
+
+
 @dataclass
 class Row:
     """One line of the matrix (the keys of matrix.json)."""
@@ -182,6 +224,8 @@ class Row:
     reaction_ms: float | None = None
     reaction_bound_ms: float = math.nan  #: the service's computed bound for its config [ms]
     reaction_limit_ms: float = math.nan  #: the safety limit (hil/configs/safety.toml) [ms]
+    expected_dtcs: list[str] = field(default_factory=list)  #: the table's DTCs of the fault
+    dtcs: list[str] = field(default_factory=list)  #: the DTCs reported active (keys)
 
     def as_dict(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in ("fault", "expected", "detected",
@@ -189,7 +233,14 @@ class Row:
                                               "reaction_bound_ms", "reaction_limit_ms",
                                               "max_abs_e_w", "max_p_bar",
                                               "recovered", "lost_records", "ok", "why",
-                                              "reason", "fault_bits")}
+                                              "reason", "fault_bits")} | {
+            "expected_dtcs": [_dtc_dict(k) for k in self.expected_dtcs],
+            "dtcs": [_dtc_dict(k) for k in self.dtcs]}
+
+
+def _dtc_dict(key: str) -> dict[str, Any]:
+    d = dtc_by_key()[key]
+    return {"key": key, "spn": d.spn, "fmi": d.fmi, "uds_dtc": f"0x{d.uds_dtc:06X}"}
 
 
 def scenario() -> Scenario:
@@ -201,9 +252,12 @@ def scenario() -> Scenario:
     return scenario_from_dict(data, where=f"fault matrix ({base.source})")
 
 
-def judge(case: Case, res: CosimResult, reaction_s: float | None = None) -> Row:
+def judge(case: Case, res: CosimResult, reaction_s: float | None = None,
+          dtcs: set[str] | None = None) -> Row:
     """The row of ``case`` from its run (the expectation is the case's, not the run's);
-    ``reaction_s``: the measured reaction time of the run (:class:`ReactionProbe`)."""
+    ``reaction_s``: the measured reaction time of the run (:class:`ReactionProbe`);
+    ``dtcs``: the DTCs reported active from the fault on (:class:`DtcProbe`; None: not
+    watched, not judged)."""
     cols = res.run.columns
     t = cols["t"]
     after = t >= T_FAULT - 1e-9
@@ -250,8 +304,12 @@ def judge(case: Case, res: CosimResult, reaction_s: float | None = None) -> Row:
             why.append(f"relief reached ({p_max:.0f} bar)")
     if res.lost_records:
         why.append(f"{res.lost_records} records lost")
+    seen = sorted(dtcs or ())
+    if dtcs is not None:
+        why.extend(f"DTC {dtc_text(k)} not reported" for k in case.dtcs if k not in dtcs)
     return Row(case.name, case.expected, detected, tts, e_max, p_max, recovered,
-               res.lost_records, not why, why, reason, bits, reaction_ms, bound_ms, limit_ms)
+               res.lost_records, not why, why, reason, bits, reaction_ms, bound_ms, limit_ms,
+               list(case.dtcs), seen)
 
 
 def run_matrix(cases: Sequence[Case] = CASES, params: ControllerParams | None = None,
@@ -265,27 +323,42 @@ def run_matrix(cases: Sequence[Case] = CASES, params: ControllerParams | None = 
         if progress is not None:
             progress(i, len(cases), case.name)
         folder = None if out_dir is None else out_dir / f"{i:02d}"
-        probe = ReactionProbe()
+        probe, dtc = ReactionProbe(), DtcProbe()
+
+        def on_tick(rec: TickRecord, probe: ReactionProbe = probe, dtc: DtcProbe = dtc
+                    ) -> None:
+            probe.on_tick(rec)
+            dtc.on_tick(rec)
+
+        def on_service(svc: ControllerService, probe: ReactionProbe = probe,
+                       dtc: DtcProbe = dtc) -> None:
+            probe.on_service(svc)
+            dtc.on_service(svc)
+
         res = run_cosim(sc, p, plant_faults=case.plant_faults,
                         controller_faults=case.controller_faults,
                         sensor_faults=case.sensor_faults, out_dir=folder,
                         plant_hook=case.plant_hook, plan=FaultPlan(plant=case.changes),
-                        on_tick=probe.on_tick, on_service=probe.on_service)
-        rows.append(judge(case, res, probe.reaction_s))
+                        on_tick=on_tick, on_service=on_service)
+        rows.append(judge(case, res, probe.reaction_s, dtc.seen))
     return rows
 
 
 def markdown(rows: Sequence[Row]) -> str:
     """matrix.md: one line per fault."""
     out = ["| fault | expected | detected | time to SAFE [ms] | reaction [ms] (bound, limit) "
-           "| max abs e_w [rad/s] | max p [bar] | recovered | lost records | ok |",
-           "|---|---|---|---|---|---|---|---|---|---|"]
+           "| max abs e_w [rad/s] | max p [bar] | recovered | lost records "
+           "| DTC expected: key SPN/FMI (UDS) | DTCs reported | ok |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         tts = "-" if r.time_to_safe_ms is None else f"{r.time_to_safe_ms:.0f}"
         react = "-" if r.reaction_ms is None else (
             f"{r.reaction_ms:.1f} ({r.reaction_bound_ms:.1f}, {r.reaction_limit_ms:g})")
         ok = "yes" if r.ok else "NO: " + "; ".join(r.why)
+        want = ", ".join(dtc_text(k) for k in r.expected_dtcs) or "-"
+        seen = ", ".join(r.dtcs) or "-"
         out.append(f"| {r.fault} | {r.expected} | {'yes' if r.detected else 'no'} | {tts} | "
                    f"{react} | {r.max_abs_e_w:.3g} | {r.max_p_bar:.0f} | "
-                   f"{'yes' if r.recovered else 'no'} | {r.lost_records} | {ok} |")
+                   f"{'yes' if r.recovered else 'no'} | {r.lost_records} | {want} | {seen} "
+                   f"| {ok} |")
     return "\n".join(out) + "\n"

@@ -63,6 +63,27 @@ PLANT_EXPECTED: dict[str, tuple[str, float, str | bool]] = {
 }
 
 
+#: the DTCs (hil/configs/dtc_table.toml keys) each fault must make active, from the fault
+#: policy: a stale or invalid input its own; a frame the receiver rejects its reject class
+#: too; what the controller cannot see (an output fault, a plant fault, a valid but wrong
+#: reading, foreign frames) none. More may be reported (a delayed frame also jumps the
+#: counter; a silent bus also starves OPERATOR_CMD).
+EXPECTED_DTCS: dict[str, set[str]] = {
+    "drop SWING_STATE 100 ms": {"swing_state_stale"},
+    "delay SWING_STATE 30 ms": {"swing_state_stale"},
+    "duplicate MOTOR_PRESSURES": {"counter_reject"},
+    "corrupt LINK_ANGLES (CRC)": {"crc_reject", "link_angles_stale"},
+    "freeze counter SWING_STATE": {"counter_reject", "swing_state_stale"},
+    "jump counter MOTOR_PRESSURES": {"counter_reject"},
+    "out of range MOTOR_PRESSURES": {"range_reject", "motor_pressures_invalid"},
+    "wrong length SWING_STATE": {"length_reject", "swing_state_stale"},
+    "drop OPERATOR_CMD 200 ms": {"operator_cmd_stale"},
+    "silent bus 100 ms (plant side)": {"swing_state_stale", "motor_pressures_stale",
+                                       "link_angles_stale"},
+    "spike omega +2.5 rad/s": {"swing_state_invalid"},
+}
+
+
 @pytest.fixture(scope="module")
 def rows() -> dict[str, Row]:
     return {r.fault: r for r in run_matrix()}
@@ -103,6 +124,33 @@ def test_row_meets_its_written_expectation(rows: dict[str, Row], name: str) -> N
     assert r.ok, r.why
 
 
+@pytest.mark.parametrize("name", sorted(EXPECTED) + sorted(PLANT_EXPECTED))
+def test_row_reports_the_dtcs_of_the_table(rows: dict[str, Row], name: str) -> None:
+    """The fault memory fed from the running service reports the fault's DTCs (and a fault
+    the controller cannot see reports none)."""
+    r = rows[name]
+    want = EXPECTED_DTCS.get(name, set())
+    assert set(r.expected_dtcs) == want
+    assert want <= set(r.dtcs), r.dtcs
+    if name in PLANT_EXPECTED or name in ("drop VALVE_CMD 100 ms", "stuck omega 200 ms",
+                                          "flood 50 % (plant side)"):
+        assert r.dtcs == [], r.dtcs
+
+
+def test_a_row_without_its_dtc_is_not_ok(rows: dict[str, Row]) -> None:
+    """judge() fails a row whose expected DTC the memory did not report."""
+    from controller.params import load_controller_params
+    from hil.harness.cosim import run_cosim
+
+    case = next(c for c in CASES if c.name == "drop SWING_STATE 100 ms")
+    res = run_cosim(faultmatrix.scenario(), load_controller_params(),
+                    plant_faults=case.plant_faults)
+    row = faultmatrix.judge(case, res, 0.02, dtcs={"crc_reject"})
+    assert not row.ok
+    assert any("swing_state_stale 520192/9 (0xFE0009) not reported" in w for w in row.why)
+    assert faultmatrix.judge(case, res, 0.02, dtcs={"swing_state_stale"}).ok
+
+
 def test_a_clean_run_tracks_and_the_faults_change_it(rows: dict[str, Row]) -> None:
     """The judge sees the faults: a fault-free run of the same scenario is better than the
     worst faulted rides, and its e_w is nowhere near a ride bound (so the bounds can fail)."""
@@ -138,6 +186,11 @@ def test_hil_faults_writes_the_matrix(tmp_path: Path, capsys: pytest.CaptureFixt
             assert d["reaction_ms"] is None, d
     md = (out / "matrix.md").read_text()
     assert md.count("\n") == len(doc) + 2
+    assert doc[0]["expected_dtcs"] == [{"key": "swing_state_stale", "spn": 520192, "fmi": 9,
+                                        "uds_dtc": "0xFE0009"}]
+    assert doc[0]["dtcs"] == doc[0]["expected_dtcs"]
+    assert "swing_state_stale 520192/9 (0xFE0009)" in md
+    assert "520192/9 (0xFE0009)" in capsys.readouterr().out
     log = (out / "00" / "faults.csv").read_text().splitlines()
     assert log[0] == "t,kind,target,edge"
     assert log[1].startswith("2.000000,drop,SWING_STATE,begin")
