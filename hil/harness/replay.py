@@ -14,11 +14,21 @@ and compared with the recorded one (both on the DBC's 0.02 mA grid). A trailing 
 VALVE_CMD with no input before it is the service's stop command (``close()``); the replay
 ends with ``close()`` as well.
 
+The replay is **open-loop**: the inputs are the recorded ones (the plant's measurements as
+the log has them), whatever the replayed controller commands; the plant does not answer the
+new commands. So it says whether, and where, the commands moved, not whether a change is
+better: judge that closed-loop with ``hil compare`` (both sets in one table) or ``hil
+sweep``. A deliberate change of the controller or its parameters is expected to replay
+DIFFERENT.
+
 The result: max |Δi| per solenoid [mA] and the first tick beyond the tolerance (default one
-LSB of the current signal, 0.02 mA). A log recorded in lockstep replays exactly (every
-difference is a change in the controller or the service); a real-time log replays its
-inputs faithfully but not its timing (lateness, the sync wait and the loop-delay estimate
-used wall-clock arrival times), so compare it with a looser tolerance.
+LSB of the current signal, 0.02 mA), and with ``delta_csv`` the per-tick table
+(:data:`DELTA_COLUMNS`), which :func:`plot_delta` draws.
+
+A log recorded in lockstep replays exactly (every difference is a change in the controller
+or the service); a real-time log replays its inputs faithfully but not its timing
+(lateness, the sync wait and the loop-delay estimate used wall-clock arrival times), so
+compare it with a looser tolerance.
 
 :func:`make_reference` records the reference log the test suite replays
 (``tests/data/paper-flat-ref.blf``): ``hil controller --lockstep --log`` and ``hil emulator
@@ -29,6 +39,8 @@ parameter set (:data:`controller.params.DEFAULT_SET`); :func:`replay` uses the s
 from __future__ import annotations
 
 import collections
+import contextlib
+import csv
 import math
 import os
 import signal
@@ -55,6 +67,25 @@ REFERENCE_LOG = Path(__file__).resolve().parents[2] / "tests" / "data" / "paper-
 #: one LSB of VALVE_CMD's current signals [mA] (the DBC's resolution)
 CURRENT_LSB_MA = 0.02
 SOLENOIDS = ("i_a", "i_b")
+#: the columns of ``replay_delta.csv``, one row per replayed tick (the stop command last):
+#: the tick index, its recorded time [s], the recorded and the replayed current of each
+#: solenoid [mA] and their difference Δi = replayed − recorded [mA]
+DELTA_COLUMNS = ("tick", "t_s", "recorded_i_a_mA", "recorded_i_b_mA", "replayed_i_a_mA",
+                 "replayed_i_b_mA", "delta_i_a_mA", "delta_i_b_mA")
+#: what a replay is and how to read it, printed under every result (docs/gateway.md,
+#: "Replay regression")
+OPEN_LOOP_NOTE = (
+    "Open-loop replay: the recorded inputs (the plant's measurements as logged) were fed to "
+    "the controller, and its valve commands compared with the recorded ones; the plant did "
+    "not answer the new commands.")
+READ_DIFFERENT = (
+    "DIFFERENT is expected when the controller, its parameters or the service changed on "
+    "purpose: replay_delta.csv and its plot show where the commands moved, not whether the "
+    "change is better. "
+    "Judge a change closed-loop with hil compare --params OLD --params NEW (one table, a "
+    "verdict per row) or hil sweep.")
+READ_PASS = ("PASS: the controller commands what it did when the log was recorded (a change "
+             "meant to leave it alone, a refactoring, did).")
 
 
 class ReplayError(ValueError):
@@ -100,6 +131,7 @@ class ReplayResult:
     enable_mismatches: int = 0  #: ticks whose enable bit differs
     first_enable_mismatch: int | None = None
     wall_s: float = 0.0
+    delta_csv: Path | None = None  #: the per-tick table, when one was written
 
     @property
     def ok(self) -> bool:
@@ -118,7 +150,8 @@ class ReplayResult:
             "enable_mismatches": self.enable_mismatches,
             "first_enable_mismatch": self.first_enable_mismatch,
             "stop_command": self.log.stop is not None, "ok": self.ok,
-            "wall_s": round(self.wall_s, 3),
+            "wall_s": round(self.wall_s, 3), "open_loop": True,
+            "delta_csv": None if self.delta_csv is None else str(self.delta_csv),
         }
 
 
@@ -226,15 +259,35 @@ class ReplayBus(can.BusABC):
 
 def replay(path: Path | str, controller: str = "arc", params: str = DEFAULT_SET,
            tolerance_mA: float = CURRENT_LSB_MA, config: Any = None,
-           dbc: Path | None = None) -> ReplayResult:
+           dbc: Path | None = None, delta_csv: Path | None = None) -> ReplayResult:
     """Replay ``path`` through a fresh service (module docstring); ``config`` is the
-    :class:`~hil.service.service.ServiceConfig` (default: the shipped service.toml)."""
+    :class:`~hil.service.service.ServiceConfig` (default: the shipped service.toml).
+    ``delta_csv``: write the per-tick recorded and replayed currents there
+    (:data:`DELTA_COLUMNS`; streamed as the replay goes, written atomically)."""
+    wall0 = time.perf_counter()
+    logged = read_controller_log(path, Codec(dbc))  # a log without a verdict writes nothing
+    with contextlib.ExitStack() as files:
+        sink = None
+        if delta_csv is not None:
+            from hil.common.outputs import atomic_write
+
+            Path(delta_csv).parent.mkdir(parents=True, exist_ok=True)
+            fh = files.enter_context(atomic_write(Path(delta_csv), "w", newline=""))
+            sink = csv.writer(fh)
+            sink.writerow(DELTA_COLUMNS)
+        result = _replay(logged, controller, params, tolerance_mA, config, dbc, sink, wall0)
+    result.delta_csv = None if delta_csv is None else Path(delta_csv)
+    return result
+
+
+def _replay(logged: ReplayLog, controller: str, params: str, tolerance_mA: float, config: Any,
+            dbc: Path | None, sink: Any, wall0: float) -> ReplayResult:
+    """:func:`replay` of the log read; ``sink``: a csv writer for the per-tick rows (or
+    None); ``wall0``: when the replay began (perf_counter) [s]."""
     from controller.params import load_controller_params
     from hil.app import ServiceSetup, build_service
     from hil.service.config import load_service_config
 
-    wall0 = time.perf_counter()
-    logged = read_controller_log(path, Codec(dbc))
     p = load_controller_params(params)
     cfg = config if config is not None else load_service_config()
     bus = ReplayBus()
@@ -251,6 +304,10 @@ def replay(path: Path | str, controller: str = "arc", params: str = DEFAULT_SET,
         if not sent:
             raise ReplayError(f"{logged.path}: tick {k}: the replayed service sent no VALVE_CMD")
         got = _physical(valve_spec, sent[-1].data)
+        if sink is not None:
+            rec, rep = [tick.valve[s] for s in SOLENOIDS], [got[s] for s in SOLENOIDS]
+            sink.writerow([k, f"{tick.t:.6f}", *(f"{x:.2f}" for x in (*rec, *rep)),
+                           *(f"{b - a:.2f}" for a, b in zip(rec, rep, strict=True))])
         for s in SOLENOIDS:
             d = abs(got[s] - tick.valve[s])
             result.max_abs_di[s] = max(result.max_abs_di[s], d)
@@ -296,7 +353,25 @@ def format_result(r: ReplayResult) -> str:
                      "no tick used them)")
     lines.append("result: " + ("PASS (within the tolerance)" if r.ok else
                                "DIFFERENT (beyond the tolerance)"))
+    lines += ["", OPEN_LOOP_NOTE, READ_PASS if r.ok else READ_DIFFERENT]
     return "\n".join(lines)
+
+
+def read_delta(path: Path) -> dict[str, Any]:
+    """The columns of a ``replay_delta.csv`` as float arrays (:data:`DELTA_COLUMNS`)."""
+    import numpy as np
+
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    return {name: data[:, k] for k, name in enumerate(DELTA_COLUMNS)}
+
+
+def plot_delta(delta_csv: Path, out_path: Path, title: str) -> Path:
+    """``replay_currents.png``: the recorded and the replayed current of each solenoid
+    against t [mA], and Δi below (matplotlib imported here, after the replay: the command
+    itself stays lean, and a core install without it still replays)."""
+    from hil.runs.plots import plot_replay
+
+    return plot_replay(read_delta(delta_csv), out_path, title)
 
 
 def _hil(*args: str) -> list[str]:
@@ -374,5 +449,6 @@ def tolerance_ok(value: float) -> bool:
     return math.isfinite(value) and value >= 0.0
 
 
-__all__: Sequence[str] = ("REFERENCE_LOG", "ReplayBus", "ReplayError", "ReplayResult",
-                          "format_result", "make_reference", "read_controller_log", "replay")
+__all__: Sequence[str] = ("DELTA_COLUMNS", "REFERENCE_LOG", "ReplayBus", "ReplayError",
+                          "ReplayResult", "format_result", "make_reference", "plot_delta",
+                          "read_controller_log", "read_delta", "replay")

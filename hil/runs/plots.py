@@ -291,3 +291,33 @@ def plot_error_overlay(
     finally:
         plt.close(fig)
     return out_path
+
+
+def plot_replay(cols: Mapping[str, np.ndarray], out_path: Path, title: str) -> Path:
+    """The currents of a replay (``hil replay``'s ``replay_delta.csv`` columns): above, the
+    recorded (solid) and the replayed (dashed) current of each solenoid against t [mA];
+    below, Δi = replayed − recorded [mA]. Returns ``out_path``."""
+    t = np.asarray(cols["t_s"], dtype=float)
+    fig, (top, low) = plt.subplots(2, 1, figsize=FIG_SIZE_IN, sharex=True,
+                                   gridspec_kw={"height_ratios": (2, 1)})
+    try:
+        for s, color in (("i_a", "tab:blue"), ("i_b", "tab:orange")):
+            _draw(top, t, np.asarray(cols[f"recorded_{s}_mA"]), f"{s} recorded",
+                  {"color": color, "linewidth": 1.0})
+            _draw(top, t, np.asarray(cols[f"replayed_{s}_mA"]), f"{s} replayed",
+                  {"color": color, "linewidth": 1.0, "linestyle": "--"})
+            _draw(low, t, np.asarray(cols[f"delta_{s}_mA"]), f"Δ{s}",
+                  {"color": color, "linewidth": 1.0})
+        top.set_ylabel("valve current [mA]")
+        top.set_title(title)
+        top.grid(True, alpha=0.3)
+        top.legend(loc="best", fontsize="small", ncol=2)
+        low.set_ylabel("Δi [mA]")
+        low.set_xlabel("t [s]")
+        low.grid(True, alpha=0.3)
+        low.legend(loc="best", fontsize="small")
+        fig.subplots_adjust(**{**FIG_MARGINS, "hspace": 0.1})
+        save_png(fig, out_path)
+    finally:
+        plt.close(fig)
+    return out_path
