@@ -43,6 +43,11 @@ from hil.telemetry.zenoh_config import PROFILES, ZenohOptions, profile_config
 
 log = logging.getLogger("hil.controller")
 
+#: the exit code of a diagnostic hard reset (UDS ECUReset 0x11 0x01): non-zero, so the gateway
+#: unit's Restart=on-failure (deploy/swing-hil-controller.service) starts the service again;
+#: 75 is EX_TEMPFAIL of sysexits.h, "try again"
+RESET_EXIT_CODE = 75
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -85,6 +90,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "control lets other sessions only subscribe and query; open: a loopback "
                    "peer any local session may publish into (default: open, or what the "
                    "config file says; a gateway file defaults to secure)")
+    p.add_argument("--no-uds", dest="uds", action="store_false",
+                   help="answer no diagnostic requests (UDS over ISO-TP, docs/spec/uds.md; "
+                   "the configuration's [uds] sets the addresses and the SecurityAccess key "
+                   "file)")
+    p.add_argument("--fault-memory", type=Path, default=None, metavar="FILE",
+                   help="keep the fault memory (the DTCs UDS and J1939 report) in FILE across "
+                   "restarts (default: the configuration's diagnostics.fault_memory_file, "
+                   "else in memory only)")
     p.add_argument("--wait-for-subscriber", type=SECONDS0, default=None, metavar="S",
                    help="before starting, wait up to S seconds for a telemetry subscriber "
                    "(so a recorder sees record 0)")
@@ -133,6 +146,28 @@ def cmd_controller(args: argparse.Namespace) -> int:
     kind = args.controller or cfg.controller
     profile = args.zenoh_profile or cfg.zenoh_profile
     enabled = args.telemetry and cfg.zenoh_enabled
+    # the one fault memory: the UDS server reads and clears it (and the J1939 DM1/DM2 side
+    # with its feed, hil/diag); kept across restarts when it has a file
+    from hil.diag.dtc import dtc_table
+    from hil.diag.memory import FaultMemory
+
+    fault_memory = FaultMemory(args.fault_memory or cfg.fault_memory_path())
+    fault_memory.new_operation_cycle()
+    sidecars = []
+    reset = {"requested": False}
+    uds_made: list = []
+    if args.uds and cfg.uds.enabled:
+        from hil.uds.sidecar import uds_sidecar
+
+        def hard_reset() -> None:  # the UDS thread, after the positive response left
+            reset["requested"] = True
+            running.stop()
+
+        sidecars.append(uds_sidecar(
+            cfg.uds, machine_id=machine_id, dbc_sha256=dbc_sha, interface=interface,
+            channel=channel, memory=fault_memory,
+            dtc_numbers=[d.uds_dtc for d in dtc_table()], on_reset=hard_reset,
+            made=uds_made))
     setup = ServiceSetup(
         params, kind, config, dbc=dbc_path, lockstep=args.lockstep, tick_log=args.record,
         can_log=(CanLog(can_log, cfg.can_log_queue_frames, channel)
@@ -140,7 +175,8 @@ def cmd_controller(args: argparse.Namespace) -> int:
         telemetry=TelemetrySetup(zenoh_options(args, cfg), machine_id, enabled,
                                  fallback_listen=DEMO_LISTEN),
         config_source=str(cfg.path or "the default service settings "
-                          "(hil/configs/service.toml)"))
+                          "(hil/configs/service.toml)"),
+        sidecars=tuple(sidecars))
 
     def open_bus(codec: Codec, clock: Clock) -> can.BusABC:
         # after the settings were checked (the builder refuses a slow fault reaction first)
@@ -190,8 +226,15 @@ def cmd_controller(args: argparse.Namespace) -> int:
                  dict(codec.accepted), codec.reject_totals())
         if running.ticklog is not None:
             log.info("wrote %s (%d ticks)", args.record, running.ticklog.rows_written)
+        for uds in uds_made:
+            log.info("uds %s", " ".join(f"{k}={v}" for k, v in uds.counters.items()))
+        fault_memory.flush()
     # a record that could not be written (a full disk) is not a clean exit: say which file
     failed = running.write_error
     if failed:
         raise OutputWriteError(failed)
+    if reset["requested"]:
+        log.warning("diagnostic hard reset: exit %d for the service manager to start the "
+                    "service again", RESET_EXIT_CODE)
+        return RESET_EXIT_CODE
     return 0

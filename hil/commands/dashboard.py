@@ -63,12 +63,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--replay", type=Path, default=None, metavar="FILE",
                    help="play a JSON Lines recording (hil telemetry record --out FILE)")
     r.add_argument("--events", type=Path, default=None, metavar="FILE",
-                   help="its events (hil telemetry record --events FILE)")
+                   help="its events (default: FILE's .events.jsonl beside it, as hil "
+                        "telemetry record writes it, when it exists)")
     r.add_argument("--speed", type=number(0.0, 1000.0, lo_open=True), default=1.0,
                    metavar="X", help="playback speed, times real time (default 1; the page "
                                      "offers 1x and 10x)")
     r.add_argument("--paused", action="store_true",
                    help="start paused (step through it from the page)")
+    r.add_argument("--start-now", action="store_true",
+                   help="play from the start of the command (default: from when the first "
+                        "page connects, so a page opened late sees the whole replay)")
     v = p.add_argument_group("view")
     v.add_argument("--window", type=number(1.0, 3600.0), default=30.0, metavar="S",
                    help="length of the charts' window [s] (default 30)")
@@ -96,7 +100,8 @@ def _check(args: argparse.Namespace) -> None:
                                   "--connect/--zenoh-* (or drop --replay for live telemetry)")
     if args.replay is None:
         for flag, given in (("--events", args.events is not None),
-                            ("--paused", args.paused), ("--speed", args.speed != 1.0)):
+                            ("--paused", args.paused), ("--speed", args.speed != 1.0),
+                            ("--start-now", args.start_now)):
             if given:
                 raise DashboardUsageError(f"{flag} goes with --replay FILE")
     if args.history < args.window:
@@ -115,9 +120,14 @@ def cmd_dashboard(args: argparse.Namespace) -> int:
     source: object
     if args.replay is not None:
         from hil.dashboard.recording import ReplayPlayer, load_replay
+        from hil.telemetry.recorder import default_events_path
 
-        recording = load_replay(args.replay, args.events, args.machine_id)
-        source = ReplayPlayer(hub, recording, speed=args.speed, paused=args.paused)
+        events = args.events
+        if events is None and default_events_path(args.replay).is_file():
+            events = default_events_path(args.replay)  # hil telemetry record's events file
+        recording = load_replay(args.replay, events, args.machine_id)
+        source = ReplayPlayer(hub, recording, speed=args.speed, paused=args.paused,
+                              wait_for_page=not args.start_now)
         what = (f"replay of {args.replay} ({len(recording.records)} records, "
                 f"{recording.duration_s:.1f} s, {len(recording.events)} events)")
     else:

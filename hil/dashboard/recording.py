@@ -7,7 +7,9 @@ name the file and line and say what was expected); :class:`ReplayPlayer` feeds t
 a :class:`~hil.dashboard.hub.Hub` on a thread, paced by their ``t_mono`` at ``speed`` times
 real time, or stepping a given number of records or seconds at a time. Events are fed in wall
 time order just before the first record made after them, so the hub places them where they
-happened.
+happened. With ``wait_for_page`` (``hil dashboard --replay``'s default) the playback starts
+when the first page connects (:meth:`ReplayPlayer.page_connected`), not when the command
+starts: a page opened late sees the replay from its start, not its end.
 """
 
 from __future__ import annotations
@@ -119,10 +121,13 @@ class ReplayPlayer:
 
     Controls (thread-safe, the web page calls them): :meth:`play`, :meth:`pause`,
     :meth:`set_speed`, :meth:`step`, :meth:`restart`. ``clock`` is the pacing clock [s].
+    ``wait_for_page``: hold still until :meth:`page_connected` (the server calls it for every
+    page; the first one starts the playback, unless ``paused``).
     """
 
     def __init__(self, hub: Hub, recording: Recording, *, speed: float = 1.0,
-                 paused: bool = False, clock: Callable[[], float] = time.monotonic) -> None:
+                 paused: bool = False, clock: Callable[[], float] = time.monotonic,
+                 wait_for_page: bool = False) -> None:
         if not speed > 0 or not math.isfinite(speed):
             raise ValueError("speed must be a positive number")
         self.hub = hub
@@ -148,7 +153,9 @@ class ReplayPlayer:
             else:
                 self._events_before.setdefault(i, []).append(ev)
         self._idx = 0  #: next record to feed
-        self._playing = not paused
+        #: no page has connected yet: the playback starts when the first one does
+        self._waiting = wait_for_page and not paused
+        self._playing = not paused and not self._waiting
         self._anchor_x = 0.0  #: data time [s] at ...
         self._anchor_clock = clock()  #: ... this pacing clock reading
         self._publish_info()
@@ -157,6 +164,7 @@ class ReplayPlayer:
 
     def play(self) -> None:
         with self._cond:
+            self._waiting = False
             if self._idx >= len(self._times):
                 self._restart_locked()
             self._playing = True
@@ -164,8 +172,18 @@ class ReplayPlayer:
             self._cond.notify_all()
         self._publish_info()
 
+    def page_connected(self) -> None:
+        """A page connected: the first one starts a replay that waits for it (from its
+        first record); later ones change nothing."""
+        with self._cond:
+            if not self._waiting:
+                return
+            self._waiting = False
+        self.play()
+
     def pause(self) -> None:
         with self._cond:
+            self._waiting = False  # a control from the page counts as its connection
             self._playing = False
             self._cond.notify_all()
         self._publish_info()
@@ -244,6 +262,7 @@ class ReplayPlayer:
                     "records": n, "position": self._idx, "x": x,
                     "duration_s": self._times[-1], "speed": self.speed,
                     "playing": self._playing and self._idx < n, "finished": self._idx >= n,
+                    "waiting_for_page": self._waiting,
                     "events": len(self.rec.events), "skipped": self.rec.skipped}
 
     def _publish_info(self) -> None:

@@ -11,7 +11,8 @@ dashboard process (never in the controller's). Routes:
   ``status``, ``counters``) and ``source`` (live connection or replay position), so the page
   never sees half of an update (a reset's data without its states). The page sends
   ``{"type": "view", "columns": N}`` (its plot width in pixels: the decimation's column
-  count) and ``{"type": "replay", "action": ...}``;
+  count) and ``{"type": "replay", "action": ...}``; once its view is known (or after
+  ``FIRST_VIEW_WAIT_S``), a replay that waits for its first page starts playing;
 - ``GET /api/export.csv?machine=ID&x0=S&x1=S``: the raw rows of that window as CSV;
 - ``GET /api/health``: a JSON summary (machines, record counts, source).
 
@@ -299,6 +300,9 @@ def make_app(hub: Hub, source: Source | None, display_hz: float = DEFAULT_DISPLA
             await websocket.send_text(dumps(init_message(hub, display_hz)))
             with contextlib.suppress(asyncio.TimeoutError):
                 await asyncio.wait_for(view.wait(), FIRST_VIEW_WAIT_S)
+            connected = getattr(source, "page_connected", None)
+            if connected is not None:  # a replay waiting for its first page starts now
+                await asyncio.to_thread(connected)
             source_rev = -1
             while not reader.done():
                 t0 = time.monotonic()

@@ -22,6 +22,10 @@ section         what
 [logging]       ``level``
 [can_log]       ``file`` (a CAN log, the suffix picks the format; ``strftime``
                 placeholders such as ``%Y%m%dT%H%M%S`` keep one file per start), ``queue_frames``
+[uds]           the diagnostic server (ISO 14229 over ISO-TP): addresses, session and
+                response times, flow control, the request rate limit, SecurityAccess
+                ``key_file`` and attempts (docs/spec/uds.md)
+[diagnostics]   ``fault_memory_file``: the one fault memory's file (UDS and J1939 DM1/DM2)
 [fault_policy] [plausibility] [sync] [delay] [realtime]
                 the service settings, with the rules of ``hil/service/config.py`` (the same
                 keys as ``hil/configs/service.toml``)
@@ -54,6 +58,7 @@ from typing import TYPE_CHECKING, Any
 
 from controller.params import DEFAULT_SET, set_file
 from hil.service.config import KEYS as SERVICE_KEYS
+from hil.service.config import UDS_KEYS, UdsConfig
 from hil.telemetry.record import MACHINE_ID_PATTERN, MACHINE_ID_RULE
 from purekit.schema import Key
 from purekit.suggest import did_you_mean
@@ -142,6 +147,10 @@ GATEWAY_KEYS: dict[str, dict[str, Rule]] = {
     "logging": {"level": Str(choices=LOG_LEVELS)},
     "can_log": {"file": Str(),
                 "queue_frames": Key("queue_frames", int, 100, 10_000_000)},
+    # diagnostics (ISO 14229 over ISO 15765-2): hil/service/config.py UDS_KEYS, docs/spec/uds.md
+    "uds": dict(UDS_KEYS),
+    # the one fault memory (UDS and J1939 DM1/DM2 read it): its file ("" = in memory only)
+    "diagnostics": {"fault_memory_file": Str()},
 }
 #: sub-tables that hold parameter fields by name (checked by controller.params' rules)
 PARAM_TABLES = {("controller", "overrides")}
@@ -177,11 +186,18 @@ class GatewayConfig:
     can_log: str = ""  #: CAN log file pattern ("" = none)
     can_log_queue_frames: int = 20_000
     service: ServiceConfig | None = None  #: None = the shipped service.toml's values
+    #: the UDS server's settings ([uds]; key_file made absolute against the file's folder)
+    uds: UdsConfig = field(default_factory=UdsConfig)
+    fault_memory_file: str = ""  #: the fault memory's file ("" = in memory only)
 
     def service_config(self) -> ServiceConfig:
         from hil.service.config import load_service_config
 
         return self.service if self.service is not None else load_service_config()
+
+    def fault_memory_path(self) -> Path | None:
+        """The fault memory's file (kept across restarts), or None (in memory only)."""
+        return Path(self.fault_memory_file) if self.fault_memory_file else None
 
     def can_log_path(self, now: float | None = None) -> Path | None:
         """The CAN log file for a start at ``now`` (strftime placeholders filled), or None."""
@@ -216,6 +232,8 @@ class GatewayConfig:
                       "wait_for_subscriber_s": self.wait_for_subscriber_s},
             "logging": {"level": self.log_level},
             "can_log": {"file": self.can_log, "queue_frames": self.can_log_queue_frames},
+            "uds": {k: getattr(self.uds, rule.field) for k, rule in UDS_KEYS.items()},
+            "diagnostics": {"fault_memory_file": self.fault_memory_file},
         }
         for section, keys in SERVICE_KEYS.items():
             out[section] = {k: getattr(svc, rule.field) for k, rule in keys.items()}
@@ -355,8 +373,19 @@ def load_gateway_config(path: Path | str) -> GatewayConfig:
         can_log=str(rel(get("can_log", "file", "")) or ""),
         can_log_queue_frames=get("can_log", "queue_frames", 20_000),
         service=dataclasses.replace(load_service_config(), **service_kwargs),
+        uds=_uds_config(values.get("uds", {}), rel),
+        fault_memory_file=str(rel(get("diagnostics", "fault_memory_file", "")) or ""),
     )
     return cfg
+
+
+def _uds_config(values: Mapping[str, Any], rel: Callable[[str], Path | None]) -> UdsConfig:
+    """The [uds] section's checked values as a :class:`UdsConfig` (the key file's path
+    relative to the configuration's folder)."""
+    kwargs = {UDS_KEYS[k].field: v for k, v in values.items()}
+    if kwargs.get("key_file"):
+        kwargs["key_file"] = str(rel(kwargs["key_file"]))
+    return UdsConfig(**kwargs)
 
 
 def check_gateway_config(cfg: GatewayConfig) -> list[str]:

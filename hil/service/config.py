@@ -211,3 +211,55 @@ def check_fault_reaction(config: ServiceConfig, cycle_times_s: Mapping[str, floa
         f"{r.stale_s * 1e3:.1f} ms + {r.detection_s * 1e3:.1f} ms detection; set "
         f"fault_policy.stale_cycles to at most {math.floor(r.max_stale_cycles * 100) / 100:g}"
         + (" (or shorten that input's GenMsgCycleTime)" if r.max_stale_cycles < 1 else ""))
+
+
+# -- diagnostics over UDS (ISO 14229 on ISO 15765-2; docs/spec/uds.md) ----------------------
+
+#: the gateway configuration's [uds] keys -> UdsConfig field (units in the key names)
+UDS_KEYS: dict[str, Key] = {
+    "enabled": Key("enabled", bool),
+    # ISO 15765-2 normal fixed addressing: N_TA/N_SA are J1939 addresses (0..253)
+    "address": Key("address", int, 0, 253),
+    "tester_address": Key("tester_address", int, 0, 253),
+    "functional_address": Key("functional_address", int, 0, 255),
+    "s3_server_s": Key("s3_server_s", float, 0.5, 60.0),
+    "p2_server_ms": Key("p2_server_ms", int, 1, 1000),
+    "p2_star_server_ms": Key("p2_star_server_ms", int, 10, 60_000),
+    "stmin_ms": Key("stmin_ms", int, 0, 127),
+    "block_size": Key("block_size", int, 0, 255),
+    "max_requests_per_s": Key("max_requests_per_s", float, 1.0, 10_000.0),
+    "queue_frames": Key("queue_frames", int, 16, 100_000),
+    "security_attempts_max": Key("security_attempts_max", int, 1, 100),
+    "security_delay_s": Key("security_delay_s", float, 0.0, 3600.0),
+    "key_file": Key("key_file", str),
+    "self_test_window_s": Key("self_test_window_s", float, 0.01, 10.0),
+}
+
+
+@dataclass(frozen=True)
+class UdsConfig:
+    """The UDS server's settings (the gateway configuration's ``[uds]``; docs/spec/uds.md).
+
+    Defined here, beside the service settings, so that the gateway configuration (which may
+    not import :mod:`hil.uds`) and the server share one schema."""
+
+    enabled: bool = True  #: answer diagnostic requests
+    address: int = 0x21  #: the controller's address (N_TA of physical requests)
+    tester_address: int = 0xF1  #: the tester's address (N_SA of requests, N_TA of responses)
+    functional_address: int = 0x33  #: N_TA of functional requests (ISO 15765-4 / SAE J1939)
+    s3_server_s: float = 5.0  #: non-default session timeout (ISO 14229-2 S3server) [s]
+    p2_server_ms: int = 50  #: response time announced in the session response [ms]
+    p2_star_server_ms: int = 5000  #: response time after a responsePending 0x78 [ms]
+    stmin_ms: int = 0  #: separation time our flow control asks of the tester [ms]
+    block_size: int = 8  #: consecutive frames per flow control we ask for (0: all)
+    max_requests_per_s: float = 200.0  #: requests served per second at most (more: dropped)
+    queue_frames: int = 512  #: diagnostic frames queued from the tick's drain at most
+    security_attempts_max: int = 3  #: invalid keys before exceededNumberOfAttempts 0x36
+    security_delay_s: float = 10.0  #: then seeds are refused this long (0x37) [s]
+    key_file: str = ""  #: SecurityAccess key file ("": security access is never granted)
+    self_test_window_s: float = 0.2  #: the self-test routine watches the inputs this long [s]
+
+    def __post_init__(self) -> None:
+        for key, rule in UDS_KEYS.items():
+            rule.check(getattr(self, rule.field), f"UdsConfig.{rule.field} ([uds] {key})",
+                       ConfigError)

@@ -173,3 +173,31 @@ def test_the_player_thread_plays_to_the_end(recording: tuple[Path, Path]) -> Non
         player.stop()
     h = hub.health()["machines"]["run-7"]
     assert (h["records"], h["events"]) == (600, 4)
+
+
+def test_a_replay_waiting_for_its_page_starts_when_the_first_connects(
+        recording: tuple[Path, Path]) -> None:
+    rec, ev = recording
+    clock = FakeClock()
+    hub = Hub(clock=clock)
+    player = ReplayPlayer(hub, load_replay(rec, ev), speed=10.0, clock=clock,
+                          wait_for_page=True)
+    clock.t = 1000.0  # long after the start: nobody looked yet
+    assert player.advance() is None and player.position == 0
+    assert player.info()["waiting_for_page"] and not player.info()["playing"]
+    player.page_connected()  # the first page: playback from the first record, from now
+    assert player.advance() == pytest.approx(0.0005) and player.position == 1
+    clock.t = 1000.1  # 1 s of data at 10x
+    player.advance()
+    assert player.position == 201 and not player.info()["waiting_for_page"]
+    player.pause()
+    player.page_connected()  # a second page changes nothing
+    assert player.advance() is None and player.position == 201
+
+
+def test_a_paused_replay_stays_paused_when_a_page_connects(recording: tuple[Path, Path]) -> None:
+    rec, _ = recording
+    player = ReplayPlayer(Hub(), load_replay(rec), paused=True, wait_for_page=True)
+    assert not player.info()["waiting_for_page"]
+    player.page_connected()
+    assert player.advance() is None and player.position == 0

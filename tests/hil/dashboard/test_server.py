@@ -141,3 +141,35 @@ def test_a_port_in_use_and_a_bad_address_are_clear_errors() -> None:
     # an address this machine does not have (TEST-NET-1: bind fails, nothing is sent)
     with pytest.raises(DashboardError, match=r"cannot serve on 192\.0\.2\.1:0"):
         bind_socket("192.0.2.1", 0)
+
+
+def test_a_replay_waiting_for_its_page_starts_when_it_connects(tmp_path: Path) -> None:
+    rec = synth.write_jsonl(tmp_path / "r.jsonl", synth.records(600))
+    hub = Hub()
+    player = ReplayPlayer(hub, load_replay(rec), speed=100.0, wait_for_page=True)
+    server = WebServer(make_app(hub, player, display_hz=20.0), bind_socket("127.0.0.1", 0))
+    player.start()
+    server.start()
+    try:
+        time.sleep(0.5)  # 0.5 s at 100x would be the whole 3 s recording
+        assert player.position == 0 and hub.source_info["waiting_for_page"]
+        with connect(server.url.replace("http://", "ws://") + "ws", open_timeout=10) as ws:
+            assert json.loads(ws.recv(timeout=10))["type"] == "init"
+            ws.send(json.dumps({"type": "view", "columns": 300}))
+            page = Page()
+            _receive_until(ws, page, lambda m: m["type"] == "source"
+                           and m["source"]["finished"])
+            assert player.position == 600
+            assert page.x[0] == pytest.approx(0.0)  # the page saw it from the start
+    finally:
+        server.stop()
+        player.stop()
+
+
+def test_every_route_of_the_app_is_documented() -> None:
+    doc = (Path(__file__).resolve().parents[3] / "docs" / "dashboard.md").read_text()
+    table = doc.split("## HTTP endpoints", 1)[1].split("\n## ", 1)[0]
+    paths = [r.path for r in make_app(Hub(), None).routes]
+    assert {"/", "/ws", "/api/health", "/api/export.csv", "/static"} <= set(paths)
+    for path in paths:
+        assert f" {path}" in table, f"{path} is not in docs/dashboard.md's HTTP endpoints"
