@@ -10,7 +10,7 @@ import math
 from collections.abc import Mapping
 from enum import IntEnum
 
-from controller.types import Command, Measurement
+from controller.types import Command, Measurement, new_measurement
 from hil.can.codec import Codec, Frame
 from plant_emulator.scenario import Scenario
 from plant_emulator.sensors import SensorReading
@@ -59,11 +59,11 @@ def fault_list(faults: int) -> list[str]:
 
 def measurement(latest: Mapping[str, Frame], t: float) -> Measurement:
     """A :class:`Measurement` from the latest valid input frames (all must be present)."""
-    s, p, q, o = (latest[n].values for n in INPUTS)
-    return Measurement(
-        t=t, omega=s["omega"], p1=p["p1"], p2=p["p2"], Ps=p["Ps"],
-        q=(q["q1"], q["q2"], q["q3"]), omega_input=o["omega_input"],
-    )
+    s = latest["SWING_STATE"].values  # (every tick: no generator, the positional constructor)
+    p = latest["MOTOR_PRESSURES"].values
+    q = latest["LINK_ANGLES"].values
+    return new_measurement(t, s["omega"], p["p1"], p["p2"], p["Ps"], (q["q1"], q["q2"], q["q3"]),
+                           latest["OPERATOR_CMD"].values["omega_input"])
 
 
 def operator_enabled(latest: Mapping[str, Frame]) -> bool:
@@ -102,6 +102,31 @@ def status_values(state: int, faults: int, overruns: int, rejects: Mapping[str, 
     values["rej_length"] = min(rejects.get("length", 0), 15)
     values["cmd_clipped"] = min(cmd_clipped, 63)
     return values
+
+
+class StatusValues:
+    """:func:`status_values` built again only when what it reads changed; otherwise the same
+    dict as the last call (CTRL_STATUS at its cycle mostly repeats the frame before, and the
+    codec then reuses that payload: hil.can.codec, Sender.encode). Do not modify the dict."""
+
+    __slots__ = ("_key", "_values")
+
+    def __init__(self) -> None:
+        self._key: tuple | None = None
+        self._values: dict[str, float] = {}
+
+    def __call__(self, state: int, faults: int, overruns: int, rejects: Mapping[str, int],
+                 cmd_clipped: int = 0, *, test_slow_fault_reaction: bool = False) -> dict:
+        """The values of :func:`status_values` for these arguments."""
+        get = rejects.get
+        key = (state, faults, overruns, get("crc", 0), get("counter_repeat", 0),
+               get("counter_jump", 0), get("out_of_range", 0), get("length", 0), cmd_clipped,
+               test_slow_fault_reaction)
+        if key != self._key:
+            self._values = status_values(state, faults, overruns, rejects, cmd_clipped,
+                                         test_slow_fault_reaction=test_slow_fault_reaction)
+            self._key = key
+        return self._values
 
 
 def wrap_angle(theta: float) -> float:
