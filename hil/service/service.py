@@ -55,9 +55,9 @@ __all__ = ["ControllerService", "ServiceConfig", "State", "TickRecord", "TickSta
 
 log = logging.getLogger("hil.service.service")
 
-
 #: the reason in status while a diagnostic routine holds the valve neutral
 HOLD_NEUTRAL_REASON = "diagnostic routine"
+
 
 @dataclass(frozen=True)
 class ParamsRequest:
@@ -194,6 +194,11 @@ class ControllerService:
         #: a new parameter set handed over by a calibration tool (:meth:`request_params`), taken
         #: at the start of the next tick; a newer request replaces one not yet taken
         self._param_requests: collections.deque[ParamsRequest] = collections.deque(maxlen=1)
+        #: set by a diagnostic routine (any thread): the tick holds the valve neutral (SAFE,
+        #: :data:`HOLD_NEUTRAL_REASON`); cleared, the usual recovery to ACTIVE follows
+        self.hold_neutral = threading.Event()
+        #: a payload estimate m_L_hat [1000 kg] written by diagnostics, taken at the next tick
+        self._pending_payload: float | None = None
 
     # ------------------------------------------------------------------ state (read-only)
     @property
@@ -218,11 +223,6 @@ class ControllerService:
         return self.params.dt_s
 
     # ------------------------------------------------------------------ lifecycle
-        #: set by a diagnostic routine (any thread): the tick holds the valve neutral (SAFE,
-        #: :data:`HOLD_NEUTRAL_REASON`); cleared, the usual recovery to ACTIVE follows
-        self.hold_neutral = threading.Event()
-        #: a payload estimate m_L_hat [1000 kg] written by diagnostics, taken at the next tick
-        self._pending_payload: float | None = None
     def start(self) -> None:
         """Announce the start (kept for symmetry with :meth:`close`; nothing to spawn); with
         the test-bench switch, a WARNING with the fault reaction bound."""
@@ -288,6 +288,8 @@ class ControllerService:
         wall0 = time.perf_counter()
         if self._t0 is None:
             self._t0 = now
+        if self._pending_payload is not None:  # a diagnostic write, taken at a tick boundary
+            self._apply_payload_estimate()
         if self._param_requests:  # a calibration write, taken whole at a tick boundary
             self._take_params(self._param_requests.popleft())
         inputs = self.inputs
@@ -302,6 +304,8 @@ class ControllerService:
         state_before = self.state
         checks, m = self._check_inputs(now)
         decision = next_state(self.machine, checks, self.config.hold_time_s)
+        if self.hold_neutral.is_set():
+            decision = self._held(decision)
         self._set_machine(decision.machine, checks.faults)
         cmd = self._run_controller(decision, m) if m is not None else None
         if cmd is not None and not new_set:
@@ -324,8 +328,6 @@ class ControllerService:
         if new_set and inputs.set_arrival is not None:  # stamped as VALVE_CMD left
             self.stats.set_to_send.add(max(self.clock.now() - inputs.set_arrival, 0.0))
         if now >= self._next_status or changed:  # its cycle, and at once on a change
-        if self._pending_payload is not None:  # a diagnostic write, taken at a tick boundary
-            self._apply_payload_estimate()
             self._send_status()
             self._next_status = now + self._status_period
         compute = time.perf_counter() - wall0
@@ -334,12 +336,43 @@ class ControllerService:
                           0.0, compute, estimate, self.delay.long_delay,
                           sample.t_rx if sample is not None else math.nan)
 
+    @staticmethod
+    def _held(d: Decision) -> Decision:
+        """A diagnostic routine holds the valve neutral: ACTIVE and SAFE become SAFE with
+        :data:`HOLD_NEUTRAL_REASON` (INIT and FAULT stay as they are)."""
+        m = d.machine
+        if m.state in (State.ACTIVE, State.SAFE):
+            return Decision(Machine(State.SAFE, HOLD_NEUTRAL_REASON, None, m.step_errors))
+        return d
+
+    @property
+    def pending_payload_estimate(self) -> float | None:
+        """A written payload estimate [1000 kg] the next tick takes, or None."""
+        return self._pending_payload
+
+    def request_payload_estimate(self, m_L_hat_1000kg: float) -> bool:
+        """Ask for the parameter set's payload estimate at start ``m_L_hat`` [1000 kg] (any
+        thread): taken at the next tick boundary and used from the controller's next reset.
+        Refused (False) while ACTIVE, where the running estimate would jump."""
+        if self.state is State.ACTIVE:
+            return False
+        self._pending_payload = float(m_L_hat_1000kg)
+        return True
+
+    def _apply_payload_estimate(self) -> None:
+        value, self._pending_payload = self._pending_payload, None
+        self.params = dataclasses.replace(self.params, m_L_hat=value)
+        ctrl = self.controller
+        for attr in ("nominal", "params"):  # the law's nominal set and the one it runs on
+            p = getattr(ctrl, attr, None)
+            if isinstance(p, ControllerParams):
+                setattr(ctrl, attr, dataclasses.replace(p, m_L_hat=value))
+        self._event("payload_estimate", m_L_hat_1000kg=value)
+
     def request_params(self, params: ControllerParams, who: str,
                        done: Callable[[bool, str], None] | None = None) -> None:
         """Hand a new parameter set to the loop (any thread): the next tick swaps it in at
         its start, before the controller steps, so a tick runs wholly on the old set or
-        if self.hold_neutral.is_set():
-            decision = self._held(decision)
         wholly on the new one. ``params`` was checked by the caller (the file rules and
         :func:`controller.params.check_consistency`); the controller takes it without a reset
         (its ``set_params``) or refuses it and nothing changes. ``who`` names the writer in
@@ -374,39 +407,6 @@ class ControllerService:
             except Exception as exc:  # noqa: BLE001 - never crash the loop
                 self._step_failed(f"controller reset raised {exc!r}")
                 return None
-    @staticmethod
-    def _held(d: Decision) -> Decision:
-        """A diagnostic routine holds the valve neutral: ACTIVE and SAFE become SAFE with
-        :data:`HOLD_NEUTRAL_REASON` (INIT and FAULT stay as they are)."""
-        m = d.machine
-        if m.state in (State.ACTIVE, State.SAFE):
-            return Decision(Machine(State.SAFE, HOLD_NEUTRAL_REASON, None, m.step_errors))
-        return d
-
-    @property
-    def pending_payload_estimate(self) -> float | None:
-        """A written payload estimate [1000 kg] the next tick takes, or None."""
-        return self._pending_payload
-
-    def request_payload_estimate(self, m_L_hat_1000kg: float) -> bool:
-        """Ask for the parameter set's payload estimate at start ``m_L_hat`` [1000 kg] (any
-        thread): taken at the next tick boundary and used from the controller's next reset.
-        Refused (False) while ACTIVE, where the running estimate would jump."""
-        if self.state is State.ACTIVE:
-            return False
-        self._pending_payload = float(m_L_hat_1000kg)
-        return True
-
-    def _apply_payload_estimate(self) -> None:
-        value, self._pending_payload = self._pending_payload, None
-        self.params = dataclasses.replace(self.params, m_L_hat=value)
-        ctrl = self.controller
-        for attr in ("nominal", "params"):  # the law's nominal set and the one it runs on
-            p = getattr(ctrl, attr, None)
-            if isinstance(p, ControllerParams):
-                setattr(ctrl, attr, dataclasses.replace(p, m_L_hat=value))
-        self._event("payload_estimate", m_L_hat_1000kg=value)
-
         if not d.step or self.state is not State.ACTIVE:
             return None
         try:
