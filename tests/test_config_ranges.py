@@ -17,6 +17,7 @@ import pytest
 from controller.model import MACHINE_FILE as NOMINAL_MACHINE_FILE
 from controller.model import ModelDataError, load_machine
 from controller.params import PARAM_SETS, ControllerParamsError, load_controller_params
+from hil.runs.verdict import DEFAULT_BOUNDS_FILE, BoundsError, load_bounds
 from hil.service.config import DEFAULT_SERVICE_CONFIG, ConfigError, load_service_config
 from plant_emulator.machine import MACHINE_FILE, MachineFileError, load_machine_truth
 from plant_emulator.params import PARAMS_FILE, PlantParamsError, load_plant_params
@@ -47,6 +48,8 @@ FILES: dict[str, tuple[Path, Any, type[Exception], tuple[tuple[str, ...], ...]]]
     "machine": (MACHINE_FILE, load_machine_truth, MachineFileError,
                 (("inertia",), ("gravity", "A_1000kgm"), ("gravity", "B_m"),
                  ("gravity", "cos_theta_const_1000kgm"), ("gravity", "cos_theta_per_mL_m"))),
+    "bounds": (DEFAULT_BOUNDS_FILE, lambda path: load_bounds("paper-flat", path), BoundsError,
+               ()),
     "nominal machine": (NOMINAL_MACHINE_FILE, load_machine, ModelDataError,
                         (("inertia",), ("gravity", "A_1000kgm"), ("gravity", "B_m"),
                          ("gravity", "cos_theta_const_1000kgm"),
