@@ -62,13 +62,17 @@ from hil.can.e2e import CounterCheck, E2EState, TxCounter, crc8_continue
 from hil.can.routes import pgn_of, source_of
 
 __all__ = [
-    "REASONS", "UNKNOWN_MESSAGE", "Codec", "DbcError", "EncodeError", "EncodeRangeError",
-    "Frame", "Receiver", "RejectReason", "RxInfo", "Sender", "SignalSpec", "candump_line",
+    "ERROR_FRAME", "REASONS", "UNKNOWN_MESSAGE", "Codec", "DbcError", "EncodeError",
+    "EncodeRangeError", "Frame", "Receiver", "RejectReason", "RxInfo", "Sender", "SignalSpec",
+    "candump_line",
 ]
 
 log = logging.getLogger("hil.can.codec")
 
 UNKNOWN_MESSAGE = "<unknown>"  #: the rejects key under which unknown identifiers are counted
+#: the "reason" an error frame (bus error report, hil.can.canstate) is returned with: not a
+#: rejected frame, not counted as an unknown identifier; the service counts it by class
+ERROR_FRAME = "error_frame"
 DEFAULT_TIMEOUT_CYCLES = 3.0  #: resync after a gap of more than this many cycles
 _BYTES = tuple(bytes((b,)) for b in range(256))  #: the one-byte strings (the CRC byte)
 
@@ -311,6 +315,12 @@ class Sender(_Lookups):
                            is_rx=False, check=False)
 
     def _payload(self, spec: MessageSpec, values: dict[str, float], clip: bool
+    def retract(self, name: str) -> None:
+        """The frame of ``name`` encoded last was never sent (the interface refused it): its
+        alive counter goes to the next encode, so receivers see no gap."""
+        tx = self._tx[name]
+        tx.set(tx.peek - 1)
+
                  ) -> tuple[int, tuple[str, ...]]:
         """The payload integer of an Intel message's data signals (counter and CRC 0) and
         the signals clipped; the checks, the rounding and the clip counts of the dict path
@@ -457,6 +467,8 @@ class Receiver(_Lookups):
             spec = self._ids.get((fid, bool(msg.is_extended_id)))
         if spec is None:
             if (msg.is_extended_id and not msg.is_error_frame
+            if msg.is_error_frame:
+                return None, None, ERROR_FRAME
                     and (known := self._by_pgn.get(pgn_of(fid))) is not None):
                 self.source_rejects += 1  # a spoofed or misaddressed sender: never decoded
                 return self._reject(known.name, None, RejectReason.SOURCE.value)

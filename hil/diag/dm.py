@@ -25,9 +25,9 @@ from typing import Protocol
 from hil.diag.dtc import dtc_table
 from hil.diag.memory import DtcRecord, FaultMemory
 
-__all__ = ["ACK_POSITIVE", "PGN_ACKNOWLEDGMENT", "PGN_DM1", "PGN_DM2", "PGN_DM3", "PGN_DM11",
-           "DiagnosticMessages", "DmDtc", "DmMessage", "acknowledgment", "decode_dm",
-           "encode_dm", "lamp_byte"]
+__all__ = ["ACKNOWLEDGE", "ACK_POSITIVE", "PGN_ACKNOWLEDGMENT", "PGN_DM1", "PGN_DM2",
+           "PGN_DM3", "PGN_DM11", "DiagnosticMessages", "DmDtc", "DmMessage",
+           "acknowledgment", "decode_dm", "encode_dm", "lamp_byte"]
 
 PGN_DM1 = 0xFECA  #: 65226 active diagnostic trouble codes, J1939-73
 PGN_DM2 = 0xFECB  #: 65227 previously active diagnostic trouble codes, J1939-73
@@ -39,6 +39,9 @@ GLOBAL_ADDRESS = 0xFF  #: J1939-21 destination "all nodes"
 DM1_PERIOD_S = 1.0  #: J1939-73: DM1 is broadcast once per second (and on a change)
 DM_PRIORITY = 6  #: J1939-73: default priority of DM1/DM2
 ACK_POSITIVE = 0  #: J1939-21 Acknowledgment control byte: positive acknowledgment
+#: a provider's answer asking the J1939 node (hil/j1939/node.py ``ACKNOWLEDGE``) for a
+#: positive Acknowledgment to a destination-specific request instead of data
+ACKNOWLEDGE = b""
 _PAD = 0xFF  #: unused bytes (J1939-21)
 _FLASH_OFF = 0xFF  #: byte 2: every lamp "do not flash" (11 each), J1939-73
 _LAMP_ON = 0b01  #: J1939-73 lamp status "on"
@@ -132,20 +135,15 @@ class Node(Protocol):
 
 
 class DiagnosticMessages:
-    """DM1/DM2/DM3/DM11 of ``memory`` on ``node``.
-
-    ``acknowledge(pgn, requester)``: answers a DM3/DM11 Request with a positive
-    Acknowledgment (default: this sends it with ``node.send_pgn`` to global, as J1939-21
-    addresses an Acknowledgment). The clears are done on the node's thread; DM1 goes out from
-    :meth:`poll`'s thread."""
+    """DM1/DM2/DM3/DM11 of ``memory`` on ``node``: the clears are done on the node's thread
+    (a Request's answer) and acknowledged by the node (J1939-21: to a destination-specific
+    request only); DM1 goes out from :meth:`poll`'s thread."""
 
     def __init__(self, node: Node, memory: FaultMemory, *,
-                 period_s: float = DM1_PERIOD_S,
-                 acknowledge: Callable[[int, int], None] | None = None) -> None:
+                 period_s: float = DM1_PERIOD_S) -> None:
         self.node = node
         self.memory = memory
         self.period_s = period_s
-        self._acknowledge = acknowledge or self._send_ack
         self._lock = threading.Lock()
         self._next_s: float | None = None
         self._sent_active: tuple[tuple[str, int], ...] | None = None
@@ -196,23 +194,18 @@ class DiagnosticMessages:
     def _dm2_request(self, _requester: int) -> bytes:
         return self.dm2()
 
-    def _dm3_request(self, requester: int) -> bytes | None:
+    def _dm3_request(self, _requester: int) -> bytes:
         self.memory.clear_previously_active()
-        return self._cleared(PGN_DM3, requester)
+        return self._cleared(PGN_DM3)
 
-    def _dm11_request(self, requester: int) -> bytes | None:
+    def _dm11_request(self, _requester: int) -> bytes:
         self.memory.clear_active()
-        return self._cleared(PGN_DM11, requester)
+        return self._cleared(PGN_DM11)
 
-    def _cleared(self, pgn: int, requester: int) -> None:
+    def _cleared(self, pgn: int) -> bytes:
         self.clears[pgn] += 1
-        self._changed.set()
-        self._acknowledge(pgn, requester)
-        return None
-
-    def _send_ack(self, pgn: int, requester: int) -> None:
-        self.node.send_pgn(PGN_ACKNOWLEDGMENT, acknowledgment(pgn, requester), GLOBAL_ADDRESS,
-                           DM_PRIORITY)
+        self._changed.set()  # a new DM1 at the next poll
+        return ACKNOWLEDGE
 
 
 def table_spn_fmi() -> dict[tuple[int, int], str]:

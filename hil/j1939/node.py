@@ -65,6 +65,10 @@ TP_PRIORITY = 7  #: priority of TP.CM / TP.DT (J1939-21 default)
 
 # -- acknowledgment (J1939-21, "Acknowledgment") --------------------------------------------
 ACK_NACK = 1  #: control byte of a negative acknowledgment
+ACK_POSITIVE = 0  #: control byte of a positive acknowledgment
+#: a provider's answer that asks for a positive Acknowledgment instead of the PGN's data (a
+#: command done, e.g. the clears DM3/DM11 of J1939-73); none to a request sent to global
+ACKNOWLEDGE = b""
 
 # -- address claim (J1939-81) ---------------------------------------------------------------
 CLAIM_WAIT_S = 0.250  #: an address claimed is used after this long without contention
@@ -277,6 +281,8 @@ class J1939Node:
         self._providers: dict[int, Callable[[int], bytes | None]] = {}
         self._subscribers: dict[int, list[Callable[[bytes, int, int], None]]] = {}
         self._address_callbacks: list[Callable[[int | None, str], None]] = []
+        #: periodic callbacks: [period [s], next due (None: not started), callback]
+        self._timers: list[list] = []
         self._outbox: deque[tuple[int, bytes, int, int]] = deque(maxlen=256)
         self._tx_cm: dict[int, _TxSession] = {}  #: RTS/CTS out, by destination
         self._bam_queue: deque[_TxSession] = deque(maxlen=64)
@@ -306,8 +312,9 @@ class J1939Node:
         return True
 
     def provide(self, pgn: int, respond: Callable[[int], bytes | None]) -> None:
-        """Answer a Request for ``pgn``: ``respond(requester_sa)`` gives the payload, or None
-        for a NACK (none to a request sent to global)."""
+        """Answer a Request for ``pgn``: ``respond(requester_sa)`` gives the payload, None
+        for a NACK, or :data:`ACKNOWLEDGE` for a positive Acknowledgment (neither to a
+        request sent to global)."""
         with self._lock:
             self._providers[pgn] = respond
 
@@ -324,6 +331,16 @@ class J1939Node:
         changes (address None while claiming and after Cannot Claim)."""
         with self._lock:
             self._address_callbacks.append(callback)
+
+    def every(self, period_s: float, callback: Callable[[], None]) -> None:
+        """Call ``callback()`` on the node's thread every ``period_s`` [s] from :meth:`start`
+        (a cyclic message such as DM1, a counter copied to the status); a late call is not
+        repeated to catch up."""
+        if not period_s > 0.0:
+            raise ValueError(f"J1939 node: timer period {period_s!r} s must be > 0")
+        with self._lock:
+            self._timers.append([float(period_s), None, callback])
+        self._wake.set()
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -378,9 +395,26 @@ class J1939Node:
             if self.address is not None:
                 self._transmit(pgn, data, dst, prio, now)
         self._tp_timers(now)
+        self._run_timers(now)
+
+    def _run_timers(self, now: float) -> None:
+        with self._lock:
+            timers = list(self._timers)
+        for t in timers:
+            if t[1] is None:
+                t[1] = now + t[0]
+            elif now >= t[1]:
+                due = t[1] + t[0]
+                t[1] = due if due > now else now + t[0]
+                try:
+                    t[2]()
+                except Exception:  # the application's bug, not the node's
+                    self.callback_errors += 1
+                    log.exception("J1939 timer callback failed")
 
     def _next_deadline(self) -> float:
         t = [self._claim_until] if self.state == "claiming" else []
+        t += [x[1] for x in self._timers if x[1] is not None]
         t += [s.deadline for s in self._tx_cm.values()]
         t += [s.deadline for s in self._rx.values()]
         if self._bam is not None:
@@ -502,7 +536,12 @@ class J1939Node:
             except Exception:  # a provider's bug: NACK, not a dead node
                 self.callback_errors += 1
                 log.exception("J1939 provider for PGN 0x%05X failed", pgn)
-        if payload is not None:
+        if payload == ACKNOWLEDGE:
+            if to_us:
+                self._send(PGN_ACKNOWLEDGMENT, bytes([ACK_POSITIVE, _PAD, _PAD, _PAD,
+                                                      pdu.source]) + _pgn_bytes(pgn),
+                           self.address, GLOBAL_ADDRESS, 6)
+        elif payload is not None:
             dst = pdu.source if to_us and pdu.source < NULL_ADDRESS else GLOBAL_ADDRESS
             self._transmit(pgn, payload, dst, 6, now)
         elif to_us and self.config.nack_unsupported:

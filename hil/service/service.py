@@ -38,6 +38,7 @@ from controller.params import ControllerParams
 from controller.retune import changed_fields
 from controller.types import Command, Measurement, SwingController
 from hil.can import frames
+from hil.can.canstate import CAN_ERR_FLAG, ErrorFrameCounter
 from hil.can.codec import Codec, Frame
 from hil.can.routes import Routes, source_of
 from hil.common.logs import RateLimited
@@ -47,7 +48,7 @@ from hil.rt.realtime import RealtimeReport, realtime_setup
 from hil.rt.stats import Histogram
 from hil.service.config import FaultReaction, ServiceConfig, check_fault_reaction
 from hil.service.delay import DelayMonitor
-from hil.service.health import Health
+from hil.service.health import BusState, Health, tx_error_kind
 from hil.service.inputs import InputStore, Plausibility
 from hil.service.state import Checks, Decision, Machine, State, next_state, step_failed
 
@@ -159,11 +160,33 @@ class ControllerService:
         #: bus and J1939 network health (CTRL_HEALTH); a J1939 node writes rej_source,
         #: j1939_address and addr_lost (hil.service.health)
         self.health = Health(j1939_address=source_of(codec.frame_id("VALVE_CMD")))
+        self.errors = ErrorFrameCounter()  #: error frames by class, the state they report
+        self.health.error_classes = self.errors.by_class
+        #: CTRL_HEALTH fault bits from the bus (bus-off, error-passive, TX queue full, TX
+        #: stalled); flt_addr_lost comes from health.addr_lost each tick
+        self._bus_faults = 0
+        self._link_down_io = False  #: a send or receive failed with the interface down
+        #: (state, tx_err, rx_err, link down) as the interface poller last read it (any thread
+        #: writes the tuple whole; None: not polled)
+        self.polled: tuple[BusState | None, int | None, int | None, bool] | None = None
+        self._polled_seen: object = None
+        self._reported_state = BusState.ERROR_ACTIVE  #: the newest state a source reported
+        self._tx_fail_cycles = 0
+        self._health_period = (codec.cycle_time_s("CTRL_HEALTH")
+                               if "CTRL_HEALTH" in codec.message_names else None)
+        self._next_health = 0.0
+        self._health_bits = 0  #: this tick's CTRL_HEALTH fault bits
+        self._health_dirty = False  #: CTRL_HEALTH changed: send it at once
+        self._tx_trouble = False  #: a send was refused since the last VALVE_CMD went out
+        self._tx_refused_kind = ""  #: why the last refused frame was (tx_error_kind)
+        self._tick_wall0 = 0.0  #: perf_counter at this tick's start (the retry budget's base)
         self.inputs = InputStore(codec, clock.now,
                                  wall_timestamps=hasattr(clock, "sleep_until"),
                                  plausibility=Plausibility(cfg.omega_max_rad_s, cfg.p_min_bar,
                                                            cfg.p_max_bar, cfg.q_max_rad),
                                  routes=self.routes)
+        self.inputs.on_error_frame = self._on_error_frame
+        self.inputs.on_bus_error = self._on_bus_error
         self.machine = Machine()
         self.safe_episodes = 0  #: times the service went SAFE from ACTIVE
         self.faults = 0
@@ -234,10 +257,12 @@ class ControllerService:
         self._event("start", state=self.state.name)
 
     def close(self) -> None:
-        """Neutral valve command and a final status."""
+        """Neutral valve command and a final status (CTRL_STATUS, CTRL_HEALTH)."""
         self._send_valve(None)
         self._send_status()
         self._event("stop", state=self.state.name, reason=self.reason)
+        if self._health_period is not None:
+            self._send_health()
 
     # ------------------------------------------------------------------ helpers
     def _event(self, kind: str, **fields: object) -> None:
@@ -261,8 +286,16 @@ class ControllerService:
 
     def _check_inputs(self, now: float) -> tuple[Checks, Measurement | None]:
         latest, invalid = self.inputs.latest, self.inputs.invalid
-        bits = 0
-        why: list[str] = []
+        if self.polled is not self._polled_seen:  # the interface poller read something new
+            self._take_polled()
+        hb = self._bus_faults
+        if self.health.addr_lost:
+            hb |= frames.FAULT_ADDR_LOST
+        if hb != self._health_bits:
+            self._health_bits = hb
+            self._health_dirty = True
+        bits = hb & frames.HEALTH_SAFE_FAULTS  # bus-off, TX stalled, address lost: SAFE
+        why: list[str] = [self._bus_reason(bits)] if bits else []
         for name in frames.INPUTS:
             f = latest.get(name)
             if invalid[name]:
@@ -285,7 +318,7 @@ class ControllerService:
     # ------------------------------------------------------------------ the tick
     def tick(self, now: float) -> TickRecord:
         """One control period at clock time ``now`` (deadline start)."""
-        wall0 = time.perf_counter()
+        wall0 = self._tick_wall0 = time.perf_counter()
         if self._t0 is None:
             self._t0 = now
         if self._pending_payload is not None:  # a diagnostic write, taken at a tick boundary
@@ -315,7 +348,7 @@ class ControllerService:
             estimate = self.delay.on_tick(now, record=self.state is State.ACTIVE)
             self._schedule_gains()
             self._tell_loop_delay(estimate)
-        bits = checks.faults
+        bits = checks.faults | (self._health_bits & ~frames.HEALTH_SAFE_FAULTS)
         if self.state is State.SAFE and self.machine.fresh_since is not None:
             bits |= frames.FAULT_RECOVERY_PENDING
         if self.step_errors and self.state is not State.ACTIVE:
@@ -331,6 +364,10 @@ class ControllerService:
             self._send_status()
             self._next_status = now + self._status_period
         compute = time.perf_counter() - wall0
+        if self._health_period is not None and (now >= self._next_health
+                                                or self._health_dirty):
+            self._send_health()
+            self._next_health = now + self._health_period
         sample = inputs.latest.get("SWING_STATE") if m is not None else None
         return TickRecord(self.stats.ticks, now - self._t0, now, self.state, bits, m, cmd,
                           0.0, compute, estimate, self.delay.long_delay,
@@ -453,20 +490,183 @@ class ControllerService:
         self._event("gains", scale=want, loop_delay_ms=est)
 
     # ------------------------------------------------------------------ output frames
-    def _send(self, name: str, values: dict[str, float]) -> None:
+    def _send(self, name: str, values: dict[str, float], retry_until: float = 0.0) -> bool:
+        """Encode and send one frame; True when the interface took it. A refused frame never
+        raises out of the tick (counted, logged at most once a second per frame); with
+        ``retry_until`` (a ``time.perf_counter()`` reading) a full transmit queue is tried
+        again (:meth:`_refused`)."""
+        msg = None
         try:
             msg = self.codec.encode(name, values, timestamp=self.clock.now(), clip=True)
             self.bus.send(msg)
-            self.sent[name] = self.sent.get(name, 0) + 1
         except (can.CanError, OSError) as exc:
-            self.send_errors += 1
-            self._warn.warning(f"send {name}", "send %s failed: %s", name, exc)
+            if msg is None or not self._refused(name, msg, exc, retry_until):
+                return False
+        self.sent[name] = self.sent.get(name, 0) + 1
+        return True
+
+    def _refused(self, name: str, msg: can.Message, exc: Exception,
+                 retry_until: float) -> bool:
+        """The interface refused ``msg``: count it; a full queue (ENOBUFS) is tried again up
+        to ``tx_retries`` times, ``tx_retry_wait_ms`` apart, never past ``retry_until``
+        (docs/faults.md, "Bus failures"). True once it went out; a frame that never did
+        gives its alive counter back, so receivers see no gap when sending resumes."""
+        cfg = self.config
+        tries = cfg.tx_retries if retry_until else 0
+        wait_s = cfg.tx_retry_wait_ms * 1e-3
+        while True:
+            kind = tx_error_kind(exc)
+            self._count_refused(name, kind, exc)
+            if kind != "full" or tries <= 0 or time.perf_counter() + wait_s > retry_until:
+                break
+            tries -= 1
+            if wait_s:
+                time.sleep(wait_s)
+            try:
+                self.bus.send(msg)
+                return True
+            except (can.CanError, OSError) as again:
+                exc = again
+        self.codec.sender.retract(name)
+        self._tx_refused_kind = kind
+        return False
+
+    def _count_refused(self, name: str, kind: str, exc: Exception) -> None:
+        self.send_errors += 1
+        self._tx_trouble = True
+        if kind == "full":
+            self.health.tx_full += 1
+        elif kind == "down" and not self._link_down_io:
+            self._link_down_io = True
+            self._update_bus_state("send: the CAN interface is down")
+        self._warn.warning(f"send {name}", "send %s failed: %s", name, exc)
 
     def _send_valve(self, cmd: Command | None) -> None:
         self.last_command = cmd
         if cmd is None:
             self.limiter.neutral()  # the current rate limit ramps up again from 0
-        self._send("VALVE_CMD", frames.valve_values(cmd))
+        until = self._tick_wall0 + min(self.config.tx_retry_budget_ms * 1e-3, self.dt_s)
+        if self._send("VALVE_CMD", frames.valve_values(cmd), until):
+            if self._tx_trouble:
+                self._tx_resumed()
+        else:
+            self._tx_failed()
+
+    def _tx_failed(self) -> None:
+        """A control cycle without a sent VALVE_CMD: flt_tx_queue_full when the queue was
+        full, flt_tx_stalled (SAFE) after ``tx_stall_cycles`` of them in a row."""
+        self._tx_fail_cycles += 1
+        h = self.health
+        h.tx_fail_cycles = self._tx_fail_cycles
+        h.tx_queue_full = self._tx_refused_kind == "full"
+        faults = self._bus_faults & ~frames.FAULT_TX_QUEUE_FULL
+        if h.tx_queue_full:
+            faults |= frames.FAULT_TX_QUEUE_FULL
+        if self._tx_fail_cycles >= self.config.tx_stall_cycles and not h.tx_stalled:
+            h.tx_stalled = True
+            faults |= frames.FAULT_TX_STALLED
+            log.warning("no VALVE_CMD sent for %d control cycles (%s): SAFE",
+                        self._tx_fail_cycles, "transmit queue full" if h.tx_queue_full
+                        else self._tx_refused_kind)
+            self._event("bus", what="tx_stalled", cycles=self._tx_fail_cycles)
+        self._bus_faults = faults
+
+    def _tx_resumed(self) -> None:
+        """VALVE_CMD went out again after refused sends."""
+        self._tx_trouble = False
+        h = self.health
+        if h.tx_stalled:
+            log.info("VALVE_CMD sent again after %d control cycles", self._tx_fail_cycles)
+            self._event("bus", what="tx_resumed", cycles=self._tx_fail_cycles)
+        self._tx_fail_cycles = h.tx_fail_cycles = 0
+        h.tx_stalled = h.tx_queue_full = False
+        self._bus_faults &= ~(frames.FAULT_TX_QUEUE_FULL | frames.FAULT_TX_STALLED)
+        if self._link_down_io:
+            self._link_down_io = False
+            self._update_bus_state("send: the CAN interface takes frames again")
+
+    # ------------------------------------------------------------------ bus health
+    def _on_error_frame(self, msg: can.Message) -> None:
+        """An error frame from the interface (tick thread, inside the drain): counted by
+        class; a new CAN state or new error counters update the health."""
+        e = self.errors
+        before = e.state
+        changed = e.feed(msg.arbitration_id & ~CAN_ERR_FLAG, bytes(msg.data or b""))
+        h = self.health
+        h.error_frames = e.frames
+        if changed:
+            h.tx_err, h.rx_err = e.tx_err, e.rx_err
+            if e.state is not before:
+                self._reported_state = e.state
+            self._update_bus_state("error frame")
+
+    def _on_bus_error(self, exc: Exception) -> None:
+        """A receive raised (tick thread): the interface went down (SocketCAN: ENETDOWN),
+        or another failure, logged at most once a second."""
+        if tx_error_kind(exc) == "down" and not self._link_down_io:
+            self._link_down_io = True
+            self._tx_trouble = True  # the next VALVE_CMD that goes out clears it
+            self._update_bus_state("receive: the CAN interface is down")
+        self._warn.warning("recv", "receive failed: %s", exc)
+
+    def _take_polled(self) -> None:
+        """The interface poller's newest reading (another thread wrote the tuple whole)."""
+        polled = self._polled_seen = self.polled
+        if polled is None:
+            return
+        state, tx_err, rx_err, _down = polled
+        h = self.health
+        if tx_err is not None and rx_err is not None:
+            h.tx_err, h.rx_err = tx_err, rx_err
+        if state is not None:
+            self._reported_state = state
+        self._update_bus_state("interface state")
+
+    def _update_bus_state(self, why: str) -> None:
+        """The bus state from its sources: the interface down (a failed send or receive, the
+        poller) is bus-off; otherwise the newest state an error frame or the poller reported."""
+        h = self.health
+        polled = self.polled
+        down = self._link_down_io or (polled is not None and polled[3])
+        state = BusState.BUS_OFF if down else self._reported_state
+        faults = self._bus_faults & ~(frames.FAULT_BUS_OFF | frames.FAULT_ERROR_PASSIVE)
+        if state is BusState.BUS_OFF:
+            faults |= frames.FAULT_BUS_OFF
+        elif state is BusState.ERROR_PASSIVE:
+            faults |= frames.FAULT_ERROR_PASSIVE
+        self._bus_faults = faults
+        self._health_dirty = True
+        old = h.bus_state
+        if state is old:
+            return
+        h.bus_state = state
+        if state is BusState.BUS_OFF:
+            h.bus_off_episodes += 1
+        (log.warning if state > old else log.info)(
+            "CAN interface %s -> %s (%s; TEC %d, REC %d)", old.name, state.name, why,
+            h.tx_err, h.rx_err)
+        self._event("bus", what="state", old=old.name.lower(), new=state.name.lower(),
+                    reason=why, tx_err=h.tx_err, rx_err=h.rx_err)
+
+    def _bus_reason(self, bits: int) -> str:
+        """The SAFE reason of the health fault bits ``bits`` (bus-off, TX stalled, address
+        lost)."""
+        why = []
+        if bits & frames.FAULT_BUS_OFF:
+            why.append("CAN bus-off" if not (self._link_down_io or (
+                self.polled is not None and self.polled[3])) else "CAN interface down")
+        if bits & frames.FAULT_TX_STALLED:
+            why.append(f"no VALVE_CMD sent for {self._tx_fail_cycles} cycles")
+        if bits & frames.FAULT_ADDR_LOST:
+            why.append("J1939 address lost")
+        return ", ".join(why)
+
+    def _send_health(self) -> None:
+        h = self.health
+        self._health_dirty = False
+        self._send("CTRL_HEALTH", frames.health_values(
+            int(h.bus_state), self._health_bits, h.rx_err, h.tx_err, h.error_frames,
+            h.tx_full, h.rej_source, h.j1939_address))
 
     def _send_status(self) -> None:
         self._send("CTRL_STATUS", frames.status_values(

@@ -8,7 +8,7 @@ import pytest
 from j1939.diagnostic_messages import DTC, DtcLamp
 
 from hil.diag.dm import (
-    PGN_ACKNOWLEDGMENT,
+    ACKNOWLEDGE,
     PGN_DM1,
     PGN_DM2,
     PGN_DM3,
@@ -150,12 +150,15 @@ def test_dm3_clears_previously_active_and_acknowledges():
     m.update(frozenset({L}), 1.0, FRAME)
     m.update(frozenset({S}), 2.0, FRAME)
     dm = DiagnosticMessages(node, m)
-    assert node.request(PGN_DM3, requester=0xF9) is None
+    assert node.request(PGN_DM3, requester=0xF9) == ACKNOWLEDGE  # the node acknowledges
     assert m.previously_active() == [] and [r.defn.key for r in m.active()] == [S]
-    assert node.of(PGN_ACKNOWLEDGMENT) == [acknowledgment(PGN_DM3, 0xF9)]
-    ack = node.of(PGN_ACKNOWLEDGMENT)[0]
-    assert ack[0] == 0 and ack[4] == 0xF9 and int.from_bytes(ack[5:], "little") == 65228
     assert dm.clears[PGN_DM3] == 1
+
+
+def test_acknowledgment_layout():
+    ack = acknowledgment(PGN_DM3, 0xF9)
+    assert ack == bytes([0, 0xFF, 0xFF, 0xFF, 0xF9, 0xCC, 0xFE, 0x00])
+    assert int.from_bytes(ack[5:], "little") == 65228
 
 
 def test_dm11_clears_active_ones_no_longer_present_and_sends_dm1():
@@ -164,9 +167,8 @@ def test_dm11_clears_active_ones_no_longer_present_and_sends_dm1():
     m.update(frozenset({S}), 2.0, FRAME)  # C healing
     dm = DiagnosticMessages(node, m)
     dm.poll(2.0)
-    node.request(PGN_DM11)
+    assert node.request(PGN_DM11) == ACKNOWLEDGE
     assert [r.defn.key for r in m.active()] == [S] and m.record(C) is None
-    assert node.of(PGN_ACKNOWLEDGMENT) == [acknowledgment(PGN_DM11, 0xF9)]
     assert dm.poll(2.1)  # the new DM1 at the next poll
     assert len(decode_dm(node.of(PGN_DM1)[-1]).dtcs) == 1
 
