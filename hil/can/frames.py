@@ -46,6 +46,24 @@ FAULT_RECOVERY_PENDING = _BIT["flt_recovery_pending"]
 FAULT_OPERATOR_DISABLED = _BIT["flt_operator_disabled"]
 FAULT_INPUT_DELAY = _BIT["flt_input_delay"]
 
+#: CTRL_HEALTH fault bit names: in the same ``faults`` integer, above CTRL_STATUS's 16 bits
+#: (CTRL_STATUS carries the low bits, CTRL_HEALTH these; hil.service.health)
+HEALTH_FAULT_NAMES: tuple[str, ...] = (
+    "flt_bus_off", "flt_error_passive", "flt_tx_queue_full", "flt_tx_stalled", "flt_addr_lost",
+)
+_HEALTH_BIT_BASE = 16
+_HEALTH_BIT = {name: 1 << (_HEALTH_BIT_BASE + k) for k, name in enumerate(HEALTH_FAULT_NAMES)}
+FAULT_BUS_OFF = _HEALTH_BIT["flt_bus_off"]
+FAULT_ERROR_PASSIVE = _HEALTH_BIT["flt_error_passive"]
+FAULT_TX_QUEUE_FULL = _HEALTH_BIT["flt_tx_queue_full"]
+FAULT_TX_STALLED = _HEALTH_BIT["flt_tx_stalled"]
+FAULT_ADDR_LOST = _HEALTH_BIT["flt_addr_lost"]
+#: the health faults that make the controller SAFE (error-passive and a full queue alone
+#: do not: the frames still go out, later; docs/spec/architecture.md, "Fault policy")
+HEALTH_SAFE_FAULTS = FAULT_BUS_OFF | FAULT_TX_STALLED | FAULT_ADDR_LOST
+#: every fault bit by name (CTRL_STATUS's and CTRL_HEALTH's)
+ALL_FAULT_BITS: dict[str, int] = {**_BIT, **_HEALTH_BIT}
+
 
 def fault_bit(message: str, kind: str) -> int:
     """The fault bit for input ``message`` being ``kind`` ('stale' or 'invalid')."""
@@ -54,7 +72,7 @@ def fault_bit(message: str, kind: str) -> int:
 
 def fault_list(faults: int) -> list[str]:
     """Names of the set fault bits (without the ``flt_`` prefix)."""
-    return [name[4:] for name, bit in _BIT.items() if faults & bit]
+    return [name[4:] for name, bit in ALL_FAULT_BITS.items() if faults & bit]
 
 
 def measurement(latest: Mapping[str, Frame], t: float) -> Measurement:
@@ -127,6 +145,22 @@ class StatusValues:
                                          test_slow_fault_reaction=test_slow_fault_reaction)
             self._key = key
         return self._values
+
+
+def health_values(bus_state: int, faults: int, rx_err: int, tx_err: int, err_frames: int,
+                  tx_full: int, rej_source: int, j1939_address: int) -> dict[str, float]:
+    """CTRL_HEALTH signals; ``faults``: the service's fault bits (its CTRL_HEALTH bits are
+    taken); the counters saturate at their DBC maximum here, like :func:`status_values`."""
+    values: dict[str, float] = {"bus_state": bus_state}
+    for name, bit in _HEALTH_BIT.items():
+        values[name] = 1 if faults & bit else 0
+    values["rx_err"] = min(max(rx_err, 0), 255)
+    values["tx_err"] = min(max(tx_err, 0), 255)
+    values["err_frames"] = min(err_frames, 255)
+    values["tx_full"] = min(tx_full, 63)
+    values["rej_source"] = min(rej_source, 63)
+    values["j1939_address"] = min(max(j1939_address, 0), 255)
+    return values
 
 
 def wrap_angle(theta: float) -> float:

@@ -54,6 +54,17 @@ KEYS: dict[str, dict[str, Key]] = {
         "trigger_fraction": Key("delay_trigger_fraction", float, 0.0, 1.0, lo_open=True),
         "recover_s": Key("delay_recover_s", float, 0.0, 600.0),
     },
+    "bus": {
+        # a full transmit queue: VALVE_CMD is tried again this many times within its tick...
+        "tx_retries": Key("tx_retries", int, 0, 10),
+        "tx_retry_wait_ms": Key("tx_retry_wait_ms", float, 0.0, 1.0),
+        # ...never later than this after the tick's start (and never past the period)
+        "tx_retry_budget_ms": Key("tx_retry_budget_ms", float, 0.0, 2.5),
+        # this many consecutive control cycles without a sent VALVE_CMD: SAFE (flt_tx_stalled)
+        "tx_stall_cycles": Key("tx_stall_cycles", int, 1, 200),
+        # the interface's state (up/down, CAN state, error counters) is read this often
+        "state_poll_ms": Key("state_poll_ms", float, 10.0, 10_000.0),
+    },
     "realtime": {
         "priority": Key("realtime_priority", int, 0, 99),
         "cpu": Key("cpu", int, -1, 1023),
@@ -95,6 +106,11 @@ class ServiceConfig:
     p_min_bar: float = -10.0  #: plausibility: lowest absolute pressure [bar]
     p_max_bar: float = 400.0  #: plausibility: highest absolute pressure [bar]
     q_max_rad: float = 6.28  #: plausibility: largest |link angle| [rad]
+    tx_retries: int = 2  #: a refused VALVE_CMD (full TX queue) is tried again this often
+    tx_retry_wait_ms: float = 0.2  #: wait before each retry [ms]
+    tx_retry_budget_ms: float = 1.0  #: retries end this long after the tick's start [ms]
+    tx_stall_cycles: int = 4  #: cycles without a sent VALVE_CMD before SAFE (flt_tx_stalled)
+    state_poll_ms: float = 200.0  #: the interface's state is read this often [ms]
     realtime_priority: int = 0  #: SCHED_FIFO priority when permitted (0: off)
     cpu: int = -1  #: pin the control thread to this CPU when permitted (-1: off)
     lock_memory: bool = False  #: mlockall(MCL_CURRENT | MCL_FUTURE) when permitted

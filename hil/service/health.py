@@ -15,20 +15,42 @@ states).
 
 from __future__ import annotations
 
+import errno
 from dataclasses import dataclass, field
-from enum import IntEnum
+
+from hil.can.canstate import CanState
 
 #: J1939-81 "null address": the source address of a node that cannot claim one
 J1939_NULL_ADDRESS = 254
 
+#: the CAN controller state (CTRL_HEALTH ``bus_state``; ISO 11898-1 fault confinement)
+BusState = CanState
 
-class BusState(IntEnum):
-    """CAN controller state (CTRL_HEALTH ``bus_state``; ISO 11898-1 fault confinement)."""
+#: errno of a send refused because the transmit queue is full (SocketCAN: the qdisc dropped
+#: the frame, ENOBUFS; a non-blocking socket with its buffer full, EAGAIN)
+_FULL_ERRNOS = frozenset({errno.ENOBUFS, errno.EAGAIN})
+#: errno of an interface that is down or gone (SocketCAN: ENETDOWN after ip link set down)
+_DOWN_ERRNOS = frozenset({errno.ENETDOWN, errno.ENODEV, errno.ENXIO})
+#: how interfaces without an errno say "queue full" (python-can socketcan's select timeout:
+#: "Transmit buffer full"; PCAN's QXMTFULL and similar)
+_FULL_WORDS = ("buffer full", "queue full", "xmtfull", "tx full")
 
-    ERROR_ACTIVE = 0
-    ERROR_WARNING = 1  #: an error counter at 96 or more (the controllers' warning limit)
-    ERROR_PASSIVE = 2  #: an error counter at 128 or more
-    BUS_OFF = 3  #: the transmit error counter passed 255 (or the interface is down)
+
+def tx_error_kind(exc: BaseException) -> str:
+    """What a refused send or receive means: ``"full"`` (transmit queue full: try again
+    later), ``"down"`` (the interface is down or gone) or ``"other"``. python-can's
+    CanOperationError carries the OS errno as ``error_code``; a plain OSError as ``errno``."""
+    code = getattr(exc, "error_code", None)
+    if code is None:
+        code = getattr(exc, "errno", None)
+    if code in _FULL_ERRNOS:
+        return "full"
+    if code in _DOWN_ERRNOS:
+        return "down"
+    text = str(exc).lower()
+    if any(w in text for w in _FULL_WORDS):
+        return "full"
+    return "other"
 
 
 @dataclass

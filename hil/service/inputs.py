@@ -27,7 +27,7 @@ import can
 
 from hil.can import frames
 from hil.can.bus import recv_until
-from hil.can.codec import Frame, Receiver
+from hil.can.codec import ERROR_FRAME, Frame, Receiver
 from hil.can.routes import Routes
 from hil.rt.clock import wall_to_clock
 
@@ -81,6 +81,11 @@ class InputStore:
         self.set_counter = 0  #: SWING_STATE alive counter of that set
         self.sets = 0  #: complete sensor sets received
         self.frames = 0  #: frames drained
+        #: error frames (bus error reports) go here (tick thread; hil.can.canstate)
+        self.on_error_frame: Callable[[can.Message], None] | None = None
+        #: a receive that raised (SocketCAN: ENETDOWN once the interface went down) goes here;
+        #: the drain ends there and the tick goes on (the bus state is the service's business)
+        self.on_bus_error: Callable[[Exception], None] | None = None
 
     def _arrival(self, msg: can.Message, now: float) -> float:
         """The frame's arrival on the service's clock: its wall timestamp mapped to it
@@ -101,6 +106,8 @@ class InputStore:
         if frame is None:
             if reason == "out_of_range" and name in self.invalid:
                 self.invalid[name] = True  # an implausible reading: invalid at once
+            elif reason == ERROR_FRAME and self.on_error_frame is not None:
+                self.on_error_frame(msg)
             return False
         fname = frame.name
         if fname not in self.invalid:
@@ -126,12 +133,19 @@ class InputStore:
         """Read and decode every queued frame (at most ``limit``); return the number of new
         complete sensor sets."""
         sets = 0
-        for _ in range(limit):
-            msg = bus.recv(timeout=0.0)
-            if msg is None:
-                break
-            sets += self.feed(msg, now)
+        try:
+            for _ in range(limit):
+                msg = bus.recv(timeout=0.0)
+                if msg is None:
+                    break
+                sets += self.feed(msg, now)
+        except (can.CanError, OSError) as exc:  # the interface failed: never out of the tick
+            self._bus_error(exc)
         return sets
+
+    def _bus_error(self, exc: Exception) -> None:
+        if self.on_bus_error is not None:
+            self.on_bus_error(exc)
 
     def receive_until(self, bus: can.BusABC, until: float,
                       stop: threading.Event | None = None, limit: int = 1000) -> int:
@@ -141,20 +155,27 @@ class InputStore:
         later is drained by the tick itself."""
         sets = 0
         now = self.now
-        for _ in range(limit):
-            remaining = until - now()
-            if remaining <= 0.0 or (stop is not None and stop.is_set()):
-                break
-            msg = bus.recv(timeout=remaining)
-            if msg is None:
-                break
-            sets += self.feed(msg, now())
+        try:
+            for _ in range(limit):
+                remaining = until - now()
+                if remaining <= 0.0 or (stop is not None and stop.is_set()):
+                    break
+                msg = bus.recv(timeout=remaining)
+                if msg is None:
+                    break
+                sets += self.feed(msg, now())
+        except (can.CanError, OSError) as exc:  # the interface failed: the tick still runs
+            self._bus_error(exc)
         return sets
 
     def wait_for_set(self, bus: can.BusABC, timeout_s: float) -> bool:
         """Lockstep: block until a complete new sensor set has arrived (True) or
         ``timeout_s`` of wall time passed (False)."""
-        return recv_until(bus, lambda msg: self.feed(msg, self.now()), timeout_s)
+        try:
+            return recv_until(bus, lambda msg: self.feed(msg, self.now()), timeout_s)
+        except (can.CanError, OSError) as exc:
+            self._bus_error(exc)
+            return False
 
     def take_fresh(self, names: tuple[str, ...]) -> bool:
         """True (and forget them) when each of ``names`` got a new valid frame since the

@@ -10,7 +10,7 @@ import zlib
 import numpy as np
 import pytest
 
-from hil.can.codec import REASONS, Codec, RejectReason
+from hil.can.codec import ERROR_FRAME, REASONS, Codec, RejectReason
 from hil.can.dbc import load_dbc
 
 N = 100_000
@@ -69,10 +69,13 @@ def test_decoder_never_raises_and_accounts_for_every_frame(name: str) -> None:
     rng = np.random.default_rng(zlib.crc32(name.encode()))  # str hash() is salted per run
     rx = Codec(DB)
     frames = _frames(name, rng)
-    accepted = 0
+    accepted = error_frames = 0
     for k, msg in enumerate(frames):
         frame, _name, reason = rx.decode_with_reason(msg, k * 0.005)
-        if frame is None:
+        if msg.is_error_frame:  # a bus error report: handed on as such, never a reject
+            assert frame is None and reason == ERROR_FRAME, reason
+            error_frames += 1
+        elif frame is None:
             assert reason in REASONS and reason != RejectReason.DECODE_ERROR.value, reason
         else:
             accepted += 1
@@ -80,7 +83,8 @@ def test_decoder_never_raises_and_accounts_for_every_frame(name: str) -> None:
             for s in spec.signals:
                 assert s.minimum - 1e-9 <= frame.values[s.name] <= s.maximum + 1e-9
     total_rejects = sum(sum(per.values()) for per in rx.rejects.values())
-    assert accepted + total_rejects == len(frames) == N
+    assert error_frames > 0
+    assert accepted + total_rejects + error_frames == len(frames) == N
     assert rx.rejects["<unknown>"]["decode_error"] == 0
     for reason in ("crc", "length", "counter_repeat"):
         assert rx.rejects[name][reason] > 0, (name, reason)  # the fuzz reached every check

@@ -111,7 +111,7 @@ def test_unknown_suffix_and_missing_package_are_one_line_errors(tmp_path: Path) 
 
 def test_controller_logs_its_bus_and_closes_the_file_on_sigterm(tmp_path: Path) -> None:
     """A real ``hil controller --log`` process: SIGTERM ends it; the BLF is complete and ends
-    with the neutral VALVE_CMD and the final CTRL_STATUS."""
+    with the neutral VALVE_CMD and the final CTRL_STATUS and CTRL_HEALTH."""
     log = tmp_path / "ctrl.blf"
     p = subprocess.Popen([sys.executable, "-m", "hil.cli", "controller", "--interface",
                           "virtual", "--channel", "logtap-proc", "--no-telemetry",
@@ -129,9 +129,10 @@ def test_controller_logs_its_bus_and_closes_the_file_on_sigterm(tmp_path: Path) 
     msgs = list(can.LogReader(str(log)))
     codec = Codec()
     names = [codec.name_of(m.arbitration_id) for m in msgs]
-    assert set(names) == {"VALVE_CMD", "CTRL_STATUS"}  # nothing on the bus to receive
-    assert names[-2:] == ["VALVE_CMD", "CTRL_STATUS"]
-    last = codec.db.spec("VALVE_CMD").unpack(bytes(msgs[-2].data))
+    # nothing on the bus to receive
+    assert set(names) == {"VALVE_CMD", "CTRL_STATUS", "CTRL_HEALTH"}
+    assert names[-3:] == ["VALVE_CMD", "CTRL_STATUS", "CTRL_HEALTH"]
+    last = codec.db.spec("VALVE_CMD").unpack(bytes(msgs[-3].data))
     assert last["enable"] == 0 and last["i_a"] == 0
     assert "CAN log" in err and "0 dropped" in err
 
