@@ -211,8 +211,9 @@ def test_close_sends_neutral_and_status_then_shuts_the_bus_then_the_tick_log(
     running.start()
     running.close()
     running.close()  # a second call does nothing
-    valve, status = (f"send {codec.frame_id(n):x}" for n in ("VALVE_CMD", "CTRL_STATUS"))
-    assert journal == [valve, status, "shutdown", "tick log"]
+    valve, status, health = (f"send {codec.frame_id(n):x}"
+                             for n in ("VALVE_CMD", "CTRL_STATUS", "CTRL_HEALTH"))
+    assert journal == [valve, status, health, "shutdown", "tick log"]
     assert (tmp_path / "t.csv").exists()
 
 
@@ -280,7 +281,7 @@ def test_the_can_log_is_written_out_with_the_closing_frames(tmp_path: Path) -> N
     running.close()
     assert running.write_error is None
     ids = [m.arbitration_id for m in open_reader(path)]
-    assert ids == [codec.frame_id("VALVE_CMD"), codec.frame_id("CTRL_STATUS")]
+    assert ids == [codec.frame_id(n) for n in ("VALVE_CMD", "CTRL_STATUS", "CTRL_HEALTH")]
     assert journal[-1] == "shutdown"  # the wrapped bus too
 
 

@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 from dbc import DEFAULT_DBC
 from hil.can.codec import (
+    ERROR_FRAME,
     UNKNOWN_MESSAGE,
     Codec,
     DbcError,
@@ -274,13 +275,15 @@ def test_unknown_ids_are_counted() -> None:
         can.Message(arbitration_id=0x123, is_extended_id=False, data=b"\x00" * 8),
         can.Message(arbitration_id=0x18FEF100, is_extended_id=True, data=b"\x00" * 8),
         can.Message(arbitration_id=sw & 0x7FF, is_extended_id=False, data=b"\x00" * 6),
-        can.Message(arbitration_id=sw, is_extended_id=True, is_error_frame=True),
     ]
     for m in msgs:
         assert codec.decode(m, 0.0) is None
-    assert codec.rejects[UNKNOWN_MESSAGE]["unknown_id"] == 4
-    assert codec.reject_totals()["unknown_id"] == 4
-    assert codec.rejects_of(0x18FEF100, "unknown_id") == 4
+    # an error frame (a bus error report, whatever its id bits) is handed on, not counted
+    error = can.Message(arbitration_id=sw, is_extended_id=True, is_error_frame=True)
+    assert codec.decode_with_reason(error, 0.0) == (None, None, ERROR_FRAME)
+    assert codec.rejects[UNKNOWN_MESSAGE]["unknown_id"] == 3
+    assert codec.reject_totals()["unknown_id"] == 3
+    assert codec.rejects_of(0x18FEF100, "unknown_id") == 3
     assert codec.unknown_ids[0x123] == 1
 
 
