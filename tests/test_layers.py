@@ -138,7 +138,7 @@ def test_the_controller_process_never_loads_plotting_or_web_code() -> None:
 #: with the Layout section of README.md and docs/spec/architecture.md ("Packages").
 HIL_SUBPACKAGES = ("common", "rt", "can", "faults", "runs", "service", "telemetry", "emulator",
                    "sim", "app", "harness", "bench", "deploy", "dashboard", "diag", "j1939",
-                   "uds", "commands")
+                   "uds", "xcp", "commands")
 HIL_MAY_IMPORT: dict[str, frozenset[str]] = {
     "common": frozenset(),
     "rt": frozenset({"common"}),
@@ -155,11 +155,12 @@ HIL_MAY_IMPORT: dict[str, frozenset[str]] = {
                           "runs", "faults", "can", "rt", "common"}),
     "bench": frozenset({"harness", "app", "service", "telemetry", "runs", "can", "rt",
                         "common"}),
-    "deploy": frozenset({"service", "telemetry", "can", "runs", "common"}),
+    "deploy": frozenset({"service", "telemetry", "xcp", "can", "runs", "common"}),
     "dashboard": frozenset({"telemetry", "can", "common"}),
     "diag": frozenset({"service", "can", "common"}),
     "j1939": frozenset({"can", "common"}),
     "uds": frozenset({"service", "can", "common"}),
+    "xcp": frozenset({"service", "can", "common"}),
     "commands": frozenset(HIL_SUBPACKAGES) - {"commands"},
     "cli": frozenset({"commands", "common"}),
 }

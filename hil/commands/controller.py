@@ -98,6 +98,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="keep the fault memory (the DTCs UDS and J1939 report) in FILE across "
                    "restarts (default: the configuration's diagnostics.fault_memory_file, "
                    "else in memory only)")
+    p.add_argument("--xcp", action="store_true", default=None,
+                   help="run the XCP on CAN slave beside the loop: measurement (DAQ at the "
+                   "tick) and calibration of the controller's gains with CANape, INCA or "
+                   "pyxcp against the A2L of 'hil xcp a2l' (docs/calibration.md; the "
+                   "configuration's [xcp] sets the CAN ids, timeouts and the key file)")
+    p.add_argument("--xcp-key-file", type=Path, default=None, metavar="FILE",
+                   help="the XCP seed & key file (hil/xcp/seedkey.py) that protects "
+                   "calibration and DAQ (default: the configuration's xcp.key_file)")
     p.add_argument("--wait-for-subscriber", type=SECONDS0, default=None, metavar="S",
                    help="before starting, wait up to S seconds for a telemetry subscriber "
                    "(so a recorder sees record 0)")
@@ -168,6 +176,13 @@ def cmd_controller(args: argparse.Namespace) -> int:
             channel=channel, memory=fault_memory,
             dtc_numbers=[d.uds_dtc for d in dtc_table()], on_reset=hard_reset,
             made=uds_made))
+    xcp_cfg = cfg.xcp
+    if args.xcp or args.xcp_key_file is not None or xcp_cfg.enabled:
+        from hil.xcp.sidecar import xcp_sidecar
+
+        if args.xcp_key_file is not None:
+            xcp_cfg = dataclasses.replace(xcp_cfg, key_file=str(args.xcp_key_file))
+        sidecars.append(xcp_sidecar(xcp_cfg, kind))
     setup = ServiceSetup(
         params, kind, config, dbc=dbc_path, lockstep=args.lockstep, tick_log=args.record,
         can_log=(CanLog(can_log, cfg.can_log_queue_frames, channel)

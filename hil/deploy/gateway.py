@@ -25,6 +25,9 @@ section         what
 [uds]           the diagnostic server (ISO 14229 over ISO-TP): addresses, session and
                 response times, flow control, the request rate limit, SecurityAccess
                 ``key_file`` and attempts (docs/spec/uds.md)
+[xcp]           the XCP on CAN slave (measurement and calibration): ``enabled``, the CAN ids,
+                session timeouts, DAQ limits, the seed & key ``key_file``
+                (docs/calibration.md)
 [diagnostics]   ``fault_memory_file``: the one fault memory's file (UDS and J1939 DM1/DM2)
 [fault_policy] [plausibility] [sync] [delay] [realtime]
                 the service settings, with the rules of ``hil/service/config.py`` (the same
@@ -60,6 +63,7 @@ from controller.params import DEFAULT_SET, set_file
 from hil.service.config import KEYS as SERVICE_KEYS
 from hil.service.config import UDS_KEYS, UdsConfig
 from hil.telemetry.record import MACHINE_ID_PATTERN, MACHINE_ID_RULE
+from hil.xcp.config import XCP_KEYS, XcpConfig
 from purekit.schema import Key
 from purekit.suggest import did_you_mean
 from purekit.tomlfile import read_toml
@@ -151,6 +155,8 @@ GATEWAY_KEYS: dict[str, dict[str, Rule]] = {
     "uds": dict(UDS_KEYS),
     # the one fault memory (UDS and J1939 DM1/DM2 read it): its file ("" = in memory only)
     "diagnostics": {"fault_memory_file": Str()},
+    # measurement and calibration (ASAM XCP on CAN): hil/xcp/config.py, docs/calibration.md
+    "xcp": dict(XCP_KEYS),
 }
 #: sub-tables that hold parameter fields by name (checked by controller.params' rules)
 PARAM_TABLES = {("controller", "overrides")}
@@ -188,6 +194,8 @@ class GatewayConfig:
     service: ServiceConfig | None = None  #: None = the shipped service.toml's values
     #: the UDS server's settings ([uds]; key_file made absolute against the file's folder)
     uds: UdsConfig = field(default_factory=UdsConfig)
+    #: the XCP slave's settings ([xcp]; key_file made absolute against the file's folder)
+    xcp: XcpConfig = field(default_factory=XcpConfig)
     fault_memory_file: str = ""  #: the fault memory's file ("" = in memory only)
 
     def service_config(self) -> ServiceConfig:
@@ -234,6 +242,7 @@ class GatewayConfig:
             "can_log": {"file": self.can_log, "queue_frames": self.can_log_queue_frames},
             "uds": {k: getattr(self.uds, rule.field) for k, rule in UDS_KEYS.items()},
             "diagnostics": {"fault_memory_file": self.fault_memory_file},
+            "xcp": {k: getattr(self.xcp, rule.field) for k, rule in XCP_KEYS.items()},
         }
         for section, keys in SERVICE_KEYS.items():
             out[section] = {k: getattr(svc, rule.field) for k, rule in keys.items()}
@@ -374,6 +383,7 @@ def load_gateway_config(path: Path | str) -> GatewayConfig:
         can_log_queue_frames=get("can_log", "queue_frames", 20_000),
         service=dataclasses.replace(load_service_config(), **service_kwargs),
         uds=_uds_config(values.get("uds", {}), rel),
+        xcp=_xcp_config(values.get("xcp", {}), rel, path),
         fault_memory_file=str(rel(get("diagnostics", "fault_memory_file", "")) or ""),
     )
     return cfg
@@ -386,6 +396,19 @@ def _uds_config(values: Mapping[str, Any], rel: Callable[[str], Path | None]) ->
     if kwargs.get("key_file"):
         kwargs["key_file"] = str(rel(kwargs["key_file"]))
     return UdsConfig(**kwargs)
+
+
+def _xcp_config(values: Mapping[str, Any], rel: Callable[[str], Path | None],
+                path: Path) -> XcpConfig:
+    """The [xcp] section's checked values as an :class:`XcpConfig` (the key file's path
+    relative to the configuration's folder)."""
+    kwargs = {XCP_KEYS[k].field: v for k, v in values.items()}
+    if kwargs.get("key_file"):
+        kwargs["key_file"] = str(rel(kwargs["key_file"]))
+    try:
+        return XcpConfig(**kwargs)
+    except ValueError as exc:
+        raise GatewayConfigError(f"{path}: {exc}") from None
 
 
 def check_gateway_config(cfg: GatewayConfig) -> list[str]:

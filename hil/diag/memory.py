@@ -114,6 +114,7 @@ class FaultMemory:
         self._seq = 0
         self._tested_since_clear = False
         self._tested_this_cycle = False
+        self._cycle_begun = False  #: new_operation_cycle was called (this process)
         self.dropped = 0  #: new DTCs not stored: the memory was full of active ones
         self.unknown_keys: set[str] = set()  #: keys given to update() that have no DTC
         self.write_error: str | None = None  #: the last failed write (None: none failed)
@@ -234,8 +235,13 @@ class FaultMemory:
 
     def new_operation_cycle(self) -> None:
         """A new operation cycle (each start of the service): nothing is present yet, what
-        was active is previously active, the history and occurrence counts stay."""
+        was active is previously active, the history and occurrence counts stay. A second
+        call before any :meth:`update` does nothing (a cycle without a test is none: the
+        owner of the memory and its feed may both start one)."""
         with self._lock:
+            if self._cycle_begun and not self._tested_this_cycle:
+                return
+            self._cycle_begun = True
             for e in self._entries.values():
                 e.failed_last_cycle = e.failed_this_cycle
                 e.failed_this_cycle = e.present = e.active = False

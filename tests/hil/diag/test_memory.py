@@ -222,3 +222,19 @@ def test_thread_safe_under_concurrent_updates_and_reads():
     for t in threads:
         t.join()
     assert not errors
+
+
+def test_a_second_cycle_start_without_a_test_changes_nothing(tmp_path):
+    """The memory's owner and its feed may both start the cycle: pending stays."""
+    path = tmp_path / "faults.json"
+    m = mem(path)
+    m.update(frozenset({S}), 1.0, FRAME)
+    again = FaultMemory(path, heal_s=HEAL)
+    again.new_operation_cycle()
+    again.new_operation_cycle()
+    assert again.status(S) & Status.PENDING_DTC  # failed in the previous cycle
+    again.update(frozenset(), 0.0, {})
+    again.new_operation_cycle()  # a real new cycle: two without a failure
+    again.update(frozenset(), 0.0, {})
+    assert not again.status(S) & Status.PENDING_DTC
+
