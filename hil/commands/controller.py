@@ -158,10 +158,12 @@ def cmd_controller(args: argparse.Namespace) -> int:
     # with its feed, hil/diag); kept across restarts when it has a file
     from hil.diag.dtc import dtc_table
     from hil.diag.memory import FaultMemory
+    from hil.diag.sidecar import diag_sidecar
 
     fault_memory = FaultMemory(args.fault_memory or cfg.fault_memory_path())
     fault_memory.new_operation_cycle()
-    sidecars = []
+    # its feed from the ticks (and the DMs once a J1939 node runs: diag_sidecar's node_of)
+    sidecars = [diag_sidecar(fault_memory)]
     reset = {"requested": False}
     uds_made: list = []
     if args.uds and cfg.uds.enabled:
