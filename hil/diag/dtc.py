@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from purekit.schema import Key
 from purekit.suggest import did_you_mean
@@ -85,7 +86,7 @@ def uds_to_spn_fmi(dtc: int) -> tuple[int, int]:
     return dtc >> FMI_BITS, dtc & FMI_MAX
 
 
-def _pick(table: object, schema: dict[str, Key], where: str) -> dict[str, object]:
+def _pick(table: object, schema: dict[str, Key], where: str) -> dict[str, Any]:
     if not isinstance(table, dict):
         raise DtcTableError(f"{where} must be a table")
     for name in table:
@@ -132,7 +133,7 @@ def load_dtc_table(path: Path = DTC_TABLE_PATH) -> DtcTable:
         if key in keys or key in conditions:
             raise DtcTableError(f"{path}: condition[{n}].key: {key!r} is already a row")
         conditions[key] = str(v["why"])
-    return DtcTable(tuple(dtcs), conditions, float(memory["heal_s"]))  # type: ignore[arg-type]
+    return DtcTable(tuple(dtcs), conditions, float(memory["heal_s"]))
 
 
 @functools.cache
