@@ -37,7 +37,7 @@ COMMANDS: dict[str, str] = {
     "dbc": "dbc", "demo": "demo", "emulator": "emulator", "faults": "faults", "plant": "plant",
     "soak": "soak",
     "simulate": "simulate", "sweep": "sweep", "telemetry": "telemetry", "tune": "tune",
-    "config": "config", "log": "log", "replay": "replay",
+    "config": "config", "log": "log", "replay": "replay", "xcp": "xcp",
 }
 
 

@@ -431,9 +431,9 @@ class ControllerService:
         self.params = req.params
         changes = {k: [a, b] for k, (a, b) in changed_fields(old, req.params).items()
                    if k != "source"}
-        log.info("parameters changed by %s: %s", req.who,
+        log.info("parameters changed by %s from tick %d on: %s", req.who, self.stats.ticks,
                  "; ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in changes.items()))
-        self._event("params", who=req.who, changes=changes)
+        self._event("params", who=req.who, changes=changes, seq=self.stats.ticks)
         if req.done is not None:
             req.done(True, "")
 

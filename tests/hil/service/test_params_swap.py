@@ -60,6 +60,7 @@ def test_a_set_from_another_thread_is_taken_at_the_next_tick_before_the_step() -
         _kind, fields = next(e for e in events if e[0] == "params")
         assert fields["who"] == "xcp master 0xF1"
         assert fields["changes"] == {"k_w": [PARAMS.k_w, new.k_w]}
+        assert fields["seq"] == 2  # the tick (its record's seq) that ran first on the new set
     finally:
         r.close()
 
