@@ -142,6 +142,7 @@ class FaultFeed:
         self._bits = 0
         self._counters: dict[str, int] | None = None
         self.errors = 0  #: passes of the thread that raised (logged, the thread goes on)
+        self._step_lock = threading.Lock()
 
     # ------------------------------------------------------------------ tick thread
     def on_tick(self, rec: TickRecord) -> None:
@@ -191,7 +192,11 @@ class FaultFeed:
 
     def step(self) -> bool:
         """One pass (the thread's, or a test's): the queued changes, the counters, DM1.
-        True if the memory changed."""
+        True if the memory changed. One pass at a time (the changes in their order)."""
+        with self._step_lock:
+            return self._step()
+
+    def _step(self) -> bool:
         changed = False
         counted = self._counted_keys()
         while self._changes:

@@ -160,3 +160,33 @@ def test_the_memory_file_is_written_at_close(rig, tmp_path):
     side.close()
     again = FaultMemory(path)
     assert [r.defn.key for r in again.records()] == ["link_angles_stale"]
+
+
+def test_dm2_after_a_restart_lists_the_history_with_its_counts(tmp_path):
+    """Two runs of a service on one memory file: the second's DM2 (on request) has the
+    first's DTC with its occurrence count; its DM1 is empty. (The feed's passes are run
+    here after each tick, on the rig's virtual clock, instead of by its thread.)"""
+    path = tmp_path / "faults.json"
+    for run_ in range(2):
+        rig = Rig(ServiceConfig(hold_time_s=0.1, delay_monitor=False))
+        node = FakeNode()
+        side = diag_sidecar(path, node_of=lambda _svc, node=node: node)(rig.svc)
+        side.feed.clock = side.feed.monotonic = rig.clock.now
+        side.memory.heal_s = 0.05
+        side.memory.new_operation_cycle()  # what start() does before its thread
+        try:
+            plan = [()] * 10
+            if run_ == 0:  # two occurrences, healed in between
+                plan += ([("SWING_STATE",)] * 6 + [()] * 30) * 2
+            for skip in plan:
+                rig.tick(skip=skip)
+                side.feed.step()
+        finally:
+            side.close()
+            rig.close()
+    from hil.diag.dm import PGN_DM2
+
+    dm2 = decode_dm(node.providers[PGN_DM2](0xF9))
+    d = dtc_by_key()["swing_state_stale"]
+    assert [(x.spn, x.fmi, x.oc) for x in dm2.dtcs] == [(d.spn, d.fmi, 2)]
+    assert decode_dm(node.providers[PGN_DM1](0xF9)).dtcs == ()
