@@ -62,3 +62,20 @@ def test_the_shipped_scenario_header_names_every_preset() -> None:
         assert f'"{preset}"' in head
     for key in (*SENSOR_FIELDS, *sc.TRUTH_KEYS):
         assert key in head, key
+
+
+def test_the_first_machine_guide_is_linked_and_covers_its_topics() -> None:
+    assert "docs/first-machine.md" in (REPO / "README.md").read_text()
+    assert "../docs/first-machine.md" in (REPO / "deploy" / "README.md").read_text()
+    guide = (REPO / "docs" / "first-machine.md").read_text()
+    for topic in ("CPU architecture and Python", "PREEMPT_RT", "isolcpus", "nohz_full",
+                  "hil dbc busload --bitrate 250000", "E2E", "valve driver's contract",
+                  "Watchdog", "Spring to neutral", "Hydraulics off first", "E-stop",
+                  "Identify the machine's parameters", "Upgrade and rollback",
+                  "deploy/aarch64-wheels.txt"):
+        assert topic in guide, topic
+
+
+def test_the_scenario_and_parameter_references_are_linked() -> None:
+    readme = (REPO / "README.md").read_text()
+    assert "docs/scenarios.md" in readme and "docs/parameters.md" in readme
