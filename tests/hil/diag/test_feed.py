@@ -14,6 +14,7 @@ from hil.diag.dtc import dtc_by_key
 from hil.diag.feed import FaultFeed, FeedSettings, fault_bit_keys, snapshot
 from hil.diag.memory import FaultMemory
 from hil.diag.sidecar import DiagSidecar, diag_sidecar
+from hil.service.health import BusState
 from hil.service.service import ServiceConfig
 from tests.hil.diag.test_dm import FakeNode
 from tests.hil.service.test_service import Rig
@@ -111,6 +112,14 @@ def test_overruns_and_health_flags_are_dtcs(rig):
     rig.svc.health.tx_stalled = False
     run(rig, feed, 2)
     assert active(feed) == []
+    for state, key in ((BusState.ERROR_PASSIVE, "error_passive"), (BusState.BUS_OFF, "bus_off")):
+        rig.svc.health.bus_state = state
+        run(rig, feed, 1)
+        assert key in active(feed), state
+    rig.svc.health.bus_state = BusState.ERROR_ACTIVE
+    rig.svc.health.addr_lost = rig.svc.health.tx_queue_full = True
+    run(rig, feed, 1)
+    assert {"addr_lost", "tx_queue_full"} <= set(active(feed))
 
 
 def test_snapshot_leaves_out_non_finite_values(rig):
