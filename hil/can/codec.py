@@ -314,13 +314,13 @@ class Sender(_Lookups):
                            is_extended_id=spec.is_extended, dlc=spec.length, data=data,
                            is_rx=False, check=False)
 
-    def _payload(self, spec: MessageSpec, values: dict[str, float], clip: bool
     def retract(self, name: str) -> None:
         """The frame of ``name`` encoded last was never sent (the interface refused it): its
         alive counter goes to the next encode, so receivers see no gap."""
         tx = self._tx[name]
         tx.set(tx.peek - 1)
 
+    def _payload(self, spec: MessageSpec, values: dict[str, float], clip: bool
                  ) -> tuple[int, tuple[str, ...]]:
         """The payload integer of an Intel message's data signals (counter and CRC 0) and
         the signals clipped; the checks, the rounding and the clip counts of the dict path
@@ -466,9 +466,9 @@ class Receiver(_Lookups):
         if not msg.is_error_frame:
             spec = self._ids.get((fid, bool(msg.is_extended_id)))
         if spec is None:
-            if (msg.is_extended_id and not msg.is_error_frame
             if msg.is_error_frame:
                 return None, None, ERROR_FRAME
+            if (msg.is_extended_id and not msg.is_error_frame
                     and (known := self._by_pgn.get(pgn_of(fid))) is not None):
                 self.source_rejects += 1  # a spoofed or misaddressed sender: never decoded
                 return self._reject(known.name, None, RejectReason.SOURCE.value)
