@@ -164,6 +164,10 @@ def cmd_controller(args: argparse.Namespace) -> int:
     fault_memory.new_operation_cycle()
     # its feed from the ticks (and the DMs once a J1939 node runs: diag_sidecar's node_of)
     sidecars = [diag_sidecar(fault_memory)]
+    # the CAN interface's own state (up/down, CAN state, TEC/REC): docs/faults.md, "Bus failures"
+    from hil.service.linkpoll import link_poller
+
+    sidecars.append(link_poller(interface, channel))
     reset = {"requested": False}
     uds_made: list = []
     if args.uds and cfg.uds.enabled:

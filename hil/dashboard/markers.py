@@ -123,6 +123,12 @@ def event_label(kind: str, detail: Mapping[str, Any]) -> str:
         return f"gains ×{detail.get('scale', '?')}"
     if kind == "stop" and detail.get("reason"):
         return f"stop ({detail['reason']})"
+    if kind == "bus":  # the CAN interface (CTRL_HEALTH): a new state, TX stalled/resumed
+        what = detail.get("what")
+        if what == "state":
+            return f"CAN {str(detail.get('new', '?')).replace('_', '-')}"
+        if what in ("tx_stalled", "tx_resumed"):
+            return f"TX {what[3:]} ({detail.get('cycles', '?')} cycles)"
     return kind
 
 

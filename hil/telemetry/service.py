@@ -165,6 +165,9 @@ class ServiceTelemetry:
             "faults": frames.fault_list(svc.faults),
             # the test-bench switch: the fault reaction time may exceed the safety limit
             "test_slow_fault_reaction": svc.config.test_slow_fault_reaction,
+            # the CAN interface and the J1939 network: CAN state, TEC/REC, error frames by
+            # class, full-queue sends, foreign-source inputs, the address (CTRL_HEALTH)
+            "health": svc.health.as_dict(),
             "loop_delay": {
                 "long_delay_gains": svc.delay.long_delay,
                 "estimate_ms": svc.delay.estimate_s * 1e3,

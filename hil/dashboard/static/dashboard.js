@@ -448,6 +448,7 @@
     badge.dataset.state = c.state || "";
     m.tabDot.style.background = STATE_COLORS[c.state] || "#9e9e9e";
     const sc = (m.status && m.status.counters) || {};
+    const sh = (m.status && m.status.health) || {};  // the CAN interface (CTRL_HEALTH)
     kvRows(m.section.querySelector(".ctrl"), [
       ["state", fmt(c.state)],
       ["faults", lastFaults(m)],
@@ -458,6 +459,11 @@
       ["rej_length", fmt(c.rej_length)],
       ["missed deadlines", fmt(sc.missed_deadlines)],
       ["step errors", fmt(sc.step_errors)],
+      ["CAN state", fmt(sh.bus_state)],
+      ["TEC / REC", `${fmt(sh.tx_err)} / ${fmt(sh.rx_err)}`],
+      ["error frames", fmt(sh.error_frames)],
+      ["TX queue full", fmt(sh.tx_full)],
+      ["J1939 address", fmt(sh.j1939_address)],
     ]);
     kvRows(m.section.querySelector(".tel"), [
       ["seq", fmt(c.seq)],

@@ -47,6 +47,8 @@ def test_event_texts() -> None:
     assert event_label("stop", {"reason": "sigterm"}) == "stop (sigterm)"
     assert event_label("start", {"reason": "x"}) == "start"
     assert event_label("custom", {}) == "custom"
+    assert event_label("bus", {"what": "state", "new": "bus_off"}) == "CAN bus-off"
+    assert event_label("bus", {"what": "tx_stalled", "cycles": 4}) == "TX stalled (4 cycles)"
     assert state_label("ACTIVE", "SAFE", {"reason": "stale"}) == "ACTIVE→SAFE: stale"
     detail = event_detail({"schema": 1, "seq": 4, "t_mono": 1.0, "t_wall": 2.0, "faults": 0b1})
     assert detail == {"t_wall": 2.0, "faults": 1, "fault_names": ["swing_state_stale"]}

@@ -335,3 +335,60 @@ def test_ctrl_health_every_100_ms(rig: BusRig) -> None:
 ])
 def test_tx_error_kind(exc: Exception, kind: str) -> None:
     assert tx_error_kind(exc) == kind
+
+
+def test_status_answer_and_events_carry_the_bus_health(rig: BusRig) -> None:
+    """The status queryable's ``health`` and the ``bus`` events (telemetry, the dashboard's
+    markers) say the CAN state, the counters and the error classes."""
+    from hil.telemetry.publisher import NullPublisher
+    from hil.telemetry.service import ServiceTelemetry
+
+    events: list[tuple[str, dict]] = []
+    rig.svc.on_event = lambda kind, fields: events.append((kind, fields))
+    tel = ServiceTelemetry(NullPublisher())
+    tel.attach(rig.svc, ts.PARAMS, "fixed", rig.codec_svc.path)
+    _active(rig)
+    rig.error_frame(CAN_ERR_CRTL | CAN_ERR_CNT, crtl=CAN_ERR_CRTL_TX_PASSIVE, tec=150, rec=7)
+    rig.error_frame(CAN_ERR_BUSOFF)
+    rig.tick()
+    st = tel.status()
+    assert st["health"]["bus_state"] == "bus_off" and st["health"]["tx_err"] == 150
+    assert st["health"]["error_classes"]["bus_off"] == 1
+    assert st["health"]["error_classes"]["controller"] == 1
+    assert "bus_off" in st["faults"] and st["state"] == "SAFE"
+    bus = [f for k, f in events if k == "bus"]
+    assert [f["new"] for f in bus] == ["error_passive", "bus_off"]
+    assert any(k == "state" and f["new"] == "SAFE" and "bus-off" in f["reason"]
+               for k, f in events)
+
+
+def test_the_interface_poller_hands_its_reading_to_the_tick(rig: BusRig) -> None:
+    """hil/service/linkpoll.py: a reading (netlink/sysfs on SocketCAN) of an interface that
+    went down is bus-off at the next tick; a real CAN device's state and counters go to
+    CTRL_HEALTH; up again, the fault policy's recovery."""
+    from hil.can.linkstate import LinkState
+    from hil.service.linkpoll import LinkPoller
+
+    link = [LinkState(up=True, carrier=True, kind="vcan")]
+    poller = LinkPoller(rig.svc, "can9", read=lambda ch: link[0])
+    _active(rig)
+    poller.poll_once()
+    rig.tick()
+    assert rig.svc.state is State.ACTIVE and rig.svc.health.bus_state is BusState.ERROR_ACTIVE
+    link[0] = LinkState(up=False, kind="vcan")  # ip link set can9 down
+    poller.poll_once()
+    assert rig.tick() is None
+    assert rig.svc.state is State.SAFE and "CAN interface down" in rig.svc.reason
+    link[0] = LinkState(up=True, carrier=True, kind="can", state=BusState.ERROR_PASSIVE,
+                        tx_err=133, rx_err=4, restart_ms=100)
+    poller.poll_once()
+    rig.tick()
+    h = rig.svc.health
+    assert h.bus_state is BusState.ERROR_PASSIVE and (h.tx_err, h.rx_err) == (133, 4)
+    assert rig.frames_of("CTRL_HEALTH")[-1]["tx_err"] == 133
+    n = 0
+    while rig.svc.state is not State.ACTIVE:  # error-passive: no reason to stay SAFE
+        rig.tick()
+        n += 1
+        assert n < 100
+    assert poller.polls == 3
