@@ -22,17 +22,25 @@ __all__ = ["DiagSidecar", "diag_sidecar"]
 
 
 class DiagSidecar:
-    """The fault feed (and the DMs on ``node``) of ``service``; made before the service
-    runs, it adds its tick sink to the service's."""
+    """The fault feed (and the DMs on a J1939 node) of ``service``; made before the service
+    runs, it adds its tick sink to the service's. The node: ``node``, or ``node_of(service)``
+    asked at :meth:`start` (so a J1939 sidecar made after this one is found too)."""
 
     def __init__(self, service: ControllerService, memory: FaultMemory,
-                 node: Node | None = None, settings: FeedSettings | None = None) -> None:
+                 node: Node | None = None, settings: FeedSettings | None = None,
+                 node_of: Callable[[ControllerService], Node | None] | None = None) -> None:
+        self.service = service
         self.memory = memory
+        self._node_of = node_of
         self.dm = DiagnosticMessages(node, memory) if node is not None else None
         self.feed = FaultFeed(service, memory, settings=settings, dm=self.dm)
         service.on_tick = fanout(service.on_tick, self.feed.on_tick)
 
     def start(self) -> None:
+        if self.dm is None and self._node_of is not None:
+            node = self._node_of(self.service)
+            if node is not None:
+                self.dm = self.feed.dm = DiagnosticMessages(node, self.memory)
         self.feed.start()
 
     def close(self) -> None:
@@ -44,11 +52,11 @@ def diag_sidecar(memory: FaultMemory | Path | None,
                  ) -> Callable[[ControllerService], DiagSidecar]:
     """A sidecar factory: the fault memory (a :class:`FaultMemory`, shared with UDS, or
     its file, or None: in memory only) fed from the service; ``node_of(service)``: the
-    J1939 node the DMs go on (made by a sidecar before this one; None: no DMs)."""
+    J1939 node the DMs go on (asked when the sidecars start, so the J1939 sidecar may be
+    made before or after this one; None: no DMs)."""
 
     def make(service: ControllerService) -> DiagSidecar:
         mem = memory if isinstance(memory, FaultMemory) else FaultMemory(memory)
-        node = node_of(service) if node_of is not None else None
-        return DiagSidecar(service, mem, node)
+        return DiagSidecar(service, mem, node_of=node_of)
 
     return make

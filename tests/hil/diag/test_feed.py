@@ -133,9 +133,10 @@ def test_snapshot_leaves_out_non_finite_values(rig):
 def test_the_thread_feeds_the_memory_and_runs_dm1(rig):
     node = FakeNode()
     side = diag_sidecar(FaultMemory(None, heal_s=2.0), node_of=lambda _svc: node)(rig.svc)
-    assert isinstance(side, DiagSidecar) and side.dm is not None
+    assert isinstance(side, DiagSidecar) and side.dm is None  # the node is asked at start
     side.feed.settings = FeedSettings(poll_s=0.01)
     side.start()
+    assert side.dm is not None and side.feed.dm is side.dm
     try:
         for _ in range(20):
             rig.tick()  # the service's own sinks: the sidecar added its on_tick
@@ -179,7 +180,7 @@ def test_dm2_after_a_restart_lists_the_history_with_its_counts(tmp_path):
     for run_ in range(2):
         rig = Rig(ServiceConfig(hold_time_s=0.1, delay_monitor=False))
         node = FakeNode()
-        side = diag_sidecar(path, node_of=lambda _svc, node=node: node)(rig.svc)
+        side = DiagSidecar(rig.svc, FaultMemory(path), node)
         side.feed.clock = side.feed.monotonic = rig.clock.now
         side.memory.heal_s = 0.05
         side.memory.new_operation_cycle()  # what start() does before its thread
