@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import threading
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -182,15 +183,16 @@ class FaultMemory:
         """The faults present at time ``t_s`` [s] (keys of the table; others are counted in
         :attr:`unknown_keys` and ignored). A DTC that becomes active counts an occurrence and
         stores ``snapshot`` as its freeze frame (time, state, omega, omega_d, p1, p2,
-        reason); one that is no longer present heals after ``heal_s``. True if a DTC
-        appeared, healed or its status changed (the memory was then written)."""
+        reason; non-finite values left out); one that is no longer present heals after
+        ``heal_s``. True if a DTC appeared, healed or its status changed."""
         with self._lock:
             # written: a first test, an occurrence, a heal; a present DTC that stops and
             # starts again while healing only changes its status byte (written at the next)
             write = not (self._tested_since_clear and self._tested_this_cycle)
             changed = write
             self._tested_since_clear = self._tested_this_cycle = True
-            frame = dict(snapshot)
+            frame = {k: v for k, v in snapshot.items()  # (JSON has no NaN: left out)
+                     if isinstance(v, str) or math.isfinite(v)}
             self.unknown_keys.update(k for k in active_keys if k not in self._defs)
             for key in [k for k in self._defs if k in active_keys]:  # (the table's order)
                 e = self._entries.get(key)

@@ -238,3 +238,11 @@ def test_a_second_cycle_start_without_a_test_changes_nothing(tmp_path):
     again.update(frozenset(), 0.0, {})
     assert not again.status(S) & Status.PENDING_DTC
 
+
+def test_a_non_finite_freeze_frame_value_is_left_out_and_the_file_written(tmp_path):
+    path = tmp_path / "faults.json"
+    m = mem(path)
+    m.update(frozenset({S}), 1.0, {"omega": float("nan"), "p1": float("inf"), "p2": 3.0})
+    assert m.write_error is None
+    assert FaultMemory(path).record(S).snapshot == {"p2": 3.0}
+
