@@ -75,6 +75,7 @@ UNKNOWN_MESSAGE = "<unknown>"  #: the rejects key under which unknown identifier
 ERROR_FRAME = "error_frame"
 DEFAULT_TIMEOUT_CYCLES = 3.0  #: resync after a gap of more than this many cycles
 _BYTES = tuple(bytes((b,)) for b in range(256))  #: the one-byte strings (the CRC byte)
+_REPEAT, _JUMP = CounterCheck.REPEAT, CounterCheck.JUMP  #: (per frame: no enum lookups)
 
 
 class RejectReason(str, enum.Enum):
@@ -268,7 +269,7 @@ class Sender(_Lookups):
                     tx.set(counter)
                 x |= tx.next() << spec.counter_field[1]  # type: ignore[index]
                 buf = x.to_bytes(n, "little")
-                data = buf[:-1] + _BYTES[crc8_continue(spec.crc_register, buf, n - 1)]
+                data = buf[:-1] + _BYTES[spec.crc_of(buf)]  # type: ignore[misc,operator]
             else:
                 data = x.to_bytes(n, "little")
             return can.Message(timestamp=timestamp, arbitration_id=self._frame_id[name],
@@ -480,7 +481,7 @@ class Receiver(_Lookups):
         if msg.is_remote_frame or len(data) != spec.length or msg.dlc != spec.length:
             return self._reject(name, spec, RejectReason.LENGTH.value)
         counter = 0
-        if spec.protected and crc8_continue(spec.crc_register, data, len(data) - 1) != data[-1]:
+        if spec.protected and spec.crc_of(data) != data[-1]:  # type: ignore[misc]
             return self._reject(name, spec, RejectReason.CRC.value)
         if spec.intel:  # the compiled layout: one integer, shifts and masks
             x = int.from_bytes(data, "little")
@@ -494,22 +495,22 @@ class Receiver(_Lookups):
                 counter = int(raw[COUNTER_SIGNAL])
         if spec.protected:
             check = self._state[name].check(counter, now)
-            if check is CounterCheck.REPEAT:
+            if check is _REPEAT:
                 return self._reject(name, spec, RejectReason.COUNTER_REPEAT.value)
-            if check is CounterCheck.JUMP:
+            if check is _JUMP:
                 return self._reject(name, spec, RejectReason.COUNTER_JUMP.value)
-        values: dict[str, float] = {}
-        for sname, start, mask, sign, lo, hi, div, scale, offset in spec.decoders:
-            if raw is None:
-                r = (x >> start) & mask
-                if sign and r & sign:
-                    r -= sign << 1
-            else:
-                r = raw[sname]
-            if r < lo or r > hi:
+        if raw is None:  # the layout's own decode loop, written out (MessageSpec.values_of)
+            values = spec.values_of(x)  # type: ignore[misc]
+            if values is None:
                 return self._reject(name, spec, RejectReason.OUT_OF_RANGE.value)
-            values[sname] = r / div + offset if div else r * scale + offset
-        frame = Frame(name=name, values=values, t_rx=now, counter=counter)
+        else:
+            values = {}
+            for sname, _start, _mask, _sign, lo, hi, div, scale, offset in spec.decoders:
+                r = raw[sname]
+                if r < lo or r > hi:
+                    return self._reject(name, spec, RejectReason.OUT_OF_RANGE.value)
+                values[sname] = r / div + offset if div else r * scale + offset
+        frame = Frame(name, values, now, counter)  # (positional: per frame, the cheaper call)
         self.accepted[name] += 1
         rx = self._rx[name]
         rx.last_frame = frame

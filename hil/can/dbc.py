@@ -28,16 +28,18 @@ from __future__ import annotations
 import math
 import re
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import cantools
 from cantools.database.can import Database as CanDatabase
 from cantools.database.can import Message as CanMessage
 from cantools.database.can import Signal as CanSignal
 
-from hil.can.e2e import crc8_register, data_id_bytes
+from hil.can.e2e import crc8_of_prefix, crc8_register, data_id_bytes
 
 COUNTER_SIGNAL = "Counter"  #: name of the 4-bit alive counter signal
 CRC_SIGNAL = "CRC"  #: name of the 8-bit CRC signal (last byte)
@@ -127,9 +129,9 @@ class MessageSpec:
     """Everything a node needs about one DBC message (immutable after loading)."""
 
     __slots__ = (
-        "counter_field", "crc_field", "crc_register", "cycle_s", "data_id", "data_id_prefix",
-        "db_message", "decoders", "encoders", "fields", "frame_id", "intel", "is_extended",
-        "length", "name", "protected", "signal_map", "signals",
+        "counter_field", "crc_field", "crc_of", "crc_register", "cycle_s", "data_id",
+        "data_id_prefix", "db_message", "decoders", "encoders", "fields", "frame_id", "intel",
+        "is_extended", "length", "name", "protected", "signal_map", "signals", "values_of",
     )
 
     def __init__(self, db_message: CanMessage, path: Path) -> None:
@@ -201,6 +203,14 @@ class MessageSpec:
             s.name: (by[s.name][1], by[s.name][2], s.raw_min, s.raw_max, s.offset, s.scale)
             for s in self.signals
         }
+        #: Intel messages: ``values_of(x)``, the data signals' physical values of the payload
+        #: integer ``x`` (None when one is outside its range): the decode loop over
+        #: :attr:`decoders` written out for this layout
+        self.values_of = _values_function(self.decoders) if self.intel else None
+        #: protected messages: ``crc_of(data)``, the CRC over the data ID and the payload's
+        #: first length - 1 bytes (crc8_continue written out for this length)
+        self.crc_of = crc8_of_prefix(self.crc_register, self.length - 1) if self.protected \
+            else None
         self.counter_field = by.get(COUNTER_SIGNAL) if self.protected else None
         self.crc_field = by.get(CRC_SIGNAL) if self.protected else None
 
@@ -253,6 +263,31 @@ class MessageSpec:
         for name, start, mask, _sign in self.fields:
             x |= (raw[name] & mask) << start
         return bytearray(x.to_bytes(self.length, "little"))
+
+
+def _values_function(decoders: tuple[tuple, ...]) -> Callable[[int], dict[str, float] | None]:
+    """``values_of(x)`` for one Intel layout: per signal of ``decoders`` (name, start, mask,
+    sign bit, raw_min, raw_max, divisor, scale, offset) the raw field of ``x`` (sign
+    extended), its range check and ``raw / divisor + offset`` (``raw * scale + offset``
+    without an integer divisor), exactly the receiver's loop, with the loop and the tuple
+    unpacking gone; the floats are the specs' own objects."""
+    lines = ["def values_of(x):"]
+    ns: dict[str, Any] = {}
+    items = []
+    for k, (sname, start, mask, sign, lo, hi, div, scale, offset) in enumerate(decoders):
+        lines.append(f"    r = (x >> {int(start)}) & {int(mask)}")
+        if sign:
+            lines.append(f"    if r & {int(sign)}:\n        r -= {int(sign) << 1}")
+        lines.append(f"    if r < {int(lo)} or r > {int(hi)}:\n        return None")
+        ns[f"_d{k}"], ns[f"_s{k}"], ns[f"_o{k}"] = div, scale, offset
+        lines.append(f"    v{k} = r / _d{k} + _o{k}" if div else f"    v{k} = r * _s{k} + _o{k}")
+        if not sname.isidentifier():
+            raise DbcError(f"signal name {sname!r} is not an identifier")
+        items.append(f"{sname!r}: v{k}")
+    lines.append("    return {" + ", ".join(items) + "}")
+    exec("\n".join(lines) + "\n", ns)  # (generated from integers and identifiers only)
+    fn: Callable[[int], dict[str, float] | None] = ns["values_of"]
+    return fn
 
 
 def _signal_spec(s: CanSignal, where: str) -> SignalSpec:

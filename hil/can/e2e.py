@@ -30,7 +30,9 @@ and never re-admitted by the resync rule.
 from __future__ import annotations
 
 import enum
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 CRC8_J1850_POLY = 0x1D  #: generator polynomial x^8 + x^4 + x^3 + x^2 + 1
 CRC8_J1850_INIT = 0xFF  #: initial register value
@@ -83,6 +85,21 @@ def crc8_continue(register: int, data: bytes | bytearray, n: int) -> int:
     for i in range(n):
         reg = table[reg ^ data[i]]
     return reg ^ CRC8_J1850_XOROUT
+
+
+def crc8_of_prefix(register: int, n: int) -> Callable[[bytes | bytearray], int]:
+    """A function ``f(data)`` equal to ``crc8_continue(register, data, n)``, with the ``n``
+    steps of the loop written out (one frame layout's CRC, per frame: no loop, no range,
+    the register and the table bound once)."""
+    if not 0 <= n <= 64:
+        raise ValueError(f"n must be in 0..64, got {n}")
+    body = "".join(f"    r = t[r ^ data[{i}]]\n" for i in range(n))
+    src = (f"def crc(data):\n    t = _TABLE\n    r = {register & 0xFF}\n{body}"
+           f"    return r ^ {CRC8_J1850_XOROUT}\n")
+    ns: dict[str, Any] = {"_TABLE": _TABLE}
+    exec(src, ns)  # (generated from integers only)
+    fn: Callable[[bytes | bytearray], int] = ns["crc"]
+    return fn
 
 
 def data_id_bytes(data_id: int) -> bytes:

@@ -197,6 +197,7 @@ class ControllerService:
         self._t0: float | None = None
         self._next_status = 0.0
         self._status_period = codec.cycle_time_s("CTRL_STATUS")
+        self._status_values = frames.StatusValues()  #: built again only on a change
         self._stale_after = {n: cfg.stale_cycles * codec.cycle_time_s(n) for n in frames.INPUTS}
         #: the fault reaction bound of this configuration (refused above the safety limit
         #: unless the test-bench switch allows it)
@@ -669,7 +670,7 @@ class ControllerService:
             h.tx_full, h.rej_source, h.j1939_address))
 
     def _send_status(self) -> None:
-        self._send("CTRL_STATUS", frames.status_values(
+        self._send("CTRL_STATUS", self._status_values(
             int(self.state), self.faults, self.stats.overruns, self.codec.reject_totals(),
             self.cmd_clipped, test_slow_fault_reaction=self.config.test_slow_fault_reaction))
 

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from dbc import DEFAULT_DBC
 from hil.can.codec import Codec, EncodeRangeError
-from hil.can.e2e import crc8_j1850
+from hil.can.e2e import crc8_continue, crc8_j1850, crc8_of_prefix
 
 CANTOOLS = cantools.database.load_file(str(DEFAULT_DBC))
 CODEC = Codec()
@@ -130,3 +130,48 @@ def test_reject_totals_are_the_sums_over_the_messages(
         for reason, n in per.items():
             sums[reason] += n
     assert rx.reject_totals() == sums
+
+
+@settings(max_examples=300, deadline=None)
+@given(name=st.sampled_from(NAMES), body=st.binary(min_size=8, max_size=8))
+def test_values_of_is_the_decode_loop_and_cantools(name: str, body: bytes) -> None:
+    """The written-out decode of each layout against the loop over its decoders and
+    against cantools' decode of the same payload."""
+    spec = CODEC.db.spec(name)
+    data = body[:spec.length]
+    x = int.from_bytes(data, "little")
+    loop: dict[str, float] | None = {}
+    for sname, start, mask, sign, lo, hi, div, scale, offset in spec.decoders:
+        r = (x >> start) & mask
+        if sign and r & sign:
+            r -= sign << 1
+        if r < lo or r > hi:
+            loop = None
+            break
+        assert loop is not None
+        loop[sname] = r / div + offset if div else r * scale + offset
+    got = spec.values_of(x)
+    assert got == loop and (got is None or list(got) == list(loop or {}))
+    if got is not None:
+        ref = CANTOOLS.decode_message(spec.frame_id, data, decode_choices=False)
+        for sname, v in got.items():
+            assert v == pytest.approx(ref[sname], rel=1e-12, abs=1e-12)
+
+
+@settings(max_examples=200, deadline=None)
+@given(name=st.sampled_from(NAMES), body=st.binary(min_size=8, max_size=8))
+def test_crc_of_is_the_crc_of_the_dbc_comment(name: str, body: bytes) -> None:
+    spec = CODEC.db.spec(name)
+    if not spec.protected:
+        assert spec.crc_of is None
+        return
+    data = body[:spec.length]
+    data_id = CODEC.data_id(name)
+    assert spec.crc_of(data) == crc8_j1850(bytes([data_id & 0xFF, data_id >> 8]) + data[:-1])
+
+
+@settings(max_examples=200, deadline=None)
+@given(register=st.integers(0, 255), data=st.binary(max_size=16))
+def test_crc8_of_prefix_is_crc8_continue(register: int, data: bytes) -> None:
+    for n in range(len(data) + 1):
+        assert crc8_of_prefix(register, n)(data) == crc8_continue(register, data, n)
