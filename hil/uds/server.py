@@ -290,7 +290,8 @@ class UdsServer:
         """DID 0x0103: requests, rate-limited requests, malformed or refused frames, frames
         the full queue dropped (u32 each)."""
         t = self.transport_counters()
-        malformed = sum(v for k, v in t.items() if k not in ("send_errors", "queue_dropped"))
+        malformed = sum(v for k, v in t.items()
+                        if k not in ("send_errors", "queue_dropped", "busy_dropped"))
         c = self.counters
         return struct.pack(">IIII", *(min(x, 0xFFFFFFFF) for x in (
             c.requests, c.rate_limited, malformed, t.get("queue_dropped", 0))))

@@ -48,18 +48,19 @@ class UdsSidecar:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="uds", daemon=True)
         self.errors = 0
+        self.busy_dropped = 0  #: requests that completed while another was served (dropped)
 
     @property
     def counters(self) -> dict[str, int]:
         """Requests, responses, drops and malformed frames by kind (status, tests)."""
         c = dict(vars(self.server.counters))
-        c.update(self.transport.counters)
-        c["queue_dropped"] = getattr(self.transport, "dropped", 0)
+        c.update(self._transport_counters())
         return c
 
     def _transport_counters(self) -> dict[str, int]:
         c = dict(self.transport.counters)
         c["queue_dropped"] = getattr(self.transport, "dropped", 0)
+        c["busy_dropped"] = self.busy_dropped
         return c
 
     def start(self) -> None:
@@ -83,6 +84,8 @@ class UdsSidecar:
                 response = server.handle(request, functional, pending=tp.send)
                 if response is not None:
                     tp.send(response)
+                # one request at a time: those that came meanwhile are not answered
+                self.busy_dropped += tp.discard_pending()
                 if server.reset_requested:
                     server.reset_requested = False
                     log.warning("UDS: ECUReset hardReset: restarting the service")

@@ -56,6 +56,10 @@ _PCI_TYPE_MASK = 0xF0
 _SF_DL_MASK = 0x0F
 _SF_MAX_DL = 7
 _IDLE_WAIT_S = 0.05  #: longest wait without frames: can-isotp's receive timeouts run on this
+#: can-isotp logs each malformed frame as a WARNING: under a flood of them that would flood the
+#: journal, so its logger for this transport says only errors; each is counted instead
+ISOTP_LOGGER = "hil.uds.isotp"
+logging.getLogger(ISOTP_LOGGER).setLevel(logging.ERROR)
 
 
 class Transport(Protocol):
@@ -70,6 +74,10 @@ class Transport(Protocol):
 
     def send(self, payload: bytes) -> None:
         """Send a response (physically addressed to the tester) and return once it left."""
+        ...
+
+    def discard_pending(self) -> int:
+        """Drop the requests that completed while one was served; their number."""
         ...
 
     def close(self) -> None: ...
@@ -114,7 +122,7 @@ class RoutedTransport:
                                   source_address=address, target_address=tester_address),
             error_handler=self._error,
             params={"stmin": stmin_ms, "blocksize": block_size, "max_frame_size": max_payload,
-                    "tx_padding": 0xCC, "wftmax": 0})
+                    "tx_padding": 0xCC, "wftmax": 0, "logger_name": ISOTP_LOGGER})
         routes.add(PGN_PHYSICAL, self._take, destinations=(address,))
         routes.add(PGN_FUNCTIONAL, self._take, destinations=(functional_address,))
         self._routes = routes
@@ -199,6 +207,15 @@ class RoutedTransport:
             return delay
         return min(self.tp.sleep_time(), _IDLE_WAIT_S) if self.tp.transmitting() else _IDLE_WAIT_S
 
+    def discard_pending(self) -> int:
+        """Drop the complete requests that arrived while one was served (a server serves one
+        request at a time: those are not answered, the tester repeats them); their number."""
+        n = len(self._functional)
+        self._functional.clear()
+        while self.tp.recv() is not None:
+            n += 1
+        return n
+
     def send(self, payload: bytes) -> None:
         self.tp.send(payload)
         # the response leaves frame by frame as the tester's flow control allows; can-isotp's
@@ -247,6 +264,13 @@ class KernelTransport:
                                          txid=j1939_id(PGN_FUNCTIONAL, address,
                                                        tester_address, PRIORITY)))
         self._phys, self._func = phys, func
+
+    def discard_pending(self) -> int:
+        """Drop the requests the kernel completed while one was served; their number."""
+        n = 0
+        while self.recv(0.0) is not None:
+            n += 1
+        return n
 
     def recv(self, timeout_s: float) -> tuple[bytes, bool] | None:
         socks = [self._phys.real_socket(), self._func.real_socket()]
