@@ -34,7 +34,8 @@ HOSTILE = (float("nan"), float("inf"), 1e308, -1.0)
 #: (file, loader, error type, keys that accept -1 (path prefixes))
 FILES: dict[str, tuple[Path, Any, type[Exception], tuple[tuple[str, ...], ...]]] = {
     "service": (DEFAULT_SERVICE_CONFIG, load_service_config, ConfigError,
-                (("realtime", "cpu"), ("plausibility", "p_min_bar"))),
+                (("realtime", "cpu"), ("plausibility", "p_min_bar"),
+                 ("j1939", "identity_number"))),
     "controller": (PARAM_SETS["arc-paper"], load_controller_params, ControllerParamsError,
                    tuple(("bounds", b, str(i)) for b in ("beta_min", "beta_max")
                          for i in (1, 3, 5))),

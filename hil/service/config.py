@@ -65,6 +65,28 @@ KEYS: dict[str, dict[str, Key]] = {
         # the interface's state (up/down, CAN state, error counters) is read this often
         "state_poll_ms": Key("state_poll_ms", float, 10.0, 10_000.0),
     },
+    "j1939": {  # the controller as a J1939 node (docs/spec/j1939.md)
+        "enabled": Key("j1939_enabled", bool),
+        # J1939-81: 0..253 are addresses (254 is the null address, 255 global)
+        "preferred_address": Key("j1939_preferred_address", int, 0, 253),
+        "address_min": Key("j1939_address_min", int, 0, 253),
+        "address_max": Key("j1939_address_max", int, 0, 253),
+        "arbitrary_address_capable": Key("j1939_arbitrary_address_capable", bool),
+        # the NAME's fields (J1939-81; bit widths 21, 11, 8, 5, 3, 7, 4, 3); identity -1: from
+        # the machine id
+        "identity_number": Key("j1939_identity_number", int, -1, 2**21 - 1),
+        "manufacturer_code": Key("j1939_manufacturer_code", int, 0, 2**11 - 1),
+        "function": Key("j1939_function", int, 0, 255),
+        "function_instance": Key("j1939_function_instance", int, 0, 31),
+        "ecu_instance": Key("j1939_ecu_instance", int, 0, 7),
+        "vehicle_system": Key("j1939_vehicle_system", int, 0, 127),
+        "vehicle_system_instance": Key("j1939_vehicle_system_instance", int, 0, 15),
+        "industry_group": Key("j1939_industry_group", int, 0, 7),
+        # TP.DT packets asked per CTS when receiving an RTS/CTS message (J1939-21)
+        "cts_window_packets": Key("j1939_cts_window_packets", int, 1, 255),
+        # the sensor frames are taken only from this source address (and where its node moves)
+        "plant_address": Key("j1939_plant_address", int, 0, 253),
+    },
     "realtime": {
         "priority": Key("realtime_priority", int, 0, 99),
         "cpu": Key("cpu", int, -1, 1023),
@@ -111,6 +133,21 @@ class ServiceConfig:
     tx_retry_budget_ms: float = 1.0  #: retries end this long after the tick's start [ms]
     tx_stall_cycles: int = 4  #: cycles without a sent VALVE_CMD before SAFE (flt_tx_stalled)
     state_poll_ms: float = 200.0  #: the interface's state is read this often [ms]
+    j1939_enabled: bool = False  #: claim an address and answer requests (J1939 node)
+    j1939_preferred_address: int = 0x21  #: the address claimed first (the DBC's controller)
+    j1939_address_min: int = 0x80  #: an arbitrary-address-capable node's other addresses...
+    j1939_address_max: int = 0xF7  #: ...up to this one (J1939's self-configurable range)
+    j1939_arbitrary_address_capable: bool = True  #: may take another address on contention
+    j1939_identity_number: int = -1  #: NAME identity number (-1: derived from the machine id)
+    j1939_manufacturer_code: int = 0  #: NAME manufacturer code (0: none assigned)
+    j1939_function: int = 129  #: NAME function (128..253: industry-group specific)
+    j1939_function_instance: int = 0  #: NAME function instance
+    j1939_ecu_instance: int = 0  #: NAME ECU instance
+    j1939_vehicle_system: int = 0  #: NAME vehicle system
+    j1939_vehicle_system_instance: int = 0  #: NAME vehicle system instance
+    j1939_industry_group: int = 3  #: NAME industry group (3: construction)
+    j1939_cts_window_packets: int = 16  #: TP.DT packets per CTS when receiving RTS/CTS
+    j1939_plant_address: int = 0x11  #: the sensor frames' trusted source (the DBC's plant)
     realtime_priority: int = 0  #: SCHED_FIFO priority when permitted (0: off)
     cpu: int = -1  #: pin the control thread to this CPU when permitted (-1: off)
     lock_memory: bool = False  #: mlockall(MCL_CURRENT | MCL_FUTURE) when permitted

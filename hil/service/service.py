@@ -157,6 +157,11 @@ class ControllerService:
         self.limiter = CommandLimiter(params)
         #: protocol frames (J1939, UDS, XCP) the tick's drain hands to their own threads
         self.routes = Routes()
+        #: why the application frames (VALVE_CMD, CTRL_STATUS, CTRL_HEALTH) are held, or None:
+        #: a J1939 node (hil/app/j1939.py) sets it until its address claim holds and whenever
+        #: it has no address (lost, Cannot Claim); the state is then INIT or SAFE with it
+        self.tx_hold: str | None = None
+        self.held: dict[str, int] = {}  #: frames not sent while held, per message
         #: bus and J1939 network health (CTRL_HEALTH); a J1939 node writes rej_source,
         #: j1939_address and addr_lost (hil.service.health)
         self.health = Health(j1939_address=source_of(codec.frame_id("VALVE_CMD")))
@@ -340,6 +345,8 @@ class ControllerService:
         decision = next_state(self.machine, checks, self.config.hold_time_s)
         if self.hold_neutral.is_set():
             decision = self._held(decision)
+        if self.tx_hold is not None:
+            decision = self._no_address(self.machine, decision, self.tx_hold)
         self._set_machine(decision.machine, checks.faults)
         cmd = self._run_controller(decision, m) if m is not None else None
         if cmd is not None and not new_set:
@@ -373,6 +380,18 @@ class ControllerService:
         return TickRecord(self.stats.ticks, now - self._t0, now, self.state, bits, m, cmd,
                           0.0, compute, estimate, self.delay.long_delay,
                           sample.t_rx if sample is not None else math.nan)
+
+    @staticmethod
+    def _no_address(before: Machine, d: Decision, why: str) -> Decision:
+        """No J1939 address to send from (claim pending, lost, Cannot Claim): INIT (the state
+        ``before`` this tick) stays INIT, ACTIVE and SAFE become SAFE, with ``why`` (FAULT
+        stays)."""
+        m = d.machine
+        if before.state is State.INIT and m.state is not State.FAULT:
+            return Decision(Machine(State.INIT, why, None, m.step_errors))
+        if m.state in (State.ACTIVE, State.SAFE):
+            return Decision(Machine(State.SAFE, why, None, m.step_errors))
+        return d
 
     @staticmethod
     def _held(d: Decision) -> Decision:
@@ -496,6 +515,9 @@ class ControllerService:
         raises out of the tick (counted, logged at most once a second per frame); with
         ``retry_until`` (a ``time.perf_counter()`` reading) a full transmit queue is tried
         again (:meth:`_refused`)."""
+        if self.tx_hold is not None:  # no J1939 address (yet): no application frame
+            self.held[name] = self.held.get(name, 0) + 1
+            return True  # held, not refused: no retry, no stall count
         msg = None
         try:
             msg = self.codec.encode(name, values, timestamp=self.clock.now(), clip=True)
