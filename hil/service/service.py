@@ -51,10 +51,12 @@ from hil.service.delay import DelayMonitor
 from hil.service.health import BusState, Health, tx_error_kind
 from hil.service.inputs import InputStore, Plausibility
 from hil.service.state import Checks, Decision, Machine, State, next_state, step_failed
+from purekit.records import fast_constructor
 
 __all__ = ["ControllerService", "ServiceConfig", "State", "TickRecord", "TickStats"]
 
 log = logging.getLogger("hil.service.service")
+_new_checks = fast_constructor(Checks)  #: Checks(now, faults, why, neutral), every tick
 
 #: the reason in status while a diagnostic routine holds the valve neutral
 HOLD_NEUTRAL_REASON = "diagnostic routine"
@@ -319,7 +321,7 @@ class ControllerService:
             if not frames.operator_enabled(latest):
                 bits |= frames.FAULT_OPERATOR_DISABLED
                 why.append("operator disabled")
-        return Checks(now, bits, ", ".join(why), neutral), m
+        return _new_checks(now, bits, ", ".join(why), neutral), m
 
     # ------------------------------------------------------------------ the tick
     def tick(self, now: float) -> TickRecord:
@@ -351,19 +353,21 @@ class ControllerService:
         cmd = self._run_controller(decision, m) if m is not None else None
         if cmd is not None and not new_set:
             self.stats.ticks_without_new_set += 1
+        machine = self.machine  # this tick's state from here on (read once, not per use)
+        state = machine.state
         estimate = math.nan
         if self.config.delay_monitor:
-            estimate = self.delay.on_tick(now, record=self.state is State.ACTIVE)
+            estimate = self.delay.on_tick(now, record=state is State.ACTIVE)
             self._schedule_gains()
             self._tell_loop_delay(estimate)
         bits = checks.faults | (self._health_bits & ~frames.HEALTH_SAFE_FAULTS)
-        if self.state is State.SAFE and self.machine.fresh_since is not None:
+        if state is State.SAFE and machine.fresh_since is not None:
             bits |= frames.FAULT_RECOVERY_PENDING
-        if self.step_errors and self.state is not State.ACTIVE:
+        if machine.step_errors and state is not State.ACTIVE:
             bits |= frames.FAULT_STEP_ERROR
         if self.delay.long_delay:
             bits |= frames.FAULT_INPUT_DELAY
-        changed = self.state != state_before or bits != self.faults
+        changed = state != state_before or bits != self.faults
         self.faults = bits
         self._send_valve(cmd)
         if new_set and inputs.set_arrival is not None:  # stamped as VALVE_CMD left
