@@ -230,7 +230,7 @@ def warm_up(scenario: Scenario, rows: list[CompareRow], plant_dt: float, delay_s
 
 def cmd_compare(args: argparse.Namespace) -> int:
     lab.require(*lab.PLOTS)
-    from hil.runs.plots import plot_error_overlay
+    from hil.runs.plots import plot_error_overlay, plot_error_panels
 
     scenarios = [load_checked_scenario(s) for s in (args.scenario or ["paper-flat", "paper-slope"])]
     delay_s = delay_seconds(args.delay_ms, args.plant_dt)
@@ -245,6 +245,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     docs: list[dict] = []
     total = len(scenarios) * len(rows)
     warm_s = 0.0
+    panels: dict[str, tuple[dict, dict[str, float]]] = {}  # the one figure of the table
     with StopSignals() as stop, progress_bar(f"compare: {total} runs") as update:
         n = 0
         for sc in scenarios:
@@ -274,6 +275,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
                                    title=f"Velocity tracking error, {sc.name} (sensors "
                                    f"{used[sc.name]}, delay {args.delay_ms:g} ms)",
                                    e_w_bounds=error_bounds(bounds))
+                panels[sc.name] = (runs, error_bounds(bounds))
+    if panels:
+        plot_error_panels(panels, out / "tracking_error.png",
+                          title=f"Velocity tracking error: {conditions.rstrip('.')}")
     atomic_text(out / "comparison.json", json.dumps(docs, indent=2) + "\n")
     atomic_text(out / "comparison.md", comparison_markdown(docs, conditions, warm_s))
     print_table(summary_table("hil compare", HEADERS,

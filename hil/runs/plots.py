@@ -259,6 +259,27 @@ def error_bound_lines(bounds: Mapping[str, float] | None
     return lines
 
 
+def _overlay(ax: Any, runs: Mapping[str, Mapping[str, np.ndarray]],
+             e_w_bounds: Mapping[str, float] | None) -> int:
+    """e_ω of ``runs`` on ``ax`` with the bounds' ± lines; returns the runs drawn."""
+    drawn = 0
+    for name, cols in runs.items():
+        t = _time(cols)
+        if t is None:
+            continue
+        y = _series(cols, "e_w", t.size)
+        if y is None:
+            continue
+        _draw(ax, t, y, name, {"linewidth": 1.0})
+        drawn += 1
+    if drawn:
+        for value, label, style in error_bound_lines(e_w_bounds):
+            ax.axhline(value, **{"linewidth": 1.0, **style}, label=label)
+    else:
+        ax.text(0.5, 0.5, "no e_w data", ha="center", va="center", transform=ax.transAxes)
+    return drawn
+
+
 def plot_error_overlay(
     runs: Mapping[str, Mapping[str, np.ndarray]], out_path: Path, title: str,
     e_w_bounds: Mapping[str, float] | None = None,
@@ -272,22 +293,34 @@ def plot_error_overlay(
     out_path = Path(out_path)
     fig, ax = plt.subplots(figsize=FIG_SIZE_IN)
     try:
-        drawn = 0
-        for name, cols in runs.items():
-            t = _time(cols)
-            if t is None:
-                continue
-            y = _series(cols, "e_w", t.size)
-            if y is None:
-                continue
-            _draw(ax, t, y, name, {"linewidth": 1.0})
-            drawn += 1
-        if drawn:
-            for value, label, style in error_bound_lines(e_w_bounds):
-                ax.axhline(value, **{"linewidth": 1.0, **style}, label=label)
-        if drawn == 0:
-            ax.text(0.5, 0.5, "no e_w data", ha="center", va="center", transform=ax.transAxes)
+        drawn = _overlay(ax, runs, e_w_bounds)
         _finish(fig, ax, "tracking error e_ω [rad/s]", title, out_path, legend=drawn > 0)
+    finally:
+        plt.close(fig)
+    return out_path
+
+
+def plot_error_panels(
+    panels: Mapping[str, tuple[Mapping[str, Mapping[str, np.ndarray]], Mapping[str, float]]],
+    out_path: Path, title: str,
+) -> Path:
+    """One figure of the whole comparison: a panel per scenario (``{scenario: (runs,
+    e_w_bounds)}``, top to bottom), each with the e_ω [rad/s] of every row overlaid and the
+    scenario's bounds (:func:`plot_error_overlay` per panel). Returns ``out_path``."""
+    out_path = Path(out_path)
+    n = max(len(panels), 1)
+    fig, axes = plt.subplots(n, 1, figsize=(FIG_SIZE_IN[0], FIG_SIZE_IN[1] * (0.2 + 0.6 * n)),
+                             sharex=True, squeeze=False)
+    try:
+        for ax, (name, (runs, bounds)) in zip(axes[:, 0], panels.items(), strict=False):
+            if _overlay(ax, runs, bounds):
+                ax.legend(loc="best", fontsize="x-small")
+            ax.set_ylabel(f"e_ω [rad/s]\n{name}")
+            ax.grid(True, alpha=0.3)
+        axes[-1, 0].set_xlabel("t [s]")
+        fig.suptitle(title)
+        fig.tight_layout()  # one figure per command: the layout's cost does not matter here
+        save_png(fig, out_path)
     finally:
         plt.close(fig)
     return out_path

@@ -30,12 +30,13 @@ def test_two_sets_give_one_table_with_a_label_per_set(tmp_path: Path) -> None:
     md = (out / "comparison.md").read_text()
     assert "| short-flat | ARC-N (arc-n) |" in md and "| short-flat | ARC (arc-paper) |" in md
     assert "RMS vs ARC-N (arc-n)" in md
-    # one folder per set and law, one overlaid plot per scenario
+    # one folder per set and law; one overlaid plot per scenario and one of them all
     for d in rows:
         assert json.loads((out / "short-flat" / d["folder"] / "metrics.json").read_text())[
             "params"] == d["params"]
     assert {d["folder"] for d in rows} == {"arc-n/arc-n", "arc-paper/arc"}
     assert (out / "tracking_error_short-flat.png").stat().st_size > 10_000
+    assert (out / "tracking_error.png").stat().st_size > 10_000  # every scenario, one figure
 
 
 def test_every_controller_runs_on_every_set() -> None:
