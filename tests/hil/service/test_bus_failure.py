@@ -392,3 +392,21 @@ def test_the_interface_poller_hands_its_reading_to_the_tick(rig: BusRig) -> None
         n += 1
         assert n < 100
     assert poller.polls == 3
+
+
+def test_receive_timestamps_on_the_hosts_clock_are_used_others_replaced() -> None:
+    """A receive timestamp on the host's wall clock (SocketCAN's kernel stamp, the hardware
+    stamps python-can's PCAN/Kvaser/Vector drivers convert to it) is the frame's arrival; a
+    stamp on another time base (a device's own counter since its power-up) is replaced by the
+    drain time instead of moving the arrival by hours."""
+    from hil.service.inputs import InputStore
+
+    mono = [500.0]
+    store = InputStore(ts.Codec(), lambda: mono[0], wall_timestamps=True)
+    tx = ts.Codec()
+    msg = tx.encode("SWING_STATE", {"omega": 0.1, "theta": 0.0}, timestamp=time.time() - 0.003)
+    store.feed(msg, 499.0)
+    assert store.latest["SWING_STATE"].t_rx == pytest.approx(500.0 - 0.003, abs=5e-4)
+    msg = tx.encode("SWING_STATE", {"omega": 0.1, "theta": 0.0}, timestamp=5123.25)  # uptime
+    store.feed(msg, 499.5)
+    assert store.latest["SWING_STATE"].t_rx == 499.5
