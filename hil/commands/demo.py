@@ -215,13 +215,14 @@ def state_rows(b: dict) -> list[tuple[str, str]]:
 def tick_rows(b: dict) -> list[tuple[str, str]]:
     """``ticks / overruns`` and why the ticks outnumber the valve commands the plant applied:
     the service ticks from its start (INIT, before the plant's first frames) until it is
-    stopped, the plant applies one VALVE_CMD per period while it runs."""
+    stopped, the plant accepts about one VALVE_CMD per period while it runs (exactly one in
+    lockstep)."""
     ticks, applied = b["ticks"], b.get("valve_cmds_accepted_emulator")
     rows = [("controller ticks / overruns", f"{ticks} / {b['overruns']}")]
     if isinstance(applied, int):
         more = max(ticks - applied, 0)
         rows.append(("VALVE_CMDs the plant applied",
-                     f"{applied} (one per plant period)" + (
+                     f"{applied} (about one per plant period while it ran)" + (
                          f"; {more} ticks before its first frames or after its end"
                          if more else "")))
     return rows

@@ -198,9 +198,10 @@ def test_the_summary_explains_ticks_beside_the_commands_the_plant_applied() -> N
                            "valve_cmds_accepted_emulator": 2000}))
     assert rows["controller ticks / overruns"] == "2459 / 0"
     assert rows["VALVE_CMDs the plant applied"] == (
-        "2000 (one per plant period); 459 ticks before its first frames or after its end")
+        "2000 (about one per plant period while it ran); 459 ticks before its first frames "
+        "or after its end")
     rows = dict(tick_rows({"ticks": 601, "overruns": 0, "valve_cmds_accepted_emulator": 601}))
-    assert rows["VALVE_CMDs the plant applied"] == "601 (one per plant period)"
+    assert rows["VALVE_CMDs the plant applied"] == "601 (about one per plant period while it ran)"
     # a plant that left no count: no number that was not measured
     assert tick_rows({"ticks": 5, "overruns": 1, "valve_cmds_accepted_emulator": None}) == [
         ("controller ticks / overruns", "5 / 1")]
