@@ -162,8 +162,10 @@ def cmd_controller(args: argparse.Namespace) -> int:
 
     fault_memory = FaultMemory(args.fault_memory or cfg.fault_memory_path())
     fault_memory.new_operation_cycle()
-    # its feed from the ticks (and the DMs once a J1939 node runs: diag_sidecar's node_of)
-    sidecars = [diag_sidecar(fault_memory)]
+    # its feed from the ticks, and DM1/DM2/DM3/DM11 on the J1939 node when one runs
+    from hil.app.j1939 import node_of
+
+    sidecars = [diag_sidecar(fault_memory, node_of=node_of)]
     # the CAN interface's own state (up/down, CAN state, TEC/REC): docs/faults.md, "Bus failures"
     from hil.service.linkpoll import link_poller
 
