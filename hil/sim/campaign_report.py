@@ -77,8 +77,8 @@ CONVENTIONS = {
 OUTCOMES = ("unstable", "chatter", "over_bound", "pass")
 #: fewest finite runs for a rank correlation
 MIN_RANKED = 3
-#: the share of failing runs a failure region's second threshold covers
-REGION_SHARE = 0.9
+#: below this |rank correlation| with the failure, no dimension is named as its cause
+WEAK_RHO = 0.2
 
 
 def passes(r: dict[str, Any], bound: float) -> bool:
@@ -154,12 +154,27 @@ def sensitivity(rows: Sequence[dict[str, Any]], spec: CampaignSpec, controller: 
     return sorted(out, key=lambda e: -abs(e["rho"]))
 
 
+def _best_split(x: np.ndarray, fail: np.ndarray, above: bool) -> float:
+    """The threshold among the failing runs' values that tells failing from passing runs best
+    (largest share of failures beyond it minus share of the other runs beyond it)."""
+    n_fail, n_ok = int(fail.sum()), int((~fail).sum())
+    best_t, best_j = float(x[fail][0]), -math.inf
+    for t in np.unique(x[fail]):
+        beyond = x >= t if above else x <= t
+        j = (beyond & fail).sum() / n_fail - (beyond & ~fail).sum() / max(n_ok, 1)
+        if j > best_j:
+            best_t, best_j = float(t), float(j)
+    return best_t
+
+
 def failure_regions(rows: Sequence[dict[str, Any]], spec: CampaignSpec, controller: str
                     ) -> list[dict[str, Any]]:
     """Where ``controller``'s failures lie: for the chattering or unstable runs, and for the
     runs over the bound, the varied dimension that tells them best from the others (the
-    largest |rank correlation| with the failure), its direction and the value beyond which
-    all of them (and :data:`REGION_SHARE` of them) lie; ``text`` says it in one line."""
+    largest |rank correlation| with the failure), its direction, the threshold that separates
+    them best (:func:`_best_split`) with the failure rate on each side of it, and the value
+    beyond which every failure lies; ``text`` says it in one line. Below
+    :data:`WEAK_RHO` no dimension is named as the cause."""
     rs = [r for r in rows if r["controller"] == controller]
     kinds = (("chatter/unstable", ("chatter", "unstable")), ("over bound", ("over_bound",)))
     out: list[dict[str, Any]] = []
@@ -181,19 +196,29 @@ def failure_regions(rows: Sequence[dict[str, Any]], spec: CampaignSpec, controll
             out.append(entry)
             continue
         rho, d = best
-        x = np.array([r[d] for r in rs], dtype=float)[fail]
+        if abs(rho) < WEAK_RHO:
+            entry.update(dimension=None, rho=rho)
+            entry["text"] = (f"{label}: {n} of {len(rs)} runs, spread over the box (no "
+                             f"dimension tells them apart: the largest rank correlation is "
+                             f"{d} {rho:+.2f})")
+            out.append(entry)
+            continue
+        x = np.array([r[d] for r in rs], dtype=float)
+        above = rho > 0
+        t = _best_split(x, fail, above)
+        beyond = x >= t if above else x <= t
+        k = int((beyond & fail).sum())
+        rate_in = k / int(beyond.sum())
+        rate_out = int((fail & ~beyond).sum()) / max(int((~beyond).sum()), 1)
+        edge = float(x[fail].min() if above else x[fail].max())
+        op, other = (">=", "below") if above else ("<=", "above")
         unit = DIMENSIONS[d].unit
-        if rho > 0:
-            edge, share = float(x.min()), float(np.quantile(x, 1.0 - REGION_SHARE))
-            op = ">="
-        else:
-            edge, share = float(x.max()), float(np.quantile(x, REGION_SHARE))
-            op = "<="
-        entry.update(dimension=d, rho=rho, direction="above" if rho > 0 else "below",
-                     all_beyond=edge, share_beyond=share, share=REGION_SHARE)
-        entry["text"] = (f"{label}: {n} of {len(rs)} runs, all at {d} {op} {edge:.3g} {unit}, "
-                         f"{REGION_SHARE:.0%} at {op} {share:.3g} {unit} "
-                         f"(rank correlation {rho:+.2f})")
+        entry.update(dimension=d, rho=rho, direction="above" if above else "below",
+                     threshold=t, failures_beyond=k, fail_rate_beyond=rate_in,
+                     fail_rate_other_side=rate_out, all_beyond=edge)
+        where = ("all" if k == n else f"{k}") + f" at {d} {op} {t:.3g} {unit}"
+        entry["text"] = (f"{label}: {n} of {len(rs)} runs, {where} ({rate_in:.0%} of the runs "
+                         f"there fail, {rate_out:.0%} {other}; rank correlation {rho:+.2f})")
         out.append(entry)
     return out
 

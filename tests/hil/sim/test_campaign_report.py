@@ -143,14 +143,33 @@ def test_the_failure_regions_say_where_the_failures_lie(setup) -> None:
     cu = regions["chatter/unstable"]
     delay = np.array([r["delay_ms"] for r in rows if r["controller"] == "arc"])
     assert cu["dimension"] == "delay_ms" and cu["direction"] == "above"
-    assert cu["all_beyond"] == pytest.approx(delay[delay >= 3].min())
-    assert "all at delay_ms >=" in cu["text"] and "ms" in cu["text"]
+    assert cu["all_beyond"] == cu["threshold"] == pytest.approx(delay[delay >= 3].min())
+    assert cu["failures_beyond"] == cu["runs"] == int((delay >= 3).sum())
+    assert cu["fail_rate_beyond"] == 1.0 and cu["fail_rate_other_side"] == 0.0
+    assert f"all at delay_ms >= {cu['threshold']:.3g} ms (100% of the runs there fail, 0% " \
+        "below" in cu["text"]
     pi = failure_regions(rows, spec, "pi")
     assert pi == [{"outcome": "over bound", "runs": N, "of": N,
                    "text": f"over bound: {N} of {N} runs, everywhere in the box"}]
     lines = ranking_lines(summary)
     assert lines[0].startswith("ARC sensitivity (Spearman rho with log RMS e_w): delay_ms +")
     assert any("chatter/unstable" in x for x in lines)
+
+
+def test_a_failure_no_dimension_explains_is_not_pinned_on_one(setup) -> None:
+    rows, spec, _ = setup
+    # every other variant fails, whatever its truth (rank correlations below 0.08 here)
+    noisy = [dict(r, rms_e_w=1e-3 if r["variant"] % 2 == 0 else 1e-4) for r in rows
+             if r["controller"] == "pi"]
+    (entry,) = failure_regions(noisy, spec, "pi")
+    assert abs(entry["rho"]) < campaign_report.WEAK_RHO
+    assert entry["dimension"] is None and "spread over the box" in entry["text"]
+    # a real tie: the failures are those at high delay, and some others
+    tied = [dict(r, rms_e_w=1e-3 if (r["delay_ms"] > 4.5 or r["variant"] % 4 == 0) else 1e-4)
+            for r in noisy]
+    (entry,) = failure_regions(tied, spec, "pi")
+    assert entry["dimension"] == "delay_ms" and entry["threshold"] > 4.0
+    assert entry["fail_rate_beyond"] > entry["fail_rate_other_side"]
 
 
 def test_spearman_handles_ties_and_constants() -> None:
