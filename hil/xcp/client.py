@@ -16,7 +16,7 @@ from hil.xcp.protocol import Cmd, Err
 __all__ = ["XcpClient", "XcpClientError"]
 
 _CHUNK = P.CAN_MAX_CTO - 1  #: data bytes per UPLOAD response packet on CAN
-_MAX_UPLOAD = 245  #: [bytes] one UPLOAD at most (35 packets of 7, below the slave's 255)
+_MAX_UPLOAD = _CHUNK  #: [bytes] one UPLOAD (one answer packet: no slave block mode needed)
 
 
 class XcpClientError(RuntimeError):

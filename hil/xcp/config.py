@@ -39,6 +39,10 @@ class XcpConfig:
     queue_samples: int = 400
     max_daq_lists: int = 8  #: dynamic DAQ lists at most (MAX_DAQ)
     max_odt_entries: int = 256  #: ODT entries over all DAQ lists at most (DAQ memory)
+    #: answer an UPLOAD of more than 7 bytes in several packets (slave block mode); off: a
+    #: master uploads 7 bytes per command. On a bus whose receivers queue few frames (the
+    #: swinghil interface: the kernel's 10 datagrams per socket) a block can overflow them
+    slave_block_mode: bool = False
     #: the seed & key file (hil/xcp/seedkey.py); "" = CAL/PAG and DAQ unprotected
     key_file: str = ""
 
@@ -62,5 +66,6 @@ XCP_KEYS: dict[str, Key] = {
     "max_daq_lists": Key("max_daq_lists", int, 1, 64, default=XcpConfig.max_daq_lists),
     "max_odt_entries": Key("max_odt_entries", int, 1, 4096,
                            default=XcpConfig.max_odt_entries),
+    "slave_block_mode": Key("slave_block_mode", bool, default=False),
     "key_file": Key("key_file", str, default=""),
 }

@@ -74,7 +74,8 @@ class XcpSidecar:
         self._latest: TickRecord | None = None
         self.slave = XcpSlave(info, self.working, self.reference, meas_objects(),
                               self._clock_us, self._apply, key, cfg.max_daq_lists,
-                              cfg.max_odt_entries, latest=self._latest_values)
+                              cfg.max_odt_entries, latest=self._latest_values,
+                              slave_block_mode=cfg.slave_block_mode)
         self.master = source_of(cfg.master_id)
         self._rx: collections.deque[bytes] = collections.deque(maxlen=_RX_QUEUE)
         self._samples: collections.deque[TickRecord] = collections.deque(
@@ -123,7 +124,7 @@ class XcpSidecar:
 
     # ------------------------------------------------------------------ the sidecar thread
     def _clock_us(self) -> int:
-        return int(self.service.clock.now() * _US)
+        return round(self.service.clock.now() * _US)
 
     def _latest_values(self) -> tuple[float, ...] | None:
         rec = self._latest
@@ -143,6 +144,13 @@ class XcpSidecar:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
         self.service.routes.remove(pgn_of(self.cfg.master_id))
+        bus_dropped = getattr(self.service.bus, "dropped", None)  # swinghil: full receivers
+        log.info("XCP: %d parameter changes, %d DTOs sent, %d samples dropped in the queue, "
+                 "%d command frames dropped, %d send errors, %d session timeouts%s",
+                 self.slave.writes, self.dtos_sent, self.samples_dropped, self.rx_dropped,
+                 self.send_errors, self.timeouts,
+                 f"; the bus dropped {bus_dropped} frames to receivers whose queue was full"
+                 if bus_dropped is not None else "")
 
     def _send(self, payload: bytes) -> None:
         try:
@@ -189,7 +197,7 @@ class XcpSidecar:
             while self._samples:
                 rec = self._samples.popleft()
                 try:
-                    dtos = slave.dtos(int(rec.t_mono * _US), sample_values(rec))
+                    dtos = slave.dtos(round(rec.t_mono * _US), sample_values(rec))
                 except (OverflowError, ValueError) as exc:
                     log.warning("XCP: a sample could not be packed: %s", exc)
                     continue

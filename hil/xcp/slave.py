@@ -92,7 +92,8 @@ class XcpSlave:
                  meas: tuple[MeasObject, ...], clock_us: Callable[[], int],
                  apply: Callable[[ControllerParams], None], key_file: KeyFile | None,
                  max_daq_lists: int, max_odt_entries: int,
-                 latest: Callable[[], tuple[float, ...] | None] = lambda: None) -> None:
+                 latest: Callable[[], tuple[float, ...] | None] = lambda: None,
+                 slave_block_mode: bool = False) -> None:
         """``apply``: hand a checked new parameter set to the loop; ``clock_us``: the tick's
         clock [us]; ``latest``: the newest tick's measurement values (polled UPLOAD)."""
         self.info = info
@@ -107,6 +108,7 @@ class XcpSlave:
         self.max_daq_lists = max_daq_lists
         self.max_odt_entries = max_odt_entries
         self.latest = latest
+        self.slave_block_mode = slave_block_mode
         self.protected = (P.RES_CAL_PAG | P.RES_DAQ) if key_file is not None else 0
         self.connected = False
         self.locked = self.protected
@@ -179,7 +181,9 @@ class XcpSlave:
             self.close_session()
             self.connected = True
         res = P.RES_CAL_PAG | P.RES_DAQ
-        basic = P.COMM_BASIC_SLAVE_BLOCK_MODE | P.COMM_BASIC_OPTIONAL  # Intel, byte granularity
+        basic = P.COMM_BASIC_OPTIONAL  # Intel byte order, byte granularity
+        if self.slave_block_mode:
+            basic |= P.COMM_BASIC_SLAVE_BLOCK_MODE
         return self._ok(res, basic, P.CAN_MAX_CTO, *struct.pack("<H", P.CAN_MAX_DTO),
                         P.PROTOCOL_LAYER_VERSION, P.TRANSPORT_LAYER_VERSION)
 
@@ -280,7 +284,7 @@ class XcpSlave:
         return bytes(buf)
 
     def _upload_at(self, address: int, n: int) -> list[bytes]:
-        if n == 0 or n > MAX_UPLOAD:
+        if n == 0 or n > (MAX_UPLOAD if self.slave_block_mode else P.CAN_MAX_CTO - 1):
             return self._err(Err.OUT_OF_RANGE)
         data = self._read(address, n)
         if data is None:

@@ -74,14 +74,14 @@ class SlaveBus(can.BusABC):
 
 
 def make_slave(params: ControllerParams | None = None, key: KeyFile | None = KEY,
-               applied: list | None = None) -> XcpSlave:
+               applied: list | None = None, block: bool = True) -> XcpSlave:
     p = params or load_controller_params()
     working, reference, _a2l = slave_parts(p, ARC_LIVE_FIELDS, CFG, "arc")
     sink = applied if applied is not None else []
     clock = {"t": 0}
     slave = XcpSlave(SlaveInfo("swing-hil", "swing-hil arc arc-n a2l-sha256:test"), working,
                      reference, meas_objects(), lambda: clock["t"], sink.append, key,
-                     CFG.max_daq_lists, CFG.max_odt_entries)
+                     CFG.max_daq_lists, CFG.max_odt_entries, slave_block_mode=block)
     slave.test_clock = clock  # type: ignore[attr-defined]
     return slave
 

@@ -5,6 +5,7 @@ error answers, and DAQ lists set up, decoded and time-stamped by pyxcp's own DAQ
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import logging
 import math
 import struct
@@ -14,7 +15,6 @@ import pytest
 
 pytest.importorskip("pyxcp")
 
-import itertools
 
 from pyxcp import checksum
 from pyxcp.daq_stim import DaqList, DaqOnlinePolicy
@@ -123,6 +123,20 @@ def test_a_download_in_limits_is_applied_once_whole_and_one_outside_changes_noth
     _write(x, gamma.address + 8, struct.pack("<d", 12345.0))  # one element of the block
     assert applied[-1].Gamma[1] == 12345.0 and applied[-1].Gamma[0] == PARAMS.Gamma[0]
     assert slave.writes == 2
+
+
+def test_without_slave_block_mode_an_upload_is_one_packet() -> None:
+    slave = make_slave(block=False)
+    bus = SlaveBus(slave)
+    with pyxcp_master(bus) as x:
+        x.connect()
+        assert not x.slaveProperties.slaveBlockMode
+        x.setMta(CAL["k_w"].address)
+        with pytest.raises(XcpResponseError, match="OUT_OF_RANGE"):
+            x.upload(8)
+        x.setMta(CAL["Gamma"].address)
+        assert struct.unpack("<6d", x.fetch(48)) == PARAMS.Gamma  # 7 bytes per UPLOAD
+        x.disconnect()
 
 
 def test_build_checksum_is_pyxcps_crc32_of_the_page(session) -> None:
