@@ -1,11 +1,14 @@
-"""DM1/DM2/DM3/DM11 of a running service on hil.j1939's node, read by an independent J1939
-stack: python-can-j1939 (PyPI ``can-j1939``) as a second ECU on the ``swinghil`` bus decodes
-DM1 with its own Dm1 parser (the transport protocol's BAM for two DTCs) for an injected
-stale input (drop SWING_STATE) and an injected CRC fault (corrupt LINK_ANGLES), requests
-DM2, and clears with DM3 and DM11 (answered with an Acknowledgment)."""
+"""DM1/DM2/DM3/DM11 of a running service (built as hil controller builds it: the J1939
+sidecar of hil/app/j1939.py and the diagnostics sidecar on the one fault memory), read by an
+independent J1939 stack: python-can-j1939 (PyPI ``can-j1939``) as a second ECU on the
+``swinghil`` bus decodes DM1 with its own Dm1 parser (the transport protocol's BAM for two
+DTCs) for an injected stale input (drop SWING_STATE) and an injected CRC fault (corrupt
+LINK_ANGLES), requests DM2, and clears with DM3 and DM11 (answered with an
+Acknowledgment)."""
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 import uuid
@@ -14,23 +17,21 @@ import can
 import j1939
 import pytest
 
+from controller.params import load_controller_params
+from hil.app import ServiceSetup, build_service
+from hil.app.j1939 import j1939_sidecar, node_of
 from hil.can.codec import Codec
 from hil.diag import dm
 from hil.diag.dm import PGN_ACKNOWLEDGMENT, PGN_DM1, PGN_DM2, PGN_DM3, PGN_DM11
 from hil.diag.dtc import dtc_by_key
 from hil.diag.feed import FeedSettings
 from hil.diag.memory import FaultMemory
-from hil.diag.sidecar import DiagSidecar
+from hil.diag.sidecar import DiagSidecar, diag_sidecar
 from hil.faults.inject import FaultInjectingBus, parse_fault
 from hil.j1939 import node as j1939_node
-from hil.j1939.name import J1939Name
-from hil.j1939.node import CanLink, J1939Node, NodeConfig
-from hil.rt.clock import VirtualClock
-from hil.service.service import ControllerService, ServiceConfig
-from tests.hil.service.test_service import PARAMS, FixedController
+from hil.j1939.node import J1939Node
+from hil.service.service import ServiceConfig
 
-OURS = J1939Name(identity_number=0x2201, manufacturer_code=0x7FF, function=0x81,
-                 industry_group=3, arbitrary_address_capable=False)
 TOOL_ADDRESS = 0xF9  #: J1939: the off-board diagnostic service tool #1
 FAULT_AT_S, FAULT_FOR_S = 1.0, 1.5  #: service (virtual) time of the injected faults [s]
 
@@ -89,33 +90,39 @@ class Tool:
 
 
 class Running:
-    """A controller service on the swinghil bus ticked by a thread (virtual time, one tick
-    per 5 ms of wall time), the plant's frames through a fault injector, the J1939 node and
-    the diagnostics sidecar of the service."""
+    """The controller service as hil controller composes it (hil.app.build_service with the
+    J1939 sidecar of hil/app/j1939.py and the diagnostics sidecar finding its node) on the
+    swinghil bus, ticked by a thread (virtual time, one tick per ~5 ms of wall time), the
+    plant's frames through a fault injector."""
 
     def __init__(self, channel: str, faults: list[str]) -> None:
-        self.clock = VirtualClock()
-        self.codec = Codec()
-        self.bus_svc = can.Bus(interface="swinghil", channel=channel)
+        cfg = dataclasses.replace(ServiceConfig(hold_time_s=0.1, delay_monitor=False),
+                                  j1939_enabled=True, j1939_arbitrary_address_capable=False)
+        self.memory = FaultMemory(None, heal_s=1.0)
+        self.running = build_service(
+            ServiceSetup(params=load_controller_params(), config=cfg, lockstep=True,
+                         sidecars=(j1939_sidecar(cfg, "excavator-dm", "arc-n"),
+                                   diag_sidecar(self.memory, node_of=node_of))),
+            can.Bus(interface="swinghil", channel=channel))
+        self.svc = self.running.service
+        self.clock = self.running.clock
+        self.side = next(s for s in self.running.sidecars if isinstance(s, DiagSidecar))
+        self.side.feed.settings = FeedSettings(poll_s=0.02)
         self.tx_codec = Codec()
         self.bus_tx = FaultInjectingBus(can.Bus(interface="swinghil", channel=channel),
                                         [parse_fault(f) for f in faults], clock=self.clock.now)
-        self.svc = ControllerService(self.bus_svc, self.codec, FixedController(), self.clock,
-                                     PARAMS, config=ServiceConfig(hold_time_s=0.1,
-                                                                  delay_monitor=False))
-        self.node = J1939Node(NodeConfig(OURS, 0x21), CanLink(self.bus_svc,
-                                                              routes=self.svc.routes))
-        self.memory = FaultMemory(None, heal_s=1.0)
-        self.side = DiagSidecar(self.svc, self.memory, self.node,
-                                settings=FeedSettings(poll_s=0.02))
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.k = 0
 
+    @property
+    def node(self) -> J1939Node:
+        node = node_of(self.svc)
+        assert node is not None
+        return node
+
     def start(self) -> None:
-        self.svc.start()
-        self.node.start()
-        self.side.start()
+        self.running.start()
         self.thread.start()
 
     def _run(self) -> None:
@@ -128,21 +135,18 @@ class Running:
                     "OPERATOR_CMD", {"omega_input": 0.0, "enable": 1}))
             for name, v in values.items():
                 self.bus_tx.send(self.tx_codec.encode(name, v))
-            time.sleep(0.002)  # (the swinghil bus carries them to the service's process side)
+            time.sleep(0.002)  # (the swinghil bus carries them to the service's side)
             rec = self.svc.tick(self.clock.now())
             self.svc._finish_tick(rec, 0.0)
-            self.clock.advance(self.svc.dt_s)
+            self.clock.advance(self.svc.dt_s)  # type: ignore[attr-defined]
             self.k += 1
             time.sleep(0.003)
 
     def close(self) -> None:
         self.stop.set()
         self.thread.join(5.0)
-        self.side.close()
-        self.node.close()
-        self.svc.close()
+        self.running.close()
         self.bus_tx.shutdown()
-        self.bus_svc.shutdown()
 
 
 @pytest.fixture(scope="module")
