@@ -10,7 +10,13 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from controller.params import DEFAULT_SET, PAPER_SET, ControllerParams, load_controller_params
+from controller.params import (
+    DEFAULT_SET,
+    PAPER_SET,
+    ControllerParams,
+    load_controller_params,
+    set_file,
+)
 from hil.commands import lab
 from hil.commands.args import (
     PLANT_DT,
@@ -133,13 +139,14 @@ class CompareRow:
     kind: str  #: arc, drc, pi
     params: ControllerParams
     law: str  #: what runs, in words (:func:`law_label`: ARC-N, ARC, DRC, PI)
+    set_name: str  #: the set's name in this comparison (:func:`set_name`, unique)
     folder: str  #: its run folder under the scenario's: ``<set>/<law>``
 
     @property
     def label(self) -> str:
         """The row's name in the table and the plot: the law and its set, ``ARC-N (arc-n)``,
         ``ARC (arc-paper)``: two sets never share a label."""
-        return f"{self.law} ({self.params.name})"
+        return f"{self.law} ({self.set_name})"
 
 
 def compare_rows(controllers: list[str] | None, sets: list[str] | None) -> list[CompareRow]:
@@ -151,16 +158,25 @@ def compare_rows(controllers: list[str] | None, sets: list[str] | None) -> list[
         wanted = [(k, name) for name in dict.fromkeys(sets or [DEFAULT_SET])
                   for k in dict.fromkeys(controllers or CONTROLLERS)]
     loaded = {name: load_controller_params(name) for _, name in wanted}
-    # a folder per set: its name, numbered when two files give the same name
-    folders: dict[str, str] = {}
-    for name, p in loaded.items():
-        base, n = p.name, 1
-        while (folder := base if n == 1 else f"{base}-{n}") in folders.values():
+    # a name and folder per set, numbered when two sets would share one
+    names: dict[str, str] = {}
+    for arg, p in loaded.items():
+        base, n = set_name(arg, p), 1
+        while (name := base if n == 1 else f"{base}-{n}") in names.values():
             n += 1
-        folders[name] = folder
-    return [CompareRow(k, loaded[name], law_label(k, loaded[name]),
-                       f"{folders[name]}/{law_label(k, loaded[name]).lower()}")
-            for k, name in wanted]
+        names[arg] = name
+    return [CompareRow(k, loaded[arg], law_label(k, loaded[arg]), names[arg],
+                       f"{names[arg]}/{law_label(k, loaded[arg]).lower()}")
+            for k, arg in wanted]
+
+
+def set_name(arg: str, params: ControllerParams) -> str:
+    """What a row calls the set of ``--params arg``: the shipped set's name; for a file its
+    ``name``, or its file name's stem when it kept the name of the set it is based on (a
+    ``base = "arc-n"`` file without a name of its own is not arc-n)."""
+    if set_file(arg) is not None:
+        return params.name
+    return Path(arg).stem if set_file(params.name) is not None else params.name
 
 
 #: what the speed columns of the comparison measure (the table's note)
@@ -268,8 +284,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
                 write_run(run, folder, extra=extra,
                           complete=bool(run.metrics.get("complete", True)), bounds=bounds)
                 runs[row.label] = run.columns
-                docs.append({"label": row.label, "law": row.law, "folder": row.folder,
-                             **metrics_document(run, extra)})
+                docs.append({"label": row.label, "law": row.law, "set": row.set_name,
+                             "folder": row.folder, **metrics_document(run, extra)})
             if runs:
                 plot_error_overlay(runs, out / f"tracking_error_{sc.name}.png",
                                    title=f"Velocity tracking error, {sc.name} (sensors "

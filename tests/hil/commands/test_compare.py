@@ -48,6 +48,24 @@ def test_every_controller_runs_on_every_set() -> None:
     assert len({r.folder for r in rows}) == 4
 
 
+def test_files_of_the_same_or_an_inherited_name_get_labels_of_their_own(tmp_path: Path
+                                                                        ) -> None:
+    """A file based on arc-paper without a name of its own is not labelled arc-paper (its
+    file's stem instead); two files of one name are numbered."""
+    from hil.commands.simulate import compare_rows
+
+    files = []
+    for folder, text in (("a", 'name = "kw"\n'), ("b", 'name = "kw"\n'), ("c", "")):
+        path = tmp_path / folder / "kw40.toml"
+        path.parent.mkdir()
+        path.write_text(f'base = "arc-paper"\n{text}[arc]\nk_w = 40.0\n')
+        files.append(str(path))
+    rows = compare_rows(["arc"], ["arc-paper", *files])
+    assert [r.label for r in rows] == ["ARC (arc-paper)", "ARC (kw)", "ARC (kw-2)",
+                                       "ARC (kw40)"]
+    assert len({r.folder for r in rows}) == 4
+
+
 def test_sensors_delay_and_seed_reach_the_runs(tmp_path: Path) -> None:
     """The options are hil simulate's: a row is the run hil simulate makes with them (the
     same RMS), and a loop delay changes it."""
