@@ -296,7 +296,11 @@ def _replay(logged: ReplayLog, controller: str, params: str, tolerance_mA: float
                             clock=clock)
     svc, codec = running.service, running.codec
     valve_spec = codec.db.spec("VALVE_CMD")
-    result = ReplayResult(logged, controller, p.name, tolerance_mA)
+    from controller.params import set_file
+
+    # a file is named by its path as well: one based on a shipped set may keep that set's name
+    shown = p.name if set_file(str(params)) is not None else f"{params} (set {p.name})"
+    result = ReplayResult(logged, controller, shown, tolerance_mA)
     eps = 1e-9  # float noise of the decoded grid values
 
     def compare(k: int, tick: LoggedTick) -> None:

@@ -53,6 +53,15 @@ def test_a_different_controller_is_found_and_located(tmp_path: Path,
     assert (tmp_path / "replay_currents.png").stat().st_size > 10_000
 
 
+def test_a_parameter_file_is_named_by_its_path(tmp_path: Path,
+                                              capsys: pytest.CaptureFixture) -> None:
+    """A file based on a shipped set keeps that set's name: the result names the file too."""
+    kw = tmp_path / "kw40.toml"
+    kw.write_text('base = "arc-n"\n[arc]\nk_w = 40.0\n')
+    assert main(["replay", "--params", str(kw), "--no-plot", "--out", str(tmp_path)]) == 1
+    assert f"params {kw} (set arc-n)," in capsys.readouterr().out
+
+
 def test_the_delta_csv_holds_each_tick_recorded_and_replayed(tmp_path: Path,
                                                              capsys: pytest.CaptureFixture
                                                              ) -> None:
