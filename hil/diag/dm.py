@@ -22,7 +22,6 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
-from hil.diag.dtc import dtc_table
 from hil.diag.memory import DtcRecord, FaultMemory
 
 __all__ = ["ACKNOWLEDGE", "ACK_POSITIVE", "PGN_ACKNOWLEDGMENT", "PGN_DM1", "PGN_DM2",
@@ -207,7 +206,3 @@ class DiagnosticMessages:
         self._changed.set()  # a new DM1 at the next poll
         return ACKNOWLEDGE
 
-
-def table_spn_fmi() -> dict[tuple[int, int], str]:
-    """``(spn, fmi) -> DTC key`` of the shipped table (to name decoded DTCs)."""
-    return {(d.spn, d.fmi): d.key for d in dtc_table()}

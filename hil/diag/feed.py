@@ -13,6 +13,7 @@ which DTC: docs/spec/diagnostics.md ("Feeding the memory").
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import threading
@@ -24,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.can import frames
-from hil.diag.dtc import DtcTableError, condition_keys
+from hil.diag.dtc import DTC_TABLE_PATH, DtcTableError, condition_keys
 from hil.diag.memory import FaultMemory
 from hil.service.service import ControllerService, TickRecord
 from purekit.schema import Key
@@ -35,7 +36,7 @@ __all__ = ["FEED_SETTINGS_PATH", "REJECT_KEYS", "FaultFeed", "FeedSettings",
 
 log = logging.getLogger("hil.diag.feed")
 
-FEED_SETTINGS_PATH = Path(__file__).resolve().parents[1] / "configs" / "dtc_table.toml"
+FEED_SETTINGS_PATH = DTC_TABLE_PATH  #: the ``[feed]`` table of the DTC table file
 
 #: receiver reject reasons (hil.can.codec.RejectReason values) -> the DTC they set
 REJECT_KEYS: dict[tuple[str, ...], str] = {
@@ -67,8 +68,9 @@ class FeedSettings:
     queue_ticks: int = 256
 
 
+@functools.cache
 def load_feed_settings(path: Path = FEED_SETTINGS_PATH) -> FeedSettings:
-    """The ``[feed]`` table of the DTC table file."""
+    """The ``[feed]`` table of the DTC table file (read and checked once per path)."""
     table = read_toml(path, DtcTableError, "the DTC table").get("feed", {})
     if not isinstance(table, dict):
         raise DtcTableError(f"{path}: feed must be a table")

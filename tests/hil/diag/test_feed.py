@@ -200,3 +200,17 @@ def test_dm2_after_a_restart_lists_the_history_with_its_counts(tmp_path):
     d = dtc_by_key()["swing_state_stale"]
     assert [(x.spn, x.fmi, x.oc) for x in dm2.dtcs] == [(d.spn, d.fmi, 2)]
     assert decode_dm(node.providers[PGN_DM1](0xF9)).dtcs == ()
+
+
+def test_feed_settings_are_checked(tmp_path):
+    from hil.diag.dtc import DtcTableError
+    from hil.diag.feed import load_feed_settings
+
+    assert load_feed_settings() == FeedSettings(poll_s=0.1, queue_ticks=256)
+    bad = tmp_path / "t.toml"
+    bad.write_text("[feed]\npoll_s = 0.0\n")
+    with pytest.raises(DtcTableError, match=r"feed\.poll_s must be a finite number >= 0.01"):
+        load_feed_settings(bad)
+    bad.write_text("[feed]\npoll = 0.1\n")
+    with pytest.raises(DtcTableError, match=r"feed\.poll: unknown key"):
+        load_feed_settings(bad)
