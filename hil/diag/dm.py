@@ -176,12 +176,12 @@ class DiagnosticMessages:
                    or self._changed.is_set())
             if not due:
                 return False
-            self._changed.clear()
-            ok = self.node.send_pgn(PGN_DM1, encode_dm(active), GLOBAL_ADDRESS, DM_PRIORITY)
-            self._next_s = now_s + self.period_s
-            if not ok:
-                self.dm1_refused += 1
+            if not self.node.send_pgn(PGN_DM1, encode_dm(active), GLOBAL_ADDRESS,
+                                      DM_PRIORITY):
+                self.dm1_refused += 1  # (no address yet: again at the next poll)
                 return False
+            self._changed.clear()
+            self._next_s = now_s + self.period_s
             self._sent_active = sig
             self.dm1_sent += 1
             return True

@@ -124,12 +124,14 @@ def test_dm1_every_period_and_at_once_on_a_change():
     assert all(dst == 0xFF and pr == 6 for p, _d, dst, pr in node.sent)
 
 
-def test_dm1_not_counted_while_the_node_has_no_address():
+def test_dm1_refused_without_an_address_goes_out_once_claimed():
     node, m = FakeNode(address=None), mem()
     dm = DiagnosticMessages(node, m)
     assert not dm.poll(0.0) and dm.dm1_refused == 1 and dm.dm1_sent == 0
+    assert not dm.poll(0.1) and dm.dm1_refused == 2
     node.address = 0x21
-    assert dm.poll(1.0) and dm.dm1_sent == 1
+    assert dm.poll(0.2) and dm.dm1_sent == 1  # at once when the node has its address
+    assert not dm.poll(0.3)
 
 
 def test_dm2_on_request_lists_previously_active_with_counts():
