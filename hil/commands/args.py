@@ -157,6 +157,15 @@ def sensors_label(choice: str, scenario: Scenario) -> str:
     return f"{SENSORS_DEFAULT} ({same[0] if same else 'own values'})"
 
 
+def params_text(arg: str, name: str) -> str:
+    """``--params arg`` (loaded as the set ``name``) in words for a summary: the set's name,
+    and for a file its path as well (a file based on a shipped set may keep that set's
+    name)."""
+    from controller.params import set_file
+
+    return name if set_file(arg) is not None else f"{name} from {arg}"
+
+
 def load_checked_scenario(name_or_path: str | Path, dbc: Path | None = None) -> Scenario:
     """The scenario, checked against what the DBC's frames can carry (hil.can.frames)."""
     from hil.can.codec import Codec

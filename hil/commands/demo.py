@@ -17,6 +17,7 @@ from hil.commands.args import (
     add_plant_args,
     add_telemetry_arguments,
     load_checked_scenario,
+    params_text,
     sensors_label,
     telemetry_from_args,
 )
@@ -126,7 +127,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     law = args.controller.upper() + ("-N" if params.conditioned and args.controller == "arc"
                                      else "")
     used = sensors_label(args.sensors, scenario)
-    print(f"hil demo: {law} (parameter set {params.name}) on {scenario.name}, {mode}, {bus}, "
+    print(f"hil demo: {law} (parameter set {params_text(args.params, params.name)}) on "
+          f"{scenario.name}, {mode}, {bus}, "
           f"sensors {used}", file=sys.stderr)
     status = None if args.quiet or (args.lockstep and not sys.stderr.isatty()) else _status_line
     with StopSignals() as stop:

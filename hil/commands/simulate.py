@@ -23,6 +23,7 @@ from hil.commands.args import (
     add_batch_loop_args,
     delay_seconds,
     load_checked_scenario,
+    params_text,
     sensors_label,
 )
 from hil.commands.signals import StopSignals
@@ -114,7 +115,8 @@ def _simulate(args: argparse.Namespace, plotter: PlotProcess) -> int:
                                            "sensors_used": sensors},
                           complete=complete, plotter=plotter, bounds=bounds)
     print_table(summary_table("hil simulate", HEADERS, [_row(metrics_document(run))]))
-    print(f"{law_label(args.controller, params)} (parameter set {params.name}), sensors "
+    print(f"{law_label(args.controller, params)} (parameter set "
+          f"{params_text(args.params, params.name)}), sensors "
           f"{sensors}, loop delay {args.delay_ms:g} ms, seed {args.seed}")
     print(verdict_line(run.metrics["verdict"], bounds))  # type: ignore[arg-type]
     for p in paths:

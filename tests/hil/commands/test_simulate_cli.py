@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from hil.cli import main
 
 
@@ -58,3 +60,20 @@ def test_the_sensors_a_run_used_are_named() -> None:
     own = dataclasses.replace(sc, sensors=dataclasses.replace(sensor_preset("ideal"),
                                                               sigma_omega=5e-4))
     assert sensors_label("scenario", own) == "scenario (own values)"
+
+
+def test_a_parameter_file_is_named_with_its_path(tmp_path: Path,
+                                                capsys: pytest.CaptureFixture) -> None:
+    """A file based on arc-n without a name of its own loads as 'arc-n': the summary names
+    the file as well, so it is never mistaken for the shipped set."""
+    from hil.commands.args import params_text
+    from tests.hil.commands.test_demo_cli import short_scenario
+
+    assert params_text("arc-n", "arc-n") == "arc-n"
+    assert params_text("swing-hil-machine", "arc-n") == "arc-n"  # a former name: the set
+    kw = tmp_path / "kw40.toml"
+    kw.write_text('base = "arc-n"\n[arc]\nk_w = 40.0\n')
+    sc = short_scenario(tmp_path, 0.3)
+    assert main(["simulate", "--scenario", str(sc), "--params", str(kw),
+                 "--out", str(tmp_path / "s")]) == 0
+    assert f"(parameter set arc-n from {kw})" in capsys.readouterr().out
