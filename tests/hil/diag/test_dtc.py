@@ -94,3 +94,19 @@ def test_a_bad_table_is_refused_with_one_line(tmp_path, text, says):
 def test_a_good_table_loads(tmp_path):
     t = load_dtc_table(_write(tmp_path, "[memory]\nheal_s = 0.5\n" + ROW))
     assert t.heal_s == 0.5 and t.dtcs[0].uds_dtc == 0xFE0009
+
+
+def test_the_spec_shows_the_table_as_it_is():
+    """docs/spec/diagnostics.md's table is the file's (key, SPN, FMI, UDS DTC, lamp), and
+    its conditions the file's."""
+    import re
+
+    doc = (Path(__file__).resolve().parents[3] / "docs" / "spec" / "diagnostics.md"
+           ).read_text()
+    rows = re.findall(r"^\| `(\w+)` \| (\d+) \| (\d+) \| `0x([0-9A-F]{6})` \| (\w+) \|",
+                      doc, re.M)
+    assert rows == [(d.key, str(d.spn), str(d.fmi), f"{d.uds_dtc:06X}", d.lamp)
+                    for d in dtc_table()]
+    conds = re.findall(r"^\| `flt_(\w+)` \|", doc, re.M)
+    assert conds == list(condition_keys())
+
