@@ -18,6 +18,7 @@ Load of one message = bits / (cycle time x bit rate); the total is the sum.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -125,6 +126,36 @@ def busload(dbc_path: str | Path | None = None, bitrate: int | None = None,
     return BusloadReport(dbc=path, bitrate=int(rate), rows=tuple(rows))
 
 
+def dto_load(dto_dlcs: Sequence[int], rate_hz: float, bitrate: int,
+             name: str = "XCP DAQ") -> MessageLoad:
+    """The load of XCP DAQ: one sample's DTO frames (their data lengths, 29-bit ids) sent
+    ``rate_hz`` times a second; a row of the report (its cycle: the sample period)."""
+    if rate_hz <= 0:
+        raise BusloadError(f"DAQ rate must be > 0 Hz, got {rate_hz}")
+    bits = sum(frame_bits_worst_case(n, True) for n in dto_dlcs)
+    bps = bits * rate_hz
+    dlc = max(dto_dlcs, default=0)
+    return MessageLoad(name=name, frame_id=0, extended=True, dlc=dlc, cycle_s=1.0 / rate_hz,
+                       bits=bits, bits_per_s=bps, load=bps / bitrate)
+
+
+def with_rows(report: BusloadReport, *rows: MessageLoad) -> BusloadReport:
+    """``report`` with more rows (DAQ traffic beside the DBC's frames)."""
+    return BusloadReport(dbc=report.dbc, bitrate=report.bitrate, rows=(*report.rows, *rows))
+
+
+def fitting_prescaler(report: BusloadReport, dto_dlcs: Sequence[int], rate_hz: float,
+                      limit: float = LOAD_LIMIT, max_prescaler: int = 255) -> int | None:
+    """The smallest XCP prescaler (every n-th sample of ``rate_hz``) whose DAQ keeps the
+    DBC's ``report`` below ``limit``; None when not even ``max_prescaler`` does (XCP
+    SET_DAQ_LIST_MODE: a prescaler is one byte)."""
+    for n in range(1, max_prescaler + 1):
+        row = dto_load(dto_dlcs, rate_hz / n, report.bitrate)
+        if report.total_load + row.load < limit:
+            return n
+    return None
+
+
 def format_report(report: BusloadReport, limit: float = LOAD_LIMIT) -> str:
     """The report as a plain-text table with a verdict against ``limit`` (a fraction)."""
     head = f"{'message':<16} {'id':>10} {'DLC':>3} {'cycle ms':>8} {'bits':>5} " \
@@ -132,7 +163,8 @@ def format_report(report: BusloadReport, limit: float = LOAD_LIMIT) -> str:
     lines = [f"worst-case bus load of {report.dbc} at {report.bitrate / 1000:g} kbit/s "
              "(worst-case bit stuffing, 3-bit IFS)", head, "-" * len(head)]
     for r in report.rows:
-        fid = f"{r.frame_id:08X}" if r.extended else f"{r.frame_id:03X}"
+        fid = "-" if r.frame_id == 0 else (f"{r.frame_id:08X}" if r.extended
+                                             else f"{r.frame_id:03X}")
         lines.append(f"{r.name:<16} {fid:>10} {r.dlc:>3} {r.cycle_s * 1000:>8g} {r.bits:>5} "
                      f"{r.bits_per_s / 1000:>8.2f} {r.load * 100:>7.2f}")
     lines.append("-" * len(head))

@@ -23,6 +23,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--limit", type=number(0.0, 100.0, lo_open=True), default=LOAD_LIMIT * 100,
                    metavar="PCT", help="exit 1 when the total reaches this load [%%] "
                    f"(default {LOAD_LIMIT * 100:g} %%)")
+    b.add_argument("--xcp-daq", default=None, metavar="all|NAME,...",
+                   help="add XCP DAQ of these measurement objects of the controller's slave "
+                   "(docs/calibration.md; 'all': every one) at --xcp-rate-hz, and say which "
+                   "prescaler keeps the total under the limit")
+    b.add_argument("--xcp-rate-hz", type=number(0.0, 10_000.0, lo_open=True), default=200.0,
+                   metavar="HZ", help="the DAQ list's event rate [Hz] (default 200: the tick)")
+    b.add_argument("--xcp-no-timestamps", action="store_true",
+                   help="DAQ without the 4-byte DTO timestamp")
     b.set_defaults(func=cmd_busload)
 
     s = dsub.add_parser("show", help="list messages and signals (ids, scaling, ranges, E2E)")
@@ -38,8 +46,37 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_busload(args: argparse.Namespace) -> int:
     report = busload(args.dbc, bitrate=args.bitrate)
     limit = args.limit / 100.0
-    print(format_report(report, limit=limit))
-    return 0 if report.total_load < limit else 1
+    if args.xcp_daq is None:
+        print(format_report(report, limit=limit))
+        return 0 if report.total_load < limit else 1
+    from hil.can.busload import dto_load, fitting_prescaler, with_rows
+    from hil.xcp.memory import dto_layout, meas_objects
+
+    objs = {m.name: m for m in meas_objects()}
+    names = list(objs) if args.xcp_daq == "all" else [n.strip() for n in
+                                                      args.xcp_daq.split(",") if n.strip()]
+    unknown = [n for n in names if n not in objs]
+    if unknown or not names:
+        raise EncodeError(f"--xcp-daq: no measurement object {', '.join(unknown) or '(none)'};"
+                          f" the slave has: all, {', '.join(objs)}")
+    dlcs = dto_layout([objs[n] for n in names], timestamps=not args.xcp_no_timestamps)
+    rate = args.xcp_rate_hz
+    row = dto_load(dlcs, rate, report.bitrate,
+                   name=f"XCP DAQ {len(names)} obj" if len(names) > 1 else f"XCP {names[0]}")
+    total = with_rows(report, row)
+    print(format_report(total, limit=limit))
+    print(f"XCP DAQ: {len(names)} measurement object(s) in {len(dlcs)} DTO frames per "
+          f"sample at {rate:g} Hz")
+    if total.total_load < limit:
+        return 0
+    n = fitting_prescaler(report, dlcs, rate, limit)
+    if n is None:
+        print(f"no DAQ rate of these objects keeps the bus under {limit * 100:g} %: measure "
+              "fewer")
+    else:
+        fit = with_rows(report, dto_load(dlcs, rate / n, report.bitrate))
+        print(f"fits: prescaler {n} ({rate / n:g} Hz), total {fit.total_load * 100:.2f} %")
+    return 1
 
 
 def show_text(codec: Codec, names: list[str] | None = None, comments: bool = False) -> str:

@@ -42,7 +42,7 @@ from controller.params import (
 from hil.service.service import TickRecord
 
 __all__ = ["CAL_BASE", "MEAS_BASE", "CalObject", "CalPage", "MeasObject", "WriteRefusedError",
-           "cal_objects", "meas_objects", "params_toml", "sample_values"]
+           "cal_objects", "dto_layout", "meas_objects", "params_toml", "sample_values"]
 
 CAL_BASE = 0x0001_0000  #: first address of the calibration segment
 MEAS_BASE = 0x0002_0000  #: first address of the measurement segment
@@ -315,6 +315,28 @@ class CalPage:
     def discard(self) -> None:
         """Drop bytes staged but not committed (a new session, a DOWNLOAD sequence broken)."""
         self._staged.clear()
+
+
+#: [bytes] a DTO on classical CAN: 8 (part 3), its PID 1, the first ODT's timestamp 4
+_DTO_PAYLOAD, _TIMESTAMP = 7, 4
+
+
+def dto_layout(objects: Iterable[MeasObject], timestamps: bool = True) -> list[int]:
+    """The data lengths [bytes] of the DTO frames one sample of a DAQ list of ``objects``
+    takes, packed as tools pack them (first fit, largest first, into ODTs of 7 bytes; the
+    first ODT 4 bytes shorter with a timestamp, and sent even when that leaves it empty)."""
+    first = _DTO_PAYLOAD - (_TIMESTAMP if timestamps else 0)
+    odts = [first]
+    for size in sorted((o.size for o in objects), reverse=True):
+        for i, room in enumerate(odts):
+            if room >= size:
+                odts[i] -= size
+                break
+        else:
+            odts.append(_DTO_PAYLOAD - size)
+    full = [first, *([_DTO_PAYLOAD] * (len(odts) - 1))]
+    return [1 + (f - left) + (_TIMESTAMP if i == 0 and timestamps else 0)
+            for i, (f, left) in enumerate(zip(full, odts, strict=True))]
 
 
 def _toml_value(v: Any) -> str:

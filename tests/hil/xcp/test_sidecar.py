@@ -26,7 +26,7 @@ from controller.factory import make_controller
 from hil.can.bus import open_bus
 from hil.service.service import State
 from hil.xcp.config import XcpConfig
-from hil.xcp.memory import meas_objects
+from hil.xcp.memory import dto_layout, meas_objects
 from hil.xcp.protocol import Cmd
 from hil.xcp.sidecar import XcpSidecar
 from tests.hil.service.test_service import PARAMS, Rig
@@ -150,6 +150,10 @@ def test_every_tick_is_one_dto_set_5_ms_apart_none_dropped() -> None:
         rig.close()
         bus.shutdown()
     assert side.samples_dropped == 0 and side.send_errors == 0
+    # the DTO frames per sample the bus-load budget counts (hil dbc busload --xcp-daq) are
+    # the ones pyxcp's own packing of this list made the slave send
+    per_sample = len(dto_layout([MEAS[n] for n in ("omega", "omega_d", "e_w")]))
+    assert side.dtos_sent == per_sample * len(policy.rows)
     rows = policy.rows[rows0:rows0 + n]
     assert len(rows) == n
     stamps = [ts for _l, ts, _p in rows]
