@@ -187,6 +187,11 @@ class ControllerService:
         self._tx_trouble = False  #: a send was refused since the last VALVE_CMD went out
         self._tx_refused_kind = ""  #: why the last refused frame was (tx_error_kind)
         self._tick_wall0 = 0.0  #: perf_counter at this tick's start (the retry budget's base)
+        #: a full queue is retried until this long after the tick's start [s] (never past
+        #: the period)
+        self._tx_retry_budget_s = min(cfg.tx_retry_budget_ms * 1e-3, params.dt_s)
+        self._health_key: tuple | None = None  #: what the last CTRL_HEALTH values were built of
+        self._health_values: dict[str, float] = {}
         self.inputs = InputStore(codec, clock.now,
                                  wall_timestamps=hasattr(clock, "sleep_until"),
                                  plausibility=Plausibility(cfg.omega_max_rad_s, cfg.p_min_bar,
@@ -268,9 +273,9 @@ class ControllerService:
         """Neutral valve command and a final status (CTRL_STATUS, CTRL_HEALTH)."""
         self._send_valve(None)
         self._send_status()
-        self._event("stop", state=self.state.name, reason=self.reason)
         if self._health_period is not None:
             self._send_health()
+        self._event("stop", state=self.state.name, reason=self.reason)
 
     # ------------------------------------------------------------------ helpers
     def _event(self, kind: str, **fields: object) -> None:
@@ -329,6 +334,8 @@ class ControllerService:
         wall0 = self._tick_wall0 = time.perf_counter()
         if self._t0 is None:
             self._t0 = now
+            # CTRL_HEALTH half a status period after CTRL_STATUS: no tick sends both
+            self._next_health = now + 0.5 * self._status_period
         if self._pending_payload is not None:  # a diagnostic write, taken at a tick boundary
             self._apply_payload_estimate()
         if self._param_requests:  # a calibration write, taken whole at a tick boundary
@@ -375,11 +382,11 @@ class ControllerService:
         if now >= self._next_status or changed:  # its cycle, and at once on a change
             self._send_status()
             self._next_status = now + self._status_period
-        compute = time.perf_counter() - wall0
         if self._health_period is not None and (now >= self._next_health
                                                 or self._health_dirty):
             self._send_health()
             self._next_health = now + self._health_period
+        compute = time.perf_counter() - wall0
         sample = inputs.latest.get("SWING_STATE") if m is not None else None
         return TickRecord(self.stats.ticks, now - self._t0, now, self.state, bits, m, cmd,
                           0.0, compute, estimate, self.delay.long_delay,
@@ -572,8 +579,8 @@ class ControllerService:
         self.last_command = cmd
         if cmd is None:
             self.limiter.neutral()  # the current rate limit ramps up again from 0
-        until = self._tick_wall0 + min(self.config.tx_retry_budget_ms * 1e-3, self.dt_s)
-        if self._send("VALVE_CMD", frames.valve_values(cmd), until):
+        if self._send("VALVE_CMD", frames.valve_values(cmd),
+                      self._tick_wall0 + self._tx_retry_budget_s):
             if self._tx_trouble:
                 self._tx_resumed()
         else:
@@ -689,11 +696,16 @@ class ControllerService:
         return ", ".join(why)
 
     def _send_health(self) -> None:
+        """CTRL_HEALTH; its values are built again only when what they read changed (the
+        codec then reuses the payload, only counter and CRC are new)."""
         h = self.health
         self._health_dirty = False
-        self._send("CTRL_HEALTH", frames.health_values(
-            int(h.bus_state), self._health_bits, h.rx_err, h.tx_err, h.error_frames,
-            h.tx_full, h.rej_source, h.j1939_address))
+        key = (h.bus_state, self._health_bits, h.rx_err, h.tx_err, h.error_frames, h.tx_full,
+               h.rej_source, h.j1939_address)
+        if key != self._health_key:
+            self._health_key = key
+            self._health_values = frames.health_values(int(h.bus_state), *key[1:])
+        self._send("CTRL_HEALTH", self._health_values)
 
     def _send_status(self) -> None:
         self._send("CTRL_STATUS", self._status_values(

@@ -316,13 +316,17 @@ def test_address_lost_is_safe_and_ctrl_health_carries_the_j1939_fields(rig: BusR
     assert health[-1]["rej_source"] == 5
 
 
-def test_ctrl_health_every_100_ms(rig: BusRig) -> None:
+def test_ctrl_health_every_100_ms_never_in_a_tick_with_ctrl_status(rig: BusRig) -> None:
     for _ in range(3):
         rig.tick()
     rig.valve_frames()
+    both = 0
     for _ in range(100):  # 0.5 s of unchanged health
+        rig.fbus.attempts.clear()
         rig.tick()
+        both += {"CTRL_STATUS", "CTRL_HEALTH"} <= set(rig.fbus.attempts)
     assert len(rig.frames_of("CTRL_HEALTH")) == 5
+    assert both == 0  # half a status period apart: no tick pays for both
 
 
 @pytest.mark.parametrize(("exc", "kind"), [

@@ -476,8 +476,8 @@ def test_set_to_command_is_stamped_when_valve_cmd_leaves_not_after_ctrl_status(
         rig.clock.advance(1e-3)  # a bus that takes 1 ms a frame
 
     rig.svc.bus.send = slow_send  # type: ignore[method-assign]
-    rig.tick()  # INIT -> ACTIVE: VALVE_CMD, then CTRL_STATUS at once (a change), CTRL_HEALTH
-    assert sends == ["VALVE_CMD", "CTRL_STATUS", "CTRL_HEALTH"]
+    rig.tick()  # INIT -> ACTIVE: VALVE_CMD, then CTRL_STATUS at once (a change)
+    assert sends == ["VALVE_CMD", "CTRL_STATUS"]
     hist = rig.svc.stats.set_to_send
     assert hist.count == 1
     assert hist.max == pytest.approx(1e-3, abs=1e-9)  # not 2 ms
