@@ -4,14 +4,20 @@ to a real Zenoh publisher) with each part of :meth:`ControllerService.tick` time
 
 A script, not a test (timings are reported, never asserted)::
 
-    .venv/bin/python benchmarks/bench_tick_parts.py [--ticks 4000] [--no-telemetry] [--json F]
+    .venv/bin/python benchmarks/bench_tick_parts.py [--ticks 4000] [--no-telemetry]
+        [--params SET] [--json F]
 
 Parts: ``drain`` (receive and decode the ~3.25 input frames of a period: E2E check, counter,
 ranges, plausibility), ``checks`` (staleness and validity of the inputs, the measurement),
 ``controller`` (the compiled ARC step with its Python glue and the command limits), ``send``
 (encode VALVE_CMD with counter and CRC, send it; CTRL_STATUS every tenth tick), ``handoff``
 (the telemetry closure queued, statistics), ``rest`` (state machine, delay monitor,
-bookkeeping: the tick minus the parts). Medians and 99th percentiles in microseconds.
+bookkeeping: the tick minus the parts). Within send and status: ``encode`` (the codec's
+encode of every frame sent) and ``bus_send`` (the bus's ``send``: on ``swinghil`` a folder
+``stat`` and one ``sendto`` per member). Medians and 99th percentiles in microseconds.
+
+The parameter set is ``hil bench``'s, the default set (``--params`` for another; figures in
+docs/realtime.md before 2026-12-24 were taken with ``swing-hil``, the paper's ARC).
 """
 
 from __future__ import annotations
@@ -33,6 +39,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from controller.params import load_controller_params
 from hil.bench import suite as bench
+from hil.can.codec import Sender
+from hil.can.udsbus import SwingHilBus
 from hil.service import service as service_mod
 from hil.service.inputs import InputStore
 
@@ -41,7 +49,8 @@ PARTS = {"drain": (InputStore, "drain"), "checks": (service_mod.ControllerServic
          "send": (service_mod.ControllerService, "_send_valve"),
          "status": (service_mod.ControllerService, "_send_status"),
          "tick": (service_mod.ControllerService, "tick"),
-         "handoff": (service_mod.ControllerService, "_finish_tick")}
+         "handoff": (service_mod.ControllerService, "_finish_tick"),
+         "encode": (Sender, "encode"), "bus_send": (SwingHilBus, "send")}
 
 
 def _timed(samples: list[float], fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -67,7 +76,7 @@ def _pct(values: list[float], q: float) -> float:
     return s[min(len(s) - 1, int(q / 100.0 * len(s)))] * 1e6
 
 
-def measure(ticks: int, telemetry: bool) -> dict[str, Any]:
+def measure(ticks: int, telemetry: bool, params: str | None = None) -> dict[str, Any]:
     samples: dict[str, list[float]] = defaultdict(list)
     originals = {name: getattr(cls, attr) for name, (cls, attr) in PARTS.items()}
     for name, (cls, attr) in PARTS.items():
@@ -76,7 +85,8 @@ def measure(ticks: int, telemetry: bool) -> dict[str, Any]:
     if not telemetry:
         bench._telemetry = _null_telemetry
     try:
-        whole = bench.tick_cost(load_controller_params("swing-hil"), ticks=ticks)
+        p = load_controller_params() if params is None else load_controller_params(params)
+        whole = bench.tick_cost(p, ticks=ticks)
     finally:
         bench._telemetry = saved
         for name, (cls, attr) in PARTS.items():
@@ -84,7 +94,8 @@ def measure(ticks: int, telemetry: bool) -> dict[str, Any]:
     skip = 200  # the start-up, as tick_cost skips it
     out: dict[str, Any] = {}
     for name, values in samples.items():
-        values = values[skip:] if name != "status" else values[skip // 10:]
+        values = values[skip:] if name not in ("status", "encode", "bus_send") \
+            else values[skip // 10:]
         out[name] = {"p50_us": statistics.median(values) * 1e6, "p99_us": _pct(values, 99),
                      "count": len(values)}
     parts = ("drain", "checks", "controller", "send", "handoff")
@@ -98,16 +109,20 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=4000)
     ap.add_argument("--no-telemetry", action="store_true", help="a NullPublisher instead")
+    ap.add_argument("--params", default=None,
+                    help="controller parameter set (default: the default set, as hil bench)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     load0 = os.getloadavg()[0]
-    res = measure(args.ticks, not args.no_telemetry)
+    res = measure(args.ticks, not args.no_telemetry, args.params)
     doc = {"load_avg_1min": [load0, os.getloadavg()[0]], "python": platform.python_version(),
-           "telemetry": not args.no_telemetry, "parts": res}
+           "telemetry": not args.no_telemetry, "params": args.params or "default",
+           "parts": res}
     print(f"one controller tick, {args.ticks} ticks, telemetry "
-          f"{'on' if doc['telemetry'] else 'off'}, load {load0:.2f} -> {os.getloadavg()[0]:.2f}")
-    for name in ("drain", "checks", "controller", "send", "status", "rest", "handoff",
-                 "whole"):
+          f"{'on' if doc['telemetry'] else 'off'}, params {doc['params']}, "
+          f"load {load0:.2f} -> {os.getloadavg()[0]:.2f}")
+    for name in ("drain", "checks", "controller", "send", "status", "encode", "bus_send",
+                 "rest", "handoff", "whole"):
         r = res[name]
         p99 = f"{r['p99_us']:8.1f}" if "p99_us" in r else "       -"
         print(f"  {name:11s} p50 {r['p50_us']:8.1f} us   p99 {p99} us")
