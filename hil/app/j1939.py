@@ -31,6 +31,7 @@ from pathlib import Path
 
 from hil import version
 from hil.can.routes import GLOBAL_ADDRESS, source_of
+from hil.j1939.kernel import KernelLink, kernel_j1939_available
 from hil.j1939.name import J1939Name
 from hil.j1939.node import (
     NULL_ADDRESS,
@@ -40,12 +41,13 @@ from hil.j1939.node import (
     J1939Node,
     Link,
     NodeConfig,
+    let_pgns_through,
 )
 from hil.service.config import ConfigError, ServiceConfig
 from hil.service.service import ControllerService
 
 __all__ = ["PGN_ECU_ID", "PGN_SOFTWARE_ID", "Identification", "J1939Sidecar", "identity_number",
-           "j1939_sidecar", "name_of", "node_config", "node_of", "software_fields"]
+           "j1939_sidecar", "kernel_link", "name_of", "node_config", "node_of", "software_fields"]
 
 log = logging.getLogger("hil.app.j1939")
 
@@ -133,6 +135,8 @@ class J1939Sidecar:
         self.plant_address = plant_address
         self.plant_name: int | None = None  #: learnt from the first claim at plant_address
         codec.trust_source(self.plant_frames, plant_address)
+        # the plant heard wherever it moves, a foreign sender seen (and counted)
+        let_pgns_through(service.bus, [codec.frame_id(n) for n in self.plant_frames])
         self.node = J1939Node(config, link if link is not None else
                               CanLink(service.bus, service.routes))
         self.ident = ident
@@ -208,20 +212,33 @@ class J1939Sidecar:
         self.service.health.rej_source = self.service.codec.source_rejects
 
 
+def kernel_link(interface: str | None, channel: str | None, name: J1939Name) -> Link | None:
+    """The kernel's ``CAN_J1939`` socket on a SocketCAN ``channel`` where this kernel has
+    the J1939 stack; None elsewhere (the node then runs over python-can)."""
+    if interface != "socketcan" or not channel or not kernel_j1939_available():
+        return None
+    return KernelLink(channel, name)
+
+
 def j1939_sidecar(config: ServiceConfig, machine_id: str, params_name: str,
                   dbc: Path | None = None, *, where: str = "[j1939]",
+                  interface: str | None = None, channel: str | None = None,
                   link: Callable[[ControllerService], Link] | None = None
                   ) -> Callable[[ControllerService], J1939Sidecar]:
     """A :data:`~hil.app.assembly.SidecarFactory` of the controller's J1939 node from the
     ``[j1939]`` settings (checked here: a :class:`ConfigError` before anything opens).
-    ``link``: the node's link of the built service (default: python-can through the
-    service's routes)."""
+    On SocketCAN (``interface``, ``channel``) the kernel's J1939 socket carries it where the
+    kernel has one, else python-can through the service's routes; ``link`` (tests): the
+    node's link of the built service."""
     node_cfg = node_config(config, machine_id, where)
 
     def make(service: ControllerService) -> J1939Sidecar:
         ecu = _fields("swing-hil", machine_id, "swing", "swing controller", "swing-hil", "")
         ident = Identification(software_fields(dbc or service.codec.path, params_name), ecu)
-        return J1939Sidecar(service, node_cfg, ident, config.j1939_plant_address,
-                            link(service) if link is not None else None)
+        chosen = (link(service) if link is not None
+                  else kernel_link(interface, channel, node_cfg.name))
+        if chosen is not None:
+            log.info("J1939 over %s", type(chosen).__name__)
+        return J1939Sidecar(service, node_cfg, ident, config.j1939_plant_address, chosen)
 
     return make

@@ -35,6 +35,7 @@ import numpy as np
 from hil.can import frames
 from hil.can.bus import recv_until
 from hil.can.codec import Codec
+from hil.can.routes import Routes
 from hil.common.logs import RateLimited
 from hil.faults.inject import FaultInjectingBus
 from hil.faults.plan import FaultPlan, PlantFaults, SensorFaults, fault_record
@@ -63,6 +64,9 @@ class ValveInbox:
 
     def __init__(self, codec: Codec) -> None:
         self.codec = codec
+        #: protocol frames (the plant's J1939 node, hil/emulator/j1939.py) handed to their
+        #: thread before decoding
+        self.routes = Routes()
         self._pending: tuple[float, float] | None = None
         self._arrived: deque[tuple[float, tuple[float, float]]] = deque()
         self.accepted = 0
@@ -70,6 +74,8 @@ class ValveInbox:
 
     def feed(self, msg: can.Message, t_rx: float) -> bool:
         """Decode one frame received at ``t_rx``; True if it was an accepted VALVE_CMD."""
+        if self.routes and self.routes.dispatch(msg):
+            return False
         frame = self.codec.decode(msg, t_rx)
         if frame is None or frame.name != "VALVE_CMD":
             return False
@@ -236,6 +242,10 @@ class Emulator:
         self.realtime: RealtimeReport | None = None
         self.frames_sent = 0
         self.send_errors = 0
+        #: why no frame may be sent now (the plant's J1939 address claim pending or lost,
+        #: hil/emulator/j1939.py), or None; held frames are counted in ``held``
+        self.tx_hold: str | None = None
+        self.held = 0
         self._warn = RateLimited(log)
         self.stop_event = threading.Event()
         self.on_truth = on_truth
@@ -253,6 +263,9 @@ class Emulator:
 
     # ------------------------------------------------------------------ frames
     def _send(self, name: str, values: dict[str, float]) -> None:
+        if self.tx_hold is not None:
+            self.held += 1
+            return
         try:
             self.bus.send(self.codec.encode(name, values, timestamp=self.plant.t, clip=True))
             self.frames_sent += 1

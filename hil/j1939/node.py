@@ -27,9 +27,9 @@ import logging
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import can
 
@@ -38,7 +38,7 @@ from hil.j1939.name import NAME_BYTES, J1939Name
 
 __all__ = [
     "NULL_ADDRESS", "PGN_ACKNOWLEDGMENT", "PGN_ADDRESS_CLAIMED", "PGN_REQUEST", "PGN_TP_CM",
-    "PGN_TP_DT", "CanLink", "J1939Node", "Link", "NodeConfig", "Pdu",
+    "PGN_TP_DT", "CanLink", "J1939Node", "Link", "NodeConfig", "Pdu", "let_pgns_through",
 ]
 
 log = logging.getLogger("hil.j1939")
@@ -252,6 +252,29 @@ class _RxSession:
     next_packet: int = 1
     window_end: int = 0  #: RTS/CTS: last packet of the CTS window we sent
     deadline: float = 0.0
+
+
+#: EDP, DP, PF and PS of a 29-bit identifier (J1939-21): its PGN and destination, any source
+#: and priority
+_PGN_AND_PS_MASK = 0x03FFFF00
+
+
+def let_pgns_through(bus: can.BusABC, frame_ids: Iterable[int],
+                     filters: Iterable[Any] = ()) -> None:
+    """Widen the receive filters of ``bus`` (a bus that filters, e.g. opened with the
+    service's exact input identifiers) to the PGNs of ``frame_ids`` from any source address,
+    so that a sender that claimed another address is heard, and a foreign sender is seen
+    (and counted) rather than dropped unseen by the kernel; ``filters``: more python-can
+    filters (a :class:`~hil.can.routes.Routes`' ``filters()``). ``bus`` may wrap the bus that
+    filters (a CAN log's wrapper: its ``bus``); a bus without filters is left as it is."""
+    inner = getattr(bus, "bus", None)
+    target = inner if isinstance(inner, can.BusABC) else bus
+    current = target.filters
+    if not current:
+        return
+    extra: list[Any] = [{"can_id": fid & _PGN_AND_PS_MASK, "can_mask": _PGN_AND_PS_MASK,
+                         "extended": True} for fid in frame_ids]
+    target.set_filters([*current, *extra, *filters])
 
 
 def _pgn_bytes(pgn: int) -> bytes:
