@@ -1,0 +1,139 @@
+"""What XCP DAQ costs the tick: the controller service on the demo's ``swinghil`` bus (virtual
+time, telemetry to a null publisher), ticked at 200 Hz of wall time, without the XCP slave
+and with it running a DAQ list of every measurement object at the tick (17 objects, 17 DTO
+frames a tick, packed and sent on the slave's thread). Runs alternate (A, B, A, B, ...) so
+that the machine's load falls on both alike.
+
+A script, not a test (timings are reported, never asserted)::
+
+    .venv/bin/python benchmarks/bench_xcp_daq.py [--ticks 2000] [--pairs 2] [--json F]
+
+Per run: the tick's compute (``ControllerService.tick`` plus the sinks, as ``hil bench``'s
+"controller alone") p50 / p99 [us], and on the DAQ runs the DTOs sent and samples dropped.
+The GIL switch interval is the real-time loop's (0.2 ms, hil/configs/service.toml).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import statistics
+import struct
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from controller.params import load_controller_params
+from hil.app import ServiceSetup, build_service, input_bus
+from hil.can.bus import open_bus
+from hil.can.codec import Codec
+from hil.rt.clock import VirtualClock
+from hil.xcp.config import XcpConfig
+from hil.xcp.memory import meas_objects
+from hil.xcp.protocol import Cmd
+from hil.xcp.sidecar import XcpSidecar, xcp_sidecar
+
+PERIOD_S = 0.005  #: the tick [s]
+
+
+def _start_daq_of_everything(side: XcpSidecar) -> int:
+    """A DAQ list of every measurement object, one per ODT (the UBYTE beside the
+    timestamp), started; the number of ODTs."""
+    objs = sorted(meas_objects(), key=lambda m: m.size)  # the UBYTE first
+    s = side.slave
+    cmds = [bytes([Cmd.CONNECT, 0]), bytes([Cmd.FREE_DAQ]), bytes([Cmd.ALLOC_DAQ, 0, 1, 0]),
+            bytes([Cmd.ALLOC_ODT, 0, 0, 0, len(objs)])]
+    cmds += [bytes([Cmd.ALLOC_ODT_ENTRY, 0, 0, 0, i, 1]) for i in range(len(objs))]
+    for i, m in enumerate(objs):
+        cmds.append(bytes([Cmd.SET_DAQ_PTR, 0, 0, 0, i, 0]))
+        cmds.append(bytes([Cmd.WRITE_DAQ, 0xFF, m.size, 0, *struct.pack("<I", m.address)]))
+    cmds += [bytes([Cmd.SET_DAQ_LIST_MODE, 0x10, 0, 0, 0, 0, 1, 0]),
+             bytes([Cmd.START_STOP_DAQ_LIST, 1, 0, 0])]
+    for c in cmds:
+        answer = s.command(c)
+        assert answer and answer[0][0] == 0xFF, (c.hex(), answer)
+    return len(objs)
+
+
+def run(ticks: int, daq: bool) -> dict[str, Any]:
+    params = load_controller_params()
+    ch = f"bench-xcp-{os.getpid()}-{int(daq)}"
+    clock = VirtualClock()
+    codec_tx = Codec()
+    sidecars = (xcp_sidecar(XcpConfig(queue_samples=400)),) if daq else ()
+    running = build_service(ServiceSetup(params, "arc", lockstep=True, sidecars=sidecars),
+                            input_bus("swinghil", ch), clock=clock)
+    svc = running.service
+    bus_tx = open_bus("swinghil", ch)
+    compute: list[float] = []
+    try:
+        running.start()
+        side = running.sidecars[0] if daq else None
+        if side is not None:
+            _start_daq_of_everything(side)  # type: ignore[arg-type]
+            time.sleep(0.1)  # the slave's thread sees the running list
+        next_t = time.perf_counter()
+        for k in range(ticks):
+            if k % 4 == 0:
+                bus_tx.send(codec_tx.encode("OPERATOR_CMD", {"omega_input": 0.5, "enable": 1}))
+            w = 0.5 * (1.0 - math.exp(-k * 0.005))
+            bus_tx.send(codec_tx.encode("SWING_STATE", {"omega": w, "theta": 0.0}))
+            bus_tx.send(codec_tx.encode("MOTOR_PRESSURES",
+                                        {"p1": 80.0 + k % 7, "p2": 40.0, "Ps": 255.0}))
+            bus_tx.send(codec_tx.encode("LINK_ANGLES",
+                                        {"q1": 0.5 + 1e-4 * k, "q2": 2.0, "q3": 1.5}))
+            while bus_tx.recv(0.0) is not None:
+                pass
+            t0 = time.perf_counter()
+            rec = svc.tick(clock.now())
+            svc._finish_tick(rec, 0.0)
+            if k >= 200:
+                compute.append(time.perf_counter() - t0)
+            clock.advance(params.dt_s)
+            next_t += PERIOD_S
+            time.sleep(max(0.0, next_t - time.perf_counter()))
+        out: dict[str, Any] = {"daq": daq}
+        if side is not None:
+            out.update(dtos_sent=side.dtos_sent, samples_dropped=side.samples_dropped)  # type: ignore[attr-defined]
+    finally:
+        running.close()
+        bus_tx.shutdown()
+    s = sorted(compute)
+    out.update(p50_us=statistics.median(s) * 1e6, p99_us=s[int(0.99 * len(s))] * 1e6,
+               max_us=s[-1] * 1e6, ticks=len(s))
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ticks", type=int, default=2000)
+    ap.add_argument("--pairs", type=int, default=2)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+    # as the real-time loop sets it (hil/rt/realtime.py): the GIL back to the tick within
+    # 0.2 ms of another thread's work (the slave's DTO packing)
+    sys.setswitchinterval(2e-4)
+    load0 = os.getloadavg()[0]
+    runs = [run(args.ticks, daq) for _ in range(args.pairs) for daq in (False, True)]
+    print(f"tick compute at 200 Hz, {args.ticks} ticks a run, load {load0:.2f} -> "
+          f"{os.getloadavg()[0]:.2f}")
+    for r in runs:
+        extra = (f"  DTOs {r['dtos_sent']}, dropped {r['samples_dropped']}" if r["daq"]
+                 else "")
+        print(f"  {'DAQ all' if r['daq'] else 'no XCP ':8s} p50 {r['p50_us']:7.1f} us  "
+              f"p99 {r['p99_us']:7.1f} us  max {r['max_us']:8.1f} us{extra}")
+    if args.json is not None:
+        args.json.write_text(json.dumps({"python": platform.python_version(),
+                                         "load_avg_1min": [load0, os.getloadavg()[0]],
+                                         "runs": runs}, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
