@@ -158,6 +158,8 @@ GATEWAY_KEYS: dict[str, dict[str, Rule]] = {
     # measurement and calibration (ASAM XCP on CAN): hil/xcp/config.py, docs/calibration.md
     "xcp": dict(XCP_KEYS),
 }
+#: gateway sections a bench's service settings file may hold too (not a gateway file then)
+BENCH_SECTIONS = frozenset({"uds", "diagnostics"})
 #: sub-tables that hold parameter fields by name (checked by controller.params' rules)
 PARAM_TABLES = {("controller", "overrides")}
 
@@ -348,7 +350,9 @@ def load_gateway_config(path: Path | str) -> GatewayConfig:
                 service_kwargs[rule.field] = checked  # type: ignore[union-attr]
             else:
                 values.setdefault(section, {})[key] = checked
-    is_gateway = any(s in GATEWAY_KEYS for s in data)
+    # the diagnostic sections alone do not make a gateway file: a bench's service settings may
+    # name a SecurityAccess key file or a fault memory file and keep the bench's defaults
+    is_gateway = any(s in GATEWAY_KEYS and s not in BENCH_SECTIONS for s in data)
     folder = path.resolve().parent
 
     def rel(p: str) -> Path | None:

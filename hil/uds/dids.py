@@ -14,14 +14,15 @@ import json
 import math
 import struct
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
 from hil.can.codec import REASONS
 from hil.service.service import ControllerService
 
-__all__ = ["DIDS", "Did", "Identity", "params_sha256", "snapshot_dids"]
+__all__ = ["DIDS", "Did", "Identity", "decode", "decode_snapshot", "did_name", "params_sha256",
+           "snapshot_dids"]
 
 F32 = struct.Struct(">f")
 U32 = struct.Struct(">I")
@@ -199,3 +200,57 @@ def snapshot_dids(snapshot: Any) -> list[tuple[int, bytes]]:
     NaN, 0xFF or an empty reason)."""
     get = snapshot.get if hasattr(snapshot, "get") else (lambda _k: None)
     return [(did, enc(get(key))) for key, (did, _size, enc, _what) in SNAPSHOT_DIDS.items()]
+
+
+#: the server's own counters DID (hil.uds.server.DID_DIAGNOSTIC_COUNTERS)
+COUNTER_NAMES = ("requests", "rate_limited", "malformed_frames", "queue_dropped")
+_STATE_NAMES = {0: "INIT", 1: "ACTIVE", 2: "SAFE", 3: "FAULT"}
+
+
+def did_name(did: int) -> str:
+    """What a DID holds (its table row; the counters DID; else "DID 0x....")."""
+    if did == 0x0103:
+        return "diagnostic counters (" + ", ".join(COUNTER_NAMES) + ")"
+    d = DIDS.get(did)
+    return d.name if d is not None else f"DID 0x{did:04X}"
+
+
+def decode(did: int, data: bytes) -> Any:
+    """A DID's data as plain values (for ``hil diag``): a number in its row's unit, a string,
+    a hex digest, or a mapping; unknown DIDs as hex."""
+    data = bytes(data)
+    if did == 0x0103 and len(data) == 4 * len(COUNTER_NAMES):
+        return dict(zip(COUNTER_NAMES, struct.unpack(">4I", data), strict=True))
+    d = DIDS.get(did)
+    if d is None:
+        return data.hex()
+    if did == 0x0100 and data:
+        return {"state": _STATE_NAMES.get(data[0], data[0]),
+                "reason": data[1:].rstrip(b"\0").decode("ascii", "replace")}
+    if did == 0x0102 and len(data) == 4 * len(REASONS):
+        return dict(zip(REASONS, struct.unpack(f">{len(REASONS)}I", data), strict=True))
+    if did in (0xF1A0, 0xF1A2):
+        return data.hex()
+    if d.size == F32.size and d.unit and did != 0x0101:
+        return F32.unpack(data)[0]
+    if d.size == U32.size:
+        return U32.unpack(data)[0]
+    return data.decode("ascii", "replace")
+
+
+def decode_snapshot(pairs: Iterable[tuple[int, bytes]]) -> dict[str, Any]:
+    """A freeze frame's (DID, data) pairs as ``{key: value}`` (:data:`SNAPSHOT_DIDS`)."""
+    by_did = {did: (key, size) for key, (did, size, _enc, _what) in SNAPSHOT_DIDS.items()}
+    out: dict[str, Any] = {}
+    for did, data in pairs:
+        key, size = by_did.get(did, (f"0x{did:04X}", len(data)))
+        data = bytes(data)
+        if key == "state":
+            out[key] = _STATE_NAMES.get(data[0], data[0]) if data else None
+        elif key == "reason":
+            out[key] = data.rstrip(b"\0").decode("ascii", "replace")
+        elif size == F32.size:
+            out[key] = F32.unpack(data)[0]
+        else:
+            out[key] = data.hex()
+    return out

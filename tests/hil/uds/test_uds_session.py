@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import json
 import logging
 import os
 import random
@@ -69,19 +70,13 @@ preset = "ideal"
 """
 
 
-def gateway_toml(channel: str, key_file: Path, memory: Path) -> str:
-    # stale_cycles 12: the largest the safety limit allows with the shipped DBC, so a loaded
-    # test machine's late frames do not flip the loop to SAFE on their own
+def settings_toml(key_file: Path, memory: Path) -> str:
+    """The controller's settings: a bench file (no gateway section), so the test-bench switch
+    may allow stale limits a loaded test machine's late frames do not reach (the plant is
+    killed on purpose here; the shipped limit is tested elsewhere)."""
     return f"""
-[can]
-interface = "swinghil"
-channel = "{channel}"
-[zenoh]
-enabled = false
-[timeouts]
-startup_window_s = 30.0
 [fault_policy]
-stale_cycles = 12.0
+stale_cycles = 100.0
 [uds]
 key_file = "{key_file}"
 security_attempts_max = 2
@@ -176,8 +171,10 @@ class Session:
     def start_controller(self) -> subprocess.Popen:
         log = (self.tmp / "controller.log").open("a")
         return subprocess.Popen([PY, "-m", "hil.cli", "controller", "--config",
-                                 str(self.config)], stdout=log, stderr=subprocess.STDOUT,
-                                env=self.env)
+                                 str(self.config), "--test-slow-fault-reaction",
+                                 "--interface", "swinghil", "--channel", self.channel,
+                                 "--no-telemetry", "--startup-window", "60"],
+                                stdout=log, stderr=subprocess.STDOUT, env=self.env)
 
     def log(self) -> str:
         return (self.tmp / "controller.log").read_text()[-4000:]
@@ -215,8 +212,8 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Session]:
     key_file = tmp / "uds-key.toml"
     key_file.write_text(f'algorithm = "hmac-sha256"\nsecret_hex = "{SECRET.hex()}"\n'
                         f"level = {LEVEL}\n")
-    config = tmp / "gateway.toml"
-    config.write_text(gateway_toml(channel, key_file, tmp / "faults.json"))
+    config = tmp / "service.toml"
+    config.write_text(settings_toml(key_file, tmp / "faults.json"))
     (tmp / "scenario.toml").write_text(SCENARIO)
     mp = pytest.MonkeyPatch()
     mp.setenv("SWINGHIL_BUS_DIR", str(tmp / "bus"))
@@ -494,10 +491,10 @@ def test_killed_emulator_leaves_a_dtc_with_its_freeze_frame(session: Session) ->
     assert values[0xDF02] == pytest.approx(live[0x0110], abs=0.05)
     assert values[0xDF01] in (1, 2)  # ACTIVE when the fault came, SAFE at its tick
     assert b"SWING_STATE" in values[0xDF06] or b"stale" in values[0xDF06]
-    # the self-test now finds every sensor input stale (SWING_STATE, MOTOR_PRESSURES,
-    # LINK_ANGLES and OPERATOR_CMD: the emulator sent them all)
+    # the self-test now finds the sensor inputs stale (SWING_STATE, MOTOR_PRESSURES,
+    # LINK_ANGLES; OPERATOR_CMD, 4 times slower, may not be stale yet)
     result = c.start_routine(0x0202).service_data.routine_status_record
-    assert result[0] == 1 and all(b & 0x01 for b in result[1:]), result
+    assert result[0] == 1 and all(b & 0x01 for b in result[1:4]), result
     c.tester_present()
     # not ACTIVE any more: the payload estimate is written (secured, from the unlock above)
     c.change_session(3)
@@ -505,6 +502,49 @@ def test_killed_emulator_leaves_a_dtc_with_its_freeze_frame(session: Session) ->
     c.write_data_by_identifier(0x0120, 2.5)
     got = c.read_data_by_identifier([0x0120]).service_data.values[0x0120]
     assert got == pytest.approx(2.5)
+
+
+def diag(session: Session, capsys: pytest.CaptureFixture, *words: str) -> tuple[int, str]:
+    """``hil diag --json WORDS`` in this process (the tester the command line gives)."""
+    from hil.cli import main
+
+    capsys.readouterr()
+    code = main(["diag", "--interface", "swinghil", "--channel", session.channel,
+                 "--timeout", "5", "--json", *words])
+    return code, capsys.readouterr().out
+
+
+def test_hil_diag_reads_identity_dtcs_and_a_did(session: Session,
+                                                capsys: pytest.CaptureFixture) -> None:
+    from hil import version
+    from hil.diag.dtc import dtc_by_key
+
+    session.client.tester_present()
+    code, out = diag(session, capsys, "info")
+    assert code == 0
+    info = json.loads(out)
+    assert info["0xF195"]["value"] == version()
+    assert info["0xF18C"]["value"] == "excavator-1"
+    assert info["0x0100"]["value"]["state"] == "SAFE"
+    code, out = diag(session, capsys, "dtc")
+    rows = json.loads(out)["dtcs"]
+    stale = next(r for r in rows if r["key"] == "swing_state_stale")
+    d = dtc_by_key()["swing_state_stale"]
+    assert (stale["spn"], stale["fmi"], stale["dtc"]) == (d.spn, d.fmi, f"0x{d.uds_dtc:06X}")
+    assert stale["confirmed"] and 0.0 < stale["freeze_frame"]["p1"] < 400.0
+    code, out = diag(session, capsys, "read", "0111")
+    assert json.loads(out)["value"] == pytest.approx(
+        session.client.read_data_by_identifier([0x0111]).service_data.values[0x0111])
+    # a DID the server does not have: one line, exit 2, no traceback
+    from hil.cli import main
+
+    capsys.readouterr()
+    code = main(["diag", "--interface", "swinghil", "--channel", session.channel, "read",
+                 "7777"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.strip().splitlines() == [
+        "hil diag: error: ReadDataByIdentifier 0x7777: negative response RequestOutOfRange "
+        "(0x31)"], err
 
 
 def test_hard_reset_restarts_and_the_fault_memory_keeps_its_history(session: Session) -> None:
