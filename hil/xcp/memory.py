@@ -339,6 +339,23 @@ def dto_layout(objects: Iterable[MeasObject], timestamps: bool = True) -> list[i
             for i, (f, left) in enumerate(zip(full, odts, strict=True))]
 
 
+def address_map_markdown(live: dict[str, frozenset[str]]) -> str:
+    """The address map as the Markdown tables of docs/calibration.md (``live``: controller
+    kind -> the fields it takes while running)."""
+    writable = frozenset().union(*live.values())
+    rows = ["| address | name (parameter file key) | type | unit | limits | writable by |",
+            "|---|---|---|---|---|---|"]
+    for o in cal_objects(writable):
+        t = o.datatype + (f" x{o.count}" if o.count > 1 else "")
+        who = ", ".join(k for k, f in live.items() if o.field in f) or "read-only"
+        rows.append(f"| 0x{o.address:08X} | `{o.name}` | {t} | {o.unit or '-'} | "
+                    f"{o.lower:g} .. {o.upper:g} | {who} |")
+    rows += ["", "| address | name | type | unit | what |", "|---|---|---|---|---|"]
+    rows += [f"| 0x{m.address:08X} | `{m.name}` | {m.datatype} | {m.unit or '-'} | "
+             f"{m.description} |" for m in meas_objects()]
+    return "\n".join(rows) + "\n"
+
+
 def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"

@@ -11,12 +11,13 @@ from pathlib import Path
 import pytest
 
 from controller.params import FIELD_SPECS, RULES, load_controller_params
-from controller.retune import ARC_LIVE_FIELDS
+from controller.retune import ARC_LIVE_FIELDS, PI_LIVE_FIELDS
 from hil.service.service import State, TickRecord
 from hil.xcp.memory import (
     CAL_BASE,
     CalPage,
     WriteRefusedError,
+    address_map_markdown,
     cal_objects,
     meas_objects,
     params_toml,
@@ -121,3 +122,8 @@ def test_the_frozen_file_loads_back_as_the_same_set(tmp_path: Path, set_name: st
     f.write_text(params_toml(p, "frozen by a test\nsecond line"))
     back = load_controller_params(f)
     assert dataclasses.replace(back, source=p.source) == p
+
+
+def test_docs_calibration_md_has_the_address_map_as_served() -> None:
+    doc = (Path(__file__).resolve().parents[3] / "docs" / "calibration.md").read_text()
+    assert address_map_markdown({"arc": ARC_LIVE_FIELDS, "pi": PI_LIVE_FIELDS}) in doc
