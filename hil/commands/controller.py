@@ -166,6 +166,15 @@ def cmd_controller(args: argparse.Namespace) -> int:
     from hil.app.j1939 import node_of
 
     sidecars = [diag_sidecar(fault_memory, node_of=node_of)]
+    # the controller as a J1939 node ([j1939] enabled, docs/spec/j1939.md): the address claim
+    # before any application frame, identification, the node the DMs go on; on SocketCAN
+    # the kernel's J1939 socket where the kernel has it
+    if config.j1939_enabled:
+        from hil.app.j1939 import j1939_sidecar
+
+        sidecars.append(j1939_sidecar(
+            config, machine_id, params.name, dbc_path, interface=interface, channel=channel,
+            where=f"{cfg.path or 'the service settings'}: [j1939]"))
     # the CAN interface's own state (up/down, CAN state, TEC/REC): docs/faults.md, "Bus failures"
     from hil.service.linkpoll import link_poller
 

@@ -41,7 +41,7 @@ REPO = Path(__file__).resolve().parents[3]
 EXAMPLE = REPO / "deploy" / "gateway.toml"
 UNIT = REPO / "deploy" / "swing-hil-controller.service"
 HOSTILE = (float("nan"), float("inf"), 1e308, -1.0)
-NEGATIVE_OK = {("realtime", "cpu"), ("plausibility", "p_min_bar")}
+NEGATIVE_OK = {("realtime", "cpu"), ("plausibility", "p_min_bar"), ("j1939", "identity_number")}
 
 
 def run_hil(*args: str, timeout: float = 60, env: dict | None = None
