@@ -56,16 +56,20 @@ HEALTH_COUNTERS: dict[str, str] = {"rej_source": "source_reject"}
 _FEED: dict[str, Key] = {
     "poll_s": Key("poll_s", float, 0.01, 1.0, default=0.1),
     "queue_ticks": Key("queue_ticks", int, 8, 100000, default=256),
+    "startup_s": Key("startup_s", float, 0.0, 600.0, default=10.0),
 }
 
 
 @dataclass(frozen=True)
 class FeedSettings:
     """How the feeder works: it polls the counters and runs DM1 every ``poll_s`` [s]; at
-    most ``queue_ticks`` changed ticks wait for its thread (more are dropped, counted)."""
+    most ``queue_ticks`` changed ticks wait for its thread (more are dropped, counted); an
+    input never received since the start is no stale DTC for ``startup_s`` [s] (the plant
+    may start after the controller: the monitor is enabled by the first frame, or then)."""
 
     poll_s: float = 0.1
     queue_ticks: int = 256
+    startup_s: float = 10.0
 
 
 @functools.cache
@@ -85,6 +89,10 @@ def load_feed_settings(path: Path = FEED_SETTINGS_PATH) -> FeedSettings:
 _BIT_KEYS: tuple[tuple[int, str], ...] = tuple(
     (1 << k, name.removeprefix("flt_")) for k, name in enumerate(frames.FAULT_NAMES)
     if name.removeprefix("flt_") not in condition_keys())
+
+
+#: input message -> the DTC of its staleness (masked while the input was never received)
+_STALE_KEYS: dict[str, str] = {n: f"{n.lower()}_stale" for n in frames.INPUTS}
 
 
 def fault_bit_keys(bits: int) -> set[str]:
@@ -143,6 +151,7 @@ class FaultFeed:
         # thread state
         self._bits = 0
         self._counters: dict[str, int] | None = None
+        self._t_start: float | None = None  #: the first pass [s] (``clock``)
         self.errors = 0  #: passes of the thread that raised (logged, the thread goes on)
         self._step_lock = threading.Lock()
 
@@ -201,19 +210,30 @@ class FaultFeed:
     def _step(self) -> bool:
         changed = False
         counted = self._counted_keys()
+        masked = self._never_received()
         while self._changes:
             rec, good, reason = self._changes.popleft()
             self._bits = rec.faults
             frame = snapshot(rec, good, reason, self.clock())
-            changed |= self.memory.update(frozenset(fault_bit_keys(rec.faults) | counted),
-                                          self.clock(), frame)
+            changed |= self.memory.update(
+                frozenset((fault_bit_keys(rec.faults) | counted) - masked), self.clock(), frame)
         if not changed:
             frame = self._frame_now()
-            changed = self.memory.update(frozenset(fault_bit_keys(self._bits) | counted),
-                                         self.clock(), frame)
+            changed = self.memory.update(
+                frozenset((fault_bit_keys(self._bits) | counted) - masked), self.clock(), frame)
         if self.dm is not None:
             self.dm.poll(self.monotonic())
         return changed
+
+    def _never_received(self) -> set[str]:
+        """Stale DTCs not (yet) reported: inputs never received, within ``startup_s``."""
+        now = self.clock()
+        if self._t_start is None:
+            self._t_start = now
+        if now - self._t_start >= self.settings.startup_s:
+            return set()
+        latest = self.service.inputs.latest
+        return {key for name, key in _STALE_KEYS.items() if name not in latest}
 
     def _frame_now(self) -> dict[str, float | str]:
         """A freeze frame for a counted fault (no tick handed over): the last tick with

@@ -88,6 +88,32 @@ def test_a_stale_input_is_a_dtc_with_the_last_inputs_as_freeze_frame(rig):
         "swing_state_stale"]
 
 
+def test_an_input_never_received_is_no_dtc_within_the_startup_time(rig):
+    """The plant may start after the controller: a missing input sets its stale DTC only
+    after startup_s, unless it was received once (then at once, as ever)."""
+    memory = FaultMemory(None, heal_s=0.0)
+    memory.new_operation_cycle()
+    feed = FaultFeed(rig.svc, memory, settings=FeedSettings(poll_s=0.01, startup_s=0.5),
+                     clock=rig.clock.now, monotonic=rig.clock.now)
+    run(rig, feed, 40, skip=("SWING_STATE",))  # 0.2 s: SWING_STATE missing, SAFE/INIT
+    assert rig.svc.faults & frames.fault_bit("SWING_STATE", "stale")
+    assert active(feed) == []
+    run(rig, feed, 80, skip=("SWING_STATE",))  # past 0.5 s: a sensor that never came
+    assert active(feed) == ["swing_state_stale"]
+    r = feed.memory.active()[0]
+    assert "missing" in str(r.snapshot["reason"])
+
+
+def test_an_input_received_once_is_monitored_from_the_start(rig):
+    memory = FaultMemory(None, heal_s=0.0)
+    memory.new_operation_cycle()
+    feed = FaultFeed(rig.svc, memory, settings=FeedSettings(poll_s=0.01, startup_s=60.0),
+                     clock=rig.clock.now, monotonic=rig.clock.now)
+    run(rig, feed, 10)
+    run(rig, feed, 6, skip=("LINK_ANGLES",))
+    assert active(feed) == ["link_angles_stale"]
+
+
 def test_a_crc_reject_is_a_dtc_while_frames_are_rejected(rig):
     feed = fed(rig, heal_s=0.0)
     run(rig, feed, 10)
@@ -206,7 +232,7 @@ def test_feed_settings_are_checked(tmp_path):
     from hil.diag.dtc import DtcTableError
     from hil.diag.feed import load_feed_settings
 
-    assert load_feed_settings() == FeedSettings(poll_s=0.1, queue_ticks=256)
+    assert load_feed_settings() == FeedSettings(poll_s=0.1, queue_ticks=256, startup_s=10.0)
     bad = tmp_path / "t.toml"
     bad.write_text("[feed]\npoll_s = 0.0\n")
     with pytest.raises(DtcTableError, match=r"feed\.poll_s must be a finite number >= 0.01"):
