@@ -54,6 +54,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log", type=Path, default=None, metavar="FILE",
                    help="record every CAN frame received and sent into FILE (suffix picks "
                    "the format: .blf .asc .log .trc .csv .mf4)")
+    p.add_argument("--j1939", action="store_true",
+                   help="a J1939 node: claim the plant's address (0x11, J1939-81) before any "
+                   "frame, follow the controller's claimed address (docs/spec/j1939.md)")
     add_fault_args(p)
     add_telemetry_arguments(p, default_on=False)
     p.set_defaults(func=cmd_emulator)
@@ -100,6 +103,12 @@ def cmd_emulator(args: argparse.Namespace) -> int:
     log.info("scenario=%s mode=%s interface=%s channel=%s sensors=%s", scenario.name,
              "lockstep" if args.lockstep else "realtime", args.interface, args.channel,
              args.sensors)
+    plant_node = None
+    if args.j1939:
+        from hil.emulator.j1939 import PlantNode
+
+        plant_node = PlantNode(emu, bus)
+        plant_node.start()
     rc = 0
     try:
         with StopSignals(emu.stop_event):  # SIGTERM/SIGINT end the loop; the truth is written
@@ -108,6 +117,8 @@ def cmd_emulator(args: argparse.Namespace) -> int:
         log.error("%s", exc)
         result, rc = emu.partial_result(), 1
     finally:
+        if plant_node is not None:
+            plant_node.close()
         bus.shutdown()
         if truth_pub is not None:
             truth_pub.close()
@@ -124,6 +135,9 @@ def cmd_emulator(args: argparse.Namespace) -> int:
         "stopped_early": emu.stop_event.is_set(), "truth_rows": result.truth_rows,
         "send_errors": emu.send_errors, "realtime": result.realtime,
         "faults": result.faults, "write_error": write_error or None,
+        "j1939": None if plant_node is None else {
+            "address": plant_node.node.address, "state": plant_node.node.state,
+            "frames_held": emu.held},
     }
     summary_path = path.with_suffix(".json")
     try:

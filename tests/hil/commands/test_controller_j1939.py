@@ -2,11 +2,14 @@
 python-can-j1939 (PyPI ``can-j1939``) as a second ECU in this one: it sees the controller's
 address claim, requests Software and ECU Identification and gets them (RTS/CTS to its
 address, BAM to global), and wins the contention with a lower NAME, after which the
-controller claims its next address. One controller process for the module."""
+controller claims its next address. Beside them ``hil emulator --j1939`` claims the plant's
+address and closes the loop with the controller. One controller and one emulator process for
+the module."""
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import subprocess
 import sys
@@ -78,7 +81,8 @@ class Peer:
 
 
 @pytest.fixture(scope="module")
-def setting(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Peer, Path]]:
+def setting(tmp_path_factory: pytest.TempPathFactory
+            ) -> Iterator[tuple[str, Peer, Path, subprocess.Popen, Path]]:
     tmp = tmp_path_factory.mktemp("j1939-ctl")
     channel = f"j1939-ctl-{uuid.uuid4().hex[:8]}"
     cfg = tmp / "service.toml"
@@ -92,9 +96,21 @@ def setting(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Pee
          "--machine-id", MACHINE, "--duration", "120"],
         stdout=log.open("w"), stderr=subprocess.STDOUT,
         env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    truth = tmp / "truth.csv"
+    scenario = tmp / "short.toml"  # const-flat, 2 s of plant time
+    shipped = Path(__file__).resolve().parents[3] / "plant_emulator/scenarios/const-flat.toml"
+    scenario.write_text(shipped.read_text().replace("duration_s = 10.0", "duration_s = 2.0"))
+    emu = subprocess.Popen(
+        [sys.executable, "-m", "hil.cli", "emulator", "--interface", "swinghil",
+         "--channel", channel, "--lockstep", "--j1939", "--scenario", str(scenario),
+         "--out", str(truth)],
+        stdout=(tmp / "emulator.log").open("w"), stderr=subprocess.STDOUT,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"))
     try:
-        yield channel, peer, cfg
+        yield channel, peer, cfg, emu, truth
     finally:
+        if emu.poll() is None:
+            emu.kill()
         proc.terminate()
         try:
             proc.wait(timeout=20)
@@ -105,7 +121,7 @@ def setting(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Pee
 
 
 def test_the_claim_and_the_identification(setting: tuple[str, Peer, Path]) -> None:
-    _channel, peer, cfg = setting
+    _channel, peer, cfg, _emu, _truth = setting
     ca = peer.cas[0]
     ours = name_of(load_service_config(cfg), MACHINE).to_bytes()
     assert wait_for(lambda: (0x21, ours) in ca.claims, 60.0)
@@ -127,7 +143,7 @@ def test_the_claim_and_the_identification(setting: tuple[str, Peer, Path]) -> No
 
 
 def test_a_lower_name_wins_and_the_controller_moves(setting: tuple[str, Peer, Path]) -> None:
-    _channel, peer, cfg = setting
+    _channel, peer, cfg, _emu, _truth = setting
     seer = peer.cas[0]
     ours = name_of(load_service_config(cfg), MACHINE)
     assert wait_for(lambda: (0x21, ours.to_bytes()) in seer.claims, 60.0)
@@ -138,3 +154,15 @@ def test_a_lower_name_wins_and_the_controller_moves(setting: tuple[str, Peer, Pa
     time.sleep(0.3)
     seer.send_request(0, PGN_SOFT, 0x80)  # the controller answers from its new address
     assert wait_for(lambda: peer.received(PGN_SOFT, 0x80))
+
+
+def test_the_emulator_claims_the_plants_address_and_closes_the_loop(
+        setting: tuple[str, Peer, Path, subprocess.Popen, Path]) -> None:
+    _channel, peer, _cfg, emu, truth = setting
+    assert wait_for(lambda: any(s == 0x11 for s, _n in peer.cas[0].claims), 60.0)
+    emu.wait(timeout=120)
+    summary = json.loads(truth.with_suffix(".json").read_text())
+    assert emu.returncode == 0, summary
+    assert summary["j1939"]["state"] == "claimed" and summary["j1939"]["address"] == 0x11
+    assert summary["j1939"]["frames_held"] > 0  # nothing went out before the claim stood
+    assert summary["valve_cmds_accepted"] > 100  # the controller answered: a closed loop
