@@ -286,6 +286,10 @@ UDS_KEYS: dict[str, Key] = {
     "security_delay_s": Key("security_delay_s", float, 0.0, 3600.0),
     "key_file": Key("key_file", str),
     "self_test_window_s": Key("self_test_window_s", float, 0.01, 10.0),
+    # ISO 15765-2 timeouts: the tester's flow control after our first frame (N_Bs) and its
+    # next consecutive frame (N_Cr)
+    "n_bs_ms": Key("n_bs_ms", int, 10, 60_000),
+    "n_cr_ms": Key("n_cr_ms", int, 10, 60_000),
 }
 
 
@@ -311,6 +315,8 @@ class UdsConfig:
     security_delay_s: float = 10.0  #: then seeds are refused this long (0x37) [s]
     key_file: str = ""  #: SecurityAccess key file ("": security access is never granted)
     self_test_window_s: float = 0.2  #: the self-test routine watches the inputs this long [s]
+    n_bs_ms: int = 1000  #: wait this long for the tester's flow control (N_Bs) [ms]
+    n_cr_ms: int = 1000  #: wait this long for its next consecutive frame (N_Cr) [ms]
 
     def __post_init__(self) -> None:
         for key, rule in UDS_KEYS.items():

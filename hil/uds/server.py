@@ -291,7 +291,8 @@ class UdsServer:
         the full queue dropped (u32 each)."""
         t = self.transport_counters()
         malformed = sum(v for k, v in t.items()
-                        if k not in ("send_errors", "queue_dropped", "busy_dropped"))
+                        if k not in ("send_errors", "queue_dropped", "busy_dropped",
+                                     "busy_frames"))
         c = self.counters
         return struct.pack(">IIII", *(min(x, 0xFFFFFFFF) for x in (
             c.requests, c.rate_limited, malformed, t.get("queue_dropped", 0))))

@@ -82,10 +82,11 @@ class UdsSidecar:
                     continue
                 request, functional = got
                 response = server.handle(request, functional, pending=tp.send)
+                # one request at a time: those that came while it was served are not answered
+                # (dropped before the response leaves: what comes after it is the next one)
+                self.busy_dropped += tp.discard_pending()
                 if response is not None:
                     tp.send(response)
-                # one request at a time: those that came meanwhile are not answered
-                self.busy_dropped += tp.discard_pending()
                 if server.reset_requested:
                     server.reset_requested = False
                     log.warning("UDS: ECUReset hardReset: restarting the service")
@@ -126,7 +127,8 @@ def uds_sidecar(cfg: UdsConfig, *, machine_id: str, dbc_sha256: str,
                                         tester_address=cfg.tester_address,
                                         functional_address=cfg.functional_address,
                                         stmin_ms=cfg.stmin_ms, block_size=cfg.block_size,
-                                        queue_frames=cfg.queue_frames)
+                                        queue_frames=cfg.queue_frames, n_bs_ms=cfg.n_bs_ms,
+                                        n_cr_ms=cfg.n_cr_ms)
         sidecar = UdsSidecar(server, transport, on_reset)
         if made is not None:
             made.append(sidecar)

@@ -55,6 +55,7 @@ PRIORITY = 6  #: the priority ISO 15765-2 gives diagnostic frames on 29-bit iden
 _PCI_TYPE_MASK = 0xF0
 _SF_DL_MASK = 0x0F
 _SF_MAX_DL = 7
+_PCI_FLOW_CONTROL = 0x30  #: N_PCI type 3: flow control (ISO 15765-2)
 _IDLE_WAIT_S = 0.05  #: longest wait without frames: can-isotp's receive timeouts run on this
 #: can-isotp logs each malformed frame as a WARNING: under a flood of them that would flood the
 #: journal, so its logger for this transport says only errors; each is counted instead
@@ -107,7 +108,8 @@ class RoutedTransport:
 
     def __init__(self, routes, send_frame, *, address: int, tester_address: int,
                  functional_address: int, stmin_ms: int, block_size: int,
-                 queue_frames: int, max_payload: int = 4095) -> None:
+                 queue_frames: int, n_bs_ms: int = 1000, n_cr_ms: int = 1000,
+                 max_payload: int = 4095) -> None:
         self.counters: dict[str, int] = {}
         self.dropped = 0  #: frames the full queue refused (on the tick thread)
         self._queue: collections.deque[can.Message] = collections.deque(maxlen=queue_frames)
@@ -122,7 +124,8 @@ class RoutedTransport:
                                   source_address=address, target_address=tester_address),
             error_handler=self._error,
             params={"stmin": stmin_ms, "blocksize": block_size, "max_frame_size": max_payload,
-                    "tx_padding": 0xCC, "wftmax": 0, "logger_name": ISOTP_LOGGER})
+                    "tx_padding": 0xCC, "wftmax": 0, "logger_name": ISOTP_LOGGER,
+                    "rx_flowcontrol_timeout": n_bs_ms, "rx_consecutive_frame_timeout": n_cr_ms})
         routes.add(PGN_PHYSICAL, self._take, destinations=(address,))
         routes.add(PGN_FUNCTIONAL, self._take, destinations=(functional_address,))
         self._routes = routes
@@ -151,14 +154,20 @@ class RoutedTransport:
     def _error(self, exc: Exception) -> None:
         _count(self.counters, type(exc).__name__)
 
-    def _sort(self) -> None:
-        """Move the queued frames to can-isotp (physical) or the functional requests."""
+    def _sort(self, busy: bool = False) -> None:
+        """Move the queued frames to can-isotp (physical) or the functional requests.
+        ``busy`` (a response is being sent): only the tester's flow control goes on; any other
+        frame would start a request that is not served, so it is dropped here, before
+        can-isotp's work (counted ``busy_frames``)."""
         q = self._queue
         while q:
             msg = q.popleft()
             fid = msg.arbitration_id
             if fid & 0xFF != self._tester:
                 _count(self.counters, "other_source")
+                continue
+            if busy and (not msg.data or msg.data[0] & _PCI_TYPE_MASK != _PCI_FLOW_CONTROL):
+                _count(self.counters, "busy_frames")
                 continue
             if msg.is_fd or len(msg.data) > 8:
                 _count(self.counters, "not_classic_can")
@@ -173,12 +182,12 @@ class RoutedTransport:
             self._pending.append(isotp.CanMessage(arbitration_id=fid, dlc=len(msg.data),
                                                   data=bytes(msg.data), extended_id=True))
 
-    def _pump(self, wait_s: float) -> None:
+    def _pump(self, wait_s: float, busy: bool = False) -> None:
         """Wait up to ``wait_s`` [s] for frames, then run can-isotp once on what came."""
         if wait_s > 0.0 and not self._queue:
             self._event.wait(wait_s)
         self._event.clear()
-        self._sort()
+        self._sort(busy)
         try:
             self.tp.process()
         except Exception as exc:  # noqa: BLE001 - a transport bug drops the frame, never the node
@@ -210,18 +219,21 @@ class RoutedTransport:
     def discard_pending(self) -> int:
         """Drop the complete requests that arrived while one was served (a server serves one
         request at a time: those are not answered, the tester repeats them); their number."""
-        n = len(self._functional)
+        n = len(self._functional) + len(self._pending) + len(self._queue)
         self._functional.clear()
+        self._pending.clear()
+        self._queue.clear()  # (the tick thread may append meanwhile: those wait for the next)
         while self.tp.recv() is not None:
             n += 1
         return n
 
     def send(self, payload: bytes) -> None:
         self.tp.send(payload)
-        # the response leaves frame by frame as the tester's flow control allows; can-isotp's
-        # flow-control timeout (N_Bs) ends a send the tester never acknowledges
+        # the response leaves frame by frame as the tester's flow control allows (the first at
+        # once); can-isotp's flow-control timeout (N_Bs) ends a send the tester never answers
+        self._pump(0.0, busy=True)
         while self.tp.transmitting():
-            self._pump(self._wait_s())
+            self._pump(self._wait_s(), busy=True)
 
     def close(self) -> None:
         self._routes.remove(PGN_PHYSICAL)

@@ -74,6 +74,8 @@ def settings_toml(key_file: Path, memory: Path) -> str:
     """The controller's settings: a bench file (no gateway section), so the test-bench switch
     may allow stale limits a loaded test machine's late frames do not reach (the plant is
     killed on purpose here; the shipped limit is tested elsewhere)."""
+    # the session and ISO-TP timeouts are long: a loaded machine may starve the tester's
+    # thread for seconds (the standard values are tested in test_uds_parts.py and the VM)
     return f"""
 [fault_policy]
 stale_cycles = 100.0
@@ -81,8 +83,10 @@ stale_cycles = 100.0
 key_file = "{key_file}"
 security_attempts_max = 2
 security_delay_s = {DELAY_S}
-s3_server_s = 5.0
+s3_server_s = 30.0
 self_test_window_s = 0.3
+n_bs_ms = 10000
+n_cr_ms = 10000
 [diagnostics]
 fault_memory_file = "{memory}"
 """
@@ -296,7 +300,9 @@ def test_identification_and_live_data(session: Session) -> None:
     # several DIDs in one request, a multi-frame response through the tester's flow control
     v = c.read_data_by_identifier([0x0101, 0x0102, 0x0110, 0x0111, 0x0112, 0x0113, 0x0114,
                                    0x0115]).service_data.values
-    assert v[0x0101] > 1000  # uptime [ms]
+    time.sleep(0.3)
+    later = c.read_data_by_identifier([0x0101]).service_data.values[0x0101]
+    assert later - v[0x0101] >= 300  # uptime [ms]
     rejects = struct.unpack(f">{len(REASONS)}I", v[0x0102])  # E2E rejects per reason
     assert all(n >= 0 for n in rejects)
     assert 0.0 < v[0x0111] < 400.0 and 0.0 < v[0x0112] < 400.0  # the plant's pressures [bar]
