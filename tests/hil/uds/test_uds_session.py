@@ -541,6 +541,11 @@ def test_hil_diag_reads_identity_dtcs_and_a_did(session: Session,
     code, out = diag(session, capsys, "read", "0111")
     assert json.loads(out)["value"] == pytest.approx(
         session.client.read_data_by_identifier([0x0111]).service_data.values[0x0111])
+    code, out = diag(session, capsys, "routine", "self-test")
+    st = json.loads(out)
+    assert code == 0 and not st["passed"] and st["inputs"]["SWING_STATE"]["stale_or_missing"]
+    code, out = diag(session, capsys, "routine", "hold-neutral", "--hold-s", "1")
+    assert code == 0 and json.loads(out)["released"]
     # a DID the server does not have: one line, exit 2, no traceback
     from hil.cli import main
 
