@@ -188,11 +188,15 @@ def cmd_controller(args: argparse.Namespace) -> int:
             reset["requested"] = True
             running.stop()
 
+        def claimed(service):  # the J1939 node's claimed address, when one runs
+            node = node_of(service)
+            return (lambda: node.address) if node is not None else None
+
         sidecars.append(uds_sidecar(
             cfg.uds, machine_id=machine_id, dbc_sha256=dbc_sha, interface=interface,
             channel=channel, memory=fault_memory,
             dtc_numbers=[d.uds_dtc for d in dtc_table()], on_reset=hard_reset,
-            made=uds_made))
+            address_of=claimed, made=uds_made))
     xcp_cfg = cfg.xcp
     if args.xcp or args.xcp_key_file is not None or xcp_cfg.enabled:
         from hil.xcp.sidecar import xcp_sidecar

@@ -40,10 +40,16 @@ class UdsSidecar:
     """The server's thread over one transport (module doc)."""
 
     def __init__(self, server: UdsServer, transport: Transport,
-                 on_reset: Callable[[], None] | None = None) -> None:
+                 on_reset: Callable[[], None] | None = None,
+                 address_of: Callable[[], int | None] | None = None,
+                 address: int = 0x21) -> None:
+        """``address_of``: the controller's current address (a J1939 node's claimed one;
+        None while it has none: the last one stays)."""
         self.server = server
         self.transport = transport
         self.on_reset = on_reset
+        self.address_of = address_of
+        self.address = address
         server.transport_counters = self._transport_counters
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="uds", daemon=True)
@@ -56,6 +62,16 @@ class UdsSidecar:
         c = dict(vars(self.server.counters))
         c.update(self._transport_counters())
         return c
+
+    def _follow_address(self) -> None:
+        if self.address_of is None:
+            return
+        new = self.address_of()
+        if new is not None and new != self.address:
+            log.info("UDS: the controller's address is now 0x%02X (was 0x%02X)", new,
+                     self.address)
+            self.transport.rebind(new)
+            self.address = new
 
     def _transport_counters(self) -> dict[str, int]:
         c = dict(self.transport.counters)
@@ -76,6 +92,7 @@ class UdsSidecar:
         server, tp = self.server, self.transport
         while not self._stop.is_set():
             try:
+                self._follow_address()
                 got = tp.recv(_POLL_S)
                 server.poll()
                 if got is None:
@@ -101,10 +118,14 @@ def uds_sidecar(cfg: UdsConfig, *, machine_id: str, dbc_sha256: str,
                 interface: str = "", channel: str = "",
                 memory: FaultMemoryView | None = None, dtc_numbers: Iterable[int] = (),
                 on_reset: Callable[[], None] | None = None,
+                address_of: Callable[[ControllerService], Callable[[], int | None] | None]
+                | None = None,
                 made: list[UdsSidecar] | None = None
                 ) -> Callable[[ControllerService], UdsSidecar]:
     """The factory of ``ServiceSetup.sidecars``. ``cfg.key_file`` is read here (a bad file:
-    :class:`~hil.uds.security.KeyFileError`, one line, before anything opens); ``made``
+    :class:`~hil.uds.security.KeyFileError`, one line, before anything opens);
+    ``address_of(service)``: where the controller's current address comes from (a J1939
+    node's claim, made by a sidecar before this one; None: ``cfg.address`` always); ``made``
     collects the sidecar when it is made (for status and tests)."""
     key_file: KeyFile | None = load_key_file(Path(cfg.key_file)) if cfg.key_file else None
     dtcs = tuple(dtc_numbers)
@@ -114,6 +135,7 @@ def uds_sidecar(cfg: UdsConfig, *, machine_id: str, dbc_sha256: str,
                             params_sha256(service.params))
         security = SecurityAccess(key_file, cfg.security_attempts_max, cfg.security_delay_s)
         server = UdsServer(service, identity, cfg, security, memory, dtcs)
+        current = address_of(service) if address_of is not None else None
         transport: Transport
         if interface == "socketcan" and kernel_isotp_available():
             transport = KernelTransport(channel, address=cfg.address,
@@ -128,8 +150,9 @@ def uds_sidecar(cfg: UdsConfig, *, machine_id: str, dbc_sha256: str,
                                         functional_address=cfg.functional_address,
                                         stmin_ms=cfg.stmin_ms, block_size=cfg.block_size,
                                         queue_frames=cfg.queue_frames, n_bs_ms=cfg.n_bs_ms,
-                                        n_cr_ms=cfg.n_cr_ms)
-        sidecar = UdsSidecar(server, transport, on_reset)
+                                        n_cr_ms=cfg.n_cr_ms,
+                                        any_destination=current is not None)
+        sidecar = UdsSidecar(server, transport, on_reset, current, cfg.address)
         if made is not None:
             made.append(sidecar)
         return sidecar

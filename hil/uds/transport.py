@@ -81,6 +81,10 @@ class Transport(Protocol):
         """Drop the requests that completed while one was served; their number."""
         ...
 
+    def rebind(self, address: int) -> None:
+        """Serve physical requests to ``address`` from now on."""
+        ...
+
     def close(self) -> None: ...
 
 
@@ -109,13 +113,18 @@ class RoutedTransport:
     def __init__(self, routes, send_frame, *, address: int, tester_address: int,
                  functional_address: int, stmin_ms: int, block_size: int,
                  queue_frames: int, n_bs_ms: int = 1000, n_cr_ms: int = 1000,
-                 max_payload: int = 4095) -> None:
+                 max_payload: int = 4095, any_destination: bool = False) -> None:
+        """``any_destination``: take physical requests to any address (the controller's may
+        change: a J1939 node that lost its address claims another, :meth:`rebind`), and
+        drop those not to the current one here, off the tick (counted
+        ``other_destination``)."""
         self.counters: dict[str, int] = {}
         self.dropped = 0  #: frames the full queue refused (on the tick thread)
         self._queue: collections.deque[can.Message] = collections.deque(maxlen=queue_frames)
         self._event = threading.Event()
         self._send_frame = send_frame
         self._tester = tester_address
+        self.address = address
         self._pending: collections.deque[isotp.CanMessage] = collections.deque()
         self._functional: collections.deque[bytes] = collections.deque()
         self.tp = isotp.TransportLayer(
@@ -126,7 +135,8 @@ class RoutedTransport:
             params={"stmin": stmin_ms, "blocksize": block_size, "max_frame_size": max_payload,
                     "tx_padding": 0xCC, "wftmax": 0, "logger_name": ISOTP_LOGGER,
                     "rx_flowcontrol_timeout": n_bs_ms, "rx_consecutive_frame_timeout": n_cr_ms})
-        routes.add(PGN_PHYSICAL, self._take, destinations=(address,))
+        routes.add(PGN_PHYSICAL, self._take,
+                   destinations=None if any_destination else (address,))
         routes.add(PGN_FUNCTIONAL, self._take, destinations=(functional_address,))
         self._routes = routes
         self.response_id = j1939_id(PGN_PHYSICAL, address, tester_address, PRIORITY)
@@ -165,6 +175,9 @@ class RoutedTransport:
             fid = msg.arbitration_id
             if fid & 0xFF != self._tester:
                 _count(self.counters, "other_source")
+                continue
+            if (fid >> 16) & 0xFF == PGN_PHYSICAL >> 8 and (fid >> 8) & 0xFF != self.address:
+                _count(self.counters, "other_destination")
                 continue
             if busy and (not msg.data or msg.data[0] & _PCI_TYPE_MASK != _PCI_FLOW_CONTROL):
                 _count(self.counters, "busy_frames")
@@ -216,6 +229,14 @@ class RoutedTransport:
             return delay
         return min(self.tp.sleep_time(), _IDLE_WAIT_S) if self.tp.transmitting() else _IDLE_WAIT_S
 
+    def rebind(self, address: int) -> None:
+        """Serve physical requests to ``address`` from now on (the server's thread)."""
+        self.address = address
+        self.tp.set_address(isotp.Address(isotp.AddressingMode.NormalFixed_29bits,
+                                          source_address=address,
+                                          target_address=self._tester))
+        self.response_id = j1939_id(PGN_PHYSICAL, address, self._tester, PRIORITY)
+
     def discard_pending(self) -> int:
         """Drop the complete requests that arrived while one was served (a server serves one
         request at a time: those are not answered, the tester repeats them); their number."""
@@ -262,6 +283,8 @@ class KernelTransport:
     def __init__(self, channel: str, *, address: int, tester_address: int,
                  functional_address: int, stmin_ms: int, block_size: int) -> None:
         self.counters: dict[str, int] = {}
+        self._channel, self._tester = channel, tester_address
+        self._stmin_ms, self._block_size = stmin_ms, block_size
         phys = isotp.socket()
         phys.set_fc_opts(stmin=stmin_ms, bs=block_size, wftmax=0)
         phys.bind(channel, isotp.Address(isotp.AddressingMode.NormalFixed_29bits,
@@ -276,6 +299,19 @@ class KernelTransport:
                                          txid=j1939_id(PGN_FUNCTIONAL, address,
                                                        tester_address, PRIORITY)))
         self._phys, self._func = phys, func
+
+    def rebind(self, address: int) -> None:
+        """Serve physical requests to ``address`` from now on: the physical socket bound
+        again (the functional one stays)."""
+        old = self._phys
+        phys = isotp.socket()
+        phys.set_fc_opts(stmin=self._stmin_ms, bs=self._block_size, wftmax=0)
+        phys.bind(self._channel, isotp.Address(isotp.AddressingMode.NormalFixed_29bits,
+                                               source_address=address,
+                                               target_address=self._tester))
+        self._phys = phys
+        with contextlib.suppress(OSError):
+            old.close()
 
     def discard_pending(self) -> int:
         """Drop the requests the kernel completed while one was served; their number."""

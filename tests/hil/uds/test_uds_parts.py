@@ -4,6 +4,7 @@ delay, the S3 session timeout, the [uds] settings, single-frame parsing and the 
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import can
@@ -141,3 +142,55 @@ def test_the_uds_settings_come_from_the_configuration(tmp_path: Path) -> None:
         load_gateway_config(f)
     with pytest.raises(ConfigError):
         UdsConfig(s3_server_s=float("nan"))
+
+
+def test_the_server_follows_the_controllers_claimed_address() -> None:
+    """With a J1939 node, requests are served at the address it holds now (a lost claim
+    moves the controller to another): udsoncan over can-isotp as the tester."""
+    import threading
+
+    import isotp
+    import udsoncan
+    from udsoncan.client import Client
+    from udsoncan.connections import PythonIsoTpConnection
+    from udsoncan.exceptions import TimeoutException
+
+    from hil.uds.sidecar import uds_sidecar
+
+    claimed = [0x21]
+    made: list = []
+    channel = "uds-follow"
+    setup = ServiceSetup(load_controller_params(), lockstep=True, sidecars=(uds_sidecar(
+        UdsConfig(), machine_id="m", dbc_sha256="00" * 32, made=made,
+        address_of=lambda _s: (lambda: claimed[0])),))
+    r = build_service(setup, can.Bus(interface="virtual", channel=channel))
+    r.start()
+    loop = threading.Thread(target=r.run, daemon=True)
+    loop.start()
+    bus = can.Bus(interface="virtual", channel=channel)
+    notifier = can.Notifier(bus, [])
+    cfg = dict(udsoncan.configs.default_client_config)
+    cfg["request_timeout"] = cfg["p2_timeout"] = 2.0
+
+    def client(target: int) -> Client:
+        return Client(PythonIsoTpConnection(isotp.NotifierBasedCanStack(
+            bus, notifier, address=isotp.Address(isotp.AddressingMode.NormalFixed_29bits,
+                                                 source_address=0xF1,
+                                                 target_address=target))), config=cfg)
+
+    try:
+        with client(0x21) as c:
+            c.tester_present()
+        claimed[0] = 0x85  # the node lost 0x21 and claimed 0x85
+        time.sleep(0.3)
+        with client(0x85) as c:
+            c.tester_present()
+        with client(0x21) as c, pytest.raises(TimeoutException):
+            c.tester_present()
+        assert made[0].address == 0x85 and made[0].counters["other_destination"] >= 1
+    finally:
+        notifier.stop()
+        bus.shutdown()
+        r.stop()
+        loop.join(timeout=5)
+        r.close()
