@@ -414,3 +414,19 @@ def test_receive_timestamps_on_the_hosts_clock_are_used_others_replaced() -> Non
     msg = tx.encode("SWING_STATE", {"omega": 0.1, "theta": 0.0}, timestamp=5123.25)  # uptime
     store.feed(msg, 499.5)
     assert store.latest["SWING_STATE"].t_rx == 499.5
+
+
+def test_the_poller_warns_once_when_the_kernel_never_restarts_after_bus_off(
+        rig: BusRig, caplog: pytest.LogCaptureFixture) -> None:
+    from hil.can.linkstate import LinkState
+    from hil.service.linkpoll import LinkPoller
+
+    link = LinkState(up=True, carrier=True, kind="can", state=BusState.ERROR_ACTIVE,
+                     tx_err=0, rx_err=0, restart_ms=0)
+    poller = LinkPoller(rig.svc, "can0", read=lambda ch: link)
+    with caplog.at_level("INFO", logger="hil.service.linkpoll"):
+        poller.poll_once()
+        poller.poll_once()
+    warned = [r for r in caplog.records if "restart-ms 0" in r.getMessage()]
+    assert len(warned) == 1 and warned[0].levelname == "WARNING"
+    assert "ip link set can0 type can restart-ms" in warned[0].getMessage()
