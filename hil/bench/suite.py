@@ -54,6 +54,7 @@ from hil.harness.demo import demo_cpus
 from hil.rt.clock import VirtualClock
 from hil.rt.stats import Histogram
 from hil.runs.join import read_csv
+from hil.service.config import ServiceConfig
 from plant_emulator.scenario import load_scenario
 
 #: the real-time goals (figure -> (comparison, value, unit)); docs/performance.md lists them
@@ -222,7 +223,8 @@ def _scenario_file(folder: Path, duration_s: float) -> Path:
 
 
 def demo_once(params: ControllerParams, seed: int, duration_s: float = 10.0,
-              lockstep: bool = False, sample_rss: bool = False) -> DemoFigures:
+              lockstep: bool = False, sample_rss: bool = False,
+              j1939: bool = False) -> DemoFigures:
     """One ``hil demo`` (real time, telemetry on; or lockstep) in a fresh process, as a user
     runs it, and the figures of its ``metrics.json``.
 
@@ -241,6 +243,8 @@ def demo_once(params: ControllerParams, seed: int, duration_s: float = 10.0,
                f"tcp/127.0.0.1:{free_loopback_port()}", "--out", str(out)]
         if lockstep:
             cmd.append("--lockstep")
+        if j1939:  # both sides J1939 nodes (docs/spec/j1939.md)
+            cmd.append("--j1939")
         samples: list[tuple[float, float, float]] = []
         t0 = time.monotonic()
         steal0 = host_steal_ms()
@@ -322,19 +326,35 @@ def busy_core(cpu: int) -> Iterator[None]:
 
 
 def tick_cost(params: ControllerParams, ticks: int = 4000,
-              interface: str = "swinghil") -> Histogram:
+              interface: str = "swinghil", j1939: bool = False) -> Histogram:
     """One service tick on virtual time with telemetry handed to a real publisher [s], on
     the demo's bus (``swinghil``; python-can's ``virtual`` deep-copies every frame it sends,
-    ~30 us a frame, which no real interface does)."""
+    ~30 us a frame, which no real interface does). ``j1939``: with the controller's J1939
+    node (its routes on the drain, its thread beside the tick), measured once it claimed."""
     codec_tx = Codec()
     ch = f"bench-tick-{os.getpid()}"
     clock = VirtualClock()
     hist = Histogram()
     with _telemetry() as tel:
-        running = build_service(ServiceSetup(params, "arc", lockstep=True),
+        sidecars: tuple = ()
+        if j1939:
+            from hil.app.j1939 import j1939_sidecar
+
+            cfg = ServiceConfig(j1939_enabled=True)
+            sidecars = (j1939_sidecar(cfg, "bench", params.name),)
+        else:
+            cfg = ServiceConfig()
+        running = build_service(ServiceSetup(params, "arc", cfg, lockstep=True,
+                                             sidecars=sidecars),
                                 input_bus(interface, ch), telemetry=tel, clock=clock)
         svc = running.service
         bus_tx = open_bus(interface, ch)
+        if j1939:  # the claim holds after 250 ms: measure the node's steady state
+            running.start()
+            deadline = time.monotonic() + 5.0
+            while svc.tx_hold is not None and time.monotonic() < deadline:
+                svc.inputs.drain(svc.bus, clock.now())
+                time.sleep(0.01)
         try:
             for k in range(ticks):
                 if k % 4 == 0:
@@ -374,18 +394,20 @@ def _summary(values: list[float]) -> dict[str, float]:
 
 def run_bench(runs: int = 20, loaded_runs: int = 3, long_s: float = 600.0,
               params: ControllerParams | None = None,
-              progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """All four measurements; a JSON-able document with the per-run figures."""
+              progress: Callable[[str], None] | None = None,
+              j1939: bool = False) -> dict[str, Any]:
+    """All four measurements; a JSON-able document with the per-run figures. ``j1939``:
+    every demo and the tick with both sides as J1939 nodes."""
     p = params or load_controller_params()
     say = progress or (lambda _msg: None)
     doc: dict[str, Any] = {"machine": machine_info(), "goals": GOALS,
-                           "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+                           "started": time.strftime("%Y-%m-%dT%H:%M:%S"), "j1939": j1939}
     series: list[DemoFigures] = []
     for k in range(runs):
         say(f"demo {k + 1}/{runs} (real time, seed {k})")
-        fig = demo_once(p, seed=k)
+        fig = demo_once(p, seed=k, j1939=j1939)
         say(f"demo {k + 1}/{runs} (lockstep, seed {k})")
-        fig.rms_lockstep = demo_once(p, seed=k, lockstep=True).rms_e_w
+        fig.rms_lockstep = demo_once(p, seed=k, lockstep=True, j1939=j1939).rms_e_w
         series.append(fig)
     doc["series"] = [_as_dict(f) for f in series]
     loaded: list[DemoFigures] = []
@@ -393,11 +415,11 @@ def run_bench(runs: int = 20, loaded_runs: int = 3, long_s: float = 600.0,
     for k in range(loaded_runs):
         say(f"loaded demo {k + 1}/{loaded_runs} (a busy process on CPU {plant_cpu})")
         with busy_core(plant_cpu):
-            loaded.append(demo_once(p, seed=k))
+            loaded.append(demo_once(p, seed=k, j1939=j1939))
     doc["loaded"] = [_as_dict(f) for f in loaded]
     say("controller alone: 4000 ticks")
     steal0 = host_steal_ms()
-    tick = tick_cost(p)
+    tick = tick_cost(p, j1939=j1939)
     doc["tick_us"] = {**_hist_us(tick), "host_steal_ms": steal_between(steal0, host_steal_ms())}
     say("controller alone: the floor (the tick's bare system calls, back to back and every "
         f"{p.dt_s * 1e3:g} ms)")
@@ -405,7 +427,7 @@ def run_bench(runs: int = 20, loaded_runs: int = 3, long_s: float = 600.0,
                        for name, period in (("back_to_back", 0.0), ("periodic", p.dt_s))}
     if long_s > 0:
         say(f"long run: {long_s:g} s real time")
-        lr = demo_once(p, seed=0, duration_s=long_s, sample_rss=True)
+        lr = demo_once(p, seed=0, duration_s=long_s, sample_rss=True, j1939=j1939)
         after = [s for s in lr.rss if s[0] >= 60.0] or lr.rss
         growth = (max(s[1] for s in after) - min(s[1] for s in after)) if after else math.nan
         growth_p = (max(s[2] for s in after) - min(s[2] for s in after)) if after else math.nan

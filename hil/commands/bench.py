@@ -74,6 +74,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="3 demos, 1 loaded, a 90 s long run (a first look, ~3 min)")
     p.add_argument("--json", type=Path, default=Path("bench.json"), metavar="FILE",
                    help="where to write the measurement (default bench.json)")
+    p.add_argument("--j1939", action="store_true",
+                   help="with the J1939 layer on: every demo and the tick's cost with both "
+                   "sides as J1939 nodes (hil demo --j1939)")
     p.set_defaults(func=cmd_bench)
 
 
@@ -121,7 +124,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     runs, loaded, long_s = args.runs, args.loaded_runs, args.long_s
     if args.quick:
         runs, loaded, long_s = 3, 1, 90.0
-    doc = run_bench(runs=runs, loaded_runs=loaded, long_s=long_s,
+    doc = run_bench(runs=runs, loaded_runs=loaded, long_s=long_s, j1939=args.j1939,
                     progress=lambda msg: print(f"hil bench: {msg}", file=sys.stderr,
                                                flush=True))
     rows = []

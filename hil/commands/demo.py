@@ -60,6 +60,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default: a fresh folder under ./runs/)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument("--j1939", action="store_true",
+                   help="both sides are J1939 nodes: each claims its address (J1939-81) before "
+                   "its first frame (docs/spec/j1939.md)")
     add_fault_args(p)
     p.add_argument("--wait-for-subscriber", type=SECONDS0, default=0.0, metavar="S",
                    help="wait up to S seconds for a telemetry subscriber before starting "
@@ -178,7 +181,7 @@ def _run(args: argparse.Namespace, scenario: Scenario, params: ControllerParams,
             status_every_s=0.25 if sys.stderr.isatty() else 2.0, telemetry=telemetry,
             truth_sink=truth_sink, stop=stop.event, out_dir=out, sensors_name=args.sensors,
             realtime_defaults=args.realtime_setup, truth_connect=connect,
-            machine_id=args.machine_id, faults=args.fault,
+            machine_id=args.machine_id, faults=args.fault, j1939=args.j1939,
         )
     finally:
         if truth_pub is not None:

@@ -147,6 +147,7 @@ def run_demo(
     truth_connect: str | None = None,
     machine_id: str = "excavator-1",
     faults: Sequence[str] = (),
+    j1939: bool = False,
 ) -> DemoResult:
     """Run the emulator and the controller service on one bus; return the joined run.
 
@@ -161,7 +162,9 @@ def run_demo(
     ``ticks.csv`` (every controller tick) and ``truth.csv`` (the plant each period); the
     joined ``timeseries.csv`` is written after the run, streaming as well, so memory stays
     bounded for any duration. ``stop`` (set by a signal handler) ends the run early; the
-    result then holds what ran and ``run.metrics["complete"]`` is False.
+    result then holds what ran and ``run.metrics["complete"]`` is False. ``j1939``: both
+    sides are J1939 nodes and claim their addresses first (docs/spec/j1939.md; not in the
+    lockstep co-simulation with faults).
     """
     folder = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="hil-demo-"))
     folder.mkdir(parents=True, exist_ok=True)
@@ -184,9 +187,15 @@ def run_demo(
         service_config = ServiceConfig()
     if realtime_defaults and not lockstep:
         service_config = dataclasses.replace(service_config, cpu=ctrl_cpu, **DEMO_CONTROLLER_RT)
+    sidecars: tuple = ()
+    if j1939:
+        from hil.app.j1939 import j1939_sidecar
+
+        service_config = dataclasses.replace(service_config, j1939_enabled=True)
+        sidecars = (j1939_sidecar(service_config, machine_id, params.name),)
     running = build_service(
         ServiceSetup(params, controller, service_config, lockstep=lockstep,
-                     tick_log=folder / "ticks.csv"),
+                     tick_log=folder / "ticks.csv", sidecars=sidecars),
         input_bus(interface, channel), on_tick=(on_tick,), on_event=(on_event,),
         telemetry=telemetry,
         telemetry_extra={"scenario": scenario.name, "mode": "lockstep" if lockstep
@@ -203,12 +212,12 @@ def run_demo(
         if in_process:
             emu = _plant_in_thread(service, scenario, sensors, plant_dt, seed, truth_sink, stop,
                                    folder, lockstep, interface, channel, on_status,
-                                   status_every_s, plan)
+                                   status_every_s, plan, j1939)
         else:
             plant_rt = ({**DEMO_PLANT_RT, "cpu": plant_cpu} if realtime_defaults else {})
             emu = _plant_in_process(service, scenario, sensors_name, plant_dt, seed, stop,
                                     folder, interface, channel, on_status, status_every_s,
-                                    plant_rt, truth_connect, machine_id, faults)
+                                    plant_rt, truth_connect, machine_id, faults, j1939)
     finally:
         running.stop()
         thread.join(timeout=5.0)
@@ -292,13 +301,20 @@ def _plant_in_thread(service: ControllerService, scenario: Scenario,
                      stop: threading.Event | None, folder: Path, lockstep: bool,
                      interface: str, channel: str,
                      on_status: Callable[[ControllerService, Emulator | None], None] | None,
-                     status_every_s: float, plan: FaultPlan | None = None) -> EmulatorResult:
+                     status_every_s: float, plan: FaultPlan | None = None,
+                     j1939: bool = False) -> EmulatorResult:
     codec_p = Codec()
     bus_p = open_bus(interface, channel, can_filters=id_filters([codec_p.frame_id("VALVE_CMD")]))
     emulator = Emulator(bus_p, codec_p, scenario, sensors=sensors, plant_dt=plant_dt, seed=seed,
                         on_truth=truth_sink, truth_path=folder / "truth.csv", faults=plan)
     if stop is not None:
         emulator.stop_event = stop  # a signal ends the plant's loop, which ends the run
+    plant_node = None
+    if j1939:
+        from hil.emulator.j1939 import PlantNode
+
+        plant_node = PlantNode(emulator, bus_p)
+        plant_node.start()
     stop_status, status_thread = _status_loop(service, emulator, on_status, status_every_s)
     try:
         return emulator.run_lockstep() if lockstep else emulator.run_realtime()
@@ -314,6 +330,8 @@ def _plant_in_thread(service: ControllerService, scenario: Scenario,
         stop_status.set()
         if status_thread is not None:
             status_thread.join(timeout=1.0)
+        if plant_node is not None:
+            plant_node.close()
         bus_p.shutdown()
         emulator.close()
 
@@ -324,7 +342,7 @@ def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_na
                       on_status: Callable[[ControllerService, Emulator | None], None] | None,
                       status_every_s: float, plant_rt: dict[str, int],
                       truth_connect: str | None, machine_id: str,
-                      faults: Sequence[str] = ()) -> EmulatorResult:
+                      faults: Sequence[str] = (), j1939: bool = False) -> EmulatorResult:
     """``hil emulator`` as a child process on the same bus; its summary JSON is the result."""
     truth = folder / "truth.csv"
     cmd = [*hil_command("emulator"), "--interface", interface,
@@ -339,6 +357,8 @@ def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_na
         cmd += ["--zenoh-connect", truth_connect, "--machine-id", machine_id]
     for f in faults:
         cmd += ["--fault", f]
+    if j1939:
+        cmd.append("--j1939")
     log_path = folder / "emulator.log"
     stop_status, status_thread = _status_loop(service, None, on_status, status_every_s)
     with log_path.open("w") as logf:
