@@ -23,6 +23,7 @@ from hil.j1939.node import (
     PGN_ADDRESS_CLAIMED,
     PGN_REQUEST,
     PGN_TP_CM,
+    PGN_TP_DT,
     T3_S,
     CanLink,
     J1939Node,
@@ -280,3 +281,123 @@ def test_rts_cts_sender_aborts_after_t3_without_cts() -> None:
         node.close()
         a.shutdown()
         b.shutdown()
+
+
+class Manual:
+    """A node on a virtual bus driven by hand on a fake clock, and the test's end of it."""
+
+    def __init__(self, channel: str, **cfg: object) -> None:
+        self.a = can.Bus(interface="virtual", channel=channel)
+        self.b = can.Bus(interface="virtual", channel=channel)
+        self.clock = Clock()
+        self.got: list[tuple[bytes, int, int]] = []
+        self.node = J1939Node(NodeConfig(OURS, 0x21, **cfg), CanLink(self.a, reader=False),
+                              clock=self.clock)
+        self.node.on_pgn(PGN_SOFT, lambda d, s, dst: self.got.append((d, s, dst)))
+        self.node.begin(0.0)
+        self.step(0.3)
+        assert self.node.state == "claimed"
+        self.frames()
+
+    def step(self, dt: float) -> None:
+        self.clock.t += dt
+        self.node.poll(self.clock.t)
+
+    def send(self, pgn: int, data: bytes, dst: int, src: int = 0x30) -> None:
+        self.b.send(can.Message(arbitration_id=j1939_id(pgn, src, dst, 7), data=data,
+                                is_extended_id=True))
+
+    def frames(self) -> list[can.Message]:
+        out = []
+        while (m := self.b.recv(0.0)) is not None:
+            out.append(m)
+        return out
+
+    def close(self) -> None:
+        self.node.close()
+        self.a.shutdown()
+        self.b.shutdown()
+
+
+def _cm(ctrl: int, size: int, packets: int, extra: int = 0xFF) -> bytes:
+    return bytes([ctrl, size & 0xFF, size >> 8, packets, extra]) + PGN_SOFT.to_bytes(3, "little")
+
+
+def test_a_bam_missing_a_packet_is_dropped_after_t1() -> None:
+    m = Manual("t1")
+    try:
+        m.send(PGN_TP_CM, _cm(32, 20, 3), 0xFF)  # BAM, 20 bytes, 3 packets
+        m.step(0.01)
+        m.send(PGN_TP_DT, bytes([1]) + bytes(7), 0xFF)
+        m.step(0.01)
+        m.step(0.74)  # T1 (750 ms) not yet over since the last packet
+        m.send(PGN_TP_DT, bytes([2]) + bytes(7), 0xFF)
+        m.step(0.01)
+        m.step(0.76)  # now it is: packet 3 never came
+        m.send(PGN_TP_DT, bytes([3]) + bytes(7), 0xFF)  # too late: no session any more
+        m.step(0.01)
+        assert m.got == [] and m.node.tp_aborts == 1
+        assert m.frames() == []  # a BAM is never answered, not even with an abort
+    finally:
+        m.close()
+
+
+def test_rts_cts_receiving_windows_and_the_t2_abort() -> None:
+    m = Manual("t2", cts_window_packets=2)
+    try:
+        m.send(PGN_TP_CM, _cm(16, 20, 3), 0x21)  # RTS: 20 bytes in 3 packets
+        m.step(0.01)
+        cts = [f for f in m.frames() if f.data[0] == 17]
+        assert len(cts) == 1 and list(cts[0].data[1:3]) == [2, 1]  # 2 packets from 1
+        for seq in (1, 2):
+            m.send(PGN_TP_DT, bytes([seq]) + bytes(range(seq * 7, seq * 7 + 7)), 0x21)
+        m.step(0.01)
+        cts = [f for f in m.frames() if f.data[0] == 17]
+        assert len(cts) == 1 and list(cts[0].data[1:3]) == [1, 3]  # the next window
+        m.step(1.24)
+        assert m.node.tp_aborts == 0
+        m.step(0.02)  # T2 (1250 ms) after the CTS without the packet: abort, reason 3
+        aborts = [f for f in m.frames() if f.data[0] == 255]
+        assert len(aborts) == 1 and aborts[0].data[1] == 3
+        assert aborts[0].arbitration_id == j1939_id(PGN_TP_CM, 0x21, 0x30, 7)
+        assert m.got == []
+    finally:
+        m.close()
+
+
+def test_rts_cts_sending_holds_on_a_zero_cts_and_aborts_after_t4() -> None:
+    m = Manual("t4")
+    m.node.provide(0xFEDB, lambda sa: b"q" * 30)
+    try:
+        m.send(PGN_REQUEST, (0xFEDB).to_bytes(3, "little"), 0x21)
+        m.step(0.01)
+        assert [f.data[0] for f in m.frames()] == [16]  # RTS
+        hold = bytes([17, 0, 1, 0xFF, 0xFF]) + (0xFEDB).to_bytes(3, "little")
+        m.send(PGN_TP_CM, hold, 0x21)  # CTS with 0 packets: hold the connection
+        m.step(0.01)
+        m.step(1.04)
+        assert m.frames() == [] and m.node.tp_aborts == 0  # still held (T4 = 1050 ms)
+        m.step(0.02)
+        aborts = m.frames()
+        assert len(aborts) == 1 and aborts[0].data[0] == 255 and aborts[0].data[1] == 3
+    finally:
+        m.close()
+
+
+def test_an_abort_from_the_receiver_ends_the_session() -> None:
+    m = Manual("abort")
+    m.node.provide(0xFEDB, lambda sa: b"q" * 30)
+    try:
+        m.send(PGN_REQUEST, (0xFEDB).to_bytes(3, "little"), 0x21)
+        m.step(0.01)
+        m.frames()
+        m.send(PGN_TP_CM, bytes([255, 1, 0xFF, 0xFF, 0xFF]) + (0xFEDB).to_bytes(3, "little"),
+               0x21)
+        m.step(0.01)
+        cts = bytes([17, 5, 1, 0xFF, 0xFF]) + (0xFEDB).to_bytes(3, "little")
+        m.send(PGN_TP_CM, cts, 0x21)  # a CTS after the abort: no packets any more
+        m.step(0.01)
+        m.step(2.0)
+        assert m.frames() == [] and m.node.tp_aborts == 1
+    finally:
+        m.close()
