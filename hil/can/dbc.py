@@ -281,11 +281,9 @@ def _values_function(decoders: tuple[tuple, ...]) -> Callable[[int], dict[str, f
         lines.append(f"    if r < {int(lo)} or r > {int(hi)}:\n        return None")
         ns[f"_d{k}"], ns[f"_s{k}"], ns[f"_o{k}"] = div, scale, offset
         lines.append(f"    v{k} = r / _d{k} + _o{k}" if div else f"    v{k} = r * _s{k} + _o{k}")
-        if not sname.isidentifier():
-            raise DbcError(f"signal name {sname!r} is not an identifier")
-        items.append(f"{sname!r}: v{k}")
+        items.append(f"{sname!r}: v{k}")  # (repr: a string literal, whatever the name holds)
     lines.append("    return {" + ", ".join(items) + "}")
-    exec("\n".join(lines) + "\n", ns)  # (generated from integers and identifiers only)
+    exec("\n".join(lines) + "\n", ns)  # (generated from integers and string literals only)
     fn: Callable[[int], dict[str, float] | None] = ns["values_of"]
     return fn
 
