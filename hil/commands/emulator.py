@@ -105,9 +105,13 @@ def cmd_emulator(args: argparse.Namespace) -> int:
              args.sensors)
     plant_node = None
     if args.j1939:
-        from hil.emulator.j1939 import PlantNode
+        from hil.emulator.j1939 import PLANT_NAME, PlantNode
+        from hil.j1939.kernel import KernelLink, kernel_j1939_available
 
-        plant_node = PlantNode(emu, bus)
+        # on SocketCAN the kernel's J1939 stack where it has one, as the controller does
+        link = (KernelLink(args.channel, PLANT_NAME)
+                if args.interface == "socketcan" and kernel_j1939_available() else None)
+        plant_node = PlantNode(emu, bus, link=link)
         plant_node.start()
     rc = 0
     try:

@@ -5,7 +5,8 @@ VALVE_CMD from the controller's address, following the controller's NAME (learnt
 first claim there) when that node claims another.
 
 The node's frames come from the emulator's own drain (:attr:`ValveInbox.routes`, one lookup
-per frame) and go out from the node's thread on the emulator's bus.
+per frame) and go out from the node's thread on the emulator's bus; or, on SocketCAN, the
+kernel's J1939 socket carries them (``link``: :class:`~hil.j1939.kernel.KernelLink`).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from hil.j1939.node import (
     PGN_ADDRESS_CLAIMED,
     CanLink,
     J1939Node,
+    Link,
     NodeConfig,
     let_pgns_through,
 )
@@ -41,7 +43,7 @@ class PlantNode:
     was given (not the fault injector around it)."""
 
     def __init__(self, emulator: Emulator, bus: can.BusABC,
-                 config: NodeConfig | None = None) -> None:
+                 config: NodeConfig | None = None, link: Link | None = None) -> None:
         codec = emulator.codec
         self.emulator = emulator
         plant = source_of(codec.frame_id("SWING_STATE"))
@@ -51,7 +53,8 @@ class PlantNode:
         self.controller_address = source_of(codec.frame_id("VALVE_CMD"))
         self.controller_name: int | None = None
         self.config = config or NodeConfig(PLANT_NAME, plant)
-        self.node = J1939Node(self.config, CanLink(bus, emulator.inbox.routes))
+        self.node = J1939Node(self.config, link if link is not None
+                              else CanLink(bus, emulator.inbox.routes))
         self.node.on_address(self._on_address)
         self.node.on_pgn(PGN_ADDRESS_CLAIMED, self._on_claim)
         # the node's PGNs and VALVE_CMD from any source reach the emulator's drain
