@@ -15,9 +15,9 @@ Cases, each a fresh controller and emulator (paper-flat, ideal sensors, telemetr
 - ``UDS``: the server on, no tester;
 - ``UDS, flood``: the server on; the flood process sends ``--rate`` ReadDataByIdentifier
   0x0110 (omega: a single-frame answer) single frames per second to 0x18DA21F1 and reads
-  nothing: the tick hands each to the server's queue, the server answers at most ``[uds]
-  max_requests_per_s`` and counts the rest (rate-limited, or dropped as they completed while
-  it served one).
+  nothing: the tick takes at most ``[uds] max_frames_per_s`` into the server's queue (the
+  rest is cut there, counted), the server answers at most ``max_requests_per_s`` and counts
+  the rest (rate-limited, or dropped as they completed while it served one).
 
 Reported per case: ticks, overruns, tick lateness p50/p99/max and compute p99 [ms] (the tick
 log), and the server's counters (requests served, rate-limited, dropped).
@@ -104,6 +104,7 @@ def run_case(tmp: Path, name: str, uds: bool, flood: bool, seconds: float, rate:
         "uds_rate_limited": int(counters.get("rate_limited", 0)),
         "uds_busy_dropped": int(counters.get("busy_dropped", 0)),
         "uds_queue_dropped": int(counters.get("queue_dropped", 0)),
+        "uds_frames_rate_dropped": int(counters.get("frames_rate_dropped", 0)),
     }
 
 
@@ -127,7 +128,8 @@ def main() -> None:
                   f"SAFE episodes {r['safe_episodes']}, flood sent {r['flood_sent']}, UDS "
                   f"served {r['uds_requests']} rate-limited {r['uds_rate_limited']} "
                   f"busy-dropped {r['uds_busy_dropped']} queue-dropped "
-                  f"{r['uds_queue_dropped']}", flush=True)
+                  f"{r['uds_queue_dropped']} frames cut on the tick "
+                  f"{r['uds_frames_rate_dropped']}", flush=True)
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2))
 

@@ -281,6 +281,7 @@ UDS_KEYS: dict[str, Key] = {
     "stmin_ms": Key("stmin_ms", int, 0, 127),
     "block_size": Key("block_size", int, 0, 255),
     "max_requests_per_s": Key("max_requests_per_s", float, 1.0, 10_000.0),
+    "max_frames_per_s": Key("max_frames_per_s", float, 10.0, 100_000.0),
     "queue_frames": Key("queue_frames", int, 16, 100_000),
     "security_attempts_max": Key("security_attempts_max", int, 1, 100),
     "security_delay_s": Key("security_delay_s", float, 0.0, 3600.0),
@@ -309,7 +310,10 @@ class UdsConfig:
     p2_star_server_ms: int = 5000  #: response time after a responsePending 0x78 [ms]
     stmin_ms: int = 0  #: separation time our flow control asks of the tester [ms]
     block_size: int = 8  #: consecutive frames per flow control we ask for (0: all)
-    max_requests_per_s: float = 200.0  #: requests served per second at most (more: dropped)
+    max_requests_per_s: float = 50.0  #: requests served per second at most (more: dropped)
+    #: diagnostic frames taken from the loop's drain per second at most (more: dropped there,
+    #: before they wake the server: a flood's cost stays bounded)
+    max_frames_per_s: float = 400.0
     queue_frames: int = 512  #: diagnostic frames queued from the tick's drain at most
     security_attempts_max: int = 3  #: invalid keys before exceededNumberOfAttempts 0x36
     security_delay_s: float = 10.0  #: then seeds are refused this long (0x37) [s]

@@ -292,10 +292,11 @@ class UdsServer:
         t = self.transport_counters()
         malformed = sum(v for k, v in t.items()
                         if k not in ("send_errors", "queue_dropped", "busy_dropped",
-                                     "busy_frames"))
+                                     "busy_frames", "frames_rate_dropped"))
         c = self.counters
         return struct.pack(">IIII", *(min(x, 0xFFFFFFFF) for x in (
-            c.requests, c.rate_limited, malformed, t.get("queue_dropped", 0))))
+            c.requests, c.rate_limited + t.get("frames_rate_dropped", 0), malformed,
+            t.get("queue_dropped", 0))))
 
     def _write_did(self, req: bytes, _pending: Callable) -> bytes:
         if len(req) < 4:

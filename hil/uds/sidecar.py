@@ -76,6 +76,7 @@ class UdsSidecar:
     def _transport_counters(self) -> dict[str, int]:
         c = dict(self.transport.counters)
         c["queue_dropped"] = getattr(self.transport, "dropped", 0)
+        c["frames_rate_dropped"] = getattr(self.transport, "rate_dropped", 0)
         c["busy_dropped"] = self.busy_dropped
         return c
 
@@ -151,7 +152,8 @@ def uds_sidecar(cfg: UdsConfig, *, machine_id: str, dbc_sha256: str,
                                         stmin_ms=cfg.stmin_ms, block_size=cfg.block_size,
                                         queue_frames=cfg.queue_frames, n_bs_ms=cfg.n_bs_ms,
                                         n_cr_ms=cfg.n_cr_ms,
-                                        any_destination=current is not None)
+                                        any_destination=current is not None,
+                                        max_frames_per_s=cfg.max_frames_per_s)
         sidecar = UdsSidecar(server, transport, on_reset, current, cfg.address)
         if made is not None:
             made.append(sidecar)

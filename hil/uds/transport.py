@@ -113,13 +113,18 @@ class RoutedTransport:
     def __init__(self, routes, send_frame, *, address: int, tester_address: int,
                  functional_address: int, stmin_ms: int, block_size: int,
                  queue_frames: int, n_bs_ms: int = 1000, n_cr_ms: int = 1000,
-                 max_payload: int = 4095, any_destination: bool = False) -> None:
+                 max_payload: int = 4095, any_destination: bool = False,
+                 max_frames_per_s: float = 400.0) -> None:
         """``any_destination``: take physical requests to any address (the controller's may
         change: a J1939 node that lost its address claims another, :meth:`rebind`), and
         drop those not to the current one here, off the tick (counted
         ``other_destination``)."""
         self.counters: dict[str, int] = {}
         self.dropped = 0  #: frames the full queue refused (on the tick thread)
+        self.rate_dropped = 0  #: frames beyond ``max_frames_per_s`` (on the tick thread)
+        self._rate = max_frames_per_s
+        self._tokens = max_frames_per_s  #: a token bucket of one second's frames
+        self._tokens_at = time.monotonic()
         self._queue: collections.deque[can.Message] = collections.deque(maxlen=queue_frames)
         self._event = threading.Event()
         self._send_frame = send_frame
@@ -141,8 +146,16 @@ class RoutedTransport:
         self._routes = routes
         self.response_id = j1939_id(PGN_PHYSICAL, address, tester_address, PRIORITY)
 
-    # -- on the tick thread: one append, one event ------------------------------------------
+    # -- on the tick thread: a token, one append, one event ---------------------------------
     def _take(self, msg: can.Message) -> None:
+        now = time.monotonic()
+        tokens = min(self._rate, self._tokens + (now - self._tokens_at) * self._rate)
+        self._tokens_at = now
+        if tokens < 1.0:  # a flood: dropped here, the server's thread never wakes for it
+            self._tokens = tokens
+            self.rate_dropped += 1
+            return
+        self._tokens = tokens - 1.0
         q = self._queue
         if len(q) == q.maxlen:
             self.dropped += 1

@@ -194,3 +194,18 @@ def test_the_server_follows_the_controllers_claimed_address() -> None:
         r.stop()
         loop.join(timeout=5)
         r.close()
+
+
+def test_a_frame_flood_is_cut_on_the_tick_thread_before_it_wakes_the_server() -> None:
+    from hil.can.routes import Routes
+    from hil.uds.transport import RoutedTransport
+
+    routes = Routes()
+    tp = RoutedTransport(routes, lambda m: None, address=0x21, tester_address=0xF1,
+                         functional_address=0x33, stmin_ms=0, block_size=8,
+                         queue_frames=10_000, max_frames_per_s=100.0)
+    msg = can.Message(arbitration_id=0x18DA21F1, is_extended_id=True,
+                      data=bytes([0x02, 0x3E, 0x00]))
+    for _ in range(1000):  # far faster than 100 frames/s
+        assert routes.dispatch(msg)
+    assert 100 <= len(tp._queue) <= 110 and tp.rate_dropped == 1000 - len(tp._queue)
