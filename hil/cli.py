@@ -38,7 +38,7 @@ COMMANDS: dict[str, str] = {
     "soak": "soak",
     "simulate": "simulate", "sweep": "sweep", "telemetry": "telemetry", "tune": "tune",
     "config": "config", "log": "log", "replay": "replay", "xcp": "xcp",
-    "diag": "diag",
+    "diag": "diag", "identify": "identify",
 }
 
 

@@ -39,6 +39,7 @@ other estimate and cannot be fitted from the same signals); beta_e is identified
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -47,8 +48,12 @@ from plant_emulator.machine import MachineTruth, Terms, evaluate, factors
 from plant_emulator.params import PlantParams
 
 #: relative singular value below which a direction of the column-scaled regressor counts as
-#: not excited (the column scaling makes it a relative sensitivity of 1e-3)
-RCOND = 1e-3
+#: not excited (the column scaling makes it a relative sensitivity): 5 %, as a direction seen
+#: 20 times less than the best one fits the noise of the machine-grade sensors, not the machine
+#: (on the identify-excitation log the inertia groups' weakest directions sit at 4 % and 0.06 %)
+RCOND = 0.05
+#: the threshold for noise-free (synthetic) data: every direction excited at all
+RCOND_NOISE_FREE = 1e-4
 #: a parameter whose unit vector has more than this share (norm) outside the excited subspace
 #: is reported as not identifiable
 NULL_SHARE = 0.1
@@ -237,9 +242,12 @@ def _check(s: Signals, window: int) -> float:
     return dt
 
 
-def fit(s: Signals, nominal: Nominal, window: int = WINDOW_SAMPLES) -> FitResult:
+def fit(s: Signals, nominal: Nominal, window: int = WINDOW_SAMPLES, rcond: float = RCOND
+        ) -> FitResult:
     """Fit eq. (1) and eq. (3) to ``s`` (module doc); returns every estimate, its standard
-    error and whether the data excite it, and each equation's fit quality."""
+    error and whether the data excite it, and each equation's fit quality. ``rcond``: the
+    relative singular value below which a direction counts as not excited (:data:`RCOND`
+    for measured data; noise-free data may go as low as their rounding allows)."""
     dt = _check(s, window)
     nm = nominal
     w = np.asarray(s.omega, dtype=float)
@@ -264,7 +272,7 @@ def fit(s: Signals, nominal: Nominal, window: int = WINDOW_SAMPLES) -> FitResult
     ])
     y = nm.D_mp * _integrals(PL, starts, wts)
     theta0 = np.array([1.0] * (len(INERTIA_GROUPS) + 1) + [nm.b_c, nm.F_c, 0.0])
-    theta, se, ident, rank, sv = _linear_fit(X[fitmask], y[fitmask], theta0)
+    theta, se, ident, rank, sv = _linear_fit(X[fitmask], y[fitmask], theta0, rcond)
     r1 = y - X @ theta
     units = ("", "", "", "", "", "kN*m/(rad/s)", "kN*m", "kN*m")
     for k, name in enumerate(LINEAR_NAMES):
@@ -320,7 +328,7 @@ def fit(s: Signals, nominal: Nominal, window: int = WINDOW_SAMPLES) -> FitResult
     return FitResult(est, quality, residuals)
 
 
-def _linear_fit(X: np.ndarray, y: np.ndarray, theta0: np.ndarray
+def _linear_fit(X: np.ndarray, y: np.ndarray, theta0: np.ndarray, rcond: float
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, tuple[float, ...]]:
     """Least squares around ``theta0`` in the excited subspace (module doc): the estimate,
     standard errors (inf where not identifiable), identifiable flags, rank, relative
@@ -330,7 +338,7 @@ def _linear_fit(X: np.ndarray, y: np.ndarray, theta0: np.ndarray
     Xs = X / scale
     U, S, Vt = np.linalg.svd(Xs, full_matrices=False)
     rel = S / S[0] if S[0] > 0 else np.zeros_like(S)
-    r = int(np.sum(rel > RCOND))
+    r = int(np.sum(rel > rcond))
     Ur, Sr, Vr = U[:, :r], S[:r], Vt[:r].T
     resid0 = y - X @ theta0
     dz = Vr @ ((Ur.T @ resid0) / Sr)
@@ -383,34 +391,64 @@ def _pressure_fit(u: np.ndarray, v: np.ndarray, y: np.ndarray, nm: Nominal
     return a, ct, cov
 
 
-def _spool_rate(x: float, v: float, x_cmd: float, wn2: float, two_zeta_wn: float
-                ) -> tuple[float, float]:
-    return v, wn2 * (x_cmd - x) - two_zeta_wn * v
+def _spool_transition(h: float, p: PlantParams) -> tuple[float, ...]:
+    """The spool lag's exact step over ``h`` [s] with the command held (zero-order hold):
+    ``(x, v)' = Phi (x, v) + Gamma x_cmd``, from the 2x2 matrix exponential."""
+    wn, z = p.spool_wn, p.spool_zeta
+    A = np.array([[0.0, 1.0], [-wn * wn, -2.0 * z * wn]])
+    lam, V = np.linalg.eig(A * h)
+    Phi = np.real(V @ np.diag(np.exp(lam)) @ np.linalg.inv(V))
+    Gamma = np.linalg.solve(A, (Phi - np.eye(2)) @ np.array([0.0, wn * wn]))
+    return (float(Phi[0, 0]), float(Phi[0, 1]), float(Phi[1, 0]), float(Phi[1, 1]),
+            float(Gamma[0]), float(Gamma[1]))
 
 
-def spool_positions(t: np.ndarray, x_cmd: np.ndarray, p: PlantParams,
-                    substeps: int = 10) -> np.ndarray:
-    """The spool x_v at the samples ``t`` [s] for the command ``x_cmd`` held from each sample
-    to the next (the valve's 2nd-order lag, RK4 in ``substeps`` per interval), from rest."""
-    wn2, tzw = p.spool_wn ** 2, 2.0 * p.spool_zeta * p.spool_wn
-    x, v = 0.0, 0.0
+def spool_positions(t: np.ndarray, t_cmd: np.ndarray, x_cmd: np.ndarray, p: PlantParams,
+                    delay_s: float = 0.0, substeps: int = 4) -> np.ndarray:
+    """The spool x_v at the uniform samples ``t`` [s], from rest, for the commands ``x_cmd``
+    sent at ``t_cmd`` [s], each reaching the valve ``delay_s`` later and held until the next
+    (the valve's 2nd-order lag stepped exactly on ``substeps`` per sample interval; the
+    mechanical stops as the plant's)."""
+    t = np.asarray(t, dtype=float)
+    h = (t[1] - t[0]) / substeps
+    fine = t[0] + np.arange((t.size - 1) * substeps) * h
+    k = np.searchsorted(np.asarray(t_cmd, dtype=float) + delay_s, fine, side="right") - 1
+    u = np.where(k >= 0, np.asarray(x_cmd, dtype=float)[np.clip(k, 0, None)], 0.0)
+    f00, f01, f10, f11, g0, g1 = _spool_transition(h, p)
     out = np.empty(t.size)
-    out[0] = x
-    for k in range(1, t.size):
-        h = (t[k] - t[k - 1]) / substeps
-        c = float(x_cmd[k - 1])
-        for _ in range(substeps):
-            k1 = _spool_rate(x, v, c, wn2, tzw)
-            k2 = _spool_rate(x + 0.5 * h * k1[0], v + 0.5 * h * k1[1], c, wn2, tzw)
-            k3 = _spool_rate(x + 0.5 * h * k2[0], v + 0.5 * h * k2[1], c, wn2, tzw)
-            k4 = _spool_rate(x + h * k3[0], v + h * k3[1], c, wn2, tzw)
-            x += h / 6.0 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-            v += h / 6.0 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-            if x >= 1.0 or x <= -1.0:  # the mechanical stops (as the plant)
-                x = max(min(x, 1.0), -1.0)
-                v = 0.0
-        out[k] = x
+    x = v = 0.0
+    out[0] = 0.0
+    for j, c in enumerate(u.tolist()):
+        x, v = f00 * x + f01 * v + g0 * c, f10 * x + f11 * v + g1 * c
+        if x >= 1.0 or x <= -1.0:
+            x, v = max(min(x, 1.0), -1.0), 0.0
+        if (j + 1) % substeps == 0:
+            out[(j + 1) // substeps] = x
     return out
+
+
+def fit_with_delay(signals_for: Callable[[float], Signals], nominal: Nominal,
+                   delays_s: np.ndarray, window: int = WINDOW_SAMPLES
+                   ) -> tuple[FitResult, float]:
+    """:func:`fit` with the valve command's delay [s] (from its logged time to the valve:
+    bus, tick phase, driver) found by a bounded search: the grid ``delays_s`` (ascending),
+    then a parabola through the best point and its neighbours, minimising eq. (3)'s
+    residual mean square on the fitted windows. Returns the fit at that delay and the delay."""
+    delays_s = np.asarray(delays_s, dtype=float)
+    # the mean square (not the RMS): near its minimum a parabola in the delay
+    rms = np.array([fit(signals_for(float(d)), nominal, window).quality["eq3"].rms ** 2
+                    for d in delays_s])
+    k = int(np.argmin(rms))
+    best = float(delays_s[k])
+    if 0 < k < delays_s.size - 1:
+        d0, d1, d2 = delays_s[k - 1:k + 2]
+        r0, r1, r2 = rms[k - 1:k + 2]
+        den = (d0 - d1) * (d0 - d2) * (d1 - d2)
+        a = (d2 * (r1 - r0) + d1 * (r0 - r2) + d0 * (r2 - r1)) / den
+        b = (d2 * d2 * (r0 - r1) + d1 * d1 * (r2 - r0) + d0 * d0 * (r1 - r2)) / den
+        if a > 0:
+            best = float(min(max(-b / (2 * a), d0), d2))
+    return fit(signals_for(best), nominal, window), best
 
 
 def valve_flows(x_v: np.ndarray, p1: np.ndarray, p2: np.ndarray, p: PlantParams

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
 
 from plant_emulator import identify as ident
@@ -85,7 +85,8 @@ def synthetic(k: dict[str, float], b_c: float, F_c: float, T_0: float, beta: flo
 scale = st.floats(0.7, 1.3)
 
 
-@settings(max_examples=5, deadline=None)
+@settings(max_examples=5, deadline=None,
+          phases=(Phase.explicit, Phase.reuse, Phase.generate))  # no shrinking: each case ~1 s
 @given(k=st.tuples(scale, scale, scale, scale, scale), b=scale, F=scale, T_0=st.floats(-5, 5),
        beta=st.floats(0.7, 1.3), c_im=st.floats(0.5, 2.0), c_em=st.floats(0.5, 2.0))
 def test_noise_free_data_give_the_parameters_back(k, b, F, T_0, beta, c_im, c_em) -> None:
@@ -94,7 +95,7 @@ def test_noise_free_data_give_the_parameters_back(k, b, F, T_0, beta, c_im, c_em
              "beta_e": beta * p.beta_e, "C_im": c_im * p.C_im, "C_em": c_em * p.C_em1}
     sig, nominal = synthetic(_truth_scales(k), truth["b_c"], truth["F_c"], T_0,
                              truth["beta_e"], truth["C_im"], truth["C_em"])
-    res = ident.fit(sig, nominal, window=100)
+    res = ident.fit(sig, nominal, window=100, rcond=ident.RCOND_NOISE_FREE)
     for name, value in truth.items():
         e = res.estimates[name]
         assert e.identifiable, name
@@ -140,7 +141,7 @@ def test_too_short_and_non_uniform_data_are_refused_in_one_line() -> None:
 def test_spool_follows_its_50_hz_lag() -> None:
     p = load_plant_params()
     t = np.arange(0.0, 0.2, 0.005)
-    x = ident.spool_positions(t, np.full(t.size, 0.5), p)
+    x = ident.spool_positions(t, t, np.full(t.size, 0.5), p)
     assert x[0] == 0.0 and x[-1] == pytest.approx(0.5, rel=1e-3)
     wn, z = p.spool_wn, p.spool_zeta
     wd = wn * math.sqrt(1 - z * z)
@@ -164,3 +165,21 @@ def test_excitation_scenario_stays_inside_the_stated_limits() -> None:
     poses = {tuple(np.round(np.degrees(sc.links.sample(np.array([x]))[0][0]))) for x in
              reversals}
     assert len(poses) >= 3
+
+
+def test_the_valve_delay_is_found_where_the_pressure_equation_fits_best() -> None:
+    """Flows that fit eq. (3) only when shifted by the true delay: the search finds it."""
+    p = load_plant_params()
+    sig, nominal = synthetic(_truth_scales((1.0,) * 5), p.b_c, p.F_c, 0.0, p.beta_e, p.C_im,
+                             p.C_em1)
+    true_delay = 0.0032
+
+    def signals_for(d: float) -> ident.Signals:
+        shift = d - true_delay  # flows seen `shift` late unless d is the true delay
+        return dataclasses.replace(sig, Q1=np.interp(sig.t - shift, sig.t, sig.Q1),
+                                   Q2=np.interp(sig.t - shift, sig.t, sig.Q2))
+
+    res, delay = ident.fit_with_delay(signals_for, nominal, np.linspace(-0.005, 0.01, 7),
+                                      window=100)
+    assert delay == pytest.approx(true_delay, abs=2.5e-4)
+    assert res.value("beta_e") == pytest.approx(p.beta_e, rel=0.01)
