@@ -194,6 +194,13 @@ class Plant:
         over: dict[str, object] = {"m_L": scenario.m_L, "alpha": scenario.slope_rad}
         if scenario.beta_e is not None:
             over["beta_e"] = scenario.beta_e
+        if scenario.friction_scale != 1.0:
+            over.update(b_c=base.b_c * scenario.friction_scale,
+                        F_c=base.F_c * scenario.friction_scale)
+        if scenario.leakage_scale != 1.0:
+            over.update(C_im=base.C_im * scenario.leakage_scale,
+                        C_em1=base.C_em1 * scenario.leakage_scale,
+                        C_em2=base.C_em2 * scenario.leakage_scale)
         if scenario.initial:
             over["initial"] = dict(scenario.initial)
         return with_overrides(base, over, f"scenario {scenario.name}")

@@ -97,8 +97,15 @@ TRUTH_KEYS: dict[str, Key] = {
     "beta_e_scale": Key("beta_e_scale", float, 0.0, 100.0, lo_open=True),
     "inertia_scale": Key("inertia_scale", float, 0.0, 100.0, lo_open=True),
 }
+#: the machine's friction and leakage as factors on params.toml's (a machine to identify;
+#: not campaign dimensions): b_c and F_c, and C_im, C_em1 and C_em2
+LOSS_KEYS: dict[str, Key] = {
+    "friction_scale": Key("friction_scale", float, 0.0, 100.0, lo_open=True),
+    "leakage_scale": Key("leakage_scale", float, 0.0, 100.0, lo_open=True),
+}
 _TOP_KEYS = ("name", "description", "duration_s", "slope_deg", "m_L_1000kg", "beta_e_bar",
-             *TRUTH_KEYS, "machine", "operator", "links", "initial", "sensors", "faults")
+             *TRUTH_KEYS, *LOSS_KEYS, "machine", "operator", "links", "initial", "sensors",
+             "faults")
 _OPERATOR_KEYS = ("interpolation", "points")
 _INTERPOLATIONS = ("step", "linear")
 _LINK_KEYS = {
@@ -158,6 +165,10 @@ class Scenario:
     #: the ``[[faults]]`` tables as written (kinds and targets are checked by hil, which
     #: injects them: hil/faults/plan.py)
     faults: tuple[Mapping[str, Any], ...] = ()
+    #: params.toml's friction (b_c, F_c) times this (key ``friction_scale``)
+    friction_scale: float = 1.0
+    #: params.toml's leakage (C_im, C_em1, C_em2) times this (key ``leakage_scale``)
+    leakage_scale: float = 1.0
 
     def omega_input(self, t: float) -> float:
         """Operator's commanded swing velocity at ``t`` [rad/s]."""
@@ -306,6 +317,8 @@ def scenario_from_dict(data: Mapping[str, Any], where: str = "<scenario>",
     inertia_scale = (c.checked(data["inertia_scale"], "inertia_scale",
                                TRUTH_KEYS["inertia_scale"])
                      if "inertia_scale" in data else 1.0)
+    losses = {k: (c.checked(data[k], k, rule) if k in data else 1.0)
+              for k, rule in LOSS_KEYS.items()}
 
     op = c.table(data, "operator", required=True)
     c.keys(op, _OPERATOR_KEYS, "operator.")
@@ -363,7 +376,8 @@ def scenario_from_dict(data: Mapping[str, Any], where: str = "<scenario>",
     return Scenario(name=name, duration_s=duration, slope_rad=slope * _DEG, m_L=m_L,
                     beta_e=beta_e, sensors=sensors, links=links, operator=operator,
                     initial=initial, description=description, source=where, machine=machine,
-                    inertia_scale=inertia_scale, faults=tuple(dict(f) for f in raw_faults))
+                    inertia_scale=inertia_scale, faults=tuple(dict(f) for f in raw_faults),
+                    **losses)
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -183,3 +184,22 @@ def test_the_valve_delay_is_found_where_the_pressure_equation_fits_best() -> Non
                                       window=100)
     assert delay == pytest.approx(true_delay, abs=2.5e-4)
     assert res.value("beta_e") == pytest.approx(p.beta_e, rel=0.01)
+
+
+def test_friction_and_leakage_scales_set_the_emulated_machines_losses(tmp_path) -> None:
+    """A scenario's ``friction_scale`` and ``leakage_scale`` (a machine to identify) scale
+    params.toml's b_c, F_c and C_im, C_em1, C_em2 in the plant; out of range is one line."""
+    from plant_emulator.plant import Plant
+    from plant_emulator.scenario import ScenarioError
+
+    src = (Path(load_scenario("identify-excitation").source)).read_text()
+    f = tmp_path / "s.toml"
+    f.write_text(src.replace("m_L_1000kg = 3.0",
+                             "m_L_1000kg = 3.0\nfriction_scale = 1.3\nleakage_scale = 2.0"))
+    p, t = load_plant_params(), Plant.scenario_params(load_scenario(f))
+    assert (t.b_c, t.F_c) == pytest.approx((1.3 * p.b_c, 1.3 * p.F_c))
+    assert (t.C_im, t.C_em1, t.C_em2) == pytest.approx((2 * p.C_im, 2 * p.C_em1, 2 * p.C_em2))
+    assert Plant.scenario_params(load_scenario("identify-excitation")).b_c == p.b_c
+    f.write_text(src.replace("m_L_1000kg = 3.0", "m_L_1000kg = 3.0\nfriction_scale = 0"))
+    with pytest.raises(ScenarioError, match="friction_scale"):
+        load_scenario(f)
