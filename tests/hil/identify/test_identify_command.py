@@ -84,13 +84,15 @@ def test_a_log_that_cannot_be_fitted_gets_one_line(refusals, kind: str, words: s
 #: tests/data/identify-excitation-machine.blf: ``hil controller --lockstep --log`` and
 #: ``hil emulator --lockstep`` as two processes on a swinghil bus
 #: (``hil.harness.replay.make_reference(out, scenario=S, sensors="machine")``), S the
-#: identify-excitation scenario with ``beta_e_scale = 0.7`` and ``machine`` a copy of the
-#: Table 2 machine with every I_c coefficient x 1.2 and every I_cb coefficient x 0.8 (its
-#: friction and leakage are params.toml's: a scenario cannot change them)
+#: identify-excitation scenario with ``beta_e_scale = 0.7``, ``friction_scale = 0.7``,
+#: ``leakage_scale = 2.0`` and ``machine`` a copy of the Table 2 machine with every I_c
+#: coefficient x 1.2 and every I_cb coefficient x 0.8
 MACHINE_LOG = Path(__file__).parents[2] / "data" / "identify-excitation-machine.blf"
 TRUE_SCALES = {"k_Ic_const": 1.2, "k_Ic_q1": 1.2, "k_Ic_q12": 1.2, "k_Ic_q123": 1.2,
                "k_Icb": 0.8}
 TRUE_BETA_SCALE = 0.7
+TRUE_FRICTION_SCALE = 0.7
+TRUE_LEAKAGE_SCALE = 2.0
 POSES_DEG = ((30.0, 120.0, 90.0), (45.0, 90.0, 45.0), (60.0, 60.0, 0.0))
 
 
@@ -132,13 +134,16 @@ def test_friction_bulk_modulus_and_leakage_within_the_tolerances(identified) -> 
     _, rep, out = identified
     p = load_plant_params()
     est = rep["estimates"]
-    assert est["b_c"]["value"] == pytest.approx(p.b_c, rel=0.10)
-    assert est["F_c"]["value"] == pytest.approx(p.F_c, rel=0.10)
+    assert est["b_c"]["value"] == pytest.approx(TRUE_FRICTION_SCALE * p.b_c, rel=0.10)
+    assert est["F_c"]["value"] == pytest.approx(TRUE_FRICTION_SCALE * p.F_c, rel=0.10)
     assert est["beta_e"]["value"] == pytest.approx(TRUE_BETA_SCALE * p.beta_e, rel=0.10)
     assert est["beta_e"]["nominal"] == p.beta_e
     for name in ("b_c", "F_c", "beta_e", "C_t"):
         assert est[name]["identifiable"] and est[name]["std_error"] > 0, name
-    assert est["C_t"]["value"] == pytest.approx(p.C_im + 0.5 * p.C_em1, rel=0.10)
+    leak = TRUE_LEAKAGE_SCALE
+    assert est["C_t"]["value"] == pytest.approx(leak * (p.C_im + 0.5 * p.C_em1), rel=0.10)
+    assert est["C_im"]["value"] == pytest.approx(leak * p.C_im, rel=0.10)
+    assert est["C_em"]["value"] == pytest.approx(leak * p.C_em1, rel=0.10)
     for q in rep["quality"].values():
         assert q["r2"] > 0.9 and q["rms"] > 0  # machine-grade noise: never a perfect fit
     assert "beta_e" in out and "not identifiable alone" in out  # the printed table
