@@ -150,7 +150,10 @@ def test_the_test_switch_warns_at_start_and_shows_in_ctrl_status(
     with caplog.at_level(logging.WARNING, logger="hil.service.service"):
         plain = Rig()
     try:
-        assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
+        # the service's own warnings only: a bus another test left open may log its
+        # "not properly shut down" from the garbage collector inside this window
+        assert not [r for r in caplog.records if r.levelno >= logging.WARNING
+                    and r.name.startswith("hil.service")]
         plain.tick()
         status = _status_frames(plain)
         assert status and all(s["test_slow_fault_reaction"] == 0 for s in status)
