@@ -32,9 +32,9 @@ log = logging.getLogger("hil.j1939.kernel")
 
 #: linux/can.h SOL_CAN_BASE (100) + CAN_J1939 (7): the level of the J1939 socket options
 SOL_CAN_J1939 = 100 + 7
-#: linux/can/j1939.h struct j1939_filter: name, name_mask (u64), addr, addr_mask (u8),
-#: pgn, pgn_mask (u32), padded to the u64 alignment (32 bytes)
-_FILTER = struct.Struct("=QQBBxxIIxxxx")
+#: linux/can/j1939.h struct j1939_filter: name, name_mask (u64), pgn, pgn_mask (u32), addr,
+#: addr_mask (u8), padded to the u64 alignment (32 bytes)
+_FILTER = struct.Struct("=QQIIBBxxxxxx")
 _PGN_MASK = 0x3FFFF  #: J1939_PGN_MAX: the whole PGN
 _RECV_BYTES = 1785 + 8  #: the longest TP message, with room
 _POLL_S = 0.1  #: the reader's receive timeout (how soon close() is seen) [s]
@@ -86,7 +86,7 @@ class KernelLink:
         if pgn in (PGN_TP_CM, PGN_TP_DT) or pgn in self._pgns:
             return
         self._pgns.add(pgn)
-        filters = b"".join(_FILTER.pack(0, 0, 0, 0, p, _PGN_MASK) for p in sorted(self._pgns))
+        filters = b"".join(_FILTER.pack(0, 0, p, _PGN_MASK, 0, 0) for p in sorted(self._pgns))
         self._sock.setsockopt(SOL_CAN_J1939, socket.SO_J1939_FILTER, filters)
 
     def open(self, wake: Callable[[], None]) -> None:
@@ -97,7 +97,9 @@ class KernelLink:
             self._thread.start()
 
     def _read(self) -> None:
-        cmsg_space = socket.CMSG_SPACE(1)
+        # the kernel's ancillary data: SCM_J1939_DEST_ADDR (1 byte), SCM_J1939_DEST_NAME (8),
+        # SCM_J1939_PRIO (1)
+        cmsg_space = 2 * socket.CMSG_SPACE(1) + socket.CMSG_SPACE(8)
         while not self._stop.is_set():
             try:
                 data, anc, _flags, addr = self._sock.recvmsg(_RECV_BYTES, cmsg_space)
