@@ -38,7 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
-PY = sys.executable
+from hil.common.child import code_command, hil_command
+
 #: the shipped stale limit: a late tick shows as SAFE episodes too
 FLOOD = r"""
 import sys, time, can
@@ -64,18 +65,18 @@ def run_case(tmp: Path, name: str, uds: bool, flood: bool, seconds: float, rate:
     ticks = tmp / f"{channel}.csv"
     log = tmp / f"{channel}.log"
     ctrl = subprocess.Popen(
-        [PY, "-m", "hil.cli", "controller", "--interface", "swinghil", "--channel", channel,
-         "--no-telemetry", "--record", str(ticks), *([] if uds else ["--no-uds"])],
+        hil_command("controller", "--interface", "swinghil", "--channel", channel,
+         "--no-telemetry", "--record", str(ticks), *([] if uds else ["--no-uds"])),
         stdout=log.open("w"), stderr=subprocess.STDOUT, env=env)
     time.sleep(3.0)
     emu = subprocess.Popen(
-        [PY, "-m", "hil.cli", "emulator", "--interface", "swinghil", "--channel", channel,
-         "--scenario", "paper-flat", "--out", str(tmp / f"{channel}-truth.csv")],
+        hil_command("emulator", "--interface", "swinghil", "--channel", channel,
+         "--scenario", "paper-flat", "--out", str(tmp / f"{channel}-truth.csv")),
         stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=env)
     time.sleep(2.0)
     fl = None
     if flood:
-        fl = subprocess.Popen([PY, "-c", FLOOD, channel, str(rate), str(seconds)],
+        fl = subprocess.Popen(code_command(FLOOD, channel, str(rate), str(seconds)),
                               stdout=subprocess.PIPE, text=True, env=env)
     time.sleep(seconds)
     sent = 0
