@@ -26,6 +26,7 @@ from hil.can.codec import Codec
 from hil.can.frames import State
 from hil.diag.dtc import dtc_by_key
 from hil.diag.memory import FaultMemory
+from tests.hil.scenarios import still_links_scenario
 
 pytestmark = pytest.mark.realtime  # staleness (the killed emulator) needs the wall clock
 
@@ -34,28 +35,11 @@ TOOL_ADDRESS = 0xF9  #: J1939: the off-board diagnostic service tool #1
 INPUT_STALE = ("swing_state_stale", "motor_pressures_stale", "link_angles_stale",
                "operator_cmd_stale")
 
-SCENARIO = """
-name = "dm-session"
-description = "operator neutral, links still: a long run for diagnostics"
-duration_s = 300.0
-slope_deg = 0.0
-m_L_1000kg = 1.0
-[operator]
-interpolation = "step"
-points = [[0.0, 0.0]]
-[links]
-kind = "cosine"
-q0_deg = [30.0, 120.0, 90.0]
-amplitude_deg = [0.0, 0.0, 0.0]
-period_s = 8.0
-[initial]
-theta_rad = 0.0
-omega_rad_s = 0.0
-p1_bar = 30.0
-p2_bar = 30.0
-[sensors]
-preset = "ideal"
-"""
+SCENARIO = still_links_scenario(
+    "dm-session",
+    "operator neutral, links still: a long run for diagnostics",
+    "[[0.0, 0.0]]",
+    duration_s=300.0)
 
 
 def settings_toml(memory: Path) -> str:

@@ -36,6 +36,7 @@ from udsoncan.connections import PythonIsoTpConnection
 from udsoncan.exceptions import NegativeResponseException
 
 from hil.can.codec import REASONS
+from tests.hil.scenarios import still_links_scenario
 
 pytestmark = pytest.mark.realtime  # staleness (the killed emulator) needs the wall clock
 
@@ -46,28 +47,11 @@ DELAY_S = 1.5  #: the key file's delay after too many invalid keys (short for th
 CONTROLLER = 0x21
 TESTER = 0xF1
 
-SCENARIO = """
-name = "uds-session"
-description = "operator neutral after a short swing; links still (a long run for diagnostics)"
-duration_s = 300.0
-slope_deg = 0.0
-m_L_1000kg = 1.0
-[operator]
-interpolation = "step"
-points = [[0.0, 0.2], [1.0, 0.0]]
-[links]
-kind = "cosine"
-q0_deg = [30.0, 120.0, 90.0]
-amplitude_deg = [0.0, 0.0, 0.0]
-period_s = 8.0
-[initial]
-theta_rad = 0.0
-omega_rad_s = 0.0
-p1_bar = 30.0
-p2_bar = 30.0
-[sensors]
-preset = "ideal"
-"""
+SCENARIO = still_links_scenario(
+    "uds-session",
+    "operator neutral after a short swing; links still (a long run for diagnostics)",
+    "[[0.0, 0.2], [1.0, 0.0]]",
+    duration_s=300.0)
 
 
 def settings_toml(key_file: Path, memory: Path) -> str:

@@ -49,6 +49,7 @@ from controller.retune import ARC_LIVE_FIELDS
 from hil.xcp.config import XcpConfig
 from hil.xcp.memory import cal_objects, meas_objects
 from hil.xcp.seedkey import load_key_file
+from tests.hil.scenarios import still_links_scenario
 
 pytestmark = pytest.mark.realtime  # the plant's wall clock paces the session
 
@@ -61,28 +62,11 @@ _EXT = 0x8000_0000  #: pyxcp's flag of a 29-bit identifier
 DAQ_S = 10.0  #: [s] of loop time the DAQ list runs
 DT_US = 5000  #: the tick's period [us]
 
-SCENARIO = """
-name = "xcp-session"
-description = "a slow swing back and forth, long enough for the session (lockstep)"
-duration_s = 600.0
-slope_deg = 0.0
-m_L_1000kg = 1.0
-[operator]
-interpolation = "linear"
-points = [[0.0, 0.0], [2.0, 0.3], [6.0, -0.3], [10.0, 0.3], [600.0, 0.3]]
-[links]
-kind = "cosine"
-q0_deg = [30.0, 120.0, 90.0]
-amplitude_deg = [0.0, 0.0, 0.0]
-period_s = 8.0
-[initial]
-theta_rad = 0.0
-omega_rad_s = 0.0
-p1_bar = 30.0
-p2_bar = 30.0
-[sensors]
-preset = "ideal"
-"""
+SCENARIO = still_links_scenario(
+    "xcp-session",
+    "a slow swing back and forth, long enough for the session (lockstep)",
+    "[[0.0, 0.0], [2.0, 0.3], [6.0, -0.3], [10.0, 0.3], [600.0, 0.3]]",
+    duration_s=600.0, interpolation="linear")
 
 
 @dataclass
