@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import os
 import shutil
+import socket
+import subprocess
 from collections.abc import Callable, Iterator
 
 import can
@@ -52,3 +54,18 @@ def can_utils() -> dict[str, str]:
             pytest.fail(msg)
         pytest.skip(msg)
     return {name: str(path) for name, path in paths.items()}
+
+
+@pytest.fixture(scope="module")
+def j1939_module() -> None:
+    """The kernel's J1939 stack (loaded here: the guest runs the tests as root)."""
+    if not hasattr(socket, "CAN_J1939"):
+        pytest.fail("this Python has no socket.CAN_J1939")
+    subprocess.run(["modprobe", "can-j1939"], check=False, capture_output=True)
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_DGRAM, socket.CAN_J1939).close()
+    except OSError as exc:
+        msg = f"no CAN_J1939 socket ({exc}): modprobe can-j1939"
+        if os.environ.get("VCAN_VM_GUEST") == "1":
+            pytest.fail(msg)
+        pytest.skip(msg)

@@ -10,9 +10,6 @@ control law under software emulation)."""
 from __future__ import annotations
 
 import dataclasses
-import os
-import socket
-import subprocess
 import threading
 import time
 from collections.abc import Iterator
@@ -45,21 +42,6 @@ def wait_for(cond, timeout_s: float = TIMEOUT_S) -> bool:
     while time.monotonic() < end and not cond():
         time.sleep(0.05)
     return cond()
-
-
-@pytest.fixture(scope="module")
-def j1939_module() -> None:
-    """The kernel's J1939 stack (loaded here: the guest runs the tests as root)."""
-    if not hasattr(socket, "CAN_J1939"):
-        pytest.fail("this Python has no socket.CAN_J1939")
-    subprocess.run(["modprobe", "can-j1939"], check=False, capture_output=True)
-    try:
-        socket.socket(socket.AF_CAN, socket.SOCK_DGRAM, socket.CAN_J1939).close()
-    except OSError as exc:
-        msg = f"no CAN_J1939 socket ({exc}): modprobe can-j1939"
-        if os.environ.get("VCAN_VM_GUEST") == "1":
-            pytest.fail(msg)
-        pytest.skip(msg)
 
 
 class Service:
