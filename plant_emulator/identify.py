@@ -38,8 +38,9 @@ other estimate and cannot be fitted from the same signals); beta_e is identified
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -97,6 +98,7 @@ class Signals:
     q: np.ndarray  #: link angles (N, 3) [rad]
     Q1: np.ndarray  #: flow into chamber 1 [L/min]
     Q2: np.ndarray  #: flow out of chamber 2 [L/min]
+    m_L: float | None = None  #: payload during this log [1000 kg]; None: the nominal's
 
 
 @dataclass(frozen=True)
@@ -242,14 +244,25 @@ def _check(s: Signals, window: int) -> float:
     return dt
 
 
-def fit(s: Signals, nominal: Nominal, window: int = WINDOW_SAMPLES, rcond: float = RCOND
-        ) -> FitResult:
-    """Fit eq. (1) and eq. (3) to ``s`` (module doc); returns every estimate, its standard
-    error and whether the data excite it, and each equation's fit quality. ``rcond``: the
-    relative singular value below which a direction counts as not excited (:data:`RCOND`
-    for measured data; noise-free data may go as low as their rounding allows)."""
+@dataclass(frozen=True)
+class _Windows:
+    """One log's window quantities (the rows of every equation), see :func:`fit`."""
+
+    X: np.ndarray  #: eq. (1)'s regressor rows
+    y: np.ndarray  #: eq. (1)'s left side, D_mp S(P_L)
+    u: np.ndarray  #: eq. (3): S(Q_L) - D_m S(w)
+    v: np.ndarray  #: eq. (3): S(P_L)
+    yp: np.ndarray  #: eq. (3): [P_L]_a^b
+    zs: np.ndarray  #: the sum equation: [p1 + p2]_a^b
+    us: np.ndarray  #: the sum equation: S(Q1 - Q2)
+    vs: np.ndarray  #: the sum equation: S(p1 + p2 - 2 p_ref)
+    fitmask: np.ndarray  #: windows used in the fit (the rest are held out)
+    mid: np.ndarray  #: window mid times [s]
+
+
+def _log_windows(s: Signals, nm: Nominal, window: int, holdout_tail_s: float) -> _Windows:
+    """The windows of one log (module doc's equations), with its own payload."""
     dt = _check(s, window)
-    nm = nominal
     w = np.asarray(s.omega, dtype=float)
     p1, p2 = np.asarray(s.p1, dtype=float), np.asarray(s.p2, dtype=float)
     PL = p1 - p2
@@ -258,19 +271,60 @@ def fit(s: Signals, nominal: Nominal, window: int = WINDOW_SAMPLES, rcond: float
     ends = starts + window
     mid = s.t[starts] + 0.5 * window * dt
     fitmask = (np.arange(starts.size) % HOLDOUT_EVERY) != HOLDOUT_EVERY - 1
-    est: dict[str, Estimate] = {}
-    quality: dict[str, Quality] = {}
-    residuals: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-
-    # ---- eq. (1), linear in (k_groups, k_Icb, b_c, F_c, T_0)
-    Iw = inertia_columns(nm.machine, s.q, nm.m_L) * w[:, None]
+    if holdout_tail_s > 0:  # the log's last seconds: held out whole (predicted in the report)
+        fitmask &= s.t[ends] <= s.t[-1] - holdout_tail_s
+        if not fitmask.any():
+            raise IdentifyError(f"a log of {s.t[-1] - s.t[0]:.1f} s has no window left to fit "
+                                f"with its last {holdout_tail_s:g} s held out")
+    m_L = nm.m_L if s.m_L is None else s.m_L
+    Iw = inertia_columns(nm.machine, s.q, m_L) * w[:, None]
     X = np.column_stack([
         Iw[ends] - Iw[starts],
         _integrals(w, starts, wts),
         _integrals(np.tanh(w / nm.omega_smooth), starts, wts),
         np.full(starts.size, window * dt),
     ])
-    y = nm.D_mp * _integrals(PL, starts, wts)
+    Q1, Q2 = np.asarray(s.Q1), np.asarray(s.Q2)
+    return _Windows(
+        X=X, y=nm.D_mp * _integrals(PL, starts, wts),
+        u=_integrals(Q1 + Q2, starts, wts) * 0.5 - nm.D_m * _integrals(w, starts, wts),
+        v=_integrals(PL, starts, wts), yp=PL[ends] - PL[starts],
+        zs=(p1 + p2)[ends] - (p1 + p2)[starts], us=_integrals(Q1 - Q2, starts, wts),
+        vs=_integrals(p1 + p2 - 2.0 * nm.p_ref, starts, wts), fitmask=fitmask, mid=mid)
+
+
+def _stacked(logs: Sequence[Signals], nm: Nominal, window: int, holdout_tail_s: float
+             ) -> _Windows:
+    """Every log's windows one after the other (mid times: each log after the previous)."""
+    parts = [_log_windows(s, nm, window, holdout_tail_s) for s in logs]
+    offsets = np.cumsum([0.0] + [float(s.t[-1] - s.t[0]) for s in logs[:-1]])
+    cat = {f.name: np.concatenate([getattr(p, f.name) for p in parts])
+           for f in dataclasses.fields(_Windows) if f.name != "mid"}
+    mid = np.concatenate([p.mid + o for p, o in zip(parts, offsets, strict=True)])
+    return _Windows(**cat, mid=mid)
+
+
+def fit(s: Signals | Sequence[Signals], nominal: Nominal, window: int = WINDOW_SAMPLES,
+        rcond: float = RCOND, holdout_tail_s: float = 0.0) -> FitResult:
+    """Fit eq. (1) and eq. (3) to ``s`` (module doc): one log or several (each with its own
+    payload ``Signals.m_L``: two payloads separate I_c from I_cb); returns every estimate,
+    its standard error and whether the data excite it, and each equation's fit quality.
+    ``rcond``: the relative singular value below which a direction counts as not excited
+    (:data:`RCOND` for measured data; noise-free data may go as low as their rounding
+    allows). ``holdout_tail_s`` [s]: each log's last seconds are left out of the fit (the
+    report predicts them: :func:`predict`)."""
+    logs = [s] if isinstance(s, Signals) else list(s)
+    if not logs:
+        raise IdentifyError("no log to fit")
+    nm = nominal
+    wd = _stacked(logs, nm, window, holdout_tail_s)
+    fitmask, mid = wd.fitmask, wd.mid
+    est: dict[str, Estimate] = {}
+    quality: dict[str, Quality] = {}
+    residuals: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    # ---- eq. (1), linear in (k_groups, k_Icb, b_c, F_c, T_0)
+    X, y = wd.X, wd.y
     theta0 = np.array([1.0] * (len(INERTIA_GROUPS) + 1) + [nm.b_c, nm.F_c, 0.0])
     theta, se, ident, rank, sv = _linear_fit(X[fitmask], y[fitmask], theta0, rcond)
     r1 = y - X @ theta
@@ -282,10 +336,7 @@ def fit(s: Signals, nominal: Nominal, window: int = WINDOW_SAMPLES, rcond: float
     residuals["eq1"] = (mid, r1)
 
     # ---- eq. (3), load pressure: beta_e and C_t (bounded, nonlinear)
-    u = _integrals(np.asarray(s.Q1) + np.asarray(s.Q2), starts, wts) * 0.5 \
-        - nm.D_m * _integrals(w, starts, wts)
-    v = _integrals(PL, starts, wts)
-    yp = PL[ends] - PL[starts]
+    u, v, yp = wd.u, wd.v, wd.yp
     a, ct, cov = _pressure_fit(u[fitmask], v[fitmask], yp[fitmask], nm)
     rp = yp - a * (u - ct * v)
     beta = 0.5 * a * nm.V0
@@ -295,9 +346,7 @@ def fit(s: Signals, nominal: Nominal, window: int = WINDOW_SAMPLES, rcond: float
     residuals["eq3"] = (mid, rp)
 
     # ---- eq. (3), the chambers' sum: C_em (linear once beta_e/V0 is known)
-    zs = (p1 + p2)[ends] - (p1 + p2)[starts]
-    us = _integrals(np.asarray(s.Q1) - np.asarray(s.Q2), starts, wts)
-    vs = _integrals(p1 + p2 - 2.0 * nm.p_ref, starts, wts)
+    zs, us, vs = wd.zs, wd.us, wd.vs
     half = 0.5 * a
     lhs = zs[fitmask] - half * us[fitmask]
     reg = -half * vs[fitmask]
@@ -326,6 +375,70 @@ def fit(s: Signals, nominal: Nominal, window: int = WINDOW_SAMPLES, rcond: float
         if not e.identifiable:  # kept at nominal, said so
             est[name] = Estimate(name, nominal_value, e.std_error, nominal_value, False, e.unit)
     return FitResult(est, quality, residuals)
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Each equation simulated on a log's held-out tail (:func:`predict`)."""
+
+    t: np.ndarray  #: [s]
+    omega: np.ndarray  #: measured [rad/s]
+    omega_pred: np.ndarray  #: eq. (1) integrated from the tail's first sample [rad/s]
+    P_L: np.ndarray  #: measured load pressure [bar]
+    P_L_pred: np.ndarray  #: eq. (3) integrated from the tail's first sample [bar]
+
+    @property
+    def rms_omega(self) -> float:
+        """RMS of the predicted minus the measured omega [rad/s]."""
+        return float(np.sqrt(np.mean((self.omega_pred - self.omega) ** 2)))
+
+    @property
+    def rms_P_L(self) -> float:
+        """RMS of the predicted minus the measured P_L [bar]."""
+        return float(np.sqrt(np.mean((self.P_L_pred - self.P_L) ** 2)))
+
+
+def predict(result: FitResult, nominal: Nominal, s: Signals, tail_s: float) -> Prediction:
+    """The identified model's omega and P_L over the last ``tail_s`` [s] of ``s`` (the part
+    :func:`fit` held out with ``holdout_tail_s``), each equation integrated (Heun, at the
+    samples) from the measured value at the tail's start, driven by the measured signals of
+    its right-hand side: eq. (1) ``d(I w)/dt = D_mp P_L - b_c w - F_c tanh(w/w_s) - T_0``
+    with the measured P_L and q; eq. (3) ``P_L' = (2 beta_e/V0)(Q_L - D_m w - C_t P_L)``
+    with the measured w and the valve's flows. Open loop, so errors accumulate: a model
+    error shows as drift, noise does not."""
+    k0 = int(np.searchsorted(s.t, s.t[-1] - tail_s))
+    if s.t.size - k0 < 2:
+        raise IdentifyError(f"no held-out tail of {tail_s:g} s to predict")
+    t = s.t[k0:]
+    dt = float(t[1] - t[0])
+    m_L = nominal.m_L if s.m_L is None else s.m_L
+    k = {n: result.value(n) for n in (*INERTIA_GROUPS, "k_Icb")}
+    inertia = inertia_columns(scaled_machine(nominal.machine, k), s.q[k0:], m_L).sum(axis=1)
+    w_m = np.asarray(s.omega, dtype=float)[k0:]
+    PL_m = (np.asarray(s.p1, dtype=float) - np.asarray(s.p2, dtype=float))[k0:]
+    QL = 0.5 * (np.asarray(s.Q1) + np.asarray(s.Q2))[k0:]
+    b_c, F_c, T_0 = result.value("b_c"), result.value("F_c"), result.value("T_0")
+    a = 2.0 * result.value("beta_e") / nominal.V0
+    c_t = result.value("C_im") + 0.5 * result.value("C_em")
+
+    def torque(j: int, w: float) -> float:
+        return (nominal.D_mp * PL_m[j] - b_c * w - F_c * math.tanh(w / nominal.omega_smooth)
+                - T_0)
+
+    def dp(j: int, pl: float) -> float:
+        return a * (QL[j] - nominal.D_m * w_m[j] - c_t * pl)
+
+    w_p, pl_p = np.empty(t.size), np.empty(t.size)
+    w_p[0], pl_p[0] = w_m[0], PL_m[0]
+    L = inertia[0] * w_m[0]
+    for j in range(t.size - 1):
+        f0 = torque(j, w_p[j])
+        w_e = (L + dt * f0) / inertia[j + 1]
+        L = L + 0.5 * dt * (f0 + torque(j + 1, w_e))
+        w_p[j + 1] = L / inertia[j + 1]
+        g0 = dp(j, pl_p[j])
+        pl_p[j + 1] = pl_p[j] + 0.5 * dt * (g0 + dp(j + 1, pl_p[j] + dt * g0))
+    return Prediction(t, w_m, w_p, PL_m, pl_p)
 
 
 def _linear_fit(X: np.ndarray, y: np.ndarray, theta0: np.ndarray, rcond: float
@@ -427,17 +540,18 @@ def spool_positions(t: np.ndarray, t_cmd: np.ndarray, x_cmd: np.ndarray, p: Plan
     return out
 
 
-def fit_with_delay(signals_for: Callable[[float], Signals], nominal: Nominal,
-                   delays_s: np.ndarray, window: int = WINDOW_SAMPLES
-                   ) -> tuple[FitResult, float]:
+def fit_with_delay(signals_for: Callable[[float], Signals | Sequence[Signals]],
+                   nominal: Nominal, delays_s: np.ndarray, window: int = WINDOW_SAMPLES,
+                   holdout_tail_s: float = 0.0) -> tuple[FitResult, float]:
     """:func:`fit` with the valve command's delay [s] (from its logged time to the valve:
     bus, tick phase, driver) found by a bounded search: the grid ``delays_s`` (ascending),
     then a parabola through the best point and its neighbours, minimising eq. (3)'s
-    residual mean square on the fitted windows. Returns the fit at that delay and the delay."""
+    residual mean square on the fitted windows (one delay for every log: the same bus and
+    controller). Returns the fit at that delay and the delay."""
     delays_s = np.asarray(delays_s, dtype=float)
     # the mean square (not the RMS): near its minimum a parabola in the delay
-    rms = np.array([fit(signals_for(float(d)), nominal, window).quality["eq3"].rms ** 2
-                    for d in delays_s])
+    rms = np.array([fit(signals_for(float(d)), nominal, window, holdout_tail_s=holdout_tail_s
+                        ).quality["eq3"].rms ** 2 for d in delays_s])
     k = int(np.argmin(rms))
     best = float(delays_s[k])
     if 0 < k < delays_s.size - 1:
@@ -448,7 +562,7 @@ def fit_with_delay(signals_for: Callable[[float], Signals], nominal: Nominal,
         b = (d2 * d2 * (r0 - r1) + d1 * d1 * (r2 - r0) + d0 * d0 * (r1 - r2)) / den
         if a > 0:
             best = float(min(max(-b / (2 * a), d0), d2))
-    return fit(signals_for(best), nominal, window), best
+    return fit(signals_for(best), nominal, window, holdout_tail_s=holdout_tail_s), best
 
 
 def valve_flows(x_v: np.ndarray, p1: np.ndarray, p2: np.ndarray, p: PlantParams

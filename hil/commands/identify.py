@@ -14,6 +14,15 @@ from hil.commands.args import number
 
 #: the valve delay's search range, in control periods before and after the logged command
 DELAY_SPAN_PERIODS = (1.0, 2.0)
+#: each log's last seconds held out of the fit and predicted in the report [s]: the
+#: identify-excitation scenario's last segment (the swing with the links moving)
+HOLDOUT_TAIL_S = 6.0
+
+
+class IdentifyArgsError(ValueError):
+    """Command line arguments that do not fit together (one line)."""
+
+    user_error = True
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,8 +38,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "and the fit quality per equation; --report DIR adds identify.json and residual "
         "plots (with matplotlib). Exit 2 when the log cannot be fitted (too short, "
         "saturated, another DBC), with one line saying why.")
-    p.add_argument("log", type=Path, metavar="LOG",
-                   help="controller CAN log (.blf .asc .log .trc .csv .mf4)")
+    p.add_argument("log", type=Path, nargs="+", metavar="LOG",
+                   help="controller CAN log (.blf .asc .log .trc .csv .mf4); several logs "
+                   "(each with its payload, --payload-1000kg) are fitted together: the "
+                   "identify-excitation run with a known load and identify-excitation-empty "
+                   "with the bucket empty separate the empty machine's inertia from the "
+                   "payload's")
     p.add_argument("--out", type=Path, required=True, metavar="FILE",
                    help="the identified machine file to write (TOML)")
     p.add_argument("--report", type=Path, default=None, metavar="DIR",
@@ -39,16 +52,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--machine", type=Path, default=None, metavar="FILE",
                    help="the nominal machine file the fit starts from (default: "
                    "controller/params/machine_table2.toml, paper Table 2)")
-    p.add_argument("--payload-1000kg", type=number(0.0, 100.0), default=None, metavar="M",
-                   help="the payload in the bucket during the run [1000 kg] (default: "
+    p.add_argument("--payload-1000kg", type=number(0.0, 100.0), nargs="+", default=None,
+                   metavar="M", help="the payload in the bucket during each LOG's run "
+                   "[1000 kg], one per LOG in their order (default, one LOG only: "
                    "plant_emulator/params.toml's, 3 t, as the identify-excitation scenario)")
+    p.add_argument("--holdout-s", type=number(0.0, 600.0), default=HOLDOUT_TAIL_S,
+                   metavar="S", help="each log's last S seconds are not fitted: the report "
+                   f"predicts omega and P_L there (default {HOLDOUT_TAIL_S:g}: the "
+                   "excitation's last segment, the links moving; 0: none)")
     p.add_argument("--json", action="store_true", help="print the report as JSON on stdout")
     p.set_defaults(func=cmd_identify)
 
 
 def _nominal(args: argparse.Namespace) -> Any:
-    import dataclasses
-
     from controller.model import MACHINE_FILE
     from plant_emulator.identify import Nominal
     from plant_emulator.machine import load_machine_truth
@@ -56,25 +72,43 @@ def _nominal(args: argparse.Namespace) -> Any:
 
     plant = load_plant_params()
     machine = load_machine_truth(args.machine or MACHINE_FILE)
-    nominal = Nominal.from_plant(machine, plant)
-    if args.payload_1000kg is not None:
-        nominal = dataclasses.replace(nominal, m_L=args.payload_1000kg)
-    return plant, nominal
+    return plant, Nominal.from_plant(machine, plant)
 
 
-def report_dict(result: Any, nominal: Any, signals: Any, log: Path) -> dict[str, Any]:
-    """identify.json: every estimate, the fit quality, and the inertia over the log's poses."""
+def payloads(args: argparse.Namespace, default_1000kg: float) -> list[float]:
+    """Each LOG's payload [1000 kg]: ``--payload-1000kg``, one per log (the default for one
+    log only)."""
+    given = args.payload_1000kg
+    if given is None:
+        if len(args.log) > 1:
+            raise IdentifyArgsError(f"{len(args.log)} logs: give each log's payload with "
+                                    f"--payload-1000kg M1 M2 ... (in the logs' order)")
+        return [default_1000kg]
+    if len(given) != len(args.log):
+        raise IdentifyArgsError(f"--payload-1000kg has {len(given)} values for "
+                                f"{len(args.log)} logs: give one per log, in their order")
+    return list(given)
+
+
+def report_dict(result: Any, nominal: Any, signals: Any, log: Any) -> dict[str, Any]:
+    """identify.json: every estimate, the fit quality, and the inertia over the logs' poses
+    (``signals``, ``log``: one log's or a list, each with its payload)."""
     import numpy as np
 
-    from plant_emulator.identify import INERTIA_GROUPS, inertia_columns
+    from plant_emulator.identify import INERTIA_GROUPS, Signals, inertia_columns
 
-    cols = inertia_columns(nominal.machine, signals.q, nominal.m_L)
+    sigs = [signals] if isinstance(signals, Signals) else list(signals)
+    logs = [log] if isinstance(log, (str, Path)) else list(log)
+    cols = np.concatenate([inertia_columns(nominal.machine, s.q, nominal.m_L if s.m_L is None
+                                           else s.m_L) for s in sigs])
     names = (*INERTIA_GROUPS, "k_Icb")
     fitted = cols @ np.array([result.value(n) for n in names])
     nominal_I = cols.sum(axis=1)
     return {
-        "log": str(log), "samples": int(signals.t.size),
-        "duration_s": float(signals.t[-1] - signals.t[0]),
+        "log": str(logs[0]) if len(logs) == 1 else [str(x) for x in logs],
+        "payload_1000kg": [nominal.m_L if s.m_L is None else s.m_L for s in sigs],
+        "samples": int(sum(s.t.size for s in sigs)),
+        "duration_s": float(sum(s.t[-1] - s.t[0] for s in sigs)),
         "estimates": {n: {"value": e.value, "std_error": e.std_error if math.isfinite(
             e.std_error) else None, "nominal": e.nominal, "identifiable": e.identifiable,
             "unit": e.unit} for n, e in result.estimates.items()},
@@ -114,10 +148,17 @@ def format_table(rep: dict[str, Any]) -> str:
         lines.append(f"{q['equation']}: RMS {q['rms']:.3g}, R^2 {q['r2']:.5f}; held out: RMS "
                      f"{q['rms_holdout']:.3g}, R^2 {q['r2_holdout']:.5f} ({q['windows']} "
                      "windows fitted)")
+    for pr in rep.get("prediction", {}).get("logs", ()):
+        lines.append(f"predicted on the last {rep['prediction']['holdout_s']:g} s of "
+                     f"{Path(pr['log']).name} (not fitted): omega RMS "
+                     f"{pr['rms_omega_rad_s']:.3g} rad/s (span {pr['omega_span_rad_s']:.3g}), "
+                     f"P_L RMS {pr['rms_P_L_bar']:.3g} bar (span {pr['P_L_span_bar']:.3g})")
     return "\n".join(lines)
 
 
-def _plots(result: Any, folder: Path) -> list[Path]:
+def _plots(result: Any, predictions: list[tuple[str, Any]], folder: Path) -> list[Path]:
+    """residuals.png (each equation's residual per window) and, with a held-out tail,
+    prediction.png (predicted against measured omega and P_L there, one column per log)."""
     from hil.commands import lab
 
     if not lab.installed("matplotlib"):
@@ -132,21 +173,45 @@ def _plots(result: Any, folder: Path) -> list[Path]:
         ax.plot(t, r, ".", ms=2)
         ax.set_ylabel(f"{key} residual")
         ax.grid(True, alpha=0.3)
-    axes[-1].set_xlabel("t [s]")
+    axes[-1].set_xlabel("t [s] (the logs one after the other)")
     fig.suptitle("hil identify: residual per window (held-out windows included)")
     path = folder / "residuals.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    return [path]
+    out = [path]
+    if predictions:
+        fig, axes = plt.subplots(2, len(predictions), figsize=(6 * len(predictions), 6),
+                                 squeeze=False, sharex="col")
+        for col, (name, pr) in enumerate(predictions):
+            for row, (meas, pred, label) in enumerate((
+                    (pr.omega, pr.omega_pred, f"omega [rad/s] (RMS {pr.rms_omega:.2g})"),
+                    (pr.P_L, pr.P_L_pred, f"P_L [bar] (RMS {pr.rms_P_L:.2g})"))):
+                ax = axes[row][col]
+                ax.plot(pr.t, meas, lw=0.8, label="measured")
+                ax.plot(pr.t, pred, lw=1.2, label="predicted")
+                ax.set_ylabel(label)
+                ax.grid(True, alpha=0.3)
+            axes[0][col].set_title(name, fontsize=9)
+            axes[0][col].legend(loc="best", fontsize=8)
+            axes[1][col].set_xlabel("t [s]")
+        fig.suptitle("hil identify: the identified model on each log's held-out tail "
+                     "(not fitted)")
+        path = folder / "prediction.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        out.append(path)
+    return out
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
+    import dataclasses
+
     import numpy as np
 
     from hil.common.outputs import atomic_text, check_output_dir, check_output_file
     from hil.identify.logsignals import decode_log, log_signals
     from hil.identify.machinefile import write_machine
-    from plant_emulator.identify import fit_with_delay
+    from plant_emulator.identify import fit_with_delay, predict
 
     if args.dbc is None:
         from dbc import DEFAULT_DBC
@@ -158,23 +223,37 @@ def cmd_identify(args: argparse.Namespace) -> int:
     if args.report is not None:
         check_output_dir(args.report, "--report")
     plant, nominal = _nominal(args)
-    log = decode_log(args.log, dbc_path)
+    masses = payloads(args, nominal.m_L)
+    logs = [decode_log(path, dbc_path) for path in args.log]
     from hil.can.dbc import load_cantools
 
     period = load_cantools(dbc_path).get_message_by_name("SWING_STATE").cycle_time / 1000.0
+
+    def signals_for(d: float) -> list[Any]:
+        return [dataclasses.replace(log_signals(lg, plant, period, d), m_L=m)
+                for lg, m in zip(logs, masses, strict=True)]
+
     # the valve command's delay from its logged time to the valve: one period before to two
     # after, in half periods, then refined (plant_emulator.identify.fit_with_delay)
     delays = np.arange(-DELAY_SPAN_PERIODS[0], DELAY_SPAN_PERIODS[1] + 0.25, 0.5) * period
-    result, delay = fit_with_delay(lambda d: log_signals(log, plant, period, d), nominal,
-                                   delays)
-    signals = log_signals(log, plant, period, delay)
-    write_machine(args.out, result, nominal, args.log.name)
+    result, delay = fit_with_delay(signals_for, nominal, delays, holdout_tail_s=args.holdout_s)
+    signals = signals_for(delay)
+    write_machine(args.out, result, nominal, " + ".join(p.name for p in args.log))
     rep = report_dict(result, nominal, signals, args.log)
     rep["valve_delay_s"] = delay
+    predictions = []
+    if args.holdout_s > 0:
+        predictions = [(f"{path.name} ({m:g} t), last {args.holdout_s:g} s",
+                        predict(result, nominal, sig, args.holdout_s))
+                       for path, m, sig in zip(args.log, masses, signals, strict=True)]
+        rep["prediction"] = {"holdout_s": args.holdout_s, "logs": [
+            {"log": str(path), "rms_omega_rad_s": pr.rms_omega, "rms_P_L_bar": pr.rms_P_L,
+             "omega_span_rad_s": float(np.ptp(pr.omega)), "P_L_span_bar": float(np.ptp(pr.P_L))}
+            for path, (_, pr) in zip(args.log, predictions, strict=True)]}
     if args.report is not None:
         args.report.mkdir(parents=True, exist_ok=True)
         atomic_text(args.report / "identify.json", json.dumps(rep, indent=2) + "\n")
-        _plots(result, args.report)
+        _plots(result, predictions, args.report)
     if args.json:
         sys.stdout.write(json.dumps(rep, indent=2) + "\n")
     else:

@@ -27,15 +27,17 @@ def _truth_scales(k: tuple[float, ...]) -> dict[str, float]:
 
 
 def synthetic(k: dict[str, float], b_c: float, F_c: float, T_0: float, beta: float,
-              c_im: float, c_em: float, moving_links: bool = True
+              c_im: float, c_em: float, moving_links: bool = True, m_L: float | None = None
               ) -> tuple[ident.Signals, ident.Nominal]:
     """Signals generated from the model's own equations (eq. 1 solved for P_L, eq. 3 for the
-    flows), on analytic omega(t), q(t) and p1 + p2."""
+    flows), on analytic omega(t), q(t) and p1 + p2; ``m_L`` the payload (default the
+    nominal's), recorded in the signals."""
     p = load_plant_params()
     nominal = dataclasses.replace(ident.Nominal.from_plant(default_machine_truth(), p),
                                   omega_smooth=SMOOTH)
     true_m = ident.scaled_machine(nominal.machine, k)
-    m_L, D_mp, D_m, V0 = nominal.m_L, nominal.D_mp, nominal.D_m, nominal.V0
+    D_mp, D_m, V0 = nominal.D_mp, nominal.D_m, nominal.V0
+    m_L = nominal.m_L if m_L is None else m_L
 
     def omega(t: np.ndarray) -> np.ndarray:
         return 0.4 * np.sin(0.7 * t) + 0.15 * np.sin(2.3 * t + 0.4)
@@ -79,7 +81,8 @@ def synthetic(k: dict[str, float], b_c: float, F_c: float, T_0: float, beta: flo
     QL = PL_dot * V0 / (2 * beta) + D_m * w + c_t * PL  # Q_L = (Q1 + Q2)/2
     Qd = S_dot * V0 / beta + c_em * (S - 2 * nominal.p_ref)  # Q1 - Q2
     q, _ = links(t)
-    sig = ident.Signals(t, w, 0.5 * (S + PL), 0.5 * (S - PL), q, QL + 0.5 * Qd, QL - 0.5 * Qd)
+    sig = ident.Signals(t, w, 0.5 * (S + PL), 0.5 * (S - PL), q, QL + 0.5 * Qd, QL - 0.5 * Qd,
+                        m_L=m_L)
     return sig, nominal
 
 
@@ -125,12 +128,60 @@ def test_links_held_still_leave_the_inertia_groups_not_identifiable_at_nominal()
     assert fitted == pytest.approx(true, rel=1e-6)
 
 
+def test_two_payloads_separate_the_payload_term_one_payload_cannot() -> None:
+    """At one pose, one payload leaves I_c and I_cb as one number (k_Icb not identifiable
+    alone); two logs at different payloads, fitted together, give k_Icb back exactly (the
+    empty machine's groups still one number at one pose) and the friction as before."""
+    k = _truth_scales((1.2, 1.2, 1.2, 1.2, 0.8))
+    p = load_plant_params()
+    args = (k, 1.3 * p.b_c, 0.7 * p.F_c, 0.0, p.beta_e, p.C_im, p.C_em1)
+    loaded, nominal = synthetic(*args, moving_links=False, m_L=3.0)
+    empty, _ = synthetic(*args, moving_links=False, m_L=0.5)
+    one = ident.fit(loaded, nominal, window=100)
+    assert not one.estimates["k_Icb"].identifiable
+    both = ident.fit([loaded, empty], nominal, window=100)
+    e = both.estimates["k_Icb"]
+    assert e.identifiable and math.isfinite(e.std_error)
+    assert e.value == pytest.approx(0.8, rel=1e-6)
+    assert not any(both.estimates[n].identifiable for n in ident.INERTIA_GROUPS)
+    assert both.value("b_c") == pytest.approx(1.3 * p.b_c, rel=1e-6)
+    assert both.quality["eq1"].windows > one.quality["eq1"].windows  # both logs fitted
+    mid = both.residuals["eq1"][0]
+    assert np.all(np.diff(mid) > 0)  # the second log's windows after the first's
+
+
+def test_the_held_out_tail_is_not_fitted_and_is_predicted() -> None:
+    """``holdout_tail_s``: the last seconds change nothing in the fit (a wrong tail does not
+    move the estimates) and :func:`predict` integrates the identified model there: on
+    noise-free data it follows the measured omega and P_L; a wrong model drifts away."""
+    p = load_plant_params()
+    k = _truth_scales((1.1, 0.9, 1.0, 1.2, 0.8))
+    sig, nominal = synthetic(k, p.b_c, p.F_c, 0.0, p.beta_e, p.C_im, p.C_em1)
+    tail = 4.0
+    res = ident.fit(sig, nominal, window=100, rcond=ident.RCOND_NOISE_FREE, holdout_tail_s=tail)
+    spoilt = sig.p1.copy()
+    spoilt[sig.t > sig.t[-1] - tail + 0.2] += 50.0  # a tail no model explains
+    res_spoilt = ident.fit(dataclasses.replace(sig, p1=spoilt), nominal, window=100,
+                           rcond=ident.RCOND_NOISE_FREE, holdout_tail_s=tail)
+    for name in ("k_Icb", "b_c", "F_c", "beta_e", "C_im"):
+        assert res_spoilt.value(name) == pytest.approx(res.value(name), rel=1e-9), name
+    pr = ident.predict(res, nominal, sig, tail)
+    assert pr.t[0] >= sig.t[-1] - tail - DT and pr.t[-1] == sig.t[-1]
+    assert pr.rms_omega < 1e-3 * np.ptp(pr.omega)
+    assert pr.rms_P_L < 1e-3 * np.ptp(pr.P_L)
+    wrong = dataclasses.replace(res, estimates={**res.estimates, "b_c": dataclasses.replace(
+        res.estimates["b_c"], value=3 * p.b_c), "beta_e": dataclasses.replace(
+        res.estimates["beta_e"], value=0.5 * p.beta_e)})
+    bad = ident.predict(wrong, nominal, sig, tail)
+    assert bad.rms_omega > 10 * pr.rms_omega and bad.rms_P_L > 10 * pr.rms_P_L
+
+
 def test_too_short_and_non_uniform_data_are_refused_in_one_line() -> None:
     p = load_plant_params()
     sig, nominal = synthetic(_truth_scales((1.0,) * 5), p.b_c, p.F_c, 0.0, p.beta_e, p.C_im,
                              p.C_em1)
     short = dataclasses.replace(sig, **{f.name: getattr(sig, f.name)[:50]
-                                        for f in dataclasses.fields(sig)})
+                                        for f in dataclasses.fields(sig) if f.name != "m_L"})
     with pytest.raises(ident.IdentifyError, match="too short"):
         ident.fit(short, nominal)
     t = sig.t.copy()

@@ -50,17 +50,21 @@ def _identify(*args: str) -> subprocess.CompletedProcess:
 def refusals(tmp_path_factory: pytest.TempPathFactory) -> dict[str, subprocess.CompletedProcess]:
     d = tmp_path_factory.mktemp("identify")
     out = str(d / "m.toml")
-    logs = {"short": _write_log(d / "short.log", 3.0, 300.0),
-            "saturated": _write_log(d / "sat.log", 12.0, 650.0),
-            "other": _write_log(d / "other.log", 1.0, 300.0, ids_shift=0x7)}
+    logs = {"short": [_write_log(d / "short.log", 3.0, 300.0)],
+            "saturated": [_write_log(d / "sat.log", 12.0, 650.0)],
+            "other": [_write_log(d / "other.log", 1.0, 300.0, ids_shift=0x7)]}
+    # several logs need each one's payload, one per log
+    logs["payloads"] = [*logs["short"], *logs["saturated"]]
+    logs["payload-count"] = [*logs["short"], "--payload-1000kg", "3", "0"]
     # one process for the three (each start imports python-can and cantools)
     code = ("import sys, json\nfrom hil.cli import main\nres = {}\n"
             "for k, p in json.loads(sys.argv[1]).items():\n"
-            "    try:\n        res[k] = main(['identify', p, '--out', sys.argv[2]])\n"
+            "    try:\n        res[k] = main(['identify', *p, '--out', sys.argv[2]])\n"
             "    except SystemExit as e:\n        res[k] = e.code\n"
             "    print('@@', k, res[k], file=sys.stderr, flush=True)\n")
-    proc = subprocess.run([sys.executable, "-c", code, json.dumps({k: str(v) for k, v in
-                                                                   logs.items()}), out],
+    proc = subprocess.run([sys.executable, "-c", code, json.dumps({k: [str(x) for x in v]
+                                                                   for k, v in logs.items()}),
+                           out],
                           capture_output=True, text=True, timeout=300)
     return {"proc": proc, "out": Path(out)}
 
@@ -69,6 +73,8 @@ def refusals(tmp_path_factory: pytest.TempPathFactory) -> dict[str, subprocess.C
     ("short", "too short to identify"),
     ("saturated", "saturated"),
     ("other", "frames is defined in DBC"),
+    ("payloads", "give each log's payload with --payload-1000kg"),
+    ("payload-count", "give one per log"),
 ])
 def test_a_log_that_cannot_be_fitted_gets_one_line(refusals, kind: str, words: str) -> None:
     err = refusals["proc"].stderr
