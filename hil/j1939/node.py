@@ -1,4 +1,5 @@
-"""A J1939 node: address claim (J1939-81), requests and acknowledgments, the transport
+"""A J1939 node: address claim and Commanded Address (J1939-81), requests and
+acknowledgments, the transport
 protocol (J1939-21: BAM to global, RTS/CTS to one destination) on its own thread.
 
 One node per process. The application talks to it through four calls, from any thread:
@@ -24,6 +25,7 @@ Timings and control bytes are J1939-21's and J1939-81's (docs/spec/j1939.md, "Ti
 from __future__ import annotations
 
 import logging
+import random
 import threading
 import time
 from collections import deque
@@ -37,7 +39,8 @@ from hil.can.routes import GLOBAL_ADDRESS, Routes, destination_of, j1939_id, pgn
 from hil.j1939.name import NAME_BYTES, J1939Name
 
 __all__ = [
-    "NULL_ADDRESS", "PGN_ACKNOWLEDGMENT", "PGN_ADDRESS_CLAIMED", "PGN_REQUEST", "PGN_TP_CM",
+    "NULL_ADDRESS", "PGN_ACKNOWLEDGMENT", "PGN_ADDRESS_CLAIMED", "PGN_COMMANDED_ADDRESS",
+    "PGN_REQUEST", "PGN_TP_CM",
     "PGN_TP_DT", "CanLink", "J1939Node", "Link", "NodeConfig", "Pdu", "let_pgns_through",
 ]
 
@@ -50,6 +53,10 @@ PGN_ACKNOWLEDGMENT = 0xE800  #: Acknowledgment (59392), J1939-21
 PGN_TP_CM = 0xEC00  #: transport protocol connection management (60416), J1939-21
 PGN_TP_DT = 0xEB00  #: transport protocol data transfer (60160), J1939-21
 NULL_ADDRESS = 0xFE  #: the source address of Cannot Claim (254), J1939-81
+#: Commanded Address (65240), J1939-81: the NAME of the node to move (8 bytes, little
+#: endian) and its new address (byte 9); 9 bytes, so it comes by the transport protocol
+PGN_COMMANDED_ADDRESS = 0xFED8
+COMMANDED_ADDRESS_BYTES = 9  #: NAME + new address
 
 # -- transport protocol (J1939-21, "Transport Protocol") ------------------------------------
 TP_RTS, TP_CTS, TP_EOM_ACK, TP_BAM, TP_ABORT = 16, 17, 19, 32, 255  #: TP.CM control bytes
@@ -73,6 +80,11 @@ ACKNOWLEDGE = b""
 # -- address claim (J1939-81) ---------------------------------------------------------------
 CLAIM_WAIT_S = 0.250  #: an address claimed is used after this long without contention
 CLAIM_PRIORITY = 6  #: Address Claimed and Request priority (J1939-81, J1939-21)
+#: J1939-81: a Cannot Claim that answers a Request for Address Claimed goes out after a
+#: pseudo-random delay of 0..255 steps of 0.6 ms (0..153 ms), so that several nodes without
+#: an address (all sending from the null address) do not collide
+CANNOT_CLAIM_DELAY_STEP_S = 0.6e-3
+CANNOT_CLAIM_DELAY_STEPS = 256
 
 _PAD = 0xFF  #: unused data bytes
 
@@ -214,6 +226,12 @@ class NodeConfig:
     cts_window_packets: int = 16
     #: answer a Request for an unsupported PGN sent to this node with a NACK (J1939-21)
     nack_unsupported: bool = True
+    #: take the address a Commanded Address (PGN 65240) for this NAME gives (J1939-81's
+    #: command configurable address); None: when the NAME is arbitrary-address capable
+    command_configurable: bool | None = None
+    #: seed of the pseudo-random delay before a Cannot Claim that answers a request
+    #: (None: the NAME, so that two nodes of different NAMEs wait differently)
+    delay_seed: int | None = None
 
     def __post_init__(self) -> None:
         lo, hi = self.address_range
@@ -223,6 +241,13 @@ class NodeConfig:
             raise ValueError(f"J1939 address range {lo}..{hi} not within 0..253")
         if not 1 <= self.cts_window_packets <= 255:
             raise ValueError(f"J1939 CTS window {self.cts_window_packets} not in 1..255")
+
+    @property
+    def accepts_commanded_address(self) -> bool:
+        """True when a Commanded Address for this NAME moves the node (J1939-81)."""
+        if self.command_configurable is None:
+            return self.name.arbitrary_address_capable
+        return self.command_configurable
 
 
 @dataclass
@@ -299,6 +324,11 @@ class J1939Node:
         self.state: str = "claiming"  #: "claiming" | "claimed" | "cannot_claim"
         self._claiming: int | None = None  #: the address being claimed (or held)
         self._claim_until = 0.0
+        #: when the delayed Cannot Claim that answers a Request goes out (None: none due)
+        self._cannot_claim_due: float | None = None
+        self._rng = random.Random(config.delay_seed if config.delay_seed is not None
+                                  else self._name)
+        self.commanded = 0  #: Commanded Address messages for this NAME that moved the node
         #: addresses claimed by other nodes -> their NAME
         self.peers: dict[int, int] = {}
         self._providers: dict[int, Callable[[int], bytes | None]] = {}
@@ -319,7 +349,8 @@ class J1939Node:
         self.tp_aborts = 0  #: TP sessions aborted (sent or received Abort, timeouts)
         self.callback_errors = 0  #: on_pgn / on_address / provide callbacks that raised
         self.begun = False
-        for pgn in (PGN_REQUEST, PGN_ADDRESS_CLAIMED, PGN_ACKNOWLEDGMENT, PGN_TP_CM, PGN_TP_DT):
+        for pgn in (PGN_REQUEST, PGN_ADDRESS_CLAIMED, PGN_ACKNOWLEDGMENT, PGN_TP_CM, PGN_TP_DT,
+                    PGN_COMMANDED_ADDRESS):
             self._listen(pgn)
 
     # ------------------------------------------------------------------ application API
@@ -413,6 +444,11 @@ class J1939Node:
             self._on_pdu(pdu, now)
         if self.state == "claiming" and self._claiming is not None and now >= self._claim_until:
             self._claimed(self._claiming)
+        due = self._cannot_claim_due
+        if due is not None and now >= due:
+            self._cannot_claim_due = None
+            if self.state == "cannot_claim":
+                self._send_cannot_claim()
         while self._outbox:
             pgn, data, dst, prio = self._outbox.popleft()
             if self.address is not None:
@@ -437,6 +473,8 @@ class J1939Node:
 
     def _next_deadline(self) -> float:
         t = [self._claim_until] if self.state == "claiming" else []
+        if self._cannot_claim_due is not None:
+            t.append(self._cannot_claim_due)
         t += [x[1] for x in self._timers if x[1] is not None]
         t += [s.deadline for s in self._tx_cm.values()]
         t += [s.deadline for s in self._rx.values()]
@@ -470,6 +508,7 @@ class J1939Node:
     def _claim(self, address: int, now: float) -> None:
         self._claiming = address
         self._claim_until = now + CLAIM_WAIT_S
+        self._cannot_claim_due = None
         changed = self.address is not None or self.state != "claiming"
         self.address, self.state = None, "claiming"
         self.link.set_address(address)
@@ -491,10 +530,37 @@ class J1939Node:
         self._claiming = None
         self.address, self.state = None, "cannot_claim"
         self.link.set_address(None)
-        self._send(PGN_ADDRESS_CLAIMED, self.config.name.to_bytes(), NULL_ADDRESS,
-                   GLOBAL_ADDRESS, CLAIM_PRIORITY)
+        self._send_cannot_claim()
         log.error("J1939: cannot claim an address (%s); NAME 0x%016X", why, self._name)
         self._notify_address()
+
+    def _send_cannot_claim(self) -> None:
+        self._send(PGN_ADDRESS_CLAIMED, self.config.name.to_bytes(), NULL_ADDRESS,
+                   GLOBAL_ADDRESS, CLAIM_PRIORITY)
+
+    def _on_commanded_address(self, pdu: Pdu, now: float) -> None:
+        """Commanded Address (J1939-81): a node commanded to a new address claims it, when
+        the NAME in the message is its own and it is command configurable; the claim then
+        runs as any other (250 ms, contention by NAME)."""
+        d = pdu.data
+        if len(d) < COMMANDED_ADDRESS_BYTES or int.from_bytes(d[:NAME_BYTES],
+                                                              "little") != self._name:
+            return
+        new = d[NAME_BYTES]
+        if not self.config.accepts_commanded_address:
+            log.warning("J1939: Commanded Address 0x%02X from 0x%02X ignored: this node is "
+                        "not command configurable (docs/spec/j1939.md)", new, pdu.source)
+            return
+        if new >= NULL_ADDRESS:
+            log.warning("J1939: Commanded Address 0x%02X from 0x%02X ignored: not a node "
+                        "address (0..253)", new, pdu.source)
+            return
+        if new == self._claiming and self.state != "cannot_claim":
+            return  # there already (or claiming it)
+        self.commanded += 1
+        log.info("J1939: commanded to address 0x%02X by 0x%02X", new, pdu.source)
+        self.peers.pop(new, None)  # whoever held it answers our claim if its NAME wins
+        self._claim(new, now)
 
     def _free_address(self) -> int | None:
         lo, hi = self.config.address_range
@@ -543,8 +609,9 @@ class J1939Node:
         to_us = pdu.destination != GLOBAL_ADDRESS
         if pgn == PGN_ADDRESS_CLAIMED:
             if self.state == "cannot_claim":
-                self._send(PGN_ADDRESS_CLAIMED, self.config.name.to_bytes(), NULL_ADDRESS,
-                           GLOBAL_ADDRESS, CLAIM_PRIORITY)
+                if self._cannot_claim_due is None:  # after the pseudo-random delay
+                    self._cannot_claim_due = now + CANNOT_CLAIM_DELAY_STEP_S * (
+                        self._rng.randrange(CANNOT_CLAIM_DELAY_STEPS))
             elif self._claiming is not None:
                 self._send_claim(self._claiming)
             return
@@ -584,6 +651,8 @@ class J1939Node:
             return
         if pdu.pgn == PGN_REQUEST:
             self._on_request(pdu, now)
+        elif pdu.pgn == PGN_COMMANDED_ADDRESS:
+            self._on_commanded_address(pdu, now)
         elif pdu.pgn == PGN_TP_CM and not self.link.carries_tp:
             self._on_tp_cm(pdu, now)
         elif pdu.pgn == PGN_TP_DT and not self.link.carries_tp:
@@ -750,6 +819,10 @@ class J1939Node:
                 size = r.size.to_bytes(2, "little")
                 self._send(PGN_TP_CM, bytes([TP_EOM_ACK, *size, r.packets, _PAD])
                            + _pgn_bytes(r.pgn), self.address, r.source, TP_PRIORITY)
-            self._deliver(Pdu(r.pgn, data, r.source, r.destination))
+            pdu = Pdu(r.pgn, data, r.source, r.destination)
+            if r.pgn == PGN_COMMANDED_ADDRESS:
+                self._on_commanded_address(pdu, now)
+            else:
+                self._deliver(pdu)
         elif r.destination != GLOBAL_ADDRESS and r.next_packet > r.window_end:
             self._send_cts(r, 0xFF, now)

@@ -21,6 +21,7 @@ from hil.j1939.node import (
     NULL_ADDRESS,
     PGN_ACKNOWLEDGMENT,
     PGN_ADDRESS_CLAIMED,
+    PGN_COMMANDED_ADDRESS,
     PGN_REQUEST,
     PGN_TP_CM,
     PGN_TP_DT,
@@ -28,6 +29,7 @@ from hil.j1939.node import (
     CanLink,
     J1939Node,
     NodeConfig,
+    Pdu,
 )
 
 PGN_SOFT = 65242  # Software Identification (J1939-71)
@@ -401,3 +403,150 @@ def test_an_abort_from_the_receiver_ends_the_session() -> None:
         assert m.frames() == [] and m.node.tp_aborts == 1
     finally:
         m.close()
+
+
+class FakeLink:
+    """A link the test feeds by hand and that records every PDU sent, with the clock's time."""
+
+    carries_tp = False
+
+    def __init__(self, clock: Clock) -> None:
+        self.clock = clock
+        self.inbox: list[Pdu] = []
+        self.sent: list[tuple[float, int, bytes, int, int]] = []  # (t, pgn, data, src, dst)
+
+    def open(self, wake) -> None:
+        pass
+
+    def receive(self) -> list[Pdu]:
+        out, self.inbox = self.inbox, []
+        return out
+
+    def send(self, pgn: int, data: bytes, source: int, destination: int,
+             priority: int) -> None:
+        self.sent.append((self.clock(), pgn, bytes(data), source, destination))
+
+    def set_address(self, address: int | None) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _cannot_claim_node(name: J1939Name) -> tuple[J1939Node, FakeLink, Clock]:
+    """A node that lost 0x21 to a lower NAME and cannot take another (not AAC)."""
+    clock = Clock()
+    link = FakeLink(clock)
+    node = J1939Node(NodeConfig(name, 0x21), link, clock=clock)
+    node.begin(0.0)
+    link.inbox.append(Pdu(PGN_ADDRESS_CLAIMED, J1939Name(identity_number=1).to_bytes(), 0x21,
+                          0xFF))
+    node.poll(0.01)
+    assert node.state == "cannot_claim"
+    assert link.sent[-1][1:4] == (PGN_ADDRESS_CLAIMED, name.to_bytes(), NULL_ADDRESS)
+    link.sent.clear()
+    return node, link, clock
+
+
+def _delay_of_answer(name: J1939Name, *, requests: int = 1) -> float:
+    """When (after the Request) the node's Cannot Claim answering it goes out [s]."""
+    node, link, clock = _cannot_claim_node(name)
+    t0 = clock.t = 1.0
+    for _ in range(requests):
+        link.inbox.append(Pdu(PGN_REQUEST, PGN_ADDRESS_CLAIMED.to_bytes(3, "little"), 0x30,
+                              0xFF))
+    node.poll(clock.t)
+    while not link.sent and clock.t < t0 + 0.2:
+        clock.t = round(clock.t + 0.0003, 7)  # half a 0.6 ms step
+        node.poll(clock.t)
+    assert len(link.sent) == 1, link.sent  # one answer, also to two requests in a row
+    t, pgn, data, src, dst = link.sent[0]
+    assert (pgn, data, src, dst) == (PGN_ADDRESS_CLAIMED, name.to_bytes(), NULL_ADDRESS, 0xFF)
+    assert node._next_deadline() >= clock.t  # nothing more due
+    return t - t0
+
+
+def test_cannot_claim_answers_a_request_after_a_pseudo_random_delay() -> None:
+    names = [J1939Name(identity_number=i, function=0x81) for i in range(12)]
+    delays = [_delay_of_answer(n) for n in names]
+    for d in delays:  # J1939-81: 0..255 steps of 0.6 ms, at most 153 ms
+        assert 0.0 <= d <= 0.153 + 1e-9
+        assert abs(d / 0.6e-3 - round(d / 0.6e-3)) < 0.51  # on the 0.3 ms poll grid
+    assert len({round(d, 4) for d in delays}) >= 8  # NAMEs wait differently: no collision
+    assert max(delays) > 0.01  # not at once
+    assert _delay_of_answer(names[3]) == delays[3]  # seeded by the NAME: the same again
+    assert _delay_of_answer(names[5], requests=2) == delays[5]
+
+
+def test_commanded_address_from_the_other_stack_moves_us(channel: str,
+                                                         node_bus: can.BusABC) -> None:
+    peer = Peer(channel)
+    node = make_node(node_bus)
+    try:
+        node.start()
+        assert wait_for(lambda: node.state == "claimed" and node.address == 0x21)
+        ca = peer.add_ca(j1939.Name(identity_number=7), 0x30)
+        assert wait_for(lambda: ca.state == j1939.ControllerApplication.State.NORMAL)
+        other = J1939Name(identity_number=0x999, function=0x81, arbitrary_address_capable=True)
+        # Commanded Address (PGN 65240, PDU2: BAM) for another NAME: nothing changes
+        ca.send_pgn(0, 0xFE, 0xD8, 6, list(other.to_bytes() + bytes([0x55])))
+        time.sleep(0.8)  # a 9-byte BAM: 2 packets 50 ms apart
+        assert node.address == 0x21 and node.commanded == 0
+        ca.send_pgn(0, 0xFE, 0xD8, 6, list(OURS.to_bytes() + bytes([0x42])))
+        assert wait_for(lambda: node.commanded == 1)
+        assert wait_for(lambda: node.state == "claimed" and node.address == 0x42)
+        assert peer.received(PGN_ADDRESS_CLAIMED, 0x42) == [OURS.to_bytes()]
+        assert node.send_pgn(0xFF10, b"\0" * 8)
+        assert wait_for(lambda: peer.received(0xFF10, 0x42))  # our frames from the new one
+    finally:
+        node.close()
+        peer.close()
+
+
+def _commanded(name: J1939Name, new: int) -> Pdu:
+    return Pdu(PGN_COMMANDED_ADDRESS, name.to_bytes() + bytes([new]), 0x30, 0xFF)
+
+
+@pytest.mark.parametrize(("capable", "configurable", "moves"), [
+    (True, None, True), (False, None, False), (False, True, True), (True, False, False)])
+def test_commanded_address_only_moves_a_command_configurable_node(
+        capable: bool, configurable: bool | None, moves: bool) -> None:
+    clock = Clock()
+    link = FakeLink(clock)
+    name = J1939Name(identity_number=0x77, function=0x81, arbitrary_address_capable=capable)
+    node = J1939Node(NodeConfig(name, 0x21, command_configurable=configurable), link,
+                     clock=clock)
+    node.begin(0.0)
+    node.poll(0.3)
+    assert node.address == 0x21
+    link.sent.clear()
+    link.inbox.append(_commanded(name, 0x44))
+    link.inbox.append(_commanded(name, NULL_ADDRESS))  # not a node address: ignored
+    node.poll(0.31)
+    if moves:
+        assert [s[1:4] for s in link.sent] == [(PGN_ADDRESS_CLAIMED, name.to_bytes(), 0x44)]
+        assert node.state == "claiming" and node.address is None
+        node.poll(0.31 + 0.25)
+        assert node.address == 0x44 and node.commanded == 1
+    else:
+        assert link.sent == [] and node.address == 0x21 and node.commanded == 0
+
+
+def test_a_commanded_node_without_an_address_claims_the_commanded_one() -> None:
+    name = J1939Name(identity_number=0x78, function=0x81)
+    clock = Clock()
+    link = FakeLink(clock)
+    # not AAC, but configured command configurable: out of Cannot Claim to the new address
+    node = J1939Node(NodeConfig(name, 0x21, command_configurable=True), link, clock=clock)
+    node.begin(0.0)
+    link.inbox.append(Pdu(PGN_ADDRESS_CLAIMED, J1939Name(identity_number=1).to_bytes(), 0x21,
+                          0xFF))
+    node.poll(0.01)
+    assert node.state == "cannot_claim"
+    link.inbox.append(Pdu(PGN_REQUEST, PGN_ADDRESS_CLAIMED.to_bytes(3, "little"), 0x30, 0xFF))
+    node.poll(0.02)  # a delayed Cannot Claim is due...
+    link.inbox.append(_commanded(name, 0x45))
+    node.poll(0.03)  # ...but the command came first: no Cannot Claim any more
+    node.poll(0.3)
+    assert node.address == 0x45 and node.state == "claimed"
+    assert not [s for s in link.sent if s[3] == NULL_ADDRESS and s[0] > 0.01]
