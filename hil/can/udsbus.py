@@ -14,11 +14,27 @@ websocket server (milliseconds of jitter). This interface is registered through 
 
 How: each bus object binds a Unix datagram socket (mode 0600) in the channel's folder
 (``$SWINGHIL_BUS_DIR`` or ``$XDG_RUNTIME_DIR/swing-hil-bus`` or ``/tmp/swing-hil-bus-<uid>``,
-then ``<channel>/``, both created with mode 0700), and a send is one ``sendto`` per other
-member (non-blocking: a member that does not read loses frames, it never stalls the sender;
-counted in :attr:`SwingHilBus.dropped`). Members are found by listing the folder, cached
-until the folder changes. A member that died leaves its socket file; the first send that
-finds nobody behind it removes it. No network, no port, nothing leaves the machine.
+then ``<channel>/``, both created with mode 0700), and keeps one socket connected to each
+other member; a send is one non-blocking ``send`` per member. No network, no port, nothing
+leaves the machine.
+
+Bursts: the kernel queues at most ``net.unix.max_dgram_qlen`` datagrams (10 by default) for
+one receiving socket, fewer than a DAQ list's DTOs of one tick, a block-mode UPLOAD or a BAM.
+A frame a member's full queue refuses is kept in the sender's *backlog* of that member (at
+most :data:`BACKLOG_FRAMES`, in order: while a backlog holds frames every new one for that
+member joins it), and the bus's flush thread sends the backlog as the member reads (it
+waits in ``poll`` for the connected socket to become writable, which the kernel signals when
+the member takes a datagram). So a member that reads at its own pace loses nothing of a
+burst, the frames arrive in the order sent, and ``send`` never waits: a member whose backlog
+is full loses the frame, counted in :attr:`SwingHilBus.dropped`.
+
+Members: the channel folder holds a member counter, ``.members`` (8 bytes, mode 0600), that
+each new member increments (under ``flock``) once its socket is bound. Every member maps it
+into memory and compares it at each send with the value it last listed the folder at, a
+memory read and no system call (a ``stat`` of the folder per frame would be one in every
+200 Hz tick): a member that joined is sent to from the next frame on. A member that left or
+died is found by its connected socket: the send says nobody is there (a member that died
+leaves its socket file; the first connect or send that finds nobody behind it removes it).
 
 Only the user's own folders are joined: in a shared temp folder another user could create
 ``swing-hil-bus-<uid>/<channel>`` first, open to everyone, and then read every frame sent on
@@ -39,6 +55,8 @@ from __future__ import annotations
 import collections
 import contextlib
 import errno
+import fcntl
+import mmap
 import os
 import re
 import select
@@ -46,6 +64,7 @@ import socket
 import stat
 import struct
 import tempfile
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -66,6 +85,23 @@ DIR_MODE = 0o700
 SOCKET_MODE = 0o600
 #: permission bits that let another user into a folder: group or world write
 _FOREIGN_WRITE = stat.S_IWGRP | stat.S_IWOTH
+#: frames kept for one member whose socket queue is full, at most (the module docstring):
+#: room for a BAM (255 packets, J1939-21), a block-mode UPLOAD (37 packets) and 100 ticks of
+#: a DAQ list of all 17 measurement objects (17 DTOs a tick) together
+BACKLOG_FRAMES = 4096
+#: the member counter's file in the channel folder (module docstring)
+MEMBERS_FILE = ".members"
+_COUNTER = struct.Struct("<Q")  #: the member counter: u64, little-endian
+#: [ms] the flush thread's poll of the backlogged members' sockets: the kernel wakes it when a
+#: member reads; the timeout is a fallback for kernels that do not signal it
+_FLUSH_POLL_MS = 100
+#: [s] how long :meth:`SwingHilBus.shutdown` lets members take their backlog without progress
+_SHUTDOWN_FLUSH_S = 0.1
+#: errors of a send or connect that mean nobody is bound to the member's socket any more
+_GONE = (errno.ECONNREFUSED, errno.ENOENT, errno.ENOTSOCK, errno.ECONNRESET, errno.ENOTCONN,
+         errno.EDESTADDRREQ)
+#: errors that mean the member's queue (or this socket's send buffer) is full for now
+_FULL = (errno.EAGAIN, errno.EWOULDBLOCK, errno.ENOBUFS)
 
 
 def bus_root() -> Path:
@@ -113,6 +149,23 @@ def _own_folder(folder: Path, create: bool = True) -> None:
         raise _refusal(folder, f"has mode {stat.S_IMODE(st.st_mode):04o} (others may write)")
 
 
+def _join(path: Path) -> mmap.mmap:
+    """Increment the channel's member counter at ``path`` (created, mode 0600, if missing;
+    ``flock`` keeps two joining members from one value) and map it for reading."""
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), SOCKET_MODE)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        try:
+            old = os.pread(fd, _COUNTER.size, 0)
+            count = _COUNTER.unpack(old)[0] if len(old) == _COUNTER.size else 0
+            os.pwrite(fd, _COUNTER.pack((count + 1) % (1 << 64)), 0)
+        finally:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        return mmap.mmap(fd, _COUNTER.size, mmap.MAP_SHARED, mmap.PROT_READ)
+    finally:
+        os.close(fd)
+
+
 def pack(msg: Message, timestamp: float | None = None) -> bytes:
     """One frame as a datagram (see the module docstring); ``timestamp`` replaces the
     message's own (the bus stamps the send time, as python-can's virtual bus does)."""
@@ -135,6 +188,42 @@ def unpack(data: bytes, channel: str) -> Message | None:
                    data=data[_HEADER.size:], channel=channel, is_rx=True, check=False)
 
 
+class _Peer:
+    """Another member: a non-blocking socket connected to its socket file, and the frames
+    its full queue has not taken yet (oldest first)."""
+
+    __slots__ = ("backlog", "path", "sock")
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        try:
+            self.sock.connect(path)
+        except OSError:
+            self.sock.close()
+            raise
+        self.backlog: collections.deque[bytes] = collections.deque()
+
+    def flush(self) -> bool:
+        """Send the backlog until the member's queue is full; False if the member is gone."""
+        backlog, send = self.backlog, self.sock.send
+        while backlog:
+            try:
+                send(backlog[0])
+            except BlockingIOError:
+                return True
+            except OSError as exc:
+                if exc.errno in _GONE:
+                    return False
+                if exc.errno in _FULL:
+                    return True
+                # anything else is this frame's fault (as the sender's send would have
+                # raised it): it is dropped so that the rest can go
+            backlog.popleft()
+        return True
+
+
 class SwingHilBus(BusABC):
     """A CAN bus among the processes of one machine (see the module docstring).
 
@@ -146,11 +235,14 @@ class SwingHilBus(BusABC):
         preserve_timestamps: send the message's own timestamp instead of the send time
             (``time.time()``, what receivers use as the arrival time; python-can's virtual
             bus has the same option).
+        backlog_frames: frames kept for one member whose queue is full, at most
+            (:data:`BACKLOG_FRAMES`; the module docstring).
     """
 
     def __init__(self, channel: Any = "default", receive_own_messages: bool = False,
                  can_filters: Any = None, bus_dir: str | Path | None = None,
-                 preserve_timestamps: bool = False, **kwargs: Any) -> None:
+                 preserve_timestamps: bool = False, backlog_frames: int = BACKLOG_FRAMES,
+                 **kwargs: Any) -> None:
         name = str(channel if channel is not None else "default")
         if not _CHANNEL.match(name):
             raise can.CanInitializationError(
@@ -178,51 +270,129 @@ class SwingHilBus(BusABC):
         self._own = receive_own_messages
         self._preserve = preserve_timestamps
         self._own_queue: collections.deque[Message] = collections.deque()
-        self._peers: list[str] = []
-        self._dir_mtime = -1
-        self.dropped = 0  #: frames a member could not take (its queue was full)
+        self._backlog_max = max(0, int(backlog_frames))
+        self._peers: dict[str, _Peer] = {}
+        self._members_seen = b""  #: the member counter when the folder was last listed
+        self._lock = threading.Lock()  # the peers and their backlogs: senders and flusher
+        # the flush thread's wake-up: a byte when a backlog starts (a pipe, so that the
+        # thread waits in one poll for it and for the backlogged members' sockets)
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
+        self._woken = False  #: a wake-up byte is in the pipe (not yet read by the thread)
+        self._closing = False
+        self.dropped = 0  #: frames a member could not take (its queue and backlog were full)
         self.channel_info = f"swinghil channel {name} ({self._dir})"
         self._name = name
+        try:
+            self._counter = _join(self._dir / MEMBERS_FILE)
+        except OSError as exc:
+            self._sock.close()
+            with contextlib.suppress(OSError):
+                os.unlink(self._path)
+            raise can.CanInitializationError(
+                f"swinghil channel {name!r}: cannot use {self._dir / MEMBERS_FILE}: "
+                f"{exc.strerror}; remove it and start again") from None
         super().__init__(channel=name, can_filters=can_filters, **kwargs)
+        self._flusher = threading.Thread(target=self._flush_loop, daemon=True,
+                                         name=f"swinghil-flush-{name}")
+        self._flusher.start()
 
     # ------------------------------------------------------------------ members
-    def _members(self) -> list[str]:
+    def _refresh(self, seen: bytes) -> None:
+        """List the folder (the member counter reads ``seen``): connect to new members, drop
+        those whose file went. Under the lock."""
+        self._members_seen = seen
+        own = self._path.name
         try:
-            mtime = os.stat(self._dir).st_mtime_ns
+            names = {str(self._dir / f) for f in os.listdir(self._dir)
+                     if f.endswith(".sock") and f != own}
         except OSError:
-            return []
-        if mtime != self._dir_mtime:
-            own = self._path.name
-            with contextlib.suppress(OSError):
-                self._peers = [str(self._dir / f) for f in os.listdir(self._dir)
-                               if f.endswith(".sock") and f != own]
-            self._dir_mtime = mtime
-        return self._peers
+            return
+        for path in [p for p in self._peers if p not in names]:  # left: its file is gone
+            self._peers.pop(path).sock.close()
+        for path in names - self._peers.keys():
+            try:
+                self._peers[path] = _Peer(path)
+            except OSError as exc:
+                if exc.errno in _GONE:
+                    with contextlib.suppress(OSError):
+                        os.unlink(path)  # nobody is bound to it any more: a member that died
 
-    def _forget(self, peer: str) -> None:
+    def _forget(self, peer: _Peer) -> None:
+        """``peer`` is gone (nobody behind its socket file): close, remove. Under the lock."""
         with contextlib.suppress(OSError):
-            os.unlink(peer)  # nobody is bound to it any more: a member that died
-        with contextlib.suppress(ValueError):
-            self._peers.remove(peer)
+            os.unlink(peer.path)  # nobody is bound to it any more: a member that died
+        peer.sock.close()
+        self._peers.pop(peer.path, None)
+
+    def _put(self, peer: _Peer, data: bytes) -> bool:
+        """``data`` to ``peer``, or into its backlog (a full backlog drops it, counted);
+        False if the member is gone. Under the lock."""
+        backlog = peer.backlog
+        if not backlog:
+            try:
+                peer.sock.send(data)
+                return True
+            except BlockingIOError:
+                pass
+            except OSError as exc:
+                if exc.errno not in _FULL:
+                    if exc.errno in _GONE:
+                        return False
+                    raise can.CanOperationError(f"swinghil send to {peer.path}: {exc}"
+                                                ) from None
+            self._wake()
+        if len(backlog) < self._backlog_max:
+            backlog.append(data)
+        else:
+            self.dropped += 1  # the member reads too slowly even for the backlog
+        return True
+
+    def _wake(self) -> None:
+        """Wake the flush thread (one byte in its pipe until it reads it)."""
+        if not self._woken:
+            self._woken = True
+            with contextlib.suppress(OSError):  # full: a byte is there already
+                os.write(self._wake_w, b"!")
+
+    def _flush_loop(self) -> None:
+        """The flush thread: send the backlogs as their members read (module docstring)."""
+        poller = select.poll()
+        poller.register(self._wake_r, select.POLLIN)
+        while not self._closing:
+            with self._lock:
+                with contextlib.suppress(OSError):
+                    os.read(self._wake_r, 64)
+                self._woken = False
+                waiting = [p for p in list(self._peers.values()) if p.backlog]
+                for peer in waiting:
+                    if not peer.flush():
+                        self._forget(peer)
+                fds = [p.sock.fileno() for p in waiting if p.backlog and p.path in self._peers]
+            for fd in fds:
+                poller.register(fd, select.POLLOUT)
+            with contextlib.suppress(OSError, ValueError):  # a socket closed: look again
+                poller.poll(_FLUSH_POLL_MS if fds else None)
+            for fd in fds:
+                with contextlib.suppress(KeyError, ValueError, OSError):
+                    poller.unregister(fd)
+
+    def backlog(self) -> int:
+        """Frames waiting in this member's backlogs for members whose queue is full."""
+        with self._lock:
+            return sum(len(p.backlog) for p in self._peers.values())
 
     # ------------------------------------------------------------------ BusABC
     def send(self, msg: Message, timeout: float | None = None) -> None:
         data = pack(msg, None if self._preserve else time.time())
-        sendto = self._sock.sendto
-        for peer in list(self._members()):
-            try:
-                sendto(data, peer)
-            except (ConnectionRefusedError, FileNotFoundError):
+        with self._lock:
+            seen = self._counter[:_COUNTER.size]
+            if seen != self._members_seen:
+                self._refresh(seen)
+            gone = [peer for peer in self._peers.values() if not self._put(peer, data)]
+            for peer in gone:
                 self._forget(peer)
-            except BlockingIOError:
-                self.dropped += 1  # the member's queue is full: it loses this frame
-            except OSError as exc:
-                if exc.errno in (errno.ECONNREFUSED, errno.ENOENT, errno.ENOTSOCK):
-                    self._forget(peer)
-                elif exc.errno in (errno.EAGAIN, errno.ENOBUFS):
-                    self.dropped += 1
-                else:
-                    raise can.CanOperationError(f"swinghil send to {peer}: {exc}") from None
         if self._own:
             own = unpack(data, self._name)
             if own is not None:
@@ -260,12 +430,35 @@ class SwingHilBus(BusABC):
         return self._sock.fileno()
 
     def shutdown(self) -> None:
+        """Leave the bus; members that are reading get their backlog first, as long as
+        they keep taking it (:data:`_SHUTDOWN_FLUSH_S` without progress ends the wait)."""
         if self._is_shutdown:
             return
+        left, since = self.backlog(), time.monotonic()
+        while left and time.monotonic() - since < _SHUTDOWN_FLUSH_S:
+            time.sleep(_SHUTDOWN_FLUSH_S / 20)
+            now_left = self.backlog()
+            if now_left < left:
+                left, since = now_left, time.monotonic()
+        self._closing = True
+        with self._lock:
+            self._woken = False
+            self._wake()
+        self._flusher.join(timeout=1.0)
+        for fd in (self._wake_r, self._wake_w):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        with self._lock:
+            self.dropped += sum(len(p.backlog) for p in self._peers.values())
+            for peer in self._peers.values():
+                peer.sock.close()
+            self._peers.clear()
         with contextlib.suppress(OSError):
             self._sock.close()
         with contextlib.suppress(OSError):
             os.unlink(self._path)
+        with contextlib.suppress(OSError, ValueError, BufferError):
+            self._counter.close()
         super().shutdown()
 
     @staticmethod

@@ -7,6 +7,7 @@ import signal
 import stat
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -14,7 +15,7 @@ import can
 import pytest
 
 from hil.can.codec import Codec
-from hil.can.udsbus import SwingHilBus, pack, unpack
+from hil.can.udsbus import BACKLOG_FRAMES, MEMBERS_FILE, SwingHilBus, pack, unpack
 
 
 @pytest.fixture
@@ -61,10 +62,76 @@ def test_a_dead_member_is_forgotten_and_a_full_one_never_blocks(bus_dir: Path) -
     for _ in range(5000):
         a.send(can.Message(arbitration_id=1, data=b"\x00" * 8))
     assert not dead.exists()
-    assert a.dropped > 0  # the slow member's queue filled: frames dropped, send went on
+    # the slow member's queue and then its backlog filled: frames dropped, send went on
+    assert a.dropped > 0 and a.backlog() == BACKLOG_FRAMES
     a.shutdown()
     slow.shutdown()
-    assert list((bus_dir / "d").iterdir()) == []
+    # no socket left; the member counter stays (a member joining later increments it)
+    assert [p.name for p in (bus_dir / "d").iterdir()] == [MEMBERS_FILE]
+
+
+def _numbered(i: int) -> can.Message:
+    return can.Message(arbitration_id=0x18EFF121, data=i.to_bytes(4, "little"))
+
+
+def test_a_burst_larger_than_the_kernels_queue_arrives_whole_and_in_order(
+        bus_dir: Path) -> None:
+    # the kernel queues 10 datagrams a receiving socket (net.unix.max_dgram_qlen): a BAM of
+    # 255 packets, a block upload or a tick's DTOs, sent at once to a member that reads
+    # later, used to lose all but those; the sender's backlog now holds the rest and its
+    # flush thread sends them as the member reads, whatever the sender does meanwhile
+    n = 1000
+    with SwingHilBus("burst") as tx, SwingHilBus("burst") as rx:
+        for i in range(n):
+            tx.send(_numbered(i))  # never waits: the member has not read anything yet
+        assert tx.dropped == 0 and tx.backlog() > 0
+        got = [rx.recv(10.0) for _ in range(n)]
+        assert all(m is not None for m in got)
+        assert [int.from_bytes(m.data, "little") for m in got] == list(range(n))
+        assert rx.recv(0.1) is None and tx.backlog() == 0 and tx.dropped == 0
+
+
+def test_a_sender_leaving_right_after_a_burst_lets_a_reading_member_take_it(
+        bus_dir: Path) -> None:
+    n = 500
+    got: list[int] = []
+    with SwingHilBus("leave") as rx:
+        tx = SwingHilBus("leave")
+
+        def read() -> None:
+            while len(got) < n and (m := rx.recv(10.0)) is not None:
+                got.append(int.from_bytes(m.data, "little"))
+
+        reader = threading.Thread(target=read)
+        for i in range(n):
+            tx.send(_numbered(i))
+        reader.start()
+        tx.shutdown()  # waits while the member takes the backlog
+        reader.join(20.0)
+        assert got == list(range(n)) and tx.dropped == 0
+
+
+def test_sends_look_at_no_folder_and_a_member_that_joins_gets_the_next_frame(
+        bus_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import hil.can.udsbus as udsbus
+
+    calls = []
+    for name in ("stat", "listdir", "lstat"):
+        real = getattr(os, name)
+        monkeypatch.setattr(udsbus.os, name, lambda *a, _r=real, _n=name, **k: (
+            calls.append(_n), _r(*a, **k))[1])
+    with SwingHilBus("peers") as tx, SwingHilBus("peers") as first:
+        tx.send(_numbered(0))  # the folder listed once: a member joined since tx did
+        del calls[:]
+        for i in range(1, 200):
+            tx.send(_numbered(i))
+        assert calls == []  # no system call on the folder in the 200 Hz tick's sends
+        with SwingHilBus("peers") as late:  # tx never reads: the member counter tells it
+            tx.send(_numbered(200))
+            got = late.recv(5.0)
+            assert got is not None and int.from_bytes(got.data, "little") == 200
+        assert [int.from_bytes(first.recv(5.0).data, "little") for _ in range(201)] == list(
+            range(201))
 
 
 def test_pack_round_trip_keeps_flags() -> None:
