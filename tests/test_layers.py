@@ -138,7 +138,7 @@ def test_the_controller_process_never_loads_plotting_or_web_code() -> None:
 #: with the Layout section of README.md and docs/spec/architecture.md ("Packages").
 HIL_SUBPACKAGES = ("common", "rt", "can", "faults", "runs", "service", "telemetry", "emulator",
                    "sim", "app", "harness", "bench", "deploy", "dashboard", "diag", "j1939",
-                   "uds", "xcp", "identify", "commands")
+                   "uds", "xcp", "identify", "testing", "commands")
 HIL_MAY_IMPORT: dict[str, frozenset[str]] = {
     "common": frozenset(),
     "rt": frozenset({"common"}),
@@ -162,6 +162,7 @@ HIL_MAY_IMPORT: dict[str, frozenset[str]] = {
     "uds": frozenset({"service", "can", "common"}),
     "xcp": frozenset({"service", "can", "common"}),
     "identify": frozenset({"can", "common"}),
+    "testing": frozenset({"harness", "diag", "runs", "faults", "can", "common"}),
     "commands": frozenset(HIL_SUBPACKAGES) - {"commands"},
     "cli": frozenset({"commands", "common"}),
 }

@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import can
+
 from controller.params import ControllerParams
 from hil.app import ServiceSetup, build_service
 from hil.can.codec import Codec
@@ -87,6 +89,7 @@ def run_cosim(
     on_tick: Callable[[TickRecord], None] | None = None,
     on_event: Callable[[str, dict[str, Any]], None] | None = None,
     on_service: Callable[[ControllerService], None] | None = None,
+    buses: tuple[can.BusABC, can.BusABC] | None = None,
 ) -> CosimResult:
     """Run ``scenario`` with the faults (module docstring); ``plant_hook(emulator, t)`` is
     called before each period's integration (plant faults change the plant there),
@@ -95,7 +98,11 @@ def run_cosim(
     once a simulated second; :attr:`CosimResult.complete` is then False); ``plan``: more
     faults of every kind (its plant faults change the plant at period boundaries);
     ``on_tick``, ``on_event``: also called with every tick record and service event
-    (telemetry); ``on_service(service)`` before it starts."""
+    (telemetry); ``on_service(service)`` before it starts; ``buses``: the (controller,
+    plant) nodes of the bus to run on, opened by the caller on one channel of an interface
+    whose receive returns at once what was sent (``swinghil``: a datagram is in the
+    receiver's socket when ``sendto`` returns), shut down here (default: an in-memory
+    channel, :mod:`hil.can.memorybus`)."""
     if plan is not None:
         plant_faults = (*plant_faults, *plan.frame)
         controller_faults = (*controller_faults, *plan.controller)
@@ -104,8 +111,8 @@ def run_cosim(
     folder.mkdir(parents=True, exist_ok=True)
     channel = f"cosim-{next(_channels)}-{id(folder)}"
     codec_p = Codec()
-    inner_c = MemoryBus(channel)  # the receivers drop foreign identifiers themselves
-    inner_p = MemoryBus(channel)
+    # the receivers drop foreign identifiers themselves
+    inner_c, inner_p = buses if buses is not None else (MemoryBus(channel), MemoryBus(channel))
     clock = VirtualClock()
     events: list[tuple[float, str, dict[str, Any]]] = []
 

@@ -1,0 +1,147 @@
+"""The swing-hil pytest plugin (registered by hil/testing/entry.py once asked for):
+
+- ``rig_config``: the :class:`~hil.testing.rig.RigConfig` of a test, from the command line
+  (``--hil-interface``, ``--hil-channel``, ``--hil-realtime``) and the test's
+  ``@pytest.mark.hil(scenario=..., params=..., sensors=..., machine=..., duration_s=...,
+  mode=..., seed=..., controller=...)`` (the nearest marker wins); override the fixture in a
+  conftest.py for a project's own defaults;
+- ``rig``: a :class:`~hil.testing.rig.Rig` of that configuration in the test's own temporary
+  folder on a bus channel of its own (so pytest-xdist workers never share one), closed when
+  the test ends however it ends (a failure, an error, Ctrl-C): its bus nodes shut down, its
+  channel folder removed, a real-time plant process ended;
+- ``--hil-report DIR``: each rig test's files and junit properties, one HTML summary per
+  session (hil/testing/report.py).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from hil.testing.rig import Rig, RigConfig, config_from
+
+__all__ = ["rig", "rig_config"]
+
+_PHASES = pytest.StashKey[dict[str, Any]]()
+#: the user property that marks a test as a rig test (its value: the rig's bus channel)
+RIG_PROPERTY = "hil_rig"
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line(
+        "markers", "hil(**config): the rig's configuration for this test (hil.testing.rig."
+        "RigConfig: scenario, params, controller, sensors, machine, seed, duration_s, mode, "
+        "interface, channel)")
+    report = config.getoption("hil_report", None)
+    if report:
+        config.pluginmanager.register(
+            _Summary(Path(report).resolve(), worker=hasattr(config, "workerinput")),
+            "swing_hil.summary")
+
+
+class _Summary:
+    """The session's rig tests for the HTML summary (on the controller, not on a worker)."""
+
+    def __init__(self, root: Path, worker: bool) -> None:
+        self.root = root
+        self.worker = worker
+        self.rows: dict[str, dict[str, Any]] = {}
+
+    def pytest_runtest_logreport(self, report: pytest.TestReport) -> None:
+        props = list(report.user_properties)
+        if not any(name == RIG_PROPERTY for name, _ in props):
+            return
+        row = self.rows.setdefault(report.nodeid, {"nodeid": report.nodeid, "outcome": "passed",
+                                                   "duration_s": 0.0, "message": "",
+                                                   "properties": []})
+        row["duration_s"] += report.duration
+        if report.failed:
+            row["outcome"] = "failed" if report.when == "call" else "error"
+            row["message"] = _crash_message(report)
+        elif report.skipped and row["outcome"] == "passed":
+            row["outcome"] = "skipped"
+        if report.when == "teardown":
+            row["properties"] = [(n, v) for n, v in props if n != RIG_PROPERTY]
+
+    def pytest_sessionfinish(self, session: pytest.Session) -> None:
+        if self.worker:  # pytest-xdist: the controller writes the summary of all workers
+            return
+        from hil.testing.report import NO_MATPLOTLIB, write_summary
+
+        notes = []
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            notes.append(NO_MATPLOTLIB)
+        self.root.mkdir(parents=True, exist_ok=True)
+        write_summary(self.root / "index.html", list(self.rows.values()), notes)
+
+
+def _crash_message(report: pytest.TestReport) -> str:
+    crash = getattr(report.longrepr, "reprcrash", None)
+    if crash is not None:
+        return str(crash.message)
+    return str(report.longreprtext).strip().splitlines()[-1:][0] if report.longreprtext else ""
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]
+                              ) -> Iterator[None]:
+    report = yield
+    item.stash.setdefault(_PHASES, {})[report.when] = report
+    return report
+
+
+@pytest.fixture
+def rig_config(request: pytest.FixtureRequest) -> RigConfig:
+    """The test's rig configuration (module docstring)."""
+    opt = request.config.getoption
+    base: dict[str, Any] = {}
+    if opt("hil_interface", None):
+        base["interface"] = opt("hil_interface")
+    if opt("hil_channel", None):
+        base["channel"] = opt("hil_channel")
+    if opt("hil_realtime", False):
+        base["mode"] = "realtime"
+    marks = [m.kwargs for m in reversed(list(request.node.iter_markers("hil")))]
+    for m in request.node.iter_markers("hil"):
+        if m.args:
+            raise pytest.UsageError(f"{request.node.nodeid}: @pytest.mark.hil takes keywords "
+                                    f"only (scenario=..., params=...), got {m.args!r}")
+    return config_from(RigConfig().with_(**base), marks)
+
+
+@pytest.fixture
+def rig(rig_config: RigConfig, request: pytest.FixtureRequest,
+        tmp_path: Path) -> Iterator[Rig]:
+    """A rig for this test (module docstring); closed after it, whatever happened."""
+    the_rig = Rig(rig_config, folder=tmp_path / "rig")
+    request.node.user_properties.append((RIG_PROPERTY, the_rig.channel))
+    try:
+        yield the_rig
+    finally:
+        try:
+            _report(request, the_rig)
+        finally:
+            the_rig.close()
+
+
+def _report(request: pytest.FixtureRequest, the_rig: Rig) -> None:
+    root = request.config.getoption("hil_report", None)
+    if not root:
+        return
+    from hil.testing.report import test_folder, write_test_report
+
+    phases = request.node.stash.get(_PHASES, {})
+    call = phases.get("call")
+    outcome = "passed" if call is None or call.passed else (
+        "skipped" if call.skipped else "failed")
+    message = _crash_message(call) if call is not None and call.failed else ""
+    folder = test_folder(Path(root).resolve(), request.node.nodeid)
+    with contextlib.suppress(OSError):
+        props = write_test_report(the_rig, folder, request.node.nodeid, outcome, message)
+        request.node.user_properties.extend(props)

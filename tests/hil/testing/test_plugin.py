@@ -1,0 +1,162 @@
+"""The swing-hil pytest plugin (hil/testing) run the way a user runs it: user test files
+through ``pytester`` (pytest's own fixture for testing plugins), in-process where nothing
+interrupts the run, in a child pytest where Ctrl-C is sent. The expectations are written here
+from the fault policy (docs/faults.md: a dropped SWING_STATE is stale after 3 cycles, SAFE at
+the next tick), not taken from a run."""
+
+from __future__ import annotations
+
+import json
+import re
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+from hil.can.udsbus import bus_root
+
+#: a user's test file: one passing and two failing rig tests on 2.5 s of paper-flat
+USER_TESTS = '''
+import pytest
+
+@pytest.mark.hil(duration_s=2.5)
+def test_drop_goes_safe(rig):
+    rig.inject("drop:SWING_STATE", at=2.0, duration=0.1)
+    rig.expect_state("ACTIVE", throughout=(0.1, 1.99))
+    rig.expect_state("SAFE", within_cycles=4, after=2.0)
+    rig.expect_signal("e_w", abs_max=1e-3, between=(0.5, 2.0))
+    rig.expect_no_reject()
+    rig.expect_dtc("swing_state_stale", after=2.0)
+    assert rig.status["state"] == 2  # the last CTRL_STATUS says SAFE
+
+@pytest.mark.hil(duration_s=2.5)
+def test_too_tight(rig):
+    rig.payload_step(at=1.0, delta_1000kg=2.0)
+    rig.expect_signal("e_w", abs_max=1e-6, between=(1.0, 2.5))
+
+@pytest.mark.hil(duration_s=2.5)
+def test_safe_too_soon(rig):
+    rig.inject("drop:SWING_STATE@2+0.1")
+    rig.expect_state("SAFE", within_cycles=1, after=2.0)
+'''
+
+
+def _channels(junit: Path) -> list[str]:
+    """The bus channel of each rig test (the junit property ``hil_rig``)."""
+    root = ET.parse(junit).getroot()
+    return [p.get("value", "") for p in root.iter("property") if p.get("name") == "hil_rig"]
+
+
+@pytest.fixture(scope="module")
+def user_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, Path]:
+    """USER_TESTS run once with -p swing_hil, a report folder and a junit file."""
+    mp = pytest.MonkeyPatch()
+    base = tmp_path_factory.mktemp("user")
+    try:
+        # a module-scoped run: pytester is function-scoped, so the plain pytest.main in a
+        # folder of its own (the same in-process run pytester's runpytest_inprocess does)
+        (base / "test_user.py").write_text(USER_TESTS)
+        mp.chdir(base)
+        junit = base / "junit.xml"
+        code = pytest.main(["-p", "swing_hil", "-p", "no:cacheprovider", "-q",
+                            "--hil-report", str(base / "report"), f"--junitxml={junit}",
+                            "-p", "no:xdist", "-p", "no:randomly", str(base / "test_user.py")])
+    finally:
+        mp.undo()
+    return code, base
+
+
+def test_inert_unless_asked_for(pytester: pytest.Pytester) -> None:
+    """Installed but not enabled: no rig fixture, no marker, nothing imported of the rig."""
+    pytester.makepyfile(
+        """
+        import sys
+        def test_no_rig(request):
+            assert "hil.testing.plugin" not in sys.modules
+            assert "rig" not in request.fixturenames
+        def test_uses_rig(rig):
+            pass
+        """)
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "-p", "no:xdist")
+    result.assert_outcomes(passed=1, errors=1)
+    result.stdout.fnmatch_lines(["*fixture 'rig' not found*"])
+    assert "--hil-report" in pytester.runpytest_subprocess("--help").stdout.str()
+
+
+def test_enabled_by_the_ini_option(pytester: pytest.Pytester) -> None:
+    pytester.makeini("[pytest]\nswing_hil = true\n")
+    pytester.makepyfile(
+        """
+        import pytest
+        @pytest.mark.hil(scenario="paper-slope", params="arc-paper", sensors="machine",
+                         duration_s=1.5, seed=3)
+        def test_config(rig, rig_config):
+            assert rig.config is rig_config
+            assert (rig_config.scenario, rig_config.params, rig_config.sensors) == (
+                "paper-slope", "arc-paper", "machine")
+            assert rig.scenario.duration_s == 1.5 and rig.scenario.sensors.sigma_omega > 0
+        def test_default(rig):
+            assert rig.config.mode == "lockstep" and rig.config.interface == "swinghil"
+        @pytest.mark.hil(scenairo="paper-flat")
+        def test_misspelt(rig):
+            pass
+        """)
+    result = pytester.runpytest_inprocess("-p", "no:cacheprovider", "-p", "no:xdist")
+    result.assert_outcomes(passed=2, errors=1)
+    result.stdout.fnmatch_lines(["*rig option 'scenairo'*did you mean 'scenario'*"])
+
+
+def test_passing_and_failing_user_tests(user_run: tuple[int, Path]) -> None:
+    code, base = user_run
+    assert code == pytest.ExitCode.TESTS_FAILED
+    root = ET.parse(base / "junit.xml").getroot()
+    cases = {c.get("name"): c for c in root.iter("testcase")}
+    assert set(cases) == {"test_drop_goes_safe", "test_too_tight", "test_safe_too_soon"}
+    assert cases["test_drop_goes_safe"].find("failure") is None
+    tight = cases["test_too_tight"].find("failure")
+    assert tight is not None
+    msg = tight.get("message", "")
+    # the time and the value where it failed, the bound, the window, the worst sample
+    assert re.search(r"\|e_w\| = [0-9.e-]+ at t = 1\.\d{3} s exceeds 1e-06", msg), msg
+    assert "in [1, 2.5] s" in msg and "the worst" in msg
+    soon = cases["test_safe_too_soon"].find("failure")
+    assert soon is not None
+    msg = soon.get("message", "")
+    # SAFE 3 cycles after the drop (stale after 3 cycles): 15 ms > 1 cycle, with the reason
+    assert "first SAFE at t = 2.015 s (reason: SWING_STATE stale)" in msg, msg
+    assert "3 cycles (15.0 ms) after 2 s > 1 cycles (5.0 ms); ACTIVE until then" in msg, msg
+
+
+def test_each_test_on_its_own_channel_left_behind_nowhere(user_run: tuple[int, Path]) -> None:
+    _code, base = user_run
+    channels = _channels(base / "junit.xml")
+    assert len(channels) == 3 and len(set(channels)) == 3
+    for ch in channels:
+        assert not (bus_root() / ch).exists(), ch
+
+
+def test_report_files_and_junit_properties(user_run: tuple[int, Path]) -> None:
+    _code, base = user_run
+    report = base / "report"
+    root = ET.parse(base / "junit.xml").getroot()
+    for case in root.iter("testcase"):
+        props = {p.get("name"): p.get("value") for p in case.iter("property")}
+        for key in ("hil_figure", "hil_metrics", "hil_can_log"):
+            path = Path(props[key])
+            assert path.is_file() and path.is_relative_to(report.resolve()), (key, path)
+        assert Path(props["hil_figure"]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        metrics = json.loads(Path(props["hil_metrics"]).read_text())
+        assert metrics["outcome"] == ("passed" if case.get("name") == "test_drop_goes_safe"
+                                      else "failed")
+        failed = [c for c in metrics["checks"] if c["failed_at"] is not None]
+        assert bool(failed) == (metrics["outcome"] == "failed")
+        # the CAN log, read back by python-can: the controller's CTRL_STATUS in it
+        import can
+
+        from hil.can.codec import Codec
+
+        ids = {m.arbitration_id for m in can.ASCReader(props["hil_can_log"])}
+        assert {Codec().frame_id(n) for n in ("CTRL_STATUS", "VALVE_CMD", "SWING_STATE")} <= ids
+    html = (report / "index.html").read_text()
+    assert html.count("<tr style=") == 3 and "1 passed" in html and "2 failed" in html
+    assert "test_too_tight" in html and "exceeds 1e-06" in html
