@@ -57,6 +57,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--j1939", action="store_true",
                    help="a J1939 node: claim the plant's address (0x11, J1939-81) before any "
                    "frame, follow the controller's claimed address (docs/spec/j1939.md)")
+    p.add_argument("--plant-config", type=Path, default=None, metavar="FILE",
+                   help="with --j1939: the plant node's NAME and addresses, a TOML file with a "
+                   "[j1939] table like hil/configs/plant_j1939.toml (the default)")
     add_fault_args(p)
     add_telemetry_arguments(p, default_on=False)
     p.set_defaults(func=cmd_emulator)
@@ -84,6 +87,11 @@ def cmd_emulator(args: argparse.Namespace) -> int:
 
         check_output_file(check_log_path(args.log), "--log")
     scenario = load_checked_scenario(args.scenario, args.dbc)
+    plant_cfg = None
+    if args.j1939:  # the NAME's file checked before anything opens
+        from hil.emulator.j1939 import load_plant_node_config
+
+        plant_cfg = load_plant_node_config(args.plant_config)
     sensors = None if args.sensors == "scenario" else sensor_preset(args.sensors)
     codec = Codec(args.dbc)
     plan = plant_side_plan(scenario, args.fault, codec)
@@ -104,14 +112,14 @@ def cmd_emulator(args: argparse.Namespace) -> int:
              "lockstep" if args.lockstep else "realtime", args.interface, args.channel,
              args.sensors)
     plant_node = None
-    if args.j1939:
-        from hil.emulator.j1939 import PLANT_NAME, PlantNode
+    if plant_cfg is not None:
+        from hil.emulator.j1939 import PlantNode
         from hil.j1939.kernel import KernelLink, kernel_j1939_available
 
         # on SocketCAN the kernel's J1939 stack where it has one, as the controller does
-        link = (KernelLink(args.channel, PLANT_NAME)
+        link = (KernelLink(args.channel, plant_cfg.name)
                 if args.interface == "socketcan" and kernel_j1939_available() else None)
-        plant_node = PlantNode(emu, bus, link=link)
+        plant_node = PlantNode(emu, bus, config=plant_cfg, link=link)
         plant_node.start()
     rc = 0
     try:
