@@ -147,6 +147,7 @@ def cmd_emulator(args: argparse.Namespace) -> int:
         "stopped_early": emu.stop_event.is_set(), "truth_rows": result.truth_rows,
         "send_errors": emu.send_errors, "realtime": result.realtime,
         "faults": result.faults, "write_error": write_error or None,
+        "actuation": result.actuation,
         "j1939": None if plant_node is None else {
             "address": plant_node.node.address, "state": plant_node.node.state,
             "frames_held": emu.held},

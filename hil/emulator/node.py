@@ -41,6 +41,7 @@ from hil.faults.inject import FaultInjectingBus
 from hil.faults.plan import FaultPlan, PlantFaults, SensorFaults, fault_record
 from hil.rt.clock import wall_to_clock
 from hil.rt.realtime import RealtimeReport, RealtimeSettings, realtime_setup
+from hil.rt.stats import Histogram
 from hil.runs.rowstream import RowStream
 from plant_emulator.plant import Plant, PlantTruth
 from plant_emulator.scenario import Scenario
@@ -71,6 +72,8 @@ class ValveInbox:
         self._arrived: deque[tuple[float, tuple[float, float]]] = deque()
         self.accepted = 0
         self.last_rx: float | None = None  #: time.monotonic() of the newest accepted one [s]
+        #: arrival (time.monotonic() [s]) of the command :meth:`take_arrived` last returned
+        self.taken_rx = 0.0
 
     def feed(self, msg: can.Message, t_rx: float) -> bool:
         """Decode one frame received at ``t_rx``; True if it was an accepted VALVE_CMD."""
@@ -126,7 +129,7 @@ class ValveInbox:
             return None
         cmd = None
         while q and q[0][0] <= t_mono:
-            cmd = q.popleft()[1]
+            self.taken_rx, cmd = q.popleft()
         if cmd is not None:
             self._pending = None
         return cmd
@@ -159,6 +162,59 @@ def sleep_until(deadline: float, stop: threading.Event, spin_s: float = 0.0003) 
 #: truth rows kept in memory (the newest; one minute at 200 Hz); the CSV holds them all
 KEEP_ROWS = 12_000
 
+#: sensor sets remembered to find the sample a VALVE_CMD answers (the newest sent before it
+#: arrived; a command is never more than a few periods late without the plant slipping)
+RECENT_SETS = 8
+
+
+class Actuation:
+    """Where the loop's delay goes, on the plant's side (real time): per sensor set, how long
+    after its sample instant (``t0 + k dt`` on the monotonic clock) it went out; per applied
+    VALVE_CMD, how long after the sample it answers it arrived, and the plant step it acts
+    from, in whole RK4 steps after that sample (lockstep: 0, the command acts at its sample).
+    The sample a command answers is the newest set sent before it arrived. docs/performance.md,
+    "Real time against lockstep", says what these figures explained."""
+
+    def __init__(self, plant_dt: float) -> None:
+        self.plant_dt = plant_dt
+        self.send_after_sample = Histogram()  #: set sent - its sample instant [s]
+        self.arrival_after_sample = Histogram()  #: VALVE_CMD arrival - its sample instant [s]
+        #: applied commands by the plant step they act from, in steps after their sample
+        self.steps: dict[int, int] = {}
+        self._sets: deque[tuple[float, float]] = deque(maxlen=RECENT_SETS)  # (sent, t [s])
+
+    def sent(self, t0: float, t: float, sent_mono: float) -> None:
+        """The set of plant time ``t`` [s] went out at ``sent_mono`` (clock origin ``t0``)."""
+        self._sets.append((sent_mono, t))
+        self.send_after_sample.add(max(sent_mono - (t0 + t), 0.0))
+
+    def applied(self, t0: float, t_apply: float, rx_mono: float) -> None:
+        """A command that arrived at ``rx_mono`` acts from the step at plant time
+        ``t_apply`` [s]."""
+        for sent_mono, t in reversed(self._sets):
+            if sent_mono <= rx_mono:
+                self.arrival_after_sample.add(max(rx_mono - (t0 + t), 0.0))
+                n = round((t_apply - t) / self.plant_dt)
+                self.steps[n] = self.steps.get(n, 0) + 1
+                return
+
+    def count(self, steps: int) -> None:
+        """A command applied ``steps`` plant steps after its sample (lockstep: 0)."""
+        self.steps[steps] = self.steps.get(steps, 0) + 1
+
+    def as_dict(self) -> dict[str, object]:
+        """For the plant's summary: the histograms in ms, the step counts by delay [ms]."""
+        total = sum(self.steps.values())
+        return {
+            "send_after_sample": self.send_after_sample.summary_ms(),
+            "arrival_after_sample": self.arrival_after_sample.summary_ms(),
+            "applied_after_sample_ms": {f"{n * self.plant_dt * 1e3:g}": c
+                                        for n, c in sorted(self.steps.items())},
+            "applied_after_sample_mean_ms": (sum(n * c for n, c in self.steps.items())
+                                             * self.plant_dt * 1e3 / total
+                                             if total else None),
+        }
+
 
 @dataclass
 class EmulatorResult:
@@ -184,6 +240,9 @@ class EmulatorResult:
     discarded_at_start: int = 0
     #: the truth CSV could not be written (a full disk): why, one line; the run stopped there
     write_error: str = ""
+    #: where the loop's delay went on the plant's side (:meth:`Actuation.as_dict`; None:
+    #: not known)
+    actuation: dict | None = None
 
 
 class Emulator:
@@ -259,6 +318,7 @@ class Emulator:
         self.discarded_at_start = 0
         self.slipped_s = 0.0  #: wall time the plant clock lost to slips [s]
         self.last_applied: tuple[float, float] | None = None
+        self.actuation = Actuation(self.plant.dt)
         self._created = time.perf_counter()
 
     # ------------------------------------------------------------------ frames
@@ -359,7 +419,10 @@ class Emulator:
                     )
                 self._send_period(k)  # the controller may have started late: resend
                 got = inbox.wait(self.bus, resend_after_s)
-            self._apply(inbox.take())
+            cmd = inbox.take()
+            if cmd is not None:
+                self.actuation.count(0)  # it acts at its own sample's instant
+            self._apply(cmd)
             self._record(inbox.accepted)
             if k < n:
                 self.plant.advance(self.period)
@@ -398,7 +461,9 @@ class Emulator:
             log.debug("dropped %d frames queued before the plant's start", stale)
         t0 = self.t0_mono = time.monotonic()
         k = 0
+        act = self.actuation
         self._send_period(0)
+        act.sent(t0, 0.0, self._sent_wall)
         self._record(inbox.accepted)
         while k < n and not self.stop_event.is_set():
             inbox.drain(self.bus)
@@ -410,11 +475,15 @@ class Emulator:
                 self.slips += 1
                 self.slipped_s += lost
             while k < n and t0 + self.plant.t + dt <= now:  # steps that have ended
-                self._apply(inbox.take_arrived(t0 + self.plant.t))
+                cmd = inbox.take_arrived(t0 + self.plant.t)
+                if cmd is not None:
+                    act.applied(t0, self.plant.t, inbox.taken_rx)
+                    self._apply(cmd)
                 self.plant.step()
                 if self.plant.t + 1e-9 >= (k + 1) * self.period:
                     k += 1
                     self._send_period(k)
+                    act.sent(t0, k * self.period, self._sent_wall)
                     self._record(inbox.accepted)
             # idle time, the period's frames out: what the next period's steps and sample
             # would otherwise compute between the wake-up and the sensor set, which then went out
@@ -452,6 +521,7 @@ class Emulator:
             faults=[fault_record(e) for e in self.fault_log],
             rejected=self.codec.reject_totals(), discarded_at_start=self.discarded_at_start,
             write_error=(self._truth.error or "") if self._truth is not None else "",
+            actuation=self.actuation.as_dict(),
         )
 
 

@@ -14,7 +14,13 @@ import pytest
 
 from hil.can import frames
 from hil.can.codec import Codec
-from hil.emulator.node import Emulator, EmulatorResult, ValveInbox, truth_columns
+from hil.emulator.node import (
+    Actuation,
+    Emulator,
+    EmulatorResult,
+    ValveInbox,
+    truth_columns,
+)
 from plant_emulator.scenario import load_scenario
 from plant_emulator.sensors import sensor_preset
 
@@ -40,6 +46,37 @@ def test_inbox_hands_out_commands_by_arrival_time() -> None:
     inbox.feed(_valve_msg(tx, 300.0), time.monotonic())
     assert inbox.take() == (300.0, 0.0)  # lockstep: the newest; clears the queue too
     assert inbox.take_arrived(time.monotonic() + 1.0) is None
+
+
+def test_the_inbox_says_when_the_command_it_hands_out_arrived() -> None:
+    tx, inbox = Codec(), ValveInbox(Codec())
+    inbox.feed(_valve_msg(tx, 100.0), 10.0)
+    inbox.feed(_valve_msg(tx, 200.0), 10.002)
+    assert inbox.take_arrived(10.003) == (200.0, 0.0)  # the newest by then...
+    assert inbox.taken_rx == 10.002  # ...and its own arrival, not the older one's
+
+
+def test_actuation_counts_each_command_by_the_step_after_the_sample_it_answers() -> None:
+    """Real time: a command answers the newest set sent before it arrived; it is counted
+    by the plant step it acts from after that set's sample, and its arrival after the
+    sample instant (t0 + t) is kept (docs/performance.md, real time against lockstep)."""
+    act = Actuation(0.0005)
+    t0 = 100.0
+    act.sent(t0, 0.000, t0 + 0.00016)  # set 0 out 0.16 ms after its sample
+    act.sent(t0, 0.005, t0 + 0.00516)  # set 1
+    act.applied(t0, 0.0060, t0 + 0.00583)  # arrived 0.83 ms after set 1's sample
+    act.applied(t0, 0.0065, t0 + 0.00601)  # arrived 1.01 ms after it: the next step
+    act.sent(t0, 0.010, t0 + 0.01030)
+    # sent before set 2 left: it answers set 1, however late it is applied
+    act.applied(t0, 0.0110, t0 + 0.01025)
+    d = act.as_dict()
+    assert d["applied_after_sample_ms"] == {"1": 1, "1.5": 1, "6": 1}
+    assert d["applied_after_sample_mean_ms"] == pytest.approx((1.0 + 1.5 + 6.0) / 3)
+    arr = d["arrival_after_sample"]
+    assert arr["count"] == 3 and arr["max_ms"] == pytest.approx(5.25)
+    assert d["send_after_sample"]["max_ms"] == pytest.approx(0.30)
+    act.count(0)  # lockstep: at its own sample
+    assert act.as_dict()["applied_after_sample_ms"]["0"] == 1
 
 
 def test_frames_queued_before_the_start_do_not_set_the_counter_reference() -> None:
