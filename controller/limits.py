@@ -152,6 +152,18 @@ class CommandLimiter:
 
     def __call__(self, cmd: Command, m: Measurement) -> Command:
         la, lb = self._last
+        k = self._k
+        i_a, i_b = cmd.i_a_mA, cmd.i_b_mA
+        # the common case, decided without the full limits: both chambers below the
+        # pressure limit's threshold and a command no current limit changes (at most one
+        # solenoid on, each within [0, i_max] and within di_max of the last one sent);
+        # limit_values returns this command unchanged exactly then (NaN goes the long way)
+        di = k[9]
+        if (m.p1 < k[0] and m.p2 < k[0] and (i_a == 0.0 or i_b == 0.0)
+                and 0.0 <= i_a <= k[8] and 0.0 <= i_b <= k[8]
+                and la - di <= i_a <= la + di and lb - di <= i_b <= lb + di):
+            self._last = (i_a, i_b)
+            return cmd
         i_a, i_b, u, pressure_limited, current_limited = limit_values(
             cmd.i_a_mA, cmd.i_b_mA, cmd.diag.u, float(m.omega), float(m.p1), float(m.p2),
             float(m.Ps), la, lb, *self._k)

@@ -4,12 +4,13 @@ does nothing away from it."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.limits import CommandLimiter, spool_limits
+from controller.limits import CommandLimiter, limit_constants, limit_values, spool_limits
 from controller.model import ssqrt
 from controller.params import load_controller_params
 from controller.types import Command, Diagnostics, Measurement
@@ -96,3 +97,41 @@ def test_a_reversal_ramps_the_old_solenoid_down_first() -> None:
     seq = [lim(Command(0.0, 500.0, DIAG), m) for _ in range(6)]
     assert [(c.i_a_mA, c.i_b_mA) for c in seq[:5]] == [
         (300.0, 0.0), (100.0, 0.0), (0.0, 200.0), (0.0, 400.0), (0.0, 500.0)]
+
+
+DI = P.di_max_mA_per_tick
+#: a current as an offset from the last one sent (the rate limit's edges) or as a value
+edge_currents = st.one_of(
+    st.tuples(st.just("last"), st.sampled_from([0.0, DI, -DI, DI + 0.5, -DI - 0.5, DI + 1e-9])),
+    st.tuples(st.just("abs"), st.one_of(st.sampled_from([0.0, -0.0, P.i_max_mA,
+                                                         P.i_max_mA + 0.5, 1e-9, math.nan]),
+                                        st.floats(-10.0, P.i_max_mA + 10.0))))
+pressures = st.one_of(st.sampled_from([P.p_relief - P.relief_margin, math.nan]),
+                      st.floats(0.0, 300.0))
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(edge_currents, edge_currents, pressures, pressures), min_size=1,
+                max_size=20))
+def test_the_limiter_sends_what_limit_values_computes(steps: list) -> None:
+    """The limiter's quick decision for a command no limit changes against the full
+    limits (:func:`limit_values`) on every command of a sequence, the limits' boundaries
+    included (at i_max, exactly di_max from the last one, at the pressure threshold, NaN):
+    the same currents, opening and counts, the command itself when nothing changed."""
+    lim = CommandLimiter(P)
+    k = limit_constants(P)
+    last = (0.0, 0.0)
+    active = current_limited = 0
+    for (how_a, x_a), (how_b, x_b), p1, p2 in steps:
+        i_a = last[0] + x_a if how_a == "last" else x_a
+        i_b = last[1] + x_b if how_b == "last" else x_b
+        m = Measurement(0.0, 0.2, p1, p2, 255.0, (0.5, 2.0, 1.5), 0.2)
+        cmd = Command(i_a, i_b, dataclasses.replace(DIAG, u=0.25))
+        a, b, u, p_lim, c_lim = limit_values(i_a, i_b, 0.25, 0.2, p1, p2, 255.0, *last, *k)
+        active += p_lim
+        current_limited += c_lim
+        out = lim(cmd, m)
+        assert (out.i_a_mA, out.i_b_mA, out.diag.u) == (a, b, u)
+        assert (out is cmd) == (not (p_lim or c_lim))
+        assert (lim.active, lim.current_limited) == (active, current_limited)
+        last = (a, b)
