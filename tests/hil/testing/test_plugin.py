@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import re
+import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -160,3 +161,86 @@ def test_report_files_and_junit_properties(user_run: tuple[int, Path]) -> None:
     html = (report / "index.html").read_text()
     assert html.count("<tr style=") == 3 and "1 passed" in html and "2 failed" in html
     assert "test_too_tight" in html and "exceeds 1e-06" in html
+
+
+#: a user's test interrupted by Ctrl-C while its rig runs: a thread waits for the run to be
+#: under way (``ready(rig)``), writes this process's children and the rig's channel to
+#: ``interrupt.json`` and sends SIGINT to the process (what Ctrl-C in a terminal does)
+INTERRUPTED_TEST = '''
+import json, os, signal, threading, time
+from pathlib import Path
+
+import pytest
+
+from hil.can.udsbus import bus_root
+
+
+def children():
+    out = []
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                if int((p / "stat").read_text().rsplit(")", 1)[1].split()[1]) == os.getpid():
+                    out.append(int(p.name))
+            except (OSError, ValueError, IndexError):
+                pass
+    return out
+
+
+def interrupt_when(ready, rig):
+    def run():
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not ready(rig):
+            time.sleep(0.02)
+        time.sleep(0.3)  # well inside the run
+        Path("interrupt.json").write_text(json.dumps(
+            {"children": children(), "channel": rig.channel,
+             "folder_existed": (bus_root() / rig.channel).exists()}))
+        os.kill(os.getpid(), signal.SIGINT)
+    threading.Thread(target=run, daemon=True).start()
+
+
+@pytest.mark.hil(mode=MODE)
+def test_interrupted(rig):
+    interrupt_when(READY, rig)
+    rig.run()
+    raise AssertionError("the run ended before the interrupt")
+'''
+
+
+def _interrupted(pytester: pytest.Pytester, mode: str, ready: str) -> dict:
+    pytester.makepyfile(INTERRUPTED_TEST.replace("MODE", repr(mode)).replace("READY", ready))
+    result = pytester.runpytest_subprocess("-p", "swing_hil", "-p", "no:cacheprovider",
+                                           "-p", "no:xdist", timeout=300)
+    assert result.ret == pytest.ExitCode.INTERRUPTED, result.stdout.str()[-2000:]
+    result.stdout.fnmatch_lines(["*KeyboardInterrupt*"])
+    return json.loads((pytester.path / "interrupt.json").read_text())
+
+
+def _gone(pid: int) -> bool:
+    """The process ended (no such pid, or a zombie nobody has reaped yet)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return True
+    return state in ("Z", "X")
+
+
+def test_ctrl_c_in_a_lockstep_run_leaves_no_bus_folder(pytester: pytest.Pytester) -> None:
+    seen = _interrupted(pytester, "lockstep",
+                        "lambda rig: (bus_root() / rig.channel).exists()")
+    assert seen["folder_existed"], "interrupted before the run was under way"
+    assert not (bus_root() / seen["channel"]).exists()
+    assert all(_gone(pid) for pid in seen["children"])
+
+
+@pytest.mark.slow
+def test_ctrl_c_in_a_realtime_run_leaves_no_process(pytester: pytest.Pytester) -> None:
+    """Real time: the plant emulator is a child process; after Ctrl-C it is gone (by pid)."""
+    seen = _interrupted(pytester, "realtime", "lambda rig: bool(children())")
+    assert seen["children"], "no plant process was seen"
+    deadline = time.monotonic() + 10.0  # SIGKILL'd by the run's teardown: gone at once
+    while not all(_gone(pid) for pid in seen["children"]) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert [pid for pid in seen["children"] if not _gone(pid)] == []
+    assert not (bus_root() / seen["channel"]).exists()

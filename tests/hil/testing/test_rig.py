@@ -1,0 +1,103 @@
+"""The rig's stimuli and observations (hil/testing/rig.py), on one lockstep run with all of
+them at once, each checked where the plant and the bus show it: the operator profile in the
+series' omega_input, a slope step in the gravity torque, a dropped VALVE_CMD missing on the
+bus, a raw frame with a broken CRC rejected by the controller as a CRC error."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hil.can.codec import Codec
+from hil.testing.expect import HilAssertionError
+from hil.testing.rig import Rig, RigConfig, RigError
+
+RAW_AT_S = 1.0
+DROP_VALVE = (1.2, 0.1)  #: VALVE_CMD dropped on the controller's side [s]
+SLOPE_AT_S, SLOPE_DEG = 1.5, 5.0
+
+
+@pytest.fixture(scope="module")
+def rig() -> Rig:
+    codec = Codec()
+    r = Rig(RigConfig(duration_s=2.0))
+    r.operator([(0.0, 0.0), (0.5, 0.3), (1.5, 0.3)], interpolation="linear")
+    r.slope_step(at=SLOPE_AT_S, slope_deg=SLOPE_DEG)
+    r.inject("drop:VALVE_CMD", at=DROP_VALVE[0], duration=DROP_VALVE[1])
+    # a SWING_STATE with its CRC byte flipped: the controller must reject it as a CRC error
+    good = codec.encode("SWING_STATE", {"omega": 0.0, "theta": 0.0})
+    bad = bytearray(good.data)
+    bad[-1] ^= 0xFF
+    r.send_frame(RAW_AT_S, good.arbitration_id, bytes(bad))
+    r.send_frame(RAW_AT_S, 0x1ABCDE, b"\x01\x02")  # a foreign identifier
+    r.run()
+    yield r
+    r.close()
+
+
+def test_the_operator_profile_is_what_the_plant_sends(rig: Rig) -> None:
+    t, w = rig.signal("t"), rig.signal("omega_input")
+    for at, want in ((0.25, 0.15), (1.0, 0.3), (1.9, 0.3)):
+        i = int(np.argmin(np.abs(t - at)))
+        # OPERATOR_CMD every 20 ms: the value the controller holds is at most 20 ms old
+        assert w[i] == pytest.approx(want, abs=0.3 * 0.02 / 0.5 + 1e-4), (at, w[i])
+
+
+def test_a_slope_step_brings_gravity(rig: Rig) -> None:
+    t, tg = rig.signal("t"), rig.signal("T_g")
+    assert np.all(tg[t < SLOPE_AT_S - 0.01] == 0.0)
+    assert np.all(np.abs(tg[t > SLOPE_AT_S + 0.01]) > 0.0)
+
+
+def test_a_dropped_valve_cmd_is_missing_on_the_bus(rig: Rig) -> None:
+    fid = Codec().frame_id("VALVE_CMD")
+    times = np.array([f[0] for f in rig.observed.frames if f[1] == fid and f[4] == "rx"])
+    a, d = DROP_VALVE
+    assert not np.any((times > a + 1e-6) & (times < a + d - 1e-6))
+    assert np.any(times < a) and np.any(times > a + d)
+    rig.expect_state("ACTIVE", throughout=(0.5, 2.0))  # the controller cannot see it
+
+
+def test_a_raw_frame_with_a_bad_crc_is_rejected(rig: Rig) -> None:
+    assert rig.observed.rejects["crc"] == 1
+    assert rig.observed.rejects["unknown_id"] >= 1
+    with pytest.raises(HilAssertionError) as err:
+        rig.expect_no_reject()
+    msg = str(err.value)
+    assert "the controller rejected 1 frame(s) (crc 1)" in msg, msg
+    t = float(msg.split("by t = ")[1].split(" s")[0])
+    # CTRL_STATUS goes every 50 ms and on change: the count shows by the next one
+    assert RAW_AT_S <= t <= RAW_AT_S + 0.05 + 1e-9, msg
+
+
+def test_series_as_arrays_and_a_dataframe(rig: Rig) -> None:
+    cols = rig.series
+    assert {"t", "e_w", "omega", "p1", "p2", "state", "i_a_mA"} <= set(cols)
+    n = len(cols["t"])
+    assert n == round(2.0 / 0.005) + 1 and all(len(v) == n for v in cols.values())
+    pd = pytest.importorskip("pandas")
+    df = rig.dataframe()
+    assert isinstance(df, pd.DataFrame) and df.index.name == "t" and len(df) == n
+    assert math.isclose(df["e_w"].abs().max(), float(np.nanmax(np.abs(cols["e_w"]))))
+
+
+def test_errors_name_the_call_and_what_to_do(rig: Rig) -> None:
+    with pytest.raises(RigError, match="has run already"):
+        rig.inject("drop:SWING_STATE", at=1.0, duration=0.1)
+    with pytest.raises(RigError, match=r"not in the run's time series.*did you mean 'e_w'"):
+        rig.signal("e_ww")
+    fresh = Rig(RigConfig(duration_s=1.0))
+    try:
+        with pytest.raises(RigError, match="give at= and duration="):
+            fresh.inject("drop:SWING_STATE")
+        with pytest.raises(RigError, match="allowed"):
+            fresh.inject("explode", at=0.5, duration=0.1)
+        fresh.inject("drop:NO_SUCH_FRAME", at=0.5, duration=0.1)
+        with pytest.raises(RigError, match="'NO_SUCH_FRAME' is not in the DBC"):
+            fresh.run()
+    finally:
+        fresh.close()
+    with pytest.raises(RigError, match="rig mode 'fast'"):
+        RigConfig(mode="fast")
