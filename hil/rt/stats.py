@@ -14,12 +14,13 @@ import math
 from collections.abc import Iterable
 
 BINS_PER_DECADE = 200
+_log10 = math.log10  #: (a module name: Histogram.add runs several times a tick)
 
 
 class Histogram:
     """Counts of positive values [s] in log bins (see the module docstring). O(1) per value."""
 
-    __slots__ = ("_counts", "_k", "_lo", "_log_lo", "count", "max", "min", "total")
+    __slots__ = ("_counts", "_k", "_last", "_lo", "_log_lo", "count", "max", "min", "total")
 
     def __init__(self, lo: float = 1e-7, hi: float = 10.0) -> None:
         self._lo = lo
@@ -27,27 +28,28 @@ class Histogram:
         self._k = BINS_PER_DECADE
         n = math.ceil((math.log10(hi) - self._log_lo) * self._k) + 1
         self._counts = [0] * n
+        self._last = n - 1  #: the last bin (values above ``hi``)
         self.count = 0
         self.total = 0.0
         self.min = math.inf
         self.max = -math.inf
 
     def add(self, x: float) -> None:
-        if x != x:  # NaN: not a time
+        if x > self._lo:  # the bin of x (several every tick: the fewest steps first)
+            i = int((_log10(x) - self._log_lo) * self._k) + 1
+            if i > self._last:
+                i = self._last
+        elif x <= self._lo:
+            i = 0
+        else:  # NaN: not a time
             return
+        self._counts[i] += 1
         self.count += 1
         self.total += x
         if x < self.min:
             self.min = x
         if x > self.max:
             self.max = x
-        if x <= self._lo:
-            i = 0
-        else:
-            i = int((math.log10(x) - self._log_lo) * self._k) + 1
-            if i >= len(self._counts):
-                i = len(self._counts) - 1
-        self._counts[i] += 1
 
     def extend(self, xs: Iterable[float]) -> None:
         for x in xs:

@@ -19,8 +19,14 @@ lost sets keep the count) arriving at ``a_k`` on the controller's clock:
   (the emulator after a stall) within a second;
 - at a tick at time ``t`` that uses set k: ``age = t - (b + k dt)`` (phase of the tick plus
   the excess), and the loop estimate ``age + excess_k``: the command's way back to the valve
-  is assumed to be as late as the sample's way in (the same transport both ways). The
-  fastest transfer itself (``b`` minus the true send time) is not observable and not included.
+  is assumed to be as late as the sample's way in (the same transport both ways). What the
+  controller cannot observe is added as the constant ``unobserved_s``: the sensor's time from
+  its sample to its frame, the fastest transfer both ways (``b`` minus the true send time),
+  the tick's time to its command and the valve driver's update step. Left out, the estimate
+  fell short of the real loop's delay and ARC-N predicted over too short a horizon: in the
+  real-time demo the command acts 1.0 ms after its sample while the estimate was ~0.6 ms,
+  which costs ~4 % RMS e_w against lockstep (docs/performance.md, "Real time against
+  lockstep"). A loop on virtual time (lockstep: the plant acts at the sample) has none.
 
 Decision: when at least ``trigger_fraction`` of the last ``window`` ticks estimate more than
 ``margin_s``, :attr:`DelayMonitor.long_delay` becomes True (the service switches to the
@@ -38,18 +44,22 @@ import math
 
 from hil.rt.stats import Histogram
 
+_QUIET = (False, False)  #: a tick's (over, high) below both levels
+
 
 class DelayMonitor:
     """Loop-delay estimate and the long-delay decision (module docstring)."""
 
     def __init__(self, period_s: float, margin_s: float, window: int = 200,
                  trigger_fraction: float = 0.05, recover_s: float = 2.0,
-                 baseline_sets: int = 200) -> None:
+                 baseline_sets: int = 200, unobserved_s: float = 0.0) -> None:
         self.period_s = period_s
+        self.unobserved_s = unobserved_s  #: the loop's delay the estimate cannot see [s]
         self.margin_s = margin_s
         self.window = window
         self.baseline_sets = baseline_sets
         self.trigger = max(1, math.ceil(trigger_fraction * window))
+        self._high_s = 0.8 * margin_s  #: the recovery's level [s]
         self.recover_s = recover_s
         self._k = -1  #: index of the newest set
         self._counter: int | None = None
@@ -68,19 +78,20 @@ class DelayMonitor:
     def on_set(self, arrival: float, counter: int) -> None:
         """A complete sensor set arrived at ``arrival`` [s] with SWING_STATE counter
         ``counter`` (0..15)."""
-        step = 1 if self._counter is None else (counter - self._counter) % 16 or 16
+        last = self._counter
+        k = self._k = self._k + (1 if last is None else (counter - last) % 16 or 16)
         self._counter = counter
-        self._k += step
-        k = self._k
         off = arrival - k * self.period_s
-        mins = self._mins
+        mins = self._mins  # (k, off) with off increasing: its first is the minimum
         while mins and mins[-1][1] >= off:
             mins.pop()
         mins.append((k, off))
-        while mins[0][0] <= k - self.baseline_sets:
+        first = mins[0]
+        while first[0] <= k - self.baseline_sets:
             mins.popleft()
+            first = mins[0]
         self._arrival = arrival
-        self.excess_s = off - mins[0][1]
+        self.excess_s = off - first[1]
 
     def on_tick(self, now: float, record: bool = True) -> float:
         """The loop estimate for a tick at ``now`` [s] using the newest set (NaN before the
@@ -93,14 +104,19 @@ class DelayMonitor:
         if self._k < 0:
             return math.nan
         base = self._mins[0][1] + self._k * self.period_s  # when set k would have come
-        est = (now - base) + self.excess_s
+        est = (now - base) + self.excess_s + self.unobserved_s
         self.estimate_s = est
         if not record:
             return est
         self.hist.add(est)
         over = est > self.margin_s
-        high = est > 0.8 * self.margin_s
+        high = est > self._high_s
         win = self._over
+        if not (over or high or self._n_over or self._n_high or self.long_delay):
+            # the common case: nothing late now, in the window or in the decision (the
+            # flags leaving the window are (False, False) too; nothing can switch)
+            win.append(_QUIET)
+            return est
         if len(win) == win.maxlen:
             o, h = win[0]
             self._n_over -= o

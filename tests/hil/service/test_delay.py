@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from hil.service.delay import DelayMonitor
 
 DT = 0.005
@@ -78,3 +80,62 @@ def test_ticks_that_do_not_count_never_switch() -> None:
         for j in range(1, 41):  # 200 ms without a set
             mon.on_tick(last + j * DT + 0.0005, record=record)
         assert mon.long_delay is want
+
+
+class ReferenceMonitor:
+    """The module docstring's estimate and decision the plain way (every set and every
+    counted tick kept, the minimum and the window counts taken afresh each time)."""
+
+    def __init__(self, margin_s: float, window: int, trigger: int, recover_s: float,
+                 baseline_sets: int = 200) -> None:
+        self.margin_s, self.window, self.trigger = margin_s, window, trigger
+        self.recover_s, self.baseline_sets = recover_s, baseline_sets
+        self.sets: list[tuple[int, float]] = []
+        self.flags: list[tuple[bool, bool]] = []
+        self.counter: int | None = None
+        self.long_delay = False
+        self.last_over = -math.inf
+        self.switches = 0
+
+    def on_set(self, arrival: float, counter: int) -> None:
+        k = self.sets[-1][0] if self.sets else -1
+        k += 1 if self.counter is None else (counter - self.counter) % 16 or 16
+        self.counter = counter
+        self.sets.append((k, arrival - k * DT))
+
+    def on_tick(self, now: float) -> float:
+        k, off = self.sets[-1]
+        b = min(o for j, o in self.sets if j > k - self.baseline_sets)
+        est = (now - (b + k * DT)) + (off - b)
+        self.flags.append((est > self.margin_s, est > 0.8 * self.margin_s))
+        recent = self.flags[-self.window:]
+        n_over, n_high = sum(o for o, _ in recent), sum(h for _, h in recent)
+        if not self.long_delay:
+            if n_over >= self.trigger:
+                self.long_delay, self.switches = True, self.switches + 1
+        elif n_high * 2 >= self.trigger:
+            self.last_over = now
+        elif now - self.last_over >= self.recover_s:
+            self.long_delay, self.switches = False, self.switches + 1
+        return est
+
+
+def test_the_monitor_decides_as_the_plain_reference() -> None:
+    """Quiet stretches, bursts of late sets, lost sets and a sender that drifts: every
+    estimate and every decision as the reference makes them (the monitor's quick path for
+    a quiet tick and its running minimum included)."""
+    rng = np.random.default_rng(8)
+    mon = DelayMonitor(DT, 0.0045, window=100, trigger_fraction=0.25, recover_s=0.5)
+    ref = ReferenceMonitor(0.0045, 100, mon.trigger, 0.5)
+    k, t = 0, 1.0
+    for block in range(40):
+        late_s = (0.0, 0.0, 0.003, 0.006)[block % 4] * rng.uniform(0.5, 1.5)
+        for _ in range(int(rng.integers(20, 120))):
+            k += 1 if rng.random() > 0.05 else 2
+            t_k = t + k * DT - 1e-6 * block + rng.uniform(0.0, late_s) * (rng.random() < 0.4)
+            mon.on_set(t_k, k % 16)
+            ref.on_set(t_k, k % 16)
+            now = t_k + 0.0005
+            assert mon.on_tick(now) == ref.on_tick(now)
+            assert (mon.long_delay, mon.switches) == (ref.long_delay, ref.switches)
+    assert ref.switches >= 4  # both ways, more than once
