@@ -244,3 +244,15 @@ def test_ctrl_c_in_a_realtime_run_leaves_no_process(pytester: pytest.Pytester) -
         time.sleep(0.05)
     assert [pid for pid in seen["children"] if not _gone(pid)] == []
     assert not (bus_root() / seen["channel"]).exists()
+
+
+EXAMPLE = Path(__file__).resolve().parents[3] / "examples" / "test_swing_hil_example.py"
+
+
+def test_the_shipped_example_passes(pytester: pytest.Pytester) -> None:
+    """examples/test_swing_hil_example.py (docs/testing.md's file) runs green as a user runs
+    it: its own folder, the plugin asked for with -p swing_hil."""
+    pytester.makepyfile(**{EXAMPLE.stem: EXAMPLE.read_text()})
+    result = pytester.runpytest_inprocess("-p", "swing_hil", "-p", "no:cacheprovider",
+                                          "-p", "no:xdist")
+    result.assert_outcomes(passed=3)
