@@ -256,3 +256,19 @@ def test_the_shipped_example_passes(pytester: pytest.Pytester) -> None:
     result = pytester.runpytest_inprocess("-p", "swing_hil", "-p", "no:cacheprovider",
                                           "-p", "no:xdist")
     result.assert_outcomes(passed=3)
+
+
+def test_the_entry_point_imports_nothing_and_the_gateway_not_the_plugin() -> None:
+    """pytest loads the entry point in every session: it must cost nothing (only pytest);
+    the gateway's ``hil controller`` never loads the test plugin."""
+    import subprocess
+    import sys
+
+    code = ("import sys\nimport hil.testing.entry\n"
+            "print(sorted(m for m in sys.modules if m.startswith(('hil.', 'numpy', 'can'))))\n"
+            "import hil.commands.controller\n"
+            "print(sorted(m for m in sys.modules if m.startswith('hil.testing')))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.splitlines()
+    assert out[0] == "['hil.testing', 'hil.testing.entry']", out[0]
+    assert out[1] == "['hil.testing', 'hil.testing.entry']", out[1]
