@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from purekit.schema import Key
+from purekit.suggest import did_you_mean
 from purekit.tomlfile import read_toml
 
 MACHINE_FILE = Path(__file__).with_name("params") / "machine_table2.toml"
@@ -42,6 +43,8 @@ _J = np.array([[1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [1.0, 1.0, 1.0]])
 
 class ModelDataError(ValueError):
     """The machine model data file is malformed (message names the file and key)."""
+
+    user_error = True
 
 
 def _quadratic_form(terms: Sequence[Sequence[object]], where: str) -> np.ndarray:
@@ -98,10 +101,73 @@ def _constant(table: dict, key: str, path: Path) -> float:
     return float(_CONSTANTS[key].check(table[key], f"{path}: gravity.{key}", ModelDataError))
 
 
-def load_machine(path: Path | str = MACHINE_FILE) -> MachineModel:
-    """Load a machine model file (format: ``params/machine_table2.toml``)."""
+#: the machine file's optional friction and hydraulics (plant_emulator/params.toml's key
+#: names): (table, key) -> rule; each range the one of the controller parameter it sets
+HYDRAULIC_KEYS: dict[tuple[str, str], Key] = {
+    ("motion", "b_c_kNm_per_rad_s"): Key("b_c", float, 0.0, 1e4),
+    ("motion", "F_c_kNm"): Key("F_c", float, 0.0, 1e4),
+    ("motion", "D_mp_kNm_per_bar"): Key("D_mp", float, 0.0, 100.0, lo_open=True),
+    ("motor", "beta_e_bar"): Key("beta_e", float, 0.0, 1e6, lo_open=True),
+    ("motor", "C_im_Lmin_per_bar"): Key("C_im", float, 0.0, 1e3),
+    ("motor", "C_em1_Lmin_per_bar"): Key("C_em1", float, 0.0, 1e3),
+    ("motor", "C_em2_Lmin_per_bar"): Key("C_em2", float, 0.0, 1e3),
+    ("motor", "D_m_Lmin_per_rad_s"): Key("D_m", float, 0.0, 1e5, lo_open=True),
+    ("motor", "V0_table1_units"): Key("V0", float, 0.0, 1e5, lo_open=True),
+}
+#: every table and key a machine file may hold (anything else is refused)
+_FILE_KEYS: dict[str, tuple[str, ...]] = {
+    "inertia": ("I_c_1000kgm2", "I_cb_m2"),
+    "gravity": ("g_m_s2", "A_1000kgm", "B_m", "cos_theta_const_1000kgm", "cos_theta_per_mL_m"),
+    "motion": tuple(k for s, k in HYDRAULIC_KEYS if s == "motion"),
+    "motor": tuple(k for s, k in HYDRAULIC_KEYS if s == "motor"),
+}
+
+
+def _check_keys(data: dict, path: Path) -> None:
+    """Unknown tables and keys are refused with one line naming the file and the key."""
+    for table, body in data.items():
+        if table in _FILE_KEYS and not isinstance(body, dict):
+            raise ModelDataError(f"{path}: {table} must be a table ([{table}]), got {body!r}")
+        if table not in _FILE_KEYS:
+            raise ModelDataError(f"{path}: unknown table [{table}]"
+                                 f"{did_you_mean(table, _FILE_KEYS)}; allowed: "
+                                 + ", ".join(f"[{t}]" for t in _FILE_KEYS))
+        for key in body:
+            if key not in _FILE_KEYS[table]:
+                raise ModelDataError(f"{path}: unknown key {table}.{key}"
+                                     f"{did_you_mean(key, _FILE_KEYS[table])}; allowed in "
+                                     f"[{table}]: {', '.join(_FILE_KEYS[table])}")
+
+
+def load_hydraulics(path: Path | str = MACHINE_FILE) -> dict[str, float]:
+    """The friction and hydraulics a machine file gives (:data:`HYDRAULIC_KEYS`, each
+    checked), by the rule's field name (``b_c``, ``beta_e``, ...); keys left out are absent.
+    Units as in the key names."""
     path = Path(path)
     data = read_toml(path, ModelDataError, "the machine model")
+    _check_keys(data, path)
+    out: dict[str, float] = {}
+    for (table, key), rule in HYDRAULIC_KEYS.items():
+        if key in data.get(table, {}):
+            out[rule.field] = float(rule.check(data[table][key], f"{path}: {table}.{key}",
+                                               ModelDataError))
+    return out
+
+
+def load_machine(path: Path | str = MACHINE_FILE) -> MachineModel:
+    """Load a machine model file (format: ``params/machine_table2.toml``): its inertia and
+    gravity polynomials; every table and key is checked (:func:`load_hydraulics` reads the
+    optional ``[motion]`` and ``[motor]``)."""
+    path = Path(path)
+    data = read_toml(path, ModelDataError, "the machine model")
+    _check_keys(data, path)
+    for (table, key), rule in HYDRAULIC_KEYS.items():
+        if key in data.get(table, {}):
+            rule.check(data[table][key], f"{path}: {table}.{key}", ModelDataError)
+    for table in ("inertia", "gravity"):  # the polynomials are required, every key
+        for key in _FILE_KEYS[table]:
+            if key not in data.get(table, {}):
+                raise ModelDataError(f"{path}: missing key {table}.{key}")
     try:
         inertia, gravity = data["inertia"], data["gravity"]
         return MachineModel(

@@ -23,6 +23,7 @@ from typing import Any, Protocol
 import can
 
 from controller.factory import make_controller
+from controller.nominal import NominalModel, apply_model, table2_model
 from controller.params import ControllerParams
 from hil.can import frames
 from hil.can.bus import id_filters, open_bus
@@ -99,6 +100,9 @@ class ServiceSetup:
     #: protocol nodes beside the loop, made after the service in this order, started by
     #: :meth:`RunningService.start` and closed (in reverse) before the bus is shut down
     sidecars: tuple[SidecarFactory, ...] = ()
+    #: the controller's nominal model (``--model FILE``, controller.nominal): its inertia
+    #: polynomials and the Table 2 values ``params`` builds on; None: Table 2
+    model: NominalModel | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, ControllerParams):
@@ -137,7 +141,9 @@ class RunningService:
 
     @property
     def params(self) -> ControllerParams:
-        return self.setup.params
+        """The parameter set the service runs: ``setup.params`` with ``setup.model``
+        applied (controller.nominal.apply_model)."""
+        return self.service.params
 
     def start(self) -> None:
         """Announce the start (:meth:`ControllerService.start`), then start the sidecars."""
@@ -214,8 +220,9 @@ def build_service(
     closes); either is attached to the service with ``telemetry_extra`` in its status.
     ``clock``: the service's clock (default: a virtual one in lockstep, else monotonic).
     """
-    params = setup.params
     try:
+        # the nominal model first: a bad machine file is refused before a bus is opened
+        params = apply_model(setup.params, setup.model)
         if telemetry is not None and setup.telemetry is not None:
             raise ValueError("build_service: give either setup.telemetry or telemetry, "
                              "not both")
@@ -252,14 +259,18 @@ def build_service(
         ticks = [ticklog, *on_tick, telemetry.on_tick if telemetry is not None else None]
         events = [e for e in (*on_event, telemetry.on_event if telemetry is not None else None)
                   if e is not None]
+        # the model's inertia polynomials (none given: the controller's own, Table 2)
+        controller = (make_controller(setup.controller, params) if setup.model is None
+                      else make_controller(setup.controller, params, setup.model.machine))
         service = ControllerService(
-            service_bus, codec, make_controller(setup.controller, params), clock, params,
+            service_bus, codec, controller, clock, params,
             config=setup.config,
             on_tick=fanout(*ticks) if any(s is not None for s in ticks) else None,
             on_event=_event_fanout(events) if events else None)
         if telemetry is not None:
+            model = (setup.model or table2_model()).record()
             telemetry.attach(service, params, setup.controller, codec.path,
-                             extra=dict(telemetry_extra or {}))
+                             extra={"model": model, **(telemetry_extra or {})})
         for make in setup.sidecars:
             sidecars.append(make(service))
         _let_routes_through(raw_bus, service.routes)

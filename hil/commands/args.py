@@ -15,6 +15,7 @@ from hil.telemetry.zenoh_config import DEFAULT_MACHINE_ID, MODES, ZenohOptions
 from plant_emulator.scenario import Scenario, load_scenario
 
 if TYPE_CHECKING:  # pragma: no cover
+    from controller.nominal import NominalModel
     from hil.telemetry.publisher import PlantTruthPublisher
     from hil.telemetry.service import ServiceTelemetry
 # (the telemetry service, and with it the CAN stack and Zenoh, is imported only by the
@@ -92,6 +93,36 @@ def add_controller_args(p: argparse.ArgumentParser) -> None:
                    help="control law (default arc)")
     p.add_argument("--params", default=DEFAULT_SET,
                    help=f"controller parameter set name or TOML file (default: {DEFAULT_SET})")
+
+
+#: ``--model``'s help, one text for every command that takes it
+MODEL_HELP = ("the controller's nominal model: a machine file in "
+              "controller/params/machine_table2.toml's format (what hil identify LOG --out "
+              "machine.toml writes): its inertia polynomials, friction and hydraulics replace "
+              "Table 2's in the controller only; the plant keeps the scenario's machine "
+              "(default: Table 2; docs/identification.md)")
+
+
+def add_model_arg(p: argparse.ArgumentParser, help_more: str = "") -> None:
+    """``--model FILE``: the controller's nominal model (:func:`load_model`)."""
+    p.add_argument("--model", type=Path, default=None, metavar="FILE",
+                   help=MODEL_HELP + help_more)
+
+
+def load_model(path: Path | None) -> NominalModel | None:
+    """``--model FILE`` loaded and checked (a bad file: one line naming it and the key),
+    None when not given (Table 2)."""
+    from controller.nominal import load_nominal_model
+
+    return load_nominal_model(path) if path is not None else None
+
+
+def model_text(model: NominalModel | None) -> str:
+    """The model in a summary line: ``model Table 2 (machine_table2.toml)`` or ``model
+    machine.toml sha256 0123456789ab``."""
+    from controller.nominal import table2_model
+
+    return f"model {(model or table2_model()).label}"
 
 
 def add_plant_args(p: argparse.ArgumentParser) -> None:

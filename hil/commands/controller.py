@@ -22,7 +22,10 @@ from hil.commands.args import (
     SECONDS0,
     add_bus_args,
     add_controller_args,
+    add_model_arg,
     add_telemetry_arguments,
+    load_model,
+    model_text,
 )
 from hil.commands.signals import StopSignals
 from hil.common.logs import setup_logging
@@ -62,6 +65,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "log) or only the service settings (hil/configs/service.toml); check it "
                    "with: hil config check FILE")
     add_controller_args(p)
+    add_model_arg(p, " (or the configuration's controller.model)")
     p.add_argument("--lockstep", action="store_true",
                    help="one step per received sensor set (virtual time) instead of a wall clock")
     p.add_argument("--duration", type=SECONDS, default=None, metavar="S",
@@ -151,6 +155,9 @@ def cmd_controller(args: argparse.Namespace) -> int:
         config = dataclasses.replace(config, test_slow_fault_reaction=True)
     params = apply_param_overrides(args.params or cfg.params, cfg.param_overrides,
                                    str(cfg.path or "--params"))
+    # the command line's model, else the configuration's controller.model (errors name it)
+    model = (load_model(args.model) if args.model is not None
+             else cfg.nominal_model() if cfg.model is not None else None)
     kind = args.controller or cfg.controller
     profile = args.zenoh_profile or cfg.zenoh_profile
     enabled = args.telemetry and cfg.zenoh_enabled
@@ -212,7 +219,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
                                  fallback_listen=DEMO_LISTEN),
         config_source=str(cfg.path or "the default service settings "
                           "(hil/configs/service.toml)"),
-        sidecars=tuple(sidecars))
+        sidecars=tuple(sidecars), model=model)
 
     def open_bus(codec: Codec, clock: Clock) -> can.BusABC:
         # after the settings were checked (the builder refuses a slow fault reaction first)
@@ -238,8 +245,9 @@ def cmd_controller(args: argparse.Namespace) -> int:
         if wait > 0:
             matched = telemetry.publisher.wait_for_subscriber(timeout_s=wait)
             log.info("telemetry subscriber %s", "matched" if matched else "not seen, going on")
-    log.info("controller=%s params=%s interface=%s channel=%s mode=%s machine=%s dbc=%s "
-             "sha256=%s telemetry=%s can_log=%s inputs=%s", kind, params.name, interface,
+    log.info("controller=%s params=%s %s interface=%s channel=%s mode=%s machine=%s dbc=%s "
+             "sha256=%s telemetry=%s can_log=%s inputs=%s", kind, params.name,
+             model_text(model).replace(" ", "=", 1), interface,
              channel, "lockstep" if args.lockstep else "realtime", machine_id, codec.path,
              dbc_sha[:12], profile if enabled else "off", can_log or "-",
              ",".join(f"{n}:0x{codec.frame_id(n):08X}" for n in frames.INPUTS))

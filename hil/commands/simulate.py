@@ -10,6 +10,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from controller.nominal import NominalModel
 from controller.params import (
     DEFAULT_SET,
     PAPER_SET,
@@ -21,8 +22,11 @@ from hil.commands import lab
 from hil.commands.args import (
     PLANT_DT,
     add_batch_loop_args,
+    add_model_arg,
     delay_seconds,
     load_checked_scenario,
+    load_model,
+    model_text,
     params_text,
     sensors_label,
 )
@@ -66,6 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--controller", choices=CONTROLLERS, default="arc")
     add_batch_loop_args(p)
     _add_common(p)
+    add_model_arg(p)
     p.set_defaults(func=cmd_simulate)
 
     c = sub.add_parser("compare", help="ARC-N vs the paper's ARC vs DRC vs PI on one or more "
@@ -80,6 +85,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     _add_common(c, f"repeatable: every --controller on every set, each row labelled by its "
                 f"set; default: {DEFAULT_SET}; with neither --controller nor --params the "
                 "rows of --controller's default", params_default=None, repeat=True)
+    add_model_arg(c, "; once, for every row (compare models: one hil compare per --model)")
     c.set_defaults(func=cmd_compare)
 
 
@@ -100,6 +106,7 @@ def _simulate(args: argparse.Namespace, plotter: PlotProcess) -> int:
     if args.sensors != "scenario":
         scenario = dataclasses.replace(scenario, sensors=sensor_preset(args.sensors))
     params = load_controller_params(args.params)
+    model = load_model(args.model)
     delay_s = delay_seconds(args.delay_ms, args.plant_dt)
     out = check_output_dir(args.out or default_run_dir(
         f"simulate-{scenario.name}-{args.controller}"))
@@ -107,7 +114,7 @@ def _simulate(args: argparse.Namespace, plotter: PlotProcess) -> int:
         with progress_bar(f"{args.controller} on {scenario.name}") as update:
             run = run_batch(scenario, args.controller, params, plant_dt=args.plant_dt,
                             on_progress=update, delay_s=delay_s, seed=args.seed,
-                            stop=stop.event, timeseries=out / "timeseries.csv")
+                            stop=stop.event, timeseries=out / "timeseries.csv", model=model)
         complete = bool(run.metrics.get("complete", True))
         bounds = load_bounds(scenario.name)
         paths = write_run(run, out, extra={"delay_s": delay_s, "seed": args.seed,
@@ -116,7 +123,7 @@ def _simulate(args: argparse.Namespace, plotter: PlotProcess) -> int:
                           complete=complete, plotter=plotter, bounds=bounds)
     print_table(summary_table("hil simulate", HEADERS, [_row(metrics_document(run))]))
     print(f"{law_label(args.controller, params)} (parameter set "
-          f"{params_text(args.params, params.name)}), sensors "
+          f"{params_text(args.params, params.name)}), {model_text(model)}, sensors "
           f"{sensors}, loop delay {args.delay_ms:g} ms, seed {args.seed}")
     print(verdict_line(run.metrics["verdict"], bounds))  # type: ignore[arg-type]
     for p in paths:
@@ -234,15 +241,15 @@ def _speed(x: object) -> str:
 
 
 def warm_up(scenario: Scenario, rows: list[CompareRow], plant_dt: float, delay_s: float,
-            seed: int) -> float:
+            seed: int, model: NominalModel | None = None) -> float:
     """Pay the one-time costs before the timed rows of ``scenario``: load (or compile) the
     compiled loop of every kind of row, then run the first row once untimed (the plant's
     per-scenario caches); returns the seconds it took."""
     t0 = time.perf_counter()
     for row in rows:
-        load_loop(scenario, row.kind, row.params, plant_dt)
+        load_loop(scenario, row.kind, row.params, plant_dt, model)
     run_batch(scenario, rows[0].kind, rows[0].params, plant_dt=plant_dt, delay_s=delay_s,
-              seed=seed)
+              seed=seed, model=model)
     return time.perf_counter() - t0
 
 
@@ -253,12 +260,14 @@ def cmd_compare(args: argparse.Namespace) -> int:
     scenarios = [load_checked_scenario(s) for s in (args.scenario or ["paper-flat", "paper-slope"])]
     delay_s = delay_seconds(args.delay_ms, args.plant_dt)
     rows = compare_rows(args.controller, args.params)
+    model = load_model(args.model)
     used = {sc.name: sensors_label(args.sensors, sc) for sc in scenarios}
     if args.sensors != "scenario":
         scenarios = [dataclasses.replace(sc, sensors=sensor_preset(args.sensors))
                      for sc in scenarios]
     conditions = (f"Sensors {', '.join(sorted(set(used.values())))}; loop delay "
-                  f"{args.delay_ms:g} ms; seed {args.seed}; plant step {args.plant_dt * 1e3:g} ms.")
+                  f"{args.delay_ms:g} ms; seed {args.seed}; plant step {args.plant_dt * 1e3:g} ms; "
+                  f"controller {model_text(model)}.")
     out: Path = check_output_dir(args.out or default_run_dir("compare"))
     docs: list[dict] = []
     total = len(scenarios) * len(rows)
@@ -269,7 +278,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         for sc in scenarios:
             if stop.stopped:
                 break
-            warm_s += warm_up(sc, rows, args.plant_dt, delay_s, args.seed)
+            warm_s += warm_up(sc, rows, args.plant_dt, delay_s, args.seed, model)
             bounds = load_bounds(sc.name)
             runs = {}
             for row in rows:
@@ -279,7 +288,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
                 run = run_batch(sc, row.kind, row.params, plant_dt=args.plant_dt,
                                 on_progress=lambda f, n=n: update((n + f) / total),
                                 delay_s=delay_s, seed=args.seed,
-                                stop=stop.event, timeseries=folder / "timeseries.csv")
+                                stop=stop.event, timeseries=folder / "timeseries.csv",
+                                model=model)
                 n += 1
                 extra = {"delay_s": delay_s, "seed": args.seed, "sensors": args.sensors,
                          "sensors_used": used[sc.name]}

@@ -11,7 +11,8 @@ section         what
 [can]           ``interface``, ``channel`` (python-can)
 [dbc]           ``path`` ("" = the shipped DBC) and its expected ``sha256`` (a mismatch
                 refuses the start)
-[controller]    ``kind`` (arc, drc, pi), ``params`` (set name or file) and
+[controller]    ``kind`` (arc, drc, pi), ``params`` (set name or file), ``model`` (the
+                controller's nominal model: a machine file, "" = Table 2) and
                 ``[controller.overrides]``: parameter fields by name (e.g. ``w_p``)
 [limits]        the supervisory limits of the parameter set (``p_relief_bar``,
                 ``relief_margin_bar``, ``i_max_mA``, ``di_max_mA_per_tick``)
@@ -69,6 +70,7 @@ from purekit.suggest import did_you_mean
 from purekit.tomlfile import read_toml
 
 if TYPE_CHECKING:  # pragma: no cover
+    from controller.nominal import NominalModel
     from controller.params import ControllerParams
     from hil.service.service import ControllerService, ServiceConfig
 
@@ -136,7 +138,9 @@ GATEWAY_KEYS: dict[str, dict[str, Rule]] = {
             "channel": Str(pattern=r".{1,256}", what="a non-empty channel name")},
     "dbc": {"path": Str(), "sha256": Str(pattern=r"(|[0-9a-fA-F]{64})",
                                          what="64 hex digits (or \"\" for no check)")},
-    "controller": {"kind": Str(choices=CONTROLLER_KINDS), "params": Str(pattern=r".{1,4096}")},
+    "controller": {"kind": Str(choices=CONTROLLER_KINDS), "params": Str(pattern=r".{1,4096}"),
+                   # the nominal model (controller/nominal.py): a machine file, "" = Table 2
+                   "model": Str(pattern=r".{0,4096}")},
     # the parameter files' [limits]: checked by controller.params' own rules (LIMIT_FIELDS)
     "limits": dict.fromkeys(LIMIT_FIELDS, Str()),
     "timeouts": {
@@ -179,6 +183,8 @@ class GatewayConfig:
     controller: str = "arc"
     params: str = DEFAULT_SET
     param_overrides: Mapping[str, Any] = field(default_factory=dict)  #: field -> value
+    #: the controller's nominal model: a machine file (None = Table 2, controller.nominal)
+    model: Path | None = None
     #: the [limits] keys the file set (their values are in param_overrides)
     limit_keys: tuple[str, ...] = ()
     startup_window_s: float = 2.0  #: [s]
@@ -220,10 +226,22 @@ class GatewayConfig:
         return apply_param_overrides(self.params, self.param_overrides,
                                      str(self.path or "gateway config"))
 
+    def nominal_model(self) -> NominalModel:
+        """``controller.model`` loaded and checked (Table 2 when it is not set); a bad file
+        is a :class:`GatewayConfigError` naming the configuration, the key and the file."""
+        from controller.model import ModelDataError
+        from controller.nominal import load_nominal_model
+
+        try:
+            return load_nominal_model(self.model)
+        except ModelDataError as exc:
+            raise GatewayConfigError(f"{self.path}: controller.model: {exc}") from None
+
     def effective(self) -> dict[str, Any]:
         """Everything as plain data, section by section (what ``hil config check`` prints)."""
         svc = self.service_config()
         params = self.controller_params()
+        model = self.nominal_model()
         out: dict[str, Any] = {
             "machine": {"id": self.machine_id},
             "can": {"interface": self.interface, "channel": self.channel},
@@ -231,6 +249,7 @@ class GatewayConfig:
                     "sha256": self.dbc_sha256 or "(not checked)",
                     "actual_sha256": _sha256_or_error(self.dbc_path or _shipped_dbc())},
             "controller": {"kind": self.controller, "params": self.params,
+                           "model": str(model.path), "model_sha256": model.sha256,
                            "overrides": {k: v for k, v in self.param_overrides.items()
                                          if k not in {LIMIT_FIELDS[x] for x in self.limit_keys}}},
             "limits": {k: getattr(params, f) for k, f in LIMIT_FIELDS.items()},
@@ -367,6 +386,7 @@ def load_gateway_config(path: Path | str) -> GatewayConfig:
     params = get("controller", "params", DEFAULT_SET)
     if set_file(params) is None:
         params = str(rel(params))
+    model = rel(get("controller", "model", ""))
     cfg = GatewayConfig(
         path=path, is_gateway=is_gateway,
         machine_id=get("machine", "id", "excavator-1"),
@@ -374,7 +394,7 @@ def load_gateway_config(path: Path | str) -> GatewayConfig:
         channel=get("can", "channel", "can0" if is_gateway else "vcan0"),
         dbc_path=rel(get("dbc", "path", "")), dbc_sha256=get("dbc", "sha256", "").lower(),
         controller=get("controller", "kind", "arc"), params=params,
-        param_overrides=overrides, limit_keys=tuple(limit_keys),
+        param_overrides=overrides, limit_keys=tuple(limit_keys), model=model,
         startup_window_s=get("timeouts", "startup_window_s", 2.0),
         idle_timeout_s=get("timeouts", "idle_timeout_s", 0.0),
         zenoh_enabled=get("zenoh", "enabled", True),
@@ -430,6 +450,14 @@ def check_gateway_config(cfg: GatewayConfig) -> list[str]:
 
     codec = Codec(cfg.dbc_path)  # the DBC's own rules
     params = cfg.controller_params()
+    from controller.nominal import apply_model
+
+    try:
+        apply_model(params, cfg.nominal_model())  # the model file, and the set on it
+    except ValueError as exc:
+        if isinstance(exc, GatewayConfigError):
+            raise
+        raise GatewayConfigError(f"{where}: controller.model: {exc}") from None
     from hil.can import frames
     from hil.service.config import check_fault_reaction
 

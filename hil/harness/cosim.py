@@ -31,6 +31,7 @@ from typing import Any
 
 import can
 
+from controller.nominal import NominalModel
 from controller.params import ControllerParams
 from hil.app import ServiceSetup, build_service
 from hil.can.codec import Codec
@@ -90,6 +91,7 @@ def run_cosim(
     on_event: Callable[[str, dict[str, Any]], None] | None = None,
     on_service: Callable[[ControllerService], None] | None = None,
     buses: tuple[can.BusABC, can.BusABC] | None = None,
+    model: NominalModel | None = None,
 ) -> CosimResult:
     """Run ``scenario`` with the faults (module docstring); ``plant_hook(emulator, t)`` is
     called before each period's integration (plant faults change the plant there),
@@ -102,7 +104,8 @@ def run_cosim(
     plant) nodes of the bus to run on, opened by the caller on one channel of an interface
     whose receive returns at once what was sent (``swinghil``: a datagram is in the
     receiver's socket when ``sendto`` returns), shut down here (default: an in-memory
-    channel, :mod:`hil.can.memorybus`)."""
+    channel, :mod:`hil.can.memorybus`); ``model``: the controller's nominal model
+    (controller.nominal; None: Table 2), the plant keeps the scenario's machine."""
     if plan is not None:
         plant_faults = (*plant_faults, *plan.frame)
         controller_faults = (*controller_faults, *plan.controller)
@@ -126,7 +129,7 @@ def run_cosim(
 
     running = build_service(
         ServiceSetup(params, controller, service_config or ServiceConfig(), lockstep=True,
-                     tick_log=folder / "ticks.csv"),
+                     tick_log=folder / "ticks.csv", model=model),
         faulty_bus, on_tick=(on_tick,), on_event=(event,), clock=clock)
     service, ticklog = running.service, running.ticklog
     bus_c = running.bus

@@ -18,7 +18,9 @@ from pathlib import Path
 
 from controller.factory import make_controller
 from controller.limits import CommandLimiter
+from controller.nominal import NominalModel, apply_model, table2_model
 from controller.params import ControllerParams
+from controller.types import SwingController
 from hil.runs.collector import DEFAULT_MAX_ROWS, RunCollector
 from hil.runs.run import COLUMNS, RunResult
 from hil.sim.compiled_loop import loop_rows
@@ -35,22 +37,31 @@ _LOADED: set[tuple[str, bool]] = set()
 
 
 def load_loop(scenario: Scenario, controller: str, params: ControllerParams,
-              plant_dt: float) -> float:
+              plant_dt: float, model: NominalModel | None = None) -> float:
     """Load (from numba's cache, or compile) the compiled loop this kind of run calls, by one
     period of a throw-away run of it (numba loads the machine code at the first call:
-    ~0.1 s from the cache, seconds to compile), once per process and kind. Returns the
-    seconds it took (0 when loaded before)."""
+    ~0.1 s from the cache, seconds to compile), once per process and kind (``model``, the
+    controller's nominal model, is data to the compiled loop: it compiles nothing new).
+    Returns the seconds it took (0 when loaded before)."""
     key = (controller.strip().lower(), params.conditioned)
     if key in _LOADED:
         return 0.0
     t0 = time.perf_counter()
     plant = Plant.from_scenario(scenario, dt=plant_dt)
     for _ in loop_rows(scenario, plant, SensorModel(scenario.sensors, seed=0),
-                       make_controller(controller, params), params.dt_s,
+                       _controller(controller, params, model), params.dt_s,
                        limiter=CommandLimiter(params), periods=1):
         pass
     _LOADED.add(key)
     return time.perf_counter() - t0
+
+
+def _controller(kind: str, params: ControllerParams, model: NominalModel | None
+                ) -> SwingController:
+    """The controller of a run on ``model``'s inertia polynomials (None: Table 2)."""
+    if model is None:
+        return make_controller(kind, params)
+    return make_controller(kind, params, model.machine)
 
 
 def run_batch(
@@ -65,6 +76,7 @@ def run_batch(
     limits: bool = True,
     timeseries: Path | None = None,
     max_rows: int = DEFAULT_MAX_ROWS,
+    model: NominalModel | None = None,
 ) -> RunResult:
     """Run ``controller`` ("arc", "drc", "pi") on ``scenario`` and return the recorded run.
 
@@ -83,11 +95,16 @@ def run_batch(
     wall time inside the closed loop alone (``loop_wall_seconds``). Neither includes loading
     (or compiling) the compiled loop, once per process and kind of controller, before the
     run (:func:`load_loop`; ``metrics["loop_load_seconds"]``, 0 when it was loaded before).
+
+    ``model``: the controller's nominal model (``--model FILE``, controller.nominal; None:
+    Table 2), applied to ``params``; the plant keeps the scenario's machine.
+    ``metrics["model"]`` says which ran.
     """
-    load_s = load_loop(scenario, controller, params, plant_dt)
+    params = apply_model(params, model)
+    load_s = load_loop(scenario, controller, params, plant_dt, model)
     plant = Plant.from_scenario(scenario, dt=plant_dt)
     sensors = SensorModel(scenario.sensors, seed=seed)
-    ctrl = make_controller(controller, params)
+    ctrl = _controller(controller, params, model)
     dt = params.dt_s
     n_steps = round(scenario.duration_s / dt)
     out = RunCollector(COLUMNS, timeseries, max_rows=max_rows)
@@ -124,6 +141,7 @@ def run_batch(
         loop_wall_seconds=loop_wall,
         loop_load_seconds=load_s,
         loop_realtime_factor=((n - 1) * dt) / loop_wall if loop_wall > 0 else float("inf"),
+        model=(model or table2_model()).record(),
     )
     if on_progress is not None:
         on_progress(1.0)
