@@ -53,6 +53,9 @@ KEYS: dict[str, dict[str, Key]] = {
         "window_ticks": Key("delay_window_ticks", int, 10, 100_000),
         "trigger_fraction": Key("delay_trigger_fraction", float, 0.0, 1.0, lo_open=True),
         "recover_s": Key("delay_recover_s", float, 0.0, 600.0),
+        # the part of the sample-to-valve delay a real-time loop cannot observe, added to
+        # its estimate (below one period: more is a slow transport, which the estimate sees)
+        "unobserved_ms": Key("delay_unobserved_ms", float, 0.0, 5.0, hi_open=True),
     },
     "bus": {
         # a full transmit queue: VALVE_CMD is tried again this many times within its tick...
@@ -124,6 +127,10 @@ class ServiceConfig:
     delay_window_ticks: int = 200  #: ticks the delay decision looks back over
     delay_trigger_fraction: float = 0.25  #: fraction of them above the margin to switch
     delay_recover_s: float = 2.0  #: below 0.8 x margin this long to switch back [s]
+    #: added to a real-time loop's delay estimate: the sensor's sample to its frame, the
+    #: fastest transfer both ways, the tick to its command, the valve's update step [ms]
+    #: (hil/service/delay.py; lockstep, on virtual time, adds nothing)
+    delay_unobserved_ms: float = 0.4
     omega_max_rad_s: float = 2.0  #: plausibility: largest |omega| this machine can have
     p_min_bar: float = -10.0  #: plausibility: lowest absolute pressure [bar]
     p_max_bar: float = 400.0  #: plausibility: highest absolute pressure [bar]

@@ -219,7 +219,11 @@ class ControllerService:
         self.delay = DelayMonitor(
             codec.cycle_time_s("SWING_STATE"), cfg.delay_margin_ms * 1e-3,
             window=cfg.delay_window_ticks, trigger_fraction=cfg.delay_trigger_fraction,
-            recover_s=cfg.delay_recover_s)
+            recover_s=cfg.delay_recover_s,
+            # what a real-time loop cannot observe of its delay; on virtual time (lockstep)
+            # the plant acts at the sample: nothing (hil/service/delay.py)
+            unobserved_s=cfg.delay_unobserved_ms * 1e-3 if hasattr(clock, "sleep_until")
+            else 0.0)
         self._sets_seen = 0
         self.stop_event = threading.Event()
         #: set once a run loop finished its start-up (affinity, scheduler, gc) and ticks
