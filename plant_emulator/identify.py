@@ -60,8 +60,14 @@ RCOND_NOISE_FREE = 1e-4
 NULL_SHARE = 0.1
 #: every n-th window is left out of the fit and used to validate it
 HOLDOUT_EVERY = 5
-#: samples per integration window (even: Simpson's rule; 20 = 0.1 s at 200 Hz)
-WINDOW_SAMPLES = 20
+#: samples per integration window (60 = 0.3 s at 200 Hz)
+WINDOW_SAMPLES = 60
+#: samples each endpoint of a window is averaged over (:func:`window_weights`; 13 = 65 ms at
+#: 200 Hz; window - end + 1 even). The endpoints' noise is an error in the regressor [I w]
+#: that biases the inertia low (and, with the pump ripple in [p1 + p2], C_em): with the
+#: plain 0.1 s window on the machine sensors I(q) came out 1-2 % and C_em 4 % low, the
+#: payload term I_cb 8-11 %; averaged over 13 samples in 0.3 s windows all within 0.7 %
+END_SAMPLES = 13
 #: uniform sampling: the largest relative deviation of a sample interval from the mean
 UNIFORM_TOL = 1e-6
 #: the pressure equation's bounds: bulk modulus [bar] and total leakage C_t [(L/min)/bar]
@@ -205,8 +211,30 @@ def _simpson_weights(w: int, dt: float) -> np.ndarray:
 
 
 def _integrals(x: np.ndarray, starts: np.ndarray, wts: np.ndarray) -> np.ndarray:
+    """``x`` (N,) or (N, k) weighted by ``wts`` over each window from ``starts``."""
     idx = starts[:, None] + np.arange(wts.size)[None, :]
-    return x[idx] @ wts
+    return np.tensordot(x[idx], wts, axes=([1], [0]))
+
+
+def window_weights(window: int, end: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The weights over a window's ``window + 1`` samples of (the integral, the endpoint
+    difference) of every equation: the equation over each sub-window ``[a + i, a + i + L]``,
+    ``i = 0 .. end - 1``, ``L = window - end + 1`` (even: Simpson's rule), averaged. Each
+    sub-window's equation holds exactly, so their mean does: the endpoints ``[x]_a^b`` become
+    the means of the window's first and last ``end`` samples (their noise, an error in the
+    regressor ``[I w]``, divided by ``sqrt(end)``) and the integrals get the matching
+    trapezoid-shaped weights. The same filter on both sides of an equation: no phase."""
+    span = window - end + 1
+    if end < 1 or span < 2 or span % 2:
+        raise IdentifyError(f"window of {window} samples with endpoints over {end}: "
+                            "window - end + 1 must be even and >= 2 (Simpson)")
+    sub = _simpson_weights(span, dt)
+    w_int, w_end = np.zeros(window + 1), np.zeros(window + 1)
+    for i in range(end):
+        w_int[i:i + span + 1] += sub / end
+        w_end[i] -= 1.0 / end
+        w_end[i + span] += 1.0 / end
+    return w_int, w_end
 
 
 def _quality(name: str, y: np.ndarray, r: np.ndarray, fit: np.ndarray, rank: int = 0,
@@ -260,14 +288,15 @@ class _Windows:
     mid: np.ndarray  #: window mid times [s]
 
 
-def _log_windows(s: Signals, nm: Nominal, window: int, holdout_tail_s: float) -> _Windows:
+def _log_windows(s: Signals, nm: Nominal, window: int, holdout_tail_s: float, end: int
+                 ) -> _Windows:
     """The windows of one log (module doc's equations), with its own payload."""
     dt = _check(s, window)
     w = np.asarray(s.omega, dtype=float)
     p1, p2 = np.asarray(s.p1, dtype=float), np.asarray(s.p2, dtype=float)
     PL = p1 - p2
     starts = _windows(w.size, window)
-    wts = _simpson_weights(window, dt)
+    wts, dif = window_weights(window, end, dt)
     ends = starts + window
     mid = s.t[starts] + 0.5 * window * dt
     fitmask = (np.arange(starts.size) % HOLDOUT_EVERY) != HOLDOUT_EVERY - 1
@@ -279,24 +308,24 @@ def _log_windows(s: Signals, nm: Nominal, window: int, holdout_tail_s: float) ->
     m_L = nm.m_L if s.m_L is None else s.m_L
     Iw = inertia_columns(nm.machine, s.q, m_L) * w[:, None]
     X = np.column_stack([
-        Iw[ends] - Iw[starts],
+        _integrals(Iw, starts, dif),
         _integrals(w, starts, wts),
         _integrals(np.tanh(w / nm.omega_smooth), starts, wts),
-        np.full(starts.size, window * dt),
+        np.full(starts.size, float(wts.sum())),
     ])
     Q1, Q2 = np.asarray(s.Q1), np.asarray(s.Q2)
     return _Windows(
         X=X, y=nm.D_mp * _integrals(PL, starts, wts),
         u=_integrals(Q1 + Q2, starts, wts) * 0.5 - nm.D_m * _integrals(w, starts, wts),
-        v=_integrals(PL, starts, wts), yp=PL[ends] - PL[starts],
-        zs=(p1 + p2)[ends] - (p1 + p2)[starts], us=_integrals(Q1 - Q2, starts, wts),
+        v=_integrals(PL, starts, wts), yp=_integrals(PL, starts, dif),
+        zs=_integrals(p1 + p2, starts, dif), us=_integrals(Q1 - Q2, starts, wts),
         vs=_integrals(p1 + p2 - 2.0 * nm.p_ref, starts, wts), fitmask=fitmask, mid=mid)
 
 
-def _stacked(logs: Sequence[Signals], nm: Nominal, window: int, holdout_tail_s: float
-             ) -> _Windows:
+def _stacked(logs: Sequence[Signals], nm: Nominal, window: int, holdout_tail_s: float,
+             end: int) -> _Windows:
     """Every log's windows one after the other (mid times: each log after the previous)."""
-    parts = [_log_windows(s, nm, window, holdout_tail_s) for s in logs]
+    parts = [_log_windows(s, nm, window, holdout_tail_s, end) for s in logs]
     offsets = np.cumsum([0.0] + [float(s.t[-1] - s.t[0]) for s in logs[:-1]])
     cat = {f.name: np.concatenate([getattr(p, f.name) for p in parts])
            for f in dataclasses.fields(_Windows) if f.name != "mid"}
@@ -305,19 +334,21 @@ def _stacked(logs: Sequence[Signals], nm: Nominal, window: int, holdout_tail_s: 
 
 
 def fit(s: Signals | Sequence[Signals], nominal: Nominal, window: int = WINDOW_SAMPLES,
-        rcond: float = RCOND, holdout_tail_s: float = 0.0) -> FitResult:
+        rcond: float = RCOND, holdout_tail_s: float = 0.0, end: int = END_SAMPLES
+        ) -> FitResult:
     """Fit eq. (1) and eq. (3) to ``s`` (module doc): one log or several (each with its own
     payload ``Signals.m_L``: two payloads separate I_c from I_cb); returns every estimate,
     its standard error and whether the data excite it, and each equation's fit quality.
     ``rcond``: the relative singular value below which a direction counts as not excited
     (:data:`RCOND` for measured data; noise-free data may go as low as their rounding
     allows). ``holdout_tail_s`` [s]: each log's last seconds are left out of the fit (the
-    report predicts them: :func:`predict`)."""
+    report predicts them: :func:`predict`). ``end``: the samples each window's endpoints
+    are averaged over (:func:`window_weights`; 1: the plain window)."""
     logs = [s] if isinstance(s, Signals) else list(s)
     if not logs:
         raise IdentifyError("no log to fit")
     nm = nominal
-    wd = _stacked(logs, nm, window, holdout_tail_s)
+    wd = _stacked(logs, nm, window, holdout_tail_s, end)
     fitmask, mid = wd.fitmask, wd.mid
     est: dict[str, Estimate] = {}
     quality: dict[str, Quality] = {}
@@ -542,7 +573,8 @@ def spool_positions(t: np.ndarray, t_cmd: np.ndarray, x_cmd: np.ndarray, p: Plan
 
 def fit_with_delay(signals_for: Callable[[float], Signals | Sequence[Signals]],
                    nominal: Nominal, delays_s: np.ndarray, window: int = WINDOW_SAMPLES,
-                   holdout_tail_s: float = 0.0) -> tuple[FitResult, float]:
+                   holdout_tail_s: float = 0.0, end: int = END_SAMPLES
+                   ) -> tuple[FitResult, float]:
     """:func:`fit` with the valve command's delay [s] (from its logged time to the valve:
     bus, tick phase, driver) found by a bounded search: the grid ``delays_s`` (ascending),
     then a parabola through the best point and its neighbours, minimising eq. (3)'s
@@ -550,8 +582,8 @@ def fit_with_delay(signals_for: Callable[[float], Signals | Sequence[Signals]],
     controller). Returns the fit at that delay and the delay."""
     delays_s = np.asarray(delays_s, dtype=float)
     # the mean square (not the RMS): near its minimum a parabola in the delay
-    rms = np.array([fit(signals_for(float(d)), nominal, window, holdout_tail_s=holdout_tail_s
-                        ).quality["eq3"].rms ** 2 for d in delays_s])
+    rms = np.array([fit(signals_for(float(d)), nominal, window, holdout_tail_s=holdout_tail_s,
+                        end=end).quality["eq3"].rms ** 2 for d in delays_s])
     k = int(np.argmin(rms))
     best = float(delays_s[k])
     if 0 < k < delays_s.size - 1:
@@ -562,7 +594,8 @@ def fit_with_delay(signals_for: Callable[[float], Signals | Sequence[Signals]],
         b = (d2 * d2 * (r0 - r1) + d1 * d1 * (r2 - r0) + d0 * d0 * (r1 - r2)) / den
         if a > 0:
             best = float(min(max(-b / (2 * a), d0), d2))
-    return fit(signals_for(best), nominal, window, holdout_tail_s=holdout_tail_s), best
+    return fit(signals_for(best), nominal, window, holdout_tail_s=holdout_tail_s,
+               end=end), best
 
 
 def valve_flows(x_v: np.ndarray, p1: np.ndarray, p2: np.ndarray, p: PlantParams

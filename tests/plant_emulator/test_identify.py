@@ -176,6 +176,27 @@ def test_the_held_out_tail_is_not_fitted_and_is_predicted() -> None:
     assert bad.rms_omega > 10 * pr.rms_omega and bad.rms_P_L > 10 * pr.rms_P_L
 
 
+def test_averaged_endpoints_remove_the_inertias_errors_in_variables_bias() -> None:
+    """Noise on the measured omega enters eq. (1)'s regressor [I w]_a^b at the window's two
+    endpoints: with plain endpoints the inertia comes out several % low (attenuation); the
+    endpoints averaged over END_SAMPLES (the default) bring it within 1 %."""
+    k = _truth_scales((1.2, 1.2, 1.2, 1.2, 0.8))
+    p = load_plant_params()
+    sig, nominal = synthetic(k, p.b_c, p.F_c, 0.0, p.beta_e, p.C_im, p.C_em1)
+    rng = np.random.default_rng(2)
+    noisy = dataclasses.replace(sig, omega=sig.omega + rng.normal(0.0, 5e-3, sig.t.size))
+    cols = ident.inertia_columns(nominal.machine, sig.q, nominal.m_L)
+    names = (*ident.INERTIA_GROUPS, "k_Icb")
+    truth = cols @ np.array([k[n] for n in names])
+
+    def inertia_error(end: int) -> float:
+        r = ident.fit(noisy, nominal, window=100, end=end)
+        return float(np.mean(cols @ np.array([r.value(n) for n in names]) / truth) - 1.0)
+
+    assert inertia_error(1) < -0.02
+    assert abs(inertia_error(ident.END_SAMPLES)) < 0.01
+
+
 def test_too_short_and_non_uniform_data_are_refused_in_one_line() -> None:
     p = load_plant_params()
     sig, nominal = synthetic(_truth_scales((1.0,) * 5), p.b_c, p.F_c, 0.0, p.beta_e, p.C_im,
