@@ -41,19 +41,20 @@ __all__ = ["FIELD_SOURCES", "NominalModel", "apply_model", "load_nominal_model",
 
 Values = Mapping[str, float]
 
-#: ControllerParams field -> (what it is in words, its Table 2 quantity from the machine
-#: file's values by field name, HYDRAULIC_KEYS' ``b_c``, ``beta_e``, ...)
-FIELD_SOURCES: dict[str, tuple[str, Callable[[Values], float]]] = {
-    "observer_b_c": ("viscous friction b_c", lambda v: v["b_c"]),
-    "observer_F_c": ("Coulomb friction F_c", lambda v: v["F_c"]),
-    "D_mp": ("torque per load pressure D_mp", lambda v: v["D_mp"]),
-    "beta_e_hat": ("bulk modulus beta_e", lambda v: v["beta_e"]),
-    "pressure_observer_beta3": ("2 beta_e / V0", lambda v: 2.0 * v["beta_e"] / v["V0"]),
-    "Q_loss_C_im": ("cross-port leakage C_im", lambda v: v["C_im"]),
-    "Q_loss_C_em": ("external leakage (C_em1 + C_em2) / 2",
+#: ControllerParams field -> (what it is in words, the machine file's values it is made of
+#: (HYDRAULIC_KEYS' field names), its Table 2 quantity from those values)
+FIELD_SOURCES: dict[str, tuple[str, tuple[str, ...], Callable[[Values], float]]] = {
+    "observer_b_c": ("viscous friction b_c", ("b_c",), lambda v: v["b_c"]),
+    "observer_F_c": ("Coulomb friction F_c", ("F_c",), lambda v: v["F_c"]),
+    "D_mp": ("torque per load pressure D_mp", ("D_mp",), lambda v: v["D_mp"]),
+    "beta_e_hat": ("bulk modulus beta_e", ("beta_e",), lambda v: v["beta_e"]),
+    "pressure_observer_beta3": ("2 beta_e / V0", ("beta_e", "V0"),
+                                lambda v: 2.0 * v["beta_e"] / v["V0"]),
+    "Q_loss_C_im": ("cross-port leakage C_im", ("C_im",), lambda v: v["C_im"]),
+    "Q_loss_C_em": ("external leakage (C_em1 + C_em2) / 2", ("C_em1", "C_em2"),
                     lambda v: 0.5 * (v["C_em1"] + v["C_em2"])),
-    "D_m": ("motor displacement D_m", lambda v: v["D_m"]),
-    "V0": ("control volume V0", lambda v: v["V0"]),
+    "D_m": ("motor displacement D_m", ("D_m",), lambda v: v["D_m"]),
+    "V0": ("control volume V0", ("V0",), lambda v: v["V0"]),
 }
 
 
@@ -121,7 +122,7 @@ def apply_model(params: ControllerParams, model: NominalModel | None) -> Control
     table2 = table2_model().values
     given = {**table2, **model.values}
     changes: dict[str, Any] = {}  # field -> float (dataclasses.replace's keywords)
-    for name, (_, quantity) in FIELD_SOURCES.items():
+    for name, (_, _, quantity) in FIELD_SOURCES.items():
         ref, new = quantity(table2), quantity(given)
         if new == ref:
             continue

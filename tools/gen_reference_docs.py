@@ -9,7 +9,8 @@ Sources: controller/params.py ``_SCHEMA`` and ``RULES`` (every key of a paramete
 type and range), the shipped sets' values, the comments of ``arc-paper.toml`` and of
 :class:`~controller.params.ControllerParams` (meaning and unit); plant_emulator/sensors.py
 ``PRESETS`` and ``SENSOR_RULES`` (the scenario's ``[sensors]`` table); plant_emulator/scenario.py
-``TRUTH_KEYS``.
+``TRUTH_KEYS``; controller/model.py ``HYDRAULIC_KEYS`` and controller/nominal.py
+``FIELD_SOURCES`` (a machine file's friction and hydraulics, ``--model FILE``).
 """
 
 from __future__ import annotations
@@ -152,8 +153,28 @@ def truth_table() -> str:
     return "\n".join(lines) + "\n"
 
 
+def model_table() -> str:
+    """The friction and hydraulics keys of a machine file (``--model FILE``): what each
+    accepts, its Table 2 value and the parameter set fields it sets (controller/nominal.py)."""
+    from controller.model import HYDRAULIC_KEYS
+    from controller.nominal import FIELD_SOURCES, table2_model
+
+    paper = cp.load_controller_params(cp.PAPER_SET)
+    arcn = cp.load_controller_params(cp.DEFAULT_SET)
+    table2 = table2_model().values
+    lines = ["| table | key | accepts | Table 2 | sets the field (arc-paper, arc-n) |",
+             "|---|---|---|---|---|"]
+    for (section, key), rule in HYDRAULIC_KEYS.items():
+        used = [f"`{f}` ({_fmt(getattr(paper, f))}, {_fmt(getattr(arcn, f))})"
+                for f, (_, uses, _) in FIELD_SOURCES.items() if rule.field in uses]
+        lines.append(f"| [{section}] | `{key}` | {_cell(rule.describe())} | "
+                     f"{_fmt(table2[rule.field])} | {_cell(', '.join(used))} |")
+    return "\n".join(lines) + "\n"
+
+
 GENERATORS: dict[str, Callable[[], str]] = {
     "parameter-keys": parameters_table,
+    "model-keys": model_table,
     "sensor-keys": sensor_table,
     "truth-keys": truth_table,
 }
