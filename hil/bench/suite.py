@@ -176,6 +176,12 @@ class DemoFigures:
     ticks_without_new_set: float = math.nan
     sets_unused: float = math.nan
     long_delay_switches: float = math.nan
+    #: the loop's delay in the run (``metrics.json``'s ``bus``): the estimate ARC-N was told
+    #: (p50; its horizon is that rounded to 0.5 ms sub-steps), and the mean time from a
+    #: sample to the plant step its command acted from (the plant's counts) [ms]; lockstep's
+    #: commands act at their sample (docs/performance.md, real time against lockstep)
+    loop_delay_estimate_p50_ms: float = math.nan
+    applied_after_sample_ms: float = math.nan
     host_steal_ms: float = math.nan  #: the most any one CPU was stolen during the run [ms]
     #: the ticks split by the host's steal (hil/bench/hostsplit.py): fraction of ticks in quiet
     #: intervals, late ticks in quiet / stolen intervals, lateness p99 of the quiet ticks
@@ -206,7 +212,16 @@ def _figures(doc: dict[str, Any], seed: int) -> DemoFigures:
         ticks_without_new_set=float(b.get("ticks_without_new_set", math.nan)),
         sets_unused=float(b.get("sets_unused", math.nan)),
         long_delay_switches=float(b.get("long_delay_switches", math.nan)),
+        loop_delay_estimate_p50_ms=float(b.get("loop_delay_estimate_p50_ms", math.nan)),
+        applied_after_sample_ms=_applied_mean_ms(b.get("actuation_emulator")),
     )
+
+
+def _applied_mean_ms(actuation: dict[str, Any] | None) -> float:
+    """The mean time from a sample to the plant step its command acted from [ms] (NaN: a
+    plant that does not count them)."""
+    v = (actuation or {}).get("applied_after_sample_mean_ms")
+    return float(v) if v is not None else math.nan
 
 
 def _scenario_file(folder: Path, duration_s: float) -> Path:
@@ -464,7 +479,8 @@ def figures(doc: dict[str, Any]) -> dict[str, dict[str, float]]:
                 "compute_p99_ms", "host_steal_ms", "quiet_lateness_p99_ms",
                 "quiet_late_ticks", "stolen_late_ticks", "quiet_safe_entries",
                 "stolen_safe_entries", "ticks_without_new_set", "sets_unused",
-                "long_delay_switches"):
+                "long_delay_switches", "loop_delay_estimate_p50_ms",
+                "applied_after_sample_ms"):
         over(key, s)
     over("quiet_fraction", s, worst_is_max=False)
     loaded = doc.get("loaded", [])

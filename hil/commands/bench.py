@@ -36,6 +36,8 @@ LABELS = {
     "ticks_without_new_set": "ticks that sent a command from the previous set",
     "sets_unused": "sensor sets no tick used",
     "long_delay_switches": "switches to/from the long-delay gains",
+    "loop_delay_estimate_p50_ms": "loop delay ARC-N is told, p50 [ms]",
+    "applied_after_sample_ms": "sample -> the plant step its command acts from, mean [ms]",
     "loaded_safe_episodes": "loaded: SAFE episodes",
     "loaded_lateness_p99_ms": "loaded: tick lateness p99 [ms]",
     "loaded_overruns": "loaded: overruns",

@@ -405,7 +405,7 @@ def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_na
         truth_rows=sm.get("truth_rows", 0), realtime=sm.get("realtime"),
         faults=sm.get("faults", []), rejected=sm.get("rejected"),
         discarded_at_start=sm.get("discarded_at_start", 0),
-        write_error=sm.get("write_error") or "",
+        write_error=sm.get("write_error") or "", actuation=sm.get("actuation"),
     )
 
 
@@ -514,6 +514,8 @@ def bus_metrics(result: DemoResult) -> dict[str, object]:
         "late_set_wait_p99_ms": st.waited.percentile(99) * 1e3,
         # jumps of the tick grid to the sensor schedule: 1 at start-up, +1 per lost lock
         "phase_lock_acquisitions": svc.lock.acquisitions if svc.lock is not None else 0,
+        # the estimate ARC-N is told (its horizon: rounded to 0.5 ms sub-steps)
+        "loop_delay_estimate_p50_ms": svc.delay.hist.percentile(50) * 1e3,
         "loop_delay_estimate_p99_ms": svc.delay.hist.percentile(99) * 1e3,
         "long_delay_switches": svc.delay.switches,
         "pressure_limited": svc.limiter.active,
@@ -532,6 +534,10 @@ def bus_metrics(result: DemoResult) -> dict[str, object]:
         # rejecting the first commands)
         "frames_rejected_emulator": result.emulator.rejected,
         "frames_discarded_at_start_emulator": result.emulator.discarded_at_start,
+        # where the loop's delay went on the plant's side: its sets' send after the sample,
+        # the commands' arrival, the plant step they act from (docs/performance.md, real
+        # time against lockstep)
+        "actuation_emulator": result.emulator.actuation,
         "send_errors_controller": svc.send_errors,
         "final_state": svc.state.name,
         "state_at_plant_end": state_at_plant_end(result.run),

@@ -165,3 +165,25 @@ def test_set_usage_and_delay_switches_are_reported_per_series() -> None:
     assert f["long_delay_switches"]["worst"] == 2
     assert f["sets_unused"] == {"worst": 0, "median": 0}  # the unmeasured run is left out
     assert meets("long_delay_switches", 2) is None  # reported, no goal
+
+
+def test_the_loop_delay_told_and_at_the_plant_are_reported_per_series() -> None:
+    """What explains the RMS ratio to lockstep (docs/performance.md, real time against
+    lockstep): the estimate ARC-N was told and when the plant applied the commands."""
+    from hil.bench.suite import _figures
+
+    base = {"active_fraction": 1.0, "rms_e_w": 3e-4, "plant_clock_slips": 0, "safe_episodes": 0}
+    bus = {"overruns": 0, "lateness_p99_ms": 0.1, "sample_to_command_p99_ms": 1.0,
+           "compute_p50_ms": 0.1, "compute_p99_ms": 0.2}
+    act = {"applied_after_sample_ms": {"1": 1990, "1.5": 10},
+           "applied_after_sample_mean_ms": 1.0025}
+    full = _figures({**base, "bus": {**bus, "loop_delay_estimate_p50_ms": 1.01,
+                                     "actuation_emulator": act}}, seed=0)
+    assert (full.loop_delay_estimate_p50_ms, full.applied_after_sample_ms) == (1.01, 1.0025)
+    old = _figures({**base, "bus": {**bus, "actuation_emulator": None}}, seed=1)
+    assert math.isnan(old.loop_delay_estimate_p50_ms) and math.isnan(old.applied_after_sample_ms)
+    run = {"active_fraction": 1.0, "loop_delay_estimate_p50_ms": 1.0,
+           "applied_after_sample_ms": 1.0}
+    f = figures({"series": [run, {**run, "applied_after_sample_ms": 1.5}]})
+    assert f["applied_after_sample_ms"] == {"worst": 1.5, "median": 1.25}
+    assert meets("applied_after_sample_ms", 1.5) is None  # reported, no goal
