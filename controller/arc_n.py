@@ -93,6 +93,7 @@ from controller.types import (
 #: the pressure observer's sub-steps per control period (0.5 ms at 200 Hz); the delay
 #: prediction's horizon is a whole number of them (:meth:`ARCNController.set_loop_delay`)
 PRESSURE_SUBSTEPS = 10
+_S_TAU = kn.S_TAU  #: (the slot set_loop_delay writes every tick, as a module constant)
 
 
 class ARCNController(ARCController):
@@ -214,8 +215,10 @@ class ARCNController(ARCController):
         do not move the horizon) and at most ``delay_prediction_max_ms`` (0 there: never); a
         non-finite or negative delay predicts nothing."""
         h = self.params.dt_s / PRESSURE_SUBSTEPS
-        tau = round(delay_s / h) * h if math.isfinite(delay_s) and delay_s > 0.0 else 0.0
-        self._ns[kn.S_TAU] = min(tau, self.delay_prediction_max_s)
+        tau = round(delay_s / h) * h if 0.0 < delay_s < math.inf else 0.0  # (every tick)
+        if tau > self.delay_prediction_max_s:
+            tau = self.delay_prediction_max_s
+        self._ns[_S_TAU] = tau
 
     def __setstate__(self, state: dict[str, object]) -> None:
         """Unpickled (or copied): the filters' state slices point into this copy's state

@@ -57,6 +57,8 @@ __all__ = ["ControllerService", "ServiceConfig", "State", "TickRecord", "TickSta
 
 log = logging.getLogger("hil.service.service")
 _new_checks = fast_constructor(Checks)  #: Checks(now, faults, why, neutral), every tick
+_ACTIVE = State.ACTIVE  #: (a module constant: read every tick)
+_NOT_SAFE_HEALTH = ~frames.HEALTH_SAFE_FAULTS  #: the CTRL_HEALTH bits that do not force SAFE
 
 #: the reason in status while a diagnostic routine holds the valve neutral
 HOLD_NEUTRAL_REASON = "diagnostic routine"
@@ -210,7 +212,9 @@ class ControllerService:
         self._next_status = 0.0
         self._status_period = codec.cycle_time_s("CTRL_STATUS")
         self._status_values = frames.StatusValues()  #: built again only on a change
-        self._stale_after = {n: cfg.stale_cycles * codec.cycle_time_s(n) for n in frames.INPUTS}
+        #: (input, stale after [s]) in frames.INPUTS order, what each tick checks
+        self._stale_checks = tuple((n, cfg.stale_cycles * codec.cycle_time_s(n))
+                                   for n in frames.INPUTS)
         #: the fault reaction bound of this configuration (refused above the safety limit
         #: unless the test-bench switch allows it)
         self.fault_reaction: FaultReaction = check_fault_reaction(
@@ -301,7 +305,12 @@ class ControllerService:
                         faults=self.faults if faults is None else faults)
         self.machine = new
 
-    def _check_inputs(self, now: float) -> tuple[Checks, Measurement | None]:
+    def _check_inputs(self, now: float) -> tuple[int, list[str], bool, Measurement | None]:
+        """The input checks of the tick at ``now``: ``(faults, why, neutral, m)``, the fault
+        bits (0: every input fresh and valid, the operator enabled), the faults in words,
+        whether the operator command is within the neutral band, and the measurement (None
+        unless every input is fresh and valid); the tick makes them a
+        :class:`~hil.service.state.Checks` when the state machine has to decide."""
         latest, invalid = self.inputs.latest, self.inputs.invalid
         if self.polled is not self._polled_seen:  # the interface poller read something new
             self._take_polled()
@@ -313,12 +322,13 @@ class ControllerService:
             self._health_dirty = True
         bits = hb & frames.HEALTH_SAFE_FAULTS  # bus-off, TX stalled, address lost: SAFE
         why: list[str] = [self._bus_reason(bits)] if bits else []
-        for name in frames.INPUTS:
-            f = latest.get(name)
+        get = latest.get
+        for name, stale_s in self._stale_checks:
+            f = get(name)
             if invalid[name]:
                 bits |= frames.fault_bit(name, "invalid")
                 why.append(f"{name} out of range or implausible")
-            elif f is None or now - f.t_rx > self._stale_after[name]:
+            elif f is None or now - f.t_rx > stale_s:
                 bits |= frames.fault_bit(name, "stale")
                 why.append(f"{name} stale" if f is not None else f"{name} missing")
         m: Measurement | None = None
@@ -330,7 +340,7 @@ class ControllerService:
             if not frames.operator_enabled(latest):
                 bits |= frames.FAULT_OPERATOR_DISABLED
                 why.append("operator disabled")
-        return _new_checks(now, bits, ", ".join(why), neutral), m
+        return bits, why, neutral, m
 
     # ------------------------------------------------------------------ the tick
     def tick(self, now: float) -> TickRecord:
@@ -353,36 +363,48 @@ class ControllerService:
             self._sets_seen = inputs.sets
             assert inputs.set_arrival is not None
             self.delay.on_set(inputs.set_arrival, inputs.set_counter)
-        state_before = self.state
-        checks, m = self._check_inputs(now)
-        decision = next_state(self.machine, checks, self.config.hold_time_s)
-        if self.hold_neutral.is_set():
-            decision = self._held(decision)
-        if self.tx_hold is not None:
-            decision = self._no_address(self.machine, decision, self.tx_hold)
-        self._set_machine(decision.machine, checks.faults)
-        cmd = self._run_controller(decision, m) if m is not None else None
+        state_before = self.machine.state
+        faults, why, neutral, m = self._check_inputs(now)
+        if (state_before is _ACTIVE and not faults and self.tx_hold is None
+                and not self.hold_neutral.is_set()):
+            # the steady state, as next_state decides it: ACTIVE stays ACTIVE and steps (no
+            # reset, no transition; every input fine means a measurement)
+            cmd = self._run_controller(False, True, m)
+        else:
+            checks = _new_checks(now, faults, ", ".join(why), neutral)
+            decision = next_state(self.machine, checks, self.config.hold_time_s)
+            if self.hold_neutral.is_set():
+                decision = self._held(decision)
+            if self.tx_hold is not None:
+                decision = self._no_address(self.machine, decision, self.tx_hold)
+            self._set_machine(decision.machine, faults)
+            cmd = (self._run_controller(decision.reset, decision.step, m) if m is not None
+                   else None)
+        stats = self.stats
         if cmd is not None and not new_set:
-            self.stats.ticks_without_new_set += 1
+            stats.ticks_without_new_set += 1
         machine = self.machine  # this tick's state from here on (read once, not per use)
         state = machine.state
+        delay = self.delay
         estimate = math.nan
         if self.config.delay_monitor:
-            estimate = self.delay.on_tick(now, record=state is State.ACTIVE)
+            estimate = delay.on_tick(now, state is _ACTIVE)
             self._schedule_gains()
             self._tell_loop_delay(estimate)
-        bits = checks.faults | (self._health_bits & ~frames.HEALTH_SAFE_FAULTS)
-        if state is State.SAFE and machine.fresh_since is not None:
-            bits |= frames.FAULT_RECOVERY_PENDING
-        if machine.step_errors and state is not State.ACTIVE:
-            bits |= frames.FAULT_STEP_ERROR
-        if self.delay.long_delay:
+        long_delay = delay.long_delay
+        bits = faults | (self._health_bits & _NOT_SAFE_HEALTH)
+        if state is not _ACTIVE:
+            if state is State.SAFE and machine.fresh_since is not None:
+                bits |= frames.FAULT_RECOVERY_PENDING
+            if machine.step_errors:
+                bits |= frames.FAULT_STEP_ERROR
+        if long_delay:
             bits |= frames.FAULT_INPUT_DELAY
-        changed = state != state_before or bits != self.faults
+        changed = state is not state_before or bits != self.faults
         self.faults = bits
         self._send_valve(cmd)
         if new_set and inputs.set_arrival is not None:  # stamped as VALVE_CMD left
-            self.stats.set_to_send.add(max(self.clock.now() - inputs.set_arrival, 0.0))
+            stats.set_to_send.add(max(self.clock.now() - inputs.set_arrival, 0.0))
         if now >= self._next_status or changed:  # its cycle, and at once on a change
             self._send_status()
             self._next_status = now + self._status_period
@@ -392,8 +414,8 @@ class ControllerService:
             self._next_health = now + self._health_period
         compute = time.perf_counter() - wall0
         sample = inputs.latest.get("SWING_STATE") if m is not None else None
-        return TickRecord(self.stats.ticks, now - self._t0, now, self.state, bits, m, cmd,
-                          0.0, compute, estimate, self.delay.long_delay,
+        return TickRecord(stats.ticks, now - self._t0, now, self.machine.state, bits, m, cmd,
+                          0.0, compute, estimate, long_delay,
                           sample.t_rx if sample is not None else math.nan)
 
     @staticmethod
@@ -472,14 +494,16 @@ class ControllerService:
         if req.done is not None:
             req.done(True, "")
 
-    def _run_controller(self, d: Decision, m: Measurement) -> Command | None:
-        if d.reset:
+    def _run_controller(self, reset: bool, step: bool, m: Measurement) -> Command | None:
+        """What the state machine decided for the controller this tick (``reset``, ``step``:
+        its :class:`~hil.service.state.Decision`): the limited command, or None."""
+        if reset:
             try:
                 self.controller.reset(m)
             except Exception as exc:  # noqa: BLE001 - never crash the loop
                 self._step_failed(f"controller reset raised {exc!r}")
                 return None
-        if not d.step or self.state is not State.ACTIVE:
+        if not step or self.machine.state is not _ACTIVE:
             return None
         try:
             cmd = self.controller.step(m)
@@ -534,13 +558,14 @@ class ControllerService:
             self.held[name] = self.held.get(name, 0) + 1
             return True  # held, not refused: no retry, no stall count
         msg = None
-        try:
-            msg = self.codec.encode(name, values, timestamp=self.clock.now(), clip=True)
+        try:  # (the codec's sender itself: Codec.encode only passes the call on)
+            msg = self.codec.sender.encode(name, values, self.clock.now(), clip=True)
             self.bus.send(msg)
         except (can.CanError, OSError) as exc:
             if msg is None or not self._refused(name, msg, exc, retry_until):
                 return False
-        self.sent[name] = self.sent.get(name, 0) + 1
+        sent = self.sent
+        sent[name] = sent.get(name, 0) + 1
         return True
 
     def _refused(self, name: str, msg: can.Message, exc: Exception,

@@ -556,3 +556,26 @@ def test_a_law_that_predicts_over_the_loop_delay_is_told_each_ticks_estimate(rig
         assert len(ctrl.told) == k + 1
         assert ctrl.told[-1] == rig.svc.delay.estimate_s and math.isfinite(ctrl.told[-1])
     assert ctrl.told[-1] > ctrl.told[0]
+
+
+def test_an_active_tick_leaves_active_for_a_hold_or_a_lost_address(rig: Rig) -> None:
+    """While ACTIVE with every input fine (the tick's steady state, decided without the
+    state machine), a diagnostic routine's hold and a J1939 node without an address still
+    take it to SAFE at the next tick, neutral, with their reason; released, the usual
+    recovery (hold time, operator neutral) brings it back with a reset."""
+    hold_ticks = math.ceil(rig.svc.config.hold_time_s / DT) + 2
+    for release, why in ((rig.svc.hold_neutral.clear, "diagnostic routine"),
+                         (lambda: setattr(rig.svc, "tx_hold", None), "address lost")):
+        for _ in range(3):
+            assert rig.tick() is not None and rig.svc.state is State.ACTIVE
+        resets = len(rig.ctrl.resets)
+        if why == "address lost":
+            rig.svc.tx_hold = why
+        else:
+            rig.svc.hold_neutral.set()
+        assert rig.tick() is None
+        assert rig.svc.state is State.SAFE and rig.svc.reason == why
+        release()
+        for _ in range(hold_ticks):
+            rig.tick()
+        assert rig.svc.state is State.ACTIVE and len(rig.ctrl.resets) == resets + 1
