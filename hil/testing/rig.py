@@ -31,6 +31,7 @@ import math
 import os
 import shutil
 import tempfile
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -395,20 +396,17 @@ class Rig:
         scenario = load_scenario(scenario_file)
         events: list[tuple[float, str, dict[str, Any]]] = []
         monitor = BusMonitor(self.config.interface, self.channel, max_frames=TAP_MAX_FRAMES)
-        last_t = [0.0]  # the service's time of the last tick [s]: the series' t
-
-        def on_tick(rec: Any) -> None:
-            last_t[0] = rec.t
 
         def on_event(kind: str, fields_: dict[str, Any]) -> None:
-            events.append((last_t[0], kind, fields_))
+            # the monotonic clock both processes share: mapped to plant time after the run
+            events.append((time.monotonic(), kind, fields_))
 
         try:
             monitor.start()
             res = run_demo(scenario, self.config.controller, params,
                            interface=self.config.interface, channel=self.channel,
                            lockstep=False, sensors=scenario.sensors, seed=self.config.seed,
-                           on_tick=on_tick, on_event=on_event,
+                           on_event=on_event,
                            out_dir=run_dir, sensors_name="scenario",
                            realtime_defaults=False, faults=tuple(self._fault_texts))
         finally:
@@ -417,9 +415,12 @@ class Rig:
         faults = res.run.metrics.get("faults") or []
         edges = [(float(f["t_s"]), str(f["kind"]), f.get("target") or None, str(f["edge"]))
                  for f in faults]
+        plant_t = _plant_time(run_dir / "truth.csv")
+        events = [(plant_t(t), k, f) for t, k, f in events]
+        frames_ = [(plant_t(t), *rest) for t, *rest in monitor.frames]
         return RigObservations(
             series=dict(res.run.columns), metrics=dict(res.run.metrics), events=events,
-            frames=monitor.frames, rejects=codec_totals(res.service.codec),
+            frames=frames_, rejects=codec_totals(res.service.codec),
             plant_rejects=res.emulator.rejected, fault_edges=edges, dtcs={},
             folder=res.folder, dt_s=params.dt_s, complete=bool(res.run.metrics.get("complete")))
 
@@ -579,6 +580,22 @@ class Rig:
         from hil.testing.expect import expect_dtc
 
         expect_dtc(self, key, after=after)
+
+
+def _plant_time(truth_csv: Path) -> Any:
+    """A real-time run's monotonic clock [s] -> the plant's time [s], from the truth rows
+    (each has both: ``t_mono``, when its frames went out, and ``t``); before the plant's first
+    row 0, after its last row its last time (a run without truth: 0)."""
+    from hil.runs.join import read_csv
+
+    try:
+        cols = read_csv(truth_csv)
+        mono, t = cols["t_mono"], cols["t"]
+    except (OSError, KeyError, ValueError, StopIteration):
+        return lambda _x: 0.0
+    if mono.size == 0:
+        return lambda _x: 0.0
+    return lambda x: float(np.interp(x, mono, t))
 
 
 def codec_totals(codec: Any) -> dict[str, int]:

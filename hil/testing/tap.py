@@ -62,7 +62,8 @@ class BusTap(can.BusABC):
 
 class BusMonitor:
     """A member of ``interface``/``channel`` that only listens, on its own thread, from
-    :meth:`start` to :meth:`close`; frames stamped with the seconds since :meth:`start`."""
+    :meth:`start` to :meth:`close`; frames stamped with ``time.monotonic()`` [s] (the clock
+    the real-time run's processes share)."""
 
     def __init__(self, interface: str, channel: str, max_frames: int) -> None:
         self.interface, self.channel = interface, channel
@@ -78,7 +79,6 @@ class BusMonitor:
         from hil.can.bus import open_bus
 
         self._bus = open_bus(self.interface, self.channel)
-        self._t0 = time.monotonic()
         self._thread = threading.Thread(target=self._run, name="rig-bus-monitor", daemon=True)
         self._thread.start()
 
@@ -91,7 +91,7 @@ class BusMonitor:
                 if msg is None:
                     continue
                 if len(self.frames) < self.max_frames:
-                    self.frames.append((time.monotonic() - self._t0, msg.arbitration_id,
+                    self.frames.append((time.monotonic(), msg.arbitration_id,
                                         msg.is_extended_id, bytes(msg.data), "rx"))
                 else:
                     self.not_kept += 1

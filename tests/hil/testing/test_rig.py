@@ -101,3 +101,18 @@ def test_errors_name_the_call_and_what_to_do(rig: Rig) -> None:
         fresh.close()
     with pytest.raises(RigError, match="rig mode 'fast'"):
         RigConfig(mode="fast")
+
+
+@pytest.mark.realtime
+def test_a_realtime_rig_observes_on_the_plant_clock() -> None:
+    """Real time: the plant in its own process; the service's events and the bus monitor's
+    frames mapped onto the plant's clock like the series, so a drop at 1 s shows SAFE just
+    after 1 s in all three (stale after 3 cycles of 5 ms, then the next tick)."""
+    with Rig(RigConfig(duration_s=1.5, mode="realtime")) as r:
+        r.inject("drop:SWING_STATE", at=1.0, duration=0.1)
+        t_safe = r.expect_state("SAFE", within_s=0.05, after=1.0)
+        ev = next(t for t, k, f in r.events if k == "state" and f.get("new") == "SAFE")
+        first = next(s["t"] for s in r.ctrl_status if s["state"] == 2)
+        for t in (t_safe, ev, first):
+            assert 1.0 + 0.015 - 0.006 <= t <= 1.0 + 0.05, (t_safe, ev, first)
+        assert r.metrics["plant_in_own_process"] is True
