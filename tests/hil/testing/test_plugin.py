@@ -272,3 +272,31 @@ def test_the_entry_point_imports_nothing_and_the_gateway_not_the_plugin() -> Non
                          check=True).stdout.splitlines()
     assert out[0] == "['hil.testing', 'hil.testing.entry']", out[0]
     assert out[1] == "['hil.testing', 'hil.testing.entry']", out[1]
+
+
+def test_reports_without_matplotlib_say_so(pytester: pytest.Pytester,
+                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """A core install has no matplotlib: the test still runs and reports, without a
+    figure, and the junit property and the summary say why."""
+    import sys
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib: ImportError
+    pytester.makepyfile(
+        """
+        import pytest
+        @pytest.mark.hil(duration_s=0.5)
+        def test_short(rig):
+            rig.expect_signal("omega", max=1.0)
+        """)
+    result = pytester.runpytest_inprocess("-p", "swing_hil", "-p", "no:cacheprovider",
+                                          "-p", "no:xdist", "--hil-report", "rep",
+                                          "--junitxml=j.xml")
+    result.assert_outcomes(passed=1)
+    props = [(p.get("name"), p.get("value"))
+             for p in ET.parse(pytester.path / "j.xml").getroot().iter("property")]
+    assert ("hil_note", "matplotlib is not installed: no figures (pip install "
+            "'swing-hil[lab]')") in props
+    assert "hil_figure" not in {n for n, _ in props}
+    assert not list((pytester.path / "rep").rglob("*.png"))
+    assert list((pytester.path / "rep").rglob("can.asc"))
+    assert "matplotlib is not installed" in (pytester.path / "rep" / "index.html").read_text()
