@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from hil.can import frames
-from hil.faults.inject import FaultError
+from hil.faults.inject import TIME_EPS_S, FaultError
 from hil.faults.plan import FaultPlan, fault_windows, parse_fault_text, plant_side_plan
 
 __all__ = ["MODES", "Rig", "RigConfig", "RigError", "RigObservations"]
@@ -51,6 +51,8 @@ MODES = ("lockstep", "realtime")
 DEFAULT_INTERFACE = "swinghil"
 #: frames the rig's bus tap keeps in memory at most (a 10 s run sends about 14 000)
 TAP_MAX_FRAMES = 2_000_000
+#: a step "to the end" lasts this long past the run's end [s] (so it never ends inside it)
+TO_THE_END_MARGIN_S = 1.0
 _rigs = itertools.count()
 
 
@@ -212,7 +214,10 @@ class Rig:
                            param=slope_deg)
 
     def _until_end(self, at: float, duration: float | None) -> float:
-        return self.scenario.duration_s + 1.0 - at if duration is None else duration
+        if duration is not None:
+            return duration
+        # "to the end": past the run's last period (a fault's duration must be finite)
+        return self.scenario.duration_s + TO_THE_END_MARGIN_S - at
 
     def inject(self, fault: str, at: float | None = None, duration: float | None = None,
                param: float | None = None) -> Rig:
@@ -355,7 +360,7 @@ class Rig:
         def plant_hook(emu: Any, t: float) -> None:
             import can
 
-            while raw and raw[0][0] <= t + 1e-9:
+            while raw and raw[0][0] <= t + TIME_EPS_S:
                 _at, fid, data, ext = raw.pop(0)
                 emu.bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=ext,
                                          timestamp=t))
