@@ -30,6 +30,9 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from itertools import repeat
+from operator import le as _le
+from operator import sub as _sub
 
 import can
 
@@ -215,6 +218,8 @@ class ControllerService:
         #: (input, stale after [s]) in frames.INPUTS order, what each tick checks
         self._stale_checks = tuple((n, cfg.stale_cycles * codec.cycle_time_s(n))
                                    for n in frames.INPUTS)
+        self._stale_s = tuple(s for _n, s in self._stale_checks)  #: the same, in the order
+        #: of the input store's arrivals (InputStore.t_rx)
         #: the fault reaction bound of this configuration (refused above the safety limit
         #: unless the test-bench switch allows it)
         self.fault_reaction: FaultReaction = check_fault_reaction(
@@ -322,15 +327,20 @@ class ControllerService:
             self._health_dirty = True
         bits = hb & frames.HEALTH_SAFE_FAULTS  # bus-off, TX stalled, address lost: SAFE
         why: list[str] = [self._bus_reason(bits)] if bits else []
-        get = latest.get
-        for name, stale_s in self._stale_checks:
-            f = get(name)
-            if invalid[name]:
-                bits |= frames.fault_bit(name, "invalid")
-                why.append(f"{name} out of range or implausible")
-            elif f is None or now - f.t_rx > stale_s:
-                bits |= frames.fault_bit(name, "stale")
-                why.append(f"{name} stale" if f is not None else f"{name} missing")
+        # every input present, valid and fresh, in one pass over the arrivals (each one's
+        # age against its stale time, the same comparison as below; a missing input's NaN
+        # fails it); else the inputs one by one, for their bits and words
+        if True in invalid.values() or not all(
+                map(_le, map(_sub, repeat(now), self.inputs.t_rx), self._stale_s)):
+            get = latest.get
+            for name, stale_s in self._stale_checks:
+                f = get(name)
+                if invalid[name]:
+                    bits |= frames.fault_bit(name, "invalid")
+                    why.append(f"{name} out of range or implausible")
+                elif f is None or now - f.t_rx > stale_s:
+                    bits |= frames.fault_bit(name, "stale")
+                    why.append(f"{name} stale" if f is not None else f"{name} missing")
         m: Measurement | None = None
         neutral = False
         if bits == 0:

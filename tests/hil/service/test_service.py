@@ -579,3 +579,26 @@ def test_an_active_tick_leaves_active_for_a_hold_or_a_lost_address(rig: Rig) -> 
         for _ in range(hold_ticks):
             rig.tick()
         assert rig.svc.state is State.ACTIVE and len(rig.ctrl.resets) == resets + 1
+
+
+def test_the_one_pass_freshness_check_decides_as_each_input_at_its_stale_time(
+        rig: Rig) -> None:
+    """The tick's check of all inputs at once (their arrivals against their stale times)
+    and the input-by-input one give the same bits at and around each input's stale time
+    (where ``now - t_rx`` meets the limit up to rounding), and a missing input is missing."""
+    rig.tick()
+    svc = rig.svc
+    latest = svc.inputs.latest
+    assert svc.inputs.t_rx == [latest[n].t_rx for n in frames.INPUTS]
+    for name, stale_s in svc._stale_checks:
+        t = latest[name].t_rx + stale_s
+        for now in (t, math.nextafter(t, -math.inf), math.nextafter(t, math.inf),
+                    t + 0.5 * DT, t - 0.5 * DT):
+            faults = svc._check_inputs(now)[0]
+            for n, s in svc._stale_checks:
+                want = now - latest[n].t_rx > s
+                assert bool(faults & frames.fault_bit(n, "stale")) is want, (name, now, n)
+    fresh = ControllerService(rig.bus_svc, rig.codec_svc, rig.ctrl, rig.clock, PARAMS)
+    faults, why, _neutral, m = fresh._check_inputs(rig.clock.now())
+    assert m is None and all(faults & frames.fault_bit(n, "stale") for n in frames.INPUTS)
+    assert why == [f"{n} missing" for n in frames.INPUTS]
