@@ -68,20 +68,21 @@ def user_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, Path]:
 
 
 def test_inert_unless_asked_for(pytester: pytest.Pytester) -> None:
-    """Installed but not enabled: no rig fixture, no marker, nothing imported of the rig."""
+    """Installed but not enabled: the options only; no rig plugin, fixture or marker."""
     pytester.makepyfile(
         """
-        import sys
         def test_no_rig(request):
-            assert "hil.testing.plugin" not in sys.modules
+            assert request.config.pluginmanager.has_plugin("swing_hil")  # the entry point
+            assert not request.config.pluginmanager.has_plugin("swing_hil.rig")
             assert "rig" not in request.fixturenames
+            assert not any(m.startswith("hil(") for m in request.config.getini("markers"))
         def test_uses_rig(rig):
             pass
         """)
-    result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "-p", "no:xdist")
+    result = pytester.runpytest_inprocess("-p", "no:cacheprovider", "-p", "no:xdist")
     result.assert_outcomes(passed=1, errors=1)
     result.stdout.fnmatch_lines(["*fixture 'rig' not found*"])
-    assert "--hil-report" in pytester.runpytest_subprocess("--help").stdout.str()
+    assert "--hil-report" in pytester.runpytest_inprocess("--help").stdout.str()
 
 
 def test_enabled_by_the_ini_option(pytester: pytest.Pytester) -> None:
