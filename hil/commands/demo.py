@@ -7,6 +7,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from controller.nominal import NominalModel, table2_model
 from controller.params import ControllerParams, load_controller_params
 from hil.can.codec import Codec
 from hil.commands import lab
@@ -14,9 +15,12 @@ from hil.commands.args import (
     SECONDS0,
     add_controller_args,
     add_fault_args,
+    add_model_arg,
     add_plant_args,
     add_telemetry_arguments,
     load_checked_scenario,
+    load_model,
+    model_text,
     params_text,
     sensors_label,
     telemetry_from_args,
@@ -48,6 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_plant_args(p)
     add_controller_args(p)
+    add_model_arg(p)
     p.add_argument("--interface", default=None,
                    help="python-can interface (default: swinghil in real time, virtual with "
                    "--lockstep; 'virtual' in real time runs the plant in this process)")
@@ -123,6 +128,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     scenario = load_checked_scenario(args.scenario)
     plant_side_plan(scenario, args.fault, Codec())  # a bad --fault stops here, not mid-run
     params = load_controller_params(args.params)
+    model = load_model(args.model)
     sensors = None if args.sensors == "scenario" else sensor_preset(args.sensors)
     out = check_output_dir(args.out or default_run_dir(f"demo-{scenario.name}-{args.controller}"))
     mode = "lockstep" if args.lockstep else "real time"
@@ -132,11 +138,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
     used = sensors_label(args.sensors, scenario)
     print(f"hil demo: {law} (parameter set {params_text(args.params, params.name)}) on "
           f"{scenario.name}, {mode}, {bus}, "
-          f"sensors {used}", file=sys.stderr)
+          f"sensors {used}, {model_text(model)}", file=sys.stderr)
     status = None if args.quiet or (args.lockstep and not sys.stderr.isatty()) else _status_line
     with StopSignals() as stop:
-        result, extra = _run(args, scenario, params, sensors, status, mode, stop, out)
+        result, extra = _run(args, scenario, params, sensors, status, mode, stop, out, model)
         extra["sensors_used"] = used
+        extra["model"] = (model or table2_model()).record()
         complete = bool(result.run.metrics.get("complete", True))
         bounds = load_bounds(scenario.name)
         paths = write_run(result.run, out, extra=extra, complete=complete, bounds=bounds)
@@ -161,7 +168,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace, scenario: Scenario, params: ControllerParams,
          sensors: SensorConfig | None, status: Callable | None, mode: str,
-         stop: StopSignals, out: Path) -> tuple[DemoResult, dict]:
+         stop: StopSignals, out: Path, model: NominalModel | None = None
+         ) -> tuple[DemoResult, dict]:
     """Run the demo (telemetry opened and closed here); return the result and the extras."""
     telemetry, where = telemetry_from_args(args, args.telemetry, fallback_listen=DEMO_LISTEN)
     truth_pub = None
@@ -181,7 +189,7 @@ def _run(args: argparse.Namespace, scenario: Scenario, params: ControllerParams,
             status_every_s=0.25 if sys.stderr.isatty() else 2.0, telemetry=telemetry,
             truth_sink=truth_sink, stop=stop.event, out_dir=out, sensors_name=args.sensors,
             realtime_defaults=args.realtime_setup, truth_connect=connect,
-            machine_id=args.machine_id, faults=args.fault, j1939=args.j1939,
+            machine_id=args.machine_id, faults=args.fault, j1939=args.j1939, model=model,
         )
     finally:
         if truth_pub is not None:

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from controller.nominal import NominalModel, table2_model
 from controller.params import ControllerParams
 from controller.types import Measurement
 from hil.app import ServiceSetup, build_service, input_bus
@@ -148,6 +149,7 @@ def run_demo(
     machine_id: str = "excavator-1",
     faults: Sequence[str] = (),
     j1939: bool = False,
+    model: NominalModel | None = None,
 ) -> DemoResult:
     """Run the emulator and the controller service on one bus; return the joined run.
 
@@ -164,7 +166,8 @@ def run_demo(
     bounded for any duration. ``stop`` (set by a signal handler) ends the run early; the
     result then holds what ran and ``run.metrics["complete"]`` is False. ``j1939``: both
     sides are J1939 nodes and claim their addresses first (docs/spec/j1939.md; not in the
-    lockstep co-simulation with faults).
+    lockstep co-simulation with faults). ``model``: the controller's nominal model
+    (controller.nominal; None: Table 2); the plant keeps the scenario's machine.
     """
     folder = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="hil-demo-"))
     folder.mkdir(parents=True, exist_ok=True)
@@ -174,7 +177,7 @@ def run_demo(
         # would stop both sides for good; the co-simulation runs the same service, emulator
         # and faults in one thread on one virtual clock instead (hil/harness/cosim.py)
         return _cosim_demo(scenario, controller, params, sensors, seed, service_config,
-                           on_tick, on_event, telemetry, stop, folder, plan)
+                           on_tick, on_event, telemetry, stop, folder, plan, model)
     if interface is None:
         interface = "virtual" if lockstep else "swinghil"
     if channel is None:
@@ -195,7 +198,7 @@ def run_demo(
         sidecars = (j1939_sidecar(service_config, machine_id, params.name),)
     running = build_service(
         ServiceSetup(params, controller, service_config, lockstep=lockstep,
-                     tick_log=folder / "ticks.csv", sidecars=sidecars),
+                     tick_log=folder / "ticks.csv", sidecars=sidecars, model=model),
         input_bus(interface, channel), on_tick=(on_tick,), on_event=(on_event,),
         telemetry=telemetry,
         telemetry_extra={"scenario": scenario.name, "mode": "lockstep" if lockstep
@@ -250,15 +253,17 @@ def _cosim_demo(scenario: Scenario, controller: str, params: ControllerParams,
                 on_tick: Callable[[TickRecord], None] | None,
                 on_event: Callable[[str, dict], None] | None,
                 telemetry: ServiceTelemetry | None, stop: threading.Event | None,
-                folder: Path, plan: FaultPlan) -> DemoResult:
+                folder: Path, plan: FaultPlan, model: NominalModel | None = None
+                ) -> DemoResult:
     """The lockstep demo with faults (see :func:`run_demo`)."""
     from hil.harness.cosim import run_cosim
 
     def attach(service: ControllerService) -> None:
         if telemetry is not None:
-            telemetry.attach(service, params, controller, service.codec.path,
+            telemetry.attach(service, service.params, controller, service.codec.path,
                              extra={"scenario": scenario.name, "mode": "lockstep",
-                                    "interface": "memory (co-simulation)"})
+                                    "interface": "memory (co-simulation)",
+                                    "model": (model or table2_model()).record()})
 
     ticks = fanout(on_tick, telemetry.on_tick if telemetry else None)
     sinks = [e for e in (on_event, telemetry.on_event if telemetry else None) if e]
@@ -269,7 +274,7 @@ def _cosim_demo(scenario: Scenario, controller: str, params: ControllerParams,
 
     res = run_cosim(scenario, params, controller, sensors=sensors, seed=seed,
                     service_config=service_config, out_dir=folder, stop=stop, plan=plan,
-                    on_tick=ticks, on_event=event, on_service=attach)
+                    on_tick=ticks, on_event=event, on_service=attach, model=model)
     assert res.emulator is not None
     res.run.metrics.update(sim_seconds=res.emulator.sim_s, wall_seconds=res.emulator.wall_s,
                            plant_clock_slips=0, plant_in_own_process=False,

@@ -75,7 +75,7 @@ def test_compare_takes_one_model_for_every_row(tmp_path: Path,
     assert "controller model heavy.toml" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("command", ["simulate", "compare", "controller"])
+@pytest.mark.parametrize("command", ["simulate", "compare", "demo", "controller"])
 def test_a_bad_model_file_is_one_line_before_anything_runs(
         command: str, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     bad = with_values(tmp_path / "machine.toml", b_c_kNm_per_rad_s="-3.0")
@@ -157,3 +157,57 @@ def test_the_gateway_key_is_checked_and_shown(tmp_path: Path,
     gw.write_text('[controller]\nmodel = "nowhere.toml"\n')
     with pytest.raises(GatewayConfigError, match=r"controller\.model.*no such machine file"):
         check_gateway_config(load_gateway_config(gw))
+
+
+def test_the_status_says_which_model_the_service_runs(tmp_path: Path) -> None:
+    """The status document (the telemetry's queryable) names the model beside the set."""
+    from controller.nominal import load_nominal_model
+    from hil.app import ServiceSetup, TelemetrySetup, build_service
+    from hil.can.bus import open_bus
+
+    heavy = scaled_inertia_file(tmp_path / "heavy.toml", INERTIA_ERROR)
+    shown = {}
+    for name, model in (("heavy", load_nominal_model(heavy)), ("default", None)):
+        running = build_service(
+            ServiceSetup(load_controller_params(), lockstep=True, model=model,
+                         telemetry=TelemetrySetup(enabled=False)),
+            open_bus("virtual", f"model-status-{os.getpid()}-{name}"))
+        try:
+            assert running.telemetry is not None
+            shown[name] = running.telemetry.status()["config"]["model"]
+        finally:
+            running.close()
+    assert shown["heavy"]["file"] == str(heavy) and not shown["heavy"]["default"]
+    assert shown["heavy"]["label"].startswith("heavy.toml sha256 ")
+    assert shown["default"]["default"] and shown["default"]["file"] == str(MACHINE_FILE)
+
+
+@pytest.mark.parametrize("faults", [(), ("--fault", "drop:SWING_STATE@0.5+0.02")],
+                         ids=["lockstep", "co-simulation with a fault"])
+def test_demo_runs_the_service_on_the_model(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                            capsys: pytest.CaptureFixture,
+                                            faults: tuple[str, ...]) -> None:
+    """A lockstep demo (with a fault: the co-simulation): the service it builds runs on the
+    model (in-process), the plant on the scenario's machine; metrics.json and the first line
+    say which model ran."""
+    import hil.harness.cosim as cosim
+    import hil.harness.demo as demo_harness
+
+    built: list = []
+    for module in (demo_harness, cosim):
+        def keep(*args, real=module.build_service, **kwargs):
+            built.append(real(*args, **kwargs))
+            return built[-1]
+
+        monkeypatch.setattr(module, "build_service", keep)
+    heavy = scaled_inertia_file(tmp_path / "heavy.toml", INERTIA_ERROR)
+    out = tmp_path / "demo"
+    assert main(["demo", "--lockstep", "--no-telemetry", "--quiet", "--scenario",
+                 str(short_scenario(tmp_path, 1.0)), "--model", str(heavy),
+                 "--out", str(out), *faults]) == 0
+    (running,) = built
+    assert running.setup.model.path == heavy
+    assert running.service.controller.inertia._est._machine is running.setup.model.machine
+    doc = _metrics(out)
+    assert doc["model"]["file"] == str(heavy) and doc["complete"]
+    assert "model heavy.toml sha256" in capsys.readouterr().err
