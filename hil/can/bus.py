@@ -52,12 +52,18 @@ def open_bus(
     ``recv(timeout=0)`` return None at the first foreign frame even when frames of ours are
     still queued (found under a bus flood: the service's drain stopped early and used every
     set a period late), so there the receivers drop foreign identifiers themselves (counted
-    as ``unknown_id``)."""
+    as ``unknown_id``). SocketCAN opens :class:`~hil.can.timestamps.StampedSocketcanBus`
+    (hardware receive stamps where the interface has them, non-blocking sends)."""
     if interface not in can.VALID_INTERFACES:
         allowed = ", ".join(sorted(can.VALID_INTERFACES))
         raise BusError(f"unknown CAN interface {interface!r}; allowed: {allowed}")
     try:
         filters = list(can_filters or []) if interface in FILTERING_INTERFACES else []
+        if interface == "socketcan":  # the best receive stamps, sends that never block
+            from hil.can.timestamps import StampedSocketcanBus
+
+            return StampedSocketcanBus(channel, can_filters=filters or None,
+                                       receive_own_messages=receive_own_messages, **kwargs)
         return can.Bus(
             interface=interface, channel=channel, can_filters=filters or None,
             receive_own_messages=receive_own_messages, **kwargs,
