@@ -16,7 +16,8 @@ from hil.xcp.protocol import Cmd, Err
 __all__ = ["XcpClient", "XcpClientError"]
 
 _CHUNK = P.CAN_MAX_CTO - 1  #: data bytes per UPLOAD response packet on CAN
-_MAX_UPLOAD = _CHUNK  #: [bytes] one UPLOAD (one answer packet: no slave block mode needed)
+#: [bytes] one UPLOAD in slave block mode at most (its one-byte count, XCP 1.x UPLOAD)
+_MAX_BLOCK_UPLOAD = 255
 
 
 class XcpClientError(RuntimeError):
@@ -32,6 +33,7 @@ class XcpClient:
                  timeout_s: float = 1.0) -> None:
         self.bus, self.master_id, self.slave_id = bus, master_id, slave_id
         self.timeout_s = timeout_s
+        self.slave_block_mode = False  #: the slave's CONNECT answer offers slave block mode
 
     def _send(self, *data: int) -> None:
         self.bus.send(can.Message(arbitration_id=self.master_id, is_extended_id=True,
@@ -56,19 +58,23 @@ class XcpClient:
 
     def connect(self) -> bytes:
         self._send(Cmd.CONNECT, 0)
-        return self._answer("CONNECT")
+        res = self._answer("CONNECT")
+        # RES, RESOURCE, COMM_MODE_BASIC (bit 6: slave block mode), MAX_CTO, ...
+        self.slave_block_mode = len(res) > 2 and bool(res[2] & P.COMM_BASIC_SLAVE_BLOCK_MODE)
+        return res
 
     def disconnect(self) -> None:
         self._send(Cmd.DISCONNECT)
         self._answer("DISCONNECT")
 
     def upload(self, address: int, n: int) -> bytes:
-        """``n`` bytes from ``address`` (SET_MTA, then UPLOADs in slave block mode)."""
+        """``n`` bytes from ``address`` (SET_MTA, then UPLOADs: up to 255 bytes each in
+        slave block mode where the slave offers it, else 7)."""
         self._send(Cmd.SET_MTA, 0, 0, 0, *struct.pack("<I", address))
         self._answer("SET_MTA")
         out = bytearray()
         while len(out) < n:
-            k = min(_MAX_UPLOAD, n - len(out))
+            k = min(_MAX_BLOCK_UPLOAD if self.slave_block_mode else _CHUNK, n - len(out))
             self._send(Cmd.UPLOAD, k)
             got = bytearray()
             while len(got) < k:

@@ -39,10 +39,9 @@ class XcpConfig:
     queue_samples: int = 400
     max_daq_lists: int = 8  #: dynamic DAQ lists at most (MAX_DAQ)
     max_odt_entries: int = 256  #: ODT entries over all DAQ lists at most (DAQ memory)
-    #: answer an UPLOAD of more than 7 bytes in several packets (slave block mode); off: a
-    #: master uploads 7 bytes per command. On a bus whose receivers queue few frames (the
-    #: swinghil interface: the kernel's 10 datagrams per socket) a block can overflow them
-    slave_block_mode: bool = False
+    #: answer an UPLOAD of up to 255 bytes in several packets (slave block mode, stated in
+    #: GET_COMM_MODE_INFO and the A2L); off: a master uploads 7 bytes per command
+    slave_block_mode: bool = True
     #: the seed & key file (hil/xcp/seedkey.py); "" = CAL/PAG and DAQ unprotected
     key_file: str = ""
 
@@ -66,6 +65,6 @@ XCP_KEYS: dict[str, Key] = {
     "max_daq_lists": Key("max_daq_lists", int, 1, 64, default=XcpConfig.max_daq_lists),
     "max_odt_entries": Key("max_odt_entries", int, 1, 4096,
                            default=XcpConfig.max_odt_entries),
-    "slave_block_mode": Key("slave_block_mode", bool, default=False),
+    "slave_block_mode": Key("slave_block_mode", bool, default=XcpConfig.slave_block_mode),
     "key_file": Key("key_file", str, default=""),
 }

@@ -137,6 +137,9 @@ class XcpSidecar:
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="xcp-slave", daemon=True)
         self._thread.start()
+        log.info("XCP: slave up (CMD 0x%08X, RES 0x%08X, slave block mode %s; %s)",
+                 self.cfg.master_id, self.cfg.slave_id,
+                 "on" if self.cfg.slave_block_mode else "off", self.slave.info.id_text)
 
     def close(self) -> None:
         self._stop.set()

@@ -7,20 +7,22 @@ calibration tool: pyxcp's CAN transport opens the ``swinghil`` interface through
 (pyxcp takes an interface it does not know through its ``CanCustom`` settings). In file order:
 connect and GET_ID (the A2L's name and the sha256 of what ``hil xcp a2l`` writes), unlock with
 the key file, upload a gain, download a new value (the loop's log names the tick it ran from;
-the upload shows it), a value outside its limits (ERR_OUT_OF_RANGE, nothing changes), a DAQ
-list of omega, omega_d, e_w at the tick for 10 s (every tick one DTO set, none lost,
-timestamps exactly 5 ms apart), freeze the working page with ``hil xcp freeze`` and restart
-the controller from that file.
+the upload shows it), a value outside its limits (ERR_OUT_OF_RANGE, nothing changes), the
+whole calibration page in slave block mode (255 bytes, 37 packets, an UPLOAD), a DAQ list of
+omega, omega_d, e_w at the tick for 10 s (every tick one DTO set, none lost, timestamps
+exactly 5 ms apart), freeze the working page with ``hil xcp freeze`` and restart the
+controller from that file.
 
-A realtime module (it runs alone): the ``swinghil`` interface queues at most the kernel's
-``net.unix.max_dgram_qlen`` (10) frames per receiver, about one tick's traffic with DAQ on,
-so pyxcp's reader must not be starved for a period; the slave's own queue is checked apart
-(tests/hil/xcp/test_sidecar.py, no drop over 2000 ticks).
+A realtime module (it runs alone: the plant's wall clock paces the loop). The kernel queues
+at most 10 datagrams per ``swinghil`` receiver (``net.unix.max_dgram_qlen``), fewer than a
+block's packets; the bus keeps the rest in the sender's backlog until pyxcp's reader takes
+them (hil/can/udsbus.py), so neither a block nor a DTO may be missing.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import itertools
 import logging
 import os
@@ -123,7 +125,7 @@ class _Collect(DaqOnlinePolicy):
         self.rows.append((daq_list, timestamp1, list(payload)))
 
 
-def _connect(channel: str, key_file: Path, within_s: float) -> Master:
+def _connect(channel: str, key_file: Path, within_s: float, log: Path) -> Master:
     deadline = time.monotonic() + within_s
     while True:
         m = pyxcp_master(channel, key_file)
@@ -131,10 +133,11 @@ def _connect(channel: str, key_file: Path, within_s: float) -> Master:
         try:
             m.connect()
             return m
-        except Exception:
+        except Exception as exc:
             m.close()
             if time.monotonic() > deadline:
-                raise
+                raise AssertionError(f"no CONNECT answer within {within_s:g} s ({exc}); the "
+                                     f"controller's log:\n{log.read_text()[-3000:]}") from exc
             time.sleep(0.5)
 
 
@@ -166,7 +169,7 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Session]:
          str(tmp / "truth.csv")],
         stdout=(tmp / "emulator.log").open("w"), stderr=subprocess.STDOUT, env=env)
     try:
-        s.master = _connect(channel, key_file, 120.0)
+        s.master = _connect(channel, key_file, 120.0, tmp / "controller.log")
         yield s
     finally:
         if s.master is not None:
@@ -187,7 +190,7 @@ def _write(x: Master, address: int, data: bytes) -> None:
 
 def _k_w(x: Master) -> float:
     x.setMta(CAL["k_w"].address)
-    return struct.unpack("<d", x.fetch(8))[0]  # 7 + 1 bytes: no slave block mode (the default)
+    return struct.unpack("<d", x.fetch(8))[0]  # one UPLOAD of 8 bytes: slave block mode
 
 
 def test_get_id_names_the_a2l_hil_xcp_a2l_writes(session: Session) -> None:
@@ -199,6 +202,8 @@ def test_get_id_names_the_a2l_hil_xcp_a2l_writes(session: Session) -> None:
     sha = re.search(r"sha256 ([0-9a-f]{64})", out.stdout).group(1)
     assert x.identifier(1) == "swing-hil"
     assert x.identifier(0).endswith(f"a2l-sha256:{sha}")
+    assert x.slaveProperties.slaveBlockMode  # the default, as CONNECT and the A2L say
+    assert "COMMUNICATION_MODE_SUPPORTED BLOCK SLAVE" in a2l.read_text(encoding="latin-1")
 
 
 def test_unlock_upload_and_a_download_the_next_ticks_use(session: Session) -> None:
@@ -229,6 +234,19 @@ def test_a_value_outside_its_limits_is_refused_and_nothing_changes(session: Sess
     assert session.log().count("parameters changed by") == 1
 
 
+def test_the_whole_page_in_slave_block_mode_arrives_whole(session: Session) -> None:
+    x = session.master
+    start = min(o.address for o in CAL.values())
+    size = max(o.address + o.size for o in CAL.values()) - start
+    x.setMta(start)
+    page = x.fetch(size)  # UPLOADs of 255 bytes: bursts of 37 answer packets on the bus
+    want = dataclasses.replace(load_controller_params(), k_w=95.0)  # as downloaded above
+    assert len(page) == size
+    for o in CAL.values():
+        off = o.address - start
+        assert page[off:off + o.size] == o.encode(getattr(want, o.field)), o.name
+
+
 def test_a_daq_list_at_the_tick_loses_nothing_and_is_5_ms_apart(session: Session) -> None:
     x = session.master
     policy: _Collect = x.transport.policy
@@ -248,11 +266,10 @@ def test_a_daq_list_at_the_tick_loses_nothing_and_is_5_ms_apart(session: Session
     assert len(rows) == want, f"{len(policy.rows)} DTO sets of {want}"
     stamps = [ts for _l, ts, _p in rows]
     steps = [b - a for a, b in itertools.pairwise(stamps)]
-    # every set on the tick's 5 ms grid; a gap is a set the swinghil bus lost to pyxcp's
-    # full socket queue (counted by the controller's bus, checked at the end)
+    # every set one tick after the one before: none lost on the bus, exactly 5 ms apart
     assert all(d > 0 and d % (DT_US * 1000) == 0 for d in steps), sorted(set(steps))[:5]
-    session.daq_gaps = sum(d // (DT_US * 1000) - 1 for d in steps)  # type: ignore[attr-defined]
-    assert session.daq_gaps <= want // 20, f"{session.daq_gaps} of {want} sets lost"
+    gaps = sum(d // (DT_US * 1000) - 1 for d in steps)
+    assert gaps == 0, f"{gaps} of {want} DTO sets lost"
     values = [p for _l, _t, p in rows]
     assert all(len(v) == 3 for v in values)
     assert any(abs(v[1]) > 1e-3 for v in values), "omega_d never moved: the loop did not run"
@@ -271,13 +288,13 @@ def test_freeze_then_restart_from_the_frozen_file(session: Session) -> None:
     session.master = None  # type: ignore[assignment]
     _stop(session.controller)
     session.controller = session.start_controller("--params", str(frozen))
-    x = session.master = _connect(session.channel, session.key_file, 120.0)
+    x = session.master = _connect(session.channel, session.key_file, 120.0,
+                                  session.tmp / "controller.log")
     assert "arc-n-xcp" in x.identifier(0)
     assert _k_w(x) == 95.0
-    # the first controller's account at its stop: no sample dropped before it was sent, and
-    # no more DTO sets missing than frames the bus dropped to full receivers
+    # the first controller's account at its stop: no sample dropped before it was sent, no
+    # frame dropped by the bus (no receiver's backlog overflowed)
     summary = next(ln for ln in session.log().splitlines() if "samples dropped" in ln)
     dropped = re.search(r"(\d+) samples dropped", summary).group(1)
     lost = re.search(r"the bus dropped (\d+) frames", summary).group(1)
-    assert dropped == "0", summary
-    assert getattr(session, "daq_gaps", 0) <= int(lost), summary
+    assert dropped == "0" and lost == "0", summary
