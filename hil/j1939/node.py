@@ -1,6 +1,6 @@
 """A J1939 node: address claim and Commanded Address (J1939-81), requests and
-acknowledgments, the transport
-protocol (J1939-21: BAM to global, RTS/CTS to one destination) on its own thread.
+acknowledgments, the transport protocol (J1939-21: BAM to global, RTS/CTS to one
+destination) on its own thread.
 
 One node per process. The application talks to it through four calls, from any thread:
 :meth:`J1939Node.send_pgn` (queued, never blocks), :meth:`J1939Node.provide` (answer a
