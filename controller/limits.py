@@ -144,7 +144,8 @@ class CommandLimiter:
         self.active = 0
         self.current_limited = 0
         self._last = (0.0, 0.0)
-        self._k = limit_constants(params)
+        self._k = k = limit_constants(params)
+        self._quick = (k[0], k[8], k[9])  #: threshold [bar], i_max, di_max [mA] (__call__)
 
     def neutral(self) -> None:
         """The valve was commanded neutral (both 0): the rate limit starts from there."""
@@ -152,15 +153,14 @@ class CommandLimiter:
 
     def __call__(self, cmd: Command, m: Measurement) -> Command:
         la, lb = self._last
-        k = self._k
+        threshold, i_max, di = self._quick
         i_a, i_b = cmd.i_a_mA, cmd.i_b_mA
         # the common case, decided without the full limits: both chambers below the
         # pressure limit's threshold and a command no current limit changes (at most one
         # solenoid on, each within [0, i_max] and within di_max of the last one sent);
         # limit_values returns this command unchanged exactly then (NaN goes the long way)
-        di = k[9]
-        if (m.p1 < k[0] and m.p2 < k[0] and (i_a == 0.0 or i_b == 0.0)
-                and 0.0 <= i_a <= k[8] and 0.0 <= i_b <= k[8]
+        if (m.p1 < threshold and m.p2 < threshold and (i_a == 0.0 or i_b == 0.0)
+                and 0.0 <= i_a <= i_max and 0.0 <= i_b <= i_max
                 and la - di <= i_a <= la + di and lb - di <= i_b <= lb + di):
             self._last = (i_a, i_b)
             return cmd

@@ -62,6 +62,7 @@ log = logging.getLogger("hil.service.service")
 _new_checks = fast_constructor(Checks)  #: Checks(now, faults, why, neutral), every tick
 _ACTIVE = State.ACTIVE  #: (a module constant: read every tick)
 _NOT_SAFE_HEALTH = ~frames.HEALTH_SAFE_FAULTS  #: the CTRL_HEALTH bits that do not force SAFE
+_SWING_STATE = frames.INPUTS.index("SWING_STATE")  #: its slot in InputStore.t_rx
 
 #: the reason in status while a diagnostic routine holds the valve neutral
 HOLD_NEUTRAL_REASON = "diagnostic routine"
@@ -366,11 +367,12 @@ class ControllerService:
             self._take_params(self._param_requests.popleft())
         inputs = self.inputs
         inputs.drain(self.bus, now)
-        new_set = inputs.sets != self._sets_seen
+        sets, seen = inputs.sets, self._sets_seen
+        new_set = sets != seen
         if new_set:
-            if self._sets_seen:  # (the sets before the first tick are not "unused")
-                self.stats.sets_unused += inputs.sets - self._sets_seen - 1
-            self._sets_seen = inputs.sets
+            if seen and sets - seen > 1:  # (the sets before the first tick are not "unused")
+                self.stats.sets_unused += sets - seen - 1
+            self._sets_seen = sets
             assert inputs.set_arrival is not None
             self.delay.on_set(inputs.set_arrival, inputs.set_counter)
         state_before = self.machine.state
@@ -423,10 +425,9 @@ class ControllerService:
             self._send_health()
             self._next_health = now + self._health_period
         compute = time.perf_counter() - wall0
-        sample = inputs.latest.get("SWING_STATE") if m is not None else None
         return TickRecord(stats.ticks, now - self._t0, now, self.machine.state, bits, m, cmd,
-                          0.0, compute, estimate, long_delay,
-                          sample.t_rx if sample is not None else math.nan)
+                          0.0, compute, estimate, long_delay,  # SWING_STATE's arrival:
+                          inputs.t_rx[_SWING_STATE] if m is not None else math.nan)
 
     @staticmethod
     def _no_address(before: Machine, d: Decision, why: str) -> Decision:
