@@ -3,8 +3,11 @@ no I/O; docs/identification.md is the method's description).
 
 The model is docs/spec/arc.md's eq. (1) and eq. (3) with the 4-way valve. Both are fitted in
 their **integral form** over consecutive windows ``[t_a, t_b]`` of the samples (composite
-Simpson rule), so no measured signal is ever differentiated (the window is a boxcar filter
-applied to both sides of each equation: no phase between them)::
+Simpson rule), so no measured signal is ever differentiated (the window is a filter applied
+to both sides of each equation: no phase between them; each endpoint ``[x]_a^b`` is the mean
+of :data:`END_SAMPLES` samples, :func:`window_weights`, against the errors-in-variables bias
+of a noisy endpoint). Several logs (each with its payload ``Signals.m_L``) are fitted as
+one::
 
     eq. (1):  [I(q) w]_a^b + b_c S(w) + F_c S(tanh(w/w_s)) + T_0 (t_b - t_a) = D_mp S(P_L)
     eq. (3):  [P_L]_a^b   = (2 beta_e/V0) (S(Q_L - D_m w) - C_t S(P_L))

@@ -163,3 +163,18 @@ def test_the_machine_file_loads_as_the_controllers_nominal_model(identified) -> 
     assert model is not None
     text = path.read_text()
     assert "[motion]" in text and "b_c_kNm_per_rad_s" in text and "beta_e_bar" in text
+
+
+def test_the_report_predicts_the_held_out_tail_and_draws_it(identified) -> None:
+    """The log's last --holdout-s seconds (default: the excitation's last segment) are not
+    fitted; identify.json has the identified model's omega and P_L prediction error there,
+    the printed table says it, and --report draws prediction.png beside residuals.png."""
+    path, rep, out = identified
+    pred = rep["prediction"]
+    assert pred["holdout_s"] > 0 and len(pred["logs"]) == 1
+    p = pred["logs"][0]
+    assert 0 < p["rms_omega_rad_s"] < 0.03 * p["omega_span_rad_s"]
+    assert 0 < p["rms_P_L_bar"] < 0.03 * p["P_L_span_bar"]
+    assert "not fitted" in out
+    for png in ("prediction.png", "residuals.png"):
+        assert (path.parent / "report" / png).stat().st_size > 0, png
