@@ -92,6 +92,10 @@ def cmd_freeze(args: argparse.Namespace) -> int:
         bus.shutdown()
     values = {}
     for o in objs:
+        if not o.writable:
+            # read-only on the slave: the set's own value (a service on --model FILE shows
+            # the model's nominal values there; the file keeps the set, the model apart)
+            continue
         off = o.address - CAL_BASE
         values[o.field] = o.decode(image[off:off + o.size])
     when = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")

@@ -211,3 +211,54 @@ def test_demo_runs_the_service_on_the_model(tmp_path: Path, monkeypatch: pytest.
     doc = _metrics(out)
     assert doc["model"]["file"] == str(heavy) and doc["complete"]
     assert "model heavy.toml sha256" in capsys.readouterr().err
+
+
+def test_xcp_freeze_of_a_service_on_a_model_keeps_the_set(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The slave of a service on a model shows the model's nominal values (read-only); a
+    frozen file takes the calibrated gains from the page and the rest from the set, so the
+    model is not baked into the set (and applied twice when it runs with --model again)."""
+    import dataclasses
+
+    import hil.xcp.client as xcp_client
+    from controller.nominal import apply_model, load_nominal_model
+    from hil.app import ServiceSetup, build_service
+    from hil.can.bus import open_bus
+    from hil.xcp.config import XcpConfig
+    from hil.xcp.memory import CalPage
+    from hil.xcp.sidecar import xcp_sidecar
+
+    stiff = load_nominal_model(with_values(tmp_path / "stiff.toml", beta_e_bar="3000.0",
+                                           b_c_kNm_per_rad_s="20.0"))
+    params = load_controller_params()
+    running = build_service(
+        ServiceSetup(params, lockstep=True, model=stiff,
+                     sidecars=(xcp_sidecar(XcpConfig(), "arc"),)),
+        open_bus("virtual", f"model-xcp-{os.getpid()}"))
+    try:
+        page = running.sidecars[0].working
+        assert page.params == apply_model(params, stiff) != params  # what the slave shows
+        calibrated = CalPage(dataclasses.replace(page.params, k_w=95.0), page.objects).image
+    finally:
+        running.close()
+
+    class Slave:  # the running slave's answers (hil/xcp/client.py's own tests cover the wire)
+        def __init__(self, *_args: object) -> None:
+            pass
+
+        def connect(self) -> None:
+            pass
+
+        def upload(self, address: int, size: int) -> bytes:
+            return calibrated[:size]
+
+        def disconnect(self) -> None:
+            pass
+
+    monkeypatch.setattr(xcp_client, "XcpClient", Slave)
+    out = tmp_path / "tuned.toml"
+    assert main(["xcp", "freeze", "--interface", "virtual", "--channel",
+                 f"model-xcp-freeze-{os.getpid()}", "--out", str(out)]) == 0
+    frozen = load_controller_params(out)
+    assert frozen.k_w == 95.0
+    assert (frozen.beta_e_hat, frozen.observer_b_c) == (params.beta_e_hat, params.observer_b_c)
