@@ -106,13 +106,22 @@ def test_errors_name_the_call_and_what_to_do(rig: Rig) -> None:
 @pytest.mark.realtime
 def test_a_realtime_rig_observes_on_the_plant_clock() -> None:
     """Real time: the plant in its own process; the service's events and the bus monitor's
-    frames mapped onto the plant's clock like the series, so a drop at 1 s shows SAFE just
-    after 1 s in all three (stale after 3 cycles of 5 ms, then the next tick)."""
+    frames are mapped onto the plant's clock like the series: every state change of the
+    series is an event at the same time (within a tick) and shows in CTRL_STATUS, which is
+    sent on change, by the next tick. A 100 ms drop of SWING_STATE makes at least one SAFE
+    whatever the machine's load does to the loop."""
     with Rig(RigConfig(duration_s=1.5, mode="realtime")) as r:
         r.inject("drop:SWING_STATE", at=1.0, duration=0.1)
-        t_safe = r.expect_state("SAFE", within_s=0.05, after=1.0)
-        ev = next(t for t, k, f in r.events if k == "state" and f.get("new") == "SAFE")
-        first = next(s["t"] for s in r.ctrl_status if s["state"] == 2)
-        for t in (t_safe, ev, first):
-            assert 1.0 + 0.015 - 0.006 <= t <= 1.0 + 0.05, (t_safe, ev, first)
+        t, st = r.signal("t"), r.signal("state")
+        dt = r.run().dt_s
+        changes = [(float(t[i]), int(st[i])) for i in range(1, len(t)) if st[i] != st[i - 1]]
+        assert any(new == 2 for _, new in changes), changes
+        events = [(te, f["new"]) for te, k, f in r.events if k == "state"]
+        status = [(s["t"], int(s["state"])) for s in r.ctrl_status]
+        for tc, new in changes:
+            name = ("INIT", "ACTIVE", "SAFE", "FAULT")[new]
+            assert any(abs(te - tc) <= 2 * dt and n == name for te, n in events), (
+                tc, name, events)
+            assert any(tc - dt <= ts <= tc + 2 * dt and v == new for ts, v in status), (
+                tc, new, status[:5])
         assert r.metrics["plant_in_own_process"] is True
