@@ -20,6 +20,7 @@ from controller.params import (
 )
 from hil.commands import lab
 from hil.commands.args import (
+    MODEL_HELP,
     PLANT_DT,
     add_batch_loop_args,
     add_model_arg,
@@ -85,7 +86,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     _add_common(c, f"repeatable: every --controller on every set, each row labelled by its "
                 f"set; default: {DEFAULT_SET}; with neither --controller nor --params the "
                 "rows of --controller's default", params_default=None, repeat=True)
-    add_model_arg(c, "; once, for every row (compare models: one hil compare per --model)")
+    c.add_argument("--model", type=Path, action="append", default=None, metavar="FILE",
+                   help=MODEL_HELP + "; repeatable: every row on every model, each row "
+                   "labelled by its model's file name too (default: Table 2 alone)")
     c.set_defaults(func=cmd_compare)
 
 
@@ -149,18 +152,25 @@ class CompareRow:
     params: ControllerParams
     law: str  #: what runs, in words (:func:`law_label`: ARC-N, ARC, DRC, PI)
     set_name: str  #: the set's name in this comparison (:func:`set_name`, unique)
-    folder: str  #: its run folder under the scenario's: ``<set>/<law>``
+    folder: str  #: its run folder under the scenario's: ``[<model>/]<set>/<law>``
+    model: NominalModel | None = None  #: the controller's nominal model (None: Table 2)
+    #: the model's name in this comparison when there are several (``""``: one model)
+    model_name: str = ""
 
     @property
     def label(self) -> str:
         """The row's name in the table and the plot: the law and its set, ``ARC-N (arc-n)``,
-        ``ARC (arc-paper)``: two sets never share a label."""
-        return f"{self.law} ({self.set_name})"
+        ``ARC (arc-paper)``, and the model's name when several are compared (``ARC-N
+        (arc-n, machine)``): two rows never share a label."""
+        more = f", {self.model_name}" if self.model_name else ""
+        return f"{self.law} ({self.set_name}{more})"
 
 
-def compare_rows(controllers: list[str] | None, sets: list[str] | None) -> list[CompareRow]:
+def compare_rows(controllers: list[str] | None, sets: list[str] | None,
+                 models: list[Path] | None = None) -> list[CompareRow]:
     """The rows of a comparison: every controller (default arc, drc, pi) on every set
-    (default :data:`DEFAULT_SET`), set-major; with neither, :data:`COMPARE_DEFAULT_ROWS`."""
+    (default :data:`DEFAULT_SET`), set-major; with neither, :data:`COMPARE_DEFAULT_ROWS`;
+    all of them on each of ``models`` (machine files, model-major; default Table 2)."""
     if controllers is None and sets is None:
         wanted = list(COMPARE_DEFAULT_ROWS)
     else:
@@ -174,9 +184,25 @@ def compare_rows(controllers: list[str] | None, sets: list[str] | None) -> list[
         while (name := base if n == 1 else f"{base}-{n}") in names.values():
             n += 1
         names[arg] = name
+    nominal = [load_model(m) for m in dict.fromkeys(models or [])] or [None]
+    model_names = _model_names(nominal) if len(nominal) > 1 else [""]
     return [CompareRow(k, loaded[arg], law_label(k, loaded[arg]), names[arg],
-                       f"{names[arg]}/{law_label(k, loaded[arg]).lower()}")
-            for k, arg in wanted]
+                       (f"{mname}/" if mname else "")
+                       + f"{names[arg]}/{law_label(k, loaded[arg]).lower()}",
+                       model, mname)
+            for model, mname in zip(nominal, model_names, strict=True) for k, arg in wanted]
+
+
+def _model_names(models: list[NominalModel | None]) -> list[str]:
+    """A name per model of a comparison: its file's stem (``table2`` for the default),
+    numbered when two would share one."""
+    out: list[str] = []
+    for m in models:
+        base, n = (m.path.stem if m is not None else "table2"), 1
+        while (name := base if n == 1 else f"{base}-{n}") in out:
+            n += 1
+        out.append(name)
+    return out
 
 
 def set_name(arg: str, params: ControllerParams) -> str:
@@ -241,15 +267,15 @@ def _speed(x: object) -> str:
 
 
 def warm_up(scenario: Scenario, rows: list[CompareRow], plant_dt: float, delay_s: float,
-            seed: int, model: NominalModel | None = None) -> float:
+            seed: int) -> float:
     """Pay the one-time costs before the timed rows of ``scenario``: load (or compile) the
     compiled loop of every kind of row, then run the first row once untimed (the plant's
     per-scenario caches); returns the seconds it took."""
     t0 = time.perf_counter()
     for row in rows:
-        load_loop(scenario, row.kind, row.params, plant_dt, model)
+        load_loop(scenario, row.kind, row.params, plant_dt, row.model)
     run_batch(scenario, rows[0].kind, rows[0].params, plant_dt=plant_dt, delay_s=delay_s,
-              seed=seed, model=model)
+              seed=seed, model=rows[0].model)
     return time.perf_counter() - t0
 
 
@@ -259,15 +285,15 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
     scenarios = [load_checked_scenario(s) for s in (args.scenario or ["paper-flat", "paper-slope"])]
     delay_s = delay_seconds(args.delay_ms, args.plant_dt)
-    rows = compare_rows(args.controller, args.params)
-    model = load_model(args.model)
+    rows = compare_rows(args.controller, args.params, args.model)
+    models = list(dict.fromkeys(model_text(r.model) for r in rows))
     used = {sc.name: sensors_label(args.sensors, sc) for sc in scenarios}
     if args.sensors != "scenario":
         scenarios = [dataclasses.replace(sc, sensors=sensor_preset(args.sensors))
                      for sc in scenarios]
     conditions = (f"Sensors {', '.join(sorted(set(used.values())))}; loop delay "
                   f"{args.delay_ms:g} ms; seed {args.seed}; plant step {args.plant_dt * 1e3:g} ms; "
-                  f"controller {model_text(model)}.")
+                  f"controller {'; '.join(models)}.")
     out: Path = check_output_dir(args.out or default_run_dir("compare"))
     docs: list[dict] = []
     total = len(scenarios) * len(rows)
@@ -278,7 +304,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         for sc in scenarios:
             if stop.stopped:
                 break
-            warm_s += warm_up(sc, rows, args.plant_dt, delay_s, args.seed, model)
+            warm_s += warm_up(sc, rows, args.plant_dt, delay_s, args.seed)
             bounds = load_bounds(sc.name)
             runs = {}
             for row in rows:
@@ -289,7 +315,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
                                 on_progress=lambda f, n=n: update((n + f) / total),
                                 delay_s=delay_s, seed=args.seed,
                                 stop=stop.event, timeseries=folder / "timeseries.csv",
-                                model=model)
+                                model=row.model)
                 n += 1
                 extra = {"delay_s": delay_s, "seed": args.seed, "sensors": args.sensors,
                          "sensors_used": used[sc.name]}

@@ -71,8 +71,27 @@ def test_compare_takes_one_model_for_every_row(tmp_path: Path,
                  "--out", str(out)]) == 0
     rows = json.loads((out / "comparison.json").read_text())
     assert len(rows) == 2 and all(r["model"]["file"] == str(heavy) for r in rows)
+    assert [r["label"] for r in rows] == ["ARC-N (arc-n)", "ARC (arc-paper)"]  # one model
     assert "controller model heavy.toml sha256" in (out / "comparison.md").read_text()
     assert "controller model heavy.toml" in capsys.readouterr().out
+
+
+def test_compare_takes_several_models_each_row_labelled_by_its_model(
+        tmp_path: Path) -> None:
+    sc = short_scenario(tmp_path, 1.0)
+    heavy = scaled_inertia_file(tmp_path / "heavy.toml", INERTIA_ERROR)
+    out = tmp_path / "c"
+    assert main(["compare", "--scenario", str(sc), "--params", "arc-n", "--controller", "arc",
+                 "--model", str(MACHINE_FILE), "--model", str(heavy),
+                 "--out", str(out)]) == 0
+    rows = json.loads((out / "comparison.json").read_text())
+    assert [(r["label"], r["folder"], r["model"]["file"]) for r in rows] == [
+        ("ARC-N (arc-n, machine_table2)", "machine_table2/arc-n/arc-n", str(MACHINE_FILE)),
+        ("ARC-N (arc-n, heavy)", "heavy/arc-n/arc-n", str(heavy))]
+    assert rows[0]["rms_e_w"] != rows[1]["rms_e_w"]
+    md = (out / "comparison.md").read_text()
+    assert "| short-flat | ARC-N (arc-n, heavy) |" in md
+    assert "controller model machine_table2.toml sha256" in md and "; model heavy.toml" in md
 
 
 @pytest.mark.parametrize("command", ["simulate", "compare", "demo", "controller"])
