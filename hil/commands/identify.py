@@ -35,8 +35,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "and writes the machine file (controller/params/machine_table2.toml's format) with "
         "every estimate +- its standard error; what the log does not excite is kept at the "
         "nominal and said so. Prints a table of estimate +- uncertainty against the nominal "
-        "and the fit quality per equation; --report DIR adds identify.json and residual "
-        "plots (with matplotlib). Exit 2 when the log cannot be fitted (too short, "
+        "and the fit quality per equation; --report DIR adds identify.json, the residual "
+        "plots and the identified model's omega and P_L against the measured ones on each "
+        "log's held-out tail (with matplotlib). Exit 2 when the log cannot be fitted (too short, "
         "saturated, another DBC), with one line saying why.")
     p.add_argument("log", type=Path, nargs="+", metavar="LOG",
                    help="controller CAN log (.blf .asc .log .trc .csv .mf4); several logs "
@@ -47,7 +48,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, metavar="FILE",
                    help="the identified machine file to write (TOML)")
     p.add_argument("--report", type=Path, default=None, metavar="DIR",
-                   help="folder for identify.json and the residual plots")
+                   help="folder for identify.json, residuals.png and prediction.png")
     p.add_argument("--dbc", type=Path, default=None, help="DBC file (default: the shipped one)")
     p.add_argument("--machine", type=Path, default=None, metavar="FILE",
                    help="the nominal machine file the fit starts from (default: "
