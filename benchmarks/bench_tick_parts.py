@@ -13,8 +13,9 @@ ranges, plausibility), ``checks`` (staleness and validity of the inputs, the mea
 (encode VALVE_CMD with counter and CRC, send it; CTRL_STATUS every tenth tick), ``handoff``
 (the telemetry closure queued, statistics), ``rest`` (state machine, delay monitor,
 bookkeeping: the tick minus the parts). Within send and status: ``encode`` (the codec's
-encode of every frame sent) and ``bus_send`` (the bus's ``send``: on ``swinghil`` a folder
-``stat`` and one ``sendto`` per member). Medians and 99th percentiles in microseconds.
+encode of every frame sent) and ``bus_send`` (the bus's ``send``: on ``swinghil`` one
+``send`` per member on its connected socket, hil/can/udsbus.py). Medians and 99th
+percentiles in microseconds.
 
 The parameter set is ``hil bench``'s, the default set (``--params`` for another; figures in
 docs/realtime.md before 2026-12-24 were taken with ``swing-hil``, the paper's ARC).

@@ -28,6 +28,12 @@ the member takes a datagram). So a member that reads at its own pace loses nothi
 burst, the frames arrive in the order sent, and ``send`` never waits: a member whose backlog
 is full loses the frame, counted in :attr:`SwingHilBus.dropped`.
 
+Filters: a member's receive filters (python-can's ``can_filters``, :meth:`set_filters`) are
+applied where it reads, and also published beside its socket (``<socket>.filters``, JSON), so
+that senders skip it for frames it would drop: a plant emulator that takes only VALVE_CMD is
+not sent a DAQ list's DTOs, which would fill its queue and hold its VALVE_CMD in the backlog
+behind them (as a CAN controller's acceptance filter keeps them off a real node's queue).
+
 Members: the channel folder holds a member counter, ``.members`` (8 bytes, mode 0600), that
 each new member increments (under ``flock``) once its socket is bound. Every member maps it
 into memory and compares it at each send with the value it last listed the folder at, a
@@ -56,6 +62,7 @@ import collections
 import contextlib
 import errno
 import fcntl
+import json
 import mmap
 import os
 import re
@@ -91,6 +98,8 @@ _FOREIGN_WRITE = stat.S_IWGRP | stat.S_IWOTH
 BACKLOG_FRAMES = 4096
 #: the member counter's file in the channel folder (module docstring)
 MEMBERS_FILE = ".members"
+#: what a member's published receive filters file adds to its socket's name
+FILTERS_SUFFIX = ".filters"
 _COUNTER = struct.Struct("<Q")  #: the member counter: u64, little-endian
 #: [ms] the flush thread's poll of the backlogged members' sockets: the kernel wakes it when a
 #: member reads; the timeout is a fallback for kernels that do not signal it
@@ -149,9 +158,9 @@ def _own_folder(folder: Path, create: bool = True) -> None:
         raise _refusal(folder, f"has mode {stat.S_IMODE(st.st_mode):04o} (others may write)")
 
 
-def _join(path: Path) -> mmap.mmap:
+def _count_up(path: Path, keep_map: bool = False) -> mmap.mmap | None:
     """Increment the channel's member counter at ``path`` (created, mode 0600, if missing;
-    ``flock`` keeps two joining members from one value) and map it for reading."""
+    ``flock`` keeps two members from one value); with ``keep_map`` map it for reading."""
     fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), SOCKET_MODE)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
@@ -161,9 +170,24 @@ def _join(path: Path) -> mmap.mmap:
             os.pwrite(fd, _COUNTER.pack((count + 1) % (1 << 64)), 0)
         finally:
             fcntl.flock(fd, fcntl.LOCK_UN)
-        return mmap.mmap(fd, _COUNTER.size, mmap.MAP_SHARED, mmap.PROT_READ)
+        return mmap.mmap(fd, _COUNTER.size, mmap.MAP_SHARED, mmap.PROT_READ) if keep_map \
+            else None
     finally:
         os.close(fd)
+
+
+def _join(path: Path) -> mmap.mmap:
+    """Count a new member at the member counter ``path``; the counter mapped for reading."""
+    counter = _count_up(path, keep_map=True)
+    assert counter is not None
+    return counter
+
+
+def _remove(sock_path: str) -> None:
+    """Remove a member's socket file and its published filters (either may be gone)."""
+    for path in (sock_path, sock_path + FILTERS_SUFFIX):
+        with contextlib.suppress(OSError):
+            os.unlink(path)
 
 
 def pack(msg: Message, timestamp: float | None = None) -> bytes:
@@ -192,10 +216,13 @@ class _Peer:
     """Another member: a non-blocking socket connected to its socket file, and the frames
     its full queue has not taken yet (oldest first)."""
 
-    __slots__ = ("backlog", "path", "sock")
+    __slots__ = ("backlog", "filters", "path", "sock")
 
     def __init__(self, path: str) -> None:
         self.path = path
+        #: its published receive filters, (can_id, can_mask, extended or None) each; None:
+        #: it takes every frame
+        self.filters: tuple[tuple[int, int, bool | None], ...] | None = None
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
         try:
@@ -204,6 +231,27 @@ class _Peer:
             self.sock.close()
             raise
         self.backlog: collections.deque[bytes] = collections.deque()
+
+    def read_filters(self) -> None:
+        """Read the member's published filters (none, or unreadable: it takes everything)."""
+        try:
+            raw = json.loads(Path(self.path + FILTERS_SUFFIX).read_text(encoding="utf-8"))
+            self.filters = tuple((int(f[0]), int(f[1]), None if f[2] is None else bool(f[2]))
+                                 for f in raw) or None
+        except (OSError, ValueError, TypeError, IndexError, KeyError):
+            self.filters = None
+
+    def takes(self, arbitration_id: int, extended: bool) -> bool:
+        """Whether a frame passes the member's filters (python-can's rule)."""
+        filters = self.filters
+        if filters is None:
+            return True
+        for can_id, can_mask, ext in filters:
+            if ext is not None and ext != extended:
+                continue
+            if (arbitration_id ^ can_id) & can_mask == 0:
+                return True
+        return False
 
     def flush(self) -> bool:
         """Send the backlog until the member's queue is full; False if the member is gone."""
@@ -316,13 +364,13 @@ class SwingHilBus(BusABC):
                 self._peers[path] = _Peer(path)
             except OSError as exc:
                 if exc.errno in _GONE:
-                    with contextlib.suppress(OSError):
-                        os.unlink(path)  # nobody is bound to it any more: a member that died
+                    _remove(path)  # nobody is bound to it any more: a member that died
+        for peer in self._peers.values():  # a member that set new filters counted up too
+            peer.read_filters()
 
     def _forget(self, peer: _Peer) -> None:
         """``peer`` is gone (nobody behind its socket file): close, remove. Under the lock."""
-        with contextlib.suppress(OSError):
-            os.unlink(peer.path)  # nobody is bound to it any more: a member that died
+        _remove(peer.path)  # nobody is bound to it any more: a member that died
         peer.sock.close()
         self._peers.pop(peer.path, None)
 
@@ -390,7 +438,9 @@ class SwingHilBus(BusABC):
             seen = self._counter[:_COUNTER.size]
             if seen != self._members_seen:
                 self._refresh(seen)
-            gone = [peer for peer in self._peers.values() if not self._put(peer, data)]
+            arb, ext = msg.arbitration_id, msg.is_extended_id
+            gone = [peer for peer in self._peers.values()
+                    if peer.takes(arb, ext) and not self._put(peer, data)]
             for peer in gone:
                 self._forget(peer)
         if self._own:
@@ -429,6 +479,28 @@ class SwingHilBus(BusABC):
     def fileno(self) -> int:
         return self._sock.fileno()
 
+    def _apply_filters(self, filters: Any) -> None:
+        """Publish the receive filters beside the socket (module docstring; they are
+        applied in :meth:`_recv_internal` too) and count up the member counter, so that
+        senders read them at their next send."""
+        published = self._path.with_name(self._path.name + FILTERS_SUFFIX)
+        rows = [[int(f["can_id"]), int(f["can_mask"]),
+                 None if "extended" not in f else bool(f["extended"])] for f in filters or ()]
+        try:
+            if rows:
+                tmp = published.with_name(published.name + ".tmp")
+                tmp.write_text(json.dumps(rows), encoding="utf-8")
+                os.chmod(tmp, SOCKET_MODE)
+                os.replace(tmp, published)
+            else:
+                try:
+                    os.unlink(published)
+                except FileNotFoundError:
+                    return  # none published before, none now: nothing for senders to read
+            _count_up(self._dir / MEMBERS_FILE)
+        except OSError:
+            pass  # not published: senders send everything, the filters here still apply
+
     def shutdown(self) -> None:
         """Leave the bus; members that are reading get their backlog first, as long as
         they keep taking it (:data:`_SHUTDOWN_FLUSH_S` without progress ends the wait)."""
@@ -455,8 +527,7 @@ class SwingHilBus(BusABC):
             self._peers.clear()
         with contextlib.suppress(OSError):
             self._sock.close()
-        with contextlib.suppress(OSError):
-            os.unlink(self._path)
+        _remove(str(self._path))
         with contextlib.suppress(OSError, ValueError, BufferError):
             self._counter.close()
         super().shutdown()

@@ -111,6 +111,25 @@ def test_a_sender_leaving_right_after_a_burst_lets_a_reading_member_take_it(
         assert got == list(range(n)) and tx.dropped == 0
 
 
+def test_a_member_is_sent_only_what_its_filters_take(bus_dir: Path) -> None:
+    # a plant that takes VALVE_CMD only is not sent a DAQ list's DTOs: they would fill its
+    # queue and hold its next VALVE_CMD in the sender's backlog behind them
+    valve = 0x0C00_1021
+    with SwingHilBus("filt") as tx, SwingHilBus("filt", can_filters=[
+            {"can_id": valve, "can_mask": 0x1FFF_FFFF, "extended": True}]) as plant:
+        for i in range(1000):
+            tx.send(_numbered(i))  # DTOs: not for the plant
+        tx.send(can.Message(arbitration_id=valve, data=b"\x01"))
+        assert tx.backlog() == 0 and tx.dropped == 0  # none of them queued for the plant
+        got = plant.recv(5.0)
+        assert got is not None and got.arbitration_id == valve
+        plant.set_filters(None)  # taking everything now: published, read at the next send
+        tx.send(_numbered(7))
+        got = plant.recv(5.0)
+        assert got is not None and int.from_bytes(got.data, "little") == 7
+    assert [p.name for p in (bus_dir / "filt").iterdir()] == [MEMBERS_FILE]
+
+
 def test_sends_look_at_no_folder_and_a_member_that_joins_gets_the_next_frame(
         bus_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import hil.can.udsbus as udsbus
