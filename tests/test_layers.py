@@ -395,9 +395,16 @@ def test_the_cycle_finder_finds_function_level_and_relative_cycles(tmp_path: Pat
     assert "pkg.b -> pkg.c (pkg/b.py:2)" in describe_cycles(graph, root)[0]
 
 
-@pytest.mark.parametrize("package", SHIPPED)
-def test_no_import_cycle_between_modules(package: str) -> None:
+@pytest.fixture(scope="module")
+def shipped_cycles() -> list[tuple[str, list[str]]]:
+    """Every cycle of the shipped packages' module graph with its description, found once for
+    the module's tests (the graph parses every shipped source file)."""
     graph = module_graph(REPO, SHIPPED)
-    found = [c for c, component in zip(describe_cycles(graph, REPO), cycles(graph), strict=True)
-             if component[0].split(".")[0] == package]
+    return list(zip(describe_cycles(graph, REPO), cycles(graph), strict=True))
+
+
+@pytest.mark.parametrize("package", SHIPPED)
+def test_no_import_cycle_between_modules(package: str,
+                                         shipped_cycles: list[tuple[str, list[str]]]) -> None:
+    found = [c for c, component in shipped_cycles if component[0].split(".")[0] == package]
     assert not found, "\n".join(found)
