@@ -98,9 +98,13 @@ class ValveInbox:
             n += self.feed(msg, _arrival(msg))
         return n
 
-    def discard_queued(self, bus: can.BusABC, limit: int = 100_000) -> int:
+    def discard_queued(self, bus: can.BusABC, limit: int = 100_000,
+                       wait_s: float = 0.0) -> int:
         """Drop every frame already queued, undecoded, and forget the counter references:
-        what was sent before the plant's time began is stale. Returns the frames dropped.
+        what was sent before the plant's time began is stale. With ``wait_s`` [s], frames
+        are also waited for, at most that long, until one sent after the drop began arrives
+        (its own timestamp; dropped too): on a transport that delivers in order, what was
+        held back for this member is then through. Returns the frames dropped.
 
         Why: a bus's receive queue may hold only a few frames (a ``swinghil`` member's Unix
         datagram socket: ``net.unix.max_dgram_qlen``, 10 by default), so a plant that joins
@@ -108,12 +112,22 @@ class ValveInbox:
         loses the rest. Decoded, those set the E2E counter reference; in a quarter of the
         starts the live sender's counter then fell 0-3 steps behind it, a "repeat", and its
         first 1-4 commands after going ACTIVE were rejected (docs/realtime.md, the plant
-        rejecting the first commands)."""
+        rejecting the first commands). A transport that keeps what a full queue refused
+        (``swinghil``'s backlog in the sender, hil/can/udsbus.py) hands those frames over,
+        in order, only as this member reads: not waited for, hundreds of them came after
+        the start, ahead of the live commands, which reached the valve 15-20 ms late (a
+        start-up transient of up to 25 x lockstep's whole squared error in second 0,
+        docs/performance.md, real time against lockstep)."""
+        wall0 = time.time()
+        deadline = time.monotonic() + wait_s
         n = 0
         for _ in range(limit):
-            if bus.recv(timeout=0.0) is None:
+            msg = bus.recv(timeout=max(deadline - time.monotonic(), 0.0))
+            if msg is None:
                 break
             n += 1
+            if wait_s and msg.timestamp >= wall0:  # sent since: the held-back ones are through
+                break
         self.codec.reset_rx()
         return n
 
@@ -161,6 +175,12 @@ def sleep_until(deadline: float, stop: threading.Event, spin_s: float = 0.0003) 
 
 #: truth rows kept in memory (the newest; one minute at 200 Hz); the CSV holds them all
 KEEP_ROWS = 12_000
+
+#: at the real-time start, queued frames are dropped until one sent after the drop began
+#: arrives, waiting at most this long [s] (:meth:`ValveInbox.discard_queued`): a controller
+#: sends a frame every 5 ms control period, so one ends the wait a period after a sender's
+#: backlog is through; with no controller on the bus the plant starts this much later
+START_BACKLOG_WAIT_S = 0.25
 
 #: sensor sets remembered to find the sample a VALVE_CMD answers (the newest sent before it
 #: arrived; a command is never more than a few periods late without the plant slipping)
@@ -456,7 +476,8 @@ class Emulator:
         dt = self.plant.dt
         wall0 = time.perf_counter()
         inbox = self.inbox
-        stale = self.discarded_at_start = inbox.discard_queued(self.bus)
+        stale = self.discarded_at_start = inbox.discard_queued(self.bus,
+                                                               wait_s=START_BACKLOG_WAIT_S)
         if stale:
             log.debug("dropped %d frames queued before the plant's start", stale)
         t0 = self.t0_mono = time.monotonic()

@@ -114,6 +114,51 @@ def test_frames_queued_before_the_start_do_not_set_the_counter_reference() -> No
     assert queued_then_live(discard=True) == [True, True, True, True]
 
 
+class _BacklogBus:
+    """A bus whose frames become readable at given times (time.monotonic() [s]), as a
+    sender's backlog hands them over while the member reads (hil/can/udsbus.py)."""
+
+    def __init__(self, frames: list[tuple[float, can.Message]]) -> None:
+        self.frames = sorted(frames, key=lambda f: f[0])
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        now = time.monotonic()
+        if not self.frames or self.frames[0][0] > now + (timeout or 0.0):
+            if timeout:
+                time.sleep(timeout)
+            return None
+        at, msg = self.frames.pop(0)
+        if at > now:
+            time.sleep(at - now)
+        return msg
+
+
+def test_a_senders_backlog_of_stale_frames_is_dropped_whole_at_the_start() -> None:
+    """A ``swinghil`` sender keeps what the plant's full queue refused and hands it over as
+    the plant reads: 10 frames now, 10 more every millisecond, then a frame sent after the
+    plant began to drop (the live controller's). Dropping only what was queued at the start
+    left the rest to go ahead of the live commands."""
+    tx = Codec()
+
+    def backlog() -> _BacklogBus:
+        t, wall = time.monotonic(), time.time()
+        frames = []
+        for i in range(30):  # sent a while ago: their bus stamps are old
+            msg = _valve_msg(tx, 0.0)
+            msg.timestamp = wall - 0.5 + 1e-4 * i
+            frames.append((t + 0.001 * (i // 10), msg))
+        live = _valve_msg(tx, 0.0)
+        live.timestamp = wall + 0.0035
+        frames.append((t + 0.0035, live))
+        frames.append((t + 0.0036, _valve_msg(tx, 100.0)))  # after it: for the plant's loop
+        return _BacklogBus(frames)
+
+    bus = backlog()
+    assert ValveInbox(Codec()).discard_queued(bus, wait_s=0.25) == 31
+    assert len(bus.frames) == 1  # the stale ones and the first live one dropped, no more
+    assert ValveInbox(Codec()).discard_queued(backlog()) == 10  # without the wait: 10 only
+
+
 def test_the_result_counts_stale_frames_and_the_plants_rejects() -> None:
     """What the plant's side of E2E saw reaches the result (and so metrics.json): frames
     dropped undecoded at the start, and VALVE_CMDs rejected, per reason."""
@@ -129,7 +174,10 @@ def test_the_result_counts_stale_frames_and_the_plants_rejects() -> None:
         result: dict = {}
         th = threading.Thread(target=lambda: result.setdefault("r", emu.run_realtime()))
         th.start()
-        time.sleep(0.1)
+        deadline = time.monotonic() + 10.0
+        while emu.t0_mono is None and time.monotonic() < deadline:  # its loop has begun
+            time.sleep(0.005)
+        time.sleep(0.05)
         good = _valve_msg(tx, 200.0)
         bad = bytearray(good.data)
         bad[0] ^= 0x01  # one bit flipped: the CRC no longer matches
@@ -200,6 +248,9 @@ def _run_with_one_command(duration_s: float, send_after_s: float, step_wall_s: f
         result: dict = {}
         th = threading.Thread(target=lambda: result.setdefault("r", emu.run_realtime()))
         th.start()
+        deadline = time.monotonic() + 10.0
+        while emu.t0_mono is None and time.monotonic() < deadline:  # its loop has begun
+            time.sleep(0.005)
         time.sleep(send_after_s)
         ctrl_bus.send(_valve_msg(Codec(), 450.0))
         th.join(timeout=60)
