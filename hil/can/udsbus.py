@@ -74,6 +74,7 @@ import tempfile
 import threading
 import time
 import uuid
+import weakref
 from pathlib import Path
 from typing import Any
 
@@ -188,6 +189,26 @@ def _remove(sock_path: str) -> None:
     for path in (sock_path, sock_path + FILTERS_SUFFIX):
         with contextlib.suppress(OSError):
             os.unlink(path)
+
+
+def _flush_loop(ref: weakref.ref[SwingHilBus], wake_r: int) -> None:
+    """The flush thread: send the backlogs as their members read (module docstring); it
+    waits in one poll for its wake-up pipe ``wake_r`` and the full members' sockets."""
+    poller = select.poll()
+    poller.register(wake_r, select.POLLIN)
+    while True:
+        bus = ref()
+        if bus is None or bus._closing:
+            return
+        fds = bus._flush_once()
+        del bus  # not held while waiting
+        for fd in fds:
+            poller.register(fd, select.POLLOUT)
+        with contextlib.suppress(OSError, ValueError):  # a socket closed: look again
+            poller.poll(_FLUSH_POLL_MS if fds else None)
+        for fd in fds:
+            with contextlib.suppress(KeyError, ValueError, OSError):
+                poller.unregister(fd)
 
 
 def pack(msg: Message, timestamp: float | None = None) -> bytes:
@@ -342,7 +363,10 @@ class SwingHilBus(BusABC):
                 f"swinghil channel {name!r}: cannot use {self._dir / MEMBERS_FILE}: "
                 f"{exc.strerror}; remove it and start again") from None
         super().__init__(channel=name, can_filters=can_filters, **kwargs)
-        self._flusher = threading.Thread(target=self._flush_loop, daemon=True,
+        # the thread holds the bus weakly: a bus nobody shuts down is still collected (and
+        # shut down by python-can's __del__), as before it had a thread
+        self._flusher = threading.Thread(target=_flush_loop,
+                                         args=(weakref.ref(self), self._wake_r), daemon=True,
                                          name=f"swinghil-flush-{name}")
         self._flusher.start()
 
@@ -404,27 +428,18 @@ class SwingHilBus(BusABC):
             with contextlib.suppress(OSError):  # full: a byte is there already
                 os.write(self._wake_w, b"!")
 
-    def _flush_loop(self) -> None:
-        """The flush thread: send the backlogs as their members read (module docstring)."""
-        poller = select.poll()
-        poller.register(self._wake_r, select.POLLIN)
-        while not self._closing:
-            with self._lock:
-                with contextlib.suppress(OSError):
-                    os.read(self._wake_r, 64)
-                self._woken = False
-                waiting = [p for p in list(self._peers.values()) if p.backlog]
-                for peer in waiting:
-                    if not peer.flush():
-                        self._forget(peer)
-                fds = [p.sock.fileno() for p in waiting if p.backlog and p.path in self._peers]
-            for fd in fds:
-                poller.register(fd, select.POLLOUT)
-            with contextlib.suppress(OSError, ValueError):  # a socket closed: look again
-                poller.poll(_FLUSH_POLL_MS if fds else None)
-            for fd in fds:
-                with contextlib.suppress(KeyError, ValueError, OSError):
-                    poller.unregister(fd)
+    def _flush_once(self) -> list[int]:
+        """One pass of the flush thread: every backlog sent as far as its member takes it;
+        the sockets of the members whose queue is still full."""
+        with self._lock:
+            with contextlib.suppress(OSError):
+                os.read(self._wake_r, 64)
+            self._woken = False
+            waiting = [p for p in list(self._peers.values()) if p.backlog]
+            for peer in waiting:
+                if not peer.flush():
+                    self._forget(peer)
+            return [p.sock.fileno() for p in waiting if p.backlog and p.path in self._peers]
 
     def backlog(self) -> int:
         """Frames waiting in this member's backlogs for members whose queue is full."""
@@ -516,7 +531,8 @@ class SwingHilBus(BusABC):
         with self._lock:
             self._woken = False
             self._wake()
-        self._flusher.join(timeout=1.0)
+        if threading.current_thread() is not self._flusher:  # (__del__ may run on it)
+            self._flusher.join(timeout=1.0)
         for fd in (self._wake_r, self._wake_w):
             with contextlib.suppress(OSError):
                 os.close(fd)

@@ -263,3 +263,16 @@ def test_a_link_planted_by_another_user_is_refused(tmp_path: Path,
     monkeypatch.setenv("SWINGHIL_BUS_DIR", str(link))
     with pytest.raises(can.CanInitializationError, match="link owned by uid 65534"):
         SwingHilBus("chan")
+
+
+def test_a_bus_nobody_shuts_down_is_still_collected(bus_dir: Path) -> None:
+    import gc
+    import weakref
+
+    bus = SwingHilBus("gc")  # its flush thread holds it weakly
+    sock = next((bus_dir / "gc").glob("*.sock"))
+    ref = weakref.ref(bus)
+    del bus
+    gc.collect()
+    assert ref() is None  # python-can's __del__ shut it down: the socket file went
+    assert not sock.exists()
