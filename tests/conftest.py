@@ -9,11 +9,13 @@ Fixtures of individual areas live in their own conftest files (e.g. tests/vcan/c
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
+import os
 import signal
 import tempfile
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -80,30 +82,67 @@ def pytest_configure(config: pytest.Config) -> None:
         config.option.testrunuid = uuid.uuid4().hex
 
 
-@pytest.hookimpl(hookwrapper=True)
-def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None):
-    """A ``realtime`` test runs alone: while it (with its fixtures) runs, no other worker runs
-    a test, so its processes get the CPUs a real-time run is made for. Every other test holds
-    the run's lock shared, a realtime test exclusively; a realtime test first takes the gate
-    (a second lock) so that no new test starts while it waits for the running ones to end."""
-    lock = _run_lock(item.config)
-    if lock is None:
-        yield
+#: the nice step a ``realtime`` test runs at where this run may raise priorities (root or
+#: CAP_SYS_NICE): the threads and processes it starts inherit it, so neither the other workers'
+#: tests nor a CPU hog beside the run hold its loops back, and the other workers go on meanwhile
+#: (Linux: a thread's nice value; a larger weight under the CFS scheduler)
+REALTIME_NICE_STEP = -10
+#: whether a test ran at raised priority (set by :func:`pytest_runtest_protocol`)
+RAN_RAISED = pytest.StashKey[bool]()
+
+
+@contextlib.contextmanager
+def raised_priority(step: int) -> Iterator[bool]:
+    """The calling thread's nice value lowered by ``step`` while inside (True), and put back
+    after; False (nothing changed) where the system does not permit it."""
+    if step == 0 or not hasattr(os, "setpriority"):
+        yield False
         return
-    realtime = item.get_closest_marker("realtime") is not None
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, before + step)
+    except PermissionError:
+        yield False
+        return
+    try:
+        yield True
+    finally:
+        os.setpriority(os.PRIO_PROCESS, 0, before)
+
+
+@contextlib.contextmanager
+def _holding_the_run_lock(lock: Path, exclusive: bool) -> Iterator[None]:
+    """The run's lock held shared, or exclusively after taking the gate (a second lock) so
+    that no new test starts while an exclusive holder waits for the running ones to end."""
     with open(f"{lock}.gate", "a+b") as gate, open(lock, "a+b") as main:
         fcntl.flock(gate, fcntl.LOCK_EX)
         try:
-            fcntl.flock(main, fcntl.LOCK_EX if realtime else fcntl.LOCK_SH)
+            fcntl.flock(main, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
         finally:
-            if not realtime:
+            if not exclusive:
                 fcntl.flock(gate, fcntl.LOCK_UN)
         try:
             yield
         finally:
             fcntl.flock(main, fcntl.LOCK_UN)
-            if realtime:
+            if exclusive:
                 fcntl.flock(gate, fcntl.LOCK_UN)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None):
+    """A ``realtime`` test (with its fixtures) gets the CPUs a real-time run is made for: at
+    raised priority (:data:`REALTIME_NICE_STEP`) where permitted, while the other workers go
+    on; elsewhere alone: no other worker runs a test meanwhile. Every other test holds the
+    run's lock shared, a realtime test without raised priority exclusively."""
+    lock = _run_lock(item.config)
+    realtime = item.get_closest_marker("realtime") is not None
+    with contextlib.ExitStack() as stack:
+        raised = stack.enter_context(raised_priority(REALTIME_NICE_STEP if realtime else 0))
+        item.stash[RAN_RAISED] = raised
+        if lock is not None and not raised:
+            stack.enter_context(_holding_the_run_lock(lock, exclusive=realtime))
+        yield
 
 
 def pytest_sessionfinish(session: pytest.Session) -> None:

@@ -5,13 +5,22 @@
 from __future__ import annotations
 
 import fcntl
+import os
 import shlex
 import sys
 from pathlib import Path
 
 import pytest
 
-from tests.conftest import REALTIME_GROUP, CliTimeoutError, _run_lock, xdist_group_of
+from tests.conftest import (
+    RAN_RAISED,
+    REALTIME_GROUP,
+    REALTIME_NICE_STEP,
+    CliTimeoutError,
+    _run_lock,
+    raised_priority,
+    xdist_group_of,
+)
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -19,6 +28,8 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 REPO = Path(__file__).resolve().parents[1]
+#: this thread's nice value outside a test (read when the module is collected)
+NICE_OUTSIDE = os.getpriority(os.PRIO_PROCESS, 0)
 
 
 @pytest.fixture(scope="module")
@@ -87,11 +98,26 @@ def _try_lock(path: Path, how: int) -> bool:
 
 
 @pytest.mark.realtime
-def test_a_realtime_test_holds_the_runs_lock_alone(request: pytest.FixtureRequest) -> None:
+def test_a_realtime_test_runs_at_raised_priority_or_holds_the_runs_lock_alone(
+        request: pytest.FixtureRequest) -> None:
+    raised = request.node.stash[RAN_RAISED]
+    if raised:  # the other workers go on; this thread (and what it starts) comes first
+        assert os.getpriority(os.PRIO_PROCESS, 0) == NICE_OUTSIDE + REALTIME_NICE_STEP
     lock = _run_lock(request.config)
     if lock is None:
         pytest.skip("not an xdist worker")
-    assert not _try_lock(lock, fcntl.LOCK_SH)  # no other test may start or run meanwhile
+    # alone: no other test may start or run meanwhile; raised: the others run on beside it
+    assert _try_lock(lock, fcntl.LOCK_SH) is raised
+
+
+def test_raised_priority_is_put_back_afterwards_or_not_taken_at_all() -> None:
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    with raised_priority(REALTIME_NICE_STEP) as raised:
+        inside = os.getpriority(os.PRIO_PROCESS, 0)
+    assert os.getpriority(os.PRIO_PROCESS, 0) == before
+    assert inside == (before + REALTIME_NICE_STEP if raised else before)
+    with raised_priority(0) as raised:  # a test that is not realtime keeps its priority
+        assert not raised and os.getpriority(os.PRIO_PROCESS, 0) == before
 
 
 def test_other_tests_share_the_runs_lock(request: pytest.FixtureRequest) -> None:
