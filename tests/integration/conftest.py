@@ -13,6 +13,9 @@ from pathlib import Path
 import pytest
 
 PY = sys.executable
+#: how long the python-can-remote server may take to listen [s]: a busy machine (a parallel test
+#: run beside other work) takes many seconds to start an interpreter; only readiness is waited for
+SERVER_START_S = 60.0
 
 
 def free_port() -> int:
@@ -21,7 +24,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def wait_port(port: int, timeout: float = 10.0) -> None:
+def wait_port(port: int, timeout: float = SERVER_START_S) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         with socket.socket() as s:
