@@ -16,6 +16,7 @@ ODT numbers as PIDs, optional 4-byte timestamps in 1 us of the tick's clock.
 
 from __future__ import annotations
 
+import operator
 import os
 import struct
 import zlib
@@ -81,7 +82,10 @@ class DaqList:
     running: bool = False
     configured: bool = False  #: SET_DAQ_LIST_MODE given
     countdown: int = 0  #: samples until the next one sent (prescaler)
-    packers: list[tuple[struct.Struct, tuple[int, ...], bool]] = field(default_factory=list)
+    #: per ODT: its struct, the getter of its entries' values from a sample (always a
+    #: tuple), whether it carries the timestamp
+    packers: list[tuple[struct.Struct, Callable[[tuple[float, ...]], tuple[float, ...]], bool]
+                  ] = field(default_factory=list)
 
 
 class XcpSlave:
@@ -507,8 +511,12 @@ class XcpSlave:
                 return False
             ts = i == 0 and bool(d.mode & P.DAQ_MODE_TIMESTAMP)
             fmt = "<B" + ("I" if ts else "") + "".join(e.fmt for e in odt if e is not None)
-            packers.append((struct.Struct(fmt), tuple(e.index for e in odt if e is not None),
-                            ts))
+            idx = [e.index for e in odt if e is not None]
+            # one C call per ODT on the slave's thread, which shares the GIL with the tick
+            # (one entry or none: a slice, so that the getter returns a tuple too)
+            get = (operator.itemgetter(*idx) if len(idx) > 1 else
+                   operator.itemgetter(slice(idx[0], idx[0] + 1) if idx else slice(0, 0)))
+            packers.append((struct.Struct(fmt), get, ts))
         d.packers = packers
         return True
 
@@ -577,12 +585,12 @@ class XcpSlave:
                 d.countdown -= 1
                 continue
             d.countdown = d.prescaler - 1
-            for k, (packer, idx, ts) in enumerate(d.packers):
-                vals = [values[i] for i in idx]
+            pid = d.first_pid
+            for k, (packer, get, ts) in enumerate(d.packers):
                 if ts:
-                    out.append(packer.pack(d.first_pid + k, t_us & _TS_MASK, *vals))
+                    out.append(packer.pack(pid + k, t_us & _TS_MASK, *get(values)))
                 else:
-                    out.append(packer.pack(d.first_pid + k, *vals))
+                    out.append(packer.pack(pid + k, *get(values)))
         return out
 
 
