@@ -354,21 +354,23 @@ class ARCNController(ARCController):
             c = self._constants()
             k = self._consts
         bh = self.beta_hat
-        b = tuple(bh)  # the estimates this step uses (six floats)
-        inertia, tr = self.inertia, self.traj
-        svf = inertia.svf
+        b = tuple(bh)  # the estimates this step uses (six floats; one C call)
+        svf, tr, q = self.inertia.svf, self.traj, m.q
         x, v = svf.x, svf.v
-        # the grouped kernel (controller.kernels_arc_n.arc_n_step_kernel): the SVF's states
-        # and rates and the 13 diagnostics come back as tuples, stored whole
-        xs, vs, tr.w, tr.a, tr.j, self._terms, new_b, d, i_a, i_b = self._jit.arc_n_step(  # type: ignore[union-attr]
-            advance, self.adapt, *x, *v, tr.w, tr.a, tr.j, self._terms, b, m.omega, m.p1,
-            m.p2, m.Ps, *m.q, m.omega_input, c, tr._n, inertia._raw, k[6], k[7], self._nconst,
-            self._ns)
-        x[:] = xs
-        v[:] = vs
+        # (positional arguments and one flat result: grouping the result into tuples or
+        # passing x, v, q with * gave fewer bytecodes but a slower step, the tuples being
+        # built and unpacked in C; docs/realtime.md, "Bytecodes per tick")
+        (x1, x2, x3, v1, v2, v3, tr.w, tr.a, tr.j, self._terms, new_b, w_d, wd1, wd2, e_w, P_L,
+         P_Ld, P_Lds, e_p, Q_Ld, Q_Lda, Q_Lds, rg, u, i_a, i_b) = self._jit.arc_n(  # type: ignore[union-attr]
+            advance, self.adapt, x[0], x[1], x[2], v[0], v[1], v[2], tr.w, tr.a, tr.j,
+            self._terms, b, m.omega, m.p1, m.p2, m.Ps, q[0], q[1], q[2], m.omega_input, c,
+            tr._n, self.inertia._raw, k[6], k[7], self._nconst, self._ns)
+        x[0], x[1], x[2] = x1, x2, x3
+        v[0], v[1], v[2] = v1, v2, v3
         if self.adapt:
             bh[:] = new_b
-        return new_command(i_a, i_b, new_diagnostics(*d, b))
+        return new_command(i_a, i_b, new_diagnostics(
+            w_d, wd1, wd2, e_w, P_L, P_Ld, P_Lds, e_p, Q_Ld, Q_Lda, Q_Lds, rg, u, b))
 
     def _disturbance(self) -> tuple[float, float, float]:
         """``(d^, r^, m^)`` of the velocity observer for ``T_loss^`` (item 7): its lumped

@@ -47,8 +47,6 @@ class Kernels:
     arc: Any  #: :func:`controller.kernels.arc_kernel`
     pi: Any  #: :func:`controller.kernels.pi_kernel`
     arc_n: Any  #: :func:`controller.kernels_arc_n.arc_n_kernel`
-    #: :func:`controller.kernels_arc_n.arc_n_step_kernel` (the same step, grouped results)
-    arc_n_step: Any
     dispatchers: dict[str, Any]
 
 
@@ -89,8 +87,7 @@ def _compile() -> Kernels | None:
               arc_law._project, arc_law.adapt_values, kernels._six, kernels.front_kernel,
               kernels.arc_kernel, observer.notch_update, observer.pair_average_update,
               observer.observer_update, observer.observer_update3, observer.payload_update,
-              observer.pressure_update, kernels_arc_n.condition_kernel,
-              kernels_arc_n.arc_n_kernel):
+              observer.pressure_update, kernels_arc_n.condition_kernel):
         register_jitable(f)
     f8, b1, i8 = nt.float64, nt.boolean, nt.int64
     t6 = nt.UniTuple(f8, 6)
@@ -105,12 +102,10 @@ def _compile() -> Kernels | None:
         (kernels, "arc", (b1, b1, *state, t6, t6, *meas, *tail, f8, f8, f8)),
         (kernels, "pi", (b1, b1, *state, t6, f8, *meas, *tail)),
         (kernels_arc_n, "arc_n", (b1, b1, *state, t6, t6, *meas, *tail, consts, mutable)),
-        (kernels_arc_n, "arc_n_step", (b1, b1, *state, t6, t6, *meas, *tail, consts, mutable)),
     ):
         func = getattr(module, f"{name}_kernel")
         d = numba.njit(sig, cache=True)(func)
         d.disable_compile()
         out[name] = d
     return Kernels(arc=entry_point(out["arc"]), pi=entry_point(out["pi"]),
-                   arc_n=entry_point(out["arc_n"]), arc_n_step=entry_point(out["arc_n_step"]),
-                   dispatchers=out)
+                   arc_n=entry_point(out["arc_n"]), dispatchers=out)

@@ -320,26 +320,3 @@ def arc_n_kernel(
         s[S_POBS + 3] = u if math.isfinite(u) else 0.0
     return (x1, x2, x3, v1, v2, v3, tw, ta, tj, terms, new_beta, w_d, wd1, wd2, e_w, P_L,
             P_Ld, P_Lds, e_p, Q_Ld, Q_Lda, Q_Lds, rg, u, i_a, i_b)
-
-
-def arc_n_step_kernel(
-    advance: bool, adapt: bool,
-    x1: float, x2: float, x3: float, v1: float, v2: float, v3: float,
-    tw: float, ta: float, tj: float, terms: F6, beta: F6,
-    omega: float, p1: float, p2: float, Ps: float, q1: float, q2: float, q3: float,
-    omega_input: float, c: np.ndarray, n_sub: int, raw: bool, tables: np.ndarray, n_c: int,
-    cn: np.ndarray, s: np.ndarray,
-) -> tuple[Any, ...]:
-    """:func:`arc_n_kernel` with its result grouped as the controller stores it (what
-    :meth:`controller.arc_n.ARCNController.step` calls): ``((x1, x2, x3), (v1, v2, v3), w_d,
-    w_d', w_d'', terms, beta, diagnostics, i_a, i_b)``, the SVF's states and rates as two
-    triples, the trajectory's state, the inertia terms, the new estimates, the 13
-    diagnostics of :class:`controller.types.Diagnostics` before ``beta_hat`` in its field
-    order, and the currents [mA]. The same numbers: it only regroups them (ten values to
-    unpack in Python instead of 26, every tick)."""
-    (x1, x2, x3, v1, v2, v3, tw, ta, tj, terms, new_beta, w_d, wd1, wd2, e_w, P_L, P_Ld,
-     P_Lds, e_p, Q_Ld, Q_Lda, Q_Lds, rg, u, i_a, i_b) = arc_n_kernel(
-        advance, adapt, x1, x2, x3, v1, v2, v3, tw, ta, tj, terms, beta, omega, p1, p2, Ps,
-        q1, q2, q3, omega_input, c, n_sub, raw, tables, n_c, cn, s)
-    return ((x1, x2, x3), (v1, v2, v3), tw, ta, tj, terms, new_beta,
-            (w_d, wd1, wd2, e_w, P_L, P_Ld, P_Lds, e_p, Q_Ld, Q_Lda, Q_Lds, rg, u), i_a, i_b)

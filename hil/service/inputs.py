@@ -19,7 +19,6 @@ drain time too.
 
 from __future__ import annotations
 
-import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -75,10 +74,6 @@ class InputStore:
         self.wall_timestamps = wall_timestamps  #: map msg.timestamp (time.time) to the clock
         self.latest: dict[str, Frame] = {}
         self.invalid: dict[str, bool] = dict.fromkeys(inputs, False)
-        #: the arrival [s] of each input's frame in ``latest``, in ``inputs`` order (NaN: none
-        #: yet): the tick's freshness check reads them in one pass
-        self.t_rx: list[float] = [math.nan] * len(inputs)
-        self._slot = {name: i for i, name in enumerate(inputs)}
         self._set_names: set[str] = set()
         self._fresh: set[str] = set()
         #: clock time when the newest complete sensor set (SENSOR_SET) arrived [s]
@@ -122,7 +117,6 @@ class InputStore:
             self.implausible += 1
             return False
         self.latest[fname] = frame
-        self.t_rx[self._slot[fname]] = frame.t_rx
         self.invalid[fname] = False
         self._fresh.add(fname)
         if fname in frames.SENSOR_SET:

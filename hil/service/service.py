@@ -30,9 +30,6 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from itertools import repeat
-from operator import le as _le
-from operator import sub as _sub
 
 import can
 
@@ -62,7 +59,6 @@ log = logging.getLogger("hil.service.service")
 _new_checks = fast_constructor(Checks)  #: Checks(now, faults, why, neutral), every tick
 _ACTIVE = State.ACTIVE  #: (a module constant: read every tick)
 _NOT_SAFE_HEALTH = ~frames.HEALTH_SAFE_FAULTS  #: the CTRL_HEALTH bits that do not force SAFE
-_SWING_STATE = frames.INPUTS.index("SWING_STATE")  #: its slot in InputStore.t_rx
 
 #: the reason in status while a diagnostic routine holds the valve neutral
 HOLD_NEUTRAL_REASON = "diagnostic routine"
@@ -219,8 +215,6 @@ class ControllerService:
         #: (input, stale after [s]) in frames.INPUTS order, what each tick checks
         self._stale_checks = tuple((n, cfg.stale_cycles * codec.cycle_time_s(n))
                                    for n in frames.INPUTS)
-        self._stale_s = tuple(s for _n, s in self._stale_checks)  #: the same, in the order
-        #: of the input store's arrivals (InputStore.t_rx)
         #: the fault reaction bound of this configuration (refused above the safety limit
         #: unless the test-bench switch allows it)
         self.fault_reaction: FaultReaction = check_fault_reaction(
@@ -328,20 +322,17 @@ class ControllerService:
             self._health_dirty = True
         bits = hb & frames.HEALTH_SAFE_FAULTS  # bus-off, TX stalled, address lost: SAFE
         why: list[str] = [self._bus_reason(bits)] if bits else []
-        # every input present, valid and fresh, in one pass over the arrivals (each one's
-        # age against its stale time, the same comparison as below; a missing input's NaN
-        # fails it); else the inputs one by one, for their bits and words
-        if True in invalid.values() or not all(
-                map(_le, map(_sub, repeat(now), self.inputs.t_rx), self._stale_s)):
-            get = latest.get
-            for name, stale_s in self._stale_checks:
-                f = get(name)
-                if invalid[name]:
-                    bits |= frames.fault_bit(name, "invalid")
-                    why.append(f"{name} out of range or implausible")
-                elif f is None or now - f.t_rx > stale_s:
-                    bits |= frames.fault_bit(name, "stale")
-                    why.append(f"{name} stale" if f is not None else f"{name} missing")
+        # (a plain loop: a one-pass check with map over the arrivals had fewer bytecodes
+        # and took longer; docs/realtime.md, "Bytecodes per tick")
+        get = latest.get
+        for name, stale_s in self._stale_checks:
+            f = get(name)
+            if invalid[name]:
+                bits |= frames.fault_bit(name, "invalid")
+                why.append(f"{name} out of range or implausible")
+            elif f is None or now - f.t_rx > stale_s:
+                bits |= frames.fault_bit(name, "stale")
+                why.append(f"{name} stale" if f is not None else f"{name} missing")
         m: Measurement | None = None
         neutral = False
         if bits == 0:
@@ -425,9 +416,10 @@ class ControllerService:
             self._send_health()
             self._next_health = now + self._health_period
         compute = time.perf_counter() - wall0
+        sample = inputs.latest.get("SWING_STATE") if m is not None else None
         return TickRecord(stats.ticks, now - self._t0, now, self.machine.state, bits, m, cmd,
-                          0.0, compute, estimate, long_delay,  # SWING_STATE's arrival:
-                          inputs.t_rx[_SWING_STATE] if m is not None else math.nan)
+                          0.0, compute, estimate, long_delay,
+                          sample.t_rx if sample is not None else math.nan)
 
     @staticmethod
     def _no_address(before: Machine, d: Decision, why: str) -> Decision:

@@ -177,35 +177,6 @@ def test_one_compiled_signature() -> None:
     assert d.py_func is kernels_arc_n.arc_n_kernel
 
 
-def test_the_grouped_step_is_the_kernel_regrouped() -> None:
-    """What the controller calls (arc_n_step: one compiled signature) gives arc_n's 26
-    numbers in their groups: a controller on it and one on arc_n, regrouped here, send the
-    same commands and keep the same state, the delay prediction on."""
-    k = jit.kernels()
-    assert k is not None
-    d = k.dispatchers["arc_n_step"]
-    assert len(d.signatures) == 1 and not d._can_compile
-    assert d.py_func is kernels_arc_n.arc_n_step_kernel
-
-    def regrouped(*args: object) -> tuple[object, ...]:
-        r = k.arc_n(*args)
-        return (r[0:3], r[3:6], r[6], r[7], r[8], r[9], r[10], r[11:24], r[24], r[25])
-
-    a, b = ARCNController(N), ARCNController(N)
-    b._jit = dataclasses.replace(k, arc_n_step=regrouped)
-    rng = np.random.default_rng(5)
-    m0 = swing(0, rng)
-    a.reset(m0)
-    b.reset(m0)
-    for i in range(1, 300):
-        if i == 150:
-            a.set_loop_delay(0.003)
-            b.set_loop_delay(0.003)
-        m = swing(i, rng)
-        assert same(command_numbers(a.step(m)), command_numbers(b.step(m))), i
-    assert_same_state(a, b)
-
-
 @pytest.mark.parametrize("name", ["arc-n", "notch-pairs", "velocity-3"])
 def test_compiled_step_equals_the_python_step_through_non_finite_samples(name: str) -> None:
     """A NaN or infinite sensor value now and then (a dropout): every filter's own rule for

@@ -581,15 +581,14 @@ def test_an_active_tick_leaves_active_for_a_hold_or_a_lost_address(rig: Rig) -> 
         assert rig.svc.state is State.ACTIVE and len(rig.ctrl.resets) == resets + 1
 
 
-def test_the_one_pass_freshness_check_decides_as_each_input_at_its_stale_time(
-        rig: Rig) -> None:
-    """The tick's check of all inputs at once (their arrivals against their stale times)
-    and the input-by-input one give the same bits at and around each input's stale time
-    (where ``now - t_rx`` meets the limit up to rounding), and a missing input is missing."""
+def test_each_input_is_stale_exactly_past_its_own_stale_time(rig: Rig) -> None:
+    """The input checks (each input's stale time from its own cycle, computed once) at and
+    around each input's stale time (where ``now - t_rx`` meets the limit up to rounding):
+    an input's stale bit exactly when its frame is older than its stale time; with no frames
+    at all every input is missing."""
     rig.tick()
     svc = rig.svc
     latest = svc.inputs.latest
-    assert svc.inputs.t_rx == [latest[n].t_rx for n in frames.INPUTS]
     for name, stale_s in svc._stale_checks:
         t = latest[name].t_rx + stale_s
         for now in (t, math.nextafter(t, -math.inf), math.nextafter(t, math.inf),
