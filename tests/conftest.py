@@ -1,8 +1,9 @@
 """Top-level pytest hooks: the `vcan` marker skips tests unless a real SocketCAN vcan0 exists;
-the run is split over pytest-xdist workers (pyproject.toml addopts: ``-n auto`` (one per CPU,
-at most 4) ``--dist loadgroup``) with the real-time tests kept together on one worker; the
-compiled kernels are loaded once per worker; ``hil_cli`` runs a ``hil`` command in this
-process. ``-n 0`` runs everything in this one process.
+the run is split over pytest-xdist workers (pyproject.toml addopts: ``-n auto`` (one per CPU
+and one more, at most 4) ``--dist loadgroup``) with the real-time tests kept together on one
+worker, at raised priority where permitted (else alone); the compiled kernels are loaded
+once per worker; ``hil_cli`` runs a ``hil`` command in this process. ``-n 0`` runs everything
+in this one process.
 
 Fixtures of individual areas live in their own conftest files (e.g. tests/vcan/conftest.py).
 """
@@ -60,6 +61,19 @@ def xdist_group_of(item: pytest.Item) -> str | None:
             if fdef.scope in _SHARED_SCOPES and fdef.baseid:
                 return f"{fdef.baseid}::{name}"
     return None
+
+
+#: workers beyond one per CPU (``-n auto``; ``--maxprocesses`` caps the sum): many tests wait on
+#: a process, a socket or the wall clock, and a worker that waits leaves its CPU to the others
+EXTRA_WORKERS = 1
+
+
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
+    """``-n auto``: one worker per CPU this process may run on, plus :data:`EXTRA_WORKERS`;
+    ``PYTEST_XDIST_AUTO_NUM_WORKERS`` (pytest-xdist's own setting) still decides when set."""
+    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS") or not hasattr(os, "sched_getaffinity"):
+        return None
+    return len(os.sched_getaffinity(0)) + EXTRA_WORKERS
 
 
 def _lock_path(uid: str) -> Path:

@@ -65,6 +65,19 @@ def test_the_default_run_is_parallel_and_leaves_the_long_soak_out() -> None:
         assert any(m.startswith(f"{marker}:") for m in ini["markers"]), marker
 
 
+def test_auto_gives_one_worker_more_than_cpus_unless_xdists_setting_says(
+        request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    from tests.conftest import EXTRA_WORKERS, pytest_xdist_auto_num_workers
+
+    monkeypatch.delenv("PYTEST_XDIST_AUTO_NUM_WORKERS", raising=False)
+    cpus = len(os.sched_getaffinity(0))
+    assert pytest_xdist_auto_num_workers(request.config) == cpus + EXTRA_WORKERS >= 2
+    monkeypatch.setenv("PYTEST_XDIST_AUTO_NUM_WORKERS", "1")
+    assert pytest_xdist_auto_num_workers(request.config) is None  # pytest-xdist's own reads it
+    if request.config.pluginmanager.hasplugin("xdist"):
+        assert request.config.hook.pytest_xdist_auto_num_workers(config=request.config) == 1
+
+
 def test_ci_runs_the_long_soak() -> None:
     lines = [shlex.split(line) for line in (REPO / ".ci" / "run").read_text().splitlines()
              if "pytest" in line and not line.lstrip().startswith(("#", "echo"))]
