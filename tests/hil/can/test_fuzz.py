@@ -20,44 +20,51 @@ DB = load_dbc()
 def _frames(name: str, rng: np.random.Generator) -> list:
     """N frames for ``name``: a third random payloads, a third single/multi-bit mutations of
     valid frames (CRC re-sealed for some, so range and counter checks are reached too), a
-    third wrong lengths, foreign ids, remote and error frames."""
+    third wrong lengths, foreign ids, remote and error frames. (Every random number is drawn
+    at once per kind: numpy's draws one at a time cost more than the decoding under test.)"""
     import can
 
+    from hil.can.e2e import crc8_continue
+
     spec = DB.specs[name]
+    length = spec.length
     tx = Codec(DB)
     valid = []
     for _ in range(64):
         vals = {s.name: float(rng.uniform(s.minimum, s.maximum)) for s in spec.signals}
         valid.append(bytes(tx.encode(name, vals, clip=True).data))
+    kinds = np.arange(N) % 6
+    payload = rng.integers(0, 256, (N, 8), dtype=np.uint8)  # random bytes of kinds 0, 4, 5
+    n_flips = rng.integers(1, 4, N)  # kinds 1, 2: 1-3 bit flips of a valid frame
+    flip_bits = rng.integers(0, 8 * length, (N, 3))
+    replayed = rng.integers(0, 64, N)  # kind 3: a valid frame in random order
+    wrong_length = rng.integers(0, 9, N)  # kind 4
+    odd = rng.integers(0, 3, N)  # kind 5: a foreign id, a remote or an error frame
+    foreign_id = rng.integers(0, 1 << 29, N)
+    foreign_ext = rng.integers(0, 2, N).astype(bool)
     out = []
     for i in range(N):
-        kind = i % 6
+        kind = kinds[i]
         if kind == 0:  # random payload of the right length
-            data = rng.integers(0, 256, spec.length, dtype=np.uint8).tobytes()
+            data = payload[i, :length].tobytes()
         elif kind in (1, 2):  # a valid frame with bits flipped
             data = bytearray(valid[i % 64])
-            for _ in range(int(rng.integers(1, 4))):
-                bit = int(rng.integers(0, 8 * spec.length))
+            for bit in flip_bits[i, :n_flips[i]]:
                 data[bit // 8] ^= 1 << (bit % 8)
             if kind == 2 and spec.protected:  # re-sealed: the CRC passes, the rest is tested
-                from hil.can.e2e import crc8_continue
-
                 data[-1] = crc8_continue(spec.crc_register, data, len(data) - 1)
             data = bytes(data)
         elif kind == 3:  # a valid frame, replayed in random order (counter checks)
-            data = valid[int(rng.integers(0, 64))]
+            data = valid[replayed[i]]
         elif kind == 4:  # wrong length
-            n = int(rng.integers(0, 9))
-            data = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
+            data = payload[i, :wrong_length[i]].tobytes()
         else:  # foreign / odd frames
-            odd = int(rng.integers(0, 3))
-            fid = int(rng.integers(0, 1 << 29))
-            out.append(can.Message(arbitration_id=fid if odd == 0 else spec.frame_id,
-                                   is_extended_id=bool(rng.integers(0, 2)) if odd == 0 else True,
-                                   is_remote_frame=odd == 1, is_error_frame=odd == 2,
-                                   data=b"" if odd else rng.integers(0, 256, 8,
-                                                                     dtype=np.uint8).tobytes(),
-                                   dlc=0 if odd else 8, check=False))
+            o = odd[i]
+            out.append(can.Message(arbitration_id=int(foreign_id[i]) if o == 0 else spec.frame_id,
+                                   is_extended_id=bool(foreign_ext[i]) if o == 0 else True,
+                                   is_remote_frame=o == 1, is_error_frame=o == 2,
+                                   data=b"" if o else payload[i].tobytes(),
+                                   dlc=0 if o else 8, check=False))
             continue
         out.append(can.Message(arbitration_id=spec.frame_id, is_extended_id=spec.is_extended,
                                data=data, dlc=len(data), check=False))
