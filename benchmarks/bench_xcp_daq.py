@@ -6,7 +6,8 @@ that the machine's load falls on both alike.
 
 A script, not a test (timings are reported, never asserted)::
 
-    .venv/bin/python benchmarks/bench_xcp_daq.py [--ticks 2000] [--pairs 2] [--json F]
+    .venv/bin/python benchmarks/bench_xcp_daq.py [--ticks 2000] [--pairs 2] [--no-tool-runs]
+        [--json F]
 
 Per run, p50 / p99 [us]: the tick's compute (``ControllerService.tick`` plus the sinks, as
 ``hil bench``'s "controller alone"), its lateness (the wake-up after the 5 ms deadline of
@@ -89,7 +90,7 @@ def _start_daq_of_everything(side: XcpSidecar) -> int:
     return len(objs)
 
 
-def run(ticks: int, daq: bool) -> dict[str, Any]:
+def run(ticks: int, daq: bool, with_tool: bool = True) -> dict[str, Any]:
     params = load_controller_params()
     ch = f"bench-xcp-{os.getpid()}-{int(daq)}"
     clock = VirtualClock()
@@ -102,13 +103,13 @@ def run(ticks: int, daq: bool) -> dict[str, Any]:
     bus_tx = open_bus("swinghil", ch, can_filters=id_filters([valve_id]))
     cfg = XcpConfig()
     tool = subprocess.Popen(code_command(TOOL, ch, str(cfg.slave_id)), stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, text=True) if daq else None
+                            stdout=subprocess.PIPE, text=True) if daq and with_tool else None
     if tool is not None:
         assert tool.stdout is not None and tool.stdout.readline().strip() == "ready"
     compute: list[float] = []
     lateness: list[float] = []
     set_to_valve: list[float] = []
-    out: dict[str, Any] = {"daq": daq}
+    out: dict[str, Any] = {"daq": daq, "tool": daq and with_tool, "tool_received": None}
     try:
         running.start()
         side = running.sidecars[0] if daq else None
@@ -174,12 +175,17 @@ def main() -> int:
     ap.add_argument("--ticks", type=int, default=2000)
     ap.add_argument("--pairs", type=int, default=2)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--no-tool-runs", action="store_true",
+                    help="a third run per round: DAQ on with no tool on the bus (the DTOs "
+                    "packed and sent to nobody: the slave's thread alone, without the tool "
+                    "process's CPU and the bus's flush thread)")
     args = ap.parse_args()
     # as the real-time loop sets it (hil/rt/realtime.py): the GIL back to the tick within
     # 0.2 ms of another thread's work (the slave's DTO packing)
     sys.setswitchinterval(2e-4)
     load0 = os.getloadavg()[0]
-    runs = [run(args.ticks, daq) for _ in range(args.pairs) for daq in (False, True)]
+    kinds = [(False, False), (True, True)] + ([(True, False)] if args.no_tool_runs else [])
+    runs = [run(args.ticks, daq, tool) for _ in range(args.pairs) for daq, tool in kinds]
     print(f"tick compute at 200 Hz, {args.ticks} ticks a run, load {load0:.2f} -> "
           f"{os.getloadavg()[0]:.2f}")
     print("  run      compute p50 / p99 [us]   lateness p50 / p99 [us]   "
@@ -188,7 +194,8 @@ def main() -> int:
         extra = (f"  DTOs {r['dtos_sent']} sent, {r['tool_received']} received by the tool; "
                  f"dropped {r['samples_dropped']} in the queue, {r['bus_dropped']} on the bus"
                  if r["daq"] else "")
-        print(f"  {'DAQ all' if r['daq'] else 'no XCP ':8s} {r['p50_us']:7.1f} / "
+        name = "no XCP " if not r["daq"] else "DAQ all" if r["tool"] else "DAQ, no tool"
+        print(f"  {name:12s} {r['p50_us']:7.1f} / "
               f"{r['p99_us']:7.1f}      {r['lateness_p50_us']:7.1f} / "
               f"{r['lateness_p99_us']:7.1f}        {r['set_to_valve_p50_us']:7.1f} / "
               f"{r['set_to_valve_p99_us']:7.1f}{extra}")

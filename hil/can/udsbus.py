@@ -35,7 +35,8 @@ not sent a DAQ list's DTOs, which would fill its queue and hold its VALVE_CMD in
 behind them (as a CAN controller's acceptance filter keeps them off a real node's queue).
 
 Members: the channel folder holds a member counter, ``.members`` (8 bytes, mode 0600), that
-each new member increments (under ``flock``) once its socket is bound. Every member maps it
+each new member increments (under ``flock``) once its socket is bound, and again whenever it
+publishes new filters. Every member maps it
 into memory and compares it at each send with the value it last listed the folder at, a
 memory read and no system call (a ``stat`` of the folder per frame would be one in every
 200 Hz tick): a member that joined is sent to from the next frame on. A member that left or
