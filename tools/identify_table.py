@@ -49,6 +49,9 @@ EXCITATIONS = (("identify-excitation", 3.0), ("identify-excitation-empty", 0.0))
 CLOSED_LOOP = ("paper-flat", "paper-slope")
 #: the controller and its parameter set in the closed loop (ARC-N, the default set)
 CONTROLLER, PARAMS = "arc", "arc-n"
+#: the longest a recording may take [s]: a 57 s lockstep run takes ~20 s on a quiet 2-core
+#: host; four at once under a load of 20-30 took over 300 s (make_reference's default)
+RECORD_TIMEOUT_S = 1500.0
 #: the excitation's link poses [deg] (plant_emulator/scenarios/identify-excitation.toml)
 POSES_DEG = ((30.0, 120.0, 90.0), (45.0, 90.0, 45.0), (60.0, 60.0, 0.0))
 
@@ -139,8 +142,8 @@ def record(m: Machine, folder: Path, workers: int = 2) -> list[Path]:
     jobs = [(machine_scenario(m, base, folder), folder / f"{base}-{m.name}.blf")
             for base, _ in EXCITATIONS]
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        done = [pool.submit(make_reference, out, scenario=str(scn), sensors="machine")
-                for scn, out in jobs]
+        done = [pool.submit(make_reference, out, scenario=str(scn), sensors="machine",
+                            timeout_s=RECORD_TIMEOUT_S) for scn, out in jobs]
         for f in done:
             f.result()
     return [out for _, out in jobs]
@@ -283,9 +286,8 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="identify-table-") as tmp:
         folder = args.out or Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)
-        with ThreadPoolExecutor(max_workers=len(MACHINES)) as pool:  # every log at once
-            logs = list(pool.map(lambda m: record(m, folder), MACHINES))
-        results = [evaluate(m, folder, lg) for m, lg in zip(MACHINES, logs, strict=True)]
+        # each machine's two logs side by side (a lockstep pair keeps about one core busy)
+        results = [evaluate(m, folder) for m in MACHINES]
         (folder / "identify-table.json").write_text(json.dumps(results, indent=2) + "\n")
         new = blocks(results)
         for name, body in new.items():

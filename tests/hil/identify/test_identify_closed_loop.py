@@ -6,15 +6,14 @@ empty) recorded through the real bus path with the ``machine`` sensors (``hil co
 identify``, and the identified machine file used as ARC-N's nominal model (``--model``) on
 paper-flat and paper-slope with the true machine as the plant.
 
-Slow (about 1-2 min on a quiet 2-core host, several with load: four two-process lockstep
-recordings of 57 s, all at once, once for the module)."""
+Slow (about 1-2 min on a quiet 2-core host, 5-6 min under a load of 10-30: four two-process
+lockstep recordings of 57 s, two at a time, once for the module)."""
 
 from __future__ import annotations
 
 import importlib.util
 import math
 import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -41,10 +40,8 @@ NAMES = [m.name for m in TOOL.MACHINES]
 @pytest.fixture(scope="module")
 def evaluated(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Any]]:
     folder = tmp_path_factory.mktemp("identify-closed-loop")
-    with ThreadPoolExecutor(max_workers=len(TOOL.MACHINES)) as pool:
-        logs = list(pool.map(lambda m: TOOL.record(m, folder), TOOL.MACHINES))
-    return {m.name: TOOL.evaluate(m, folder, lg) for m, lg in zip(TOOL.MACHINES, logs,
-                                                                  strict=True)}
+    # each machine's two logs side by side (a lockstep pair keeps about one core busy)
+    return {m.name: TOOL.evaluate(m, folder) for m in TOOL.MACHINES}
 
 
 @pytest.mark.parametrize("name", NAMES)
