@@ -244,6 +244,9 @@ class CliRun:
 #: longest an in-process command may take [s] before its test fails (a command that should
 #: have refused its input at once and instead runs)
 CLI_TIMEOUT_S = 120.0
+#: after :data:`CLI_TIMEOUT_S`, the stop is raised again this often [s]: an exception raised by
+#: a signal handler while a garbage-collector callback runs is only reported, not raised
+CLI_TIMEOUT_REPEAT_S = 0.5
 
 
 class CliTimeoutError(BaseException):
@@ -264,7 +267,7 @@ def hil_cli(capsys: pytest.CaptureFixture[str]) -> Callable[..., CliRun]:
 
         capsys.readouterr()
         old = signal.signal(signal.SIGALRM, too_long)
-        signal.setitimer(signal.ITIMER_REAL, timeout_s)
+        signal.setitimer(signal.ITIMER_REAL, timeout_s, CLI_TIMEOUT_REPEAT_S)
         try:
             code = main(list(args))
         except SystemExit as exc:  # argparse: --help (0) and usage errors (2)

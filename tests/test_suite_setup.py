@@ -153,3 +153,29 @@ def test_hil_cli_stops_a_command_that_runs_too_long(hil_cli) -> None:
     with pytest.raises(CliTimeoutError, match=r"ran longer than 0\.5 s"):
         hil_cli("controller", "--interface", "virtual", "--channel", "hil-cli-timeout",
                 "--no-telemetry", "--duration", "60", timeout_s=0.5)
+
+
+@pytest.fixture()
+def main_that_loses_the_first_stop(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``hil.cli.main`` replaced by a command that loses the first stop (as one raised while a
+    garbage-collector callback runs is) and then runs on for 5 s."""
+    import contextlib
+    import time
+
+    import hil.cli
+
+    def main(_argv: list[str]) -> int:
+        with contextlib.suppress(CliTimeoutError):
+            time.sleep(5.0)
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end:
+            time.sleep(0.01)
+        return 0
+
+    monkeypatch.setattr(hil.cli, "main", main)
+
+
+def test_hil_cli_stops_a_command_that_lost_the_first_stop(main_that_loses_the_first_stop,
+                                                          hil_cli) -> None:
+    with pytest.raises(CliTimeoutError, match=r"ran longer than 0\.2 s"):
+        hil_cli("controller", timeout_s=0.2)
