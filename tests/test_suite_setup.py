@@ -56,12 +56,12 @@ def test_any_other_test_may_run_on_any_worker(request: pytest.FixtureRequest,
     assert request.node.get_closest_marker("xdist_group") is None
 
 
-def test_the_default_run_is_parallel_and_leaves_the_long_soak_out() -> None:
+def test_the_default_run_is_parallel_and_leaves_the_long_checks_out() -> None:
     ini = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]
     opts = shlex.split(ini["addopts"])
     assert opts[opts.index("--dist") + 1] == "loadgroup" and "-n" in opts
-    assert opts[opts.index("-m") + 1] == "not soak_long"
-    for marker in ("realtime", "soak_long"):
+    assert opts[opts.index("-m") + 1] == "not soak_long and not identify_long"
+    for marker in ("realtime", "soak_long", "identify_long"):
         assert any(m.startswith(f"{marker}:") for m in ini["markers"]), marker
 
 
@@ -78,10 +78,11 @@ def test_auto_gives_one_worker_more_than_cpus_unless_xdists_setting_says(
         assert request.config.hook.pytest_xdist_auto_num_workers(config=request.config) == 1
 
 
-def test_ci_runs_the_long_soak() -> None:
+def test_ci_runs_the_long_checks() -> None:
     lines = [shlex.split(line) for line in (REPO / ".ci" / "run").read_text().splitlines()
              if "pytest" in line and not line.lstrip().startswith(("#", "echo"))]
-    assert any(w[i:i + 2] == ["-m", "soak_long"] for w in lines for i in range(len(w))), lines
+    marks = [w[i + 1] for w in lines for i in range(len(w) - 1) if w[i] == "-m"]
+    assert "soak_long or identify_long" in marks, lines
 
 
 def test_the_kernels_and_every_loop_kind_are_loaded_before_the_first_test() -> None:

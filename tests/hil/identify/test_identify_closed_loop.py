@@ -19,7 +19,8 @@ from typing import Any
 
 import pytest
 
-pytestmark = pytest.mark.slow
+# minutes of CPU (four logs recorded through the bus path): CI runs it beside the soak
+pytestmark = [pytest.mark.slow, pytest.mark.identify_long]
 
 REPO = Path(__file__).resolve().parents[3]
 
