@@ -5,7 +5,8 @@
 # `vcan` tests inside a qemu VM with vcan0 (no network). Exits with pytest's exit code
 # (5 = no tests collected also fails CI). The hypothesis pytest plugin is disabled in the VM:
 # importing it roughly doubles pytest start-up under software emulation; @given still works.
-# -n 0: no pytest-xdist workers in the VM (each would pay that start-up again).
+# -n 0: no pytest-xdist workers in the VM (each would pay that start-up again). The timeout
+# (1800 s) leaves room for the pyxcp session and the rig on vcan0 beside the protocol tests.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 venv="${VENV:-$PWD/.venv}"
@@ -36,7 +37,7 @@ noasammdf="$PWD/.cache/vcan-vm/no-asammdf"
 mkdir -p "$noasammdf/asammdf"
 echo 'raise ImportError("asammdf is hidden in the vcan VM (.ci/vcan-part.sh)")' \
   > "$noasammdf/asammdf/__init__.py"
-tools/vcan-vm --venv "$venv" --timeout "${VCAN_VM_TIMEOUT_S:-1200}" -- \
+tools/vcan-vm --venv "$venv" --timeout "${VCAN_VM_TIMEOUT_S:-1800}" -- \
   env PYTHONPATH="$noasammdf" NUMBA_CPU_NAME=generic \
   python -m pytest -m vcan tests/vcan -n 0 -q -rs -p no:cacheprovider -p no:hypothesispytest || rc=$?
 echo "vcan-vm: VM run took $(( $(date +%s) - t1 )) s, exit code $rc"
