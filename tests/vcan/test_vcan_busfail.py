@@ -12,10 +12,8 @@ socket, the faults made by the kernel.
   netlink reading of the interface says down: bus-off, SAFE, never a raise out of the tick;
   ``up`` again: the fault policy's recovery.
 
-A full transmit queue cannot be made on vcan here: vcan transmits synchronously with the
-``noqueue`` qdisc (no ENOBUFS, the socket's send buffer frees at once) and the VM's kernel
-has no sch_tbf/sch_plug to hold frames back; ENOBUFS is tested with a fake bus in
-tests/hil/service/test_bus_failure.py.
+A full transmit queue (ENOBUFS from the kernel's qdisc: ``pfifo limit 0`` on vcan0) is
+tests/vcan/test_vcan_txqueue.py; with a fake bus, tests/hil/service/test_bus_failure.py.
 
 One module, no extra processes (Python is ~40x slower in the VM): the service ticks in
 virtual time, one tick per sensor set, as in lockstep.
