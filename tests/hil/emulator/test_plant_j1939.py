@@ -48,7 +48,7 @@ def test_both_sides_claim_and_the_controller_follows_the_plant() -> None:
     emu = Emulator(bus_p, codec_p, scenario)
     plant = PlantNode(emu, bus_p)
     other = can.Bus(interface="swinghil", channel=channel)
-    watch = can.Bus(interface="swinghil", channel=channel)
+    watch: can.BusABC | None = None
     svc = running.service
     threads = [threading.Thread(target=lambda: running.run(idle_timeout_s=20.0), daemon=True),
                threading.Thread(target=emu.run_lockstep, daemon=True)]
@@ -69,8 +69,10 @@ def test_both_sides_claim_and_the_controller_follows_the_plant() -> None:
         assert wait_for(lambda: svc.codec.trusted_source("SWING_STATE") == 0x80)
         sets = svc.inputs.sets
         assert wait_for(lambda: svc.inputs.sets > sets + 50)  # ticking on the new address
-        while watch.recv(0.0) is not None:  # what it queued before the move
-            pass
+        # a member that joins now sees only what is sent from now on (swinghil keeps the
+        # frames a full member could not take for it, in order, so an early member that read
+        # nothing until here would get the plant's frames from before the move first)
+        watch = can.Bus(interface="swinghil", channel=channel)
         seen: list[int] = []
         end = time.monotonic() + 0.5
         while time.monotonic() < end:
@@ -89,4 +91,5 @@ def test_both_sides_claim_and_the_controller_follows_the_plant() -> None:
         running.close()
         emu.close()
         for b in (bus_p, other, watch):
-            b.shutdown()
+            if b is not None:
+                b.shutdown()
