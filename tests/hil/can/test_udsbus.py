@@ -273,6 +273,12 @@ def test_a_bus_nobody_shuts_down_is_still_collected(bus_dir: Path) -> None:
     sock = next((bus_dir / "gc").glob("*.sock"))
     ref = weakref.ref(bus)
     del bus
+    # the flush thread holds a strong reference only while it flushes (never while it
+    # waits), so the bus goes as soon as that pass ends: collect until then
+    deadline = time.monotonic() + 10.0
     gc.collect()
+    while ref() is not None and time.monotonic() < deadline:
+        time.sleep(0.01)
+        gc.collect()
     assert ref() is None  # python-can's __del__ shut it down: the socket file went
     assert not sock.exists()
