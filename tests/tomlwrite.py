@@ -3,26 +3,9 @@ inf written as TOML's ``nan`` / ``inf``). Not a general TOML library."""
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
-
-def _value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, list):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {v!r}")
+from hil.testing.tomlwrite import toml_value as _value
 
 
 def _is_table_array(v: Any) -> bool:

@@ -9,7 +9,8 @@ from collections.abc import Mapping
 from typing import Any
 
 
-def _value(v: Any) -> str:
+def toml_value(v: Any) -> str:
+    """One TOML value: a boolean, number (``nan``/``inf`` too), list or basic string."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int):
@@ -21,7 +22,7 @@ def _value(v: Any) -> str:
             return "inf" if v > 0 else "-inf"
         return repr(v)
     if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
     return json.dumps(str(v))  # a TOML basic string: JSON's escapes are TOML's
 
 
@@ -36,10 +37,10 @@ def toml_text(doc: Mapping[str, Any]) -> str:
         elif isinstance(v, list) and v and all(isinstance(x, Mapping) for x in v):
             arrays.append((k, v))
         else:
-            lines.append(f"{k} = {_value(v)}")
+            lines.append(f"{k} = {toml_value(v)}")
     for k, body in tables:
-        lines += ["", f"[{k}]", *(f"{kk} = {_value(vv)}" for kk, vv in body.items())]
+        lines += ["", f"[{k}]", *(f"{kk} = {toml_value(vv)}" for kk, vv in body.items())]
     for k, rows in arrays:
         for row in rows:
-            lines += ["", f"[[{k}]]", *(f"{kk} = {_value(vv)}" for kk, vv in row.items())]
+            lines += ["", f"[[{k}]]", *(f"{kk} = {toml_value(vv)}" for kk, vv in row.items())]
     return "\n".join(lines) + "\n"
