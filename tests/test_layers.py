@@ -275,6 +275,33 @@ def test_the_architecture_docs_show_the_same_table() -> None:
         assert allowed == want, (name, allowed, want)
 
 
+def readme_layout(text: str) -> dict[str, set[str] | None]:
+    """The hil lines of README.md's Layout block: package -> the hil packages after its ``<``
+    (``hil/common`` implied; None: "any"). ``hil/cli.py < commands`` is on the commands line."""
+    block = text.split("## Layout", 1)[1].split("```", 2)[1]
+    layout: dict[str, set[str] | None] = {}
+    for line in block.splitlines():
+        for m in re.finditer(r"hil/(\w+)(?:/|\.py)\s.*?<\s*([\w ,]+?)(?=;|$)", line):
+            names = {n.strip() for n in m.group(2).split(",")}
+            layout[m.group(1)] = None if names == {"any"} else names - {"nothing", "common"}
+    return layout
+
+
+def test_the_readme_layout_shows_the_same_table() -> None:
+    layout = readme_layout((REPO / "README.md").read_text())
+    assert set(layout) == set(HIL_MAY_IMPORT), set(layout) ^ set(HIL_MAY_IMPORT)
+    for name, allowed in layout.items():
+        want = None if name == "commands" else set(HIL_MAY_IMPORT[name]) - {"common"}
+        assert allowed == want, (name, allowed, want)
+
+
+def test_a_readme_layout_line_that_differs_is_seen() -> None:
+    layout = readme_layout("## Layout\n\n```\nhil/sim/   the core   < runs, can\n"
+                           "hil/commands/  one per command < any; hil/cli.py < commands\n```\n")
+    assert layout == {"sim": {"runs", "can"}, "commands": None, "cli": {"commands"}}
+    assert layout["sim"] != set(HIL_MAY_IMPORT["sim"]) - {"common"}
+
+
 def test_a_row_that_differs_from_the_table_is_seen() -> None:
     table = documented_table("| `hil/sim` | the core | `runs`, `can`, `common` |\n"
                              "| `hil/commands` | the command line | any `hil` package |\n")
