@@ -383,6 +383,10 @@ def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_na
         finally:
             if proc.poll() is None:
                 proc.kill()
+            # reaped here, also after a failure or Ctrl-C: a killed child nobody waits for
+            # stays a zombie until this process exits (SIGKILL cannot be ignored: at once)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(timeout=REAP_TIMEOUT_S)
             stop_status.set()
             if status_thread is not None:
                 status_thread.join(timeout=1.0)
@@ -413,6 +417,10 @@ def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_na
         write_error=sm.get("write_error") or "", actuation=sm.get("actuation"),
     )
 
+
+#: how long the teardown waits for a killed plant process to be reaped [s] (SIGKILL acts at
+#: once; the bound only keeps a stuck kernel from hanging the teardown)
+REAP_TIMEOUT_S = 5.0
 
 #: free space below which a folder's disk counts as full [bytes] (a few file-system blocks)
 DISK_FULL_BYTES = 64 * 1024

@@ -209,13 +209,38 @@ def test_interrupted(rig):
 '''
 
 
+#: the interrupted session's last word: every child process of the pytest process still
+#: there when pytest ends (after the rig's teardown, before the process exits and its
+#: children go to init, which would reap a zombie and hide it), with its state (Z: a zombie)
+CHILDREN_AT_EXIT = '''
+import json, os
+from pathlib import Path
+
+
+def pytest_unconfigure(config):
+    left = {}
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                stat = (p / "stat").read_text().rsplit(")", 1)[1].split()
+            except (OSError, IndexError):
+                continue
+            if int(stat[1]) == os.getpid():
+                left[p.name] = stat[0]
+    Path("at_exit.json").write_text(json.dumps(left))
+'''
+
+
 def _interrupted(pytester: pytest.Pytester, mode: str, ready: str) -> dict:
     pytester.makepyfile(INTERRUPTED_TEST.replace("MODE", repr(mode)).replace("READY", ready))
+    pytester.makeconftest(CHILDREN_AT_EXIT)
     result = pytester.runpytest_subprocess("-p", "swing_hil", "-p", "no:cacheprovider",
                                            "-p", "no:xdist", timeout=300)
     assert result.ret == pytest.ExitCode.INTERRUPTED, result.stdout.str()[-2000:]
     result.stdout.fnmatch_lines(["*KeyboardInterrupt*"])
-    return json.loads((pytester.path / "interrupt.json").read_text())
+    seen = json.loads((pytester.path / "interrupt.json").read_text())
+    seen["at_exit"] = json.loads((pytester.path / "at_exit.json").read_text())
+    return seen
 
 
 def _gone(pid: int) -> bool:
@@ -233,6 +258,7 @@ def test_ctrl_c_in_a_lockstep_run_leaves_no_bus_folder(pytester: pytest.Pytester
     assert seen["folder_existed"], "interrupted before the run was under way"
     assert not (bus_root() / seen["channel"]).exists()
     assert all(_gone(pid) for pid in seen["children"])
+    assert seen["at_exit"] == {}, seen["at_exit"]  # pid -> state: a zombie (Z) counts
 
 
 @pytest.mark.slow
@@ -245,6 +271,8 @@ def test_ctrl_c_in_a_realtime_run_leaves_no_process(pytester: pytest.Pytester) -
         time.sleep(0.05)
     assert [pid for pid in seen["children"] if not _gone(pid)] == []
     assert not (bus_root() / seen["channel"]).exists()
+    # reaped by the teardown, not left a zombie until the session's process exits
+    assert seen["at_exit"] == {}, seen["at_exit"]  # pid -> state: a zombie (Z) counts
 
 
 EXAMPLE = Path(__file__).resolve().parents[3] / "examples" / "test_swing_hil_example.py"
