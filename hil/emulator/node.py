@@ -7,9 +7,11 @@ accepted VALVE_CMD through the valve dynamics (the plant's watchdog springs the 
 neutral when commands stop). Two clocks, same code paths:
 
 * real time (:meth:`Emulator.run_realtime`): the plant follows the wall clock; it wakes once
-  per control period, integrates the steps that have ended on the wall clock and applies each
-  VALVE_CMD from the first step starting at or after its arrival; a plant that falls behind
-  slips its clock instead of catching up in a burst;
+  per control period, at the start of the period's last RK4 step, integrates the steps that
+  have begun (applying each VALVE_CMD from the first step starting at or after its arrival),
+  and sends the sensor set at its sample instant, not after the period's integration; a
+  plant that falls more than a period behind slips its clock instead of catching up in a
+  burst;
 * lockstep (:meth:`Emulator.run_lockstep`): virtual time; exactly one control period is
   integrated per accepted VALVE_CMD, so the loop is deterministic.
 
@@ -74,6 +76,8 @@ class ValveInbox:
         self.last_rx: float | None = None  #: time.monotonic() of the newest accepted one [s]
         #: arrival (time.monotonic() [s]) of the command :meth:`take_arrived` last returned
         self.taken_rx = 0.0
+        #: a frame's arrival on the monotonic clock [s] (replaced by tests with a fake clock)
+        self.arrival: Callable[[can.Message], float] = _arrival
 
     def feed(self, msg: can.Message, t_rx: float) -> bool:
         """Decode one frame received at ``t_rx``; True if it was an accepted VALVE_CMD."""
@@ -95,7 +99,7 @@ class ValveInbox:
             msg = bus.recv(timeout=0.0)
             if msg is None:
                 break
-            n += self.feed(msg, _arrival(msg))
+            n += self.feed(msg, self.arrival(msg))
         return n
 
     def discard_queued(self, bus: can.BusABC, limit: int = 100_000,
@@ -339,34 +343,60 @@ class Emulator:
         self.slipped_s = 0.0  #: wall time the plant clock lost to slips [s]
         self.last_applied: tuple[float, float] | None = None
         self.actuation = Actuation(self.plant.dt)
+        #: the real-time loop's clock [s] and its sleep to a deadline on it (``sleep_until``'s
+        #: signature); tests replace both with a fake clock
+        self.clock: Callable[[], float] = time.monotonic
+        self.sleep_until: Callable[..., None] = sleep_until
         self._created = time.perf_counter()
 
     # ------------------------------------------------------------------ frames
-    def _send(self, name: str, values: dict[str, float]) -> None:
+    def _encode(self, name: str, values: dict[str, float]) -> can.Message | None:
+        """One frame of plant time ``plant.t`` (None: it could not be encoded, counted)."""
+        try:
+            return self.codec.encode(name, values, timestamp=self.plant.t, clip=True)
+        except (can.CanError, OSError) as exc:
+            self.send_errors += 1
+            self._warn.warning(f"send {name}", "send %s failed: %s", name, exc)
+            return None
+
+    def _send(self, name: str, msg: can.Message | None) -> None:
+        if msg is None:
+            return
         if self.tx_hold is not None:
             self.held += 1
             return
         try:
-            self.bus.send(self.codec.encode(name, values, timestamp=self.plant.t, clip=True))
+            self.bus.send(msg)
             self.frames_sent += 1
         except (can.CanError, OSError) as exc:
             self.send_errors += 1
             self._warn.warning(f"send {name}", "send %s failed: %s", name, exc)
 
-    def _send_period(self, k: int) -> None:
+    def _send_period(self, k: int, at: float | None = None) -> None:
         """OPERATOR_CMD when due, then the sensor set (LINK_ANGLES last); plant faults
-        begin and end here, at the period boundary."""
+        begin and end here, at the period boundary. The frames are read and encoded first;
+        with ``at`` (the sample's instant on :attr:`clock` [s]) they go out once it has
+        come, never before (real time: the period's integration and encoding happen ahead
+        of the instant, so the set leaves at its sample, docs/realtime.md, the plant's
+        sensor set at its sample instant)."""
         t = self.plant.t
         if self._plant_changes is not None:
             self._plant_changes.step(self.plant, t)
-        if k % self.op_every == 0:
-            self._send("OPERATOR_CMD", frames.operator_values(self.scenario.omega_input(t), True))
+        operator = (self._encode("OPERATOR_CMD",
+                                 frames.operator_values(self.scenario.omega_input(t), True))
+                    if k % self.op_every == 0 else None)
         reading = self.sensors.read(self.plant)
         if self.reading_filter is not None:  # sensor faults (hil.harness.cosim)
             reading = self.reading_filter(reading, t)
-        self._sent_wall = time.monotonic()
-        for name, values in frames.sensor_values(reading).items():
-            self._send(name, values)
+        sensor = [(name, self._encode(name, values))
+                  for name, values in frames.sensor_values(reading).items()]
+        if at is not None:
+            self.sleep_until(at, self.stop_event)
+        if k % self.op_every == 0:
+            self._send("OPERATOR_CMD", operator)
+        self._sent_wall = self.clock()
+        for name, msg in sensor:
+            self._send(name, msg)
         if self.faults:
             self._report_faults()
 
@@ -452,15 +482,25 @@ class Emulator:
         """Real time: plant time t runs on the wall clock as ``t0 + t``; the sensor set of
         period k goes out once the plant has reached ``k * period``.
 
-        The loop sleeps until the next period's boundary, then integrates every RK4 step
-        that has ended on the wall clock (``t0 + (n+1)*dt`` passed; a set never goes out
-        early), applying before each the newest VALVE_CMD received (monotonic receive time)
-        by the step's start ``t0 + n*dt``: a command acts from the first step
-        starting at or after its arrival, exactly as with a wake-up per step, with a tenth of
-        the wake-ups. A plant more than one period behind the wall clock (a stall, or a
-        machine too slow for real time) does not race to catch up with a burst of sensor
-        sets: its clock slips (``t0`` moves forward by the time lost beyond the period being
-        integrated), which is counted in ``slips`` / ``slipped_s`` and reported.
+        The loop sleeps until the start of the period's last RK4 step, ``t0 + (k+1)*period
+        - dt``, drains the bus, then integrates every step that has begun on the wall clock,
+        applying before each the newest VALVE_CMD received (monotonic receive time) by the
+        step's start ``t0 + n*dt``: a command acts from the first step starting at or after
+        its arrival, exactly as with a wake-up per step, with a tenth of the wake-ups. By
+        then every command that can act within the period has arrived, so the period's
+        state, its sample and its frames are computed ahead of the sample's instant and the
+        set goes out at ``t0 + (k+1)*period``, never early. Integrating after the instant
+        instead (the steps that had *ended*) sent each set 0.16-0.25 ms after its sample,
+        and that moved a third of the commands from the plant step 1.0 ms after their
+        sample to the one at 1.5 ms (docs/realtime.md, the plant's sensor set at its
+        sample instant).
+
+        A wake up to a period late integrates the period and sends its set at once; the
+        next set keeps the grid. A plant more than one period behind the wall clock (a
+        stall, or a machine too slow for real time) does not race to catch up with a burst
+        of sensor sets: its clock slips (``t0`` moves forward by the time lost beyond the
+        period being integrated), which is counted in ``slips`` / ``slipped_s`` and
+        reported.
         """
         if self.realtime_settings is not None:
             self.realtime = realtime_setup(self.realtime_settings, "plant loop")
@@ -480,38 +520,46 @@ class Emulator:
                                                                wait_s=START_BACKLOG_WAIT_S)
         if stale:
             log.debug("dropped %d frames queued before the plant's start", stale)
-        t0 = self.t0_mono = time.monotonic()
+        clock = self.clock
+        t0 = self.t0_mono = clock()
         k = 0
         act = self.actuation
         self._send_period(0)
         act.sent(t0, 0.0, self._sent_wall)
         self._record(inbox.accepted)
         while k < n and not self.stop_event.is_set():
+            # wake at the start of the period's last step: every command that can act within
+            # the period has arrived by then (a command acts from a step starting after it).
+            # No spin: a late wake only spends the last step's slack; the send spins
+            wake = t0 + self.plant.t + self.period - dt
+            self.sleep_until(wake, self.stop_event, spin_s=0.0)
             inbox.drain(self.bus)
-            now = time.monotonic()
-            # at a wake the plant is one period behind the wall clock; more is a stall
-            lost = now - t0 - self.plant.t - self.period
-            if lost > self.period:  # slip (keep the one period) instead of a burst
-                t0 = self.t0_mono = t0 + lost
-                self.slips += 1
-                self.slipped_s += lost
-            while k < n and t0 + self.plant.t + dt <= now:  # steps that have ended
+            lost = clock() - wake  # later than the wake; more than a period is a stall
+            while k < n and not self.stop_event.is_set():  # the period's steps: all begun
                 cmd = inbox.take_arrived(t0 + self.plant.t)
                 if cmd is not None:
                     act.applied(t0, self.plant.t, inbox.taken_rx)
                     self._apply(cmd)
                 self.plant.step()
                 if self.plant.t + 1e-9 >= (k + 1) * self.period:
-                    k += 1
-                    self._send_period(k)
-                    act.sent(t0, k * self.period, self._sent_wall)
-                    self._record(inbox.accepted)
+                    break
+            else:
+                break
+            k += 1
+            if lost > self.period:
+                # slip (keep the one period) instead of a burst; after the period's steps,
+                # which take the commands by their arrival on the clock before the stall
+                t0 = self.t0_mono = t0 + lost
+                self.slips += 1
+                self.slipped_s += lost
+            self._send_period(k, at=t0 + k * self.period)  # at its sample instant
+            act.sent(t0, k * self.period, self._sent_wall)
+            self._record(inbox.accepted)
             # idle time, the period's frames out: what the next period's steps and sample
             # would otherwise compute between the wake-up and the sensor set, which then went out
             # late (docs/realtime.md, the sensor set late every 0.5 s)
             self.plant.prepare(self._steps_per_period)
             self.sensors.prepare()
-            sleep_until(t0 + (k + 1) * self.period, self.stop_event)
         if self.slips:
             log.warning("plant clock slipped %d times, %.3f s in total (stalls, or a machine "
                         "too slow for real time)", self.slips, self.slipped_s)

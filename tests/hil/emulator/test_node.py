@@ -308,3 +308,135 @@ def test_a_plant_behind_the_wall_clock_charges_a_command_only_its_own_delay() ->
     # set j went out >= 10 ms of wall before set j + 1, so the command's delay after it maps
     # to at most ~3 periods; 10 periods leave room for a loaded machine
     assert 0 < tr["t"][k] - tr["t"][j] <= 10 * emu.period + 1e-9, (tr["t"][j], tr["t"][k])
+
+
+class _FakeLoop:
+    """The real-time loop on a fake clock, closed by a controller stand-in: each sensor set
+    (LINK_ANGLES, its last frame) is answered by a VALVE_CMD that arrives ``response_s``
+    after it; every RK4 step costs ``step_s`` of the clock; ``late(deadline, spin_s)`` [s]
+    is how late a sleep to ``deadline`` returns (a spin ends on time). No wall clock is
+    read by the loop: the figures are exact."""
+
+    def __init__(self, duration_s: float, step_s: float, response_s: float,
+                 late=lambda deadline, spin_s: 0.0) -> None:
+        sc = replace(load_scenario("const-flat"), duration_s=duration_s)
+        self.now = 1000.0
+        self.late = late
+        self.response_s = response_s
+        self.queue: list[tuple[float, can.Message]] = []  # (arrival, VALVE_CMD)
+        self.sets: list[float] = []  # clock time of each set's last frame
+        self.ctrl = Codec()
+        self.emu = Emulator(self, Codec(), sc)
+        self.emu.clock = lambda: self.now
+        self.emu.sleep_until = self.sleep_until
+        self.emu.inbox.arrival = lambda msg: msg.timestamp
+        step = self.emu.plant.step
+
+        def costly_step() -> None:
+            step()
+            self.now += step_s
+
+        self.emu.plant.step = costly_step  # type: ignore[method-assign]
+        self.link_angles = self.ctrl.frame_id("LINK_ANGLES")
+
+    def sleep_until(self, deadline: float, stop: threading.Event,
+                    spin_s: float = 0.0003) -> None:
+        self.now = max(self.now, deadline + self.late(deadline, spin_s))
+
+    # the bus the emulator sees
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if msg.arbitration_id == self.link_angles:
+            self.sets.append(self.now)
+            cmd = _valve_msg(self.ctrl, 100.0 + len(self.sets))
+            cmd.timestamp = self.now + self.response_s
+            self.queue.append((cmd.timestamp, cmd))
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        if self.queue and self.queue[0][0] <= self.now:
+            return self.queue.pop(0)[1]
+        return None
+
+    def run(self) -> EmulatorResult:
+        return self.emu.run_realtime()
+
+
+def test_the_realtime_set_leaves_at_its_sample_and_its_command_acts_one_step_later() -> None:
+    """The period's RK4 steps (0.4 ms of compute here) are integrated from the start of its
+    last step and the set goes out at its sample instant, not after the integration: a
+    command sent back 0.7 ms after the set acts from the step 1.0 ms after the sample. With
+    the integration after the instant (the loop before), the set left 0.4 ms late, the
+    command arrived 1.1 ms after the sample and acted from the 1.5 ms step."""
+    loop = _FakeLoop(0.2, step_s=40e-6, response_s=0.0007)
+    r = loop.run()
+    emu = loop.emu
+    n = round(0.2 / emu.period)
+    assert r.sim_s == pytest.approx(0.2) and r.slips == 0
+    t0 = emu.t0_mono
+    assert t0 is not None
+    # every set of period k went out at its sample instant t0 + k * period, not later
+    assert loop.sets == pytest.approx([t0 + k * emu.period for k in range(n + 1)], abs=1e-9)
+    act = r.actuation
+    assert act is not None and act["send_after_sample"]["max_ms"] == pytest.approx(0.0, abs=1e-6)
+    assert act["applied_after_sample_ms"] == {"1": n}  # every answered set's command, at 1.0 ms
+    assert act["arrival_after_sample"]["max_ms"] == pytest.approx(0.7)
+
+
+def test_a_command_arriving_before_a_step_acts_from_it_and_one_after_from_the_next() -> None:
+    """The rule is the one of a wake-up per step: a command acts from the first step that
+    starts at or after its arrival, and no later (0.99 ms: the 1.0 ms step; 1.01 ms: 1.5),
+    also one arriving just before or after the loop's wake at the period's last step."""
+    for response_s, applied in ((0.00099, "1"), (0.00101, "1.5"), (0.0044, "4.5"),
+                                (0.0046, "5")):
+        loop = _FakeLoop(0.1, step_s=10e-6, response_s=response_s)
+        act = loop.run().actuation
+        assert act is not None and set(act["applied_after_sample_ms"]) == {applied}, response_s
+
+
+def test_a_wake_less_than_a_period_late_sends_that_set_at_once_and_keeps_the_grid() -> None:
+    """A wake 3 ms late (a short stall): the period is integrated and its set sent at once,
+    late, and counted so (2.5 ms after its sample, and the period's 0.1 ms of steps); the
+    next set goes out at its own instant (no slip, no second late set)."""
+    stall_at = [None]
+
+    def late(deadline: float, spin_s: float) -> float:
+        if spin_s == 0.0 and stall_at[0] is None and deadline > loop.emu.t0_mono + 0.05:
+            stall_at[0] = deadline
+            return 0.003
+        return 0.0
+
+    loop = _FakeLoop(0.1, step_s=10e-6, response_s=0.0007, late=late)
+    r = loop.run()
+    t0, period = loop.emu.t0_mono, loop.emu.period
+    assert r.slips == 0 and stall_at[0] is not None
+    expected = [t0 + k * period for k in range(len(loop.sets))]
+    late_sets = [i for i, (s, e) in enumerate(zip(loop.sets, expected, strict=True))
+                 if s > e + 1e-9]
+    assert len(late_sets) == 1 and len(loop.sets) == round(0.1 / period) + 1
+    i = late_sets[0]
+    assert loop.sets[i] - expected[i] == pytest.approx(0.0026, abs=1e-6)
+    assert r.actuation is not None
+    assert r.actuation["send_after_sample"]["max_ms"] == pytest.approx(2.6, abs=1e-3)
+
+
+def test_a_stall_longer_than_a_period_slips_the_clock_once_without_a_burst() -> None:
+    """A 20 ms stall (the host took the CPU): the plant does not race through four periods
+    with the commands it had, sending their sets back to back; its clock slips once, counted
+    with the time lost, and every set after it goes out a period apart on the new grid."""
+    stalled = [False]
+
+    def late(deadline: float, spin_s: float) -> float:
+        if spin_s == 0.0 and not stalled[0] and deadline > loop.emu.t0_mono + 0.05:
+            stalled[0] = True
+            return 0.020
+        return 0.0
+
+    loop = _FakeLoop(0.15, step_s=10e-6, response_s=0.0007, late=late)
+    r = loop.run()
+    period = loop.emu.period
+    assert r.slips == 1 and r.slipped_s == pytest.approx(0.020)
+    gaps = np.diff(loop.sets)
+    assert len(loop.sets) == round(0.15 / period) + 1  # every period's set, once
+    assert np.sum(gaps > period + 1e-9) == 1 and gaps.max() == pytest.approx(period + 0.020)
+    assert gaps.min() == pytest.approx(period)  # never two sets closer than a period
+    assert r.actuation is not None
+    assert set(r.actuation["applied_after_sample_ms"]) == {"1"}  # the plant's own delay
