@@ -10,8 +10,8 @@ demo's ``swinghil`` bus, virtual time, telemetry handed to a real publisher), tr
 - ``alone`` (default): the tick as ``tick_cost`` runs it, its drain decoding the ~3.25 input
   frames of a period;
 - ``demo``: the frames decoded just before the tick (untraced), as the real-time loop does
-  while it waits for its deadline (:meth:`hil.service.inputs.InputStore.receive_until`), so
-  the tick's drain finds the queue empty.
+  while it waits for its deadline (:meth:`hil.service.inputs.InputStore.receive_until`) and,
+  locked, in its check for a late set at the deadline, which the tick starts from.
 
 A script, not a test::
 
@@ -65,7 +65,10 @@ def count(kind: str = "alone", params: str | None = None, skip: int = 1000, trac
         if not skip <= seen[0] < skip + traced:
             return original(self, *args)
         if kind == "demo" and not handoff:
-            self.inputs.drain(self.bus, args[0])  # untraced, as before a real-time tick
+            # untraced, as before a real-time tick; the locked loop's check for a late set is
+            # the drain the tick starts from (ControllerService.tick's ``drained``)
+            self.inputs.drain(self.bus, args[0])
+            args = (args[0], True)
         sys.settrace(tracer)
         try:
             return original(self, *args)

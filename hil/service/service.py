@@ -345,8 +345,11 @@ class ControllerService:
         return bits, why, neutral, m
 
     # ------------------------------------------------------------------ the tick
-    def tick(self, now: float) -> TickRecord:
-        """One control period at clock time ``now`` (deadline start)."""
+    def tick(self, now: float, drained: bool = False) -> TickRecord:
+        """One control period at clock time ``now`` (deadline start). ``drained``: the caller
+        has just drained the bus at ``now`` (the real-time loop's check for a late set), so
+        the tick does not receive again (one empty receive fewer per tick: docs/realtime.md,
+        "Where the time of a tick goes")."""
         wall0 = self._tick_wall0 = time.perf_counter()
         if self._t0 is None:
             self._t0 = now
@@ -357,7 +360,8 @@ class ControllerService:
         if self._param_requests:  # a calibration write, taken whole at a tick boundary
             self._take_params(self._param_requests.popleft())
         inputs = self.inputs
-        inputs.drain(self.bus, now)
+        if not drained:
+            inputs.drain(self.bus, now)
         sets, seen = inputs.sets, self._sets_seen
         new_set = sets != seen
         if new_set:
@@ -806,16 +810,18 @@ class ControllerService:
                 break
             start = clock.now()
             lateness = start - deadline
+            drained = False
             if lock.locked and cfg.sync_wait_s > 0.0:
                 inputs.drain(self.bus, start)
+                drained = True  # the tick at start need not receive again
                 if inputs.sets == self._sets_seen:  # the set is late: wait for it, briefly
                     st.late_sets += 1
                     caught = inputs.wait_for_set(self.bus, deadline + cfg.sync_wait_s - start)
                     st.late_sets_caught += caught
                     now = clock.now()
                     st.waited.add(now - start)
-                    start = now
-            rec = self.tick(start)
+                    start, drained = now, False  # what came after the set: the tick drains
+            rec = self.tick(start, drained)
             self._finish_tick(rec, lateness)
             k += 1
             end = clock.now()

@@ -448,6 +448,58 @@ def test_realtime_loop_decodes_the_frames_that_arrive_while_it_waits(monkeypatch
     assert svc.inputs.sets >= 1
 
 
+def test_a_locked_tick_receives_once_the_loops_check_for_a_late_set(monkeypatch) -> None:
+    """While locked, the real-time loop drains the bus at the deadline to see whether the set
+    is late; the tick then starts from that drain instead of receiving again (an empty
+    receive fewer per tick). After a wait for a late set the tick drains as before, and the
+    ticks see the same sets."""
+    from hil.rt.phaselock import PhaseLock
+    from hil.service import service as service_mod
+    from hil.service.inputs import InputStore
+
+    class Locked(PhaseLock):
+        """Locked from the start, the grid never moved (the test's clock jumps)."""
+
+        def after_tick(self, deadline: float, arrival: float | None, now: float) -> None:
+            self.locked = True
+
+    monkeypatch.setattr(service_mod, "PhaseLock", Locked)
+    rig = Rig()
+    rig.svc.close()
+    clock = _SteppingClock()
+    svc = ControllerService(rig.bus_svc, rig.codec_svc, rig.ctrl, clock, PARAMS,
+                            config=ServiceConfig(hold_time_s=0.1, sync_wait_s=1e-3))
+    drains: list[int] = [0]  # InputStore.drain calls since the last tick ended
+    per_tick: list[tuple[int, int]] = []  # (drains, sets seen) per tick
+    real = InputStore.drain
+
+    def counting(self, bus, now, limit=1000):  # type: ignore[no-untyped-def]
+        drains[0] += 1
+        return real(self, bus, now, limit)
+
+    def after_tick(rec: object) -> None:
+        per_tick.append((drains[0], svc.inputs.sets))
+        drains[0] = 0
+        if len(per_tick) != 4:  # no set after tick 4: tick 5 waits for it in vain
+            rig.send_inputs()
+
+    monkeypatch.setattr(InputStore, "drain", counting)
+    svc.on_tick = after_tick
+    svc.start()
+    try:
+        svc.run_realtime(duration_s=6.5 * DT)
+    finally:
+        svc.close()
+        for b in (rig.bus_tx, rig.bus_mon):
+            b.shutdown()
+    assert len(per_tick) == 7, per_tick
+    # tick 0, not locked yet: the tick's own drain; then one drain a tick, the loop's,
+    # except in tick 4, which waited for its set in vain and drained after the wait
+    assert [d for d, _ in per_tick] == [1, 1, 1, 1, 2, 1, 1], per_tick
+    assert [s for _, s in per_tick] == [0, 1, 2, 3, 3, 4, 5], per_tick
+    assert svc.stats.late_sets == 1 and svc.stats.late_sets_caught == 0
+
+
 def test_receive_until_stops_at_once_when_asked() -> None:
     import threading
 
