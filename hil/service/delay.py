@@ -17,6 +17,15 @@ lost sets keep the count) arriving at ``a_k`` on the controller's clock:
   way, and so is one that has been slow for longer than the baseline; jitter and a change for
   the worse are seen at once. The short baseline also forgets a sender whose clock slipped
   (the emulator after a stall) within a second;
+- after a stall of the controller itself (its tick woke more than a period late: the host or
+  the machine took the CPU, and a sender on the same machine stalled with it and re-anchored
+  its grid), the baseline starts again from the first set that arrives after the stall began
+  (:meth:`DelayMonitor.restart_after`). Kept instead, it judged every set after the
+  emulator's slip late by the whole slip for a second: 10-30 ms, so ARC-N was told its
+  largest horizon and the service switched to the long-delay gains for ~3 s, for a delay the
+  loop did not have (docs/realtime.md, stalls of the host). Only the stall's own sets are
+  then judged late (a tick that uses an old set still ages its estimate); a transport that
+  becomes slow while the controller runs on time is seen as before;
 - at a tick at time ``t`` that uses set k: ``age = t - (b + k dt)`` (phase of the tick plus
   the excess), and the loop estimate ``age + excess_k``: the command's way back to the valve
   is assumed to be as late as the sample's way in (the same transport both ways). What the
@@ -64,6 +73,8 @@ class DelayMonitor:
         self._k = -1  #: index of the newest set
         self._counter: int | None = None
         self._mins: collections.deque[tuple[int, float]] = collections.deque()
+        #: the baseline starts again from the first set arriving after this [s]
+        self._restart_after = math.inf
         self._arrival = math.nan  #: a_k of the newest set [s]
         self._over: collections.deque[tuple[bool, bool]] = collections.deque(maxlen=window)
         self._n_over = 0
@@ -83,6 +94,9 @@ class DelayMonitor:
         self._counter = counter
         off = arrival - k * self.period_s
         mins = self._mins  # (k, off) with off increasing: its first is the minimum
+        if arrival > self._restart_after:  # the first set after a stall: a new baseline
+            mins.clear()
+            self._restart_after = math.inf
         while mins and mins[-1][1] >= off:
             mins.pop()
         mins.append((k, off))
@@ -92,6 +106,12 @@ class DelayMonitor:
             first = mins[0]
         self._arrival = arrival
         self.excess_s = off - first[1]
+
+    def restart_after(self, t: float) -> None:
+        """The controller stalled from about ``t`` [s] (a tick woke more than a period late):
+        the baseline starts again from the first set that arrives after ``t`` (module
+        docstring), as a sender stalled with it may have moved its grid."""
+        self._restart_after = t
 
     def on_tick(self, now: float, record: bool = True) -> float:
         """The loop estimate for a tick at ``now`` [s] using the newest set (NaN before the

@@ -810,6 +810,8 @@ class ControllerService:
                 break
             start = clock.now()
             lateness = start - deadline
+            if lateness > dt:  # this thread stalled (the host, the machine): a sender on
+                self.delay.restart_after(deadline)  # it may have moved its grid (delay.py)
             drained = False
             if lock.locked and cfg.sync_wait_s > 0.0:
                 inputs.drain(self.bus, start)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from hil.service.delay import DelayMonitor
 
@@ -139,3 +140,93 @@ def test_the_monitor_decides_as_the_plain_reference() -> None:
             assert mon.on_tick(now) == ref.on_tick(now)
             assert (mon.long_delay, mon.switches) == (ref.long_delay, ref.switches)
     assert ref.switches >= 4  # both ways, more than once
+
+
+def _host_stall(restart: bool, stall_s: float = 0.020) -> tuple[list[float], DelayMonitor]:
+    """1 s on the sender's grid, then a stall of the whole machine: no set and no tick for
+    ``stall_s``, after which the sender (the emulator, which slipped its clock) sends on a
+    grid ``stall_s`` later, the counter continuing. The controller's first tick after it
+    woke ``stall_s`` late; ``restart``: it says so (as the service's real-time loop does).
+    Returns the counted ticks' estimates after the stall."""
+    mon = DelayMonitor(DT, margin_s=0.0045, window=200, trigger_fraction=0.25,
+                       unobserved_s=0.0004)
+    k = 0
+    for _ in range(200):
+        mon.on_set(1.0 + k * DT, k % 16)
+        mon.on_tick(1.0 + k * DT + 0.0005)
+        k += 1
+    missed = 1.0 + k * DT + 0.0005  # the deadline the stall made late
+    out = []
+    for j in range(400):
+        arrival = 1.0 + k * DT + stall_s
+        if j == 0 and restart:
+            mon.restart_after(missed)
+        mon.on_set(arrival, k % 16)
+        out.append(mon.on_tick(arrival + 0.0005))
+        k += 1
+    return out, mon
+
+
+def test_after_the_controllers_own_stall_a_sender_that_slipped_is_not_a_slow_transport() -> None:
+    """A 20 ms stall of the machine (the host took both processes; the emulator slipped
+    its clock by the stall): told nothing, the monitor judged every set after it 20 ms
+    late for a second (baseline_sets), estimated ~41 ms, and switched to the long-delay
+    gains. Told the controller stalled, it starts the baseline again from the first set
+    after the stall: the loop's own ~0.9 ms, no switch."""
+    est, mon = _host_stall(restart=True)
+    assert all(abs(e - 0.0009) < 1e-9 for e in est), est[:3]
+    assert not mon.long_delay and mon.switches == 0
+    est, mon = _host_stall(restart=False)  # before: a second of 41 ms estimates, a switch
+    assert all(abs(e - 0.0409) < 1e-9 for e in est[:190]) and mon.long_delay
+
+
+def test_a_restart_takes_only_a_set_that_arrived_after_the_stall_began() -> None:
+    """The set that arrived before the stall (the one the late tick uses) is judged by the
+    old baseline; the first set after the stall's start begins the new one."""
+    mon = DelayMonitor(DT, margin_s=0.0045)
+    for k in range(50):
+        mon.on_set(1.0 + k * DT, k % 16)
+        mon.on_tick(1.0 + k * DT + 0.0005)
+    mon.restart_after(1.0 + 50 * DT + 0.001)
+    mon.on_set(1.0 + 50 * DT + 0.0008, 50 % 16)  # arrived before the stall: no restart
+    assert abs(mon.excess_s - 0.0008) < 1e-9
+    mon.on_set(1.0 + 51 * DT + 0.015, 51 % 16)  # after it: the new baseline's first set
+    assert mon.excess_s == 0.0
+    mon.on_set(1.0 + 52 * DT + 0.017, 52 % 16)  # later ones are judged by it
+    assert abs(mon.excess_s - 0.002) < 1e-9
+
+
+def test_the_realtime_loop_restarts_the_baseline_after_a_tick_woke_a_period_late(
+        monkeypatch) -> None:
+    """The service's real-time loop tells the monitor when its own tick woke more than a
+    period late (from that tick's deadline), and only then."""
+    from hil.service.service import ControllerService, ServiceConfig
+    from tests.hil.service.test_service import PARAMS, Rig, _SteppingClock
+
+    class StallingClock(_SteppingClock):
+        """Sleeps to each deadline, except the fourth wake, which comes 20 ms late."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.wakes = 0
+
+        def sleep_until(self, deadline: float, stop: object = None) -> None:
+            self.wakes += 1
+            self.t = max(self.t, deadline + (0.020 if self.wakes == 4 else 0.0))
+
+    calls: list[float] = []
+    monkeypatch.setattr(DelayMonitor, "restart_after", lambda self, t: calls.append(t))
+    rig = Rig()
+    rig.svc.close()
+    clock = StallingClock()
+    svc = ControllerService(rig.bus_svc, rig.codec_svc, rig.ctrl, clock, PARAMS,
+                            config=ServiceConfig(hold_time_s=0.1))
+    svc.start()
+    try:
+        svc.run_realtime(duration_s=12.5 * PARAMS.dt_s)
+    finally:
+        svc.close()
+        for b in (rig.bus_tx, rig.bus_mon):
+            b.shutdown()
+    assert len(calls) == 1, calls  # the one late wake, none of the others
+    assert calls[0] == pytest.approx(3 * PARAMS.dt_s)  # its deadline (the fourth, k = 3)
