@@ -35,6 +35,10 @@ def pytest_addoption(parser: Any) -> None:
     group.addoption("--hil-realtime", action="store_true", default=False,
                     help="run rigs in real time (the plant in its own process) instead of "
                     "lockstep")
+    group.addoption("--hil-mode", default=None, choices=("lockstep", "realtime", "external"),
+                    help="how rigs run (hil.testing.rig.MODES): lockstep (default), realtime, "
+                    "or external: only the plant here, the controller an ECU on "
+                    "--hil-interface/--hil-channel")
     group.addoption("--hil-report", default=None, metavar="DIR",
                     help="write each rig test's figure, metrics and CAN log and an HTML "
                     "summary into DIR")

@@ -1,7 +1,7 @@
 """The swing-hil pytest plugin (registered by hil/testing/entry.py once asked for):
 
 - ``rig_config``: the :class:`~hil.testing.rig.RigConfig` of a test, from the command line
-  (``--hil-interface``, ``--hil-channel``, ``--hil-realtime``) and the test's
+  (``--hil-interface``, ``--hil-channel``, ``--hil-realtime``, ``--hil-mode``) and the test's
   ``@pytest.mark.hil(scenario=..., params=..., sensors=..., machine=..., duration_s=...,
   mode=..., seed=..., controller=...)`` (the nearest marker wins); override the fixture in a
   conftest.py for a project's own defaults;
@@ -107,6 +107,8 @@ def rig_config(request: pytest.FixtureRequest) -> RigConfig:
         base["channel"] = opt("hil_channel")
     if opt("hil_realtime", False):
         base["mode"] = "realtime"
+    if opt("hil_mode", None):
+        base["mode"] = opt("hil_mode")
     marks = [m.kwargs for m in reversed(list(request.node.iter_markers("hil")))]
     for m in request.node.iter_markers("hil"):
         if m.args:

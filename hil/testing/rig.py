@@ -16,7 +16,10 @@ Modes (docs/testing.md):
   interface (``swinghil`` by default, a channel of this rig's own): repeatable to the bit,
   as fast as the machine goes;
 - ``realtime``: :func:`hil.harness.demo.run_demo`, the plant emulator in its own process on the
-  bus, the service in this one at 200 Hz on the wall clock.
+  bus, the service in this one at 200 Hz on the wall clock;
+- ``external``: only the plant emulator, in real time in its own process, on the configured
+  bus and channel; the controller is whatever answers there (an ECU), observed from the bus
+  alone (:mod:`hil.testing.external`).
 
 Faults are the fault plan of :mod:`hil.faults.plan` (the same kinds, texts and checks as
 ``hil faults`` and ``hil demo --fault``); frame faults on VALVE_CMD act on the controller's
@@ -46,13 +49,16 @@ from hil.faults.plan import FaultPlan, fault_windows, parse_fault_text, plant_si
 __all__ = ["MODES", "Rig", "RigConfig", "RigError", "RigObservations"]
 
 #: how a rig runs (module docstring)
-MODES = ("lockstep", "realtime")
+MODES = ("lockstep", "realtime", "external")
 #: the interface a rig's bus is on unless configured (hil/can/udsbus.py)
 DEFAULT_INTERFACE = "swinghil"
 #: frames the rig's bus tap keeps in memory at most (a 10 s run sends about 14 000)
 TAP_MAX_FRAMES = 2_000_000
 #: a step "to the end" lasts this long past the run's end [s] (so it never ends inside it)
 TO_THE_END_MARGIN_S = 1.0
+#: the plant's RK4 step in the external mode's plant process [s] (hil demo's and hil
+#: emulator's default)
+PLANT_DT_S = 0.0005
 _rigs = itertools.count()
 
 
@@ -84,6 +90,9 @@ class RigConfig:
         if self.duration_s is not None and not (math.isfinite(self.duration_s)
                                                 and self.duration_s > 0.0):
             raise RigError(f"rig duration_s must be a number > 0 [s], got {self.duration_s!r}")
+        if self.mode == "external" and not self.channel:
+            raise RigError("rig mode 'external' needs the bus channel the controller (the ECU) "
+                           "is on: --hil-channel CHANNEL (and --hil-interface) or channel=")
 
     def with_(self, **changes: Any) -> RigConfig:
         """A copy with ``changes`` (unknown keys: one line naming the allowed ones)."""
@@ -138,6 +147,7 @@ class Rig:
         self.checks: list[dict[str, Any]] = []
         self._scenario: Any = None
         self._closed = False
+        self._dtc_error: str | None = None  #: external: why the fault memory was not read
 
     # -- configuration -----------------------------------------------------------------
 
@@ -250,6 +260,9 @@ class Rig:
         """Send one raw frame on the rig's bus at ``at`` [s] of plant time, from the plant's
         node (lockstep)."""
         self._not_run("send_frame")
+        if self.config.mode == "external":
+            raise RigError("rig.send_frame: in mode 'external' the plant process sends only its "
+                           "own frames; raw frames need mode='lockstep'")
         if self.config.mode != "lockstep":
             raise RigError("rig.send_frame: raw frames are sent on the plant's timeline in "
                            "lockstep only (mode='lockstep')")
@@ -264,6 +277,10 @@ class Rig:
     def _split(self, plan: FaultPlan) -> FaultPlan:
         """VALVE_CMD frame faults moved to the controller's side."""
         ctrl = tuple(f for f in plan.frame if f.message == "VALVE_CMD")
+        if ctrl and self.config.mode == "external":
+            raise RigError("rig.inject: faults on VALVE_CMD act on the controller's side, which "
+                           "in mode 'external' is the ECU's: the rig injects the plant's frames' "
+                           "faults only")
         if ctrl and self.config.mode != "lockstep":
             raise RigError("rig.inject: faults on VALVE_CMD (the controller's frames) need "
                            "mode='lockstep'; in real time the plant injects its own frames' "
@@ -300,6 +317,9 @@ class Rig:
             return self.observed
         if self._closed:
             raise RigError("rig.run: the rig is closed")
+        if self.config.mode == "external":  # the ECU has its own parameters
+            self.observed = self._run_external(self.plan(), self.folder / "run")
+            return self.observed
         from controller.params import ControllerParamsError, load_controller_params
 
         try:
@@ -384,21 +404,25 @@ class Rig:
             fault_edges=list(res.fault_log), dtcs=dtc_seen, folder=res.folder,
             dt_s=params.dt_s, complete=bool(res.complete))
 
-    def _run_realtime(self, params: Any, run_dir: Path) -> RigObservations:
-        from hil.harness.demo import run_demo
-        from hil.testing.tap import BusMonitor
+    def _scenario_file(self) -> Any:
+        """The scenario written as a file for a plant process (``scenario.toml`` in the rig's
+        folder), loaded back."""
+        from hil.testing.tomlwrite import toml_text
+        from plant_emulator.scenario import load_scenario
 
         scenario_file = self.folder / "scenario.toml"
         data, _base = self._scenario_data()
         data["name"] = self.scenario.name
         if self.config.sensors != "scenario":
             data["sensors"] = {"preset": self.config.sensors}
-        from hil.testing.tomlwrite import toml_text
-
         scenario_file.write_text(toml_text(data))
-        from plant_emulator.scenario import load_scenario
+        return load_scenario(scenario_file)
 
-        scenario = load_scenario(scenario_file)
+    def _run_realtime(self, params: Any, run_dir: Path) -> RigObservations:
+        from hil.harness.demo import run_demo
+        from hil.testing.tap import BusMonitor
+
+        scenario = self._scenario_file()
         events: list[tuple[float, str, dict[str, Any]]] = []
         monitor = BusMonitor(self.config.interface, self.channel, max_frames=TAP_MAX_FRAMES)
 
@@ -428,6 +452,92 @@ class Rig:
             frames=frames_, rejects=codec_totals(res.service.codec),
             plant_rejects=res.emulator.rejected, fault_edges=edges, dtcs={},
             folder=res.folder, dt_s=params.dt_s, complete=bool(res.run.metrics.get("complete")))
+
+    def _run_external(self, plan: FaultPlan, run_dir: Path) -> RigObservations:
+        """Only the plant, in real time in its own process; the controller observed from the
+        bus (module docstring, :mod:`hil.testing.external`)."""
+        from hil.can.codec import Codec
+        from hil.harness.demo import _plant_in_process  # the demo's plant process, as is
+        from hil.runs.join import read_csv
+        from hil.testing import external as ext
+        from hil.testing.tap import BusMonitor
+
+        scenario = self._scenario_file()
+        run_dir.mkdir(parents=True, exist_ok=True)
+        cfg = self.config
+        codec = Codec()
+        status_id, plant_id = codec.frame_id("CTRL_STATUS"), codec.frame_id("SWING_STATE")
+        monitor = BusMonitor(cfg.interface, self.channel, max_frames=TAP_MAX_FRAMES)
+        scan = {"next": 0, "plant": False}
+
+        def fresh() -> bool:
+            """The plant's frames are on the bus and a later CTRL_STATUS says every input
+            is fresh (the poller's cue to clear the fault memory)."""
+            new = monitor.frames[scan["next"]:]
+            scan["next"] += len(new)
+            for f in new:
+                if f[1] == plant_id:
+                    scan["plant"] = True
+                elif f[1] == status_id and scan["plant"] and any(
+                        ext.inputs_fresh(v) for _t, v in ext.decode_all([f], "CTRL_STATUS")):
+                    return True
+            return False
+
+        poller = ext.DtcPoller(cfg.interface, self.channel, fresh)
+        try:
+            monitor.start()
+            try:
+                poller.start()
+            except Exception as exc:  # noqa: BLE001 - the run goes on; rig.dtcs says why
+                poller.error = f"the UDS tester could not start: {type(exc).__name__}: {exc}"
+            emu = _plant_in_process(None, scenario, "scenario", PLANT_DT_S, cfg.seed, None,
+                                    run_dir, cfg.interface, self.channel, None, 1.0, {}, None,
+                                    "excavator-1", tuple(self._fault_texts))
+        finally:
+            poller.close()
+            monitor.close()
+        try:
+            truth = {k: np.asarray(v, dtype=float)
+                     for k, v in read_csv(run_dir / "truth.csv").items()}
+        except (OSError, KeyError, ValueError, StopIteration):
+            truth = {}
+        mono = truth.get("t_mono")
+        if mono is None or mono.size == 0:
+            raise RigError(f"rig mode 'external': the plant process left no truth rows "
+                           f"({emu.failed or 'no error'}; its log: {run_dir / 'emulator.log'})")
+        status = ext.decode_all(monitor.frames, "CTRL_STATUS")
+        if not any(mono[0] <= t <= mono[-1] for t, _v in status):
+            raise RigError(f"rig mode 'external': no CTRL_STATUS on {cfg.interface} channel "
+                           f"{self.channel} while the plant ran: is the controller (the ECU) on "
+                           "this bus and sending?")
+        plant_t = _plant_time(run_dir / "truth.csv")
+        series = {"t": truth["t"], **{k: v for k, v in truth.items() if k != "t"},
+                  "state": ext.status_series(mono, status)}
+        self._dtc_error = poller.error
+        period = codec.cycle_time_s("SWING_STATE")
+        complete = not emu.failed and emu.sim_s + TIME_EPS_S >= (
+            round(scenario.duration_s / period) * period)
+        metrics: dict[str, Any] = {
+            "mode": "external", "complete": complete, "sim_seconds": emu.sim_s,
+            "wall_seconds": emu.wall_s, "plant_in_own_process": True,
+            "plant_clock_slips": emu.slips, "ctrl_status_frames": len(status),
+            "dtc_polls": len(poller.polls), "uds_error": poller.error,
+            "fault_memory_cleared_at_s": (plant_t(poller.cleared_at)
+                                          if poller.cleared_at is not None else None)}
+        if emu.failed:
+            metrics["plant_error"] = emu.failed
+        if emu.faults:
+            metrics["faults"] = emu.faults
+        edges = [(float(f["t_s"]), str(f["kind"]), f.get("target") or None, str(f["edge"]))
+                 for f in emu.faults or []]
+        return RigObservations(
+            series=series, metrics=metrics, events=ext.status_events(status, plant_t),
+            frames=[(plant_t(t), *rest) for t, *rest in monitor.frames],
+            rejects=ext.status_rejects([(t, v) for t, v in status
+                                        if mono[0] <= t <= mono[-1]]),
+            plant_rejects=emu.rejected, fault_edges=edges,
+            dtcs=poller.dtcs(float(mono[-1]), plant_t), folder=run_dir,
+            dt_s=codec.cycle_time_s("VALVE_CMD"), complete=complete)
 
     def _remove_channel(self) -> None:
         """The swinghil channel's folder, once its members are gone (nothing left behind)."""
@@ -482,6 +592,11 @@ class Rig:
             from purekit.suggest import did_you_mean
 
             names = [c for c in cols if c != "t"]
+            if self.config.mode == "external":
+                raise RigError(f"signal {name!r} is not observable in mode 'external' (the "
+                               "controller is the ECU on the bus: the rig has the plant's truth "
+                               "and the controller's CTRL_STATUS state)"
+                               f"{did_you_mean(name, names)}; columns: {', '.join(names)}")
             raise RigError(f"signal {name!r} is not in the run's time series"
                            f"{did_you_mean(name, names)}; columns: {', '.join(names)}")
         return np.asarray(cols[name], dtype=float)
@@ -539,8 +654,13 @@ class Rig:
     @property
     def dtcs(self) -> dict[str, dict[str, Any]]:
         """The fault memory (hil/diag, as DM1 and UDS read it) over the run: DTC key ->
-        SPN, FMI, UDS DTC, first and last time active [s] (lockstep; real time: empty)."""
-        return self.run().dtcs
+        SPN, FMI, UDS DTC, first and last time active [s] (lockstep; external: read over
+        UDS during the run, hil/testing/external.py; real time: empty)."""
+        obs = self.run()
+        if self.config.mode == "external" and self._dtc_error:
+            raise RigError(f"rig.dtcs: mode 'external': the fault memory could not be read: "
+                           f"{self._dtc_error}")
+        return obs.dtcs
 
     @property
     def states(self) -> tuple[np.ndarray, list[str]]:
