@@ -144,6 +144,7 @@ def cmd_emulator(args: argparse.Namespace) -> int:
         "discarded_at_start": result.discarded_at_start,
         "clipped": codec.clip_totals(),
         "clock_slips": result.slips, "clock_slipped_s": result.slipped_s,
+        "clock_caught_up": result.caught_up, "clock_caught_up_s": result.caught_up_s,
         "stopped_early": emu.stop_event.is_set(), "truth_rows": result.truth_rows,
         "send_errors": emu.send_errors, "realtime": result.realtime,
         "faults": result.faults, "write_error": write_error or None,

@@ -10,8 +10,9 @@ neutral when commands stop). Two clocks, same code paths:
   per control period, at the start of the period's last RK4 step, integrates the steps that
   have begun (applying each VALVE_CMD from the first step starting at or after its arrival),
   and sends the sensor set at its sample instant, not after the period's integration; a
-  plant that falls more than a period behind slips its clock instead of catching up in a
-  burst;
+  plant that falls more than a period behind while the controller kept sending (the plant
+  alone stalled) catches up, else (the loop as a whole stalled) it slips its clock instead
+  of catching up in a burst;
 * lockstep (:meth:`Emulator.run_lockstep`): virtual time; exactly one control period is
   integrated per accepted VALVE_CMD, so the loop is deterministic.
 
@@ -139,6 +140,20 @@ class ValveInbox:
         """Lockstep: block until an accepted VALVE_CMD (True) or ``timeout_s`` passed."""
         return recv_until(bus, lambda msg: self.feed(msg, time.monotonic()), timeout_s)
 
+    def kept_sending(self, since: float, now: float, max_gap_s: float) -> bool:
+        """Whether the sender went on sending from ``since`` to ``now`` (time.monotonic()
+        [s]): at least one command not yet taken arrived after ``since``, and no gap
+        between arrivals (from the last command taken, up to ``now``) that overlaps that
+        time is longer than ``max_gap_s`` [s]."""
+        prev, after = self.taken_rx, False
+        for t, _ in self._arrived:
+            if t > since:
+                if t - prev > max_gap_s:
+                    return False
+                after = True
+            prev = t
+        return after and now - prev <= max_gap_s
+
     def take_arrived(self, t_mono: float) -> tuple[float, float] | None:
         """The newest command received at or before ``t_mono`` (time.monotonic() [s]) that
         was not taken yet; the older ones are dropped. None: none arrived by then."""
@@ -185,6 +200,14 @@ KEEP_ROWS = 12_000
 #: sends a frame every 5 ms control period, so one ends the wait a period after a sender's
 #: backlog is through; with no controller on the bus the plant starts this much later
 START_BACKLOG_WAIT_S = 0.25
+
+#: a plant that woke more than a period late while the controller went on sending (no gap
+#: between its commands longer than CATCH_UP_GAP periods) catches up, up to this late [s]:
+#: the host takes the CPU from one vCPU for 10-30 ms at a time (docs/realtime.md, finding 6);
+#: later than this, or with the controller stalled too, the plant's clock slips
+CATCH_UP_MAX_S = 0.05
+#: the longest gap between the controller's commands [periods] that still counts as sending
+CATCH_UP_GAP = 1.5
 
 #: sensor sets remembered to find the sample a VALVE_CMD answers (the newest sent before it
 #: arrived; a command is never more than a few periods late without the plant slipping)
@@ -251,6 +274,10 @@ class EmulatorResult:
     sim_s: float
     slips: int = 0  #: real time: times the plant clock slipped (lost > 1 period)
     slipped_s: float = 0.0  #: real time: wall time lost to slips [s]
+    #: real time: times the plant woke more than a period late while the controller went on
+    #: sending, and caught up instead of slipping; and how late it had woken [s] in all
+    caught_up: int = 0
+    caught_up_s: float = 0.0
     clipped: dict[str, int] | None = None  #: sends saturated to the DBC range, MESSAGE.signal
     truth_path: Path | None = None  #: the streamed truth CSV (every row)
     truth_rows: int = 0  #: rows recorded in all
@@ -341,6 +368,8 @@ class Emulator:
         #: frames queued before the real-time loop began, dropped undecoded
         self.discarded_at_start = 0
         self.slipped_s = 0.0  #: wall time the plant clock lost to slips [s]
+        self.caught_up = 0  #: stalls of the plant alone it caught up (run_realtime)
+        self.caught_up_s = 0.0  #: how late it had woken at those [s]
         self.last_applied: tuple[float, float] | None = None
         self.actuation = Actuation(self.plant.dt)
         #: the real-time loop's clock [s] and its sleep to a deadline on it (``sleep_until``'s
@@ -496,11 +525,18 @@ class Emulator:
         sample instant).
 
         A wake up to a period late integrates the period and sends its set at once; the
-        next set keeps the grid. A plant more than one period behind the wall clock (a
-        stall, or a machine too slow for real time) does not race to catch up with a burst
-        of sensor sets: its clock slips (``t0`` moves forward by the time lost beyond the
-        period being integrated), which is counted in ``slips`` / ``slipped_s`` and
-        reported.
+        next set keeps the grid. A wake more than a period (and at most ``CATCH_UP_MAX_S``)
+        late while the controller went on sending VALVE_CMDs (the plant alone stalled:
+        :meth:`ValveInbox.kept_sending`) catches up: each missed period is integrated with
+        the commands by their arrival and its set sent at once, late; the grid stays, so
+        the controller's delay estimate and trajectory stay with it (counted in
+        ``caught_up`` / ``caught_up_s``). Slipping there moved the plant's grid under a
+        controller that had ticked on: its delay estimate judged every later set late by
+        the slip for a second (docs/realtime.md, stalls of the host). Otherwise (the loop
+        as a whole stalled, or a machine too slow for real time) the plant does not race
+        to catch up with a burst of sensor sets: its clock slips (``t0`` moves forward by
+        the time lost beyond the period being integrated), which is counted in ``slips`` /
+        ``slipped_s`` and reported.
         """
         if self.realtime_settings is not None:
             self.realtime = realtime_setup(self.realtime_settings, "plant loop")
@@ -523,6 +559,7 @@ class Emulator:
         clock = self.clock
         t0 = self.t0_mono = clock()
         k = 0
+        catching_up = False  # in a stall being caught up
         act = self.actuation
         self._send_period(0)
         act.sent(t0, 0.0, self._sent_wall)
@@ -534,7 +571,16 @@ class Emulator:
             wake = t0 + self.plant.t + self.period - dt
             self.sleep_until(wake, self.stop_event, spin_s=0.0)
             inbox.drain(self.bus)
-            lost = clock() - wake  # later than the wake; more than a period is a stall
+            now = clock()
+            lost = now - wake  # later than the wake; more than a period is a stall
+            slip = lost > self.period
+            if slip and (catching_up or lost <= CATCH_UP_MAX_S) and inbox.kept_sending(
+                    wake, now, CATCH_UP_GAP * self.period):  # the plant alone stalled
+                slip = False
+                if not catching_up:
+                    self.caught_up += 1
+                    self.caught_up_s += lost
+            catching_up = lost > self.period and not slip
             while k < n and not self.stop_event.is_set():  # the period's steps: all begun
                 cmd = inbox.take_arrived(t0 + self.plant.t)
                 if cmd is not None:
@@ -546,7 +592,7 @@ class Emulator:
             else:
                 break
             k += 1
-            if lost > self.period:
+            if slip:
                 # slip (keep the one period) instead of a burst; after the period's steps,
                 # which take the commands by their arrival on the clock before the stall
                 t0 = self.t0_mono = t0 + lost
@@ -563,6 +609,10 @@ class Emulator:
         if self.slips:
             log.warning("plant clock slipped %d times, %.3f s in total (stalls, or a machine "
                         "too slow for real time)", self.slips, self.slipped_s)
+        if self.caught_up:
+            log.warning("plant woke more than a period late %d times (%.3f s in all) while "
+                        "the controller went on sending, and caught up", self.caught_up,
+                        self.caught_up_s)
         return self._result(time.perf_counter() - wall0)
 
     def partial_result(self) -> EmulatorResult:
@@ -583,6 +633,7 @@ class Emulator:
             frames_sent=self.frames_sent,
             valve_cmds=self.inbox.accepted, relief_open_s=self.plant.relief_open_time_s,
             wall_s=wall, sim_s=self.plant.t, slips=self.slips, slipped_s=self.slipped_s,
+            caught_up=self.caught_up, caught_up_s=self.caught_up_s,
             clipped=self.codec.clip_totals(), truth_path=self.truth_path,
             # the rows on disk when streamed (a full disk or a slow one loses some)
             truth_rows=self._truth.written if self._truth is not None else self.truth_rows,

@@ -314,11 +314,13 @@ class _FakeLoop:
     """The real-time loop on a fake clock, closed by a controller stand-in: each sensor set
     (LINK_ANGLES, its last frame) is answered by a VALVE_CMD that arrives ``response_s``
     after it; every RK4 step costs ``step_s`` of the clock; ``late(deadline, spin_s)`` [s]
-    is how late a sleep to ``deadline`` returns (a spin ends on time). No wall clock is
-    read by the loop: the figures are exact."""
+    is how late a sleep to ``deadline`` returns (a spin ends on time). ``ticking``: the
+    stand-in instead sends a VALVE_CMD every period from ``response_s`` after the first set
+    on, whatever the plant sends (a controller that ticks on while the plant stalls). No
+    wall clock is read by the loop: the figures are exact."""
 
     def __init__(self, duration_s: float, step_s: float, response_s: float,
-                 late=lambda deadline, spin_s: 0.0) -> None:
+                 late=lambda deadline, spin_s: 0.0, ticking: bool = False) -> None:
         sc = replace(load_scenario("const-flat"), duration_s=duration_s)
         self.now = 1000.0
         self.late = late
@@ -338,6 +340,8 @@ class _FakeLoop:
 
         self.emu.plant.step = costly_step  # type: ignore[method-assign]
         self.link_angles = self.ctrl.frame_id("LINK_ANGLES")
+        self.ticking = ticking
+        self.next_tick: float | None = None  # the ticking stand-in's next command [s]
 
     def sleep_until(self, deadline: float, stop: threading.Event,
                     spin_s: float = 0.0003) -> None:
@@ -347,11 +351,21 @@ class _FakeLoop:
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if msg.arbitration_id == self.link_angles:
             self.sets.append(self.now)
+            if self.ticking:
+                if self.next_tick is None:
+                    self.next_tick = self.now + self.response_s
+                return
             cmd = _valve_msg(self.ctrl, 100.0 + len(self.sets))
             cmd.timestamp = self.now + self.response_s
             self.queue.append((cmd.timestamp, cmd))
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
+        period = self.emu.period
+        while self.next_tick is not None and self.next_tick <= self.now:
+            cmd = _valve_msg(self.ctrl, 100.0)
+            cmd.timestamp = self.next_tick
+            self.queue.append((cmd.timestamp, cmd))
+            self.next_tick += period
         if self.queue and self.queue[0][0] <= self.now:
             return self.queue.pop(0)[1]
         return None
@@ -440,3 +454,51 @@ def test_a_stall_longer_than_a_period_slips_the_clock_once_without_a_burst() -> 
     assert gaps.min() == pytest.approx(period)  # never two sets closer than a period
     assert r.actuation is not None
     assert set(r.actuation["applied_after_sample_ms"]) == {"1"}  # the plant's own delay
+
+
+def test_a_plant_that_stalled_alone_catches_up_on_its_grid() -> None:
+    """A 12 ms stall of the plant alone (the controller ticked on, its commands kept
+    coming): slipping would move the plant's grid under a controller whose delay estimate
+    then judged every set late by the slip for a second. The plant catches up instead:
+    no slip, the stall counted, every period's set sent once (the missed ones at once,
+    late), and from then on every set at its own instant on the old grid; the commands that
+    came during the stall act by their arrival."""
+    stalled = [False]
+
+    def late(deadline: float, spin_s: float) -> float:
+        if spin_s == 0.0 and not stalled[0] and deadline > loop.emu.t0_mono + 0.05:
+            stalled[0] = True
+            return 0.012
+        return 0.0
+
+    loop = _FakeLoop(0.15, step_s=10e-6, response_s=0.0007, late=late, ticking=True)
+    r = loop.run()
+    t0, period = loop.emu.t0_mono, loop.emu.period
+    assert r.slips == 0 and r.slipped_s == 0.0
+    assert r.caught_up == 1 and r.caught_up_s == pytest.approx(0.012)
+    n = round(0.15 / period)
+    assert len(loop.sets) == n + 1 and r.sim_s == pytest.approx(0.15)
+    expected = np.array([t0 + k * period for k in range(n + 1)])
+    late_by = np.array(loop.sets) - expected
+    assert np.sum(late_by > 1e-9) == 3  # the period it woke in and the two it missed
+    assert late_by[-10:] == pytest.approx(0.0, abs=1e-9)  # the old grid again
+    assert r.actuation is not None
+    assert r.actuation["send_after_sample"]["max_ms"] == pytest.approx(12.0 - 0.5 + 0.1)
+
+
+def test_a_stall_beyond_the_catch_up_limit_slips_even_with_the_controller_sending() -> None:
+    """A 200 ms stall of the plant alone is not caught up in a burst of 40 sets: it slips."""
+    from hil.emulator.node import CATCH_UP_MAX_S
+
+    stalled = [False]
+
+    def late(deadline: float, spin_s: float) -> float:
+        if spin_s == 0.0 and not stalled[0] and deadline > loop.emu.t0_mono + 0.05:
+            stalled[0] = True
+            return 0.2
+        return 0.0
+
+    assert CATCH_UP_MAX_S < 0.2
+    loop = _FakeLoop(0.15, step_s=10e-6, response_s=0.0007, late=late, ticking=True)
+    r = loop.run()
+    assert r.slips == 1 and r.caught_up == 0 and r.slipped_s == pytest.approx(0.2)
