@@ -162,7 +162,7 @@ class DemoFigures:
     seed: int
     active_fraction: float
     overruns: int
-    plant_clock_slips: int
+    plant_clock_slips: int  #: the plant clock's slips and the stalls it caught up (each a miss)
     safe_episodes: int
     lateness_p99_ms: float
     sample_to_command_p99_ms: float
@@ -203,7 +203,9 @@ def _figures(doc: dict[str, Any], seed: int) -> DemoFigures:
     b = doc["bus"]
     return DemoFigures(
         seed=seed, active_fraction=float(doc["active_fraction"]), overruns=int(b["overruns"]),
-        plant_clock_slips=int(doc.get("plant_clock_slips", 0)),
+        # a stall the plant caught up (the plant alone stalled) is a miss as a slip is
+        plant_clock_slips=int(doc.get("plant_clock_slips", 0))
+        + int(doc.get("plant_stalls_caught_up", 0)),
         safe_episodes=int(doc.get("safe_episodes", 0)),
         lateness_p99_ms=float(b["lateness_p99_ms"]),
         sample_to_command_p99_ms=float(b["sample_to_command_p99_ms"]),

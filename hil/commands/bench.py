@@ -19,7 +19,7 @@ from hil.common.progress import print_table, summary_table
 LABELS = {
     "active_fraction": "ticks ACTIVE (fraction)",
     "overruns": "overruns per 10 s run",
-    "plant_clock_slips": "plant clock slips",
+    "plant_clock_slips": "plant clock slips or stalls caught up",
     "safe_episodes": "SAFE episodes",
     "lateness_p99_ms": "tick lateness p99 [ms]",
     "sample_to_command_p99_ms": "set received -> VALVE_CMD sent p99 [ms]",

@@ -239,6 +239,7 @@ def run_demo(
         sim_seconds=emu.sim_s, wall_seconds=emu.wall_s,
         realtime_factor=emu.sim_s / emu.wall_s if emu.wall_s > 0 else float("inf"),
         plant_clock_slips=emu.slips,
+        plant_stalls_caught_up=emu.caught_up,
         plant_in_own_process=not in_process,
     )
     if emu.failed:
@@ -410,7 +411,8 @@ def _plant_in_process(service: ControllerService, scenario: Scenario, sensors_na
         rows=[], scenario=sm["scenario"], frames_sent=sm["frames_sent"],
         valve_cmds=sm["valve_cmds_accepted"], relief_open_s=sm["relief_open_s"],
         wall_s=sm["wall_s"], sim_s=sm["sim_s"], slips=sm.get("clock_slips", 0),
-        slipped_s=sm.get("clock_slipped_s", 0.0), clipped=sm.get("clipped"), truth_path=truth,
+        slipped_s=sm.get("clock_slipped_s", 0.0), caught_up=sm.get("clock_caught_up", 0),
+        caught_up_s=sm.get("clock_caught_up_s", 0.0), clipped=sm.get("clipped"), truth_path=truth,
         truth_rows=sm.get("truth_rows", 0), realtime=sm.get("realtime"),
         faults=sm.get("faults", []), rejected=sm.get("rejected"),
         discarded_at_start=sm.get("discarded_at_start", 0),

@@ -187,3 +187,23 @@ def test_the_loop_delay_told_and_at_the_plant_are_reported_per_series() -> None:
     f = figures({"series": [run, {**run, "applied_after_sample_ms": 1.5}]})
     assert f["applied_after_sample_ms"] == {"worst": 1.5, "median": 1.25}
     assert meets("applied_after_sample_ms", 1.5) is None  # reported, no goal
+
+
+def test_a_plant_stall_caught_up_counts_as_a_slip_does() -> None:
+    """A plant that stalled alone catches up instead of slipping (hil/emulator/node.py); the
+    series still shows it, in the same figure and against the same goal."""
+    from hil.bench.suite import _figures, meets_every_goal
+
+    base = {"active_fraction": 1.0, "rms_e_w": 3e-4, "plant_clock_slips": 1, "safe_episodes": 0}
+    bus = {"overruns": 0, "lateness_p99_ms": 0.1, "sample_to_command_p99_ms": 1.0,
+           "compute_p50_ms": 0.1, "compute_p99_ms": 0.2}
+    assert _figures({**base, "plant_stalls_caught_up": 2, "bus": bus}, seed=0
+                    ).plant_clock_slips == 3
+    caught = _figures({**base, "plant_clock_slips": 0, "plant_stalls_caught_up": 1, "bus": bus},
+                      seed=0)
+    caught.rms_lockstep = caught.rms_e_w
+    run = {k: getattr(caught, k) for k in ("active_fraction", "overruns", "plant_clock_slips",
+                                           "safe_episodes", "lateness_p99_ms",
+                                           "sample_to_command_p99_ms")}
+    assert not meets_every_goal({**run, "rms_vs_lockstep": 1.0})
+    assert meets_every_goal({**run, "plant_clock_slips": 0, "rms_vs_lockstep": 1.0})

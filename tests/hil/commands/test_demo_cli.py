@@ -84,7 +84,8 @@ def test_demo_realtime_with_telemetry_default(tmp_path: Path, capsys) -> None:
     assert doc["mode"] == "real time"
     # the real-time figures under their stable keys (values are not asserted:
     # they depend on the machine's load; hil bench measures them)
-    for key in ("active_fraction", "plant_clock_slips", "safe_episodes"):
+    for key in ("active_fraction", "plant_clock_slips", "plant_stalls_caught_up",
+                "safe_episodes"):
         assert isinstance(doc[key], (int, float)), key
     for key in ("overruns", "lateness_p50_ms", "lateness_p99_ms", "compute_p50_ms",
                 "compute_p99_ms", "sample_to_command_p99_ms"):
