@@ -26,6 +26,11 @@ log = logging.getLogger("hil.runs.rowstream")
 DEFAULT_MAX_QUEUE = 12_000
 #: the writer flushes the file at least this often [s]
 FLUSH_EVERY_S = 1.0
+#: the caller wakes the writer when this many rows are queued (one second of 200 Hz rows);
+#: otherwise the writer wakes on its own every FLUSH_EVERY_S: a wake per row made the writer
+#: thread take the GIL once per row, as often as the caller runs (a lockstep run: about a
+#: quarter of its wall time on a loaded host)
+NOTIFY_EVERY_ROWS = 200
 
 
 def _cell(x: object) -> str:
@@ -65,7 +70,7 @@ class RowStream:
             self.dropped += 1
             return
         q.append(row)
-        if len(q) == 1:
+        if len(q) == NOTIFY_EVERY_ROWS:
             with self._cond:
                 self._cond.notify()
 
