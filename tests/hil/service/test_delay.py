@@ -230,3 +230,33 @@ def test_the_realtime_loop_restarts_the_baseline_after_a_tick_woke_a_period_late
             b.shutdown()
     assert len(calls) == 1, calls  # the one late wake, none of the others
     assert calls[0] == pytest.approx(3 * PARAMS.dt_s)  # its deadline (the fourth, k = 3)
+
+
+def test_a_safe_episode_restarts_the_baseline_from_the_next_set(monkeypatch) -> None:
+    """ACTIVE -> SAFE (here: MOTOR_PRESSURES stale) tells the monitor once; the next set
+    starts a new baseline (a sender silent past the stale limit may be back on another
+    grid: 200 ms late by the old one after the emulator slipped)."""
+    from hil.service.service import State
+    from tests.hil.service.test_service import Rig
+
+    calls: list[float] = []
+    real = DelayMonitor.restart_after
+    monkeypatch.setattr(DelayMonitor, "restart_after",
+                        lambda self, t: (calls.append(t), real(self, t)))
+    rig = Rig()
+    try:
+        for _ in range(8):
+            rig.tick()
+        assert rig.svc.state == State.ACTIVE and calls == []
+        for _ in range(6):
+            rig.tick(skip=("MOTOR_PRESSURES",))
+        assert rig.svc.state == State.SAFE and calls == [-math.inf]
+    finally:
+        rig.close()
+    mon = DelayMonitor(DT, margin_s=0.0045)
+    for k in range(50):
+        mon.on_set(1.0 + k * DT, k % 16)
+    mon.restart_after(-math.inf)
+    mon.on_set(1.0 + 50 * DT + 0.2, 50 % 16)  # back 200 ms later on the sender's grid
+    mon.on_set(1.0 + 51 * DT + 0.2, 51 % 16)
+    assert mon.excess_s == 0.0 and abs(mon.on_tick(1.0 + 51 * DT + 0.2005) - 0.0005) < 1e-9
