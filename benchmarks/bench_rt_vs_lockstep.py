@@ -40,8 +40,10 @@ from plant_emulator.plant import Plant
 from plant_emulator.scenario import load_scenario
 from plant_emulator.sensors import SensorModel, sensor_preset
 
-#: the pairs (delay d, horizon tau) [ms] of the default table: what a real-time demo measured
-#: (d 1.0 ms, tau 0.5 ms), the law told its true delay, and the neighbours
+#: the pairs (delay d, horizon tau) [ms] of the default table: what a real-time demo has (its
+#: commands act from the plant step 1.0 ms after their sample, the law told ~1.0 ms), the law
+#: told too little (0.5 ms), and a command a step later (1.5 ms: the plant's set left after
+#: its sample before it went out at the instant, docs/realtime.md)
 PAIRS_MS = ((0.5, 0.5), (1.0, 0.5), (1.0, 1.0), (1.5, 1.0), (1.5, 1.5))
 #: the seed of the draw of per-period delays from a run's counts (``--run``)
 DRAW_SEED = 12345
