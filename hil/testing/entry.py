@@ -53,8 +53,16 @@ def enabled(config: Any) -> bool:
                 or config.getini(PLUGIN_NAME))
 
 
-def pytest_configure(config: Any) -> None:
-    if enabled(config) and not config.pluginmanager.has_plugin(RIG_PLUGIN):
+def enable(config: Any) -> None:
+    """Register the plugin (once): what the options above ask for, and what a
+    ``conftest.py`` calls from its ``pytest_configure`` to turn it on for its folder only
+    (docs/testing.md, "Turning it on")."""
+    if not config.pluginmanager.has_plugin(RIG_PLUGIN):
         from hil.testing import plugin
 
         config.pluginmanager.register(plugin, RIG_PLUGIN)
+
+
+def pytest_configure(config: Any) -> None:
+    if enabled(config):
+        enable(config)

@@ -16,7 +16,7 @@
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +24,7 @@ import pytest
 
 from hil.testing.rig import Rig, RigConfig, config_from
 
-__all__ = ["rig", "rig_config"]
+__all__ = ["rig", "rig_config", "rig_factory"]
 
 _PHASES = pytest.StashKey[dict[str, Any]]()
 #: the user property that marks a test as a rig test (its value: the rig's bus channel)
@@ -99,6 +99,13 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]
 @pytest.fixture
 def rig_config(request: pytest.FixtureRequest) -> RigConfig:
     """The test's rig configuration (module docstring)."""
+    return _marked_config(request)
+
+
+def _marked_config(request: pytest.FixtureRequest) -> RigConfig:
+    """The command line's rig configuration with the ``@pytest.mark.hil`` keywords of
+    ``request``'s node (a test: its module's, class's and its own; a module: the module's)
+    on top, the nearest last."""
     opt = request.config.getoption
     base: dict[str, Any] = {}
     if opt("hil_interface", None):
@@ -130,6 +137,32 @@ def rig(rig_config: RigConfig, request: pytest.FixtureRequest,
             _report(request, the_rig)
         finally:
             the_rig.close()
+
+
+@pytest.fixture(scope="module")
+def rig_factory(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+                ) -> Iterator[Callable[..., Rig]]:
+    """Rigs that several tests of a module look at (one run per fault of a fault matrix,
+    each test one expectation on it): ``rig_factory(**keywords)`` makes a rig of the
+    command line's configuration, the module's ``@pytest.mark.hil`` and ``keywords`` on
+    top (RigConfig's fields), in a folder and on a bus channel of its own; every rig it made
+    is closed when the module's last test ends, however it ends. Not in the per-test
+    reports (``--hil-report`` reports the ``rig`` fixture's rigs)."""
+    base = _marked_config(request)
+    made: list[Rig] = []
+
+    def make(**keywords: Any) -> Rig:
+        the_rig = Rig(base.with_(**keywords),
+                      folder=tmp_path_factory.mktemp("rig", numbered=True))
+        made.append(the_rig)
+        return the_rig
+
+    try:
+        yield make
+    finally:
+        for the_rig in reversed(made):
+            with contextlib.suppress(Exception):  # the others are closed all the same
+                the_rig.close()
 
 
 def _report(request: pytest.FixtureRequest, the_rig: Rig) -> None:

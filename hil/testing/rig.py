@@ -29,6 +29,7 @@ side (lockstep only).
 from __future__ import annotations
 
 import contextlib
+import functools
 import itertools
 import math
 import os
@@ -52,6 +53,9 @@ __all__ = ["MODES", "Rig", "RigConfig", "RigError", "RigObservations"]
 MODES = ("lockstep", "realtime", "external")
 #: the interface a rig's bus is on unless configured (hil/can/udsbus.py)
 DEFAULT_INTERFACE = "swinghil"
+#: the co-simulation's in-process bus (hil/can/memorybus.py, what ``hil faults`` runs on):
+#: lockstep only, no sockets, nothing outside the test's process can join it
+MEMORY_INTERFACE = "memory"
 #: frames the rig's bus tap keeps in memory at most (a 10 s run sends about 14 000)
 TAP_MAX_FRAMES = 2_000_000
 #: a step "to the end" lasts this long past the run's end [s] (so it never ends inside it)
@@ -90,6 +94,10 @@ class RigConfig:
         if self.duration_s is not None and not (math.isfinite(self.duration_s)
                                                 and self.duration_s > 0.0):
             raise RigError(f"rig duration_s must be a number > 0 [s], got {self.duration_s!r}")
+        if self.interface == MEMORY_INTERFACE and self.mode != "lockstep":
+            raise RigError(f"rig interface {MEMORY_INTERFACE!r} is the co-simulation's bus in "
+                           f"the test's process: mode='lockstep' only (mode {self.mode!r} needs "
+                           "a bus other processes join: swinghil or socketcan)")
         if self.mode == "external" and not self.channel:
             raise RigError("rig mode 'external' needs the bus channel the controller (the ECU) "
                            "is on: --hil-channel CHANNEL (and --hil-interface) or channel=")
@@ -123,6 +131,12 @@ class RigObservations:
     folder: Path
     dt_s: float  #: the control period [s]
     complete: bool
+    #: lockstep: every tick that sent a neutral VALVE_CMD or was not ACTIVE, ``(t [s],
+    #: {input it flagged stale or invalid: arrival of its newest valid frame [s]})``, for
+    #: the measured fault reaction (hil/testing/expect.py reaction_time); None: not observed
+    reactions: list[tuple[float, dict[str, float]]] | None = None
+    #: the service's fault reaction bound for its configuration [s] (NaN: not observed)
+    reaction_bound_s: float = math.nan
 
 
 class Rig:
@@ -257,15 +271,14 @@ class Rig:
 
     def send_frame(self, at: float, arbitration_id: int, data: bytes,
                    is_extended_id: bool = True) -> Rig:
-        """Send one raw frame on the rig's bus at ``at`` [s] of plant time, from the plant's
-        node (lockstep)."""
+        """Send one raw frame on the rig's bus at ``at`` [s] of plant time: lockstep from the
+        plant's node at that period; real time from a bus member of the rig's own once the
+        plant's frames on the bus say its clock reached ``at`` (within about a period:
+        ``rig.observed.frames`` has when it went out on the plant's clock)."""
         self._not_run("send_frame")
         if self.config.mode == "external":
             raise RigError("rig.send_frame: in mode 'external' the plant process sends only its "
-                           "own frames; raw frames need mode='lockstep'")
-        if self.config.mode != "lockstep":
-            raise RigError("rig.send_frame: raw frames are sent on the plant's timeline in "
-                           "lockstep only (mode='lockstep')")
+                           "own frames; raw frames need mode='lockstep' or 'realtime'")
         if not 0 <= int(arbitration_id) < (1 << (29 if is_extended_id else 11)):
             raise RigError(f"rig.send_frame: identifier 0x{int(arbitration_id):X} does not fit "
                            f"{'29' if is_extended_id else '11'} bits")
@@ -337,6 +350,10 @@ class Rig:
     def _open_pair(self) -> tuple[Any, Any]:
         from hil.can.bus import open_bus
 
+        if self.config.interface == MEMORY_INTERFACE:  # the co-simulation's own bus
+            from hil.can.memorybus import MemoryBus
+
+            return MemoryBus(self.channel), MemoryBus(self.channel)
         c = open_bus(self.config.interface, self.channel)
         try:
             p = open_bus(self.config.interface, self.channel)
@@ -357,6 +374,9 @@ class Rig:
         feed_box: list[FaultFeed] = []
         dtc_seen: dict[str, dict[str, Any]] = {}
         by_key = dtc_by_key()
+        reactions: list[tuple[float, dict[str, float]]] = []
+        watched = [(n, frames.fault_bit(n, "stale") | frames.fault_bit(n, "invalid"))
+                   for n in frames.INPUTS]
 
         def on_service(service: Any) -> None:
             tap.clock = service.clock.now
@@ -365,12 +385,25 @@ class Rig:
                                       clock=service.clock.now, monotonic=service.clock.now))
             memory.new_operation_cycle()
 
+        # the feed's passes as a running service's feed thread makes them (hil/diag/feed.py):
+        # at a change the tick handed over, else every poll_s; between passes the memory
+        # holds, the active DTCs stay active
+        passes = {"handed": -1, "t": -math.inf, "active": ()}
+
         def on_tick(rec: Any) -> None:
             feed = feed_box[0]
             feed.on_tick(rec)
-            feed.step()
-            for r in feed.memory.active():
-                k = r.defn.key
+            if (feed.handed != passes["handed"]
+                    or rec.t_mono - passes["t"] >= feed.settings.poll_s - TIME_EPS_S):
+                feed.step()
+                passes.update(handed=feed.handed, t=rec.t_mono,
+                              active=tuple(r.defn.key for r in feed.memory.active()))
+            if rec.command is None or rec.state != frames.State.ACTIVE:  # by value
+                latest = feed.service.inputs.latest  # not commanding: the reaction's end
+                reactions.append((rec.t_mono, {
+                    n: latest[n].t_rx if n in latest else math.nan
+                    for n, bits in watched if rec.faults & bits}))
+            for k in passes["active"]:
                 if k not in dtc_seen:
                     d = by_key[k]
                     dtc_seen[k] = {"key": k, "spn": d.spn, "fmi": d.fmi,
@@ -391,7 +424,8 @@ class Rig:
             res = run_cosim(scenario, params, self.config.controller,
                             sensors=scenario.sensors, seed=self.config.seed, out_dir=run_dir,
                             plan=plan, plant_hook=plant_hook if raw else None,
-                            on_tick=on_tick, on_service=on_service, buses=(bus_c, tap))
+                            on_tick=on_tick, on_service=on_service, buses=(bus_c, tap),
+                            timeseries=False)  # the joined series is rig.series, in memory
         finally:
             for b in (bus_c, tap):
                 _shutdown(b)
@@ -402,7 +436,8 @@ class Rig:
             frames=tap.frames, rejects=codec_totals(res.service.codec),
             plant_rejects=emu.rejected if emu is not None else None,
             fault_edges=list(res.fault_log), dtcs=dtc_seen, folder=res.folder,
-            dt_s=params.dt_s, complete=bool(res.complete))
+            dt_s=params.dt_s, complete=bool(res.complete), reactions=reactions,
+            reaction_bound_s=float(res.service.fault_reaction.bound_s))
 
     def _scenario_file(self) -> Any:
         """The scenario written as a file for a plant process (``scenario.toml`` in the rig's
@@ -419,12 +454,29 @@ class Rig:
         return load_scenario(scenario_file)
 
     def _run_realtime(self, params: Any, run_dir: Path) -> RigObservations:
+        from hil.can.codec import Codec
+        from hil.diag.feed import FeedSettings
+        from hil.diag.memory import FaultMemory
+        from hil.diag.sidecar import DiagSidecar
         from hil.harness.demo import run_demo
-        from hil.testing.tap import BusMonitor
+        from hil.testing.tap import BusMonitor, RawSender
 
         scenario = self._scenario_file()
         events: list[tuple[float, str, dict[str, Any]]] = []
         monitor = BusMonitor(self.config.interface, self.channel, max_frames=TAP_MAX_FRAMES)
+        codec = Codec()
+        raw = RawSender(self.config.interface, self.channel, self._raw, monitor,
+                        {codec.frame_id(n): codec.cycle_time_s(n) for n in frames.INPUTS}
+                        ) if self._raw else None
+        diag: list[Any] = []
+
+        def fault_memory(service: Any) -> Any:
+            """The service's fault memory fed as the gateway's diagnostics feed it (off the
+            tick thread), its times on the monotonic clock the truth rows carry."""
+            sidecar = DiagSidecar(service, FaultMemory(None), settings=FeedSettings())
+            sidecar.feed.clock = time.monotonic
+            diag.append(sidecar)
+            return sidecar
 
         def on_event(kind: str, fields_: dict[str, Any]) -> None:
             # the monotonic clock both processes share: mapped to plant time after the run
@@ -432,13 +484,18 @@ class Rig:
 
         try:
             monitor.start()
+            if raw is not None:
+                raw.start()
             res = run_demo(scenario, self.config.controller, params,
                            interface=self.config.interface, channel=self.channel,
                            lockstep=False, sensors=scenario.sensors, seed=self.config.seed,
                            on_event=on_event,
                            out_dir=run_dir, sensors_name="scenario",
-                           realtime_defaults=False, faults=tuple(self._fault_texts))
+                           realtime_defaults=False, faults=tuple(self._fault_texts),
+                           sidecars=(fault_memory,))
         finally:
+            if raw is not None:
+                raw.close()
             monitor.close()
             self._remove_channel()
         faults = res.run.metrics.get("faults") or []
@@ -447,10 +504,18 @@ class Rig:
         plant_t = _plant_time(run_dir / "truth.csv")
         events = [(plant_t(t), k, f) for t, k, f in events]
         frames_ = [(plant_t(t), *rest) for t, *rest in monitor.frames]
+        metrics = dict(res.run.metrics)
+        if raw is not None:
+            metrics["raw_frames_sent"] = len(raw.sent)
+            if raw.error or len(raw.sent) < len(self._raw):
+                metrics["raw_frames_error"] = raw.error or (
+                    f"{len(self._raw) - len(raw.sent)} raw frame(s) not sent: the run ended first")
         return RigObservations(
-            series=dict(res.run.columns), metrics=dict(res.run.metrics), events=events,
+            series=dict(res.run.columns), metrics=metrics, events=events,
             frames=frames_, rejects=codec_totals(res.service.codec),
-            plant_rejects=res.emulator.rejected, fault_edges=edges, dtcs={},
+            plant_rejects=res.emulator.rejected, fault_edges=edges,
+            dtcs=_memory_dtcs(diag[0].memory, plant_t, _truth_end(run_dir / "truth.csv"))
+            if diag else {},
             folder=res.folder, dt_s=params.dt_s, complete=bool(res.run.metrics.get("complete")))
 
     def _run_external(self, plan: FaultPlan, run_dir: Path) -> RigObservations:
@@ -627,7 +692,6 @@ class Rig:
     def decoded(self, message: str) -> list[dict[str, float]]:
         """Every frame of DBC ``message`` the rig's bus carried, decoded, ``t`` [s] added."""
         from hil.can.codec import Codec
-        from hil.can.dbc import load_cantools
 
         codec = Codec()
         if message not in codec.message_names:
@@ -636,7 +700,7 @@ class Rig:
             raise RigError(f"message {message!r} is not in the DBC "
                            f"{did_you_mean(message, codec.message_names)}; known: "
                            f"{', '.join(codec.message_names)}")
-        db = load_cantools(codec.path)
+        db = _cantools_db(str(codec.path))
         fid = codec.frame_id(message)
         out = []
         seen: set[tuple[float, bytes]] = set()
@@ -655,7 +719,8 @@ class Rig:
     def dtcs(self) -> dict[str, dict[str, Any]]:
         """The fault memory (hil/diag, as DM1 and UDS read it) over the run: DTC key ->
         SPN, FMI, UDS DTC, first and last time active [s] (lockstep; external: read over
-        UDS during the run, hil/testing/external.py; real time: empty)."""
+        UDS during the run, hil/testing/external.py; real time: the service's fault memory,
+        fed as the gateway's is, from the first occurrence to the last time present)."""
         obs = self.run()
         if self.config.mode == "external" and self._dtc_error:
             raise RigError(f"rig.dtcs: mode 'external': the fault memory could not be read: "
@@ -673,13 +738,14 @@ class Rig:
 
     def expect_state(self, state: str, *, after: float = 0.0,
                      within_cycles: int | None = None, within_s: float | None = None,
-                     throughout: tuple[float, float] | None = None) -> float:
+                     throughout: tuple[float, float] | None = None,
+                     reason: str | None = None, then: str | None = None) -> float:
         """See :func:`hil.testing.expect.expect_state`."""
         __tracebackhide__ = True
         from hil.testing.expect import expect_state
 
         return expect_state(self, state, after=after, within_cycles=within_cycles,
-                            within_s=within_s, throughout=throughout)
+                            within_s=within_s, throughout=throughout, reason=reason, then=then)
 
     def expect_signal(self, name: str, *, abs_max: float | None = None,
                       min: float | None = None, max: float | None = None,
@@ -706,6 +772,35 @@ class Rig:
 
         expect_dtc(self, key, after=after)
 
+    def expect_no_dtc(self, *keys: str, after: float = 0.0) -> None:
+        """See :func:`hil.testing.expect.expect_no_dtc`."""
+        __tracebackhide__ = True
+        from hil.testing.expect import expect_no_dtc
+
+        expect_no_dtc(self, *keys, after=after)
+
+    def reaction_time(self, after: float = 0.0) -> dict[str, Any] | None:
+        """The measured fault reaction from ``after`` [s] on (lockstep): see
+        :func:`hil.testing.expect.reaction_time`."""
+        from hil.testing.expect import reaction_time
+
+        return reaction_time(self, after)
+
+    def expect_reaction(self, *, after: float, within_ms: float | None = None) -> float:
+        """See :func:`hil.testing.expect.expect_reaction`."""
+        __tracebackhide__ = True
+        from hil.testing.expect import expect_reaction
+
+        return expect_reaction(self, after=after, within_ms=within_ms)
+
+    def expect_commands_match(self, reference: str | Path, *,
+                              tolerance_mA: float | None = None) -> None:
+        """See :func:`hil.testing.expect.expect_commands_match`."""
+        __tracebackhide__ = True
+        from hil.testing.expect import expect_commands_match
+
+        expect_commands_match(self, reference, tolerance_mA=tolerance_mA)
+
 
 def _plant_time(truth_csv: Path) -> Any:
     """A real-time run's monotonic clock [s] -> the plant's time [s], from the truth rows
@@ -721,6 +816,43 @@ def _plant_time(truth_csv: Path) -> Any:
     if mono.size == 0:
         return lambda _x: 0.0
     return lambda x: float(np.interp(x, mono, t))
+
+
+@functools.lru_cache(maxsize=4)
+def _cantools_db(path: str) -> Any:
+    """The DBC ``path`` parsed by cantools once per process (decoding does not change it;
+    a parse costs about 0.2 s, once per observation otherwise)."""
+    from hil.can.dbc import load_cantools
+
+    return load_cantools(path)
+
+
+def _truth_end(truth_csv: Path) -> float:
+    """The monotonic time [s] of a real-time run's last truth row (inf: none)."""
+    from hil.runs.join import read_csv
+
+    try:
+        mono = read_csv(truth_csv)["t_mono"]
+    except (OSError, KeyError, ValueError, StopIteration):
+        return math.inf
+    return float(mono[-1]) if len(mono) else math.inf
+
+
+def _memory_dtcs(memory: Any, plant_t: Any, end_mono: float) -> dict[str, dict[str, Any]]:
+    """A real-time run's fault memory (its times on the monotonic clock) as ``rig.dtcs``,
+    on the plant's clock: the DTCs that occurred while the plant ran (the service outlives
+    the plant by its stop: its inputs then go stale), each from its first occurrence to the
+    last time it was present (DtcRecord.last_t_s)."""
+    out: dict[str, dict[str, Any]] = {}
+    for r in memory.records():
+        if r.first_t_s > end_mono:
+            continue
+        d = r.defn
+        out[d.key] = {"key": d.key, "spn": d.spn, "fmi": d.fmi, "uds_dtc": f"0x{d.uds_dtc:06X}",
+                      "first_t_s": plant_t(r.first_t_s),
+                      "last_t_s": plant_t(min(r.last_t_s, end_mono)),
+                      "occurrences": r.occurrences}
+    return out
 
 
 def codec_totals(codec: Any) -> dict[str, int]:

@@ -1,0 +1,85 @@
+"""The plugin's assertions our fault matrix and replay regression are written with
+(tests/hil/regression/), run as a user runs them (``pytester``): their messages when they
+fail. The expectations are written here from the fault policy (docs/faults.md: a dropped
+SWING_STATE is stale after 3 cycles, SAFE at the next tick; the lever back at neutral only at
+5 s), not taken from a run."""
+
+from __future__ import annotations
+
+import pytest
+
+#: user tests, each failing one new assertion, on 2.5 s of paper-flat (the lever never back
+#: at neutral: a SAFE episode cannot recover) and the in-process bus
+USER_TESTS = '''
+import pytest
+
+pytestmark = pytest.mark.hil(duration_s=2.5, interface="memory")
+
+def drop(rig):
+    rig.inject("drop:SWING_STATE", at=2.0, duration=0.1)
+
+def test_never_back(rig):
+    drop(rig)
+    rig.expect_state("SAFE", after=2.0, within_cycles=3, then="ACTIVE")
+
+def test_wrong_reason(rig):
+    drop(rig)
+    rig.expect_state("SAFE", after=2.0, within_cycles=3, reason="LINK_ANGLES")
+
+def test_a_dtc_where_none_may_be(rig):
+    drop(rig)
+    rig.expect_no_dtc(after=2.0)
+
+def test_a_slow_reaction(rig):
+    drop(rig)
+    rig.expect_reaction(after=2.0, within_ms=10.0)
+
+def test_no_reaction(rig):
+    rig.expect_reaction(after=1.0)
+
+def test_what_holds(rig):
+    drop(rig)
+    t = rig.expect_state("SAFE", after=2.0, within_cycles=3, reason="SWING_STATE")
+    assert t == pytest.approx(2.015)
+    assert rig.expect_reaction(after=2.0, within_ms=20.0) == pytest.approx(0.020)
+    r = rig.reaction_time(after=2.0)
+    assert r["inputs"] == ("SWING_STATE",) and r["last_fresh_s"] == pytest.approx(1.995)
+    rig.expect_no_dtc("crc_reject", "operator_cmd_stale", after=2.0)
+'''
+
+
+def _failures(result: pytest.RunResult) -> dict[str, str]:
+    """test name -> its failure's message (the report's longrepr text)."""
+    out = {}
+    for rep in result.reprec.getreports("pytest_runtest_logreport"):  # type: ignore[attr-defined]
+        if rep.when == "call" and rep.failed:
+            out[rep.nodeid.split("::")[-1]] = str(rep.longrepr)
+    return out
+
+
+def test_the_new_assertions_say_where_they_failed(pytester: pytest.Pytester) -> None:
+    pytester.makepyfile(test_user=USER_TESTS)
+    result = pytester.runpytest_inprocess("-p", "swing_hil", "-p", "no:cacheprovider",
+                                          "-p", "no:xdist")
+    result.assert_outcomes(passed=1, failed=5)
+    msg = _failures(result)
+    assert ("expect_state('SAFE', after=2.0, within_cycles=3, then='ACTIVE'): SAFE at "
+            "t = 2.015 s, never ACTIVE again to the end of the run (t = 2.500 s: SAFE "
+            "(reason: SWING_STATE stale))") in msg["test_never_back"], msg["test_never_back"]
+    assert ("SAFE at t = 2.015 s, but the service's change to SAFE gave the reason "
+            "'SWING_STATE stale', which does not name 'LINK_ANGLES'") in msg["test_wrong_reason"]
+    assert ("expect_no_dtc(after=2.0): 1 DTC(s) active at or after 2 s: swing_state_stale "
+            "(SPN 520192 FMI 9, UDS 0xFE0009) active 2.015 to") in msg[
+                "test_a_dtc_where_none_may_be"], msg["test_a_dtc_where_none_may_be"]
+    assert ("expect_reaction(after=2.0, within_ms=10.0): 20.0 ms from the last fresh frame "
+            "(t = 1.995 s; flagged: SWING_STATE) to the first neutral VALVE_CMD or "
+            "non-ACTIVE tick (t = 2.015 s) > 10.0 ms, within_ms") in msg["test_a_slow_reaction"]
+    assert ("expect_reaction(after=1.0): no reaction: the service commanded at every tick "
+            "from 1 s to the end (2.500 s)") in msg["test_no_reaction"], msg["test_no_reaction"]
+
+
+def test_the_memory_bus_is_lockstep_only() -> None:
+    from hil.testing.rig import RigConfig, RigError
+
+    with pytest.raises(RigError, match=r"'memory' is the co-simulation's bus.*lockstep"):
+        RigConfig(interface="memory", mode="realtime")
