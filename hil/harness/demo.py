@@ -150,6 +150,7 @@ def run_demo(
     faults: Sequence[str] = (),
     j1939: bool = False,
     model: NominalModel | None = None,
+    sidecars: Sequence[Callable[[ControllerService], Any]] = (),
 ) -> DemoResult:
     """Run the emulator and the controller service on one bus; return the joined run.
 
@@ -168,6 +169,8 @@ def run_demo(
     sides are J1939 nodes and claim their addresses first (docs/spec/j1939.md; not in the
     lockstep co-simulation with faults). ``model``: the controller's nominal model
     (controller.nominal; None: Table 2); the plant keeps the scenario's machine.
+    ``sidecars``: more sidecar factories for the service (hil.app.assembly.SidecarFactory;
+    not in the lockstep co-simulation with faults), e.g. a test rig's fault memory feed.
     """
     folder = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="hil-demo-"))
     folder.mkdir(parents=True, exist_ok=True)
@@ -190,12 +193,12 @@ def run_demo(
         service_config = ServiceConfig()
     if realtime_defaults and not lockstep:
         service_config = dataclasses.replace(service_config, cpu=ctrl_cpu, **DEMO_CONTROLLER_RT)
-    sidecars: tuple = ()
+    sidecars = tuple(sidecars)
     if j1939:
         from hil.app.j1939 import j1939_sidecar
 
         service_config = dataclasses.replace(service_config, j1939_enabled=True)
-        sidecars = (j1939_sidecar(service_config, machine_id, params.name),)
+        sidecars = (j1939_sidecar(service_config, machine_id, params.name), *sidecars)
     running = build_service(
         ServiceSetup(params, controller, service_config, lockstep=lockstep,
                      tick_log=folder / "ticks.csv", sidecars=sidecars, model=model),

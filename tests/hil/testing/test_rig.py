@@ -103,15 +103,27 @@ def test_errors_name_the_call_and_what_to_do(rig: Rig) -> None:
         RigConfig(mode="fast")
 
 
+#: the real-time test's raw frame [s of plant time], and how late it may go out on the plant's
+#: clock [s] (the rig reads the plant's clock off its frames on the bus, about a period late;
+#: on a loaded host its thread wakes later still)
+RT_RAW_AT_S, RT_RAW_LATE_S = 0.5, 0.2
+
+
 @pytest.mark.realtime
 def test_a_realtime_rig_observes_on_the_plant_clock() -> None:
     """Real time: the plant in its own process; the service's events and the bus monitor's
     frames are mapped onto the plant's clock like the series: every state change of the
     series is an event at the same time (within a tick) and shows in CTRL_STATUS, which is
     sent on change, by the next tick. A 100 ms drop of SWING_STATE makes at least one SAFE
-    whatever the machine's load does to the loop."""
+    whatever the machine's load does to the loop, and its DTC in the fault memory; a raw
+    frame with a broken CRC goes out near its time and is rejected."""
+    codec = Codec()
+    good = codec.encode("SWING_STATE", {"omega": 0.0, "theta": 0.0})
+    bad = bytearray(good.data)
+    bad[-1] ^= 0xFF  # its CRC byte flipped: the controller must reject it as a CRC error
     with Rig(RigConfig(duration_s=1.5, mode="realtime")) as r:
         r.inject("drop:SWING_STATE", at=1.0, duration=0.1)
+        r.send_frame(RT_RAW_AT_S, good.arbitration_id, bytes(bad))
         t, st = r.signal("t"), r.signal("state")
         dt = r.run().dt_s
         changes = [(float(t[i]), int(st[i])) for i in range(1, len(t)) if st[i] != st[i - 1]]
@@ -125,3 +137,11 @@ def test_a_realtime_rig_observes_on_the_plant_clock() -> None:
             assert any(tc - dt <= ts <= tc + 2 * dt and v == new for ts, v in status), (
                 tc, new, status[:5])
         assert r.metrics["plant_in_own_process"] is True
+        # the raw frame: on the bus near its time on the plant's clock, rejected by CRC
+        sent = [f[0] for f in r.observed.frames if f[3] == bytes(bad)]
+        assert len(sent) == 1 and RT_RAW_AT_S - dt <= sent[0] <= RT_RAW_AT_S + RT_RAW_LATE_S, sent
+        assert r.observed.rejects["crc"] == 1 and r.metrics["raw_frames_sent"] == 1
+        # the fault memory, fed off the tick thread as the gateway's is: the drop's DTC
+        r.expect_dtc("swing_state_stale", after=1.0)
+        row = r.dtcs["swing_state_stale"]
+        assert row["occurrences"] >= 1 and row["first_t_s"] <= row["last_t_s"] <= 1.5
