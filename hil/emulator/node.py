@@ -380,7 +380,12 @@ class Emulator:
 
     # ------------------------------------------------------------------ frames
     def _encode(self, name: str, values: dict[str, float]) -> can.Message | None:
-        """One frame of plant time ``plant.t`` (None: it could not be encoded, counted)."""
+        """One frame of plant time ``plant.t`` (None: held, or it could not be encoded; both
+        counted). A held frame is not encoded: its E2E counter does not move, so the first
+        frame after the hold follows the last one sent."""
+        if self.tx_hold is not None:
+            self.held += 1
+            return None
         try:
             return self.codec.encode(name, values, timestamp=self.plant.t, clip=True)
         except (can.CanError, OSError) as exc:

@@ -502,3 +502,25 @@ def test_a_stall_beyond_the_catch_up_limit_slips_even_with_the_controller_sendin
     loop = _FakeLoop(0.15, step_s=10e-6, response_s=0.0007, late=late, ticking=True)
     r = loop.run()
     assert r.slips == 1 and r.caught_up == 0 and r.slipped_s == pytest.approx(0.2)
+
+
+def test_frames_held_for_the_address_claim_do_not_move_the_e2e_counter() -> None:
+    """A period held (the plant's J1939 claim pending) is not encoded: the next set's
+    counters follow the last sent ones, so the controller accepts them in sequence."""
+    sent: list[can.Message] = []
+
+    class Capture:
+        def send(self, msg: can.Message, timeout: float | None = None) -> None:
+            sent.append(msg)
+
+    emu = Emulator(Capture(), Codec(), replace(load_scenario("const-flat"), duration_s=0.1))
+    emu._send_period(0)
+    emu.tx_hold = "address claim pending"
+    emu._send_period(1)
+    emu.tx_hold = None
+    emu._send_period(2)
+    assert emu.held == 3 and len(sent) == 7  # OPERATOR_CMD (k = 0), two sets; one set held
+    rx = Codec()
+    for i, msg in enumerate(sent):
+        rx.decode(msg, 0.001 * i)
+    assert rx.reject_totals()["counter_jump"] == 0, rx.reject_totals()
