@@ -90,10 +90,15 @@ def _run_lock(config: pytest.Config) -> Path | None:
 
 def pytest_configure(config: pytest.Config) -> None:
     """The controller process of an xdist run names the run (xdist's ``--testrunuid``, given
-    to every worker), so that it can remove the run's lock files at the end."""
+    to every worker), so that it can remove the run's lock files at the end; with
+    :data:`CPU_PROFILE_ENV` set, each process records its tests' CPU (:class:`CpuProfile`)."""
     if getattr(config, "workerinput", None) is None and hasattr(config.option, "testrunuid") \
             and config.option.testrunuid is None:
         config.option.testrunuid = uuid.uuid4().hex
+    path = os.environ.get(CPU_PROFILE_ENV)
+    if path:
+        worker = getattr(config, "workerinput", {}).get("workerid", "main")
+        config.pluginmanager.register(CpuProfile(f"{path}.{worker}"), "swing-hil-cpu-profile")
 
 
 #: the nice step a ``realtime`` test runs at where this run may raise priorities (root or
@@ -180,6 +185,107 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if item.get_closest_marker("vcan") is not None:
             item.add_marker(skip)
+
+
+#: ``SWING_HIL_TEST_CPU=FILE``: each test process writes the CPU time of every test (and of the
+#: fixtures it set up) to ``FILE`` with the process's name appended (``FILE.gw0``, ...), JSON;
+#: off unless set (how to rank the suite's tests by CPU: docs/testing.md, the suite section)
+CPU_PROFILE_ENV = "SWING_HIL_TEST_CPU"
+
+
+def _cpu_s() -> tuple[float, float]:
+    """(this process's user+sys CPU [s], that of its reaped children and their descendants [s])."""
+    import resource
+
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(
+        resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime, kids.ru_utime + kids.ru_stime
+
+
+class CpuProfile:
+    """Per test: the CPU of this process and of the children reaped meanwhile (a child is
+    counted when it is reaped: one a module-scoped fixture keeps counts at that module's last
+    teardown), the interpreters it started (``sys.executable`` or ``python*`` through
+    ``subprocess`` or multiprocessing's spawn) and the CPU of each fixture's set-up."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self.tests: dict[str, dict[str, float]] = {}
+        self.fixtures: dict[str, dict[str, float]] = {}
+        self.spawns = 0
+        self.start = _cpu_s()
+        self._undo: list[Callable[[], None]] = []
+        self._patch_spawns()
+
+    def _patch_spawns(self) -> None:
+        """Count the Python interpreters this process starts (a wrapper around Popen)."""
+        import subprocess
+        import sys
+
+        profile, popen_init = self, subprocess.Popen.__init__
+
+        def counting_init(popen, args, *a, **kw):  # type: ignore[no-untyped-def]
+            argv = [args] if isinstance(args, (str, bytes, os.PathLike)) else list(args)
+            first = os.fsdecode(kw.get("executable") or argv[0]).split()[0] if argv else ""
+            if first == sys.executable or Path(first).name.startswith(("python", "hil")):
+                profile.spawns += 1
+            popen_init(popen, args, *a, **kw)
+
+        subprocess.Popen.__init__ = counting_init  # type: ignore[method-assign]
+        self._undo.append(lambda: setattr(subprocess.Popen, "__init__", popen_init))
+        try:
+            from multiprocessing import util
+        except ImportError:  # pragma: no cover
+            return
+        spawnv = util.spawnv_passfds
+
+        def counting_spawnv(path, args, passfds):  # type: ignore[no-untyped-def]
+            profile.spawns += 1
+            return spawnv(path, args, passfds)
+
+        util.spawnv_passfds = counting_spawnv
+        self._undo.append(lambda: setattr(util, "spawnv_passfds", spawnv))
+
+    def write(self) -> None:
+        """The whole record, as JSON, to ``path``."""
+        import json
+
+        end = _cpu_s()
+        Path(self.path).write_text(json.dumps({
+            "total_self_s": end[0] - self.start[0], "total_children_s": end[1] - self.start[1],
+            "tests": self.tests, "fixtures": self.fixtures}, indent=1))
+
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_fixture_setup(self, fixturedef: pytest.FixtureDef):  # type: ignore[no-untyped-def]
+        """The CPU of each fixture's set-up, summed by fixture."""
+        before = _cpu_s()
+        yield
+        after = _cpu_s()
+        key = f"{fixturedef.baseid}::{fixturedef.argname} ({fixturedef.scope})"
+        rec = self.fixtures.setdefault(key, {"self_s": 0.0, "children_s": 0.0, "setups": 0})
+        rec["self_s"] += after[0] - before[0]
+        rec["children_s"] += after[1] - before[1]
+        rec["setups"] += 1
+
+    @pytest.hookimpl(hookwrapper=True, tryfirst=True)
+    def pytest_runtest_protocol(self, item: pytest.Item):  # type: ignore[no-untyped-def]
+        """The CPU of each test, its set-up and teardown included."""
+        before, spawns = _cpu_s(), self.spawns
+        yield
+        after = _cpu_s()
+        self.tests[item.nodeid] = {"self_s": after[0] - before[0],
+                                   "children_s": after[1] - before[1],
+                                   "spawns": self.spawns - spawns}
+
+    def pytest_sessionfinish(self) -> None:
+        """The record written at the end of this process's run."""
+        self.write()
+
+    def pytest_unconfigure(self) -> None:
+        """The interpreter-counting wrappers taken away again."""
+        while self._undo:
+            self._undo.pop()()
 
 
 @pytest.fixture(autouse=True)

@@ -180,3 +180,41 @@ def test_hil_cli_stops_a_command_that_lost_the_first_stop(main_that_loses_the_fi
                                                           hil_cli) -> None:
     with pytest.raises(CliTimeoutError, match=r"ran longer than 0\.2 s"):
         hil_cli("controller", timeout_s=0.2)
+
+
+def test_the_cpu_profile_records_each_tests_cpu_and_interpreters_when_asked(
+        pytester: pytest.Pytester, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``SWING_HIL_TEST_CPU=FILE``: each test's CPU, its children's (counted when reaped) and
+    the interpreters it started land in ``FILE.main`` (no xdist here); off unless set."""
+    import json
+    import subprocess
+
+    from tests.conftest import CPU_PROFILE_ENV
+
+    pytester.makeconftest("from tests.conftest import pytest_configure  # noqa: F401\n")
+    pytester.makepyfile(test_cpu="""
+        import subprocess, sys, time
+
+        def test_busy():
+            end = time.process_time() + 0.2
+            while time.process_time() < end:
+                pass
+
+        def test_child():
+            code = "import time\\nend = time.process_time() + 0.3\\n" \\
+                   "while time.process_time() < end: pass"
+            subprocess.run([sys.executable, "-c", code], check=True)
+        """)
+    out = pytester.path / "cpu"
+    monkeypatch.setenv(CPU_PROFILE_ENV, str(out))
+    pytester.runpytest("-p", "no:xdist", "-p", "no:cacheprovider").assert_outcomes(passed=2)
+    doc = json.loads(Path(f"{out}.main").read_text())
+    busy, child = doc["tests"]["test_cpu.py::test_busy"], doc["tests"]["test_cpu.py::test_child"]
+    assert busy["self_s"] >= 0.2 and busy["children_s"] == 0.0 and busy["spawns"] == 0
+    assert child["children_s"] >= 0.3 and child["spawns"] == 1
+    assert doc["total_self_s"] >= busy["self_s"] and doc["total_children_s"] >= 0.3
+    assert subprocess.Popen.__init__.__module__ == "subprocess"  # the counter taken away
+    monkeypatch.delenv(CPU_PROFILE_ENV)
+    Path(f"{out}.main").unlink()
+    pytester.runpytest("-p", "no:xdist", "-p", "no:cacheprovider").assert_outcomes(passed=2)
+    assert not Path(f"{out}.main").exists()  # off unless asked for
