@@ -25,11 +25,12 @@ lost sets keep the count) arriving at ``a_k`` on the controller's clock:
   largest horizon and the service switched to the long-delay gains for ~3 s, for a delay the
   loop did not have (docs/realtime.md, stalls of the host). Only the stall's own sets are
   then judged late (a tick that uses an old set still ages its estimate); a transport that
-  becomes slow while the controller runs on time is seen as before. Likewise after a SAFE
-  episode (from the next set on): while SAFE no tick counts, and a sender that fell silent
-  past the stale limit may have come back on another grid (the emulator slips its clock
-  after a stall it does not catch up, hil/emulator/node.py), which judged the first second
-  after the episode 200 ms late;
+  becomes slow while the controller runs on time is seen as before. Likewise when the
+  service enters ACTIVE (:meth:`DelayMonitor.restart`, from the newest set on): before it
+  no tick counted, and a sender that fell silent past the stale limit, once or more during a
+  SAFE episode, may have come back on another grid (the emulator slips its clock after a
+  stall it does not catch up, hil/emulator/node.py), which judged the first second after
+  the episode 200 ms late;
 - at a tick at time ``t`` that uses set k: ``age = t - (b + k dt)`` (phase of the tick plus
   the excess), and the loop estimate ``age + excess_k``: the command's way back to the valve
   is assumed to be as late as the sample's way in (the same transport both ways). What the
@@ -112,11 +113,19 @@ class DelayMonitor:
         self.excess_s = off - first[1]
 
     def restart_after(self, t: float) -> None:
-        """The controller stalled from about ``t`` [s] (a tick woke more than a period late;
-        ``-inf``: from the next set, after a SAFE episode): the baseline starts again from
-        the first set that arrives after ``t`` (module docstring), as a sender stalled with
-        it may have moved its grid."""
+        """The controller stalled from about ``t`` [s] (a tick woke more than a period late):
+        the baseline starts again from the first set that arrives after ``t`` (module
+        docstring), as a sender stalled with it may have moved its grid."""
         self._restart_after = t
+
+    def restart(self) -> None:
+        """The baseline starts again from the newest set (the service entered ACTIVE: module
+        docstring); its excess is then 0."""
+        if self._k < 0:
+            return
+        self._mins.clear()
+        self._mins.append((self._k, self._arrival - self._k * self.period_s))
+        self.excess_s = 0.0
 
     def on_tick(self, now: float, record: bool = True) -> float:
         """The loop estimate for a tick at ``now`` [s] using the newest set (NaN before the

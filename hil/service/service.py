@@ -300,8 +300,8 @@ class ControllerService:
         if new.state != old.state:
             if old.state is State.ACTIVE and new.state is State.SAFE:
                 self.safe_episodes += 1
-                # the sender's schedule is learnt again from the next set (delay.py)
-                self.delay.restart_after(-math.inf)
+            if new.state is State.ACTIVE:  # the sender's schedule learnt again (delay.py)
+                self.delay.restart()
             log.info("state %s -> %s: %s", old.state.name, new.state.name, new.reason)
             self._event("state", old=old.state.name, new=new.state.name, reason=new.reason,
                         faults=self.faults if faults is None else faults)

@@ -232,31 +232,43 @@ def test_the_realtime_loop_restarts_the_baseline_after_a_tick_woke_a_period_late
     assert calls[0] == pytest.approx(3 * PARAMS.dt_s)  # its deadline (the fourth, k = 3)
 
 
-def test_a_safe_episode_restarts_the_baseline_from_the_next_set(monkeypatch) -> None:
-    """ACTIVE -> SAFE (here: MOTOR_PRESSURES stale) tells the monitor once; the next set
-    starts a new baseline (a sender silent past the stale limit may be back on another
-    grid: 200 ms late by the old one after the emulator slipped)."""
+def test_entering_active_restarts_the_baseline_from_the_newest_set(monkeypatch) -> None:
+    """Each entry to ACTIVE (the start, and after a SAFE episode: here MOTOR_PRESSURES went
+    stale) tells the monitor; the newest set starts a new baseline (a sender silent past
+    the stale limit, once or more, may be back on another grid: 200 ms late by the old one
+    after the emulator slipped)."""
     from hil.service.service import State
     from tests.hil.service.test_service import Rig
 
-    calls: list[float] = []
-    real = DelayMonitor.restart_after
-    monkeypatch.setattr(DelayMonitor, "restart_after",
-                        lambda self, t: (calls.append(t), real(self, t)))
+    calls: list[State] = []
+    real = DelayMonitor.restart
+
+    def spy(self: DelayMonitor) -> None:
+        calls.append(rig.svc.state)
+        real(self)
+
+    monkeypatch.setattr(DelayMonitor, "restart", spy)
     rig = Rig()
     try:
         for _ in range(8):
             rig.tick()
-        assert rig.svc.state == State.ACTIVE and calls == []
+        assert rig.svc.state == State.ACTIVE and len(calls) == 1  # INIT -> ACTIVE
         for _ in range(6):
             rig.tick(skip=("MOTOR_PRESSURES",))
-        assert rig.svc.state == State.SAFE and calls == [-math.inf]
+        assert rig.svc.state == State.SAFE and len(calls) == 1
+        for _ in range(60):
+            rig.tick()
+            if rig.svc.state == State.ACTIVE:
+                break
+        assert rig.svc.state == State.ACTIVE and len(calls) == 2
     finally:
         rig.close()
     mon = DelayMonitor(DT, margin_s=0.0045)
     for k in range(50):
         mon.on_set(1.0 + k * DT, k % 16)
-    mon.restart_after(-math.inf)
     mon.on_set(1.0 + 50 * DT + 0.2, 50 % 16)  # back 200 ms later on the sender's grid
+    assert abs(mon.excess_s - 0.2) < 1e-9
+    mon.restart()
+    assert mon.excess_s == 0.0 and abs(mon.on_tick(1.0 + 50 * DT + 0.2005) - 0.0005) < 1e-9
     mon.on_set(1.0 + 51 * DT + 0.2, 51 % 16)
-    assert mon.excess_s == 0.0 and abs(mon.on_tick(1.0 + 51 * DT + 0.2005) - 0.0005) < 1e-9
+    assert mon.excess_s == 0.0
