@@ -1,12 +1,17 @@
 """The plugin's assertions our fault matrix and replay regression are written with
 (tests/hil/regression/), run as a user runs them (``pytester``): their messages when they
-fail. The expectations are written here from the fault policy (docs/faults.md: a dropped
-SWING_STATE is stale after 3 cycles, SAFE at the next tick; the lever back at neutral only at
-5 s), not taken from a run."""
+fail, and the regression suites failing when the controller is broken on purpose (a later
+stale limit, other gains), not only passing. The expectations are written here from the
+fault policy (docs/faults.md: a dropped SWING_STATE is stale after 3 cycles, SAFE at the next
+tick; the lever back at neutral only at 5 s), not taken from a run."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
+
+REGRESSION = Path(__file__).resolve().parents[1] / "regression"
 
 #: user tests, each failing one new assertion, on 2.5 s of paper-flat (the lever never back
 #: at neutral: a SAFE episode cannot recover) and the in-process bus
@@ -76,6 +81,45 @@ def test_the_new_assertions_say_where_they_failed(pytester: pytest.Pytester) -> 
             "non-ACTIVE tick (t = 2.015 s) > 10.0 ms, within_ms") in msg["test_a_slow_reaction"]
     assert ("expect_reaction(after=1.0): no reaction: the service commanded at every tick "
             "from 1 s to the end (2.500 s)") in msg["test_no_reaction"], msg["test_no_reaction"]
+
+
+def _regression_copy(pytester: pytest.Pytester, module: str, patch: str) -> None:
+    """tests/hil/regression's ``module`` and conftest in pytester's folder, the conftest
+    with ``patch`` added (the break)."""
+    conftest = (REGRESSION / "conftest.py").read_text()
+    pytester.makeconftest(conftest + "\n\n" + patch)
+    pytester.makepyfile(**{module: (REGRESSION / f"{module}.py").read_text()})
+
+
+def test_a_later_stale_limit_fails_the_fault_matrix(pytester: pytest.Pytester) -> None:
+    """The fault matrix's row of a dropped SWING_STATE with the stale limit at 6 cycles
+    instead of the policy's 3: SAFE 30 ms after the drop instead of 15, the reaction 35 ms
+    instead of 20: both tests fail and say so; the DTC is still reported (it passes)."""
+    _regression_copy(pytester, "test_fault_matrix", '''
+import functools
+import importlib
+
+import pytest
+
+
+@pytest.fixture(autouse=True)
+def later_stale_limit(monkeypatch):
+    # the module the rig imports now (sys.modules'): an in-process pytester run may have
+    # imported it anew, the package's attribute may still be an older copy
+    cosim = importlib.import_module("hil.harness.cosim")
+    monkeypatch.setattr(cosim, "ServiceConfig",
+                        functools.partial(cosim.ServiceConfig, stale_cycles=6.0))
+''')
+    result = pytester.runpytest_inprocess("-p", "no:cacheprovider", "-p", "no:xdist",
+                                          "-k", "drop and SWING_STATE and not same")
+    result.assert_outcomes(passed=1, failed=2)
+    msg = _failures(result)
+    state = msg["test_safe_row_goes_safe_and_recovers[drop SWING_STATE 100 ms]"]
+    assert "first SAFE at t = 2.030 s (reason: SWING_STATE stale), 6 cycles (30.0 ms) after " \
+           "2 s > 3 cycles (15.0 ms); ACTIVE until then" in state, state
+    reaction = msg["test_safe_row_reaction_time[drop SWING_STATE 100 ms]"]
+    assert "35.0 ms from the last fresh frame (t = 1.995 s; flagged: SWING_STATE)" in reaction
+    assert "> 20.0 ms, within_ms" in reaction, reaction
 
 
 def test_the_memory_bus_is_lockstep_only() -> None:
