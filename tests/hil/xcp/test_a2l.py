@@ -4,27 +4,30 @@ limits, read-only flags, measurement addresses, and the CAN ids in its XCP IF_DA
 
 from __future__ import annotations
 
+import importlib.util
 import re
 from pathlib import Path
 
 import pytest
 
-pya2l = pytest.importorskip("pya2l")
+# pya2ldb (its SQLAlchemy model: seconds of CPU) is imported by the fixture, on the one worker
+# that runs this module, not by every worker that collects it
+if importlib.util.find_spec("pya2l") is None:
+    pytest.skip("could not import 'pya2l': pya2ldb is not installed", allow_module_level=True)
 
-from pya2l import model  # noqa: E402
-from pya2l.api.validate import Level, Validator  # noqa: E402
-
-from controller.params import load_controller_params  # noqa: E402
-from controller.retune import ARC_LIVE_FIELDS  # noqa: E402
-from hil.xcp.config import XcpConfig  # noqa: E402
-from hil.xcp.memory import cal_objects, meas_objects  # noqa: E402
-from hil.xcp.sidecar import write_a2l  # noqa: E402
+from controller.params import load_controller_params
+from controller.retune import ARC_LIVE_FIELDS
+from hil.xcp.config import XcpConfig
+from hil.xcp.memory import cal_objects, meas_objects
+from hil.xcp.sidecar import write_a2l
 
 CFG = XcpConfig(master_id=0x18EF21F1, slave_id=0x18EFF121)
 
 
 @pytest.fixture(scope="module")
 def a2l(tmp_path_factory: pytest.TempPathFactory):
+    import pya2l
+
     path = tmp_path_factory.mktemp("a2l") / "swing-hil.a2l"
     write_a2l(path, load_controller_params(), ARC_LIVE_FIELDS, CFG, "arc")
     session = pya2l.import_a2l(str(path), in_memory=True, progress_bar=False,
@@ -33,6 +36,8 @@ def a2l(tmp_path_factory: pytest.TempPathFactory):
 
 
 def test_it_loads_without_errors(a2l) -> None:
+    from pya2l.api.validate import Level, Validator
+
     _path, session = a2l
     messages = list(Validator(session, loglevel="ERROR")())
     assert not [m for m in messages if m.type >= Level.ERROR]
@@ -41,6 +46,8 @@ def test_it_loads_without_errors(a2l) -> None:
 
 
 def test_characteristics_are_the_calibration_map(a2l) -> None:
+    from pya2l import model
+
     _path, session = a2l
     rows = {c.name: c for c in session.query(model.Characteristic).all()}
     objs = cal_objects(ARC_LIVE_FIELDS)
@@ -55,6 +62,8 @@ def test_characteristics_are_the_calibration_map(a2l) -> None:
 
 
 def test_measurements_are_the_measurement_map(a2l) -> None:
+    from pya2l import model
+
     _path, session = a2l
     rows = {m.name: m for m in session.query(model.Measurement).all()}
     assert set(rows) == {m.name for m in meas_objects()}
