@@ -122,6 +122,29 @@ def later_stale_limit(monkeypatch):
     assert "> 20.0 ms, within_ms" in reaction, reaction
 
 
+def test_other_gains_fail_the_replay_regression(pytester: pytest.Pytester) -> None:
+    """The reference run with the ARC's velocity gain k_w at 40 instead of ARC-N's: the
+    commands differ from the reference log, the test fails naming the first tick, both
+    currents and what to do about a deliberate change."""
+    kw = pytester.path / "kw40.toml"
+    kw.write_text('base = "arc-n"\n[arc]\nk_w = 40.0\n')
+    _regression_copy(pytester, "test_replay_reference", f'''
+import pytest
+
+
+@pytest.fixture
+def rig_config(rig_config):
+    return rig_config.with_(params={str(kw)!r})
+''')
+    result = pytester.runpytest_inprocess("-p", "no:cacheprovider", "-p", "no:xdist")
+    result.assert_outcomes(passed=1, failed=1)
+    msg = _failures(result)["test_the_reference_run_commands_what_the_reference_log_recorded"]
+    assert "expect_commands_match(" in msg and "paper-flat-ref.blf" in msg, msg
+    assert "VALVE_CMD i_" in msg and " differs first at tick " in msg, msg
+    assert "reference " in msg and " mA, rig " in msg and "> 0.02 mA" in msg, msg
+    assert "record the reference again (hil replay --update-ref)" in msg, msg
+
+
 def test_the_memory_bus_is_lockstep_only() -> None:
     from hil.testing.rig import RigConfig, RigError
 
