@@ -8,6 +8,7 @@ service goes SAFE), with bounds wide enough for a loaded host's real time."""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -147,9 +148,20 @@ def test_on_the_ecu(rig):
 
 
 def test_the_plugin_option(ecu: str, pytester: pytest.Pytester) -> None:
-    """``--hil-mode external --hil-channel CH``: a user's test on the ECU, as is."""
+    """``--hil-mode external --hil-channel CH``: a user's test on the ECU, as is, with its
+    report (the figure of what it asserted on, the metrics, the CAN log with the ECU's
+    frames and the UDS exchange)."""
     pytester.makepyfile(USER_TEST)
     result = pytester.runpytest_inprocess(
         "-p", "swing_hil", "-p", "no:cacheprovider", "-p", "no:xdist", "--hil-mode",
-        "external", "--hil-interface", "swinghil", "--hil-channel", ecu)
+        "external", "--hil-interface", "swinghil", "--hil-channel", ecu,
+        "--hil-report", "rep")
     result.assert_outcomes(passed=1)
+    metrics = json.loads(next((pytester.path / "rep").rglob("metrics.json")).read_text())
+    assert metrics["outcome"] == "passed" and len(metrics["checks"]) == 2
+    import can
+
+    ids = {m.arbitration_id for m in can.ASCReader(next((pytester.path / "rep").rglob("can.asc")))}
+    codec = Codec()
+    assert {codec.frame_id("CTRL_STATUS"), codec.frame_id("VALVE_CMD"), 0x18DA21F1,
+            0x18DAF121} <= ids  # the UDS request and response ids (docs/spec/uds.md)
