@@ -221,9 +221,10 @@ def test_ride_row_rides_through(faulted: Rig, name: str) -> None:
     assert isinstance(row, Ride)
     faulted.expect_state("ACTIVE", throughout=(0.1, END_S))
     faulted.expect_signal("e_w", abs_max=row.e_w_max, between=(T_FAULT, END_S))
-    if not row.relief_ok:
+    if not row.relief_ok:  # below the setting: at it the relief opens
         for p in ("p1", "p2"):
-            faulted.expect_signal(p, max=RELIEF_BAR, between=(T_FAULT, END_S))
+            faulted.expect_signal(p, max=math.nextafter(RELIEF_BAR, 0.0),
+                                  between=(T_FAULT, END_S))
     _complete(faulted)
 
 
@@ -246,7 +247,7 @@ def test_a_clean_run_tracks_and_the_faults_change_it(rig_factory: Any,
     fail)."""
     clean = rig_factory()
     clean.expect_state("ACTIVE", throughout=(0.1, END_S))
-    clean.expect_signal("e_w", abs_max=0.005)
+    clean.expect_signal("e_w", abs_max=math.nextafter(0.005, 0.0))  # < 5e-3
     clean.expect_no_dtc()
     e = clean.signal("e_w")
     e_clean = max(abs(x) for x in e if math.isfinite(x))
