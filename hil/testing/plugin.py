@@ -9,6 +9,10 @@
   folder on a bus channel of its own (so pytest-xdist workers never share one), closed when
   the test ends however it ends (a failure, an error, Ctrl-C): its bus nodes shut down, its
   channel folder removed, a real-time plant process ended;
+- ``rig_factory``: module-scoped, ``rig_factory(**keywords)`` makes rigs that several tests
+  of the module look at (one run, one expectation per test: a fault matrix), the module's
+  markers and the keywords on top of the command line's configuration, all closed when the
+  module's last test ends;
 - ``--hil-report DIR``: each rig test's files and junit properties, one HTML summary per
   session (hil/testing/report.py).
 """
