@@ -565,6 +565,7 @@ class Emulator:
         t0 = self.t0_mono = clock()
         k = 0
         catching_up = False  # in a stall being caught up
+        behind = 0.0  # how late the last wake was [s]
         act = self.actuation
         self._send_period(0)
         act.sent(t0, 0.0, self._sent_wall)
@@ -579,13 +580,16 @@ class Emulator:
             now = clock()
             lost = now - wake  # later than the wake; more than a period is a stall
             slip = lost > self.period
-            if slip and (catching_up or lost <= CATCH_UP_MAX_S) and inbox.kept_sending(
-                    wake, now, CATCH_UP_GAP * self.period):  # the plant alone stalled
+            if slip and (lost < behind if catching_up else lost <= CATCH_UP_MAX_S) and (
+                    inbox.kept_sending(wake, now, CATCH_UP_GAP * self.period)):
+                # the plant alone stalled, and a catch-up gains on the clock (a machine too
+                # slow for real time falls further behind with each period: it slips)
                 slip = False
                 if not catching_up:
                     self.caught_up += 1
                     self.caught_up_s += lost
             catching_up = lost > self.period and not slip
+            behind = lost
             while k < n and not self.stop_event.is_set():  # the period's steps: all begun
                 cmd = inbox.take_arrived(t0 + self.plant.t)
                 if cmd is not None:

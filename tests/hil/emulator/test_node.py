@@ -524,3 +524,14 @@ def test_frames_held_for_the_address_claim_do_not_move_the_e2e_counter() -> None
     for i, msg in enumerate(sent):
         rx.decode(msg, 0.001 * i)
     assert rx.reject_totals()["counter_jump"] == 0, rx.reject_totals()
+
+
+def test_a_machine_too_slow_for_real_time_slips_even_with_the_controller_sending() -> None:
+    """Each period's steps take 7 ms of a 5 ms period: a catch-up would fall further behind
+    with every period (sets ever later), so the plant slips; its sets stay within a couple
+    of periods of their instants on its clock."""
+    loop = _FakeLoop(0.2, step_s=0.0007, response_s=0.0007, ticking=True)
+    r = loop.run()
+    assert r.slips >= 5 and r.sim_s == pytest.approx(0.2)
+    assert r.actuation is not None
+    assert r.actuation["send_after_sample"]["max_ms"] < 3 * loop.emu.period * 1e3
