@@ -13,7 +13,8 @@ ranges, plausibility), ``checks`` (staleness and validity of the inputs, the mea
 (encode VALVE_CMD with counter and CRC, send it; CTRL_STATUS every tenth tick), ``handoff``
 (the telemetry closure queued, statistics), ``rest`` (state machine, delay monitor,
 bookkeeping: the tick minus the parts). Within send and status: ``encode`` (the codec's
-encode of every frame sent) and ``bus_send`` (the bus's ``send``: on ``swinghil`` one
+encode of CTRL_STATUS and CTRL_HEALTH, values as a dict), ``encode_args`` (VALVE_CMD's,
+values positionally) and ``bus_send`` (the bus's ``send``: on ``swinghil`` one
 ``send`` per member on its connected socket, hil/can/udsbus.py). Medians and 99th
 percentiles in microseconds.
 
@@ -51,7 +52,8 @@ PARTS = {"drain": (InputStore, "drain"), "checks": (service_mod.ControllerServic
          "status": (service_mod.ControllerService, "_send_status"),
          "tick": (service_mod.ControllerService, "tick"),
          "handoff": (service_mod.ControllerService, "_finish_tick"),
-         "encode": (Sender, "encode"), "bus_send": (SwingHilBus, "send")}
+         "encode": (Sender, "encode"), "encode_args": (Sender, "encode_args"),
+         "bus_send": (SwingHilBus, "send")}
 
 
 def _timed(samples: list[float], fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -122,8 +124,8 @@ def main() -> int:
     print(f"one controller tick, {args.ticks} ticks, telemetry "
           f"{'on' if doc['telemetry'] else 'off'}, params {doc['params']}, "
           f"load {load0:.2f} -> {os.getloadavg()[0]:.2f}")
-    for name in ("drain", "checks", "controller", "send", "status", "encode", "bus_send",
-                 "rest", "handoff", "whole"):
+    for name in ("drain", "checks", "controller", "send", "status", "encode", "encode_args",
+                 "bus_send", "rest", "handoff", "whole"):
         r = res[name]
         p99 = f"{r['p99_us']:8.1f}" if "p99_us" in r else "       -"
         print(f"  {name:11s} p50 {r['p50_us']:8.1f} us   p99 {p99} us")

@@ -49,7 +49,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 VARIANTS = ("demo", "no-telemetry", "no-ticklog", "bare", "parts", "zenoh-away")
 #: parts timed inside others (the sends'), left out of the rest
-NESTED = ("encode", "bus_send")
+NESTED = ("encode", "encode_args", "bus_send")
 #: the ``parts`` variant's timers: (name, class path, method), timed on the tick thread
 PARTS = (("checks", "hil.service.service:ControllerService", "_check_inputs"),
          ("controller", "hil.service.service:ControllerService", "_run_controller"),
@@ -59,6 +59,7 @@ PARTS = (("checks", "hil.service.service:ControllerService", "_check_inputs"),
          ("status", "hil.service.service:ControllerService", "_send_status"),
          ("health", "hil.service.service:ControllerService", "_send_health"),
          ("encode", "hil.can.codec:Sender", "encode"),
+         ("encode_args", "hil.can.codec:Sender", "encode_args"),
          ("bus_send", "hil.can.udsbus:SwingHilBus", "send"))
 #: ticks of the first second left out (start-up: INIT, first calls)
 SKIP_TICKS = 200

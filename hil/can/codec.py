@@ -315,6 +315,35 @@ class Sender(_Lookups):
                            is_extended_id=spec.is_extended, dlc=spec.length, data=data,
                            is_rx=False, check=False)
 
+    def encode_args(self, name: str, args: tuple[float, ...], timestamp: float = 0.0, *,
+                    clip: bool = False) -> can.Message:
+        """:meth:`encode` with the data signals' values given positionally, in the order of
+        the message's :attr:`~hil.can.dbc.MessageSpec.signals` (the DBC's, Counter and CRC
+        left out): the same frame, counter and clip counts. An Intel message whose values are
+        all finite and in range is encoded on its written-out layout
+        (:attr:`~hil.can.dbc.MessageSpec.payload_of`: no dict, no loop; the service's
+        VALVE_CMD every tick); anything else (a value to clip, NaN, another layout) goes
+        through :meth:`encode` with the values as a dict."""
+        spec = self.db.specs.get(name) or self.db.spec(name)
+        payload_of = spec.payload_of
+        x = -1
+        if payload_of is not None and spec.protected and len(args) == len(spec.signals):
+            try:
+                x = payload_of(*args)
+            except (ValueError, OverflowError):  # NaN, +-inf: the dict path decides
+                x = -1
+        if x < 0:
+            return self.encode(name, dict(zip(spec.signal_map, args, strict=True)), timestamp,
+                               clip=clip)
+        # as encode's Intel branch for a protected message (counter, then CRC)
+        n = spec.length
+        x |= self._tx[name].next() << spec.counter_field[1]  # type: ignore[index]
+        buf = x.to_bytes(n, "little")
+        data = buf[:-1] + _BYTES[spec.crc_of(buf)]  # type: ignore[misc,operator]
+        return can.Message(timestamp=timestamp, arbitration_id=self._frame_id[name],
+                           is_extended_id=spec.is_extended, dlc=n, data=data,
+                           is_rx=False, check=False)
+
     def retract(self, name: str) -> None:
         """The frame of ``name`` encoded last was never sent (the interface refused it): its
         alive counter goes to the next encode, so receivers see no gap."""

@@ -131,7 +131,8 @@ class MessageSpec:
     __slots__ = (
         "counter_field", "crc_field", "crc_of", "crc_register", "cycle_s", "data_id",
         "data_id_prefix", "db_message", "decoders", "encoders", "fields", "frame_id", "intel",
-        "is_extended", "length", "name", "protected", "signal_map", "signals", "values_of",
+        "is_extended", "length", "name", "payload_of", "protected", "signal_map", "signals",
+        "values_of",
     )
 
     def __init__(self, db_message: CanMessage, path: Path) -> None:
@@ -207,6 +208,12 @@ class MessageSpec:
         #: integer ``x`` (None when one is outside its range): the decode loop over
         #: :attr:`decoders` written out for this layout
         self.values_of = _values_function(self.decoders) if self.intel else None
+        #: Intel messages: ``payload_of(v, ...)``, the payload integer (counter and CRC 0) of
+        #: the data signals' physical values given in :attr:`signals` order, or -1 when one
+        #: is outside its range (NaN and +-inf raise ValueError / OverflowError): the
+        #: sender's encode loop over :attr:`encoders` written out for this layout
+        self.payload_of = _payload_function(self.name, self.signals, self.encoders) \
+            if self.intel else None
         #: protected messages: ``crc_of(data)``, the CRC over the data ID and the payload's
         #: first length - 1 bytes (crc8_continue written out for this length)
         self.crc_of = crc8_of_prefix(self.crc_register, self.length - 1) if self.protected \
@@ -285,6 +292,30 @@ def _values_function(decoders: tuple[tuple, ...]) -> Callable[[int], dict[str, f
     lines.append("    return {" + ", ".join(items) + "}")
     exec("\n".join(lines) + "\n", ns)  # (generated from integers and string literals only)
     fn: Callable[[int], dict[str, float] | None] = ns["values_of"]
+    return fn
+
+
+def _payload_function(name: str, signals: tuple[SignalSpec, ...],
+                      encoders: dict[str, tuple]) -> Callable[..., int]:
+    """``payload_of(v0, v1, ...)`` for one Intel layout: per data signal (in ``signals``
+    order) ``round((float(v) - offset) / scale)``, its range check and its field in the
+    payload integer, exactly the sender's loop over ``encoders`` (start, mask, raw_min,
+    raw_max, offset, scale) without the dict, the loop and the tuple unpacking; the floats
+    are the specs' own objects. -1: a value outside its range (the caller's dict path then
+    clips and counts it, or raises, as for any encode)."""
+    params = ", ".join(f"v{k}" for k in range(len(signals)))
+    lines = [f"def payload_of({params}):", "    x = 0"]
+    ns: dict[str, Any] = {}
+    for k, sig in enumerate(signals):
+        start, mask, lo, hi, offset, scale = encoders[sig.name]
+        ns[f"_o{k}"], ns[f"_s{k}"] = offset, scale
+        lines.append(f"    r = round((float(v{k}) - _o{k}) / _s{k})")
+        lines.append(f"    if r < {int(lo)} or r > {int(hi)}:\n        return -1")
+        lines.append(f"    x |= (r & {int(mask)}) << {int(start)}")
+    lines.append("    return x")
+    exec("\n".join(lines) + "\n", ns)  # (generated from integers only)
+    fn: Callable[..., int] = ns["payload_of"]
+    fn.__qualname__ = f"payload_of[{name}]"
     return fn
 
 

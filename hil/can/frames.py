@@ -88,6 +88,19 @@ def operator_enabled(latest: Mapping[str, Frame]) -> bool:
     return bool(latest["OPERATOR_CMD"].values.get("enable", 1))
 
 
+#: VALVE_CMD's data signals in the order :func:`valve_args` gives them (the DBC's order)
+VALVE_SIGNALS = ("i_a", "i_b", "enable")
+_NEUTRAL_ARGS = (0.0, 0.0, 0)  #: both solenoids off, disabled
+
+
+def valve_args(cmd: Command | None) -> tuple[float, float, int]:
+    """:func:`valve_values` as a tuple in :data:`VALVE_SIGNALS` order (``i_a``, ``i_b`` [mA],
+    ``enable``), for :meth:`hil.can.codec.Sender.encode_args` when the DBC has that order."""
+    if cmd is None:
+        return _NEUTRAL_ARGS
+    return cmd.i_a_mA, cmd.i_b_mA, 1
+
+
 def valve_values(cmd: Command | None) -> dict[str, float]:
     """VALVE_CMD signals; ``None`` is the neutral command (both solenoids off, disabled)."""
     if cmd is None:

@@ -206,6 +206,10 @@ class ControllerService:
         self.faults = 0
         self.stats = TickStats()
         self.sent: dict[str, int] = {}
+        #: VALVE_CMD's values as a tuple (frames.valve_args: no dict) when the DBC orders its
+        #: data signals as frames.VALVE_SIGNALS; else the dict of frames.valve_values
+        self._valve_of = (frames.valve_args if tuple(codec.sender.db.spec("VALVE_CMD").signal_map)
+                          == frames.VALVE_SIGNALS else frames.valve_values)
         self.send_errors = 0
         self._warn = RateLimited(log)
         self._t0: float | None = None
@@ -558,17 +562,21 @@ class ControllerService:
         self._event("gains", scale=want, loop_delay_ms=est)
 
     # ------------------------------------------------------------------ output frames
-    def _send(self, name: str, values: dict[str, float], retry_until: float = 0.0) -> bool:
-        """Encode and send one frame; True when the interface took it. A refused frame never
-        raises out of the tick (counted, logged at most once a second per frame); with
-        ``retry_until`` (a ``time.perf_counter()`` reading) a full transmit queue is tried
-        again (:meth:`_refused`)."""
+    def _send(self, name: str, values: dict[str, float] | tuple[float, ...],
+              retry_until: float = 0.0) -> bool:
+        """Encode and send one frame (``values``: a dict, or a tuple in the DBC's signal
+        order for :meth:`~hil.can.codec.Sender.encode_args`); True when the interface took
+        it. A refused frame never raises out of the tick (counted, logged at most once a
+        second per frame); with ``retry_until`` (a ``time.perf_counter()`` reading) a full
+        transmit queue is tried again (:meth:`_refused`)."""
         if self.tx_hold is not None:  # no J1939 address (yet): no application frame
             self.held[name] = self.held.get(name, 0) + 1
             return True  # held, not refused: no retry, no stall count
         msg = None
         try:  # (the codec's sender itself: Codec.encode only passes the call on)
-            msg = self.codec.sender.encode(name, values, self.clock.now(), clip=True)
+            sender = self.codec.sender
+            msg = (sender.encode_args if type(values) is tuple else sender.encode)(
+                name, values, self.clock.now(), clip=True)  # type: ignore[arg-type]
             self.bus.send(msg)
         except (can.CanError, OSError) as exc:
             if msg is None or not self._refused(name, msg, exc, retry_until):
@@ -617,7 +625,7 @@ class ControllerService:
         self.last_command = cmd
         if cmd is None:
             self.limiter.neutral()  # the current rate limit ramps up again from 0
-        if self._send("VALVE_CMD", frames.valve_values(cmd),
+        if self._send("VALVE_CMD", self._valve_of(cmd),
                       self._tick_wall0 + self._tx_retry_budget_s):
             if self._tx_trouble:
                 self._tx_resumed()

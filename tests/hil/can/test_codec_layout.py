@@ -175,3 +175,80 @@ def test_crc_of_is_the_crc_of_the_dbc_comment(name: str, body: bytes) -> None:
 def test_crc8_of_prefix_is_crc8_continue(register: int, data: bytes) -> None:
     for n in range(len(data) + 1):
         assert crc8_of_prefix(register, n)(data) == crc8_continue(register, data, n)
+
+
+def _clip_counts(codec: Codec) -> tuple:
+    s = codec.sender
+    return s.clipped_total, dict(s.clipped_frames), {n: dict(v) for n, v in s.clipped.items()}
+
+
+@settings(max_examples=150, deadline=None)
+@given(seq=st.lists(message_values(), min_size=1, max_size=4), counter=st.integers(0, 15),
+       nan=st.booleans())
+def test_encode_args_is_encode_and_cantools(seq: list[tuple[str, dict[str, float]]],
+                                            counter: int, nan: bool) -> None:
+    """Values given positionally (the written-out layout when every value is in range, the
+    dict path otherwise): the same frames, counters and clip counts as encode with the dict,
+    and cantools' payload; NaN raises the same error."""
+    by_dict, by_args = Codec(), Codec()
+    for codec in (by_dict, by_args):
+        codec.reset_tx(start=counter)
+    for k, (name, values) in enumerate(seq):
+        if nan and k == len(seq) - 1:
+            values = {**values, next(iter(values)): math.nan}
+        args = tuple(values[s] for s in CODEC.db.spec(name).signal_map)
+        try:
+            want = by_dict.encode(name, values, clip=True)
+        except EncodeRangeError:
+            with pytest.raises(EncodeRangeError):
+                by_args.sender.encode_args(name, args, clip=True)
+            continue
+        got = by_args.sender.encode_args(name, args, clip=True)
+        assert (bytes(got.data), got.arbitration_id, got.dlc, got.is_extended_id) == (
+            bytes(want.data), want.arbitration_id, want.dlc, want.is_extended_id)
+        assert not got.is_rx
+        step = sum(1 for n, _ in seq[:k] if n == name)  # this message's encodes before
+        assert bytes(got.data) == cantools_payload(name, values, (counter + step) % 16)
+        assert _clip_counts(by_args) == _clip_counts(by_dict)
+
+
+def test_payload_of_is_the_encode_loop_over_the_whole_raw_range_of_valve_cmd() -> None:
+    """VALVE_CMD's written-out layout against the sender's loop on every raw value of each
+    current (the other one and enable varied), one step beyond each end (-1: out of range)
+    and cantools on a stride of the grid and at both ends."""
+    spec = CODEC.db.spec("VALVE_CMD")
+    assert tuple(spec.signal_map) == ("i_a", "i_b", "enable")
+    loop = Codec().sender
+    for moved, k in (("i_a", 0), ("i_b", 1)):
+        s = spec.signal_map[moved]
+        for r in range(s.raw_min - 1, s.raw_max + 2):
+            v = s.to_phys(r)
+            args = [123.4, 567.8, r % 2]
+            args[k] = v
+            x = spec.payload_of(*args)
+            if not s.raw_min <= r <= s.raw_max:
+                assert x == -1, (moved, r)
+                continue
+            values = dict(zip(spec.signal_map, args, strict=True))
+            assert x == loop._payload(spec, values, False)[0], (moved, r)
+            if r % 97 == 0 or r in (s.raw_min, s.raw_max):
+                tx = Codec()
+                tx.reset_tx("VALVE_CMD", 5)
+                msg = tx.sender.encode_args("VALVE_CMD", tuple(args))
+                assert bytes(msg.data) == cantools_payload("VALVE_CMD", values, 5)
+    for bad in (math.nan, math.inf, -math.inf):
+        with pytest.raises((ValueError, OverflowError)):
+            spec.payload_of(bad, 0.0, 1)
+
+
+def test_valve_args_are_valve_values_in_the_dbcs_order() -> None:
+    from types import SimpleNamespace
+
+    from hil.can import frames
+
+    spec = CODEC.db.spec("VALVE_CMD")
+    assert tuple(spec.signal_map) == frames.VALVE_SIGNALS
+    for cmd in (None, SimpleNamespace(i_a_mA=412.5, i_b_mA=0.0)):  # (what the two read)
+        assert frames.valve_args(cmd) == tuple(frames.valve_values(cmd).values())
+        assert dict(zip(frames.VALVE_SIGNALS, frames.valve_args(cmd), strict=True)) \
+            == frames.valve_values(cmd)
