@@ -172,13 +172,49 @@ def pytest_sessionfinish(session: pytest.Session) -> None:
             Path(f"{_lock_path(uid)}{suffix}").unlink(missing_ok=True)
 
 
+#: the order work units start in: the realtime group, then units with a ``slow`` test, then
+#: the rest (:func:`start_order`)
+START_FIRST = ("realtime", "slow")
+
+
+def _unit_of(item: pytest.Item) -> str:
+    """The pytest-xdist work unit of ``item`` under ``--dist loadgroup``: its group, or itself."""
+    mark = item.get_closest_marker("xdist_group")
+    if mark is None:
+        return item.nodeid
+    return str(mark.args[0] if mark.args else mark.kwargs.get("name", "default"))
+
+
+def start_order(items: list[pytest.Item]) -> list[pytest.Item]:
+    """``items`` in the order their work units should start (pyproject.toml's addopts turn
+    xdist's own reordering off, ``--no-loadscope-reorder``): the realtime group first (one
+    worker runs it from the start while the others share the rest), then every unit with a
+    ``slow`` test (a long test started last would end the run on one worker alone), each class
+    by its size, largest first (xdist's own rule), in collection order on a tie."""
+    units: dict[str, list[pytest.Item]] = {}
+    for item in items:
+        units.setdefault(_unit_of(item), []).append(item)
+
+    def rank(unit: list[pytest.Item]) -> int:
+        return min((i for i, mark in enumerate(START_FIRST)
+                    for item in unit if item.get_closest_marker(mark) is not None),
+                   default=len(START_FIRST))
+
+    ordered = sorted(units.values(), key=lambda unit: (rank(unit), -len(unit)))
+    return [item for unit in ordered for item in unit]
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Mark every `vcan` test as skipped when vcan0 does not exist here, and put every test
-    that needs it into its pytest-xdist group (:func:`xdist_group_of`; with xdist installed)."""
-    for item in items if config.pluginmanager.hasplugin("xdist") else ():
+    that needs it into its pytest-xdist group (:func:`xdist_group_of`; with xdist installed),
+    the groups in their :func:`start_order` (on the workers of a ``--dist loadgroup`` run)."""
+    xdist = config.pluginmanager.hasplugin("xdist")
+    for item in items if xdist else ():
         group = xdist_group_of(item)
         if group is not None and item.get_closest_marker("xdist_group") is None:
             item.add_marker(pytest.mark.xdist_group(group))
+    if getattr(config.option, "loadgroup", False):  # an xdist worker of a loadgroup run
+        items[:] = start_order(items)
     if vcan_available(VCAN_CHANNEL):
         return
     skip = pytest.mark.skip(reason=VCAN_SKIP_REASON)

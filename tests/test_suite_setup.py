@@ -218,3 +218,39 @@ def test_the_cpu_profile_records_each_tests_cpu_and_interpreters_when_asked(
     Path(f"{out}.main").unlink()
     pytester.runpytest("-p", "no:xdist", "-p", "no:cacheprovider").assert_outcomes(passed=2)
     assert not Path(f"{out}.main").exists()  # off unless asked for
+
+
+def test_the_realtime_group_starts_first_then_the_slow_units_largest_first(
+        pytester: pytest.Pytester) -> None:
+    """The order the workers of a loadgroup run see: realtime, then slow, then the rest; each
+    class by its unit's size (xdist's own reordering is off in pyproject.toml's addopts)."""
+    from tests.conftest import start_order
+
+    pytester.makepyfile(test_order="""
+        import pytest
+
+        def test_a(): pass
+
+        @pytest.mark.xdist_group("pair")
+        def test_b(): pass
+
+        @pytest.mark.xdist_group("pair")
+        def test_c(): pass
+
+        @pytest.mark.slow
+        def test_d(): pass
+
+        @pytest.mark.realtime
+        @pytest.mark.xdist_group("realtime")
+        def test_e(): pass
+
+        @pytest.mark.xdist_group("trio")
+        @pytest.mark.parametrize("n", [1, 2, 3])
+        def test_f(n): pass
+        """)
+    items, _rec = pytester.inline_genitems("-p", "no:cacheprovider", "-W",
+                                           "ignore::pytest.PytestUnknownMarkWarning")
+    assert [i.name for i in start_order(items)] == [
+        "test_e", "test_d", "test_f[1]", "test_f[2]", "test_f[3]", "test_b", "test_c", "test_a"]
+    ini = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]
+    assert "--no-loadscope-reorder" in shlex.split(ini["addopts"])

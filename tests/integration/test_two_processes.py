@@ -105,6 +105,7 @@ def run_pair(channel: str, tmp: Path, lockstep: bool, sensors: str, scenario: st
     return run, mon.frames, (tmp / "controller.log").read_text()
 
 
+@pytest.mark.slow
 def test_two_processes_lockstep(remote_bus: str, tmp_path: Path) -> None:
     run, seen, log = run_pair(remote_bus, tmp_path, lockstep=True, sensors="ideal",
                               scenario="paper-flat")

@@ -156,6 +156,7 @@ def _wait_for_rows(path: Path, proc: subprocess.Popen, min_rows: int = 300,
                          f"{timeout_s:g} s (exit {proc.poll()})")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("command", "sig", "code"), [
     (("simulate",), signal.SIGINT, 130),
     (("simulate",), signal.SIGTERM, 143),

@@ -115,6 +115,7 @@ def test_demo_realtime_with_telemetry_default(tmp_path: Path, capsys) -> None:
     assert "telemetry: zenoh listen tcp/127.0.0.1:" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_simulate_and_compare(tmp_path: Path) -> None:
     sc = short_scenario(tmp_path, 2.0)
     assert main(["simulate", "--scenario", str(sc), "--controller", "drc",

@@ -90,6 +90,7 @@ def test_soak_five_simulated_minutes(tmp_path: Path) -> None:
 SHORT_SOAK_MIN = 1.5
 
 
+@pytest.mark.slow
 def test_hil_soak_command(tmp_path: Path) -> None:
     """``hil soak`` for 90 simulated seconds: the soak's properties on the files it wrote (the
     same checks as the 5-minute soak, on 4 faults and 30 s of memory after the warm-up)."""

@@ -62,6 +62,7 @@ def cluster(workers: int = 2) -> Iterator[str]:
                 p.wait()
 
 
+@pytest.mark.slow
 def test_the_cluster_gives_the_local_rows(tmp_path: Path) -> None:
     """Local worker processes give them too: tests/hil/sim/test_campaign_cli.py."""
     spec = make_spec(5, 11, {"payload_1000kg": (0.0, 6.0), "delay_ms": (0.0, 6.0),

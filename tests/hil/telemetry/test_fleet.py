@@ -141,6 +141,7 @@ def test_outsiders_may_not_publish_or_answer_for_a_machine(fleet, door: str) -> 
     assert alive == ["swing-hil/exc-1/controller/alive"]
 
 
+@pytest.mark.slow  # its module's fleet of processes: the unit starts early
 def test_tls_door_needs_a_client_certificate(fleet) -> None:
     path = tls_client_config(fleet["tmp"], fleet["certs"], None, fleet["tls_port"], "nocert")
     p = outsider(build_config_dict(ZenohOptions(config_file=path)), "exc-1", 1.0)
