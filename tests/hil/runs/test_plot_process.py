@@ -15,10 +15,17 @@ import numpy as np
 import pytest
 
 from hil.runs.plot_process import PlotProcess
-from hil.runs.plots import plot_run
 from tests.hil.processes import process_gone
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")
+
+
+def plot_run(*args, **kwargs) -> list[Path]:
+    """hil.runs.plots.plot_run, imported at the first call instead of at collection
+    (matplotlib: about a second of CPU in every worker that collects this module)."""
+    from hil.runs import plots
+
+    return plots.plot_run(*args, **kwargs)
 
 
 def _cols() -> dict[str, np.ndarray]:

@@ -7,9 +7,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.runs.plots import default_relief_bar, plot_error_overlay, plot_run
-
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def plots():
+    """hil.runs.plots, imported by the worker that runs this module instead of at collection
+    (matplotlib: about a second of CPU in every worker that collects it)."""
+    from hil.runs import plots
+
+    return plots
 
 
 def _cols(n: int = 400) -> dict[str, np.ndarray]:
@@ -31,49 +38,49 @@ def _is_png(path: Path) -> bool:
     return path.stat().st_size > 1000 and path.read_bytes()[:8] == PNG_MAGIC
 
 
-def test_plot_run_writes_three_pngs(tmp_path: Path) -> None:
-    paths = plot_run(_cols(), tmp_path, title="ARC on synthetic", relief_bar=250.0)
+def test_plot_run_writes_three_pngs(plots, tmp_path: Path) -> None:
+    paths = plots.plot_run(_cols(), tmp_path, title="ARC on synthetic", relief_bar=250.0)
     assert sorted(p.name for p in paths) == ["pressures.png", "tracking_error.png", "velocity.png"]
     assert all(_is_png(p) for p in paths)
 
 
-def test_plot_run_default_relief_line_from_plant_params(tmp_path: Path) -> None:
+def test_plot_run_default_relief_line_from_plant_params(plots, tmp_path: Path) -> None:
     from plant_emulator.params import load_plant_params
 
-    assert default_relief_bar() == load_plant_params().p_relief
-    paths = plot_run(_cols(), tmp_path)
+    assert plots.default_relief_bar() == load_plant_params().p_relief
+    paths = plots.plot_run(_cols(), tmp_path)
     assert (tmp_path / "pressures.png") in paths
 
 
-def test_missing_optional_columns_are_tolerated(tmp_path: Path) -> None:
+def test_missing_optional_columns_are_tolerated(plots, tmp_path: Path) -> None:
     cols = _cols()
     del cols["omega_input"], cols["e_w"], cols["p1"], cols["p2"]
-    paths = plot_run(cols, tmp_path)
+    paths = plots.plot_run(cols, tmp_path)
     # e_w is derived from omega - omega_d; no pressures -> no pressure figure
     assert sorted(p.name for p in paths) == ["tracking_error.png", "velocity.png"]
 
 
-def test_all_nan_column_counts_as_missing(tmp_path: Path) -> None:
+def test_all_nan_column_counts_as_missing(plots, tmp_path: Path) -> None:
     cols = {"t": np.arange(10.0), "p1": np.full(10, np.nan), "p2": np.full(10, np.nan)}
-    assert plot_run(cols, tmp_path) == []
+    assert plots.plot_run(cols, tmp_path) == []
     assert not (tmp_path / "pressures.png").exists()
 
 
-def test_no_time_column_writes_nothing(tmp_path: Path) -> None:
+def test_no_time_column_writes_nothing(plots, tmp_path: Path) -> None:
     cols = _cols()
     del cols["t"]
-    assert plot_run(cols, tmp_path) == []
+    assert plots.plot_run(cols, tmp_path) == []
 
 
 @pytest.mark.parametrize("names", [("ARC", "DRC", "PI"), ("ARC",)])
-def test_error_overlay(tmp_path: Path, names: tuple[str, ...]) -> None:
+def test_error_overlay(plots, tmp_path: Path, names: tuple[str, ...]) -> None:
     runs = {n: _cols() for n in names}
-    out = plot_error_overlay(runs, tmp_path / "sub" / "overlay.png", title="flat")
+    out = plots.plot_error_overlay(runs, tmp_path / "sub" / "overlay.png", title="flat")
     assert out == tmp_path / "sub" / "overlay.png"
     assert _is_png(out)
 
 
-def test_long_lines_are_drawn_as_their_envelope_and_keep_every_peak(tmp_path: Path) -> None:
+def test_long_lines_are_drawn_as_their_envelope_and_keep_every_peak(plots, tmp_path: Path) -> None:
     from hil.runs.plots import PLOT_BINS, envelope
 
     n = 720_001  # an hour at 200 Hz
@@ -89,6 +96,6 @@ def test_long_lines_are_drawn_as_their_envelope_and_keep_every_peak(tmp_path: Pa
     assert np.all((lo <= hi) | np.isnan(lo))
     assert np.isnan(hi).any() and np.isnan(lo).any()  # the long gap stays a gap
     assert not np.isnan(hi[np.searchsorted(tb, t[400_005]) - 1])  # the short one is bridged
-    paths = plot_run({"t": t, "omega": y, "omega_d": np.cos(t), "e_w": y - np.cos(t),
+    paths = plots.plot_run({"t": t, "omega": y, "omega_d": np.cos(t), "e_w": y - np.cos(t),
                       "p1": 100 + y, "p2": 50 + y}, tmp_path)
     assert [p.name for p in paths] == ["velocity.png", "pressures.png", "tracking_error.png"]

@@ -4,6 +4,7 @@ gives the local run's rows, row for row; so do local worker processes."""
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import os
 import shutil
 import socket
@@ -19,7 +20,11 @@ from hil.sim.campaign_run import run_campaign
 from hil.sim.campaign_spec import CampaignError, make_spec
 from tests.hil.sim.test_campaign import comparable, short_scenario
 
-pytest.importorskip("distributed")
+# found, not imported: distributed is imported by the tests' client, on the one worker that runs
+# them, not by every worker that collects this module
+if importlib.util.find_spec("distributed") is None:
+    pytest.skip("could not import 'distributed': dask[distributed] is not installed",
+                allow_module_level=True)
 REPO = Path(__file__).resolve().parents[3]
 DASK = shutil.which("dask", path=str(Path(sys.executable).parent)) or shutil.which("dask")
 
