@@ -3,7 +3,9 @@
 Everything that checks the bus here is deliberately independent of the project's code: the
 DBC facts (frame ids, cycle times, E2EDataID) come from cantools' DBC parser, the CRC is a
 bitwise CRC-8/SAE-J1850 written here, frames are read from can-utils' ``candump -L`` log and
-decoded by the cantools command line (``python -m cantools decode``), never by ``hil.can.codec``.
+decoded by cantools (its candump log reader and its message decoder, the code path of ``python
+-m cantools decode``, called in this process: a second interpreter costs ~20 s to start in the
+VM), never by ``hil.can.codec``.
 """
 
 from __future__ import annotations
@@ -32,10 +34,6 @@ CANDUMP_LINE = re.compile(
     r"\((?P<ts>\d+\.\d{6})\) (?P<iface>\S+) "
     r"(?P<id>[0-9A-F]{8}|[0-9A-F]{3})#(?P<data>(?:[0-9A-F]{2})*)"
 )
-# cantools decode --single-line --no-decode-choices: "<candump line> :: NAME(sig: 1.0 unit, ...)"
-#   (undecodable frames: "<candump line> :: Unknown frame id ..." / ":: Wrong data size ...")
-DECODED = re.compile(r"^(?P<frame>.*?) :: (?:(?P<name>[A-Za-z_][A-Za-z0-9_]*)\((?P<sigs>.*)\)|.*)$")
-SIGNAL_VALUE = re.compile(r"(?P<sig>[A-Za-z_][A-Za-z0-9_]*): (?P<val>[-+0-9.eE]+)")
 
 
 # ---------------------------------------------------------------- independent CRC-8/J1850
@@ -114,23 +112,29 @@ def read_candump(path: Path) -> list[LogFrame]:
     return frames
 
 
-def cantools_decode(log: Path, dbc: Path = DBC_PATH, timeout_s: float = 600.0) -> list[LogFrame]:
-    """Decode a candump -L log with the cantools command line (not the project's codec)."""
+def cantools_decode(log: Path, dbc: Path = DBC_PATH) -> list[LogFrame]:
+    """Decode a candump -L log with cantools (not the project's codec), as ``python -m cantools
+    decode --no-decode-choices`` does: cantools' own candump reader parses the lines (it must
+    find the frames :func:`read_candump` found), the DBC is loaded strict, and each frame is
+    decoded by its message's ``decode_simple`` (no truncated or excess data); an unknown
+    identifier or a wrong size leaves the frame undecoded (``name`` None), as the CLI prints
+    "Unknown frame id" / the decode error for it."""
     frames = read_candump(log)
-    with log.open() as stdin:
-        out = subprocess.run(
-            [PY, "-m", "cantools", "decode", "--single-line", "--no-decode-choices", str(dbc)],
-            stdin=stdin, capture_output=True, text=True, timeout=timeout_s, check=True,
-            env=dict(os.environ, MPLBACKEND="Agg"),
-        ).stdout.splitlines()
-    decoded = [line for line in out if CANDUMP_LINE.match(line)]
-    assert len(decoded) == len(frames), (len(decoded), len(frames))
-    for f, line in zip(frames, decoded, strict=True):
-        m = DECODED.match(line)
-        assert m is not None and m["frame"].strip() == f.line, line
-        if m["name"] is not None:
-            f.name = m["name"]
-            f.signals = {s["sig"]: float(s["val"]) for s in SIGNAL_VALUE.finditer(m["sigs"])}
+    db = cantools.database.load_file(str(dbc), database_format="dbc", strict=True)
+    with log.open() as fh:
+        parsed = [fr for _line, fr in cantools.logreader.Parser(fh).iterlines(keep_unknowns=True)
+                  if fr is not None]
+    assert len(parsed) == len(frames), (len(parsed), len(frames))
+    for f, fr in zip(frames, parsed, strict=True):
+        assert (fr.frame_id, bytes(fr.data)) == (f.can_id, f.data), f.line
+        try:
+            message = db.get_message_by_frame_id(fr.frame_id)
+            values = message.decode_simple(bytes(fr.data), decode_choices=False,
+                                           allow_truncated=False, allow_excess=False)
+        except (KeyError, cantools.database.DecodeError):
+            continue
+        f.name = message.name
+        f.signals = {k: float(v) for k, v in values.items()}
     return frames
 
 

@@ -18,8 +18,9 @@ Two runs, each ``candump -L vcan0`` (can-utils) recording the whole bus to a log
   foreign identifiers with ``cansend`` (item 5), injects MOTOR_PRESSURES frames with a corrupted
   payload (bad CRC) and repeated copies of a recent LINK_ANGLES frame (stale counter) (item 3);
   near the scenario's end it SIGKILLs the emulator (item 4), then SIGTERMs the controller. The
-  log is decoded with the cantools command line, CRCs are checked with the bitwise CRC-8/J1850
-  of tests/vcan/helpers.py and the E2EDataIDs read from the DBC by cantools (item 2).
+  log is decoded by cantools (its candump reader and decoder, in the test process:
+  tests/vcan/helpers.py), CRCs are checked with the bitwise CRC-8/J1850 of tests/vcan/helpers.py
+  and the E2EDataIDs read from the DBC by cantools (item 2).
 
 Why the real-time run uses a VM fault policy (``stale_cycles = VM_STALE_CYCLES`` = 1000, i.e. 5
 s for the 5 ms inputs, the largest the settings file accepts; its fault reaction time is far
