@@ -25,7 +25,10 @@ def test_drop_on_vcan0(rig):
 @pytest.mark.vcan
 def test_a_lockstep_rig_on_vcan0(pytester: pytest.Pytester, vcan_channel: str) -> None:
     pytester.makepyfile(test_user=USER_TEST)
+    # the inner session loads only what the rig needs: the hypothesis and anyio plugins cost
+    # tens of seconds of start-up in the VM (docs/vcan-vm.md) and no user test here uses them
     result = pytester.runpytest_inprocess("-p", "swing_hil", "-p", "no:cacheprovider",
-                                          "-p", "no:xdist", "--hil-interface", "socketcan",
+                                          "-p", "no:xdist", "-p", "no:hypothesispytest",
+                                          "-p", "no:anyio", "--hil-interface", "socketcan",
                                           "--hil-channel", vcan_channel)
     result.assert_outcomes(passed=1)

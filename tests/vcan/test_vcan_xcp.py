@@ -1,4 +1,5 @@
-"""The pyxcp session of tests/hil/xcp/test_xcp_session.py on a real SocketCAN vcan0.
+"""The pyxcp session of tests/hil/xcp/test_xcp_session.py, then UDS over the kernel's ISO-TP
+(the ``can-isotp`` module), on a real SocketCAN vcan0.
 
 Run: ``tools/vcan-vm -- python -m pytest -m vcan tests/vcan/test_vcan_xcp.py -q
 -p no:hypothesispytest``. Process starts are what the VM can carry (Python is ~40x slower
@@ -7,12 +8,19 @@ file, on python-can's ``socketcan`` interface) and one plant emulator; the test 
 calibration tool, pyxcp's CAN transport on ``socketcan`` vcan0 (a master no one here wrote),
 and runs ``hil xcp a2l`` and ``hil xcp freeze`` in-process (``hil.cli.main``). The restart
 from the frozen file is the second controller start, without the emulator (the slave answers
-without ticks).
+without ticks), and with the diagnostic server on: its ``CAN_ISOTP`` sockets on vcan0 and a
+SecurityAccess key file. It never ticks, so it starts without the compiled kernels
+(``SWING_HIL_JIT=0``: importing numba costs tens of seconds in the VM). The UDS tester is
+udsoncan over the kernel's ISO-TP socket too (``IsoTPSocketConnection``), so both ends'
+segmentation, flow control and STmin are the kernel's.
 
 In file order: CONNECT and GET_ID (the A2L's name and sha256), the key's UNLOCK, an upload of
 ``k_w``, a download inside its limits that the loop's next ticks use (its log names the tick
 the set ran from), one outside them (ERR_OUT_OF_RANGE, nothing changes), a DAQ list of
-omega, omega_d, e_w on the tick event, freeze, restart from the file.
+omega, omega_d, e_w on the tick event, freeze, restart from the file; then the client
+session of tests/hil/uds (a few services): identity and a multi-frame read, a negative
+response, a functional request, SecurityAccess with a wrong key then the right one, the fault
+memory, a hard reset (exit 75).
 
 Relaxed for the VM, and why: the DAQ list runs with prescaler 2 (every other tick) for 200
 DTO sets (2 s of loop time): the emulator manages one plant period every ~15 ms of wall
@@ -26,11 +34,15 @@ XCP thread in the slow VM).
 from __future__ import annotations
 
 import contextlib
+import hashlib
+import hmac
 import itertools
 import logging
 import os
 import re
+import shutil
 import signal
+import socket
 import struct
 import subprocess
 import sys
@@ -60,6 +72,10 @@ SCENARIO = still_links_scenario(
     "[[0.0, 0.0], [2.0, 0.3], [6.0, -0.3], [10.0, 0.3], [600.0, 0.3]]",
     duration_s=600.0, interpolation="linear")
 UP = "XCP: slave up"  #: the controller's log line once its slave answers
+UDS_UP = "through the kernel's ISO-TP sockets"  #: the log line of its UDS server on vcan0
+UDS_SECRET = bytes(range(32))  #: the SecurityAccess key file's secret
+UDS_LEVEL = 1
+RESET_EXIT = 75  #: the controller's exit code after a UDS hard reset (EX_TEMPFAIL)
 
 
 @dataclass
@@ -73,13 +89,48 @@ class Session:
     def log(self) -> str:
         return (self.tmp / "controller.log").read_text()
 
-    def start_controller(self, *extra: str) -> subprocess.Popen:
+    def start_controller(self, *extra: str, uds: bool = False) -> subprocess.Popen:
+        """The controller with its XCP slave; ``uds``: also its UDS server (the settings of
+        :func:`_uds_settings`), and no compiled kernels (it never ticks: module doc)."""
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        if uds:
+            env["SWING_HIL_JIT"] = "0"
+        diag = ["--config", str(_uds_settings(self.tmp))] if uds else ["--no-uds"]
         return subprocess.Popen(
             [PY, "-m", "hil.cli", "controller", "--interface", "socketcan", "--channel",
              CHANNEL, "--lockstep", "--no-telemetry", "--xcp", "--xcp-key-file",
-             str(self.key_file), "--no-uds", *extra],
+             str(self.key_file), *diag, *extra],
             stdout=(self.tmp / "controller.log").open("a"), stderr=subprocess.STDOUT,
-            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+            env=env)
+
+
+def uds_key_for(level: int, seed: bytes, params: object = None) -> bytes:
+    """The SecurityAccess key of ``seed`` (the key file's hmac-sha256, 4 bytes)."""
+    return hmac.new(UDS_SECRET, bytes(seed), hashlib.sha256).digest()[:4]
+
+
+def _uds_settings(tmp: Path) -> Path:
+    """Service settings with the UDS key file and a fault memory file."""
+    key = tmp / "uds-key.toml"
+    key.write_text(f'algorithm = "hmac-sha256"\nsecret_hex = "{UDS_SECRET.hex()}"\n'
+                   f"level = {UDS_LEVEL}\n")
+    settings = tmp / "service.toml"
+    settings.write_text(f'[uds]\nkey_file = "{key}"\nsecurity_attempts_max = 3\n'
+                        f'[diagnostics]\nfault_memory_file = "{tmp / "faults.json"}"\n')
+    return settings
+
+
+def _modprobe_isotp() -> None:
+    """Load the kernel's ISO-TP module (root in the VM); skip where it cannot be loaded."""
+    if shutil.which("modprobe") is not None:
+        subprocess.run(["modprobe", "can-isotp"], capture_output=True, check=False)
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_DGRAM, socket.CAN_ISOTP).close()
+    except (OSError, AttributeError) as exc:
+        msg = f"the kernel's can-isotp module is not available: {exc}"
+        if os.environ.get("VCAN_VM_GUEST") == "1":
+            pytest.fail(msg)
+        pytest.skip(msg)
 
 
 def _policy():
@@ -286,7 +337,63 @@ def test_freeze_then_restart_from_the_frozen_file(session: Session) -> None:
     # the first controller's account at its stop: nothing dropped on the way to the tool
     summary = next(ln for ln in session.log().splitlines() if "samples dropped" in ln)
     assert re.search(r" 0 samples dropped", summary), summary
-    session.controller = session.start_controller("--params", str(frozen))
+    _modprobe_isotp()  # the restarted controller's UDS server opens CAN_ISOTP sockets
+    session.controller = session.start_controller("--params", str(frozen), uds=True)
     x = session.master = _connect(session, starts=2)
     assert "arc-n-xcp" in x.identifier(0)
     assert _k_w(x) == 95.0
+
+
+def test_a_client_session_through_the_kernels_iso_tp(session: Session) -> None:
+    """UDS on the restarted controller (no plant: INIT), through the kernel's ISO-TP."""
+    import isotp
+    import udsoncan
+    from udsoncan.client import Client
+    from udsoncan.connections import IsoTPSocketConnection
+    from udsoncan.exceptions import NegativeResponseException
+
+    from hil import version
+
+    proc = session.controller
+    assert UDS_UP in session.log(), session.log()[-3000:]  # logged before XCP's "slave up"
+
+    class Ascii(udsoncan.DidCodec):
+        def decode(self, data: bytes) -> str:
+            return bytes(data).decode()
+
+        def __len__(self) -> int:
+            raise udsoncan.DidCodec.ReadAllRemainingData
+
+    cfg = dict(udsoncan.configs.default_client_config)
+    cfg["data_identifiers"] = {0xF195: Ascii, 0xF18C: Ascii, 0x0100: udsoncan.AsciiCodec(33)}
+    cfg["security_algo"] = uds_key_for
+    cfg["request_timeout"] = cfg["p2_timeout"] = 20.0  # Python is ~40x slower in the VM
+    cfg["use_server_timing"] = False
+    address = isotp.Address(isotp.AddressingMode.NormalFixed_29bits, source_address=0xF1,
+                            target_address=0x21)
+    conn = IsoTPSocketConnection(CHANNEL, address)
+    with Client(conn, config=cfg) as c:
+        assert c.change_session(3).service_data.session_echo == 3
+        c.tester_present()
+        assert c.read_data_by_identifier([0xF195]).service_data.values[0xF195] == version()
+        assert c.read_data_by_identifier([0xF18C]).service_data.values[0xF18C] == "excavator-1"
+        state = c.read_data_by_identifier([0x0100]).service_data.values[0x0100]  # 36 bytes
+        assert state[0] == "\x00" and len(state) == 33  # INIT (no plant: no tick), reason
+        conn.send(bytes([0x85, 0x01]))  # an unknown service
+        assert conn.wait_frame(timeout=20) == bytes([0x7F, 0x85, 0x11])
+        # a functional TesterPresent on 0x18DB33F1, answered physically
+        func = isotp.socket()
+        func.bind(CHANNEL, isotp.Address(isotp.AddressingMode.Normal_29bits,
+                                         txid=0x18DB33F1, rxid=0x18DBF133))
+        conn.empty_rxqueue()
+        func.send(bytes([0x3E, 0x00]))
+        assert conn.wait_frame(timeout=20) == bytes([0x7E, 0x00])
+        func.close()
+        seed = c.request_seed(UDS_LEVEL).service_data.seed
+        with pytest.raises(NegativeResponseException) as e:
+            c.send_key(UDS_LEVEL + 1, bytes(b ^ 0xFF for b in uds_key_for(UDS_LEVEL, seed)))
+        assert e.value.response.code == 0x35
+        c.unlock_security_access(UDS_LEVEL)
+        assert c.get_number_of_dtc_by_status_mask(0xFF).service_data.dtc_count >= 0
+        c.ecu_reset(1)  # not ACTIVE (no plant): the hard reset is granted
+    assert proc.wait(timeout=120) == RESET_EXIT, session.log()[-3000:]
