@@ -500,6 +500,45 @@ def test_a_locked_tick_receives_once_the_loops_check_for_a_late_set(monkeypatch)
     assert svc.stats.late_sets == 1 and svc.stats.late_sets_caught == 0
 
 
+def test_valve_cmd_is_encoded_from_its_values_positionally(rig: Rig, monkeypatch) -> None:
+    """With the DBC's VALVE_CMD signal order, the tick hands the codec a tuple
+    (Sender.encode_args), not a dict; the frames are those of the dict path."""
+    from hil.can.codec import Sender
+
+    dict_names: list[str] = []
+    real = Sender.encode
+
+    def counting(self, name, values, *a, **kw):  # type: ignore[no-untyped-def]
+        dict_names.append(name)
+        return real(self, name, values, *a, **kw)
+
+    monkeypatch.setattr(Sender, "encode", counting)
+    sent: list[can.Message] = []
+    send = rig.svc.bus.send
+
+    def keep(msg: can.Message, timeout: float | None = None) -> None:
+        sent.append(msg)
+        send(msg, timeout)
+
+    rig.svc.bus.send = keep  # type: ignore[method-assign]
+    for k in range(12):
+        rig.ctrl.i_a = 300.0 + 7.31 * k  # a new command every tick, as in ACTIVE
+        rig.tick()
+    assert rig.svc.state == State.ACTIVE
+    assert "VALVE_CMD" not in dict_names and "CTRL_STATUS" in dict_names
+    valve_id = rig.codec_svc.frame_id("VALVE_CMD")
+    valve = [m for m in sent if m.arbitration_id == valve_id]
+    assert len(valve) == 12
+    ref, seen = Codec(), set()
+    for msg in valve:  # the dict path's frame of the same values and counter, byte for byte
+        frame = ref.decode(msg, 0.0)
+        assert frame is not None
+        seen.add(frame.values["i_a"])
+        again = Codec().encode("VALVE_CMD", dict(frame.values), counter=msg.data[4] & 0x0F)
+        assert bytes(again.data) == bytes(msg.data)
+    assert len(seen) > 2  # the command changed: new payloads
+
+
 def test_receive_until_stops_at_once_when_asked() -> None:
     import threading
 
