@@ -425,7 +425,9 @@ class Emulator:
         sensor = [(name, self._encode(name, values))
                   for name, values in frames.sensor_values(reading).items()]
         if at is not None:
-            self.sleep_until(at, self.stop_event)
+            # spun, not slept: the instant is at most a step away, and a sleep that short
+            # gives the vCPU back to a busy host, which may take milliseconds to return it
+            self.sleep_until(at, self.stop_event, spin_s=self.plant.dt)
         if k % self.op_every == 0:
             self._send("OPERATOR_CMD", operator)
         self._sent_wall = self.clock()
@@ -543,6 +545,12 @@ class Emulator:
         the time lost beyond the period being integrated), which is counted in ``slips`` /
         ``slipped_s`` and reported.
         """
+        if self._truth is not None:
+            # the writer woken at every row, its work one row at a time: woken once per
+            # second, it formatted a second of rows holding the GIL, and whenever the host's
+            # other processes pre-empted it there the loop waited for the GIL 10-25 ms, once
+            # a second (docs/realtime.md, stalls of the host)
+            self._truth.notify_every = 1
         if self.realtime_settings is not None:
             self.realtime = realtime_setup(self.realtime_settings, "plant loop")
         try:
@@ -573,9 +581,9 @@ class Emulator:
         while k < n and not self.stop_event.is_set():
             # wake at the start of the period's last step: every command that can act within
             # the period has arrived by then (a command acts from a step starting after it).
-            # No spin: a late wake only spends the last step's slack; the send spins
+            # The sleep's last 0.3 ms are spun (sleep_until), as the wake before the send was
             wake = t0 + self.plant.t + self.period - dt
-            self.sleep_until(wake, self.stop_event, spin_s=0.0)
+            self.sleep_until(wake, self.stop_event)
             inbox.drain(self.bus)
             now = clock()
             lost = now - wake  # later than the wake; more than a period is a stall

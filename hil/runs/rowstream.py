@@ -54,6 +54,9 @@ class RowStream:
         self._closing = False
         self.written = 0
         self.dropped = 0
+        #: the caller wakes the writer when this many rows are queued (NOTIFY_EVERY_ROWS; 1:
+        #: at every row into an empty queue, for a real-time loop: hil/emulator/node.py)
+        self.notify_every = NOTIFY_EVERY_ROWS
         #: why the file could not be written (one line naming it; None: no failure): rows
         #: after it are counted in :attr:`dropped`, the whole rows before it are kept
         self.error: str | None = None
@@ -70,7 +73,7 @@ class RowStream:
             self.dropped += 1
             return
         q.append(row)
-        if len(q) == NOTIFY_EVERY_ROWS:
+        if len(q) == self.notify_every:
             with self._cond:
                 self._cond.notify()
 

@@ -15,12 +15,14 @@ import pytest
 from hil.can import frames
 from hil.can.codec import Codec
 from hil.emulator.node import (
+    TRUTH_COLUMNS,
     Actuation,
     Emulator,
     EmulatorResult,
     ValveInbox,
     truth_columns,
 )
+from hil.runs.rowstream import RowStream
 from plant_emulator.scenario import load_scenario
 from plant_emulator.sensors import sensor_preset
 
@@ -413,7 +415,8 @@ def test_a_wake_less_than_a_period_late_sends_that_set_at_once_and_keeps_the_gri
     stall_at = [None]
 
     def late(deadline: float, spin_s: float) -> float:
-        if spin_s == 0.0 and stall_at[0] is None and deadline > loop.emu.t0_mono + 0.05:
+        wake = spin_s != loop.emu.plant.dt  # (the send's wait spins a whole step)
+        if wake and stall_at[0] is None and deadline > loop.emu.t0_mono + 0.05:
             stall_at[0] = deadline
             return 0.003
         return 0.0
@@ -439,7 +442,7 @@ def test_a_stall_longer_than_a_period_slips_the_clock_once_without_a_burst() -> 
     stalled = [False]
 
     def late(deadline: float, spin_s: float) -> float:
-        if spin_s == 0.0 and not stalled[0] and deadline > loop.emu.t0_mono + 0.05:
+        if spin_s != loop.emu.plant.dt and not stalled[0] and deadline > loop.emu.t0_mono + 0.05:
             stalled[0] = True
             return 0.020
         return 0.0
@@ -466,7 +469,7 @@ def test_a_plant_that_stalled_alone_catches_up_on_its_grid() -> None:
     stalled = [False]
 
     def late(deadline: float, spin_s: float) -> float:
-        if spin_s == 0.0 and not stalled[0] and deadline > loop.emu.t0_mono + 0.05:
+        if spin_s != loop.emu.plant.dt and not stalled[0] and deadline > loop.emu.t0_mono + 0.05:
             stalled[0] = True
             return 0.012
         return 0.0
@@ -493,7 +496,7 @@ def test_a_stall_beyond_the_catch_up_limit_slips_even_with_the_controller_sendin
     stalled = [False]
 
     def late(deadline: float, spin_s: float) -> float:
-        if spin_s == 0.0 and not stalled[0] and deadline > loop.emu.t0_mono + 0.05:
+        if spin_s != loop.emu.plant.dt and not stalled[0] and deadline > loop.emu.t0_mono + 0.05:
             stalled[0] = True
             return 0.2
         return 0.0
@@ -535,3 +538,18 @@ def test_a_machine_too_slow_for_real_time_slips_even_with_the_controller_sending
     assert r.slips >= 5 and r.sim_s == pytest.approx(0.2)
     assert r.actuation is not None
     assert r.actuation["send_after_sample"]["max_ms"] < 3 * loop.emu.period * 1e3
+
+
+def test_the_realtime_truth_writer_is_woken_at_every_row(tmp_path) -> None:
+    """Real time: the truth stream wakes its writer at every row (a writer woken once per
+    second formatted a second of rows holding the GIL, and the plant's loop waited for it
+    10-25 ms once a second on a busy host); lockstep keeps the stream's batched wake."""
+    from hil.runs.rowstream import NOTIFY_EVERY_ROWS
+
+    loop = _FakeLoop(0.02, step_s=10e-6, response_s=0.0007)
+    emu = loop.emu
+    emu._truth = RowStream(tmp_path / "truth.csv", TRUTH_COLUMNS)
+    assert emu._truth.notify_every == NOTIFY_EVERY_ROWS > 1
+    truth = emu._truth
+    loop.run()
+    assert truth.notify_every == 1 and truth.written == 5
