@@ -250,6 +250,8 @@ def build_service(
                                      channel=setup.can_log.channel)
         if setup.tick_log is not None:
             ticklog = TickRecorder(setup.tick_log)
+            if not setup.lockstep:  # its writer woken at every row: one row's GIL at a time
+                ticklog.stream.notify_every = 1  # (docs/realtime.md, stalls of the host)
         endpoint = "off"
         if setup.telemetry is not None:
             t = setup.telemetry

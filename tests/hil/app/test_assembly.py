@@ -315,3 +315,20 @@ def test_a_callers_telemetry_is_attached_but_left_open() -> None:
         build_service(ServiceSetup(PARAMS, telemetry=TelemetrySetup(enabled=False)),
                       _Recording(journal), telemetry=tel)
     assert journal == ["shutdown"]
+
+
+def test_a_real_time_tick_log_wakes_its_writer_at_every_row(tmp_path: Path) -> None:
+    """Real time: the tick log's writer is woken at every row (woken once per 200, it
+    formatted a second of rows holding the GIL, and pre-empted there by a busy host's
+    processes it held the tick thread back 10-25 ms once a second); lockstep batches."""
+    from hil.runs.rowstream import NOTIFY_EVERY_ROWS
+
+    for lockstep, every in ((True, NOTIFY_EVERY_ROWS), (False, 1)):
+        running = build_service(ServiceSetup(PARAMS, lockstep=lockstep,
+                                             tick_log=tmp_path / f"t{lockstep}.csv"),
+                                _Recording([]))
+        try:
+            assert running.ticklog is not None
+            assert running.ticklog.stream.notify_every == every
+        finally:
+            running.close()
