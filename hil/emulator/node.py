@@ -526,10 +526,10 @@ class Emulator:
         then every command that can act within the period has arrived, so the period's
         state, its sample and its frames are computed ahead of the sample's instant and the
         set goes out at ``t0 + (k+1)*period``, never early. Integrating after the instant
-        instead (the steps that had *ended*) sent each set 0.16-0.25 ms after its sample,
-        and that moved a third of the commands from the plant step 1.0 ms after their
-        sample to the one at 1.5 ms (docs/realtime.md, the plant's sensor set at its
-        sample instant).
+        instead (the steps that had *ended*) sent each set 0.2-0.3 ms (p50) after its
+        sample, and that moved a quarter to 85 % of the commands from the plant step 1.0 ms
+        after their sample to the one at 1.5 ms (docs/realtime.md, the plant's sensor set
+        at its sample instant).
 
         A wake up to a period late integrates the period and sends its set at once; the
         next set keeps the grid. A wake more than a period (and at most ``CATCH_UP_MAX_S``)
