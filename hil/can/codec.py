@@ -44,7 +44,7 @@ import threading
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import can
 
@@ -219,6 +219,11 @@ class Sender(_Lookups):
         #: per Intel message: (a copy of the last values encoded, their payload integer
         #: without counter and CRC, the signals clipped): a repeat reuses the payload
         self._last: dict[str, tuple[dict[str, float], int, tuple[str, ...]]] = {}
+        #: per message named in :meth:`reuse_frames`: [the last values tuple encode_args
+        #: encoded on its layout (None: none yet), its payload integer, {alive counter: frame
+        #: data}]; new values replace the entry, so it holds at most one frame per counter
+        #: value (16) of the values being sent now
+        self._frames: dict[str, list[Any]] = {}
 
     def encode(self, name: str, values: dict[str, float], timestamp: float = 0.0, *,
                clip: bool = False, counter: int | None = None) -> can.Message:
@@ -323,8 +328,22 @@ class Sender(_Lookups):
         all finite and in range is encoded on its written-out layout
         (:attr:`~hil.can.dbc.MessageSpec.payload_of`: no dict, no loop; the service's
         VALVE_CMD every tick); anything else (a value to clip, NaN, another layout) goes
-        through :meth:`encode` with the values as a dict."""
+        through :meth:`encode` with the values as a dict. For a message named in
+        :meth:`reuse_frames`, values equal to the last tuple encoded on the layout reuse its
+        payload, and the frame data of the same counter value once it was built (a status
+        that did not change: a tuple compare and a lookup)."""
         spec = self.db.specs.get(name) or self.db.spec(name)
+        last = self._frames.get(name)  # (None: a message without reuse, VALVE_CMD)
+        if last is not None and (last[0] is args or last[0] == args):
+            # the values of the last frame (in range: only those are kept): its payload, and
+            # the frame data of this counter value when it was sent before
+            c = self._tx[name].next()
+            data = last[2].get(c)
+            if data is None:
+                data = last[2][c] = self._protected_data(spec, last[1], c)
+            return can.Message(timestamp=timestamp, arbitration_id=self._frame_id[name],
+                               is_extended_id=spec.is_extended, dlc=spec.length, data=data,
+                               is_rx=False, check=False)
         payload_of = spec.payload_of
         x = -1
         if payload_of is not None and spec.protected and len(args) == len(spec.signals):
@@ -337,12 +356,31 @@ class Sender(_Lookups):
                                clip=clip)
         # as encode's Intel branch for a protected message (counter, then CRC)
         n = spec.length
-        x |= self._tx[name].next() << spec.counter_field[1]  # type: ignore[index]
-        buf = x.to_bytes(n, "little")
+        c = self._tx[name].next()
+        buf = (x | c << spec.counter_field[1]).to_bytes(n, "little")  # type: ignore[index]
         data = buf[:-1] + _BYTES[spec.crc_of(buf)]  # type: ignore[misc,operator]
+        if last is not None and type(args) is tuple:  # (a list could change under the entry)
+            last[0], last[1], last[2] = args, x, {c: data}
         return can.Message(timestamp=timestamp, arbitration_id=self._frame_id[name],
                            is_extended_id=spec.is_extended, dlc=n, data=data,
                            is_rx=False, check=False)
+
+    def reuse_frames(self, names: Iterable[str]) -> None:
+        """Keep the frames :meth:`encode_args` builds for the messages ``names`` while their
+        values repeat (at most one per alive counter value): for periodic status messages
+        whose values change rarely (the service's CTRL_STATUS and CTRL_HEALTH), not for a
+        command that changes every frame."""
+        for n in names:
+            self._frames.setdefault(self.db.spec(n).name, [None, 0, {}])
+
+    @staticmethod
+    def _protected_data(spec: MessageSpec, x: int, counter: int) -> bytes:
+        """The frame data of payload integer ``x`` (counter and CRC 0) with alive counter
+        ``counter``: as :meth:`encode`'s Intel branch for a protected message (counter, then
+        the CRC over the data ID and the other bytes; hil.can.e2e)."""
+        buf = (x | counter << spec.counter_field[1]).to_bytes(  # type: ignore[index]
+            spec.length, "little")
+        return buf[:-1] + _BYTES[spec.crc_of(buf)]  # type: ignore[misc,operator]
 
     def retract(self, name: str) -> None:
         """The frame of ``name`` encoded last was never sent (the interface refused it): its

@@ -138,24 +138,33 @@ def status_values(state: int, faults: int, overruns: int, rejects: Mapping[str, 
 class StatusValues:
     """:func:`status_values` built again only when what it reads changed; otherwise the same
     dict as the last call (CTRL_STATUS at its cycle mostly repeats the frame before, and the
-    codec then reuses that payload: hil.can.codec, Sender.encode). Do not modify the dict."""
+    codec then reuses that payload: hil.can.codec, Sender.encode). Do not modify the dict.
 
-    __slots__ = ("_key", "_values")
+    ``order``: the values as a tuple in this signal order instead (the DBC's, for
+    :meth:`hil.can.codec.Sender.encode_args`), again the same object until a change, so the
+    sender's comparison with the last frame's values is an identity check."""
 
-    def __init__(self) -> None:
+    __slots__ = ("_key", "_order", "_values")
+
+    def __init__(self, order: tuple[str, ...] | None = None) -> None:
         self._key: tuple | None = None
-        self._values: dict[str, float] = {}
+        self._order = order
+        self._values: dict[str, float] | tuple[float, ...] = {}
 
     def __call__(self, state: int, faults: int, overruns: int, rejects: Mapping[str, int],
-                 cmd_clipped: int = 0, *, test_slow_fault_reaction: bool = False) -> dict:
-        """The values of :func:`status_values` for these arguments."""
+                 cmd_clipped: int = 0, *, test_slow_fault_reaction: bool = False
+                 ) -> dict[str, float] | tuple[float, ...]:
+        """The values of :func:`status_values` for these arguments (a tuple in ``order``
+        when one was given)."""
         get = rejects.get
         key = (state, faults, overruns, get("crc", 0), get("counter_repeat", 0),
                get("counter_jump", 0), get("out_of_range", 0), get("length", 0), cmd_clipped,
                test_slow_fault_reaction)
         if key != self._key:
-            self._values = status_values(state, faults, overruns, rejects, cmd_clipped,
-                                         test_slow_fault_reaction=test_slow_fault_reaction)
+            values = status_values(state, faults, overruns, rejects, cmd_clipped,
+                                   test_slow_fault_reaction=test_slow_fault_reaction)
+            order = self._order
+            self._values = values if order is None else tuple(values[n] for n in order)
             self._key = key
         return self._values
 
