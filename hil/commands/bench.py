@@ -9,6 +9,7 @@ import math
 import sys
 from pathlib import Path
 
+from controller.params import DEFAULT_SET, load_controller_params
 from hil.commands import lab
 from hil.commands.args import number
 from hil.common.jsonsafe import json_safe
@@ -79,6 +80,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--j1939", action="store_true",
                    help="with the J1939 layer on: every demo and the tick's cost with both "
                    "sides as J1939 nodes (hil demo --j1939)")
+    p.add_argument("--params", default=DEFAULT_SET, metavar="SET",
+                   help="controller parameter set name or TOML file for every demo and the "
+                   f"tick's cost (default: {DEFAULT_SET}; e.g. arc-paper, the paper's ARC, "
+                   "to compare it with ARC-N on the same host)")
     p.set_defaults(func=cmd_bench)
 
 
@@ -123,12 +128,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from hil.bench.suite import GOALS, meets, run_bench
 
     check_output_file(args.json, "--json")
+    params = load_controller_params(args.params)  # (a bad name: one line, the sets there are)
     runs, loaded, long_s = args.runs, args.loaded_runs, args.long_s
     if args.quick:
         runs, loaded, long_s = 3, 1, 90.0
     doc = run_bench(runs=runs, loaded_runs=loaded, long_s=long_s, j1939=args.j1939,
+                    params=params,
                     progress=lambda msg: print(f"hil bench: {msg}", file=sys.stderr,
                                                flush=True))
+    doc["params"] = {"set": params.name, "source": params.source}
     rows = []
     for name, label in LABELS.items():
         fig = doc["figures"].get(name)
@@ -140,7 +148,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
                      f"{goal[0]} {goal[1]:g}" if goal else "",
                      "" if ok is None else ("yes" if ok else "NO")))
     m = doc["machine"]
-    title = (f"hil bench: {runs} demos, {loaded} loaded, long run {long_s:g} s | {m['cpu']} "
+    title = (f"hil bench: params {params.name}, {runs} demos, {loaded} loaded, long run "
+             f"{long_s:g} s | {m['cpu']} "
              f"x{m['cpus']}, Linux {m['kernel']}, Python {m['python']}, "
              f"load {m['load_average'][0]:.2f}")
     print_table(summary_table(title, ("figure", "worst", "median", "goal", "met"), rows))
