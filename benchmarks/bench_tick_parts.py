@@ -10,11 +10,13 @@ A script, not a test (timings are reported, never asserted)::
 Parts: ``drain`` (receive and decode the ~3.25 input frames of a period: E2E check, counter,
 ranges, plausibility), ``checks`` (staleness and validity of the inputs, the measurement),
 ``controller`` (the compiled ARC step with its Python glue and the command limits), ``send``
-(encode VALVE_CMD with counter and CRC, send it; CTRL_STATUS every tenth tick), ``handoff``
+(encode VALVE_CMD with counter and CRC, send it), ``status`` and ``health`` (CTRL_STATUS
+and CTRL_HEALTH, each every tenth tick, half a status period apart), ``handoff``
 (the telemetry closure queued, statistics), ``rest`` (state machine, delay monitor,
-bookkeeping: the tick minus the parts). Within send and status: ``encode`` (the codec's
-encode of CTRL_STATUS and CTRL_HEALTH, values as a dict), ``encode_args`` (VALVE_CMD's,
-values positionally) and ``bus_send`` (the bus's ``send``: on ``swinghil`` one
+bookkeeping: the tick minus the parts). Within send, status and health: ``encode`` (the
+codec's encode with the values as a dict: a DBC layout the tuple path does not take),
+``encode_args`` (values positionally: VALVE_CMD, CTRL_STATUS and CTRL_HEALTH on the shipped
+DBC) and ``bus_send`` (the bus's ``send``: on ``swinghil`` one
 ``send`` per member on its connected socket, hil/can/udsbus.py). Medians and 99th
 percentiles in microseconds.
 
@@ -50,6 +52,7 @@ PARTS = {"drain": (InputStore, "drain"), "checks": (service_mod.ControllerServic
          "controller": (service_mod.ControllerService, "_run_controller"),
          "send": (service_mod.ControllerService, "_send_valve"),
          "status": (service_mod.ControllerService, "_send_status"),
+         "health": (service_mod.ControllerService, "_send_health"),
          "tick": (service_mod.ControllerService, "tick"),
          "handoff": (service_mod.ControllerService, "_finish_tick"),
          "encode": (Sender, "encode"), "encode_args": (Sender, "encode_args"),
@@ -97,7 +100,7 @@ def measure(ticks: int, telemetry: bool, params: str | None = None) -> dict[str,
     skip = 200  # the start-up, as tick_cost skips it
     out: dict[str, Any] = {}
     for name, values in samples.items():
-        values = values[skip:] if name not in ("status", "encode", "bus_send") \
+        values = values[skip:] if name not in ("status", "health", "encode", "bus_send") \
             else values[skip // 10:]
         out[name] = {"p50_us": statistics.median(values) * 1e6, "p99_us": _pct(values, 99),
                      "count": len(values)}
@@ -124,7 +127,8 @@ def main() -> int:
     print(f"one controller tick, {args.ticks} ticks, telemetry "
           f"{'on' if doc['telemetry'] else 'off'}, params {doc['params']}, "
           f"load {load0:.2f} -> {os.getloadavg()[0]:.2f}")
-    for name in ("drain", "checks", "controller", "send", "status", "encode", "encode_args",
+    for name in ("drain", "checks", "controller", "send", "status", "health", "encode",
+                 "encode_args",
                  "bus_send", "rest", "handoff", "whole"):
         r = res[name]
         p99 = f"{r['p99_us']:8.1f}" if "p99_us" in r else "       -"

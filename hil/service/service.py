@@ -193,7 +193,12 @@ class ControllerService:
         #: the period)
         self._tx_retry_budget_s = min(cfg.tx_retry_budget_ms * 1e-3, params.dt_s)
         self._health_key: tuple | None = None  #: what the last CTRL_HEALTH values were built of
-        self._health_values: dict[str, float] = {}
+        #: CTRL_HEALTH's values as a tuple in the DBC's signal order (Sender.encode_args: the
+        #: same object until a change, so a repeat is an identity check and a lookup)
+        self._health_values: tuple[float, ...] = ()
+        self._health_order: tuple[str, ...] = (
+            tuple(codec.sender.db.spec("CTRL_HEALTH").signal_map)
+            if "CTRL_HEALTH" in codec.message_names else ())
         self.inputs = InputStore(codec, clock.now,
                                  wall_timestamps=hasattr(clock, "sleep_until"),
                                  plausibility=Plausibility(cfg.omega_max_rad_s, cfg.p_min_bar,
@@ -215,7 +220,12 @@ class ControllerService:
         self._t0: float | None = None
         self._next_status = 0.0
         self._status_period = codec.cycle_time_s("CTRL_STATUS")
-        self._status_values = frames.StatusValues()  #: built again only on a change
+        #: built again only on a change; a tuple in the DBC's order (Sender.encode_args)
+        self._status_values = frames.StatusValues(
+            tuple(codec.sender.db.spec("CTRL_STATUS").signal_map))
+        # their frames repeat between changes: kept per alive counter value (Sender.encode_args)
+        codec.sender.reuse_frames(n for n in ("CTRL_STATUS", "CTRL_HEALTH")
+                                  if n in codec.message_names)
         #: (input, stale after [s]) in frames.INPUTS order, what each tick checks
         self._stale_checks = tuple((n, cfg.stale_cycles * codec.cycle_time_s(n))
                                    for n in frames.INPUTS)
@@ -743,14 +753,15 @@ class ControllerService:
 
     def _send_health(self) -> None:
         """CTRL_HEALTH; its values are built again only when what they read changed (the
-        codec then reuses the payload, only counter and CRC are new)."""
+        codec then reuses the payload, and the frame of a counter value sent before)."""
         h = self.health
         self._health_dirty = False
         key = (h.bus_state, self._health_bits, h.rx_err, h.tx_err, h.error_frames, h.tx_full,
                h.rej_source, h.j1939_address)
         if key != self._health_key:
             self._health_key = key
-            self._health_values = frames.health_values(int(h.bus_state), *key[1:])
+            values = frames.health_values(int(h.bus_state), *key[1:])
+            self._health_values = tuple(values[n] for n in self._health_order)
         self._send("CTRL_HEALTH", self._health_values)
 
     def _send_status(self) -> None:

@@ -502,7 +502,8 @@ def test_a_locked_tick_receives_once_the_loops_check_for_a_late_set(monkeypatch)
 
 def test_valve_cmd_is_encoded_from_its_values_positionally(rig: Rig, monkeypatch) -> None:
     """With the DBC's VALVE_CMD signal order, the tick hands the codec a tuple
-    (Sender.encode_args), not a dict; the frames are those of the dict path."""
+    (Sender.encode_args), not a dict, and so it does for CTRL_STATUS and CTRL_HEALTH; the
+    frames are those of the dict path, a status whose values change included."""
     from hil.can.codec import Sender
 
     dict_names: list[str] = []
@@ -521,14 +522,15 @@ def test_valve_cmd_is_encoded_from_its_values_positionally(rig: Rig, monkeypatch
         send(msg, timeout)
 
     rig.svc.bus.send = keep  # type: ignore[method-assign]
-    for k in range(12):
+    for k in range(45):
         rig.ctrl.i_a = 300.0 + 7.31 * k  # a new command every tick, as in ACTIVE
-        rig.tick()
-    assert rig.svc.state == State.ACTIVE
-    assert "VALVE_CMD" not in dict_names and "CTRL_STATUS" in dict_names
+        # LINK_ANGLES stale from tick 30: SAFE, a new status at once
+        rig.tick(skip=("LINK_ANGLES",) if k >= 30 else ())
+    assert rig.svc.state == State.SAFE
+    assert not {"VALVE_CMD", "CTRL_STATUS", "CTRL_HEALTH"} & set(dict_names), dict_names
     valve_id = rig.codec_svc.frame_id("VALVE_CMD")
     valve = [m for m in sent if m.arbitration_id == valve_id]
-    assert len(valve) == 12
+    assert len(valve) == 45
     ref, seen = Codec(), set()
     for msg in valve:  # the dict path's frame of the same values and counter, byte for byte
         frame = ref.decode(msg, 0.0)
@@ -537,6 +539,19 @@ def test_valve_cmd_is_encoded_from_its_values_positionally(rig: Rig, monkeypatch
         again = Codec().encode("VALVE_CMD", dict(frame.values), counter=msg.data[4] & 0x0F)
         assert bytes(again.data) == bytes(msg.data)
     assert len(seen) > 2  # the command changed: new payloads
+    for name in ("CTRL_STATUS", "CTRL_HEALTH"):  # (both: Counter in bits 52-55)
+        fid = rig.codec_svc.frame_id(name)
+        msgs = [m for m in sent if m.arbitration_id == fid]
+        assert len(msgs) >= 2, name
+        states = set()
+        for msg in msgs:
+            frame = ref.decode(msg, 0.0)
+            assert frame is not None, name
+            states.add(frame.values.get("state"))
+            again = Codec().encode(name, dict(frame.values), counter=msg.data[6] >> 4)
+            assert bytes(again.data) == bytes(msg.data), name
+        if name == "CTRL_STATUS":
+            assert {State.ACTIVE, State.SAFE} <= states  # the values changed on the way
 
 
 def test_receive_until_stops_at_once_when_asked() -> None:
