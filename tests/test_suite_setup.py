@@ -206,6 +206,7 @@ def test_the_cpu_profile_records_each_tests_cpu_and_interpreters_when_asked(
             subprocess.run([sys.executable, "-c", code], check=True)
         """)
     out = pytester.path / "cpu"
+    popen_init = subprocess.Popen.__init__  # (this run's own counter, when profiled itself)
     monkeypatch.setenv(CPU_PROFILE_ENV, str(out))
     pytester.runpytest("-p", "no:xdist", "-p", "no:cacheprovider").assert_outcomes(passed=2)
     doc = json.loads(Path(f"{out}.main").read_text())
@@ -213,7 +214,7 @@ def test_the_cpu_profile_records_each_tests_cpu_and_interpreters_when_asked(
     assert busy["self_s"] >= 0.2 and busy["children_s"] == 0.0 and busy["spawns"] == 0
     assert child["children_s"] >= 0.3 and child["spawns"] == 1
     assert doc["total_self_s"] >= busy["self_s"] and doc["total_children_s"] >= 0.3
-    assert subprocess.Popen.__init__.__module__ == "subprocess"  # the counter taken away
+    assert subprocess.Popen.__init__ is popen_init  # the counter taken away again
     monkeypatch.delenv(CPU_PROFILE_ENV)
     Path(f"{out}.main").unlink()
     pytester.runpytest("-p", "no:xdist", "-p", "no:cacheprovider").assert_outcomes(passed=2)
