@@ -59,3 +59,24 @@ def test_the_in_process_decode_equals_the_cantools_command_line(tmp_path: Path) 
                        if m["name"] else {})
         assert (f.name, f.signals) == (m["name"], cli_signals), line
     assert sum(f.name is None for f in frames) == 3
+
+
+#: a DAQ frame fed to the XCP test's policy before its lists are set up, then a response
+EARLY_DAQ = """
+from pyxcp.transport.transport_ext import FrameCategory
+from tests.vcan.test_vcan_xcp import _policy
+p = _policy()
+p.feed(FrameCategory.DAQ, 1, 0, bytes([0x10, 1, 2, 3, 4, 5, 6, 7]))
+p.feed(FrameCategory.RESPONSE, 2, 0, bytes([0xFF, 0]))
+print("early DAQ frames dropped:", p.early_daq)
+"""
+
+
+def test_the_xcp_policy_drops_daq_frames_before_its_lists_exist() -> None:
+    """pyxcp's decoder crashes the process on a DAQ frame before its lists are set up; the
+    vcan XCP test's policy drops those (a frame of the bus from before the master's kernel
+    filter: tests/vcan/test_vcan_xcp.py). In a child process: a crash fails this test."""
+    res = subprocess.run([sys.executable, "-c", EARLY_DAQ], capture_output=True, text=True,
+                         timeout=120, cwd=Path(__file__).resolve().parents[2])
+    assert res.returncode == 0, (res.returncode, res.stderr[-2000:])
+    assert "early DAQ frames dropped: 1" in res.stdout

@@ -101,8 +101,9 @@ Bounds of the real-time run (behaviour, not timing):
 
 VM wall times (tools/vcan-vm, 2-core shared build machine, software emulation): boot ~30 s,
 pytest start ~20 s, lockstep test ~110 s (full 10 s paper-flat: emulator start + 2001 lockstep
-periods ~75 s), real-time fixture ~160 s (~105 s run + ~50 s cantools CLI decode of ~14k
-candump lines), smoke tests < 1 s; last full run: pytest 265 s, VM total 305 s.
+periods ~75 s), real-time fixture: a ~105 s run, then cantools decodes its ~14k candump
+lines in the test process (its command line took another ~50 s, most of it its start-up),
+smoke tests < 1 s.
 """
 
 from __future__ import annotations

@@ -136,14 +136,28 @@ def _modprobe_isotp() -> None:
 def _policy():
     """pyxcp's on-line DAQ decoder (pyxcp imported here: the module loads without it)."""
     from pyxcp.daq_stim import DaqOnlinePolicy
+    from pyxcp.transport.transport_ext import FrameCategory
 
     class Collect(DaqOnlinePolicy):
-        """Keeps (list, timestamp [ns], values) per DTO set."""
+        """Keeps (list, timestamp [ns], values) per DTO set. DAQ frames before the lists are
+        set up (``lists_set``) are counted and dropped: python-can applies a socket's kernel
+        filter after binding it, so the master's socket may hold some of the bus's other
+        frames from that moment (the emulator sends all the time, and the VM is slow), and
+        pyxcp takes a frame whose first byte is below 0xFC for DAQ, which its decoder
+        cannot take before its lists exist (a segmentation fault in pyxcp's C++ code)."""
 
         def __init__(self) -> None:
             super().__init__([], logger=logging.getLogger("pyxcp.daq_stim"))
             self.pid_off = False
             self.rows: list[tuple[int, int, list]] = []
+            self.lists_set = False
+            self.early_daq = 0
+
+        def feed(self, category, counter: int, timestamp: int, payload: bytes) -> None:
+            if category == FrameCategory.DAQ and not self.lists_set:
+                self.early_daq += 1
+                return
+            super().feed(category, counter, timestamp, payload)
 
         def initialize(self) -> None:
             pass
@@ -305,6 +319,7 @@ def test_a_daq_list_on_the_tick_loses_nothing(session: Session) -> None:
     policy.is_predefined = [False]
     policy.xcp_master = x
     policy.setup()
+    policy.lists_set = True
     policy.start()
     deadline = time.monotonic() + START_S
     while len(policy.rows) < SETS and time.monotonic() < deadline:
