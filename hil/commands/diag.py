@@ -196,14 +196,32 @@ def _read(client: Any, did: int) -> Any:
     return decode(did, values[did])
 
 
+#: udsoncan's loggers (its client, its connections)
+UDSONCAN_LOGGERS = ("UdsClient", "Connection")
+
+
+@contextmanager
+def _loggers_at(names: tuple[str, ...], level: int) -> Iterator[None]:
+    """The loggers ``names`` at ``level`` inside the block, their own levels again after it."""
+    loggers = [logging.getLogger(n) for n in names]
+    before = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(level)
+    try:
+        yield
+    finally:
+        for lg, lvl in zip(loggers, before, strict=True):
+            lg.setLevel(lvl)
+
+
 def cmd_diag(args: argparse.Namespace) -> int:
     from hil.common.logs import setup_logging
 
     setup_logging(args.log_level if args.log_level != "INFO" else "WARNING")
-    if args.log_level != "DEBUG":  # udsoncan logs each failure itself; ours is the one line
-        logging.getLogger("UdsClient").setLevel(logging.CRITICAL)
-        logging.getLogger("Connection").setLevel(logging.CRITICAL)
-    with _client(args) as client:
+    quiet = () if args.log_level == "DEBUG" else UDSONCAN_LOGGERS
+    # udsoncan logs each failure itself; ours is the one line. Its loggers get their levels
+    # back afterwards: a caller running the command in its process keeps its logging as it was
+    with _loggers_at(quiet, logging.CRITICAL), _client(args) as client:
         if args.what == "info":
             out = _info(client)
         elif args.what == "dtc":

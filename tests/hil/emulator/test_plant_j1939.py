@@ -27,6 +27,9 @@ from hil.service.config import ServiceConfig
 from hil.service.service import State
 from plant_emulator.scenario import load_scenario
 
+#: the frames the plant sends in one period (OPERATOR_CMD only every fourth)
+PERIOD_FRAMES = ("OPERATOR_CMD", "SWING_STATE", "MOTOR_PRESSURES", "LINK_ANGLES")
+
 
 def wait_for(cond, timeout_s: float = 20.0) -> bool:
     end = time.monotonic() + timeout_s
@@ -67,6 +70,11 @@ def test_both_sides_claim_and_the_controller_follows_the_plant() -> None:
                                data=J1939Name(identity_number=1).to_bytes()))
         assert wait_for(lambda: plant.node.address == 0x80)
         assert wait_for(lambda: svc.codec.trusted_source("SWING_STATE") == 0x80)
+        # a frame the plant had built from 0x11 before it lost the address may still arrive
+        # after the controller followed (its check and its send are two steps, as a frame
+        # queued in a real CAN controller): rejected as foreign, at most one period's frames
+        moved_rejects = svc.codec.source_rejects
+        assert moved_rejects <= len(PERIOD_FRAMES)
         sets = svc.inputs.sets
         assert wait_for(lambda: svc.inputs.sets > sets + 50)  # ticking on the new address
         # a member that joins now sees only what is sent from now on (swinghil keeps the
@@ -81,7 +89,8 @@ def test_both_sides_claim_and_the_controller_follows_the_plant() -> None:
                     "SWING_STATE") & ~0xFF:
                 seen.append(source_of(m.arbitration_id))
         assert seen and set(seen) == {0x80}
-        assert svc.codec.source_rejects == 0  # nothing foreign: the plant was followed
+        # nothing foreign once it moved: the plant was followed
+        assert svc.codec.source_rejects == moved_rejects
     finally:
         svc.stop_event.set()
         emu.stop_event.set()

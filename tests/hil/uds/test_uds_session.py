@@ -510,6 +510,7 @@ def test_hil_diag_reads_identity_dtcs_and_a_did(session: Session,
     from hil.diag.dtc import dtc_by_key
 
     session.client.tester_present()
+    levels = {n: logging.getLogger(n).level for n in ("UdsClient", "Connection")}
     code, out = diag(session, capsys, "info")
     assert code == 0
     info = json.loads(out)
@@ -540,6 +541,9 @@ def test_hil_diag_reads_identity_dtcs_and_a_did(session: Session,
     assert code == 2 and err.strip().splitlines() == [
         "hil diag: error: ReadDataByIdentifier 0x7777: negative response RequestOutOfRange "
         "(0x31)"], err
+    # run in this process, the command leaves udsoncan's log levels as it found them (a
+    # later test's caplog then still sees udsoncan's responsePending line)
+    assert {n: logging.getLogger(n).level for n in levels} == levels
 
 
 def test_hard_reset_restarts_and_the_fault_memory_keeps_its_history(session: Session) -> None:
