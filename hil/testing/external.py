@@ -177,6 +177,8 @@ class DtcPoller:
         self._bus: Any = None
         self._notifier: Any = None
         self._client: Any = None
+        #: udsoncan's loggers' own levels while this poller quiets them (given back at close)
+        self._log_levels: dict[str, int] = {}
 
     def start(self) -> None:
         import can
@@ -188,6 +190,7 @@ class DtcPoller:
         from hil.can.bus import open_bus
 
         for name in ("UdsClient", "Connection"):  # each failure is ours to report, once
+            self._log_levels.setdefault(name, logging.getLogger(name).level)
             logging.getLogger(name).setLevel(logging.CRITICAL)
         address = isotp.Address(isotp.AddressingMode.NormalFixed_29bits,
                                 source_address=TESTER_ADDRESS, target_address=ECU_ADDRESS)
@@ -248,6 +251,9 @@ class DtcPoller:
                      lambda: self._bus.shutdown()):
             with contextlib.suppress(Exception):  # closing what may not have opened
                 step()
+        for name, level in self._log_levels.items():  # the user's session logs as before
+            logging.getLogger(name).setLevel(level)
+        self._log_levels.clear()
 
     def dtcs(self, until_mono: float, plant_t: Callable[[float], float]
              ) -> dict[str, dict[str, Any]]:

@@ -150,15 +150,18 @@ def test_a_senders_backlog_of_stale_frames_is_dropped_whole_at_the_start() -> No
             msg.timestamp = wall - 0.5 + 1e-4 * i
             frames.append((t + 0.001 * (i // 10), msg))
         live = _valve_msg(tx, 0.0)
-        live.timestamp = wall + 0.0035
+        # sent after the drop began, however late a loaded machine begins it (its bus stamp
+        # is what the drop compares with its start)
+        live.timestamp = wall + 1.0
         frames.append((t + 0.0035, live))
         frames.append((t + 0.0036, _valve_msg(tx, 100.0)))  # after it: for the plant's loop
         return _BacklogBus(frames)
 
+    inbox, bare = ValveInbox(Codec()), ValveInbox(Codec())  # the DBC parsed before the clock
     bus = backlog()
-    assert ValveInbox(Codec()).discard_queued(bus, wait_s=0.25) == 31
+    assert inbox.discard_queued(bus, wait_s=0.25) == 31
     assert len(bus.frames) == 1  # the stale ones and the first live one dropped, no more
-    assert ValveInbox(Codec()).discard_queued(backlog()) == 10  # without the wait: 10 only
+    assert bare.discard_queued(backlog()) == 10  # without the wait: 10 only
 
 
 def test_the_result_counts_stale_frames_and_the_plants_rejects() -> None:

@@ -9,6 +9,7 @@ service goes SAFE), with bounds wide enough for a loaded host's real time."""
 from __future__ import annotations
 
 import json
+import logging
 import os
 import shutil
 import subprocess
@@ -107,6 +108,8 @@ def test_the_fault_memory_through_uds(rig: Rig) -> None:
     # cleared by the rig once the ECU saw fresh inputs: the memory is this run's
     assert 0.0 <= rig.metrics["fault_memory_cleared_at_s"] < DROP_AT_S
     assert rig.metrics["dtc_polls"] > 0 and rig.metrics["uds_error"] is None
+    # the poller quieted udsoncan's loggers only while it ran: the session logs as before
+    assert logging.getLogger("UdsClient").level == logging.NOTSET
 
 
 def test_what_the_bus_does_not_show_is_a_rig_error(rig: Rig, ecu: str) -> None:
