@@ -31,6 +31,10 @@ from hil.testing.rig import Rig, RigConfig, config_from
 __all__ = ["rig", "rig_config", "rig_factory"]
 
 _PHASES = pytest.StashKey[dict[str, Any]]()
+#: on a module node: the rigs its ``rig_factory`` made
+_FACTORY_RIGS = pytest.StashKey[list[Rig]]()
+#: on a test item: how many checks each factory rig held when the test's call began
+_CHECKS_AT = pytest.StashKey[dict[int, int]]()
 #: the user property that marks a test as a rig test (its value: the rig's bus channel)
 RIG_PROPERTY = "hil_rig"
 
@@ -92,12 +96,51 @@ def _crash_message(report: pytest.TestReport) -> str:
     return str(report.longreprtext).strip().splitlines()[-1:][0] if report.longreprtext else ""
 
 
+def _factory_rigs(item: pytest.Item) -> list[Rig]:
+    module = item.getparent(pytest.Module)
+    return module.stash.get(_FACTORY_RIGS, []) if module is not None else []
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_call(item: pytest.Item) -> Iterator[None]:
+    item.stash[_CHECKS_AT] = {id(r): len(r.checks) for r in _factory_rigs(item)}
+    return (yield)
+
+
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]
                               ) -> Iterator[None]:
     report = yield
     item.stash.setdefault(_PHASES, {})[report.when] = report
+    if report.when == "call":
+        _report_factory_rigs(item, report)
     return report
+
+
+def _report_factory_rigs(item: pytest.Item, report: pytest.TestReport) -> None:
+    """With ``--hil-report``: the files of each ``rig_factory`` rig this test asserted on (or
+    made), with this test's own checks only, in the test's folder (``rig-N`` below it when
+    there are several), their junit properties on the test's report."""
+    root = item.config.getoption("hil_report", None)
+    if not root:
+        return
+    at = item.stash.get(_CHECKS_AT, {})
+    used = [(r, r.checks[at.get(id(r), 0):]) for r in _factory_rigs(item)]
+    used = [(r, checks) for r, checks in used if checks or id(r) not in at]
+    if not used:
+        return
+    from hil.testing.report import test_folder, write_test_report
+
+    outcome = "passed" if report.passed else ("skipped" if report.skipped else "failed")
+    message = _crash_message(report) if report.failed else ""
+    folder = test_folder(Path(root).resolve(), item.nodeid)
+    for n, (the_rig, checks) in enumerate(used):
+        props = [(RIG_PROPERTY, the_rig.channel)]
+        with contextlib.suppress(OSError):
+            props += write_test_report(the_rig, folder / f"rig-{n}" if len(used) > 1
+                                       else folder, item.nodeid, outcome, message, checks)
+        report.user_properties.extend(props)
+        item.user_properties.extend(props)
 
 
 @pytest.fixture
@@ -150,10 +193,11 @@ def rig_factory(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPat
     each test one expectation on it): ``rig_factory(**keywords)`` makes a rig of the
     command line's configuration, the module's ``@pytest.mark.hil`` and ``keywords`` on
     top (RigConfig's fields), in a folder and on a bus channel of its own; every rig it made
-    is closed when the module's last test ends, however it ends. Not in the per-test
-    reports (``--hil-report`` reports the ``rig`` fixture's rigs)."""
+    is closed when the module's last test ends, however it ends. With ``--hil-report`` each
+    test reports the rigs it asserted on, with its own checks."""
     base = _marked_config(request)
     made: list[Rig] = []
+    request.node.stash[_FACTORY_RIGS] = made
 
     def make(**keywords: Any) -> Rig:
         the_rig = Rig(base.with_(**keywords),

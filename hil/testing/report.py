@@ -43,8 +43,12 @@ def test_folder(root: Path, nodeid: str) -> Path:
 
 
 def write_test_report(rig: Rig, folder: Path, nodeid: str, outcome: str,
-                      message: str = "") -> list[tuple[str, str]]:
-    """The files of one test (module docstring); returns the junit properties naming them."""
+                      message: str = "", checks: Sequence[dict[str, Any]] | None = None
+                      ) -> list[tuple[str, str]]:
+    """The files of one test (module docstring); returns the junit properties naming them.
+    ``checks``: the assertions this test made (default all of the rig's: a rig shared by
+    several tests reports each test's own)."""
+    checks = list(rig.checks if checks is None else checks)
     folder.mkdir(parents=True, exist_ok=True)
     props: list[tuple[str, str]] = []
     obs = rig.observed
@@ -52,7 +56,7 @@ def write_test_report(rig: Rig, folder: Path, nodeid: str, outcome: str,
         return [("hil_note", "the rig did not run")]
     metrics = {"test": nodeid, "outcome": outcome, "message": message,
                "config": {k: getattr(rig.config, k) for k in rig.config.__dataclass_fields__},
-               "channel": rig.channel, "checks": rig.checks, "metrics": obs.metrics,
+               "channel": rig.channel, "checks": checks, "metrics": obs.metrics,
                "dtcs": obs.dtcs, "rejects": obs.rejects, "plant_rejects": obs.plant_rejects,
                "fault_edges": [list(e) for e in obs.fault_edges]}
     mpath = atomic_text(folder / "metrics.json",
@@ -61,7 +65,7 @@ def write_test_report(rig: Rig, folder: Path, nodeid: str, outcome: str,
     log = write_can_log(obs.frames, folder / "can.asc", rig.channel)
     props.append(("hil_can_log", str(log)))
     try:
-        fig = plot_checks(rig, folder / "signals.png", title=nodeid)
+        fig = plot_checks(rig, folder / "signals.png", title=nodeid, checks=checks)
     except ImportError:
         props.append(("hil_note", NO_MATPLOTLIB))
     else:
@@ -84,7 +88,8 @@ def write_can_log(frames: Sequence[tuple[float, int, bool, bytes, str]], path: P
     return path
 
 
-def plot_checks(rig: Rig, out: Path, title: str = "") -> Path | None:
+def plot_checks(rig: Rig, out: Path, title: str = "",
+                checks: Sequence[dict[str, Any]] | None = None) -> Path | None:
     """One panel per signal the test asserted on (the state as a step line), the bounds as
     dotted lines, the window shaded and the failure marked (a red cross and line at its
     time); the injected faults as purple bands. None: nothing was asserted on a signal."""
@@ -98,7 +103,7 @@ def plot_checks(rig: Rig, out: Path, title: str = "") -> Path | None:
     obs = rig.observed
     assert obs is not None
     panels: list[dict[str, Any]] = []
-    for c in rig.checks:
+    for c in rig.checks if checks is None else checks:
         if c["kind"] in ("signal", "state") and c["name"] in obs.series:
             panels.append(c)
     if not panels:

@@ -329,3 +329,50 @@ def test_reports_without_matplotlib_say_so(pytester: pytest.Pytester,
     assert not list((pytester.path / "rep").rglob("*.png"))
     assert list((pytester.path / "rep").rglob("can.asc"))
     assert "matplotlib is not installed" in (pytester.path / "rep" / "index.html").read_text()
+
+
+def test_a_shared_factory_rig_is_reported_by_each_test_with_its_own_checks(
+        pytester: pytest.Pytester) -> None:
+    """``rig_factory``: one run two tests look at; with ``--hil-report`` each test's folder
+    holds that run's files with the checks of that test only, the failure marked in the
+    failing one's, and the junit properties and the HTML summary name both tests."""
+    pytester.makepyfile(
+        """
+        import pytest
+
+        pytestmark = pytest.mark.hil(duration_s=2.5)
+
+        @pytest.fixture(scope="module")
+        def shared(rig_factory):
+            r = rig_factory()
+            r.inject("drop:SWING_STATE", at=2.0, duration=0.1)
+            r.run()
+            return r
+
+        def test_goes_safe(shared):
+            shared.expect_state("SAFE", within_cycles=4, after=2.0)
+
+        def test_too_tight(shared):
+            shared.expect_signal("e_w", abs_max=1e-9, between=(1.0, 2.0))
+        """)
+    result = pytester.runpytest_inprocess("-p", "swing_hil", "-p", "no:cacheprovider",
+                                          "-p", "no:xdist", "--hil-report", "rep",
+                                          "--junitxml=j.xml")
+    result.assert_outcomes(passed=1, failed=1)
+    rep = pytester.path / "rep"
+    by_test = {json.loads(m.read_text())["test"].split("::")[-1]: json.loads(m.read_text())
+               for m in rep.rglob("metrics.json")}
+    assert set(by_test) == {"test_goes_safe", "test_too_tight"}
+    assert [c["kind"] for c in by_test["test_goes_safe"]["checks"]] == ["state"]
+    assert [c["kind"] for c in by_test["test_too_tight"]["checks"]] == ["signal"]
+    assert by_test["test_goes_safe"]["outcome"] == "passed"
+    tight = by_test["test_too_tight"]
+    assert tight["outcome"] == "failed" and "e_w" in tight["message"]
+    assert tight["checks"][0]["failed_at"] is not None
+    assert len(list(rep.rglob("signals.png"))) == 2 and len(list(rep.rglob("can.asc"))) == 2
+    cases = {c.get("name"): {p.get("name") for p in c.iter("property")}
+             for c in ET.parse(pytester.path / "j.xml").getroot().iter("testcase")}
+    assert all({"hil_metrics", "hil_can_log", "hil_figure"} <= names
+               for names in cases.values()), cases
+    index = (rep / "index.html").read_text()
+    assert "test_goes_safe" in index and "test_too_tight" in index
