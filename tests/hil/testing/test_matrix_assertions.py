@@ -63,7 +63,7 @@ def _failures(result: pytest.RunResult) -> dict[str, str]:
 
 
 def test_the_new_assertions_say_where_they_failed(pytester: pytest.Pytester) -> None:
-    pytester.makepyfile(test_user=USER_TESTS)
+    pytester.makepyfile(test_matrix_user=USER_TESTS)
     result = pytester.runpytest_inprocess("-p", "swing_hil", "-p", "no:cacheprovider",
                                           "-p", "no:xdist")
     result.assert_outcomes(passed=1, failed=5)

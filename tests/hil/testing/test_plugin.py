@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import re
+import sys
 import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -64,6 +65,11 @@ def user_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, Path]:
                             "-p", "no:xdist", "-p", "no:randomly", str(base / "test_user.py")])
     finally:
         mp.undo()
+        # what the run imported from its folder leaves with it (pytester's in-process runs
+        # do the same): a later in-process run of another test_user.py imports its own
+        for name, mod in list(sys.modules.items()):
+            if str(getattr(mod, "__file__", "") or "").startswith(str(base)):
+                del sys.modules[name]
     return code, base
 
 
