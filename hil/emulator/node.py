@@ -203,8 +203,8 @@ START_BACKLOG_WAIT_S = 0.25
 
 #: a plant that woke more than a period late while the controller went on sending (no gap
 #: between its commands longer than CATCH_UP_GAP periods) catches up, up to this late [s]:
-#: the host takes the CPU from one vCPU for 10-30 ms at a time (docs/realtime.md, finding 6);
-#: later than this, or with the controller stalled too, the plant's clock slips
+#: the host takes the CPU from one vCPU for 10-30 ms at a time (docs/realtime.md, "Stalls
+#: of the host"); later than this, or with the controller stalled too, the plant's clock slips
 CATCH_UP_MAX_S = 0.05
 #: the longest gap between the controller's commands [periods] that still counts as sending
 CATCH_UP_GAP = 1.5

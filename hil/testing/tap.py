@@ -66,7 +66,24 @@ class BusTap(can.BusABC):
             super().shutdown()
 
 
-class BusMonitor:
+class _BusThread:
+    """A member of the rig's bus with a thread of its own (the subclass opens both);
+    :meth:`close` stops the thread and shuts the member."""
+
+    _bus: can.BusABC | None
+    _stop: threading.Event
+    _thread: threading.Thread | None
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        if self._bus is not None:
+            self._bus.shutdown()
+            self._bus = None
+
+
+class BusMonitor(_BusThread):
     """A member of ``interface``/``channel`` that only listens, on its own thread, from
     :meth:`start` to :meth:`close`; frames stamped with ``time.monotonic()`` [s] (the clock
     the real-time run's processes share)."""
@@ -104,16 +121,8 @@ class BusMonitor:
         except Exception as exc:  # noqa: BLE001 - the run goes on; the rig reports it
             self.error = f"the rig's bus monitor stopped: {exc}"
 
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        if self._bus is not None:
-            self._bus.shutdown()
-            self._bus = None
 
-
-class RawSender:
+class RawSender(_BusThread):
     """Raw frames onto a real-time run's bus on the plant's timeline, from a member of its
     own on its own thread. The plant's clock is read off the bus: the plant sends each of
     ``plant_periods``' messages (id -> its cycle time [s]) once per cycle from its time 0,
@@ -167,11 +176,3 @@ class RawSender:
                 self.sent.append((time.monotonic(), fid))
         except Exception as exc:  # noqa: BLE001 - the run goes on; the rig reports it
             self.error = f"the rig's raw frame sender stopped: {exc}"
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        if self._bus is not None:
-            self._bus.shutdown()
-            self._bus = None
