@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import subprocess
 import time
 
 
@@ -19,3 +20,14 @@ def process_gone(pid: int, within_s: float) -> bool:
             return True
         time.sleep(0.05)
     return False
+
+
+def stop(proc: subprocess.Popen, timeout_s: float) -> int:
+    """``proc`` sent SIGTERM and waited for, killed when it takes longer than ``timeout_s``
+    seconds; returns its exit code."""
+    proc.terminate()
+    try:
+        return proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.wait()

@@ -95,6 +95,17 @@ class Rig:
         self.k += 1
         return self.svc.last_command
 
+    def run_realtime(self, svc: ControllerService, duration_s: float) -> None:
+        """``svc`` (a service on this rig's bus) started, run on its real-time loop for
+        ``duration_s`` [s] and closed, then the rig's sender and monitor shut."""
+        svc.start()
+        try:
+            svc.run_realtime(duration_s=duration_s)
+        finally:
+            svc.close()
+            for b in (self.bus_tx, self.bus_mon):
+                b.shutdown()
+
     def valve_frames(self) -> list[dict]:
         out = []
         while (msg := self.bus_mon.recv(0.0)) is not None:
@@ -437,13 +448,7 @@ def test_realtime_loop_decodes_the_frames_that_arrive_while_it_waits(monkeypatch
         return sets
 
     monkeypatch.setattr(InputStore, "receive_until", counting)
-    svc.start()
-    try:
-        svc.run_realtime(duration_s=2.5 * DT)
-    finally:
-        svc.close()
-        for b in (rig.bus_tx, rig.bus_mon):
-            b.shutdown()
+    rig.run_realtime(svc, 2.5 * DT)
     assert seen and sum(seen) >= 3, seen  # the set sent after tick 0, decoded in the wait
     assert svc.inputs.sets >= 1
 
@@ -485,13 +490,7 @@ def test_a_locked_tick_receives_once_the_loops_check_for_a_late_set(monkeypatch)
 
     monkeypatch.setattr(InputStore, "drain", counting)
     svc.on_tick = after_tick
-    svc.start()
-    try:
-        svc.run_realtime(duration_s=6.5 * DT)
-    finally:
-        svc.close()
-        for b in (rig.bus_tx, rig.bus_mon):
-            b.shutdown()
+    rig.run_realtime(svc, 6.5 * DT)
     assert len(per_tick) == 7, per_tick
     # tick 0, not locked yet: the tick's own drain; then one drain a tick, the loop's,
     # except in tick 4, which waited for its set in vain and drained after the wait

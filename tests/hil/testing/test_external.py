@@ -24,6 +24,7 @@ from hil.can.udsbus import bus_root
 from hil.common.child import hil_command
 from hil.testing.rig import Rig, RigConfig, RigError
 from hil.testing.tap import BusMonitor
+from tests.hil.processes import stop
 
 pytestmark = [pytest.mark.realtime, pytest.mark.slow]
 
@@ -58,12 +59,7 @@ def ecu() -> Iterator[str]:
         yield channel
     finally:
         monitor.close()
-        proc.terminate()
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop(proc, timeout_s=30)
         shutil.rmtree(bus_root() / channel, ignore_errors=True)
 
 
