@@ -39,7 +39,7 @@ from hil.service.config import ServiceConfig
 from hil.service.health import BusState
 from hil.service.linkpoll import LinkPoller
 from hil.service.service import ControllerService, State
-from tests.hil.service.test_service import PARAMS, FixedController
+from tests.hil.service.test_service import PARAMS, FixedController, input_frames
 
 pytestmark = pytest.mark.vcan
 
@@ -91,13 +91,7 @@ class VcanRig:
 
     def send_inputs(self) -> bool:
         """One sensor set (and OPERATOR_CMD every 4th); False when the interface refused."""
-        values = {"SWING_STATE": {"omega": 0.01, "theta": 0.0},
-                  "MOTOR_PRESSURES": {"p1": 40.0, "p2": 30.0, "Ps": 255.0},
-                  "LINK_ANGLES": {"q1": 0.5, "q2": 2.0, "q3": 1.5}}
-        msgs = [self.codec_tx.encode(n, v) for n, v in values.items()]
-        if self.k % 4 == 0:
-            msgs.insert(0, self.codec_tx.encode("OPERATOR_CMD",
-                                                {"omega_input": 0.0, "enable": 1}))
+        msgs = input_frames(self.codec_tx, self.k)
         try:
             for m in msgs:
                 self.bus_tx.send(m)

@@ -39,7 +39,7 @@ from hil.can.timestamps import StampedSocketcanBus
 from hil.rt.clock import VirtualClock
 from hil.service.config import ServiceConfig
 from hil.service.service import ControllerService, State
-from tests.hil.service.test_service import PARAMS, FixedController
+from tests.hil.service.test_service import PARAMS, FixedController, input_frames
 
 pytestmark = pytest.mark.vcan
 
@@ -110,14 +110,7 @@ class Rig:
 
     def tick(self) -> float:
         """Inputs on vcan1, wait for the set, one tick; the tick's wall time [s]."""
-        values = {"SWING_STATE": {"omega": 0.01, "theta": 0.0},
-                  "MOTOR_PRESSURES": {"p1": 40.0, "p2": 30.0, "Ps": 255.0},
-                  "LINK_ANGLES": {"q1": 0.5, "q2": 2.0, "q3": 1.5}}
-        msgs = [self.codec_tx.encode(n, v) for n, v in values.items()]
-        if self.k % 4 == 0:
-            msgs.insert(0, self.codec_tx.encode("OPERATOR_CMD",
-                                                {"omega_input": 0.0, "enable": 1}))
-        for m in msgs:
+        for m in input_frames(self.codec_tx, self.k):
             self.sender.send(m)
         assert self.svc.inputs.wait_for_set(self.bus, SET_TIMEOUT_S)
         self.bus.tick = self.k

@@ -54,6 +54,25 @@ class FixedController:
 _channels = itertools.count()
 
 
+#: the sensor set every input test sends: fresh, valid, the machine at rest
+INPUT_VALUES = {
+    "SWING_STATE": {"omega": 0.01, "theta": 0.0},
+    "MOTOR_PRESSURES": {"p1": 40.0, "p2": 30.0, "Ps": 255.0},
+    "LINK_ANGLES": {"q1": 0.5, "q2": 2.0, "q3": 1.5},
+}
+
+
+def input_frames(codec: Codec, k: int, omega_input: float = 0.0,
+                 skip: tuple[str, ...] = ()) -> list[can.Message]:
+    """Period ``k``'s input frames from ``codec`` (its E2E counters move): OPERATOR_CMD
+    every 4th period (its 20 ms cycle), then the sensor set; ``skip`` names frames left out."""
+    msgs = []
+    if k % 4 == 0 and "OPERATOR_CMD" not in skip:
+        msgs.append(codec.encode("OPERATOR_CMD", {"omega_input": omega_input, "enable": 1}))
+    msgs += [codec.encode(n, v) for n, v in INPUT_VALUES.items() if n not in skip]
+    return msgs
+
+
 class Rig:
     """A service on a virtual bus plus a test-side sender and a monitor of its output."""
 
@@ -75,17 +94,8 @@ class Rig:
         self.k = 0
 
     def send_inputs(self, skip: tuple[str, ...] = ()) -> None:
-        values = {
-            "SWING_STATE": {"omega": 0.01, "theta": 0.0},
-            "MOTOR_PRESSURES": {"p1": 40.0, "p2": 30.0, "Ps": 255.0},
-            "LINK_ANGLES": {"q1": 0.5, "q2": 2.0, "q3": 1.5},
-        }
-        if self.k % 4 == 0 and "OPERATOR_CMD" not in skip:
-            self.bus_tx.send(self.codec_tx.encode(
-                "OPERATOR_CMD", {"omega_input": self.omega_input, "enable": 1}))
-        for name, v in values.items():
-            if name not in skip:
-                self.bus_tx.send(self.codec_tx.encode(name, v))
+        for msg in input_frames(self.codec_tx, self.k, self.omega_input, skip):
+            self.bus_tx.send(msg)
 
     def tick(self, skip: tuple[str, ...] = ()) -> Command | None:
         self.send_inputs(skip)  # the virtual bus queues them at once; the tick drains them
